@@ -1,0 +1,1 @@
+"""pedcast training toolkit: data, models under the ONNX contract v1, training, export, parity, evaluation."""

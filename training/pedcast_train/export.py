@@ -1,0 +1,78 @@
+"""Export a model to ONNX under contract v1, with its metadata, and check parity with PyTorch.
+
+    python -m pedcast_train.export --model linear --out ../models/linear.onnx
+    python -m pedcast_train.export --checkpoint runs/dut/si-pvi-conv/best.pt --out ../models/si-pvi-conv.onnx
+
+The training record (`run.json` beside the checkpoint) is copied to `<out>.run.json`, where the model card
+generator (`pedcast_train.report`) finds the command, epochs and wall time.
+"""
+from __future__ import annotations
+
+import argparse
+import warnings
+import json
+import shutil
+from pathlib import Path
+
+import onnx
+import torch
+
+from . import models
+from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, ContractModel, example_inputs, metadata
+from .parity import check_parity
+
+OPSET = 17
+# the TorchScript exporter handles these small graphs with dynamic axes reliably; its deprecation is noted
+warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
+
+
+def export(model: ContractModel, out: Path, trained_on: str) -> None:
+    model.eval()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    args = example_inputs(k=model.noise_dim)
+    torch.onnx.export(model, args, str(out), input_names=list(INPUTS), output_names=[OUTPUT],
+                      dynamic_axes=DYNAMIC_AXES, opset_version=OPSET, dynamo=False)
+    proto = onnx.load(str(out))
+    present = [i.name for i in proto.graph.input]
+    if present != list(INPUTS):
+        raise RuntimeError(f"{out}: graph inputs are {present}, the contract needs {list(INPUTS)}: tie every "
+                           f"input into the graph (contract.tie)")
+    del proto.metadata_props[:]
+    for key, value in metadata(model, trained_on).items():
+        proto.metadata_props.add(key=key, value=value)
+    proto.producer_name = "pedcast-training"
+    onnx.checker.check_model(proto)
+    onnx.save(proto, str(out))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", help="an untrained model by name (only `linear` makes sense)")
+    src.add_argument("--checkpoint", type=Path)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--name", help="file stem and pedcast.model (default: the model's name)")
+    p.add_argument("--trained-on", help="pedcast.trained_on (default: from the run record, or 'none')")
+    args = p.parse_args(argv)
+
+    record = None
+    if args.checkpoint:
+        from .train import load_checkpoint
+        model = load_checkpoint(args.checkpoint)[0]
+        run = args.checkpoint.parent / "run.json"
+        record = json.loads(run.read_text()) if run.exists() else None
+    else:
+        model = models.build(args.model)
+    if args.name:
+        model.name = args.name
+    trained_on = args.trained_on or (f"{record['data'].replace('/', '-')}-train" if record else "none")
+    export(model, args.out, trained_on)
+    worst = check_parity(model, args.out)
+    if record is not None:
+        shutil.copyfile(args.checkpoint.parent / "run.json", args.out.with_suffix(".run.json"))
+    print(f"wrote {args.out} ({args.out.stat().st_size} bytes), ONNX vs PyTorch max |diff| {worst:.2e} m")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

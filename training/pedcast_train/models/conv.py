@@ -1,0 +1,166 @@
+"""The convolutional family: a Social-STGCNN backbone (graph aggregation, temporal convolution, CNN
+time-extrapolator, bivariate Gaussian output) with interchangeable interaction streams.
+
+Per pedestrian i and observed step t the front end builds
+  e_t^i  = phi(dX_t^i; W_e)                          spatial embedding of the own displacement
+  f_t^i  = sum_k A_t^ik e_t^k                         spatial + social aggregation, A from `social`:
+             "none"    A = I (each pedestrian alone)
+             "graph"   Social-STGCNN's kernel 1/|dX^i - dX^k| on displacements, self loops, D^-1/2 A D^-1/2
+             "learned" Social-IWSTCNN-style weights: softmax over real k of MLP(phi(X^k - X^i; W_r); W_s)
+  v_t^i  = sum_j a_t^ij m_t^j                         the PVI stream (when `pvi`):
+             m_t^j  = phi(dV_t^j; W_m)                 vehicle movement state
+             a_t^ij = sigmoid(MLP(phi(V^j - X^i; W_d); W_a)) * observed_t^j
+and [f, v] goes through the backbone. Every convolution spans time and features only (kernel 1 across
+pedestrians), so forecasts do not depend on the order in which pedestrians are listed.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..contract import ContractModel, tie
+from ..data import OBS_LEN, PRED_LEN
+from ..geometry import Gaussian2d, accumulate, displacements, relative_positions, safe_norm
+
+GAUSSIAN_PARAMS = 5
+POSITION_SCALE = 5.0  # metres: relative positions enter the MLPs divided by this, to keep activations O(1)
+VELOCITY_SCALE = 1.0  # metres per step
+
+CONV_MODELS: dict[str, dict] = {
+    "conv": dict(social="none", pvi=False,
+                 description="Social-STGCNN TCN + time-extrapolator backbone on each pedestrian alone."),
+    "social-stgcnn": dict(social="graph", pvi=False,
+                          description="Social-STGCNN: graph kernel 1/|dv| on displacements, TCN, 5-layer "
+                                      "time-extrapolator; kernel 1 across pedestrians."),
+    "social-iwstcnn": dict(social="learned", pvi=False,
+                           description="Social-IWSTCNN: backbone with learned social interaction weights."),
+    "pvi-conv": dict(social="none", pvi=True,
+                     description="Conv backbone plus the pedestrian-vehicle interaction (PVI) stream."),
+    "si-pvi-conv": dict(social="learned", pvi=True,
+                        description="Social interaction weights plus the PVI extractor on the conv backbone "
+                                    "(the paper's proposed convolutional model)."),
+}
+
+
+def mlp(sizes: list[int], final_activation: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or final_activation:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class ConvPredictor(ContractModel):
+    def __init__(self, name: str, social: str, pvi: bool, description: str = "", rel_vel: bool = False,
+                 width: int = GAUSSIAN_PARAMS, hidden: int = 32, txp_layers: int = 5, dropout: float = 0.0):
+        super().__init__()
+        if social not in ("none", "graph", "learned"):
+            raise ValueError(f"social must be none, graph or learned, not {social!r}")
+        self.name, self.description = name, description
+        self.social, self.pvi, self.rel_vel = social, pvi, rel_vel
+        self.width, self.hidden, self.txp_layers, self.dropout_p = width, hidden, txp_layers, dropout
+        self.uses_social = social != "none"
+        self.uses_vehicles = pvi
+        rel_in = 5 if rel_vel else 3  # (dx, dy, |d|) [+ (dvx, dvy)]
+        # Social-STGCNN's graph convolution embeds linearly; the paper's phi is a ReLU embedding
+        self.embed = nn.Linear(2, width) if social == "graph" else mlp([2, width], final_activation=True)
+        if social == "learned":
+            self.social_weights = mlp([rel_in, hidden, hidden, 1])
+        if pvi:
+            self.vehicle_state = mlp([2, width], final_activation=True)
+            self.vehicle_weights = mlp([rel_in, hidden, hidden, 1])
+        in_ch = width * (2 if pvi else 1)
+        self.tcn_act = nn.PReLU()
+        self.tcn = nn.Conv2d(in_ch, width, (3, 1), padding=(1, 0))
+        self.tcn_res = nn.Conv2d(in_ch, width, 1) if in_ch != width else nn.Identity()
+        self.tcn_out = nn.PReLU()
+        self.drop = nn.Dropout(dropout)
+        # time-extrapolator: observed steps are the channels, (features, pedestrians) the image; kernel 1 on peds
+        self.txp = nn.ModuleList([nn.Conv2d(OBS_LEN, PRED_LEN, (3, 1), padding=(1, 0))] +
+                                 [nn.Conv2d(PRED_LEN, PRED_LEN, (3, 1), padding=(1, 0))
+                                  for _ in range(txp_layers - 1)])
+        self.txp_act = nn.ModuleList([nn.PReLU() for _ in range(txp_layers - 1)])
+        self.head = nn.Linear(width, GAUSSIAN_PARAMS) if width != GAUSSIAN_PARAMS else nn.Identity()
+
+    def config(self) -> dict:
+        return dict(name=self.name, social=self.social, pvi=self.pvi, description=self.description,
+                    rel_vel=self.rel_vel, width=self.width, hidden=self.hidden, txp_layers=self.txp_layers,
+                    dropout=self.dropout_p)
+
+    # ------------------------------------------------------------------------------------------ streams
+
+    def _pair_features(self, rel: torch.Tensor, rel_vel: torch.Tensor | None) -> torch.Tensor:
+        feats = [rel / POSITION_SCALE, safe_norm(rel)[..., None] / POSITION_SCALE]
+        if self.rel_vel:
+            assert rel_vel is not None
+            feats.append(rel_vel / VELOCITY_SCALE)
+        return torch.cat(feats, -1)
+
+    def _adjacency(self, ped_obs, ped_mask, disp) -> torch.Tensor:
+        """A [B,T,N,N] over real pedestrians (rows of padded pedestrians are unused)."""
+        b, n = ped_mask.shape
+        pair_mask = (ped_mask[:, :, None] * ped_mask[:, None, :])[:, None]  # [B,1,N,N]
+        eye = torch.eye(n, dtype=ped_obs.dtype, device=ped_obs.device)
+        if self.social == "graph":
+            d = disp.transpose(1, 2)  # [B,T,N,2]
+            dist = safe_norm(d[:, :, :, None] - d[:, :, None, :], eps=0.0)
+            kernel = torch.where(dist > 1e-6, 1.0 / dist.clamp(min=1e-6), torch.zeros_like(dist))
+            a = (kernel * (1 - eye) + eye) * pair_mask  # self loop of weight 1, as in Social-STGCNN
+            deg = a.sum(-1).clamp(min=1e-6)
+            inv = deg.rsqrt()
+            return inv[..., :, None] * a * inv[..., None, :]
+        rel = relative_positions(ped_obs, ped_obs)  # [B,N,N,T,2], entry i,k = X^k - X^i
+        rel_v = relative_positions(disp, disp) if self.rel_vel else None
+        logits = self.social_weights(self._pair_features(rel, rel_v))[..., 0].permute(0, 3, 1, 2)  # [B,T,N,N]
+        logits = logits.masked_fill(pair_mask < 0.5, -1e4)
+        return torch.softmax(logits, -1) * pair_mask
+
+    def _pvi(self, ped_obs, disp, veh_obs, veh_mask) -> torch.Tensor:
+        """v [B,N,T,width]: vehicle movement states weighted by learned pedestrian-vehicle interaction weights."""
+        vdisp, _ = displacements(veh_obs, veh_mask)
+        state = self.vehicle_state(vdisp) * veh_mask[..., None]  # [B,M,T,W]
+        rel = relative_positions(ped_obs, veh_obs)  # [B,N,M,T,2]
+        rel_v = relative_positions(disp, vdisp) if self.rel_vel else None
+        weights = torch.sigmoid(self.vehicle_weights(self._pair_features(rel, rel_v))[..., 0])  # [B,N,M,T]
+        weights = weights * veh_mask[:, None]
+        return torch.einsum("bnmt,bmtw->bntw", weights, state)
+
+    # ------------------------------------------------------------------------------------------ model
+
+    def gaussian(self, ped_obs, ped_mask, veh_obs, veh_mask) -> Gaussian2d:
+        disp, _ = displacements(ped_obs)  # [B,N,T,2]
+        e = self.embed(disp)  # [B,N,T,W]
+        if self.social == "none":
+            f = e
+        else:
+            a = self._adjacency(ped_obs, ped_mask, disp)  # [B,T,N,N]
+            f = torch.einsum("btik,bktw->bitw", a, e)
+        h = torch.cat([f, self._pvi(ped_obs, disp, veh_obs, veh_mask)], -1) if self.pvi else f
+        x = h.permute(0, 3, 2, 1)  # [B,C,T,N]
+        x = self.tcn_out(self.tcn(self.tcn_act(x)) + self.tcn_res(x))
+        x = self.drop(x)
+        y = x.permute(0, 2, 1, 3)  # [B,T_obs,C,N]: time as channels
+        y = self.txp_act[0](self.txp[0](y))
+        for conv, act in zip(self.txp[1:-1], self.txp_act[1:]):
+            y = act(conv(y)) + y
+        y = self.txp[-1](y)  # [B,12,C,N]
+        raw = self.head(y.permute(0, 3, 1, 2))  # [B,N,12,5]
+        return Gaussian2d(raw)
+
+    def forward(self, ped_obs, ped_mask, veh_obs, veh_mask, noise):
+        g = self.gaussian(ped_obs, ped_mask, veh_obs, veh_mask)
+        b, s, n, _ = noise.shape
+        z = noise.reshape(b, s, n, PRED_LEN, 2)
+        pred = accumulate(ped_obs[:, :, -1], g.sample(z))
+        if not self.pvi:
+            pred = pred + tie(veh_obs) + tie(veh_mask)
+        if self.social == "none":
+            pred = pred + tie(ped_mask)
+        return pred
+
+    def loss(self, ped_obs, ped_mask, veh_obs, veh_mask, ped_fut):
+        g = self.gaussian(ped_obs, ped_mask, veh_obs, veh_mask)
+        target = torch.cat([ped_obs[:, :, -1:], ped_fut], 2).diff(dim=2)  # future displacements [B,N,12,2]
+        nll = g.nll(target).mean(-1)  # [B,N]
+        return (nll * ped_mask).sum() / ped_mask.sum().clamp(min=1)
