@@ -53,6 +53,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--stop-after", type=int, default=0, help="stop after this many epochs (resume later)")
     p.add_argument("--max-windows", type=int, default=0, help="use only the first N windows (smoke tests)")
     return p.parse_args(argv)
 
@@ -89,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     params = sum(p.numel() for p in model.parameters())
     print(f"{args.model}: {params} parameters, epochs {start_epoch}..{args.epochs - 1}", flush=True)
 
-    for epoch in range(start_epoch, args.epochs):
+    stop = min(args.epochs, start_epoch + args.stop_after) if args.stop_after else args.epochs
+    for epoch in range(start_epoch, stop):
         t0 = time.perf_counter()
         torch.manual_seed(args.seed * 100_003 + epoch)
         rng = np.random.default_rng([args.seed, epoch])

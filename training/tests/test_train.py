@@ -1,0 +1,54 @@
+"""A two-epoch training smoke run on synthetic DUT-format clips: progress, checkpoints, determinism, resume."""
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pedcast_train import train
+
+
+def write_clip(path: Path, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    rows = ["frame_id,agent_id,x,y,type_id"]
+    for agent in range(6):
+        start, vel = rng.normal(size=2) * 5, rng.normal(size=2) * 0.13
+        for fr in range(0, 120):
+            x, y = start + vel * fr
+            rows.append(f"{fr},{agent},{x:.4f},{y:.4f},0")
+    for fr in range(0, 120):
+        rows.append(f"{fr},99,{-20 + 0.9 * fr:.4f},0.5,1")
+    path.write_text("\n".join(rows) + "\n")
+
+
+def make_root(tmp_path: Path) -> Path:
+    dut = tmp_path / "data" / "dut"
+    dut.mkdir(parents=True)
+    write_clip(dut / "intersection_01.txt", 1)
+    write_clip(dut / "roundabout_01.txt", 2)
+    write_clip(dut / "intersection_07.txt", 3)  # a val clip
+    return tmp_path / "data"
+
+
+def test_two_epochs_deterministic_and_resumable(tmp_path, capsys):
+    root = make_root(tmp_path)
+    common = ["--model", "si-pvi-conv", "--data", "dut", "--root", str(root), "--batch-peds", "64"]
+    assert train.main(common + ["--epochs", "2", "--out", str(tmp_path / "a")]) == 0
+    assert "epoch   1" in capsys.readouterr().out
+    rec = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert [h["epoch"] for h in rec["history"]] == [0, 1]
+    assert rec["command"].startswith("python -m pedcast_train.train --model si-pvi-conv")
+    assert (tmp_path / "a" / "best.pt").exists()
+
+    assert train.main(common + ["--epochs", "2", "--out", str(tmp_path / "b")]) == 0
+    rec_b = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert [h["loss"] for h in rec_b["history"]] == [h["loss"] for h in rec["history"]]
+
+    # stop after one epoch, then resume: the same weights as the straight two-epoch run
+    one = tmp_path / "e"
+    assert train.main(common + ["--epochs", "2", "--out", str(one), "--stop-after", "1"]) == 0
+    assert train.main(common + ["--epochs", "2", "--out", str(one), "--resume"]) == 0
+    last_a = torch.load(tmp_path / "a" / "last.pt", weights_only=False)
+    resumed = torch.load(one / "last.pt", weights_only=False)
+    for key, value in last_a["model"].items():
+        assert torch.equal(value, resumed["model"][key]), key

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Reproduce every shipped model: train on the data in ../shared/data, export to ../models, check parity.
+# Each run resumes from its last checkpoint when restarted (--resume), so the script can be run again after an
+# interruption. Usage: ./train_all.sh [dut|eth-ucy|all]   (run from training/, with ../.venv)
+set -euo pipefail
+cd "$(dirname "$0")"
+PY=${PY:-../.venv/bin/python}
+what=${1:-all}
+
+train_export() {  # data name out-onnx epochs
+  local data=$1 name=$2 out=$3 epochs=$4 run="runs/${1}/${2}"
+  if [ -f "$out" ] && [ "$out" -nt "$run/best.pt" ] && [ -z "${FORCE:-}" ]; then echo "up to date: $out"; return; fi
+  $PY -m pedcast_train.train --model "$name" --data "$data" --epochs "$epochs" --batch-peds 256 --lr 3e-3 \
+      --seed 0 --out "$run" --resume
+  $PY -m pedcast_train.export --checkpoint "$run/best.pt" --out "$out"
+}
+
+if [ "$what" = dut ] || [ "$what" = all ]; then
+  $PY -m pedcast_train.export --model linear --out ../models/linear.onnx --trained-on none
+  for m in si-pvi-conv social-stgcnn conv pvi-conv social-iwstcnn; do
+    train_export dut "$m" "../models/$m.onnx" 30
+  done
+fi
+if [ "$what" = eth-ucy ] || [ "$what" = all ]; then
+  for m in social-stgcnn si-pvi-conv; do
+    for split in eth hotel univ zara1 zara2; do
+      train_export "eth-ucy/$split" "$m" "../models/benchmarks/eth-ucy/$split/$m.onnx" 40
+    done
+  done
+fi
