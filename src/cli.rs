@@ -1,0 +1,184 @@
+//! The `pedcast` commands: wiring of the modules, nothing else.
+
+use std::io::Read;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use tracing_subscriber::EnvFilter;
+
+use crate::config::{Cli, Command, EvalArgs, LogFormat, PredictArgs, RuntimeArgs, ServeArgs, SynthArgs};
+use crate::error::ErrorEnvelope;
+use crate::http::{self, AppState};
+use crate::model::Registry;
+use crate::predict::{Predictor, PredictorConfig};
+use crate::scene::{self, PredictRequest};
+use crate::{eval, synth};
+
+pub fn init_tracing(format: LogFormat, filter: &str) {
+    let filter = EnvFilter::try_new(filter).unwrap_or_else(|_| EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let _ = match format {
+        LogFormat::Human => builder.try_init(),
+        LogFormat::Json => builder.json().flatten_event(true).with_current_span(true).try_init(),
+    };
+}
+
+/// Runs a command; `Ok(code)` is the process exit status.
+pub fn run(cli: Cli) -> anyhow::Result<u8> {
+    init_tracing(cli.log_format, &cli.log);
+    match cli.command {
+        Command::Serve(args) => serve(args),
+        Command::Predict(args) => predict(args),
+        Command::Models(args) => models(args),
+        Command::Synth(args) => synth_cmd(args),
+        Command::Eval(args) => eval_cmd(args),
+    }
+}
+
+fn serve(args: ServeArgs) -> anyhow::Result<u8> {
+    let registry = Registry::load(&args.runtime.runtime_options())?;
+    let predictor = Predictor::new(registry, args.predictor_config());
+    tracing::info!(models = %predictor.registry().names(), default = %predictor.registry().default_name(), "models ready");
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
+    runtime.block_on(async move {
+        let draining = Arc::new(AtomicBool::new(false));
+        let state = AppState {
+            predictor,
+            metrics: crate::metrics::install(),
+            draining: draining.clone(),
+            max_body_bytes: args.limits.max_body_bytes,
+            body_timeout: Duration::from_secs(args.body_timeout_s),
+        };
+        let app = http::router(state, args.debug_routes);
+        let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {}", args.http_addr))?;
+        let addr = listener.local_addr()?;
+        // Tests and scripts read this line to find the port when binding :0.
+        tracing::info!("listening on http://{addr}");
+        http::serve(
+            listener,
+            app,
+            draining,
+            http::shutdown_signal(),
+            Duration::from_secs_f64(args.drain_delay_s.max(0.0)),
+            Duration::from_secs_f64(args.drain_timeout_s.max(0.0)),
+        )
+        .await?;
+        tracing::info!("stopped");
+        Ok(0)
+    })
+}
+
+fn offline_predictor(runtime: &RuntimeArgs) -> anyhow::Result<Predictor> {
+    let registry = Registry::load(&runtime.runtime_options())?;
+    let config = PredictorConfig { concurrency: runtime.pool_size(), ..PredictorConfig::default() };
+    Ok(Predictor::new(registry, config))
+}
+
+fn predict(mut args: PredictArgs) -> anyhow::Result<u8> {
+    args.runtime.pool_size = Some(args.runtime.pool_size.unwrap_or(1));
+    let bytes = if args.scene.as_os_str() == "-" {
+        let mut buf = Vec::new();
+        std::io::stdin().read_to_end(&mut buf)?;
+        buf
+    } else {
+        std::fs::read(&args.scene).with_context(|| format!("cannot read {}", args.scene.display()))?
+    };
+    let predictor = offline_predictor(&args.runtime)?;
+    let result = scene::from_json::<PredictRequest>(&bytes).and_then(|mut req| {
+        req.model = args.model.clone().or(req.model);
+        req.seed = args.seed.or(req.seed);
+        req.num_samples = args.num_samples.or(req.num_samples);
+        predictor.predict_blocking(&req)
+    });
+    let print = |v: &dyn erased::Json| if args.pretty { v.pretty() } else { v.compact() };
+    match result {
+        Ok(forecast) => {
+            emit(&print(&forecast));
+            Ok(0)
+        }
+        Err(e) => {
+            eprintln!("{}", print(&ErrorEnvelope::from(&e)));
+            Ok(1)
+        }
+    }
+}
+
+/// One line to stdout; a closed pipe (`pedcast models | head`) is the reader's choice, not an error.
+fn emit(text: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{text}").and_then(|_| out.flush());
+}
+
+/// Printing either a forecast or an error with one closure.
+mod erased {
+    pub trait Json {
+        fn compact(&self) -> String;
+        fn pretty(&self) -> String;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn compact(&self) -> String {
+            serde_json::to_string(self).unwrap_or_default()
+        }
+        fn pretty(&self) -> String {
+            serde_json::to_string_pretty(self).unwrap_or_default()
+        }
+    }
+}
+
+fn models(mut args: RuntimeArgs) -> anyhow::Result<u8> {
+    args.pool_size = Some(1);
+    let registry = Registry::load(&args.runtime_options())?;
+    let list = serde_json::json!({
+        "default": registry.default_name(),
+        "models": registry.models().map(|m| &m.info).collect::<Vec<_>>(),
+    });
+    emit(&serde_json::to_string_pretty(&list)?);
+    Ok(0)
+}
+
+fn synth_cmd(args: SynthArgs) -> anyhow::Result<u8> {
+    let scene = synth::scene(&synth::SynthOptions {
+        pedestrians: args.pedestrians,
+        vehicles: args.vehicles,
+        seed: args.seed,
+        hz: args.hz,
+        history_s: args.history_s,
+        t0: args.t0,
+        num_samples: args.num_samples,
+    });
+    let json = serde_json::to_string(&scene)?;
+    match args.out {
+        Some(path) => std::fs::write(&path, json + "\n").with_context(|| format!("cannot write {}", path.display()))?,
+        None => emit(&json),
+    }
+    Ok(0)
+}
+
+fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
+    let started = Instant::now();
+    let files = eval::data_files(&args.data, &args.files)?;
+    let windows = eval::load(args.format, &files)?;
+    let predictor = offline_predictor(&args.runtime)?;
+    let model = args.model.clone().unwrap_or_else(|| predictor.registry().default_name().to_string());
+    if predictor.registry().get(&model).is_none() {
+        anyhow::bail!("unknown model {model:?}; loaded models: {}", predictor.registry().names());
+    }
+    let (ade, fde, pedestrians) = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, args.runtime.pool_size())?;
+    let report = eval::EvalReport {
+        model,
+        format: format!("{:?}", args.format).to_lowercase(),
+        files: files.iter().filter_map(|f| f.file_stem().and_then(|s| s.to_str()).map(str::to_string)).collect(),
+        windows: windows.len(),
+        pedestrians,
+        ade,
+        fde,
+        samples: args.samples,
+        seed: args.seed,
+        seconds: (started.elapsed().as_secs_f64() * 100.0).round() / 100.0,
+    };
+    emit(&serde_json::to_string(&report)?);
+    Ok(0)
+}

@@ -1,0 +1,220 @@
+//! Command line and environment: every flag can also be set as `PEDCAST_<FLAG>` (e.g. `PEDCAST_HTTP_ADDR`).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use crate::model::RuntimeOptions;
+use crate::predict::PredictorConfig;
+use crate::validate::Limits;
+
+#[derive(Debug, Parser)]
+#[command(name = "pedcast", version, about = "Pedestrian trajectory forecasts from ONNX models, over HTTP or offline")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+    /// Log format: human-readable lines or one JSON object per line.
+    #[arg(long, global = true, env = "PEDCAST_LOG_FORMAT", value_enum, default_value_t = LogFormat::Human)]
+    pub log_format: LogFormat,
+    /// Log filter (tracing-subscriber EnvFilter syntax), e.g. `info` or `pedcast=debug,tower_http=debug`.
+    #[arg(long, global = true, env = "PEDCAST_LOG", default_value = "info")]
+    pub log: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    Human,
+    Json,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Serve the REST API.
+    Serve(ServeArgs),
+    /// Forecast one scene file offline and print the same JSON the API answers.
+    Predict(PredictArgs),
+    /// List the models of the models folder with their contract metadata.
+    Models(RuntimeArgs),
+    /// Write a synthetic scene: pedestrians walking with noise, vehicles driving through.
+    Synth(SynthArgs),
+    /// Best-of-N ADE/FDE over a dataset, through the service's own validation and inference.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RuntimeArgs {
+    /// Folder whose `*.onnx` files are the models (not its subfolders).
+    #[arg(long, env = "PEDCAST_MODELS_DIR", default_value = "models")]
+    pub models_dir: PathBuf,
+    /// libonnxruntime.so.1.31.1; else ORT_DYLIB_PATH, else .ort/ (see scripts/fetch-ort.sh).
+    #[arg(long, env = "PEDCAST_ORT_LIB")]
+    pub ort_lib: Option<PathBuf>,
+    /// Model for requests that name none [default: si-pvi-conv, else the first model by name].
+    #[arg(long, env = "PEDCAST_DEFAULT_MODEL")]
+    pub default_model: Option<String>,
+    /// ONNX Runtime sessions per model, which is also how many inferences run at once [default: cores].
+    #[arg(long, env = "PEDCAST_POOL_SIZE")]
+    pub pool_size: Option<usize>,
+    /// Log and leave out model files that break the contract instead of refusing to start.
+    #[arg(long, env = "PEDCAST_SKIP_INVALID_MODELS")]
+    pub skip_invalid_models: bool,
+}
+
+impl RuntimeArgs {
+    pub fn pool_size(&self) -> usize {
+        self.pool_size.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+    }
+
+    pub fn runtime_options(&self) -> RuntimeOptions {
+        RuntimeOptions {
+            models_dir: self.models_dir.clone(),
+            ort_lib: self.ort_lib.clone(),
+            pool_size: self.pool_size(),
+            default_model: self.default_model.clone(),
+            skip_invalid_models: self.skip_invalid_models,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct LimitArgs {
+    /// Largest request body in bytes.
+    #[arg(long, env = "PEDCAST_MAX_BODY_BYTES", default_value_t = 4 * 1024 * 1024)]
+    pub max_body_bytes: usize,
+    #[arg(long, env = "PEDCAST_MAX_FRAMES", default_value_t = 600)]
+    pub max_frames: usize,
+    #[arg(long, env = "PEDCAST_MAX_AGENTS_PER_FRAME", default_value_t = 2000)]
+    pub max_agents_per_frame: usize,
+    #[arg(long, env = "PEDCAST_MAX_PEDESTRIANS", default_value_t = 512)]
+    pub max_pedestrians: usize,
+    #[arg(long, env = "PEDCAST_MAX_VEHICLES", default_value_t = 512)]
+    pub max_vehicles: usize,
+    #[arg(long, env = "PEDCAST_MAX_BATCH_SCENES", default_value_t = 64)]
+    pub max_batch_scenes: usize,
+}
+
+impl LimitArgs {
+    pub fn limits(&self) -> Limits {
+        Limits {
+            max_frames: self.max_frames,
+            max_agents_per_frame: self.max_agents_per_frame,
+            max_pedestrians: self.max_pedestrians,
+            max_vehicles: self.max_vehicles,
+            max_batch_scenes: self.max_batch_scenes,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    #[arg(long, env = "PEDCAST_HTTP_ADDR", default_value = "0.0.0.0:8080")]
+    pub http_addr: SocketAddr,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
+    #[command(flatten)]
+    pub limits: LimitArgs,
+    /// Requests admitted beyond those running; more are answered 503 at once.
+    #[arg(long, env = "PEDCAST_QUEUE_CAPACITY", default_value_t = 64)]
+    pub queue_capacity: usize,
+    /// Longest wait for an inference slot before a 503, in milliseconds.
+    #[arg(long, env = "PEDCAST_QUEUE_TIMEOUT_MS", default_value_t = 2000)]
+    pub queue_timeout_ms: u64,
+    /// Longest time to receive a request body, in seconds.
+    #[arg(long, env = "PEDCAST_BODY_TIMEOUT_S", default_value_t = 30)]
+    pub body_timeout_s: u64,
+    /// On SIGTERM/SIGINT, seconds to keep serving with /readyz at 503 (so load balancers stop sending)
+    /// before the listener closes and in-flight requests drain.
+    #[arg(long, env = "PEDCAST_DRAIN_DELAY_S", default_value_t = 0.0)]
+    pub drain_delay_s: f64,
+    /// Longest wait for in-flight requests after the listener closes, in seconds.
+    #[arg(long, env = "PEDCAST_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
+    pub drain_timeout_s: f64,
+    /// Test hook: adds POST /v1/debug/panic, which panics in its handler.
+    #[arg(long, env = "PEDCAST_DEBUG_ROUTES", hide = true)]
+    pub debug_routes: bool,
+}
+
+impl ServeArgs {
+    pub fn predictor_config(&self) -> PredictorConfig {
+        PredictorConfig {
+            limits: self.limits.limits(),
+            concurrency: self.runtime.pool_size(),
+            queue_capacity: self.queue_capacity,
+            queue_timeout: Duration::from_millis(self.queue_timeout_ms),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct PredictArgs {
+    /// Scene JSON (the body of POST /v1/predict); `-` reads stdin.
+    pub scene: PathBuf,
+    /// Overrides the scene's `model`.
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Overrides the scene's `seed`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Overrides the scene's `num_samples`.
+    #[arg(long)]
+    pub num_samples: Option<i64>,
+    /// Pretty-print the JSON.
+    #[arg(long)]
+    pub pretty: bool,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct SynthArgs {
+    #[arg(long, default_value_t = 12)]
+    pub pedestrians: usize,
+    #[arg(long, default_value_t = 6)]
+    pub vehicles: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Frame rate in Hz: 2.5 is the model's own grid; 10 or 30 exercise resampling.
+    #[arg(long, default_value_t = 2.5)]
+    pub hz: f64,
+    /// Seconds of history (the model needs 2.8).
+    #[arg(long, default_value_t = 2.8)]
+    pub history_s: f64,
+    /// Timestamp of the last frame.
+    #[arg(long, default_value_t = 1000.0)]
+    pub t0: f64,
+    #[arg(long, default_value_t = 20)]
+    pub num_samples: i64,
+    /// Write here instead of stdout.
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DataFormat {
+    /// Tab-separated `frame ped_id x y`, frames stepping by 10 = 0.4 s; every *.txt of DIR.
+    EthUcy,
+    /// CSV `frame_id,agent_id,x,y,type_id` at 10 Hz (type 0 pedestrian, 1 vehicle); every *.txt/*.csv of DIR.
+    Dut,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    #[arg(long, value_enum)]
+    pub format: DataFormat,
+    /// A folder of data files, or one file.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Only files whose stem is in this comma-separated list (e.g. the DUT val clips).
+    #[arg(long, value_delimiter = ',')]
+    pub files: Vec<String>,
+    #[arg(long)]
+    pub model: Option<String>,
+    #[arg(long, default_value_t = 20)]
+    pub samples: i64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
+}

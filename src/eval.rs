@@ -1,0 +1,278 @@
+//! `pedcast eval`: best-of-N ADE/FDE over a dataset, with every window sent through the service's own path
+//! (`Predictor::predict_blocking`: validation, noise, inference, assembly), so the number measures what clients
+//! get. The window protocol is the training evaluator's (training/pedcast_train/data.py): 20 consecutive
+//! 0.4 s steps, pedestrians present in all 20 are fed and scored, vehicles observed at any of the first 8 steps
+//! enter with per-step masks; ETH/UCY windows need 2 such pedestrians, DUT windows 1.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anyhow::{bail, Context};
+use serde::Serialize;
+
+use crate::config::DataFormat;
+use crate::predict::Predictor;
+use crate::scene::{Agent, AgentId, Frame, PredictRequest};
+use crate::validate::{DT, OBS_LEN, PRED_LEN};
+
+const SEQ_LEN: usize = OBS_LEN + PRED_LEN;
+
+/// Rows of one sequence on the 0.4 s grid: (grid frame, agent id, x, y, is_vehicle).
+type Table = Vec<(i64, i64, f64, f64, bool)>;
+
+#[derive(Debug, Clone)]
+pub struct Window {
+    pub source: String,
+    /// [N][20] positions
+    pub peds: Vec<(i64, Vec<[f64; 2]>)>,
+    /// vehicle id, position per step where observed among the first 8
+    pub vehs: Vec<(i64, Vec<Option<[f64; 2]>>)>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct EvalReport {
+    pub model: String,
+    pub format: String,
+    pub files: Vec<String>,
+    pub windows: usize,
+    pub pedestrians: usize,
+    pub ade: f64,
+    pub fde: f64,
+    pub samples: i64,
+    pub seed: u64,
+    pub seconds: f64,
+}
+
+/// The data files of DIR (or DIR itself when it is a file), sorted, optionally only the named stems.
+pub fn data_files(path: &Path, only: &[String]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = if path.is_file() {
+        vec![path.to_path_buf()]
+    } else {
+        std::fs::read_dir(path)
+            .with_context(|| format!("cannot read {}", path.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "txt" || e == "csv"))
+            .collect()
+    };
+    if !only.is_empty() {
+        files.retain(|f| f.file_stem().and_then(|s| s.to_str()).is_some_and(|s| only.iter().any(|o| o == s)));
+    }
+    files.sort();
+    if files.is_empty() {
+        bail!("no data files in {}", path.display());
+    }
+    Ok(files)
+}
+
+/// ETH/UCY: tab-separated `frame ped_id x y`; 10 file frames are one 0.4 s step.
+pub fn read_eth_ucy(text: &str) -> anyhow::Result<Table> {
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.is_empty() {
+            continue;
+        }
+        if f.len() < 4 {
+            bail!("line {}: expected `frame ped_id x y`", i + 1);
+        }
+        let num = |s: &str| s.parse::<f64>().with_context(|| format!("line {}: {s:?} is not a number", i + 1));
+        rows.push(((num(f[0])? / 10.0).round() as i64, num(f[1])? as i64, num(f[2])?, num(f[3])?, false));
+    }
+    Ok(rows)
+}
+
+/// DUT: CSV `frame_id,agent_id,x,y,type_id` at 10 Hz, as its four 2.5 Hz phases (frame_id % 4 == phase).
+pub fn read_dut(text: &str) -> anyhow::Result<Vec<Table>> {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').map(str::trim).collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).with_context(|| format!("no column {name} in the header {header:?}"));
+    let (cf, ca, cx, cy, ct) = (col("frame_id")?, col("agent_id")?, col("x")?, col("y")?, col("type_id")?);
+    let mut phases: Vec<Table> = vec![Vec::new(); 4];
+    for (i, line) in lines.enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let num = |c: usize| {
+            f.get(c).and_then(|s| s.parse::<f64>().ok()).with_context(|| format!("line {}: column {c} is not a number", i + 2))
+        };
+        let frame = num(cf)? as i64;
+        let phase = frame.rem_euclid(4);
+        phases[phase as usize].push(((frame - phase) / 4, num(ca)? as i64, num(cx)?, num(cy)?, num(ct)? > 0.5));
+    }
+    Ok(phases)
+}
+
+/// Slides a 20-step window by one step over a sequence.
+pub fn windows(table: &Table, source: &str, min_peds: usize) -> Vec<Window> {
+    if table.is_empty() {
+        return Vec::new();
+    }
+    // Tracks in first-appearance order, as the Python evaluator builds them.
+    let mut peds: Vec<(i64, HashMap<i64, [f64; 2]>)> = Vec::new();
+    let mut vehs: Vec<(i64, HashMap<i64, [f64; 2]>)> = Vec::new();
+    let (mut pidx, mut vidx) = (HashMap::new(), HashMap::new());
+    for &(f, id, x, y, is_veh) in table {
+        let (tracks, index) = if is_veh { (&mut vehs, &mut vidx) } else { (&mut peds, &mut pidx) };
+        let k = *index.entry(id).or_insert_with(|| {
+            tracks.push((id, HashMap::new()));
+            tracks.len() - 1
+        });
+        tracks[k].1.insert(f, [x, y]);
+    }
+    let lo = table.iter().map(|r| r.0).min().expect("not empty");
+    let hi = table.iter().map(|r| r.0).max().expect("not empty");
+    let mut out = Vec::new();
+    for start in lo..=(hi - SEQ_LEN as i64 + 1) {
+        let steps: Vec<i64> = (start..start + SEQ_LEN as i64).collect();
+        let full: Vec<(i64, Vec<[f64; 2]>)> = peds
+            .iter()
+            .filter_map(|(id, tr)| steps.iter().map(|f| tr.get(f).copied()).collect::<Option<Vec<_>>>().map(|p| (*id, p)))
+            .collect();
+        if full.len() < min_peds || full.is_empty() {
+            continue;
+        }
+        let seen: Vec<(i64, Vec<Option<[f64; 2]>>)> = vehs
+            .iter()
+            .map(|(id, tr)| (*id, steps[..OBS_LEN].iter().map(|f| tr.get(f).copied()).collect::<Vec<_>>()))
+            .filter(|(_, obs)| obs.iter().any(Option::is_some))
+            .collect();
+        out.push(Window { source: source.to_string(), peds: full, vehs: seen });
+    }
+    out
+}
+
+/// The window's first 8 steps as a request, t0 = 2.8 s.
+pub fn window_request(w: &Window, model: Option<&str>, samples: i64, seed: u64) -> PredictRequest {
+    let frames = (0..OBS_LEN)
+        .map(|k| {
+            let mut agents: Vec<Agent> =
+                w.peds.iter().map(|(id, p)| Agent { id: AgentId::Str(format!("p{id}")), kind: "pedestrian".into(), x: p[k][0], y: p[k][1] }).collect();
+            agents.extend(w.vehs.iter().filter_map(|(id, obs)| {
+                obs[k].map(|[x, y]| Agent { id: AgentId::Str(format!("v{id}")), kind: "vehicle".into(), x, y })
+            }));
+            Frame { t: DT * k as f64, agents }
+        })
+        .collect();
+    PredictRequest { model: model.map(str::to_string), num_samples: Some(samples), seed: Some(seed), frames }
+}
+
+pub fn load(format: DataFormat, files: &[PathBuf]) -> anyhow::Result<Vec<Window>> {
+    let mut out = Vec::new();
+    for f in files {
+        let text = std::fs::read_to_string(f).with_context(|| format!("cannot read {}", f.display()))?;
+        let stem = f.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+        match format {
+            DataFormat::EthUcy => out.extend(windows(&read_eth_ucy(&text).with_context(|| f.display().to_string())?, stem, 2)),
+            DataFormat::Dut => {
+                for phase in read_dut(&text).with_context(|| f.display().to_string())? {
+                    out.extend(windows(&phase, stem, 1));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// (sum of best-of-N ADE, sum of best-of-N FDE, pedestrians) of one window.
+fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64) -> anyhow::Result<(f64, f64, usize)> {
+    let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
+    let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
+    let (mut ade, mut fde) = (0.0, 0.0);
+    for ped in &forecast.pedestrians {
+        let gt = &truth[&ped.id.to_string()][OBS_LEN..];
+        let dist = |a: &[f64; 2], b: &[f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        let (mut best_ade, mut best_fde) = (f64::INFINITY, f64::INFINITY);
+        for s in &ped.samples {
+            let errs: Vec<f64> = s.iter().zip(gt).map(|(p, g)| dist(p, g)).collect();
+            best_ade = best_ade.min(errs.iter().sum::<f64>() / PRED_LEN as f64);
+            best_fde = best_fde.min(errs[PRED_LEN - 1]);
+        }
+        ade += best_ade;
+        fde += best_fde;
+    }
+    if forecast.pedestrians.len() != w.peds.len() {
+        bail!("window of {}: {} pedestrians fed, {} predicted", w.source, w.peds.len(), forecast.pedestrians.len());
+    }
+    Ok((ade, fde, forecast.pedestrians.len()))
+}
+
+/// Scores every window on `threads` threads; window i draws its noise from seed + i, and the sums run in window
+/// order, so the report is the same for any thread count.
+pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, samples: i64, seed: u64, threads: usize) -> anyhow::Result<(f64, f64, usize)> {
+    let next = AtomicUsize::new(0);
+    let mut scores: Vec<Option<anyhow::Result<(f64, f64, usize)>>> = (0..windows.len()).map(|_| None).collect();
+    let chunks: Vec<Vec<(usize, anyhow::Result<(f64, f64, usize)>)>> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads.max(1))
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= windows.len() {
+                            break mine;
+                        }
+                        mine.push((i, score(predictor, &windows[i], model, samples, seed.wrapping_add(i as u64))));
+                    }
+                })
+            })
+            .collect();
+        workers.into_iter().map(|w| w.join().expect("eval worker panicked")).collect()
+    });
+    for (i, r) in chunks.into_iter().flatten() {
+        scores[i] = Some(r);
+    }
+    let (mut ade, mut fde, mut peds) = (0.0, 0.0, 0);
+    for s in scores {
+        let (a, f, n) = s.expect("every window scored")?;
+        ade += a;
+        fde += f;
+        peds += n;
+    }
+    if peds == 0 {
+        bail!("no pedestrian-windows in the data");
+    }
+    Ok((ade / peds as f64, fde / peds as f64, peds))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windows_follow_the_protocol() {
+        // pedestrian 1 in grid frames 0..25, pedestrian 2 in 3..25, vehicle 7 in frames 5..9 only
+        let mut t: Table = Vec::new();
+        for f in 0..25 {
+            t.push((f, 1, f as f64, 0.0, false));
+            if f >= 3 {
+                t.push((f, 2, 0.0, f as f64, false));
+            }
+            if (5..9).contains(&f) {
+                t.push((f, 7, 1.0, 1.0, true));
+            }
+        }
+        let one = windows(&t, "x", 1);
+        assert_eq!(one.len(), 25 - 20 + 1);
+        let two = windows(&t, "x", 2);
+        assert_eq!(two.len(), 25 - 3 - 20 + 1);
+        // window at start 0: vehicle observed at steps 5, 6, 7
+        assert_eq!(one[0].vehs.len(), 1);
+        assert_eq!(one[0].vehs[0].1.iter().filter(|o| o.is_some()).count(), 3);
+        // window at start 2: vehicle at steps 3..7
+        assert_eq!(one[2].vehs[0].1.iter().filter(|o| o.is_some()).count(), 4);
+        // start 5: vehicle at 0..4; start 6: 0..3 (8 is frame 8 + ... ) — never beyond the 8 observed steps
+        assert!(one.iter().all(|w| w.vehs.iter().all(|v| v.1.len() == OBS_LEN)));
+    }
+
+    #[test]
+    fn dut_phases_and_eth_frames_map_to_the_grid() {
+        let dut = "frame_id,agent_id,x,y,type_id\n0,1,0,0,0\n1,1,0.1,0,0\n4,1,0.4,0,0\n5,2,9,9,1\n";
+        let phases = read_dut(dut).unwrap();
+        assert_eq!(phases[0], vec![(0, 1, 0.0, 0.0, false), (1, 1, 0.4, 0.0, false)]);
+        assert_eq!(phases[1], vec![(0, 1, 0.1, 0.0, false), (1, 2, 9.0, 9.0, true)]);
+        let eth = read_eth_ucy("780\t1.0\t8.46\t3.59\n790\t1.0\t9.57\t3.79\n").unwrap();
+        assert_eq!(eth, vec![(78, 1, 8.46, 3.59, false), (79, 1, 9.57, 3.79, false)]);
+    }
+}

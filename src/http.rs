@@ -1,0 +1,362 @@
+//! The REST adapter: JSON in, the core's answer out. No prediction logic lives here; errors become HTTP
+//! statuses in exactly one place, `status_of`.
+
+use std::any::Any;
+use std::future::Future;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use axum::extract::{FromRequest, MatchedPath, Path, Request, State};
+use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::Router;
+use metrics::{counter, gauge, histogram};
+use metrics_exporter_prometheus::PrometheusHandle;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use tower::ServiceBuilder;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::request_id::{MakeRequestId, PropagateRequestIdLayer, RequestId, SetRequestIdLayer};
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
+use tracing::Level;
+
+use crate::error::{ErrorEnvelope, PredictError};
+use crate::metrics as m;
+use crate::predict::Predictor;
+use crate::scene::{self, BatchRequest, Forecast, PredictRequest};
+
+/// Every route of the API, as openapi.yaml must list it (a test holds the two together).
+pub const ROUTES: &[(&str, &str)] = &[
+    ("POST", "/v1/predict"),
+    ("POST", "/v1/predict/batch"),
+    ("GET", "/v1/models"),
+    ("GET", "/v1/models/{name}"),
+    ("GET", "/healthz"),
+    ("GET", "/readyz"),
+    ("GET", "/metrics"),
+    ("GET", "/openapi.yaml"),
+];
+
+pub const OPENAPI_YAML: &str = include_str!("../openapi.yaml");
+
+#[derive(Clone)]
+pub struct AppState {
+    pub predictor: Predictor,
+    pub metrics: PrometheusHandle,
+    /// Set on SIGTERM: /readyz answers 503 so that load balancers stop sending before the listener closes.
+    pub draining: Arc<AtomicBool>,
+    pub max_body_bytes: usize,
+    pub body_timeout: Duration,
+}
+
+/// The one mapping from core errors to HTTP.
+pub fn status_of(e: &PredictError) -> StatusCode {
+    use PredictError::*;
+    match e {
+        MalformedJson { .. } | InvalidRequest { .. } => StatusCode::BAD_REQUEST,
+        BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+        BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
+        RouteNotFound { .. } | UnknownModel { .. } => StatusCode::NOT_FOUND,
+        MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
+        NumSamplesOutOfRange { .. }
+        | NoFrames
+        | TooManyFrames { .. }
+        | TooManyAgents { .. }
+        | TooManyPedestrians { .. }
+        | TooManyVehicles { .. }
+        | TooManyScenes { .. }
+        | NonFiniteNumber { .. }
+        | TimestampsNotIncreasing { .. }
+        | CoordinateOutOfRange { .. }
+        | DuplicateAgentId { .. }
+        | UnknownAgentType { .. }
+        | InsufficientHistory { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+        Overloaded { .. } | ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
+        Inference { .. } | Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+    }
+}
+
+pub struct ApiError(pub PredictError);
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status = status_of(&self.0);
+        if status.is_server_error() && status != StatusCode::SERVICE_UNAVAILABLE {
+            tracing::error!(code = self.0.code(), "{}", self.0);
+        } else {
+            tracing::debug!(code = self.0.code(), "{}", self.0);
+        }
+        let mut resp = json_response(status, &ErrorEnvelope::from(&self.0));
+        if let Some(s) = self.0.retry_after() {
+            resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
+        }
+        resp
+    }
+}
+
+fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {
+    match serde_json::to_vec(body) {
+        Ok(bytes) => (status, [(header::CONTENT_TYPE, "application/json")], bytes).into_response(),
+        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, format!("cannot serialize the response: {e}")).into_response(),
+    }
+}
+
+/// A JSON body under the server's size and time limits, whose every rejection is an API error
+/// (axum's own `Json` answers plain text and insists on a content type; curl's `-d` sends a form type).
+pub struct JsonBody<T>(pub T);
+
+impl<T: DeserializeOwned> FromRequest<AppState> for JsonBody<T> {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, st: &AppState) -> Result<Self, ApiError> {
+        let bytes = read_body(req.into_body(), st).await?;
+        scene::from_json(&bytes).map(JsonBody).map_err(ApiError)
+    }
+}
+
+async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> {
+    let limit = st.max_body_bytes;
+    match tokio::time::timeout(st.body_timeout, axum::body::to_bytes(body, limit)).await {
+        Err(_) => Err(ApiError(PredictError::BodyTimeout { seconds: st.body_timeout.as_secs() })),
+        Ok(Ok(bytes)) => Ok(bytes),
+        Ok(Err(e)) => {
+            let too_large = std::error::Error::source(&e).is_some_and(|s| s.is::<http_body_util::LengthLimitError>());
+            Err(ApiError(if too_large {
+                PredictError::BodyTooLarge { limit }
+            } else {
+                PredictError::MalformedJson { reason: format!("the body could not be read: {e}") }
+            }))
+        }
+    }
+}
+
+/// The model a response was computed with, for the request metrics.
+#[derive(Clone)]
+struct ModelLabel(String);
+
+fn forecast_response<T: Serialize>(body: &T, model: String) -> Response {
+    let started = Instant::now();
+    let mut resp = json_response(StatusCode::OK, body);
+    histogram!(m::SERIALIZATION_SECONDS).record(started.elapsed().as_secs_f64());
+    resp.extensions_mut().insert(ModelLabel(model));
+    resp
+}
+
+async fn predict(State(st): State<AppState>, JsonBody(req): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
+    let forecast = st.predictor.predict(req).await.map_err(ApiError)?;
+    let model = forecast.model.clone();
+    Ok(forecast_response(&forecast, model))
+}
+
+#[derive(Serialize)]
+#[serde(untagged)]
+enum BatchItem {
+    Ok(Forecast),
+    Err(ErrorEnvelope),
+}
+
+#[derive(Serialize)]
+struct BatchResponse {
+    results: Vec<BatchItem>,
+}
+
+async fn predict_batch(State(st): State<AppState>, JsonBody(batch): JsonBody<BatchRequest>) -> Result<Response, ApiError> {
+    let scenes = batch.scenes.iter().map(|raw| scene::from_json::<PredictRequest>(raw.get().as_bytes())).collect();
+    let results = st.predictor.predict_batch(scenes).await.map_err(ApiError)?;
+    let mut models: Vec<&str> = results.iter().filter_map(|r| r.as_ref().ok().map(|f| f.model.as_str())).collect();
+    models.dedup();
+    let label = match models.as_slice() {
+        [one] => one.to_string(),
+        [] => "none".to_string(),
+        _ => "mixed".to_string(),
+    };
+    let results = results
+        .into_iter()
+        .map(|r| match r {
+            Ok(f) => BatchItem::Ok(f),
+            Err(e) => BatchItem::Err(ErrorEnvelope::from(&e)),
+        })
+        .collect();
+    Ok(forecast_response(&BatchResponse { results }, label))
+}
+
+#[derive(Serialize)]
+struct ModelList<'a> {
+    default: &'a str,
+    models: Vec<&'a crate::model::ModelInfo>,
+}
+
+async fn list_models(State(st): State<AppState>) -> Response {
+    let reg = st.predictor.registry();
+    json_response(StatusCode::OK, &ModelList { default: reg.default_name(), models: reg.models().map(|m| &m.info).collect() })
+}
+
+async fn get_model(State(st): State<AppState>, Path(name): Path<String>) -> Result<Response, ApiError> {
+    let reg = st.predictor.registry();
+    let model = reg.get(&name).ok_or_else(|| ApiError(PredictError::UnknownModel { name: name.clone(), available: reg.names() }))?;
+    Ok(json_response(StatusCode::OK, &model.info))
+}
+
+async fn healthz() -> Response {
+    json_response(StatusCode::OK, &serde_json::json!({"status": "ok"}))
+}
+
+async fn readyz(State(st): State<AppState>) -> Result<Response, ApiError> {
+    if st.draining.load(Ordering::SeqCst) {
+        return Err(ApiError(PredictError::ShuttingDown));
+    }
+    let models = st.predictor.registry().models().count();
+    Ok(json_response(StatusCode::OK, &serde_json::json!({"status": "ready", "models": models})))
+}
+
+async fn metrics_text(State(st): State<AppState>) -> Response {
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], st.metrics.render()).into_response()
+}
+
+async fn openapi() -> Response {
+    ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI_YAML).into_response()
+}
+
+async fn not_found(method: Method, uri: Uri) -> ApiError {
+    ApiError(PredictError::RouteNotFound { method: method.to_string(), path: uri.path().to_string() })
+}
+
+async fn method_not_allowed(method: Method, uri: Uri) -> ApiError {
+    ApiError(PredictError::MethodNotAllowed { method: method.to_string(), path: uri.path().to_string() })
+}
+
+async fn debug_panic() -> Response {
+    panic!("panic requested through the debug route");
+}
+
+/// Request counts and latency by route template (not the raw path: ids would explode the label set).
+async fn track(req: Request, next: Next) -> Response {
+    let route = req.extensions().get::<MatchedPath>().map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
+    let started = Instant::now();
+    gauge!(m::IN_FLIGHT).increment(1.0);
+    let resp = next.run(req).await;
+    gauge!(m::IN_FLIGHT).decrement(1.0);
+    let model = resp.extensions().get::<ModelLabel>().map_or_else(|| "none".to_string(), |l| l.0.clone());
+    let status = resp.status().as_u16().to_string();
+    counter!(m::REQUESTS, "route" => route.clone(), "model" => model, "status" => status).increment(1);
+    histogram!(m::REQUEST_SECONDS, "route" => route).record(started.elapsed().as_secs_f64());
+    resp
+}
+
+fn panic_response(err: Box<dyn Any + Send + 'static>) -> Response {
+    let what = err
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| err.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".to_string());
+    tracing::error!(panic = %what, "handler panicked");
+    ApiError(PredictError::Internal { message: "the server hit a bug; it has been logged".to_string() }).into_response()
+}
+
+/// Request ids for requests that bring none: a per-process random prefix and a counter, unique enough to grep.
+#[derive(Clone)]
+struct MakeId {
+    prefix: u32,
+    next: Arc<AtomicU64>,
+}
+
+impl MakeRequestId for MakeId {
+    fn make_request_id<B>(&mut self, _: &axum::http::Request<B>) -> Option<RequestId> {
+        let n = self.next.fetch_add(1, Ordering::Relaxed);
+        HeaderValue::from_str(&format!("{:08x}-{n:08}", self.prefix)).ok().map(RequestId::new)
+    }
+}
+
+pub fn router(st: AppState, debug_routes: bool) -> Router {
+    let mut api = Router::new()
+        .route("/v1/predict", post(predict))
+        .route("/v1/predict/batch", post(predict_batch))
+        .route("/v1/models", get(list_models))
+        .route("/v1/models/{name}", get(get_model))
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics_text))
+        .route("/openapi.yaml", get(openapi));
+    if debug_routes {
+        api = api.route("/v1/debug/panic", post(debug_panic));
+    }
+    let make_id = MakeId { prefix: rand::random(), next: Arc::new(AtomicU64::new(1)) };
+    let trace = TraceLayer::new_for_http()
+        .make_span_with(|req: &axum::http::Request<Body>| {
+            let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("-");
+            tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %id)
+        })
+        .on_request(())
+        .on_response(DefaultOnResponse::new().level(Level::INFO));
+    api.fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(middleware::from_fn(track))
+        .layer(
+            ServiceBuilder::new()
+                .layer(SetRequestIdLayer::x_request_id(make_id))
+                .layer(trace)
+                .layer(PropagateRequestIdLayer::x_request_id())
+                .layer(CatchPanicLayer::custom(panic_response)),
+        )
+        .with_state(st)
+}
+
+/// Serves until `shutdown` resolves, then: readiness 503 for `drain_delay` while still serving, then the
+/// listener closes and in-flight requests get up to `drain_timeout` to finish.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    app: Router,
+    draining: Arc<AtomicBool>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+    drain_delay: Duration,
+    drain_timeout: Duration,
+) -> std::io::Result<()> {
+    let (close_tx, close_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async {
+                let _ = close_rx.await;
+            })
+            .await
+    });
+    shutdown.await;
+    draining.store(true, Ordering::SeqCst);
+    tracing::info!(delay_s = drain_delay.as_secs_f64(), "shutting down: /readyz now answers 503");
+    tokio::time::sleep(drain_delay).await;
+    tracing::info!("closing the listener; draining in-flight requests");
+    let _ = close_tx.send(());
+    match tokio::time::timeout(drain_timeout, server).await {
+        Ok(Ok(result)) => result,
+        Ok(Err(join)) => Err(std::io::Error::other(join)),
+        Err(_) => {
+            tracing::warn!("in-flight requests did not finish within {drain_timeout:?}; exiting anyway");
+            Ok(())
+        }
+    }
+}
+
+/// Resolves on SIGTERM or SIGINT.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}

@@ -1,0 +1,14 @@
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let cli = pedcast::config::Cli::parse();
+    match pedcast::cli::run(cli) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("pedcast: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

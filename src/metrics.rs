@@ -1,0 +1,55 @@
+//! Prometheus metrics: the names in one place, and the recorder the `/metrics` route renders.
+
+use std::sync::OnceLock;
+
+use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
+
+pub const REQUESTS: &str = "pedcast_requests_total";
+pub const REQUEST_SECONDS: &str = "pedcast_request_duration_seconds";
+pub const IN_FLIGHT: &str = "pedcast_requests_in_flight";
+pub const VALIDATION_SECONDS: &str = "pedcast_validation_seconds";
+pub const QUEUE_WAIT_SECONDS: &str = "pedcast_queue_wait_seconds";
+pub const QUEUE_DEPTH: &str = "pedcast_queue_depth";
+pub const INFERENCE_SECONDS: &str = "pedcast_inference_seconds";
+pub const INFERENCES_RUNNING: &str = "pedcast_inferences_running";
+pub const SERIALIZATION_SECONDS: &str = "pedcast_serialization_seconds";
+pub const SCENE_PEDESTRIANS: &str = "pedcast_scene_pedestrians";
+pub const REJECTED: &str = "pedcast_rejected_total";
+
+/// Installs the process-wide recorder once; later calls get the same handle (tests and benches build several
+/// servers in one process).
+pub fn install() -> PrometheusHandle {
+    static HANDLE: OnceLock<PrometheusHandle> = OnceLock::new();
+    HANDLE
+        .get_or_init(|| {
+            let seconds = [0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0];
+            let counts = [0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 512.0];
+            let builder = PrometheusBuilder::new()
+                .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), &seconds)
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(SCENE_PEDESTRIANS.into()), &counts))
+                .expect("static, non-empty buckets");
+            let handle = match builder.install_recorder() {
+                Ok(h) => h,
+                // Someone else's recorder is installed (an embedding program): ours still renders, unused.
+                Err(_) => PrometheusBuilder::new().build_recorder().handle(),
+            };
+            describe();
+            handle
+        })
+        .clone()
+}
+
+fn describe() {
+    use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
+    describe_counter!(REQUESTS, "HTTP requests by route, model and status");
+    describe_histogram!(REQUEST_SECONDS, Unit::Seconds, "HTTP request latency by route");
+    describe_gauge!(IN_FLIGHT, "HTTP requests being handled");
+    describe_histogram!(VALIDATION_SECONDS, Unit::Seconds, "scene validation and tensor building");
+    describe_histogram!(QUEUE_WAIT_SECONDS, Unit::Seconds, "wait for an inference slot");
+    describe_gauge!(QUEUE_DEPTH, "scenes waiting for an inference slot");
+    describe_histogram!(INFERENCE_SECONDS, Unit::Seconds, "ONNX Runtime run plus forecast assembly, by model");
+    describe_gauge!(INFERENCES_RUNNING, "inferences running now");
+    describe_histogram!(SERIALIZATION_SECONDS, Unit::Seconds, "response serialization");
+    describe_histogram!(SCENE_PEDESTRIANS, "pedestrians predicted per scene");
+    describe_counter!(REJECTED, "requests refused for overload, by reason");
+}

@@ -1,0 +1,442 @@
+//! Scene → tensors of the ONNX contract: checks every rule, resamples whatever frame rate the caller has onto
+//! the model's 8 observation steps (t0 − 0.4·k, k = 7…0), decides which pedestrians can be predicted, and centres
+//! everything on a scene origin (models see only relative quantities; f32 keeps millimetres only near zero).
+
+use std::collections::{HashMap, HashSet};
+
+use crate::error::PredictError;
+use crate::scene::{AgentId, AgentKind, PredictRequest, Skipped};
+
+pub const OBS_LEN: usize = 8;
+pub const PRED_LEN: usize = 12;
+pub const DT: f64 = 0.4;
+/// History the 8 steps span: t0 − 2.8 s … t0.
+pub const HISTORY_S: f64 = DT * (OBS_LEN - 1) as f64;
+pub const COORD_LIMIT_M: f64 = 1e5;
+pub const DEFAULT_SAMPLES: u32 = 20;
+pub const MAX_SAMPLES: u32 = 100;
+/// A pedestrian needs this many real (observed or interpolated) steps; the rest are extrapolated.
+pub const MIN_OBSERVED_STEPS: usize = 2;
+/// Two times closer than this are the same instant: callers' clocks are rounded, 0.4·k is not exact in binary,
+/// and 0.1 ms still resolves f64 unix-epoch seconds (ulp ≈ 2.4e-7 s).
+pub const TIME_EPS: f64 = 1e-4;
+
+#[derive(Debug, Clone)]
+pub struct Limits {
+    pub max_frames: usize,
+    pub max_agents_per_frame: usize,
+    pub max_pedestrians: usize,
+    pub max_vehicles: usize,
+    pub max_batch_scenes: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_frames: 600, max_agents_per_frame: 2000, max_pedestrians: 512, max_vehicles: 512, max_batch_scenes: 64 }
+    }
+}
+
+/// One scene ready for the model (B = 1). Positions are relative to `origin`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneTensors {
+    pub t0: f64,
+    pub origin: [f64; 2],
+    pub num_samples: u32,
+    pub ped_ids: Vec<AgentId>,
+    pub observed_steps: Vec<u8>,
+    /// [N, 8, 2]
+    pub ped_obs: Vec<f32>,
+    /// [M, 8, 2], M ≥ 1: a scene without vehicles carries one masked dummy, as the contract asks.
+    pub veh_obs: Vec<f32>,
+    /// [M, 8]
+    pub veh_mask: Vec<f32>,
+    /// Real vehicles (M minus the dummy, if any).
+    pub num_vehicles: usize,
+    pub skipped: Vec<Skipped>,
+}
+
+impl SceneTensors {
+    pub fn n(&self) -> usize {
+        self.ped_ids.len()
+    }
+    pub fn m(&self) -> usize {
+        self.veh_mask.len() / OBS_LEN
+    }
+}
+
+pub fn num_samples(req: &PredictRequest) -> Result<u32, PredictError> {
+    match req.num_samples {
+        None => Ok(DEFAULT_SAMPLES),
+        Some(v) if (1..=MAX_SAMPLES as i64).contains(&v) => Ok(v as u32),
+        Some(v) => Err(PredictError::NumSamplesOutOfRange { value: v, max: MAX_SAMPLES }),
+    }
+}
+
+/// The observation times, oldest first.
+pub fn observation_times(t0: f64) -> [f64; OBS_LEN] {
+    std::array::from_fn(|k| t0 - DT * (OBS_LEN - 1 - k) as f64)
+}
+
+struct Track<'a> {
+    kind: AgentKind,
+    id: &'a AgentId,
+    /// (t, x, y) in frame order, hence in time order.
+    obs: Vec<(f64, f64, f64)>,
+}
+
+pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, PredictError> {
+    let num_samples = num_samples(req)?;
+    let frames = &req.frames;
+    if frames.is_empty() {
+        return Err(PredictError::NoFrames);
+    }
+    if frames.len() > limits.max_frames {
+        return Err(PredictError::TooManyFrames { count: frames.len(), limit: limits.max_frames });
+    }
+
+    // Every rule on every frame, before any work: a client learns about the first broken rule, wherever it is.
+    let mut seen: HashSet<&AgentId> = HashSet::new();
+    for (i, frame) in frames.iter().enumerate() {
+        if !frame.t.is_finite() {
+            return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].t") });
+        }
+        if i > 0 && frame.t <= frames[i - 1].t {
+            return Err(PredictError::TimestampsNotIncreasing { path: format!("frames[{i}].t"), t: frame.t, prev: frames[i - 1].t });
+        }
+        if frame.agents.len() > limits.max_agents_per_frame {
+            return Err(PredictError::TooManyAgents { frame: i, count: frame.agents.len(), limit: limits.max_agents_per_frame });
+        }
+        seen.clear();
+        for (j, a) in frame.agents.iter().enumerate() {
+            for (axis, v) in [("x", a.x), ("y", a.y)] {
+                if !v.is_finite() {
+                    return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].agents[{j}].{axis}") });
+                }
+                if v.abs() > COORD_LIMIT_M {
+                    return Err(PredictError::CoordinateOutOfRange { path: format!("frames[{i}].agents[{j}].{axis}"), value: v, limit: COORD_LIMIT_M });
+                }
+            }
+            if AgentKind::parse(&a.kind).is_none() {
+                return Err(PredictError::UnknownAgentType { path: format!("frames[{i}].agents[{j}].type"), value: a.kind.clone() });
+            }
+            if !seen.insert(&a.id) {
+                return Err(PredictError::DuplicateAgentId { path: format!("frames[{i}].agents[{j}].id"), id: a.id.to_string(), frame: i });
+            }
+        }
+    }
+
+    let t0 = frames[frames.len() - 1].t;
+    let given = t0 - frames[0].t;
+    if given < HISTORY_S - TIME_EPS {
+        return Err(PredictError::InsufficientHistory { given, needed: HISTORY_S });
+    }
+    let times = observation_times(t0);
+
+    // Only the frames from the last one at or before the first step can shape the 8 steps; agents seen only
+    // earlier have left the scene and are neither predicted nor reported.
+    let first = frames.iter().rposition(|f| f.t <= times[0] + TIME_EPS).unwrap_or(0);
+    let mut tracks: Vec<Track> = Vec::new();
+    let mut index: HashMap<(AgentKind, &AgentId), usize> = HashMap::new();
+    for frame in &frames[first..] {
+        for a in &frame.agents {
+            let kind = AgentKind::parse(&a.kind).expect("checked above");
+            let k = *index.entry((kind, &a.id)).or_insert_with(|| {
+                tracks.push(Track { kind, id: &a.id, obs: Vec::new() });
+                tracks.len() - 1
+            });
+            tracks[k].obs.push((frame.t, a.x, a.y));
+        }
+    }
+
+    let mut peds: Vec<(&AgentId, [[f64; 2]; OBS_LEN], u8)> = Vec::new();
+    let mut vehs: Vec<([[f64; 2]; OBS_LEN], [bool; OBS_LEN])> = Vec::new();
+    let mut skipped = Vec::new();
+    let skip = |t: &Track, reason: &str| Skipped { id: t.id.clone(), kind: t.kind.as_str().to_string(), reason: reason.to_string() };
+    for track in &tracks {
+        match track.kind {
+            AgentKind::Pedestrian => {
+                let (mut pos, mask) = resample(&track.obs, &times);
+                if !mask[OBS_LEN - 1] {
+                    skipped.push(skip(track, "not_observed_at_t0"));
+                    continue;
+                }
+                // Interpolation runs from the first observation up to t0, so the real steps are a suffix f..8.
+                let f = mask.iter().position(|&m| m).expect("observed at t0");
+                if OBS_LEN - f < MIN_OBSERVED_STEPS {
+                    skipped.push(skip(track, "too_few_observed_steps"));
+                    continue;
+                }
+                let v = [pos[f + 1][0] - pos[f][0], pos[f + 1][1] - pos[f][1]];
+                for k in 0..f {
+                    let back = (f - k) as f64;
+                    pos[k] = [pos[f][0] - back * v[0], pos[f][1] - back * v[1]];
+                }
+                peds.push((track.id, pos, (OBS_LEN - f) as u8));
+            }
+            AgentKind::Vehicle => {
+                let (pos, mask) = resample(&track.obs, &times);
+                if mask.iter().any(|&m| m) {
+                    vehs.push((pos, mask));
+                }
+            }
+            AgentKind::Cyclist | AgentKind::Other => skipped.push(skip(track, "unsupported_type")),
+        }
+    }
+    if peds.len() > limits.max_pedestrians {
+        return Err(PredictError::TooManyPedestrians { count: peds.len(), limit: limits.max_pedestrians });
+    }
+    if vehs.len() > limits.max_vehicles {
+        return Err(PredictError::TooManyVehicles { count: vehs.len(), limit: limits.max_vehicles });
+    }
+
+    let origin = if peds.is_empty() {
+        [0.0, 0.0]
+    } else {
+        let n = peds.len() as f64;
+        let sx: f64 = peds.iter().map(|p| p.1[OBS_LEN - 1][0]).sum();
+        let sy: f64 = peds.iter().map(|p| p.1[OBS_LEN - 1][1]).sum();
+        [sx / n, sy / n]
+    };
+    let mut ped_obs = Vec::with_capacity(peds.len() * OBS_LEN * 2);
+    for (_, pos, _) in &peds {
+        for p in pos {
+            ped_obs.push((p[0] - origin[0]) as f32);
+            ped_obs.push((p[1] - origin[1]) as f32);
+        }
+    }
+    let m = vehs.len().max(1);
+    let mut veh_obs = vec![0f32; m * OBS_LEN * 2];
+    let mut veh_mask = vec![0f32; m * OBS_LEN];
+    for (j, (pos, mask)) in vehs.iter().enumerate() {
+        for k in 0..OBS_LEN {
+            if mask[k] {
+                veh_obs[(j * OBS_LEN + k) * 2] = (pos[k][0] - origin[0]) as f32;
+                veh_obs[(j * OBS_LEN + k) * 2 + 1] = (pos[k][1] - origin[1]) as f32;
+                veh_mask[j * OBS_LEN + k] = 1.0;
+            }
+        }
+    }
+    Ok(SceneTensors {
+        t0,
+        origin,
+        num_samples,
+        ped_ids: peds.iter().map(|p| p.0.clone()).collect(),
+        observed_steps: peds.iter().map(|p| p.2).collect(),
+        ped_obs,
+        veh_obs,
+        veh_mask,
+        num_vehicles: vehs.len(),
+        skipped,
+    })
+}
+
+/// Positions of one agent at the observation times by linear interpolation between its own observations;
+/// the mask says which times its observations bracket (a time within TIME_EPS of an observation counts).
+fn resample(obs: &[(f64, f64, f64)], times: &[f64; OBS_LEN]) -> ([[f64; 2]; OBS_LEN], [bool; OBS_LEN]) {
+    let mut pos = [[0.0; 2]; OBS_LEN];
+    let mut mask = [false; OBS_LEN];
+    let mut i = 0; // first observation not before the current time
+    for (k, &tau) in times.iter().enumerate() {
+        while i < obs.len() && obs[i].0 < tau - TIME_EPS {
+            i += 1;
+        }
+        if i == obs.len() {
+            break;
+        }
+        let (tb, xb, yb) = obs[i];
+        if (tb - tau).abs() <= TIME_EPS {
+            pos[k] = [xb, yb];
+            mask[k] = true;
+        } else if i > 0 {
+            let (ta, xa, ya) = obs[i - 1];
+            let w = (tau - ta) / (tb - ta);
+            pos[k] = [xa + w * (xb - xa), ya + w * (yb - ya)];
+            mask[k] = true;
+        }
+    }
+    (pos, mask)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Agent, Frame};
+
+    fn agent(id: i64, kind: &str, x: f64, y: f64) -> Agent {
+        Agent { id: AgentId::Int(id), kind: kind.into(), x, y }
+    }
+
+    fn request(frames: Vec<Frame>) -> PredictRequest {
+        PredictRequest { frames, ..Default::default() }
+    }
+
+    /// `n` frames at `hz`, ending at t = 10; pedestrian 1 walks +x at 1 m/s from (2, 3), vehicle 9 drives +y
+    /// at 5 m/s from (-4, 0), both observed in every frame.
+    fn walking(n: usize, hz: f64) -> PredictRequest {
+        let frames = (0..n)
+            .map(|i| {
+                let t = 10.0 - (n - 1 - i) as f64 / hz;
+                let s = t - 10.0;
+                Frame { t, agents: vec![agent(1, "pedestrian", 2.0 + s, 3.0), agent(9, "vehicle", -4.0, 5.0 * s)] }
+            })
+            .collect();
+        request(frames)
+    }
+
+    fn close(a: &[f32], b: &[f32]) {
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() < 1e-5, "{a:?} != {b:?}");
+        }
+    }
+
+    #[test]
+    fn grid_scene_gives_exact_centred_tensors() {
+        let s = validate(&walking(8, 2.5), &Limits::default()).unwrap();
+        assert_eq!(s.t0, 10.0);
+        assert_eq!(s.origin, [2.0, 3.0]);
+        assert_eq!(s.ped_ids, vec![AgentId::Int(1)]);
+        assert_eq!(s.observed_steps, vec![8]);
+        let want: Vec<f32> = (0..8).flat_map(|k| [-0.4 * (7 - k) as f32, 0.0]).collect();
+        close(&s.ped_obs, &want);
+        let veh: Vec<f32> = (0..8).flat_map(|k| [-6.0, -3.0 - 2.0 * (7 - k) as f32]).collect();
+        close(&s.veh_obs, &veh);
+        assert_eq!(s.veh_mask, vec![1.0; 8]);
+        assert_eq!(s.num_vehicles, 1);
+        assert!(s.skipped.is_empty());
+    }
+
+    #[test]
+    fn ten_and_thirty_hz_resample_to_the_same_tensors() {
+        let grid = validate(&walking(8, 2.5), &Limits::default()).unwrap();
+        for (n, hz) in [(29, 10.0), (85, 30.0), (40, 10.0)] {
+            let s = validate(&walking(n, hz), &Limits::default()).unwrap();
+            close(&s.ped_obs, &grid.ped_obs);
+            close(&s.veh_obs, &grid.veh_obs);
+            assert_eq!(s.veh_mask, grid.veh_mask);
+        }
+    }
+
+    #[test]
+    fn jittered_frames_interpolate_linearly() {
+        // frames at 0, 1.3, 2.9 s (t0 = 2.9): steps at 0.1 … 2.9 fall between them
+        let frames = [(0.0, 0.0), (1.3, 1.3), (2.9, 4.5)]
+            .iter()
+            .map(|&(t, x)| Frame { t, agents: vec![agent(1, "pedestrian", x, 0.0)] })
+            .collect();
+        let s = validate(&request(frames), &Limits::default()).unwrap();
+        let truth = |t: f64| if t <= 1.3 { t } else { 1.3 + (t - 1.3) * 2.0 };
+        let want: Vec<f32> = observation_times(2.9).iter().flat_map(|&t| [(truth(t) - 4.5) as f32, 0.0]).collect();
+        close(&s.ped_obs, &want);
+    }
+
+    #[test]
+    fn late_pedestrian_is_extrapolated_at_constant_velocity() {
+        let mut req = walking(8, 2.5);
+        // pedestrian 2 appears at the last 3 steps, moving +y 0.5 m per step from (0, 0)
+        for (k, f) in req.frames.iter_mut().enumerate().skip(5) {
+            f.agents.push(agent(2, "pedestrian", 0.0, 0.5 * (k - 5) as f64));
+        }
+        let s = validate(&req, &Limits::default()).unwrap();
+        assert_eq!(s.observed_steps, vec![8, 3]);
+        assert_eq!(s.origin, [1.0, 2.0]); // mean of (2, 3) and (0, 1)
+        let want: Vec<f32> = (0..8).flat_map(|k| [-1.0, 0.5 * (k as f32 - 5.0) - 2.0]).collect();
+        close(&s.ped_obs[16..], &want);
+    }
+
+    #[test]
+    fn pedestrians_that_cannot_be_predicted_are_skipped_with_reasons() {
+        let mut req = walking(8, 2.5);
+        req.frames[7].agents.push(agent(3, "pedestrian", 1.0, 1.0)); // only at t0
+        req.frames[3].agents.push(agent(4, "pedestrian", 1.0, 1.0)); // gone before t0
+        req.frames[7].agents.push(agent(5, "cyclist", 1.0, 1.0));
+        req.frames[7].agents.push(agent(6, "other", 1.0, 1.0));
+        let s = validate(&req, &Limits::default()).unwrap();
+        assert_eq!(s.ped_ids, vec![AgentId::Int(1)]);
+        let reasons: Vec<(String, &str)> = s.skipped.iter().map(|k| (k.id.to_string(), k.reason.as_str())).collect();
+        assert_eq!(
+            reasons,
+            vec![
+                ("4".into(), "not_observed_at_t0"),
+                ("3".into(), "too_few_observed_steps"),
+                ("5".into(), "unsupported_type"),
+                ("6".into(), "unsupported_type"),
+            ]
+        );
+    }
+
+    #[test]
+    fn vehicles_are_masked_where_they_cannot_be_interpolated() {
+        let mut req = walking(8, 2.5);
+        for f in req.frames.iter_mut() {
+            f.agents.retain(|a| a.kind != "vehicle");
+        }
+        let s = validate(&req, &Limits::default()).unwrap();
+        assert_eq!((s.m(), s.num_vehicles), (1, 0));
+        assert_eq!(s.veh_mask, vec![0.0; 8]);
+        // a vehicle seen at steps 2 and 4 only is real at 2, 3 (interpolated) and 4
+        req.frames[2].agents.push(agent(8, "vehicle", 0.0, 0.0));
+        req.frames[4].agents.push(agent(8, "vehicle", 2.0, 0.0));
+        let s = validate(&req, &Limits::default()).unwrap();
+        assert_eq!(s.veh_mask, vec![0., 0., 1., 1., 1., 0., 0., 0.]);
+        close(&s.veh_obs[4..10], &[-2.0, -3.0, -1.0, -3.0, 0.0, -3.0]);
+        assert_eq!(s.veh_obs[10..], [0.0; 6]);
+    }
+
+    #[test]
+    fn older_frames_than_the_history_are_ignored() {
+        let long = validate(&walking(20, 2.5), &Limits::default()).unwrap();
+        let short = validate(&walking(8, 2.5), &Limits::default()).unwrap();
+        assert_eq!(long, short);
+    }
+
+    fn code(req: &PredictRequest, limits: &Limits) -> &'static str {
+        validate(req, limits).unwrap_err().code()
+    }
+
+    #[test]
+    fn every_rule_has_its_own_error() {
+        let l = Limits::default();
+        assert_eq!(code(&request(vec![]), &l), "no_frames");
+        let mut r = walking(8, 2.5);
+        r.num_samples = Some(0);
+        assert_eq!(code(&r, &l), "num_samples_out_of_range");
+        r.num_samples = Some(101);
+        assert_eq!(code(&r, &l), "num_samples_out_of_range");
+        assert_eq!(code(&walking(7, 2.5), &l), "insufficient_history");
+        let mut r = walking(8, 2.5);
+        r.frames[3].t = r.frames[2].t;
+        assert_eq!(code(&r, &l), "timestamps_not_increasing");
+        let mut r = walking(8, 2.5);
+        r.frames[3].t = f64::NAN;
+        assert_eq!(code(&r, &l), "non_finite_number");
+        let mut r = walking(8, 2.5);
+        r.frames[3].agents[0].y = f64::INFINITY;
+        assert_eq!(code(&r, &l), "non_finite_number");
+        let mut r = walking(8, 2.5);
+        r.frames[3].agents[0].x = 1.5e5;
+        assert_eq!(code(&r, &l), "coordinate_out_of_range");
+        let mut r = walking(8, 2.5);
+        r.frames[3].agents[1].id = AgentId::Int(1);
+        assert_eq!(code(&r, &l), "duplicate_agent_id");
+        let mut r = walking(8, 2.5);
+        r.frames[3].agents[1].kind = "car".into();
+        assert_eq!(code(&r, &l), "unknown_agent_type");
+        let small = Limits { max_frames: 7, max_agents_per_frame: 1, max_pedestrians: 0, max_vehicles: 0, max_batch_scenes: 1 };
+        assert_eq!(code(&walking(8, 2.5), &small), "too_many_frames");
+        assert_eq!(code(&walking(8, 2.5), &Limits { max_frames: 8, ..small.clone() }), "too_many_agents");
+        let big = Limits { max_frames: 8, max_agents_per_frame: 2, ..small };
+        assert_eq!(code(&walking(8, 2.5), &big), "too_many_pedestrians");
+        assert_eq!(code(&walking(8, 2.5), &Limits { max_pedestrians: 1, ..big }), "too_many_vehicles");
+    }
+
+    #[test]
+    fn errors_point_at_the_offending_field() {
+        let mut r = walking(8, 2.5);
+        r.frames[3].agents[1].x = -2e5;
+        let e = validate(&r, &Limits::default()).unwrap_err();
+        assert_eq!(e.details()[0].path, "frames[3].agents[1].x");
+        let e = validate(&walking(5, 2.5), &Limits::default()).unwrap_err();
+        assert!(e.to_string().contains("1.600 s"), "{e}");
+    }
+}
