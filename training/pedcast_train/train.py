@@ -76,7 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.init:
         model.load_state_dict(load_checkpoint(args.init)[0].state_dict())
     model.to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    # a GAN's discriminator trains beside the generator with its own optimizer and is never exported
+    discriminator = getattr(model, "discriminator", None)
+    gen_params = model.generator_parameters() if discriminator is not None else list(model.parameters())
+    opt = torch.optim.AdamW(gen_params, lr=args.lr, weight_decay=args.weight_decay)
+    d_opt = torch.optim.AdamW(discriminator.parameters(), lr=args.lr) if discriminator is not None else None
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=args.epochs, eta_min=args.lr * 0.02)
     start_epoch, history, best, elapsed = 0, [], float("inf"), 0.0
     last = args.out / "last.pt"
@@ -85,9 +89,11 @@ def main(argv: list[str] | None = None) -> int:
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         sched.load_state_dict(ckpt["scheduler"])
+        if d_opt is not None:
+            d_opt.load_state_dict(ckpt["d_optimizer"])
         start_epoch, history, best, elapsed = ckpt["epoch"] + 1, ckpt["history"], ckpt["best"], ckpt["elapsed"]
         print(f"resumed from {last} at epoch {start_epoch}", flush=True)
-    params = sum(p.numel() for p in model.parameters())
+    params = sum(p.numel() for p in gen_params)
     print(f"{args.model}: {params} parameters, epochs {start_epoch}..{args.epochs - 1}", flush=True)
 
     stop = min(args.epochs, start_epoch + args.stop_after) if args.stop_after else args.epochs
@@ -107,8 +113,13 @@ def main(argv: list[str] | None = None) -> int:
             loss = model.loss(batch.ped_obs, batch.ped_mask, batch.veh_obs, batch.veh_mask, batch.ped_fut)
             opt.zero_grad()
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(gen_params, 1.0)
             opt.step()
+            if d_opt is not None:
+                d_loss = model.discriminator_loss(batch.ped_obs, batch.ped_mask, batch.ped_fut)
+                d_opt.zero_grad()
+                d_loss.backward()
+                d_opt.step()
             losses.append(loss.item())
             if (i + 1) % 50 == 0:
                 print(f"  epoch {epoch} batch {i + 1}/{len(groups)} loss {np.mean(losses[-50:]):.4f}", flush=True)
@@ -127,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"epoch {epoch:3d}  loss {np.mean(losses):8.4f}  val ADE {val['ade']:.4f} FDE {val['fde']:.4f}"
               f"{'  *' if improved else ''}  ({time.perf_counter() - t0:.1f}s, {elapsed / 60:.1f} min total)",
               flush=True)
-        save_checkpoint(last, model.cpu(), optimizer=opt.state_dict(), scheduler=sched.state_dict(), epoch=epoch,
+        save_checkpoint(last, model.cpu(), optimizer=opt.state_dict(), scheduler=sched.state_dict(),
+                        d_optimizer=d_opt.state_dict() if d_opt is not None else None, epoch=epoch,
                         history=history, best=best, elapsed=elapsed)
         model.to(device)
         record = {"model": args.model, "data": args.data, "parameters": params, "epochs": args.epochs,

@@ -3,6 +3,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from pedcast_train import train
@@ -52,3 +53,19 @@ def test_two_epochs_deterministic_and_resumable(tmp_path, capsys):
     resumed = torch.load(one / "last.pt", weights_only=False)
     for key, value in last_a["model"].items():
         assert torch.equal(value, resumed["model"][key]), key
+
+
+@pytest.mark.parametrize("name", ["social-gan", "social-lstm", "si-pvi-lstm-vel"])
+def test_other_families_train_resume_and_export(tmp_path, name):
+    from pedcast_train.export import main as export_main
+
+    root = make_root(tmp_path)
+    out = tmp_path / name
+    common = ["--model", name, "--data", "dut", "--root", str(root), "--batch-peds", "64", "--epochs", "2",
+              "--out", str(out)]
+    assert train.main(common + ["--stop-after", "1"]) == 0
+    assert train.main(common + ["--resume"]) == 0
+    assert [h["epoch"] for h in json.loads((out / "run.json").read_text())["history"]] == [0, 1]
+    onnx_path = tmp_path / f"{name}.onnx"
+    assert export_main(["--checkpoint", str(out / "best.pt"), "--out", str(onnx_path)]) == 0
+    assert onnx_path.with_suffix(".run.json").exists()
