@@ -69,8 +69,15 @@ class PVIExtractor(nn.Module):
     def forward(self, ped_pos: torch.Tensor, ped_vel: torch.Tensor, veh_pos: torch.Tensor, veh_vel: torch.Tensor,
                 veh_mask: torch.Tensor) -> torch.Tensor:
         """ped_pos, ped_vel [B,N,T,2], veh_pos, veh_vel [B,M,T,2], veh_mask [B,M,T] -> [B,N,T,out]."""
-        state = self.vehicle_state(veh_vel) * veh_mask[..., None]  # m^j [B,M,T,out]
-        rel = veh_pos[:, None] - ped_pos[:, :, None]  # d^ij [B,N,M,T,2]
-        rel_v = (veh_vel[:, None] - ped_vel[:, :, None]) if self.rel_vel else None
-        weights = torch.sigmoid(self.vehicle_weights(pair_features(rel, rel_v))[..., 0]) * veh_mask[:, None]
-        return torch.einsum("bnmt,bmtw->bntw", weights, state)
+        return pvi(self.vehicle_state, self.vehicle_weights, self.rel_vel, ped_pos, ped_vel, veh_pos, veh_vel,
+                   veh_mask)
+
+
+def pvi(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: bool, ped_pos: torch.Tensor,
+        ped_vel: torch.Tensor, veh_pos: torch.Tensor, veh_vel: torch.Tensor, veh_mask: torch.Tensor) -> torch.Tensor:
+    """The PVI aggregation with the given networks (see PVIExtractor.forward for the shapes)."""
+    state = vehicle_state(veh_vel) * veh_mask[..., None]  # m^j [B,M,T,out]
+    rel = veh_pos[:, None] - ped_pos[:, :, None]  # d^ij [B,N,M,T,2]
+    rel_v = (veh_vel[:, None] - ped_vel[:, :, None]) if rel_vel else None
+    weights = torch.sigmoid(vehicle_weights(pair_features(rel, rel_v))[..., 0]) * veh_mask[:, None]
+    return torch.einsum("bnmt,bmtw->bntw", weights, state)

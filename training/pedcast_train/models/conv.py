@@ -21,10 +21,9 @@ from torch import nn
 from ..contract import ContractModel, tie
 from ..data import OBS_LEN, PRED_LEN
 from ..geometry import Gaussian2d, accumulate, displacements, relative_positions, safe_norm
+from ..interactions import mlp, pair_features, pair_inputs, pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
-POSITION_SCALE = 5.0  # metres: relative positions enter the MLPs divided by this, to keep activations O(1)
-VELOCITY_SCALE = 1.0  # metres per step
 
 CONV_MODELS: dict[str, dict] = {
     "conv": dict(social="none", pvi=False,
@@ -42,15 +41,6 @@ CONV_MODELS: dict[str, dict] = {
 }
 
 
-def mlp(sizes: list[int], final_activation: bool = False) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2 or final_activation:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
-
-
 class ConvPredictor(ContractModel):
     def __init__(self, name: str, social: str, pvi: bool, description: str = "", rel_vel: bool = False,
                  width: int = GAUSSIAN_PARAMS, hidden: int = 32, txp_layers: int = 5, dropout: float = 0.0):
@@ -62,7 +52,7 @@ class ConvPredictor(ContractModel):
         self.width, self.hidden, self.txp_layers, self.dropout_p = width, hidden, txp_layers, dropout
         self.uses_social = social != "none"
         self.uses_vehicles = pvi
-        rel_in = 5 if rel_vel else 3  # (dx, dy, |d|) [+ (dvx, dvy)]
+        rel_in = pair_inputs(rel_vel)
         # Social-STGCNN's graph convolution embeds linearly; the paper's phi is a ReLU embedding
         self.embed = nn.Linear(2, width) if social == "graph" else mlp([2, width], final_activation=True)
         if social == "learned":
@@ -90,13 +80,6 @@ class ConvPredictor(ContractModel):
 
     # ------------------------------------------------------------------------------------------ streams
 
-    def _pair_features(self, rel: torch.Tensor, rel_vel: torch.Tensor | None) -> torch.Tensor:
-        feats = [rel / POSITION_SCALE, safe_norm(rel)[..., None] / POSITION_SCALE]
-        if self.rel_vel:
-            assert rel_vel is not None
-            feats.append(rel_vel / VELOCITY_SCALE)
-        return torch.cat(feats, -1)
-
     def _adjacency(self, ped_obs, ped_mask, disp) -> torch.Tensor:
         """A [B,T,N,N] over real pedestrians (rows of padded pedestrians are unused)."""
         b, n = ped_mask.shape
@@ -112,19 +95,9 @@ class ConvPredictor(ContractModel):
             return inv[..., :, None] * a * inv[..., None, :]
         rel = relative_positions(ped_obs, ped_obs)  # [B,N,N,T,2], entry i,k = X^k - X^i
         rel_v = relative_positions(disp, disp) if self.rel_vel else None
-        logits = self.social_weights(self._pair_features(rel, rel_v))[..., 0].permute(0, 3, 1, 2)  # [B,T,N,N]
+        logits = self.social_weights(pair_features(rel, rel_v))[..., 0].permute(0, 3, 1, 2)  # [B,T,N,N]
         logits = logits.masked_fill(pair_mask < 0.5, -1e4)
         return torch.softmax(logits, -1) * pair_mask
-
-    def _pvi(self, ped_obs, disp, veh_obs, veh_mask) -> torch.Tensor:
-        """v [B,N,T,width]: vehicle movement states weighted by learned pedestrian-vehicle interaction weights."""
-        vdisp, _ = displacements(veh_obs, veh_mask)
-        state = self.vehicle_state(vdisp) * veh_mask[..., None]  # [B,M,T,W]
-        rel = relative_positions(ped_obs, veh_obs)  # [B,N,M,T,2]
-        rel_v = relative_positions(disp, vdisp) if self.rel_vel else None
-        weights = torch.sigmoid(self.vehicle_weights(self._pair_features(rel, rel_v))[..., 0])  # [B,N,M,T]
-        weights = weights * veh_mask[:, None]
-        return torch.einsum("bnmt,bmtw->bntw", weights, state)
 
     # ------------------------------------------------------------------------------------------ model
 
@@ -136,7 +109,12 @@ class ConvPredictor(ContractModel):
         else:
             a = self._adjacency(ped_obs, ped_mask, disp)  # [B,T,N,N]
             f = torch.einsum("btik,bktw->bitw", a, e)
-        h = torch.cat([f, self._pvi(ped_obs, disp, veh_obs, veh_mask)], -1) if self.pvi else f
+        if self.pvi:
+            vdisp, _ = displacements(veh_obs, veh_mask)
+            v = pvi_features(self.vehicle_state, self.vehicle_weights, self.rel_vel, ped_obs, disp, veh_obs, vdisp, veh_mask)
+            h = torch.cat([f, v], -1)
+        else:
+            h = f
         x = h.permute(0, 3, 2, 1)  # [B,C,T,N]
         x = self.tcn_out(self.tcn(self.tcn_act(x)) + self.tcn_res(x))
         x = self.drop(x)
