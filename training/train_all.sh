@@ -28,3 +28,18 @@ if [ "$what" = eth-ucy ] || [ "$what" = all ]; then
     done
   done
 fi
+# The sequential family and the velocity ablations (issue "The sequential family and the ablations").
+train_export_lr() {  # data name out-onnx epochs lr
+  local data=$1 name=$2 out=$3 epochs=$4 lr=$5 run="runs/${1}/${2}"
+  if [ -f "$out" ] && [ "$out" -nt "$run/best.pt" ] && [ -z "${FORCE:-}" ]; then echo "up to date: $out"; return; fi
+  $PY -m pedcast_train.train --model "$name" --data "$data" --epochs "$epochs" --batch-peds 256 --lr "$lr" \
+      --seed 0 --out "$run" --resume
+  $PY -m pedcast_train.export --checkpoint "$run/best.pt" --out "$out"
+}
+if [ "$what" = sequential ] || [ "$what" = all ]; then
+  for m in si-pvi-lstm lstm si-lstm; do train_export_lr dut "$m" "../models/$m.onnx" 20 3e-3; done
+  train_export_lr dut social-gan ../models/social-gan.onnx 15 1e-3
+  train_export_lr dut social-lstm ../models/social-lstm.onnx 12 3e-3
+  for m in si-pvi-conv-vel pvi-conv-vel; do train_export_lr dut "$m" "../models/$m.onnx" 30 3e-3; done
+  for m in si-pvi-lstm-vel si-lstm-vel; do train_export_lr dut "$m" "../models/$m.onnx" 20 3e-3; done
+fi
