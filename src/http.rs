@@ -22,6 +22,7 @@ use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestId, PropagateRequestIdLayer, RequestId, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
+use tower_http::LatencyUnit;
 use tracing::Level;
 
 use crate::error::{ErrorEnvelope, PredictError};
@@ -291,16 +292,17 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
             tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %id)
         })
         .on_request(())
-        .on_response(DefaultOnResponse::new().level(Level::INFO));
+        .on_response(DefaultOnResponse::new().level(Level::INFO).latency_unit(LatencyUnit::Micros));
     api.fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        // Panics are caught inside the metrics layer, so that they are counted as the 500s they become.
+        .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::from_fn(track))
         .layer(
             ServiceBuilder::new()
                 .layer(SetRequestIdLayer::x_request_id(make_id))
                 .layer(trace)
-                .layer(PropagateRequestIdLayer::x_request_id())
-                .layer(CatchPanicLayer::custom(panic_response)),
+                .layer(PropagateRequestIdLayer::x_request_id()),
         )
         .with_state(st)
 }

@@ -177,7 +177,7 @@ mod tests {
     #[test]
     fn syntax_error_is_malformed() {
         assert!(matches!(from_json::<PredictRequest>(b"{\"frames\": ["), Err(PredictError::MalformedJson { .. })));
-        assert!(matches!(from_json::<PredictRequest>(b"{} x"), Err(PredictError::MalformedJson { .. })));
+        assert!(matches!(from_json::<PredictRequest>(br#"{"frames": []} x"#), Err(PredictError::MalformedJson { .. })));
     }
 
     #[test]

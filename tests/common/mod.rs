@@ -1,0 +1,180 @@
+//! Test support: the real `pedcast` binary on an ephemeral port, with the real models and ONNX Runtime.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_pedcast")
+}
+
+/// The ONNX Runtime library the tests use; `make test` installs it (scripts/fetch-ort.sh).
+pub fn ort_lib() -> PathBuf {
+    let p = std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).unwrap_or_else(|| root().join(".ort/libonnxruntime.so.1.31.1"));
+    assert!(p.is_file(), "ONNX Runtime missing at {}: run scripts/fetch-ort.sh (make test does)", p.display());
+    p
+}
+
+/// Names of the shipped models: every models/*.onnx.
+pub fn shipped_models() -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(root().join("models"))
+        .expect("models/ exists")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "onnx"))
+        .filter_map(|p| p.file_stem().and_then(|s| s.to_str()).map(str::to_string))
+        .collect();
+    names.sort();
+    assert!(!names.is_empty(), "no models/*.onnx");
+    names
+}
+
+pub struct Server {
+    child: Child,
+    pub base: String,
+    pub logs: mpsc::Receiver<String>,
+}
+
+impl Server {
+    /// `pedcast serve` on 127.0.0.1:0 with models/ and the given extra flags; returns once it listens.
+    pub fn start(extra: &[&str]) -> Server {
+        Self::start_with_models(&root().join("models"), extra)
+    }
+
+    pub fn start_with_models(models: &Path, extra: &[&str]) -> Server {
+        let mut child = Command::new(bin())
+            .arg("serve")
+            .args(["--http-addr", "127.0.0.1:0", "--models-dir"])
+            .arg(models)
+            .arg("--ort-lib")
+            .arg(ort_lib())
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn pedcast");
+        let stderr = child.stderr.take().expect("piped");
+        let (addr_tx, addr_rx) = mpsc::channel();
+        let (log_tx, logs) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if let Some(i) = line.find("listening on http://") {
+                    let rest = &line[i + "listening on ".len()..];
+                    let addr: String = rest.chars().take_while(|c| !c.is_whitespace() && *c != '"').collect();
+                    let _ = addr_tx.send(addr);
+                }
+                let _ = log_tx.send(line);
+            }
+        });
+        let base = match addr_rx.recv_timeout(Duration::from_secs(120)) {
+            Ok(base) => base,
+            Err(_) => {
+                let _ = child.kill();
+                let lines: Vec<String> = logs.try_iter().collect();
+                panic!("pedcast did not start listening:\n{}", lines.join("\n"));
+            }
+        };
+        Server { child, base, logs }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    pub fn terminate(&self) {
+        unsafe { libc::kill(self.pid(), libc::SIGTERM) };
+    }
+
+    pub fn wait_exit(&mut self, limit: Duration) -> Option<ExitStatus> {
+        let start = Instant::now();
+        while start.elapsed() < limit {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    pub fn log_lines(&self) -> Vec<String> {
+        self.logs.try_iter().collect()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn client() -> reqwest::blocking::Client {
+    reqwest::blocking::Client::builder().timeout(Duration::from_secs(120)).build().expect("client")
+}
+
+/// POSTs a JSON body; returns (status, parsed body, headers).
+pub fn post(url: &str, body: impl Into<reqwest::blocking::Body>) -> (u16, Value, reqwest::header::HeaderMap) {
+    let resp = client().post(url).header("content-type", "application/json").body(body).send().expect("request");
+    let status = resp.status().as_u16();
+    let headers = resp.headers().clone();
+    let text = resp.text().expect("body");
+    let value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"));
+    (status, value, headers)
+}
+
+pub fn post_json(url: &str, body: &Value) -> (u16, Value) {
+    let (s, v, _) = post(url, body.to_string());
+    (s, v)
+}
+
+pub fn get(url: &str) -> (u16, String, reqwest::header::HeaderMap) {
+    let resp = client().get(url).send().expect("request");
+    let status = resp.status().as_u16();
+    let headers = resp.headers().clone();
+    (status, resp.text().expect("body"), headers)
+}
+
+/// A synthetic scene from the library's generator (the same one `pedcast synth` runs).
+pub fn synth(peds: usize, vehs: usize, seed: u64, hz: f64) -> Value {
+    let s = pedcast::synth::scene(&pedcast::synth::SynthOptions { pedestrians: peds, vehicles: vehs, seed, hz, history_s: 2.8, t0: 1000.0, num_samples: 20 });
+    serde_json::to_value(s).expect("serialize")
+}
+
+/// The openapi.yaml document as JSON, for schema checks.
+pub fn openapi() -> Value {
+    let text = std::fs::read_to_string(root().join("openapi.yaml")).expect("openapi.yaml");
+    serde_yaml::from_str(&text).expect("openapi.yaml parses")
+}
+
+/// Fails unless `value` matches `#/components/schemas/<name>` of openapi.yaml.
+pub fn assert_schema(value: &Value, name: &str) {
+    let mut doc = openapi();
+    doc.as_object_mut().expect("object").insert("$ref".into(), Value::String(format!("#/components/schemas/{name}")));
+    let validator = jsonschema::validator_for(&doc).expect("openapi.yaml schemas compile");
+    let errors: Vec<String> = validator.iter_errors(value).map(|e| format!("{} at {}", e, e.instance_path)).take(5).collect();
+    assert!(errors.is_empty(), "response does not match schema {name}: {errors:?}\n{}", truncate(&value.to_string()));
+}
+
+fn truncate(s: &str) -> String {
+    s.chars().take(600).collect()
+}
+
+/// Asserts an error envelope with this code, matching the Error schema.
+pub fn assert_error(status: u16, body: &Value, want_status: u16, want_code: &str) {
+    assert_eq!(status, want_status, "{body}");
+    assert_eq!(body["error"]["code"], want_code, "{body}");
+    assert!(!body["error"]["message"].as_str().unwrap_or_default().is_empty());
+    assert_schema(body, "Error");
+}
