@@ -1,0 +1,132 @@
+//! The offline commands: `predict` answers what the API answers, `synth` writes valid scenes, and `eval`
+//! agrees with the training evaluator (training/pedcast_train/evaluate.py) on data written here.
+
+mod common;
+
+use std::fmt::Write as _;
+use std::path::Path;
+use std::process::Command;
+
+use common::*;
+use serde_json::{json, Value};
+
+fn pedcast(args: &[&str]) -> (i32, String, String) {
+    let mut cmd = Command::new(bin());
+    cmd.args(args).current_dir(root());
+    if args[0] != "synth" {
+        cmd.arg("--ort-lib").arg(ort_lib());
+    }
+    let out = cmd.output().expect("run pedcast");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+#[test]
+fn offline_predict_prints_what_the_api_answers() {
+    let server = Server::start(&[]);
+    for model in shipped_models() {
+        let (code, out, err) = pedcast(&["predict", "examples/typical.json", "--seed", "9", "--model", &model]);
+        assert_eq!(code, 0, "{err}");
+        let mut scene: Value = serde_json::from_str(&std::fs::read_to_string(root().join("examples/typical.json")).unwrap()).unwrap();
+        scene["seed"] = json!(9);
+        scene["model"] = json!(model);
+        let (status, api) = post_json(&server.url("/v1/predict"), &scene);
+        assert_eq!(status, 200);
+        assert_eq!(serde_json::from_str::<Value>(&out).unwrap(), api, "{model}");
+    }
+    // errors come out as the API's error JSON, on stderr, with a failing exit status
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, r#"{"frames": [{"t": 0, "agents": []}]}"#).unwrap();
+    let (code, _, err) = pedcast(&["predict", bad.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    // logs go to stderr too; the error is its last line
+    let last = err.lines().last().unwrap_or_default();
+    assert_error(422, &serde_json::from_str(last).unwrap(), 422, "insufficient_history");
+}
+
+#[test]
+fn synth_writes_reproducible_scenes_at_any_rate() {
+    let (code, a, _) = pedcast(&["synth", "--pedestrians", "7", "--vehicles", "2", "--seed", "4", "--hz", "10"]);
+    assert_eq!(code, 0);
+    let (_, b, _) = pedcast(&["synth", "--pedestrians", "7", "--vehicles", "2", "--seed", "4", "--hz", "10"]);
+    assert_eq!(a, b);
+    let scene: Value = serde_json::from_str(&a).unwrap();
+    assert_schema(&scene, "PredictRequest");
+    let frames = scene["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 29);
+    assert!(frames.iter().all(|f| f["agents"].as_array().unwrap().len() == 9));
+}
+
+/// Smooth walks at 10 Hz: pedestrian i enters at frame 15·i and walks 120 frames on a gentle curve; two vehicles
+/// cross. Written as DUT CSV, and (every 4th frame, frame numbers ×10/4) as ETH/UCY text.
+fn write_data(dir: &Path) {
+    let mut dut = String::from("frame_id,agent_id,x,y,type_id\n");
+    let mut eth = String::new();
+    for f in 0..300i64 {
+        for i in 0..8i64 {
+            let start = 15 * i;
+            if f < start || f >= start + 120 {
+                continue;
+            }
+            let s = (f - start) as f64 * 0.1;
+            let (x, y) = (i as f64 * 2.0 + 1.2 * s, (0.3 * s + i as f64).sin() * 1.5 + i as f64);
+            writeln!(dut, "{f},{i},{x:.4},{y:.4},0").unwrap();
+            if f % 4 == 0 {
+                writeln!(eth, "{}\t{}.0\t{x:.4}\t{y:.4}", f / 4 * 10, i + 1).unwrap();
+            }
+        }
+        for j in 0..2i64 {
+            if (40 * j..40 * j + 90).contains(&f) {
+                let s = (f - 40 * j) as f64 * 0.1;
+                writeln!(dut, "{f},{},{:.4},{:.4},1", 100 + j, 5.0 + 3.0 * j as f64, -20.0 + 6.0 * s).unwrap();
+            }
+        }
+    }
+    std::fs::create_dir_all(dir.join("dut")).unwrap();
+    std::fs::write(dir.join("dut/intersection_07.txt"), &dut).unwrap();
+    std::fs::write(dir.join("dut/intersection_01.txt"), &dut).unwrap(); // a train clip, not scored
+    std::fs::create_dir_all(dir.join("eth-ucy/eth/test")).unwrap();
+    std::fs::write(dir.join("eth-ucy/eth/test/biwi_eth.txt"), &eth).unwrap();
+}
+
+fn python_eval(root_dir: &Path, model: &str, data: &str, part: &str) -> Value {
+    let py = root().join(".venv/bin/python");
+    assert!(py.is_file(), "{} is missing: run `make test`", py.display());
+    let out = Command::new(py)
+        .args(["-m", "pedcast_train.evaluate", "--onnx"])
+        .arg(root().join(format!("models/{model}.onnx")))
+        .args(["--data", data, "--part", part, "--root"])
+        .arg(root_dir)
+        .current_dir(root().join("training"))
+        .output()
+        .expect("python evaluator runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(out.stdout.rsplit(|&b| b == b'\n').find(|l| !l.is_empty()).unwrap()).unwrap()
+}
+
+#[test]
+fn eval_agrees_with_the_training_evaluator() {
+    let dir = tempfile::tempdir().unwrap();
+    write_data(dir.path());
+    let d = dir.path().to_str().unwrap();
+    for (format, data, files, py_data, part) in [
+        ("dut", format!("{d}/dut"), "intersection_07,intersection_10,roundabout_02", "dut", "val"),
+        ("eth-ucy", format!("{d}/eth-ucy/eth/test"), "", "eth-ucy/eth", "test"),
+    ] {
+        let mut args = vec!["eval", "--format", format, "--data", &data, "--model", "linear"];
+        if !files.is_empty() {
+            args.extend(["--files", files]);
+        }
+        let (code, out, err) = pedcast(&args);
+        assert_eq!(code, 0, "{err}");
+        let rust: Value = serde_json::from_str(&out).unwrap();
+        let py = python_eval(dir.path(), "linear", py_data, part);
+        assert_eq!(rust["pedestrians"], py["pedestrians"], "{format}: rust {rust} python {py}");
+        assert!(rust["pedestrians"].as_u64().unwrap() > 50, "{rust}");
+        for key in ["ade", "fde"] {
+            let (a, b) = (rust[key].as_f64().unwrap(), py[key].as_f64().unwrap());
+            assert!(b > 0.01, "{format} {key}: the data must not be trivially linear ({b})");
+            assert!((a - b).abs() <= 0.01 * b, "{format} {key}: rust {a} vs python {b}");
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! Overload, shutdown and start-up behaviour of the real binary.
+
+mod common;
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use common::*;
+use serde_json::{json, Value};
+
+/// A batch that keeps an inference slot busy for a while: crowded scenes with 100 samples each.
+fn heavy_batch(scenes: usize) -> String {
+    let mut scene = synth(150, 40, 4, 2.5);
+    scene["num_samples"] = json!(100);
+    scene["model"] = json!("linear");
+    json!({"scenes": vec![scene; scenes]}).to_string()
+}
+
+#[test]
+fn overload_is_answered_503_with_retry_after_not_a_hang() {
+    let server = Server::start(&["--pool-size", "1", "--queue-capacity", "0", "--queue-timeout-ms", "200"]);
+    let body = heavy_batch(16);
+    let url = server.url("/v1/predict/batch");
+    let started = Instant::now();
+    let barrier = std::sync::Barrier::new(10);
+    let results: Vec<(u16, Option<String>, Value)> = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..10)
+            .map(|_| {
+                s.spawn(|| {
+                    barrier.wait();
+                    let resp = client().post(&url).body(body.clone()).send().expect("answered");
+                    let status = resp.status().as_u16();
+                    let retry = resp.headers().get("retry-after").map(|v| v.to_str().unwrap().to_string());
+                    (status, retry, resp.json::<Value>().expect("JSON"))
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert!(started.elapsed() < Duration::from_secs(100), "took {:?}", started.elapsed());
+    let ok = results.iter().filter(|r| r.0 == 200).count();
+    let rejected: Vec<_> = results.iter().filter(|r| r.0 == 503).collect();
+    assert!(ok >= 1, "nothing served: {:?}", results.iter().map(|r| r.0).collect::<Vec<_>>());
+    assert!(!rejected.is_empty(), "no request was refused under overload");
+    assert_eq!(ok + rejected.len(), results.len(), "only 200 and 503 expected");
+    for (_, retry, body) in rejected {
+        assert_eq!(retry.as_deref(), Some("1"));
+        assert_error(503, body, 503, "overloaded");
+    }
+    // and it recovers
+    assert_eq!(post(&server.url("/v1/predict"), synth(3, 1, 1, 2.5).to_string()).0, 200);
+    let (_, metrics, _) = get(&server.url("/metrics"));
+    assert!(metrics.contains("pedcast_rejected_total{reason=\"queue_full\"}"), "{metrics}");
+}
+
+#[test]
+fn sigterm_turns_readiness_off_then_drains_and_exits_zero() {
+    let mut server = Server::start(&["--drain-delay-s", "1.5"]);
+    assert_eq!(get(&server.url("/readyz")).0, 200);
+    server.terminate();
+    let deadline = Instant::now() + Duration::from_secs(1);
+    let mut ready = 200;
+    while Instant::now() < deadline {
+        let (s, body, headers) = get(&server.url("/readyz"));
+        ready = s;
+        if s == 503 {
+            assert_error(503, &serde_json::from_str(&body).unwrap(), 503, "shutting_down");
+            assert!(headers.contains_key("retry-after"));
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(ready, 503, "readiness stayed up after SIGTERM");
+    // still serving during the drain delay
+    assert_eq!(get(&server.url("/healthz")).0, 200);
+    assert_eq!(post(&server.url("/v1/predict"), synth(3, 1, 1, 2.5).to_string()).0, 200);
+    let status = server.wait_exit(Duration::from_secs(30)).expect("exited");
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
+fn in_flight_requests_finish_after_sigterm() {
+    let mut server = Server::start(&["--pool-size", "1"]);
+    let url = server.url("/v1/predict/batch");
+    let body = heavy_batch(48);
+    let inflight = std::thread::spawn(move || {
+        let resp = client().post(&url).body(body).send().expect("answered");
+        (resp.status().as_u16(), resp.json::<Value>().expect("JSON")["results"].as_array().map(Vec::len))
+    });
+    std::thread::sleep(Duration::from_millis(400));
+    server.terminate();
+    let (status, n) = inflight.join().unwrap();
+    assert_eq!((status, n), (200, Some(48)));
+    let exit = server.wait_exit(Duration::from_secs(30)).expect("exited");
+    assert!(exit.success(), "{exit:?}");
+    // the listener is closed
+    assert!(client().get(server.url("/healthz")).send().is_err());
+}
+
+fn run_bin(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(bin()).args(args).output().expect("run pedcast");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+#[test]
+fn missing_onnx_runtime_is_a_clear_error_not_a_panic() {
+    let (code, _, err) = run_bin(&["models", "--ort-lib", "/nonexistent/libonnxruntime.so.1.31.1"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("scripts/fetch-ort.sh") && err.contains("/nonexistent"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let out = Command::new(bin()).args(["serve", "--http-addr", "127.0.0.1:0"]).env("ORT_DYLIB_PATH", "/nope.so").output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("scripts/fetch-ort.sh"), "{err}");
+}
+
+#[test]
+fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
+    let ort = ort_lib();
+    let ort = ort.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let linear = root().join("models/linear.onnx");
+    std::fs::copy(&linear, dir.path().join("linear.onnx")).unwrap();
+    std::fs::write(dir.path().join("linear.run.json"), "{}").unwrap();
+    std::fs::create_dir_all(dir.path().join("benchmarks/eth-ucy/eth")).unwrap();
+    std::fs::copy(&linear, dir.path().join("benchmarks/eth-ucy/eth/linear.onnx")).unwrap();
+    let models = dir.path().to_str().unwrap();
+    let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+    assert_eq!(code, 0, "{err}");
+    let list: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(list["default"], "linear");
+    assert_eq!(list["models"].as_array().unwrap().len(), 1);
+    assert_schema(&list, "ModelList");
+
+    // a model whose file name disagrees with its metadata breaks the contract
+    std::fs::copy(&linear, dir.path().join("renamed.onnx")).unwrap();
+    let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+    assert_eq!(code, 2);
+    assert!(err.contains("renamed.onnx") && err.contains("pedcast.model"), "{err}");
+    // and a file that is not ONNX at all
+    std::fs::remove_file(dir.path().join("renamed.onnx")).unwrap();
+    std::fs::write(dir.path().join("broken.onnx"), b"not a model").unwrap();
+    let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+    assert_eq!(code, 2);
+    assert!(err.contains("broken.onnx"), "{err}");
+    // unless asked to skip them
+    let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort, "--skip-invalid-models"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("broken.onnx"), "{err}");
+    assert_eq!(serde_json::from_str::<Value>(&out).unwrap()["models"].as_array().unwrap().len(), 1);
+    // an explicit default must exist
+    let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort, "--skip-invalid-models", "--default-model", "nope"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("nope"), "{err}");
+}
+
+#[test]
+fn the_default_model_is_si_pvi_conv_when_shipped() {
+    let (code, out, err) = run_bin(&["models", "--ort-lib", ort_lib().to_str().unwrap(), "--models-dir", root().join("models").to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let list: Value = serde_json::from_str(&out).unwrap();
+    let want = if shipped_models().iter().any(|m| m == "si-pvi-conv") { "si-pvi-conv".to_string() } else { shipped_models()[0].clone() };
+    assert_eq!(list["default"], json!(want));
+}
