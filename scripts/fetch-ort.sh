@@ -16,6 +16,11 @@ fi
 PY="${PYTHON:-python3}"
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
+# pip is all this needs; where the system Python has none (Debian without python3-pip), a throwaway venv has one.
+if ! "$PY" -m pip --version >/dev/null 2>&1; then
+    "$PY" -m venv "$TMP/venv"
+    PY="$TMP/venv/bin/python"
+fi
 
 # The wheel for this machine's Python first; an explicit manylinux x86_64 cp311 wheel when pip picks none.
 if ! "$PY" -m pip download --quiet --no-deps "onnxruntime==$VERSION" -d "$TMP" 2>/dev/null; then

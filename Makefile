@@ -1,0 +1,46 @@
+# pedcast: `make run` serves the shipped models on :8080, `make test` runs every test (Rust and Python).
+# Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
+# the Python environment .venv from training/requirements.txt.
+
+PYTHON ?= python3
+ORT_LIB := .ort/libonnxruntime.so.1.31.1
+VENV_STAMP := .venv/.installed
+CARGO ?= cargo
+
+.PHONY: run test build ort venv rust-test py-test bench examples clean-ort
+
+run: build
+	./target/release/pedcast serve
+
+test: ort venv
+	$(CARGO) test
+	.venv/bin/python -m pytest training/tests -q
+
+build: ort
+	$(CARGO) build --release
+
+ort: $(ORT_LIB)
+
+$(ORT_LIB):
+	PYTHON=$(PYTHON) scripts/fetch-ort.sh
+
+venv: $(VENV_STAMP)
+
+$(VENV_STAMP): training/requirements.txt
+	test -x .venv/bin/python || $(PYTHON) -m venv .venv
+	.venv/bin/python -m pip install --quiet --upgrade pip
+	.venv/bin/python -m pip install --quiet -r training/requirements.txt
+	touch $@
+
+# Load test of pedcast against the Python reference server of ../shared/bench (needs wrk and ../shared).
+bench: build
+	scripts/bench.sh
+
+# The example scenes, from the synthetic scene generator.
+examples: build
+	./target/release/pedcast synth --pedestrians 12 --vehicles 6 --seed 1 -o examples/typical.json
+	./target/release/pedcast synth --pedestrians 150 --vehicles 40 --seed 2 -o examples/crowded.json
+	./target/release/pedcast synth --pedestrians 12 --vehicles 6 --seed 3 --hz 10 -o examples/typical-10hz.json
+
+clean-ort:
+	rm -rf .ort
