@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Reproduce every shipped model: train on the data in ../shared/data, export to ../models, check parity.
 # Each run resumes from its last checkpoint when restarted (--resume), so the script can be run again after an
-# interruption. Usage: ./train_all.sh [dut|eth-ucy|all]   (run from training/, with ../.venv)
+# interruption. Usage: ./train_all.sh [dut|eth-ucy|sequential|all]   (run from training/, with ../.venv)
+# On a shared 2-core machine, OMP_NUM_THREADS=1 and two of these in parallel (dut, eth-ucy) use it best.
 set -euo pipefail
 cd "$(dirname "$0")"
 PY=${PY:-../.venv/bin/python}
