@@ -92,7 +92,18 @@ def training_cell(rec: dict | None) -> tuple[str, str, str]:
     return (f"{rec['data']} train", f"{rec['best_epoch'] + 1} of {rec['epochs']}", f"{rec['wall_minutes']:.1f} min")
 
 
-def dut_section(cache: dict) -> list[str]:
+def dut_results(cache: dict) -> dict[str, tuple[Path, dict, dict | None]]:
+    """name -> (file, DUT val metrics, training record) for every shipped DUT model."""
+    names = DUT_ORDER + sorted(p.stem for p in MODELS_DIR.glob("*.onnx") if p.stem not in DUT_ORDER)
+    out = {}
+    for name in names:
+        path = MODELS_DIR / f"{name}.onnx"
+        if path.exists():
+            out[name] = (path, evaluate(path, "dut", "val", cache), record(path))
+    return out
+
+
+def dut_section(cache: dict, results: dict) -> list[str]:
     rows = ["### DUT (pedestrians and vehicles): validation clips " + ", ".join(data.DUT_VAL_CLIPS), "",
             "Best-of-20 ADE/FDE in metres (minimum per pedestrian; per scene in the next column), the sample mean's "
             "ADE/FDE, and the vehicle proximity rate (share of predicted points within 1 m of a vehicle's true "
@@ -102,12 +113,7 @@ def dut_section(cache: dict) -> list[str]:
             "| mean ADE / FDE | vehicle proximity | µs / scene |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     commands = []
-    for name in DUT_ORDER + sorted(p.stem for p in MODELS_DIR.glob("*.onnx") if p.stem not in DUT_ORDER):
-        path = MODELS_DIR / f"{name}.onnx"
-        if not path.exists():
-            continue
-        m = evaluate(path, "dut", "val", cache)
-        rec = record(path)
+    for name, (path, m, rec) in results.items():
         trained, best, wall = training_cell(rec)
         rows.append(f"| `{name}` | {parameters(path)} | {path.stat().st_size / 1024:.1f} KiB | {trained} | {best} "
                     f"| {wall} | {fmt(m['ade'])} / {fmt(m['fde'])} | {fmt(m['ade_scene_min'])} / "
@@ -120,16 +126,73 @@ def dut_section(cache: dict) -> list[str]:
             commands.append(f"- `{name}`: `python -m pedcast_train.export --model {name} --out ../models/{name}.onnx "
                             f"--trained-on none`")
     cv = {b: run_protocol(_baseline(b), cache[("dut", "val")], 1, seed=0) for b in ("cv", "cvm-s")}
-    rows.append(f"| CV (baseline, not shipped) | 0 | – | – | – | – | {fmt(cv['cv']['ade'])} / {fmt(cv['cv']['fde'])} "
-                f"| – | – | {cv['cv']['vehicle_proximity_rate'] * 100:.2f}% | – |")
-    rows.append(f"| CVM-S (baseline, not shipped) | 0 | – | – | – | – | {fmt(cv['cvm-s']['ade'])} / "
-                f"{fmt(cv['cvm-s']['fde'])} | {fmt(cv['cvm-s']['ade_scene_min'])} / {fmt(cv['cvm-s']['fde_scene_min'])}"
-                f" | {fmt(cv['cvm-s']['ade_mean'])} / {fmt(cv['cvm-s']['fde_mean'])} "
-                f"| {cv['cvm-s']['vehicle_proximity_rate'] * 100:.2f}% | – |")
+    for label, b in (("CV", "cv"), ("CVM-S", "cvm-s")):
+        m = cv[b]
+        rows.append(f"| {label} (baseline, not shipped) | 0 | – | – | – | – | {fmt(m['ade'])} / {fmt(m['fde'])} "
+                    f"| {fmt(m['ade_scene_min'])} / {fmt(m['fde_scene_min'])} | {fmt(m['ade_mean'])} / "
+                    f"{fmt(m['fde_mean'])} | {m['vehicle_proximity_rate'] * 100:.2f}% | – |")
     n = cv["cv"]["pedestrians"]
     rows += ["", f"{n} pedestrian-windows in {cv['cv']['scenes']} scenes. The data README gives CVM-S 0.396 / 0.787 "
              "and CV 0.595 / 1.212 on the same windows (CVM-S differs slightly with the random headings).", "",
-             "Commands (run in `training/`; `./train_all.sh dut` runs them all):", ""] + commands
+             "Commands (run in `training/`; `./train_all.sh dut` and `./train_all.sh sequential` run them all):",
+             ""] + commands
+    return rows
+
+
+# The paper's tables: which interactions each model uses (SI: social, PVI: vehicles, RP: relative positions in
+# the interaction inputs, RV: relative velocities too).
+TABLE_I = ["linear", "lstm", "social-lstm", "social-gan", "si-pvi-lstm", "conv", "social-stgcnn", "social-iwstcnn",
+           "si-pvi-conv"]
+TABLE_II = ["lstm", "si-lstm", "si-pvi-lstm", "si-lstm-vel", "si-pvi-lstm-vel"]
+TABLE_III = ["conv", "pvi-conv", "si-pvi-conv", "pvi-conv-vel", "si-pvi-conv-vel"]
+
+
+def _flags(path: Path) -> tuple[str, str, str, str]:
+    md = meta(path)
+    si, pvi = md["pedcast.uses_social"] == "true", md["pedcast.uses_vehicles"] == "true"
+    rv = path.stem.endswith("-vel")
+    mark = lambda b: "✓" if b else ""  # noqa: E731
+    return mark(si), mark(pvi), mark(si or pvi), mark(rv)
+
+
+def _change(results: dict, model: str, baselines: list[str]) -> str:
+    have = [b for b in baselines if b in results]
+    if model not in results or not have:
+        return "not measured (models missing)"
+    best = min(have, key=lambda b: results[b][1]["ade"])
+    a, b = results[model][1], results[best][1]
+    return (f"{(a['ade'] - b['ade']) / b['ade'] * 100:+.2f}% ADE, {(a['fde'] - b['fde']) / b['fde'] * 100:+.2f}% FDE "
+            f"against `{best}`")
+
+
+def paper_tables(results: dict) -> list[str]:
+    rows = ["### The paper's three tables, rebuilt on DUT val", "",
+            "Zhang & Berger report on the Waymo Open Dataset; its abstract gives the reductions of ADE / FDE that the "
+            "PVI extractor brings: 7.46% / 5.24% for the LSTM-based model against Social-LSTM and Social-GAN, "
+            "2.10% / 1.27% for the convolutional one against Social-STGCNN and Social-IWSTCNN. Its per-row Waymo "
+            "numbers were not available to us, so the reference column holds those reductions, and ours are "
+            "computed the same way (change of the error against the better baseline; negative = lower error) on "
+            "DUT val.", ""]
+    for title, names in (("Table I: all methods", TABLE_I), ("Table II: LSTM-based", TABLE_II),
+                         ("Table III: convolutional", TABLE_III)):
+        rows += [f"**{title}** (best-of-20, minimum per pedestrian, metres)", "",
+                 "| model | SI | PVI | RP | RV | ADE | FDE |", "|---|---|---|---|---|---|---|"]
+        for name in names:
+            if name in results:
+                path, m, _ = results[name]
+                rows.append(f"| `{name}` | " + " | ".join(_flags(path)) + f" | {fmt(m['ade'])} | {fmt(m['fde'])} |")
+            else:
+                rows.append(f"| `{name}` | not shipped yet | | | | | |")
+        rows.append("")
+    rows += ["| comparison | paper (Waymo) | ours (DUT val) |", "|---|---|---|",
+             f"| `si-pvi-lstm` vs Social-LSTM / Social-GAN | −7.46% ADE, −5.24% FDE | "
+             f"{_change(results, 'si-pvi-lstm', ['social-lstm', 'social-gan'])} |",
+             f"| `si-pvi-conv` vs Social-STGCNN / Social-IWSTCNN | −2.10% ADE, −1.27% FDE | "
+             f"{_change(results, 'si-pvi-conv', ['social-stgcnn', 'social-iwstcnn'])} |",
+             f"| `si-pvi-lstm` vs `si-lstm` (PVI on the LSTM) | – | {_change(results, 'si-pvi-lstm', ['si-lstm'])} |",
+             f"| `si-pvi-conv` vs `social-iwstcnn` (PVI on the conv) | – | "
+             f"{_change(results, 'si-pvi-conv', ['social-iwstcnn'])} |",
+             f"| `pvi-conv` vs `conv` | – | {_change(results, 'pvi-conv', ['conv'])} |"]
     return rows
 
 
@@ -190,7 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=MODELS_DIR / "MODELS.md")
     args = p.parse_args(argv)
     cache: dict = {}
-    block = [BEGIN, ""] + dut_section(cache) + [""] + eth_ucy_section(cache) + ["", END]
+    results = dut_results(cache)
+    block = ([BEGIN, ""] + dut_section(cache, results) + [""] + paper_tables(results) + [""]
+             + eth_ucy_section(cache) + ["", END])
     text = args.out.read_text() if args.out.exists() else f"# Models\n\n{BEGIN}\n{END}\n"
     head, rest = text.split(BEGIN, 1)
     tail = rest.split(END, 1)[1]
