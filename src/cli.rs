@@ -10,6 +10,7 @@ use tracing_subscriber::EnvFilter;
 
 use crate::config::{Cli, Command, EvalArgs, LogFormat, PredictArgs, RuntimeArgs, ServeArgs, SynthArgs};
 use crate::error::ErrorEnvelope;
+use crate::grpc;
 use crate::http::{self, AppState};
 use crate::model::Registry;
 use crate::predict::{Predictor, PredictorConfig};
@@ -39,15 +40,42 @@ pub fn run(cli: Cli) -> anyhow::Result<u8> {
 }
 
 fn serve(args: ServeArgs) -> anyhow::Result<u8> {
-    let registry = Registry::load(&args.runtime.runtime_options())?;
-    let predictor = Predictor::new(registry, args.predictor_config());
-    tracing::info!(models = %predictor.registry().names(), default = %predictor.registry().default_name(), "models ready");
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async move {
+        let metrics = crate::metrics::install();
+        let drain_delay = Duration::from_secs_f64(args.drain_delay_s.max(0.0));
+        let drain_timeout = Duration::from_secs_f64(args.drain_timeout_s.max(0.0));
+        // One signal, two servers: each drains on its own (health / readiness off, delay, close, wait).
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            http::shutdown_signal().await;
+            let _ = stop_tx.send(true);
+        });
+        let stopped = move || {
+            let mut rx = stop_rx.clone();
+            async move {
+                let _ = rx.wait_for(|stop| *stop).await;
+            }
+        };
+
+        // gRPC listens first, health NOT_SERVING, so that clients can watch the start-up.
+        let grpc_state = grpc::GrpcState::new(args.grpc.config()).await;
+        let grpc_listener = tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {}", args.grpc_addr))?;
+        // Tests and scripts read this line to find the port when binding :0.
+        tracing::info!("listening on grpc://{}", grpc_listener.local_addr()?);
+        let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state.clone(), stopped(), drain_delay, drain_timeout));
+
+        tokio::time::sleep(Duration::from_millis(args.debug_load_delay_ms)).await;
+        let options = args.runtime.runtime_options();
+        let registry = tokio::task::spawn_blocking(move || Registry::load(&options)).await.context("model loading failed")??;
+        let predictor = Predictor::new(registry, args.predictor_config());
+        tracing::info!(models = %predictor.registry().names(), default = %predictor.registry().default_name(), "models ready");
+        grpc_state.ready(predictor.clone()).await;
+
         let draining = Arc::new(AtomicBool::new(false));
         let state = AppState {
             predictor,
-            metrics: crate::metrics::install(),
+            metrics,
             draining: draining.clone(),
             max_body_bytes: args.limits.max_body_bytes,
             body_timeout: Duration::from_secs(args.body_timeout_s),
@@ -57,15 +85,9 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         let addr = listener.local_addr()?;
         // Tests and scripts read this line to find the port when binding :0.
         tracing::info!("listening on http://{addr}");
-        http::serve(
-            listener,
-            app,
-            draining,
-            http::shutdown_signal(),
-            Duration::from_secs_f64(args.drain_delay_s.max(0.0)),
-            Duration::from_secs_f64(args.drain_timeout_s.max(0.0)),
-        )
-        .await?;
+        let (http_result, grpc_result) = tokio::join!(http::serve(listener, app, draining, stopped(), drain_delay, drain_timeout), grpc_server);
+        http_result?;
+        grpc_result.context("the gRPC server task failed")??;
         tracing::info!("stopped");
         Ok(0)
     })

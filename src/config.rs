@@ -6,12 +6,13 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+use crate::grpc::GrpcConfig;
 use crate::model::RuntimeOptions;
 use crate::predict::PredictorConfig;
 use crate::validate::Limits;
 
 #[derive(Debug, Parser)]
-#[command(name = "pedcast", version, about = "Pedestrian trajectory forecasts from ONNX models, over HTTP or offline")]
+#[command(name = "pedcast", version, about = "Pedestrian trajectory forecasts from ONNX models, over HTTP and gRPC or offline")]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -31,7 +32,7 @@ pub enum LogFormat {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Serve the REST API.
+    /// Serve the REST API and the gRPC API.
     Serve(ServeArgs),
     /// Forecast one scene file offline and print the same JSON the API answers.
     Predict(PredictArgs),
@@ -111,6 +112,12 @@ impl LimitArgs {
 pub struct ServeArgs {
     #[arg(long, env = "PEDCAST_HTTP_ADDR", default_value = "0.0.0.0:8080")]
     pub http_addr: SocketAddr,
+    /// gRPC listen address (pedcast.v1.Predictor, grpc.health.v1, reflection); it listens before the models
+    /// load, with health NOT_SERVING until they are.
+    #[arg(long, env = "PEDCAST_GRPC_ADDR", default_value = "0.0.0.0:50051")]
+    pub grpc_addr: SocketAddr,
+    #[command(flatten)]
+    pub grpc: GrpcArgs,
     #[command(flatten)]
     pub runtime: RuntimeArgs,
     #[command(flatten)]
@@ -134,6 +141,28 @@ pub struct ServeArgs {
     /// Test hook: adds POST /v1/debug/panic, which panics in its handler.
     #[arg(long, env = "PEDCAST_DEBUG_ROUTES", hide = true)]
     pub debug_routes: bool,
+    /// Test hook: waits this long before loading the models (to observe the start-up health states).
+    #[arg(long, env = "PEDCAST_DEBUG_LOAD_DELAY_MS", hide = true, default_value_t = 0)]
+    pub debug_load_delay_ms: u64,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct GrpcArgs {
+    /// Largest gRPC request message in bytes; larger ones are refused (OUT_OF_RANGE).
+    #[arg(long, env = "PEDCAST_GRPC_MAX_RECV_BYTES", default_value_t = 4 * 1024 * 1024)]
+    pub grpc_max_recv_bytes: usize,
+    /// Largest gRPC response message in bytes (512 pedestrians × 100 samples need about 5 MB).
+    #[arg(long, env = "PEDCAST_GRPC_MAX_SEND_BYTES", default_value_t = 16 * 1024 * 1024)]
+    pub grpc_max_send_bytes: usize,
+    /// Requests of one PredictStream call in flight at once; answers keep the request order.
+    #[arg(long, env = "PEDCAST_GRPC_STREAM_WINDOW", default_value_t = 16)]
+    pub grpc_stream_window: usize,
+}
+
+impl GrpcArgs {
+    pub fn config(&self) -> GrpcConfig {
+        GrpcConfig { max_recv_bytes: self.grpc_max_recv_bytes, max_send_bytes: self.grpc_max_send_bytes, stream_window: self.grpc_stream_window.max(1) }
+    }
 }
 
 impl ServeArgs {

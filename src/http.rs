@@ -238,13 +238,13 @@ async fn debug_panic() -> Response {
 async fn track(req: Request, next: Next) -> Response {
     let route = req.extensions().get::<MatchedPath>().map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
     let started = Instant::now();
-    gauge!(m::IN_FLIGHT).increment(1.0);
+    gauge!(m::IN_FLIGHT, "transport" => "http").increment(1.0);
     let resp = next.run(req).await;
-    gauge!(m::IN_FLIGHT).decrement(1.0);
+    gauge!(m::IN_FLIGHT, "transport" => "http").decrement(1.0);
     let model = resp.extensions().get::<ModelLabel>().map_or_else(|| "none".to_string(), |l| l.0.clone());
     let status = resp.status().as_u16().to_string();
-    counter!(m::REQUESTS, "route" => route.clone(), "model" => model, "status" => status).increment(1);
-    histogram!(m::REQUEST_SECONDS, "route" => route).record(started.elapsed().as_secs_f64());
+    counter!(m::REQUESTS, "route" => route.clone(), "model" => model, "status" => status, "transport" => "http").increment(1);
+    histogram!(m::REQUEST_SECONDS, "route" => route, "transport" => "http").record(started.elapsed().as_secs_f64());
     resp
 }
 

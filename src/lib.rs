@@ -1,12 +1,13 @@
 //! pedcast: pedestrian trajectory forecasts from ONNX models (contract v1, models/README.md).
 //!
-//! Imports run one way: `cli` → `http` / `eval` → `predict` → `model`, `validate`, `sampling` → `scene`, `error`.
-//! `predict` is the transport-independent core; `http` is a thin adapter over it.
+//! Imports run one way: `cli` → `http` / `grpc` / `eval` → `predict` → `model`, `validate`, `sampling` → `scene`, `error`.
+//! `predict` is the transport-independent core; `http` and `grpc` are thin adapters over it.
 
 pub mod cli;
 pub mod config;
 pub mod error;
 pub mod eval;
+pub mod grpc;
 pub mod http;
 pub mod metrics;
 pub mod model;

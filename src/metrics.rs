@@ -41,9 +41,9 @@ pub fn install() -> PrometheusHandle {
 
 fn describe() {
     use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
-    describe_counter!(REQUESTS, "HTTP requests by route, model and status");
-    describe_histogram!(REQUEST_SECONDS, Unit::Seconds, "HTTP request latency by route");
-    describe_gauge!(IN_FLIGHT, "HTTP requests being handled");
+    describe_counter!(REQUESTS, "requests by route, model, status and transport (http: HTTP status; grpc: gRPC code, one per stream message)");
+    describe_histogram!(REQUEST_SECONDS, Unit::Seconds, "request latency by route and transport");
+    describe_gauge!(IN_FLIGHT, "requests being handled, by transport (an open gRPC stream counts once)");
     describe_histogram!(VALIDATION_SECONDS, Unit::Seconds, "scene validation and tensor building");
     describe_histogram!(QUEUE_WAIT_SECONDS, Unit::Seconds, "wait for an inference slot");
     describe_gauge!(QUEUE_DEPTH, "scenes waiting for an inference slot");

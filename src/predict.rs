@@ -142,9 +142,9 @@ impl Predictor {
 
     async fn run(&self, p: Prepared) -> Result<Forecast, PredictError> {
         let waited = Instant::now();
-        gauge!(m::QUEUE_DEPTH).increment(1.0);
+        let queued = Queued::new();
         let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.inner.slots.clone().acquire_owned()).await;
-        gauge!(m::QUEUE_DEPTH).decrement(1.0);
+        drop(queued);
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let slot = match slot {
             Ok(Ok(slot)) => slot,
@@ -164,6 +164,23 @@ impl Predictor {
         .await;
         // A panic in inference is a bug: the caller gets `internal`, the server stays up.
         joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
+    }
+}
+
+/// A scene waiting for an inference slot, counted in the queue gauge until it gets one or its caller goes away
+/// (a dropped future, e.g. a cancelled gRPC stream, must not leave the gauge up).
+struct Queued;
+
+impl Queued {
+    fn new() -> Self {
+        gauge!(m::QUEUE_DEPTH).increment(1.0);
+        Queued
+    }
+}
+
+impl Drop for Queued {
+    fn drop(&mut self) {
+        gauge!(m::QUEUE_DEPTH).decrement(1.0);
     }
 }
 

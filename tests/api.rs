@@ -344,8 +344,8 @@ fn operations_endpoints_request_ids_metrics_and_panics() {
     let (s, text, _) = get(&server.url("/metrics"));
     assert_eq!(s, 200);
     for needle in [
-        r#"pedcast_requests_total{route="/v1/predict",model="linear",status="200"}"#,
-        r#"pedcast_requests_total{route="/v1/debug/panic",model="none",status="500"}"#,
+        r#"pedcast_requests_total{route="/v1/predict",model="linear",status="200",transport="http"}"#,
+        r#"pedcast_requests_total{route="/v1/debug/panic",model="none",status="500",transport="http"}"#,
         "pedcast_inference_seconds_bucket{model=\"linear\"",
         "pedcast_validation_seconds_count",
         "pedcast_queue_wait_seconds_count",

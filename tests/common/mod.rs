@@ -40,6 +40,8 @@ pub fn shipped_models() -> Vec<String> {
 pub struct Server {
     child: Child,
     pub base: String,
+    /// `http://127.0.0.1:PORT` of the gRPC listener (tests/grpc*.rs).
+    pub grpc: String,
     pub logs: mpsc::Receiver<String>,
 }
 
@@ -52,7 +54,7 @@ impl Server {
     pub fn start_with_models(models: &Path, extra: &[&str]) -> Server {
         let mut child = Command::new(bin())
             .arg("serve")
-            .args(["--http-addr", "127.0.0.1:0", "--models-dir"])
+            .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--models-dir"])
             .arg(models)
             .arg("--ort-lib")
             .arg(ort_lib())
@@ -63,9 +65,15 @@ impl Server {
             .expect("spawn pedcast");
         let stderr = child.stderr.take().expect("piped");
         let (addr_tx, addr_rx) = mpsc::channel();
+        let (grpc_tx, grpc_rx) = mpsc::channel();
         let (log_tx, logs) = mpsc::channel();
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if let Some(i) = line.find("listening on grpc://") {
+                    let rest = &line[i + "listening on grpc://".len()..];
+                    let addr: String = rest.chars().take_while(|c| !c.is_whitespace() && *c != '"').collect();
+                    let _ = grpc_tx.send(format!("http://{addr}"));
+                }
                 if let Some(i) = line.find("listening on http://") {
                     let rest = &line[i + "listening on ".len()..];
                     let addr: String = rest.chars().take_while(|c| !c.is_whitespace() && *c != '"').collect();
@@ -82,7 +90,9 @@ impl Server {
                 panic!("pedcast did not start listening:\n{}", lines.join("\n"));
             }
         };
-        Server { child, base, logs }
+        // The gRPC listener is up before the models load, so before the HTTP one.
+        let grpc = grpc_rx.try_recv().unwrap_or_default();
+        Server { child, base, grpc, logs }
     }
 
     pub fn url(&self, path: &str) -> String {

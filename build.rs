@@ -1,0 +1,24 @@
+//! Generates the gRPC code of `proto/pedcast/v1/predictor.proto` into OUT_DIR (nothing generated is committed),
+//! with the `protoc` of the protoc-bin-vendored crate, so that no system protobuf compiler is needed.
+//! `google.rpc.Status` maps onto tonic-types' own type; the file descriptor set (the proto, its imports and
+//! their comments) is written beside the code for the reflection service.
+
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let protoc = match std::env::var_os("PROTOC") {
+        Some(p) => PathBuf::from(p),
+        None => protoc_bin_vendored::protoc_bin_path()?,
+    };
+    let wkt = protoc_bin_vendored::include_path()?;
+    let mut config = tonic_prost_build::Config::new();
+    config.protoc_executable(protoc);
+    let out = PathBuf::from(std::env::var("OUT_DIR")?);
+    tonic_prost_build::configure()
+        .file_descriptor_set_path(out.join("pedcast_descriptor.bin"))
+        .extern_path(".google.rpc", "::tonic_types::pb")
+        .compile_with_config(config, &[PathBuf::from("proto/pedcast/v1/predictor.proto")], &[PathBuf::from("proto"), wkt])?;
+    println!("cargo:rerun-if-changed=proto");
+    println!("cargo:rerun-if-env-changed=PROTOC");
+    Ok(())
+}

@@ -1,0 +1,394 @@
+//! The gRPC adapter (`proto/pedcast/v1/predictor.proto`): protobuf in, the core's answer out. Like `http`, it
+//! holds no prediction logic: it converts messages to and from the core's types, calls the `Predictor`, and maps
+//! errors to gRPC statuses in exactly one place, `status_of`. Beside the `pedcast.v1.Predictor` service it serves
+//! `grpc.health.v1.Health` and server reflection (v1 and v1alpha).
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+use futures_util::{Stream, StreamExt};
+use metrics::{counter, gauge, histogram};
+use prost::Message;
+use tonic::{Code, Request, Response, Status, Streaming};
+use tonic_health::pb::health_server::HealthServer;
+use tonic_health::server::{HealthReporter, HealthService};
+use tonic_health::ServingStatus;
+use tonic_types::{ErrorDetails, FieldViolation, StatusExt};
+
+use crate::error::PredictError;
+use crate::metrics as m;
+use crate::predict::Predictor;
+use crate::scene::{self, AgentId, AgentKind, Forecast};
+
+/// The generated messages, client and server of `pedcast.v1` (from build.rs, into OUT_DIR).
+pub mod pb {
+    tonic::include_proto!("pedcast.v1");
+    /// The proto and its imports, with comments, for the reflection service.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("pedcast_descriptor");
+}
+
+use pb::predictor_server::{Predictor as PredictorRpc, PredictorServer};
+use pb::AgentType;
+
+/// The health service name of the prediction service (besides "", the server as a whole).
+pub const SERVICE_NAME: &str = "pedcast.v1.Predictor";
+/// The domain of every `google.rpc.ErrorInfo` the server sends; its `reason` is the REST error code.
+pub const ERROR_DOMAIN: &str = "pedcast";
+
+// ---------------------------------------------------------------------------------------------- errors
+
+/// The one mapping from core errors to gRPC codes.
+pub fn code_of(e: &PredictError) -> Code {
+    use PredictError::*;
+    match e {
+        MalformedJson { .. } | InvalidRequest { .. } => Code::InvalidArgument,
+        BodyTooLarge { .. } => Code::ResourceExhausted,
+        BodyTimeout { .. } => Code::DeadlineExceeded,
+        RouteNotFound { .. } | MethodNotAllowed { .. } => Code::Unimplemented,
+        UnknownModel { .. } => Code::NotFound,
+        NumSamplesOutOfRange { .. }
+        | NoFrames
+        | TooManyFrames { .. }
+        | TooManyAgents { .. }
+        | TooManyPedestrians { .. }
+        | TooManyVehicles { .. }
+        | TooManyScenes { .. }
+        | NonFiniteNumber { .. }
+        | TimestampsNotIncreasing { .. }
+        | CoordinateOutOfRange { .. }
+        | DuplicateAgentId { .. }
+        | UnknownAgentType { .. }
+        | InsufficientHistory { .. } => Code::InvalidArgument,
+        Overloaded { .. } => Code::ResourceExhausted,
+        ShuttingDown => Code::Unavailable,
+        Inference { .. } | Internal { .. } => Code::Internal,
+    }
+}
+
+/// The status a client gets for a core error: its code, the same sentence as REST, and as details an ErrorInfo
+/// (reason = the REST code), a BadRequest with the REST details (field = path, description = reason) and, where
+/// waiting helps, a RetryInfo.
+pub fn status_of(e: &PredictError) -> Status {
+    let code = code_of(e);
+    if code == Code::Internal {
+        tracing::error!(code = e.code(), "{e}");
+    } else {
+        tracing::debug!(code = e.code(), "{e}");
+    }
+    let mut details = ErrorDetails::new();
+    details.set_error_info(e.code(), ERROR_DOMAIN, HashMap::new());
+    let violations: Vec<FieldViolation> = e.details().into_iter().map(|d| FieldViolation::new(d.path, d.reason)).collect();
+    if !violations.is_empty() {
+        details.set_bad_request(violations);
+    }
+    if let Some(s) = e.retry_after() {
+        details.set_retry_info(Some(Duration::from_secs(s)));
+    }
+    Status::with_error_details(code, e.to_string(), details)
+}
+
+/// A status as the `google.rpc.Status` message a stream response carries (the same bytes tonic sends in the
+/// `grpc-status-details-bin` trailer of a unary call).
+fn rpc_status(status: &Status) -> tonic_types::pb::Status {
+    tonic_types::pb::Status::decode(status.details()).unwrap_or_else(|_| tonic_types::pb::Status {
+        code: status.code() as i32,
+        message: status.message().to_string(),
+        details: Vec::new(),
+    })
+}
+
+// ---------------------------------------------------------------------------------------------- conversions
+
+fn agent_kind(t: i32) -> String {
+    match AgentType::try_from(t) {
+        Ok(AgentType::Pedestrian) => AgentKind::Pedestrian.as_str().to_string(),
+        Ok(AgentType::Vehicle) => AgentKind::Vehicle.as_str().to_string(),
+        Ok(AgentType::Cyclist) => AgentKind::Cyclist.as_str().to_string(),
+        Ok(AgentType::Other) => AgentKind::Other.as_str().to_string(),
+        // Not a kind the core knows: validation rejects it with unknown_agent_type at its path.
+        Ok(AgentType::Unspecified) => AgentType::Unspecified.as_str_name().to_string(),
+        Err(_) => t.to_string(),
+    }
+}
+
+fn agent_type(kind: &str) -> AgentType {
+    match AgentKind::parse(kind) {
+        Some(AgentKind::Pedestrian) => AgentType::Pedestrian,
+        Some(AgentKind::Vehicle) => AgentType::Vehicle,
+        Some(AgentKind::Cyclist) => AgentType::Cyclist,
+        Some(AgentKind::Other) => AgentType::Other,
+        None => AgentType::Unspecified,
+    }
+}
+
+fn id_text(id: &AgentId) -> String {
+    match id {
+        AgentId::Int(i) => i.to_string(),
+        AgentId::Str(s) => s.clone(),
+    }
+}
+
+/// A request as the core's scene request; every rule is checked by the core, as for REST.
+pub fn to_core(req: pb::PredictRequest) -> scene::PredictRequest {
+    scene::PredictRequest {
+        model: (!req.model.is_empty()).then_some(req.model),
+        num_samples: req.num_samples.map(i64::from),
+        seed: req.seed,
+        frames: req
+            .frames
+            .into_iter()
+            .map(|f| scene::Frame {
+                t: f.t,
+                agents: f.agents.into_iter().map(|a| scene::Agent { id: AgentId::Str(a.id), kind: agent_kind(a.r#type), x: a.x, y: a.y }).collect(),
+            })
+            .collect(),
+    }
+}
+
+/// A scene request (e.g. a REST body read with `scene::from_json`) as a gRPC request; for clients (the examples,
+/// the load generator, the tests). Integer ids become their decimal text.
+pub fn from_core(req: &scene::PredictRequest, request_id: impl Into<String>) -> pb::PredictRequest {
+    pb::PredictRequest {
+        request_id: request_id.into(),
+        model: req.model.clone().unwrap_or_default(),
+        num_samples: req.num_samples.map(|n| n.clamp(0, u32::MAX as i64) as u32),
+        seed: req.seed,
+        frames: req
+            .frames
+            .iter()
+            .map(|f| pb::Frame {
+                t: f.t,
+                agents: f.agents.iter().map(|a| pb::Agent { id: id_text(&a.id), r#type: agent_type(&a.kind).into(), x: a.x, y: a.y }).collect(),
+            })
+            .collect(),
+    }
+}
+
+/// A forecast as a response; positions are the REST response's numbers, each as the nearest f32.
+pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
+    let flat = |pts: &mut dyn Iterator<Item = &[f64; 2]>| pts.flat_map(|p| [p[0] as f32, p[1] as f32]).collect::<Vec<f32>>();
+    pb::PredictResponse {
+        request_id,
+        model: f.model,
+        model_version: f.model_version,
+        dt: f.dt,
+        t0: f.t0,
+        horizon: f.horizon,
+        num_samples: f.num_samples,
+        seed: f.seed,
+        pedestrians: f
+            .pedestrians
+            .iter()
+            .map(|p| pb::PedestrianForecast {
+                id: id_text(&p.id),
+                observed_steps: p.observed_steps.into(),
+                mean: flat(&mut p.mean.iter()),
+                samples: flat(&mut p.samples.iter().flatten()),
+            })
+            .collect(),
+        skipped: f.skipped.iter().map(|s| pb::Skipped { id: id_text(&s.id), r#type: agent_type(&s.kind).into(), reason: s.reason.clone() }).collect(),
+        error: None,
+    }
+}
+
+fn model_info(m: &crate::model::ModelInfo) -> pb::ModelInfo {
+    pb::ModelInfo {
+        name: m.name.clone(),
+        version: m.version.clone(),
+        description: m.description.clone(),
+        uses_vehicles: m.uses_vehicles,
+        uses_social: m.uses_social,
+        stochastic: m.stochastic,
+        obs_len: m.obs_len as u32,
+        pred_len: m.pred_len as u32,
+        dt: m.dt,
+        trained_on: m.trained_on.clone(),
+        noise_dim: m.noise_dim as u32,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------- the service
+
+#[derive(Debug, Clone)]
+pub struct GrpcConfig {
+    /// Largest request message the server decodes; larger ones are refused with OUT_OF_RANGE.
+    pub max_recv_bytes: usize,
+    /// Largest response message the server encodes.
+    pub max_send_bytes: usize,
+    /// Requests of one PredictStream in flight at once (answers still go out in request order).
+    pub stream_window: usize,
+}
+
+/// The state the gRPC server shares with the rest of the process: the predictor (set once the models are
+/// loaded) and the health statuses.
+#[derive(Clone)]
+pub struct GrpcState {
+    predictor: Arc<OnceLock<Predictor>>,
+    health: HealthReporter,
+    config: GrpcConfig,
+}
+
+impl GrpcState {
+    /// NOT_SERVING, for "" and the prediction service, until `ready`.
+    pub async fn new(config: GrpcConfig) -> Self {
+        let st = GrpcState { predictor: Arc::new(OnceLock::new()), health: HealthReporter::new(), config };
+        st.set_health(ServingStatus::NotServing).await;
+        st
+    }
+
+    /// The models are loaded: serve predictions, health SERVING.
+    pub async fn ready(&self, predictor: Predictor) {
+        let _ = self.predictor.set(predictor);
+        self.set_health(ServingStatus::Serving).await;
+    }
+
+    /// Draining: health NOT_SERVING (calls are still answered until the listener closes).
+    pub async fn draining(&self) {
+        self.set_health(ServingStatus::NotServing).await;
+    }
+
+    async fn set_health(&self, status: ServingStatus) {
+        for name in ["", SERVICE_NAME] {
+            self.health.set_service_status(name, status).await;
+        }
+    }
+
+    fn predictor(&self) -> Result<&Predictor, Status> {
+        self.predictor.get().ok_or_else(|| Status::unavailable("the models are still loading; retry shortly (grpc.health.v1 tells when)"))
+    }
+}
+
+/// The gRPC calls being handled (an open stream counts once), as `pedcast_requests_in_flight{transport="grpc"}`;
+/// dropped with the call, also when the client cancels it.
+struct InFlight;
+
+impl InFlight {
+    fn new() -> Self {
+        gauge!(m::IN_FLIGHT, "transport" => "grpc").increment(1.0);
+        InFlight
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        gauge!(m::IN_FLIGHT, "transport" => "grpc").decrement(1.0);
+    }
+}
+
+fn record(route: &'static str, model: &str, code: Code, started: Instant) {
+    let status = format!("{code:?}");
+    counter!(m::REQUESTS, "route" => route, "model" => model.to_string(), "status" => status, "transport" => "grpc").increment(1);
+    histogram!(m::REQUEST_SECONDS, "route" => route, "transport" => "grpc").record(started.elapsed().as_secs_f64());
+}
+
+/// One request through the core, answered as a response or as the status `Predict` would fail with.
+async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
+    let started = Instant::now();
+    let request_id = req.request_id.clone();
+    match predictor.predict(to_core(req)).await {
+        Ok(forecast) => {
+            let model = forecast.model.clone();
+            let resp = to_pb(request_id, forecast);
+            record(route, &model, Code::Ok, started);
+            Ok(resp)
+        }
+        Err(e) => {
+            let status = status_of(&e);
+            record(route, "none", status.code(), started);
+            Err((request_id, status))
+        }
+    }
+}
+
+const PREDICT: &str = "/pedcast.v1.Predictor/Predict";
+const PREDICT_STREAM: &str = "/pedcast.v1.Predictor/PredictStream";
+
+type ResponseStream = Pin<Box<dyn Stream<Item = Result<pb::PredictResponse, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl PredictorRpc for GrpcState {
+    async fn predict(&self, request: Request<pb::PredictRequest>) -> Result<Response<pb::PredictResponse>, Status> {
+        let _in_flight = InFlight::new();
+        let predictor = self.predictor()?;
+        predict_one(predictor, PREDICT, request.into_inner()).await.map(Response::new).map_err(|(_, status)| status)
+    }
+
+    type PredictStreamStream = ResponseStream;
+
+    /// Up to `stream_window` requests run at once and answers leave in request order (`buffered`). When the
+    /// client goes away tonic drops this stream, and with it every request not yet answered: their admission
+    /// and queue places are released at once (an inference already running finishes, unseen).
+    async fn predict_stream(&self, request: Request<Streaming<pb::PredictRequest>>) -> Result<Response<ResponseStream>, Status> {
+        let in_flight = InFlight::new();
+        let predictor = self.predictor()?.clone();
+        let window = self.config.stream_window.max(1);
+        let answers = request
+            .into_inner()
+            .map(move |msg| {
+                let predictor = predictor.clone();
+                let _held = &in_flight;
+                async move {
+                    match msg {
+                        Ok(req) => Ok(predict_one(&predictor, PREDICT_STREAM, req).await.unwrap_or_else(|(request_id, status)| {
+                            pb::PredictResponse { request_id, error: Some(rpc_status(&status)), ..Default::default() }
+                        })),
+                        // The stream itself broke (e.g. a message over the size limit): it ends with that status.
+                        Err(status) => Err(status),
+                    }
+                }
+            })
+            .buffered(window);
+        Ok(Response::new(Box::pin(answers)))
+    }
+
+    async fn list_models(&self, _request: Request<pb::ListModelsRequest>) -> Result<Response<pb::ListModelsResponse>, Status> {
+        let reg = self.predictor()?.registry();
+        Ok(Response::new(pb::ListModelsResponse { default_model: reg.default_name().to_string(), models: reg.models().map(|m| model_info(&m.info)).collect() }))
+    }
+}
+
+/// Serves Predictor, Health and reflection until `shutdown` resolves, then: health NOT_SERVING for
+/// `drain_delay` while still serving, then the listener closes and calls in flight get up to `drain_timeout`.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: GrpcState,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+    drain_delay: Duration,
+    drain_timeout: Duration,
+) -> anyhow::Result<()> {
+    let reflection = || tonic_reflection::server::Builder::configure().register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET);
+    let reflection_v1 = reflection().build_v1()?;
+    let reflection_v1alpha = reflection().build_v1alpha()?;
+    let health = HealthServer::new(HealthService::from_health_reporter(state.health.clone()));
+    let predictor = PredictorServer::new(state.clone())
+        .max_decoding_message_size(state.config.max_recv_bytes)
+        .max_encoding_message_size(state.config.max_send_bytes);
+    let (close_tx, close_rx) = tokio::sync::oneshot::channel::<()>();
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    let server = tokio::spawn(
+        tonic::transport::Server::builder()
+            .add_service(health)
+            .add_service(predictor)
+            .add_service(reflection_v1)
+            .add_service(reflection_v1alpha)
+            .serve_with_incoming_shutdown(incoming, async {
+                let _ = close_rx.await;
+            }),
+    );
+    shutdown.await;
+    state.draining().await;
+    tracing::info!(delay_s = drain_delay.as_secs_f64(), "shutting down: gRPC health now NOT_SERVING");
+    tokio::time::sleep(drain_delay).await;
+    let _ = close_tx.send(());
+    match tokio::time::timeout(drain_timeout, server).await {
+        Ok(Ok(result)) => Ok(result?),
+        Ok(Err(join)) => Err(anyhow::anyhow!("the gRPC server failed: {join}")),
+        Err(_) => {
+            tracing::warn!("gRPC calls in flight did not finish within {drain_timeout:?}; exiting anyway");
+            Ok(())
+        }
+    }
+}
