@@ -303,6 +303,23 @@ async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::Predic
     }
 }
 
+/// A spawned request of a stream, aborted when the stream is dropped before its answer is taken.
+struct AbortOnDrop(tokio::task::JoinHandle<Result<pb::PredictResponse, Status>>);
+
+impl Future for AbortOnDrop {
+    type Output = Result<pb::PredictResponse, Status>;
+
+    fn poll(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Self::Output> {
+        Pin::new(&mut self.0).poll(cx).map(|joined| joined.unwrap_or_else(|e| Err(status_of(&PredictError::Internal { message: format!("stream task failed: {e}") }))))
+    }
+}
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
 const PREDICT: &str = "/pedcast.v1.Predictor/Predict";
 const PREDICT_STREAM: &str = "/pedcast.v1.Predictor/PredictStream";
 
@@ -318,9 +335,10 @@ impl PredictorRpc for GrpcState {
 
     type PredictStreamStream = ResponseStream;
 
-    /// Up to `stream_window` requests run at once and answers leave in request order (`buffered`). When the
-    /// client goes away tonic drops this stream, and with it every request not yet answered: their admission
-    /// and queue places are released at once (an inference already running finishes, unseen).
+    /// Up to `stream_window` requests run at once, each as its own task (so that they progress while the client
+    /// is slow to read), and answers leave in request order (`buffered`). When the client cancels, tonic drops
+    /// this stream, and with it every request not yet answered: their tasks are aborted, their admission and
+    /// queue places released at once (an inference already running finishes, unseen).
     async fn predict_stream(&self, request: Request<Streaming<pb::PredictRequest>>) -> Result<Response<ResponseStream>, Status> {
         let in_flight = InFlight::new();
         let predictor = self.predictor()?.clone();
@@ -328,9 +346,9 @@ impl PredictorRpc for GrpcState {
         let answers = request
             .into_inner()
             .map(move |msg| {
-                let predictor = predictor.clone();
                 let _held = &in_flight;
-                async move {
+                let predictor = predictor.clone();
+                AbortOnDrop(tokio::spawn(async move {
                     match msg {
                         Ok(req) => Ok(predict_one(&predictor, PREDICT_STREAM, req).await.unwrap_or_else(|(request_id, status)| {
                             pb::PredictResponse { request_id, error: Some(rpc_status(&status)), ..Default::default() }
@@ -338,7 +356,7 @@ impl PredictorRpc for GrpcState {
                         // The stream itself broke (e.g. a message over the size limit): it ends with that status.
                         Err(status) => Err(status),
                     }
-                }
+                }))
             })
             .buffered(window);
         Ok(Response::new(Box::pin(answers)))
@@ -359,7 +377,11 @@ pub async fn serve(
     drain_delay: Duration,
     drain_timeout: Duration,
 ) -> anyhow::Result<()> {
-    let reflection = || tonic_reflection::server::Builder::configure().register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET);
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
     let reflection_v1 = reflection().build_v1()?;
     let reflection_v1alpha = reflection().build_v1alpha()?;
     let health = HealthServer::new(HealthService::from_health_reporter(state.health.clone()));
