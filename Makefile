@@ -1,18 +1,20 @@
 # pedcast: `make run` serves the shipped models on :8080, `make test` runs every test (Rust and Python).
 # Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
-# the Python environment .venv from training/requirements.txt.
+# the Python environment .venv from training/requirements.txt, and .venv-examples (grpcio, for
+# examples/fleet_sim.py) from examples/requirements.txt.
 
 PYTHON ?= python3
 ORT_LIB := .ort/libonnxruntime.so.1.31.1
 VENV_STAMP := .venv/.installed
+EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CARGO ?= cargo
 
-.PHONY: run test build ort venv rust-test py-test bench examples clean-ort
+.PHONY: run test build ort venv venv-examples rust-test py-test bench examples clean-ort
 
 run: build
 	./target/release/pedcast serve
 
-test: ort venv
+test: ort venv venv-examples
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
 
@@ -23,6 +25,14 @@ ort: $(ORT_LIB)
 
 $(ORT_LIB):
 	PYTHON=$(PYTHON) scripts/fetch-ort.sh
+
+venv-examples: $(EXAMPLES_VENV_STAMP)
+
+$(EXAMPLES_VENV_STAMP): examples/requirements.txt
+	test -x .venv-examples/bin/python || $(PYTHON) -m venv .venv-examples
+	.venv-examples/bin/python -m pip install --quiet --upgrade pip
+	.venv-examples/bin/python -m pip install --quiet -r examples/requirements.txt
+	touch $@
 
 venv: $(VENV_STAMP)
 

@@ -1,0 +1,78 @@
+//! The gRPC client examples against a server started here: `examples/grpc_client.rs` (built by `cargo test`) and
+//! `examples/fleet_sim.py` (Python with grpcio from `.venv-examples`, which `make test` creates from
+//! examples/requirements.txt; its stubs come from proto/ at run time).
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use common::*;
+use serde_json::Value;
+
+/// target/<profile>/examples/<name>, next to this test's own target/<profile>/deps/.
+fn example(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let p = exe.parent().and_then(|d| d.parent()).unwrap().join("examples").join(name);
+    assert!(p.is_file(), "{} is missing: `cargo test` builds the examples (run it without --test filters once)", p.display());
+    p
+}
+
+fn python() -> PathBuf {
+    let py = root().join(".venv-examples/bin/python");
+    assert!(py.is_file(), "{} is missing: run `make test` (it creates .venv-examples from examples/requirements.txt)", py.display());
+    py
+}
+
+#[test]
+fn grpc_client_example_predicts_the_example_scene() {
+    let server = Server::start(&[]);
+    let out = Command::new(example("grpc_client"))
+        .arg(root().join("examples/typical.json"))
+        .args(["--addr", &server.grpc, "--model", "linear", "--seed", "7"])
+        .output()
+        .expect("run grpc_client");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("request grpc-client-1: model linear"), "{stdout}");
+    assert!(stdout.contains("seed 7, 20 samples"), "{stdout}");
+    assert!(stdout.contains("pedestrians: 12, skipped: 0"), "{stdout}");
+    assert_eq!(stdout.lines().filter(|l| l.contains("observed 8/8") && l.trim_end().ends_with("samples 20")).count(), 12, "{stdout}");
+    // an unknown model is a clear failure, not a crash
+    let out = Command::new(example("grpc_client")).arg(root().join("examples/typical.json")).args(["--addr", &server.grpc, "--model", "nope"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn fleet_sim(target: &str, extra: &[&str]) -> Value {
+    let out = Command::new(python())
+        .arg(root().join("examples/fleet_sim.py"))
+        .args(["--target", target, "--json"])
+        .args(extra)
+        .output()
+        .expect("run fleet_sim.py");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
+}
+
+#[test]
+fn fleet_sim_keeps_one_stream_and_reports_its_rate() {
+    let server = Server::start(&[]);
+    let target = server.grpc.trim_start_matches("http://").to_string();
+    let s = fleet_sim(&target, &["--scenes", "6", "--ticks", "12", "--pedestrians", "8", "--vehicles", "3"]);
+    assert_eq!((s["ticks"].as_u64(), s["responses"].as_u64(), s["errors"].as_u64()), (Some(12), Some(72), Some(0)), "{s}");
+    assert_eq!(s["pedestrians_predicted"].as_u64(), Some(72 * 8), "{s}");
+    assert_eq!(s["extra_responses"].as_u64(), Some(0));
+    for k in ["ticks_per_s", "scene_ms_p50", "scene_ms_p99", "tick_ms_p50", "tick_ms_p99"] {
+        assert!(s[k].as_f64().is_some_and(|v| v > 0.0), "{k}: {s}");
+    }
+    assert!(s["scene_ms_p50"].as_f64() <= s["scene_ms_p99"].as_f64());
+    // bad requests are answered in place and the stream goes on
+    let s = fleet_sim(&target, &["--scenes", "5", "--ticks", "6", "--bad-every", "4", "--model", "linear"]);
+    assert_eq!((s["responses"].as_u64(), s["errors"].as_u64()), (Some(30), Some(7)), "{s}");
+    assert_eq!(s["pedestrians_predicted"].as_u64(), Some(23 * 12), "{s}");
+    // the server counted them as gRPC stream messages
+    let (_, text, _) = get(&server.url("/metrics"));
+    assert!(text.contains(r#"route="/pedcast.v1.Predictor/PredictStream",model="none",status="InvalidArgument",transport="grpc""#), "{text}");
+}
