@@ -1,5 +1,5 @@
-//! The gRPC client examples against a server started here: `examples/grpc_client.rs` (built by `cargo test`) and
-//! `examples/fleet_sim.py` (Python with grpcio from `.venv-examples`, which `make test` creates from
+//! The gRPC client examples against a server started here: `examples/grpc_client.rs` and the load generator
+//! `examples/grpc_load.rs` (both built by `cargo test`), and `examples/fleet_sim.py` (Python with grpcio from `.venv-examples`, which `make test` creates from
 //! examples/requirements.txt; its stubs come from proto/ at run time).
 
 mod common;
@@ -75,4 +75,29 @@ fn fleet_sim_keeps_one_stream_and_reports_its_rate() {
     // the server counted them as gRPC stream messages
     let (_, text, _) = get(&server.url("/metrics"));
     assert!(text.contains(r#"route="/pedcast.v1.Predictor/PredictStream",model="none",status="InvalidArgument",transport="grpc""#), "{text}");
+}
+
+#[test]
+fn grpc_load_drives_both_modes_and_reports_percentiles() {
+    let server = Server::start(&[]);
+    for (mode, depth) in [("unary", "1"), ("stream", "3")] {
+        let out = Command::new(example("grpc_load"))
+            .args(["--addr", &server.grpc, "--scene"])
+            .arg(root().join("examples/typical.json"))
+            .args(["--mode", mode, "--depth", depth, "--concurrency", "2", "--duration", "1", "--warmup", "0.2", "--model", "linear", "--json"])
+            .output()
+            .expect("run grpc_load");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+        let v: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
+        assert_eq!(v["errors"], 0, "{v}");
+        assert!(v["requests"].as_u64().unwrap() > 0, "{v}");
+        let p = |k: &str| v[k].as_f64().unwrap();
+        assert!(p("p50_ms") > 0.0 && p("p50_ms") <= p("p90_ms") && p("p90_ms") <= p("p99_ms") && p("p99_ms") <= p("max_ms"), "{v}");
+        assert!((p("requests_per_s") - v["requests"].as_f64().unwrap()).abs() < 1.0, "1 s run: {v}");
+    }
+    // a scene the server refuses is reported before any timing
+    let out = Command::new(example("grpc_load")).args(["--addr", &server.grpc, "--scene"]).arg(root().join("examples/typical.json")).args(["--model", "nope", "--duration", "1"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
 }
