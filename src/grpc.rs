@@ -17,6 +17,7 @@ use tonic_health::pb::health_server::HealthServer;
 use tonic_health::server::{HealthReporter, HealthService};
 use tonic_health::ServingStatus;
 use tonic_types::{ErrorDetails, FieldViolation, StatusExt};
+use tracing::Instrument;
 
 use crate::error::PredictError;
 use crate::metrics as m;
@@ -288,7 +289,8 @@ fn record(route: &'static str, model: &str, code: Code, started: Instant) {
 async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
     let started = Instant::now();
     let request_id = req.request_id.clone();
-    match predictor.predict(to_core(req)).await {
+    let span = tracing::debug_span!("grpc", method = route, request_id = %request_id);
+    match predictor.predict(to_core(req)).instrument(span).await {
         Ok(forecast) => {
             let model = forecast.model.clone();
             let resp = to_pb(request_id, forecast);

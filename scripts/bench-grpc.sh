@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Load test of the gRPC API beside REST, on one pedcast process, same model, same scenes, in one run:
+#   REST  wrk -t$THREADS -c$CONNS on POST /v1/predict (the settings of scripts/bench.sh)
+#   gRPC  examples/grpc_load.rs with $CONNS clients, each on its own connection: unary Predict, and one
+#         PredictStream per client (depth 1: send, wait for the answer, send the next)
+# for ../shared/bench/scenes/{typical,crowded}.json. Writes bench/results-grpc.md (and the raw outputs beside it).
+#
+#   scripts/bench-grpc.sh                      # MODEL defaults to si-pvi-conv when shipped, else linear
+#   MODEL=linear DURATION=10 CONNS=32 scripts/bench-grpc.sh
+#
+# Needs: target/release/pedcast and target/release/examples/grpc_load
+# (cargo build --release --bin pedcast --example grpc_load), wrk (Debian package wrk), ../shared/bench.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SHARED="${SHARED:-../shared/bench}"
+MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo linear )}"
+DURATION="${DURATION:-10}"
+CONNS="${CONNS:-32}"
+THREADS="${THREADS:-2}"
+PORT_HTTP="${PORT_HTTP:-18180}"
+PORT_GRPC="${PORT_GRPC:-18151}"
+OUT="${OUT:-bench/results-grpc.md}"
+LOAD=target/release/examples/grpc_load
+LOADAVG="$(cut -d" " -f1-3 /proc/loadavg)"
+
+[[ -x target/release/pedcast && -x $LOAD ]] || { echo "build first: cargo build --release --bin pedcast --example grpc_load" >&2; exit 1; }
+command -v wrk >/dev/null || { echo "wrk is missing: apt-get install -y wrk" >&2; exit 1; }
+[[ -d "$SHARED/scenes" ]] || { echo "no $SHARED/scenes" >&2; exit 1; }
+
+LOGDIR="$(mktemp -d)"
+target/release/pedcast serve --http-addr "127.0.0.1:$PORT_HTTP" --grpc-addr "127.0.0.1:$PORT_GRPC" --default-model "$MODEL" \
+    >"$LOGDIR/pedcast.log" 2>&1 &
+PID=$!
+trap 'kill $PID 2>/dev/null || true' EXIT
+for _ in $(seq 1 300); do
+    curl -sf "http://127.0.0.1:$PORT_HTTP/readyz" >/dev/null && break
+    sleep 0.1
+done
+curl -sf "http://127.0.0.1:$PORT_HTTP/readyz" >/dev/null || { echo "pedcast did not start" >&2; cat "$LOGDIR/pedcast.log" >&2; exit 1; }
+
+to_ms() { awk '{ v=$1; if (v ~ /us$/) { sub(/us$/,"",v); v=v/1000 } else if (v ~ /ms$/) { sub(/ms$/,"",v) } else if (v ~ /s$/) { sub(/s$/,"",v); v=v*1000 } printf "%.2f", v }'; }
+field() { python3 -c "import json,sys; print(json.loads(sys.argv[1])[sys.argv[2]])" "$1" "$2"; }
+
+rows=()
+for scene in typical crowded; do
+    body="$SHARED/scenes/$scene.json"
+    out="$(BODY="$body" wrk -t"$THREADS" -c"$CONNS" -d"${DURATION}s" -s "$SHARED/post.lua" --latency "http://127.0.0.1:$PORT_HTTP" 2>&1)"
+    echo "$out" >"$LOGDIR/wrk-grpc-run-$scene.txt"
+    rps="$(echo "$out" | awk '/Requests\/sec/ {printf "%.1f", $2}')"
+    p50="$(echo "$out" | awk '$1=="50%" {print $2}' | to_ms)"
+    p90="$(echo "$out" | awk '$1=="90%" {print $2}' | to_ms)"
+    p99="$(echo "$out" | awk '$1=="99%" {print $2}' | to_ms)"
+    bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
+    rows+=("| $scene | REST (wrk) | $rps | $p50 | $p90 | $p99 | ${bad:-0} |")
+    for mode in unary stream; do
+        j="$($LOAD --addr "http://127.0.0.1:$PORT_GRPC" --scene "$body" --mode "$mode" --concurrency "$CONNS" --duration "$DURATION" --json)"
+        echo "$j" >"$LOGDIR/grpc_load-$mode-$scene.json"
+        rows+=("| $scene | gRPC $mode | $(field "$j" requests_per_s) | $(field "$j" p50_ms) | $(field "$j" p90_ms) | $(field "$j" p99_ms) | $(field "$j" errors) |")
+    done
+done
+kill $PID; wait $PID 2>/dev/null || true
+
+mkdir -p "$(dirname "$OUT")"
+{
+    echo "# gRPC beside REST: load test results"
+    echo
+    echo "Written by \`scripts/bench-grpc.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), loadavg before the run: $LOADAVG."
+    echo "One \`target/release/pedcast serve --default-model $MODEL\` (pool = cores) serves both transports; the load"
+    echo "generators share its cores (and whatever else runs on the machine): compare rows of one run, not runs."
+    echo
+    echo "- REST: \`BODY=../shared/bench/scenes/<scene>.json wrk -t$THREADS -c$CONNS -d${DURATION}s -s ../shared/bench/post.lua --latency\`"
+    echo "- gRPC: \`target/release/examples/grpc_load --scene ../shared/bench/scenes/<scene>.json --mode unary|stream"
+    echo "  --concurrency $CONNS --duration $DURATION\` ($CONNS clients, one HTTP/2 connection each; stream: one \`PredictStream\`"
+    echo "  per client, one request outstanding; 1 s warm-up not counted)"
+    echo
+    echo "Scenes: typical = 12 pedestrians, 6 vehicles; crowded = 150, 40; 20 samples, seed 42."
+    echo
+    echo "| scene | transport | requests/s | p50 ms | p90 ms | p99 ms | errors |"
+    echo "|---|---|---|---|---|---|---|"
+    printf '%s\n' "${rows[@]}"
+} >"$OUT"
+cp "$LOGDIR"/wrk-grpc-run-*.txt "$LOGDIR"/grpc_load-*.json "$(dirname "$OUT")/" 2>/dev/null || true
+cat "$OUT"
