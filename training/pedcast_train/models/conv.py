@@ -5,7 +5,8 @@ Per pedestrian i and observed step t the front end builds
   e_t^i  = phi(dX_t^i; W_e)                          spatial embedding of the own displacement
   f_t^i  = sum_k A_t^ik e_t^k                         spatial + social aggregation, A from `social`:
              "none"    A = I (each pedestrian alone)
-             "graph"   Social-STGCNN's kernel 1/|dX^i - dX^k| on displacements, self loops, D^-1/2 A D^-1/2
+             "graph"   Social-STGCNN's kernel 1/|dX^i - dX^k| on displacements, self loops, normalised
+                       Laplacian I - D^-1/2 A D^-1/2 (as the authors' code)
              "learned" Social-IWSTCNN-style weights: softmax over real k of MLP(phi(X^k - X^i; W_r); W_s)
   v_t^i  = sum_j a_t^ij m_t^j                         the PVI stream (when `pvi`):
              m_t^j  = phi(dV_t^j; W_m)                 vehicle movement state
@@ -63,7 +64,9 @@ class ConvPredictor(ContractModel):
         in_ch = width * (2 if pvi else 1)
         self.tcn_act = nn.PReLU()
         self.tcn = nn.Conv2d(in_ch, width, (3, 1), padding=(1, 0))
-        self.tcn_res = nn.Conv2d(in_ch, width, 1) if in_ch != width else nn.Identity()
+        # As in Social-STGCNN's ST-GCN block, the residual comes from the pedestrian's own input, before any
+        # aggregation: a pedestrian's own motion reaches the time-extrapolator however its neighbours are weighted.
+        self.tcn_res = nn.Conv2d(2, width, 1)
         self.tcn_out = nn.PReLU()
         self.drop = nn.Dropout(dropout)
         # time-extrapolator: observed steps are the channels, (features, pedestrians) the image; kernel 1 on peds
@@ -90,9 +93,10 @@ class ConvPredictor(ContractModel):
             dist = safe_norm(d[:, :, :, None] - d[:, :, None, :], eps=0.0)
             kernel = torch.where(dist > 1e-6, 1.0 / dist.clamp(min=1e-6), torch.zeros_like(dist))
             a = (kernel * (1 - eye) + eye) * pair_mask  # self loop of weight 1, as in Social-STGCNN
-            deg = a.sum(-1).clamp(min=1e-6)
-            inv = deg.rsqrt()
-            return inv[..., :, None] * a * inv[..., None, :]
+            # the authors' code normalises with networkx's normalised Laplacian, I - D^-1/2 A D^-1/2 (degrees
+            # counting the self loop): a high-pass operator; the residual above carries the pedestrian's own motion
+            inv = a.sum(-1).clamp(min=1e-6).rsqrt()
+            return eye * pair_mask - inv[..., :, None] * a * inv[..., None, :]
         rel = relative_positions(ped_obs, ped_obs)  # [B,N,N,T,2], entry i,k = X^k - X^i
         rel_v = relative_positions(disp, disp) if self.rel_vel else None
         logits = self.social_weights(pair_features(rel, rel_v))[..., 0].permute(0, 3, 1, 2)  # [B,T,N,N]
@@ -116,7 +120,7 @@ class ConvPredictor(ContractModel):
         else:
             h = f
         x = h.permute(0, 3, 2, 1)  # [B,C,T,N]
-        x = self.tcn_out(self.tcn(self.tcn_act(x)) + self.tcn_res(x))
+        x = self.tcn_out(self.tcn(self.tcn_act(x)) + self.tcn_res(disp.permute(0, 3, 2, 1)))
         x = self.drop(x)
         y = x.permute(0, 2, 1, 3)  # [B,T_obs,C,N]: time as channels
         y = self.txp_act[0](self.txp[0](y))
