@@ -391,7 +391,8 @@ pub async fn serve(
         .max_decoding_message_size(state.config.max_recv_bytes)
         .max_encoding_message_size(state.config.max_send_bytes);
     let (close_tx, close_rx) = tokio::sync::oneshot::channel::<()>();
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    // No Nagle: a small answer must not wait for the client's delayed ACK (40 ms on Linux).
+    let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     let server = tokio::spawn(
         tonic::transport::Server::builder()
             .add_service(health)
