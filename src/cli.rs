@@ -118,7 +118,12 @@ fn predict(mut args: PredictArgs) -> anyhow::Result<u8> {
     let print = |v: &dyn erased::Json| if args.pretty { v.pretty() } else { v.compact() };
     match result {
         Ok(forecast) => {
-            emit(&print(&forecast));
+            // The API's own bytes; --pretty re-indents them.
+            let json = forecast.to_json();
+            match args.pretty {
+                true => emit(&serde_json::from_slice::<serde_json::Value>(&json).ok().and_then(|v| serde_json::to_string_pretty(&v).ok()).unwrap_or_default()),
+                false => emit(&String::from_utf8_lossy(&json)),
+            }
             Ok(0)
         }
         Err(e) => {

@@ -28,7 +28,7 @@ use tracing::Level;
 use crate::error::{ErrorEnvelope, PredictError};
 use crate::metrics as m;
 use crate::predict::Predictor;
-use crate::scene::{self, BatchRequest, Forecast, PredictRequest};
+use crate::scene::{self, BatchRequest, PredictRequest};
 
 /// Every route of the API, as openapi.yaml must list it (a test holds the two together).
 pub const ROUTES: &[(&str, &str)] = &[
@@ -139,30 +139,18 @@ async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> 
 #[derive(Clone)]
 struct ModelLabel(String);
 
-fn forecast_response<T: Serialize>(body: &T, model: String) -> Response {
-    let started = Instant::now();
-    let mut resp = json_response(StatusCode::OK, body);
-    histogram!(m::SERIALIZATION_SECONDS).record(started.elapsed().as_secs_f64());
+fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -> Response {
+    histogram!(m::SERIALIZATION_SECONDS).record(serialize_started.elapsed().as_secs_f64());
+    let mut resp = (StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response();
     resp.extensions_mut().insert(ModelLabel(model));
     resp
 }
 
 async fn predict(State(st): State<AppState>, JsonBody(req): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
     let forecast = st.predictor.predict(req).await.map_err(ApiError)?;
-    let model = forecast.model.clone();
-    Ok(forecast_response(&forecast, model))
-}
-
-#[derive(Serialize)]
-#[serde(untagged)]
-enum BatchItem {
-    Ok(Forecast),
-    Err(ErrorEnvelope),
-}
-
-#[derive(Serialize)]
-struct BatchResponse {
-    results: Vec<BatchItem>,
+    let started = Instant::now();
+    let json = forecast.to_json();
+    Ok(forecast_response(json, forecast.model, started))
 }
 
 async fn predict_batch(State(st): State<AppState>, JsonBody(batch): JsonBody<BatchRequest>) -> Result<Response, ApiError> {
@@ -175,14 +163,19 @@ async fn predict_batch(State(st): State<AppState>, JsonBody(batch): JsonBody<Bat
         [] => "none".to_string(),
         _ => "mixed".to_string(),
     };
-    let results = results
-        .into_iter()
-        .map(|r| match r {
-            Ok(f) => BatchItem::Ok(f),
-            Err(e) => BatchItem::Err(ErrorEnvelope::from(&e)),
-        })
-        .collect();
-    Ok(forecast_response(&BatchResponse { results }, label))
+    let started = Instant::now();
+    let mut json = b"{\"results\":[".to_vec();
+    for (i, r) in results.iter().enumerate() {
+        if i > 0 {
+            json.push(b',');
+        }
+        match r {
+            Ok(f) => f.write_json(&mut json),
+            Err(e) => serde_json::to_writer(&mut json, &ErrorEnvelope::from(e)).expect("writing to a Vec cannot fail"),
+        }
+    }
+    json.extend_from_slice(b"]}");
+    Ok(forecast_response(json, label, started))
 }
 
 #[derive(Serialize)]

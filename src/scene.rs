@@ -8,11 +8,38 @@ use serde::{Deserialize, Serialize};
 use crate::error::PredictError;
 
 /// An agent's id as the caller spells it. `1` and `"1"` are different ids, as they are in JSON.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize)]
 #[serde(untagged)]
 pub enum AgentId {
     Int(i64),
     Str(String),
+}
+
+// By hand rather than `#[serde(untagged)]`: untagged buffers every id before trying each variant, which made
+// parsing a scene several times slower.
+impl<'de> Deserialize<'de> for AgentId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = AgentId;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("an integer or a string")
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<AgentId, E> {
+                Ok(AgentId::Int(v))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<AgentId, E> {
+                i64::try_from(v).map(AgentId::Int).map_err(|_| E::custom("integer id out of range"))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<AgentId, E> {
+                Ok(AgentId::Str(v.to_string()))
+            }
+            fn visit_string<E: serde::de::Error>(self, v: String) -> Result<AgentId, E> {
+                Ok(AgentId::Str(v))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 impl fmt::Display for AgentId {
@@ -126,11 +153,137 @@ pub struct Forecast {
     pub skipped: Vec<Skipped>,
 }
 
+// ---------------------------------------------------------------------------------------------- writing
+
+/// Forecast JSON, written by hand: it is most of what the service sends, and formatting its coordinates (already
+/// rounded to 0.1 mm) as fixed-point decimals is several times faster than shortest-roundtrip float formatting.
+/// The JSON is the one `serde_json::to_vec` writes for the same forecast, up to the spelling of the numbers.
+impl Forecast {
+    pub fn to_json(&self) -> Vec<u8> {
+        let per_ped = self.num_samples as usize * 12 * 24 + 400;
+        let mut out = Vec::with_capacity(256 + self.pedestrians.len() * per_ped);
+        self.write_json(&mut out);
+        out
+    }
+
+    pub fn write_json(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(b"{\"model\":");
+        write_str(out, &self.model);
+        out.extend_from_slice(b",\"model_version\":");
+        write_str(out, &self.model_version);
+        out.extend_from_slice(b",\"dt\":");
+        write_f64(out, self.dt);
+        out.extend_from_slice(b",\"t0\":");
+        write_f64(out, self.t0);
+        out.extend_from_slice(b",\"horizon\":[");
+        for (i, t) in self.horizon.iter().enumerate() {
+            if i > 0 {
+                out.push(b',');
+            }
+            write_f64(out, *t);
+        }
+        out.extend_from_slice(b"],\"num_samples\":");
+        out.extend_from_slice(itoa::Buffer::new().format(self.num_samples).as_bytes());
+        out.extend_from_slice(b",\"seed\":");
+        out.extend_from_slice(itoa::Buffer::new().format(self.seed).as_bytes());
+        out.extend_from_slice(b",\"pedestrians\":[");
+        for (i, p) in self.pedestrians.iter().enumerate() {
+            if i > 0 {
+                out.push(b',');
+            }
+            out.extend_from_slice(b"{\"id\":");
+            write_id(out, &p.id);
+            out.extend_from_slice(b",\"observed_steps\":");
+            out.extend_from_slice(itoa::Buffer::new().format(p.observed_steps).as_bytes());
+            out.extend_from_slice(b",\"mean\":");
+            write_track(out, &p.mean);
+            out.extend_from_slice(b",\"samples\":[");
+            for (j, s) in p.samples.iter().enumerate() {
+                if j > 0 {
+                    out.push(b',');
+                }
+                write_track(out, s);
+            }
+            out.extend_from_slice(b"]}");
+        }
+        out.extend_from_slice(b"],\"skipped\":[");
+        for (i, k) in self.skipped.iter().enumerate() {
+            if i > 0 {
+                out.push(b',');
+            }
+            out.extend_from_slice(b"{\"id\":");
+            write_id(out, &k.id);
+            out.extend_from_slice(b",\"type\":");
+            write_str(out, &k.kind);
+            out.extend_from_slice(b",\"reason\":");
+            write_str(out, &k.reason);
+            out.push(b'}');
+        }
+        out.extend_from_slice(b"]}");
+    }
+}
+
+fn write_str(out: &mut Vec<u8>, s: &str) {
+    serde_json::to_writer(&mut *out, s).expect("writing to a Vec cannot fail");
+}
+
+fn write_f64(out: &mut Vec<u8>, v: f64) {
+    serde_json::to_writer(&mut *out, &v).expect("writing to a Vec cannot fail");
+}
+
+fn write_id(out: &mut Vec<u8>, id: &AgentId) {
+    match id {
+        AgentId::Int(i) => out.extend_from_slice(itoa::Buffer::new().format(*i).as_bytes()),
+        AgentId::Str(s) => write_str(out, s),
+    }
+}
+
+fn write_track(out: &mut Vec<u8>, points: &[[f64; 2]]) {
+    out.push(b'[');
+    for (k, [x, y]) in points.iter().enumerate() {
+        if k > 0 {
+            out.push(b',');
+        }
+        out.push(b'[');
+        write_coord(out, *x);
+        out.push(b',');
+        write_coord(out, *y);
+        out.push(b']');
+    }
+    out.push(b']');
+}
+
+/// `v` to 4 decimals, always with a decimal point (so it reads back as a float): 12.5 → "12.5", 3 → "3.0".
+fn write_coord(out: &mut Vec<u8>, v: f64) {
+    let scaled = (v * 1e4).round();
+    if !(scaled.abs() < 1e15) {
+        return write_f64(out, v); // far beyond any scene; also keeps i64 from saturating
+    }
+    let scaled = scaled as i64;
+    if scaled < 0 {
+        out.push(b'-');
+    }
+    let (int, frac) = (scaled.unsigned_abs() / 10_000, scaled.unsigned_abs() % 10_000);
+    out.extend_from_slice(itoa::Buffer::new().format(int).as_bytes());
+    out.push(b'.');
+    if frac == 0 {
+        out.push(b'0');
+        return;
+    }
+    let digits = [frac / 1000, frac / 100 % 10, frac / 10 % 10, frac % 10];
+    let len = 4 - digits.iter().rev().take_while(|&&d| d == 0).count();
+    out.extend(digits[..len].iter().map(|&d| b'0' + d as u8));
+}
+
 // ---------------------------------------------------------------------------------------------- parsing
 
 /// Parses a JSON body, telling a syntax error (400 malformed_json) from a well-formed body of the wrong shape
 /// (400 invalid_request, with the path of the offending field).
 pub fn from_json<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, PredictError> {
+    // Tracking the path costs on every field; only a failed parse needs it, so that one is parsed again.
+    if let Ok(v) = serde_json::from_slice(bytes) {
+        return Ok(v);
+    }
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let value: Result<T, serde_path_to_error::Error<serde_json::Error>> = serde_path_to_error::deserialize(&mut de);
     // Trailing bytes after the object are a syntax error of the body as a whole.
@@ -181,9 +334,37 @@ mod tests {
     }
 
     #[test]
+    fn hand_written_json_reads_back_as_the_serde_json() {
+        let id = |i: i64| if i % 2 == 0 { AgentId::Int(i) } else { AgentId::Str(format!("p\"{i}\\")) };
+        let coords = [0.0, -0.0, 1.0, -1.5, 12.3456, -0.0001, 0.0004, 99999.9999, -100004.25, 3.1e20, 7.0e-3];
+        let track: Vec<[f64; 2]> = (0..12).map(|k| [coords[k % coords.len()], coords[(k * 7 + 3) % coords.len()]]).collect();
+        let f = Forecast {
+            model: "m".into(),
+            model_version: "0123456789ab".into(),
+            dt: 0.4,
+            t0: 1.7e9 + 0.25,
+            horizon: (1..=12).map(|k| 0.4 * k as f64).collect(),
+            num_samples: 2,
+            seed: (1 << 53) - 1,
+            pedestrians: (0..3).map(|i| PedestrianForecast { id: id(i), observed_steps: 8, mean: track.clone(), samples: vec![track.clone(); 2] }).collect(),
+            skipped: vec![Skipped { id: id(5), kind: "cyclist".into(), reason: "unsupported_type".into() }],
+        };
+        let ours: serde_json::Value = serde_json::from_slice(&f.to_json()).unwrap();
+        let theirs = serde_json::to_value(&f).unwrap();
+        assert_eq!(ours, theirs);
+        let text = String::from_utf8(f.to_json()).unwrap();
+        assert!(text.contains("[0.0,") && text.contains("-0.0001") && text.contains("99999.9999"), "{text}");
+        // round trip through the response type
+        assert_eq!(serde_json::from_slice::<Forecast>(&f.to_json()).unwrap(), f);
+    }
+
+    #[test]
     fn ids_keep_their_json_type() {
         let a: Agent = serde_json::from_str(r#"{"id":"7","type":"other","x":0,"y":0}"#).unwrap();
         let b: Agent = serde_json::from_str(r#"{"id":7,"type":"other","x":0,"y":0}"#).unwrap();
         assert_ne!(a.id, b.id);
+        assert_eq!(b.id, AgentId::Int(7));
+        assert!(serde_json::from_str::<Agent>(r#"{"id":1.5,"type":"other","x":0,"y":0}"#).is_err());
+        assert!(serde_json::from_str::<Agent>(r#"{"id":null,"type":"other","x":0,"y":0}"#).is_err());
     }
 }

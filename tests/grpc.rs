@@ -481,6 +481,33 @@ fn health_is_not_serving_until_models_load_and_again_while_draining() {
     assert!(status.success(), "{status:?}");
 }
 
+#[test]
+fn calls_in_flight_finish_after_sigterm_and_the_process_exits_zero() {
+    let mut server = Server::start(&["--pool-size", "1", "--queue-timeout-ms", "60000"]);
+    let rt = rt();
+    let client = rt.block_on(connect(&server.grpc));
+    let calls: Vec<_> = (0..4)
+        .map(|i| {
+            let mut c = client.clone();
+            let mut r = heavy();
+            r.request_id = format!("f{i}");
+            rt.spawn(async move { c.predict(r).await.map(|r| r.into_inner().request_id) })
+        })
+        .collect();
+    // all four have arrived (one running, three queued) before the signal
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while metric(&get(&server.url("/metrics")).1, r#"pedcast_requests_in_flight{transport="grpc"}"#) != Some(4.0) {
+        assert!(Instant::now() < deadline, "the calls never arrived");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    server.terminate();
+    for (i, call) in calls.into_iter().enumerate() {
+        assert_eq!(rt.block_on(call).unwrap().expect("finished after SIGTERM"), format!("f{i}"));
+    }
+    let status = server.wait_exit(Duration::from_secs(30)).expect("exited");
+    assert!(status.success(), "{status:?}");
+}
+
 struct KillOnDrop(i32);
 
 impl Drop for KillOnDrop {
