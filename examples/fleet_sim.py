@@ -10,12 +10,14 @@ The Python stubs are generated at start, from proto/ alone, into a temporary fol
 """
 
 import argparse
+import atexit
 import importlib
 import json
 import math
 import os
 import queue
 import random
+import shutil
 import sys
 import tempfile
 import threading
@@ -32,6 +34,7 @@ def load_stubs(proto_dir):
     import grpc_tools
 
     out = tempfile.mkdtemp(prefix="pedcast-stubs-")
+    atexit.register(shutil.rmtree, out, True)
     wkt = os.path.join(os.path.dirname(grpc_tools.__file__), "_proto")
     args = ["protoc", f"-I{proto_dir}", f"-I{wkt}", f"--python_out={out}", f"--grpc_python_out={out}",
             "pedcast/v1/predictor.proto", "google/rpc/status.proto"]

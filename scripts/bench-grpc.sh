@@ -59,6 +59,13 @@ for scene in typical crowded; do
         rows+=("| $scene | gRPC $mode | $(field "$j" requests_per_s) | $(field "$j" p50_ms) | $(field "$j" p90_ms) | $(field "$j" p99_ms) | $(field "$j" errors) |")
     done
 done
+# The fleet simulation example: one PredictStream, N typical-size scenes per tick (when .venv-examples exists).
+FLEET=""
+if [[ -x .venv-examples/bin/python ]]; then
+    FLEET_ARGS=(--scenes 16 --ticks 100 --pedestrians 12 --vehicles 6)
+    FLEET="$(.venv-examples/bin/python examples/fleet_sim.py --target "127.0.0.1:$PORT_GRPC" "${FLEET_ARGS[@]}" --json)"
+    echo "$FLEET" >"$LOGDIR/fleet_sim.json"
+fi
 kill $PID; wait $PID 2>/dev/null || true
 
 mkdir -p "$(dirname "$OUT")"
@@ -80,6 +87,17 @@ mkdir -p "$(dirname "$OUT")"
     echo "| scene | transport | requests/s | p50 ms | p90 ms | p99 ms | errors |"
     echo "|---|---|---|---|---|---|---|"
     printf '%s\n' "${rows[@]}"
+    if [[ -n "$FLEET" ]]; then
+        echo
+        echo "## Fleet simulation"
+        echo
+        echo "\`.venv-examples/bin/python examples/fleet_sim.py ${FLEET_ARGS[*]}\` on the same server: one \`PredictStream\`,"
+        echo "16 scenes of 12 pedestrians and 6 vehicles advanced per tick, a tick ends when all 16 forecasts are back."
+        echo
+        echo "| ticks/s | scenes/s | scene p50 ms | scene p99 ms | tick p50 ms | tick p99 ms | errors |"
+        echo "|---|---|---|---|---|---|---|"
+        echo "| $(field "$FLEET" ticks_per_s) | $(field "$FLEET" scenes_per_s) | $(field "$FLEET" scene_ms_p50) | $(field "$FLEET" scene_ms_p99) | $(field "$FLEET" tick_ms_p50) | $(field "$FLEET" tick_ms_p99) | $(field "$FLEET" errors) |"
+    fi
 } >"$OUT"
-cp "$LOGDIR"/wrk-grpc-run-*.txt "$LOGDIR"/grpc_load-*.json "$(dirname "$OUT")/" 2>/dev/null || true
+cp "$LOGDIR"/wrk-grpc-run-*.txt "$LOGDIR"/grpc_load-*.json "$LOGDIR"/fleet_sim.json "$(dirname "$OUT")/" 2>/dev/null || true
 cat "$OUT"
