@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
-"""A fleet simulation calling pedcast over gRPC: one PredictStream stays open; every tick, N synthetic scenes
-advance by one 0.4 s step and each sends its last 2.8 s of history; the tick ends when all N forecasts are back.
+"""A fleet simulation calling pedcast over gRPC: it lists the models, predicts one scene with Predict, then keeps one
+PredictStream open; every tick, N synthetic scenes advance by one 0.4 s step and each sends its last 2.8 s of
+history; the tick ends when all N forecasts are back.
 Prints ticks/s and the p50/p99 latency of a scene (request sent -> its forecast back) and of a tick.
 
 The Python stubs are generated at start, from proto/ alone, into a temporary folder (nothing generated is kept).
@@ -114,6 +115,9 @@ def main():
     channel = grpc.insecure_channel(args.target, options=[("grpc.max_receive_message_length", 64 << 20)])
     grpc.channel_ready_future(channel).result(timeout=30)
     stub = rpc.PredictorStub(channel)
+    models = stub.ListModels(pb.ListModelsRequest())
+    # one unary Predict before the stream: the same scene format, and a warm-up
+    first = stub.Predict(scenes[0].request(pb, "warm-up", args.model, args.samples))
 
     outbox = queue.Queue()
     sent_at = {}
@@ -157,6 +161,9 @@ def main():
     rest = list(responses)
     summary = {
         "target": args.target,
+        "models": [m.name for m in models.models],
+        "default_model": models.default_model,
+        "warm_up": {"model": first.model, "pedestrians": len(first.pedestrians), "samples": len(first.pedestrians[0].samples) // 24 if first.pedestrians else 0},
         "scenes_per_tick": args.scenes,
         "ticks": args.ticks,
         "responses": len(scene_ms),
@@ -174,6 +181,8 @@ def main():
     if args.json:
         print(json.dumps(summary))
     else:
+        print("models: %s (default %s); warm-up Predict: %s, %d pedestrians"
+              % (", ".join(summary["models"]), models.default_model, first.model, len(first.pedestrians)))
         print("fleet_sim: %d scenes x %d ticks (%d pedestrians, %d vehicles each) against %s in %.2f s"
               % (args.scenes, args.ticks, args.pedestrians, args.vehicles, args.target, elapsed))
         print("  %.2f ticks/s, %.1f scenes/s, %d errors" % (summary["ticks_per_s"], summary["scenes_per_s"], errors))

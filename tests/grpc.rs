@@ -217,6 +217,28 @@ fn errors_carry_the_rest_codes_paths_and_reasons() {
     req.frames[5].agents[2].r#type = 42;
     let err = rt.block_on(client.predict(req)).expect_err("unknown enum value");
     assert_eq!(error_parts(&err.get_error_details()).0, "unknown_agent_type");
+    // NaN, which JSON cannot carry but protobuf can
+    let mut req = request(&synth(3, 1, 3, 2.5), "nan");
+    req.frames[6].agents[1].y = f64::NAN;
+    let err = rt.block_on(client.predict(req)).expect_err("NaN");
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert_eq!(error_parts(&err.get_error_details()), ("non_finite_number".into(), vec![("frames[6].agents[1].y".into(), "must be finite".into())]));
+    // bytes that are not a PredictRequest: `frames` (field 5) sent as a varint
+    #[derive(Clone, PartialEq, prost::Message)]
+    struct NotARequest {
+        #[prost(uint64, tag = "5")]
+        frames: u64,
+    }
+    let err = rt.block_on(async {
+        let channel = Channel::from_shared(server.grpc.clone()).unwrap().connect().await.unwrap();
+        let mut raw = tonic::client::Grpc::new(channel);
+        raw.ready().await.unwrap();
+        let codec = tonic_prost::ProstCodec::<NotARequest, pb::PredictResponse>::default();
+        raw.unary(tonic::Request::new(NotARequest { frames: 7 }), "/pedcast.v1.Predictor/Predict".parse().unwrap(), codec).await
+    });
+    let err = err.expect_err("undecodable");
+    assert_eq!(err.code(), Code::Internal, "{err:?}");
+    assert!(err.message().contains("decod"), "{err:?}");
     // and the server is still up
     assert!(rt.block_on(client.predict(request(&synth(3, 1, 3, 2.5), "after"))).is_ok());
 }

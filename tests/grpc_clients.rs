@@ -64,6 +64,11 @@ fn fleet_sim_keeps_one_stream_and_reports_its_rate() {
     assert_eq!((s["ticks"].as_u64(), s["responses"].as_u64(), s["errors"].as_u64()), (Some(12), Some(72), Some(0)), "{s}");
     assert_eq!(s["pedestrians_predicted"].as_u64(), Some(72 * 8), "{s}");
     assert_eq!(s["extra_responses"].as_u64(), Some(0));
+    // ListModels and a unary Predict from the same stubs, generated from proto/ alone
+    assert_eq!(s["models"], serde_json::json!(shipped_models()), "{s}");
+    assert_eq!(s["warm_up"]["pedestrians"].as_u64(), Some(8), "{s}");
+    assert_eq!(s["warm_up"]["samples"].as_u64(), Some(20), "{s}");
+    assert_eq!(s["warm_up"]["model"], s["default_model"]);
     for k in ["ticks_per_s", "scene_ms_p50", "scene_ms_p99", "tick_ms_p50", "tick_ms_p99"] {
         assert!(s[k].as_f64().is_some_and(|v| v > 0.0), "{k}: {s}");
     }
