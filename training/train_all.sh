@@ -25,7 +25,7 @@ fi
 if [ "$what" = eth-ucy ] || [ "$what" = all ]; then
   for m in social-stgcnn si-pvi-conv; do
     for split in eth hotel univ zara1 zara2; do
-      train_export "eth-ucy/$split" "$m" "../models/benchmarks/eth-ucy/$split/$m.onnx" 40
+      train_export "eth-ucy/$split" "$m" "../models/benchmarks/eth-ucy/$split/$m.onnx" 25
     done
   done
 fi
