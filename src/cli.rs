@@ -59,7 +59,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         };
 
         // gRPC listens first, health NOT_SERVING, so that clients can watch the start-up.
-        let grpc_state = grpc::GrpcState::new(args.grpc.config()).await;
+        let grpc_state = grpc::GrpcState::new(grpc::GrpcConfig { debug_panic: args.debug_routes, ..args.grpc.config() }).await;
         let grpc_listener = tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {}", args.grpc_addr))?;
         // Tests and scripts read this line to find the port when binding :0.
         tracing::info!("listening on grpc://{}", grpc_listener.local_addr()?);

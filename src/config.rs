@@ -138,7 +138,8 @@ pub struct ServeArgs {
     /// Longest wait for in-flight requests after the listener closes, in seconds.
     #[arg(long, env = "PEDCAST_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
     pub drain_timeout_s: f64,
-    /// Test hook: adds POST /v1/debug/panic, which panics in its handler.
+    /// Test hook: adds POST /v1/debug/panic, which panics in its handler (and over gRPC, a Predict whose
+    /// request_id is "debug-panic").
     #[arg(long, env = "PEDCAST_DEBUG_ROUTES", hide = true)]
     pub debug_routes: bool,
     /// Test hook: waits this long before loading the models (to observe the start-up health states).
@@ -161,7 +162,12 @@ pub struct GrpcArgs {
 
 impl GrpcArgs {
     pub fn config(&self) -> GrpcConfig {
-        GrpcConfig { max_recv_bytes: self.grpc_max_recv_bytes, max_send_bytes: self.grpc_max_send_bytes, stream_window: self.grpc_stream_window.max(1) }
+        GrpcConfig {
+            max_recv_bytes: self.grpc_max_recv_bytes,
+            max_send_bytes: self.grpc_max_send_bytes,
+            stream_window: self.grpc_stream_window.max(1),
+            debug_panic: false,
+        }
     }
 }
 

@@ -221,6 +221,8 @@ pub struct GrpcConfig {
     pub max_send_bytes: usize,
     /// Requests of one PredictStream in flight at once (answers still go out in request order).
     pub stream_window: usize,
+    /// Test hook (`--debug-routes`): a Predict with request_id "debug-panic" panics in its handler.
+    pub debug_panic: bool,
 }
 
 /// The state the gRPC server shares with the rest of the process: the predictor (set once the models are
@@ -332,6 +334,9 @@ impl PredictorRpc for GrpcState {
     async fn predict(&self, request: Request<pb::PredictRequest>) -> Result<Response<pb::PredictResponse>, Status> {
         let _in_flight = InFlight::new();
         let predictor = self.predictor()?;
+        if self.config.debug_panic && request.get_ref().request_id == "debug-panic" {
+            panic!("panic requested through the debug hook");
+        }
         predict_one(predictor, PREDICT, request.into_inner()).await.map(Response::new).map_err(|(_, status)| status)
     }
 
@@ -370,6 +375,13 @@ impl PredictorRpc for GrpcState {
     }
 }
 
+/// A panicking handler is a bug: logged, answered INTERNAL, and the connection and the server stay up.
+fn panic_status(err: Box<dyn std::any::Any + Send + 'static>) -> tonic::codegen::http::Response<String> {
+    let what = err.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| err.downcast_ref::<String>().cloned()).unwrap_or_else(|| "unknown panic".into());
+    tracing::error!(panic = %what, "gRPC handler panicked");
+    status_of(&PredictError::Internal { message: "the server hit a bug; it has been logged".into() }).into_http()
+}
+
 /// Serves Predictor, Health and reflection until `shutdown` resolves, then: health NOT_SERVING for
 /// `drain_delay` while still serving, then the listener closes and calls in flight get up to `drain_timeout`.
 pub async fn serve(
@@ -395,6 +407,7 @@ pub async fn serve(
     let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     let server = tokio::spawn(
         tonic::transport::Server::builder()
+            .layer(tower_http::catch_panic::CatchPanicLayer::custom(panic_status))
             .add_service(health)
             .add_service(predictor)
             .add_service(reflection_v1)

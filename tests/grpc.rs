@@ -244,6 +244,22 @@ fn errors_carry_the_rest_codes_paths_and_reasons() {
 }
 
 #[test]
+fn a_panicking_handler_is_answered_internal_and_the_connection_stays_up() {
+    let server = Server::start(&["--debug-routes"]);
+    let rt = rt();
+    let mut client = rt.block_on(connect(&server.grpc));
+    let err = rt.block_on(client.predict(request(&synth(3, 1, 3, 2.5), "debug-panic"))).expect_err("panics");
+    assert_eq!(err.code(), Code::Internal, "{err:?}");
+    assert_eq!(err.message(), "internal error: the server hit a bug; it has been logged");
+    assert_eq!(error_parts(&err.get_error_details()).0, "internal");
+    // the same connection goes on
+    assert_eq!(rt.block_on(client.predict(request(&synth(3, 1, 3, 2.5), "after"))).expect("served").into_inner().request_id, "after");
+    std::thread::sleep(Duration::from_millis(200));
+    let logs = server.log_lines().join("\n");
+    assert!(logs.contains("gRPC handler panicked") && logs.contains("panic requested through the debug hook"), "{logs}");
+}
+
+#[test]
 fn a_message_over_the_size_limit_is_refused_and_the_server_stays_up() {
     let server = Server::start(&["--grpc-max-recv-bytes", "65536", "--grpc-max-send-bytes", "200000"]);
     let rt = rt();
