@@ -34,7 +34,7 @@ PIDS=()
 cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; }
 trap cleanup EXIT
 
-target/release/pedcast serve --http-addr "127.0.0.1:$PORT_RS" --default-model "$MODEL" >"$LOGDIR/pedcast.log" 2>&1 &
+target/release/pedcast serve --http-addr "127.0.0.1:$PORT_RS" --grpc-addr 127.0.0.1:0 --default-model "$MODEL" >"$LOGDIR/pedcast.log" 2>&1 &
 PIDS+=($!)
 MODEL="models/$MODEL.onnx" "$(dirname "$REF_PY")/uvicorn" reference_server:app --app-dir "$SHARED" \
     --host 127.0.0.1 --port "$PORT_PY" --workers 2 >"$LOGDIR/reference.log" 2>&1 &

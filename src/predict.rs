@@ -209,7 +209,7 @@ fn infer(p: &Prepared) -> Result<Forecast, PredictError> {
 
 /// 0.1 mm: below any tracker's precision, and short decimals keep responses small.
 fn round_m(v: f64) -> f64 {
-    (v * 1e4).round() / 1e4
+    crate::scene::round_tenth_mm(v)
 }
 
 fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
@@ -222,14 +222,20 @@ fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
     };
     let pedestrians = (0..n)
         .map(|i| {
-            let samples: Vec<Vec<[f64; 2]>> =
-                (0..s).map(|si| (0..PRED_LEN).map(|k| at(si, i, k)).map(|[x, y]| [round_m(x), round_m(y)]).collect()).collect();
-            let mean = (0..PRED_LEN)
-                .map(|k| {
-                    let (sx, sy) = (0..s).map(|si| at(si, i, k)).fold((0.0, 0.0), |(a, b), [x, y]| (a + x, b + y));
-                    [round_m(sx / s as f64), round_m(sy / s as f64)]
+            let mut sum = [[0.0f64; 2]; PRED_LEN];
+            let samples: Vec<Vec<[f64; 2]>> = (0..s)
+                .map(|si| {
+                    (0..PRED_LEN)
+                        .map(|k| {
+                            let [x, y] = at(si, i, k);
+                            sum[k][0] += x;
+                            sum[k][1] += y;
+                            [round_m(x), round_m(y)]
+                        })
+                        .collect()
                 })
                 .collect();
+            let mean = sum.iter().map(|[x, y]| [round_m(x / s as f64), round_m(y / s as f64)]).collect();
             PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples }
         })
         .collect();

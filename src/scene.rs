@@ -253,26 +253,61 @@ fn write_track(out: &mut Vec<u8>, points: &[[f64; 2]]) {
     out.push(b']');
 }
 
+/// `v` in units of 0.1 mm, rounded half away from zero, or None far beyond any scene. A truncating cast of
+/// v·1e4 ± 0.5 is one instruction; `f64::round` is a libm call on baseline x86-64, three per coordinate.
+#[inline]
+pub fn tenth_mm(v: f64) -> Option<i64> {
+    let scaled = v * 1e4;
+    (scaled.abs() < 1e15).then(|| (scaled + if scaled < 0.0 { -0.5 } else { 0.5 }) as i64)
+}
+
+/// `v` rounded to 0.1 mm (the precision of every coordinate pedcast answers with).
+#[inline]
+pub fn round_tenth_mm(v: f64) -> f64 {
+    tenth_mm(v).map_or(v, |i| i as f64 / 1e4)
+}
+
 /// `v` to 4 decimals, always with a decimal point (so it reads back as a float): 12.5 → "12.5", 3 → "3.0".
 fn write_coord(out: &mut Vec<u8>, v: f64) {
-    let scaled = (v * 1e4).round();
-    if !(scaled.abs() < 1e15) {
-        return write_f64(out, v); // far beyond any scene; also keeps i64 from saturating
-    }
-    let scaled = scaled as i64;
-    if scaled < 0 {
-        out.push(b'-');
-    }
-    let (int, frac) = (scaled.unsigned_abs() / 10_000, scaled.unsigned_abs() % 10_000);
-    out.extend_from_slice(itoa::Buffer::new().format(int).as_bytes());
-    out.push(b'.');
+    let Some(scaled) = tenth_mm(v) else {
+        return write_f64(out, v);
+    };
+    // Digits from the right into a stack buffer, then one copy.
+    let mut buf = [0u8; 24];
+    let mut pos = buf.len();
+    let mut rest = scaled.unsigned_abs();
+    let mut frac = rest % 10_000;
+    rest /= 10_000;
     if frac == 0 {
-        out.push(b'0');
-        return;
+        pos -= 1;
+        buf[pos] = b'0';
+    } else {
+        let mut digits = 4;
+        while frac % 10 == 0 {
+            frac /= 10;
+            digits -= 1;
+        }
+        for _ in 0..digits {
+            pos -= 1;
+            buf[pos] = b'0' + (frac % 10) as u8;
+            frac /= 10;
+        }
     }
-    let digits = [frac / 1000, frac / 100 % 10, frac / 10 % 10, frac % 10];
-    let len = 4 - digits.iter().rev().take_while(|&&d| d == 0).count();
-    out.extend(digits[..len].iter().map(|&d| b'0' + d as u8));
+    pos -= 1;
+    buf[pos] = b'.';
+    loop {
+        pos -= 1;
+        buf[pos] = b'0' + (rest % 10) as u8;
+        rest /= 10;
+        if rest == 0 {
+            break;
+        }
+    }
+    if scaled < 0 {
+        pos -= 1;
+        buf[pos] = b'-';
+    }
+    out.extend_from_slice(&buf[pos..]);
 }
 
 // ---------------------------------------------------------------------------------------------- parsing
