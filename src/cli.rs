@@ -79,6 +79,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
             draining: draining.clone(),
             max_body_bytes: args.limits.max_body_bytes,
             body_timeout: Duration::from_secs(args.body_timeout_s),
+            in_flight: Arc::new(tokio::sync::Semaphore::new(args.max_in_flight.max(1))),
         };
         let app = http::router(state, args.debug_routes);
         let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {}", args.http_addr))?;

@@ -125,6 +125,9 @@ pub struct ServeArgs {
     /// Requests admitted beyond those running; more are answered 503 at once.
     #[arg(long, env = "PEDCAST_QUEUE_CAPACITY", default_value_t = 64)]
     pub queue_capacity: usize,
+    /// HTTP prediction requests handled at once, bodies being read included; more are answered 503 at once.
+    #[arg(long, env = "PEDCAST_MAX_IN_FLIGHT", default_value_t = 256)]
+    pub max_in_flight: usize,
     /// Longest wait for an inference slot before a 503, in milliseconds.
     #[arg(long, env = "PEDCAST_QUEUE_TIMEOUT_MS", default_value_t = 2000)]
     pub queue_timeout_ms: u64,

@@ -52,6 +52,9 @@ pub struct AppState {
     pub draining: Arc<AtomicBool>,
     pub max_body_bytes: usize,
     pub body_timeout: Duration,
+    /// Prediction requests being received or answered. Bounds memory (each may hold a body of up to
+    /// `max_body_bytes`) where the predictor's queue only bounds parsed scenes.
+    pub in_flight: Arc<tokio::sync::Semaphore>,
 }
 
 /// The one mapping from core errors to HTTP.
@@ -265,10 +268,24 @@ impl MakeRequestId for MakeId {
     }
 }
 
+/// Refuses a prediction request at once when `in_flight` are already being handled, before its body is read.
+async fn limit_in_flight(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    match st.in_flight.clone().try_acquire_owned() {
+        Ok(_permit) => next.run(req).await,
+        Err(_) => {
+            counter!(m::REJECTED, "reason" => "in_flight_limit").increment(1);
+            ApiError(PredictError::Overloaded { reason: "too many requests in flight", retry_after_s: 1 }).into_response()
+        }
+    }
+}
+
 pub fn router(st: AppState, debug_routes: bool) -> Router {
-    let mut api = Router::new()
+    // Probes and metrics stay outside the in-flight limit: an overloaded server must still say so.
+    let predictions = Router::new()
         .route("/v1/predict", post(predict))
         .route("/v1/predict/batch", post(predict_batch))
+        .route_layer(middleware::from_fn_with_state(st.clone(), limit_in_flight));
+    let mut api = predictions
         .route("/v1/models", get(list_models))
         .route("/v1/models/{name}", get(get_model))
         .route("/healthz", get(healthz))
