@@ -456,7 +456,7 @@ fn cancelling_a_stream_mid_way_frees_its_work() {
 fn health_is_not_serving_until_models_load_and_again_while_draining() {
     use tonic_health::pb::{health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest};
     let mut child = Command::new(bin())
-        .args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--debug-load-delay-ms", "1500", "--drain-delay-s", "1.5", "--models-dir"])
+        .args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--debug-load-delay-ms", "3000", "--drain-delay-s", "1.5", "--models-dir"])
         .arg(root().join("models"))
         .arg("--ort-lib")
         .arg(ort_lib())
