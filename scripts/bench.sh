@@ -50,16 +50,20 @@ done
 # wrk's latency figures in ms, whatever unit it printed.
 to_ms() { awk '{ v=$1; if (v ~ /us$/) { sub(/us$/,"",v); v=v/1000 } else if (v ~ /ms$/) { sub(/ms$/,"",v) } else if (v ~ /s$/) { sub(/s$/,"",v); v=v*1000 } printf "%.2f", v }'; }
 
-run_wrk() { # name url scene -> "rps p50 p99 non2xx"
+run_wrk() { # name url scene -> "ok_rps p50 p99 non2xx socket_errors"
     local out
-    out="$(BODY="$3" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" -s "$SHARED/post.lua" --latency "$2" 2>&1)"
+    # A long timeout, so that slow answers are measured rather than dropped as socket errors.
+    out="$(BODY="$3" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" --timeout 60s -s "$SHARED/post.lua" --latency "$2" 2>&1)"
     echo "$out" > "$LOGDIR/wrk-$1.txt"
-    local rps p50 p99 bad
-    rps="$(echo "$out" | awk '/Requests\/sec/ {printf "%.1f", $2}')"
+    local total secs p50 p99 bad errs ok
+    total="$(echo "$out" | awk '/requests in/ {print $1}')"
+    secs="$(echo "$out" | awk '/requests in/ {v=$4; sub(/s,$/,"",v); print v}')"
     p50="$(echo "$out" | awk '$1=="50%" {print $2}' | to_ms)"
     p99="$(echo "$out" | awk '$1=="99%" {print $2}' | to_ms)"
     bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
-    echo "$rps $p50 $p99 ${bad:-0}"
+    errs="$(echo "$out" | awk '/Socket errors/ {gsub(/,/,""); print $4+$6+$8+$10}')"
+    ok="$(python3 -c "print('%.1f' % (($total - ${bad:-0}) / $secs))")"
+    echo "$ok $p50 $p99 ${bad:-0} ${errs:-0}"
 }
 
 # Both must answer the scene with 200 before they are timed.
@@ -98,15 +102,18 @@ mkdir -p "$(dirname "$OUT")"
     echo "--default-model $MODEL\` (pool = cores). Reference: \`uvicorn reference_server:app --workers 2\` (one onnxruntime"
     echo "session per worker, intra-op threads 1)."
     echo
-    echo "| scene | server | requests/s | p50 ms | p99 ms | non-2xx | throughput ratio |"
-    echo "|---|---|---|---|---|---|---|"
+    echo "| scene | server | 200s per second | p50 ms | p99 ms | non-2xx | socket errors | throughput ratio |"
+    echo "|---|---|---|---|---|---|---|---|"
     for scene in typical crowded; do
-        read -r prps pp50 pp99 pbad <<<"${R[$scene,python]}"
-        read -r rrps rp50 rp99 rbad <<<"${R[$scene,pedcast]}"
-        ratio="$(python3 -c "print('%.1fx' % ($rrps / $prps))")"
-        echo "| $scene | python reference | $prps | $pp50 | $pp99 | $pbad | 1x |"
-        echo "| $scene | pedcast | $rrps | $rp50 | $rp99 | $rbad | $ratio |"
+        read -r prps pp50 pp99 pbad perr <<<"${R[$scene,python]}"
+        read -r rrps rp50 rp99 rbad rerr <<<"${R[$scene,pedcast]}"
+        ratio="$(python3 -c "print('%.1fx' % ($rrps / $prps) if $prps > 0 else 'n/a')")"
+        echo "| $scene | python reference | $prps | $pp50 | $pp99 | $pbad | $perr | 1x |"
+        echo "| $scene | pedcast | $rrps | $rp50 | $rp99 | $rbad | $rerr | $ratio |"
     done
+    echo
+    echo "Latencies are of all answers, 503s included (pedcast answers 503 overloaded when a request would wait more than"
+    echo "\`--queue-timeout-ms\` for an inference slot); the ratio compares 200 answers per second."
     echo
     echo "## In-process path vs raw ONNX Runtime (criterion, one thread)"
     echo
