@@ -267,47 +267,37 @@ pub fn round_tenth_mm(v: f64) -> f64 {
     tenth_mm(v).map_or(v, |i| i as f64 / 1e4)
 }
 
+/// Two decimal digits per entry: one table load writes two digits.
+const DIGIT_PAIRS: &[u8; 200] = b"0001020304050607080910111213141516171819202122232425262728293031323334353637383940414243444546474849\
+5051525354555657585960616263646566676869707172737475767778798081828384858687888990919293949596979899";
+
 /// `v` to 4 decimals, always with a decimal point (so it reads back as a float): 12.5 → "12.5", 3 → "3.0".
 fn write_coord(out: &mut Vec<u8>, v: f64) {
     let Some(scaled) = tenth_mm(v) else {
         return write_f64(out, v);
     };
-    // Digits from the right into a stack buffer, then one copy.
-    let mut buf = [0u8; 24];
-    let mut pos = buf.len();
-    let mut rest = scaled.unsigned_abs();
-    let mut frac = rest % 10_000;
-    rest /= 10_000;
-    if frac == 0 {
-        pos -= 1;
-        buf[pos] = b'0';
-    } else {
-        let mut digits = 4;
-        while frac % 10 == 0 {
-            frac /= 10;
-            digits -= 1;
-        }
-        for _ in 0..digits {
-            pos -= 1;
-            buf[pos] = b'0' + (frac % 10) as u8;
-            frac /= 10;
-        }
-    }
-    pos -= 1;
-    buf[pos] = b'.';
-    loop {
-        pos -= 1;
-        buf[pos] = b'0' + (rest % 10) as u8;
-        rest /= 10;
-        if rest == 0 {
-            break;
-        }
-    }
+    let mut buf = [0u8; 32];
+    let mut len = 0;
     if scaled < 0 {
-        pos -= 1;
-        buf[pos] = b'-';
+        buf[0] = b'-';
+        len = 1;
     }
-    out.extend_from_slice(&buf[pos..]);
+    let a = scaled.unsigned_abs();
+    let mut ints = itoa::Buffer::new();
+    let int = ints.format(a / 10_000).as_bytes();
+    buf[len..len + int.len()].copy_from_slice(int);
+    len += int.len();
+    buf[len] = b'.';
+    len += 1;
+    let frac = (a % 10_000) as usize;
+    let (hi, lo) = (frac / 100 * 2, frac % 100 * 2);
+    buf[len..len + 2].copy_from_slice(&DIGIT_PAIRS[hi..hi + 2]);
+    buf[len + 2..len + 4].copy_from_slice(&DIGIT_PAIRS[lo..lo + 2]);
+    let mut digits = 4;
+    while digits > 1 && buf[len + digits - 1] == b'0' {
+        digits -= 1;
+    }
+    out.extend_from_slice(&buf[..len + digits]);
 }
 
 // ---------------------------------------------------------------------------------------------- parsing
