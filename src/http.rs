@@ -113,12 +113,23 @@ fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {
 /// (axum's own `Json` answers plain text and insists on a content type; curl's `-d` sends a form type).
 pub struct JsonBody<T>(pub T);
 
-impl<T: DeserializeOwned> FromRequest<AppState> for JsonBody<T> {
+/// Bodies above this are parsed on the blocking pool: a 4 MiB scene takes tens of milliseconds to parse, which
+/// would stall every other connection served by the same async worker.
+const PARSE_INLINE_MAX: usize = 64 * 1024;
+
+impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, st: &AppState) -> Result<Self, ApiError> {
         let bytes = read_body(req.into_body(), st).await?;
-        scene::from_json(&bytes).map(JsonBody).map_err(ApiError)
+        let parsed = if bytes.len() <= PARSE_INLINE_MAX {
+            scene::from_json(&bytes)
+        } else {
+            tokio::task::spawn_blocking(move || scene::from_json(&bytes))
+                .await
+                .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("parse task failed: {e}") }))
+        };
+        parsed.map(JsonBody).map_err(ApiError)
     }
 }
 
