@@ -76,7 +76,7 @@ impl Predictor {
     }
 
     pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
-        let prepared = self.prepare(&req)?;
+        let prepared = self.prepare_async(req).await?;
         let _admitted = self.admit()?;
         self.run(prepared).await
     }
@@ -88,7 +88,13 @@ impl Predictor {
         if scenes.len() > limit {
             return Err(PredictError::TooManyScenes { count: scenes.len(), limit });
         }
-        let prepared: Vec<Result<Prepared, PredictError>> = scenes.into_iter().map(|s| s.and_then(|req| self.prepare(&req))).collect();
+        let mut prepared: Vec<Result<Prepared, PredictError>> = Vec::with_capacity(scenes.len());
+        for scene in scenes {
+            prepared.push(match scene {
+                Ok(req) => self.prepare_async(req).await,
+                Err(e) => Err(e),
+            });
+        }
         let _admitted = self.admit()?;
         let tasks: Vec<_> = prepared
             .into_iter()
@@ -122,6 +128,19 @@ impl Predictor {
             None => Ok(reg.default_model()),
             Some(name) => reg.get(name).ok_or_else(|| PredictError::UnknownModel { name: name.to_string(), available: reg.names() }),
         }
+    }
+
+    /// Validation of a large scene (up to 600 frames of 2,000 agents) takes milliseconds: those run on the
+    /// blocking pool so that they do not stall the other requests of an async worker.
+    async fn prepare_async(&self, req: PredictRequest) -> Result<Prepared, PredictError> {
+        const INLINE_MAX_AGENTS: usize = 4096;
+        if req.frames.iter().map(|f| f.agents.len()).sum::<usize>() <= INLINE_MAX_AGENTS {
+            return self.prepare(&req);
+        }
+        let this = self.clone();
+        tokio::task::spawn_blocking(move || this.prepare(&req))
+            .await
+            .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("validation task failed: {e}") }))
     }
 
     fn prepare(&self, req: &PredictRequest) -> Result<Prepared, PredictError> {
