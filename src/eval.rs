@@ -176,7 +176,9 @@ pub fn load(format: DataFormat, files: &[PathBuf]) -> anyhow::Result<Vec<Window>
 }
 
 /// (sum of best-of-N ADE, sum of best-of-N FDE, pedestrians) of one window.
-fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64) -> anyhow::Result<(f64, f64, usize)> {
+type Score = anyhow::Result<(f64, f64, usize)>;
+
+fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64) -> Score {
     let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
     let (mut ade, mut fde) = (0.0, 0.0);
@@ -202,8 +204,8 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
 /// order, so the report is the same for any thread count.
 pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, samples: i64, seed: u64, threads: usize) -> anyhow::Result<(f64, f64, usize)> {
     let next = AtomicUsize::new(0);
-    let mut scores: Vec<Option<anyhow::Result<(f64, f64, usize)>>> = (0..windows.len()).map(|_| None).collect();
-    let chunks: Vec<Vec<(usize, anyhow::Result<(f64, f64, usize)>)>> = std::thread::scope(|scope| {
+    let mut scores: Vec<Option<Score>> = (0..windows.len()).map(|_| None).collect();
+    let chunks: Vec<Vec<(usize, Score)>> = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..threads.max(1))
             .map(|_| {
                 scope.spawn(|| {
@@ -262,7 +264,7 @@ mod tests {
         assert_eq!(one[0].vehs[0].1.iter().filter(|o| o.is_some()).count(), 3);
         // window at start 2: vehicle at steps 3..7
         assert_eq!(one[2].vehs[0].1.iter().filter(|o| o.is_some()).count(), 4);
-        // start 5: vehicle at 0..4; start 6: 0..3 (8 is frame 8 + ... ) — never beyond the 8 observed steps
+        // a vehicle's observations are only ever kept for the 8 observed steps
         assert!(one.iter().all(|w| w.vehs.iter().all(|v| v.1.len() == OBS_LEN)));
     }
 

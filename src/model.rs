@@ -246,13 +246,13 @@ fn load_model(env: &Environment, path: &Path, pool_size: usize) -> anyhow::Resul
 
 // The builder's error type carries the builder and is neither Send nor Sync: it stays in here as ort::Error.
 fn build_session(env: &Environment, bytes: &[u8]) -> ort::Result<Session> {
-    Ok(Session::builder(env)?
+    Session::builder(env)?
         .with_optimization_level(GraphOptimizationLevel::All)?
         .with_intra_threads(1)?
         .with_inter_threads(1)?
         .with_intra_op_spinning(false)?
         .with_inter_op_spinning(false)?
-        .commit_from_memory(bytes)?)
+        .commit_from_memory(bytes)
 }
 
 fn check_contract(session: &Session, stem: &str, version: String) -> Result<ModelInfo, String> {
