@@ -25,7 +25,7 @@ class ContractModel(nn.Module):
 
     forward(ped_obs [B,N,8,2], ped_mask [B,N], veh_obs [B,M,8,2], veh_mask [B,M,8], noise [B,S,N,K])
         -> pred [B,S,N,12,2], absolute future positions in the input frame.
-    Subclasses set the class attributes and implement `forward`; trainable ones also implement `loss`.
+    Subclasses set the class attributes and implement `forward`; trained ones also implement `loss`.
     """
 
     name: str = ""
@@ -34,7 +34,6 @@ class ContractModel(nn.Module):
     uses_vehicles: bool = False
     uses_social: bool = False
     stochastic: bool = True
-    trainable: bool = True
 
     def loss(self, ped_obs: torch.Tensor, ped_mask: torch.Tensor, veh_obs: torch.Tensor, veh_mask: torch.Tensor,
              ped_fut: torch.Tensor) -> torch.Tensor:

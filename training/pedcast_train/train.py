@@ -1,4 +1,4 @@
-"""Train a model of the convolutional (or any trainable) family.
+"""Train a model (any family but `linear`, which has nothing to learn).
 
     python -m pedcast_train.train --model si-pvi-conv --data dut --epochs 40 --out runs/dut/si-pvi-conv
 

@@ -11,7 +11,6 @@ class LinearExtrapolation(ContractModel):
     name = "linear"
     description = "Least-squares line through the 8 observed positions per axis, extrapolated 12 steps."
     stochastic = False
-    trainable = False
 
     def __init__(self, name: str = "linear"):
         super().__init__()
