@@ -11,7 +11,8 @@ Per pedestrian i and observed step t the front end builds
   v_t^i  = sum_j a_t^ij m_t^j                         the PVI stream (when `pvi`):
              m_t^j  = phi(dV_t^j; W_m)                 vehicle movement state
              a_t^ij = sigmoid(MLP(phi(V^j - X^i; W_d); W_a)) * observed_t^j
-and [f, v] goes through the backbone. Every convolution spans time and features only (kernel 1 across
+and [f, v] goes through the backbone, whose temporal block adds a residual from the pedestrian's own displacement
+(as Social-STGCNN's ST-GCN block does from its input). Every convolution spans time and features only (kernel 1 across
 pedestrians), so forecasts do not depend on the order in which pedestrians are listed.
 """
 from __future__ import annotations
