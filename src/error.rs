@@ -86,7 +86,52 @@ pub enum PredictError {
     Internal { message: String },
 }
 
+/// What sort of failure a case is: the one thing a transport needs to pick its status, so that each
+/// transport maps these few kinds, not every case, and a new scene rule needs no transport change.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorKind {
+    Malformed,
+    BodyTooLarge,
+    BodyTimeout,
+    RouteNotFound,
+    MethodNotAllowed,
+    UnknownModel,
+    /// The request is well formed but the scene breaks a validation rule or a limit.
+    SceneRule,
+    Overloaded,
+    ShuttingDown,
+    Bug,
+}
+
 impl PredictError {
+    pub fn kind(&self) -> ErrorKind {
+        use PredictError::*;
+        match self {
+            MalformedJson { .. } | InvalidRequest { .. } => ErrorKind::Malformed,
+            BodyTooLarge { .. } => ErrorKind::BodyTooLarge,
+            BodyTimeout { .. } => ErrorKind::BodyTimeout,
+            RouteNotFound { .. } => ErrorKind::RouteNotFound,
+            MethodNotAllowed { .. } => ErrorKind::MethodNotAllowed,
+            UnknownModel { .. } => ErrorKind::UnknownModel,
+            NumSamplesOutOfRange { .. }
+            | NoFrames
+            | TooManyFrames { .. }
+            | TooManyAgents { .. }
+            | TooManyPedestrians { .. }
+            | TooManyVehicles { .. }
+            | TooManyScenes { .. }
+            | NonFiniteNumber { .. }
+            | TimestampsNotIncreasing { .. }
+            | CoordinateOutOfRange { .. }
+            | DuplicateAgentId { .. }
+            | UnknownAgentType { .. }
+            | InsufficientHistory { .. } => ErrorKind::SceneRule,
+            Overloaded { .. } => ErrorKind::Overloaded,
+            ShuttingDown => ErrorKind::ShuttingDown,
+            Inference { .. } | Internal { .. } => ErrorKind::Bug,
+        }
+    }
+
     /// Stable, documented in openapi.yaml; clients branch on it, so a code is never renamed.
     pub fn code(&self) -> &'static str {
         use PredictError::*;

@@ -19,7 +19,7 @@ use tonic_health::ServingStatus;
 use tonic_types::{ErrorDetails, FieldViolation, StatusExt};
 use tracing::Instrument;
 
-use crate::error::PredictError;
+use crate::error::{ErrorKind, PredictError};
 use crate::metrics as m;
 use crate::predict::Predictor;
 use crate::scene::{self, AgentId, AgentKind, Forecast};
@@ -43,29 +43,14 @@ pub const ERROR_DOMAIN: &str = "pedcast";
 
 /// The one mapping from core errors to gRPC codes.
 pub fn code_of(e: &PredictError) -> Code {
-    use PredictError::*;
-    match e {
-        MalformedJson { .. } | InvalidRequest { .. } => Code::InvalidArgument,
-        BodyTooLarge { .. } => Code::ResourceExhausted,
-        BodyTimeout { .. } => Code::DeadlineExceeded,
-        RouteNotFound { .. } | MethodNotAllowed { .. } => Code::Unimplemented,
-        UnknownModel { .. } => Code::NotFound,
-        NumSamplesOutOfRange { .. }
-        | NoFrames
-        | TooManyFrames { .. }
-        | TooManyAgents { .. }
-        | TooManyPedestrians { .. }
-        | TooManyVehicles { .. }
-        | TooManyScenes { .. }
-        | NonFiniteNumber { .. }
-        | TimestampsNotIncreasing { .. }
-        | CoordinateOutOfRange { .. }
-        | DuplicateAgentId { .. }
-        | UnknownAgentType { .. }
-        | InsufficientHistory { .. } => Code::InvalidArgument,
-        Overloaded { .. } => Code::ResourceExhausted,
-        ShuttingDown => Code::Unavailable,
-        Inference { .. } | Internal { .. } => Code::Internal,
+    match e.kind() {
+        ErrorKind::Malformed | ErrorKind::SceneRule => Code::InvalidArgument,
+        ErrorKind::BodyTooLarge | ErrorKind::Overloaded => Code::ResourceExhausted,
+        ErrorKind::BodyTimeout => Code::DeadlineExceeded,
+        ErrorKind::RouteNotFound | ErrorKind::MethodNotAllowed => Code::Unimplemented,
+        ErrorKind::UnknownModel => Code::NotFound,
+        ErrorKind::ShuttingDown => Code::Unavailable,
+        ErrorKind::Bug => Code::Internal,
     }
 }
 

@@ -25,7 +25,7 @@ use tower_http::trace::{DefaultOnResponse, TraceLayer};
 use tower_http::LatencyUnit;
 use tracing::Level;
 
-use crate::error::{ErrorEnvelope, PredictError};
+use crate::error::{ErrorEnvelope, ErrorKind, PredictError};
 use crate::metrics as m;
 use crate::predict::Predictor;
 use crate::scene::{self, BatchRequest, PredictRequest};
@@ -59,28 +59,15 @@ pub struct AppState {
 
 /// The one mapping from core errors to HTTP.
 pub fn status_of(e: &PredictError) -> StatusCode {
-    use PredictError::*;
-    match e {
-        MalformedJson { .. } | InvalidRequest { .. } => StatusCode::BAD_REQUEST,
-        BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
-        BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
-        RouteNotFound { .. } | UnknownModel { .. } => StatusCode::NOT_FOUND,
-        MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
-        NumSamplesOutOfRange { .. }
-        | NoFrames
-        | TooManyFrames { .. }
-        | TooManyAgents { .. }
-        | TooManyPedestrians { .. }
-        | TooManyVehicles { .. }
-        | TooManyScenes { .. }
-        | NonFiniteNumber { .. }
-        | TimestampsNotIncreasing { .. }
-        | CoordinateOutOfRange { .. }
-        | DuplicateAgentId { .. }
-        | UnknownAgentType { .. }
-        | InsufficientHistory { .. } => StatusCode::UNPROCESSABLE_ENTITY,
-        Overloaded { .. } | ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
-        Inference { .. } | Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+    match e.kind() {
+        ErrorKind::Malformed => StatusCode::BAD_REQUEST,
+        ErrorKind::BodyTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
+        ErrorKind::BodyTimeout => StatusCode::REQUEST_TIMEOUT,
+        ErrorKind::RouteNotFound | ErrorKind::UnknownModel => StatusCode::NOT_FOUND,
+        ErrorKind::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
+        ErrorKind::SceneRule => StatusCode::UNPROCESSABLE_ENTITY,
+        ErrorKind::Overloaded | ErrorKind::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
+        ErrorKind::Bug => StatusCode::INTERNAL_SERVER_ERROR,
     }
 }
 
