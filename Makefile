@@ -4,12 +4,13 @@
 # examples/fleet_sim.py) from examples/requirements.txt.
 
 PYTHON ?= python3
-ORT_LIB := .ort/libonnxruntime.so.1.31.1
+ORT_VERSION := $(shell cat scripts/ort-version)
+ORT_LIB := .ort/libonnxruntime.so.$(ORT_VERSION)
 VENV_STAMP := .venv/.installed
 EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CARGO ?= cargo
 
-.PHONY: run test build ort venv venv-examples rust-test py-test bench examples clean-ort
+.PHONY: run test lint build ort venv venv-examples rust-test py-test bench examples clean-ort
 
 run: build
 	./target/release/pedcast serve
@@ -20,6 +21,11 @@ test: ort venv venv-examples
 
 build: ort
 	$(CARGO) build --release
+
+# The habits CI keeps (.ci/run): formatted, no clippy warnings, ruff-clean training code.
+lint: venv
+	$(CARGO) fmt --check
+	$(CARGO) clippy --all-targets -- -D warnings
 
 ort: $(ORT_LIB)
 

@@ -1,7 +1,8 @@
 //! Generates the gRPC code of `proto/pedcast/v1/predictor.proto` into OUT_DIR (nothing generated is committed),
 //! with the `protoc` of the protoc-bin-vendored crate, so that no system protobuf compiler is needed.
 //! `google.rpc.Status` maps onto tonic-types' own type; the file descriptor set (the proto, its imports and
-//! their comments) is written beside the code for the reflection service.
+//! their comments) is written beside the code for the reflection service. It also passes the ONNX Runtime version
+//! of `scripts/ort-version` to the code as `PEDCAST_ORT_VERSION`.
 
 use std::path::PathBuf;
 
@@ -19,6 +20,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .extern_path(".google.rpc", "::tonic_types::pb")
         .compile_with_config(config, &[PathBuf::from("proto/pedcast/v1/predictor.proto")], &[PathBuf::from("proto"), wkt])?;
     println!("cargo:rerun-if-changed=proto");
+    // The ONNX Runtime version is written once, in scripts/ort-version, for the build, the Makefile and the
+    // install script alike.
+    let ort_version = std::fs::read_to_string("scripts/ort-version")?;
+    println!("cargo:rustc-env=PEDCAST_ORT_VERSION={}", ort_version.trim());
+    println!("cargo:rerun-if-changed=scripts/ort-version");
     println!("cargo:rerun-if-env-changed=PROTOC");
     Ok(())
 }

@@ -1,7 +1,7 @@
 //! The in-process path against raw ONNX Runtime, per shipped model, for the typical (12 pedestrians, 6
 //! vehicles) and crowded (150, 40) example scenes with 20 samples:
 //!
-//! - `raw_ort`: `Model::run` on tensors prepared once (what ONNX Runtime alone costs for the scene);
+//! - `raw_ort`: `Engine::run` on tensors prepared once (what ONNX Runtime alone costs for the scene);
 //! - `in_process`: JSON body → parse → validate → noise → `Model::run` → forecast → JSON bytes, as a request
 //!   goes through the service minus the socket.
 //!
@@ -11,24 +11,21 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use pedcast::model::{ModelInput, Registry, RuntimeOptions};
+use pedcast::engine::ModelInput;
+use pedcast::json;
+use pedcast::model::{self, RuntimeOptions};
 use pedcast::predict::{Predictor, PredictorConfig};
-use pedcast::scene::{self, PredictRequest};
+use pedcast::scene::PredictRequest;
 use pedcast::validate::{validate, Limits};
 
 fn bench(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let registry = Registry::load(&RuntimeOptions {
-        models_dir: root.join("models"),
-        ort_lib: None,
-        pool_size: 1,
-        default_model: None,
-        skip_invalid_models: false,
-    })
-    .expect("models load (run scripts/fetch-ort.sh first)");
+    let registry =
+        model::load(&RuntimeOptions { models_dir: root.join("models"), ort_lib: None, pool_size: 1, default_model: None, skip_invalid_models: false })
+            .expect("models load (run scripts/fetch-ort.sh first)");
     let models: Vec<String> = match std::env::var("PEDCAST_BENCH_MODELS") {
         Ok(list) => list.split(',').map(str::to_string).collect(),
-        Err(_) => registry.models().map(|m| m.info.name.clone()).collect(),
+        Err(_) => registry.models().map(|m| m.info().name.clone()).collect(),
     };
     let predictor = Predictor::new(registry, PredictorConfig { concurrency: 1, ..PredictorConfig::default() });
     for name in ["typical", "crowded"] {
@@ -37,25 +34,35 @@ fn bench(c: &mut Criterion) {
         group.measurement_time(Duration::from_secs(4)).sample_size(30).warm_up_time(Duration::from_secs(1));
         for model in &models {
             let m = predictor.registry().get(model).unwrap_or_else(|| panic!("no model {model}")).clone();
-            let mut req: PredictRequest = scene::from_json(&body).unwrap();
+            let mut req: PredictRequest = json::parse(&body).unwrap();
             req.model = Some(model.clone());
             req.seed = Some(7);
             req.num_samples = Some(20);
             let body = serde_json::to_vec(&req).unwrap();
             let t = validate(&req, &Limits::default()).unwrap();
-            let noise = pedcast::sampling::noise(7, 20, t.n(), m.info.noise_dim);
+            let noise = pedcast::sampling::noise(7, 20, t.n(), m.info().noise_dim);
             let mask = vec![1.0f32; t.n()];
             group.bench_function(BenchmarkId::new("raw_ort", model), |b| {
                 b.iter(|| {
-                    let x = ModelInput { b: 1, n: t.n(), m: t.m(), s: 20, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
+                    let x = ModelInput {
+                        b: 1,
+                        n: t.n(),
+                        m: t.m(),
+                        s: 20,
+                        ped_obs: &t.ped_obs,
+                        ped_mask: &mask,
+                        veh_obs: &t.veh_obs,
+                        veh_mask: &t.veh_mask,
+                        noise: &noise,
+                    };
                     black_box(m.run(&x).unwrap())
                 })
             });
             group.bench_function(BenchmarkId::new("in_process", model), |b| {
                 b.iter(|| {
-                    let req: PredictRequest = scene::from_json(black_box(&body)).unwrap();
+                    let req: PredictRequest = json::parse(black_box(&body)).unwrap();
                     let forecast = predictor.predict_blocking(&req).unwrap();
-                    black_box(serde_json::to_vec(&forecast).unwrap())
+                    black_box(json::forecast(&forecast))
                 })
             });
         }

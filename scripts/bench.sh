@@ -117,7 +117,7 @@ mkdir -p "$(dirname "$OUT")"
     echo
     echo "## In-process path vs raw ONNX Runtime (criterion, one thread)"
     echo
-    echo "\`PEDCAST_BENCH_MODELS=$MODEL cargo bench --bench predict\`: \`raw_ort\` is \`Model::run\` on prepared tensors;"
+    echo "\`PEDCAST_BENCH_MODELS=$MODEL cargo bench --bench predict\`: \`raw_ort\` is \`Engine::run\` on prepared tensors;"
     echo "\`in_process\` is JSON bytes → parse → validate → noise → run → forecast → JSON bytes. Scenes: \`examples/typical.json\`"
     echo "(12, 6) and \`examples/crowded.json\` (150, 40), 20 samples. Mean time per scene."
     echo

@@ -3,8 +3,8 @@
 # ort's own `download-binaries` needs the open internet, a package registry is all these machines reach.
 set -euo pipefail
 
-VERSION="${ORT_VERSION:-1.31.1}"
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+VERSION="${ORT_VERSION:-$(cat "$ROOT/scripts/ort-version")}"
 DEST="${ORT_DEST:-$ROOT/.ort}"
 LIB="libonnxruntime.so.$VERSION"
 

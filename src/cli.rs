@@ -10,12 +10,11 @@ use tracing_subscriber::EnvFilter;
 
 use crate::config::{Cli, Command, EvalArgs, LogFormat, PredictArgs, RuntimeArgs, ServeArgs, SynthArgs};
 use crate::error::ErrorEnvelope;
-use crate::grpc;
 use crate::http::{self, AppState};
-use crate::model::Registry;
 use crate::predict::{Predictor, PredictorConfig};
-use crate::scene::{self, PredictRequest};
-use crate::{eval, synth};
+use crate::scene::PredictRequest;
+use crate::shutdown::{Drain, Shutdown};
+use crate::{eval, grpc, json, model, synth};
 
 pub fn init_tracing(format: LogFormat, filter: &str) {
     let filter = EnvFilter::try_new(filter).unwrap_or_else(|_| EnvFilter::new("info"));
@@ -27,8 +26,8 @@ pub fn init_tracing(format: LogFormat, filter: &str) {
     };
 }
 
-/// Runs a command; `Ok(code)` is the process exit status.
-pub fn run(cli: Cli) -> anyhow::Result<u8> {
+/// Executes a command; `Ok(code)` is the process exit status.
+pub fn execute(cli: Cli) -> anyhow::Result<u8> {
     init_tracing(cli.log_format, &cli.log);
     match cli.command {
         Command::Serve(args) => serve(args),
@@ -43,33 +42,22 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async move {
         let metrics = crate::metrics::install();
-        let drain_delay = Duration::from_secs_f64(args.drain_delay_s.max(0.0));
-        let drain_timeout = Duration::from_secs_f64(args.drain_timeout_s.max(0.0));
+        let drain = Drain { delay: Duration::from_secs_f64(args.drain_delay_s.max(0.0)), timeout: Duration::from_secs_f64(args.drain_timeout_s.max(0.0)) };
         // One signal, two servers: each drains on its own (health / readiness off, delay, close, wait).
-        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-        tokio::spawn(async move {
-            http::shutdown_signal().await;
-            let _ = stop_tx.send(true);
-        });
-        let stopped = move || {
-            let mut rx = stop_rx.clone();
-            async move {
-                let _ = rx.wait_for(|stop| *stop).await;
-            }
-        };
+        let shutdown = Shutdown::on_signals();
 
         // gRPC listens first, health NOT_SERVING, so that clients can watch the start-up.
         let grpc_state = grpc::GrpcState::new(grpc::GrpcConfig { debug_panic: args.debug_routes, ..args.grpc.config() }).await;
         let grpc_listener = tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {}", args.grpc_addr))?;
         // Tests and scripts read this line to find the port when binding :0.
         tracing::info!("listening on grpc://{}", grpc_listener.local_addr()?);
-        let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state.clone(), stopped(), drain_delay, drain_timeout));
+        let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state.clone(), shutdown.clone(), drain));
 
         tokio::time::sleep(Duration::from_millis(args.debug_load_delay_ms)).await;
         let options = args.runtime.runtime_options();
-        let registry = tokio::task::spawn_blocking(move || Registry::load(&options)).await.context("model loading failed")??;
+        let registry = tokio::task::spawn_blocking(move || model::load(&options)).await.context("model loading failed")??;
         let predictor = Predictor::new(registry, args.predictor_config());
-        tracing::info!(models = %predictor.registry().names(), default = %predictor.registry().default_name(), "models ready");
+        tracing::info!(models = %predictor.registry().names().join(", "), default = %predictor.registry().default_name(), "models ready");
         grpc_state.ready(predictor.clone()).await;
 
         let draining = Arc::new(AtomicBool::new(false));
@@ -86,7 +74,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         let addr = listener.local_addr()?;
         // Tests and scripts read this line to find the port when binding :0.
         tracing::info!("listening on http://{addr}");
-        let (http_result, grpc_result) = tokio::join!(http::serve(listener, app, draining, stopped(), drain_delay, drain_timeout), grpc_server);
+        let (http_result, grpc_result) = tokio::join!(http::serve(listener, app, draining, shutdown, drain), grpc_server);
         http_result?;
         grpc_result.context("the gRPC server task failed")??;
         tracing::info!("stopped");
@@ -95,7 +83,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
 }
 
 fn offline_predictor(runtime: &RuntimeArgs) -> anyhow::Result<Predictor> {
-    let registry = Registry::load(&runtime.runtime_options())?;
+    let registry = model::load(&runtime.runtime_options())?;
     let config = PredictorConfig { concurrency: runtime.pool_size(), ..PredictorConfig::default() };
     Ok(Predictor::new(registry, config))
 }
@@ -110,7 +98,7 @@ fn predict(mut args: PredictArgs) -> anyhow::Result<u8> {
         std::fs::read(&args.scene).with_context(|| format!("cannot read {}", args.scene.display()))?
     };
     let predictor = offline_predictor(&args.runtime)?;
-    let result = scene::from_json::<PredictRequest>(&bytes).and_then(|mut req| {
+    let result = json::parse::<PredictRequest>(&bytes).and_then(|mut req| {
         req.model = args.model.clone().or(req.model);
         req.seed = args.seed.or(req.seed);
         req.num_samples = args.num_samples.or(req.num_samples);
@@ -120,7 +108,7 @@ fn predict(mut args: PredictArgs) -> anyhow::Result<u8> {
     match result {
         Ok(forecast) => {
             // The API's own bytes; --pretty re-indents them.
-            let json = forecast.to_json();
+            let json = json::forecast(&forecast);
             match args.pretty {
                 true => emit(&serde_json::from_slice::<serde_json::Value>(&json).ok().and_then(|v| serde_json::to_string_pretty(&v).ok()).unwrap_or_default()),
                 false => emit(&String::from_utf8_lossy(&json)),
@@ -159,12 +147,8 @@ mod erased {
 
 fn models(mut args: RuntimeArgs) -> anyhow::Result<u8> {
     args.pool_size = Some(1);
-    let registry = Registry::load(&args.runtime_options())?;
-    let list = serde_json::json!({
-        "default": registry.default_name(),
-        "models": registry.models().map(|m| &m.info).collect::<Vec<_>>(),
-    });
-    emit(&serde_json::to_string_pretty(&list)?);
+    let registry = model::load(&args.runtime_options())?;
+    emit(&serde_json::to_string_pretty(&registry.catalog())?);
     Ok(0)
 }
 
@@ -189,12 +173,9 @@ fn synth_cmd(args: SynthArgs) -> anyhow::Result<u8> {
 fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
     let started = Instant::now();
     let files = eval::data_files(&args.data, &args.files)?;
-    let windows = eval::load(args.format, &files)?;
+    let windows = eval::load(args.format.into(), &files)?;
     let predictor = offline_predictor(&args.runtime)?;
-    let model = args.model.clone().unwrap_or_else(|| predictor.registry().default_name().to_string());
-    if predictor.registry().get(&model).is_none() {
-        anyhow::bail!("unknown model {model:?}; loaded models: {}", predictor.registry().names());
-    }
+    let model = predictor.registry().resolve(args.model.as_deref())?.info().name.clone();
     let (ade, fde, pedestrians) = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, args.runtime.pool_size())?;
     let report = eval::EvalReport {
         model,

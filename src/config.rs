@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+use crate::eval;
 use crate::grpc::GrpcConfig;
 use crate::model::RuntimeOptions;
 use crate::predict::PredictorConfig;
@@ -49,7 +50,8 @@ pub struct RuntimeArgs {
     /// Folder whose `*.onnx` files are the models (not its subfolders).
     #[arg(long, env = "PEDCAST_MODELS_DIR", default_value = "models")]
     pub models_dir: PathBuf,
-    /// libonnxruntime.so.1.31.1; else ORT_DYLIB_PATH, else .ort/ (see scripts/fetch-ort.sh).
+    /// The ONNX Runtime library (libonnxruntime.so of the version in scripts/ort-version); else ORT_DYLIB_PATH,
+    /// else .ort/ (see scripts/fetch-ort.sh).
     #[arg(long, env = "PEDCAST_ORT_LIB")]
     pub ort_lib: Option<PathBuf>,
     /// Model for requests that name none [default: si-pvi-conv, else the first model by name].
@@ -65,7 +67,7 @@ pub struct RuntimeArgs {
 
 impl RuntimeArgs {
     pub fn pool_size(&self) -> usize {
-        self.pool_size.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+        self.pool_size.unwrap_or_else(PredictorConfig::default_concurrency).max(1)
     }
 
     pub fn runtime_options(&self) -> RuntimeOptions {
@@ -84,15 +86,15 @@ pub struct LimitArgs {
     /// Largest request body in bytes.
     #[arg(long, env = "PEDCAST_MAX_BODY_BYTES", default_value_t = 4 * 1024 * 1024)]
     pub max_body_bytes: usize,
-    #[arg(long, env = "PEDCAST_MAX_FRAMES", default_value_t = 600)]
+    #[arg(long, env = "PEDCAST_MAX_FRAMES", default_value_t = Limits::DEFAULT.max_frames)]
     pub max_frames: usize,
-    #[arg(long, env = "PEDCAST_MAX_AGENTS_PER_FRAME", default_value_t = 2000)]
+    #[arg(long, env = "PEDCAST_MAX_AGENTS_PER_FRAME", default_value_t = Limits::DEFAULT.max_agents_per_frame)]
     pub max_agents_per_frame: usize,
-    #[arg(long, env = "PEDCAST_MAX_PEDESTRIANS", default_value_t = 512)]
+    #[arg(long, env = "PEDCAST_MAX_PEDESTRIANS", default_value_t = Limits::DEFAULT.max_pedestrians)]
     pub max_pedestrians: usize,
-    #[arg(long, env = "PEDCAST_MAX_VEHICLES", default_value_t = 512)]
+    #[arg(long, env = "PEDCAST_MAX_VEHICLES", default_value_t = Limits::DEFAULT.max_vehicles)]
     pub max_vehicles: usize,
-    #[arg(long, env = "PEDCAST_MAX_BATCH_SCENES", default_value_t = 64)]
+    #[arg(long, env = "PEDCAST_MAX_BATCH_SCENES", default_value_t = Limits::DEFAULT.max_batch_scenes)]
     pub max_batch_scenes: usize,
 }
 
@@ -123,13 +125,13 @@ pub struct ServeArgs {
     #[command(flatten)]
     pub limits: LimitArgs,
     /// Requests admitted beyond those running; more are answered 503 at once.
-    #[arg(long, env = "PEDCAST_QUEUE_CAPACITY", default_value_t = 64)]
+    #[arg(long, env = "PEDCAST_QUEUE_CAPACITY", default_value_t = PredictorConfig::DEFAULT_QUEUE_CAPACITY)]
     pub queue_capacity: usize,
     /// HTTP prediction requests handled at once, bodies being read included; more are answered 503 at once.
     #[arg(long, env = "PEDCAST_MAX_IN_FLIGHT", default_value_t = 256)]
     pub max_in_flight: usize,
     /// Longest wait for an inference slot before a 503, in milliseconds.
-    #[arg(long, env = "PEDCAST_QUEUE_TIMEOUT_MS", default_value_t = 2000)]
+    #[arg(long, env = "PEDCAST_QUEUE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_QUEUE_TIMEOUT.as_millis() as u64)]
     pub queue_timeout_ms: u64,
     /// Longest time to receive a request body, in seconds.
     #[arg(long, env = "PEDCAST_BODY_TIMEOUT_S", default_value_t = 30)]
@@ -235,6 +237,15 @@ pub enum DataFormat {
     EthUcy,
     /// CSV `frame_id,agent_id,x,y,type_id` at 10 Hz (type 0 pedestrian, 1 vehicle); every *.txt/*.csv of DIR.
     Dut,
+}
+
+impl From<DataFormat> for eval::DataFormat {
+    fn from(f: DataFormat) -> Self {
+        match f {
+            DataFormat::EthUcy => eval::DataFormat::EthUcy,
+            DataFormat::Dut => eval::DataFormat::Dut,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Args)]

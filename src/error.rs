@@ -1,8 +1,12 @@
-//! The one error type of the core. Every failure a client can cause, and the few it cannot, is a case here with
-//! a stable snake_case `code`; each transport maps a case to its own status in exactly one place
-//! (`http::status_of` for REST), so a code never means two things on two transports.
+//! The one error type of the core. Every failure a client can cause through the core, and the few it cannot, is a
+//! case here with a stable snake_case `code`. Each case has a kind (`ErrorKind`), and each transport maps kinds to
+//! its own statuses in exactly one place (`http::status_of`, `grpc::code_of`), so a code never means two things on
+//! two transports. Failures that only one transport can have (an HTTP body that never arrives) are that
+//! transport's own.
 
 use serde::Serialize;
+
+use crate::engine::EngineError;
 
 /// Where in the request a problem sits (`frames[3].agents[2].x`) and what is wrong there.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -32,16 +36,9 @@ pub enum PredictError {
     MalformedJson { reason: String },
     #[error("the request does not match the API schema at {path}: {reason}")]
     InvalidRequest { path: String, reason: String },
-    #[error("the request body is larger than the limit of {limit} bytes; split the scene or the batch")]
-    BodyTooLarge { limit: usize },
-    #[error("the request body did not arrive within {seconds} s")]
-    BodyTimeout { seconds: u64 },
-    #[error("no route {method} {path}; see GET /openapi.yaml for the API")]
-    RouteNotFound { method: String, path: String },
-    #[error("method {method} is not allowed on {path}")]
-    MethodNotAllowed { method: String, path: String },
 
     // ------------------------------------------------------------------ the request names what is not here
+    /// `available`: the loaded models' names, comma-separated.
     #[error("unknown model {name:?}; loaded models: {available}")]
     UnknownModel { name: String, available: String },
 
@@ -80,8 +77,8 @@ pub enum PredictError {
     ShuttingDown,
 
     // ------------------------------------------------------------------ bugs
-    #[error("inference failed in model {model}: {message}")]
-    Inference { model: String, message: String },
+    #[error("inference failed in model {model}: {source}")]
+    Inference { model: String, source: EngineError },
     #[error("internal error: {message}")]
     Internal { message: String },
 }
@@ -90,11 +87,8 @@ pub enum PredictError {
 /// transport maps these few kinds, not every case, and a new scene rule needs no transport change.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ErrorKind {
+    /// The request is not a well-formed request (JSON syntax, types).
     Malformed,
-    BodyTooLarge,
-    BodyTimeout,
-    RouteNotFound,
-    MethodNotAllowed,
     UnknownModel,
     /// The request is well formed but the scene breaks a validation rule or a limit.
     SceneRule,
@@ -108,10 +102,6 @@ impl PredictError {
         use PredictError::*;
         match self {
             MalformedJson { .. } | InvalidRequest { .. } => ErrorKind::Malformed,
-            BodyTooLarge { .. } => ErrorKind::BodyTooLarge,
-            BodyTimeout { .. } => ErrorKind::BodyTimeout,
-            RouteNotFound { .. } => ErrorKind::RouteNotFound,
-            MethodNotAllowed { .. } => ErrorKind::MethodNotAllowed,
             UnknownModel { .. } => ErrorKind::UnknownModel,
             NumSamplesOutOfRange { .. }
             | NoFrames
@@ -134,33 +124,7 @@ impl PredictError {
 
     /// Stable, documented in openapi.yaml; clients branch on it, so a code is never renamed.
     pub fn code(&self) -> &'static str {
-        use PredictError::*;
-        match self {
-            MalformedJson { .. } => "malformed_json",
-            InvalidRequest { .. } => "invalid_request",
-            BodyTooLarge { .. } => "body_too_large",
-            BodyTimeout { .. } => "body_timeout",
-            RouteNotFound { .. } => "route_not_found",
-            MethodNotAllowed { .. } => "method_not_allowed",
-            UnknownModel { .. } => "unknown_model",
-            NumSamplesOutOfRange { .. } => "num_samples_out_of_range",
-            NoFrames => "no_frames",
-            TooManyFrames { .. } => "too_many_frames",
-            TooManyAgents { .. } => "too_many_agents",
-            TooManyPedestrians { .. } => "too_many_pedestrians",
-            TooManyVehicles { .. } => "too_many_vehicles",
-            TooManyScenes { .. } => "too_many_scenes",
-            NonFiniteNumber { .. } => "non_finite_number",
-            TimestampsNotIncreasing { .. } => "timestamps_not_increasing",
-            CoordinateOutOfRange { .. } => "coordinate_out_of_range",
-            DuplicateAgentId { .. } => "duplicate_agent_id",
-            UnknownAgentType { .. } => "unknown_agent_type",
-            InsufficientHistory { .. } => "insufficient_history",
-            Overloaded { .. } => "overloaded",
-            ShuttingDown => "shutting_down",
-            Inference { .. } => "inference_failed",
-            Internal { .. } => "internal",
-        }
+        codes::code(self)
     }
 
     pub fn details(&self) -> Vec<Detail> {
@@ -179,7 +143,7 @@ impl PredictError {
             DuplicateAgentId { path, .. } => one(path, "ids must be unique within a frame".into()),
             UnknownAgentType { path, .. } => one(path, "must be pedestrian, vehicle, cyclist or other".into()),
             InsufficientHistory { needed, .. } => one("frames[0].t", format!("must be at most t0 - {needed} s")),
-            UnknownModel { .. } => one("model", "not a loaded model; GET /v1/models lists them".into()),
+            UnknownModel { .. } => one("model", "must name a loaded model".into()),
             _ => Vec::new(),
         }
     }
@@ -207,5 +171,80 @@ pub struct ErrorEnvelope {
 impl From<&PredictError> for ErrorEnvelope {
     fn from(e: &PredictError) -> Self {
         ErrorEnvelope { error: e.body() }
+    }
+}
+
+/// `code()` and `CODES` from one table, so that the list the API documents cannot miss a case (the match is
+/// exhaustive) and a test can compare it with openapi.yaml.
+macro_rules! code_table {
+    ($($case:ident => $code:literal),* $(,)?) => {
+        mod codes {
+            use super::PredictError;
+
+            pub const CODES: &[&str] = &[$($code),*];
+
+            pub fn code(e: &PredictError) -> &'static str {
+                match e {
+                    $(PredictError::$case { .. } => $code),*
+                }
+            }
+        }
+
+        impl PredictError {
+            /// Every code a case of the core can have.
+            pub const CODES: &'static [&'static str] = codes::CODES;
+        }
+    };
+}
+
+code_table! {
+    MalformedJson => "malformed_json",
+    InvalidRequest => "invalid_request",
+    UnknownModel => "unknown_model",
+    NumSamplesOutOfRange => "num_samples_out_of_range",
+    NoFrames => "no_frames",
+    TooManyFrames => "too_many_frames",
+    TooManyAgents => "too_many_agents",
+    TooManyPedestrians => "too_many_pedestrians",
+    TooManyVehicles => "too_many_vehicles",
+    TooManyScenes => "too_many_scenes",
+    NonFiniteNumber => "non_finite_number",
+    TimestampsNotIncreasing => "timestamps_not_increasing",
+    CoordinateOutOfRange => "coordinate_out_of_range",
+    DuplicateAgentId => "duplicate_agent_id",
+    UnknownAgentType => "unknown_agent_type",
+    InsufficientHistory => "insufficient_history",
+    Overloaded => "overloaded",
+    ShuttingDown => "shutting_down",
+    Inference => "inference_failed",
+    Internal => "internal",
+}
+
+/// The text of a caught panic's payload, for the log line that reports it.
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| payload.downcast_ref::<String>().cloned()).unwrap_or_else(|| "unknown panic".to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_are_unique_snake_case() {
+        let mut seen = std::collections::HashSet::new();
+        for c in PredictError::CODES {
+            assert!(seen.insert(c), "{c} twice");
+            assert!(c.chars().all(|ch| ch.is_ascii_lowercase() || ch == '_'), "{c}");
+        }
+        assert_eq!(PredictError::NoFrames.code(), "no_frames");
+        assert!(PredictError::CODES.contains(&PredictError::ShuttingDown.code()));
+    }
+
+    #[test]
+    fn panic_payloads_read_as_text() {
+        let caught = std::panic::catch_unwind(|| panic!("at {}", 3)).unwrap_err();
+        assert_eq!(panic_message(caught.as_ref()), "at 3");
+        let caught = std::panic::catch_unwind(|| std::panic::panic_any(7u8)).unwrap_err();
+        assert_eq!(panic_message(caught.as_ref()), "unknown panic");
     }
 }

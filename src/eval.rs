@@ -11,15 +11,23 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::{bail, Context};
 use serde::Serialize;
 
-use crate::config::DataFormat;
+use crate::contract::{DT, OBS_LEN, PRED_LEN};
 use crate::predict::Predictor;
 use crate::scene::{Agent, AgentId, Frame, PredictRequest};
-use crate::validate::{DT, OBS_LEN, PRED_LEN};
 
 const SEQ_LEN: usize = OBS_LEN + PRED_LEN;
 
 /// Rows of one sequence on the 0.4 s grid: (grid frame, agent id, x, y, is_vehicle).
 type Table = Vec<(i64, i64, f64, f64, bool)>;
+
+/// How a dataset's files are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DataFormat {
+    /// Tab-separated `frame ped_id x y`, frames stepping by 10 = 0.4 s.
+    EthUcy,
+    /// CSV `frame_id,agent_id,x,y,type_id` at 10 Hz (type 0 pedestrian, 1 vehicle).
+    Dut,
+}
 
 #[derive(Debug, Clone)]
 pub struct Window {
@@ -94,9 +102,7 @@ pub fn read_dut(text: &str) -> anyhow::Result<Vec<Table>> {
             continue;
         }
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let num = |c: usize| {
-            f.get(c).and_then(|s| s.parse::<f64>().ok()).with_context(|| format!("line {}: column {c} is not a number", i + 2))
-        };
+        let num = |c: usize| f.get(c).and_then(|s| s.parse::<f64>().ok()).with_context(|| format!("line {}: column {c} is not a number", i + 2));
         let frame = num(cf)? as i64;
         let phase = frame.rem_euclid(4);
         phases[phase as usize].push(((frame - phase) / 4, num(ca)? as i64, num(cx)?, num(cy)?, num(ct)? > 0.5));
@@ -126,10 +132,8 @@ pub fn windows(table: &Table, source: &str, min_peds: usize) -> Vec<Window> {
     let mut out = Vec::new();
     for start in lo..=(hi - SEQ_LEN as i64 + 1) {
         let steps: Vec<i64> = (start..start + SEQ_LEN as i64).collect();
-        let full: Vec<(i64, Vec<[f64; 2]>)> = peds
-            .iter()
-            .filter_map(|(id, tr)| steps.iter().map(|f| tr.get(f).copied()).collect::<Option<Vec<_>>>().map(|p| (*id, p)))
-            .collect();
+        let full: Vec<(i64, Vec<[f64; 2]>)> =
+            peds.iter().filter_map(|(id, tr)| steps.iter().map(|f| tr.get(f).copied()).collect::<Option<Vec<_>>>().map(|p| (*id, p))).collect();
         if full.len() < min_peds || full.is_empty() {
             continue;
         }
@@ -149,9 +153,8 @@ pub fn window_request(w: &Window, model: Option<&str>, samples: i64, seed: u64) 
         .map(|k| {
             let mut agents: Vec<Agent> =
                 w.peds.iter().map(|(id, p)| Agent { id: AgentId::Str(format!("p{id}")), kind: "pedestrian".into(), x: p[k][0], y: p[k][1] }).collect();
-            agents.extend(w.vehs.iter().filter_map(|(id, obs)| {
-                obs[k].map(|[x, y]| Agent { id: AgentId::Str(format!("v{id}")), kind: "vehicle".into(), x, y })
-            }));
+            agents
+                .extend(w.vehs.iter().filter_map(|(id, obs)| obs[k].map(|[x, y]| Agent { id: AgentId::Str(format!("v{id}")), kind: "vehicle".into(), x, y })));
             Frame { t: DT * k as f64, agents }
         })
         .collect();

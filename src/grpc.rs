@@ -19,10 +19,12 @@ use tonic_health::ServingStatus;
 use tonic_types::{ErrorDetails, FieldViolation, StatusExt};
 use tracing::Instrument;
 
-use crate::error::{ErrorKind, PredictError};
+use crate::engine::ModelInfo;
+use crate::error::{panic_message, ErrorKind, PredictError};
 use crate::metrics as m;
 use crate::predict::Predictor;
 use crate::scene::{self, AgentId, AgentKind, Forecast};
+use crate::shutdown::{self, Drain, Shutdown};
 
 /// The generated messages, client and server of `pedcast.v1` (from build.rs, into OUT_DIR).
 pub mod pb {
@@ -45,9 +47,7 @@ pub const ERROR_DOMAIN: &str = "pedcast";
 pub fn code_of(e: &PredictError) -> Code {
     match e.kind() {
         ErrorKind::Malformed | ErrorKind::SceneRule => Code::InvalidArgument,
-        ErrorKind::BodyTooLarge | ErrorKind::Overloaded => Code::ResourceExhausted,
-        ErrorKind::BodyTimeout => Code::DeadlineExceeded,
-        ErrorKind::RouteNotFound | ErrorKind::MethodNotAllowed => Code::Unimplemented,
+        ErrorKind::Overloaded => Code::ResourceExhausted,
         ErrorKind::UnknownModel => Code::NotFound,
         ErrorKind::ShuttingDown => Code::Unavailable,
         ErrorKind::Bug => Code::Internal,
@@ -134,7 +134,7 @@ pub fn to_core(req: pb::PredictRequest) -> scene::PredictRequest {
     }
 }
 
-/// A scene request (e.g. a REST body read with `scene::from_json`) as a gRPC request; for clients (the examples,
+/// A scene request (e.g. a REST body read with `json::parse`) as a gRPC request; for clients (the examples,
 /// the load generator, the tests). Integer ids become their decimal text.
 pub fn from_core(req: &scene::PredictRequest, request_id: impl Into<String>) -> pb::PredictRequest {
     pb::PredictRequest {
@@ -175,12 +175,16 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
                 samples: flat(&mut p.samples.iter().flatten()),
             })
             .collect(),
-        skipped: f.skipped.iter().map(|s| pb::Skipped { id: id_text(&s.id), r#type: agent_type(&s.kind).into(), reason: s.reason.clone() }).collect(),
+        skipped: f
+            .skipped
+            .iter()
+            .map(|s| pb::Skipped { id: id_text(&s.id), r#type: agent_type(&s.kind).into(), reason: s.reason.code().to_string() })
+            .collect(),
         error: None,
     }
 }
 
-fn model_info(m: &crate::model::ModelInfo) -> pb::ModelInfo {
+fn model_info(m: &ModelInfo) -> pb::ModelInfo {
     pb::ModelInfo {
         name: m.name.clone(),
         version: m.version.clone(),
@@ -299,7 +303,9 @@ impl Future for AbortOnDrop {
     type Output = Result<pb::PredictResponse, Status>;
 
     fn poll(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Self::Output> {
-        Pin::new(&mut self.0).poll(cx).map(|joined| joined.unwrap_or_else(|e| Err(status_of(&PredictError::Internal { message: format!("stream task failed: {e}") }))))
+        Pin::new(&mut self.0)
+            .poll(cx)
+            .map(|joined| joined.unwrap_or_else(|e| Err(status_of(&PredictError::Internal { message: format!("stream task failed: {e}") }))))
     }
 }
 
@@ -342,8 +348,10 @@ impl PredictorRpc for GrpcState {
                 let predictor = predictor.clone();
                 AbortOnDrop(tokio::spawn(async move {
                     match msg {
-                        Ok(req) => Ok(predict_one(&predictor, PREDICT_STREAM, req).await.unwrap_or_else(|(request_id, status)| {
-                            pb::PredictResponse { request_id, error: Some(rpc_status(&status)), ..Default::default() }
+                        Ok(req) => Ok(predict_one(&predictor, PREDICT_STREAM, req).await.unwrap_or_else(|(request_id, status)| pb::PredictResponse {
+                            request_id,
+                            error: Some(rpc_status(&status)),
+                            ..Default::default()
                         })),
                         // The stream itself broke (e.g. a message over the size limit): it ends with that status.
                         Err(status) => Err(status),
@@ -356,26 +364,22 @@ impl PredictorRpc for GrpcState {
 
     async fn list_models(&self, _request: Request<pb::ListModelsRequest>) -> Result<Response<pb::ListModelsResponse>, Status> {
         let reg = self.predictor()?.registry();
-        Ok(Response::new(pb::ListModelsResponse { default_model: reg.default_name().to_string(), models: reg.models().map(|m| model_info(&m.info)).collect() }))
+        Ok(Response::new(pb::ListModelsResponse {
+            default_model: reg.default_name().to_string(),
+            models: reg.models().map(|m| model_info(m.info())).collect(),
+        }))
     }
 }
 
 /// A panicking handler is a bug: logged, answered INTERNAL, and the connection and the server stay up.
 fn panic_status(err: Box<dyn std::any::Any + Send + 'static>) -> tonic::codegen::http::Response<String> {
-    let what = err.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| err.downcast_ref::<String>().cloned()).unwrap_or_else(|| "unknown panic".into());
-    tracing::error!(panic = %what, "gRPC handler panicked");
+    tracing::error!(panic = %panic_message(err.as_ref()), "gRPC handler panicked");
     status_of(&PredictError::Internal { message: "the server hit a bug; it has been logged".into() }).into_http()
 }
 
-/// Serves Predictor, Health and reflection until `shutdown` resolves, then: health NOT_SERVING for
-/// `drain_delay` while still serving, then the listener closes and calls in flight get up to `drain_timeout`.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
-    state: GrpcState,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-    drain_delay: Duration,
-    drain_timeout: Duration,
-) -> anyhow::Result<()> {
+/// Serves Predictor, Health and reflection until `shutdown`, then drains (`shutdown::serve_and_drain`): health
+/// NOT_SERVING from the start of the drain delay.
+pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, shutdown: Shutdown, drain: Drain) -> anyhow::Result<()> {
     let reflection = || {
         tonic_reflection::server::Builder::configure()
             .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
@@ -384,13 +388,11 @@ pub async fn serve(
     let reflection_v1 = reflection().build_v1()?;
     let reflection_v1alpha = reflection().build_v1alpha()?;
     let health = HealthServer::new(HealthService::from_health_reporter(state.health.clone()));
-    let predictor = PredictorServer::new(state.clone())
-        .max_decoding_message_size(state.config.max_recv_bytes)
-        .max_encoding_message_size(state.config.max_send_bytes);
-    let (close_tx, close_rx) = tokio::sync::oneshot::channel::<()>();
+    let predictor =
+        PredictorServer::new(state.clone()).max_decoding_message_size(state.config.max_recv_bytes).max_encoding_message_size(state.config.max_send_bytes);
     // No Nagle: a small answer must not wait for the client's delayed ACK (40 ms on Linux).
     let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
-    let server = tokio::spawn(
+    let serve = |close: tokio::sync::oneshot::Receiver<()>| async move {
         tonic::transport::Server::builder()
             .layer(tower_http::catch_panic::CatchPanicLayer::custom(panic_status))
             .add_service(health)
@@ -398,20 +400,120 @@ pub async fn serve(
             .add_service(reflection_v1)
             .add_service(reflection_v1alpha)
             .serve_with_incoming_shutdown(incoming, async {
-                let _ = close_rx.await;
-            }),
-    );
-    shutdown.await;
-    state.draining().await;
-    tracing::info!(delay_s = drain_delay.as_secs_f64(), "shutting down: gRPC health now NOT_SERVING");
-    tokio::time::sleep(drain_delay).await;
-    let _ = close_tx.send(());
-    match tokio::time::timeout(drain_timeout, server).await {
-        Ok(Ok(result)) => Ok(result?),
-        Ok(Err(join)) => Err(anyhow::anyhow!("the gRPC server failed: {join}")),
-        Err(_) => {
-            tracing::warn!("gRPC calls in flight did not finish within {drain_timeout:?}; exiting anyway");
-            Ok(())
-        }
+                let _ = close.await;
+            })
+            .await?;
+        Ok(())
+    };
+    let announce = async move { state.draining().await };
+    shutdown::serve_and_drain("grpc", serve, shutdown, announce, drain).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Agent, Frame, PedestrianForecast, SkipReason, Skipped};
+
+    fn pb_agent(id: &str, t: AgentType, x: f64) -> pb::Agent {
+        pb::Agent { id: id.into(), r#type: t.into(), x, y: -x }
+    }
+
+    #[test]
+    fn requests_become_core_scenes_field_by_field() {
+        let req = pb::PredictRequest {
+            request_id: "r1".into(),
+            model: String::new(),
+            num_samples: Some(7),
+            seed: Some(42),
+            frames: vec![pb::Frame {
+                t: 1.5,
+                agents: vec![
+                    pb_agent("a", AgentType::Pedestrian, 1.0),
+                    pb_agent("7", AgentType::Vehicle, 2.0),
+                    pb_agent("c", AgentType::Cyclist, 3.0),
+                    pb_agent("o", AgentType::Other, 4.0),
+                ],
+            }],
+        };
+        let core = to_core(req.clone());
+        assert_eq!((core.model.clone(), core.num_samples, core.seed), (None, Some(7), Some(42)));
+        let agents = &core.frames[0].agents;
+        assert_eq!(core.frames[0].t, 1.5);
+        assert_eq!(agents.iter().map(|a| a.kind.as_str()).collect::<Vec<_>>(), ["pedestrian", "vehicle", "cyclist", "other"]);
+        // gRPC ids are text: "7" stays the string "7"
+        assert_eq!(agents[1].id, AgentId::Str("7".into()));
+        assert_eq!((agents[2].x, agents[2].y), (3.0, -3.0));
+        assert_eq!(to_core(pb::PredictRequest { model: "linear".into(), ..req }).model.as_deref(), Some("linear"));
+    }
+
+    #[test]
+    fn unknown_agent_types_reach_validation_as_text_it_rejects() {
+        let frame = |t: i32| pb::Frame { t: 0.0, agents: vec![pb::Agent { id: "a".into(), r#type: t, x: 0.0, y: 0.0 }] };
+        let kind = |t: i32| to_core(pb::PredictRequest { frames: vec![frame(t)], ..Default::default() }).frames[0].agents[0].kind.clone();
+        assert_eq!(kind(AgentType::Unspecified as i32), "AGENT_TYPE_UNSPECIFIED");
+        assert_eq!(kind(99), "99");
+        assert!(AgentKind::parse(&kind(0)).is_none() && AgentKind::parse(&kind(99)).is_none());
+    }
+
+    #[test]
+    fn a_core_scene_round_trips_through_the_message() {
+        let scene = scene::PredictRequest {
+            model: Some("linear".into()),
+            num_samples: Some(3),
+            seed: Some(9),
+            frames: vec![Frame {
+                t: 2.0,
+                agents: vec![
+                    Agent { id: AgentId::Int(5), kind: "pedestrian".into(), x: 1.25, y: 2.5 },
+                    Agent { id: AgentId::Str("v".into()), kind: "vehicle".into(), x: 0.0, y: 0.0 },
+                ],
+            }],
+        };
+        let back = to_core(from_core(&scene, "id"));
+        assert_eq!((back.model, back.num_samples, back.seed), (scene.model.clone(), scene.num_samples, scene.seed));
+        let ids: Vec<AgentId> = back.frames[0].agents.iter().map(|a| a.id.clone()).collect();
+        assert_eq!(ids, [AgentId::Str("5".into()), AgentId::Str("v".into())]);
+        assert_eq!(back.frames[0].agents[0].x, 1.25);
+    }
+
+    #[test]
+    fn forecasts_become_flat_row_major_floats() {
+        let track = |base: f64| (0..12).map(|k| [base + k as f64 * 0.1, -base]).collect::<Vec<_>>();
+        let f = Forecast {
+            model: "m".into(),
+            model_version: "v".into(),
+            dt: 0.4,
+            t0: 10.0,
+            horizon: (1..=12).map(|k| 10.0 + 0.4 * k as f64).collect(),
+            num_samples: 2,
+            seed: 3,
+            pedestrians: vec![PedestrianForecast { id: AgentId::Int(4), observed_steps: 6, mean: track(1.0), samples: vec![track(2.0), track(3.0)] }],
+            skipped: vec![Skipped { id: AgentId::Str("c".into()), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
+        };
+        let pb = to_pb("r".into(), f.clone());
+        assert_eq!((pb.request_id.as_str(), pb.model.as_str(), pb.num_samples, pb.seed, pb.t0), ("r", "m", 2, 3, 10.0));
+        assert_eq!(pb.horizon, f.horizon);
+        let p = &pb.pedestrians[0];
+        assert_eq!((p.id.as_str(), p.observed_steps, p.mean.len(), p.samples.len()), ("4", 6, 24, 48));
+        // sample 1, step 2, y — then x of step 0 of sample 0
+        assert_eq!(p.samples[(12 + 2) * 2 + 1], -3.0f32);
+        assert_eq!(p.samples[0], 2.0f32);
+        assert_eq!(p.mean[2 * 2], (1.0 + 0.2f64) as f32);
+        let s = &pb.skipped[0];
+        assert_eq!((s.id.as_str(), s.r#type, s.reason.as_str()), ("c", AgentType::Cyclist as i32, "unsupported_type"));
+        assert!(pb.error.is_none());
+    }
+
+    #[test]
+    fn core_errors_map_to_codes_by_kind_with_their_details() {
+        let e = PredictError::CoordinateOutOfRange { path: "frames[0].agents[1].x".into(), value: 2e5, limit: 1e5 };
+        let status = status_of(&e);
+        assert_eq!(status.code(), Code::InvalidArgument);
+        let details = status.get_error_details();
+        assert_eq!(details.error_info().map(|i| i.reason.as_str()), Some("coordinate_out_of_range"));
+        assert_eq!(details.bad_request().map(|b| b.field_violations[0].field.as_str()), Some("frames[0].agents[1].x"));
+        assert_eq!(code_of(&PredictError::Overloaded { reason: "queue full", retry_after_s: 1 }), Code::ResourceExhausted);
+        assert!(status_of(&PredictError::ShuttingDown).get_error_details().retry_info().is_some());
+        assert_eq!(code_of(&PredictError::UnknownModel { name: "x".into(), available: "a".into() }), Code::NotFound);
     }
 }

@@ -1,8 +1,7 @@
 //! The REST adapter: JSON in, the core's answer out. No prediction logic lives here; errors become HTTP
-//! statuses in exactly one place, `status_of`.
+//! statuses in exactly one place, `ApiError::status` (core errors by their kind, `status_of`).
 
 use std::any::Any;
-use std::future::Future;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -25,10 +24,12 @@ use tower_http::trace::{DefaultOnResponse, TraceLayer};
 use tower_http::LatencyUnit;
 use tracing::Level;
 
-use crate::error::{ErrorEnvelope, ErrorKind, PredictError};
+use crate::error::{panic_message, Detail, ErrorBody, ErrorEnvelope, ErrorKind, PredictError};
+use crate::json;
 use crate::metrics as m;
 use crate::predict::Predictor;
-use crate::scene::{self, BatchRequest, PredictRequest};
+use crate::scene::{BatchRequest, PredictRequest};
+use crate::shutdown::{self, Drain, Shutdown};
 
 /// Every route of the API, as openapi.yaml must list it (a test holds the two together).
 pub const ROUTES: &[(&str, &str)] = &[
@@ -57,33 +58,78 @@ pub struct AppState {
     pub in_flight: Arc<tokio::sync::Semaphore>,
 }
 
-/// The one mapping from core errors to HTTP.
+/// The statuses of core errors, by kind.
 pub fn status_of(e: &PredictError) -> StatusCode {
     match e.kind() {
         ErrorKind::Malformed => StatusCode::BAD_REQUEST,
-        ErrorKind::BodyTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
-        ErrorKind::BodyTimeout => StatusCode::REQUEST_TIMEOUT,
-        ErrorKind::RouteNotFound | ErrorKind::UnknownModel => StatusCode::NOT_FOUND,
-        ErrorKind::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
+        ErrorKind::UnknownModel => StatusCode::NOT_FOUND,
         ErrorKind::SceneRule => StatusCode::UNPROCESSABLE_ENTITY,
         ErrorKind::Overloaded | ErrorKind::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
         ErrorKind::Bug => StatusCode::INTERNAL_SERVER_ERROR,
     }
 }
 
-pub struct ApiError(pub PredictError);
+/// What a REST client can get wrong: anything the core rejects, and what only HTTP has (bodies, routes).
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    #[error(transparent)]
+    Core(#[from] PredictError),
+    #[error("the request body is larger than the limit of {limit} bytes; split the scene or the batch")]
+    BodyTooLarge { limit: usize },
+    #[error("the request body did not arrive within {seconds} s")]
+    BodyTimeout { seconds: u64 },
+    #[error("no route {method} {path}; see GET /openapi.yaml for the API")]
+    RouteNotFound { method: String, path: String },
+    #[error("method {method} is not allowed on {path}")]
+    MethodNotAllowed { method: String, path: String },
+}
+
+impl ApiError {
+    /// The codes of the HTTP-only cases; the core's are `PredictError::CODES`.
+    pub const CODES: &'static [&'static str] = &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed"];
+
+    pub fn code(&self) -> &'static str {
+        match self {
+            ApiError::Core(e) => e.code(),
+            ApiError::BodyTooLarge { .. } => Self::CODES[0],
+            ApiError::BodyTimeout { .. } => Self::CODES[1],
+            ApiError::RouteNotFound { .. } => Self::CODES[2],
+            ApiError::MethodNotAllowed { .. } => Self::CODES[3],
+        }
+    }
+
+    /// The one mapping from errors to HTTP statuses.
+    pub fn status(&self) -> StatusCode {
+        match self {
+            ApiError::Core(e) => status_of(e),
+            ApiError::BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
+            ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
+            ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
+        }
+    }
+
+    fn envelope(&self) -> ErrorEnvelope {
+        match self {
+            ApiError::Core(e) => ErrorEnvelope::from(e),
+            other => ErrorEnvelope { error: ErrorBody { code: other.code(), message: other.to_string(), details: Vec::<Detail>::new() } },
+        }
+    }
+}
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let status = status_of(&self.0);
+        let status = self.status();
         if status.is_server_error() && status != StatusCode::SERVICE_UNAVAILABLE {
-            tracing::error!(code = self.0.code(), "{}", self.0);
+            tracing::error!(code = self.code(), "{self}");
         } else {
-            tracing::debug!(code = self.0.code(), "{}", self.0);
+            tracing::debug!(code = self.code(), "{self}");
         }
-        let mut resp = json_response(status, &ErrorEnvelope::from(&self.0));
-        if let Some(s) = self.0.retry_after() {
-            resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
+        let mut resp = json_response(status, &self.envelope());
+        if let ApiError::Core(e) = &self {
+            if let Some(s) = e.retry_after() {
+                resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
+            }
         }
         resp
     }
@@ -110,28 +156,28 @@ impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T>
     async fn from_request(req: Request, st: &AppState) -> Result<Self, ApiError> {
         let bytes = read_body(req.into_body(), st).await?;
         let parsed = if bytes.len() <= PARSE_INLINE_MAX {
-            scene::from_json(&bytes)
+            json::parse(&bytes)
         } else {
-            tokio::task::spawn_blocking(move || scene::from_json(&bytes))
+            tokio::task::spawn_blocking(move || json::parse(&bytes))
                 .await
                 .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("parse task failed: {e}") }))
         };
-        parsed.map(JsonBody).map_err(ApiError)
+        Ok(JsonBody(parsed?))
     }
 }
 
 async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> {
     let limit = st.max_body_bytes;
     match tokio::time::timeout(st.body_timeout, axum::body::to_bytes(body, limit)).await {
-        Err(_) => Err(ApiError(PredictError::BodyTimeout { seconds: st.body_timeout.as_secs() })),
+        Err(_) => Err(ApiError::BodyTimeout { seconds: st.body_timeout.as_secs() }),
         Ok(Ok(bytes)) => Ok(bytes),
         Ok(Err(e)) => {
             let too_large = std::error::Error::source(&e).is_some_and(|s| s.is::<http_body_util::LengthLimitError>());
-            Err(ApiError(if too_large {
-                PredictError::BodyTooLarge { limit }
+            Err(if too_large {
+                ApiError::BodyTooLarge { limit }
             } else {
-                PredictError::MalformedJson { reason: format!("the body could not be read: {e}") }
-            }))
+                ApiError::Core(PredictError::MalformedJson { reason: format!("the body could not be read: {e}") })
+            })
         }
     }
 }
@@ -148,15 +194,15 @@ fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -
 }
 
 async fn predict(State(st): State<AppState>, JsonBody(req): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
-    let forecast = st.predictor.predict(req).await.map_err(ApiError)?;
+    let forecast = st.predictor.predict(req).await?;
     let started = Instant::now();
-    let json = forecast.to_json();
+    let json = json::forecast(&forecast);
     Ok(forecast_response(json, forecast.model, started))
 }
 
 async fn predict_batch(State(st): State<AppState>, JsonBody(batch): JsonBody<BatchRequest>) -> Result<Response, ApiError> {
-    let scenes = batch.scenes.iter().map(|raw| scene::from_json::<PredictRequest>(raw.get().as_bytes())).collect();
-    let results = st.predictor.predict_batch(scenes).await.map_err(ApiError)?;
+    let scenes = batch.scenes.iter().map(|raw| json::parse::<PredictRequest>(raw.get().as_bytes())).collect();
+    let results = st.predictor.predict_batch(scenes).await?;
     let mut models: Vec<&str> = results.iter().filter_map(|r| r.as_ref().ok().map(|f| f.model.as_str())).collect();
     models.dedup();
     let label = match models.as_slice() {
@@ -171,7 +217,7 @@ async fn predict_batch(State(st): State<AppState>, JsonBody(batch): JsonBody<Bat
             json.push(b',');
         }
         match r {
-            Ok(f) => f.write_json(&mut json),
+            Ok(f) => json::write_forecast(&mut json, f),
             Err(e) => serde_json::to_writer(&mut json, &ErrorEnvelope::from(e)).expect("writing to a Vec cannot fail"),
         }
     }
@@ -179,21 +225,13 @@ async fn predict_batch(State(st): State<AppState>, JsonBody(batch): JsonBody<Bat
     Ok(forecast_response(json, label, started))
 }
 
-#[derive(Serialize)]
-struct ModelList<'a> {
-    default: &'a str,
-    models: Vec<&'a crate::model::ModelInfo>,
-}
-
 async fn list_models(State(st): State<AppState>) -> Response {
-    let reg = st.predictor.registry();
-    json_response(StatusCode::OK, &ModelList { default: reg.default_name(), models: reg.models().map(|m| &m.info).collect() })
+    json_response(StatusCode::OK, &st.predictor.registry().catalog())
 }
 
 async fn get_model(State(st): State<AppState>, Path(name): Path<String>) -> Result<Response, ApiError> {
-    let reg = st.predictor.registry();
-    let model = reg.get(&name).ok_or_else(|| ApiError(PredictError::UnknownModel { name: name.clone(), available: reg.names() }))?;
-    Ok(json_response(StatusCode::OK, &model.info))
+    let model = st.predictor.registry().resolve(Some(&name))?;
+    Ok(json_response(StatusCode::OK, model.info()))
 }
 
 async fn healthz() -> Response {
@@ -202,7 +240,7 @@ async fn healthz() -> Response {
 
 async fn readyz(State(st): State<AppState>) -> Result<Response, ApiError> {
     if st.draining.load(Ordering::SeqCst) {
-        return Err(ApiError(PredictError::ShuttingDown));
+        return Err(PredictError::ShuttingDown.into());
     }
     let models = st.predictor.registry().models().count();
     Ok(json_response(StatusCode::OK, &serde_json::json!({"status": "ready", "models": models})))
@@ -217,11 +255,11 @@ async fn openapi() -> Response {
 }
 
 async fn not_found(method: Method, uri: Uri) -> ApiError {
-    ApiError(PredictError::RouteNotFound { method: method.to_string(), path: uri.path().to_string() })
+    ApiError::RouteNotFound { method: method.to_string(), path: uri.path().to_string() }
 }
 
 async fn method_not_allowed(method: Method, uri: Uri) -> ApiError {
-    ApiError(PredictError::MethodNotAllowed { method: method.to_string(), path: uri.path().to_string() })
+    ApiError::MethodNotAllowed { method: method.to_string(), path: uri.path().to_string() }
 }
 
 async fn debug_panic() -> Response {
@@ -243,13 +281,8 @@ async fn track(req: Request, next: Next) -> Response {
 }
 
 fn panic_response(err: Box<dyn Any + Send + 'static>) -> Response {
-    let what = err
-        .downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| err.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "unknown panic".to_string());
-    tracing::error!(panic = %what, "handler panicked");
-    ApiError(PredictError::Internal { message: "the server hit a bug; it has been logged".to_string() }).into_response()
+    tracing::error!(panic = %panic_message(err.as_ref()), "handler panicked");
+    ApiError::Core(PredictError::Internal { message: "the server hit a bug; it has been logged".to_string() }).into_response()
 }
 
 /// Request ids for requests that bring none: a per-process random prefix and a counter, unique enough to grep.
@@ -272,7 +305,7 @@ async fn limit_in_flight(State(st): State<AppState>, req: Request, next: Next) -
         Ok(_permit) => next.run(req).await,
         Err(_) => {
             counter!(m::REJECTED, "reason" => "in_flight_limit").increment(1);
-            ApiError(PredictError::Overloaded { reason: "too many requests in flight", retry_after_s: 1 }).into_response()
+            ApiError::Core(PredictError::Overloaded { reason: "too many requests in flight", retry_after_s: 1 }).into_response()
         }
     }
 }
@@ -306,67 +339,21 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         // Panics are caught inside the metrics layer, so that they are counted as the 500s they become.
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::from_fn(track))
-        .layer(
-            ServiceBuilder::new()
-                .layer(SetRequestIdLayer::x_request_id(make_id))
-                .layer(trace)
-                .layer(PropagateRequestIdLayer::x_request_id()),
-        )
+        .layer(ServiceBuilder::new().layer(SetRequestIdLayer::x_request_id(make_id)).layer(trace).layer(PropagateRequestIdLayer::x_request_id()))
         .with_state(st)
 }
 
-/// Serves until `shutdown` resolves, then: readiness 503 for `drain_delay` while still serving, then the
-/// listener closes and in-flight requests get up to `drain_timeout` to finish.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
-    app: Router,
-    draining: Arc<AtomicBool>,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-    drain_delay: Duration,
-    drain_timeout: Duration,
-) -> std::io::Result<()> {
-    let (close_tx, close_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(async move {
+/// Serves until `shutdown`, then drains (`shutdown::serve_and_drain`): `/readyz` answers 503 from the start of
+/// the drain delay.
+pub async fn serve(listener: tokio::net::TcpListener, app: Router, draining: Arc<AtomicBool>, shutdown: Shutdown, drain: Drain) -> anyhow::Result<()> {
+    let serve = |close: tokio::sync::oneshot::Receiver<()>| async move {
         axum::serve(listener, app)
             .with_graceful_shutdown(async {
-                let _ = close_rx.await;
+                let _ = close.await;
             })
-            .await
-    });
-    shutdown.await;
-    draining.store(true, Ordering::SeqCst);
-    tracing::info!(delay_s = drain_delay.as_secs_f64(), "shutting down: /readyz now answers 503");
-    tokio::time::sleep(drain_delay).await;
-    tracing::info!("closing the listener; draining in-flight requests");
-    let _ = close_tx.send(());
-    match tokio::time::timeout(drain_timeout, server).await {
-        Ok(Ok(result)) => result,
-        Ok(Err(join)) => Err(std::io::Error::other(join)),
-        Err(_) => {
-            tracing::warn!("in-flight requests did not finish within {drain_timeout:?}; exiting anyway");
-            Ok(())
-        }
-    }
-}
-
-/// Resolves on SIGTERM or SIGINT.
-pub async fn shutdown_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
+            .await?;
+        Ok(())
     };
-    #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => {},
-        _ = term => {},
-    }
+    let announce = async move { draining.store(true, Ordering::SeqCst) };
+    shutdown::serve_and_drain("http", serve, shutdown, announce, drain).await
 }

@@ -1,18 +1,26 @@
 //! pedcast: pedestrian trajectory forecasts from ONNX models (contract v1, models/README.md).
 //!
-//! Imports run one way: `cli` → `http` / `grpc` / `eval` → `predict` → `model`, `validate`, `sampling` → `scene`, `error`.
-//! `predict` is the transport-independent core; `http` and `grpc` are thin adapters over it.
+//! Imports run one way: `cli` → `http` / `grpc` / `eval` → `predict` → `registry` / `engine`, `validate`,
+//! `sampling` → `contract`, `scene`, `error`. `predict` is the transport-independent core; `http` and `grpc` are
+//! thin adapters over it, started and stopped together by `shutdown`; `model` is the ONNX Runtime engine that
+//! `cli` loads into the registry (the only module that touches `ort`); `json` is the REST spelling of the core's
+//! types.
 
 pub mod cli;
 pub mod config;
+pub mod contract;
+pub mod engine;
 pub mod error;
 pub mod eval;
 pub mod grpc;
 pub mod http;
+pub mod json;
 pub mod metrics;
 pub mod model;
 pub mod predict;
+pub mod registry;
 pub mod sampling;
 pub mod scene;
+pub mod shutdown;
 pub mod synth;
 pub mod validate;

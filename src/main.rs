@@ -4,7 +4,7 @@ use clap::Parser;
 
 fn main() -> ExitCode {
     let cli = pedcast::config::Cli::parse();
-    match pedcast::cli::run(cli) {
+    match pedcast::cli::execute(cli) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("pedcast: error: {e:#}");

@@ -1,10 +1,11 @@
-//! The transport-independent core: a scene request in, a forecast out. Admission control, validation, noise,
-//! inference and the assembly of forecasts live here; HTTP (and gRPC later) only translate.
+//! The transport-independent core: a scene request in, a forecast out. Validation, admission, queueing, noise,
+//! inference and the assembly of forecasts live here; the REST and gRPC adapters only translate.
 //!
-//! Overload never hangs and never queues without bound: a request first takes an admission slot (at most
-//! `concurrency + queue_capacity` of them; none free → `Overloaded` at once), then waits at most `queue_timeout`
-//! for one of `concurrency` inference slots. Each scene runs alone (B = 1) so that its bytes do not depend on
-//! which other scenes happen to share a batch.
+//! A request is validated first, so that a scene that breaks a rule is answered without taking capacity. Then it
+//! takes an admission place (at most `concurrency + queue_capacity` of them; none free → `Overloaded` at once)
+//! and waits at most `queue_timeout` for one of `concurrency` inference slots. Overload never hangs and never
+//! queues without bound. Each scene runs alone (B = 1) so that its bytes do not depend on which other scenes
+//! happen to share a batch.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -12,12 +13,14 @@ use std::time::{Duration, Instant};
 use metrics::{counter, gauge, histogram};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
+use crate::contract::{self, DT, PRED_LEN};
+use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::model::{Model, ModelInput, Registry};
+use crate::registry::Registry;
 use crate::sampling;
-use crate::scene::{Forecast, PedestrianForecast, PredictRequest};
-use crate::validate::{self, Limits, SceneTensors, DT, PRED_LEN};
+use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, PredictRequest};
+use crate::validate::{self, Limits, SceneTensors};
 
 #[derive(Debug, Clone)]
 pub struct PredictorConfig {
@@ -29,10 +32,24 @@ pub struct PredictorConfig {
     pub queue_timeout: Duration,
 }
 
+impl PredictorConfig {
+    pub const DEFAULT_QUEUE_CAPACITY: usize = 64;
+    pub const DEFAULT_QUEUE_TIMEOUT: Duration = Duration::from_secs(2);
+
+    /// One inference per core.
+    pub fn default_concurrency() -> usize {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
+}
+
 impl Default for PredictorConfig {
     fn default() -> Self {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        Self { limits: Limits::default(), concurrency: cores, queue_capacity: 64, queue_timeout: Duration::from_secs(2) }
+        Self {
+            limits: Limits::DEFAULT,
+            concurrency: Self::default_concurrency(),
+            queue_capacity: Self::DEFAULT_QUEUE_CAPACITY,
+            queue_timeout: Self::DEFAULT_QUEUE_TIMEOUT,
+        }
     }
 }
 
@@ -50,7 +67,7 @@ struct Inner {
 
 /// A scene that passed validation, with the model and seed it will run with.
 struct Prepared {
-    model: Arc<Model>,
+    model: Arc<dyn Engine>,
     tensors: SceneTensors,
     seed: u64,
 }
@@ -58,12 +75,8 @@ struct Prepared {
 impl Predictor {
     pub fn new(registry: Registry, config: PredictorConfig) -> Self {
         let concurrency = config.concurrency.max(1);
-        let inner = Inner {
-            registry,
-            admission: Arc::new(Semaphore::new(concurrency + config.queue_capacity)),
-            slots: Arc::new(Semaphore::new(concurrency)),
-            config,
-        };
+        let inner =
+            Inner { registry, admission: Arc::new(Semaphore::new(concurrency + config.queue_capacity)), slots: Arc::new(Semaphore::new(concurrency)), config };
         Predictor { inner: Arc::new(inner) }
     }
 
@@ -78,7 +91,7 @@ impl Predictor {
     pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
         let prepared = self.prepare_async(req).await?;
         let _admitted = self.admit()?;
-        self.run(prepared).await
+        self.queue_and_infer(prepared).await
     }
 
     /// Scenes in, results in the same order out; one bad scene fails only itself. The batch as a whole fails
@@ -102,7 +115,7 @@ impl Predictor {
                 let this = self.clone();
                 tokio::spawn(async move {
                     match p {
-                        Ok(p) => this.run(p).await,
+                        Ok(p) => this.queue_and_infer(p).await,
                         Err(e) => Err(e),
                     }
                 })
@@ -122,14 +135,6 @@ impl Predictor {
         infer(&p)
     }
 
-    fn model(&self, name: Option<&str>) -> Result<&Arc<Model>, PredictError> {
-        let reg = &self.inner.registry;
-        match name {
-            None => Ok(reg.default_model()),
-            Some(name) => reg.get(name).ok_or_else(|| PredictError::UnknownModel { name: name.to_string(), available: reg.names() }),
-        }
-    }
-
     /// Validation of a large scene (up to 600 frames of 2,000 agents) takes milliseconds: those run on the
     /// blocking pool so that they do not stall the other requests of an async worker.
     async fn prepare_async(&self, req: PredictRequest) -> Result<Prepared, PredictError> {
@@ -144,7 +149,7 @@ impl Predictor {
     }
 
     fn prepare(&self, req: &PredictRequest) -> Result<Prepared, PredictError> {
-        let model = self.model(req.model.as_deref())?.clone();
+        let model = self.registry().resolve(req.model.as_deref())?.clone();
         let started = Instant::now();
         let tensors = validate::validate(req, self.limits())?;
         histogram!(m::VALIDATION_SECONDS).record(started.elapsed().as_secs_f64());
@@ -159,7 +164,9 @@ impl Predictor {
         })
     }
 
-    async fn run(&self, p: Prepared) -> Result<Forecast, PredictError> {
+    /// Waits for an inference slot, then infers on the blocking pool. Dropping the future while it waits gives
+    /// the place in the queue back at once.
+    async fn queue_and_infer(&self, p: Prepared) -> Result<Forecast, PredictError> {
         let waited = Instant::now();
         let queued = Queued::new();
         let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.inner.slots.clone().acquire_owned()).await;
@@ -206,7 +213,7 @@ impl Drop for Queued {
 fn infer(p: &Prepared) -> Result<Forecast, PredictError> {
     let started = Instant::now();
     let t = &p.tensors;
-    let info = &p.model.info;
+    let info = p.model.info();
     let (n, m, s) = (t.n(), t.m(), t.num_samples as usize);
     // A scene with nobody to predict is an answer (all skipped), not an error, and needs no model.
     let pred = if n == 0 {
@@ -215,10 +222,10 @@ fn infer(p: &Prepared) -> Result<Forecast, PredictError> {
         let noise = sampling::noise(p.seed, s, n, info.noise_dim);
         let mask = vec![1.0f32; n];
         let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
-        p.model.run(&input).map_err(|message| PredictError::Inference { model: info.name.clone(), message })?
+        p.model.run(&input).map_err(|source| PredictError::Inference { model: info.name.clone(), source })?
     };
     if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
-        return Err(PredictError::Inference { model: info.name.clone(), message: format!("non-finite output at flat index {i}") });
+        return Err(PredictError::Inference { model: info.name.clone(), source: EngineError::NonFiniteOutput { index: i } });
     }
     let forecast = assemble(p, &pred);
     histogram!(m::INFERENCE_SECONDS, "model" => info.name.clone()).record(started.elapsed().as_secs_f64());
@@ -226,11 +233,8 @@ fn infer(p: &Prepared) -> Result<Forecast, PredictError> {
     Ok(forecast)
 }
 
-/// 0.1 mm: below any tracker's precision, and short decimals keep responses small.
-fn round_m(v: f64) -> f64 {
-    crate::scene::round_tenth_mm(v)
-}
-
+/// `pred` [1, S, N, 12, 2], relative to the scene origin, as the caller's forecast: positions moved back into the
+/// caller's frame and rounded to 0.1 mm, with the per-step mean over the samples (of the unrounded positions).
 fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
     let t = &p.tensors;
     let (n, s) = (t.n(), t.num_samples as usize);
@@ -249,24 +253,290 @@ fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
                             let [x, y] = at(si, i, k);
                             sum[k][0] += x;
                             sum[k][1] += y;
-                            [round_m(x), round_m(y)]
+                            [round_tenth_mm(x), round_tenth_mm(y)]
                         })
                         .collect()
                 })
                 .collect();
-            let mean = sum.iter().map(|[x, y]| [round_m(x / s as f64), round_m(y / s as f64)]).collect();
+            let mean = sum.iter().map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]).collect();
             PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples }
         })
         .collect();
+    let info = p.model.info();
     Forecast {
-        model: p.model.info.name.clone(),
-        model_version: p.model.info.version.clone(),
+        model: info.name.clone(),
+        model_version: info.version.clone(),
         dt: DT,
         t0: t.t0,
-        horizon: (1..=PRED_LEN).map(|k| ((t.t0 + DT * k as f64) * 1e6).round() / 1e6).collect(),
+        horizon: contract::horizon(t.t0),
         num_samples: t.num_samples,
         seed: p.seed,
         pedestrians,
         skipped: t.skipped.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The core on an engine of the test's own (constant velocity plus 1 cm per unit of noise), so that every
+    //! number can be computed by hand and a run can be held at a gate. The real models and ONNX Runtime are
+    //! tested through the server in tests/.
+
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::{Condvar, Mutex};
+
+    use super::*;
+    use crate::contract::OBS_LEN;
+    use crate::engine::ModelInfo;
+    use crate::scene::{Agent, AgentId, Frame};
+
+    #[derive(Default)]
+    struct Gate {
+        open: Mutex<bool>,
+        changed: Condvar,
+    }
+
+    impl Gate {
+        fn wait(&self) {
+            let mut open = self.open.lock().unwrap();
+            while !*open {
+                open = self.changed.wait(open).unwrap();
+            }
+        }
+        fn open(&self) {
+            *self.open.lock().unwrap() = true;
+            self.changed.notify_all();
+        }
+    }
+
+    struct Walker {
+        info: ModelInfo,
+        gate: Option<Arc<Gate>>,
+        entered: AtomicUsize,
+        output_nan: bool,
+    }
+
+    const K: usize = 4;
+
+    fn walker(name: &str) -> Walker {
+        let info = ModelInfo {
+            name: name.into(),
+            version: "0123456789ab".into(),
+            description: "constant velocity, 1 cm per unit of noise".into(),
+            uses_vehicles: false,
+            uses_social: false,
+            stochastic: true,
+            obs_len: OBS_LEN,
+            pred_len: PRED_LEN,
+            dt: DT,
+            trained_on: "nothing".into(),
+            noise_dim: K,
+        };
+        Walker { info, gate: None, entered: AtomicUsize::new(0), output_nan: false }
+    }
+
+    impl Engine for Walker {
+        fn info(&self) -> &ModelInfo {
+            &self.info
+        }
+
+        fn run(&self, x: &ModelInput) -> Result<Vec<f32>, EngineError> {
+            x.check(K)?;
+            self.entered.fetch_add(1, Ordering::SeqCst);
+            if let Some(gate) = &self.gate {
+                gate.wait();
+            }
+            let mut out = Vec::with_capacity(x.b * x.s * x.n * PRED_LEN * 2);
+            for b in 0..x.b {
+                for si in 0..x.s {
+                    for i in 0..x.n {
+                        let p = |k: usize, c: usize| x.ped_obs[((b * x.n + i) * OBS_LEN + k) * 2 + c];
+                        let z = |c: usize| x.noise[((b * x.s + si) * x.n + i) * K + c];
+                        for k in 1..=PRED_LEN {
+                            for c in 0..2 {
+                                let v = p(OBS_LEN - 1, c) - p(OBS_LEN - 2, c);
+                                out.push(if self.output_nan { f32::NAN } else { p(OBS_LEN - 1, c) + v * k as f32 + 0.01 * z(c) });
+                            }
+                        }
+                    }
+                }
+            }
+            Ok(out)
+        }
+    }
+
+    fn predictor(engine: Walker, config: PredictorConfig) -> (Predictor, Arc<Walker>) {
+        let engine = Arc::new(engine);
+        let registry = Registry::new(vec![engine.clone() as Arc<dyn Engine>], None).unwrap();
+        (Predictor::new(registry, config), engine)
+    }
+
+    fn config(concurrency: usize, queue_capacity: usize, queue_timeout_ms: u64) -> PredictorConfig {
+        PredictorConfig { limits: Limits::DEFAULT, concurrency, queue_capacity, queue_timeout: Duration::from_millis(queue_timeout_ms) }
+    }
+
+    /// Pedestrian p walks +x at 1 m/s from (x0 + p, 50.00004) over 8 frames at 2.5 Hz ending at t = 100.
+    fn scene(peds: usize, x0: f64, seed: u64, samples: i64) -> PredictRequest {
+        let frames = (0..OBS_LEN)
+            .map(|k| {
+                let t = 100.0 - DT * (OBS_LEN - 1 - k) as f64;
+                let agents =
+                    (0..peds).map(|p| Agent { id: AgentId::Int(p as i64), kind: "pedestrian".into(), x: x0 + p as f64 + t - 100.0, y: 50.00004 }).collect();
+                Frame { t, agents }
+            })
+            .collect();
+        PredictRequest { model: None, num_samples: Some(samples), seed: Some(seed), frames }
+    }
+
+    #[test]
+    fn forecasts_are_the_engine_output_in_the_callers_frame_rounded_with_their_mean() {
+        let (p, _) = predictor(walker("walker"), config(1, 0, 100));
+        let f = p.predict_blocking(&scene(2, 1000.0, 3, 5)).unwrap();
+        assert_eq!((f.model.as_str(), f.model_version.as_str(), f.num_samples, f.seed, f.t0), ("walker", "0123456789ab", 5, 3, 100.0));
+        assert_eq!(f.horizon, (1..=12).map(|k| ((100.0 + 0.4 * k as f64) * 1e6).round() / 1e6).collect::<Vec<_>>());
+        let noise = sampling::noise(3, 5, 2, K);
+        for (i, ped) in f.pedestrians.iter().enumerate() {
+            assert_eq!((ped.id.clone(), ped.observed_steps, ped.samples.len()), (AgentId::Int(i as i64), 8, 5));
+            for (si, sample) in ped.samples.iter().enumerate() {
+                let z = |c: usize| noise[(si * 2 + i) * K + c] as f64;
+                for (k, [x, y]) in sample.iter().enumerate() {
+                    // 0.4 m per step; y = 50.00004 is 50.0000 at 0.1 mm
+                    let want_x = 1000.0 + i as f64 + 0.4 * (k + 1) as f64 + 0.01 * z(0);
+                    let want_y = 50.00004 + 0.01 * z(1);
+                    assert!((x - want_x).abs() < 2e-4 && (y - want_y).abs() < 2e-4, "{x},{y} vs {want_x},{want_y}");
+                    assert_eq!(*x, round_tenth_mm(*x));
+                    assert_eq!(*y, round_tenth_mm(*y));
+                }
+            }
+            for k in 0..PRED_LEN {
+                let mean_x = ped.samples.iter().map(|s| s[k][0]).sum::<f64>() / 5.0;
+                assert!((ped.mean[k][0] - mean_x).abs() <= 1e-4, "step {k}: {} vs {mean_x}", ped.mean[k][0]);
+            }
+        }
+    }
+
+    #[test]
+    fn the_seed_decides_the_samples() {
+        let (p, _) = predictor(walker("walker"), config(1, 0, 100));
+        let a = p.predict_blocking(&scene(3, 0.0, 11, 20)).unwrap();
+        assert_eq!(a, p.predict_blocking(&scene(3, 0.0, 11, 20)).unwrap());
+        let b = p.predict_blocking(&scene(3, 0.0, 12, 20)).unwrap();
+        assert_ne!(a.pedestrians[0].samples, b.pedestrians[0].samples);
+        let fresh = p.predict_blocking(&PredictRequest { seed: None, ..scene(3, 0.0, 0, 20) }).unwrap();
+        assert!(fresh.seed < 1 << 53);
+    }
+
+    #[test]
+    fn a_scene_with_nobody_to_predict_is_answered_without_inference() {
+        let (p, engine) = predictor(walker("walker"), config(1, 0, 100));
+        let f = p.predict_blocking(&scene(0, 0.0, 1, 20)).unwrap();
+        assert!(f.pedestrians.is_empty() && f.skipped.is_empty());
+        assert_eq!(engine.entered.load(Ordering::SeqCst), 0);
+    }
+
+    #[test]
+    fn unknown_models_and_bad_outputs_are_errors() {
+        let (p, _) = predictor(Walker { output_nan: true, ..walker("nan") }, config(1, 0, 100));
+        let e = p.predict_blocking(&PredictRequest { model: Some("nope".into()), ..scene(1, 0.0, 1, 2) }).unwrap_err();
+        assert_eq!(e.code(), "unknown_model");
+        assert!(e.to_string().contains("loaded models: nan"), "{e}");
+        let e = p.predict_blocking(&scene(1, 0.0, 1, 2)).unwrap_err();
+        assert_eq!(e.code(), "inference_failed");
+        assert!(e.to_string().contains("non-finite"), "{e}");
+    }
+
+    async fn until(what: impl Fn() -> bool) {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !what() {
+            assert!(Instant::now() < deadline, "timed out waiting");
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    }
+
+    /// A predictor whose one inference slot is held by a request parked at the gate.
+    async fn busy(
+        queue_capacity: usize,
+        queue_timeout_ms: u64,
+    ) -> (Predictor, Arc<Walker>, Arc<Gate>, tokio::task::JoinHandle<Result<Forecast, PredictError>>) {
+        let gate = Arc::new(Gate::default());
+        let (p, engine) = predictor(Walker { gate: Some(gate.clone()), ..walker("walker") }, config(1, queue_capacity, queue_timeout_ms));
+        let running = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(1, 0.0, 1, 2)).await }
+        });
+        until(|| engine.entered.load(Ordering::SeqCst) == 1).await;
+        (p, engine, gate, running)
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_full_queue_refuses_at_once_and_the_queued_run_later() {
+        let (p, _, gate, running) = busy(1, 5_000).await;
+        let queued = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(2, 0.0, 2, 2)).await }
+        });
+        until(|| p.inner.admission.available_permits() == 0).await;
+        let started = Instant::now();
+        let e = p.predict(scene(1, 0.0, 3, 2)).await.unwrap_err();
+        assert_eq!((e.code(), e.retry_after()), ("overloaded", Some(1)));
+        assert!(e.to_string().contains("queue full"), "{e}");
+        assert!(started.elapsed() < Duration::from_secs(1), "refused at once");
+        gate.open();
+        assert_eq!(running.await.unwrap().unwrap().pedestrians.len(), 1);
+        assert_eq!(queued.await.unwrap().unwrap().pedestrians.len(), 2);
+        assert_eq!(p.inner.admission.available_permits(), 2);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_queued_request_gives_up_after_the_queue_timeout() {
+        let (p, _, gate, running) = busy(4, 50).await;
+        let started = Instant::now();
+        let e = p.predict(scene(1, 0.0, 2, 2)).await.unwrap_err();
+        assert!(started.elapsed() >= Duration::from_millis(50));
+        assert_eq!(e.code(), "overloaded");
+        assert!(e.to_string().contains("queue wait timed out"), "{e}");
+        gate.open();
+        running.await.unwrap().unwrap();
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_caller_that_goes_away_frees_its_place_in_the_queue() {
+        let (p, engine, gate, running) = busy(1, 5_000).await;
+        let abandoned = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(1, 0.0, 2, 2)).await }
+        });
+        until(|| p.inner.admission.available_permits() == 0).await;
+        abandoned.abort();
+        until(|| p.inner.admission.available_permits() == 1).await;
+        let next = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(3, 0.0, 3, 2)).await }
+        });
+        gate.open();
+        running.await.unwrap().unwrap();
+        assert_eq!(next.await.unwrap().unwrap().pedestrians.len(), 3);
+        // the abandoned scene never reached the engine
+        assert_eq!(engine.entered.load(Ordering::SeqCst), 2);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_batch_answers_in_order_and_one_bad_scene_fails_only_itself() {
+        let (p, _) = predictor(walker("walker"), config(2, 8, 1_000));
+        let mut no_history = scene(1, 0.0, 1, 2);
+        no_history.frames.drain(..4);
+        let scenes = vec![
+            Ok(scene(1, 0.0, 1, 2)),
+            Err(PredictError::InvalidRequest { path: "frames".into(), reason: "missing".into() }),
+            Ok(no_history),
+            Ok(scene(3, 0.0, 4, 2)),
+            Ok(scene(2, 0.0, 5, 2)),
+        ];
+        let results = p.predict_batch(scenes).await.unwrap();
+        let shape: Vec<Result<usize, &str>> = results.iter().map(|r| r.as_ref().map(|f| f.pedestrians.len()).map_err(|e| e.code())).collect();
+        assert_eq!(shape, vec![Ok(1), Err("invalid_request"), Err("insufficient_history"), Ok(3), Ok(2)]);
+        assert_eq!(results[3].as_ref().unwrap(), &p.predict_blocking(&scene(3, 0.0, 4, 2)).unwrap());
+        let too_many = (0..65).map(|_| Ok(scene(1, 0.0, 1, 2))).collect();
+        assert_eq!(p.predict_batch(too_many).await.unwrap_err().code(), "too_many_scenes");
     }
 }

@@ -45,7 +45,11 @@ pub fn scene(o: &SynthOptions) -> PredictRequest {
             let v: f64 = rng.random_range(3.0..12.0) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             let lane = rng.random_range(-15.0..15.0);
             let along = rng.random_range(-25.0..5.0) * v.signum();
-            if rng.random_bool(0.5) { (along, lane, v, 0.0) } else { (lane, along, 0.0, v) }
+            if rng.random_bool(0.5) {
+                (along, lane, v, 0.0)
+            } else {
+                (lane, along, 0.0, v)
+            }
         })
         .collect();
 

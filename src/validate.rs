@@ -4,14 +4,10 @@
 
 use std::collections::{HashMap, HashSet};
 
+use crate::contract::{observation_times, HISTORY_S, OBS_LEN};
 use crate::error::PredictError;
-use crate::scene::{AgentId, AgentKind, PredictRequest, Skipped};
+use crate::scene::{AgentId, AgentKind, Frame, PredictRequest, SkipReason, Skipped};
 
-pub const OBS_LEN: usize = 8;
-pub const PRED_LEN: usize = 12;
-pub const DT: f64 = 0.4;
-/// History the 8 steps span: t0 − 2.8 s … t0.
-pub const HISTORY_S: f64 = DT * (OBS_LEN - 1) as f64;
 pub const COORD_LIMIT_M: f64 = 1e5;
 pub const DEFAULT_SAMPLES: u32 = 20;
 pub const MAX_SAMPLES: u32 = 100;
@@ -30,9 +26,14 @@ pub struct Limits {
     pub max_batch_scenes: usize,
 }
 
+impl Limits {
+    /// The server's defaults (`pedcast serve --help` shows the same numbers, taken from here).
+    pub const DEFAULT: Limits = Limits { max_frames: 600, max_agents_per_frame: 2000, max_pedestrians: 512, max_vehicles: 512, max_batch_scenes: 64 };
+}
+
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_frames: 600, max_agents_per_frame: 2000, max_pedestrians: 512, max_vehicles: 512, max_batch_scenes: 64 }
+        Self::DEFAULT
     }
 }
 
@@ -72,11 +73,7 @@ pub fn num_samples(req: &PredictRequest) -> Result<u32, PredictError> {
     }
 }
 
-/// The observation times, oldest first.
-pub fn observation_times(t0: f64) -> [f64; OBS_LEN] {
-    std::array::from_fn(|k| t0 - DT * (OBS_LEN - 1 - k) as f64)
-}
-
+/// An agent's observations from the frames that can shape the 8 steps.
 struct Track<'a> {
     kind: AgentKind,
     id: &'a AgentId,
@@ -84,7 +81,34 @@ struct Track<'a> {
     obs: Vec<(f64, f64, f64)>,
 }
 
+/// Who gets a forecast and what the model sees of everyone, in the caller's frame.
+struct Selection<'a> {
+    /// id, position at each step (the missing early steps extrapolated), steps backed by the caller's frames
+    pedestrians: Vec<(&'a AgentId, [[f64; 2]; OBS_LEN], u8)>,
+    /// position and mask at each step
+    vehicles: Vec<([[f64; 2]; OBS_LEN], [bool; OBS_LEN])>,
+    skipped: Vec<Skipped>,
+}
+
+/// A scene as the model's tensors: rules → tracks → who is predicted → tensors.
 pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, PredictError> {
+    let num_samples = check_rules(req, limits)?;
+    let t0 = req.frames[req.frames.len() - 1].t;
+    let times = observation_times(t0);
+    let tracks = tracks(&req.frames, &times);
+    let selection = select(&tracks, &times);
+    if selection.pedestrians.len() > limits.max_pedestrians {
+        return Err(PredictError::TooManyPedestrians { count: selection.pedestrians.len(), limit: limits.max_pedestrians });
+    }
+    if selection.vehicles.len() > limits.max_vehicles {
+        return Err(PredictError::TooManyVehicles { count: selection.vehicles.len(), limit: limits.max_vehicles });
+    }
+    Ok(tensors(selection, t0, num_samples))
+}
+
+/// Every rule on every frame, before any work: a client learns about the first broken rule, wherever it is.
+/// Returns the number of samples asked for.
+fn check_rules(req: &PredictRequest, limits: &Limits) -> Result<u32, PredictError> {
     let num_samples = num_samples(req)?;
     let frames = &req.frames;
     if frames.is_empty() {
@@ -93,8 +117,6 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
     if frames.len() > limits.max_frames {
         return Err(PredictError::TooManyFrames { count: frames.len(), limit: limits.max_frames });
     }
-
-    // Every rule on every frame, before any work: a client learns about the first broken rule, wherever it is.
     let mut seen: HashSet<&AgentId> = HashSet::new();
     for (i, frame) in frames.iter().enumerate() {
         if !frame.t.is_finite() {
@@ -124,22 +146,23 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
             }
         }
     }
-
-    let t0 = frames[frames.len() - 1].t;
-    let given = t0 - frames[0].t;
+    let given = frames[frames.len() - 1].t - frames[0].t;
     if given < HISTORY_S - TIME_EPS {
         return Err(PredictError::InsufficientHistory { given, needed: HISTORY_S });
     }
-    let times = observation_times(t0);
+    Ok(num_samples)
+}
 
-    // Only the frames from the last one at or before the first step can shape the 8 steps; agents seen only
-    // earlier have left the scene and are neither predicted nor reported.
+/// Each agent's observations, in order of first appearance. Only the frames from the last one at or before the
+/// first step can shape the 8 steps; agents seen only earlier have left the scene and are neither predicted nor
+/// reported.
+fn tracks<'a>(frames: &'a [Frame], times: &[f64; OBS_LEN]) -> Vec<Track<'a>> {
     let first = frames.iter().rposition(|f| f.t <= times[0] + TIME_EPS).unwrap_or(0);
     let mut tracks: Vec<Track> = Vec::new();
     let mut index: HashMap<(AgentKind, &AgentId), usize> = HashMap::new();
     for frame in &frames[first..] {
         for a in &frame.agents {
-            let kind = AgentKind::parse(&a.kind).expect("checked above");
+            let kind = AgentKind::parse(&a.kind).expect("checked by check_rules");
             let k = *index.entry((kind, &a.id)).or_insert_with(|| {
                 tracks.push(Track { kind, id: &a.id, obs: Vec::new() });
                 tracks.len() - 1
@@ -147,23 +170,27 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
             tracks[k].obs.push((frame.t, a.x, a.y));
         }
     }
+    tracks
+}
 
-    let mut peds: Vec<(&AgentId, [[f64; 2]; OBS_LEN], u8)> = Vec::new();
-    let mut vehs: Vec<([[f64; 2]; OBS_LEN], [bool; OBS_LEN])> = Vec::new();
-    let mut skipped = Vec::new();
-    let skip = |t: &Track, reason: &str| Skipped { id: t.id.clone(), kind: t.kind.as_str().to_string(), reason: reason.to_string() };
-    for track in &tracks {
+/// Pedestrians observed at t0 and at ≥ `MIN_OBSERVED_STEPS` steps are predicted (their earlier steps
+/// extrapolated at constant velocity); vehicles enter at the steps their observations bracket; everyone else is
+/// skipped with a reason.
+fn select<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN]) -> Selection<'a> {
+    let mut sel = Selection { pedestrians: Vec::new(), vehicles: Vec::new(), skipped: Vec::new() };
+    let skip = |t: &Track, reason: SkipReason| Skipped { id: t.id.clone(), kind: t.kind.as_str().to_string(), reason };
+    for track in tracks {
         match track.kind {
             AgentKind::Pedestrian => {
-                let (mut pos, mask) = resample(&track.obs, &times);
+                let (mut pos, mask) = resample(&track.obs, times);
                 if !mask[OBS_LEN - 1] {
-                    skipped.push(skip(track, "not_observed_at_t0"));
+                    sel.skipped.push(skip(track, SkipReason::NotObservedAtT0));
                     continue;
                 }
                 // Interpolation runs from the first observation up to t0, so the real steps are a suffix f..8.
                 let f = mask.iter().position(|&m| m).expect("observed at t0");
                 if OBS_LEN - f < MIN_OBSERVED_STEPS {
-                    skipped.push(skip(track, "too_few_observed_steps"));
+                    sel.skipped.push(skip(track, SkipReason::TooFewObservedSteps));
                     continue;
                 }
                 let v = [pos[f + 1][0] - pos[f][0], pos[f + 1][1] - pos[f][1]];
@@ -171,24 +198,23 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
                     let back = (f - k) as f64;
                     pos[k] = [pos[f][0] - back * v[0], pos[f][1] - back * v[1]];
                 }
-                peds.push((track.id, pos, (OBS_LEN - f) as u8));
+                sel.pedestrians.push((track.id, pos, (OBS_LEN - f) as u8));
             }
             AgentKind::Vehicle => {
-                let (pos, mask) = resample(&track.obs, &times);
+                let (pos, mask) = resample(&track.obs, times);
                 if mask.iter().any(|&m| m) {
-                    vehs.push((pos, mask));
+                    sel.vehicles.push((pos, mask));
                 }
             }
-            AgentKind::Cyclist | AgentKind::Other => skipped.push(skip(track, "unsupported_type")),
+            AgentKind::Cyclist | AgentKind::Other => sel.skipped.push(skip(track, SkipReason::UnsupportedType)),
         }
     }
-    if peds.len() > limits.max_pedestrians {
-        return Err(PredictError::TooManyPedestrians { count: peds.len(), limit: limits.max_pedestrians });
-    }
-    if vehs.len() > limits.max_vehicles {
-        return Err(PredictError::TooManyVehicles { count: vehs.len(), limit: limits.max_vehicles });
-    }
+    sel
+}
 
+/// The contract's tensors, centred on the mean pedestrian position at t0.
+fn tensors(sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
+    let peds = &sel.pedestrians;
     let origin = if peds.is_empty() {
         [0.0, 0.0]
     } else {
@@ -198,16 +224,16 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
         [sx / n, sy / n]
     };
     let mut ped_obs = Vec::with_capacity(peds.len() * OBS_LEN * 2);
-    for (_, pos, _) in &peds {
+    for (_, pos, _) in peds {
         for p in pos {
             ped_obs.push((p[0] - origin[0]) as f32);
             ped_obs.push((p[1] - origin[1]) as f32);
         }
     }
-    let m = vehs.len().max(1);
+    let m = sel.vehicles.len().max(1);
     let mut veh_obs = vec![0f32; m * OBS_LEN * 2];
     let mut veh_mask = vec![0f32; m * OBS_LEN];
-    for (j, (pos, mask)) in vehs.iter().enumerate() {
+    for (j, (pos, mask)) in sel.vehicles.iter().enumerate() {
         for k in 0..OBS_LEN {
             if mask[k] {
                 veh_obs[(j * OBS_LEN + k) * 2] = (pos[k][0] - origin[0]) as f32;
@@ -216,7 +242,7 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
             }
         }
     }
-    Ok(SceneTensors {
+    SceneTensors {
         t0,
         origin,
         num_samples,
@@ -225,9 +251,9 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
         ped_obs,
         veh_obs,
         veh_mask,
-        num_vehicles: vehs.len(),
-        skipped,
-    })
+        num_vehicles: sel.vehicles.len(),
+        skipped: sel.skipped,
+    }
 }
 
 /// Positions of one agent at the observation times by linear interpolation between its own observations;
@@ -320,10 +346,7 @@ mod tests {
     #[test]
     fn jittered_frames_interpolate_linearly() {
         // frames at 0, 1.3, 2.9 s (t0 = 2.9): steps at 0.1 … 2.9 fall between them
-        let frames = [(0.0, 0.0), (1.3, 1.3), (2.9, 4.5)]
-            .iter()
-            .map(|&(t, x)| Frame { t, agents: vec![agent(1, "pedestrian", x, 0.0)] })
-            .collect();
+        let frames = [(0.0, 0.0), (1.3, 1.3), (2.9, 4.5)].iter().map(|&(t, x)| Frame { t, agents: vec![agent(1, "pedestrian", x, 0.0)] }).collect();
         let s = validate(&request(frames), &Limits::default()).unwrap();
         let truth = |t: f64| if t <= 1.3 { t } else { 1.3 + (t - 1.3) * 2.0 };
         let want: Vec<f32> = observation_times(2.9).iter().flat_map(|&t| [(truth(t) - 4.5) as f32, 0.0]).collect();
@@ -353,7 +376,7 @@ mod tests {
         req.frames[7].agents.push(agent(6, "other", 1.0, 1.0));
         let s = validate(&req, &Limits::default()).unwrap();
         assert_eq!(s.ped_ids, vec![AgentId::Int(1)]);
-        let reasons: Vec<(String, &str)> = s.skipped.iter().map(|k| (k.id.to_string(), k.reason.as_str())).collect();
+        let reasons: Vec<(String, &str)> = s.skipped.iter().map(|k| (k.id.to_string(), k.reason.code())).collect();
         assert_eq!(
             reasons,
             vec![

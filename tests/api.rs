@@ -175,11 +175,7 @@ fn partial_tracks_and_other_agents_are_reported() {
     let skipped: Vec<(Value, Value)> = body["skipped"].as_array().unwrap().iter().map(|s| (s["id"].clone(), s["reason"].clone())).collect();
     assert_eq!(
         skipped,
-        vec![
-            (json!(4), json!("not_observed_at_t0")),
-            (json!(3), json!("too_few_observed_steps")),
-            (json!("bike"), json!("unsupported_type")),
-        ]
+        vec![(json!(4), json!("not_observed_at_t0")), (json!(3), json!("too_few_observed_steps")), (json!("bike"), json!("unsupported_type")),]
     );
 }
 

@@ -26,7 +26,7 @@ async fn connect(addr: &str) -> PredictorClient<Channel> {
 
 /// A JSON scene (REST body) as a gRPC request, through the library's own client-side conversion.
 fn request(scene: &Value, request_id: &str) -> pb::PredictRequest {
-    let req: pedcast::scene::PredictRequest = pedcast::scene::from_json(scene.to_string().as_bytes()).expect("scene parses");
+    let req: pedcast::scene::PredictRequest = pedcast::json::parse(scene.to_string().as_bytes()).expect("scene parses");
     pedcast::grpc::from_core(&req, request_id)
 }
 
@@ -135,7 +135,8 @@ fn rest_and_grpc_give_identical_forecasts_for_the_same_scene_model_and_seed() {
         assert_eq!(json!(g.dt), rest["dt"]);
         assert_eq!(json!(g.t0), rest["t0"]);
         assert_eq!(json!(g.horizon), rest["horizon"]);
-        let skipped: Vec<Value> = g.skipped.iter().map(|s| json!({"id": s.id, "type": pb::AgentType::try_from(s.r#type).unwrap().as_str_name(), "reason": s.reason})).collect();
+        let skipped: Vec<Value> =
+            g.skipped.iter().map(|s| json!({"id": s.id, "type": pb::AgentType::try_from(s.r#type).unwrap().as_str_name(), "reason": s.reason})).collect();
         assert_eq!(skipped, vec![json!({"id": "bike-1", "type": "AGENT_TYPE_CYCLIST", "reason": "unsupported_type"})]);
         assert_eq!(rest["skipped"][0]["reason"], "unsupported_type");
         let peds = rest["pedestrians"].as_array().unwrap();
@@ -213,7 +214,10 @@ fn errors_carry_the_rest_codes_paths_and_reasons() {
     req.frames[5].agents[2].r#type = pb::AgentType::Unspecified.into();
     let err = rt.block_on(client.predict(req.clone())).expect_err("unspecified type");
     assert_eq!(err.code(), Code::InvalidArgument);
-    assert_eq!(error_parts(&err.get_error_details()), ("unknown_agent_type".into(), vec![("frames[5].agents[2].type".into(), "must be pedestrian, vehicle, cyclist or other".into())]));
+    assert_eq!(
+        error_parts(&err.get_error_details()),
+        ("unknown_agent_type".into(), vec![("frames[5].agents[2].type".into(), "must be pedestrian, vehicle, cyclist or other".into())])
+    );
     req.frames[5].agents[2].r#type = 42;
     let err = rt.block_on(client.predict(req)).expect_err("unknown enum value");
     assert_eq!(error_parts(&err.get_error_details()).0, "unknown_agent_type");
@@ -577,7 +581,8 @@ fn reflection_lists_and_describes_the_service() {
         }
         let file = answers.message().await.unwrap().unwrap().message_response.unwrap();
         let MessageResponse::FileDescriptorResponse(file) = file else { panic!("{file:?}") };
-        let files: Vec<prost_types::FileDescriptorProto> = file.file_descriptor_proto.iter().map(|b| prost_types::FileDescriptorProto::decode(b.as_slice()).unwrap()).collect();
+        let files: Vec<prost_types::FileDescriptorProto> =
+            file.file_descriptor_proto.iter().map(|b| prost_types::FileDescriptorProto::decode(b.as_slice()).unwrap()).collect();
         let proto = files.iter().find(|f| f.package() == "pedcast.v1").expect("pedcast.v1 file");
         let methods: Vec<&str> = proto.service[0].method.iter().map(|m| m.name()).collect();
         assert_eq!(methods, ["Predict", "PredictStream", "ListModels"]);
@@ -585,7 +590,10 @@ fn reflection_lists_and_describes_the_service() {
 
         // v1alpha, for older tools
         let mut alpha = v1alpha::server_reflection_client::ServerReflectionClient::new(channel);
-        let req = v1alpha::ServerReflectionRequest { host: String::new(), message_request: Some(v1alpha::server_reflection_request::MessageRequest::ListServices(String::new())) };
+        let req = v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(v1alpha::server_reflection_request::MessageRequest::ListServices(String::new())),
+        };
         let mut answers = alpha.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
         let resp = answers.message().await.unwrap().unwrap().message_response.unwrap();
         let v1alpha::server_reflection_response::MessageResponse::ListServicesResponse(list) = resp else { panic!("{resp:?}") };

@@ -39,18 +39,15 @@ fn grpc_client_example_predicts_the_example_scene() {
     assert!(stdout.contains("pedestrians: 12, skipped: 0"), "{stdout}");
     assert_eq!(stdout.lines().filter(|l| l.contains("observed 8/8") && l.trim_end().ends_with("samples 20")).count(), 12, "{stdout}");
     // an unknown model is a clear failure, not a crash
-    let out = Command::new(example("grpc_client")).arg(root().join("examples/typical.json")).args(["--addr", &server.grpc, "--model", "nope"]).output().unwrap();
+    let out =
+        Command::new(example("grpc_client")).arg(root().join("examples/typical.json")).args(["--addr", &server.grpc, "--model", "nope"]).output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 fn fleet_sim(target: &str, extra: &[&str]) -> Value {
-    let out = Command::new(python())
-        .arg(root().join("examples/fleet_sim.py"))
-        .args(["--target", target, "--json"])
-        .args(extra)
-        .output()
-        .expect("run fleet_sim.py");
+    let out =
+        Command::new(python()).arg(root().join("examples/fleet_sim.py")).args(["--target", target, "--json"]).args(extra).output().expect("run fleet_sim.py");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
@@ -102,7 +99,12 @@ fn grpc_load_drives_both_modes_and_reports_percentiles() {
         assert!((p("requests_per_s") - v["requests"].as_f64().unwrap()).abs() < 1.0, "1 s run: {v}");
     }
     // a scene the server refuses is reported before any timing
-    let out = Command::new(example("grpc_load")).args(["--addr", &server.grpc, "--scene"]).arg(root().join("examples/typical.json")).args(["--model", "nope", "--duration", "1"]).output().unwrap();
+    let out = Command::new(example("grpc_load"))
+        .args(["--addr", &server.grpc, "--scene"])
+        .arg(root().join("examples/typical.json"))
+        .args(["--model", "nope", "--duration", "1"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
 }

@@ -34,9 +34,8 @@ fn every_error_code_of_the_core_is_in_the_error_schema() {
         .iter()
         .map(|v| v.as_str().unwrap())
         .collect();
-    // The codes are read off the source, so that a new error case cannot miss the file.
-    let src = std::fs::read_to_string(common::root().join("src/error.rs")).unwrap();
-    let in_code: Vec<&str> = src.lines().filter_map(|l| l.split("=> \"").nth(1)).filter_map(|r| r.split('"').next()).collect();
+    // Every code the server can answer: the core's and the HTTP-only ones.
+    let in_code: Vec<&str> = pedcast::error::PredictError::CODES.iter().chain(pedcast::http::ApiError::CODES).copied().collect();
     assert!(in_code.len() > 20, "{in_code:?}");
     for c in &in_code {
         assert!(codes.contains(c), "error code {c} is missing from openapi.yaml");
@@ -55,4 +54,13 @@ fn the_documented_request_example_is_accepted() {
     let (status, body) = common::post_json(&server.url("/v1/predict"), example);
     assert_eq!(status, 200, "{body}");
     common::assert_schema(&body, "Forecast");
+}
+
+#[test]
+fn every_skip_reason_is_in_the_skipped_schema() {
+    let doc = common::openapi();
+    let documented: Vec<&str> =
+        doc["components"]["schemas"]["Skipped"]["properties"]["reason"]["enum"].as_array().expect("reason enum").iter().map(|v| v.as_str().unwrap()).collect();
+    let served: Vec<&str> = pedcast::scene::SkipReason::ALL.iter().map(|r| r.code()).collect();
+    assert_eq!(documented, served);
 }

@@ -108,7 +108,8 @@ fn missing_onnx_runtime_is_a_clear_error_not_a_panic() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("scripts/fetch-ort.sh") && err.contains("/nonexistent"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
-    let out = Command::new(bin()).args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0"]).env("ORT_DYLIB_PATH", "/nope.so").output().unwrap();
+    let out =
+        Command::new(bin()).args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0"]).env("ORT_DYLIB_PATH", "/nope.so").output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("scripts/fetch-ort.sh"), "{err}");

@@ -6,7 +6,8 @@ mod common;
 use std::process::Command;
 
 use common::*;
-use pedcast::model::{ModelInput, Registry, RuntimeOptions};
+use pedcast::engine::ModelInput;
+use pedcast::model::{self, RuntimeOptions};
 use pedcast::validate::{validate, Limits};
 
 const PY: &str = r#"
@@ -33,7 +34,7 @@ fn write_f32(path: &std::path::Path, v: &[f32]) {
 
 #[test]
 fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
-    let registry = Registry::load(&RuntimeOptions {
+    let registry = model::load(&RuntimeOptions {
         models_dir: root().join("models"),
         ort_lib: Some(ort_lib()),
         pool_size: 1,
@@ -46,7 +47,7 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
     let t = validate(&scene, &Limits::default()).unwrap();
     let mut checked = 0;
     for model in registry.models() {
-        let k = model.info.noise_dim;
+        let k = model.info().noise_dim;
         let (n, m) = (t.n(), t.m());
         let b1 = (1, n, m, 7, t.ped_obs.clone(), vec![1.0; n], t.veh_obs.clone(), t.veh_mask.clone(), pedcast::sampling::noise(3, 7, n, k));
         let (b, n2, m2, s2) = (2, 4, 2, 3);
@@ -67,7 +68,7 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
                 write_f32(&dir.path().join(format!("{name}.f32")), v);
             }
             let meta = serde_json::json!({
-                "model": model.path,
+                "model": root().join("models").join(format!("{}.onnx", model.info().name)),
                 "shapes": {"ped_obs": [b, n, 8, 2], "ped_mask": [b, n], "veh_obs": [b, m, 8, 2], "veh_mask": [b, m, 8], "noise": [b, s, n, k]},
             });
             std::fs::write(dir.path().join("meta.json"), meta.to_string()).unwrap();
@@ -75,9 +76,9 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
             assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
             let bytes = std::fs::read(dir.path().join("pred.f32")).unwrap();
             let py: Vec<f32> = bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-            assert_eq!(py.len(), rust.len(), "{}", model.info.name);
+            assert_eq!(py.len(), rust.len(), "{}", model.info().name);
             let worst = rust.iter().zip(&py).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-            assert!(worst <= 1e-5, "{}: Rust and Python differ by {worst} m", model.info.name);
+            assert!(worst <= 1e-5, "{}: Rust and Python differ by {worst} m", model.info().name);
             checked += 1;
         }
     }

@@ -19,7 +19,7 @@ pub fn bin() -> &'static str {
 
 /// The ONNX Runtime library the tests use; `make test` installs it (scripts/fetch-ort.sh).
 pub fn ort_lib() -> PathBuf {
-    let p = std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).unwrap_or_else(|| root().join(".ort/libonnxruntime.so.1.31.1"));
+    let p = std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).unwrap_or_else(|| root().join(pedcast::model::DEFAULT_ORT_LIB));
     assert!(p.is_file(), "ONNX Runtime missing at {}: run scripts/fetch-ort.sh (make test does)", p.display());
     p
 }

@@ -1,0 +1,44 @@
+//! Model contract v1 (models/README.md) in one place: the time grid every model sees and answers on, and the
+//! names and ranks of the graph's inputs and output. Validation builds tensors to it, the registry checks files
+//! against it, the evaluator windows datasets by it; training mirrors it in `training/pedcast_train/contract.py`.
+
+/// The contract version a model file declares in its `pedcast.contract` metadata.
+pub const VERSION: &str = "1";
+/// Observed steps a model sees: t0 − 0.4·k s, k = 7…0.
+pub const OBS_LEN: usize = 8;
+/// Predicted steps: t0 + 0.4·k s, k = 1…12.
+pub const PRED_LEN: usize = 12;
+/// Seconds between steps (2.5 Hz).
+pub const DT: f64 = 0.4;
+/// History the observed steps span: t0 − 2.8 s … t0.
+pub const HISTORY_S: f64 = DT * (OBS_LEN - 1) as f64;
+
+/// The graph's inputs, by name, with their rank: `ped_obs [B, N, 8, 2]`, `ped_mask [B, N]`,
+/// `veh_obs [B, M, 8, 2]`, `veh_mask [B, M, 8]`, `noise [B, S, N, K]`.
+pub const INPUTS: [(&str, usize); 5] = [("ped_obs", 4), ("ped_mask", 2), ("veh_obs", 4), ("veh_mask", 3), ("noise", 4)];
+/// The graph's one output, `pred [B, S, N, 12, 2]`.
+pub const OUTPUT: &str = "pred";
+
+/// The observation times for a scene whose last frame is at `t0`, oldest first.
+pub fn observation_times(t0: f64) -> [f64; OBS_LEN] {
+    std::array::from_fn(|k| t0 - DT * (OBS_LEN - 1 - k) as f64)
+}
+
+/// The forecast times, t0 + 0.4·k for k = 1…12, rounded to the microsecond so that they print short.
+pub fn horizon(t0: f64) -> Vec<f64> {
+    (1..=PRED_LEN).map(|k| ((t0 + DT * k as f64) * 1e6).round() / 1e6).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_grid_ends_at_t0_and_spans_the_history() {
+        let times = observation_times(10.0);
+        assert_eq!(times[OBS_LEN - 1], 10.0);
+        assert!((times[0] - (10.0 - HISTORY_S)).abs() < 1e-12);
+        assert_eq!(horizon(10.0).first(), Some(&10.4));
+        assert_eq!(horizon(10.0).last(), Some(&14.8));
+    }
+}

@@ -1,0 +1,100 @@
+//! The seam between the core and whatever runs a model graph: the core hands an engine the contract's input
+//! tensors and gets `pred` back. ONNX Runtime is one engine (`model::OrtModel`); the core's unit tests run on a
+//! small engine of their own, so that admission, queueing and assembly are tested without model files.
+
+use serde::{Deserialize, Serialize};
+
+use crate::contract::{OBS_LEN, PRED_LEN};
+
+/// What a client may know about a model.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ModelInfo {
+    pub name: String,
+    /// First 12 hex digits of the file's sha256: changes whenever the weights do.
+    pub version: String,
+    pub description: String,
+    pub uses_vehicles: bool,
+    pub uses_social: bool,
+    pub stochastic: bool,
+    pub obs_len: usize,
+    pub pred_len: usize,
+    pub dt: f64,
+    pub trained_on: String,
+    /// K, the static last dimension of `noise`.
+    pub noise_dim: usize,
+}
+
+/// Contract inputs for B scenes of N pedestrians, M vehicles and S samples, row-major.
+pub struct ModelInput<'a> {
+    pub b: usize,
+    pub n: usize,
+    pub m: usize,
+    pub s: usize,
+    pub ped_obs: &'a [f32],
+    pub ped_mask: &'a [f32],
+    pub veh_obs: &'a [f32],
+    pub veh_mask: &'a [f32],
+    pub noise: &'a [f32],
+}
+
+impl ModelInput<'_> {
+    /// Every buffer has the length its shape needs (K = `noise_dim`); engines check this before they run.
+    pub fn check(&self, noise_dim: usize) -> Result<(), EngineError> {
+        let want = [
+            ("ped_obs", self.ped_obs.len(), self.b * self.n * OBS_LEN * 2),
+            ("ped_mask", self.ped_mask.len(), self.b * self.n),
+            ("veh_obs", self.veh_obs.len(), self.b * self.m * OBS_LEN * 2),
+            ("veh_mask", self.veh_mask.len(), self.b * self.m * OBS_LEN),
+            ("noise", self.noise.len(), self.b * self.s * self.n * noise_dim),
+        ];
+        match want.into_iter().find(|(_, got, expected)| got != expected) {
+            Some((input, got, expected)) => Err(EngineError::InputSize { input, got, expected }),
+            None => Ok(()),
+        }
+    }
+
+    /// The shape `pred` must have for these inputs.
+    pub fn pred_shape(&self) -> [usize; 5] {
+        [self.b, self.s, self.n, PRED_LEN, 2]
+    }
+}
+
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum EngineError {
+    #[error("{input} has {got} values, the shape needs {expected}")]
+    InputSize { input: &'static str, got: usize, expected: usize },
+    #[error("pred has shape {got:?}, expected {expected:?}")]
+    OutputShape { got: Vec<i64>, expected: [usize; 5] },
+    /// A model must answer finite positions; the first offending value, as a flat index into `pred`.
+    #[error("non-finite output at flat index {index}")]
+    NonFiniteOutput { index: usize },
+    /// The runtime itself failed; its own words.
+    #[error("{0}")]
+    Runtime(String),
+}
+
+/// A loaded model. Implementations are shared across threads and may block: the core calls `run` on its
+/// blocking pool and bounds how many run at once.
+pub trait Engine: Send + Sync {
+    fn info(&self) -> &ModelInfo;
+
+    /// `pred` [B, S, N, 12, 2], row-major, for the inputs.
+    fn run(&self, input: &ModelInput) -> Result<Vec<f32>, EngineError>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inputs_are_checked_against_their_shapes() {
+        let (ped, mask, veh, vmask, noise) = (vec![0.0; 2 * 16], vec![1.0; 2], vec![0.0; 16], vec![0.0; 8], vec![0.0; 3 * 2 * 5]);
+        let x = ModelInput { b: 1, n: 2, m: 1, s: 3, ped_obs: &ped, ped_mask: &mask, veh_obs: &veh, veh_mask: &vmask, noise: &noise };
+        assert!(x.check(5).is_ok());
+        assert_eq!(x.pred_shape(), [1, 3, 2, PRED_LEN, 2]);
+        let e = x.check(4).unwrap_err();
+        assert_eq!(e.to_string(), "noise has 30 values, the shape needs 24");
+        let short = ModelInput { ped_mask: &mask[..1], ..x };
+        assert!(matches!(short.check(5), Err(EngineError::InputSize { input: "ped_mask", got: 1, expected: 2 })));
+    }
+}

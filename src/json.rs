@@ -1,0 +1,218 @@
+//! The REST API's JSON: parsing request bodies with the path of whatever is wrong, and writing forecasts fast.
+//! The types are the core's (`scene`); this is only their spelling on the wire. gRPC has its own (`grpc`).
+
+use serde::Deserialize;
+
+use crate::error::PredictError;
+use crate::scene::{tenth_mm, AgentId, Forecast};
+
+/// A forecast as the JSON the REST API answers.
+pub fn forecast(f: &Forecast) -> Vec<u8> {
+    let per_ped = f.num_samples as usize * 12 * 24 + 400;
+    let mut out = Vec::with_capacity(256 + f.pedestrians.len() * per_ped);
+    write_forecast(&mut out, f);
+    out
+}
+
+/// Appends a forecast's JSON, written by hand: it is most of what the service sends, and formatting its
+/// coordinates (already rounded to 0.1 mm) as fixed-point decimals is several times faster than shortest-roundtrip
+/// float formatting. The JSON is the one `serde_json::to_vec` writes for the same forecast, up to the spelling of
+/// the numbers.
+pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
+    out.extend_from_slice(b"{\"model\":");
+    write_str(out, &f.model);
+    out.extend_from_slice(b",\"model_version\":");
+    write_str(out, &f.model_version);
+    out.extend_from_slice(b",\"dt\":");
+    write_f64(out, f.dt);
+    out.extend_from_slice(b",\"t0\":");
+    write_f64(out, f.t0);
+    out.extend_from_slice(b",\"horizon\":[");
+    for (i, t) in f.horizon.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        write_f64(out, *t);
+    }
+    out.extend_from_slice(b"],\"num_samples\":");
+    out.extend_from_slice(itoa::Buffer::new().format(f.num_samples).as_bytes());
+    out.extend_from_slice(b",\"seed\":");
+    out.extend_from_slice(itoa::Buffer::new().format(f.seed).as_bytes());
+    out.extend_from_slice(b",\"pedestrians\":[");
+    for (i, p) in f.pedestrians.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        out.extend_from_slice(b"{\"id\":");
+        write_id(out, &p.id);
+        out.extend_from_slice(b",\"observed_steps\":");
+        out.extend_from_slice(itoa::Buffer::new().format(p.observed_steps).as_bytes());
+        out.extend_from_slice(b",\"mean\":");
+        write_track(out, &p.mean);
+        out.extend_from_slice(b",\"samples\":[");
+        for (j, s) in p.samples.iter().enumerate() {
+            if j > 0 {
+                out.push(b',');
+            }
+            write_track(out, s);
+        }
+        out.extend_from_slice(b"]}");
+    }
+    out.extend_from_slice(b"],\"skipped\":[");
+    for (i, k) in f.skipped.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        out.extend_from_slice(b"{\"id\":");
+        write_id(out, &k.id);
+        out.extend_from_slice(b",\"type\":");
+        write_str(out, &k.kind);
+        out.extend_from_slice(b",\"reason\":");
+        write_str(out, k.reason.code());
+        out.push(b'}');
+    }
+    out.extend_from_slice(b"]}");
+}
+
+fn write_str(out: &mut Vec<u8>, s: &str) {
+    serde_json::to_writer(&mut *out, s).expect("writing to a Vec cannot fail");
+}
+
+fn write_f64(out: &mut Vec<u8>, v: f64) {
+    serde_json::to_writer(&mut *out, &v).expect("writing to a Vec cannot fail");
+}
+
+fn write_id(out: &mut Vec<u8>, id: &AgentId) {
+    match id {
+        AgentId::Int(i) => out.extend_from_slice(itoa::Buffer::new().format(*i).as_bytes()),
+        AgentId::Str(s) => write_str(out, s),
+    }
+}
+
+fn write_track(out: &mut Vec<u8>, points: &[[f64; 2]]) {
+    out.push(b'[');
+    for (k, [x, y]) in points.iter().enumerate() {
+        if k > 0 {
+            out.push(b',');
+        }
+        out.push(b'[');
+        write_coord(out, *x);
+        out.push(b',');
+        write_coord(out, *y);
+        out.push(b']');
+    }
+    out.push(b']');
+}
+
+/// Two decimal digits per entry: one table load writes two digits.
+const DIGIT_PAIRS: &[u8; 200] = b"0001020304050607080910111213141516171819202122232425262728293031323334353637383940414243444546474849\
+5051525354555657585960616263646566676869707172737475767778798081828384858687888990919293949596979899";
+
+/// `v` to 4 decimals, always with a decimal point (so it reads back as a float): 12.5 → "12.5", 3 → "3.0".
+fn write_coord(out: &mut Vec<u8>, v: f64) {
+    let Some(scaled) = tenth_mm(v) else {
+        return write_f64(out, v);
+    };
+    let mut buf = [0u8; 32];
+    let mut len = 0;
+    if scaled < 0 {
+        buf[0] = b'-';
+        len = 1;
+    }
+    let a = scaled.unsigned_abs();
+    let mut ints = itoa::Buffer::new();
+    let int = ints.format(a / 10_000).as_bytes();
+    buf[len..len + int.len()].copy_from_slice(int);
+    len += int.len();
+    buf[len] = b'.';
+    len += 1;
+    let frac = (a % 10_000) as usize;
+    let (hi, lo) = (frac / 100 * 2, frac % 100 * 2);
+    buf[len..len + 2].copy_from_slice(&DIGIT_PAIRS[hi..hi + 2]);
+    buf[len + 2..len + 4].copy_from_slice(&DIGIT_PAIRS[lo..lo + 2]);
+    let mut digits = 4;
+    while digits > 1 && buf[len + digits - 1] == b'0' {
+        digits -= 1;
+    }
+    out.extend_from_slice(&buf[..len + digits]);
+}
+
+/// Parses a JSON body, telling a syntax error (400 malformed_json) from a well-formed body of the wrong shape
+/// (400 invalid_request, with the path of the offending field).
+pub fn parse<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, PredictError> {
+    // Tracking the path costs on every field; only a failed parse needs it, so that one is parsed again.
+    if let Ok(v) = serde_json::from_slice(bytes) {
+        return Ok(v);
+    }
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value: Result<T, serde_path_to_error::Error<serde_json::Error>> = serde_path_to_error::deserialize(&mut de);
+    // Trailing bytes after the object are a syntax error of the body as a whole.
+    if value.is_ok() {
+        if let Err(e) = de.end() {
+            return Err(PredictError::MalformedJson { reason: e.to_string() });
+        }
+    }
+    value.map_err(|err| {
+        let path = err.path().to_string();
+        let inner = err.into_inner();
+        use serde_json::error::Category;
+        match inner.classify() {
+            Category::Data => PredictError::InvalidRequest { path: if path == "." { String::new() } else { path }, reason: strip_position(&inner.to_string()) },
+            Category::Syntax | Category::Eof | Category::Io => PredictError::MalformedJson { reason: inner.to_string() },
+        }
+    })
+}
+
+/// serde's data errors end in " at line 1 column 57", which means nothing once a path is given.
+fn strip_position(msg: &str) -> String {
+    match msg.rfind(" at line ") {
+        Some(i) => msg[..i].to_string(),
+        None => msg.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{PedestrianForecast, PredictRequest, SkipReason, Skipped};
+
+    #[test]
+    fn wrong_type_names_the_path() {
+        let body = br#"{"frames":[{"t":0,"agents":[{"id":1,"type":"pedestrian","x":"a","y":0}]}]}"#;
+        match parse::<PredictRequest>(body) {
+            Err(PredictError::InvalidRequest { path, .. }) => assert_eq!(path, "frames[0].agents[0].x"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn syntax_error_is_malformed() {
+        assert!(matches!(parse::<PredictRequest>(b"{\"frames\": ["), Err(PredictError::MalformedJson { .. })));
+        assert!(matches!(parse::<PredictRequest>(br#"{"frames": []} x"#), Err(PredictError::MalformedJson { .. })));
+    }
+
+    #[test]
+    fn hand_written_json_reads_back_as_the_serde_json() {
+        let id = |i: i64| if i % 2 == 0 { AgentId::Int(i) } else { AgentId::Str(format!("p\"{i}\\")) };
+        let coords = [0.0, -0.0, 1.0, -1.5, 12.3456, -0.0001, 0.0004, 99999.9999, -100004.25, 3.1e20, 7.0e-3];
+        let track: Vec<[f64; 2]> = (0..12).map(|k| [coords[k % coords.len()], coords[(k * 7 + 3) % coords.len()]]).collect();
+        let f = Forecast {
+            model: "m".into(),
+            model_version: "0123456789ab".into(),
+            dt: 0.4,
+            t0: 1.7e9 + 0.25,
+            horizon: (1..=12).map(|k| 0.4 * k as f64).collect(),
+            num_samples: 2,
+            seed: (1 << 53) - 1,
+            pedestrians: (0..3).map(|i| PedestrianForecast { id: id(i), observed_steps: 8, mean: track.clone(), samples: vec![track.clone(); 2] }).collect(),
+            skipped: vec![Skipped { id: id(5), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
+        };
+        let ours: serde_json::Value = serde_json::from_slice(&forecast(&f)).unwrap();
+        let theirs = serde_json::to_value(&f).unwrap();
+        assert_eq!(ours, theirs);
+        let text = String::from_utf8(forecast(&f)).unwrap();
+        assert!(text.contains("[0.0,") && text.contains("-0.0001") && text.contains("99999.9999"), "{text}");
+        // round trip through the response type
+        assert_eq!(serde_json::from_slice::<Forecast>(&forecast(&f)).unwrap(), f);
+    }
+}
