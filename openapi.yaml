@@ -338,14 +338,19 @@ components:
                 - too_many_pedestrians
                 - too_many_vehicles
                 - too_many_scenes
+                - scene_too_costly
+                - too_many_pairs
                 - non_finite_number
                 - timestamps_not_increasing
+                - timestamp_out_of_range
+                - time_unit_suspect
                 - coordinate_out_of_range
                 - duplicate_agent_id
                 - unknown_agent_type
                 - insufficient_history
                 - overloaded
                 - shutting_down
+                - inference_timeout
                 - inference_failed
                 - internal
             message: { type: string }

@@ -96,6 +96,18 @@ pub struct LimitArgs {
     pub max_vehicles: usize,
     #[arg(long, env = "PEDCAST_MAX_BATCH_SCENES", default_value_t = Limits::DEFAULT.max_batch_scenes)]
     pub max_batch_scenes: usize,
+    /// Longest interval between two observations of an agent that is interpolated, in seconds; at a longer gap
+    /// the track breaks: a pedestrian is predicted from the part after the gap, a vehicle is masked in it.
+    #[arg(long, env = "PEDCAST_MAX_GAP_S", default_value_t = Limits::DEFAULT.max_gap_s)]
+    pub max_gap_s: f64,
+    /// Most agent pairs one scene may have: pedestrians × (pedestrians + vehicles); 422 `too_many_pairs` beyond.
+    /// Bounds each inference's memory (README, "Memory").
+    #[arg(long, env = "PEDCAST_MAX_SCENE_PAIRS", default_value_t = Limits::DEFAULT.max_scene_pairs)]
+    pub max_scene_pairs: u64,
+    /// Most work one scene may ask for: num_samples × pedestrians × (pedestrians + vehicles); 422
+    /// `scene_too_costly` beyond. Bounds each inference's time and memory (README, "Memory").
+    #[arg(long, env = "PEDCAST_MAX_SCENE_COST", default_value_t = Limits::DEFAULT.max_scene_cost)]
+    pub max_scene_cost: u64,
 }
 
 impl LimitArgs {
@@ -106,6 +118,9 @@ impl LimitArgs {
             max_pedestrians: self.max_pedestrians,
             max_vehicles: self.max_vehicles,
             max_batch_scenes: self.max_batch_scenes,
+            max_gap_s: self.max_gap_s,
+            max_scene_pairs: self.max_scene_pairs,
+            max_scene_cost: self.max_scene_cost,
         }
     }
 }
@@ -133,6 +148,14 @@ pub struct ServeArgs {
     /// Longest wait for an inference slot before a 503, in milliseconds.
     #[arg(long, env = "PEDCAST_QUEUE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_QUEUE_TIMEOUT.as_millis() as u64)]
     pub queue_timeout_ms: u64,
+    /// Most pair-samples (num_samples × pedestrians × (pedestrians + vehicles)) running at once, over all
+    /// inferences; a scene waits in the queue until its cost fits (README, "Memory").
+    #[arg(long, env = "PEDCAST_MAX_RUNNING_COST", default_value_t = PredictorConfig::DEFAULT_MAX_RUNNING_COST)]
+    pub max_running_cost: u64,
+    /// Longest inference, in milliseconds: a run still going is stopped (ONNX Runtime's terminate flag) and
+    /// answered 503 `inference_timeout`; 0 = no deadline.
+    #[arg(long, env = "PEDCAST_INFERENCE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_INFERENCE_TIMEOUT.as_millis() as u64)]
+    pub inference_timeout_ms: u64,
     /// Longest time to receive a request body, in seconds.
     #[arg(long, env = "PEDCAST_BODY_TIMEOUT_S", default_value_t = 30)]
     pub body_timeout_s: u64,
@@ -183,6 +206,8 @@ impl ServeArgs {
             concurrency: self.runtime.pool_size(),
             queue_capacity: self.queue_capacity,
             queue_timeout: Duration::from_millis(self.queue_timeout_ms),
+            inference_timeout: (self.inference_timeout_ms > 0).then(|| Duration::from_millis(self.inference_timeout_ms)),
+            max_running_cost: self.max_running_cost,
         }
     }
 }

@@ -2,6 +2,8 @@
 //! tensors and gets `pred` back. ONNX Runtime is one engine (`model::OrtModel`); the core's unit tests run on a
 //! small engine of their own, so that admission, queueing and assembly are tested without model files.
 
+use std::time::Instant;
+
 use serde::{Deserialize, Serialize};
 
 use crate::contract::{OBS_LEN, PRED_LEN};
@@ -68,6 +70,9 @@ pub enum EngineError {
     /// A model must answer finite positions; the first offending value, as a flat index into `pred`.
     #[error("non-finite output at flat index {index}")]
     NonFiniteOutput { index: usize },
+    /// The run was stopped at its deadline.
+    #[error("stopped after {seconds} s, the inference deadline")]
+    DeadlineExceeded { seconds: f64 },
     /// The runtime itself failed; its own words.
     #[error("{0}")]
     Runtime(String),
@@ -78,8 +83,14 @@ pub enum EngineError {
 pub trait Engine: Send + Sync {
     fn info(&self) -> &ModelInfo;
 
-    /// `pred` [B, S, N, 12, 2], row-major, for the inputs.
-    fn run(&self, input: &ModelInput) -> Result<Vec<f32>, EngineError>;
+    /// `pred` [B, S, N, 12, 2], row-major, for the inputs; a run still going at `deadline` is stopped and
+    /// fails with `DeadlineExceeded`.
+    fn run_until(&self, input: &ModelInput, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError>;
+
+    /// `run_until` without a deadline.
+    fn run(&self, input: &ModelInput) -> Result<Vec<f32>, EngineError> {
+        self.run_until(input, None)
+    }
 }
 
 #[cfg(test)]

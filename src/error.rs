@@ -55,12 +55,20 @@ pub enum PredictError {
     TooManyPedestrians { count: usize, limit: usize },
     #[error("the scene has {count} vehicles, more than the limit of {limit}")]
     TooManyVehicles { count: usize, limit: usize },
+    #[error("the scene has {pedestrians} pedestrians × ({pedestrians} + {vehicles} vehicles) = {pairs} pairs, more than the limit of {limit}; send fewer agents (those far from the pedestrians matter least)")]
+    TooManyPairs { pairs: u64, limit: u64, pedestrians: usize, vehicles: usize },
+    #[error("the scene asks for {samples} samples × {pedestrians} pedestrians × ({pedestrians} + {vehicles} vehicles) = {cost} pair-samples, more than the limit of {limit}; send fewer samples or agents")]
+    SceneTooCostly { cost: u64, limit: u64, samples: u32, pedestrians: usize, vehicles: usize },
     #[error("the batch has {count} scenes, more than the limit of {limit}; split it")]
     TooManyScenes { count: usize, limit: usize },
     #[error("{path} is not a finite number")]
     NonFiniteNumber { path: String },
-    #[error("timestamps must increase strictly: {path} is {t} but the frame before is at {prev}")]
+    #[error("timestamps must increase strictly: {path} is {} but the frame before is at {}", Secs(*t), Secs(*prev))]
     TimestampsNotIncreasing { path: String, t: f64, prev: f64 },
+    #[error("{path} is {}, outside ±{} s; timestamps are seconds{}", Secs(*value), Secs(*limit), unit_hint(*value))]
+    TimestampOutOfRange { path: String, value: f64, limit: f64 },
+    #[error("the frames are a median of {} s apart, outside the plausible {} s to {} s; timestamps must be seconds{}", Secs(*median_interval), Secs(range.0), Secs(range.1), interval_hint(*median_interval))]
+    TimeUnitSuspect { median_interval: f64, range: (f64, f64) },
     #[error("{path} is {value} m, outside the supported range of ±{limit} m")]
     CoordinateOutOfRange { path: String, value: f64, limit: f64 },
     #[error("agent id {id} appears twice in frame {frame} ({path})")]
@@ -75,6 +83,8 @@ pub enum PredictError {
     Overloaded { reason: &'static str, retry_after_s: u64 },
     #[error("the server is shutting down; retry on another instance")]
     ShuttingDown,
+    #[error("model {model} was stopped after {seconds} s, the inference deadline; the server is busy or the scene too large for this model (send fewer samples or agents, or pick a cheaper model)")]
+    InferenceTimeout { model: String, seconds: f64 },
 
     // ------------------------------------------------------------------ bugs
     #[error("inference failed in model {model}: {source}")]
@@ -94,6 +104,8 @@ pub enum ErrorKind {
     SceneRule,
     Overloaded,
     ShuttingDown,
+    /// The work was stopped at its deadline.
+    DeadlineExceeded,
     Bug,
 }
 
@@ -110,14 +122,19 @@ impl PredictError {
             | TooManyPedestrians { .. }
             | TooManyVehicles { .. }
             | TooManyScenes { .. }
+            | SceneTooCostly { .. }
+            | TooManyPairs { .. }
             | NonFiniteNumber { .. }
             | TimestampsNotIncreasing { .. }
+            | TimestampOutOfRange { .. }
+            | TimeUnitSuspect { .. }
             | CoordinateOutOfRange { .. }
             | DuplicateAgentId { .. }
             | UnknownAgentType { .. }
             | InsufficientHistory { .. } => ErrorKind::SceneRule,
             Overloaded { .. } => ErrorKind::Overloaded,
             ShuttingDown => ErrorKind::ShuttingDown,
+            InferenceTimeout { .. } => ErrorKind::DeadlineExceeded,
             Inference { .. } | Internal { .. } => ErrorKind::Bug,
         }
     }
@@ -137,12 +154,16 @@ impl PredictError {
             TooManyFrames { limit, .. } => one("frames", format!("at most {limit} frames")),
             TooManyAgents { frame, limit, .. } => one(&format!("frames[{frame}].agents"), format!("at most {limit} agents")),
             TooManyScenes { limit, .. } => one("scenes", format!("at most {limit} scenes")),
+            TooManyPairs { limit, .. } => one("frames", format!("pedestrians × (pedestrians + vehicles) must be at most {limit}")),
+            SceneTooCostly { limit, .. } => one("num_samples", format!("num_samples × pedestrians × (pedestrians + vehicles) must be at most {limit}")),
             NonFiniteNumber { path } => one(path, "must be finite".into()),
-            TimestampsNotIncreasing { path, prev, .. } => one(path, format!("must be greater than {prev}")),
+            TimestampsNotIncreasing { path, prev, .. } => one(path, format!("must be greater than {}", Secs(*prev))),
+            TimestampOutOfRange { path, limit, .. } => one(path, format!("must be seconds within ±{}", Secs(*limit))),
+            TimeUnitSuspect { range, .. } => one("frames", format!("consecutive frames must be {} s to {} s apart", Secs(range.0), Secs(range.1))),
             CoordinateOutOfRange { path, limit, .. } => one(path, format!("must be within ±{limit} m")),
             DuplicateAgentId { path, .. } => one(path, "ids must be unique within a frame".into()),
             UnknownAgentType { path, .. } => one(path, "must be pedestrian, vehicle, cyclist or other".into()),
-            InsufficientHistory { needed, .. } => one("frames[0].t", format!("must be at most t0 - {needed} s")),
+            InsufficientHistory { needed, .. } => one("frames[0].t", format!("must be at most t0 - {} s", Secs(*needed))),
             UnknownModel { .. } => one("model", "must name a loaded model".into()),
             _ => Vec::new(),
         }
@@ -156,7 +177,7 @@ impl PredictError {
     pub fn retry_after(&self) -> Option<u64> {
         match self {
             PredictError::Overloaded { retry_after_s, .. } => Some(*retry_after_s),
-            PredictError::ShuttingDown => Some(1),
+            PredictError::ShuttingDown | PredictError::InferenceTimeout { .. } => Some(1),
             _ => None,
         }
     }
@@ -208,16 +229,55 @@ code_table! {
     TooManyPedestrians => "too_many_pedestrians",
     TooManyVehicles => "too_many_vehicles",
     TooManyScenes => "too_many_scenes",
+    SceneTooCostly => "scene_too_costly",
+    TooManyPairs => "too_many_pairs",
     NonFiniteNumber => "non_finite_number",
     TimestampsNotIncreasing => "timestamps_not_increasing",
+    TimestampOutOfRange => "timestamp_out_of_range",
+    TimeUnitSuspect => "time_unit_suspect",
     CoordinateOutOfRange => "coordinate_out_of_range",
     DuplicateAgentId => "duplicate_agent_id",
     UnknownAgentType => "unknown_agent_type",
     InsufficientHistory => "insufficient_history",
     Overloaded => "overloaded",
     ShuttingDown => "shutting_down",
+    InferenceTimeout => "inference_timeout",
     Inference => "inference_failed",
     Internal => "internal",
+}
+
+/// Seconds as people write them in an error text: at most 6 decimals, no float noise (`2.8`, not
+/// `2.8000000000000003`), exponent notation for magnitudes no clock has.
+pub struct Secs(pub f64);
+
+impl std::fmt::Display for Secs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if !self.0.is_finite() || self.0.abs() >= 1e15 {
+            return write!(f, "{:e}", self.0);
+        }
+        let text = format!("{:.6}", self.0);
+        let text = text.trim_end_matches('0').trim_end_matches('.');
+        f.write_str(if text == "-0" { "0" } else { text })
+    }
+}
+
+/// What a timestamp beyond the limit probably is.
+fn unit_hint(t: f64) -> &'static str {
+    match t.abs() {
+        v if v >= 1e16 => " (this looks like nanoseconds: divide by 1e9)",
+        v if v >= 1e13 => " (this looks like microseconds: divide by 1e6)",
+        v if v >= 1e10 => " (this looks like milliseconds: divide by 1000)",
+        _ => "",
+    }
+}
+
+/// What a scene whose frames are implausibly far apart or close together is probably sent in.
+fn interval_hint(median: f64) -> &'static str {
+    if median > 10.0 {
+        " (milliseconds? divide by 1000)"
+    } else {
+        " (a frame rate above 1 kHz is not a tracker's; check the unit)"
+    }
 }
 
 /// The text of a caught panic's payload, for the log line that reports it.
@@ -238,6 +298,17 @@ mod tests {
         }
         assert_eq!(PredictError::NoFrames.code(), "no_frames");
         assert!(PredictError::CODES.contains(&PredictError::ShuttingDown.code()));
+    }
+
+    #[test]
+    fn seconds_print_without_float_noise() {
+        let s = |v: f64| Secs(v).to_string();
+        assert_eq!(s(0.4 * 7.0), "2.8");
+        assert_eq!(s(1.7e9 + 0.25), "1700000000.25");
+        assert_eq!(s(-0.0), "0");
+        assert_eq!(s(3.0), "3");
+        assert_eq!(s(1e303), "1e303");
+        assert_eq!(s(1e-9), "0");
     }
 
     #[test]

@@ -50,6 +50,7 @@ pub fn code_of(e: &PredictError) -> Code {
         ErrorKind::Overloaded => Code::ResourceExhausted,
         ErrorKind::UnknownModel => Code::NotFound,
         ErrorKind::ShuttingDown => Code::Unavailable,
+        ErrorKind::DeadlineExceeded => Code::DeadlineExceeded,
         ErrorKind::Bug => Code::Internal,
     }
 }
@@ -270,27 +271,35 @@ impl Drop for InFlight {
     }
 }
 
-fn record(route: &'static str, model: &str, code: Code, started: Instant) {
-    let status = format!("{code:?}");
-    counter!(m::REQUESTS, "route" => route, "model" => model.to_string(), "status" => status, "transport" => "grpc").increment(1);
-    histogram!(m::REQUEST_SECONDS, "route" => route, "transport" => "grpc").record(started.elapsed().as_secs_f64());
+/// One request in the request metrics, with its code, or `Cancelled` when the call (or the stream it came on)
+/// was dropped before the answer.
+struct Recorded {
+    route: &'static str,
+    started: Instant,
+    answered: Option<(String, Code)>,
+}
+
+impl Drop for Recorded {
+    fn drop(&mut self) {
+        let (model, code) = self.answered.take().unwrap_or_else(|| ("none".to_string(), Code::Cancelled));
+        counter!(m::REQUESTS, "route" => self.route, "model" => model, "status" => format!("{code:?}"), "transport" => "grpc").increment(1);
+        histogram!(m::REQUEST_SECONDS, "route" => self.route, "transport" => "grpc").record(self.started.elapsed().as_secs_f64());
+    }
 }
 
 /// One request through the core, answered as a response or as the status `Predict` would fail with.
 async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
-    let started = Instant::now();
+    let mut recorded = Recorded { route, started: Instant::now(), answered: None };
     let request_id = req.request_id.clone();
     let span = tracing::debug_span!("grpc", method = route, request_id = %request_id);
     match predictor.predict(to_core(req)).instrument(span).await {
         Ok(forecast) => {
-            let model = forecast.model.clone();
-            let resp = to_pb(request_id, forecast);
-            record(route, &model, Code::Ok, started);
-            Ok(resp)
+            recorded.answered = Some((forecast.model.clone(), Code::Ok));
+            Ok(to_pb(request_id, forecast))
         }
         Err(e) => {
             let status = status_of(&e);
-            record(route, "none", status.code(), started);
+            recorded.answered = Some(("none".to_string(), status.code()));
             Err((request_id, status))
         }
     }

@@ -64,7 +64,7 @@ pub fn status_of(e: &PredictError) -> StatusCode {
         ErrorKind::Malformed => StatusCode::BAD_REQUEST,
         ErrorKind::UnknownModel => StatusCode::NOT_FOUND,
         ErrorKind::SceneRule => StatusCode::UNPROCESSABLE_ENTITY,
-        ErrorKind::Overloaded | ErrorKind::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
+        ErrorKind::Overloaded | ErrorKind::ShuttingDown | ErrorKind::DeadlineExceeded => StatusCode::SERVICE_UNAVAILABLE,
         ErrorKind::Bug => StatusCode::INTERNAL_SERVER_ERROR,
     }
 }
@@ -269,15 +269,44 @@ async fn debug_panic() -> Response {
 /// Request counts and latency by route template (not the raw path: ids would explode the label set).
 async fn track(req: Request, next: Next) -> Response {
     let route = req.extensions().get::<MatchedPath>().map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
-    let started = Instant::now();
-    gauge!(m::IN_FLIGHT, "transport" => "http").increment(1.0);
+    let mut tracked = Tracked::new(route);
     let resp = next.run(req).await;
-    gauge!(m::IN_FLIGHT, "transport" => "http").decrement(1.0);
     let model = resp.extensions().get::<ModelLabel>().map_or_else(|| "none".to_string(), |l| l.0.clone());
-    let status = resp.status().as_u16().to_string();
-    counter!(m::REQUESTS, "route" => route.clone(), "model" => model, "status" => status, "transport" => "http").increment(1);
-    histogram!(m::REQUEST_SECONDS, "route" => route, "transport" => "http").record(started.elapsed().as_secs_f64());
+    tracked.finish(model, resp.status().as_u16());
     resp
+}
+
+/// A request in the metrics from its start: counted in the in-flight gauge until dropped, and in the request
+/// count with its status, or with 499 (nginx's "client closed request") when the client went away first and the
+/// handler was dropped before it answered.
+struct Tracked {
+    route: String,
+    started: Instant,
+    answered: Option<(String, u16)>,
+}
+
+impl Tracked {
+    fn new(route: String) -> Self {
+        gauge!(m::IN_FLIGHT, "transport" => "http").increment(1.0);
+        Tracked { route, started: Instant::now(), answered: None }
+    }
+
+    fn finish(&mut self, model: String, status: u16) {
+        self.answered = Some((model, status));
+    }
+}
+
+/// The status of a request whose client closed the connection before the answer.
+pub const CLIENT_CLOSED: u16 = 499;
+
+impl Drop for Tracked {
+    fn drop(&mut self) {
+        gauge!(m::IN_FLIGHT, "transport" => "http").decrement(1.0);
+        let (model, status) = self.answered.take().unwrap_or_else(|| ("none".to_string(), CLIENT_CLOSED));
+        let route = std::mem::take(&mut self.route);
+        counter!(m::REQUESTS, "route" => route.clone(), "model" => model, "status" => status.to_string(), "transport" => "http").increment(1);
+        histogram!(m::REQUEST_SECONDS, "route" => route, "transport" => "http").record(self.started.elapsed().as_secs_f64());
+    }
 }
 
 fn panic_response(err: Box<dyn Any + Send + 'static>) -> Response {
@@ -297,6 +326,22 @@ impl MakeRequestId for MakeId {
         let n = self.next.fetch_add(1, Ordering::Relaxed);
         HeaderValue::from_str(&format!("{:08x}-{n:08}", self.prefix)).ok().map(RequestId::new)
     }
+}
+
+/// Longest `x-request-id` accepted from a client; longer ones (or ones with other than visible ASCII) are
+/// replaced by one of ours, and the answer says so in `x-request-id-replaced`.
+pub const MAX_REQUEST_ID_LEN: usize = 128;
+
+async fn sanitize_request_id(mut req: Request, next: Next) -> Response {
+    let bad = req.headers().get("x-request-id").map(|v| v.is_empty() || v.len() > MAX_REQUEST_ID_LEN || !v.as_bytes().iter().all(|b| b.is_ascii_graphic()));
+    if bad != Some(true) {
+        return next.run(req).await;
+    }
+    req.headers_mut().remove("x-request-id");
+    let mut resp = next.run(req).await;
+    let note = format!("the x-request-id sent was not 1 to {MAX_REQUEST_ID_LEN} visible ASCII characters; this answer's x-request-id is the server's");
+    resp.headers_mut().insert("x-request-id-replaced", HeaderValue::from_str(&note).expect("ASCII"));
+    resp
 }
 
 /// Refuses a prediction request at once when `in_flight` are already being handled, before its body is read.
@@ -340,6 +385,8 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::from_fn(track))
         .layer(ServiceBuilder::new().layer(SetRequestIdLayer::x_request_id(make_id)).layer(trace).layer(PropagateRequestIdLayer::x_request_id()))
+        // Outermost: an oversized or garbled id never reaches the logs or the answer.
+        .layer(middleware::from_fn(sanitize_request_id))
         .with_state(st)
 }
 

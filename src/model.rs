@@ -5,13 +5,16 @@
 //! graph on one thread (intra-op threads 1, no spinning): the caller bounds how many run at once, and a spinning
 //! thread pool per session would only steal the cores the other sessions need.
 
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Condvar, Mutex, OnceLock};
+use std::sync::{Arc, Condvar, Mutex, OnceLock, Weak};
+use std::time::Instant;
 
 use anyhow::{bail, Context};
 use ort::environment::Environment;
 use ort::session::builder::GraphOptimizationLevel;
-use ort::session::Session;
+use ort::session::{RunOptions, Session};
 use ort::value::{TensorElementType, TensorRef};
 use sha2::{Digest, Sha256};
 
@@ -36,7 +39,7 @@ impl Engine for OrtModel {
     }
 
     /// Runs the graph on one pooled session. Blocks further only when more callers than sessions run at once.
-    fn run(&self, x: &ModelInput) -> Result<Vec<f32>, EngineError> {
+    fn run_until(&self, x: &ModelInput, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
         x.check(self.info.noise_dim)?;
         let mut session = {
             let mut pool = self.sessions.lock().unwrap_or_else(|p| p.into_inner());
@@ -47,14 +50,14 @@ impl Engine for OrtModel {
                 pool = self.returned.wait(pool).unwrap_or_else(|p| p.into_inner());
             }
         };
-        let result = run_session(&mut session, x, self.info.noise_dim);
+        let result = run_session(&mut session, x, self.info.noise_dim, deadline);
         self.sessions.lock().unwrap_or_else(|p| p.into_inner()).push(session);
         self.returned.notify_one();
         result
     }
 }
 
-fn run_session(session: &mut Session, x: &ModelInput, k: usize) -> Result<Vec<f32>, EngineError> {
+fn run_session(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
     let runtime = |e: ort::Error| EngineError::Runtime(e.to_string());
     let inputs = ort::inputs![
         "ped_obs" => TensorRef::from_array_view(([x.b, x.n, OBS_LEN, 2], x.ped_obs)).map_err(runtime)?,
@@ -63,13 +66,89 @@ fn run_session(session: &mut Session, x: &ModelInput, k: usize) -> Result<Vec<f3
         "veh_mask" => TensorRef::from_array_view(([x.b, x.m, OBS_LEN], x.veh_mask)).map_err(runtime)?,
         "noise" => TensorRef::from_array_view(([x.b, x.s, x.n, k], x.noise)).map_err(runtime)?,
     ];
-    let outputs = session.run(inputs).map_err(runtime)?;
+    let started = Instant::now();
+    let options = match deadline {
+        Some(deadline) => {
+            let options = Arc::new(RunOptions::new().map_err(runtime)?);
+            watchdog().stop_at(deadline, &options);
+            Some(options)
+        }
+        None => None,
+    };
+    let outputs = match &options {
+        None => session.run(inputs),
+        Some(options) => session.run_with_options(inputs, &**options),
+    };
+    let outputs = outputs.map_err(|e| match deadline.is_some_and(|d| Instant::now() >= d) {
+        true => EngineError::DeadlineExceeded { seconds: (started.elapsed().as_secs_f64() * 1000.0).round() / 1000.0 },
+        false => runtime(e),
+    })?;
     let (shape, data) = outputs[contract::OUTPUT].try_extract_tensor::<f32>().map_err(runtime)?;
     let expected = x.pred_shape();
-    if !shape.iter().zip(expected).all(|(&got, want)| got == want as i64) || shape.len() != expected.len() {
+    if shape.len() != expected.len() || !shape.iter().zip(expected).all(|(&got, want)| got == want as i64) {
         return Err(EngineError::OutputShape { got: shape.to_vec(), expected });
     }
     Ok(data.to_vec())
+}
+
+/// One thread that stops runs at their deadlines (ONNX Runtime's terminate flag, checked between operators), so
+/// that a deadline costs a heap entry, not a thread per run.
+struct Watchdog {
+    due: Mutex<BinaryHeap<Reverse<Due>>>,
+    changed: Condvar,
+}
+
+struct Due(Instant, Weak<RunOptions>);
+
+impl PartialEq for Due {
+    fn eq(&self, other: &Self) -> bool {
+        self.0 == other.0
+    }
+}
+impl Eq for Due {}
+impl PartialOrd for Due {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Due {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.cmp(&other.0)
+    }
+}
+
+impl Watchdog {
+    fn stop_at(&self, deadline: Instant, run: &Arc<RunOptions>) {
+        self.due.lock().unwrap_or_else(|p| p.into_inner()).push(Reverse(Due(deadline, Arc::downgrade(run))));
+        self.changed.notify_one();
+    }
+
+    fn watch(&self) {
+        let mut due = self.due.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            let now = Instant::now();
+            while due.peek().is_some_and(|Reverse(d)| d.0 <= now) {
+                let Reverse(Due(_, run)) = due.pop().expect("peeked");
+                // A run that already finished has dropped its options: nothing to stop.
+                if let Some(run) = run.upgrade() {
+                    let _ = run.terminate();
+                }
+            }
+            due = match due.peek().map(|Reverse(d)| d.0) {
+                Some(next) => self.changed.wait_timeout(due, next - now).unwrap_or_else(|p| p.into_inner()).0,
+                None => self.changed.wait(due).unwrap_or_else(|p| p.into_inner()),
+            };
+        }
+    }
+}
+
+fn watchdog() -> &'static Watchdog {
+    static WATCHDOG: OnceLock<&'static Watchdog> = OnceLock::new();
+    WATCHDOG.get_or_init(|| {
+        let dog: &'static Watchdog = Box::leak(Box::new(Watchdog { due: Mutex::new(BinaryHeap::new()), changed: Condvar::new() }));
+        std::thread::Builder::new().name("pedcast-deadlines".into()).spawn(|| dog.watch()).expect("spawn the deadline thread");
+        dog
+    })
 }
 
 #[derive(Debug, Clone)]
@@ -132,12 +211,24 @@ pub fn find_ort_lib(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     candidates.into_iter().find(|p| p.is_file()).ok_or_else(|| missing(Path::new(DEFAULT_ORT_LIB)))
 }
 
+/// glibc serves a freed large block again from its heap, and raises its mmap threshold each time one is freed,
+/// so after one large scene the tensors of every later one come from a heap that never shrinks (RSS stayed at
+/// the peak). A fixed threshold keeps every block above it in its own mapping, returned to the system on free.
+fn return_large_blocks_to_the_system() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets an allocator parameter; it is called before any session exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 * 1024);
+    }
+}
+
 /// ONNX Runtime is loaded once per process; every registry shares the one environment.
 fn environment(lib: Option<&Path>) -> anyhow::Result<&'static Environment> {
     static ENV: OnceLock<Environment> = OnceLock::new();
     if let Some(env) = ENV.get() {
         return Ok(env);
     }
+    return_large_blocks_to_the_system();
     let path = find_ort_lib(lib)?;
     let path = path.canonicalize().unwrap_or(path);
     let env = ort::init_from(&path)
@@ -162,7 +253,11 @@ fn load_model(env: &Environment, path: &Path, pool_size: usize) -> anyhow::Resul
 
 // The builder's error type carries the builder and is neither Send nor Sync: it stays in here as ort::Error.
 fn build_session(env: &Environment, bytes: &[u8]) -> ort::Result<Session> {
+    // No arena and no memory pattern: with both, every pooled session keeps the peak of the largest scene it
+    // ever ran (4.8 GB after one 512 × 512 scene per model); without, memory goes back (README, "Memory").
     Session::builder(env)?
+        .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(false).build()])?
+        .with_memory_pattern(false)?
         .with_optimization_level(GraphOptimizationLevel::All)?
         .with_intra_threads(1)?
         .with_inter_threads(1)?

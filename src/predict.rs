@@ -30,11 +30,21 @@ pub struct PredictorConfig {
     /// Requests admitted beyond those running.
     pub queue_capacity: usize,
     pub queue_timeout: Duration,
+    /// Longest inference; a run still going is stopped and answered `inference_timeout`.
+    pub inference_timeout: Option<Duration>,
+    /// Most pair-samples (`SceneTensors::cost`) running at once: what bounds the memory of inference whatever
+    /// the core count, while cheap scenes still run side by side.
+    pub max_running_cost: u64,
 }
 
 impl PredictorConfig {
     pub const DEFAULT_QUEUE_CAPACITY: usize = 64;
     pub const DEFAULT_QUEUE_TIMEOUT: Duration = Duration::from_secs(2);
+    /// A safety net, not a budget: the scene limits keep the costliest legal scene of the slowest model
+    /// (social-lstm) well under it.
+    /// One costliest legal scene (`Limits::DEFAULT.max_scene_cost`) at a time.
+    pub const DEFAULT_MAX_RUNNING_COST: u64 = Limits::DEFAULT.max_scene_cost;
+    pub const DEFAULT_INFERENCE_TIMEOUT: Duration = Duration::from_secs(30);
 
     /// One inference per core.
     pub fn default_concurrency() -> usize {
@@ -49,6 +59,8 @@ impl Default for PredictorConfig {
             concurrency: Self::default_concurrency(),
             queue_capacity: Self::DEFAULT_QUEUE_CAPACITY,
             queue_timeout: Self::DEFAULT_QUEUE_TIMEOUT,
+            inference_timeout: Some(Self::DEFAULT_INFERENCE_TIMEOUT),
+            max_running_cost: Self::DEFAULT_MAX_RUNNING_COST,
         }
     }
 }
@@ -63,6 +75,7 @@ struct Inner {
     config: PredictorConfig,
     admission: Arc<Semaphore>,
     slots: Arc<Semaphore>,
+    running_cost: Arc<Semaphore>,
 }
 
 /// A scene that passed validation, with the model and seed it will run with.
@@ -75,8 +88,13 @@ struct Prepared {
 impl Predictor {
     pub fn new(registry: Registry, config: PredictorConfig) -> Self {
         let concurrency = config.concurrency.max(1);
-        let inner =
-            Inner { registry, admission: Arc::new(Semaphore::new(concurrency + config.queue_capacity)), slots: Arc::new(Semaphore::new(concurrency)), config };
+        let inner = Inner {
+            registry,
+            admission: Arc::new(Semaphore::new(concurrency + config.queue_capacity)),
+            slots: Arc::new(Semaphore::new(concurrency)),
+            running_cost: Arc::new(Semaphore::new(config.max_running_cost.clamp(1, u32::MAX as u64) as usize)),
+            config,
+        };
         Predictor { inner: Arc::new(inner) }
     }
 
@@ -90,12 +108,14 @@ impl Predictor {
 
     pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
         let prepared = self.prepare_async(req).await?;
-        let _admitted = self.admit()?;
+        let _admitted = self.admit(1)?;
         self.queue_and_infer(prepared).await
     }
 
     /// Scenes in, results in the same order out; one bad scene fails only itself. The batch as a whole fails
-    /// only when it is too large or the server cannot admit it.
+    /// only when it is too large or the server cannot admit it. Every valid scene takes its own place in the queue
+    /// (all or none), and the scenes wait in this future: when the caller goes away, those not yet running are
+    /// dropped with it.
     pub async fn predict_batch(&self, scenes: Vec<Result<PredictRequest, PredictError>>) -> Result<Vec<Result<Forecast, PredictError>>, PredictError> {
         let limit = self.limits().max_batch_scenes;
         if scenes.len() > limit {
@@ -108,31 +128,21 @@ impl Predictor {
                 Err(e) => Err(e),
             });
         }
-        let _admitted = self.admit()?;
-        let tasks: Vec<_> = prepared
-            .into_iter()
-            .map(|p| {
-                let this = self.clone();
-                tokio::spawn(async move {
-                    match p {
-                        Ok(p) => this.queue_and_infer(p).await,
-                        Err(e) => Err(e),
-                    }
-                })
-            })
-            .collect();
-        let mut results = Vec::with_capacity(tasks.len());
-        for task in tasks {
-            results.push(task.await.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("scene task failed: {e}") })));
-        }
-        Ok(results)
+        let _admitted = self.admit(prepared.iter().filter(|p| p.is_ok()).count())?;
+        let runs = prepared.into_iter().map(|p| async move {
+            match p {
+                Ok(p) => self.queue_and_infer(p).await,
+                Err(e) => Err(e),
+            }
+        });
+        Ok(futures_util::future::join_all(runs).await)
     }
 
     /// The same path without admission or async: for the CLI, the evaluator and benchmarks, which bound their
     /// own concurrency.
     pub fn predict_blocking(&self, req: &PredictRequest) -> Result<Forecast, PredictError> {
         let p = self.prepare(req)?;
-        infer(&p)
+        infer(&p, None)
     }
 
     /// Validation of a large scene (up to 600 frames of 2,000 agents) takes milliseconds: those run on the
@@ -157,11 +167,17 @@ impl Predictor {
         Ok(Prepared { model, tensors, seed })
     }
 
-    fn admit(&self) -> Result<OwnedSemaphorePermit, PredictError> {
-        self.inner.admission.clone().try_acquire_owned().map_err(|_| {
+    /// `scenes` places in the queue at once, or none.
+    fn admit(&self, scenes: usize) -> Result<OwnedSemaphorePermit, PredictError> {
+        let capacity = self.inner.config.concurrency.max(1) + self.inner.config.queue_capacity;
+        let refused = |reason| {
             counter!(m::REJECTED, "reason" => "queue_full").increment(1);
-            PredictError::Overloaded { reason: "queue full", retry_after_s: 1 }
-        })
+            PredictError::Overloaded { reason, retry_after_s: 1 }
+        };
+        if scenes > capacity {
+            return Err(refused("the batch has more scenes than the server queues; split it"));
+        }
+        self.inner.admission.clone().try_acquire_many_owned(scenes as u32).map_err(|_| refused("queue full"))
     }
 
     /// Waits for an inference slot, then infers on the blocking pool. Dropping the future while it waits gives
@@ -169,7 +185,16 @@ impl Predictor {
     async fn queue_and_infer(&self, p: Prepared) -> Result<Forecast, PredictError> {
         let waited = Instant::now();
         let queued = Queued::new();
-        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.inner.slots.clone().acquire_owned()).await;
+        // The running budget first (FIFO: a costly scene is not starved by cheap ones behind it), then a core.
+        let cost = p.tensors.cost().clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32;
+        let budget = self.inner.running_cost.clone();
+        let slots = self.inner.slots.clone();
+        let slot = tokio::time::timeout(self.inner.config.queue_timeout, async move {
+            let budget = budget.acquire_many_owned(cost).await?;
+            let slot = slots.acquire_owned().await?;
+            Ok::<_, tokio::sync::AcquireError>((budget, slot))
+        })
+        .await;
         drop(queued);
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let slot = match slot {
@@ -180,10 +205,11 @@ impl Predictor {
                 return Err(PredictError::Overloaded { reason: "queue wait timed out", retry_after_s: 1 });
             }
         };
+        let timeout = self.inner.config.inference_timeout;
         let joined = tokio::task::spawn_blocking(move || {
-            let _slot = slot;
+            let _slot_and_budget = slot;
             gauge!(m::INFERENCES_RUNNING).increment(1.0);
-            let out = infer(&p);
+            let out = infer(&p, timeout.map(|t| Instant::now() + t));
             gauge!(m::INFERENCES_RUNNING).decrement(1.0);
             out
         })
@@ -210,7 +236,7 @@ impl Drop for Queued {
     }
 }
 
-fn infer(p: &Prepared) -> Result<Forecast, PredictError> {
+fn infer(p: &Prepared, deadline: Option<Instant>) -> Result<Forecast, PredictError> {
     let started = Instant::now();
     let t = &p.tensors;
     let info = p.model.info();
@@ -222,7 +248,10 @@ fn infer(p: &Prepared) -> Result<Forecast, PredictError> {
         let noise = sampling::noise(p.seed, s, n, info.noise_dim);
         let mask = vec![1.0f32; n];
         let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
-        p.model.run(&input).map_err(|source| PredictError::Inference { model: info.name.clone(), source })?
+        p.model.run_until(&input, deadline).map_err(|source| match source {
+            EngineError::DeadlineExceeded { seconds } => PredictError::InferenceTimeout { model: info.name.clone(), seconds },
+            source => PredictError::Inference { model: info.name.clone(), source },
+        })?
     };
     if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
         return Err(PredictError::Inference { model: info.name.clone(), source: EngineError::NonFiniteOutput { index: i } });
@@ -243,8 +272,10 @@ fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         let base = ((si * n + i) * PRED_LEN + k) * 2;
         [ox + pred[base] as f64, oy + pred[base + 1] as f64]
     };
-    let pedestrians = (0..n)
-        .map(|i| {
+    let pedestrians = t
+        .listed
+        .iter()
+        .map(|&i| {
             let mut sum = [[0.0f64; 2]; PRED_LEN];
             let samples: Vec<Vec<[f64; 2]>> = (0..s)
                 .map(|si| {
@@ -287,7 +318,7 @@ mod tests {
 
     use super::*;
     use crate::contract::OBS_LEN;
-    use crate::engine::ModelInfo;
+    use crate::engine::{EngineError, ModelInfo};
     use crate::scene::{Agent, AgentId, Frame};
 
     #[derive(Default)]
@@ -340,8 +371,11 @@ mod tests {
             &self.info
         }
 
-        fn run(&self, x: &ModelInput) -> Result<Vec<f32>, EngineError> {
+        fn run_until(&self, x: &ModelInput, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
             x.check(K)?;
+            if deadline.is_some_and(|d| d <= Instant::now()) {
+                return Err(EngineError::DeadlineExceeded { seconds: 0.0 });
+            }
             self.entered.fetch_add(1, Ordering::SeqCst);
             if let Some(gate) = &self.gate {
                 gate.wait();
@@ -372,7 +406,14 @@ mod tests {
     }
 
     fn config(concurrency: usize, queue_capacity: usize, queue_timeout_ms: u64) -> PredictorConfig {
-        PredictorConfig { limits: Limits::DEFAULT, concurrency, queue_capacity, queue_timeout: Duration::from_millis(queue_timeout_ms) }
+        PredictorConfig {
+            limits: Limits::DEFAULT,
+            concurrency,
+            queue_capacity,
+            queue_timeout: Duration::from_millis(queue_timeout_ms),
+            inference_timeout: None,
+            max_running_cost: u64::MAX,
+        }
     }
 
     /// Pedestrian p walks +x at 1 m/s from (x0 + p, 50.00004) over 8 frames at 2.5 Hz ending at t = 100.
@@ -538,5 +579,27 @@ mod tests {
         assert_eq!(results[3].as_ref().unwrap(), &p.predict_blocking(&scene(3, 0.0, 4, 2)).unwrap());
         let too_many = (0..65).map(|_| Ok(scene(1, 0.0, 1, 2))).collect();
         assert_eq!(p.predict_batch(too_many).await.unwrap_err().code(), "too_many_scenes");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn every_scene_of_a_batch_takes_a_place_and_a_dropped_batch_gives_them_back() {
+        let (p, engine, gate, running) = busy(3, 5_000).await;
+        // 4 places: one is running, a batch of 4 does not fit
+        let four = (0..4).map(|i| Ok(scene(1, 0.0, i, 2))).collect();
+        let e = p.predict_batch(four).await.unwrap_err();
+        assert!(e.code() == "overloaded" && e.to_string().contains("queue full"), "{e}");
+        let batch = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict_batch((0..3).map(|i| Ok(scene(1, 0.0, i, 2))).collect()).await }
+        });
+        until(|| p.inner.admission.available_permits() == 0).await;
+        assert_eq!(p.predict(scene(1, 0.0, 9, 2)).await.unwrap_err().code(), "overloaded");
+        batch.abort();
+        until(|| p.inner.admission.available_permits() == 3).await;
+        gate.open();
+        running.await.unwrap().unwrap();
+        assert_eq!(engine.entered.load(Ordering::SeqCst), 1, "no scene of the dropped batch ran");
+        let huge = (0..5).map(|i| Ok(scene(1, 0.0, i, 2))).collect();
+        assert!(p.predict_batch(huge).await.unwrap_err().to_string().contains("split it"));
     }
 }

@@ -4,11 +4,17 @@
 
 use std::collections::{HashMap, HashSet};
 
-use crate::contract::{observation_times, HISTORY_S, OBS_LEN};
+use crate::contract::{observation_times, DT, HISTORY_S, OBS_LEN};
 use crate::error::PredictError;
 use crate::scene::{AgentId, AgentKind, Frame, PredictRequest, SkipReason, Skipped};
 
 pub const COORD_LIMIT_M: f64 = 1e5;
+/// |t| beyond this is not seconds: Unix time in seconds is 1.8e9 now, in milliseconds 1.8e12.
+pub const TIME_LIMIT_S: f64 = 1e10;
+/// Frame intervals a tracker can plausibly have; a scene whose median interval is outside is in another unit.
+pub const FRAME_INTERVAL_S: (f64, f64) = (1e-3, 10.0);
+/// Steps within this of one of an agent's own observations count as observed (`observed_steps`).
+pub const OBSERVED_WITHIN_S: f64 = DT / 2.0;
 pub const DEFAULT_SAMPLES: u32 = 20;
 pub const MAX_SAMPLES: u32 = 100;
 /// A pedestrian needs this many real (observed or interpolated) steps; the rest are extrapolated.
@@ -24,11 +30,29 @@ pub struct Limits {
     pub max_pedestrians: usize,
     pub max_vehicles: usize,
     pub max_batch_scenes: usize,
+    /// Longest interval between two observations of an agent that is bridged by interpolation; at a longer gap
+    /// the track breaks (a pedestrian's earlier observations are not used, a vehicle is masked in the gap).
+    pub max_gap_s: f64,
+    /// Most agent pairs one scene may have, `pedestrians × (pedestrians + vehicles)`: what the pairwise models'
+    /// memory grows with (about 1 KB a pair for the PVI models, README "Memory").
+    pub max_scene_pairs: u64,
+    /// Most pair-samples one scene may ask for, `num_samples × pairs`: what the per-sample social models' time and
+    /// memory grow with (social-lstm).
+    pub max_scene_cost: u64,
 }
 
 impl Limits {
     /// The server's defaults (`pedcast serve --help` shows the same numbers, taken from here).
-    pub const DEFAULT: Limits = Limits { max_frames: 600, max_agents_per_frame: 2000, max_pedestrians: 512, max_vehicles: 512, max_batch_scenes: 64 };
+    pub const DEFAULT: Limits = Limits {
+        max_frames: 600,
+        max_agents_per_frame: 2000,
+        max_pedestrians: 512,
+        max_vehicles: 512,
+        max_batch_scenes: 64,
+        max_gap_s: 2.0,
+        max_scene_pairs: 262_144,
+        max_scene_cost: 3_000_000,
+    };
 }
 
 impl Default for Limits {
@@ -45,6 +69,9 @@ pub struct SceneTensors {
     pub num_samples: u32,
     pub ped_ids: Vec<AgentId>,
     pub observed_steps: Vec<u8>,
+    /// For each pedestrian in the order the client listed them (first appearance), its row in the tensors, which
+    /// are in canonical order.
+    pub listed: Vec<usize>,
     /// [N, 8, 2]
     pub ped_obs: Vec<f32>,
     /// [M, 8, 2], M ≥ 1: a scene without vehicles carries one masked dummy, as the contract asks.
@@ -62,6 +89,12 @@ impl SceneTensors {
     }
     pub fn m(&self) -> usize {
         self.veh_mask.len() / OBS_LEN
+    }
+
+    /// The scene's work in pair-samples, `num_samples × pedestrians × (pedestrians + vehicles)`.
+    pub fn cost(&self) -> u64 {
+        let n = self.n() as u64;
+        self.num_samples as u64 * n * (n + self.num_vehicles as u64)
     }
 }
 
@@ -85,8 +118,8 @@ struct Track<'a> {
 struct Selection<'a> {
     /// id, position at each step (the missing early steps extrapolated), steps backed by the caller's frames
     pedestrians: Vec<(&'a AgentId, [[f64; 2]; OBS_LEN], u8)>,
-    /// position and mask at each step
-    vehicles: Vec<([[f64; 2]; OBS_LEN], [bool; OBS_LEN])>,
+    /// id, position and mask at each step
+    vehicles: Vec<(&'a AgentId, [[f64; 2]; OBS_LEN], [bool; OBS_LEN])>,
     skipped: Vec<Skipped>,
 }
 
@@ -96,12 +129,21 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
     let t0 = req.frames[req.frames.len() - 1].t;
     let times = observation_times(t0);
     let tracks = tracks(&req.frames, &times);
-    let selection = select(&tracks, &times);
+    let selection = select(&tracks, &times, limits.max_gap_s);
     if selection.pedestrians.len() > limits.max_pedestrians {
         return Err(PredictError::TooManyPedestrians { count: selection.pedestrians.len(), limit: limits.max_pedestrians });
     }
     if selection.vehicles.len() > limits.max_vehicles {
         return Err(PredictError::TooManyVehicles { count: selection.vehicles.len(), limit: limits.max_vehicles });
+    }
+    let (n, m) = (selection.pedestrians.len(), selection.vehicles.len());
+    let pairs = (n * (n + m)) as u64;
+    if pairs > limits.max_scene_pairs {
+        return Err(PredictError::TooManyPairs { pairs, limit: limits.max_scene_pairs, pedestrians: n, vehicles: m });
+    }
+    let cost = num_samples as u64 * pairs;
+    if cost > limits.max_scene_cost {
+        return Err(PredictError::SceneTooCostly { cost, limit: limits.max_scene_cost, samples: num_samples, pedestrians: n, vehicles: m });
     }
     Ok(tensors(selection, t0, num_samples))
 }
@@ -121,6 +163,9 @@ fn check_rules(req: &PredictRequest, limits: &Limits) -> Result<u32, PredictErro
     for (i, frame) in frames.iter().enumerate() {
         if !frame.t.is_finite() {
             return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].t") });
+        }
+        if frame.t.abs() > TIME_LIMIT_S {
+            return Err(PredictError::TimestampOutOfRange { path: format!("frames[{i}].t"), value: frame.t, limit: TIME_LIMIT_S });
         }
         if i > 0 && frame.t <= frames[i - 1].t {
             return Err(PredictError::TimestampsNotIncreasing { path: format!("frames[{i}].t"), t: frame.t, prev: frames[i - 1].t });
@@ -144,6 +189,11 @@ fn check_rules(req: &PredictRequest, limits: &Limits) -> Result<u32, PredictErro
             if !seen.insert(&a.id) {
                 return Err(PredictError::DuplicateAgentId { path: format!("frames[{i}].agents[{j}].id"), id: a.id.to_string(), frame: i });
             }
+        }
+    }
+    if let Some(median) = median_interval(frames) {
+        if !(FRAME_INTERVAL_S.0..=FRAME_INTERVAL_S.1).contains(&median) {
+            return Err(PredictError::TimeUnitSuspect { median_interval: median, range: FRAME_INTERVAL_S });
         }
     }
     let given = frames[frames.len() - 1].t - frames[0].t;
@@ -173,22 +223,22 @@ fn tracks<'a>(frames: &'a [Frame], times: &[f64; OBS_LEN]) -> Vec<Track<'a>> {
     tracks
 }
 
-/// Pedestrians observed at t0 and at ≥ `MIN_OBSERVED_STEPS` steps are predicted (their earlier steps
-/// extrapolated at constant velocity); vehicles enter at the steps their observations bracket; everyone else is
-/// skipped with a reason.
-fn select<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN]) -> Selection<'a> {
+/// Pedestrians observed at t0 whose track, unbroken by a gap longer than `max_gap_s`, covers ≥
+/// `MIN_OBSERVED_STEPS` steps are predicted (their earlier steps extrapolated at constant velocity); vehicles enter
+/// at the steps their observations bracket; everyone else is skipped with a reason.
+fn select<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN], max_gap_s: f64) -> Selection<'a> {
     let mut sel = Selection { pedestrians: Vec::new(), vehicles: Vec::new(), skipped: Vec::new() };
     let skip = |t: &Track, reason: SkipReason| Skipped { id: t.id.clone(), kind: t.kind.as_str().to_string(), reason };
     for track in tracks {
         match track.kind {
             AgentKind::Pedestrian => {
-                let (mut pos, mask) = resample(&track.obs, times);
+                let Resampled { mut pos, mask, observed } = resample(&track.obs, times, max_gap_s);
                 if !mask[OBS_LEN - 1] {
                     sel.skipped.push(skip(track, SkipReason::NotObservedAtT0));
                     continue;
                 }
-                // Interpolation runs from the first observation up to t0, so the real steps are a suffix f..8.
-                let f = mask.iter().position(|&m| m).expect("observed at t0");
+                // The unbroken part of the track that reaches t0: steps f..8.
+                let f = mask.iter().rposition(|&m| !m).map_or(0, |k| k + 1);
                 if OBS_LEN - f < MIN_OBSERVED_STEPS {
                     sel.skipped.push(skip(track, SkipReason::TooFewObservedSteps));
                     continue;
@@ -198,12 +248,13 @@ fn select<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN]) -> Selection<'a> {
                     let back = (f - k) as f64;
                     pos[k] = [pos[f][0] - back * v[0], pos[f][1] - back * v[1]];
                 }
-                sel.pedestrians.push((track.id, pos, (OBS_LEN - f) as u8));
+                let observed_steps = observed[f..].iter().filter(|&&o| o).count() as u8;
+                sel.pedestrians.push((track.id, pos, observed_steps));
             }
             AgentKind::Vehicle => {
-                let (pos, mask) = resample(&track.obs, times);
+                let Resampled { pos, mask, .. } = resample(&track.obs, times, max_gap_s);
                 if mask.iter().any(|&m| m) {
-                    sel.vehicles.push((pos, mask));
+                    sel.vehicles.push((track.id, pos, mask));
                 }
             }
             AgentKind::Cyclist | AgentKind::Other => sel.skipped.push(skip(track, SkipReason::UnsupportedType)),
@@ -212,28 +263,46 @@ fn select<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN]) -> Selection<'a> {
     sel
 }
 
-/// The contract's tensors, centred on the mean pedestrian position at t0.
-fn tensors(sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
+/// The order in which agents enter the model: by the text of their id (a REST `7` and a gRPC `"7"` sort alike),
+/// so that the answer does not depend on the order in which a client lists them, whose models are
+/// permutation-equivariant only up to rounding and whose noise rows follow this order.
+fn canonical(id: &AgentId) -> (std::borrow::Cow<'_, str>, bool) {
+    match id {
+        AgentId::Int(i) => (i.to_string().into(), false),
+        AgentId::Str(s) => (s.as_str().into(), true),
+    }
+}
+
+/// The contract's tensors, centred on the mean pedestrian position at t0, agents in canonical order.
+fn tensors(mut sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
     let peds = &sel.pedestrians;
+    let mut rows: Vec<usize> = (0..peds.len()).collect();
+    rows.sort_by(|&a, &b| canonical(peds[a].0).cmp(&canonical(peds[b].0)));
+    // Answers list pedestrians as the client did: response position r is model row `listed[r]`.
+    let mut listed = vec![0; rows.len()];
+    for (row, &p) in rows.iter().enumerate() {
+        listed[p] = row;
+    }
+    sel.vehicles.sort_by(|a, b| canonical(a.0).cmp(&canonical(b.0)));
     let origin = if peds.is_empty() {
         [0.0, 0.0]
     } else {
         let n = peds.len() as f64;
-        let sx: f64 = peds.iter().map(|p| p.1[OBS_LEN - 1][0]).sum();
-        let sy: f64 = peds.iter().map(|p| p.1[OBS_LEN - 1][1]).sum();
+        let sx: f64 = rows.iter().map(|&p| peds[p].1[OBS_LEN - 1][0]).sum();
+        let sy: f64 = rows.iter().map(|&p| peds[p].1[OBS_LEN - 1][1]).sum();
         [sx / n, sy / n]
     };
     let mut ped_obs = Vec::with_capacity(peds.len() * OBS_LEN * 2);
-    for (_, pos, _) in peds {
-        for p in pos {
-            ped_obs.push((p[0] - origin[0]) as f32);
-            ped_obs.push((p[1] - origin[1]) as f32);
+    for &p in &rows {
+        for q in &peds[p].1 {
+            ped_obs.push((q[0] - origin[0]) as f32);
+            ped_obs.push((q[1] - origin[1]) as f32);
         }
     }
     let m = sel.vehicles.len().max(1);
     let mut veh_obs = vec![0f32; m * OBS_LEN * 2];
     let mut veh_mask = vec![0f32; m * OBS_LEN];
-    for (j, (pos, mask)) in sel.vehicles.iter().enumerate() {
+    for (j, (_, pos, mask)) in sel.vehicles.iter().enumerate() {
         for k in 0..OBS_LEN {
             if mask[k] {
                 veh_obs[(j * OBS_LEN + k) * 2] = (pos[k][0] - origin[0]) as f32;
@@ -246,8 +315,9 @@ fn tensors(sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
         t0,
         origin,
         num_samples,
-        ped_ids: peds.iter().map(|p| p.0.clone()).collect(),
-        observed_steps: peds.iter().map(|p| p.2).collect(),
+        ped_ids: rows.iter().map(|&p| peds[p].0.clone()).collect(),
+        observed_steps: rows.iter().map(|&p| peds[p].2).collect(),
+        listed,
         ped_obs,
         veh_obs,
         veh_mask,
@@ -256,11 +326,29 @@ fn tensors(sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
     }
 }
 
-/// Positions of one agent at the observation times by linear interpolation between its own observations;
-/// the mask says which times its observations bracket (a time within TIME_EPS of an observation counts).
-fn resample(obs: &[(f64, f64, f64)], times: &[f64; OBS_LEN]) -> ([[f64; 2]; OBS_LEN], [bool; OBS_LEN]) {
-    let mut pos = [[0.0; 2]; OBS_LEN];
-    let mut mask = [false; OBS_LEN];
+/// The median interval between consecutive frames, where there are two or more.
+fn median_interval(frames: &[Frame]) -> Option<f64> {
+    let mut gaps: Vec<f64> = frames.windows(2).map(|w| w[1].t - w[0].t).collect();
+    if gaps.is_empty() {
+        return None;
+    }
+    let mid = gaps.len() / 2;
+    Some(*gaps.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1)
+}
+
+/// One agent at the observation times.
+struct Resampled {
+    pos: [[f64; 2]; OBS_LEN],
+    /// The agent's observations bracket the step, across no gap longer than the limit.
+    mask: [bool; OBS_LEN],
+    /// The step is within `OBSERVED_WITHIN_S` of one of the agent's own observations.
+    observed: [bool; OBS_LEN],
+}
+
+/// Positions of one agent at the observation times by linear interpolation between its own observations, where
+/// they are at most `max_gap_s` apart (a time within TIME_EPS of an observation counts as that observation).
+fn resample(obs: &[(f64, f64, f64)], times: &[f64; OBS_LEN], max_gap_s: f64) -> Resampled {
+    let mut r = Resampled { pos: [[0.0; 2]; OBS_LEN], mask: [false; OBS_LEN], observed: [false; OBS_LEN] };
     let mut i = 0; // first observation not before the current time
     for (k, &tau) in times.iter().enumerate() {
         while i < obs.len() && obs[i].0 < tau - TIME_EPS {
@@ -271,16 +359,18 @@ fn resample(obs: &[(f64, f64, f64)], times: &[f64; OBS_LEN]) -> ([[f64; 2]; OBS_
         }
         let (tb, xb, yb) = obs[i];
         if (tb - tau).abs() <= TIME_EPS {
-            pos[k] = [xb, yb];
-            mask[k] = true;
-        } else if i > 0 {
+            r.pos[k] = [xb, yb];
+            r.mask[k] = true;
+            r.observed[k] = true;
+        } else if i > 0 && tb - obs[i - 1].0 <= max_gap_s + TIME_EPS {
             let (ta, xa, ya) = obs[i - 1];
             let w = (tau - ta) / (tb - ta);
-            pos[k] = [xa + w * (xb - xa), ya + w * (yb - ya)];
-            mask[k] = true;
+            r.pos[k] = [xa + w * (xb - xa), ya + w * (yb - ya)];
+            r.mask[k] = true;
+            r.observed[k] = (tau - ta).min(tb - tau) <= OBSERVED_WITHIN_S + TIME_EPS;
         }
     }
-    (pos, mask)
+    r
 }
 
 #[cfg(test)]
@@ -445,7 +535,16 @@ mod tests {
         let mut r = walking(8, 2.5);
         r.frames[3].agents[1].kind = "car".into();
         assert_eq!(code(&r, &l), "unknown_agent_type");
-        let small = Limits { max_frames: 7, max_agents_per_frame: 1, max_pedestrians: 0, max_vehicles: 0, max_batch_scenes: 1 };
+        let small = Limits {
+            max_frames: 7,
+            max_agents_per_frame: 1,
+            max_pedestrians: 0,
+            max_vehicles: 0,
+            max_batch_scenes: 1,
+            max_gap_s: 2.0,
+            max_scene_pairs: u64::MAX,
+            max_scene_cost: u64::MAX,
+        };
         assert_eq!(code(&walking(8, 2.5), &small), "too_many_frames");
         assert_eq!(code(&walking(8, 2.5), &Limits { max_frames: 8, ..small.clone() }), "too_many_agents");
         let big = Limits { max_frames: 8, max_agents_per_frame: 2, ..small };
@@ -461,5 +560,100 @@ mod tests {
         assert_eq!(e.details()[0].path, "frames[3].agents[1].x");
         let e = validate(&walking(5, 2.5), &Limits::default()).unwrap_err();
         assert!(e.to_string().contains("1.600 s"), "{e}");
+    }
+
+    #[test]
+    fn timestamps_in_another_unit_are_refused_with_a_hint() {
+        let mut ns = walking(8, 2.5);
+        for f in ns.frames.iter_mut() {
+            f.t = (1.7e9 + f.t) * 1e9;
+        }
+        let e = validate(&ns, &Limits::default()).unwrap_err();
+        assert_eq!(e.code(), "timestamp_out_of_range");
+        assert!(e.to_string().contains("nanoseconds"), "{e}");
+        let mut ms = walking(8, 2.5);
+        for f in ms.frames.iter_mut() {
+            f.t *= 1000.0;
+        }
+        let e = validate(&ms, &Limits::default()).unwrap_err();
+        assert_eq!(e.code(), "time_unit_suspect");
+        assert!(e.to_string().contains("median of 400 s") && e.to_string().contains("milliseconds"), "{e}");
+        let mut fast = walking(8, 2.5);
+        for (k, f) in fast.frames.iter_mut().enumerate() {
+            f.t = 1e-4 * k as f64;
+        }
+        assert_eq!(validate(&fast, &Limits::default()).unwrap_err().code(), "time_unit_suspect");
+    }
+
+    #[test]
+    fn long_gaps_break_tracks_instead_of_being_bridged() {
+        // pedestrian 5 at t0 − 2.8 and t0 only: one gap of 2.8 s
+        let mut req = walking(8, 2.5);
+        req.frames[0].agents.push(agent(5, "pedestrian", 0.0, 0.0));
+        req.frames[7].agents.push(agent(5, "pedestrian", 2.8, 0.0));
+        let s = validate(&req, &Limits::default()).unwrap();
+        assert_eq!(s.skipped.iter().map(|k| (k.id.to_string(), k.reason.code())).collect::<Vec<_>>(), vec![("5".into(), "too_few_observed_steps")]);
+        let bridged = validate(&req, &Limits { max_gap_s: 3.0, ..Limits::default() }).unwrap();
+        // bridged, it is predicted, but only the two steps it was seen at count as observed
+        assert_eq!(bridged.observed_steps, vec![8, 2]);
+        // a vehicle with the same gap is masked between its observations
+        let mut req = walking(8, 2.5);
+        req.frames[0].agents.push(agent(8, "vehicle", 0.0, 0.0));
+        req.frames[7].agents.push(agent(8, "vehicle", 2.8, 0.0));
+        let s = validate(&req, &Limits::default()).unwrap();
+        // vehicle 8 sorts before vehicle 9
+        assert_eq!(s.veh_mask[..8], [1., 0., 0., 0., 0., 0., 0., 1.]);
+    }
+
+    #[test]
+    fn observed_steps_count_steps_near_a_real_observation() {
+        // a 1 Hz tracker: frames at t0 − 3 … t0; steps within 0.2 s of a frame: 0, −0.8, −1.2, −2.0, −2.8
+        let frames = (0..4).map(|k| Frame { t: 10.0 - (3 - k) as f64, agents: vec![agent(1, "pedestrian", k as f64, 0.0)] }).collect();
+        let s = validate(&request(frames), &Limits::default()).unwrap();
+        assert_eq!(s.observed_steps, vec![5]);
+        assert_eq!(validate(&walking(29, 10.0), &Limits::default()).unwrap().observed_steps, vec![8]);
+    }
+
+    #[test]
+    fn the_order_agents_are_listed_in_does_not_change_the_tensors() {
+        let mut req = walking(8, 2.5);
+        for (k, f) in req.frames.iter_mut().enumerate() {
+            f.agents.push(agent(2, "pedestrian", -1.0, 0.1 * k as f64));
+            f.agents.push(Agent { id: AgentId::Str("b".into()), kind: "vehicle".into(), x: 3.0, y: k as f64 });
+            f.agents.push(agent(10, "pedestrian", 5.0, 0.2 * k as f64));
+        }
+        let s = validate(&req, &Limits::default()).unwrap();
+        let mut shuffled = req.clone();
+        for (k, f) in shuffled.frames.iter_mut().enumerate() {
+            f.agents.rotate_left(k % 5);
+            if k % 2 == 1 {
+                f.agents.reverse();
+            }
+        }
+        let t = validate(&shuffled, &Limits::default()).unwrap();
+        assert_eq!((&s.ped_obs, &s.veh_obs, &s.veh_mask, &s.ped_ids), (&t.ped_obs, &t.veh_obs, &t.veh_mask, &t.ped_ids));
+        // canonical rows by the id's text: "1" < "10" < "2"; answers keep the client's order 1, 2, 10
+        assert_eq!(s.ped_ids, vec![AgentId::Int(1), AgentId::Int(10), AgentId::Int(2)]);
+        assert_eq!(s.listed, vec![0, 2, 1]);
+    }
+
+    #[test]
+    fn times_in_error_texts_are_rounded() {
+        let e = validate(&walking(5, 2.5), &Limits::default()).unwrap_err();
+        assert_eq!(e.details()[0].reason, "must be at most t0 - 2.8 s");
+    }
+
+    #[test]
+    fn a_scene_is_refused_by_its_cost_not_only_its_counts() {
+        let req = walking(8, 2.5);
+        let l = |max_scene_pairs, max_scene_cost| Limits { max_scene_pairs, max_scene_cost, ..Limits::default() };
+        // 1 pedestrian × (1 + 1 vehicle) = 2 pairs; × 20 samples = 40
+        assert!(validate(&req, &l(2, 40)).is_ok());
+        let e = validate(&req, &l(2, 39)).unwrap_err();
+        assert_eq!(e.code(), "scene_too_costly");
+        assert!(e.to_string().contains("20 samples × 1 pedestrians × (1 + 1 vehicles) = 40"), "{e}");
+        let e = validate(&req, &l(1, 40)).unwrap_err();
+        assert_eq!(e.code(), "too_many_pairs");
+        assert!(e.to_string().contains("1 pedestrians × (1 + 1 vehicles) = 2 pairs"), "{e}");
     }
 }

@@ -18,7 +18,8 @@ fn heavy_batch(scenes: usize) -> String {
 
 #[test]
 fn overload_is_answered_503_with_retry_after_not_a_hang() {
-    let server = Server::start(&["--pool-size", "1", "--queue-capacity", "0", "--queue-timeout-ms", "200"]);
+    // Every scene of a batch takes a place in the queue: 1 running + 15 queued is one batch of 16.
+    let server = Server::start(&["--pool-size", "1", "--queue-capacity", "15", "--queue-timeout-ms", "200"]);
     let body = heavy_batch(16);
     let url = server.url("/v1/predict/batch");
     let started = Instant::now();
