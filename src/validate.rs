@@ -114,12 +114,15 @@ struct Track<'a> {
     obs: Vec<(f64, f64, f64)>,
 }
 
+/// An agent's position at each step, and which steps are real (observed or interpolated).
+type Steps = ([[f64; 2]; OBS_LEN], [bool; OBS_LEN]);
+
 /// Who gets a forecast and what the model sees of everyone, in the caller's frame.
 struct Selection<'a> {
     /// id, position at each step (the missing early steps extrapolated), steps backed by the caller's frames
     pedestrians: Vec<(&'a AgentId, [[f64; 2]; OBS_LEN], u8)>,
     /// id, position and mask at each step
-    vehicles: Vec<(&'a AgentId, [[f64; 2]; OBS_LEN], [bool; OBS_LEN])>,
+    vehicles: Vec<(&'a AgentId, Steps)>,
     skipped: Vec<Skipped>,
 }
 
@@ -254,7 +257,7 @@ fn select<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN], max_gap_s: f64) -> S
             AgentKind::Vehicle => {
                 let Resampled { pos, mask, .. } = resample(&track.obs, times, max_gap_s);
                 if mask.iter().any(|&m| m) {
-                    sel.vehicles.push((track.id, pos, mask));
+                    sel.vehicles.push((track.id, (pos, mask)));
                 }
             }
             AgentKind::Cyclist | AgentKind::Other => sel.skipped.push(skip(track, SkipReason::UnsupportedType)),
@@ -302,7 +305,7 @@ fn tensors(mut sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
     let m = sel.vehicles.len().max(1);
     let mut veh_obs = vec![0f32; m * OBS_LEN * 2];
     let mut veh_mask = vec![0f32; m * OBS_LEN];
-    for (j, (_, pos, mask)) in sel.vehicles.iter().enumerate() {
+    for (j, (_, (pos, mask))) in sel.vehicles.iter().enumerate() {
         for k in 0..OBS_LEN {
             if mask[k] {
                 veh_obs[(j * OBS_LEN + k) * 2] = (pos[k][0] - origin[0]) as f32;
