@@ -134,6 +134,42 @@ paths:
           content:
             application/yaml:
               schema: { type: string }
+  /:
+    get:
+      operationId: viewer
+      summary: 'The scene viewer: a self-contained page (no external resources) that loads, predicts and draws scenes through this API.'
+      responses:
+        '200':
+          description: The viewer page.
+          content:
+            text/html:
+              schema: { type: string }
+  /v1/synth:
+    get:
+      operationId: synth
+      summary: 'A synthetic scene, the one `pedcast synth` writes for the same options; a valid body for POST /v1/predict.'
+      description: |
+        Pedestrians walking at about 1.3 m/s with a wandering heading and tracker noise, vehicles driving straight
+        on axis-aligned lanes. The same options give the same bytes. Under the server's scene limits
+        (`too_many_pedestrians`, `too_many_vehicles`, `too_many_agents`, `too_many_frames`, the body size limit)
+        and admitted like the prediction routes (503 `overloaded` beyond `--max-in-flight`).
+      parameters:
+        - { name: pedestrians, in: query, schema: { type: integer, minimum: 0, default: 12 } }
+        - { name: vehicles, in: query, schema: { type: integer, minimum: 0, default: 6 } }
+        - { name: seed, in: query, schema: { type: integer, minimum: 0, default: 0 } }
+        - { name: hz, in: query, description: 'frame rate; 2.5 is the model grid', schema: { type: number, minimum: 0.1, maximum: 100, default: 2.5 } }
+        - { name: history_s, in: query, description: 'seconds from the first frame to the last (the model needs 2.8; more gives a recording whose later frames can serve as the true future)', schema: { type: number, minimum: 0, maximum: 120, default: 2.8 } }
+        - { name: t0, in: query, description: 'time of the last frame', schema: { type: number, minimum: -1e10, maximum: 1e10, default: 1000 } }
+        - { name: num_samples, in: query, description: 'written into the scene', schema: { type: integer, minimum: 1, maximum: 100, default: 20 } }
+      responses:
+        '200':
+          description: The scene.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/PredictRequest' }
+        '400': { $ref: '#/components/responses/BadRequest' }
+        '422': { $ref: '#/components/responses/Unprocessable' }
+        '503': { $ref: '#/components/responses/Unavailable' }
 components:
   headers:
     Retry-After:
@@ -144,7 +180,7 @@ components:
       schema: { type: string }
   responses:
     BadRequest:
-      description: 'Malformed JSON (`malformed_json`) or a body that does not fit the schema (`invalid_request`, with the path).'
+      description: 'Malformed JSON (`malformed_json`) or a body (or query) that does not fit the schema (`invalid_request`, with the path).'
       content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
     NotFound:
       description: 'Unknown model (`unknown_model`) or route (`route_not_found`).'
@@ -344,6 +380,7 @@ components:
                 - duplicate_agent_id
                 - unknown_agent_type
                 - insufficient_history
+                - parameter_out_of_range
                 - overloaded
                 - shutting_down
                 - inference_failed

@@ -72,6 +72,8 @@ pub enum PredictError {
     UnknownAgentType { path: String, value: String },
     #[error("the frames cover {given:.3} s of history before t0, the model needs {needed:.1} s (8 steps at 0.4 s); send older frames")]
     InsufficientHistory { given: f64, needed: f64 },
+    #[error("{name} is {value}, outside the accepted range {allowed}")]
+    ParameterOutOfRange { name: &'static str, value: String, allowed: String },
 
     // ------------------------------------------------------------------ the server cannot take it now
     #[error("the server is at capacity ({reason}); retry after {retry_after_s} s")]
@@ -125,7 +127,8 @@ impl PredictError {
             | CoordinateOutOfRange { .. }
             | DuplicateAgentId { .. }
             | UnknownAgentType { .. }
-            | InsufficientHistory { .. } => ErrorKind::SceneRule,
+            | InsufficientHistory { .. }
+            | ParameterOutOfRange { .. } => ErrorKind::SceneRule,
             Overloaded { .. } => ErrorKind::Overloaded,
             ShuttingDown => ErrorKind::ShuttingDown,
             Inference { .. } | Internal { .. } => ErrorKind::Bug,
@@ -156,6 +159,7 @@ impl PredictError {
             DuplicateAgentId { .. } => "duplicate_agent_id",
             UnknownAgentType { .. } => "unknown_agent_type",
             InsufficientHistory { .. } => "insufficient_history",
+            ParameterOutOfRange { .. } => "parameter_out_of_range",
             Overloaded { .. } => "overloaded",
             ShuttingDown => "shutting_down",
             Inference { .. } => "inference_failed",
@@ -179,6 +183,7 @@ impl PredictError {
             DuplicateAgentId { path, .. } => one(path, "ids must be unique within a frame".into()),
             UnknownAgentType { path, .. } => one(path, "must be pedestrian, vehicle, cyclist or other".into()),
             InsufficientHistory { needed, .. } => one("frames[0].t", format!("must be at most t0 - {needed} s")),
+            ParameterOutOfRange { name, allowed, .. } => one(name, format!("must be in {allowed}")),
             UnknownModel { .. } => one("model", "not a loaded model; GET /v1/models lists them".into()),
             _ => Vec::new(),
         }

@@ -40,6 +40,8 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/readyz"),
     ("GET", "/metrics"),
     ("GET", "/openapi.yaml"),
+    ("GET", "/"),
+    ("GET", "/v1/synth"),
 ];
 
 pub const OPENAPI_YAML: &str = include_str!("../openapi.yaml");
@@ -282,6 +284,7 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
     let predictions = Router::new()
         .route("/v1/predict", post(predict))
         .route("/v1/predict/batch", post(predict_batch))
+        .route("/v1/synth", get(crate::viewer::synth))
         .route_layer(middleware::from_fn_with_state(st.clone(), limit_in_flight));
     let mut api = predictions
         .route("/v1/models", get(list_models))
@@ -289,7 +292,8 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics_text))
-        .route("/openapi.yaml", get(openapi));
+        .route("/openapi.yaml", get(openapi))
+        .route("/", get(crate::viewer::index));
     if debug_routes {
         api = api.route("/v1/debug/panic", post(debug_panic));
     }

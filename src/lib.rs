@@ -16,3 +16,4 @@ pub mod sampling;
 pub mod scene;
 pub mod synth;
 pub mod validate;
+pub mod viewer;

@@ -5,7 +5,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use crate::error::PredictError;
 use crate::scene::{Agent, AgentId, Frame, PredictRequest};
+use crate::validate::{Limits, MAX_SAMPLES};
 
 #[derive(Debug, Clone)]
 pub struct SynthOptions {
@@ -23,9 +25,52 @@ fn round(v: f64, digits: i32) -> f64 {
     (v * f).round() / f
 }
 
+/// Frame rates and history spans a synthetic scene may have: within them every agent stays far inside the
+/// coordinate limit (2.2 m/s and 12 m/s for two minutes), so a scene that passes `check` is a valid request.
+pub const HZ_RANGE: (f64, f64) = (0.1, 100.0);
+pub const HISTORY_S_RANGE: (f64, f64) = (0.0, 120.0);
+pub const T0_LIMIT: f64 = 1e10;
+
+/// The options a server accepts (`GET /v1/synth`): under the predictor's own limits, so that whatever it makes
+/// can be sent back to `POST /v1/predict`, and checked before generating, so that a huge request costs nothing.
+pub fn check(o: &SynthOptions, limits: &Limits) -> Result<(), PredictError> {
+    let out_of = |name: &'static str, value: f64, (lo, hi): (f64, f64)| PredictError::ParameterOutOfRange { name, value: value.to_string(), allowed: format!("[{lo}, {hi}]") };
+    if !(HZ_RANGE.0..=HZ_RANGE.1).contains(&o.hz) {
+        return Err(out_of("hz", o.hz, HZ_RANGE));
+    }
+    if !(HISTORY_S_RANGE.0..=HISTORY_S_RANGE.1).contains(&o.history_s) {
+        return Err(out_of("history_s", o.history_s, HISTORY_S_RANGE));
+    }
+    if !(-T0_LIMIT..=T0_LIMIT).contains(&o.t0) {
+        return Err(out_of("t0", o.t0, (-T0_LIMIT, T0_LIMIT)));
+    }
+    if !(1..=MAX_SAMPLES as i64).contains(&o.num_samples) {
+        return Err(PredictError::NumSamplesOutOfRange { value: o.num_samples, max: MAX_SAMPLES });
+    }
+    if o.pedestrians > limits.max_pedestrians {
+        return Err(PredictError::TooManyPedestrians { count: o.pedestrians, limit: limits.max_pedestrians });
+    }
+    if o.vehicles > limits.max_vehicles {
+        return Err(PredictError::TooManyVehicles { count: o.vehicles, limit: limits.max_vehicles });
+    }
+    let agents = o.pedestrians.saturating_add(o.vehicles);
+    if agents > limits.max_agents_per_frame {
+        return Err(PredictError::TooManyAgents { frame: 0, count: agents, limit: limits.max_agents_per_frame });
+    }
+    let frames = frame_count(o);
+    if frames > limits.max_frames {
+        return Err(PredictError::TooManyFrames { count: frames, limit: limits.max_frames });
+    }
+    Ok(())
+}
+
+fn frame_count(o: &SynthOptions) -> usize {
+    (o.history_s * o.hz).round() as usize + 1
+}
+
 pub fn scene(o: &SynthOptions) -> PredictRequest {
     let mut rng = ChaCha8Rng::seed_from_u64(o.seed);
-    let n_frames = (o.history_s * o.hz).round() as usize + 1;
+    let n_frames = frame_count(o);
     let dt = 1.0 / o.hz;
     let normal = |sd: f64| Normal::new(0.0, sd).expect("positive sd");
     let speed = Normal::new(1.3, 0.25).expect("positive sd");
@@ -75,7 +120,7 @@ pub fn scene(o: &SynthOptions) -> PredictRequest {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::validate::{validate, Limits};
+    use crate::validate::validate;
 
     fn opts(hz: f64) -> SynthOptions {
         SynthOptions { pedestrians: 12, vehicles: 6, seed: 3, hz, history_s: 2.8, t0: 1000.0, num_samples: 20 }
@@ -90,5 +135,33 @@ mod tests {
             assert_eq!((t.n(), t.num_vehicles), (12, 6));
         }
         assert_eq!(serde_json::to_string(&scene(&opts(2.5))).unwrap(), serde_json::to_string(&scene(&opts(2.5))).unwrap());
+    }
+
+    #[test]
+    fn check_accepts_the_defaults_and_refuses_what_the_server_would_refuse() {
+        let limits = Limits::default();
+        assert!(check(&opts(2.5), &limits).is_ok());
+        let code = |f: fn(&mut SynthOptions)| {
+            let mut o = opts(2.5);
+            f(&mut o);
+            check(&o, &limits).err().map(|e| e.code())
+        };
+        assert_eq!(code(|o| o.pedestrians = 513), Some("too_many_pedestrians"));
+        assert_eq!(code(|o| o.vehicles = 513), Some("too_many_vehicles"));
+        assert_eq!(code(|o| (o.pedestrians, o.vehicles) = (500, 500)), Some("too_many_agents"));
+        assert_eq!(code(|o| (o.hz, o.history_s) = (30.0, 60.0)), Some("too_many_frames"));
+        assert_eq!(code(|o| o.hz = 0.0), Some("parameter_out_of_range"));
+        assert_eq!(code(|o| o.hz = f64::NAN), Some("parameter_out_of_range"));
+        assert_eq!(code(|o| o.history_s = f64::INFINITY), Some("parameter_out_of_range"));
+        assert_eq!(code(|o| o.t0 = -1e11), Some("parameter_out_of_range"));
+        assert_eq!(code(|o| o.num_samples = 0), Some("num_samples_out_of_range"));
+        // the extremes it accepts still make scenes that validate
+        for (hz, history_s) in [(HZ_RANGE.0, HISTORY_S_RANGE.1), (HZ_RANGE.1, 5.99)] {
+            let o = SynthOptions { pedestrians: 5, vehicles: 5, hz, history_s, ..opts(2.5) };
+            check(&o, &limits).unwrap();
+            if history_s >= 2.8 {
+                validate(&scene(&o), &limits).unwrap();
+            }
+        }
     }
 }
