@@ -237,6 +237,17 @@ impl Browser {
         );
     }
 
+    fn actions(&self, source: Value) {
+        self.post("/actions", json!({ "actions": [source] }));
+        self.cmd(reqwest::Method::DELETE, "/actions", None);
+    }
+
+    /// [scale, a, d, tx]: the world transform `matrix(s 0 0 -s tx ty)`.
+    fn view(&self) -> Vec<f64> {
+        let v = self.js("const m = document.getElementById('world').transform.baseVal.consolidate().matrix; return [m.a, m.d, m.e, m.f]", json!([]));
+        v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    }
+
     fn screenshot(&self) -> Vec<u8> {
         use base64::Engine;
         let b64 = self.cmd(reqwest::Method::GET, "/screenshot", None);
@@ -339,8 +350,31 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     let end = last_point(d.as_str().unwrap());
     let api_end = &peds[0]["mean"][11];
     assert!((end[0] - api_end[0].as_f64().unwrap()).abs() < 1e-9 && (end[1] - api_end[1].as_f64().unwrap()).abs() < 1e-9, "{end:?} vs {api_end}");
-    let scale = browser.js("const b = document.getElementById('scalebar').dataset; return [Number(b.metres), Number(b.pixels)]", json!([]));
-    assert!(scale[0].as_f64().unwrap() > 0.0 && scale[1].as_f64().unwrap() > 20.0, "{scale}");
+    let px_per_m = || {
+        let b = browser.js("const b = document.getElementById('scalebar').dataset; return [Number(b.metres), Number(b.pixels)]", json!([]));
+        let (m, px) = (b[0].as_f64().unwrap(), b[1].as_f64().unwrap());
+        assert!(m > 0.0 && px > 20.0, "{b}");
+        px / m
+    };
+    // Equal axes, y up, and the scale bar says the scale.
+    let v = browser.view();
+    assert!(v[0] > 0.0 && (v[0] + v[1]).abs() < 1e-9, "{v:?}");
+    assert!((px_per_m() - v[0]).abs() < 1e-6 * v[0], "{} vs {v:?}", px_per_m());
+    // Zoom with the wheel, pan by dragging, fit again with the button.
+    let view = browser.find("#view");
+    browser.actions(json!({"type": "wheel", "id": "wheel", "actions": [{"type": "scroll", "origin": { ELEMENT: view }, "x": 0, "y": 0, "deltaX": 0, "deltaY": -300, "duration": 0}]}));
+    let zoomed = browser.view();
+    assert!(zoomed[0] > 1.2 * v[0], "{zoomed:?} vs {v:?}");
+    assert!((px_per_m() - zoomed[0]).abs() < 1e-6 * zoomed[0]);
+    browser.actions(json!({"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": [
+        {"type": "pointerMove", "origin": { ELEMENT: view }, "x": 0, "y": 0, "duration": 0},
+        {"type": "pointerDown", "button": 0},
+        {"type": "pointerMove", "origin": "pointer", "x": 120, "y": 40, "duration": 100},
+        {"type": "pointerUp", "button": 0}]}));
+    let panned = browser.view();
+    assert!((panned[2] - zoomed[2] - 120.0).abs() < 2.0 && (panned[3] - zoomed[3] - 40.0).abs() < 2.0, "{panned:?} vs {zoomed:?}");
+    browser.click("#fit");
+    assert!((browser.view()[0] - v[0]).abs() < 1e-6 * v[0]);
 
     // From here on every prediction is the click's own.
     browser.click("#auto");
@@ -380,6 +414,15 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     browser.js("const h = document.getElementById('horizon'); h.value = 3; h.dispatchEvent(new Event('input'))", json!([]));
     let d = browser.js("return document.querySelector('#layer-samples path.sample').getAttribute('d')", json!([]));
     assert_eq!(d.as_str().unwrap().matches('L').count(), 3, "{d}");
+    browser.js("const h = document.getElementById('horizon'); h.value = 12; h.dispatchEvent(new Event('input'))", json!([]));
+    // Play animates the horizon from t0 on, a step per 0.4 s; vehicles of the recording move along.
+    browser.click("#play");
+    browser.wait_for("the animation", "return ['2', '3'].includes(document.getElementById('horizon').value)");
+    assert!(browser.count("#layer-vehicles .veh-ghost") > 0);
+    browser.click("#play");
+    let k = browser.js("return Number(document.getElementById('horizon').value)", json!([])).as_u64().unwrap();
+    let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
+    assert_eq!(d.as_str().unwrap().matches('L').count() as u64, k, "{d}");
     browser.js("const h = document.getElementById('horizon'); h.value = 12; h.dispatchEvent(new Event('input'))", json!([]));
 
     // The screenshot shows the scene, with both models' colours in it.
@@ -426,6 +469,30 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     browser.click("#predict");
     n = browser.wait_predicted(n);
     assert_eq!(browser.js("return document.getElementById('error').dataset.code", json!([])), "malformed_json");
+
+    // Pasted text; agents the API skips are listed with their reason and marked on the map.
+    let small = json!({"frames": [
+        {"t": 0.0, "agents": [{"id": "a", "type": "pedestrian", "x": 0.0, "y": 0.0}, {"id": 9, "type": "vehicle", "x": -20.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 5.0, "y": -5.0}]},
+        {"t": 1.4, "agents": [{"id": "a", "type": "pedestrian", "x": 1.8, "y": 0.1}, {"id": 9, "type": "vehicle", "x": -6.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 7.0, "y": -5.0}]},
+        {"t": 2.8, "agents": [{"id": "a", "type": "pedestrian", "x": 3.6, "y": 0.2}, {"id": 9, "type": "vehicle", "x": 8.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 9.0, "y": -5.0}]}]});
+    browser.type_into("#scene-text", &small.to_string());
+    browser.click("#predict");
+    n = browser.wait_predicted(n);
+    assert_eq!(browser.count("#skipped li[data-reason='unsupported_type']"), 1);
+    assert!(browser.text("#skipped").contains("c (cyclist)"), "{}", browser.text("#skipped"));
+    assert_eq!(browser.count("#layer-agents .skipped-mark"), 1);
+    assert_eq!(browser.count("#layer-samples path.sample"), 2 * 20);
+
+    // A file dropped on the page is loaded like an upload.
+    browser.js(
+        "const dt = new DataTransfer(); dt.items.add(new File([arguments[0]], 'dropped.json', {type: 'application/json'}));
+         document.getElementById('stage').dispatchEvent(new DragEvent('drop', {dataTransfer: dt, bubbles: true, cancelable: true}))",
+        json!([typical]),
+    );
+    browser.wait_for("the dropped scene", "return document.getElementById('status').textContent.includes('dropped.json')");
+    browser.click("#predict");
+    n = browser.wait_predicted(n);
+    assert_eq!(browser.count("#layer-samples path.sample"), 2 * 12 * 20);
 
     // An error in a control is shown beside that control.
     browser.click("#example option[value='typical']");
