@@ -34,7 +34,11 @@ pub const T0_LIMIT: f64 = 1e10;
 /// The options a server accepts (`GET /v1/synth`): under the predictor's own limits, so that whatever it makes
 /// can be sent back to `POST /v1/predict`, and checked before generating, so that a huge request costs nothing.
 pub fn check(o: &SynthOptions, limits: &Limits) -> Result<(), PredictError> {
-    let out_of = |name: &'static str, value: f64, (lo, hi): (f64, f64)| PredictError::ParameterOutOfRange { name, value: value.to_string(), allowed: format!("[{lo}, {hi}]") };
+    let out_of = |name: &'static str, value: f64, (lo, hi): (f64, f64)| PredictError::ParameterOutOfRange {
+        name,
+        value: value.to_string(),
+        allowed: format!("[{lo}, {hi}]"),
+    };
     if !(HZ_RANGE.0..=HZ_RANGE.1).contains(&o.hz) {
         return Err(out_of("hz", o.hz, HZ_RANGE));
     }
@@ -148,7 +152,9 @@ mod tests {
         };
         assert_eq!(code(|o| o.pedestrians = 513), Some("too_many_pedestrians"));
         assert_eq!(code(|o| o.vehicles = 513), Some("too_many_vehicles"));
-        assert_eq!(code(|o| (o.pedestrians, o.vehicles) = (500, 500)), Some("too_many_agents"));
+        let few_agents = Limits { max_agents_per_frame: 900, ..Limits::default() };
+        let o = SynthOptions { pedestrians: 500, vehicles: 500, ..opts(2.5) };
+        assert_eq!(check(&o, &few_agents).err().map(|e| e.code()), Some("too_many_agents"));
         assert_eq!(code(|o| (o.hz, o.history_s) = (30.0, 60.0)), Some("too_many_frames"));
         assert_eq!(code(|o| o.hz = 0.0), Some("parameter_out_of_range"));
         assert_eq!(code(|o| o.hz = f64::NAN), Some("parameter_out_of_range"));

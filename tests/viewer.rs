@@ -323,9 +323,9 @@ fn last_point(d: &str) -> [f64; 2] {
 
 #[test]
 fn the_viewer_predicts_and_draws_scenes_in_chromium() {
-    let started = Instant::now();
     let server = Server::start(&[]);
     let browser = Browser::start();
+    let started = Instant::now();
     browser.goto(&server.url("/"));
 
     // The page opens on examples/typical.json and predicts it with the default model.
@@ -443,6 +443,25 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     let orange = px.iter().filter(|p| near(**p, 0xe8590c, 40)).count();
     assert!(blue > 200 && orange > 200, "model colours: {blue} blue, {orange} orange pixels in {}", shot.display());
 
+    // The crowded example: 150 pedestrians, 40 vehicles, 2 models.
+    browser.click("#example option[value='crowded']");
+    let drawing = Instant::now();
+    browser.click("#predict");
+    n = browser.wait_predicted(n);
+    eprintln!("crowded scene, 2 models: predicted and drawn in {:?}; the page says: {}", drawing.elapsed(), browser.text("#status"));
+    let crowded: Value = serde_json::from_str(&std::fs::read_to_string(common::root().join("examples/crowded.json")).unwrap()).unwrap();
+    let (_, want, _) = post(&server.url("/v1/predict"), crowded.to_string());
+    assert_eq!(browser.count("#layer-samples path.sample"), 2 * 20 * want["pedestrians"].as_array().unwrap().len());
+    assert_eq!(browser.count("#skipped li"), want["skipped"].as_array().unwrap().len());
+
+    // A synthetic scene the server's limits refuse: the error beside the synth form's input.
+    browser.type_into("#synth-pedestrians", "100000");
+    browser.click("#synth");
+    browser.wait_for("the synth error", "return document.getElementById('error').dataset.code === 'too_many_pedestrians'");
+    assert_eq!(browser.js("return document.getElementById('synth-pedestrians').classList.contains('offending')", json!([])), true);
+    assert_eq!(browser.js("return document.getElementById('error').closest('fieldset, section').id", json!([])), "scene-section");
+    browser.type_into("#synth-pedestrians", "12");
+
     // A scene with a coordinate out of range, uploaded as a file: the API's message and path, beside the input,
     // and the offending value selected in the text.
     let mut bad: Value = serde_json::from_str(&typical).unwrap();
@@ -505,5 +524,6 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     assert_eq!(browser.js("return document.getElementById('error').previousElementSibling.contains(document.getElementById('num-samples'))", json!([])), true);
 
     assert_eq!(browser.js("return document.body.dataset.bugs || '0'", json!([])), "0", "script errors in the page");
-    assert!(started.elapsed() < Duration::from_secs(60), "took {:?}", started.elapsed());
+    // About 15 s on an idle machine; the bound keeps a hang from running for the 20 s of every wait in turn.
+    assert!(started.elapsed() < Duration::from_secs(90), "took {:?}", started.elapsed());
 }

@@ -392,13 +392,14 @@ async function predict() {
     state.failed = !!failure;
     clearError();
     if (failure) failure();
-    else {
-      const f = results[0].forecast;
-      const ms = results.map((r) => `${r.forecast.model} ${fmt(r.ms, 0)} ms`).join(', ');
-      $('status').textContent = `${f.pedestrians.length} pedestrians × ${f.num_samples} samples, seed ${f.seed}, t0 ${f.t0} (${ms})`;
-    }
+    const drawing = performance.now();
     draw();
     if (!state.userMoved) fit();
+    if (!failure) {
+      const f = results[0].forecast;
+      const ms = results.map((r) => `${r.forecast.model} ${fmt(r.ms, 0)} ms`).join(', ');
+      $('status').textContent = `${f.pedestrians.length} pedestrians × ${f.num_samples} samples, seed ${f.seed}, t0 ${f.t0} (${ms}; drawn in ${fmt(performance.now() - drawing, 0)} ms)`;
+    }
   } finally {
     busy(-1);
   }
@@ -447,7 +448,9 @@ function showApiError(status, text, context, prefix = '') {
   const path = (err.details && err.details[0] && err.details[0].path) || '';
   const root = path.split(/[.[]/)[0];
   let anchor = $('scene-text');
-  if (context === 'synth') anchor = $('synth-' + root) || $('synth-form');
+  // The count limits carry no path (a scene has no single place where it has too many pedestrians).
+  const synthInput = { too_many_pedestrians: 'pedestrians', too_many_vehicles: 'vehicles', too_many_agents: 'pedestrians', too_many_frames: 'history_s' }[err.code];
+  if (context === 'synth') anchor = $('synth-' + (root || synthInput)) || $('synth-form');
   else if (root === 'num_samples') anchor = $('num-samples');
   else if (root === 'seed') anchor = $('seed');
   else if (root === 'model') anchor = $(prefix ? 'model-b' : 'model-a');
