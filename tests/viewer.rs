@@ -407,6 +407,7 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     assert_eq!(browser.count("#layer-samples path.sample.hl"), 2 * 20);
     assert_eq!(browser.count("#layer-samples path.sample.hl[data-ped='3']"), 2 * 20);
     assert!(browser.text("#tooltip").contains("ped-3"), "{}", browser.text("#tooltip"));
+    std::fs::write(artifacts().join("viewer-hover.png"), browser.screenshot()).unwrap();
     browser.hover("#toolbar");
     assert_eq!(browser.count("#layer-samples path.sample.hl"), 0);
 
@@ -453,6 +454,7 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     let (_, want, _) = post(&server.url("/v1/predict"), crowded.to_string());
     assert_eq!(browser.count("#layer-samples path.sample"), 2 * 20 * want["pedestrians"].as_array().unwrap().len());
     assert_eq!(browser.count("#skipped li"), want["skipped"].as_array().unwrap().len());
+    std::fs::write(artifacts().join("viewer-crowded.png"), browser.screenshot()).unwrap();
 
     // A synthetic scene the server's limits refuse: the error beside the synth form's input.
     browser.type_into("#synth-pedestrians", "100000");
@@ -482,6 +484,8 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     assert_eq!(browser.js("return document.getElementById('scene-text').dataset.selected", json!([])), "250000");
     assert_eq!(browser.js("return document.body.dataset.state", json!([])), "error");
     assert_eq!(browser.count("#layer-samples path.sample"), 0);
+    assert_eq!(browser.count("#layer-marks circle.error-mark"), 1);
+    std::fs::write(artifacts().join("viewer-error.png"), browser.screenshot()).unwrap();
 
     // Text that is not JSON goes to the server as it is; its syntax error is shown.
     browser.type_into("#scene-text", "{\"frames\": [");

@@ -8,6 +8,7 @@ const PRED_LEN = 12;
 const HISTORY_S = 2.8;
 // The server treats times this close as the same instant (validate.rs TIME_EPS).
 const TIME_EPS = 1e-4;
+const COORD_LIMIT_M = 1e5;
 const VEHICLE_LEN = 4.5;
 const VEHICLE_WID = 1.9;
 
@@ -85,7 +86,8 @@ function analyse(scene) {
     if (!f || typeof f.t !== 'number' || !Array.isArray(f.agents)) return null;
     times.push(f.t);
     for (const a of f.agents) {
-      if (!a || typeof a.x !== 'number' || typeof a.y !== 'number' || !Number.isFinite(a.x) || !Number.isFinite(a.y)) continue;
+      // Positions the API refuses (beyond ±1e5 m) are left out, so that one typo does not shrink the scene to a dot.
+      if (!a || typeof a.x !== 'number' || typeof a.y !== 'number' || !(Math.abs(a.x) <= COORD_LIMIT_M) || !(Math.abs(a.y) <= COORD_LIMIT_M)) continue;
       const key = idKey(a.id);
       let tr = tracks.get(key);
       if (!tr) {
