@@ -517,6 +517,20 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     n = browser.wait_predicted(n);
     assert_eq!(browser.count("#layer-samples path.sample"), 2 * 12 * 20);
 
+    // Seeds are u64: the page sends the digits as typed, beyond JavaScript's 2^53.
+    browser.click("#model-b option[value='']");
+    browser.type_into("#seed", "18446744073709551615");
+    browser.click("#predict");
+    n = browser.wait_predicted(n);
+    assert!(browser.text("#status").contains("seed 18446744073709551615"), "{}", browser.text("#status"));
+    let mut seeded: Value = serde_json::from_str(&typical).unwrap();
+    seeded["seed"] = json!(u64::MAX);
+    let (_, want, _) = post(&server.url("/v1/predict"), seeded.to_string());
+    let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
+    let end = last_point(d.as_str().unwrap());
+    assert!((end[0] - want["pedestrians"][0]["mean"][11][0].as_f64().unwrap()).abs() < 1e-9, "{end:?} vs {}", want["pedestrians"][0]["mean"][11]);
+    assert_eq!(browser.count("#layer-samples path.sample"), 12 * 20);
+
     // An error in a control is shown beside that control.
     browser.click("#example option[value='typical']");
     browser.type_into("#num-samples", "500");

@@ -327,6 +327,7 @@ function showModel(slot) {
 
 /** What the page sends: the scene as loaded, cut at t0 (the API takes the last frame as t0), with the controls'
  *  model, samples and seed. Text that is not a scene goes as it is, so that the server's own message explains it. */
+const SEED_MARK = '\u0000seed';
 function requestBody(model, seed) {
   if (!state.scene || typeof state.scene !== 'object' || Array.isArray(state.scene)) return state.text;
   const body = Object.assign({}, state.scene);
@@ -335,8 +336,11 @@ function requestBody(model, seed) {
   const n = $('num-samples').value.trim();
   if (n !== '') body.num_samples = Number(n);
   else delete body.num_samples;
-  if (seed !== '') body.seed = Number(seed);
-  else delete body.seed;
+  delete body.seed;
+  if (seed === '') return JSON.stringify(body);
+  // Seeds are u64 and JavaScript numbers stop being exact at 2^53: digits go into the JSON as they were typed.
+  if (/^\d+$/.test(seed)) return JSON.stringify(Object.assign(body, { seed: SEED_MARK })).replace(JSON.stringify(SEED_MARK), seed);
+  body.seed = Number(seed);
   return JSON.stringify(body);
 }
 
@@ -384,7 +388,7 @@ async function predict() {
       }
       const forecast = JSON.parse(text);
       // A seed the server drew is reused for the comparison, so that both models see the same noise.
-      seed = String(forecast.seed);
+      if (seed === '') seed = String(forecast.seed);
       results.push({ slot, forecast, ms: performance.now() - started });
     }
     if (gen !== state.generation) return; // a newer prediction is under way
@@ -400,7 +404,7 @@ async function predict() {
     if (!failure) {
       const f = results[0].forecast;
       const ms = results.map((r) => `${r.forecast.model} ${fmt(r.ms, 0)} ms`).join(', ');
-      $('status').textContent = `${f.pedestrians.length} pedestrians × ${f.num_samples} samples, seed ${f.seed}, t0 ${f.t0} (${ms}; drawn in ${fmt(performance.now() - drawing, 0)} ms)`;
+      $('status').textContent = `${f.pedestrians.length} pedestrians × ${f.num_samples} samples, seed ${seed}, t0 ${f.t0} (${ms}; drawn in ${fmt(performance.now() - drawing, 0)} ms)`;
     }
   } finally {
     busy(-1);
