@@ -1,5 +1,7 @@
 //! The scene viewer (`GET /`): one page compiled into the binary that draws scenes and forecasts through the
 //! public API only, and `GET /v1/synth`, the synthetic scenes of `pedcast synth` for it (and for curl).
+//! Part of the REST adapter: `http::router` mounts these handlers, which use its state and error type; the
+//! parameter rules live in `synth::check`, the page's source in `viewer/`.
 
 use std::sync::OnceLock;
 

@@ -414,6 +414,8 @@ async function predict() {
 // ---------------------------------------------------------------------------------------------- errors
 
 function clearError() {
+  state.failed = false;
+  busy(0);
   const box = $('error');
   box.hidden = true;
   box.innerHTML = '';
