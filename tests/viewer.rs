@@ -542,6 +542,7 @@ fn the_viewer_predicts_and_draws_scenes_in_chromium() {
     assert_eq!(browser.js("return document.getElementById('error').previousElementSibling.contains(document.getElementById('num-samples'))", json!([])), true);
 
     assert_eq!(browser.js("return document.body.dataset.bugs || '0'", json!([])), "0", "script errors in the page");
+    eprintln!("the browser steps took {:?}", started.elapsed());
     // About 15 s on an idle machine; the bound keeps a hang from running for the 20 s of every wait in turn.
     assert!(started.elapsed() < Duration::from_secs(90), "took {:?}", started.elapsed());
 }
