@@ -77,6 +77,8 @@ pub enum PredictError {
     UnknownAgentType { path: String, value: String },
     #[error("the frames cover {given:.3} s of history before t0, the model needs {needed:.1} s (8 steps at 0.4 s); send older frames")]
     InsufficientHistory { given: f64, needed: f64 },
+    #[error("{name} is {value}, outside the accepted range {allowed}")]
+    ParameterOutOfRange { name: &'static str, value: String, allowed: String },
 
     // ------------------------------------------------------------------ the server cannot take it now
     #[error("the server is at capacity ({reason}); retry after {retry_after_s} s")]
@@ -131,7 +133,8 @@ impl PredictError {
             | CoordinateOutOfRange { .. }
             | DuplicateAgentId { .. }
             | UnknownAgentType { .. }
-            | InsufficientHistory { .. } => ErrorKind::SceneRule,
+            | InsufficientHistory { .. }
+            | ParameterOutOfRange { .. } => ErrorKind::SceneRule,
             Overloaded { .. } => ErrorKind::Overloaded,
             ShuttingDown => ErrorKind::ShuttingDown,
             InferenceTimeout { .. } => ErrorKind::DeadlineExceeded,
@@ -164,6 +167,7 @@ impl PredictError {
             DuplicateAgentId { path, .. } => one(path, "ids must be unique within a frame".into()),
             UnknownAgentType { path, .. } => one(path, "must be pedestrian, vehicle, cyclist or other".into()),
             InsufficientHistory { needed, .. } => one("frames[0].t", format!("must be at most t0 - {} s", Secs(*needed))),
+            ParameterOutOfRange { name, allowed, .. } => one(name, format!("must be in {allowed}")),
             UnknownModel { .. } => one("model", "must name a loaded model".into()),
             _ => Vec::new(),
         }
@@ -242,6 +246,7 @@ code_table! {
     Overloaded => "overloaded",
     ShuttingDown => "shutting_down",
     InferenceTimeout => "inference_timeout",
+    ParameterOutOfRange => "parameter_out_of_range",
     Inference => "inference_failed",
     Internal => "internal",
 }

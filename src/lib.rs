@@ -24,3 +24,4 @@ pub mod scene;
 pub mod shutdown;
 pub mod synth;
 pub mod validate;
+pub mod viewer;
