@@ -55,10 +55,10 @@ pub enum PredictError {
     TooManyPedestrians { count: usize, limit: usize },
     #[error("the scene has {count} vehicles, more than the limit of {limit}")]
     TooManyVehicles { count: usize, limit: usize },
-    #[error("the scene has {pedestrians} pedestrians × ({pedestrians} + {vehicles} vehicles) = {pairs} pairs, more than the limit of {limit}; send fewer agents (those far from the pedestrians matter least)")]
-    TooManyPairs { pairs: u64, limit: u64, pedestrians: usize, vehicles: usize },
-    #[error("the scene asks for {samples} samples × {pedestrians} pedestrians × ({pedestrians} + {vehicles} vehicles) = {cost} pair-samples, more than the limit of {limit}; send fewer samples or agents")]
-    SceneTooCostly { cost: u64, limit: u64, samples: u32, pedestrians: usize, vehicles: usize },
+    #[error("for model {model} the scene has {pairs} pairs ({pedestrians} pedestrians × {partners} agents each looks at), more than the limit of {limit}; send fewer agents (those far from the pedestrians matter least) or pick a model without interactions")]
+    TooManyPairs { model: String, pairs: u64, limit: u64, pedestrians: u64, partners: u64 },
+    #[error("for model {model} the scene asks for {cost} pair-samples ({} samples × {units} pairs), more than the limit of {limit}; send fewer samples or agents", cost / units.max(&1))]
+    SceneTooCostly { model: String, cost: u64, limit: u64, units: u64 },
     #[error("the batch has {count} scenes, more than the limit of {limit}; split it")]
     TooManyScenes { count: usize, limit: usize },
     #[error("{path} is not a finite number")]
@@ -157,8 +157,8 @@ impl PredictError {
             TooManyFrames { limit, .. } => one("frames", format!("at most {limit} frames")),
             TooManyAgents { frame, limit, .. } => one(&format!("frames[{frame}].agents"), format!("at most {limit} agents")),
             TooManyScenes { limit, .. } => one("scenes", format!("at most {limit} scenes")),
-            TooManyPairs { limit, .. } => one("frames", format!("pedestrians × (pedestrians + vehicles) must be at most {limit}")),
-            SceneTooCostly { limit, .. } => one("num_samples", format!("num_samples × pedestrians × (pedestrians + vehicles) must be at most {limit}")),
+            TooManyPairs { limit, .. } => one("frames", format!("the pairs of agents the model looks at must be at most {limit}")),
+            SceneTooCostly { limit, .. } => one("num_samples", format!("num_samples × the pairs the model looks at must be at most {limit}")),
             NonFiniteNumber { path } => one(path, "must be finite".into()),
             TimestampsNotIncreasing { path, prev, .. } => one(path, format!("must be greater than {}", Secs(*prev))),
             TimestampOutOfRange { path, limit, .. } => one(path, format!("must be seconds within ±{}", Secs(*limit))),

@@ -20,7 +20,7 @@ use crate::metrics as m;
 use crate::registry::Registry;
 use crate::sampling;
 use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, PredictRequest};
-use crate::validate::{self, Limits, SceneTensors};
+use crate::validate::{self, Limits, SceneTensors, Work};
 
 #[derive(Debug, Clone)]
 pub struct PredictorConfig {
@@ -78,11 +78,12 @@ struct Inner {
     running_cost: Arc<Semaphore>,
 }
 
-/// A scene that passed validation, with the model and seed it will run with.
+/// A scene that passed validation, with the model and seed it will run with and what it costs that model.
 struct Prepared {
     model: Arc<dyn Engine>,
     tensors: SceneTensors,
     seed: u64,
+    work: Work,
 }
 
 impl Predictor {
@@ -162,9 +163,12 @@ impl Predictor {
         let model = self.registry().resolve(req.model.as_deref())?.clone();
         let started = Instant::now();
         let tensors = validate::validate(req, self.limits())?;
+        let info = model.info();
+        let work = Work::of(&tensors, info.uses_social, info.uses_vehicles);
+        work.check(&info.name, self.limits())?;
         histogram!(m::VALIDATION_SECONDS).record(started.elapsed().as_secs_f64());
         let seed = req.seed.unwrap_or_else(sampling::fresh_seed);
-        Ok(Prepared { model, tensors, seed })
+        Ok(Prepared { model, tensors, seed, work })
     }
 
     /// `scenes` places in the queue at once, or none.
@@ -186,7 +190,7 @@ impl Predictor {
         let waited = Instant::now();
         let queued = Queued::new();
         // The running budget first (FIFO: a costly scene is not starved by cheap ones behind it), then a core.
-        let cost = p.tensors.cost().clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32;
+        let cost = p.work.pair_samples.clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32;
         let budget = self.inner.running_cost.clone();
         let slots = self.inner.slots.clone();
         let slot = tokio::time::timeout(self.inner.config.queue_timeout, async move {

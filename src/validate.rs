@@ -91,11 +91,6 @@ impl SceneTensors {
         self.veh_mask.len() / OBS_LEN
     }
 
-    /// The scene's work in pair-samples, `num_samples × pedestrians × (pedestrians + vehicles)`.
-    pub fn cost(&self) -> u64 {
-        let n = self.n() as u64;
-        self.num_samples as u64 * n * (n + self.num_vehicles as u64)
-    }
 }
 
 pub fn num_samples(req: &PredictRequest) -> Result<u32, PredictError> {
@@ -139,16 +134,40 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
     if selection.vehicles.len() > limits.max_vehicles {
         return Err(PredictError::TooManyVehicles { count: selection.vehicles.len(), limit: limits.max_vehicles });
     }
-    let (n, m) = (selection.pedestrians.len(), selection.vehicles.len());
-    let pairs = (n * (n + m)) as u64;
-    if pairs > limits.max_scene_pairs {
-        return Err(PredictError::TooManyPairs { pairs, limit: limits.max_scene_pairs, pedestrians: n, vehicles: m });
-    }
-    let cost = num_samples as u64 * pairs;
-    if cost > limits.max_scene_cost {
-        return Err(PredictError::SceneTooCostly { cost, limit: limits.max_scene_cost, samples: num_samples, pedestrians: n, vehicles: m });
-    }
     Ok(tensors(selection, t0, num_samples))
+}
+
+/// What a scene costs a model: the agent pairs it looks at (each pedestrian with every pedestrian if it is
+/// social, with every vehicle if it uses vehicles) and those times the samples. Time and memory of the
+/// interaction models grow with these; a model without interactions costs one unit per pedestrian and sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Work {
+    pub pedestrians: u64,
+    /// Agents each pedestrian is paired with.
+    pub partners: u64,
+    pub pairs: u64,
+    pub pair_samples: u64,
+}
+
+impl Work {
+    pub fn of(t: &SceneTensors, social: bool, vehicles: bool) -> Work {
+        let n = t.n() as u64;
+        let partners = if social { n } else { 0 } + if vehicles { t.num_vehicles as u64 } else { 0 };
+        let pairs = n * partners;
+        Work { pedestrians: n, partners, pairs, pair_samples: t.num_samples as u64 * pairs.max(n) }
+    }
+
+    /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which and by how much.
+    pub fn check(&self, model: &str, limits: &Limits) -> Result<(), PredictError> {
+        let model = model.to_string();
+        if self.pairs > limits.max_scene_pairs {
+            return Err(PredictError::TooManyPairs { model, pairs: self.pairs, limit: limits.max_scene_pairs, pedestrians: self.pedestrians, partners: self.partners });
+        }
+        if self.pair_samples > limits.max_scene_cost {
+            return Err(PredictError::SceneTooCostly { model, cost: self.pair_samples, limit: limits.max_scene_cost, units: self.pairs.max(self.pedestrians) });
+        }
+        Ok(())
+    }
 }
 
 /// Every rule on every frame, before any work: a client learns about the first broken rule, wherever it is.
@@ -647,16 +666,24 @@ mod tests {
     }
 
     #[test]
-    fn a_scene_is_refused_by_its_cost_not_only_its_counts() {
-        let req = walking(8, 2.5);
+    fn a_scene_costs_a_model_the_pairs_it_looks_at() {
+        let mut req = walking(8, 2.5);
+        for f in req.frames.iter_mut() {
+            f.agents.push(agent(2, "pedestrian", 0.0, f.t));
+        }
+        let t = validate(&req, &Limits::default()).unwrap();
+        // 2 pedestrians, 1 vehicle, 20 samples
+        assert_eq!(Work::of(&t, true, true), Work { pedestrians: 2, partners: 3, pairs: 6, pair_samples: 120 });
+        assert_eq!(Work::of(&t, false, true).pairs, 2);
+        assert_eq!(Work::of(&t, false, false), Work { pedestrians: 2, partners: 0, pairs: 0, pair_samples: 40 });
         let l = |max_scene_pairs, max_scene_cost| Limits { max_scene_pairs, max_scene_cost, ..Limits::default() };
-        // 1 pedestrian × (1 + 1 vehicle) = 2 pairs; × 20 samples = 40
-        assert!(validate(&req, &l(2, 40)).is_ok());
-        let e = validate(&req, &l(2, 39)).unwrap_err();
+        let w = Work::of(&t, true, true);
+        assert!(w.check("m", &l(6, 120)).is_ok());
+        let e = w.check("m", &l(6, 119)).unwrap_err();
         assert_eq!(e.code(), "scene_too_costly");
-        assert!(e.to_string().contains("20 samples × 1 pedestrians × (1 + 1 vehicles) = 40"), "{e}");
-        let e = validate(&req, &l(1, 40)).unwrap_err();
+        assert!(e.to_string().contains("120 pair-samples (20 samples × 6 pairs)"), "{e}");
+        let e = w.check("m", &l(5, 120)).unwrap_err();
         assert_eq!(e.code(), "too_many_pairs");
-        assert!(e.to_string().contains("1 pedestrians × (1 + 1 vehicles) = 2 pairs"), "{e}");
+        assert!(e.to_string().contains("6 pairs (2 pedestrians × 3 agents each looks at)"), "{e}");
     }
 }

@@ -102,13 +102,17 @@ fn a_scene_over_the_cost_budget_is_refused_with_the_numbers() {
     let (status, body) = post_json(&server.url("/v1/predict"), &synth(512, 512, 5, 2.5));
     assert_error(status, &body, 422, "too_many_pairs");
     let message = body["error"]["message"].as_str().unwrap();
-    assert!(message.contains("512 pedestrians × (512 + 512 vehicles) = 524288 pairs"), "{message}");
+    assert!(message.contains("for model si-pvi-conv the scene has 524288 pairs (512 pedestrians × 1024 agents each looks at)"), "{message}");
+    // a model without interactions takes the same scene
+    let mut plain = synth(512, 512, 5, 2.5);
+    plain["model"] = json!("linear");
+    assert_eq!(post_json(&server.url("/v1/predict"), &plain).0, 200);
     let mut scene = synth(200, 40, 5, 2.5);
     scene["num_samples"] = json!(100);
     let (status, body) = post_json(&server.url("/v1/predict"), &scene);
     assert_error(status, &body, 422, "scene_too_costly");
     let message = body["error"]["message"].as_str().unwrap();
-    assert!(message.contains("100 samples × 200 pedestrians × (200 + 40 vehicles) = 4800000"), "{message}");
+    assert!(message.contains("4800000 pair-samples (100 samples × 48000 pairs)"), "{message}");
 }
 
 #[test]
