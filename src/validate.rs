@@ -90,7 +90,6 @@ impl SceneTensors {
     pub fn m(&self) -> usize {
         self.veh_mask.len() / OBS_LEN
     }
-
 }
 
 pub fn num_samples(req: &PredictRequest) -> Result<u32, PredictError> {
@@ -161,7 +160,13 @@ impl Work {
     pub fn check(&self, model: &str, limits: &Limits) -> Result<(), PredictError> {
         let model = model.to_string();
         if self.pairs > limits.max_scene_pairs {
-            return Err(PredictError::TooManyPairs { model, pairs: self.pairs, limit: limits.max_scene_pairs, pedestrians: self.pedestrians, partners: self.partners });
+            return Err(PredictError::TooManyPairs {
+                model,
+                pairs: self.pairs,
+                limit: limits.max_scene_pairs,
+                pedestrians: self.pedestrians,
+                partners: self.partners,
+            });
         }
         if self.pair_samples > limits.max_scene_cost {
             return Err(PredictError::SceneTooCostly { model, cost: self.pair_samples, limit: limits.max_scene_cost, units: self.pairs.max(self.pedestrians) });
