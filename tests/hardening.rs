@@ -55,6 +55,7 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
     let url = server.url("/v1/predict");
     assert_eq!(post_json(&url, &synth(12, 6, 1, 2.5)).0, 200);
     let idle = rss_mb(pid);
+    eprintln!("idle after one typical scene: {idle:.0} MB");
     // At the default budgets (131,072 pairs and 3,000,000 pair-samples a scene, 3,000,000 running): the most
     // pairs, two at once, for the pairwise models; the most pair-samples, for the per-sample social model, whose
     // second copy waits for the first (and may be refused when that takes longer than the queue timeout).
