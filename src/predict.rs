@@ -2,10 +2,10 @@
 //! inference and the assembly of forecasts live here; the REST and gRPC adapters only translate.
 //!
 //! A request is validated first, so that a scene that breaks a rule is answered without taking capacity. Then it
-//! takes an admission place (at most `concurrency + queue_capacity` of them; none free → `Overloaded` at once)
-//! and waits at most `queue_timeout` for one of `concurrency` inference slots. Overload never hangs and never
-//! queues without bound. Each scene runs alone (B = 1) so that its bytes do not depend on which other scenes
-//! happen to share a batch.
+//! takes an admission place, a batch one per scene (at most `concurrency + queue_capacity` of them; none free →
+//! `Overloaded` at once), and waits at most `queue_timeout` until its cost fits the running budget and one of
+//! `concurrency` inference slots is free. Overload never hangs and never queues without bound. Each scene runs
+//! alone (B = 1) so that its bytes do not depend on which other scenes happen to share a batch.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -184,8 +184,8 @@ impl Predictor {
         self.inner.admission.clone().try_acquire_many_owned(scenes as u32).map_err(|_| refused("queue full"))
     }
 
-    /// Waits for an inference slot, then infers on the blocking pool. Dropping the future while it waits gives
-    /// the place in the queue back at once.
+    /// Waits for the scene's share of the running budget and an inference slot, then infers on the blocking pool
+    /// under the inference deadline. Dropping the future while it waits gives the place in the queue back at once.
     async fn queue_and_infer(&self, p: Prepared) -> Result<Forecast, PredictError> {
         let waited = Instant::now();
         let queued = Queued::new();
