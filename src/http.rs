@@ -346,6 +346,17 @@ async fn sanitize_request_id(mut req: Request, next: Next) -> Response {
     resp
 }
 
+/// While draining, every answer carries `Connection: close`: a keep-alive client then opens a fresh connection for
+/// its next request (which the listener still accepts during the drain delay) instead of reusing one that the
+/// server is about to close, which would race the close and lose the request.
+async fn close_when_draining(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    let mut resp = next.run(req).await;
+    if st.draining.load(Ordering::SeqCst) {
+        resp.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+    }
+    resp
+}
+
 /// Refuses a prediction request at once when `in_flight` are already being handled, before its body is read.
 async fn limit_in_flight(State(st): State<AppState>, req: Request, next: Next) -> Response {
     match st.in_flight.clone().try_acquire_owned() {
@@ -388,6 +399,7 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         // Panics are caught inside the metrics layer, so that they are counted as the 500s they become.
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::from_fn(track))
+        .layer(middleware::from_fn_with_state(st.clone(), close_when_draining))
         .layer(ServiceBuilder::new().layer(SetRequestIdLayer::x_request_id(make_id)).layer(trace).layer(PropagateRequestIdLayer::x_request_id()))
         // Outermost: an oversized or garbled id never reaches the logs or the answer.
         .layer(middleware::from_fn(sanitize_request_id))
