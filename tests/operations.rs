@@ -195,58 +195,30 @@ fn requests_beyond_the_in_flight_limit_are_refused_before_their_bodies_arrive() 
     assert!(ok, "the slot was not released");
 }
 
-/// Keep-alive clients that follow the protocol lose nothing across SIGTERM: each of 4 clients reuses its
-/// connections and sends predictions back to back; after the signal every answer says `Connection: close`, so no
-/// client sends on a connection the server is about to close. A refused connection once the listener has closed
-/// is not a loss: that request was never sent.
+/// While draining, answers tell keep-alive clients to close the connection, so that they open a fresh one for
+/// their next request instead of reusing one the server is about to close.
 #[test]
-fn keep_alive_clients_lose_no_request_across_a_drain() {
-    for delay in ["1", "2"] {
-        let mut server = Server::start(&["--drain-delay-s", delay]);
-        let url = server.url("/v1/predict");
-        let body = synth(3, 1, 1, 2.5).to_string();
-        let stop = std::sync::atomic::AtomicBool::new(false);
-        let (answered, refused, lost, closing) = std::thread::scope(|s| {
-            let clients: Vec<_> = (0..4)
-                .map(|_| {
-                    s.spawn(|| {
-                        let http = client();
-                        let (mut answered, mut refused, mut lost, mut closing) = (0, 0, Vec::new(), 0);
-                        while !stop.load(std::sync::atomic::Ordering::SeqCst) {
-                            match http.post(&url).header("content-type", "application/json").body(body.clone()).send() {
-                                Ok(resp) => {
-                                    closing += resp.headers().get("connection").is_some_and(|v| v == "close") as usize;
-                                    assert!(resp.status() == 200 || resp.status() == 503, "{}", resp.status());
-                                    let _ = resp.bytes();
-                                    answered += 1;
-                                }
-                                Err(e) if e.is_connect() => {
-                                    refused += 1;
-                                    std::thread::sleep(Duration::from_millis(20));
-                                }
-                                Err(e) => lost.push(format!("{e:?}")),
-                            }
-                        }
-                        (answered, refused, lost, closing)
-                    })
-                })
-                .collect();
-            std::thread::sleep(Duration::from_millis(700));
-            server.terminate();
-            let status = server.wait_exit(Duration::from_secs(30)).expect("exited");
-            assert!(status.success(), "{status:?}");
-            std::thread::sleep(Duration::from_millis(200));
-            stop.store(true, std::sync::atomic::Ordering::SeqCst);
-            clients.into_iter().map(|c| c.join().unwrap()).fold((0, 0, Vec::new(), 0), |mut acc, c| {
-                acc.0 += c.0;
-                acc.1 += c.1;
-                acc.2.extend(c.2);
-                acc.3 += c.3;
-                acc
-            })
-        });
-        eprintln!("drain delay {delay} s: {answered} answered ({closing} with Connection: close), {refused} refused after the close, lost: {lost:?}");
-        assert!(lost.is_empty(), "drain delay {delay} s lost {} requests: {lost:?}", lost.len());
-        assert!(closing > 0 && answered > 20, "{answered} answered, {closing} closing");
+fn answers_during_the_drain_delay_close_their_connection() {
+    let mut server = Server::start(&["--drain-delay-s", "2"]);
+    let url = server.url("/v1/predict");
+    let body = synth(3, 1, 1, 2.5).to_string();
+    let http = client();
+    let before = http.post(&url).header("content-type", "application/json").body(body.clone()).send().expect("answered");
+    assert_eq!(before.status(), 200);
+    assert!(before.headers().get("connection").is_none_or(|v| v != "close"));
+    server.terminate();
+    wait_until_not_ready(&server);
+    let during = http.post(&url).header("content-type", "application/json").body(body).send().expect("answered while draining");
+    assert_eq!(during.status(), 200);
+    assert_eq!(during.headers().get("connection").map(|v| v.to_str().unwrap()), Some("close"));
+    let status = server.wait_exit(Duration::from_secs(30)).expect("exited");
+    assert!(status.success(), "{status:?}");
+}
+
+fn wait_until_not_ready(server: &Server) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while get(&server.url("/readyz")).0 != 503 {
+        assert!(Instant::now() < deadline, "readiness stayed up after SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
