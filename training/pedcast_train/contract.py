@@ -1,11 +1,15 @@
-"""The pedcast ONNX contract v1 (see models/README.md): names, shapes, metadata, and the base class every model
-family implements. The service relies on exactly what is written here."""
+"""The pedcast ONNX contract v1 (see models/README.md): the time grid, names, shapes, metadata, and the base class
+every model family implements. The service relies on exactly what is written here; the rest of the package
+(data.py, the models, export.py) imports these constants from this module."""
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-from .data import DT, OBS_LEN, PRED_LEN
+OBS_LEN = 8  # observed steps
+PRED_LEN = 12  # predicted steps
+SEQ_LEN = OBS_LEN + PRED_LEN
+DT = 0.4  # seconds between steps
 
 CONTRACT_VERSION = "1"
 INPUTS = ("ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise")

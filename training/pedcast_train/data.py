@@ -11,17 +11,14 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
 
-OBS_LEN = 8
-PRED_LEN = 12
-SEQ_LEN = OBS_LEN + PRED_LEN
-DT = 0.4
+from .contract import DT, OBS_LEN, PRED_LEN, SEQ_LEN  # noqa: F401  (re-exported: data.OBS_LEN etc.)
 
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 ETH_UCY_SPLITS = ("eth", "hotel", "univ", "zara1", "zara2")
@@ -161,7 +158,7 @@ class Batch:
     veh_fut: torch.Tensor
     veh_fut_mask: torch.Tensor
 
-    def to(self, device: torch.device | str) -> "Batch":
+    def to(self, device: torch.device | str) -> Batch:
         return Batch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
 
 

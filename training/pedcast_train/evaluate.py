@@ -1,7 +1,8 @@
 """Evaluate a model (PyTorch checkpoint or exported ONNX file) under the standard protocol.
 
     python -m pedcast_train.evaluate --onnx ../models/si-pvi-conv.onnx --data dut --part val
-    python -m pedcast_train.evaluate --onnx ../models/benchmarks/eth-ucy/eth/social-stgcnn.onnx --data eth-ucy/eth --part test
+    python -m pedcast_train.evaluate --onnx ../models/benchmarks/eth-ucy/eth/social-stgcnn.onnx \
+        --data eth-ucy/eth --part test
 
 Prints one JSON object: best-of-20 ADE/FDE (minimum per pedestrian and per scene), ADE/FDE of the sample mean,
 and the vehicle proximity rate. The noise comes from a fixed seed, so a number can be reproduced exactly.
@@ -12,13 +13,14 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
 from . import data
+from .contract import PRED_LEN
 from .metrics import Totals
 
 NUM_SAMPLES = 20
@@ -104,7 +106,7 @@ def constant_velocity(sampled_headings: bool) -> Predictor:
         ang = noise[..., 0] * np.deg2rad(25.0) if sampled_headings else torch.zeros_like(noise[..., 0])
         c, s = torch.cos(ang), torch.sin(ang)
         vr = torch.stack([c * v[:, None, :, 0] - s * v[:, None, :, 1], s * v[:, None, :, 0] + c * v[:, None, :, 1]], -1)
-        steps = torch.arange(1, data.PRED_LEN + 1, dtype=torch.float32)[:, None]
+        steps = torch.arange(1, PRED_LEN + 1, dtype=torch.float32)[:, None]
         return last[:, None, :, None] + vr[:, :, :, None] * steps
     return predict
 

@@ -9,9 +9,9 @@ generator (`pedcast_train.report`) finds the command, epochs and wall time.
 from __future__ import annotations
 
 import argparse
-import warnings
 import json
 import shutil
+import warnings
 from pathlib import Path
 
 import onnx

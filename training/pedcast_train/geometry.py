@@ -50,3 +50,17 @@ class Gaussian2d:
 def accumulate(last: torch.Tensor, disp: torch.Tensor) -> torch.Tensor:
     """Absolute positions from the last observed position last [B,N,2] and displacements [B,S,N,T,2]."""
     return last[:, None, :, None, :] + torch.cumsum(disp, dim=3)
+
+
+def future_displacements(ped_obs: torch.Tensor, ped_fut: torch.Tensor) -> torch.Tensor:
+    """The 12 true future displacements, the first one from the last observed position:
+    ped_obs [B,N,8,2], ped_fut [B,N,12,2] -> [B,N,12,2]."""
+    return torch.cat([ped_obs[:, :, -1:], ped_fut], 2).diff(dim=2)
+
+
+def masked_nll(g: Gaussian2d, target: torch.Tensor, ped_mask: torch.Tensor) -> torch.Tensor:
+    """The training loss of the Gaussian families: the negative log-likelihood of the true displacements
+    target [B,N,T,2] under g, averaged over the T steps of each pedestrian, then over the real pedestrians
+    (ped_mask [B,N]); a scalar."""
+    nll = g.nll(target).mean(-1)  # [B,N]
+    return (nll * ped_mask).sum() / ped_mask.sum().clamp(min=1)

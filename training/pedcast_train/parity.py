@@ -27,7 +27,7 @@ def check_parity(model: ContractModel, path: Path, tolerance: float = TOLERANCE_
         inputs = example_inputs(b, n, m, s, k=model.noise_dim, seed=seed)
         with torch.no_grad():
             ref = model(*inputs).numpy()
-        got = sess.run(["pred"], {k: v.numpy() for k, v in zip(INPUTS, inputs)})[0]
+        got = sess.run(["pred"], {k: v.numpy() for k, v in zip(INPUTS, inputs, strict=True)})[0]
         if got.shape != ref.shape:
             raise AssertionError(f"{path}: ONNX pred shape {got.shape} != PyTorch {ref.shape}")
         worst = max(worst, float(np.abs(got - ref).max()))

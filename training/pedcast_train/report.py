@@ -244,7 +244,8 @@ def eth_ucy_section(cache: dict) -> list[str]:
                                                        for s in data.ETH_UCY_SPLITS)
                 + f" | {CVM_S['avg'][0]:.2f} / {CVM_S['avg'][1]:.2f} |")
     rows += ["", "Commands (run in `training/`; `./train_all.sh eth-ucy` runs them all), each followed by "
-             "`python -m pedcast_train.export --checkpoint <out>/best.pt --out ../models/benchmarks/eth-ucy/<split>/<model>.onnx`:", ""] + commands
+             "`python -m pedcast_train.export --checkpoint <out>/best.pt "
+             "--out ../models/benchmarks/eth-ucy/<split>/<model>.onnx`:", ""] + commands
     return rows
 
 

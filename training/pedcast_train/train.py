@@ -14,6 +14,7 @@ import json
 import shlex
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -58,95 +59,148 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    torch.use_deterministic_algorithms(True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    device = torch.device(args.device)
+@dataclass
+class Run:
+    """What a training run carries from epoch to epoch (and, through `last.pt`, across a resume)."""
 
+    model: ContractModel
+    device: torch.device
+    gen_params: list[torch.nn.Parameter]
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    # a GAN's discriminator trains beside the generator with its own optimizer and is never exported
+    discriminator: torch.nn.Module | None = None
+    d_opt: torch.optim.Optimizer | None = None
+    start_epoch: int = 0
+    history: list[dict] = field(default_factory=list)
+    best: float = float("inf")
+    elapsed: float = 0.0
+
+    @property
+    def parameters(self) -> int:
+        return sum(p.numel() for p in self.gen_params)
+
+
+def load_windows(args: argparse.Namespace) -> tuple[list[data.Window], list[data.Window]]:
+    """The training and validation windows of --data (the first --max-windows of each, for smoke tests)."""
     train_w = data.load(args.data, "train", args.root)
     val_w = data.load(args.data, "val", args.root)
     if args.max_windows:
         train_w, val_w = train_w[: args.max_windows], val_w[: args.max_windows]
     print(f"train: {data.describe(train_w)}\nval:   {data.describe(val_w)}", flush=True)
+    return train_w, val_w
 
+
+def new_run(args: argparse.Namespace, device: torch.device) -> Run:
+    """The model (initialised from --seed, or from --init), its optimizers and the learning-rate schedule."""
     torch.manual_seed(args.seed)
     model = models.build(args.model)
     if args.init:
         model.load_state_dict(load_checkpoint(args.init)[0].state_dict())
     model.to(device)
-    # a GAN's discriminator trains beside the generator with its own optimizer and is never exported
     discriminator = getattr(model, "discriminator", None)
     gen_params = model.generator_parameters() if discriminator is not None else list(model.parameters())
     opt = torch.optim.AdamW(gen_params, lr=args.lr, weight_decay=args.weight_decay)
     d_opt = torch.optim.AdamW(discriminator.parameters(), lr=args.lr) if discriminator is not None else None
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=args.epochs, eta_min=args.lr * 0.02)
-    start_epoch, history, best, elapsed = 0, [], float("inf"), 0.0
+    return Run(model, device, gen_params, opt, sched, discriminator, d_opt)
+
+
+def resume(run: Run, last: Path) -> None:
+    """Continue `run` from the state saved in `last` (weights, optimizers, schedule, history)."""
+    _, ckpt = load_checkpoint(last)
+    run.model.load_state_dict(ckpt["model"])
+    run.opt.load_state_dict(ckpt["optimizer"])
+    run.sched.load_state_dict(ckpt["scheduler"])
+    if run.d_opt is not None:
+        run.d_opt.load_state_dict(ckpt["d_optimizer"])
+    run.start_epoch, run.history, run.best, run.elapsed = (ckpt["epoch"] + 1, ckpt["history"], ckpt["best"],
+                                                           ckpt["elapsed"])
+    print(f"resumed from {last} at epoch {run.start_epoch}", flush=True)
+
+
+def train_epoch(run: Run, windows: list[data.Window], args: argparse.Namespace, epoch: int) -> list[float]:
+    """One pass over the training windows; shuffling, augmentation and dropout draw from (seed, epoch).
+    Returns the per-batch generator losses."""
+    torch.manual_seed(args.seed * 100_003 + epoch)
+    rng = np.random.default_rng([args.seed, epoch])
+    aug = torch.Generator().manual_seed(args.seed * 100_003 + epoch)
+    model = run.model
+    model.train()
+    losses = []
+    groups = list(data.batches(windows, args.batch_peds, shuffle=True, rng=rng))
+    for i, group in enumerate(groups):
+        batch = data.collate(group)
+        if not args.no_augment:
+            batch = data.augment(batch, aug)
+        batch = batch.to(run.device)
+        loss = model.loss(batch.ped_obs, batch.ped_mask, batch.veh_obs, batch.veh_mask, batch.ped_fut)
+        run.opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(run.gen_params, 1.0)
+        run.opt.step()
+        if run.d_opt is not None:
+            d_loss = model.discriminator_loss(batch.ped_obs, batch.ped_mask, batch.ped_fut)
+            run.d_opt.zero_grad()
+            d_loss.backward()
+            run.d_opt.step()
+        losses.append(loss.item())
+        if (i + 1) % 50 == 0:
+            print(f"  epoch {epoch} batch {i + 1}/{len(groups)} loss {np.mean(losses[-50:]):.4f}", flush=True)
+    run.sched.step()
+    return losses
+
+
+def end_epoch(run: Run, val_w: list[data.Window], out: Path, epoch: int, losses: list[float], t0: float) -> None:
+    """Best-of-20 validation, the history entry, `best.pt` when the validation ADE improved, and `last.pt`."""
+    model = run.model
+    model.cpu()
+    val = run_protocol(torch_predictor(model), val_w, model.noise_dim, seed=0)
+    model.to(run.device)
+    run.elapsed += time.perf_counter() - t0
+    run.history.append({"epoch": epoch, "loss": float(np.mean(losses)), "val_ade": val["ade"],
+                        "val_fde": val["fde"], "seconds": round(time.perf_counter() - t0, 2)})
+    improved = val["ade"] < run.best
+    if improved:
+        run.best = val["ade"]
+        save_checkpoint(out / "best.pt", model.cpu(), epoch=epoch, val=val)
+        model.to(run.device)
+    print(f"epoch {epoch:3d}  loss {np.mean(losses):8.4f}  val ADE {val['ade']:.4f} FDE {val['fde']:.4f}"
+          f"{'  *' if improved else ''}  ({time.perf_counter() - t0:.1f}s, {run.elapsed / 60:.1f} min total)",
+          flush=True)
+    save_checkpoint(out / "last.pt", model.cpu(), optimizer=run.opt.state_dict(), scheduler=run.sched.state_dict(),
+                    d_optimizer=run.d_opt.state_dict() if run.d_opt is not None else None, epoch=epoch,
+                    history=run.history, best=run.best, elapsed=run.elapsed)
+    model.to(run.device)
+
+
+def write_record(run: Run, args: argparse.Namespace, argv: list[str] | None) -> None:
+    """`run.json`: the command, the history so far, the best epoch and the wall time."""
+    record = {"model": args.model, "data": args.data, "parameters": run.parameters, "epochs": args.epochs,
+              "best_epoch": min(run.history, key=lambda h: h["val_ade"])["epoch"], "best_val_ade": run.best,
+              "wall_minutes": round(run.elapsed / 60, 2), "seed": args.seed,
+              "command": "python -m pedcast_train.train " + shlex.join(argv if argv is not None else sys.argv[1:]),
+              "history": run.history}
+    (args.out / "run.json").write_text(json.dumps(record, indent=1))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    torch.use_deterministic_algorithms(True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    device = torch.device(args.device)
+    train_w, val_w = load_windows(args)
+    run = new_run(args, device)
     last = args.out / "last.pt"
     if args.resume and last.exists():
-        _, ckpt = load_checkpoint(last)
-        model.load_state_dict(ckpt["model"])
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.load_state_dict(ckpt["scheduler"])
-        if d_opt is not None:
-            d_opt.load_state_dict(ckpt["d_optimizer"])
-        start_epoch, history, best, elapsed = ckpt["epoch"] + 1, ckpt["history"], ckpt["best"], ckpt["elapsed"]
-        print(f"resumed from {last} at epoch {start_epoch}", flush=True)
-    params = sum(p.numel() for p in gen_params)
-    print(f"{args.model}: {params} parameters, epochs {start_epoch}..{args.epochs - 1}", flush=True)
-
-    stop = min(args.epochs, start_epoch + args.stop_after) if args.stop_after else args.epochs
-    for epoch in range(start_epoch, stop):
+        resume(run, last)
+    print(f"{args.model}: {run.parameters} parameters, epochs {run.start_epoch}..{args.epochs - 1}", flush=True)
+    stop = min(args.epochs, run.start_epoch + args.stop_after) if args.stop_after else args.epochs
+    for epoch in range(run.start_epoch, stop):
         t0 = time.perf_counter()
-        torch.manual_seed(args.seed * 100_003 + epoch)
-        rng = np.random.default_rng([args.seed, epoch])
-        aug = torch.Generator().manual_seed(args.seed * 100_003 + epoch)
-        model.train()
-        losses = []
-        groups = list(data.batches(train_w, args.batch_peds, shuffle=True, rng=rng))
-        for i, group in enumerate(groups):
-            batch = data.collate(group)
-            if not args.no_augment:
-                batch = data.augment(batch, aug)
-            batch = batch.to(device)
-            loss = model.loss(batch.ped_obs, batch.ped_mask, batch.veh_obs, batch.veh_mask, batch.ped_fut)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(gen_params, 1.0)
-            opt.step()
-            if d_opt is not None:
-                d_loss = model.discriminator_loss(batch.ped_obs, batch.ped_mask, batch.ped_fut)
-                d_opt.zero_grad()
-                d_loss.backward()
-                d_opt.step()
-            losses.append(loss.item())
-            if (i + 1) % 50 == 0:
-                print(f"  epoch {epoch} batch {i + 1}/{len(groups)} loss {np.mean(losses[-50:]):.4f}", flush=True)
-        sched.step()
-        model.cpu()
-        val = run_protocol(torch_predictor(model), val_w, model.noise_dim, seed=0)
-        model.to(device)
-        elapsed += time.perf_counter() - t0
-        history.append({"epoch": epoch, "loss": float(np.mean(losses)), "val_ade": val["ade"], "val_fde": val["fde"],
-                        "seconds": round(time.perf_counter() - t0, 2)})
-        improved = val["ade"] < best
-        if improved:
-            best = val["ade"]
-            save_checkpoint(args.out / "best.pt", model.cpu(), epoch=epoch, val=val)
-            model.to(device)
-        print(f"epoch {epoch:3d}  loss {np.mean(losses):8.4f}  val ADE {val['ade']:.4f} FDE {val['fde']:.4f}"
-              f"{'  *' if improved else ''}  ({time.perf_counter() - t0:.1f}s, {elapsed / 60:.1f} min total)",
-              flush=True)
-        save_checkpoint(last, model.cpu(), optimizer=opt.state_dict(), scheduler=sched.state_dict(),
-                        d_optimizer=d_opt.state_dict() if d_opt is not None else None, epoch=epoch,
-                        history=history, best=best, elapsed=elapsed)
-        model.to(device)
-        record = {"model": args.model, "data": args.data, "parameters": params, "epochs": args.epochs,
-                  "best_epoch": min(history, key=lambda h: h["val_ade"])["epoch"], "best_val_ade": best,
-                  "wall_minutes": round(elapsed / 60, 2), "seed": args.seed,
-                  "command": "python -m pedcast_train.train " + shlex.join(argv if argv is not None else sys.argv[1:]),
-                  "history": history}
-        (args.out / "run.json").write_text(json.dumps(record, indent=1))
+        losses = train_epoch(run, train_w, args, epoch)
+        end_epoch(run, val_w, args.out, epoch, losses, t0)
+        write_record(run, args, argv)
     return 0
 
 

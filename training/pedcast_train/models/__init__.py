@@ -1,4 +1,8 @@
-"""Model families under contract v1, one module per family, and the registry of shipped model names."""
+"""Model families under contract v1, one module per family, and the registry of shipped model names.
+
+`REGISTRY` is the one table of what `models/<name>.onnx` is: name -> (family class, constructor arguments).
+Its order is the order in which `names()` lists the models.
+"""
 from __future__ import annotations
 
 from ..contract import ContractModel
@@ -19,22 +23,22 @@ VELOCITY_VARIANTS = {
                                         "position."),
 }
 
+REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
+    "linear": (LinearExtrapolation, {}),
+    **{name: (ConvPredictor, config) for name, config in CONV_MODELS.items()},
+    **{name: (ConvPredictor, config) for name, config in VELOCITY_VARIANTS.items()},
+    **{name: (LSTMPredictor, config) for name, config in LSTM_MODELS.items()},
+    "social-lstm": (SocialLSTM, {}),
+    "social-gan": (SocialGAN, {}),
+}
+
 
 def build(name: str) -> ContractModel:
     """The model shipped as `models/<name>.onnx`, untrained."""
-    if name == "linear":
-        return LinearExtrapolation()
-    if name in CONV_MODELS:
-        return ConvPredictor(name=name, **CONV_MODELS[name])
-    if name in VELOCITY_VARIANTS:
-        return ConvPredictor(name=name, **VELOCITY_VARIANTS[name])
-    if name in LSTM_MODELS:
-        return LSTMPredictor(name=name, **LSTM_MODELS[name])
-    if name == "social-lstm":
-        return SocialLSTM()
-    if name == "social-gan":
-        return SocialGAN()
-    raise ValueError(f"unknown model {name!r}; known: {', '.join(names())}")
+    if name not in REGISTRY:
+        raise ValueError(f"unknown model {name!r}; known: {', '.join(names())}")
+    family, config = REGISTRY[name]
+    return family(name=name, **config)
 
 
 def rebuild(family: str, config: dict) -> ContractModel:
@@ -43,4 +47,4 @@ def rebuild(family: str, config: dict) -> ContractModel:
 
 
 def names() -> list[str]:
-    return ["linear", *CONV_MODELS, *VELOCITY_VARIANTS, *LSTM_MODELS, "social-lstm", "social-gan"]
+    return list(REGISTRY)

@@ -20,10 +20,18 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..contract import ContractModel, tie
-from ..data import OBS_LEN, PRED_LEN
-from ..geometry import Gaussian2d, accumulate, displacements, relative_positions, safe_norm
-from ..interactions import mlp, pair_features, pair_inputs, pvi as pvi_features
+from ..contract import OBS_LEN, PRED_LEN, ContractModel, tie
+from ..geometry import (
+    Gaussian2d,
+    accumulate,
+    displacements,
+    future_displacements,
+    masked_nll,
+    relative_positions,
+    safe_norm,
+)
+from ..interactions import mlp, pair_features, pair_inputs
+from ..interactions import pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
 
@@ -116,7 +124,8 @@ class ConvPredictor(ContractModel):
             f = torch.einsum("btik,bktw->bitw", a, e)
         if self.pvi:
             vdisp, _ = displacements(veh_obs, veh_mask)
-            v = pvi_features(self.vehicle_state, self.vehicle_weights, self.rel_vel, ped_obs, disp, veh_obs, vdisp, veh_mask)
+            v = pvi_features(self.vehicle_state, self.vehicle_weights, self.rel_vel, ped_obs, disp, veh_obs, vdisp,
+                             veh_mask)
             h = torch.cat([f, v], -1)
         else:
             h = f
@@ -125,7 +134,7 @@ class ConvPredictor(ContractModel):
         x = self.drop(x)
         y = x.permute(0, 2, 1, 3)  # [B,T_obs,C,N]: time as channels
         y = self.txp_act[0](self.txp[0](y))
-        for conv, act in zip(self.txp[1:-1], self.txp_act[1:]):
+        for conv, act in zip(self.txp[1:-1], self.txp_act[1:], strict=True):
             y = act(conv(y)) + y
         y = self.txp[-1](y)  # [B,12,C,N]
         raw = self.head(y.permute(0, 3, 1, 2))  # [B,N,12,5]
@@ -144,6 +153,4 @@ class ConvPredictor(ContractModel):
 
     def loss(self, ped_obs, ped_mask, veh_obs, veh_mask, ped_fut):
         g = self.gaussian(ped_obs, ped_mask, veh_obs, veh_mask)
-        target = torch.cat([ped_obs[:, :, -1:], ped_fut], 2).diff(dim=2)  # future displacements [B,N,12,2]
-        nll = g.nll(target).mean(-1)  # [B,N]
-        return (nll * ped_mask).sum() / ped_mask.sum().clamp(min=1)
+        return masked_nll(g, future_displacements(ped_obs, ped_fut), ped_mask)

@@ -3,8 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from ..contract import ContractModel, tie
-from ..data import OBS_LEN, PRED_LEN
+from ..contract import OBS_LEN, PRED_LEN, ContractModel, tie
 
 
 class LinearExtrapolation(ContractModel):

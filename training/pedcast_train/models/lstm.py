@@ -12,9 +12,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..contract import ContractModel, tie
-from ..data import PRED_LEN
-from ..geometry import Gaussian2d, displacements
+from ..contract import PRED_LEN, ContractModel, tie
+from ..geometry import Gaussian2d, displacements, future_displacements, masked_nll
 from ..interactions import PVIExtractor, SocialMaxPool, mlp
 
 LSTM_MODELS: dict[str, dict] = {
@@ -101,7 +100,7 @@ class LSTMPredictor(ContractModel):
     def loss(self, ped_obs, ped_mask, veh_obs, veh_mask, ped_fut):
         b, n = ped_mask.shape
         h, last_v = self.encode(ped_obs, ped_mask, veh_obs, veh_mask)
-        target = torch.cat([ped_obs[:, :, -1:], ped_fut], 2).diff(dim=2)  # [B,N,12,2]
+        target = future_displacements(ped_obs, ped_fut)  # [B,N,12,2]
         h = h.reshape(b * n, -1)
         c = torch.zeros_like(h)
         inputs = torch.cat([last_v[:, :, None], target[:, :, :-1]], 2).reshape(b * n, PRED_LEN, 2)
@@ -110,5 +109,4 @@ class LSTMPredictor(ContractModel):
             h, c = self.decoder(self.embed(inputs[:, t]), (h, c))
             outs.append(self.out(h))
         g = Gaussian2d(torch.stack(outs, 1).reshape(b, n, PRED_LEN, 5))
-        nll = g.nll(target).mean(-1)
-        return (nll * ped_mask).sum() / ped_mask.sum().clamp(min=1)
+        return masked_nll(g, target, ped_mask)

@@ -18,8 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..contract import ContractModel, tie
-from ..data import PRED_LEN
+from ..contract import PRED_LEN, ContractModel, tie
 from ..geometry import displacements
 from ..interactions import POSITION_SCALE, mlp
 

@@ -17,9 +17,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..contract import ContractModel, tie
-from ..data import PRED_LEN
-from ..geometry import Gaussian2d, displacements
+from ..contract import PRED_LEN, ContractModel, tie
+from ..geometry import Gaussian2d, displacements, masked_nll
 from ..interactions import mlp
 
 GRID = 4
@@ -96,5 +95,4 @@ class SocialLSTM(ContractModel):
             if t + 1 < PRED_LEN:  # teacher forcing: the true next position and displacement
                 h, c = self._step(positions[:, :, t + 1], target[:, :, t], ped_mask, h, c)
         g = Gaussian2d(torch.stack(outs, 2))
-        nll = g.nll(target).mean(-1)
-        return (nll * ped_mask).sum() / ped_mask.sum().clamp(min=1)
+        return masked_nll(g, target, ped_mask)
