@@ -23,6 +23,11 @@ from .contract import DT, OBS_LEN, PRED_LEN, SEQ_LEN  # noqa: F401  (re-exported
 DATA_ROOT = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 ETH_UCY_SPLITS = ("eth", "hotel", "univ", "zara1", "zara2")
 DUT_VAL_CLIPS = ("intersection_07", "intersection_10", "roundabout_02")
+# The selection split, carved out of the DUT training clips (issue 11): checkpoints, seeds and variants are chosen
+# on it, so that DUT val is reported untouched. Two crosswalk clips and one shared-space clip, like val; with vehicles
+# in every one of them; 2,059 pedestrian-windows in 251 windows (val: 2,916 in 130), 3.4% of the training clips'.
+DUT_SELECT_CLIPS = ("intersection_06", "intersection_11", "roundabout_11")
+DUT_PARTS = ("train", "val", "fit", "select")
 
 
 @dataclass
@@ -116,7 +121,8 @@ def load_eth_ucy(split: str, part: str, root: Path = DATA_ROOT) -> list[Window]:
 
 
 def dut_clips(part: str, root: Path = DATA_ROOT) -> list[Path]:
-    """DUT clips of the split by clip: `val` is the three named clips, `train` every other file."""
+    """DUT clips of the split by clip: `val` is DUT_VAL_CLIPS, `train` every other file; `train` is itself split
+    into `select` (DUT_SELECT_CLIPS, for choosing epochs, seeds and variants) and `fit` (the rest, trained on)."""
     files = sorted((root / "dut").glob("*.txt"))
     if not files:
         raise FileNotFoundError(f"no DUT files under {root / 'dut'}")
@@ -124,11 +130,16 @@ def dut_clips(part: str, root: Path = DATA_ROOT) -> list[Path]:
         return [f for f in files if f.stem in DUT_VAL_CLIPS]
     if part == "train":
         return [f for f in files if f.stem not in DUT_VAL_CLIPS]
-    raise ValueError(f"DUT has parts 'train' and 'val' here (test clips are held back), not {part!r}")
+    if part == "select":
+        return [f for f in files if f.stem in DUT_SELECT_CLIPS]
+    if part == "fit":
+        return [f for f in files if f.stem not in DUT_VAL_CLIPS and f.stem not in DUT_SELECT_CLIPS]
+    raise ValueError(f"DUT has parts {', '.join(DUT_PARTS)} here (test clips are held back), not {part!r}")
 
 
 def load_dut(part: str, root: Path = DATA_ROOT, files: Sequence[Path] | None = None) -> list[Window]:
-    """Windows of DUT `train` or `val`: every 4th 10 Hz frame, all four phases, one pedestrian suffices."""
+    """Windows of a DUT part (`train`, `val`, `fit`, `select`): every 4th 10 Hz frame, all four phases, one
+    pedestrian suffices."""
     files = dut_clips(part, root) if files is None else files
     return [w for f in files for phase in read_dut(f) for w in windows_from_table(phase, f.stem, min_peds=1)]
 

@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
         model = models.build(args.model)
     if args.name:
         model.name = args.name
-    trained_on = args.trained_on or (f"{record['data'].replace('/', '-')}-train" if record else "none")
+    default = f"{record['data'].replace('/', '-')}-{record.get('train_part', 'train')}" if record else "none"
+    trained_on = args.trained_on or default
     export(model, args.out, trained_on)
     worst = check_parity(model, args.out)
     if record is not None:

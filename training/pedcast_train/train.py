@@ -43,6 +43,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help=f"one of {', '.join(models.names())}")
     p.add_argument("--data", default="dut", help="dut or eth-ucy/<split>")
+    p.add_argument("--select-on", choices=["val", "select"], default="val",
+                   help="the part that chooses the best epoch: `val` (train on train; how the files shipped before "
+                        "issue 11 were made) or, for DUT, `select` (train on `fit`, choose on `select`, and leave "
+                        "val untouched)")
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--epochs", type=int, default=40)
@@ -82,13 +86,24 @@ class Run:
 
 
 def load_windows(args: argparse.Namespace) -> tuple[list[data.Window], list[data.Window]]:
-    """The training and validation windows of --data (the first --max-windows of each, for smoke tests)."""
-    train_w = data.load(args.data, "train", args.root)
-    val_w = data.load(args.data, "val", args.root)
+    """The training windows of --data and the windows that choose the best epoch (the first --max-windows of each,
+    for smoke tests): train and val, or with `--select-on select` DUT fit and select."""
+    train_part, val_part = parts(args)
+    train_w = data.load(args.data, train_part, args.root)
+    val_w = data.load(args.data, val_part, args.root)
     if args.max_windows:
         train_w, val_w = train_w[: args.max_windows], val_w[: args.max_windows]
-    print(f"train: {data.describe(train_w)}\nval:   {data.describe(val_w)}", flush=True)
+    print(f"{train_part}: {data.describe(train_w)}\n{val_part}: {data.describe(val_w)}", flush=True)
     return train_w, val_w
+
+
+def parts(args: argparse.Namespace) -> tuple[str, str]:
+    """(the part trained on, the part that chooses the best epoch)."""
+    if args.select_on == "val":
+        return "train", "val"
+    if args.data != "dut":
+        raise ValueError("--select-on select is defined for --data dut only")
+    return "fit", "select"
 
 
 def new_run(args: argparse.Namespace, device: torch.device) -> Run:
@@ -176,7 +191,9 @@ def end_epoch(run: Run, val_w: list[data.Window], out: Path, epoch: int, losses:
 
 def write_record(run: Run, args: argparse.Namespace, argv: list[str] | None) -> None:
     """`run.json`: the command, the history so far, the best epoch and the wall time."""
-    record = {"model": args.model, "data": args.data, "parameters": run.parameters, "epochs": args.epochs,
+    train_part, val_part = parts(args)
+    record = {"model": args.model, "data": args.data, "train_part": train_part, "select_part": val_part,
+              "parameters": run.parameters, "epochs": args.epochs,
               "best_epoch": min(run.history, key=lambda h: h["val_ade"])["epoch"], "best_val_ade": run.best,
               "wall_minutes": round(run.elapsed / 60, 2), "seed": args.seed,
               "command": "python -m pedcast_train.train " + shlex.join(argv if argv is not None else sys.argv[1:]),

@@ -86,3 +86,16 @@ def test_batches_cover_every_window_once():
     seen = sorted(w.source for g in groups for w in g)
     assert seen == sorted(str(i) for i in range(7))
     assert all(sum(len(w.ped) for w in g) <= 10 or len(g) == 1 for g in groups)
+
+
+def test_dut_parts_split_by_clip(tmp_path):
+    dut = tmp_path / "dut"
+    dut.mkdir()
+    for stem in ["intersection_01", "intersection_06", "intersection_07", "roundabout_11", "roundabout_03"]:
+        (dut / f"{stem}.txt").write_text("frame_id,agent_id,x,y,type_id\n")
+    stems = {part: [f.stem for f in data.dut_clips(part, tmp_path)] for part in data.DUT_PARTS}
+    assert stems["val"] == ["intersection_07"]
+    assert stems["train"] == ["intersection_01", "intersection_06", "roundabout_03", "roundabout_11"]
+    assert stems["select"] == ["intersection_06", "roundabout_11"]
+    assert stems["fit"] == ["intersection_01", "roundabout_03"]
+    assert not set(data.DUT_SELECT_CLIPS) & set(data.DUT_VAL_CLIPS)

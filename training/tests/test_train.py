@@ -69,3 +69,22 @@ def test_other_families_train_resume_and_export(tmp_path, name):
     onnx_path = tmp_path / f"{name}.onnx"
     assert export_main(["--checkpoint", str(out / "best.pt"), "--out", str(onnx_path)]) == 0
     assert onnx_path.with_suffix(".run.json").exists()
+
+
+def test_select_on_the_selection_split_trains_on_fit(tmp_path, capsys):
+    from pedcast_train.export import main as export_main
+
+    root = make_root(tmp_path)
+    write_clip(root / "dut" / "intersection_06.txt", 4)  # a selection clip
+    out = tmp_path / "sel"
+    assert train.main(["--model", "conv", "--data", "dut", "--root", str(root), "--batch-peds", "64", "--epochs", "1",
+                       "--select-on", "select", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "fit: " in printed and "select: " in printed
+    rec = json.loads((out / "run.json").read_text())
+    assert (rec["train_part"], rec["select_part"]) == ("fit", "select")
+    onnx_path = tmp_path / "conv.onnx"
+    assert export_main(["--checkpoint", str(out / "best.pt"), "--out", str(onnx_path)]) == 0
+    import onnx
+    meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
+    assert meta["pedcast.trained_on"] == "dut-fit"

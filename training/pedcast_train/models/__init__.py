@@ -21,12 +21,25 @@ VELOCITY_VARIANTS = {
     "si-pvi-conv-vel": dict(CONV_MODELS["si-pvi-conv"], rel_vel=True,
                             description="SI-PVI-Conv whose interaction inputs add relative velocity to relative "
                                         "position."),
+    "si-conv-vel": dict(CONV_MODELS["social-iwstcnn"], rel_vel=True,
+                        description="Social-IWSTCNN whose interaction inputs add relative velocity to relative "
+                                    "position (the no-PVI twin of si-pvi-conv-vel)."),
+}
+# The convolutional family with samples that are coherent over the 12 steps (conv.py, `sampler`).
+SAMPLER_VARIANTS = {
+    "si-pvi-conv-vel-corr": dict(VELOCITY_VARIANTS["si-pvi-conv-vel"], sampler="corr",
+                                 description="SI-PVI-Conv-vel whose per-step Gaussian samples are correlated over "
+                                             "the 12 steps by a learned time correlation (K = 24)."),
+    "si-pvi-conv-vel-latent": dict(VELOCITY_VARIANTS["si-pvi-conv-vel"], sampler="latent",
+                                   description="SI-PVI-Conv-vel backbone with a per-sample 16-d latent decoded into "
+                                               "the whole future, trained with the variety loss (K = 16)."),
 }
 
 REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
     "linear": (LinearExtrapolation, {}),
     **{name: (ConvPredictor, config) for name, config in CONV_MODELS.items()},
     **{name: (ConvPredictor, config) for name, config in VELOCITY_VARIANTS.items()},
+    **{name: (ConvPredictor, config) for name, config in SAMPLER_VARIANTS.items()},
     **{name: (LSTMPredictor, config) for name, config in LSTM_MODELS.items()},
     "social-lstm": (SocialLSTM, {}),
     "social-gan": (SocialGAN, {}),

@@ -14,6 +14,18 @@ Per pedestrian i and observed step t the front end builds
 and [f, v] goes through the backbone, whose temporal block adds a residual from the pedestrian's own displacement
 (as Social-STGCNN's ST-GCN block does from its input). Every convolution spans time and features only (kernel 1 across
 pedestrians), so forecasts do not depend on the order in which pedestrians are listed.
+
+How the S samples are drawn from the backbone's output (`sampler`; K, the noise dimension, is per model):
+  "step"   the published way: a bivariate Gaussian N(mu_t, Sigma_t) per future displacement, each step drawn from its
+           own standard normal pair (K = 24), independently of the other steps. Trained with the Gaussian NLL.
+  "corr"   the same per-step Gaussians, but the 12 normal pairs are first mixed over time by a learned lower-
+           triangular 12 x 12 matrix C with unit-norm rows (z'_t = sum_u C_tu z_u, per axis), so each step keeps its
+           marginal N(mu_t, Sigma_t) while the steps of one sample are correlated: an early deviation persists and
+           samples spread into paths (K = 24). Trained with the joint NLL of the 12 displacements, whose whitened
+           residuals have covariance C C^T. C starts as the identity (= "step").
+  "latent" a per-sample latent z (K = LATENT_DIM) decoded, with the backbone's 12 x 5 outputs of the pedestrian,
+           into all 12 displacements at once by an MLP (residual on the backbone's mu). Trained with the variety
+           loss of Social-GAN: per pedestrian, the smallest average displacement error over VARIETY_K samples.
 """
 from __future__ import annotations
 
@@ -34,6 +46,10 @@ from ..interactions import mlp, pair_features, pair_inputs
 from ..interactions import pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
+SAMPLERS = ("step", "corr", "latent")
+LATENT_DIM = 16
+LATENT_HIDDEN = 64
+VARIETY_K = 20
 
 CONV_MODELS: dict[str, dict] = {
     "conv": dict(social="none", pvi=False,
@@ -53,10 +69,13 @@ CONV_MODELS: dict[str, dict] = {
 
 class ConvPredictor(ContractModel):
     def __init__(self, name: str, social: str, pvi: bool, description: str = "", rel_vel: bool = False,
-                 width: int = GAUSSIAN_PARAMS, hidden: int = 32, txp_layers: int = 5, dropout: float = 0.0):
+                 width: int = GAUSSIAN_PARAMS, hidden: int = 32, txp_layers: int = 5, dropout: float = 0.0,
+                 sampler: str = "step", latent: int = LATENT_DIM):
         super().__init__()
         if social not in ("none", "graph", "learned"):
             raise ValueError(f"social must be none, graph or learned, not {social!r}")
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, not {sampler!r}")
         self.name, self.description = name, description
         self.social, self.pvi, self.rel_vel = social, pvi, rel_vel
         self.width, self.hidden, self.txp_layers, self.dropout_p = width, hidden, txp_layers, dropout
@@ -84,11 +103,19 @@ class ConvPredictor(ContractModel):
                                   for _ in range(txp_layers - 1)])
         self.txp_act = nn.ModuleList([nn.PReLU() for _ in range(txp_layers - 1)])
         self.head = nn.Linear(width, GAUSSIAN_PARAMS) if width != GAUSSIAN_PARAMS else nn.Identity()
+        # the sampler's own parameters come last, so that the backbone starts from the same weights for a seed
+        self.sampler, self.latent = sampler, latent
+        if sampler == "corr":
+            self.time_mix = nn.Parameter(torch.zeros(PRED_LEN, PRED_LEN))  # below the diagonal: C's free entries
+            self.time_log_diag = nn.Parameter(torch.zeros(PRED_LEN))
+        if sampler == "latent":
+            self.noise_dim = latent
+            self.decoder = mlp([PRED_LEN * GAUSSIAN_PARAMS + latent, LATENT_HIDDEN, LATENT_HIDDEN, PRED_LEN * 2])
 
     def config(self) -> dict:
         return dict(name=self.name, social=self.social, pvi=self.pvi, description=self.description,
                     rel_vel=self.rel_vel, width=self.width, hidden=self.hidden, txp_layers=self.txp_layers,
-                    dropout=self.dropout_p)
+                    dropout=self.dropout_p, sampler=self.sampler, latent=self.latent)
 
     # ------------------------------------------------------------------------------------------ streams
 
@@ -114,7 +141,8 @@ class ConvPredictor(ContractModel):
 
     # ------------------------------------------------------------------------------------------ model
 
-    def gaussian(self, ped_obs, ped_mask, veh_obs, veh_mask) -> Gaussian2d:
+    def backbone(self, ped_obs, ped_mask, veh_obs, veh_mask) -> torch.Tensor:
+        """The backbone's per-step output raw [B,N,12,5] (see Gaussian2d for the meaning of the 5)."""
         disp, _ = displacements(ped_obs)  # [B,N,T,2]
         e = self.embed(disp)  # [B,N,T,W]
         if self.social == "none":
@@ -137,14 +165,39 @@ class ConvPredictor(ContractModel):
         for conv, act in zip(self.txp[1:-1], self.txp_act[1:], strict=True):
             y = act(conv(y)) + y
         y = self.txp[-1](y)  # [B,12,C,N]
-        raw = self.head(y.permute(0, 3, 1, 2))  # [B,N,12,5]
-        return Gaussian2d(raw)
+        return self.head(y.permute(0, 3, 1, 2))  # [B,N,12,5]
 
-    def forward(self, ped_obs, ped_mask, veh_obs, veh_mask, noise):
-        g = self.gaussian(ped_obs, ped_mask, veh_obs, veh_mask)
+    def gaussian(self, ped_obs, ped_mask, veh_obs, veh_mask) -> Gaussian2d:
+        return Gaussian2d(self.backbone(ped_obs, ped_mask, veh_obs, veh_mask))
+
+    # ------------------------------------------------------------------------------------------ samplers
+
+    def time_correlation(self) -> torch.Tensor:
+        """C [12,12] of the "corr" sampler: lower triangular, positive diagonal, rows of unit norm."""
+        eye = torch.eye(PRED_LEN, dtype=self.time_mix.dtype, device=self.time_mix.device)
+        lower = torch.tril(self.time_mix, -1) + eye * torch.exp(self.time_log_diag)[:, None]
+        return lower / lower.norm(dim=1, keepdim=True)
+
+    def _latent_displacements(self, raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """raw [B,N,12,5], z [B,S,N,K] -> displacements [B,S,N,12,2]."""
+        b, s, n, k = z.shape
+        feats = raw.reshape(b, 1, n, PRED_LEN * GAUSSIAN_PARAMS).expand(b, s, n, PRED_LEN * GAUSSIAN_PARAMS)
+        out = self.decoder(torch.cat([feats, z], -1)).reshape(b, s, n, PRED_LEN, 2)
+        return raw[:, None, :, :, 0:2] + out
+
+    def sample_displacements(self, raw: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Displacements [B,S,N,12,2] from the backbone's raw [B,N,12,5] and the contract's noise [B,S,N,K]."""
+        if self.sampler == "latent":
+            return self._latent_displacements(raw, noise)
         b, s, n, _ = noise.shape
         z = noise.reshape(b, s, n, PRED_LEN, 2)
-        pred = accumulate(ped_obs[:, :, -1], g.sample(z))
+        if self.sampler == "corr":
+            z = torch.einsum("tu,bsnuc->bsntc", self.time_correlation(), z)
+        return Gaussian2d(raw).sample(z)
+
+    def forward(self, ped_obs, ped_mask, veh_obs, veh_mask, noise):
+        raw = self.backbone(ped_obs, ped_mask, veh_obs, veh_mask)
+        pred = accumulate(ped_obs[:, :, -1], self.sample_displacements(raw, noise))
         if not self.pvi:
             pred = pred + tie(veh_obs) + tie(veh_mask)
         if self.social == "none":
@@ -152,5 +205,27 @@ class ConvPredictor(ContractModel):
         return pred
 
     def loss(self, ped_obs, ped_mask, veh_obs, veh_mask, ped_fut):
-        g = self.gaussian(ped_obs, ped_mask, veh_obs, veh_mask)
-        return masked_nll(g, future_displacements(ped_obs, ped_fut), ped_mask)
+        raw = self.backbone(ped_obs, ped_mask, veh_obs, veh_mask)
+        target = future_displacements(ped_obs, ped_fut)
+        if self.sampler == "step":
+            return masked_nll(Gaussian2d(raw), target, ped_mask)
+        if self.sampler == "corr":
+            return self.correlated_nll(Gaussian2d(raw), target, ped_mask)
+        b, n = ped_mask.shape
+        z = torch.randn(b, VARIETY_K, n, self.latent, dtype=raw.dtype, device=raw.device)
+        pos = torch.cumsum(self._latent_displacements(raw, z), 3)  # [B,K,N,12,2] relative to the last position
+        ade = safe_norm(pos - torch.cumsum(target, 2)[:, None]).mean(-1)  # [B,K,N]
+        return (ade.min(1).values * ped_mask).sum() / ped_mask.sum().clamp(min=1)
+
+    def correlated_nll(self, g: Gaussian2d, target: torch.Tensor, ped_mask: torch.Tensor) -> torch.Tensor:
+        """The joint NLL of the 12 displacements under the "corr" sampler, per step (divided by 12, so that it
+        equals masked_nll when C = I), averaged over real pedestrians."""
+        one_m = 1 - g.rho ** 2
+        z0 = (target[..., 0] - g.mu[..., 0]) / g.sigma[..., 0]
+        z1 = ((target[..., 1] - g.mu[..., 1]) / g.sigma[..., 1] - g.rho * z0) / torch.sqrt(one_m)
+        c = self.time_correlation()
+        eye = torch.eye(PRED_LEN, dtype=c.dtype, device=c.device)
+        u = torch.linalg.solve_triangular(c, torch.stack([z0, z1], -1), upper=False)  # [B,N,12,2]
+        log_det = torch.log(g.sigma[..., 0] * g.sigma[..., 1]) + 0.5 * torch.log(one_m)  # [B,N,12]
+        nll = 0.5 * (u ** 2).sum(-1) + log_det + 2 * torch.log((c * eye).sum(-1))  # [B,N,12]
+        return (nll.mean(-1) * ped_mask).sum() / ped_mask.sum().clamp(min=1)
