@@ -5,7 +5,11 @@
         --data eth-ucy/eth --part test
 
 Prints one JSON object: best-of-20 ADE/FDE (minimum per pedestrian and per scene), ADE/FDE of the sample mean,
-and the vehicle proximity rate. The noise comes from a fixed seed, so a number can be reproduced exactly.
+the miss rate (best-of-20 FDE > 2 m), the Trajectron++ KDE NLL of the true future under the 20 samples, and the
+vehicle proximity rates (samples within 1 m and 0.5 m of a vehicle's true position). metrics.py defines each one
+exactly (the Rust `pedcast eval` is to agree with those definitions). The noise comes from a fixed seed, so a
+number can be reproduced exactly. `--part` is train, val or test, and for DUT also fit or select (the selection
+split, data.DUT_SELECT_CLIPS).
 """
 from __future__ import annotations
 

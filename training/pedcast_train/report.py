@@ -24,6 +24,8 @@ from .evaluate import onnx_predictor, run_protocol
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 BEGIN, END = "<!-- BEGIN GENERATED: python -m pedcast_train.report -->", "<!-- END GENERATED -->"
 DUT_ORDER = ["linear", "conv", "social-stgcnn", "social-iwstcnn", "pvi-conv", "si-pvi-conv"]
+# Files trained on DUT fit (the selection split's complement) are also measured on DUT select, where variants and
+# checkpoints are compared; the others trained on all DUT train clips, which include the selection clips.
 # Published best-of-20 ADE/FDE (minimum per pedestrian), from ../shared/data/README.md
 PUBLISHED = {
     "social-stgcnn": {"eth": (0.64, 1.11), "hotel": (0.49, 0.85), "univ": (0.44, 0.79), "zara1": (0.34, 0.53),
@@ -89,7 +91,23 @@ def fmt(x: float) -> str:
 def training_cell(rec: dict | None) -> tuple[str, str, str]:
     if rec is None:
         return "none (closed form)", "–", "–"
-    return (f"{rec['data']} train", f"{rec['best_epoch'] + 1} of {rec['epochs']}", f"{rec['wall_minutes']:.1f} min")
+    chosen = f" (chosen on {rec['select_part']})" if rec.get("select_part", "val") != "val" else ""
+    return (f"{rec['data']} {rec.get('train_part', 'train')}", f"{rec['best_epoch'] + 1} of {rec['epochs']}{chosen}",
+            f"{rec['wall_minutes']:.1f} min")
+
+
+def kde_cell(m: dict) -> str:
+    if m["kde_nll"] is None:
+        return "–"
+    degenerate = f" ({m['kde_degenerate_rate'] * 100:.0f}% degenerate)" if m["kde_degenerate_rate"] > 0.005 else ""
+    return f"{m['kde_nll']:.2f}{degenerate}"
+
+
+def metric_cells(m: dict) -> str:
+    """The columns every DUT row has, from ADE / FDE to the vehicle proximity rates."""
+    return (f"{fmt(m['ade'])} / {fmt(m['fde'])} | {fmt(m['ade_scene_min'])} / {fmt(m['fde_scene_min'])} | "
+            f"{fmt(m['ade_mean'])} / {fmt(m['fde_mean'])} | {m['miss_rate'] * 100:.1f}% | {kde_cell(m)} | "
+            f"{m['vehicle_proximity_rate'] * 100:.2f}% / {m['vehicle_proximity_rate_05'] * 100:.2f}%")
 
 
 def dut_results(cache: dict) -> dict[str, tuple[Path, dict, dict | None]]:
@@ -106,19 +124,19 @@ def dut_results(cache: dict) -> dict[str, tuple[Path, dict, dict | None]]:
 def dut_section(cache: dict, results: dict) -> list[str]:
     rows = ["### DUT (pedestrians and vehicles): validation clips " + ", ".join(data.DUT_VAL_CLIPS), "",
             "Best-of-20 ADE/FDE in metres (minimum per pedestrian; per scene in the next column), the sample mean's "
-            "ADE/FDE, and the vehicle proximity rate (share of predicted points within 1 m of a vehicle's true "
-            "position at the same step, over steps where a vehicle is observed). Time: onnxruntime, one thread, "
-            "one scene of 12 pedestrians, 6 vehicles, 20 samples (median of 200 runs).", "",
+            "ADE/FDE, the miss rate (best-of-20 FDE > 2 m), the KDE NLL of the true future under the 20 samples "
+            "(Trajectron++'s, in nats, averaged over the 12 steps; lower is better; see \"Evaluation protocol\" "
+            "for the exact definition), and the vehicle proximity rates (share of predicted points within 1 m / "
+            "0.5 m of a vehicle's true position at the same step, over steps where a vehicle is observed). Time: "
+            "onnxruntime, one thread, one scene of 12 pedestrians, 6 vehicles, 20 samples (median of 200 runs).", "",
             "| model | params | file | trained on | best epoch | wall time | ADE / FDE | per-scene min ADE / FDE "
-            "| mean ADE / FDE | vehicle proximity | µs / scene |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| mean ADE / FDE | miss rate | KDE NLL | vehicle proximity 1 m / 0.5 m | µs / scene |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     commands = []
     for name, (path, m, rec) in results.items():
         trained, best, wall = training_cell(rec)
         rows.append(f"| `{name}` | {parameters(path)} | {path.stat().st_size / 1024:.1f} KiB | {trained} | {best} "
-                    f"| {wall} | {fmt(m['ade'])} / {fmt(m['fde'])} | {fmt(m['ade_scene_min'])} / "
-                    f"{fmt(m['fde_scene_min'])} | {fmt(m['ade_mean'])} / {fmt(m['fde_mean'])} "
-                    f"| {m['vehicle_proximity_rate'] * 100:.2f}% | {microseconds_per_scene(path):.0f} |")
+                    f"| {wall} | {metric_cells(m)} | {microseconds_per_scene(path):.0f} |")
         if rec:
             commands.append(f"- `{name}`: `{rec['command']}`, then `python -m pedcast_train.export --checkpoint "
                             f"{_run_dir(rec)}/best.pt --out ../models/{name}.onnx`")
@@ -128,9 +146,7 @@ def dut_section(cache: dict, results: dict) -> list[str]:
     cv = {b: run_protocol(_baseline(b), cache[("dut", "val")], 1, seed=0) for b in ("cv", "cvm-s")}
     for label, b in (("CV", "cv"), ("CVM-S", "cvm-s")):
         m = cv[b]
-        rows.append(f"| {label} (baseline, not shipped) | 0 | – | – | – | – | {fmt(m['ade'])} / {fmt(m['fde'])} "
-                    f"| {fmt(m['ade_scene_min'])} / {fmt(m['fde_scene_min'])} | {fmt(m['ade_mean'])} / "
-                    f"{fmt(m['fde_mean'])} | {m['vehicle_proximity_rate'] * 100:.2f}% | – |")
+        rows.append(f"| {label} (baseline, not shipped) | 0 | – | – | – | – | {metric_cells(m)} | – |")
     n = cv["cv"]["pedestrians"]
     rows += ["", f"{n} pedestrian-windows in {cv['cv']['scenes']} scenes. The data README gives CVM-S 0.396 / 0.787 "
              "and CV 0.595 / 1.212 on the same windows (CVM-S differs slightly with the random headings).", "",
@@ -144,13 +160,13 @@ def dut_section(cache: dict, results: dict) -> list[str]:
 TABLE_I = ["linear", "lstm", "social-lstm", "social-gan", "si-pvi-lstm", "conv", "social-stgcnn", "social-iwstcnn",
            "si-pvi-conv"]
 TABLE_II = ["lstm", "si-lstm", "si-pvi-lstm", "si-lstm-vel", "si-pvi-lstm-vel"]
-TABLE_III = ["conv", "pvi-conv", "si-pvi-conv", "pvi-conv-vel", "si-pvi-conv-vel"]
+TABLE_III = ["conv", "pvi-conv", "si-pvi-conv", "pvi-conv-vel", "si-conv-vel", "si-pvi-conv-vel"]
 
 
 def _flags(path: Path) -> tuple[str, str, str, str]:
     md = meta(path)
     si, pvi = md["pedcast.uses_social"] == "true", md["pedcast.uses_vehicles"] == "true"
-    rv = path.stem.endswith("-vel")
+    rv = "-vel" in path.stem
     mark = lambda b: "✓" if b else ""  # noqa: E731
     return mark(si), mark(pvi), mark(si or pvi), mark(rv)
 
@@ -192,7 +208,9 @@ def paper_tables(results: dict) -> list[str]:
              f"| `si-pvi-lstm` vs `si-lstm` (PVI on the LSTM) | – | {_change(results, 'si-pvi-lstm', ['si-lstm'])} |",
              f"| `si-pvi-conv` vs `social-iwstcnn` (PVI on the conv) | – | "
              f"{_change(results, 'si-pvi-conv', ['social-iwstcnn'])} |",
-             f"| `pvi-conv` vs `conv` | – | {_change(results, 'pvi-conv', ['conv'])} |"]
+             f"| `pvi-conv` vs `conv` | – | {_change(results, 'pvi-conv', ['conv'])} |",
+             f"| `si-pvi-conv-vel` vs `si-conv-vel` (PVI on the conv, exact twin) | – | "
+             f"{_change(results, 'si-pvi-conv-vel', ['si-conv-vel'])} |"]
     return rows
 
 
@@ -249,14 +267,32 @@ def eth_ucy_section(cache: dict) -> list[str]:
     return rows
 
 
+def selection_section(cache: dict, results: dict) -> list[str]:
+    """The files trained on DUT fit, measured on DUT select (where they were compared) beside DUT val."""
+    fit = {name: r for name, r in results.items() if r[2] and r[2].get("train_part") == "fit"}
+    if not fit:
+        return []
+    rows = ["### DUT selection split: " + ", ".join(data.DUT_SELECT_CLIPS), "",
+            "Files trained on DUT fit (the training clips minus these three) had their epoch chosen on DUT select, "
+            "and variants are compared here; DUT val (above) was not looked at for any choice. Same metrics as "
+            "above.", "",
+            "| model | select ADE / FDE | per-scene min | mean | miss rate | KDE NLL | vehicle proximity 1 m / 0.5 m "
+            "| val ADE / FDE |", "|---|---|---|---|---|---|---|---|"]
+    for name, (path, val, _) in fit.items():
+        m = evaluate(path, "dut", "select", cache)
+        rows.append(f"| `{name}` | {metric_cells(m)} | {fmt(val['ade'])} / {fmt(val['fde'])} |")
+    rows += ["", f"{m['pedestrians']} pedestrian-windows in {m['scenes']} scenes."]
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=MODELS_DIR / "MODELS.md")
     args = p.parse_args(argv)
     cache: dict = {}
     results = dut_results(cache)
-    block = ([BEGIN, ""] + dut_section(cache, results) + [""] + paper_tables(results) + [""]
-             + eth_ucy_section(cache) + ["", END])
+    block = ([BEGIN, ""] + dut_section(cache, results) + [""] + selection_section(cache, results) + [""]
+             + paper_tables(results) + [""] + eth_ucy_section(cache) + ["", END])
     text = args.out.read_text() if args.out.exists() else f"# Models\n\n{BEGIN}\n{END}\n"
     head, rest = text.split(BEGIN, 1)
     tail = rest.split(END, 1)[1]
