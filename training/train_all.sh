@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce every shipped model: train on the data in ../shared/data, export to ../models, check parity.
 # Each run resumes from its last checkpoint when restarted (--resume), so the script can be run again after an
-# interruption. Usage: ./train_all.sh [dut|eth-ucy|sequential|all]   (run from training/, with ../.venv)
+# interruption. Usage: ./train_all.sh [dut|eth-ucy|sequential|select|all]   (run from training/, with ../.venv)
 # On a shared 2-core machine, OMP_NUM_THREADS=1 and two of these in parallel (dut, eth-ucy) use it best.
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -43,4 +43,15 @@ if [ "$what" = sequential ] || [ "$what" = all ]; then
   train_export_lr dut social-lstm ../models/social-lstm.onnx 12 3e-3
   for m in si-pvi-conv-vel pvi-conv-vel; do train_export_lr dut "$m" "../models/$m.onnx" 30 3e-3; done
   for m in si-pvi-lstm-vel si-lstm-vel; do train_export_lr dut "$m" "../models/$m.onnx" 20 3e-3; done
+fi
+# Issue 11: trained on DUT fit, the epoch chosen on DUT select (DUT val untouched); 20 epochs, seed 0.
+train_export_select() {  # name out-onnx epochs lr
+  local name=$1 out=$2 epochs=$3 lr=$4 run="runs/dut-select/${1}"
+  if [ -f "$out" ] && [ "$out" -nt "$run/best.pt" ] && [ -z "${FORCE:-}" ]; then echo "up to date: $out"; return; fi
+  $PY -m pedcast_train.train --model "$name" --data dut --select-on select --epochs "$epochs" --batch-peds 256 \
+      --lr "$lr" --seed 0 --out "$run" --resume
+  $PY -m pedcast_train.export --checkpoint "$run/best.pt" --out "$out"
+}
+if [ "$what" = select ] || [ "$what" = all ]; then
+  for m in SELECT_MODELS; do train_export_select "$m" "../models/$m.onnx" 20 3e-3; done
 fi

@@ -88,3 +88,19 @@ def test_select_on_the_selection_split_trains_on_fit(tmp_path, capsys):
     import onnx
     meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
     assert meta["pedcast.trained_on"] == "dut-fit"
+
+
+def test_seeds_table_gives_mean_and_spread(tmp_path):
+    from pedcast_train import seeds
+
+    root = make_root(tmp_path)
+    write_clip(root / "dut" / "intersection_06.txt", 4)  # a selection clip
+    runs = []
+    for seed in (0, 1):
+        out = tmp_path / f"s{seed}"
+        assert train.main(["--model", "conv", "--data", "dut", "--root", str(root), "--batch-peds", "64",
+                           "--epochs", "1", "--select-on", "select", "--seed", str(seed), "--out", str(out)]) == 0
+        runs.append(out)
+    rows = seeds.table([runs], ["select", "val"], "dut", root)
+    assert rows[2].startswith("| `conv` | 0, 1 | dut select | ") and " ± " in rows[2]
+    assert any(r.startswith("- `conv` dut val: seed 0: ADE") for r in rows)
