@@ -53,5 +53,5 @@ train_export_select() {  # name out-onnx epochs lr
   $PY -m pedcast_train.export --checkpoint "$run/best.pt" --out "$out"
 }
 if [ "$what" = select ] || [ "$what" = all ]; then
-  for m in si-conv-vel; do train_export_select "$m" "../models/$m.onnx" 20 3e-3; done
+  for m in si-conv-vel si-pvi-conv-vel-latent; do train_export_select "$m" "../models/$m.onnx" 20 3e-3; done
 fi
