@@ -150,7 +150,8 @@ def dut_section(cache: dict, results: dict) -> list[str]:
     n = cv["cv"]["pedestrians"]
     rows += ["", f"{n} pedestrian-windows in {cv['cv']['scenes']} scenes. The data README gives CVM-S 0.396 / 0.787 "
              "and CV 0.595 / 1.212 on the same windows (CVM-S differs slightly with the random headings).", "",
-             "Commands (run in `training/`; `./train_all.sh dut` and `./train_all.sh sequential` run them all):",
+             "Commands (run in `training/`; `./train_all.sh dut`, `./train_all.sh sequential` and "
+             "`./train_all.sh select` run them all):",
              ""] + commands
     return rows
 
@@ -177,8 +178,18 @@ def _change(results: dict, model: str, baselines: list[str]) -> str:
         return "not measured (models missing)"
     best = min(have, key=lambda b: results[b][1]["ade"])
     a, b = results[model][1], results[best][1]
-    return (f"{(a['ade'] - b['ade']) / b['ade'] * 100:+.2f}% ADE, {(a['fde'] - b['fde']) / b['fde'] * 100:+.2f}% FDE "
+    text = (f"{(a['ade'] - b['ade']) / b['ade'] * 100:+.2f}% ADE, {(a['fde'] - b['fde']) / b['fde'] * 100:+.2f}% FDE "
             f"against `{best}`")
+    parts = [_trained_on(results[m][2]) for m in (model, best)]
+    if parts[0] != parts[1]:
+        text += f" (not like for like: trained on {parts[0]} vs {parts[1]})"
+    return text
+
+
+def _trained_on(rec: dict | None) -> str:
+    if rec is None:
+        return "nothing"
+    return f"{rec['data']} {rec.get('train_part', 'train')}, chosen on {rec.get('select_part', 'val')}"
 
 
 def paper_tables(results: dict) -> list[str]:
