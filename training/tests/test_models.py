@@ -39,3 +39,18 @@ def test_masked_nll_averages_steps_then_real_pedestrians():
     target2 = target.clone()
     target2[0, 2] = 1e3
     assert torch.allclose(masked_nll(g, target2, mask), expected)
+
+
+def test_report_marks_comparisons_that_are_not_like_for_like():
+    from pathlib import Path
+
+    from pedcast_train.report import _change
+
+    fit = {"data": "dut", "train_part": "fit", "select_part": "select"}
+    train = {"data": "dut"}  # a record from before the selection split: trained on train, chosen on val
+    results = {"a": (Path("a.onnx"), {"ade": 0.9, "fde": 1.8}, fit),
+               "b": (Path("b.onnx"), {"ade": 1.0, "fde": 2.0}, fit),
+               "c": (Path("c.onnx"), {"ade": 1.0, "fde": 2.0}, train)}
+    assert _change(results, "a", ["b"]) == "-10.00% ADE, -10.00% FDE against `b`"
+    assert _change(results, "a", ["c"]).endswith(
+        "(not like for like: trained on dut fit, chosen on select vs dut train, chosen on val)")
