@@ -44,14 +44,17 @@ if [ "$what" = sequential ] || [ "$what" = all ]; then
   for m in si-pvi-conv-vel pvi-conv-vel; do train_export_lr dut "$m" "../models/$m.onnx" 30 3e-3; done
   for m in si-pvi-lstm-vel si-lstm-vel; do train_export_lr dut "$m" "../models/$m.onnx" 20 3e-3; done
 fi
-# Issue 11: trained on DUT fit, the epoch chosen on DUT select (DUT val untouched); 20 epochs, seed 0.
-train_export_select() {  # name out-onnx epochs lr
-  local name=$1 out=$2 epochs=$3 lr=$4 run="runs/dut-select/${1}"
+# Issue 11: trained on DUT fit, the epoch chosen on DUT select (DUT val untouched); 20 epochs; the seed shipped is
+# the one best on DUT select (MODELS.md, "Seeds").
+train_export_select() {  # name out-onnx epochs lr seed run-dir
+  local name=$1 out=$2 epochs=$3 lr=$4 seed=$5 run=$6
   if [ -f "$out" ] && [ "$out" -nt "$run/best.pt" ] && [ -z "${FORCE:-}" ]; then echo "up to date: $out"; return; fi
   $PY -m pedcast_train.train --model "$name" --data dut --select-on select --epochs "$epochs" --batch-peds 256 \
-      --lr "$lr" --seed 0 --out "$run" --resume
+      --lr "$lr" --seed "$seed" --out "$run" --resume
   $PY -m pedcast_train.export --checkpoint "$run/best.pt" --out "$out"
 }
 if [ "$what" = select ] || [ "$what" = all ]; then
-  for m in si-conv-vel si-pvi-conv-vel-latent; do train_export_select "$m" "../models/$m.onnx" 20 3e-3; done
+  train_export_select si-conv-vel ../models/si-conv-vel.onnx 20 3e-3 0 runs/dut-select/si-conv-vel
+  train_export_select si-pvi-conv-vel-latent ../models/si-pvi-conv-vel-latent.onnx 20 3e-3 2 \
+      runs/dut-select/si-pvi-conv-vel-latent-seed2
 fi
