@@ -1,4 +1,8 @@
-"""Model families under contract v1, one module per family, and the registry of shipped model names."""
+"""Model families under contract v1, one module per family, and the registry of shipped model names.
+
+`REGISTRY` is the one table of what `models/<name>.onnx` is: name -> (family class, constructor arguments).
+Its order is the order in which `names()` lists the models.
+"""
 from __future__ import annotations
 
 from ..contract import ContractModel
@@ -17,24 +21,37 @@ VELOCITY_VARIANTS = {
     "si-pvi-conv-vel": dict(CONV_MODELS["si-pvi-conv"], rel_vel=True,
                             description="SI-PVI-Conv whose interaction inputs add relative velocity to relative "
                                         "position."),
+    "si-conv-vel": dict(CONV_MODELS["social-iwstcnn"], rel_vel=True,
+                        description="Social-IWSTCNN whose interaction inputs add relative velocity to relative "
+                                    "position (the no-PVI twin of si-pvi-conv-vel)."),
+}
+# The convolutional family with samples that are coherent over the 12 steps (conv.py, `sampler`).
+SAMPLER_VARIANTS = {
+    "si-pvi-conv-vel-corr": dict(VELOCITY_VARIANTS["si-pvi-conv-vel"], sampler="corr",
+                                 description="SI-PVI-Conv-vel whose per-step Gaussian samples are correlated over "
+                                             "the 12 steps by a learned time correlation (K = 24)."),
+    "si-pvi-conv-vel-latent": dict(VELOCITY_VARIANTS["si-pvi-conv-vel"], sampler="latent",
+                                   description="SI-PVI-Conv-vel backbone with a per-sample 16-d latent decoded into "
+                                               "the whole future, trained with the variety loss (K = 16)."),
+}
+
+REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
+    "linear": (LinearExtrapolation, {}),
+    **{name: (ConvPredictor, config) for name, config in CONV_MODELS.items()},
+    **{name: (ConvPredictor, config) for name, config in VELOCITY_VARIANTS.items()},
+    **{name: (ConvPredictor, config) for name, config in SAMPLER_VARIANTS.items()},
+    **{name: (LSTMPredictor, config) for name, config in LSTM_MODELS.items()},
+    "social-lstm": (SocialLSTM, {}),
+    "social-gan": (SocialGAN, {}),
 }
 
 
 def build(name: str) -> ContractModel:
     """The model shipped as `models/<name>.onnx`, untrained."""
-    if name == "linear":
-        return LinearExtrapolation()
-    if name in CONV_MODELS:
-        return ConvPredictor(name=name, **CONV_MODELS[name])
-    if name in VELOCITY_VARIANTS:
-        return ConvPredictor(name=name, **VELOCITY_VARIANTS[name])
-    if name in LSTM_MODELS:
-        return LSTMPredictor(name=name, **LSTM_MODELS[name])
-    if name == "social-lstm":
-        return SocialLSTM()
-    if name == "social-gan":
-        return SocialGAN()
-    raise ValueError(f"unknown model {name!r}; known: {', '.join(names())}")
+    if name not in REGISTRY:
+        raise ValueError(f"unknown model {name!r}; known: {', '.join(names())}")
+    family, config = REGISTRY[name]
+    return family(name=name, **config)
 
 
 def rebuild(family: str, config: dict) -> ContractModel:
@@ -43,4 +60,4 @@ def rebuild(family: str, config: dict) -> ContractModel:
 
 
 def names() -> list[str]:
-    return ["linear", *CONV_MODELS, *VELOCITY_VARIANTS, *LSTM_MODELS, "social-lstm", "social-gan"]
+    return list(REGISTRY)
