@@ -26,6 +26,7 @@ build: ort
 lint: venv
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets -- -D warnings
+	.venv/bin/ruff check training
 
 ort: $(ORT_LIB)
 
