@@ -22,12 +22,18 @@ fn metric(server: &Server, prefix: &str) -> f64 {
     text.lines().filter(|l| l.starts_with(prefix)).filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok()).sum()
 }
 
-/// Sends a whole request on a raw connection and hangs up before the answer.
-fn post_and_hang_up(server: &Server, path: &str, body: &str) {
+/// Sends a whole request on a raw connection; the caller hangs up by dropping it before the answer.
+fn post_raw(server: &Server, path: &str, body: &str) -> TcpStream {
     let addr = server.base.trim_start_matches("http://").to_string();
     let mut s = TcpStream::connect(addr).expect("connect");
     write!(s, "POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
     s.flush().unwrap();
+    s
+}
+
+/// Sends a whole request on a raw connection and hangs up before the answer.
+fn post_and_hang_up(server: &Server, path: &str, body: &str) {
+    let s = post_raw(server, path, body);
     std::thread::sleep(Duration::from_millis(150));
     drop(s);
 }
@@ -152,9 +158,10 @@ fn a_batch_whose_client_hangs_up_gives_its_queue_places_back_before_its_scenes_r
 fn requests_whose_clients_hang_up_leave_no_gauge_up_and_are_counted() {
     let server = Server::start(&["--pool-size", "1"]);
     let scene = crowded("si-pvi-conv", 1).to_string();
-    for _ in 0..12 {
-        post_and_hang_up(&server, "/v1/predict", &scene);
-    }
+    // all at once, so that on one inference slot most are still queued when their clients leave
+    let connections: Vec<TcpStream> = (0..12).map(|_| post_raw(&server, "/v1/predict", &scene)).collect();
+    std::thread::sleep(Duration::from_millis(100));
+    drop(connections);
     // the /metrics request itself is the one in flight
     wait_for("in-flight gauge back to 1", Duration::from_secs(10), || metric(&server, "pedcast_requests_in_flight{transport=\"http\"}") == 1.0);
     wait_for("queue empty", Duration::from_secs(10), || metric(&server, "pedcast_queue_depth") == 0.0);
