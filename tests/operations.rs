@@ -167,14 +167,8 @@ fn the_default_model_is_si_pvi_conv_when_shipped() {
 
 #[test]
 fn requests_beyond_the_in_flight_limit_are_refused_before_their_bodies_arrive() {
-    use std::io::Write;
     let server = Server::start(&["--max-in-flight", "1"]);
-    let addr = server.base.trim_start_matches("http://").to_string();
-    // A client that announces a body and sends only part of it holds the one slot.
-    let mut slow = std::net::TcpStream::connect(&addr).unwrap();
-    write!(slow, "POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 1000\r\n\r\n{{\"frames\"").unwrap();
-    slow.flush().unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    let slow = slow_body(&server);
     let started = Instant::now();
     let (s, v, headers) = post(&server.url("/v1/predict"), synth(3, 1, 1, 2.5).to_string());
     assert!(started.elapsed() < Duration::from_secs(5));

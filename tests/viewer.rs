@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{assert_error, assert_schema, get, post, Server};
+use common::{assert_error, assert_schema, get, post, slow_body, Server};
 use serde_json::{json, Value};
 
 // ------------------------------------------------------------------------------------------------ /v1/synth
@@ -69,14 +69,8 @@ fn synth_refuses_what_the_server_would_refuse_with_the_api_errors() {
 
 #[test]
 fn synth_is_admitted_like_the_prediction_routes() {
-    use std::io::Write;
     let server = Server::start(&["--max-in-flight", "1"]);
-    let addr = server.base.trim_start_matches("http://").to_string();
-    // A client that announces a body and sends only part of it holds the one slot.
-    let mut slow = std::net::TcpStream::connect(&addr).unwrap();
-    write!(slow, "POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 1000\r\n\r\n{{\"frames\"").unwrap();
-    slow.flush().unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    let _slow = slow_body(&server);
     let (status, text, headers) = get(&server.url("/v1/synth"));
     assert_error(status, &serde_json::from_str(&text).unwrap(), 503, "overloaded");
     assert_eq!(headers["retry-after"], "1");

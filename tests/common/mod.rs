@@ -168,6 +168,17 @@ pub fn openapi() -> Value {
     serde_yaml::from_str(&text).expect("openapi.yaml parses")
 }
 
+/// A client that announces a body and sends only part of it: it holds one `--max-in-flight` place until dropped.
+pub fn slow_body(server: &Server) -> std::net::TcpStream {
+    use std::io::Write;
+    let addr = server.base.trim_start_matches("http://").to_string();
+    let mut slow = std::net::TcpStream::connect(&addr).expect("connect");
+    write!(slow, "POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 1000\r\n\r\n{{\"frames\"").unwrap();
+    slow.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    slow
+}
+
 /// Fails unless `value` matches `#/components/schemas/<name>` of openapi.yaml.
 pub fn assert_schema(value: &Value, name: &str) {
     let mut doc = openapi();
