@@ -176,15 +176,18 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
     let windows = eval::load(args.format.into(), &files)?;
     let predictor = offline_predictor(&args.runtime)?;
     let model = predictor.registry().resolve(args.model.as_deref())?.info().name.clone();
-    let (ade, fde, pedestrians) = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, args.runtime.pool_size())?;
+    let totals = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, args.runtime.pool_size())?;
     let report = eval::EvalReport {
         model,
         format: format!("{:?}", args.format).to_lowercase(),
         files: files.iter().filter_map(|f| f.file_stem().and_then(|s| s.to_str()).map(str::to_string)).collect(),
         windows: windows.len(),
-        pedestrians,
-        ade,
-        fde,
+        pedestrians: totals.pedestrians,
+        ade: totals.ade / totals.pedestrians as f64,
+        fde: totals.fde / totals.pedestrians as f64,
+        miss_rate: totals.miss_rate(),
+        kde_nll: totals.kde_nll(),
+        kde_degenerate_rate: totals.kde_degenerate_rate(),
         samples: args.samples,
         seed: args.seed,
         seconds: (started.elapsed().as_secs_f64() * 100.0).round() / 100.0,

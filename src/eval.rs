@@ -47,6 +47,13 @@ pub struct EvalReport {
     pub pedestrians: usize,
     pub ade: f64,
     pub fde: f64,
+    /// Share of pedestrian-windows whose best-of-N FDE is above `MISS_M`.
+    pub miss_rate: f64,
+    /// Trajectron++'s KDE negative log-likelihood of the true future (`kde_log_pdf`), in nats per pedestrian-step;
+    /// absent with one sample.
+    pub kde_nll: Option<f64>,
+    /// Share of pedestrian-steps whose samples have a singular covariance (counted at the floor).
+    pub kde_degenerate_rate: Option<f64>,
     pub samples: i64,
     pub seed: u64,
     pub seconds: f64,
@@ -178,13 +185,92 @@ pub fn load(format: DataFormat, files: &[PathBuf]) -> anyhow::Result<Vec<Window>
     Ok(out)
 }
 
-/// (sum of best-of-N ADE, sum of best-of-N FDE, pedestrians) of one window.
-type Score = anyhow::Result<(f64, f64, usize)>;
+/// A pedestrian misses when its best-of-N final error is above this (metres).
+pub const MISS_M: f64 = 2.0;
+/// Log-densities are clipped below here, as Trajectron++ does.
+pub const KDE_LOG_PDF_FLOOR: f64 = -20.0;
+/// Below this determinant (m⁴) the samples' covariance counts as singular: the step scores the floor.
+pub const KDE_MIN_DET: f64 = 1e-12;
+
+/// Sums over pedestrian-windows, the way `training/pedcast_train/metrics.py` (`Totals`) adds them up.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Totals {
+    pub pedestrians: usize,
+    /// Sums of best-of-N ADE and FDE.
+    pub ade: f64,
+    pub fde: f64,
+    pub misses: usize,
+    /// Sum over pedestrian-steps of the clipped KDE log-density of the truth.
+    pub kde_log_pdf: f64,
+    pub kde_degenerate: usize,
+    pub ped_steps: usize,
+}
+
+impl Totals {
+    fn add(&mut self, o: &Totals) {
+        self.pedestrians += o.pedestrians;
+        self.ade += o.ade;
+        self.fde += o.fde;
+        self.misses += o.misses;
+        self.kde_log_pdf += o.kde_log_pdf;
+        self.kde_degenerate += o.kde_degenerate;
+        self.ped_steps += o.ped_steps;
+    }
+
+    pub fn miss_rate(&self) -> f64 {
+        self.misses as f64 / self.pedestrians.max(1) as f64
+    }
+
+    pub fn kde_nll(&self) -> Option<f64> {
+        (self.ped_steps > 0).then(|| -self.kde_log_pdf / self.ped_steps as f64)
+    }
+
+    pub fn kde_degenerate_rate(&self) -> Option<f64> {
+        (self.ped_steps > 0).then(|| self.kde_degenerate as f64 / self.ped_steps as f64)
+    }
+}
+
+/// Log-density of `truth` under scipy's default Gaussian KDE of `samples` (Scott's rule: kernel covariance
+/// H = S^(-1/3)·Σ for 2-d data, Σ the unbiased sample covariance), clipped below at `KDE_LOG_PDF_FLOOR`; and
+/// whether Σ was singular (then the floor). The training evaluator's `metrics.kde_log_pdf`, in f64.
+pub fn kde_log_pdf(samples: &[[f64; 2]], truth: [f64; 2]) -> (f64, bool) {
+    let s = samples.len() as f64;
+    let mean = samples.iter().fold([0.0, 0.0], |m, p| [m[0] + p[0] / s, m[1] + p[1] / s]);
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in samples {
+        let (dx, dy) = (p[0] - mean[0], p[1] - mean[1]);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let (sxx, sxy, syy) = (sxx / (s - 1.0), sxy / (s - 1.0), syy / (s - 1.0));
+    let det = sxx * syy - sxy * sxy;
+    if det < KDE_MIN_DET {
+        return (KDE_LOG_PDF_FLOOR, true);
+    }
+    let f2 = s.powf(-2.0 / 6.0);
+    let det_h = f2 * f2 * det;
+    // H⁻¹ = Σ⁻¹ / f2, written out for 2 × 2
+    let (ixx, ixy, iyy) = (syy / (f2 * det), -sxy / (f2 * det), sxx / (f2 * det));
+    let q: Vec<f64> = samples
+        .iter()
+        .map(|p| {
+            let (dx, dy) = (truth[0] - p[0], truth[1] - p[1]);
+            dx * dx * ixx + 2.0 * dx * dy * ixy + dy * dy * iyy
+        })
+        .collect();
+    let top = q.iter().map(|q| -0.5 * q).fold(f64::NEG_INFINITY, f64::max);
+    let log_sum = top + q.iter().map(|q| (-0.5 * q - top).exp()).sum::<f64>().ln();
+    let log_pdf = log_sum - s.ln() - (2.0 * std::f64::consts::PI).ln() - 0.5 * det_h.ln();
+    (log_pdf.max(KDE_LOG_PDF_FLOOR), false)
+}
+
+type Score = anyhow::Result<Totals>;
 
 fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64) -> Score {
     let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
-    let (mut ade, mut fde) = (0.0, 0.0);
+    let mut t = Totals { pedestrians: forecast.pedestrians.len(), ..Totals::default() };
     for ped in &forecast.pedestrians {
         let gt = &truth[&ped.id.to_string()][OBS_LEN..];
         let dist = |a: &[f64; 2], b: &[f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
@@ -194,18 +280,29 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
             best_ade = best_ade.min(errs.iter().sum::<f64>() / PRED_LEN as f64);
             best_fde = best_fde.min(errs[PRED_LEN - 1]);
         }
-        ade += best_ade;
-        fde += best_fde;
+        t.ade += best_ade;
+        t.fde += best_fde;
+        t.misses += (best_fde > MISS_M) as usize;
+        // a density needs samples
+        if ped.samples.len() > 1 {
+            for (k, g) in gt.iter().enumerate() {
+                let at_k: Vec<[f64; 2]> = ped.samples.iter().map(|s| s[k]).collect();
+                let (log_pdf, degenerate) = kde_log_pdf(&at_k, *g);
+                t.kde_log_pdf += log_pdf;
+                t.kde_degenerate += degenerate as usize;
+                t.ped_steps += 1;
+            }
+        }
     }
     if forecast.pedestrians.len() != w.peds.len() {
         bail!("window of {}: {} pedestrians fed, {} predicted", w.source, w.peds.len(), forecast.pedestrians.len());
     }
-    Ok((ade, fde, forecast.pedestrians.len()))
+    Ok(t)
 }
 
 /// Scores every window on `threads` threads; window i draws its noise from seed + i, and the sums run in window
 /// order, so the report is the same for any thread count.
-pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, samples: i64, seed: u64, threads: usize) -> anyhow::Result<(f64, f64, usize)> {
+pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, samples: i64, seed: u64, threads: usize) -> anyhow::Result<Totals> {
     let next = AtomicUsize::new(0);
     let mut scores: Vec<Option<Score>> = (0..windows.len()).map(|_| None).collect();
     let chunks: Vec<Vec<(usize, Score)>> = std::thread::scope(|scope| {
@@ -228,17 +325,14 @@ pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, 
     for (i, r) in chunks.into_iter().flatten() {
         scores[i] = Some(r);
     }
-    let (mut ade, mut fde, mut peds) = (0.0, 0.0, 0);
+    let mut totals = Totals::default();
     for s in scores {
-        let (a, f, n) = s.expect("every window scored")?;
-        ade += a;
-        fde += f;
-        peds += n;
+        totals.add(&s.expect("every window scored")?);
     }
-    if peds == 0 {
+    if totals.pedestrians == 0 {
         bail!("no pedestrian-windows in the data");
     }
-    Ok((ade / peds as f64, fde / peds as f64, peds))
+    Ok(totals)
 }
 
 #[cfg(test)]
@@ -279,5 +373,34 @@ mod tests {
         assert_eq!(phases[1], vec![(0, 1, 0.1, 0.0, false), (1, 2, 9.0, 9.0, true)]);
         let eth = read_eth_ucy("780\t1.0\t8.46\t3.59\n790\t1.0\t9.57\t3.79\n").unwrap();
         assert_eq!(eth, vec![(78, 1, 8.46, 3.59, false), (79, 1, 9.57, 3.79, false)]);
+    }
+
+    #[test]
+    fn the_kde_is_scotts_gaussian_kde() {
+        let samples = [[0.0, 0.0], [1.0, 0.2], [0.3, 1.1], [-0.4, 0.5]];
+        let truth = [0.2, 0.4];
+        // the same density summed kernel by kernel: H = f² Σ, f = 4^(-1/6), each kernel N(sample, H)
+        let n = samples.len() as f64;
+        let mean = [samples.iter().map(|p| p[0]).sum::<f64>() / n, samples.iter().map(|p| p[1]).sum::<f64>() / n];
+        let cov = |a: usize, b: usize| samples.iter().map(|p| (p[a] - mean[a]) * (p[b] - mean[b])).sum::<f64>() / (n - 1.0);
+        let f2 = n.powf(-1.0 / 3.0);
+        let h = [[f2 * cov(0, 0), f2 * cov(0, 1)], [f2 * cov(1, 0), f2 * cov(1, 1)]];
+        let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+        let density: f64 = samples
+            .iter()
+            .map(|p| {
+                let d = [truth[0] - p[0], truth[1] - p[1]];
+                let q = (d[0] * (h[1][1] * d[0] - h[0][1] * d[1]) + d[1] * (h[0][0] * d[1] - h[1][0] * d[0])) / det;
+                (-0.5 * q).exp() / (2.0 * std::f64::consts::PI * det.sqrt())
+            })
+            .sum::<f64>()
+            / n;
+        let (log_pdf, degenerate) = kde_log_pdf(&samples, truth);
+        assert!(!degenerate);
+        assert!((log_pdf - density.ln()).abs() < 1e-12, "{log_pdf} vs {}", density.ln());
+        // identical samples (a deterministic model) have no density: the floor
+        assert_eq!(kde_log_pdf(&[[1.0, 1.0]; 20], [0.0, 0.0]), (KDE_LOG_PDF_FLOOR, true));
+        // far from every sample: clipped at the floor
+        assert_eq!(kde_log_pdf(&samples, [100.0, 100.0]).0, KDE_LOG_PDF_FLOOR);
     }
 }

@@ -128,5 +128,12 @@ fn eval_agrees_with_the_training_evaluator() {
             assert!(b > 0.01, "{format} {key}: the data must not be trivially linear ({b})");
             assert!((a - b).abs() <= 0.01 * b, "{format} {key}: rust {a} vs python {b}");
         }
+        // a pedestrian on either side of the 2 m line by rounding at most
+        let n = rust["pedestrians"].as_f64().unwrap();
+        let (a, b) = (rust["miss_rate"].as_f64().unwrap(), py["miss_rate"].as_f64().unwrap());
+        assert!((a - b).abs() * n <= 1.0, "{format} miss_rate: rust {a} vs python {b}");
+        assert!(rust["kde_nll"].as_f64().is_some(), "{rust}");
+        // linear is deterministic: every step is degenerate and scores the floor, in both
+        assert_eq!((rust["kde_nll"].as_f64(), rust["kde_degenerate_rate"].as_f64()), (py["kde_nll"].as_f64(), py["kde_degenerate_rate"].as_f64()), "{format}");
     }
 }
