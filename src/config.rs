@@ -100,12 +100,12 @@ pub struct LimitArgs {
     /// the track breaks: a pedestrian is predicted from the part after the gap, a vehicle is masked in it.
     #[arg(long, env = "PEDCAST_MAX_GAP_S", default_value_t = Limits::DEFAULT.max_gap_s)]
     pub max_gap_s: f64,
-    /// Most agent pairs one scene may have: pedestrians × (pedestrians + vehicles); 422 `too_many_pairs` beyond.
-    /// Bounds each inference's memory (README, "Memory").
+    /// Most pairs of agents the named model looks at in one scene (pedestrians × pedestrians if it is social, ×
+    /// vehicles if it uses vehicles); 422 `too_many_pairs` beyond. Bounds each inference's memory (README, "Memory").
     #[arg(long, env = "PEDCAST_MAX_SCENE_PAIRS", default_value_t = Limits::DEFAULT.max_scene_pairs)]
     pub max_scene_pairs: u64,
-    /// Most work one scene may ask for: num_samples × pedestrians × (pedestrians + vehicles); 422
-    /// `scene_too_costly` beyond. Bounds each inference's time and memory (README, "Memory").
+    /// Most work one scene may ask for: num_samples × those pairs (× pedestrians for a model without
+    /// interactions); 422 `scene_too_costly` beyond. Bounds each inference's time and memory (README, "Memory").
     #[arg(long, env = "PEDCAST_MAX_SCENE_COST", default_value_t = Limits::DEFAULT.max_scene_cost)]
     pub max_scene_cost: u64,
 }
@@ -148,8 +148,8 @@ pub struct ServeArgs {
     /// Longest wait for an inference slot before a 503, in milliseconds.
     #[arg(long, env = "PEDCAST_QUEUE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_QUEUE_TIMEOUT.as_millis() as u64)]
     pub queue_timeout_ms: u64,
-    /// Most pair-samples (num_samples × pedestrians × (pedestrians + vehicles)) running at once, over all
-    /// inferences; a scene waits in the queue until its cost fits (README, "Memory").
+    /// Most pair-samples (as for --max-scene-cost) running at once, over all inferences; a scene waits in the
+    /// queue until its cost fits (README, "Memory").
     #[arg(long, env = "PEDCAST_MAX_RUNNING_COST", default_value_t = PredictorConfig::DEFAULT_MAX_RUNNING_COST)]
     pub max_running_cost: u64,
     /// Longest inference, in milliseconds: a run still going is stopped (ONNX Runtime's terminate flag) and

@@ -33,10 +33,10 @@ pub struct Limits {
     /// Longest interval between two observations of an agent that is bridged by interpolation; at a longer gap
     /// the track breaks (a pedestrian's earlier observations are not used, a vehicle is masked in the gap).
     pub max_gap_s: f64,
-    /// Most agent pairs one scene may have, `pedestrians × (pedestrians + vehicles)`: what the pairwise models'
-    /// memory grows with (about 1 KB a pair for the PVI models, README "Memory").
+    /// Most pairs of agents a model may look at in one scene (`Work::pairs`): what the pairwise models' memory
+    /// grows with (README, "Memory").
     pub max_scene_pairs: u64,
-    /// Most pair-samples one scene may ask for, `num_samples × pairs`: what the per-sample social models' time and
+    /// Most pair-samples one scene may ask for (`Work::pair_samples`): what the per-sample social models' time and
     /// memory grow with (social-lstm).
     pub max_scene_cost: u64,
 }
@@ -158,10 +158,9 @@ impl Work {
 
     /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which and by how much.
     pub fn check(&self, model: &str, limits: &Limits) -> Result<(), PredictError> {
-        let model = model.to_string();
         if self.pairs > limits.max_scene_pairs {
             return Err(PredictError::TooManyPairs {
-                model,
+                model: model.to_string(),
                 pairs: self.pairs,
                 limit: limits.max_scene_pairs,
                 pedestrians: self.pedestrians,
@@ -169,7 +168,12 @@ impl Work {
             });
         }
         if self.pair_samples > limits.max_scene_cost {
-            return Err(PredictError::SceneTooCostly { model, cost: self.pair_samples, limit: limits.max_scene_cost, units: self.pairs.max(self.pedestrians) });
+            return Err(PredictError::SceneTooCostly {
+                model: model.to_string(),
+                cost: self.pair_samples,
+                limit: limits.max_scene_cost,
+                units: self.pairs.max(self.pedestrians),
+            });
         }
         Ok(())
     }
