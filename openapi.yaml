@@ -11,6 +11,10 @@ info:
     Every failure answers an `Error` object with a stable `code`.
 servers:
   - url: http://localhost:8080
+# No key unless the server runs with --api-keys-file (then the routes that list 401 need one).
+security:
+  - {}
+  - apiKey: []
 paths:
   /v1/predict:
     post:
@@ -29,6 +33,7 @@ paths:
                 - { t: 1.4, agents: [ { id: a, type: pedestrian, x: 1.8, y: 0.1 }, { id: 9, type: vehicle, x: -6.0, y: 3.0 } ] }
                 - { t: 2.8, agents: [ { id: a, type: pedestrian, x: 3.6, y: 0.2 }, { id: 9, type: vehicle, x: 8.0, y: 3.0 } ] }
       responses:
+        '401': { $ref: '#/components/responses/Unauthorized' }
         '200':
           description: The forecast.
           content:
@@ -51,6 +56,7 @@ paths:
           application/json:
             schema: { $ref: '#/components/schemas/BatchRequest' }
       responses:
+        '401': { $ref: '#/components/responses/Unauthorized' }
         '200':
           description: 'One result per scene, in order: a forecast or an error.'
           content:
@@ -67,6 +73,7 @@ paths:
       operationId: listModels
       summary: The loaded models and the default one.
       responses:
+        '401': { $ref: '#/components/responses/Unauthorized' }
         '200':
           description: Models.
           content:
@@ -79,6 +86,7 @@ paths:
       parameters:
         - { name: name, in: path, required: true, schema: { type: string }, example: si-pvi-conv }
       responses:
+        '401': { $ref: '#/components/responses/Unauthorized' }
         '200':
           description: The model.
           content:
@@ -119,6 +127,7 @@ paths:
       operationId: metrics
       summary: Prometheus metrics (text exposition format).
       responses:
+        '401': { $ref: '#/components/responses/Unauthorized' }
         '200':
           description: Metrics.
           content:
@@ -162,6 +171,7 @@ paths:
         - { name: t0, in: query, description: 'time of the last frame', schema: { type: number, minimum: -1e10, maximum: 1e10, default: 1000 } }
         - { name: num_samples, in: query, description: 'written into the scene', schema: { type: integer, minimum: 1, maximum: 100, default: 20 } }
       responses:
+        '401': { $ref: '#/components/responses/Unauthorized' }
         '200':
           description: The scene.
           content:
@@ -171,6 +181,11 @@ paths:
         '422': { $ref: '#/components/responses/Unprocessable' }
         '503': { $ref: '#/components/responses/Unavailable' }
 components:
+  securitySchemes:
+    apiKey:
+      type: http
+      scheme: bearer
+      description: 'Only when the server runs with `--api-keys-file`; /healthz, /readyz, /openapi.yaml and / never need it.'
   headers:
     Retry-After:
       description: Seconds to wait before retrying.
@@ -185,8 +200,13 @@ components:
     NotFound:
       description: 'Unknown model (`unknown_model`) or route (`route_not_found`).'
       content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+    Unauthorized:
+      description: 'With `--api-keys-file`: no `Authorization: Bearer <key>` (`api_key_missing`) or a key the server does not have (`api_key_unknown`). Without keys, never.'
+      headers:
+        WWW-Authenticate: { schema: { type: string } }
+      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
     Timeout:
-      description: 'The body did not arrive in time (`body_timeout`).'
+      description: 'The body did not arrive in time, or arrived slower than `--min-body-rate` (`body_timeout`).'
       content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
     TooLarge:
       description: 'The body exceeds the size limit (`body_too_large`).'
@@ -366,6 +386,8 @@ components:
                 - body_timeout
                 - route_not_found
                 - method_not_allowed
+                - api_key_missing
+                - api_key_unknown
                 - unknown_model
                 - num_samples_out_of_range
                 - no_frames

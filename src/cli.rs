@@ -8,10 +8,16 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use tracing_subscriber::EnvFilter;
 
+use axum::http::HeaderValue;
+
+use crate::admission::{Places, ReceiveBudget};
+use crate::auth::ApiKeys;
 use crate::config::{Cli, Command, EvalArgs, LogFormat, PredictArgs, RuntimeArgs, ServeArgs, SynthArgs};
+use crate::conn::{self, ConnConfig};
 use crate::error::ErrorEnvelope;
 use crate::http::{self, AppState};
 use crate::predict::{Predictor, PredictorConfig};
+use crate::reload::Reload;
 use crate::scene::PredictRequest;
 use crate::shutdown::{Drain, Shutdown};
 use crate::{eval, grpc, json, model, synth};
@@ -30,7 +36,7 @@ pub fn init_tracing(format: LogFormat, filter: &str) {
 pub fn execute(cli: Cli) -> anyhow::Result<u8> {
     init_tracing(cli.log_format, &cli.log);
     match cli.command {
-        Command::Serve(args) => serve(args),
+        Command::Serve(args) => serve(*args),
         Command::Predict(args) => predict(args),
         Command::Models(args) => models(args),
         Command::Synth(args) => synth_cmd(args),
@@ -42,16 +48,45 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async move {
         let metrics = crate::metrics::install();
+        let files = conn::raise_file_limit();
         let drain = Drain { delay: Duration::from_secs_f64(args.drain_delay_s.max(0.0)), timeout: Duration::from_secs_f64(args.drain_timeout_s.max(0.0)) };
         // One signal, two servers: each drains on its own (health / readiness off, delay, close, wait).
         let shutdown = Shutdown::on_signals();
+        let reload = Reload::on_sighup();
+        let keys = match &args.security.api_keys_file {
+            Some(path) => ApiKeys::from_file(path, &reload)?,
+            None => ApiKeys::none(),
+        };
+        let tls = |alpn: &[&[u8]]| match (&args.security.tls_cert, &args.security.tls_key) {
+            (Some(cert), Some(key)) => conn::tls_acceptor(cert, key, alpn).map(Some),
+            _ => Ok(None),
+        };
+        let http_conns = ConnConfig { tls: tls(&[b"h2", b"http/1.1"])?, ..args.conn_config("http", false) };
+        let grpc_conns = ConnConfig { tls: tls(&[b"h2"])?, ..args.conn_config("grpc", true) };
+        let wanted = 2 * http_conns.max_connections as u64 + 256;
+        if files < wanted {
+            tracing::warn!(open_files = files, wanted, "the open-file limit is below 2 × --max-connections + 256: accepting may fail before the limit");
+        }
+        let shared =
+            grpc::Shared { places: Places::new(args.max_in_flight), receive: ReceiveBudget::new(args.max_receiving_bytes, args.receive_rules()), keys };
+        let scheme = |tls: bool, plain: &'static str, secure: &'static str| if tls { secure } else { plain };
 
         // gRPC listens first, health NOT_SERVING, so that clients can watch the start-up.
-        let grpc_state = grpc::GrpcState::new(grpc::GrpcConfig { debug_panic: args.debug_routes, ..args.grpc.config() }).await;
+        let grpc_config = grpc::GrpcConfig { debug_panic: args.debug_routes, stream_send_timeout: grpc_conns.send_timeout, ..args.grpc.config() };
+        let grpc_state = grpc::GrpcState::new(grpc_config, shared.clone()).await;
         let grpc_listener = tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {}", args.grpc_addr))?;
         // Tests and scripts read this line to find the port when binding :0.
-        tracing::info!("listening on grpc://{}", grpc_listener.local_addr()?);
-        let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state.clone(), shutdown.clone(), drain));
+        tracing::info!("listening on {}://{}", scheme(grpc_conns.tls.is_some(), "grpc", "grpcs"), grpc_listener.local_addr()?);
+        let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state.clone(), grpc_conns, shutdown.clone(), drain));
+
+        if let Some(addr) = args.metrics_addr {
+            let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
+            tracing::info!("metrics on http://{}/metrics", listener.local_addr()?);
+            let (_close, never) = tokio::sync::oneshot::channel();
+            // Ends with the process: a scrape during the drain still sees the drain.
+            tokio::spawn(conn::serve(listener, http::metrics_router(metrics.clone()), args.conn_config("metrics", false), never));
+            std::mem::forget(_close);
+        }
 
         tokio::time::sleep(Duration::from_millis(args.debug_load_delay_ms)).await;
         let options = args.runtime.runtime_options();
@@ -61,20 +96,29 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         grpc_state.ready(predictor.clone()).await;
 
         let draining = Arc::new(AtomicBool::new(false));
+        let cors_origins = args
+            .security
+            .cors_origin
+            .iter()
+            .map(|o| HeaderValue::from_str(o.trim()).with_context(|| format!("--cors-origin {o:?} is not a valid origin")))
+            .collect::<anyhow::Result<Vec<_>>>()?;
         let state = AppState {
             predictor,
             metrics,
             draining: draining.clone(),
             max_body_bytes: args.limits.max_body_bytes,
-            body_timeout: Duration::from_secs(args.body_timeout_s),
-            in_flight: Arc::new(tokio::sync::Semaphore::new(args.max_in_flight.max(1))),
+            receive: shared.receive,
+            places: shared.places,
+            keys: shared.keys,
+            cors_origins,
+            metrics_elsewhere: args.metrics_addr.is_some(),
         };
         let app = http::router(state, args.debug_routes);
         let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {}", args.http_addr))?;
         let addr = listener.local_addr()?;
         // Tests and scripts read this line to find the port when binding :0.
-        tracing::info!("listening on http://{addr}");
-        let (http_result, grpc_result) = tokio::join!(http::serve(listener, app, draining, shutdown, drain), grpc_server);
+        tracing::info!("listening on {}://{addr}", scheme(http_conns.tls.is_some(), "http", "https"));
+        let (http_result, grpc_result) = tokio::join!(http::serve(listener, app, http_conns, draining, shutdown, drain), grpc_server);
         http_result?;
         grpc_result.context("the gRPC server task failed")??;
         tracing::info!("stopped");

@@ -6,6 +6,8 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+use crate::admission::ReceiveRules;
+use crate::conn::ConnConfig;
 use crate::eval;
 use crate::grpc::GrpcConfig;
 use crate::model::RuntimeOptions;
@@ -34,7 +36,7 @@ pub enum LogFormat {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Serve the REST API and the gRPC API.
-    Serve(ServeArgs),
+    Serve(Box<ServeArgs>),
     /// Forecast one scene file offline and print the same JSON the API answers.
     Predict(PredictArgs),
     /// List the models of the models folder with their contract metadata.
@@ -133,8 +135,15 @@ pub struct ServeArgs {
     /// load, with health NOT_SERVING until they are.
     #[arg(long, env = "PEDCAST_GRPC_ADDR", default_value = "0.0.0.0:50051")]
     pub grpc_addr: SocketAddr,
+    /// Serve `/metrics` on this address only (without API keys) instead of on the REST listener.
+    #[arg(long, env = "PEDCAST_METRICS_ADDR")]
+    pub metrics_addr: Option<SocketAddr>,
     #[command(flatten)]
     pub grpc: GrpcArgs,
+    #[command(flatten)]
+    pub conns: ConnArgs,
+    #[command(flatten)]
+    pub security: SecurityArgs,
     #[command(flatten)]
     pub runtime: RuntimeArgs,
     #[command(flatten)]
@@ -142,7 +151,8 @@ pub struct ServeArgs {
     /// Requests admitted beyond those running; more are answered 503 at once.
     #[arg(long, env = "PEDCAST_QUEUE_CAPACITY", default_value_t = PredictorConfig::DEFAULT_QUEUE_CAPACITY)]
     pub queue_capacity: usize,
-    /// HTTP prediction requests handled at once, bodies being read included; more are answered 503 at once.
+    /// Prediction requests handled at once, REST and gRPC together, counted from when the body has arrived (slow
+    /// uploads never hold one); more are answered 503 / RESOURCE_EXHAUSTED at once.
     #[arg(long, env = "PEDCAST_MAX_IN_FLIGHT", default_value_t = 256)]
     pub max_in_flight: usize,
     /// Longest wait for an inference slot before a 503, in milliseconds.
@@ -156,9 +166,17 @@ pub struct ServeArgs {
     /// answered 503 `inference_timeout`; 0 = no deadline.
     #[arg(long, env = "PEDCAST_INFERENCE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_INFERENCE_TIMEOUT.as_millis() as u64)]
     pub inference_timeout_ms: u64,
-    /// Longest time to receive a request body, in seconds.
+    /// Longest time to receive a request body (REST) or a Predict message (gRPC), in seconds, whatever its rate.
     #[arg(long, env = "PEDCAST_BODY_TIMEOUT_S", default_value_t = 30)]
     pub body_timeout_s: u64,
+    /// Slowest upload accepted, in bytes/s: after a 2 s grace, a body must have arrived at this rate on average,
+    /// else 408 `body_timeout` (gRPC: DEADLINE_EXCEEDED).
+    #[arg(long, env = "PEDCAST_MIN_BODY_RATE", default_value_t = ReceiveRules::DEFAULT_MIN_RATE)]
+    pub min_body_rate: u64,
+    /// Bytes of request bodies being received at once, both transports; a body that does not fit is refused
+    /// 503 `overloaded` (gRPC: RESOURCE_EXHAUSTED).
+    #[arg(long, env = "PEDCAST_MAX_RECEIVING_BYTES", default_value_t = 256 * 1024 * 1024)]
+    pub max_receiving_bytes: usize,
     /// On SIGTERM/SIGINT, seconds to keep serving with /readyz at 503 (so load balancers stop sending)
     /// before the listener closes and in-flight requests drain.
     #[arg(long, env = "PEDCAST_DRAIN_DELAY_S", default_value_t = 0.0)]
@@ -166,13 +184,59 @@ pub struct ServeArgs {
     /// Longest wait for in-flight requests after the listener closes, in seconds.
     #[arg(long, env = "PEDCAST_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
     pub drain_timeout_s: f64,
-    /// Test hook: adds POST /v1/debug/panic, which panics in its handler (and over gRPC, a Predict whose
-    /// request_id is "debug-panic").
-    #[arg(long, env = "PEDCAST_DEBUG_ROUTES", hide = true)]
+    /// For tests only, never in production: adds POST /v1/debug/panic, which panics in its handler (and over gRPC,
+    /// a Predict whose request_id is "debug-panic"), behind the API keys if there are any. Only this flag turns it
+    /// on; the environment cannot.
+    #[arg(long)]
     pub debug_routes: bool,
     /// Test hook: waits this long before loading the models (to observe the start-up health states).
     #[arg(long, env = "PEDCAST_DEBUG_LOAD_DELAY_MS", hide = true, default_value_t = 0)]
     pub debug_load_delay_ms: u64,
+}
+
+/// The rules of both listeners' connections (src/conn.rs).
+#[derive(Debug, Clone, Args)]
+pub struct ConnArgs {
+    /// Open connections per listener; more wait in the kernel's accept backlog.
+    #[arg(long, env = "PEDCAST_MAX_CONNECTIONS", default_value_t = ConnConfig::DEFAULT_MAX_CONNECTIONS)]
+    pub max_connections: usize,
+    /// Longest wait for a request head: from accepting a connection (TLS handshake included) and, over HTTP/1,
+    /// from the first byte of each later head, in seconds; then the connection is closed.
+    #[arg(long, env = "PEDCAST_HEADER_TIMEOUT_S", default_value_t = ConnConfig::DEFAULT_HEADER_TIMEOUT.as_secs_f64())]
+    pub header_timeout_s: f64,
+    /// A connection without a request for this long is closed (HTTP/2: GOAWAY), in seconds. Keep it above the
+    /// load balancer's own idle timeout.
+    #[arg(long, env = "PEDCAST_IDLE_TIMEOUT_S", default_value_t = ConnConfig::DEFAULT_IDLE_TIMEOUT.as_secs_f64())]
+    pub idle_timeout_s: f64,
+    /// A connection whose client does not read what it is sent for this long is closed, in seconds (a
+    /// PredictStream whose client does not read its answers ends with DEADLINE_EXCEEDED after as long).
+    #[arg(long, env = "PEDCAST_SEND_TIMEOUT_S", default_value_t = ConnConfig::DEFAULT_SEND_TIMEOUT.as_secs_f64())]
+    pub send_timeout_s: f64,
+    /// Streams (calls) at once on one HTTP/2 connection.
+    #[arg(long, env = "PEDCAST_HTTP2_MAX_CONCURRENT_STREAMS", default_value_t = ConnConfig::DEFAULT_HTTP2_MAX_CONCURRENT_STREAMS)]
+    pub http2_max_concurrent_streams: u32,
+    /// Seconds between HTTP/2 PINGs on a connection (0 = none); one unanswered within 20 s closes it.
+    #[arg(long, env = "PEDCAST_HTTP2_KEEPALIVE_S", default_value_t = ConnConfig::DEFAULT_HTTP2_KEEPALIVE_INTERVAL.as_secs_f64())]
+    pub http2_keepalive_s: f64,
+}
+
+/// Who may call, and how the bytes travel.
+#[derive(Debug, Clone, Args)]
+pub struct SecurityArgs {
+    /// API keys, one per line: every route but /healthz, /readyz, /openapi.yaml and the viewer page (gRPC: but
+    /// health and reflection) then needs `Authorization: Bearer <key>`; re-read on SIGHUP.
+    #[arg(long, env = "PEDCAST_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
+    /// TLS certificate chain (PEM) for both listeners; needs --tls-key.
+    #[arg(long, env = "PEDCAST_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM) for both listeners; needs --tls-cert.
+    #[arg(long, env = "PEDCAST_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// Origins allowed to call the REST API from a browser page served elsewhere (CORS), e.g.
+    /// `https://ops.example.com`; repeat or separate by commas. None by default.
+    #[arg(long, env = "PEDCAST_CORS_ORIGIN", value_delimiter = ',')]
+    pub cors_origin: Vec<String>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -194,12 +258,35 @@ impl GrpcArgs {
             max_recv_bytes: self.grpc_max_recv_bytes,
             max_send_bytes: self.grpc_max_send_bytes,
             stream_window: self.grpc_stream_window.max(1),
+            stream_send_timeout: ConnConfig::DEFAULT_SEND_TIMEOUT,
             debug_panic: false,
         }
     }
 }
 
 impl ServeArgs {
+    /// The rules of a listener, without TLS.
+    pub fn conn_config(&self, transport: &'static str, http2_only: bool) -> ConnConfig {
+        let secs = |s: f64| Duration::from_secs_f64(s.max(0.001));
+        let c = &self.conns;
+        ConnConfig {
+            transport,
+            max_connections: c.max_connections.max(1),
+            header_timeout: secs(c.header_timeout_s),
+            idle_timeout: secs(c.idle_timeout_s),
+            send_timeout: secs(c.send_timeout_s),
+            http2_only,
+            http2_max_concurrent_streams: c.http2_max_concurrent_streams.max(1),
+            http2_keepalive_interval: (c.http2_keepalive_s > 0.0).then(|| secs(c.http2_keepalive_s)),
+            http2_keepalive_timeout: ConnConfig::DEFAULT_HTTP2_KEEPALIVE_TIMEOUT,
+            tls: None,
+        }
+    }
+
+    pub fn receive_rules(&self) -> ReceiveRules {
+        ReceiveRules { min_rate: self.min_body_rate.max(1), grace: ReceiveRules::DEFAULT_GRACE, timeout: Duration::from_secs(self.body_timeout_s.max(1)) }
+    }
+
     pub fn predictor_config(&self) -> PredictorConfig {
         PredictorConfig {
             limits: self.limits.limits(),

@@ -19,6 +19,9 @@ use tonic_health::ServingStatus;
 use tonic_types::{ErrorDetails, FieldViolation, StatusExt};
 use tracing::Instrument;
 
+use crate::admission::{receive_error, Places, ReceiveBudget, ReceiveError};
+use crate::auth::{ApiKeys, AuthError};
+use crate::conn::{self, ConnConfig};
 use crate::engine::ModelInfo;
 use crate::error::{panic_message, ErrorKind, PredictError};
 use crate::metrics as m;
@@ -211,8 +214,19 @@ pub struct GrpcConfig {
     pub max_send_bytes: usize,
     /// Requests of one PredictStream in flight at once (answers still go out in request order).
     pub stream_window: usize,
+    /// Longest a PredictStream answer may wait for the client to read it; then the stream ends (DEADLINE_EXCEEDED)
+    /// and what it held is freed.
+    pub stream_send_timeout: Duration,
     /// Test hook (`--debug-routes`): a Predict with request_id "debug-panic" panics in its handler.
     pub debug_panic: bool,
+}
+
+/// What the gRPC server shares with REST: the same prediction places, receive budget and keys.
+#[derive(Clone)]
+pub struct Shared {
+    pub places: Places,
+    pub receive: ReceiveBudget,
+    pub keys: ApiKeys,
 }
 
 /// The state the gRPC server shares with the rest of the process: the predictor (set once the models are
@@ -222,12 +236,13 @@ pub struct GrpcState {
     predictor: Arc<OnceLock<Predictor>>,
     health: HealthReporter,
     config: GrpcConfig,
+    shared: Shared,
 }
 
 impl GrpcState {
     /// NOT_SERVING, for "" and the prediction service, until `ready`.
-    pub async fn new(config: GrpcConfig) -> Self {
-        let st = GrpcState { predictor: Arc::new(OnceLock::new()), health: HealthReporter::new(), config };
+    pub async fn new(config: GrpcConfig, shared: Shared) -> Self {
+        let st = GrpcState { predictor: Arc::new(OnceLock::new()), health: HealthReporter::new(), config, shared };
         st.set_health(ServingStatus::NotServing).await;
         st
     }
@@ -287,12 +302,17 @@ impl Drop for Recorded {
     }
 }
 
-/// One request through the core, answered as a response or as the status `Predict` would fail with.
-async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
+/// One request through the core, in one of the prediction places shared with REST, answered as a response or as
+/// the status `Predict` would fail with.
+async fn predict_one(predictor: &Predictor, places: &Places, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
     let mut recorded = Recorded { route, started: Instant::now(), answered: None };
     let request_id = req.request_id.clone();
     let span = tracing::debug_span!("grpc", method = route, request_id = %request_id);
-    match predictor.predict(to_core(req)).instrument(span).await {
+    let answer = match places.take() {
+        Ok(_place) => predictor.predict(to_core(req)).instrument(span).await,
+        Err(e) => Err(e),
+    };
+    match answer {
         Ok(forecast) => {
             recorded.answered = Some((forecast.model.clone(), Code::Ok));
             Ok(to_pb(request_id, forecast))
@@ -337,38 +357,70 @@ impl PredictorRpc for GrpcState {
         if self.config.debug_panic && request.get_ref().request_id == "debug-panic" {
             panic!("panic requested through the debug hook");
         }
-        predict_one(predictor, PREDICT, request.into_inner()).await.map(Response::new).map_err(|(_, status)| status)
+        predict_one(predictor, &self.shared.places, PREDICT, request.into_inner()).await.map(Response::new).map_err(|(_, status)| status)
     }
 
     type PredictStreamStream = ResponseStream;
 
     /// Up to `stream_window` requests run at once, each as its own task (so that they progress while the client
-    /// is slow to read), and answers leave in request order (`buffered`). When the client cancels, tonic drops
-    /// this stream, and with it every request not yet answered: their tasks are aborted, their admission and
-    /// queue places released at once (an inference already running finishes, unseen).
+    /// is slow to read), and answers leave in request order (`buffered`) through a channel of `stream_window`
+    /// answers. A client that stops reading therefore stops the stream from taking more requests, and once an
+    /// answer has waited `stream_send_timeout` for it, the stream ends with DEADLINE_EXCEEDED: its requests are
+    /// dropped and what it held is freed. When the client cancels, tonic drops the stream, and with it every
+    /// request not yet answered: their tasks are aborted, their places released at once (an inference already
+    /// running finishes, unseen).
     async fn predict_stream(&self, request: Request<Streaming<pb::PredictRequest>>) -> Result<Response<ResponseStream>, Status> {
         let in_flight = InFlight::new();
         let predictor = self.predictor()?.clone();
+        let places = self.shared.places.clone();
         let window = self.config.stream_window.max(1);
-        let answers = request
-            .into_inner()
-            .map(move |msg| {
-                let _held = &in_flight;
-                let predictor = predictor.clone();
-                AbortOnDrop(tokio::spawn(async move {
-                    match msg {
-                        Ok(req) => Ok(predict_one(&predictor, PREDICT_STREAM, req).await.unwrap_or_else(|(request_id, status)| pb::PredictResponse {
-                            request_id,
-                            error: Some(rpc_status(&status)),
-                            ..Default::default()
-                        })),
-                        // The stream itself broke (e.g. a message over the size limit): it ends with that status.
-                        Err(status) => Err(status),
+        let send_timeout = self.config.stream_send_timeout;
+        let mut answers =
+            request
+                .into_inner()
+                .map(move |msg| {
+                    let (predictor, places) = (predictor.clone(), places.clone());
+                    AbortOnDrop(tokio::spawn(async move {
+                        match msg {
+                            Ok(req) => Ok(predict_one(&predictor, &places, PREDICT_STREAM, req).await.unwrap_or_else(|(request_id, status)| {
+                                pb::PredictResponse { request_id, error: Some(rpc_status(&status)), ..Default::default() }
+                            })),
+                            // The stream itself broke (e.g. a message over the size limit): it ends with that status.
+                            Err(status) => Err(status),
+                        }
+                    }))
+                })
+                .buffered(window);
+        // One more slot than the window, kept for the status that ends a stream its client stopped reading.
+        let (tx, rx) = tokio::sync::mpsc::channel(window + 1);
+        tokio::spawn(async move {
+            let _held = in_flight;
+            let Ok(last) = tx.clone().reserve_owned().await else { return };
+            loop {
+                // Stop at once when the client has gone, without waiting for the next request.
+                let next = tokio::select! {
+                    next = answers.next() => next,
+                    () = tx.closed() => return,
+                };
+                let Some(answer) = next else { return };
+                let failed = answer.is_err();
+                match tx.send_timeout(answer, send_timeout).await {
+                    Ok(()) if !failed => {}
+                    Ok(()) => return,
+                    Err(tokio::sync::mpsc::error::SendTimeoutError::Closed(_)) => return,
+                    Err(tokio::sync::mpsc::error::SendTimeoutError::Timeout(_)) => {
+                        counter!(m::REJECTED, "reason" => "stream_not_read").increment(1);
+                        // The client gets this after the answers before it, if it ever reads again.
+                        last.send(Err(Status::deadline_exceeded(format!(
+                            "the client did not read its answers for {} s; the stream was ended",
+                            send_timeout.as_secs()
+                        ))));
+                        return;
                     }
-                }))
-            })
-            .buffered(window);
-        Ok(Response::new(Box::pin(answers)))
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
     }
 
     async fn list_models(&self, _request: Request<pb::ListModelsRequest>) -> Result<Response<pb::ListModelsResponse>, Status> {
@@ -388,7 +440,7 @@ fn panic_status(err: Box<dyn std::any::Any + Send + 'static>) -> tonic::codegen:
 
 /// Serves Predictor, Health and reflection until `shutdown`, then drains (`shutdown::serve_and_drain`): health
 /// NOT_SERVING from the start of the drain delay.
-pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, shutdown: Shutdown, drain: Drain) -> anyhow::Result<()> {
+pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: ConnConfig, shutdown: Shutdown, drain: Drain) -> anyhow::Result<()> {
     let reflection = || {
         tonic_reflection::server::Builder::configure()
             .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
@@ -397,25 +449,53 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, shutdown
     let reflection_v1 = reflection().build_v1()?;
     let reflection_v1alpha = reflection().build_v1alpha()?;
     let health = HealthServer::new(HealthService::from_health_reporter(state.health.clone()));
-    let predictor =
-        PredictorServer::new(state.clone()).max_decoding_message_size(state.config.max_recv_bytes).max_encoding_message_size(state.config.max_send_bytes);
-    // No Nagle: a small answer must not wait for the client's delayed ACK (40 ms on Linux).
-    let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
-    let serve = |close: tokio::sync::oneshot::Receiver<()>| async move {
-        tonic::transport::Server::builder()
-            .layer(tower_http::catch_panic::CatchPanicLayer::custom(panic_status))
-            .add_service(health)
-            .add_service(predictor)
-            .add_service(reflection_v1)
-            .add_service(reflection_v1alpha)
-            .serve_with_incoming_shutdown(incoming, async {
-                let _ = close.await;
-            })
-            .await?;
-        Ok(())
-    };
+    let keys = state.shared.keys.clone();
+    let predictor = tonic::service::interceptor::InterceptedService::new(
+        PredictorServer::new(state.clone()).max_decoding_message_size(state.config.max_recv_bytes).max_encoding_message_size(state.config.max_send_bytes),
+        move |req: Request<()>| check_key(&keys, &req).map(|()| req),
+    );
+    let receive = state.shared.receive.clone();
+    let app = tonic::service::Routes::new(health)
+        .add_service(predictor)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .prepare()
+        .into_axum_router()
+        .layer(axum::middleware::map_request(move |req: axum::extract::Request| std::future::ready(receiving(&receive, req))))
+        .layer(tower_http::catch_panic::CatchPanicLayer::custom(panic_status));
+    let serve = |close: tokio::sync::oneshot::Receiver<()>| conn::serve(listener, app, conns, close);
     let announce = async move { state.draining().await };
     shutdown::serve_and_drain("grpc", serve, shutdown, announce, drain).await
+}
+
+/// With API keys, the prediction service needs one (`authorization: Bearer <key>` metadata); health and
+/// reflection stay open.
+fn check_key(keys: &ApiKeys, req: &Request<()>) -> Result<(), Status> {
+    keys.check(req.metadata().get("authorization").map(|v| v.as_bytes())).map_err(|e: AuthError| {
+        counter!(m::AUTH_FAILURES, "transport" => "grpc").increment(1);
+        let mut details = ErrorDetails::new();
+        details.set_error_info(e.code(), ERROR_DOMAIN, HashMap::new());
+        Status::with_error_details(Code::Unauthenticated, e.to_string(), details)
+    })
+}
+
+/// A unary Predict's message is received under the receive budget and the minimum rate it shares with REST
+/// bodies (a stream's messages are bounded by its window and HTTP/2 flow control instead).
+fn receiving(receive: &ReceiveBudget, req: axum::extract::Request) -> axum::extract::Request {
+    if req.uri().path() != PREDICT {
+        return req;
+    }
+    req.map(|body| {
+        let body = http_body_util::BodyExt::map_err(receive.receive(body), |e| {
+            let status = match receive_error(e.as_ref()) {
+                Some(ReceiveError::BudgetFull) => status_of(&ReceiveError::overloaded()),
+                Some(late) => Status::deadline_exceeded(late.to_string()),
+                None => return e,
+            };
+            Box::new(status) as Box<dyn std::error::Error + Send + Sync>
+        });
+        axum::body::Body::new(body)
+    })
 }
 
 #[cfg(test)]

@@ -24,6 +24,9 @@ use tower_http::trace::{DefaultOnResponse, TraceLayer};
 use tower_http::LatencyUnit;
 use tracing::Level;
 
+use crate::admission::{receive_error, Place, Places, ReceiveBudget, ReceiveError};
+use crate::auth::{ApiKeys, AuthError};
+use crate::conn::{self, ConnConfig};
 use crate::error::{panic_message, Detail, ErrorBody, ErrorEnvelope, ErrorKind, PredictError};
 use crate::json;
 use crate::metrics as m;
@@ -54,10 +57,15 @@ pub struct AppState {
     /// Set on SIGTERM: /readyz answers 503 so that load balancers stop sending before the listener closes.
     pub draining: Arc<AtomicBool>,
     pub max_body_bytes: usize,
-    pub body_timeout: Duration,
-    /// Prediction requests being received or answered. Bounds memory (each may hold a body of up to
-    /// `max_body_bytes`) where the predictor's queue only bounds parsed scenes.
-    pub in_flight: Arc<tokio::sync::Semaphore>,
+    /// Bodies being received: their bytes, their rate (shared with gRPC).
+    pub receive: ReceiveBudget,
+    /// Requests whose body has arrived, until answered (shared with gRPC).
+    pub places: Places,
+    pub keys: ApiKeys,
+    /// Origins allowed to call from a browser page hosted elsewhere (CORS); empty: none.
+    pub cors_origins: Vec<HeaderValue>,
+    /// `/metrics` is served on its own listener (`--metrics-addr`), not on this one.
+    pub metrics_elsewhere: bool,
 }
 
 /// The statuses of core errors, by kind.
@@ -78,8 +86,10 @@ pub enum ApiError {
     Core(#[from] PredictError),
     #[error("the request body is larger than the limit of {limit} bytes; split the scene or the batch")]
     BodyTooLarge { limit: usize },
-    #[error("the request body did not arrive within {seconds} s")]
-    BodyTimeout { seconds: u64 },
+    #[error("{reason}; send the body in one go, or faster")]
+    BodyTimeout { reason: String },
+    #[error(transparent)]
+    Auth(#[from] AuthError),
     #[error("no route {method} {path}; see GET /openapi.yaml for the API")]
     RouteNotFound { method: String, path: String },
     #[error("method {method} is not allowed on {path}")]
@@ -88,7 +98,8 @@ pub enum ApiError {
 
 impl ApiError {
     /// The codes of the HTTP-only cases; the core's are `PredictError::CODES`.
-    pub const CODES: &'static [&'static str] = &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed"];
+    pub const CODES: &'static [&'static str] =
+        &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed", "api_key_missing", "api_key_unknown"];
 
     pub fn code(&self) -> &'static str {
         match self {
@@ -97,6 +108,7 @@ impl ApiError {
             ApiError::BodyTimeout { .. } => Self::CODES[1],
             ApiError::RouteNotFound { .. } => Self::CODES[2],
             ApiError::MethodNotAllowed { .. } => Self::CODES[3],
+            ApiError::Auth(e) => e.code(),
         }
     }
 
@@ -108,6 +120,7 @@ impl ApiError {
             ApiError::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
             ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
+            ApiError::Auth(_) => StatusCode::UNAUTHORIZED,
         }
     }
 
@@ -128,10 +141,16 @@ impl IntoResponse for ApiError {
             tracing::debug!(code = self.code(), "{self}");
         }
         let mut resp = json_response(status, &self.envelope());
-        if let ApiError::Core(e) = &self {
-            if let Some(s) = e.retry_after() {
-                resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
+        match &self {
+            ApiError::Core(e) => {
+                if let Some(s) = e.retry_after() {
+                    resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(s));
+                }
             }
+            ApiError::Auth(_) => {
+                resp.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer realm=\"pedcast\""));
+            }
+            _ => {}
         }
         resp
     }
@@ -145,8 +164,9 @@ fn json_response<T: Serialize>(status: StatusCode, body: &T) -> Response {
 }
 
 /// A JSON body under the server's size and time limits, whose every rejection is an API error
-/// (axum's own `Json` answers plain text and insists on a content type; curl's `-d` sends a form type).
-pub struct JsonBody<T>(pub T);
+/// (axum's own `Json` answers plain text and insists on a content type; curl's `-d` sends a form type), and the
+/// prediction place it took once it had arrived.
+pub struct JsonBody<T>(pub T, Place);
 
 /// Bodies above this are parsed on the blocking pool: a 4 MiB scene takes tens of milliseconds to parse, which
 /// would stall every other connection served by the same async worker.
@@ -157,6 +177,7 @@ impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T>
 
     async fn from_request(req: Request, st: &AppState) -> Result<Self, ApiError> {
         let bytes = read_body(req.into_body(), st).await?;
+        let place = st.places.take()?;
         let parsed = if bytes.len() <= PARSE_INLINE_MAX {
             json::parse(&bytes)
         } else {
@@ -164,21 +185,23 @@ impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T>
                 .await
                 .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("parse task failed: {e}") }))
         };
-        Ok(JsonBody(parsed?))
+        Ok(JsonBody(parsed?, place))
     }
 }
 
 async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> {
     let limit = st.max_body_bytes;
-    match tokio::time::timeout(st.body_timeout, axum::body::to_bytes(body, limit)).await {
-        Err(_) => Err(ApiError::BodyTimeout { seconds: st.body_timeout.as_secs() }),
-        Ok(Ok(bytes)) => Ok(bytes),
-        Ok(Err(e)) => {
-            let too_large = std::error::Error::source(&e).is_some_and(|s| s.is::<http_body_util::LengthLimitError>());
-            Err(if too_large {
-                ApiError::BodyTooLarge { limit }
-            } else {
-                ApiError::Core(PredictError::MalformedJson { reason: format!("the body could not be read: {e}") })
+    match axum::body::to_bytes(Body::new(st.receive.receive(body)), limit).await {
+        Ok(bytes) => Ok(bytes),
+        Err(e) => {
+            let source = std::error::Error::source(&e);
+            if source.is_some_and(|s| s.is::<http_body_util::LengthLimitError>()) {
+                return Err(ApiError::BodyTooLarge { limit });
+            }
+            Err(match source.and_then(receive_error) {
+                Some(ReceiveError::BudgetFull) => ApiError::Core(ReceiveError::overloaded()),
+                Some(late) => ApiError::BodyTimeout { reason: late.to_string() },
+                None => ApiError::Core(PredictError::MalformedJson { reason: format!("the body could not be read: {e}") }),
             })
         }
     }
@@ -195,14 +218,14 @@ fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -
     resp
 }
 
-async fn predict(State(st): State<AppState>, JsonBody(req): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
+async fn predict(State(st): State<AppState>, JsonBody(req, _place): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
     let forecast = st.predictor.predict(req).await?;
     let started = Instant::now();
     let json = json::forecast(&forecast);
     Ok(forecast_response(json, forecast.model, started))
 }
 
-async fn predict_batch(State(st): State<AppState>, JsonBody(batch): JsonBody<BatchRequest>) -> Result<Response, ApiError> {
+async fn predict_batch(State(st): State<AppState>, JsonBody(batch, _place): JsonBody<BatchRequest>) -> Result<Response, ApiError> {
     let scenes = batch.scenes.iter().map(|raw| json::parse::<PredictRequest>(raw.get().as_bytes())).collect();
     let results = st.predictor.predict_batch(scenes).await?;
     let mut models: Vec<&str> = results.iter().filter_map(|r| r.as_ref().ok().map(|f| f.model.as_str())).collect();
@@ -357,35 +380,43 @@ async fn close_when_draining(State(st): State<AppState>, req: Request, next: Nex
     resp
 }
 
-/// Refuses a prediction request at once when `in_flight` are already being handled, before its body is read.
-async fn limit_in_flight(State(st): State<AppState>, req: Request, next: Next) -> Response {
-    match st.in_flight.clone().try_acquire_owned() {
-        Ok(_permit) => next.run(req).await,
-        Err(_) => {
-            counter!(m::REJECTED, "reason" => "in_flight_limit").increment(1);
-            ApiError::Core(PredictError::Overloaded { reason: "too many requests in flight", retry_after_s: 1 }).into_response()
+/// A prediction place for a request without a body (`/v1/synth`), refused at once when all are taken.
+async fn take_place(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    match st.places.take() {
+        Ok(_place) => next.run(req).await,
+        Err(e) => ApiError::Core(e).into_response(),
+    }
+}
+
+/// With `--api-keys-file`, every route but the probes, the viewer page and the spec needs a key.
+async fn require_key(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    match st.keys.check(req.headers().get(header::AUTHORIZATION).map(HeaderValue::as_bytes)) {
+        Ok(()) => next.run(req).await,
+        Err(e) => {
+            counter!(m::AUTH_FAILURES, "transport" => "http").increment(1);
+            ApiError::Auth(e).into_response()
         }
     }
 }
 
 pub fn router(st: AppState, debug_routes: bool) -> Router {
-    // Probes and metrics stay outside the in-flight limit: an overloaded server must still say so.
-    let predictions = Router::new()
+    // Probes and metrics stay outside the prediction places: an overloaded server must still say so.
+    let mut keyed = Router::new()
         .route("/v1/predict", post(predict))
         .route("/v1/predict/batch", post(predict_batch))
-        .route("/v1/synth", get(crate::viewer::synth))
-        .route_layer(middleware::from_fn_with_state(st.clone(), limit_in_flight));
-    let mut api = predictions
+        .route("/v1/synth", get(crate::viewer::synth).route_layer(middleware::from_fn_with_state(st.clone(), take_place)))
         .route("/v1/models", get(list_models))
-        .route("/v1/models/{name}", get(get_model))
-        .route("/healthz", get(healthz))
-        .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics_text))
-        .route("/openapi.yaml", get(openapi))
-        .route("/", get(crate::viewer::index));
-    if debug_routes {
-        api = api.route("/v1/debug/panic", post(debug_panic));
+        .route("/v1/models/{name}", get(get_model));
+    if !st.metrics_elsewhere {
+        keyed = keyed.route("/metrics", get(metrics_text));
     }
+    if debug_routes {
+        keyed = keyed.route("/v1/debug/panic", post(debug_panic));
+    }
+    if st.keys.enabled() {
+        keyed = keyed.route_layer(middleware::from_fn_with_state(st.clone(), require_key));
+    }
+    let api = keyed.route("/healthz", get(healthz)).route("/readyz", get(readyz)).route("/openapi.yaml", get(openapi)).route("/", get(crate::viewer::index));
     let make_id = MakeId { prefix: rand::random(), next: Arc::new(AtomicU64::new(1)) };
     let trace = TraceLayer::new_for_http()
         .make_span_with(|req: &axum::http::Request<Body>| {
@@ -394,7 +425,8 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         })
         .on_request(())
         .on_response(DefaultOnResponse::new().level(Level::INFO).latency_unit(LatencyUnit::Micros));
-    api.fallback(not_found)
+    let api = api
+        .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         // Panics are caught inside the metrics layer, so that they are counted as the 500s they become.
         .layer(CatchPanicLayer::custom(panic_response))
@@ -402,21 +434,47 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         .layer(middleware::from_fn_with_state(st.clone(), close_when_draining))
         .layer(ServiceBuilder::new().layer(SetRequestIdLayer::x_request_id(make_id)).layer(trace).layer(PropagateRequestIdLayer::x_request_id()))
         // Outermost: an oversized or garbled id never reaches the logs or the answer.
-        .layer(middleware::from_fn(sanitize_request_id))
-        .with_state(st)
+        .layer(middleware::from_fn(sanitize_request_id));
+    let api = match cors(&st.cors_origins) {
+        // Outside the key check: a browser's preflight carries no credentials.
+        Some(cors) => api.layer(cors),
+        None => api,
+    };
+    api.with_state(st)
+}
+
+/// Answers preflights and adds the CORS headers for the allowed origins, nothing for others.
+fn cors(origins: &[HeaderValue]) -> Option<tower_http::cors::CorsLayer> {
+    use tower_http::cors::{AllowOrigin, CorsLayer};
+    if origins.is_empty() {
+        return None;
+    }
+    Some(
+        CorsLayer::new()
+            .allow_origin(AllowOrigin::list(origins.iter().cloned()))
+            .allow_methods([Method::GET, Method::POST])
+            .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION, header::HeaderName::from_static("x-request-id")])
+            .expose_headers([header::RETRY_AFTER, header::HeaderName::from_static("x-request-id")])
+            .max_age(Duration::from_secs(600)),
+    )
+}
+
+/// The router of `--metrics-addr`: `/metrics` alone, without keys (keep that address off the public network).
+pub fn metrics_router(handle: PrometheusHandle) -> Router {
+    Router::new().route("/metrics", get(move || async move { ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], handle.render()).into_response() }))
 }
 
 /// Serves until `shutdown`, then drains (`shutdown::serve_and_drain`): `/readyz` answers 503 from the start of
 /// the drain delay.
-pub async fn serve(listener: tokio::net::TcpListener, app: Router, draining: Arc<AtomicBool>, shutdown: Shutdown, drain: Drain) -> anyhow::Result<()> {
-    let serve = |close: tokio::sync::oneshot::Receiver<()>| async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async {
-                let _ = close.await;
-            })
-            .await?;
-        Ok(())
-    };
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    app: Router,
+    conns: ConnConfig,
+    draining: Arc<AtomicBool>,
+    shutdown: Shutdown,
+    drain: Drain,
+) -> anyhow::Result<()> {
+    let serve = |close: tokio::sync::oneshot::Receiver<()>| conn::serve(listener, app, conns, close);
     let announce = async move { draining.store(true, Ordering::SeqCst) };
     shutdown::serve_and_drain("http", serve, shutdown, announce, drain).await
 }

@@ -6,8 +6,11 @@
 //! `cli` loads into the registry (the only module that touches `ort`); `json` is the REST spelling of the core's
 //! types.
 
+pub mod admission;
+pub mod auth;
 pub mod cli;
 pub mod config;
+pub mod conn;
 pub mod contract;
 pub mod engine;
 pub mod error;
@@ -19,6 +22,7 @@ pub mod metrics;
 pub mod model;
 pub mod predict;
 pub mod registry;
+pub mod reload;
 pub mod sampling;
 pub mod scene;
 pub mod shutdown;

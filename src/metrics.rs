@@ -15,6 +15,10 @@ pub const INFERENCES_RUNNING: &str = "pedcast_inferences_running";
 pub const SERIALIZATION_SECONDS: &str = "pedcast_serialization_seconds";
 pub const SCENE_PEDESTRIANS: &str = "pedcast_scene_pedestrians";
 pub const REJECTED: &str = "pedcast_rejected_total";
+pub const CONNECTIONS: &str = "pedcast_connections_open";
+pub const CONNECTIONS_CLOSED: &str = "pedcast_connections_closed_total";
+pub const ACCEPT_ERRORS: &str = "pedcast_accept_errors_total";
+pub const AUTH_FAILURES: &str = "pedcast_auth_failures_total";
 
 /// Installs the process-wide recorder once; later calls get the same handle (tests and benches build several
 /// servers in one process).
@@ -52,4 +56,11 @@ fn describe() {
     describe_histogram!(SERIALIZATION_SECONDS, Unit::Seconds, "response serialization");
     describe_histogram!(SCENE_PEDESTRIANS, "pedestrians predicted per scene");
     describe_counter!(REJECTED, "requests refused for overload, by reason");
+    describe_gauge!(CONNECTIONS, "open connections, by transport");
+    describe_counter!(
+        CONNECTIONS_CLOSED,
+        "connections closed by the server, by transport and reason (idle_timeout, header_timeout, send_timeout, tls_handshake, drain)"
+    );
+    describe_counter!(ACCEPT_ERRORS, "failed accepts (e.g. out of file descriptors), by transport");
+    describe_counter!(AUTH_FAILURES, "requests refused for a missing or unknown API key, by transport");
 }

@@ -10,18 +10,6 @@ use std::time::{Duration, Instant};
 use common::*;
 use serde_json::{json, Value};
 
-fn rss_mb(pid: i32) -> f64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("proc status");
-    let kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()).and_then(|v| v.parse().ok()).expect("VmRSS");
-    kb / 1024.0
-}
-
-/// The value of a metric line that starts with `prefix` (name and labels), summed over matching lines.
-fn metric(server: &Server, prefix: &str) -> f64 {
-    let (_, text, _) = get(&server.url("/metrics"));
-    text.lines().filter(|l| l.starts_with(prefix)).filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok()).sum()
-}
-
 /// Sends a whole request on a raw connection; the caller hangs up by dropping it before the answer.
 fn post_raw(server: &Server, path: &str, body: &str) -> TcpStream {
     let addr = server.base.trim_start_matches("http://").to_string();
@@ -36,14 +24,6 @@ fn post_and_hang_up(server: &Server, path: &str, body: &str) {
     let s = post_raw(server, path, body);
     std::thread::sleep(Duration::from_millis(150));
     drop(s);
-}
-
-fn wait_for(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !ok() {
-        assert!(start.elapsed() < limit, "{what}: not within {limit:?}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 /// Crowded scenes (150 pedestrians, 40 vehicles) that keep one inference slot busy for a while.

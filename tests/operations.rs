@@ -165,10 +165,14 @@ fn the_default_model_is_si_pvi_conv_when_shipped() {
     assert_eq!(list["default"], json!(want));
 }
 
+/// Changed on purpose (issue 14): a place is taken once the body has arrived, so a slow upload holds none, and
+/// a request beyond the limit is refused at once.
 #[test]
-fn requests_beyond_the_in_flight_limit_are_refused_before_their_bodies_arrive() {
-    let server = Server::start(&["--max-in-flight", "1"]);
+fn slow_uploads_hold_no_place_and_requests_beyond_the_in_flight_limit_are_refused_at_once() {
+    let server = Server::start(&["--max-in-flight", "1", "--pool-size", "1"]);
     let slow = slow_body(&server);
+    assert_eq!(post(&server.url("/v1/predict"), synth(3, 1, 1, 2.5).to_string()).0, 200, "a slow upload held the only place");
+    let busy = hold_a_place(&server);
     let started = Instant::now();
     let (s, v, headers) = post(&server.url("/v1/predict"), synth(3, 1, 1, 2.5).to_string());
     assert!(started.elapsed() < Duration::from_secs(5));
@@ -176,17 +180,17 @@ fn requests_beyond_the_in_flight_limit_are_refused_before_their_bodies_arrive() 
     assert_eq!(headers["retry-after"], "1");
     // probes are not limited
     assert_eq!(get(&server.url("/readyz")).0, 200);
-    // once the slow client goes away, predictions are served again
-    drop(slow);
+    // once the heavy request is done, predictions are served again
+    drop((slow, busy));
     let mut ok = false;
-    for _ in 0..50 {
+    for _ in 0..600 {
         if post(&server.url("/v1/predict"), synth(3, 1, 1, 2.5).to_string()).0 == 200 {
             ok = true;
             break;
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    assert!(ok, "the slot was not released");
+    assert!(ok, "the place was not given back");
 }
 
 /// While draining, answers tell keep-alive clients to close the connection, so that they open a fresh one for

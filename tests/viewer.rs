@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{assert_error, assert_schema, get, post, slow_body, Server};
+use common::{assert_error, assert_schema, get, hold_a_place, post, Server};
 use serde_json::{json, Value};
 
 // ------------------------------------------------------------------------------------------------ /v1/synth
@@ -69,8 +69,8 @@ fn synth_refuses_what_the_server_would_refuse_with_the_api_errors() {
 
 #[test]
 fn synth_is_admitted_like_the_prediction_routes() {
-    let server = Server::start(&["--max-in-flight", "1"]);
-    let _slow = slow_body(&server);
+    let server = Server::start(&["--max-in-flight", "1", "--pool-size", "1"]);
+    let _busy = hold_a_place(&server);
     let (status, text, headers) = get(&server.url("/v1/synth"));
     assert_error(status, &serde_json::from_str(&text).unwrap(), 503, "overloaded");
     assert_eq!(headers["retry-after"], "1");

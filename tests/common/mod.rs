@@ -69,15 +69,15 @@ impl Server {
         let (log_tx, logs) = mpsc::channel();
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if let Some(i) = line.find("listening on grpc://") {
-                    let rest = &line[i + "listening on grpc://".len()..];
-                    let addr: String = rest.chars().take_while(|c| !c.is_whitespace() && *c != '"').collect();
-                    let _ = grpc_tx.send(format!("http://{addr}"));
+                let url_after = |marker: &str| {
+                    line.find(marker).map(|i| line[i + "listening on ".len()..].chars().take_while(|c| !c.is_whitespace() && *c != '"').collect::<String>())
+                };
+                // grpc://host:port or, with TLS, grpcs://host:port, as the URL a client dials.
+                if let Some(url) = url_after("listening on grpc") {
+                    let _ = grpc_tx.send(url.replacen("grpcs://", "https://", 1).replacen("grpc://", "http://", 1));
                 }
-                if let Some(i) = line.find("listening on http://") {
-                    let rest = &line[i + "listening on ".len()..];
-                    let addr: String = rest.chars().take_while(|c| !c.is_whitespace() && *c != '"').collect();
-                    let _ = addr_tx.send(addr);
+                if let Some(url) = url_after("listening on http") {
+                    let _ = addr_tx.send(url);
                 }
                 let _ = log_tx.send(line);
             }
@@ -168,7 +168,28 @@ pub fn openapi() -> Value {
     serde_yaml::from_str(&text).expect("openapi.yaml parses")
 }
 
-/// A client that announces a body and sends only part of it: it holds one `--max-in-flight` place until dropped.
+pub fn rss_mb(pid: i32) -> f64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("proc status");
+    let kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()).and_then(|v| v.parse().ok()).expect("VmRSS");
+    kb / 1024.0
+}
+
+/// The value of a metric line that starts with `prefix` (name and labels), summed over matching lines.
+pub fn metric(server: &Server, prefix: &str) -> f64 {
+    let (_, text, _) = get(&server.url("/metrics"));
+    text.lines().filter(|l| l.starts_with(prefix)).filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok()).sum()
+}
+
+pub fn wait_for(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !ok() {
+        assert!(start.elapsed() < limit, "{what}: not within {limit:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A client that announces a body and sends only part of it: it holds some of the receive budget (never a
+/// prediction place) until dropped or cut off by the minimum body rate.
 pub fn slow_body(server: &Server) -> std::net::TcpStream {
     use std::io::Write;
     let addr = server.base.trim_start_matches("http://").to_string();
@@ -177,6 +198,22 @@ pub fn slow_body(server: &Server) -> std::net::TcpStream {
     slow.flush().unwrap();
     std::thread::sleep(Duration::from_millis(300));
     slow
+}
+
+/// A complete, heavy request (16 crowded scenes × 100 samples with `linear`) sent on a raw connection whose answer
+/// is never read: with `--pool-size 1` it holds its prediction place for seconds. Returns once it is running.
+pub fn hold_a_place(server: &Server) -> std::net::TcpStream {
+    use std::io::Write;
+    let mut scene = synth(150, 40, 4, 2.5);
+    scene["num_samples"] = serde_json::json!(100);
+    scene["model"] = serde_json::json!("linear");
+    let body = serde_json::json!({"scenes": vec![scene; 16]}).to_string();
+    let addr = server.base.trim_start_matches("http://").to_string();
+    let mut s = std::net::TcpStream::connect(addr).expect("connect");
+    write!(s, "POST /v1/predict/batch HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
+    s.flush().unwrap();
+    wait_for("the heavy batch running", Duration::from_secs(20), || metric(server, "pedcast_inferences_running") >= 1.0);
+    s
 }
 
 /// Fails unless `value` matches `#/components/schemas/<name>` of openapi.yaml.

@@ -1,0 +1,523 @@
+//! Connections, for both listeners: our own accept loop in place of `axum::serve` / tonic's server, so that one
+//! set of rules holds for REST and gRPC, with or without TLS.
+//!
+//! - At most `max_connections` at once; beyond that, new ones wait in the kernel's accept backlog.
+//! - A connection must bring a request head within `header_timeout` of being accepted (TLS handshake included),
+//!   and, over HTTP/1, within `header_timeout` of the first byte of every later head: sockets that send nothing,
+//!   or headers a byte at a time, are closed.
+//! - One with no request for `idle_timeout` is closed gracefully (HTTP/2: GOAWAY).
+//! - One whose client stops reading (a write blocked for `send_timeout`) is closed.
+//! - On drain (the listener has closed): HTTP/2 connections get GOAWAY at once; HTTP/1 ones are closed after the
+//!   answer in progress, or once idle for `DRAIN_IDLE_GRACE`, so that a request the client sent just before it saw
+//!   the close is still answered (closing an idle HTTP/1 connection always races the client's next request).
+
+use std::convert::Infallible;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::Router;
+use bytes::Bytes;
+use http_body::Frame;
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+use hyper_util::server::conn::auto;
+use metrics::{counter, gauge};
+use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{oneshot, watch, Notify, Semaphore};
+use tokio::time::Instant;
+use tower::ServiceExt;
+
+use crate::metrics as m;
+
+/// The rules of one listener.
+#[derive(Clone)]
+pub struct ConnConfig {
+    /// "http" or "grpc", for logs and metrics.
+    pub transport: &'static str,
+    pub max_connections: usize,
+    pub header_timeout: Duration,
+    pub idle_timeout: Duration,
+    pub send_timeout: Duration,
+    /// HTTP/2 only (gRPC), else HTTP/1.1 and HTTP/2 (by prior knowledge or ALPN).
+    pub http2_only: bool,
+    pub http2_max_concurrent_streams: u32,
+    /// HTTP/2 PING every this long on a connection, closed when unanswered within `http2_keepalive_timeout`.
+    pub http2_keepalive_interval: Option<Duration>,
+    pub http2_keepalive_timeout: Duration,
+    pub tls: Option<tokio_rustls::TlsAcceptor>,
+}
+
+impl ConnConfig {
+    pub const DEFAULT_MAX_CONNECTIONS: usize = 4096;
+    pub const DEFAULT_HEADER_TIMEOUT: Duration = Duration::from_secs(10);
+    /// Longer than the usual load balancer's idle timeout (60 s on AWS ALB, 50 s by default in HAProxy's examples),
+    /// so that a balancer never reuses a connection that pedcast has just closed.
+    pub const DEFAULT_IDLE_TIMEOUT: Duration = Duration::from_secs(75);
+    pub const DEFAULT_SEND_TIMEOUT: Duration = Duration::from_secs(30);
+    pub const DEFAULT_HTTP2_MAX_CONCURRENT_STREAMS: u32 = 64;
+    pub const DEFAULT_HTTP2_KEEPALIVE_INTERVAL: Duration = Duration::from_secs(30);
+    pub const DEFAULT_HTTP2_KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(20);
+}
+
+/// How long an idle HTTP/1 connection stays open once the listener has closed.
+pub const DRAIN_IDLE_GRACE: Duration = Duration::from_secs(1);
+
+/// Serves `app` on `listener` until `close` resolves, then drains the connections (see the module comment) and
+/// returns once all are closed.
+pub async fn serve(listener: TcpListener, app: Router, config: ConnConfig, close: oneshot::Receiver<()>) -> anyhow::Result<()> {
+    let mut builder = auto::Builder::new(TokioExecutor::new());
+    builder
+        .http1()
+        // Our own header timeout below: hyper's would also close idle keep-alive connections.
+        .header_read_timeout(None)
+        .timer(TokioTimer::new())
+        .http2()
+        .timer(TokioTimer::new())
+        .max_concurrent_streams(config.http2_max_concurrent_streams)
+        .keep_alive_interval(config.http2_keepalive_interval)
+        .keep_alive_timeout(config.http2_keepalive_timeout);
+    if config.http2_only {
+        builder = builder.http2_only();
+    }
+    let builder = Arc::new(builder);
+    let slots = Arc::new(Semaphore::new(config.max_connections.max(1)));
+    let (drain_tx, drain_rx) = watch::channel(false);
+    let mut close = std::pin::pin!(close);
+    let transport = config.transport;
+    let spawn_connection = |tcp: TcpStream, slot: tokio::sync::OwnedSemaphorePermit| {
+        let _ = tcp.set_nodelay(true);
+        let (builder, app, config, drain) = (builder.clone(), app.clone(), config.clone(), drain_rx.clone());
+        tokio::spawn(async move {
+            gauge!(m::CONNECTIONS, "transport" => config.transport).increment(1.0);
+            serve_connection(tcp, &builder, app, &config, drain).await;
+            gauge!(m::CONNECTIONS, "transport" => config.transport).decrement(1.0);
+            drop(slot);
+        });
+    };
+    loop {
+        let slot = tokio::select! {
+            _ = &mut close => break,
+            slot = slots.clone().acquire_owned() => slot.expect("the semaphore is never closed"),
+        };
+        let (tcp, _peer) = tokio::select! {
+            _ = &mut close => break,
+            accepted = listener.accept() => match accepted {
+                Ok(a) => a,
+                Err(e) => {
+                    // Out of file descriptors, or a connection reset before accept: wait a little, keep serving.
+                    tracing::warn!(transport, error = %e, "accept failed");
+                    counter!(m::ACCEPT_ERRORS, "transport" => transport).increment(1);
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+        };
+        spawn_connection(tcp, slot);
+    }
+    take_the_backlog(listener, &slots, &spawn_connection).await;
+    let _ = drain_tx.send(true);
+    // Every connection holds a slot: all are back once the last connection has closed.
+    let _ = slots.acquire_many(config.max_connections.max(1) as u32).await;
+    Ok(())
+}
+
+/// Closing a listener resets the connections in its accept backlog, which the kernel has already completed and
+/// whose clients may have sent a request: take them first. Meanwhile a socket filter drops new SYNs, so that the
+/// backlog can be emptied; a client whose SYN was dropped retries it a second later and finds the listener closed
+/// (a refusal, which clients handle, not a request sent and lost).
+async fn take_the_backlog(listener: TcpListener, slots: &Arc<Semaphore>, spawn_connection: &impl Fn(TcpStream, tokio::sync::OwnedSemaphorePermit)) {
+    drop_new_connections(&listener);
+    let mut quiet = 0;
+    while quiet < 3 {
+        let Ok(slot) = slots.clone().try_acquire_owned() else { break };
+        match futures_util::FutureExt::now_or_never(listener.accept()) {
+            Some(Ok((tcp, _))) => {
+                quiet = 0;
+                spawn_connection(tcp, slot);
+            }
+            Some(Err(_)) | None => {
+                quiet += 1;
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+        }
+    }
+}
+
+/// A classic BPF program that drops every packet, on the listening socket: SYNs stop reaching it, while the
+/// connections already in its backlog, which are sockets of their own, are not affected.
+fn drop_new_connections(listener: &TcpListener) {
+    use std::os::fd::AsRawFd;
+    let mut drop_all = [libc::sock_filter { code: (libc::BPF_RET | libc::BPF_K) as u16, jt: 0, jf: 0, k: 0 }];
+    let program = libc::sock_fprog { len: 1, filter: drop_all.as_mut_ptr() };
+    // SAFETY: the program outlives the call, which copies it into the kernel.
+    let rc = unsafe {
+        libc::setsockopt(
+            listener.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_ATTACH_FILTER,
+            &program as *const libc::sock_fprog as *const libc::c_void,
+            std::mem::size_of::<libc::sock_fprog>() as libc::socklen_t,
+        )
+    };
+    if rc != 0 {
+        tracing::debug!(error = %std::io::Error::last_os_error(), "cannot filter the listener; closing it may reset connections in its backlog");
+    }
+}
+
+async fn serve_connection(tcp: TcpStream, builder: &auto::Builder<TokioExecutor>, app: Router, config: &ConnConfig, drain: watch::Receiver<bool>) {
+    let activity = Arc::new(Activity::new());
+    match &config.tls {
+        None => run(Watched::new(tcp, activity.clone()), builder, app, config, activity, drain).await,
+        Some(acceptor) => match tokio::time::timeout(config.header_timeout, acceptor.accept(tcp)).await {
+            Ok(Ok(tls)) => {
+                if tls.get_ref().1.alpn_protocol() == Some(b"h2") {
+                    activity.speaks_http2();
+                }
+                run(Watched::new(tls, activity.clone()), builder, app, config, activity, drain).await
+            }
+            Ok(Err(e)) => {
+                tracing::debug!(transport = config.transport, error = %e, "TLS handshake failed");
+                counter!(m::CONNECTIONS_CLOSED, "transport" => config.transport, "reason" => "tls_handshake").increment(1);
+            }
+            Err(_) => counter!(m::CONNECTIONS_CLOSED, "transport" => config.transport, "reason" => "header_timeout").increment(1),
+        },
+    }
+}
+
+async fn run<I>(
+    io: Watched<I>,
+    builder: &auto::Builder<TokioExecutor>,
+    app: Router,
+    config: &ConnConfig,
+    activity: Arc<Activity>,
+    mut drain: watch::Receiver<bool>,
+) where
+    I: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+{
+    let service_activity = activity.clone();
+    let service = hyper::service::service_fn(move |req: hyper::Request<Incoming>| {
+        let guard = RequestGuard::new(service_activity.clone());
+        let app = app.clone();
+        async move {
+            let resp = app.oneshot(req.map(Body::new)).await.unwrap_or_else(|e: Infallible| match e {});
+            Ok::<_, Infallible>(resp.map(|body| Body::new(GuardedBody { inner: body, _guard: guard })))
+        }
+    });
+    let conn = builder.serve_connection_with_upgrades(TokioIo::new(io), service);
+    let mut conn = std::pin::pin!(conn);
+    let mut shutting_down = false;
+    let mut draining = *drain.borrow();
+    loop {
+        let verdict = activity.verdict(config, draining);
+        let wake_at = match verdict {
+            Verdict::Close(reason) => {
+                counter!(m::CONNECTIONS_CLOSED, "transport" => config.transport, "reason" => reason).increment(1);
+                tracing::debug!(transport = config.transport, reason, "closing the connection");
+                return;
+            }
+            Verdict::Shutdown(reason) => {
+                if !shutting_down {
+                    counter!(m::CONNECTIONS_CLOSED, "transport" => config.transport, "reason" => reason).increment(1);
+                    conn.as_mut().graceful_shutdown();
+                    shutting_down = true;
+                }
+                // A client that neither finishes nor reads is still bounded by the send timeout.
+                activity.next_check(config, draining)
+            }
+            Verdict::Wait(at) => at,
+        };
+        tokio::select! {
+            done = conn.as_mut() => {
+                if let Err(e) = done {
+                    tracing::debug!(transport = config.transport, error = %e, "connection ended with an error");
+                }
+                return;
+            }
+            () = tokio::time::sleep_until(wake_at) => {}
+            () = activity.changed.notified() => {}
+            changed = drain.changed(), if !draining => draining = changed.is_err() || *drain.borrow(),
+        }
+    }
+}
+
+/// What is known of a connection, updated by its socket (`Watched`) and its requests (`RequestGuard`).
+struct Activity {
+    epoch: Instant,
+    /// Requests being served (their answer not yet fully written).
+    active: AtomicUsize,
+    /// When the connection last became idle, in ms since `epoch`.
+    idle_since: AtomicU64,
+    /// When a request head began to arrive and has not yet become a request, in ms since `epoch`; NONE if not.
+    head_since: AtomicU64,
+    /// When a write started waiting for the client to read, in ms since `epoch`; NONE if none is waiting.
+    write_blocked_since: AtomicU64,
+    /// The connection speaks HTTP/2: its bytes between requests are pings and settings, not a request head.
+    http2: AtomicBool,
+    first_read: AtomicBool,
+    changed: Notify,
+}
+
+const NONE: u64 = u64::MAX;
+
+enum Verdict {
+    /// Close the socket now.
+    Close(&'static str),
+    /// Ask the connection to close after the request in progress (HTTP/2: GOAWAY).
+    Shutdown(&'static str),
+    /// Nothing to do before then.
+    Wait(Instant),
+}
+
+impl Activity {
+    fn new() -> Self {
+        Activity {
+            epoch: Instant::now(),
+            active: AtomicUsize::new(0),
+            idle_since: AtomicU64::new(0),
+            // A fresh connection owes its first request head from the start.
+            head_since: AtomicU64::new(0),
+            write_blocked_since: AtomicU64::new(NONE),
+            http2: AtomicBool::new(false),
+            first_read: AtomicBool::new(true),
+            changed: Notify::new(),
+        }
+    }
+
+    fn now_ms(&self) -> u64 {
+        self.epoch.elapsed().as_millis() as u64
+    }
+
+    fn at(&self, ms: u64, plus: Duration) -> Instant {
+        self.epoch + Duration::from_millis(ms) + plus
+    }
+
+    fn verdict(&self, config: &ConnConfig, draining: bool) -> Verdict {
+        let now = Instant::now();
+        let blocked = self.write_blocked_since.load(Ordering::Acquire);
+        if blocked != NONE && now >= self.at(blocked, config.send_timeout) {
+            return Verdict::Close("send_timeout");
+        }
+        let head = self.head_since.load(Ordering::Acquire);
+        if head != NONE && now >= self.at(head, config.header_timeout) {
+            return Verdict::Close("header_timeout");
+        }
+        let active = self.active.load(Ordering::Acquire) > 0;
+        // A head on its way is bounded by the header timeout, not the idle one.
+        let idle = !active && head == NONE;
+        // Draining HTTP/1 is shut down only with a request in service: hyper then finishes its answer and closes.
+        // Without one, hyper would close at once, resetting a request the client has just sent.
+        if draining && (self.http2.load(Ordering::Relaxed) || active) {
+            return Verdict::Shutdown("drain");
+        }
+        let silent = self.first_read.load(Ordering::Relaxed);
+        if draining && silent && now >= self.at(0, DRAIN_IDLE_GRACE) {
+            return Verdict::Shutdown("drain");
+        }
+        if idle {
+            let since = self.idle_since.load(Ordering::Acquire);
+            if draining && now >= self.at(since, DRAIN_IDLE_GRACE.min(config.idle_timeout)) {
+                return Verdict::Shutdown("drain");
+            }
+            if now >= self.at(since, config.idle_timeout) {
+                return Verdict::Shutdown("idle_timeout");
+            }
+        }
+        Verdict::Wait(self.next_check(config, draining))
+    }
+
+    /// The earliest time at which `verdict` could change without a notification.
+    fn next_check(&self, config: &ConnConfig, draining: bool) -> Instant {
+        let far = Instant::now() + Duration::from_secs(3600);
+        let mut at = far;
+        let blocked = self.write_blocked_since.load(Ordering::Acquire);
+        if blocked != NONE {
+            at = at.min(self.at(blocked, config.send_timeout));
+        }
+        let head = self.head_since.load(Ordering::Acquire);
+        if head != NONE {
+            at = at.min(self.at(head, config.header_timeout));
+        }
+        if draining && self.first_read.load(Ordering::Relaxed) {
+            at = at.min(self.at(0, DRAIN_IDLE_GRACE));
+        }
+        if self.active.load(Ordering::Acquire) == 0 && head == NONE {
+            let since = self.idle_since.load(Ordering::Acquire);
+            let idle_for = if draining { DRAIN_IDLE_GRACE.min(config.idle_timeout) } else { config.idle_timeout };
+            at = at.min(self.at(since, idle_for));
+        }
+        at
+    }
+
+    fn on_read(&self, bytes: &[u8]) {
+        if self.first_read.swap(false, Ordering::Relaxed) && bytes.starts_with(b"PRI * HTTP/2.0") {
+            self.speaks_http2();
+        }
+        // Over HTTP/1 a byte on an idle connection starts the next request head.
+        if !self.http2.load(Ordering::Relaxed) && self.active.load(Ordering::Acquire) == 0 {
+            let now = self.now_ms();
+            if self.head_since.compare_exchange(NONE, now, Ordering::AcqRel, Ordering::Acquire).is_ok() {
+                self.changed.notify_one();
+            }
+        }
+    }
+
+    /// HTTP/2 clients may open a connection well before their first call (gRPC channels do): once the preface
+    /// has arrived, only the idle timeout applies between requests.
+    fn speaks_http2(&self) {
+        self.http2.store(true, Ordering::Relaxed);
+        self.head_since.store(NONE, Ordering::Release);
+    }
+
+    fn on_write(&self, blocked: bool) {
+        let since = self.write_blocked_since.load(Ordering::Acquire);
+        if blocked && since == NONE {
+            self.write_blocked_since.store(self.now_ms(), Ordering::Release);
+            self.changed.notify_one();
+        } else if !blocked && since != NONE {
+            self.write_blocked_since.store(NONE, Ordering::Release);
+        }
+    }
+}
+
+/// A request in service on its connection, from its head to the end of its answer.
+struct RequestGuard(Arc<Activity>);
+
+impl RequestGuard {
+    fn new(activity: Arc<Activity>) -> Self {
+        activity.active.fetch_add(1, Ordering::AcqRel);
+        activity.head_since.store(NONE, Ordering::Release);
+        RequestGuard(activity)
+    }
+}
+
+impl Drop for RequestGuard {
+    fn drop(&mut self) {
+        let a = &self.0;
+        a.idle_since.store(a.now_ms(), Ordering::Release);
+        if a.active.fetch_sub(1, Ordering::AcqRel) == 1 {
+            a.changed.notify_one();
+        }
+    }
+}
+
+/// An answer's body, holding its request's guard until it has been written (or dropped).
+struct GuardedBody {
+    inner: Body,
+    _guard: RequestGuard,
+}
+
+impl http_body::Body for GuardedBody {
+    type Data = Bytes;
+    type Error = axum::Error;
+
+    fn poll_frame(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, axum::Error>>> {
+        Pin::new(&mut self.inner).poll_frame(cx)
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> http_body::SizeHint {
+        self.inner.size_hint()
+    }
+}
+
+/// A socket that reports what it reads and whether its writes are blocked.
+struct Watched<I> {
+    io: I,
+    activity: Arc<Activity>,
+}
+
+impl<I> Watched<I> {
+    fn new(io: I, activity: Arc<Activity>) -> Self {
+        Watched { io, activity }
+    }
+}
+
+impl<I: AsyncRead + Unpin> AsyncRead for Watched<I> {
+    fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<std::io::Result<()>> {
+        let before = buf.filled().len();
+        let this = &mut *self;
+        let polled = Pin::new(&mut this.io).poll_read(cx, buf);
+        if polled.is_ready() && buf.filled().len() > before {
+            this.activity.on_read(&buf.filled()[before..]);
+        }
+        polled
+    }
+}
+
+impl<I: AsyncWrite + Unpin> AsyncWrite for Watched<I> {
+    fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<std::io::Result<usize>> {
+        let polled = Pin::new(&mut self.io).poll_write(cx, buf);
+        self.activity.on_write(polled.is_pending());
+        polled
+    }
+
+    fn poll_write_vectored(mut self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[std::io::IoSlice<'_>]) -> Poll<std::io::Result<usize>> {
+        let polled = Pin::new(&mut self.io).poll_write_vectored(cx, bufs);
+        self.activity.on_write(polled.is_pending());
+        polled
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.io.is_write_vectored()
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        let polled = Pin::new(&mut self.io).poll_flush(cx);
+        self.activity.on_write(polled.is_pending());
+        polled
+    }
+
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        Pin::new(&mut self.io).poll_shutdown(cx)
+    }
+}
+
+/// Raises this process's open-file limit to its hard limit (as Go's runtime does): every connection is a file,
+/// and a soft limit of 1024 would otherwise end accepting long before `--max-connections`. Returns the limit.
+pub fn raise_file_limit() -> u64 {
+    // SAFETY: getrlimit/setrlimit only read and write the struct passed.
+    unsafe {
+        let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim) != 0 {
+            return 1024;
+        }
+        if lim.rlim_cur < lim.rlim_max {
+            let raised = libc::rlimit { rlim_cur: lim.rlim_max, rlim_max: lim.rlim_max };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &raised) == 0 {
+                return lim.rlim_max;
+            }
+        }
+        lim.rlim_cur
+    }
+}
+
+/// A TLS acceptor from PEM files (a certificate chain, leaf first, and its private key), offering `alpn`.
+pub fn tls_acceptor(cert: &std::path::Path, key: &std::path::Path, alpn: &[&[u8]]) -> anyhow::Result<tokio_rustls::TlsAcceptor> {
+    use anyhow::Context;
+    use rustls::pki_types::pem::PemObject;
+    use rustls::pki_types::{CertificateDer, PrivateKeyDer};
+    let chain = CertificateDer::pem_file_iter(cert)
+        .and_then(|certs| certs.collect::<Result<Vec<_>, _>>())
+        .with_context(|| format!("cannot read the certificate chain {}", cert.display()))?;
+    anyhow::ensure!(!chain.is_empty(), "{} holds no PEM certificate", cert.display());
+    let key = PrivateKeyDer::from_pem_file(key).with_context(|| format!("cannot read the private key {}", key.display()))?;
+    // ring, not aws-lc-rs: it builds with a C compiler alone (aws-lc-rs needs cmake), at the cost of the
+    // post-quantum key exchange that rustls deprecates it for.
+    #[allow(deprecated)]
+    let provider = rustls::crypto::ring::default_provider();
+    let mut config = rustls::ServerConfig::builder_with_provider(Arc::new(provider))
+        .with_safe_default_protocol_versions()?
+        .with_no_client_auth()
+        .with_single_cert(chain, key)
+        .context("the certificate and the private key do not make a TLS configuration")?;
+    config.alpn_protocols = alpn.iter().map(|p| p.to_vec()).collect();
+    Ok(tokio_rustls::TlsAcceptor::from(Arc::new(config)))
+}
