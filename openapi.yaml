@@ -21,13 +21,77 @@ paths:
         content:
           application/json:
             schema: { $ref: '#/components/schemas/PredictRequest' }
-            example:
-              num_samples: 2
-              seed: 7
-              frames:
-                - { t: 0.0, agents: [ { id: a, type: pedestrian, x: 0.0, y: 0.0 }, { id: 9, type: vehicle, x: -20.0, y: 3.0 } ] }
-                - { t: 1.4, agents: [ { id: a, type: pedestrian, x: 1.8, y: 0.1 }, { id: 9, type: vehicle, x: -6.0, y: 3.0 } ] }
-                - { t: 2.8, agents: [ { id: a, type: pedestrian, x: 3.6, y: 0.2 }, { id: 9, type: vehicle, x: 8.0, y: 3.0 } ] }
+            # Tests hold these to the server: each is answered 200 with a Forecast (tests/openapi.rs), the synth ones
+            # are what their command writes, and schemathesis starts from them (tests/conformance.rs).
+            examples:
+              minimal:
+                summary: 'One pedestrian and one vehicle, three frames 1.4 s apart (resampled onto the 0.4 s steps).'
+                value: &minimal
+                  num_samples: 2
+                  seed: 7
+                  frames:
+                    - { t: 0.0, agents: [ { id: a, type: pedestrian, x: 0.0, y: 0.0 }, { id: 9, type: vehicle, x: -20.0, y: 3.0 } ] }
+                    - { t: 1.4, agents: [ { id: a, type: pedestrian, x: 1.8, y: 0.1 }, { id: 9, type: vehicle, x: -6.0, y: 3.0 } ] }
+                    - { t: 2.8, agents: [ { id: a, type: pedestrian, x: 3.6, y: 0.2 }, { id: 9, type: vehicle, x: 8.0, y: 3.0 } ] }
+              skipped:
+                summary: 'A named model; a cyclist and a pedestrian who left before t0 are listed in `skipped`.'
+                value: &skipped
+                  model: linear
+                  num_samples: 1
+                  seed: 1
+                  frames:
+                    - { t: 0.0, agents: [ { id: 1, type: pedestrian, x: 0.0, y: 0.0 }, { id: c, type: cyclist, x: 5.0, y: 5.0 }, { id: gone, type: pedestrian, x: 9.0, y: 0.0 } ] }
+                    - { t: 1.4, agents: [ { id: 1, type: pedestrian, x: 0.0, y: 1.7 }, { id: c, type: cyclist, x: 9.0, y: 5.0 }, { id: gone, type: pedestrian, x: 9.0, y: 1.5 } ] }
+                    - { t: 2.8, agents: [ { id: 1, type: pedestrian, x: 0.0, y: 3.5 }, { id: c, type: cyclist, x: 13.0, y: 5.0 } ] }
+              synth-2.5hz:
+                summary: 'pedcast synth --pedestrians 3 --vehicles 2 --seed 1 --num-samples 4'
+                value:
+                  num_samples: 4
+                  seed: 1
+                  frames:
+                    - {"t": 997.2, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.788, "y": 3.827}, {"id": "ped-1", "type": "pedestrian", "x": 8.389, "y": -1.569}, {"id": "ped-2", "type": "pedestrian", "x": 8.267, "y": -0.677}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -16.593}, {"id": "veh-1", "type": "vehicle", "x": 14.689, "y": -11.003}]}
+                    - {"t": 997.6, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.651, "y": 4.342}, {"id": "ped-1", "type": "pedestrian", "x": 8.673, "y": -1.141}, {"id": "ped-2", "type": "pedestrian", "x": 7.661, "y": -1.058}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -15.035}, {"id": "veh-1", "type": "vehicle", "x": 10.205, "y": -11.003}]}
+                    - {"t": 998.0, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.548, "y": 4.824}, {"id": "ped-1", "type": "pedestrian", "x": 8.919, "y": -0.675}, {"id": "ped-2", "type": "pedestrian", "x": 7.029, "y": -1.357}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -13.477}, {"id": "veh-1", "type": "vehicle", "x": 5.721, "y": -11.003}]}
+                    - {"t": 998.4, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.411, "y": 5.29}, {"id": "ped-1", "type": "pedestrian", "x": 9.164, "y": -0.269}, {"id": "ped-2", "type": "pedestrian", "x": 6.417, "y": -1.693}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -11.919}, {"id": "veh-1", "type": "vehicle", "x": 1.236, "y": -11.003}]}
+                    - {"t": 998.8, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.365, "y": 5.797}, {"id": "ped-1", "type": "pedestrian", "x": 9.403, "y": 0.131}, {"id": "ped-2", "type": "pedestrian", "x": 5.764, "y": -2.055}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -10.361}, {"id": "veh-1", "type": "vehicle", "x": -3.248, "y": -11.003}]}
+                    - {"t": 999.2, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.279, "y": 6.27}, {"id": "ped-1", "type": "pedestrian", "x": 9.637, "y": 0.523}, {"id": "ped-2", "type": "pedestrian", "x": 5.109, "y": -2.362}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -8.803}, {"id": "veh-1", "type": "vehicle", "x": -7.733, "y": -11.003}]}
+                    - {"t": 999.6, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.151, "y": 6.762}, {"id": "ped-1", "type": "pedestrian", "x": 9.916, "y": 0.971}, {"id": "ped-2", "type": "pedestrian", "x": 4.532, "y": -2.744}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -7.245}, {"id": "veh-1", "type": "vehicle", "x": -12.217, "y": -11.003}]}
+                    - {"t": 1000.0, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.975, "y": 7.249}, {"id": "ped-1", "type": "pedestrian", "x": 10.296, "y": 1.36}, {"id": "ped-2", "type": "pedestrian", "x": 3.917, "y": -3.223}, {"id": "veh-0", "type": "vehicle", "x": -1.396, "y": -5.687}, {"id": "veh-1", "type": "vehicle", "x": -16.702, "y": -11.003}]}
+              synth-10hz:
+                summary: 'pedcast synth --pedestrians 2 --vehicles 1 --seed 3 --hz 10 --num-samples 2'
+                value:
+                  num_samples: 2
+                  seed: 3
+                  frames:
+                    - {"t": 997.2, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.728, "y": -7.078}, {"id": "ped-1", "type": "pedestrian", "x": 12.375, "y": -11.844}, {"id": "veh-0", "type": "vehicle", "x": 2.774, "y": 9.248}]}
+                    - {"t": 997.3, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.601, "y": -6.986}, {"id": "ped-1", "type": "pedestrian", "x": 12.418, "y": -11.691}, {"id": "veh-0", "type": "vehicle", "x": 3.332, "y": 9.248}]}
+                    - {"t": 997.4, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.52, "y": -6.923}, {"id": "ped-1", "type": "pedestrian", "x": 12.446, "y": -11.559}, {"id": "veh-0", "type": "vehicle", "x": 3.891, "y": 9.248}]}
+                    - {"t": 997.5, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.397, "y": -6.871}, {"id": "ped-1", "type": "pedestrian", "x": 12.434, "y": -11.379}, {"id": "veh-0", "type": "vehicle", "x": 4.449, "y": 9.248}]}
+                    - {"t": 997.6, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.244, "y": -6.761}, {"id": "ped-1", "type": "pedestrian", "x": 12.46, "y": -11.294}, {"id": "veh-0", "type": "vehicle", "x": 5.008, "y": 9.248}]}
+                    - {"t": 997.7, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.201, "y": -6.734}, {"id": "ped-1", "type": "pedestrian", "x": 12.485, "y": -11.131}, {"id": "veh-0", "type": "vehicle", "x": 5.566, "y": 9.248}]}
+                    - {"t": 997.8, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -16.065, "y": -6.606}, {"id": "ped-1", "type": "pedestrian", "x": 12.515, "y": -11.003}, {"id": "veh-0", "type": "vehicle", "x": 6.125, "y": 9.248}]}
+                    - {"t": 997.9, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.943, "y": -6.528}, {"id": "ped-1", "type": "pedestrian", "x": 12.528, "y": -10.885}, {"id": "veh-0", "type": "vehicle", "x": 6.683, "y": 9.248}]}
+                    - {"t": 998.0, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.849, "y": -6.421}, {"id": "ped-1", "type": "pedestrian", "x": 12.576, "y": -10.747}, {"id": "veh-0", "type": "vehicle", "x": 7.242, "y": 9.248}]}
+                    - {"t": 998.1, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.715, "y": -6.317}, {"id": "ped-1", "type": "pedestrian", "x": 12.577, "y": -10.582}, {"id": "veh-0", "type": "vehicle", "x": 7.8, "y": 9.248}]}
+                    - {"t": 998.2, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.621, "y": -6.284}, {"id": "ped-1", "type": "pedestrian", "x": 12.616, "y": -10.457}, {"id": "veh-0", "type": "vehicle", "x": 8.359, "y": 9.248}]}
+                    - {"t": 998.3, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.515, "y": -6.175}, {"id": "ped-1", "type": "pedestrian", "x": 12.613, "y": -10.301}, {"id": "veh-0", "type": "vehicle", "x": 8.918, "y": 9.248}]}
+                    - {"t": 998.4, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.428, "y": -6.089}, {"id": "ped-1", "type": "pedestrian", "x": 12.651, "y": -10.216}, {"id": "veh-0", "type": "vehicle", "x": 9.476, "y": 9.248}]}
+                    - {"t": 998.5, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.303, "y": -6.006}, {"id": "ped-1", "type": "pedestrian", "x": 12.622, "y": -10.054}, {"id": "veh-0", "type": "vehicle", "x": 10.035, "y": 9.248}]}
+                    - {"t": 998.6, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.173, "y": -5.863}, {"id": "ped-1", "type": "pedestrian", "x": 12.64, "y": -9.897}, {"id": "veh-0", "type": "vehicle", "x": 10.593, "y": 9.248}]}
+                    - {"t": 998.7, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -15.163, "y": -5.769}, {"id": "ped-1", "type": "pedestrian", "x": 12.637, "y": -9.76}, {"id": "veh-0", "type": "vehicle", "x": 11.152, "y": 9.248}]}
+                    - {"t": 998.8, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.99, "y": -5.647}, {"id": "ped-1", "type": "pedestrian", "x": 12.644, "y": -9.6}, {"id": "veh-0", "type": "vehicle", "x": 11.71, "y": 9.248}]}
+                    - {"t": 998.9, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.915, "y": -5.593}, {"id": "ped-1", "type": "pedestrian", "x": 12.69, "y": -9.525}, {"id": "veh-0", "type": "vehicle", "x": 12.269, "y": 9.248}]}
+                    - {"t": 999.0, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.801, "y": -5.492}, {"id": "ped-1", "type": "pedestrian", "x": 12.678, "y": -9.353}, {"id": "veh-0", "type": "vehicle", "x": 12.827, "y": 9.248}]}
+                    - {"t": 999.1, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.687, "y": -5.454}, {"id": "ped-1", "type": "pedestrian", "x": 12.711, "y": -9.237}, {"id": "veh-0", "type": "vehicle", "x": 13.386, "y": 9.248}]}
+                    - {"t": 999.2, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.534, "y": -5.371}, {"id": "ped-1", "type": "pedestrian", "x": 12.749, "y": -9.038}, {"id": "veh-0", "type": "vehicle", "x": 13.944, "y": 9.248}]}
+                    - {"t": 999.3, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.43, "y": -5.269}, {"id": "ped-1", "type": "pedestrian", "x": 12.761, "y": -8.932}, {"id": "veh-0", "type": "vehicle", "x": 14.503, "y": 9.248}]}
+                    - {"t": 999.4, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.304, "y": -5.198}, {"id": "ped-1", "type": "pedestrian", "x": 12.789, "y": -8.828}, {"id": "veh-0", "type": "vehicle", "x": 15.061, "y": 9.248}]}
+                    - {"t": 999.5, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.183, "y": -5.122}, {"id": "ped-1", "type": "pedestrian", "x": 12.835, "y": -8.667}, {"id": "veh-0", "type": "vehicle", "x": 15.62, "y": 9.248}]}
+                    - {"t": 999.6, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -14.08, "y": -5.056}, {"id": "ped-1", "type": "pedestrian", "x": 12.853, "y": -8.569}, {"id": "veh-0", "type": "vehicle", "x": 16.178, "y": 9.248}]}
+                    - {"t": 999.7, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -13.909, "y": -5.029}, {"id": "ped-1", "type": "pedestrian", "x": 12.885, "y": -8.397}, {"id": "veh-0", "type": "vehicle", "x": 16.737, "y": 9.248}]}
+                    - {"t": 999.8, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -13.799, "y": -4.895}, {"id": "ped-1", "type": "pedestrian", "x": 12.96, "y": -8.286}, {"id": "veh-0", "type": "vehicle", "x": 17.295, "y": 9.248}]}
+                    - {"t": 999.9, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -13.712, "y": -4.84}, {"id": "ped-1", "type": "pedestrian", "x": 12.943, "y": -8.135}, {"id": "veh-0", "type": "vehicle", "x": 17.854, "y": 9.248}]}
+                    - {"t": 1000.0, "agents": [{"id": "ped-0", "type": "pedestrian", "x": -13.551, "y": -4.751}, {"id": "ped-1", "type": "pedestrian", "x": 12.989, "y": -7.988}, {"id": "veh-0", "type": "vehicle", "x": 18.412, "y": 9.248}]}
       responses:
         '200':
           description: The forecast.
@@ -50,6 +114,10 @@ paths:
         content:
           application/json:
             schema: { $ref: '#/components/schemas/BatchRequest' }
+            examples:
+              two-scenes:
+                summary: 'Two of the single-scene examples.'
+                value: { scenes: [ *minimal, *skipped ] }
       responses:
         '200':
           description: 'One result per scene, in order: a forecast or an error.'
@@ -132,8 +200,9 @@ paths:
         '200':
           description: OpenAPI 3.1 YAML.
           content:
+            # The schema of the parsed document, as a YAML-reading client (schemathesis is one) sees it.
             application/yaml:
-              schema: { type: string }
+              schema: { type: object, required: [openapi, info, paths, components] }
   /:
     get:
       operationId: viewer
@@ -154,12 +223,12 @@ paths:
         (`too_many_pedestrians`, `too_many_vehicles`, `too_many_agents`, `too_many_frames`, the body size limit)
         and admitted like the prediction routes (503 `overloaded` beyond `--max-in-flight`).
       parameters:
-        - { name: pedestrians, in: query, schema: { type: integer, minimum: 0, default: 12 } }
-        - { name: vehicles, in: query, schema: { type: integer, minimum: 0, default: 6 } }
-        - { name: seed, in: query, schema: { type: integer, minimum: 0, default: 0 } }
+        - { name: pedestrians, in: query, description: 'beyond the server limit (--max-pedestrians) is 422 too_many_pedestrians', schema: { type: integer, minimum: 0, maximum: 18446744073709551615, default: 12 } }
+        - { name: vehicles, in: query, description: 'beyond the server limit (--max-vehicles) is 422 too_many_vehicles', schema: { type: integer, minimum: 0, maximum: 18446744073709551615, default: 6 } }
+        - { name: seed, in: query, schema: { type: integer, minimum: 0, maximum: 18446744073709551615, default: 0 } }
         - { name: hz, in: query, description: 'frame rate; 2.5 is the model grid', schema: { type: number, minimum: 0.1, maximum: 100, default: 2.5 } }
         - { name: history_s, in: query, description: 'seconds from the first frame to the last (the model needs 2.8; more gives a recording whose later frames can serve as the true future)', schema: { type: number, minimum: 0, maximum: 120, default: 2.8 } }
-        - { name: t0, in: query, description: 'time of the last frame', schema: { type: number, minimum: -1e10, maximum: 1e10, default: 1000 } }
+        - { name: t0, in: query, description: 'time of the last frame; the first, t0 - history_s, must not be below -1e10 either (422 parameter_out_of_range)', schema: { type: number, minimum: -1e10, maximum: 1e10, default: 1000 } }
         - { name: num_samples, in: query, description: 'written into the scene', schema: { type: integer, minimum: 1, maximum: 100, default: 20 } }
       responses:
         '200':
@@ -206,7 +275,7 @@ components:
     AgentId:
       description: 'As the caller spells it; 1 and "1" are different ids.'
       oneOf:
-        - { type: integer }
+        - { type: integer, minimum: -9223372036854775808, maximum: 9223372036854775807 }
         - { type: string }
     Agent:
       type: object
@@ -216,16 +285,20 @@ components:
         id: { $ref: '#/components/schemas/AgentId' }
         type:
           type: string
-          description: 'pedestrian, vehicle, cyclist or other; cyclists and others are reported in `skipped`. Anything else is 422 unknown_agent_type.'
-          examples: [pedestrian, vehicle, cyclist, other]
-        x: { type: number, description: 'metres, |x| <= 1e5' }
-        y: { type: number, description: 'metres, |y| <= 1e5' }
+          enum: [pedestrian, vehicle, cyclist, other]
+          description: 'cyclists and others are reported in `skipped`. Anything else is 422 unknown_agent_type.'
+        x: { type: number, minimum: -100000, maximum: 100000, description: 'metres; beyond ±1e5 is 422 coordinate_out_of_range' }
+        y: { type: number, minimum: -100000, maximum: 100000, description: 'metres; beyond ±1e5 is 422 coordinate_out_of_range' }
     Frame:
       type: object
       additionalProperties: false
       required: [t, agents]
       properties:
-        t: { type: number, description: 'seconds; strictly increasing from frame to frame' }
+        t:
+          type: number
+          minimum: -1e10
+          maximum: 1e10
+          description: 'seconds; strictly increasing from frame to frame (422 timestamps_not_increasing); beyond ±1e10 is 422 timestamp_out_of_range'
         agents:
           type: array
           items: { $ref: '#/components/schemas/Agent' }
@@ -235,14 +308,23 @@ components:
       additionalProperties: false
       required: [frames]
       properties:
-        model: { type: string, description: 'a loaded model; the server default when absent' }
-        num_samples: { type: integer, minimum: 1, maximum: 100, default: 20 }
+        # null is absent for the three optional fields: clients that write every field of their request type
+        # (null for None) get the defaults.
+        model: { type: [string, 'null'], description: 'a loaded model (404 unknown_model otherwise); the server default when absent or null' }
+        num_samples:
+          type: [integer, 'null']
+          minimum: 1
+          maximum: 100
+          default: 20
+          description: 'absent or null: 20; outside 1..100 is 422 num_samples_out_of_range'
         seed:
-          type: integer
+          type: [integer, 'null']
           minimum: 0
-          description: 'noise seed; drawn (below 2^53) and returned when absent, so that every answer can be reproduced'
+          maximum: 18446744073709551615
+          description: 'noise seed (64 bits); drawn (below 2^53) and returned when absent or null, so that every answer can be reproduced'
         frames:
           type: array
+          minItems: 1
           items: { $ref: '#/components/schemas/Frame' }
           description: 'oldest first, covering at least t0 - 2.8 s; at most 600 frames (configurable)'
     BatchRequest:
@@ -253,7 +335,12 @@ components:
         scenes:
           type: array
           maxItems: 64
-          items: { $ref: '#/components/schemas/PredictRequest' }
+          description: 'at most 64 (configurable; 422 too_many_scenes). A scene that is not a PredictRequest (wrong type, unknown field) fails only itself: its result is an invalid_request or malformed_json error.'
+          # Any value is accepted, so the schema says so; PredictRequest first tells clients and generators what to send.
+          items:
+            anyOf:
+              - { $ref: '#/components/schemas/PredictRequest' }
+              - {}
     Point:
       type: array
       items: { type: number }

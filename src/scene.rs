@@ -29,6 +29,9 @@ impl<'de> Deserialize<'de> for AgentId {
             fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<AgentId, E> {
                 i64::try_from(v).map(AgentId::Int).map_err(|_| E::custom("integer id out of range"))
             }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<AgentId, E> {
+                whole::i64_of(v).map(AgentId::Int).ok_or_else(|| E::invalid_type(serde::de::Unexpected::Float(v), &self))
+            }
             fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<AgentId, E> {
                 Ok(AgentId::Str(v.to_string()))
             }
@@ -73,11 +76,84 @@ pub struct PredictRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
     /// Signed so that 0 or -3 is a range error (422) with its own code rather than a type error.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "whole::option_i64")]
     pub num_samples: Option<i64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "whole::option_u64")]
     pub seed: Option<u64>,
     pub frames: Vec<Frame>,
+}
+
+/// The integers of the REST API are JSON Schema's (openapi.yaml): any number without a fractional part, `7.0` as
+/// well as `7`, since some clients' JSON libraries write whole floats so (Python's `json` for a float, and with it
+/// ids out of a pandas column). serde_json alone refuses `7.0` where it reads an integer.
+mod whole {
+    use std::fmt;
+
+    use serde::de::{Error, Unexpected, Visitor};
+    use serde::Deserializer;
+
+    /// `v` as an i64 when it is a whole number in range; 2^63 is exactly representable, so the bounds are exact.
+    pub fn i64_of(v: f64) -> Option<i64> {
+        (v.fract() == 0.0 && (-9_223_372_036_854_775_808.0..9_223_372_036_854_775_808.0).contains(&v)).then_some(v as i64)
+    }
+
+    pub fn u64_of(v: f64) -> Option<u64> {
+        (v.fract() == 0.0 && (0.0..18_446_744_073_709_551_616.0).contains(&v)).then_some(v as u64)
+    }
+
+    struct Whole<T>(std::marker::PhantomData<T>);
+
+    trait FromWhole: Sized + TryFrom<i64> + TryFrom<u64> {
+        const WHAT: &'static str;
+        fn from_f64(v: f64) -> Option<Self>;
+    }
+
+    impl FromWhole for i64 {
+        const WHAT: &'static str = "an integer";
+        fn from_f64(v: f64) -> Option<Self> {
+            i64_of(v)
+        }
+    }
+
+    impl FromWhole for u64 {
+        const WHAT: &'static str = "a non-negative integer";
+        fn from_f64(v: f64) -> Option<Self> {
+            u64_of(v)
+        }
+    }
+
+    impl<'de, T: FromWhole> Visitor<'de> for Whole<T> {
+        type Value = Option<T>;
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str(T::WHAT)
+        }
+        fn visit_none<E: Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_unit<E: Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+            d.deserialize_any(self)
+        }
+        fn visit_i64<E: Error>(self, v: i64) -> Result<Self::Value, E> {
+            T::try_from(v).map(Some).map_err(|_| E::invalid_value(Unexpected::Signed(v), &self))
+        }
+        fn visit_u64<E: Error>(self, v: u64) -> Result<Self::Value, E> {
+            T::try_from(v).map(Some).map_err(|_| E::invalid_value(Unexpected::Unsigned(v), &self))
+        }
+        fn visit_f64<E: Error>(self, v: f64) -> Result<Self::Value, E> {
+            T::from_f64(v).map(Some).ok_or_else(|| E::invalid_type(Unexpected::Float(v), &self))
+        }
+    }
+
+    pub fn option_i64<'de, D: Deserializer<'de>>(d: D) -> Result<Option<i64>, D::Error> {
+        d.deserialize_option(Whole(std::marker::PhantomData))
+    }
+
+    pub fn option_u64<'de, D: Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+        d.deserialize_option(Whole(std::marker::PhantomData))
+    }
 }
 
 /// Batch scenes stay raw until each is parsed on its own, so that one malformed scene fails only itself.
@@ -210,6 +286,23 @@ mod tests {
         assert_eq!(b.id, AgentId::Int(7));
         assert!(serde_json::from_str::<Agent>(r#"{"id":1.5,"type":"other","x":0,"y":0}"#).is_err());
         assert!(serde_json::from_str::<Agent>(r#"{"id":null,"type":"other","x":0,"y":0}"#).is_err());
+        // JSON Schema's integers: a whole float is the integer, a fractional one or one beyond i64 is not an id
+        let whole: Agent = serde_json::from_str(r#"{"id":-14951.0,"type":"other","x":0,"y":0}"#).unwrap();
+        assert_eq!(whole.id, AgentId::Int(-14951));
+        assert!(serde_json::from_str::<Agent>(r#"{"id":9.3e18,"type":"other","x":0,"y":0}"#).is_err());
+    }
+
+    #[test]
+    fn whole_floats_are_integers_and_null_is_absent() {
+        let r: PredictRequest = serde_json::from_str(r#"{"num_samples":20.0,"seed":1e19,"frames":[]}"#).unwrap();
+        assert_eq!((r.num_samples, r.seed), (Some(20), Some(10_000_000_000_000_000_000)));
+        let r: PredictRequest = serde_json::from_str(r#"{"model":null,"num_samples":null,"seed":null,"frames":[]}"#).unwrap();
+        assert_eq!((r.model, r.num_samples, r.seed), (None, None, None));
+        let r: PredictRequest = serde_json::from_str(r#"{"frames":[]}"#).unwrap();
+        assert_eq!((r.num_samples, r.seed), (None, None));
+        for bad in [r#"{"num_samples":2.5,"frames":[]}"#, r#"{"seed":-1,"frames":[]}"#, r#"{"seed":1.9e19,"frames":[]}"#, r#"{"seed":"7","frames":[]}"#] {
+            assert!(serde_json::from_str::<PredictRequest>(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]

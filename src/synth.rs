@@ -45,8 +45,9 @@ pub fn check(o: &SynthOptions, limits: &Limits) -> Result<(), PredictError> {
     if !(HISTORY_S_RANGE.0..=HISTORY_S_RANGE.1).contains(&o.history_s) {
         return Err(out_of("history_s", o.history_s, HISTORY_S_RANGE));
     }
-    if !(-T0_LIMIT..=T0_LIMIT).contains(&o.t0) {
-        return Err(out_of("t0", o.t0, (-T0_LIMIT, T0_LIMIT)));
+    // The first frame too: the scene must be one that POST /v1/predict takes (its timestamps within ±T0_LIMIT).
+    if !(-T0_LIMIT + o.history_s..=T0_LIMIT).contains(&o.t0) {
+        return Err(out_of("t0", o.t0, (-T0_LIMIT + o.history_s, T0_LIMIT)));
     }
     if !(1..=MAX_SAMPLES as i64).contains(&o.num_samples) {
         return Err(PredictError::NumSamplesOutOfRange { value: o.num_samples, max: MAX_SAMPLES });
@@ -164,6 +165,11 @@ mod tests {
         assert_eq!(code(|o| o.hz = f64::NAN), Some("parameter_out_of_range"));
         assert_eq!(code(|o| o.history_s = f64::INFINITY), Some("parameter_out_of_range"));
         assert_eq!(code(|o| o.t0 = -1e11), Some("parameter_out_of_range"));
+        // a t0 within range whose first frame is not (schemathesis found it: the scene did not fit its own schema)
+        assert_eq!(code(|o| o.t0 = -T0_LIMIT + 1.0), Some("parameter_out_of_range"));
+        let o = SynthOptions { t0: -T0_LIMIT + 2.8, ..opts(2.5) };
+        check(&o, &limits).unwrap();
+        validate(&scene(&o), &limits).unwrap();
         assert_eq!(code(|o| o.num_samples = 0), Some("num_samples_out_of_range"));
         // the extremes it accepts still make scenes that validate
         for (hz, history_s) in [(HZ_RANGE.0, HISTORY_S_RANGE.1), (HZ_RANGE.1, 5.99)] {
