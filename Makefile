@@ -1,21 +1,23 @@
 # pedcast: `make run` serves the shipped models on :8080, `make test` runs every test (Rust and Python).
 # Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
-# the Python environment .venv from training/requirements.txt, and .venv-examples (grpcio, for
-# examples/fleet_sim.py) from examples/requirements.txt.
+# the Python environment .venv from training/requirements.txt, .venv-examples (grpcio, for
+# examples/fleet_sim.py) from examples/requirements.txt, and .venv-conformance (schemathesis, for
+# tests/conformance.rs) from tests/conformance/requirements.txt.
 
 PYTHON ?= python3
 ORT_VERSION := $(shell cat scripts/ort-version)
 ORT_LIB := .ort/libonnxruntime.so.$(ORT_VERSION)
 VENV_STAMP := .venv/.installed
 EXAMPLES_VENV_STAMP := .venv-examples/.installed
+CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 CARGO ?= cargo
 
-.PHONY: run test lint build ort venv venv-examples rust-test py-test bench examples clean-ort
+.PHONY: run test lint build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort
 
 run: build
 	./target/release/pedcast serve
 
-test: ort venv venv-examples
+test: ort venv venv-examples venv-conformance
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
 
@@ -39,6 +41,14 @@ $(EXAMPLES_VENV_STAMP): examples/requirements.txt
 	test -x .venv-examples/bin/python || $(PYTHON) -m venv .venv-examples
 	.venv-examples/bin/python -m pip install --quiet --upgrade pip
 	.venv-examples/bin/python -m pip install --quiet -r examples/requirements.txt
+	touch $@
+
+venv-conformance: $(CONFORMANCE_VENV_STAMP)
+
+$(CONFORMANCE_VENV_STAMP): tests/conformance/requirements.txt
+	test -x .venv-conformance/bin/python || $(PYTHON) -m venv .venv-conformance
+	.venv-conformance/bin/python -m pip install --quiet --upgrade pip
+	.venv-conformance/bin/python -m pip install --quiet -r tests/conformance/requirements.txt
 	touch $@
 
 venv: $(VENV_STAMP)
