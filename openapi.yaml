@@ -43,6 +43,16 @@ paths:
                     - { t: 0.0, agents: [ { id: 1, type: pedestrian, x: 0.0, y: 0.0 }, { id: c, type: cyclist, x: 5.0, y: 5.0 }, { id: gone, type: pedestrian, x: 9.0, y: 0.0 } ] }
                     - { t: 1.4, agents: [ { id: 1, type: pedestrian, x: 0.0, y: 1.7 }, { id: c, type: cyclist, x: 9.0, y: 5.0 }, { id: gone, type: pedestrian, x: 9.0, y: 1.5 } ] }
                     - { t: 2.8, agents: [ { id: 1, type: pedestrian, x: 0.0, y: 3.5 }, { id: c, type: cyclist, x: 13.0, y: 5.0 } ] }
+              just-appeared:
+                summary: 'A pedestrian first seen 0.7 s before t0: two steps interpolated, one of them within 0.2 s of an observation (observed_steps 1).'
+                value:
+                  model: linear
+                  num_samples: 1
+                  seed: 1
+                  frames:
+                    - { t: 0.0, agents: [ { id: v, type: vehicle, x: 0.0, y: 0.0 } ] }
+                    - { t: 2.1, agents: [ { id: a, type: pedestrian, x: 0.0, y: 0.0 } ] }
+                    - { t: 2.8, agents: [ { id: a, type: pedestrian, x: 1.0, y: 0.0 } ] }
               synth-2.5hz:
                 summary: 'pedcast synth --pedestrians 3 --vehicles 2 --seed 1 --num-samples 4'
                 value:
@@ -359,9 +369,9 @@ components:
         id: { $ref: '#/components/schemas/AgentId' }
         observed_steps:
           type: integer
-          minimum: 2
+          minimum: 1
           maximum: 8
-          description: 'observation steps that came from the frames (observed or interpolated); earlier ones were extrapolated at constant velocity'
+          description: 'observation steps within 0.2 s (half a step) of one of the pedestrian''s own observations: 8 for a 10 Hz or 2.5 Hz tracker, fewer at a lower rate or for a pedestrian who just appeared. A pedestrian is predicted when at least 2 steps are observed or interpolated, so this can be 1; steps before its track were extrapolated at constant velocity'
         mean: { $ref: '#/components/schemas/Trajectory' }
         samples:
           type: array
