@@ -12,7 +12,7 @@ EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 CARGO ?= cargo
 
-.PHONY: run test lint build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort
+.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort
 
 run: build
 	./target/release/pedcast serve
@@ -24,11 +24,33 @@ test: ort venv venv-examples venv-conformance
 build: ort
 	$(CARGO) build --release
 
-# The habits CI keeps (.ci/run): formatted, no clippy warnings, ruff-clean training code.
+# The habits CI keeps (.ci/run): formatted (the fuzz crate too), no clippy warnings, ruff-clean Python (training, the schemathesis hooks).
 lint: venv
 	$(CARGO) fmt --check
+	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check training
+	.venv/bin/ruff check training tests/conformance
+
+# The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), each for FUZZ_SECONDS from the committed corpus
+# fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a failing input to
+# fuzz/artifacts/<target>/ and fails the run. --sanitizer none is what runs on stable Rust without RUSTC_BOOTSTRAP:
+# the sanitizers need nightly's -Zsanitizer, libFuzzer's coverage instrumentation does not. .ci/run runs this.
+CARGO_FUZZ_VERSION := 0.13.2
+FUZZ_SECONDS ?= 60
+FUZZ_TARGETS := rest_json grpc_proto
+
+fuzz: fuzz-tool
+	$(CARGO) fuzz build --sanitizer none
+	for t in $(FUZZ_TARGETS); do \
+		mkdir -p fuzz/target/corpus/$$t && \
+		$(CARGO) fuzz run --sanitizer none $$t fuzz/target/corpus/$$t fuzz/corpus/$$t -- \
+			-max_total_time=$(FUZZ_SECONDS) -max_len=8192 -print_final_stats=1 || exit 1; \
+	done
+
+# libfuzzer-sys compiles libFuzzer's C++ sources: it needs a C++ compiler (.ci/run installs g++).
+fuzz-tool:
+	$(CARGO) fuzz --version 2>/dev/null | grep -qx 'cargo-fuzz $(CARGO_FUZZ_VERSION)' || \
+		$(CARGO) install cargo-fuzz --locked --version $(CARGO_FUZZ_VERSION)
 
 ort: $(ORT_LIB)
 

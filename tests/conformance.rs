@@ -128,7 +128,11 @@ fn a_spec_that_disagrees_with_the_server_fails_the_run() {
     let dir = tempfile::tempdir().expect("tempdir");
 
     // A response schema the forecasts break: at most 1 sample, while the examples ask for 2 and 4.
-    let lying = altered_spec(dir.path(), "        num_samples: { type: integer, minimum: 1, maximum: 100 }\n", "        num_samples: { type: integer, minimum: 1, maximum: 1 }\n");
+    let lying = altered_spec(
+        dir.path(),
+        "        num_samples: { type: integer, minimum: 1, maximum: 100 }\n",
+        "        num_samples: { type: integer, minimum: 1, maximum: 1 }\n",
+    );
     let run = schemathesis(&lying, &["--url", &server.base, "--phases", "examples", "--include-path", "/v1/predict"]);
     assert!(!run.success, "a Forecast schema the answers break passed:\n{}", run.output);
     assert!(run.output.contains("Response violates schema"), "{}", run.output);
@@ -136,7 +140,10 @@ fn a_spec_that_disagrees_with_the_server_fails_the_run() {
     // A request schema that no longer states the coordinate range: a valid request is then refused with a rule the
     // schema should state, which only hooks.py tells from the scene rules it cannot state.
     let unbounded = altered_spec(dir.path(), "x: { type: number, minimum: -100000, maximum: 100000,", "x: { type: number,");
-    let run = schemathesis(&unbounded, &["--url", &server.base, "--phases", "coverage,fuzzing", "--include-path", "/v1/predict", "--max-examples", "100", "--seed", "1"]);
+    let run = schemathesis(
+        &unbounded,
+        &["--url", &server.base, "--phases", "coverage,fuzzing", "--include-path", "/v1/predict", "--max-examples", "100", "--seed", "1"],
+    );
     assert!(!run.success, "a request schema without the coordinate range passed:\n{}", run.output);
     assert!(run.output.contains("coordinate_out_of_range, a rule the schema states"), "{}", run.output);
 }

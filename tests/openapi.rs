@@ -53,7 +53,9 @@ fn every_documented_request_example_is_accepted() {
     let server = common::Server::start(&[]);
     let mut seen = 0;
     for (path, request, answer) in [("/v1/predict", "PredictRequest", "Forecast"), ("/v1/predict/batch", "BatchRequest", "BatchResponse")] {
-        let examples = doc["paths"][path]["post"]["requestBody"]["content"]["application/json"]["examples"].as_object().unwrap_or_else(|| panic!("{path} has no examples"));
+        let examples = doc["paths"][path]["post"]["requestBody"]["content"]["application/json"]["examples"]
+            .as_object()
+            .unwrap_or_else(|| panic!("{path} has no examples"));
         for (name, example) in examples {
             let value = &example["value"];
             common::assert_schema(value, request);

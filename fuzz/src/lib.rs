@@ -13,7 +13,8 @@ const MODEL_KINDS: [(&str, bool, bool); 4] = [("linear", false, false), ("social
 
 pub fn check_request(req: &PredictRequest) {
     // The server's defaults, and small limits so that short inputs reach the limit checks too.
-    let small = Limits { max_frames: 16, max_agents_per_frame: 8, max_pedestrians: 4, max_vehicles: 4, max_scene_pairs: 8, max_scene_cost: 64, ..Limits::DEFAULT };
+    let small =
+        Limits { max_frames: 16, max_agents_per_frame: 8, max_pedestrians: 4, max_vehicles: 4, max_scene_pairs: 8, max_scene_cost: 64, ..Limits::DEFAULT };
     for limits in [&Limits::DEFAULT, &small] {
         match validate::validate(req, limits) {
             Ok(t) => {

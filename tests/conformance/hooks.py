@@ -26,8 +26,7 @@ RULES_BEYOND_THE_SCHEMA = {
 def valid_requests_are_refused_only_for_rules_beyond_the_schema(ctx, response, case):
     meta = case.meta
     if meta is None or not meta.generation.mode.is_positive or response.status_code != 422:
-        return None
+        return
     code = response.json()["error"]["code"]
     if code not in RULES_BEYOND_THE_SCHEMA:
         raise AssertionError(f"a request that fits the schema was refused with 422 {code}, a rule the schema states")
-    return None
