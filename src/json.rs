@@ -192,6 +192,16 @@ mod tests {
     }
 
     #[test]
+    fn numbers_parse_to_the_nearest_f64() {
+        // serde_json's default parser read this as 2251799813685247.25, a fractional id (schemathesis, seed 4).
+        let body = br#"{"frames":[{"t":1e9,"agents":[{"id":2251799813685247.0,"type":"pedestrian","x":0.1,"y":2251799813685247.0}]}]}"#;
+        let req = parse::<PredictRequest>(body).unwrap();
+        let a = &req.frames[0].agents[0];
+        assert_eq!(a.id, AgentId::Int(2_251_799_813_685_247));
+        assert_eq!((a.x, a.y), ("0.1".parse().unwrap(), 2_251_799_813_685_247.0));
+    }
+
+    #[test]
     fn hand_written_json_reads_back_as_the_serde_json() {
         let id = |i: i64| if i % 2 == 0 { AgentId::Int(i) } else { AgentId::Str(format!("p\"{i}\\")) };
         let coords = [0.0, -0.0, 1.0, -1.5, 12.3456, -0.0001, 0.0004, 99999.9999, -100004.25, 3.1e20, 7.0e-3];
