@@ -257,30 +257,67 @@ components:
     X-Request-Id:
       description: The request id the client sent, or one the server made; also in the server's logs.
       schema: { type: string }
+  # Each status with the codes it answers (the mapping is the server's ErrorKind → status, in http::status_of):
+  # schemathesis holds every error answer to these.
   responses:
     BadRequest:
       description: 'Malformed JSON (`malformed_json`) or a body (or query) that does not fit the schema (`invalid_request`, with the path).'
-      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [malformed_json, invalid_request] } } } } }
     NotFound:
       description: 'Unknown model (`unknown_model`) or route (`route_not_found`).'
-      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [unknown_model, route_not_found] } } } } }
     Timeout:
       description: 'The body did not arrive in time (`body_timeout`).'
-      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [body_timeout] } } } } }
     TooLarge:
       description: 'The body exceeds the size limit (`body_too_large`).'
-      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [body_too_large] } } } } }
     Unprocessable:
       description: 'A scene that breaks a rule; the code says which one.'
-      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [num_samples_out_of_range, no_frames, too_many_frames, too_many_agents, too_many_pedestrians, too_many_vehicles, too_many_scenes, scene_too_costly, too_many_pairs, non_finite_number, timestamps_not_increasing, timestamp_out_of_range, time_unit_suspect, coordinate_out_of_range, duplicate_agent_id, unknown_agent_type, insufficient_history, parameter_out_of_range] } } } } }
     Internal:
       description: 'A bug (`internal`, `inference_failed`); logged with the request id.'
-      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [internal, inference_failed] } } } } }
     Unavailable:
-      description: 'At capacity (`overloaded`) or shutting down (`shutting_down`); retry after Retry-After seconds.'
+      description: 'At capacity (`overloaded`), shutting down (`shutting_down`) or stopped at the inference deadline (`inference_timeout`); retry after Retry-After seconds.'
       headers:
         Retry-After: { $ref: '#/components/headers/Retry-After' }
-      content: { application/json: { schema: { $ref: '#/components/schemas/Error' } } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [overloaded, shutting_down, inference_timeout] } } } } }
   schemas:
     AgentId:
       description: 'As the caller spells it; 1 and "1" are different ids.'

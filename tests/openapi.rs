@@ -79,6 +79,31 @@ fn every_documented_request_example_is_accepted() {
     assert!(seen >= 5, "{seen} examples");
 }
 
+/// Each code is documented under exactly one status (the one `http::status_of` gives its kind; tests that expect a
+/// code check it through `common::assert_error`), but 405's, which no operation lists.
+#[test]
+fn every_error_code_is_documented_under_one_status() {
+    let doc = common::openapi();
+    let all: Vec<String> = doc["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["code"]["enum"]
+        .as_array()
+        .expect("code enum")
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    let mut listed: Vec<String> = Vec::new();
+    for status in [400, 404, 408, 413, 422, 500, 503] {
+        listed.extend(common::documented_codes(status).unwrap_or_else(|| panic!("no codes documented for {status}")));
+    }
+    listed.push("method_not_allowed".to_string());
+    let mut sorted = listed.clone();
+    sorted.sort();
+    sorted.dedup();
+    assert_eq!(sorted.len(), listed.len(), "a code is listed under two statuses: {listed:?}");
+    let mut want = all.clone();
+    want.sort();
+    assert_eq!(sorted, want, "the codes by status are not the Error schema's codes");
+}
+
 #[test]
 fn every_skip_reason_is_in_the_skipped_schema() {
     let doc = common::openapi();

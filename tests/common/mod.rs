@@ -192,10 +192,30 @@ fn truncate(s: &str) -> String {
     s.chars().take(600).collect()
 }
 
-/// Asserts an error envelope with this code, matching the Error schema.
+/// Asserts an error envelope with this code, matching the Error schema and listed among the codes openapi.yaml
+/// documents for its status.
 pub fn assert_error(status: u16, body: &Value, want_status: u16, want_code: &str) {
     assert_eq!(status, want_status, "{body}");
     assert_eq!(body["error"]["code"], want_code, "{body}");
     assert!(!body["error"]["message"].as_str().unwrap_or_default().is_empty());
     assert_schema(body, "Error");
+    if let Some(codes) = documented_codes(status) {
+        assert!(codes.iter().any(|c| c == want_code), "openapi.yaml does not list {want_code} for status {status}: {codes:?}");
+    }
+}
+
+/// The codes openapi.yaml lists for an error status (its `components/responses` entry, as the operations refer to
+/// it), or None for a status no operation documents (405 is schemathesis's own check).
+pub fn documented_codes(status: u16) -> Option<Vec<String>> {
+    let doc = openapi();
+    let status = status.to_string();
+    let reference = doc["paths"]
+        .as_object()?
+        .values()
+        .flat_map(|ops| ops.as_object().into_iter().flat_map(|o| o.values()))
+        .find_map(|op| op["responses"][&status]["$ref"].as_str().map(str::to_string))?;
+    let name = reference.rsplit('/').next()?;
+    let schema = &doc["components"]["responses"][name]["content"]["application/json"]["schema"];
+    let codes = schema["allOf"].as_array()?.iter().find_map(|part| part["properties"]["error"]["properties"]["code"]["enum"].as_array())?;
+    Some(codes.iter().filter_map(|c| c.as_str().map(str::to_string)).collect())
 }
