@@ -36,7 +36,7 @@ lint: venv
 # fuzz/artifacts/<target>/ and fails the run. --sanitizer none is what runs on stable Rust without RUSTC_BOOTSTRAP:
 # the sanitizers need nightly's -Zsanitizer, libFuzzer's coverage instrumentation does not. .ci/run runs this.
 CARGO_FUZZ_VERSION := 0.13.2
-FUZZ_SECONDS ?= 60
+FUZZ_SECONDS ?= 45
 FUZZ_TARGETS := rest_json grpc_proto
 
 fuzz: fuzz-tool

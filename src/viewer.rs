@@ -78,11 +78,38 @@ pub async fn synth(State(st): State<AppState>, RawQuery(query): RawQuery) -> Res
 
 /// The query as `pedcast synth`'s options, with its defaults. Every parameter is a plain number, so there is no
 /// percent-decoding to do: anything encoded is not a number and is refused with its name.
+/// `%XX` escapes decoded: URL encoders write `1e+3` as `1e%2B3` (schemathesis's conformance run of openapi.yaml
+/// expects it read as the number). `+` stays itself, not a space: these are numbers, not form text. A value that
+/// is not UTF-8 once decoded is left as sent, and fails as the number it is not.
+fn percent_decoded(value: &str) -> std::borrow::Cow<'_, str> {
+    if !value.contains('%') {
+        return value.into();
+    }
+    let bytes = value.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        let hex = |b: u8| (b as char).to_digit(16);
+        match (bytes[i], bytes.get(i + 1).copied().and_then(hex), bytes.get(i + 2).copied().and_then(hex)) {
+            (b'%', Some(hi), Some(lo)) => {
+                out.push((hi * 16 + lo) as u8);
+                i += 3;
+            }
+            (b, _, _) => {
+                out.push(b);
+                i += 1;
+            }
+        }
+    }
+    String::from_utf8(out).map_or(value.into(), Into::into)
+}
+
 fn parse_query(query: &str) -> Result<SynthOptions, PredictError> {
     let mut o = SynthOptions { pedestrians: 12, vehicles: 6, seed: 0, hz: 2.5, history_s: 2.8, t0: 1000.0, num_samples: 20 };
     let mut seen: Vec<&str> = Vec::new();
     for pair in query.split('&').filter(|p| !p.is_empty()) {
         let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        let value = &percent_decoded(value);
         let invalid = |reason: String| PredictError::InvalidRequest { path: key.to_string(), reason };
         if seen.contains(&key) {
             return Err(invalid("given twice".into()));
@@ -113,6 +140,8 @@ mod tests {
     fn the_query_fills_the_options_and_names_what_is_wrong() {
         let o = parse_query("pedestrians=3&vehicles=0&seed=9&hz=10&history_s=7.6&t0=-5&num_samples=4").unwrap();
         assert_eq!((o.pedestrians, o.vehicles, o.seed, o.hz, o.history_s, o.t0, o.num_samples), (3, 0, 9, 10.0, 7.6, -5.0, 4));
+        let e = parse_query("t0=1e%2B3&hz=%31%30&history_s=1e+1").unwrap();
+        assert_eq!((e.t0, e.hz, e.history_s), (1000.0, 10.0, 10.0));
         let d = parse_query("").unwrap();
         assert_eq!((d.pedestrians, d.vehicles, d.seed, d.hz), (12, 6, 0, 2.5));
         for (q, path) in [
@@ -122,6 +151,7 @@ mod tests {
             ("colour=red", "colour"),
             ("seed=1&seed=2", "seed"),
             ("vehicles", "vehicles"),
+            ("t0=1e%zz3", "t0"),
         ] {
             let e = parse_query(q).unwrap_err();
             assert_eq!((e.code(), e.details()[0].path.as_str()), ("invalid_request", path), "{q}");
