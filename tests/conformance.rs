@@ -15,8 +15,8 @@ use serde_json::Value;
 
 use common::{root, Server};
 
-/// Cases per operation and phase. At this count the run took about 40 s against a debug build on an idle 2-core
-/// machine (README, "Fuzzing and conformance", says how it was timed).
+/// Cases per operation and phase: the whole test binary stays within about a minute on the 2-core machine
+/// (README, "Fuzzing and conformance", has the measured time).
 const MAX_EXAMPLES: u32 = 150;
 /// Fixed, so that a failure in CI is the same failure on a laptop; PEDCAST_SCHEMATHESIS_SEED explores others.
 const SEED: u64 = 1;
