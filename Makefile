@@ -1,32 +1,56 @@
 # pedcast: `make run` serves the shipped models on :8080, `make test` runs every test (Rust and Python).
 # Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
-# the Python environment .venv from training/requirements.txt, and .venv-examples (grpcio, for
-# examples/fleet_sim.py) from examples/requirements.txt.
+# the Python environment .venv from training/requirements.txt, .venv-examples (grpcio, for
+# examples/fleet_sim.py) from examples/requirements.txt, and .venv-conformance (schemathesis, for
+# tests/conformance.rs) from tests/conformance/requirements.txt.
 
 PYTHON ?= python3
 ORT_VERSION := $(shell cat scripts/ort-version)
 ORT_LIB := .ort/libonnxruntime.so.$(ORT_VERSION)
 VENV_STAMP := .venv/.installed
 EXAMPLES_VENV_STAMP := .venv-examples/.installed
+CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 CARGO ?= cargo
 
-.PHONY: run test lint build ort venv venv-examples rust-test py-test bench examples clean-ort
+.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort
 
 run: build
 	./target/release/pedcast serve
 
-test: ort venv venv-examples
+test: ort venv venv-examples venv-conformance
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
 
 build: ort
 	$(CARGO) build --release
 
-# The habits CI keeps (.ci/run): formatted, no clippy warnings, ruff-clean training code.
+# The habits CI keeps (.ci/run): formatted (the fuzz crate too), no clippy warnings, ruff-clean Python (training, the schemathesis hooks).
 lint: venv
 	$(CARGO) fmt --check
+	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check training
+	.venv/bin/ruff check training tests/conformance
+
+# The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), each for FUZZ_SECONDS from the committed corpus
+# fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a failing input to
+# fuzz/artifacts/<target>/ and fails the run. --sanitizer none is what runs on stable Rust without RUSTC_BOOTSTRAP:
+# the sanitizers need nightly's -Zsanitizer, libFuzzer's coverage instrumentation does not. .ci/run runs this.
+CARGO_FUZZ_VERSION := 0.13.2
+FUZZ_SECONDS ?= 45
+FUZZ_TARGETS := rest_json grpc_proto
+
+fuzz: fuzz-tool
+	$(CARGO) fuzz build --sanitizer none
+	for t in $(FUZZ_TARGETS); do \
+		mkdir -p fuzz/target/corpus/$$t && \
+		$(CARGO) fuzz run --sanitizer none $$t fuzz/target/corpus/$$t fuzz/corpus/$$t -- \
+			-max_total_time=$(FUZZ_SECONDS) -max_len=8192 -print_final_stats=1 || exit 1; \
+	done
+
+# libfuzzer-sys compiles libFuzzer's C++ sources: it needs a C++ compiler (.ci/run installs g++).
+fuzz-tool:
+	$(CARGO) fuzz --version 2>/dev/null | grep -qx 'cargo-fuzz $(CARGO_FUZZ_VERSION)' || \
+		$(CARGO) install cargo-fuzz --locked --version $(CARGO_FUZZ_VERSION)
 
 ort: $(ORT_LIB)
 
@@ -39,6 +63,14 @@ $(EXAMPLES_VENV_STAMP): examples/requirements.txt
 	test -x .venv-examples/bin/python || $(PYTHON) -m venv .venv-examples
 	.venv-examples/bin/python -m pip install --quiet --upgrade pip
 	.venv-examples/bin/python -m pip install --quiet -r examples/requirements.txt
+	touch $@
+
+venv-conformance: $(CONFORMANCE_VENV_STAMP)
+
+$(CONFORMANCE_VENV_STAMP): tests/conformance/requirements.txt
+	test -x .venv-conformance/bin/python || $(PYTHON) -m venv .venv-conformance
+	.venv-conformance/bin/python -m pip install --quiet --upgrade pip
+	.venv-conformance/bin/python -m pip install --quiet -r tests/conformance/requirements.txt
 	touch $@
 
 venv: $(VENV_STAMP)
