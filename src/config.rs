@@ -56,7 +56,8 @@ pub struct RuntimeArgs {
     /// else .ort/ (see scripts/fetch-ort.sh).
     #[arg(long, env = "PEDCAST_ORT_LIB")]
     pub ort_lib: Option<PathBuf>,
-    /// Model for requests that name none [default: si-pvi-conv, else the first model by name].
+    /// Model for requests that name none [default: si-pvi-conv-vel-latent (the rule of models/MODELS.md), else the
+    /// first model by name].
     #[arg(long, env = "PEDCAST_DEFAULT_MODEL")]
     pub default_model: Option<String>,
     /// ONNX Runtime sessions per model, which is also how many inferences run at once [default: cores].

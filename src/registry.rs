@@ -11,8 +11,9 @@ use serde::Serialize;
 use crate::engine::{Engine, ModelInfo};
 use crate::error::PredictError;
 
-/// The model a deployment serves when a request names none, when it is there.
-pub const PREFERRED_DEFAULT: &str = "si-pvi-conv";
+/// The model a deployment serves when a request names none, when it is there: the one the rule in
+/// models/MODELS.md ("The default model") picks, which a test applies to that file's table.
+pub const PREFERRED_DEFAULT: &str = "si-pvi-conv-vel-latent";
 
 pub struct Registry {
     models: BTreeMap<String, Arc<dyn Engine>>,

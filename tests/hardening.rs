@@ -86,7 +86,9 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
 #[test]
 fn a_scene_over_the_cost_budget_is_refused_with_the_numbers() {
     let server = Server::start(&[]);
-    let (status, body) = post_json(&server.url("/v1/predict"), &synth(512, 512, 5, 2.5));
+    let mut scene = synth(512, 512, 5, 2.5);
+    scene["model"] = json!("si-pvi-conv");
+    let (status, body) = post_json(&server.url("/v1/predict"), &scene);
     assert_error(status, &body, 422, "too_many_pairs");
     let message = body["error"]["message"].as_str().unwrap();
     assert!(message.contains("for model si-pvi-conv the scene has 524288 pairs (512 pedestrians × 1024 agents each looks at)"), "{message}");

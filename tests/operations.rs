@@ -156,12 +156,37 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
     assert!(err.contains("nope"), "{err}");
 }
 
+/// The rule of models/MODELS.md ("The default model"), applied to its first table: among the PVI models whose time
+/// per typical scene is at most `MAX_US` µs, the lowest best-of-20 ADE on DUT val (then FDE).
+fn default_by_the_rule() -> String {
+    const MAX_US: f64 = 1000.0;
+    let text = std::fs::read_to_string(root().join("models/MODELS.md")).expect("models/MODELS.md");
+    let mut lines = text.lines().skip_while(|l| !l.starts_with("| model | params |"));
+    let header: Vec<String> = lines.next().expect("the first table").split('|').map(|c| c.trim().to_string()).collect();
+    let col = |name: &str| header.iter().position(|c| c == name).unwrap_or_else(|| panic!("no column {name:?} in {header:?}"));
+    let (ade_fde, us) = (col("ADE / FDE"), col("µs / scene"));
+    let mut best: Option<(f64, f64, String)> = None;
+    for row in lines.skip(1).take_while(|l| l.starts_with('|')) {
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        let Some(name) = cells[1].strip_prefix('`').and_then(|c| c.strip_suffix('`')) else { continue };
+        let Ok(cost) = cells[us].parse::<f64>() else { continue };
+        let mut errs = cells[ade_fde].split('/').map(|v| v.trim().parse::<f64>().expect("ADE / FDE numbers"));
+        let (ade, fde) = (errs.next().unwrap(), errs.next().unwrap());
+        if name.contains("pvi") && cost <= MAX_US && best.as_ref().is_none_or(|b| (ade, fde) < (b.0, b.1)) {
+            best = Some((ade, fde, name.to_string()));
+        }
+    }
+    best.expect("a PVI model within the budget").2
+}
+
 #[test]
-fn the_default_model_is_si_pvi_conv_when_shipped() {
+fn the_default_model_is_the_one_the_written_rule_picks() {
+    let picked = default_by_the_rule();
+    assert_eq!(picked, pedcast::registry::PREFERRED_DEFAULT, "models/MODELS.md's rule picks {picked}: update registry::PREFERRED_DEFAULT");
     let (code, out, err) = run_bin(&["models", "--ort-lib", ort_lib().to_str().unwrap(), "--models-dir", root().join("models").to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     let list: Value = serde_json::from_str(&out).unwrap();
-    let want = if shipped_models().iter().any(|m| m == "si-pvi-conv") { "si-pvi-conv".to_string() } else { shipped_models()[0].clone() };
+    let want = if shipped_models().contains(&picked) { picked } else { shipped_models()[0].clone() };
     assert_eq!(list["default"], json!(want));
 }
 
