@@ -462,10 +462,44 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: C
         .prepare()
         .into_axum_router()
         .layer(axum::middleware::map_request(move |req: axum::extract::Request| std::future::ready(receiving(&receive, req))))
+        .layer(axum::middleware::from_fn(client_deadline))
         .layer(tower_http::catch_panic::CatchPanicLayer::custom(panic_status));
     let serve = |close: tokio::sync::oneshot::Receiver<()>| conn::serve(listener, app, conns, close);
     let announce = async move { state.draining().await };
     shutdown::serve_and_drain("grpc", serve, shutdown, announce, drain).await
+}
+
+/// The client's deadline (`grpc-timeout`, as the gRPC over HTTP/2 spec writes it): a call not answered by then is
+/// dropped, its work with it, and answered DEADLINE_EXCEEDED.
+async fn client_deadline(req: axum::extract::Request, next: axum::middleware::Next) -> axum::response::Response {
+    let Some(limit) = req.headers().get("grpc-timeout").and_then(|v| v.to_str().ok()).and_then(parse_grpc_timeout) else {
+        return next.run(req).await;
+    };
+    match tokio::time::timeout(limit, next.run(req)).await {
+        Ok(resp) => resp,
+        Err(_) => {
+            let status = Status::deadline_exceeded(format!("the call's deadline (grpc-timeout, {} ms) passed before its answer", limit.as_millis()));
+            axum::response::IntoResponse::into_response(status.into_http::<axum::body::Body>())
+        }
+    }
+}
+
+/// `grpc-timeout`: at most 8 digits and a unit (H, M, S, m, u, n); `None` for anything else.
+fn parse_grpc_timeout(value: &str) -> Option<Duration> {
+    let (digits, unit) = value.split_at_checked(value.len().checked_sub(1)?)?;
+    if digits.is_empty() || digits.len() > 8 || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let n: u64 = digits.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n * 3600),
+        "M" => Duration::from_secs(n * 60),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
 }
 
 /// With API keys, the prediction service needs one (`authorization: Bearer <key>` metadata); health and
@@ -505,6 +539,17 @@ mod tests {
 
     fn pb_agent(id: &str, t: AgentType, x: f64) -> pb::Agent {
         pb::Agent { id: id.into(), r#type: t.into(), x, y: -x }
+    }
+
+    #[test]
+    fn grpc_timeouts_parse_as_the_spec_writes_them() {
+        assert_eq!(parse_grpc_timeout("250m"), Some(Duration::from_millis(250)));
+        assert_eq!(parse_grpc_timeout("3S"), Some(Duration::from_secs(3)));
+        assert_eq!(parse_grpc_timeout("1H"), Some(Duration::from_secs(3600)));
+        assert_eq!(parse_grpc_timeout("99999999n"), Some(Duration::from_nanos(99_999_999)));
+        for bad in ["", "m", "123456789m", "12x", "-1S", "1.5S", "١S"] {
+            assert_eq!(parse_grpc_timeout(bad), None, "{bad:?}");
+        }
     }
 
     #[test]
