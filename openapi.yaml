@@ -284,13 +284,13 @@ components:
               - { $ref: '#/components/schemas/Error' }
               - { properties: { error: { properties: { code: { enum: [malformed_json, invalid_request] } } } } }
     NotFound:
-      description: 'Unknown model (`unknown_model`) or route (`route_not_found`).'
+      description: 'Unknown model (`unknown_model`), a `name@version` whose version is not the loaded one (`model_version_not_loaded`), or an unknown route (`route_not_found`).'
       content:
         application/json:
           schema:
             allOf:
               - { $ref: '#/components/schemas/Error' }
-              - { properties: { error: { properties: { code: { enum: [unknown_model, route_not_found] } } } } }
+              - { properties: { error: { properties: { code: { enum: [unknown_model, model_version_not_loaded, route_not_found] } } } } }
     Unauthorized:
       description: 'With `--api-keys-file`: no `Authorization: Bearer <key>` (`api_key_missing`) or a key the server does not have (`api_key_unknown`). Without keys, never.'
       headers:
@@ -382,7 +382,7 @@ components:
       properties:
         # null is absent for the three optional fields: clients that write every field of their request type
         # (null for None) get the defaults.
-        model: { type: [string, 'null'], description: 'a loaded model (404 unknown_model otherwise); the server default when absent or null' }
+        model: { type: [string, 'null'], description: 'a loaded model (404 unknown_model otherwise), or name@version to be sure which file answers (a prefix of at least 4 hex digits of the version GET /v1/models reports; 404 model_version_not_loaded otherwise); the server default when absent or null' }
         num_samples:
           type: [integer, 'null']
           minimum: 1
@@ -506,6 +506,18 @@ components:
         models:
           type: array
           items: { $ref: '#/components/schemas/ModelInfo' }
+        last_reload:
+          description: 'The outcome of the last reload of the models folder (SIGHUP); absent before the first. On failure the models listed are the ones from before it.'
+          type: object
+          additionalProperties: false
+          required: [ok, at, loaded, kept, removed]
+          properties:
+            ok: { type: boolean }
+            at: { type: number, description: 'When it finished, Unix seconds.' }
+            loaded: { type: array, items: { type: string }, description: 'New or changed files loaded, as name@version.' }
+            kept: { type: integer, minimum: 0 }
+            removed: { type: array, items: { type: string } }
+            error: { type: string, description: 'Why it failed, naming the file.' }
     Error:
       type: object
       additionalProperties: false
@@ -528,6 +540,7 @@ components:
                 - api_key_missing
                 - api_key_unknown
                 - unknown_model
+                - model_version_not_loaded
                 - num_samples_out_of_range
                 - no_frames
                 - too_many_frames

@@ -17,6 +17,7 @@ use crate::conn::{self, ConnConfig};
 use crate::error::ErrorEnvelope;
 use crate::http::{self, AppState};
 use crate::predict::{Predictor, PredictorConfig};
+use crate::registry::ReloadStatus;
 use crate::reload::Reload;
 use crate::scene::PredictRequest;
 use crate::shutdown::{Drain, Shutdown};
@@ -94,6 +95,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         let predictor = Predictor::new(registry, args.predictor_config());
         tracing::info!(models = %predictor.registry().names().join(", "), default = %predictor.registry().default_name(), "models ready");
         grpc_state.ready(predictor.clone()).await;
+        spawn_model_reloads(&reload, predictor.clone(), args.runtime.runtime_options());
 
         let draining = Arc::new(AtomicBool::new(false));
         let cors_origins = args
@@ -124,6 +126,37 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         tracing::info!("stopped");
         Ok(0)
     })
+}
+
+/// On every SIGHUP, the models folder again (`model::reload`): the new set goes into service whole, or, if any
+/// file fails, the old one stays and `GET /v1/models` says why (`last_reload`).
+fn spawn_model_reloads(reload: &Reload, predictor: Predictor, options: model::RuntimeOptions) {
+    use metrics::{counter, gauge};
+    let mut generation = reload.subscribe();
+    tokio::spawn(async move {
+        while generation.changed().await.is_ok() {
+            let (current, opts) = (predictor.registry(), options.clone());
+            let outcome = tokio::task::spawn_blocking(move || model::reload(&opts, &current))
+                .await
+                .unwrap_or_else(|e| Err(anyhow::anyhow!("the reload task failed: {e}")));
+            let at = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+            let status = match outcome {
+                Ok(r) => {
+                    tracing::info!(loaded = %r.loaded.join(", "), kept = r.kept, removed = %r.removed.join(", "), "models reloaded");
+                    let status = ReloadStatus { ok: true, at, loaded: r.loaded, kept: r.kept, removed: r.removed, error: None };
+                    predictor.replace_registry(r.registry);
+                    status
+                }
+                Err(e) => {
+                    tracing::error!(error = %format!("{e:#}"), "models not reloaded; the models in service stay");
+                    ReloadStatus { ok: false, at, loaded: Vec::new(), kept: 0, removed: Vec::new(), error: Some(format!("{e:#}")) }
+                }
+            };
+            counter!(crate::metrics::MODEL_RELOADS, "result" => if status.ok { "ok" } else { "failed" }).increment(1);
+            gauge!(crate::metrics::MODEL_RELOAD_FAILED).set(if status.ok { 0.0 } else { 1.0 });
+            predictor.record_reload(status);
+        }
+    });
 }
 
 fn offline_predictor(runtime: &RuntimeArgs) -> anyhow::Result<Predictor> {

@@ -41,6 +41,9 @@ pub enum PredictError {
     /// `available`: the loaded models' names, comma-separated.
     #[error("unknown model {name:?}; loaded models: {available}")]
     UnknownModel { name: String, available: String },
+    /// A request pinned `name@version` and the loaded file of that name has another version.
+    #[error("model {name} is loaded at version {loaded}, not {wanted}; send \"{name}@{loaded}\", or \"{name}\" for whatever is loaded")]
+    ModelVersionNotLoaded { name: String, wanted: String, loaded: String },
 
     // ------------------------------------------------------------------ a scene that breaks a rule
     #[error("num_samples must be between 1 and {max}, got {value}")]
@@ -116,7 +119,7 @@ impl PredictError {
         use PredictError::*;
         match self {
             MalformedJson { .. } | InvalidRequest { .. } => ErrorKind::Malformed,
-            UnknownModel { .. } => ErrorKind::UnknownModel,
+            UnknownModel { .. } | ModelVersionNotLoaded { .. } => ErrorKind::UnknownModel,
             NumSamplesOutOfRange { .. }
             | NoFrames
             | TooManyFrames { .. }
@@ -169,6 +172,7 @@ impl PredictError {
             InsufficientHistory { needed, .. } => one("frames[0].t", format!("must be at most t0 - {} s", Secs(*needed))),
             ParameterOutOfRange { name, allowed, .. } => one(name, format!("must be in {allowed}")),
             UnknownModel { .. } => one("model", "must name a loaded model".into()),
+            ModelVersionNotLoaded { loaded, .. } => one("model", format!("the version after @ must be a prefix of {loaded}")),
             _ => Vec::new(),
         }
     }
@@ -226,6 +230,7 @@ code_table! {
     MalformedJson => "malformed_json",
     InvalidRequest => "invalid_request",
     UnknownModel => "unknown_model",
+    ModelVersionNotLoaded => "model_version_not_loaded",
     NumSamplesOutOfRange => "num_samples_out_of_range",
     NoFrames => "no_frames",
     TooManyFrames => "too_many_frames",

@@ -251,12 +251,15 @@ async fn predict_batch(State(st): State<AppState>, JsonBody(batch, _place): Json
 }
 
 async fn list_models(State(st): State<AppState>) -> Response {
-    json_response(StatusCode::OK, &st.predictor.registry().catalog())
+    let (registry, last_reload) = (st.predictor.registry(), st.predictor.last_reload());
+    let mut catalog = registry.catalog();
+    catalog.last_reload = last_reload.as_ref();
+    json_response(StatusCode::OK, &catalog)
 }
 
 async fn get_model(State(st): State<AppState>, Path(name): Path<String>) -> Result<Response, ApiError> {
-    let model = st.predictor.registry().resolve(Some(&name))?;
-    Ok(json_response(StatusCode::OK, model.info()))
+    let registry = st.predictor.registry();
+    Ok(json_response(StatusCode::OK, registry.resolve(Some(&name))?.info()))
 }
 
 async fn healthz() -> Response {

@@ -19,6 +19,8 @@ pub const CONNECTIONS: &str = "pedcast_connections_open";
 pub const CONNECTIONS_CLOSED: &str = "pedcast_connections_closed_total";
 pub const ACCEPT_ERRORS: &str = "pedcast_accept_errors_total";
 pub const AUTH_FAILURES: &str = "pedcast_auth_failures_total";
+pub const MODEL_RELOADS: &str = "pedcast_model_reloads_total";
+pub const MODEL_RELOAD_FAILED: &str = "pedcast_model_reload_failed";
 
 /// Installs the process-wide recorder once; later calls get the same handle (tests and benches build several
 /// servers in one process).
@@ -62,5 +64,7 @@ fn describe() {
         "connections closed by the server, by transport and reason (idle_timeout, header_timeout, send_timeout, tls_handshake, drain)"
     );
     describe_counter!(ACCEPT_ERRORS, "failed accepts (e.g. out of file descriptors), by transport");
+    describe_counter!(MODEL_RELOADS, "reloads of the models folder (SIGHUP), by result (ok, failed)");
+    describe_gauge!(MODEL_RELOAD_FAILED, "1 when the last reload failed and the models before it are still in service, else 0");
     describe_counter!(AUTH_FAILURES, "requests refused for a missing or unknown API key, by transport");
 }

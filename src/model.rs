@@ -165,14 +165,8 @@ pub struct RuntimeOptions {
 /// not served), each checked against the contract, each with `pool_size` sessions.
 pub fn load(opts: &RuntimeOptions) -> anyhow::Result<Registry> {
     let env = environment(opts.ort_lib.as_deref())?;
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&opts.models_dir)
-        .with_context(|| format!("cannot read the models folder {}", opts.models_dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "onnx"))
-        .collect();
-    files.sort();
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
-    for path in files {
+    for path in model_files(&opts.models_dir)? {
         match load_model(env, &path, opts.pool_size.max(1)) {
             Ok(model) => {
                 tracing::info!(model = %model.info.name, version = %model.info.version, sessions = opts.pool_size, "loaded model");
@@ -186,6 +180,63 @@ pub fn load(opts: &RuntimeOptions) -> anyhow::Result<Registry> {
         bail!("no usable *.onnx model in {}", opts.models_dir.display());
     }
     Registry::new(models, opts.default_model.as_deref())
+}
+
+/// The `*.onnx` files directly in `dir`, by name.
+fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read the models folder {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "onnx"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+/// What a reload changed.
+pub struct Reloaded {
+    pub registry: Registry,
+    /// Models loaded from new or changed files, as `name@version`.
+    pub loaded: Vec<String>,
+    /// Models kept as they were (same file contents).
+    pub kept: usize,
+    /// Models whose file is gone.
+    pub removed: Vec<String>,
+}
+
+/// The models folder again, next to the registry in service: files whose contents did not change keep their
+/// loaded model (and its sessions), new and changed ones are loaded and checked against the contract. Any file
+/// that fails fails the whole reload (unless `skip_invalid_models`), so that the caller keeps the old set.
+pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloaded> {
+    let env = environment(opts.ort_lib.as_deref())?;
+    let (mut models, mut loaded, mut kept): (Vec<Arc<dyn Engine>>, Vec<String>, usize) = (Vec::new(), Vec::new(), 0);
+    for path in model_files(&opts.models_dir)? {
+        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+        let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        if let Some(same) = current.get(stem).filter(|m| m.info().version == version_of(&bytes)) {
+            models.push(same.clone());
+            kept += 1;
+            continue;
+        }
+        match load_model(env, &path, opts.pool_size.max(1)) {
+            Ok(model) => {
+                loaded.push(format!("{}@{}", model.info.name, model.info.version));
+                models.push(Arc::new(model));
+            }
+            Err(e) if opts.skip_invalid_models => tracing::error!("skipping {}: {e:#}", path.display()),
+            Err(e) => return Err(e),
+        }
+    }
+    if models.is_empty() {
+        bail!("no usable *.onnx model in {}", opts.models_dir.display());
+    }
+    let removed = current.names().into_iter().filter(|n| !models.iter().any(|m| m.info().name == *n)).map(str::to_string).collect();
+    Ok(Reloaded { registry: Registry::new(models, opts.default_model.as_deref())?, loaded, kept, removed })
+}
+
+/// A model file's version: the first 12 hex digits of its sha256.
+fn version_of(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().take(6).map(|b| format!("{b:02x}")).collect()
 }
 
 /// Where the ONNX Runtime library is: `--ort-lib`, else `ORT_DYLIB_PATH`, else `.ort/` of the working
@@ -241,7 +292,7 @@ fn environment(lib: Option<&Path>) -> anyhow::Result<&'static Environment> {
 
 fn load_model(env: &Environment, path: &Path, pool_size: usize) -> anyhow::Result<OrtModel> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let version: String = Sha256::digest(&bytes).iter().take(6).map(|b| format!("{b:02x}")).collect();
+    let version = version_of(&bytes);
     let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
     let mut sessions = Vec::with_capacity(pool_size);
     for _ in 0..pool_size {

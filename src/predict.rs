@@ -7,7 +7,7 @@
 //! `concurrency` inference slots is free. Overload never hangs and never queues without bound. Each scene runs
 //! alone (B = 1) so that its bytes do not depend on which other scenes happen to share a batch.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
 use metrics::{counter, gauge, histogram};
@@ -17,7 +17,7 @@ use crate::contract::{self, DT, PRED_LEN};
 use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::registry::Registry;
+use crate::registry::{Registry, ReloadStatus};
 use crate::sampling;
 use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, PredictRequest};
 use crate::validate::{self, Limits, SceneTensors, Work};
@@ -71,7 +71,9 @@ pub struct Predictor {
 }
 
 struct Inner {
-    registry: Registry,
+    /// Replaced whole by a reload; a request holds the model it resolved until it is answered.
+    registry: RwLock<Arc<Registry>>,
+    last_reload: Mutex<Option<ReloadStatus>>,
     config: PredictorConfig,
     admission: Arc<Semaphore>,
     slots: Arc<Semaphore>,
@@ -90,7 +92,8 @@ impl Predictor {
     pub fn new(registry: Registry, config: PredictorConfig) -> Self {
         let concurrency = config.concurrency.max(1);
         let inner = Inner {
-            registry,
+            registry: RwLock::new(Arc::new(registry)),
+            last_reload: Mutex::new(None),
             admission: Arc::new(Semaphore::new(concurrency + config.queue_capacity)),
             slots: Arc::new(Semaphore::new(concurrency)),
             running_cost: Arc::new(Semaphore::new(config.max_running_cost.clamp(1, u32::MAX as u64) as usize)),
@@ -99,8 +102,23 @@ impl Predictor {
         Predictor { inner: Arc::new(inner) }
     }
 
-    pub fn registry(&self) -> &Registry {
-        &self.inner.registry
+    /// The models in service now.
+    pub fn registry(&self) -> Arc<Registry> {
+        self.inner.registry.read().unwrap_or_else(|poisoned| poisoned.into_inner()).clone()
+    }
+
+    /// Puts a reloaded model set in service: requests from now on resolve their model in it, those already
+    /// running finish on the model they resolved.
+    pub fn replace_registry(&self, registry: Registry) {
+        *self.inner.registry.write().unwrap_or_else(|poisoned| poisoned.into_inner()) = Arc::new(registry);
+    }
+
+    pub fn record_reload(&self, status: ReloadStatus) {
+        *self.inner.last_reload.lock().unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(status);
+    }
+
+    pub fn last_reload(&self) -> Option<ReloadStatus> {
+        self.inner.last_reload.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).clone()
     }
 
     pub fn limits(&self) -> &Limits {

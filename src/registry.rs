@@ -25,6 +25,25 @@ pub struct Registry {
 pub struct Catalog<'a> {
     pub default: &'a str,
     pub models: Vec<&'a ModelInfo>,
+    /// The outcome of the last reload (SIGHUP), if there was one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub last_reload: Option<&'a ReloadStatus>,
+}
+
+/// What the last reload of the models folder did; on failure the models in service are the ones before it.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReloadStatus {
+    pub ok: bool,
+    /// When it finished, Unix seconds.
+    pub at: f64,
+    /// New or changed files loaded, as `name@version`.
+    pub loaded: Vec<String>,
+    /// Models kept as they were.
+    pub kept: usize,
+    pub removed: Vec<String>,
+    /// Why it failed, naming the file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
 }
 
 impl Registry {
@@ -51,11 +70,20 @@ impl Registry {
         self.models.get(name)
     }
 
-    /// The model a request names, or the default when it names none.
+    /// A model by name, or by `name@version` to be sure which file answers (any prefix of at least 4 of the
+    /// version's hex digits, as `GET /v1/models` reports it); the default without a name.
     pub fn resolve(&self, name: Option<&str>) -> Result<&Arc<dyn Engine>, PredictError> {
-        match name {
-            None => Ok(self.default_model()),
-            Some(name) => self.get(name).ok_or_else(|| PredictError::UnknownModel { name: name.to_string(), available: self.names().join(", ") }),
+        let Some(name) = name else { return Ok(self.default_model()) };
+        let (name, wanted) = match name.split_once('@') {
+            Some((name, version)) => (name, Some(version)),
+            None => (name, None),
+        };
+        let model = self.get(name).ok_or_else(|| PredictError::UnknownModel { name: name.to_string(), available: self.names().join(", ") })?;
+        match wanted {
+            Some(v) if v.len() < 4 || !model.info().version.starts_with(v) => {
+                Err(PredictError::ModelVersionNotLoaded { name: name.to_string(), wanted: v.to_string(), loaded: model.info().version.clone() })
+            }
+            _ => Ok(model),
         }
     }
 
@@ -78,6 +106,6 @@ impl Registry {
     }
 
     pub fn catalog(&self) -> Catalog<'_> {
-        Catalog { default: &self.default, models: self.models().map(|m| m.info()).collect() }
+        Catalog { default: &self.default, models: self.models().map(|m| m.info()).collect(), last_reload: None }
     }
 }

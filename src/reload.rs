@@ -1,5 +1,6 @@
 //! The reload trigger: SIGHUP (which would otherwise end the process) asks every part that reads files at start
-//! to read them again. Today that is the API keys (`auth`); a part subscribes with `Reload::subscribe`.
+//! to read them again: the API keys (`auth`) and the models folder (`cli`, `model::reload`); a part subscribes with
+//! `Reload::subscribe`.
 
 use tokio::sync::watch;
 
