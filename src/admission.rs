@@ -22,7 +22,7 @@ use crate::metrics as m;
 #[derive(Clone)]
 pub struct Places(Arc<Semaphore>);
 
-/// One request's place; given back when dropped.
+/// One request's place; given back when dropped (the permit is held for that, never read).
 pub struct Place(#[allow(dead_code)] OwnedSemaphorePermit);
 
 impl Places {

@@ -4,7 +4,7 @@
 //! `sampling` → `contract`, `scene`, `error`. `predict` is the transport-independent core; `http` and `grpc` are
 //! thin adapters over it, started and stopped together by `shutdown`; `model` is the ONNX Runtime engine that
 //! `cli` loads into the registry (the only module that touches `ort`); `json` is the REST spelling of the core's
-//! types.
+//! types. Both transports serve through `conn` (connections) and `admission` (bodies, places), and check `auth`.
 
 pub mod admission;
 pub mod auth;
