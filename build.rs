@@ -1,7 +1,8 @@
 //! Generates the gRPC code of `proto/pedcast/v1/predictor.proto` into OUT_DIR (nothing generated is committed),
 //! with the `protoc` of the protoc-bin-vendored crate, so that no system protobuf compiler is needed.
-//! `google.rpc.Status` maps onto tonic-types' own type; the file descriptor set (the proto, its imports and
-//! their comments) is written beside the code for the reflection service. It also passes the ONNX Runtime version
+//! `google.rpc.Status` and the error details (proto/google/rpc/, error_details.proto copied from tonic-types 0.14.9)
+//! map onto tonic-types' own types; the file descriptor set (the protos, their imports and their comments) is
+//! written beside the code for the reflection service. It also passes the ONNX Runtime version
 //! of `scripts/ort-version` to the code as `PEDCAST_ORT_VERSION`.
 
 use std::path::PathBuf;
@@ -18,7 +19,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("pedcast_descriptor.bin"))
         .extern_path(".google.rpc", "::tonic_types::pb")
-        .compile_with_config(config, &[PathBuf::from("proto/pedcast/v1/predictor.proto")], &[PathBuf::from("proto"), wkt])?;
+        // error_details.proto only for the descriptor set (its code is tonic-types'): the reflection service then
+        // describes the ErrorInfo, BadRequest and RetryInfo details of our errors, which grpcurl needs to print them.
+        .compile_with_config(
+            config,
+            &[PathBuf::from("proto/pedcast/v1/predictor.proto"), PathBuf::from("proto/google/rpc/error_details.proto")],
+            &[PathBuf::from("proto"), wkt],
+        )?;
     println!("cargo:rerun-if-changed=proto");
     // The ONNX Runtime version is written once, in scripts/ort-version, for the build, the Makefile and the
     // install script alike.

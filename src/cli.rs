@@ -74,13 +74,16 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         // gRPC listens first, health NOT_SERVING, so that clients can watch the start-up.
         let grpc_config = grpc::GrpcConfig { debug_panic: args.debug_routes, stream_send_timeout: grpc_conns.send_timeout, ..args.grpc.config() };
         let grpc_state = grpc::GrpcState::new(grpc_config, shared.clone()).await;
-        let grpc_listener = tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {}", args.grpc_addr))?;
+        let grpc_listener = tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {} (--grpc-addr)", args.grpc_addr))?;
+        // Bound now so that a port in use stops the start at once rather than after the models load; it accepts
+        // only once they are: until then connections wait in the backlog instead of meeting 503s.
+        let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {} (--http-addr)", args.http_addr))?;
         // Tests and scripts read this line to find the port when binding :0.
         tracing::info!("listening on {}://{}", scheme(grpc_conns.tls.is_some(), "grpc", "grpcs"), grpc_listener.local_addr()?);
         let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state.clone(), grpc_conns, shutdown.clone(), drain));
 
         if let Some(addr) = args.metrics_addr {
-            let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
+            let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr} (--metrics-addr)"))?;
             tracing::info!("metrics on http://{}/metrics", listener.local_addr()?);
             let (_close, never) = tokio::sync::oneshot::channel();
             // Ends with the process: a scrape during the drain still sees the drain.
@@ -114,9 +117,8 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
             metrics_elsewhere: args.metrics_addr.is_some(),
         };
         let app = http::router(state, args.debug_routes);
-        let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {}", args.http_addr))?;
         let addr = listener.local_addr()?;
-        // Tests and scripts read this line to find the port when binding :0.
+        // Tests and scripts read this line to find the port when binding :0, and take it as "ready".
         tracing::info!("listening on {}://{addr}", scheme(http_conns.tls.is_some(), "http", "https"));
         let (http_result, grpc_result) = tokio::join!(http::serve(listener, app, http_conns, draining, shutdown, drain), grpc_server);
         http_result?;
@@ -126,8 +128,9 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
     })
 }
 
-fn offline_predictor(runtime: &RuntimeArgs) -> anyhow::Result<Predictor> {
-    let registry = model::load(&runtime.runtime_options())?;
+/// The predictor of an offline command that answers with one model: `model`, else the default.
+fn offline_predictor(runtime: &RuntimeArgs, model: Option<&str>) -> anyhow::Result<Predictor> {
+    let registry = model::load_one(&runtime.runtime_options(), model)?;
     let config = PredictorConfig { concurrency: runtime.pool_size(), ..PredictorConfig::default() };
     Ok(Predictor::new(registry, config))
 }
@@ -141,17 +144,20 @@ fn predict(mut args: PredictArgs) -> anyhow::Result<u8> {
     } else {
         std::fs::read(&args.scene).with_context(|| format!("cannot read {}", args.scene.display()))?
     };
-    let predictor = offline_predictor(&args.runtime)?;
-    let result = json::parse::<PredictRequest>(&bytes).and_then(|mut req| {
-        req.model = args.model.clone().or(req.model);
-        req.seed = args.seed.or(req.seed);
-        req.num_samples = args.num_samples.or(req.num_samples);
-        predictor.predict_blocking(&req)
-    });
+    let result = match json::parse::<PredictRequest>(&bytes) {
+        Ok(mut req) => {
+            req.model = args.model.clone().or(req.model);
+            req.seed = args.seed.or(req.seed);
+            req.num_samples = args.num_samples.or(req.num_samples);
+            // One answer needs one model: loading all of them took most of the command's time.
+            offline_predictor(&args.runtime, req.model.as_deref())?.predict_blocking(&req)
+        }
+        Err(e) => Err(e),
+    };
     let print = |v: &dyn erased::Json| if args.pretty { v.pretty() } else { v.compact() };
     match result {
         Ok(forecast) => {
-            // The API's own bytes; --pretty re-indents them.
+            // The API's own bytes and a newline; --pretty prints the same value indented.
             let json = json::forecast(&forecast);
             match args.pretty {
                 true => emit(&serde_json::from_slice::<serde_json::Value>(&json).ok().and_then(|v| serde_json::to_string_pretty(&v).ok()).unwrap_or_default()),
@@ -218,7 +224,7 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
     let started = Instant::now();
     let files = eval::data_files(&args.data, &args.files)?;
     let windows = eval::load(args.format.into(), &files)?;
-    let predictor = offline_predictor(&args.runtime)?;
+    let predictor = offline_predictor(&args.runtime, args.model.as_deref())?;
     let model = predictor.registry().resolve(args.model.as_deref())?.info().name.clone();
     let totals = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, args.runtime.pool_size())?;
     let report = eval::EvalReport {

@@ -19,13 +19,17 @@ use crate::validate::Limits;
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
-    /// Log format: human-readable lines or one JSON object per line.
-    #[arg(long, global = true, env = "PEDCAST_LOG_FORMAT", value_enum, default_value_t = LogFormat::Human)]
+    /// Log format: human-readable lines or one JSON object per line (to stderr).
+    // Global so that `pedcast serve --log-format json` works as well as before the command; under their own
+    // heading so that a command's help shows its own flags first and these apart.
+    #[arg(long, global = true, env = "PEDCAST_LOG_FORMAT", value_enum, default_value_t = LogFormat::Human, help_heading = GLOBAL)]
     pub log_format: LogFormat,
     /// Log filter (tracing-subscriber EnvFilter syntax), e.g. `info` or `pedcast=debug,tower_http=debug`.
-    #[arg(long, global = true, env = "PEDCAST_LOG", default_value = "info")]
+    #[arg(long, global = true, env = "PEDCAST_LOG", default_value = "info", help_heading = GLOBAL)]
     pub log: String,
 }
+
+const GLOBAL: &str = "Global options (any command)";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum LogFormat {
@@ -129,6 +133,8 @@ impl LimitArgs {
 
 #[derive(Debug, Clone, Args)]
 pub struct ServeArgs {
+    /// REST listen address; bound before the models load (a port in use stops the start at once), it accepts
+    /// connections once they are loaded.
     #[arg(long, env = "PEDCAST_HTTP_ADDR", default_value = "0.0.0.0:8080")]
     pub http_addr: SocketAddr,
     /// gRPC listen address (pedcast.v1.Predictor, grpc.health.v1, reflection); it listens before the models
@@ -362,6 +368,7 @@ impl From<DataFormat> for eval::DataFormat {
 
 #[derive(Debug, Clone, Args)]
 pub struct EvalArgs {
+    /// How the data files are written.
     #[arg(long, value_enum)]
     pub format: DataFormat,
     /// A folder of data files, or one file.
@@ -370,10 +377,13 @@ pub struct EvalArgs {
     /// Only files whose stem is in this comma-separated list (e.g. the DUT val clips).
     #[arg(long, value_delimiter = ',')]
     pub files: Vec<String>,
+    /// Model to evaluate (a file stem of --models-dir) [default: the one `serve` makes the default].
     #[arg(long)]
     pub model: Option<String>,
+    /// Samples drawn per pedestrian, the N of best-of-N ADE/FDE (1..=100).
     #[arg(long, default_value_t = 20)]
     pub samples: i64,
+    /// Seed of the noise: window i draws from seed + i, so the same flags give the same numbers.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[command(flatten)]

@@ -157,7 +157,7 @@ pub fn parse<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, PredictError>
         let inner = err.into_inner();
         use serde_json::error::Category;
         match inner.classify() {
-            Category::Data => PredictError::InvalidRequest { path: if path == "." { String::new() } else { path }, reason: strip_position(&inner.to_string()) },
+            Category::Data => PredictError::InvalidRequest { path: if path == "." { String::new() } else { path }, reason: plain_types(&strip_position(&inner.to_string())) },
             Category::Syntax | Category::Eof | Category::Io => PredictError::MalformedJson { reason: inner.to_string() },
         }
     })
@@ -169,6 +169,23 @@ fn strip_position(msg: &str) -> String {
         Some(i) => msg[..i].to_string(),
         None => msg.to_string(),
     }
+}
+
+/// serde names the Rust type it wanted (`expected f64`, `expected u64`); a client knows JSON, not Rust.
+fn plain_types(msg: &str) -> String {
+    let Some(at) = msg.rfind("expected ") else {
+        return msg.to_string();
+    };
+    let (head, wanted) = msg.split_at(at + "expected ".len());
+    let plain = match wanted {
+        "f64" | "f32" => "a number",
+        "u64" | "u32" | "u16" | "u8" | "usize" | "a non-negative integer" => "a whole number ≥ 0",
+        "i64" | "i32" | "i16" | "i8" | "isize" | "an integer" => "a whole number",
+        "a boolean" | "bool" => "true or false",
+        "a string" | "a borrowed string" | "char" => "a string",
+        _ => return msg.to_string(),
+    };
+    format!("{head}{plain}")
 }
 
 #[cfg(test)]
@@ -183,6 +200,19 @@ mod tests {
             Err(PredictError::InvalidRequest { path, .. }) => assert_eq!(path, "frames[0].agents[0].x"),
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn wrong_types_are_named_in_json_words() {
+        let reason = |body: &[u8]| match parse::<PredictRequest>(body) {
+            Err(PredictError::InvalidRequest { reason, .. }) => reason,
+            other => panic!("{other:?}"),
+        };
+        let frame = |agent: &str| format!(r#"{{"frames":[{{"t":0,"agents":[{agent}]}}]}}"#);
+        assert_eq!(reason(frame(r#"{"id":1,"type":"pedestrian","x":"a","y":0}"#).as_bytes()), r#"invalid type: string "a", expected a number"#);
+        assert_eq!(reason(br#"{"seed":-1,"frames":[]}"#), "invalid value: integer `-1`, expected a whole number ≥ 0");
+        assert_eq!(reason(br#"{"seed":"7","frames":[]}"#), r#"invalid type: string "7", expected a whole number ≥ 0"#);
+        assert_eq!(reason(frame(r#"{"id":1,"type":3,"x":0,"y":0}"#).as_bytes()), "invalid type: integer `3`, expected a string");
     }
 
     #[test]

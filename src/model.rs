@@ -164,13 +164,42 @@ pub struct RuntimeOptions {
 /// Loads every `*.onnx` directly in `models_dir` (not its subfolders: benchmarks/ holds per-split models that are
 /// not served), each checked against the contract, each with `pool_size` sessions.
 pub fn load(opts: &RuntimeOptions) -> anyhow::Result<Registry> {
-    let env = environment(opts.ort_lib.as_deref())?;
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&opts.models_dir)
-        .with_context(|| format!("cannot read the models folder {}", opts.models_dir.display()))?
+    load_files(opts, model_files(&opts.models_dir)?)
+}
+
+/// Loads only the model `name` names, else the one `load` would make the default, so that an offline command
+/// answering with one model does not pay for loading them all. A name that is not a file of the folder loads
+/// every model, so that the answer is the API's `unknown_model` with the list of the others.
+pub fn load_one(opts: &RuntimeOptions, name: Option<&str>) -> anyhow::Result<Registry> {
+    let files = model_files(&opts.models_dir)?;
+    let stem = |p: &PathBuf| p.file_stem().and_then(|s| s.to_str()).map(str::to_string);
+    let stems: Vec<String> = files.iter().filter_map(stem).collect();
+    // The registry's own choice of default (registry::Registry::new), made from the file names before loading.
+    let wanted = name.or(opts.default_model.as_deref()).map(str::to_string).or_else(|| {
+        stems.iter().find(|s| *s == crate::registry::PREFERRED_DEFAULT).or(stems.first()).cloned()
+    });
+    match wanted {
+        Some(wanted) if stems.contains(&wanted) => {
+            let opts = RuntimeOptions { default_model: Some(wanted.clone()), ..opts.clone() };
+            load_files(&opts, files.into_iter().filter(|p| stem(p).as_deref() == Some(wanted.as_str())).collect())
+        }
+        _ => load_files(opts, files),
+    }
+}
+
+/// Every `*.onnx` directly in `dir`, by name.
+fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read the models folder {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "onnx"))
         .collect();
     files.sort();
+    Ok(files)
+}
+
+fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Registry> {
+    let env = environment(opts.ort_lib.as_deref())?;
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
     for path in files {
         match load_model(env, &path, opts.pool_size.max(1)) {

@@ -119,13 +119,13 @@ fn parse_query(query: &str) -> Result<SynthOptions, PredictError> {
             value.parse().map_err(|_| err(format!("{value:?} is not {what}")))
         }
         match key {
-            "pedestrians" => o.pedestrians = num(value, "a non-negative integer", invalid)?,
-            "vehicles" => o.vehicles = num(value, "a non-negative integer", invalid)?,
-            "seed" => o.seed = num(value, "an integer in 0..2^64", invalid)?,
+            "pedestrians" => o.pedestrians = num(value, "a whole number ≥ 0", invalid)?,
+            "vehicles" => o.vehicles = num(value, "a whole number ≥ 0", invalid)?,
+            "seed" => o.seed = num(value, "a whole number in 0..2^64", invalid)?,
             "hz" => o.hz = num(value, "a number", invalid)?,
             "history_s" => o.history_s = num(value, "a number", invalid)?,
             "t0" => o.t0 = num(value, "a number", invalid)?,
-            "num_samples" => o.num_samples = num(value, "an integer", invalid)?,
+            "num_samples" => o.num_samples = num(value, "a whole number", invalid)?,
             _ => return Err(invalid("unknown parameter; known: pedestrians, vehicles, seed, hz, history_s, t0, num_samples".into())),
         }
     }

@@ -29,10 +29,29 @@ fn offline_predict_prints_what_the_api_answers() {
         let mut scene: Value = serde_json::from_str(&std::fs::read_to_string(root().join("examples/typical.json")).unwrap()).unwrap();
         scene["seed"] = json!(9);
         scene["model"] = json!(model);
-        let (status, api) = post_json(&server.url("/v1/predict"), &scene);
-        assert_eq!(status, 200);
-        assert_eq!(serde_json::from_str::<Value>(&out).unwrap(), api, "{model}");
+        let api = client().post(server.url("/v1/predict")).body(scene.to_string()).send().unwrap();
+        assert_eq!(api.status(), 200);
+        // the API's bytes and a newline (README, "Try it")
+        assert_eq!(out, api.text().unwrap() + "\n", "{model}");
+        // only the model asked for is loaded
+        assert_eq!(err.matches("loaded model").count(), 1, "{model}: {err}");
     }
+    // without --model, the one the server makes the default, alone
+    let (code, out, err) = pedcast(&["predict", "examples/typical.json", "--seed", "9"]);
+    assert_eq!(code, 0, "{err}");
+    let (_, models, _) = get(&server.url("/v1/models"));
+    let default = serde_json::from_str::<Value>(&models).unwrap()["default"].clone();
+    assert_eq!(serde_json::from_str::<Value>(&out).unwrap()["model"], default);
+    assert_eq!(err.matches("loaded model").count(), 1, "{err}");
+    // --pretty: the same value, indented
+    let (code, pretty, _) = pedcast(&["predict", "examples/typical.json", "--seed", "9", "--pretty"]);
+    assert_eq!(code, 0);
+    assert_eq!(serde_json::from_str::<Value>(&pretty).unwrap(), serde_json::from_str::<Value>(&out).unwrap());
+    // an unknown model is the API's unknown_model, naming the loaded ones
+    let (code, _, err) = pedcast(&["predict", "examples/typical.json", "--model", "nope"]);
+    assert_eq!(code, 1);
+    let last: Value = serde_json::from_str(err.lines().last().unwrap_or_default()).unwrap();
+    assert_eq!(last["error"]["code"], "unknown_model", "{last}");
     // errors come out as the API's error JSON, on stderr, with a failing exit status
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.json");
@@ -135,5 +154,21 @@ fn eval_agrees_with_the_training_evaluator() {
         assert!(rust["kde_nll"].as_f64().is_some(), "{rust}");
         // linear is deterministic: every step is degenerate and scores the floor, in both
         assert_eq!((rust["kde_nll"].as_f64(), rust["kde_degenerate_rate"].as_f64()), (py["kde_nll"].as_f64(), py["kde_degenerate_rate"].as_f64()), "{format}");
+    }
+}
+
+#[test]
+fn a_port_in_use_stops_the_start_before_the_models_load() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    for (flag, other) in [("--http-addr", "--grpc-addr"), ("--grpc-addr", "--http-addr")] {
+        let started = std::time::Instant::now();
+        // The models would load only after 60 s: an answer within seconds comes from before the loading.
+        let (code, _, err) =
+            pedcast(&["serve", flag, &addr, other, "127.0.0.1:0", "--debug-load-delay-ms", "60000", "--models-dir", root().join("models").to_str().unwrap()]);
+        assert_eq!(code, 2, "{err}");
+        assert!(started.elapsed() < std::time::Duration::from_secs(10), "{:?}", started.elapsed());
+        assert!(err.contains(&format!("cannot listen on {addr} ({flag})")), "{err}");
+        assert!(!err.contains("loaded model"), "{err}");
     }
 }
