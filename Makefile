@@ -1,4 +1,4 @@
-# pedcast: `make run` serves the shipped models on :8080, `make test` runs every test (Rust and Python).
+# pedcast: `make run` serves the shipped models on :8080 (flags in ARGS="…"), `make test` runs every test (Rust and Python).
 # Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
 # the Python environment .venv from training/requirements.txt, .venv-examples (grpcio, for
 # examples/fleet_sim.py) from examples/requirements.txt, and .venv-conformance (schemathesis, for
@@ -14,8 +14,11 @@ CARGO ?= cargo
 
 .PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort
 
+# ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
+ARGS ?=
+
 run: build
-	./target/release/pedcast serve
+	./target/release/pedcast serve $(ARGS)
 
 test: ort venv venv-examples venv-conformance
 	$(CARGO) test

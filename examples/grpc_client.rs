@@ -2,7 +2,7 @@
 //! summary: the model, the seed, and for each pedestrian where its mean forecast ends.
 //!
 //! ```sh
-//! cargo run --release --example grpc_client -- examples/typical.json --addr http://127.0.0.1:50051 --model linear
+//! cargo run --example grpc_client -- examples/typical.json --addr http://127.0.0.1:50051 --model linear
 //! ```
 
 use std::time::Instant;

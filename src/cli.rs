@@ -74,7 +74,8 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         // gRPC listens first, health NOT_SERVING, so that clients can watch the start-up.
         let grpc_config = grpc::GrpcConfig { debug_panic: args.debug_routes, stream_send_timeout: grpc_conns.send_timeout, ..args.grpc.config() };
         let grpc_state = grpc::GrpcState::new(grpc_config, shared.clone()).await;
-        let grpc_listener = tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {} (--grpc-addr)", args.grpc_addr))?;
+        let grpc_listener =
+            tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {} (--grpc-addr)", args.grpc_addr))?;
         // Bound now so that a port in use stops the start at once rather than after the models load; it accepts
         // only once they are: until then connections wait in the backlog instead of meeting 503s.
         let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {} (--http-addr)", args.http_addr))?;

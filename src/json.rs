@@ -157,7 +157,9 @@ pub fn parse<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, PredictError>
         let inner = err.into_inner();
         use serde_json::error::Category;
         match inner.classify() {
-            Category::Data => PredictError::InvalidRequest { path: if path == "." { String::new() } else { path }, reason: plain_types(&strip_position(&inner.to_string())) },
+            Category::Data => {
+                PredictError::InvalidRequest { path: if path == "." { String::new() } else { path }, reason: plain_types(&strip_position(&inner.to_string())) }
+            }
             Category::Syntax | Category::Eof | Category::Io => PredictError::MalformedJson { reason: inner.to_string() },
         }
     })

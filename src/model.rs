@@ -175,9 +175,10 @@ pub fn load_one(opts: &RuntimeOptions, name: Option<&str>) -> anyhow::Result<Reg
     let stem = |p: &PathBuf| p.file_stem().and_then(|s| s.to_str()).map(str::to_string);
     let stems: Vec<String> = files.iter().filter_map(stem).collect();
     // The registry's own choice of default (registry::Registry::new), made from the file names before loading.
-    let wanted = name.or(opts.default_model.as_deref()).map(str::to_string).or_else(|| {
-        stems.iter().find(|s| *s == crate::registry::PREFERRED_DEFAULT).or(stems.first()).cloned()
-    });
+    let wanted = name
+        .or(opts.default_model.as_deref())
+        .map(str::to_string)
+        .or_else(|| stems.iter().find(|s| *s == crate::registry::PREFERRED_DEFAULT).or(stems.first()).cloned());
     match wanted {
         Some(wanted) if stems.contains(&wanted) => {
             let opts = RuntimeOptions { default_model: Some(wanted.clone()), ..opts.clone() };
