@@ -41,7 +41,7 @@ pub enum LogFormat {
 pub enum Command {
     /// Serve the REST API and the gRPC API.
     Serve(Box<ServeArgs>),
-    /// Forecast one scene file offline and print the same JSON the API answers.
+    /// Forecast one scene file offline: prints the body POST /v1/predict answers, byte for byte, and a newline.
     Predict(PredictArgs),
     /// List the models of the models folder with their contract metadata.
     Models(RuntimeArgs),
@@ -309,7 +309,7 @@ impl ServeArgs {
 pub struct PredictArgs {
     /// Scene JSON (the body of POST /v1/predict); `-` reads stdin.
     pub scene: PathBuf,
-    /// Overrides the scene's `model`.
+    /// Overrides the scene's `model`; only that model is loaded (without either, only the default one).
     #[arg(long)]
     pub model: Option<String>,
     /// Overrides the scene's `seed`.
@@ -318,7 +318,7 @@ pub struct PredictArgs {
     /// Overrides the scene's `num_samples`.
     #[arg(long)]
     pub num_samples: Option<i64>,
-    /// Pretty-print the JSON.
+    /// Pretty-print: the same JSON value, indented (so not the API's bytes).
     #[arg(long)]
     pub pretty: bool,
     #[command(flatten)]
