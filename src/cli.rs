@@ -87,10 +87,12 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         if let Some(addr) = args.metrics_addr {
             let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr} (--metrics-addr)"))?;
             tracing::info!("metrics on http://{}/metrics", listener.local_addr()?);
-            let (_close, never) = tokio::sync::oneshot::channel();
-            // Ends with the process: a scrape during the drain still sees the drain.
-            tokio::spawn(conn::serve(listener, http::metrics_router(metrics.clone()), args.conn_config("metrics", false), never));
-            std::mem::forget(_close);
+            let (metrics_conns, router) = (args.conn_config("metrics", false), http::metrics_router(metrics.clone()));
+            // Never closed: it ends with the process, so that a scrape during the drain still sees the drain.
+            tokio::spawn(async move {
+                let (_never_closed, close) = tokio::sync::oneshot::channel();
+                conn::serve(listener, router, metrics_conns, close).await
+            });
         }
 
         tokio::time::sleep(Duration::from_millis(args.debug_load_delay_ms)).await;

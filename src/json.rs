@@ -27,42 +27,26 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
     write_f64(out, f.dt);
     out.extend_from_slice(b",\"t0\":");
     write_f64(out, f.t0);
-    out.extend_from_slice(b",\"horizon\":[");
-    for (i, t) in f.horizon.iter().enumerate() {
-        if i > 0 {
-            out.push(b',');
-        }
-        write_f64(out, *t);
-    }
-    out.extend_from_slice(b"],\"num_samples\":");
+    out.extend_from_slice(b",\"horizon\":");
+    write_array(out, &f.horizon, |out, t| write_f64(out, *t));
+    out.extend_from_slice(b",\"num_samples\":");
     out.extend_from_slice(itoa::Buffer::new().format(f.num_samples).as_bytes());
     out.extend_from_slice(b",\"seed\":");
     out.extend_from_slice(itoa::Buffer::new().format(f.seed).as_bytes());
-    out.extend_from_slice(b",\"pedestrians\":[");
-    for (i, p) in f.pedestrians.iter().enumerate() {
-        if i > 0 {
-            out.push(b',');
-        }
+    out.extend_from_slice(b",\"pedestrians\":");
+    write_array(out, &f.pedestrians, |out, p| {
         out.extend_from_slice(b"{\"id\":");
         write_id(out, &p.id);
         out.extend_from_slice(b",\"observed_steps\":");
         out.extend_from_slice(itoa::Buffer::new().format(p.observed_steps).as_bytes());
         out.extend_from_slice(b",\"mean\":");
         write_track(out, &p.mean);
-        out.extend_from_slice(b",\"samples\":[");
-        for (j, s) in p.samples.iter().enumerate() {
-            if j > 0 {
-                out.push(b',');
-            }
-            write_track(out, s);
-        }
-        out.extend_from_slice(b"]}");
-    }
-    out.extend_from_slice(b"],\"skipped\":[");
-    for (i, k) in f.skipped.iter().enumerate() {
-        if i > 0 {
-            out.push(b',');
-        }
+        out.extend_from_slice(b",\"samples\":");
+        write_array(out, &p.samples, |out, s| write_track(out, s));
+        out.push(b'}');
+    });
+    out.extend_from_slice(b",\"skipped\":");
+    write_array(out, &f.skipped, |out, k| {
         out.extend_from_slice(b"{\"id\":");
         write_id(out, &k.id);
         out.extend_from_slice(b",\"type\":");
@@ -70,8 +54,21 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
         out.extend_from_slice(b",\"reason\":");
         write_str(out, k.reason.code());
         out.push(b'}');
+    });
+    out.push(b'}');
+}
+
+/// `[a,b,…]`, each item written by `item`.
+#[inline]
+fn write_array<T>(out: &mut Vec<u8>, items: &[T], mut item: impl FnMut(&mut Vec<u8>, &T)) {
+    out.push(b'[');
+    for (i, x) in items.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        item(out, x);
     }
-    out.extend_from_slice(b"]}");
+    out.push(b']');
 }
 
 fn write_str(out: &mut Vec<u8>, s: &str) {
@@ -90,18 +87,13 @@ fn write_id(out: &mut Vec<u8>, id: &AgentId) {
 }
 
 fn write_track(out: &mut Vec<u8>, points: &[[f64; 2]]) {
-    out.push(b'[');
-    for (k, [x, y]) in points.iter().enumerate() {
-        if k > 0 {
-            out.push(b',');
-        }
+    write_array(out, points, |out, [x, y]| {
         out.push(b'[');
         write_coord(out, *x);
         out.push(b',');
         write_coord(out, *y);
         out.push(b']');
-    }
-    out.push(b']');
+    });
 }
 
 /// Two decimal digits per entry: one table load writes two digits.

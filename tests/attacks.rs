@@ -211,14 +211,13 @@ fn three_hundred_concurrent_large_grpc_calls_share_the_places_and_the_receive_bu
         rt().block_on(async {
             let mut calls = Vec::new();
             // Six connections, so that HTTP/2's own stream limit is not what bounds the calls.
-            for c in 0..6 {
+            for _ in 0..6 {
                 let client =
                     PredictorClient::connect(grpc.clone()).await.expect("connect").max_encoding_message_size(8 << 20).max_decoding_message_size(64 << 20);
                 for _ in 0..50 {
                     let (mut client, req) = (client.clone(), req.clone());
                     calls.push(tokio::spawn(async move { client.predict(req).await.map(|_| ()).map_err(|s| s.code()) }));
                 }
-                let _ = c;
             }
             let mut codes = Vec::new();
             for call in calls {
