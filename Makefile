@@ -12,7 +12,7 @@ EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 CARGO ?= cargo
 
-.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort
+.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort image deploy-test
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -26,6 +26,18 @@ test: ort venv venv-examples venv-conformance
 
 build: ort
 	$(CARGO) build --release
+
+# The container image pedcast:latest from docker/Dockerfile, with podman or docker, whichever works here
+# (docker/engine.sh); where no registry answers, docker/base-images.sh makes the Debian base with debootstrap.
+image: build
+	docker/build-image.sh
+
+# The image and the compose stack (3 replicas behind HAProxy) under REST and gRPC load, with a replica killed and
+# another rolled: 0 failed requests, 0 lost predictions (docker/deploy-test.py; README, "Deploy"). Needs podman
+# (or docker) with compose, wrk, and root or rootless podman set up.
+deploy-test: image venv-examples
+	$(CARGO) build --example grpc_load
+	.venv-examples/bin/python docker/deploy-test.py
 
 # The habits CI keeps (.ci/run): formatted (the fuzz crate too), no clippy warnings, ruff-clean Python (training, the schemathesis hooks).
 lint: venv

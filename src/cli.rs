@@ -12,7 +12,7 @@ use axum::http::HeaderValue;
 
 use crate::admission::{Places, ReceiveBudget};
 use crate::auth::ApiKeys;
-use crate::config::{Cli, Command, EvalArgs, LogFormat, PredictArgs, RuntimeArgs, ServeArgs, SynthArgs};
+use crate::config::{Cli, Command, EvalArgs, LogFormat, PredictArgs, ProbeArgs, RuntimeArgs, ServeArgs, SynthArgs};
 use crate::conn::{self, ConnConfig};
 use crate::error::ErrorEnvelope;
 use crate::http::{self, AppState};
@@ -42,12 +42,27 @@ pub fn execute(cli: Cli) -> anyhow::Result<u8> {
         Command::Models(args) => models(args),
         Command::Synth(args) => synth_cmd(args),
         Command::Eval(args) => eval_cmd(args),
+        Command::Probe(args) => probe_cmd(args),
+    }
+}
+
+fn probe_cmd(args: ProbeArgs) -> anyhow::Result<u8> {
+    let addr = crate::probe::loopback_for(args.http_addr);
+    match crate::probe::get(addr, &args.path, Duration::from_secs_f64(args.timeout_s.max(0.001))) {
+        Ok(answer) => {
+            println!("http://{addr}{}: {} {}", args.path, answer.status, answer.body);
+            Ok(if answer.status == 200 { 0 } else { 1 })
+        }
+        Err(e) => {
+            println!("http://{addr}{}: no answer ({e})", args.path);
+            Ok(1)
+        }
     }
 }
 
 fn serve(args: ServeArgs) -> anyhow::Result<u8> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
-    runtime.block_on(async move {
+    let code = runtime.block_on(async move {
         let metrics = crate::metrics::install();
         let files = conn::raise_file_limit();
         let drain = Drain { delay: Duration::from_secs_f64(args.drain_delay_s.max(0.0)), timeout: Duration::from_secs_f64(args.drain_timeout_s.max(0.0)) };
@@ -72,17 +87,15 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
             grpc::Shared { places: Places::new(args.max_in_flight), receive: ReceiveBudget::new(args.max_receiving_bytes, args.receive_rules()), keys };
         let scheme = |tls: bool, plain: &'static str, secure: &'static str| if tls { secure } else { plain };
 
-        // gRPC listens first, health NOT_SERVING, so that clients can watch the start-up.
-        let grpc_config = grpc::GrpcConfig { debug_panic: args.debug_routes, stream_send_timeout: grpc_conns.send_timeout, ..args.grpc.config() };
-        let grpc_state = grpc::GrpcState::new(grpc_config, shared.clone()).await;
+        // Both ports are bound now, so that a port in use stops the start at once rather than after the models
+        // load, and both accept only once the models are loaded: until then connections wait in the backlog
+        // instead of meeting 503s or UNAVAILABLE, which a load balancer without active health checks would take
+        // for answers.
         let grpc_listener =
             tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {} (--grpc-addr)", args.grpc_addr))?;
-        // Bound now so that a port in use stops the start at once rather than after the models load; it accepts
-        // only once they are: until then connections wait in the backlog instead of meeting 503s.
         let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {} (--http-addr)", args.http_addr))?;
         // Tests and scripts read this line to find the port when binding :0.
         tracing::info!("listening on {}://{}", scheme(grpc_conns.tls.is_some(), "grpc", "grpcs"), grpc_listener.local_addr()?);
-        let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state.clone(), grpc_conns, shutdown.clone(), drain));
 
         if let Some(addr) = args.metrics_addr {
             let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr} (--metrics-addr)"))?;
@@ -95,12 +108,25 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
             });
         }
 
-        tokio::time::sleep(Duration::from_millis(args.debug_load_delay_ms)).await;
         let options = args.runtime.runtime_options();
-        let registry = tokio::task::spawn_blocking(move || model::load(&options)).await.context("model loading failed")??;
+        let load_delay = Duration::from_millis(args.debug_load_delay_ms);
+        let loading = async move {
+            tokio::time::sleep(load_delay).await;
+            tokio::task::spawn_blocking(move || model::load(&options)).await.context("model loading failed")?
+        };
+        // A stop asked for while the models load ends the start there: there is nothing to drain yet.
+        let registry = tokio::select! {
+            registry = loading => registry?,
+            () = shutdown.wait() => {
+                tracing::info!("stopped before the models were loaded");
+                return Ok(0);
+            }
+        };
         let predictor = Predictor::new(registry, args.predictor_config());
         tracing::info!(models = %predictor.registry().names().join(", "), default = %predictor.registry().default_name(), "models ready");
-        grpc_state.ready(predictor.clone()).await;
+        let grpc_config = grpc::GrpcConfig { debug_panic: args.debug_routes, stream_send_timeout: grpc_conns.send_timeout, ..args.grpc.config() };
+        let grpc_state = grpc::GrpcState::new(predictor.clone(), grpc_config, shared.clone()).await;
+        let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state, grpc_conns, shutdown.clone(), drain));
         spawn_model_reloads(&reload, predictor.clone(), args.runtime.runtime_options());
 
         let draining = Arc::new(AtomicBool::new(false));
@@ -130,7 +156,10 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         grpc_result.context("the gRPC server task failed")??;
         tracing::info!("stopped");
         Ok(0)
-    })
+    });
+    // Without waiting for blocking tasks: a model load cut short by a stop is not waited for.
+    runtime.shutdown_background();
+    code
 }
 
 /// On every SIGHUP, the models folder again (`model::reload`): the new set goes into service whole, or, if any

@@ -49,6 +49,9 @@ pub enum Command {
     Synth(SynthArgs),
     /// Best-of-N ADE/FDE over a dataset, through the service's own validation and inference.
     Eval(EvalArgs),
+    /// Ask a running server whether it is ready (GET /readyz): exit status 0 if it answers 200, else 1. The
+    /// container image's HEALTHCHECK.
+    Probe(ProbeArgs),
 }
 
 #[derive(Debug, Clone, Args)]
@@ -324,6 +327,19 @@ pub struct PredictArgs {
     pub pretty: bool,
     #[command(flatten)]
     pub runtime: RuntimeArgs,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct ProbeArgs {
+    /// The server's REST listen address, as given to `serve` (a wildcard address is probed on loopback).
+    #[arg(long, env = "PEDCAST_HTTP_ADDR", default_value = "0.0.0.0:8080")]
+    pub http_addr: SocketAddr,
+    /// Path to ask.
+    #[arg(long, default_value = "/readyz")]
+    pub path: String,
+    /// Seconds for the whole exchange.
+    #[arg(long, default_value_t = 2.0)]
+    pub timeout_s: f64,
 }
 
 #[derive(Debug, Clone, Args)]

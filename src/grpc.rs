@@ -6,7 +6,6 @@
 use std::collections::HashMap;
 use std::future::Future;
 use std::pin::Pin;
-use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use futures_util::{Stream, StreamExt};
@@ -229,28 +228,22 @@ pub struct Shared {
     pub keys: ApiKeys,
 }
 
-/// The state the gRPC server shares with the rest of the process: the predictor (set once the models are
-/// loaded) and the health statuses.
+/// The state the gRPC server shares with the rest of the process: the predictor and the health statuses. It is
+/// made once the models are loaded (the gRPC port accepts only then), so every call finds a predictor.
 #[derive(Clone)]
 pub struct GrpcState {
-    predictor: Arc<OnceLock<Predictor>>,
+    predictor: Predictor,
     health: HealthReporter,
     config: GrpcConfig,
     shared: Shared,
 }
 
 impl GrpcState {
-    /// NOT_SERVING, for "" and the prediction service, until `ready`.
-    pub async fn new(config: GrpcConfig, shared: Shared) -> Self {
-        let st = GrpcState { predictor: Arc::new(OnceLock::new()), health: HealthReporter::new(), config, shared };
-        st.set_health(ServingStatus::NotServing).await;
+    /// SERVING, for "" and the prediction service, until `draining`.
+    pub async fn new(predictor: Predictor, config: GrpcConfig, shared: Shared) -> Self {
+        let st = GrpcState { predictor, health: HealthReporter::new(), config, shared };
+        st.set_health(ServingStatus::Serving).await;
         st
-    }
-
-    /// The models are loaded: serve predictions, health SERVING.
-    pub async fn ready(&self, predictor: Predictor) {
-        let _ = self.predictor.set(predictor);
-        self.set_health(ServingStatus::Serving).await;
     }
 
     /// Draining: health NOT_SERVING (calls are still answered until the listener closes).
@@ -262,10 +255,6 @@ impl GrpcState {
         for name in ["", SERVICE_NAME] {
             self.health.set_service_status(name, status).await;
         }
-    }
-
-    fn predictor(&self) -> Result<&Predictor, Status> {
-        self.predictor.get().ok_or_else(|| Status::unavailable("the models are still loading; retry shortly (grpc.health.v1 tells when)"))
     }
 }
 
@@ -353,7 +342,7 @@ type ResponseStream = Pin<Box<dyn Stream<Item = Result<pb::PredictResponse, Stat
 impl PredictorRpc for GrpcState {
     async fn predict(&self, request: Request<pb::PredictRequest>) -> Result<Response<pb::PredictResponse>, Status> {
         let _in_flight = InFlight::new();
-        let predictor = self.predictor()?;
+        let predictor = &self.predictor;
         if self.config.debug_panic && request.get_ref().request_id == "debug-panic" {
             panic!("panic requested through the debug hook");
         }
@@ -371,7 +360,7 @@ impl PredictorRpc for GrpcState {
     /// running finishes, unseen).
     async fn predict_stream(&self, request: Request<Streaming<pb::PredictRequest>>) -> Result<Response<ResponseStream>, Status> {
         let in_flight = InFlight::new();
-        let predictor = self.predictor()?.clone();
+        let predictor = self.predictor.clone();
         let places = self.shared.places.clone();
         let window = self.config.stream_window.max(1);
         let send_timeout = self.config.stream_send_timeout;
@@ -424,7 +413,7 @@ impl PredictorRpc for GrpcState {
     }
 
     async fn list_models(&self, _request: Request<pb::ListModelsRequest>) -> Result<Response<pb::ListModelsResponse>, Status> {
-        let reg = self.predictor()?.registry();
+        let reg = self.predictor.registry();
         Ok(Response::new(pb::ListModelsResponse {
             default_model: reg.default_name().to_string(),
             models: reg.models().map(|m| model_info(m.info())).collect(),

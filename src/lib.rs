@@ -21,6 +21,7 @@ pub mod json;
 pub mod metrics;
 pub mod model;
 pub mod predict;
+pub mod probe;
 pub mod registry;
 pub mod reload;
 pub mod sampling;

@@ -456,11 +456,14 @@ fn cancelling_a_stream_mid_way_frees_its_work() {
     assert!(t.elapsed() < one * 2, "a small scene waited {:?} behind the cancelled work", t.elapsed());
 }
 
-#[test]
-fn health_is_not_serving_until_models_load_and_again_while_draining() {
-    use tonic_health::pb::{health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest};
+/// Starts `pedcast serve` with its models loading for `load_delay_ms` longer; returns the child, its gRPC URL and
+/// the time it was started.
+fn start_slow_loading(load_delay_ms: u64, extra: &[&str]) -> (std::process::Child, KillOnDrop, String, Instant) {
+    let started = Instant::now();
     let mut child = Command::new(bin())
-        .args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--debug-load-delay-ms", "3000", "--drain-delay-s", "1.5", "--models-dir"])
+        .args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--debug-load-delay-ms", &load_delay_ms.to_string()])
+        .args(extra)
+        .arg("--models-dir")
         .arg(root().join("models"))
         .arg("--ort-lib")
         .arg(ort_lib())
@@ -477,26 +480,42 @@ fn health_is_not_serving_until_models_load_and_again_while_draining() {
         }
     };
     std::thread::spawn(move || lines.for_each(drop));
+    (child, guard, grpc, started)
+}
+
+fn wait_exit(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        assert!(Instant::now() < deadline, "did not exit within {limit:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A replica that is still loading its models must not answer gRPC calls it cannot serve (UNAVAILABLE would look
+/// like an answer to a load balancer without active health checks): the port is bound at start, but calls made
+/// then wait in the backlog and are answered once the models are loaded. Health turns NOT_SERVING on SIGTERM.
+#[test]
+fn grpc_calls_made_while_models_load_wait_for_them_and_health_turns_not_serving_while_draining() {
+    use tonic_health::pb::{health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest};
+    let load_delay = Duration::from_millis(3000);
+    let (mut child, guard, grpc, started) = start_slow_loading(load_delay.as_millis() as u64, &["--drain-delay-s", "1.5"]);
     let rt = rt();
     rt.block_on(async {
-        let channel = Channel::from_shared(grpc.clone()).unwrap().connect().await.unwrap();
+        let channel = Channel::from_shared(grpc.clone()).unwrap().connect_lazy();
         let mut health = HealthClient::new(channel.clone());
         async fn status(health: &mut HealthClient<Channel>, service: &str) -> Result<i32, tonic::Status> {
             health.check(HealthCheckRequest { service: service.to_string() }).await.map(|r| r.into_inner().status)
         }
-        for svc in ["", "pedcast.v1.Predictor"] {
-            assert_eq!(status(&mut health, svc).await.unwrap(), ServingStatus::NotServing as i32, "{svc} during start-up");
-        }
         let mut client = PredictorClient::new(channel.clone());
-        let err = client.predict(request(&synth(3, 1, 1, 2.5), "early")).await.expect_err("models not loaded");
-        assert_eq!(err.code(), Code::Unavailable);
-        let deadline = Instant::now() + Duration::from_secs(120);
-        while status(&mut health, "").await.unwrap() != ServingStatus::Serving as i32 {
-            assert!(Instant::now() < deadline, "never SERVING");
-            tokio::time::sleep(Duration::from_millis(20)).await;
+        let early = client.predict(request(&synth(3, 1, 1, 2.5), "early")).await.expect("a call made during the start-up is answered once ready");
+        assert_eq!(early.into_inner().request_id, "early");
+        assert!(started.elapsed() >= load_delay, "answered after {:?}, before the models could have loaded", started.elapsed());
+        for svc in ["", "pedcast.v1.Predictor"] {
+            assert_eq!(status(&mut health, svc).await.unwrap(), ServingStatus::Serving as i32, "{svc} once accepting");
         }
-        assert_eq!(status(&mut health, "pedcast.v1.Predictor").await.unwrap(), ServingStatus::Serving as i32);
-        assert!(client.predict(request(&synth(3, 1, 1, 2.5), "ready")).await.is_ok());
         assert_eq!(status(&mut health, "no.such.Service").await.unwrap_err().code(), Code::NotFound);
 
         unsafe { libc::kill(guard.0, libc::SIGTERM) };
@@ -512,15 +531,20 @@ fn health_is_not_serving_until_models_load_and_again_while_draining() {
         // still answering during the drain delay
         assert!(client.predict(request(&synth(3, 1, 1, 2.5), "draining")).await.is_ok());
     });
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "did not exit after SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = wait_exit(&mut child, Duration::from_secs(30));
     assert!(status.success(), "{status:?}");
+}
+
+/// SIGTERM while the models load: nothing to drain, so the process exits 0 at once instead of loading first.
+#[test]
+fn a_stop_during_model_loading_exits_zero_without_waiting_for_the_load() {
+    let (mut child, guard, _grpc, _) = start_slow_loading(60_000, &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    let t = Instant::now();
+    unsafe { libc::kill(guard.0, libc::SIGTERM) };
+    let status = wait_exit(&mut child, Duration::from_secs(10));
+    assert!(status.success(), "{status:?}");
+    assert!(t.elapsed() < Duration::from_secs(5), "exit took {:?}", t.elapsed());
 }
 
 #[test]

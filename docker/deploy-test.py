@@ -1,0 +1,396 @@
+#!/usr/bin/env python3
+"""`make deploy-test`: the shipped image and compose stack, run for real on loopback ports.
+
+1. One container of pedcast:latest (read-only root filesystem, no capabilities): it becomes ready; its REST and
+   gRPC answers equal, byte for byte, those of the host's release binary for the same scene, model and seed (every
+   shipped model); it runs as uid 10001 with no effective capabilities and cannot write its root filesystem; its
+   HEALTHCHECK reports healthy; the image is at most 200 MB; `stop` exits it 0 within the drain timeout. wrk
+   measures its REST throughput directly.
+2. docker/compose.yaml (3 replicas behind HAProxy): REST load (wrk) and gRPC load (examples/grpc_load, unary, and
+   examples/fleet_sim.py, streams) through the load balancer for LOAD_S seconds. While all 3 are up, each replica
+   gets at least 20% of what HAProxy sent (its stats, per server); then one replica is killed with SIGKILL (its
+   restart policy starts it again, and it must rejoin), later another is rolled (SIGTERM, drain, start again).
+   0 failed REST requests, 0 lost gRPC predictions; retries are counted and reported.
+
+Prints every figure and writes them to target/deploy-test/summary.json. Run from the repository root, with the
+image built (`make image`) and the debug grpc_load example built; the Makefile target does both.
+"""
+
+import csv
+import importlib.util
+import io
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+IMAGE = os.environ.get("IMAGE", "pedcast:latest")
+PROJECT = "pedcast-deploytest"
+LOAD_S = float(os.environ.get("LOAD_S", "40"))
+MAX_IMAGE_MB = 200
+SEED = 7
+ORT_VERSION = open(os.path.join(ROOT, "scripts/ort-version")).read().strip()
+OUT = os.path.join(ROOT, "target/deploy-test")
+failures = []
+summary = {}
+
+
+def log(msg):
+    print(f"[deploy-test {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def check(ok, what):
+    log(("ok    " if ok else "FAIL  ") + what)
+    if not ok:
+        failures.append(what)
+    return ok
+
+
+def engine_settings():
+    """ENGINE, CONTAINERS_CONF and the compose command, as docker/engine.sh picks them."""
+    script = 'source docker/engine.sh && printf "%s\\n%s\\n%s\\n" "$ENGINE" "${CONTAINERS_CONF:-}" "${COMPOSE[*]}"'
+    out = subprocess.run(["bash", "-c", script], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    engine, conf, compose = (out.split("\n") + ["", "", ""])[:3]
+    if conf:
+        os.environ["CONTAINERS_CONF"] = conf
+    compose = os.environ.get("PEDCAST_COMPOSE", compose).split()
+    if not compose:
+        sys.exit("no compose command: install podman-compose (docker/requirements.txt) or docker compose")
+    return engine, compose
+
+
+ENGINE, COMPOSE = engine_settings()
+
+
+def run(*args, check_rc=True, **kw):
+    proc = subprocess.run(list(args), capture_output=True, text=True, **kw)
+    if check_rc and proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    return proc
+
+
+def inspect(name, fmt, kind="container"):
+    return run(ENGINE, kind, "inspect", "--format", fmt, name).stdout.strip()
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def http(method, url, body=None, timeout=10):
+    req = urllib.request.Request(url, data=body, method=method, headers={"content-type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as resp:
+            return resp.status, resp.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def wait_until(what, limit_s, ok):
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        try:
+            if ok():
+                return True
+        except OSError:
+            pass
+        time.sleep(0.2)
+    return check(False, f"{what} within {limit_s:.0f} s")
+
+
+def ready(port):
+    return http("GET", f"http://127.0.0.1:{port}/readyz", timeout=2)[0] == 200
+
+
+def load_fleet_sim():
+    spec = importlib.util.spec_from_file_location("fleet_sim", os.path.join(ROOT, "examples/fleet_sim.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def grpc_request(pb, scene, model):
+    from google.protobuf import json_format
+
+    frames = [{"t": f["t"], "agents": [{**a, "type": "AGENT_TYPE_" + a["type"].upper()} for a in f["agents"]]} for f in scene["frames"]]
+    msg = {"request_id": f"equal-{model}", "model": model, "num_samples": scene.get("num_samples", 20), "seed": SEED, "frames": frames}
+    return json_format.ParseDict(msg, pb.PredictRequest())
+
+
+def answers(http_port, grpc_port, models, scene, pb, rpc):
+    """Every model's REST body and serialized gRPC answer for `scene` with SEED."""
+    import grpc
+
+    rest, grpc_answers = {}, {}
+    channel = grpc.insecure_channel(f"127.0.0.1:{grpc_port}")
+    stub = rpc.PredictorStub(channel)
+    for model in models:
+        body = json.dumps({**scene, "model": model, "seed": SEED}).encode()
+        status, answer = http("POST", f"http://127.0.0.1:{http_port}/v1/predict", body)
+        rest[model] = (status, answer)
+        grpc_answers[model] = stub.Predict(grpc_request(pb, scene, model), timeout=30).SerializeToString(deterministic=True)
+    channel.close()
+    return rest, grpc_answers
+
+
+def wrk(url, seconds, connections, body_file):
+    """wrk's own figures, as the JSON that docker/wrk-predict.lua's done() prints."""
+    env = {**os.environ, "BODY": body_file}
+    proc = run("wrk", "-t1", f"-c{connections}", f"-d{seconds:.0f}s", "--timeout", "10s", "-s", os.path.join(ROOT, "docker/wrk-predict.lua"), url, env=env)
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1]
+    return json.loads(line)
+
+
+# --- 1. one container ---------------------------------------------------------------------------------------
+
+
+def single_container(scene, body_file):
+    pb, rpc = load_fleet_sim().load_stubs(os.path.join(ROOT, "proto"))
+    size_mb = int(inspect(IMAGE, "{{.Size}}", "image")) / 1e6
+    summary["image_mb"] = round(size_mb, 1)
+    check(size_mb <= MAX_IMAGE_MB, f"image {IMAGE} is {size_mb:.1f} MB (≤ {MAX_IMAGE_MB} MB)")
+    config = json.loads(run(ENGINE, "image", "inspect", IMAGE).stdout)[0]["Config"]
+    check(config.get("User") == "10001:10001", f"image user {config.get('User')!r} is non-root 10001:10001")
+    check(bool(config.get("Healthcheck", {}).get("Test")), "image carries a HEALTHCHECK")
+    revision = run("git", "rev-parse", "HEAD", cwd=ROOT, check_rc=False).stdout.strip() or "unknown"
+    check(config.get("Labels", {}).get("org.opencontainers.image.revision") == revision, "image label org.opencontainers.image.revision is HEAD")
+
+    host_http, host_grpc, c_http, c_grpc = free_port(), free_port(), free_port(), free_port()
+    host = subprocess.Popen(
+        [os.path.join(ROOT, "target/release/pedcast"), "serve", "--http-addr", f"127.0.0.1:{host_http}", "--grpc-addr", f"127.0.0.1:{host_grpc}",
+         "--models-dir", os.path.join(ROOT, "models"), "--ort-lib", os.path.join(ROOT, f".ort/libonnxruntime.so.{ORT_VERSION}")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    name = f"{PROJECT}-solo"
+    run(ENGINE, "rm", "-f", name, check_rc=False)
+    try:
+        started = time.monotonic()
+        run(ENGINE, "run", "-d", "--name", name, "--read-only", "--cap-drop", "ALL", "--security-opt", "no-new-privileges",
+            "-p", f"127.0.0.1:{c_http}:8080", "-p", f"127.0.0.1:{c_grpc}:50051", IMAGE)
+        if not wait_until("the container ready", 90, lambda: ready(c_http)):
+            log(run(ENGINE, "logs", name, check_rc=False).stderr[-3000:])
+            return
+        summary["container_ready_s"] = round(time.monotonic() - started, 2)
+        log(f"container ready {summary['container_ready_s']} s after `{ENGINE} run`")
+        wait_until("the host binary ready", 90, lambda: ready(host_http))
+
+        models = [m["name"] for m in json.loads(http("GET", f"http://127.0.0.1:{c_http}/v1/models")[1])["models"]]
+        mine_rest, mine_grpc = answers(c_http, c_grpc, models, scene, pb, rpc)
+        host_rest, host_grpc_answers = answers(host_http, host_grpc, models, scene, pb, rpc)
+        for model in models:
+            check(mine_rest[model][0] == 200 and mine_rest[model] == host_rest[model], f"REST answer of {model} from the container equals the host binary's byte for byte")
+            check(mine_grpc[model] == host_grpc_answers[model], f"gRPC answer of {model} from the container equals the host binary's byte for byte")
+
+        status = run(ENGINE, "exec", name, "cat", "/proc/1/status").stdout
+        uid = re.search(r"^Uid:\s+(\d+)", status, re.M).group(1)
+        cap_eff = re.search(r"^CapEff:\s+(\w+)", status, re.M).group(1)
+        check(uid == "10001", f"the server runs as uid {uid} (non-root 10001)")
+        check(int(cap_eff, 16) == 0, f"the server has no effective capabilities (CapEff {cap_eff})")
+        write = run(ENGINE, "exec", name, "touch", "/usr/local/bin/pedcast", check_rc=False)
+        check(write.returncode != 0 and "Read-only file system" in write.stderr, "its root filesystem is read-only")
+        check(healthy(name), "its HEALTHCHECK (pedcast probe) reports healthy")
+
+        direct = wrk(f"http://127.0.0.1:{c_http}", 10, 8, body_file)
+        summary["direct_rest"] = direct
+        log(f"REST direct to one container (wrk -c8 10 s): {direct['rps']:.0f} answers/s, p99 {direct['p99_ms']:.1f} ms, errors {direct['errors']}")
+
+        t = time.monotonic()
+        run(ENGINE, "stop", "-t", "30", name)
+        stop_s = time.monotonic() - t
+        code = inspect(name, "{{.State.ExitCode}}")
+        summary["container_stop_s"] = round(stop_s, 2)
+        check(code == "0" and stop_s < 30, f"`{ENGINE} stop` exits it with status {code} in {stop_s:.2f} s (0, within the 30 s drain timeout)")
+    finally:
+        run(ENGINE, "rm", "-f", name, check_rc=False)
+        host.terminate()
+        host.wait(30)
+
+
+def healthy(name):
+    if ENGINE == "podman":
+        # No systemd here to run the timed checks: run the image's check now, as podman's timer would.
+        return run(ENGINE, "healthcheck", "run", name, check_rc=False).returncode == 0
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if inspect(name, "{{.State.Health.Status}}") == "healthy":
+            return True
+        time.sleep(1)
+    return False
+
+
+# --- 2. the compose stack -----------------------------------------------------------------------------------
+
+
+REPLICAS = ["pedcast-1", "pedcast-2", "pedcast-3"]
+
+
+class Stack:
+    def __init__(self):
+        self.rest, self.grpc, self.stats = free_port(), free_port(), free_port()
+        self.env = {**os.environ, "PEDCAST_LB_REST_PORT": str(self.rest), "PEDCAST_LB_GRPC_PORT": str(self.grpc), "PEDCAST_LB_STATS_PORT": str(self.stats), "PEDCAST_IMAGE": IMAGE}
+
+    def compose(self, *args, check_rc=True):
+        return run(*COMPOSE, "-p", PROJECT, "-f", os.path.join(ROOT, "docker/compose.yaml"), *args, env=self.env, check_rc=check_rc)
+
+    def container(self, service):
+        """The container of a service, by the compose labels both podman-compose and docker compose set."""
+        names = run(ENGINE, "ps", "-a", "--filter", f"label=com.docker.compose.project={PROJECT}", "--filter", f"label=com.docker.compose.service={service}", "--format", "{{.Names}}").stdout.split()
+        return names[0]
+
+    def servers(self):
+        """HAProxy's per-server rows: {(backend, server): row}."""
+        with urllib.request.urlopen(f"http://127.0.0.1:{self.stats}/stats;csv", timeout=5) as resp:
+            text = resp.read().decode().lstrip("# ")
+        return {(r["pxname"], r["svname"]): r for r in csv.DictReader(io.StringIO(text)) if r["svname"] not in ("FRONTEND", "BACKEND")}
+
+    def backend_rows(self):
+        with urllib.request.urlopen(f"http://127.0.0.1:{self.stats}/stats;csv", timeout=5) as resp:
+            text = resp.read().decode().lstrip("# ")
+        return {r["pxname"]: r for r in csv.DictReader(io.StringIO(text)) if r["svname"] == "BACKEND"}
+
+    def up(self, replica):
+        rows = self.servers()
+        return all(rows[(b, replica)]["status"] == "UP" for b in ("pedcast_rest", "pedcast_grpc"))
+
+
+def answered(rows):
+    """2xx answers per (backend, server) as HAProxy counted them."""
+    return {k: int(r["hrsp_2xx"] or 0) for k, r in rows.items()}
+
+
+def compose_stack(body_file):
+    stack = Stack()
+    stack.compose("down", "-t", "1", check_rc=False)
+    try:
+        log(f"compose up ({' '.join(COMPOSE)}): REST :{stack.rest}, gRPC :{stack.grpc}, HAProxy stats :{stack.stats}")
+        stack.compose("up", "-d", "--build")
+        if not wait_until("all 3 replicas UP at the load balancer", 120, lambda: all(stack.up(r) for r in REPLICAS)):
+            return
+        loads = start_loads(stack, body_file)
+        time.sleep(1.5)
+        before = answered(stack.servers())
+        time.sleep(8)
+        after = answered(stack.servers())
+        for backend in ("pedcast_rest", "pedcast_grpc"):
+            sent = {r: after[(backend, r)] - before[(backend, r)] for r in REPLICAS}
+            total = sum(sent.values()) or 1
+            shares = {r: round(n / total, 3) for r, n in sent.items()}
+            summary.setdefault("shares_all_up", {})[backend] = shares
+            check(all(s >= 0.2 for s in shares.values()), f"{backend}: with all 3 up, each replica got ≥ 20% of {total} answers: {shares}")
+
+        victim = stack.container("pedcast-2")
+        pid = int(inspect(victim, "{{.State.Pid}}"))
+        restarts = int(inspect(victim, "{{.RestartCount}}") or 0)
+        log(f"SIGKILL pedcast-2 (pid {pid} on this host)")
+        killed_at = time.monotonic()
+        os.kill(pid, signal.SIGKILL)
+        wait_until("HAProxy to take the killed replica out", 10, lambda: not stack.up("pedcast-2"))
+        if wait_until("the killed replica to be restarted by its restart policy and rejoin", 60,
+                      lambda: int(inspect(victim, "{{.RestartCount}}") or 0) > restarts and stack.up("pedcast-2")):
+            summary["killed_rejoined_s"] = round(time.monotonic() - killed_at, 2)
+            log(f"pedcast-2 restarted and back in the load balancer {summary['killed_rejoined_s']} s after SIGKILL")
+
+        rolled = stack.container("pedcast-3")
+        log("rolling pedcast-3: stop (SIGTERM, drain), start")
+        t = time.monotonic()
+        run(ENGINE, "stop", "-t", "30", rolled)
+        summary["rolled_stop_s"] = round(time.monotonic() - t, 2)
+        code = inspect(rolled, "{{.State.ExitCode}}")
+        check(code == "0", f"the rolled replica drained and exited {code} in {summary['rolled_stop_s']} s")
+        run(ENGINE, "start", rolled)
+        if wait_until("the rolled replica to rejoin", 60, lambda: stack.up("pedcast-3")):
+            summary["rolled_rejoined_s"] = round(time.monotonic() - t, 2)
+
+        results = finish_loads(loads)
+        final = stack.servers()
+        summary["lb_answers"] = {f"{b}/{s}": n for (b, s), n in answered(final).items()}
+        summary["lb_retries"] = {b: {"retries": int(r["wretr"] or 0), "redispatches": int(r["wredis"] or 0)} for b, r in stack.backend_rows().items() if b.startswith("pedcast")}
+        report_loads(results)
+    finally:
+        if failures:
+            for service in REPLICAS + ["lb"]:
+                try:
+                    name = stack.container(service)
+                    log(f"--- logs of {name} ---\n" + run(ENGINE, "logs", "--tail", "30", name, check_rc=False).stderr[-4000:])
+                except (IndexError, RuntimeError):
+                    pass
+        stack.compose("down", "-t", "30", check_rc=False)
+
+
+def start_loads(stack, body_file):
+    """REST (wrk), gRPC unary (grpc_load) and gRPC streams (fleet_sim.py) through the LB, for LOAD_S seconds."""
+    loads = {}
+
+    def wrk_thread():
+        try:
+            loads["rest"] = wrk(f"http://127.0.0.1:{stack.rest}", LOAD_S, 8, body_file)
+        except Exception as e:  # noqa: BLE001 - reported as a failure below
+            loads["rest_error"] = str(e)
+
+    thread = threading.Thread(target=wrk_thread)
+    thread.start()
+    grpc_load = subprocess.Popen(
+        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc}", "--scene", os.path.join(ROOT, "examples/typical.json"),
+         "--mode", "unary", "--concurrency", "4", "--duration", f"{LOAD_S:.0f}", "--warmup", "0", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    fleet = subprocess.Popen(
+        [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--duration", f"{LOAD_S:.0f}", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "fleet_sim": fleet}
+
+
+def finish_loads(started):
+    started["thread"].join(LOAD_S + 60)
+    results = dict(started["loads"])
+    for key in ("grpc_load", "fleet_sim"):
+        out, err = started[key].communicate(timeout=LOAD_S + 120)
+        lines = [ln for ln in out.splitlines() if ln.strip().startswith("{")]
+        results[key] = json.loads(lines[-1]) if lines else {"exit_status": started[key].returncode, "stderr": err[-2000:]}
+        results[key]["exit_status"] = started[key].returncode
+    return results
+
+
+def report_loads(results):
+    summary["load"] = results
+    rest = results.get("rest")
+    if not check(rest is not None, f"wrk ran through the LB ({results.get('rest_error', '')})"):
+        return
+    log(f"REST through the LB (wrk -c8 {LOAD_S:.0f} s): {rest['requests']} answers, {rest['rps']:.0f}/s, p99 {rest['p99_ms']:.1f} ms, non-2xx {rest['non_2xx']}, socket errors {rest['errors']}")
+    check(rest["requests"] > 0 and rest["non_2xx"] == 0 and sum(rest["errors"].values()) == 0, "0 failed REST requests through the LB across the kill and the roll")
+    for key in ("grpc_load", "fleet_sim"):
+        r = results[key]
+        log(f"{key} through the LB: {json.dumps({k: r.get(k) for k in ('ok', 'answers', 'errors', 'lost', 'retries', 'reconnects', 'exit_status') if k in r})}")
+        check(r.get("exit_status") == 0 and r.get("lost") == 0 and not r.get("errors"), f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')})")
+
+
+def main():
+    os.makedirs(OUT, exist_ok=True)
+    scene = json.load(open(os.path.join(ROOT, "examples/typical.json")))
+    body_file = os.path.join(OUT, "typical-seeded.json")
+    with open(body_file, "w") as f:
+        json.dump({**scene, "seed": SEED}, f)
+    log(f"engine {ENGINE}, compose {' '.join(COMPOSE)}, image {IMAGE}")
+    single_container(scene, body_file)
+    compose_stack(body_file)
+    summary["failures"] = failures
+    with open(os.path.join(OUT, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    log(f"summary in {os.path.relpath(os.path.join(OUT, 'summary.json'), ROOT)}")
+    if failures:
+        log(f"{len(failures)} check(s) failed:\n  " + "\n  ".join(failures))
+        return 1
+    log("all checks passed")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
