@@ -12,7 +12,7 @@ EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 CARGO ?= cargo
 
-.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort image deploy-test
+.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -35,9 +35,24 @@ image: build
 # The image and the compose stack (3 replicas behind HAProxy) under REST and gRPC load, with a replica killed and
 # another rolled: 0 failed requests, 0 lost predictions (docker/deploy-test.py; README, "Deploy"). Needs podman
 # (or docker) with compose, wrk, and root or rootless podman set up.
-deploy-test: image venv-examples
+deploy-test: image venv-examples venv-deploy
 	$(CARGO) build --example grpc_load
 	.venv-examples/bin/python docker/deploy-test.py
+
+# podman-compose from PyPI (pinned in docker/requirements.txt): Debian bookworm's 1.0.3 ignores stop_grace_period
+# and stops containers with a 1 s timeout on `down`, which would cut the drain short. docker/engine.sh prefers it.
+DEPLOY_VENV_STAMP := .venv-deploy/.installed
+venv-deploy: $(DEPLOY_VENV_STAMP)
+
+$(DEPLOY_VENV_STAMP): docker/requirements.txt
+	test -x .venv-deploy/bin/python || $(PYTHON) -m venv .venv-deploy
+	.venv-deploy/bin/python -m pip install --quiet -r docker/requirements.txt
+	touch $@
+
+# The Kubernetes manifests of docker/k8s, checked offline (docker/k8s/README.md): yamllint, strict schemas, drain
+# arithmetic, checkov.
+k8s-check:
+	PYTHON=$(PYTHON) docker/k8s/check.sh
 
 # The habits CI keeps (.ci/run): formatted (the fuzz crate too), no clippy warnings, ruff-clean Python (training, the schemathesis hooks).
 lint: venv

@@ -34,10 +34,11 @@ import urllib.request
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IMAGE = os.environ.get("IMAGE", "pedcast:latest")
 PROJECT = "pedcast-deploytest"
-LOAD_S = float(os.environ.get("LOAD_S", "40"))
+LOAD_S = float(os.environ.get("LOAD_S", "45"))
 MAX_IMAGE_MB = 200
 SEED = 7
-ORT_VERSION = open(os.path.join(ROOT, "scripts/ort-version")).read().strip()
+with open(os.path.join(ROOT, "scripts/ort-version")) as _f:
+    ORT_VERSION = _f.read().strip()
 OUT = os.path.join(ROOT, "target/deploy-test")
 failures = []
 summary = {}
@@ -71,7 +72,7 @@ ENGINE, COMPOSE = engine_settings()
 
 
 def run(*args, check_rc=True, **kw):
-    proc = subprocess.run(list(args), capture_output=True, text=True, **kw)
+    proc = subprocess.run(list(args), capture_output=True, text=True, check=False, **kw)
     if check_rc and proc.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
     return proc
@@ -159,9 +160,12 @@ def single_container(scene, body_file):
     size_mb = int(inspect(IMAGE, "{{.Size}}", "image")) / 1e6
     summary["image_mb"] = round(size_mb, 1)
     check(size_mb <= MAX_IMAGE_MB, f"image {IMAGE} is {size_mb:.1f} MB (≤ {MAX_IMAGE_MB} MB)")
-    config = json.loads(run(ENGINE, "image", "inspect", IMAGE).stdout)[0]["Config"]
+    image = json.loads(run(ENGINE, "image", "inspect", IMAGE).stdout)[0]
+    config = image["Config"]
     check(config.get("User") == "10001:10001", f"image user {config.get('User')!r} is non-root 10001:10001")
-    check(bool(config.get("Healthcheck", {}).get("Test")), "image carries a HEALTHCHECK")
+    # docker keeps it in Config, podman beside it
+    healthcheck = config.get("Healthcheck") or image.get("Healthcheck") or {}
+    check(healthcheck.get("Test", [None])[-1:] == ["probe"], f"image carries the HEALTHCHECK `pedcast probe` ({healthcheck.get('Test')})")
     revision = run("git", "rev-parse", "HEAD", cwd=ROOT, check_rc=False).stdout.strip() or "unknown"
     check(config.get("Labels", {}).get("org.opencontainers.image.revision") == revision, "image label org.opencontainers.image.revision is HEAD")
 
@@ -191,12 +195,12 @@ def single_container(scene, body_file):
             check(mine_grpc[model] == host_grpc_answers[model], f"gRPC answer of {model} from the container equals the host binary's byte for byte")
 
         status = run(ENGINE, "exec", name, "cat", "/proc/1/status").stdout
-        uid = re.search(r"^Uid:\s+(\d+)", status, re.M).group(1)
-        cap_eff = re.search(r"^CapEff:\s+(\w+)", status, re.M).group(1)
+        uid = re.search(r"^Uid:\s+(\d+)", status, re.MULTILINE).group(1)
+        cap_eff = re.search(r"^CapEff:\s+(\w+)", status, re.MULTILINE).group(1)
         check(uid == "10001", f"the server runs as uid {uid} (non-root 10001)")
         check(int(cap_eff, 16) == 0, f"the server has no effective capabilities (CapEff {cap_eff})")
-        write = run(ENGINE, "exec", name, "touch", "/usr/local/bin/pedcast", check_rc=False)
-        check(write.returncode != 0 and "Read-only file system" in write.stderr, "its root filesystem is read-only")
+        root_mount = [m.split() for m in run(ENGINE, "exec", name, "cat", "/proc/1/mounts").stdout.splitlines() if m.split()[1:2] == ["/"]]
+        check(bool(root_mount) and "ro" in root_mount[-1][3].split(","), f"its root filesystem is mounted read-only ({root_mount[-1][3] if root_mount else 'no / mount'})")
         check(healthy(name), "its HEALTHCHECK (pedcast probe) reports healthy")
 
         direct = wrk(f"http://127.0.0.1:{c_http}", 10, 8, body_file)
@@ -320,7 +324,10 @@ def compose_stack(body_file):
             for service in REPLICAS + ["lb"]:
                 try:
                     name = stack.container(service)
-                    log(f"--- logs of {name} ---\n" + run(ENGINE, "logs", "--tail", "30", name, check_rc=False).stderr[-4000:])
+                    lines = run(ENGINE, "logs", name, check_rc=False).stderr.splitlines()
+                    # the access log of every request would bury what matters
+                    lines = [ln for ln in lines if "finished processing request" not in ln]
+                    log(f"--- logs of {name} ---\n" + "\n".join(lines[-30:]))
                 except (IndexError, RuntimeError):
                     pass
         stack.compose("down", "-t", "30", check_rc=False)
@@ -343,7 +350,7 @@ def start_loads(stack, body_file):
          "--mode", "unary", "--concurrency", "4", "--duration", f"{LOAD_S:.0f}", "--warmup", "0", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     fleet = subprocess.Popen(
-        [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--duration", f"{LOAD_S:.0f}", "--json"],
+        [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--ticks", f"{LOAD_S / 0.4:.0f}", "--tick-every", "0.4", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "fleet_sim": fleet}
 
@@ -374,7 +381,8 @@ def report_loads(results):
 
 def main():
     os.makedirs(OUT, exist_ok=True)
-    scene = json.load(open(os.path.join(ROOT, "examples/typical.json")))
+    with open(os.path.join(ROOT, "examples/typical.json")) as f:
+        scene = json.load(f)
     body_file = os.path.join(OUT, "typical-seeded.json")
     with open(body_file, "w") as f:
         json.dump({**scene, "seed": SEED}, f)

@@ -1,7 +1,8 @@
 # Sourced by docker/*.sh and the Makefile's image targets: picks the container engine that actually works here,
 # not the one that happens to be on PATH (a `docker` client without a daemon is common), and its compose command.
 #   ENGINE   podman or docker (override: CONTAINER_ENGINE=docker)
-#   COMPOSE  the compose command for that engine (podman-compose, or docker compose)
+#   COMPOSE  the compose command for that engine: docker compose, or podman-compose (the pinned one of
+#            .venv-deploy, `make venv-deploy`, before one on PATH)
 # For podman it passes docker/containers.conf (runtime runc, explicit ulimits: what podman needs on machines
 # without systemd where crun cannot start containers) unless CONTAINERS_CONF is set already or runc is missing.
 
@@ -33,6 +34,8 @@ fi
 
 if [[ "$ENGINE" == docker ]] && docker compose version >/dev/null 2>&1; then
     COMPOSE=(docker compose)
+elif [[ "$ENGINE" == podman ]] && [[ -x "$_pedcast_docker_dir/../.venv-deploy/bin/podman-compose" ]]; then
+    COMPOSE=("$(cd "$_pedcast_docker_dir/.." && pwd)/.venv-deploy/bin/podman-compose")
 elif [[ "$ENGINE" == podman ]] && command -v podman-compose >/dev/null; then
     COMPOSE=(podman-compose)
 elif command -v docker-compose >/dev/null; then
