@@ -1,11 +1,13 @@
 //! The gRPC client examples against a server started here: `examples/grpc_client.rs` and the load generator
 //! `examples/grpc_load.rs` (both built by `cargo test`), and `examples/fleet_sim.py` (Python with grpcio from `.venv-examples`, which `make test` creates from
-//! examples/requirements.txt; its stubs come from proto/ at run time).
+//! examples/requirements.txt; its stubs come from proto/ at run time). Each client also survives the loss of its
+//! server: SIGKILLed mid-run and replaced on the same port a second later, as a replica behind a load balancer.
 
 mod common;
 
 use std::path::PathBuf;
-use std::process::Command;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
 
 use common::*;
 use serde_json::Value;
@@ -43,6 +45,31 @@ fn grpc_client_example_predicts_the_example_scene() {
         Command::new(example("grpc_client")).arg(root().join("examples/typical.json")).args(["--addr", &server.grpc, "--model", "nope"]).output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A replica that has just replaced a lost one answers UNAVAILABLE until its models are loaded (its gRPC listener
+/// is up first): the client retries ListModels and Predict on fresh connections until they are answered.
+#[test]
+fn grpc_client_retries_while_the_server_loads_its_models() {
+    let addr = format!("127.0.0.1:{}", free_port());
+    let starting = {
+        let addr = addr.clone();
+        std::thread::spawn(move || Server::start_at(&addr, &root().join("models"), &[]))
+    };
+    wait_for("the gRPC listener", Duration::from_secs(60), || std::net::TcpStream::connect(&addr).is_ok());
+    let out = Command::new(example("grpc_client"))
+        .arg(root().join("examples/typical.json"))
+        .args(["--addr", &format!("http://{addr}"), "--model", "linear", "--seed", "7"])
+        .output()
+        .expect("run grpc_client");
+    let _server = starting.join().expect("the server started");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("seed 7, 20 samples") && stdout.contains("pedestrians: 12, skipped: 0"), "{stdout}");
+    let counts = stdout.lines().last().unwrap_or_default();
+    let n = |key: &str| counts.split(", ").find_map(|kv| kv.strip_prefix(key)?.trim().parse::<u64>().ok());
+    assert!(n("retries").is_some_and(|r| r >= 1) && n("reconnects").is_some_and(|r| r >= 1), "{stdout}");
+    assert_eq!(n("lost"), Some(0), "{stdout}");
 }
 
 fn fleet_sim(target: &str, extra: &[&str]) -> Value {
@@ -107,4 +134,100 @@ fn grpc_load_drives_both_modes_and_reports_percentiles() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Runs `client` (given the gRPC port) against a server on a fixed port, SIGKILLs that server once it has answered
+/// `route` 10 times (so mid-run, with requests outstanding), and starts another on the same port 1 s later, as a
+/// replica lost behind a load balancer and its replacement. Returns the client's output once it exits; a client
+/// still running after 90 s (one that waits forever for answers it dropped) is killed and fails the test.
+fn across_a_replica_loss(route: &str, client: impl FnOnce(u16) -> Command) -> Output {
+    let models = linear_only_models();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut first = Server::start_at(&addr, models.path(), &[]);
+    let port: u16 = addr.rsplit(':').next().unwrap().parse().unwrap();
+    let mut child = client(port).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn the client");
+    let answered = format!(r#"pedcast_requests_total{{route="{route}","#);
+    wait_for("the client's first answers", Duration::from_secs(60), || metric(&first, &answered) >= 10.0);
+    first.kill();
+    std::thread::sleep(Duration::from_secs(1));
+    let _second = Server::start_at(&addr, models.path(), &[]);
+    let started = Instant::now();
+    while child.try_wait().expect("try_wait").is_none() {
+        if started.elapsed() > Duration::from_secs(90) {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("the client did not finish after the replica loss\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().expect("client output")
+}
+
+/// The client's JSON summary, after checking that it exited 0 with every request answered: none lost, at least
+/// one resent on at least one fresh connection.
+fn survived(out: &Output) -> Value {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}\n{stdout}\n{stderr}", out.status);
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}\n{stderr}"));
+    assert_eq!(v["lost"], 0, "{v}");
+    assert!(v["retries"].as_u64().is_some_and(|n| n >= 1), "no request was resent: {v}");
+    assert!(v["reconnects"].as_u64().is_some_and(|n| n >= 1), "no new connection: {v}");
+    v
+}
+
+#[test]
+fn grpc_load_survives_a_replica_loss_in_both_modes() {
+    for (mode, depth, route) in [("unary", "1", "/pedcast.v1.Predictor/Predict"), ("stream", "3", "/pedcast.v1.Predictor/PredictStream")] {
+        let out = across_a_replica_loss(route, |port| {
+            let mut c = Command::new(example("grpc_load"));
+            c.args(["--addr", &format!("http://127.0.0.1:{port}"), "--scene"]).arg(root().join("examples/typical.json")).args([
+                "--mode",
+                mode,
+                "--depth",
+                depth,
+                "--concurrency",
+                "2",
+                "--duration",
+                "6",
+                "--warmup",
+                "0",
+                "--model",
+                "linear",
+                "--json",
+            ]);
+            c
+        });
+        let v = survived(&out);
+        // what was resent got its answer: every request sent was answered, none failed
+        assert_eq!(v["errors"], 0, "{mode}: {v}");
+        assert_eq!(v["requests"], v["sent"], "{mode}: {v}");
+        assert!(v["requests"].as_u64().unwrap() > 20, "{mode}: {v}");
+    }
+}
+
+#[test]
+fn fleet_sim_survives_a_replica_loss() {
+    let out = across_a_replica_loss("/pedcast.v1.Predictor/PredictStream", |port| {
+        let mut c = Command::new(python());
+        c.arg(root().join("examples/fleet_sim.py")).args(["--target", &format!("127.0.0.1:{port}"), "--json"]).args([
+            "--scenes",
+            "4",
+            "--ticks",
+            "60",
+            "--tick-every",
+            "0.1",
+            "--pedestrians",
+            "6",
+            "--vehicles",
+            "2",
+            "--model",
+            "linear",
+        ]);
+        c
+    });
+    let s = survived(&out);
+    // every scene of every tick was answered once, across the two servers
+    assert_eq!((s["responses"].as_u64(), s["errors"].as_u64()), (Some(240), Some(0)), "{s}");
+    assert_eq!(s["pedestrians_predicted"].as_u64(), Some(240 * 6), "{s}");
 }

@@ -123,6 +123,62 @@ impl Server {
     }
 }
 
+/// A port that nothing listens on right now (bound on 127.0.0.1:0 and let go), for a server that a second one
+/// replaces on the same port.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0").local_addr().expect("local_addr").port()
+}
+
+/// A models folder with only models/linear.onnx: a server on it is ready in well under a second, so that one
+/// started in place of a killed one answers soon.
+pub fn linear_only_models() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("tempdir");
+    std::fs::copy(root().join("models/linear.onnx"), dir.path().join("linear.onnx")).expect("copy models/linear.onnx");
+    dir
+}
+
+impl Server {
+    /// `pedcast serve` as `start_with_models` starts it, but with its gRPC listener on the fixed `grpc_addr`
+    /// (host:port), where a client keeps dialling after this server is gone; returns once it listens.
+    pub fn start_at(grpc_addr: &str, models: &Path, extra: &[&str]) -> Server {
+        let mut child = Command::new(bin())
+            .arg("serve")
+            .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", grpc_addr, "--models-dir"])
+            .arg(models)
+            .arg("--ort-lib")
+            .arg(ort_lib())
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn pedcast");
+        let stderr = child.stderr.take().expect("piped");
+        let (addr_tx, addr_rx) = mpsc::channel();
+        let (log_tx, logs) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if let Some(i) = line.find("listening on http") {
+                    let url: String = line[i + "listening on ".len()..].chars().take_while(|c| !c.is_whitespace() && *c != '"').collect();
+                    let _ = addr_tx.send(url);
+                }
+                let _ = log_tx.send(line);
+            }
+        });
+        let Ok(base) = addr_rx.recv_timeout(Duration::from_secs(120)) else {
+            let _ = child.kill();
+            let lines: Vec<String> = logs.try_iter().collect();
+            panic!("pedcast did not start listening on {grpc_addr}:\n{}", lines.join("\n"));
+        };
+        Server { child, base, grpc: format!("http://{grpc_addr}"), logs }
+    }
+
+    /// SIGKILL, as a replica is lost: no drain, its connections reset. Returns once it has exited.
+    pub fn kill(&mut self) {
+        unsafe { libc::kill(self.pid(), libc::SIGKILL) };
+        assert!(self.wait_exit(Duration::from_secs(10)).is_some(), "pedcast outlived SIGKILL");
+    }
+}
+
 impl Drop for Server {
     fn drop(&mut self) {
         let _ = self.child.kill();
