@@ -26,8 +26,7 @@
 //! Exit status: 0 after a run, errors or not, unless a request was lost (1); 2 for bad arguments; 1 when the scene is
 //! refused or nothing listens at `--addr` at the start.
 
-// Shared with grpc_client; not every example uses every part of it.
-#[allow(dead_code)]
+// Shared with grpc_client.
 #[path = "support/retry.rs"]
 mod retry;
 
@@ -362,8 +361,8 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[i.clamp(1, sorted.len()) - 1]
 }
 
-/// One connection per client, as wrk and oha open one per connection; each checked once before timing (the check
-/// is not retried: a scene the server refuses, or no server, ends the run before it starts).
+/// One connection per client, as wrk and oha open one per connection; each checked once before timing, with one
+/// Predict retried as any other: a scene the server refuses, or no server at all, ends the run before it starts.
 async fn connect_all(o: &Opts, scene: &PredictRequest) -> Result<Vec<Conn>, String> {
     let mut conns = Vec::with_capacity(o.concurrency);
     for i in 0..o.concurrency {
@@ -371,10 +370,15 @@ async fn connect_all(o: &Opts, scene: &PredictRequest) -> Result<Vec<Conn>, Stri
         let mut check = scene.clone();
         check.request_id = format!("c{i}-check");
         check.seed = Some(u64::MAX - i as u64);
-        if let Err(s) = conn.client.predict(check).await {
-            return Err(format!("the scene is refused: {:?}: {}", s.code(), s.message()));
+        let call = |mut c: retry::Client| {
+            let check = check.clone();
+            async move { c.predict(check).await }
+        };
+        match conn.call(call).await {
+            Ok(_) => conns.push(conn),
+            Err(Failure::Refused(s)) => return Err(format!("the scene is refused: {:?}: {}", s.code(), s.message())),
+            Err(Failure::Lost(s)) => return Err(format!("no answer within --retry-for {} s: {:?}: {}", o.retry_for, s.code(), s.message())),
         }
-        conns.push(conn);
     }
     Ok(conns)
 }
