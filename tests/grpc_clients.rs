@@ -47,10 +47,10 @@ fn grpc_client_example_predicts_the_example_scene() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
-/// A replica that has just replaced a lost one answers UNAVAILABLE until its models are loaded (its gRPC listener
-/// is up first): the client retries ListModels and Predict on fresh connections until they are answered.
+/// A replica that has just replaced a lost one binds its gRPC port at once but accepts only once its models are
+/// loaded: a client started meanwhile waits and is answered, with nothing refused and nothing to retry.
 #[test]
-fn grpc_client_retries_while_the_server_loads_its_models() {
+fn grpc_client_started_while_the_server_loads_its_models_is_answered_once_they_are() {
     let addr = format!("127.0.0.1:{}", free_port());
     let starting = {
         let addr = addr.clone();
@@ -68,8 +68,8 @@ fn grpc_client_retries_while_the_server_loads_its_models() {
     assert!(stdout.contains("seed 7, 20 samples") && stdout.contains("pedestrians: 12, skipped: 0"), "{stdout}");
     let counts = stdout.lines().last().unwrap_or_default();
     let n = |key: &str| counts.split(", ").find_map(|kv| kv.strip_prefix(key)?.trim().parse::<u64>().ok());
-    assert!(n("retries").is_some_and(|r| r >= 1) && n("reconnects").is_some_and(|r| r >= 1), "{stdout}");
-    assert_eq!(n("lost"), Some(0), "{stdout}");
+    // The server accepts only once its models are loaded: the call waits in the backlog, nothing to retry.
+    assert_eq!((n("retries"), n("reconnects"), n("lost")), (Some(0), Some(0), Some(0)), "{stdout}");
 }
 
 fn fleet_sim(target: &str, extra: &[&str]) -> Value {
