@@ -200,7 +200,7 @@ def single_container(scene, body_file):
         check(uid == "10001", f"the server runs as uid {uid} (non-root 10001)")
         check(int(cap_eff, 16) == 0, f"the server has no effective capabilities (CapEff {cap_eff})")
         root_mount = [m.split() for m in run(ENGINE, "exec", name, "cat", "/proc/1/mounts").stdout.splitlines() if m.split()[1:2] == ["/"]]
-        check(bool(root_mount) and "ro" in root_mount[-1][3].split(","), f"its root filesystem is mounted read-only ({root_mount[-1][3] if root_mount else 'no / mount'})")
+        check(bool(root_mount) and "ro" in root_mount[-1][3].split(","), f"its root filesystem is mounted read-only ({root_mount[-1][3].split(',')[0] if root_mount else 'no / mount'})")
         check(healthy(name), "its HEALTHCHECK (pedcast probe) reports healthy")
 
         direct = wrk(f"http://127.0.0.1:{c_http}", 10, 8, body_file)
@@ -320,6 +320,12 @@ def compose_stack(body_file):
         summary["lb_retries"] = {b: {"retries": int(r["wretr"] or 0), "redispatches": int(r["wredis"] or 0)} for b, r in stack.backend_rows().items() if b.startswith("pedcast")}
         report_loads(results)
     finally:
+        try:
+            # HAProxy's log line per request (timers, retries, the server that answered), kept for a look afterwards
+            with open(os.path.join(OUT, "lb.log"), "w") as f:
+                f.write(run(ENGINE, "logs", stack.container("lb"), check_rc=False).stdout)
+        except (IndexError, RuntimeError):
+            pass
         if failures:
             for service in REPLICAS + ["lb"]:
                 try:

@@ -100,18 +100,21 @@ class Scene:
 
 
 BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.05, 1.0
-# What grpc-core says when the transport, not the server, ended a call with INTERNAL or UNKNOWN.
+# What grpc-core says when the transport, not the server, ended a call with INTERNAL, UNKNOWN or CANCELLED (a load
+# balancer resets the client's stream with RST_STREAM CANCEL when the replica behind it dies).
 TRANSPORT_HINTS = ("rst_stream", "goaway", "socket closed", "connection reset", "stream removed", "broken pipe", "connection refused")
 
 
 def retryable(grpc, err):
     """Whether a failed call may be sent again on a fresh channel: UNAVAILABLE (models loading, draining, no
-    replica, connection refused), or INTERNAL/UNKNOWN from a broken transport. Other codes are the server's answer."""
+    replica, connection refused), or INTERNAL/UNKNOWN/CANCELLED from a broken transport (this client never cancels
+    its own calls). Other codes are the server's answer."""
     code = err.code()
     if code == grpc.StatusCode.UNAVAILABLE:
         return True
     details = (err.details() or "").lower()
-    return code in (grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN) and any(h in details for h in TRANSPORT_HINTS)
+    broken = (grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN, grpc.StatusCode.CANCELLED)
+    return code in broken and any(h in details for h in TRANSPORT_HINTS)
 
 
 def seed_of(base, tick, scene):

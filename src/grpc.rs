@@ -236,12 +236,16 @@ pub struct GrpcState {
     health: HealthReporter,
     config: GrpcConfig,
     shared: Shared,
+    /// Set when the listener closes in a drain: open PredictStreams stop reading, answer what they have read and
+    /// end UNAVAILABLE, so that their clients move to another replica instead of holding this one until the drain
+    /// timeout.
+    streams_closing: tokio::sync::watch::Sender<bool>,
 }
 
 impl GrpcState {
     /// SERVING, for "" and the prediction service, until `draining`.
     pub async fn new(predictor: Predictor, config: GrpcConfig, shared: Shared) -> Self {
-        let st = GrpcState { predictor, health: HealthReporter::new(), config, shared };
+        let st = GrpcState { predictor, health: HealthReporter::new(), config, shared, streams_closing: tokio::sync::watch::Sender::new(false) };
         st.set_health(ServingStatus::Serving).await;
         st
     }
@@ -364,9 +368,14 @@ impl PredictorRpc for GrpcState {
         let places = self.shared.places.clone();
         let window = self.config.stream_window.max(1);
         let send_timeout = self.config.stream_send_timeout;
+        let mut closing = self.streams_closing.subscribe();
+        let closing_now = closing.clone();
         let mut answers =
             request
                 .into_inner()
+                .take_until(Box::pin(async move {
+                    let _ = closing.wait_for(|closing| *closing).await;
+                }))
                 .map(move |msg| {
                     let (predictor, places) = (predictor.clone(), places.clone());
                     AbortOnDrop(tokio::spawn(async move {
@@ -391,7 +400,14 @@ impl PredictorRpc for GrpcState {
                     next = answers.next() => next,
                     () = tx.closed() => return,
                 };
-                let Some(answer) = next else { return };
+                let Some(answer) = next else {
+                    if *closing_now.borrow() {
+                        // Every request read has been answered above; the client resends the rest elsewhere.
+                        let _ = last
+                            .send(Err(Status::unavailable("the server is shutting down: open a new stream and send again the requests that got no answer")));
+                    }
+                    return;
+                };
                 let failed = answer.is_err();
                 match tx.send_timeout(answer, send_timeout).await {
                     Ok(()) if !failed => {}
@@ -453,7 +469,17 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: C
         .layer(axum::middleware::map_request(move |req: axum::extract::Request| std::future::ready(receiving(&receive, req))))
         .layer(axum::middleware::from_fn(client_deadline))
         .layer(tower_http::catch_panic::CatchPanicLayer::custom(panic_status));
-    let serve = |close: tokio::sync::oneshot::Receiver<()>| conn::serve(listener, app, conns, close);
+    let streams_closing = state.streams_closing.clone();
+    let serve = |close: tokio::sync::oneshot::Receiver<()>| {
+        let (closed_tx, closed) = tokio::sync::oneshot::channel();
+        tokio::spawn(async move {
+            if close.await.is_ok() {
+                streams_closing.send_replace(true);
+                let _ = closed_tx.send(());
+            }
+        });
+        conn::serve(listener, app, conns, closed)
+    };
     let announce = async move { state.draining().await };
     shutdown::serve_and_drain("grpc", serve, shutdown, announce, drain).await
 }

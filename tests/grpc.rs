@@ -574,6 +574,33 @@ fn calls_in_flight_finish_after_sigterm_and_the_process_exits_zero() {
     assert!(status.success(), "{status:?}");
 }
 
+/// A stream its client keeps open must not hold a draining replica until the drain timeout: when the listener
+/// closes, the stream answers what it has read and ends UNAVAILABLE, so that the client opens a new one elsewhere.
+#[test]
+fn an_open_stream_ends_unavailable_when_the_drain_closes_the_listener() {
+    let mut server = Server::start(&["--drain-delay-s", "0.5", "--drain-timeout-s", "30"]);
+    let rt = rt();
+    let mut client = rt.block_on(connect(&server.grpc));
+    let (tx, rx) = tokio::sync::mpsc::channel(16);
+    let mut answers = rt.block_on(client.predict_stream(tokio_stream::wrappers::ReceiverStream::new(rx))).expect("stream").into_inner();
+    for i in 0..3 {
+        tx.try_send(request(&synth(3, 1, i, 2.5), &format!("s{i}"))).unwrap();
+        let answer = rt.block_on(answers.message()).expect("an answer").expect("some");
+        assert_eq!((answer.request_id.as_str(), answer.error.is_none()), (format!("s{i}").as_str(), true));
+    }
+    let t = Instant::now();
+    server.terminate();
+    // the client neither sends nor half-closes: only the server can end this stream
+    let ended = rt.block_on(async { tokio::time::timeout(Duration::from_secs(10), answers.message()).await }).expect("the stream ended within 10 s");
+    let status = ended.expect_err("the stream ends with a status, not an answer");
+    assert_eq!(status.code(), Code::Unavailable, "{status:?}");
+    assert!(status.message().contains("shutting down"), "{status:?}");
+    drop(tx);
+    let exit = server.wait_exit(Duration::from_secs(10)).expect("exited well before the 30 s drain timeout");
+    assert!(exit.success(), "{exit:?}");
+    eprintln!("stream ended and process exited {:?} after SIGTERM", t.elapsed());
+}
+
 struct KillOnDrop(i32);
 
 impl Drop for KillOnDrop {
