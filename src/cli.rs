@@ -88,14 +88,13 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         let scheme = |tls: bool, plain: &'static str, secure: &'static str| if tls { secure } else { plain };
 
         // Both ports are bound now, so that a port in use stops the start at once rather than after the models
-        // load, and both accept only once the models are loaded: until then connections wait in the backlog
-        // instead of meeting 503s or UNAVAILABLE, which a load balancer without active health checks would take
-        // for answers.
-        let grpc_listener =
-            tokio::net::TcpListener::bind(args.grpc_addr).await.with_context(|| format!("cannot listen on {} (--grpc-addr)", args.grpc_addr))?;
-        let listener = tokio::net::TcpListener::bind(args.http_addr).await.with_context(|| format!("cannot listen on {} (--http-addr)", args.http_addr))?;
-        // Tests and scripts read this line to find the port when binding :0.
-        tracing::info!("listening on {}://{}", scheme(grpc_conns.tls.is_some(), "grpc", "grpcs"), grpc_listener.local_addr()?);
+        // load, but listen only once the models are loaded: until then a connection is refused, which a client or
+        // a load balancer retries elsewhere at once, rather than left waiting in a backlog or answered 503 or
+        // UNAVAILABLE (which a load balancer without active health checks would pass on as answers).
+        let grpc_port = reserve(args.grpc_addr, "--grpc-addr")?;
+        let http_port = reserve(args.http_addr, "--http-addr")?;
+        // Tests and scripts read this line to find the ports when binding :0 (start-up tests, before "listening").
+        tracing::info!(http = %http_port.local_addr()?, grpc = %grpc_port.local_addr()?, "ports reserved; listening once the models are loaded");
 
         if let Some(addr) = args.metrics_addr {
             let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr} (--metrics-addr)"))?;
@@ -126,6 +125,8 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         tracing::info!(models = %predictor.registry().names().join(", "), default = %predictor.registry().default_name(), "models ready");
         let grpc_config = grpc::GrpcConfig { debug_panic: args.debug_routes, stream_send_timeout: grpc_conns.send_timeout, ..args.grpc.config() };
         let grpc_state = grpc::GrpcState::new(predictor.clone(), grpc_config, shared.clone()).await;
+        let grpc_listener = listen(grpc_port, "--grpc-addr")?;
+        tracing::info!("listening on {}://{}", scheme(grpc_conns.tls.is_some(), "grpc", "grpcs"), grpc_listener.local_addr()?);
         let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state, grpc_conns, shutdown.clone(), drain));
         spawn_model_reloads(&reload, predictor.clone(), args.runtime.runtime_options());
 
@@ -148,6 +149,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
             metrics_elsewhere: args.metrics_addr.is_some(),
         };
         let app = http::router(state, args.debug_routes);
+        let listener = listen(http_port, "--http-addr")?;
         let addr = listener.local_addr()?;
         // Tests and scripts read this line to find the port when binding :0, and take it as "ready".
         tracing::info!("listening on {}://{addr}", scheme(http_conns.tls.is_some(), "http", "https"));
@@ -160,6 +162,25 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
     // Without waiting for blocking tasks: a model load cut short by a stop is not waited for.
     runtime.shutdown_background();
     code
+}
+
+/// The listen backlog of both ports (tokio's own default for `TcpListener::bind`).
+const LISTEN_BACKLOG: u32 = 1024;
+
+/// Binds `addr` without listening: the port is ours, connections to it are refused until `listen`.
+fn reserve(addr: std::net::SocketAddr, flag: &str) -> anyhow::Result<tokio::net::TcpSocket> {
+    let bind = || -> std::io::Result<tokio::net::TcpSocket> {
+        let socket = if addr.is_ipv4() { tokio::net::TcpSocket::new_v4()? } else { tokio::net::TcpSocket::new_v6()? };
+        // As TcpListener::bind does: a restart need not wait for the old process's connections in TIME_WAIT.
+        socket.set_reuseaddr(true)?;
+        socket.bind(addr)?;
+        Ok(socket)
+    };
+    bind().with_context(|| format!("cannot listen on {addr} ({flag})"))
+}
+
+fn listen(socket: tokio::net::TcpSocket, flag: &str) -> anyhow::Result<tokio::net::TcpListener> {
+    socket.listen(LISTEN_BACKLOG).with_context(|| format!("cannot listen on the address of {flag}"))
 }
 
 /// On every SIGHUP, the models folder again (`model::reload`): the new set goes into service whole, or, if any

@@ -456,10 +456,17 @@ fn cancelling_a_stream_mid_way_frees_its_work() {
     assert!(t.elapsed() < one * 2, "a small scene waited {:?} behind the cancelled work", t.elapsed());
 }
 
-/// Starts `pedcast serve` with its models loading for `load_delay_ms` longer; returns the child, its gRPC URL and
-/// the time it was started.
-fn start_slow_loading(load_delay_ms: u64, extra: &[&str]) -> (std::process::Child, KillOnDrop, String, Instant) {
-    let started = Instant::now();
+/// `pedcast serve` with its models loading for `load_delay_ms` longer: the child, its REST and gRPC addresses
+/// (from the "ports reserved" line, before the models load) and its later log lines.
+struct SlowStart {
+    child: std::process::Child,
+    guard: KillOnDrop,
+    http: String,
+    grpc: String,
+    lines: std::sync::mpsc::Receiver<String>,
+}
+
+fn start_slow_loading(load_delay_ms: u64, extra: &[&str]) -> SlowStart {
     let mut child = Command::new(bin())
         .args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--debug-load-delay-ms", &load_delay_ms.to_string()])
         .args(extra)
@@ -473,14 +480,16 @@ fn start_slow_loading(load_delay_ms: u64, extra: &[&str]) -> (std::process::Chil
         .unwrap();
     let guard = KillOnDrop(child.id() as i32);
     let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-    let grpc = loop {
+    let field = |line: &str, key: &str| line.split_whitespace().find_map(|w| w.strip_prefix(key)).map(|v| v.trim_matches('"').to_string());
+    let (http, grpc) = loop {
         let line = lines.next().expect("a log line").unwrap();
-        if let Some(i) = line.find("listening on grpc://") {
-            break format!("http://{}", line[i + "listening on grpc://".len()..].split_whitespace().next().unwrap().trim_end_matches('"'));
+        if line.contains("ports reserved") {
+            break (field(&line, "http=").expect("http="), field(&line, "grpc=").expect("grpc="));
         }
     };
-    std::thread::spawn(move || lines.for_each(drop));
-    (child, guard, grpc, started)
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || lines.map_while(Result::ok).for_each(|l| drop(tx.send(l))));
+    SlowStart { child, guard, http, grpc, lines: rx }
 }
 
 fn wait_exit(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {
@@ -494,31 +503,37 @@ fn wait_exit(child: &mut std::process::Child, limit: Duration) -> std::process::
     }
 }
 
-/// A replica that is still loading its models must not answer gRPC calls it cannot serve (UNAVAILABLE would look
-/// like an answer to a load balancer without active health checks): the port is bound at start, but calls made
-/// then wait in the backlog and are answered once the models are loaded. Health turns NOT_SERVING on SIGTERM.
+/// A replica that is still loading its models must not take work it cannot do: both ports are bound at the start
+/// (a clash fails it at once) but refuse connections, which a client or a load balancer retries elsewhere at once,
+/// until the models are loaded; then health is SERVING, and NOT_SERVING again from SIGTERM on.
 #[test]
-fn grpc_calls_made_while_models_load_wait_for_them_and_health_turns_not_serving_while_draining() {
+fn ports_refuse_connections_while_models_load_then_serve_and_health_turns_not_serving_while_draining() {
     use tonic_health::pb::{health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest};
-    let load_delay = Duration::from_millis(3000);
-    let (mut child, guard, grpc, started) = start_slow_loading(load_delay.as_millis() as u64, &["--drain-delay-s", "1.5"]);
+    let mut start = start_slow_loading(3000, &["--drain-delay-s", "1.5"]);
+    for addr in [&start.http, &start.grpc] {
+        let err = std::net::TcpStream::connect(addr).expect_err("a connection during the start-up");
+        assert_eq!(err.kind(), std::io::ErrorKind::ConnectionRefused, "{addr}: {err}");
+    }
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !start.lines.recv_timeout(Duration::from_secs(1)).is_ok_and(|l| l.contains("listening on http://")) {
+        assert!(Instant::now() < deadline, "never ready");
+    }
+    let grpc = format!("http://{}", start.grpc);
     let rt = rt();
     rt.block_on(async {
-        let channel = Channel::from_shared(grpc.clone()).unwrap().connect_lazy();
+        let channel = Channel::from_shared(grpc).unwrap().connect().await.expect("gRPC accepts once ready");
         let mut health = HealthClient::new(channel.clone());
         async fn status(health: &mut HealthClient<Channel>, service: &str) -> Result<i32, tonic::Status> {
             health.check(HealthCheckRequest { service: service.to_string() }).await.map(|r| r.into_inner().status)
         }
-        let mut client = PredictorClient::new(channel.clone());
-        let early = client.predict(request(&synth(3, 1, 1, 2.5), "early")).await.expect("a call made during the start-up is answered once ready");
-        assert_eq!(early.into_inner().request_id, "early");
-        assert!(started.elapsed() >= load_delay, "answered after {:?}, before the models could have loaded", started.elapsed());
         for svc in ["", "pedcast.v1.Predictor"] {
             assert_eq!(status(&mut health, svc).await.unwrap(), ServingStatus::Serving as i32, "{svc} once accepting");
         }
         assert_eq!(status(&mut health, "no.such.Service").await.unwrap_err().code(), Code::NotFound);
+        let mut client = PredictorClient::new(channel.clone());
+        assert!(client.predict(request(&synth(3, 1, 1, 2.5), "ready")).await.is_ok());
 
-        unsafe { libc::kill(guard.0, libc::SIGTERM) };
+        unsafe { libc::kill(start.guard.0, libc::SIGTERM) };
         let deadline = Instant::now() + Duration::from_secs(1);
         loop {
             if status(&mut health, "").await.unwrap() == ServingStatus::NotServing as i32 {
@@ -531,18 +546,17 @@ fn grpc_calls_made_while_models_load_wait_for_them_and_health_turns_not_serving_
         // still answering during the drain delay
         assert!(client.predict(request(&synth(3, 1, 1, 2.5), "draining")).await.is_ok());
     });
-    let status = wait_exit(&mut child, Duration::from_secs(30));
+    let status = wait_exit(&mut start.child, Duration::from_secs(30));
     assert!(status.success(), "{status:?}");
 }
 
 /// SIGTERM while the models load: nothing to drain, so the process exits 0 at once instead of loading first.
 #[test]
 fn a_stop_during_model_loading_exits_zero_without_waiting_for_the_load() {
-    let (mut child, guard, _grpc, _) = start_slow_loading(60_000, &[]);
-    std::thread::sleep(Duration::from_millis(300));
+    let mut start = start_slow_loading(60_000, &[]);
     let t = Instant::now();
-    unsafe { libc::kill(guard.0, libc::SIGTERM) };
-    let status = wait_exit(&mut child, Duration::from_secs(10));
+    unsafe { libc::kill(start.guard.0, libc::SIGTERM) };
+    let status = wait_exit(&mut start.child, Duration::from_secs(10));
     assert!(status.success(), "{status:?}");
     assert!(t.elapsed() < Duration::from_secs(5), "exit took {:?}", t.elapsed());
 }

@@ -47,31 +47,6 @@ fn grpc_client_example_predicts_the_example_scene() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("NotFound"), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
-/// A replica that has just replaced a lost one binds its gRPC port at once but accepts only once its models are
-/// loaded: a client started meanwhile waits and is answered, with nothing refused and nothing to retry.
-#[test]
-fn grpc_client_started_while_the_server_loads_its_models_is_answered_once_they_are() {
-    let addr = format!("127.0.0.1:{}", free_port());
-    let starting = {
-        let addr = addr.clone();
-        std::thread::spawn(move || Server::start_at(&addr, &root().join("models"), &[]))
-    };
-    wait_for("the gRPC listener", Duration::from_secs(60), || std::net::TcpStream::connect(&addr).is_ok());
-    let out = Command::new(example("grpc_client"))
-        .arg(root().join("examples/typical.json"))
-        .args(["--addr", &format!("http://{addr}"), "--model", "linear", "--seed", "7"])
-        .output()
-        .expect("run grpc_client");
-    let _server = starting.join().expect("the server started");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.contains("seed 7, 20 samples") && stdout.contains("pedestrians: 12, skipped: 0"), "{stdout}");
-    let counts = stdout.lines().last().unwrap_or_default();
-    let n = |key: &str| counts.split(", ").find_map(|kv| kv.strip_prefix(key)?.trim().parse::<u64>().ok());
-    // The server accepts only once its models are loaded: the call waits in the backlog, nothing to retry.
-    assert_eq!((n("retries"), n("reconnects"), n("lost")), (Some(0), Some(0), Some(0)), "{stdout}");
-}
-
 fn fleet_sim(target: &str, extra: &[&str]) -> Value {
     let out =
         Command::new(python()).arg(root().join("examples/fleet_sim.py")).args(["--target", target, "--json"]).args(extra).output().expect("run fleet_sim.py");

@@ -52,9 +52,15 @@ impl Server {
     }
 
     pub fn start_with_models(models: &Path, extra: &[&str]) -> Server {
+        Self::spawn("127.0.0.1:0", models, extra)
+    }
+
+    /// `pedcast serve` with its gRPC listener on `grpc_addr` (host:port, or 127.0.0.1:0), REST on 127.0.0.1:0;
+    /// returns once it listens, which is once its models are loaded.
+    fn spawn(grpc_addr: &str, models: &Path, extra: &[&str]) -> Server {
         let mut child = Command::new(bin())
             .arg("serve")
-            .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--models-dir"])
+            .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", grpc_addr, "--models-dir"])
             .arg(models)
             .arg("--ort-lib")
             .arg(ort_lib())
@@ -90,7 +96,7 @@ impl Server {
                 panic!("pedcast did not start listening:\n{}", lines.join("\n"));
             }
         };
-        // The gRPC listener is up before the models load, so before the HTTP one.
+        // The gRPC listener starts listening just before the REST one, so its line came first.
         let grpc = grpc_rx.try_recv().unwrap_or_default();
         Server { child, base, grpc, logs }
     }
@@ -141,35 +147,7 @@ impl Server {
     /// `pedcast serve` as `start_with_models` starts it, but with its gRPC listener on the fixed `grpc_addr`
     /// (host:port), where a client keeps dialling after this server is gone; returns once it listens.
     pub fn start_at(grpc_addr: &str, models: &Path, extra: &[&str]) -> Server {
-        let mut child = Command::new(bin())
-            .arg("serve")
-            .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", grpc_addr, "--models-dir"])
-            .arg(models)
-            .arg("--ort-lib")
-            .arg(ort_lib())
-            .args(extra)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn pedcast");
-        let stderr = child.stderr.take().expect("piped");
-        let (addr_tx, addr_rx) = mpsc::channel();
-        let (log_tx, logs) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if let Some(i) = line.find("listening on http") {
-                    let url: String = line[i + "listening on ".len()..].chars().take_while(|c| !c.is_whitespace() && *c != '"').collect();
-                    let _ = addr_tx.send(url);
-                }
-                let _ = log_tx.send(line);
-            }
-        });
-        let Ok(base) = addr_rx.recv_timeout(Duration::from_secs(120)) else {
-            let _ = child.kill();
-            let lines: Vec<String> = logs.try_iter().collect();
-            panic!("pedcast did not start listening on {grpc_addr}:\n{}", lines.join("\n"));
-        };
-        Server { child, base, grpc: format!("http://{grpc_addr}"), logs }
+        Self::spawn(grpc_addr, models, extra)
     }
 
     /// SIGKILL, as a replica is lost: no drain, its connections reset. Returns once it has exited.
