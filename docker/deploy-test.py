@@ -279,6 +279,11 @@ def compose_stack(body_file):
         stack.compose("up", "-d", "--build")
         if not wait_until("all 3 replicas UP at the load balancer", 120, lambda: all(stack.up(r) for r in REPLICAS)):
             return
+        # Side by side with the single container's figure above: the same wrk run, through the LB, nothing else.
+        alone = wrk(f"http://127.0.0.1:{stack.rest}", 10, 8, body_file)
+        summary["lb_rest_alone"] = alone
+        log(f"REST through the LB, 3 replicas, no other load (wrk -c8 10 s): {alone['rps']:.0f} answers/s, p99 {alone['p99_ms']:.1f} ms, errors {alone['errors']}")
+        check(alone["non_2xx"] == 0 and sum(alone["errors"].values()) == 0, "REST through the LB with all replicas up: no errors")
         loads = start_loads(stack, body_file)
         time.sleep(1.5)
         before = answered(stack.servers())
