@@ -41,4 +41,6 @@ services:
       - "127.0.0.1:${PEDCAST_LB_REST_PORT:-8080}:8080"
       - "127.0.0.1:${PEDCAST_LB_GRPC_PORT:-50051}:50051"
       - "127.0.0.1:${PEDCAST_LB_STATS_PORT:-8404}:8404"
+      # gRPC with no health checks (haproxy.cfg: for the deployment test)
+      - "127.0.0.1:${PEDCAST_LB_GRPC_UNCHECKED_PORT:-50052}:50052"
     stop_grace_period: 10s

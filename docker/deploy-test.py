@@ -10,7 +10,9 @@
    examples/fleet_sim.py, streams) through the load balancer for LOAD_S seconds. While all 3 are up, each replica
    gets at least 20% of what HAProxy sent (its stats, per server); then one replica is killed with SIGKILL (its
    restart policy starts it again, and it must rejoin), later another is rolled (SIGTERM, drain, start again).
-   0 failed REST requests, 0 lost gRPC predictions; retries are counted and reported.
+   0 failed REST requests, 0 lost gRPC predictions; retries are counted and reported. Beside them, a grpc_load
+   that never retries (--retry-for 0) goes through a frontend with no health checks at all: a plain load balancer
+   and a plain client must see no failure either (a replica takes no call before its models are loaded).
 
 Prints every figure and writes them to target/deploy-test/summary.json. Run from the repository root, with the
 image built (`make image`) and the debug grpc_load example built; the Makefile target does both.
@@ -239,8 +241,9 @@ REPLICAS = ["pedcast-1", "pedcast-2", "pedcast-3"]
 
 class Stack:
     def __init__(self):
-        self.rest, self.grpc, self.stats = free_port(), free_port(), free_port()
-        self.env = {**os.environ, "PEDCAST_LB_REST_PORT": str(self.rest), "PEDCAST_LB_GRPC_PORT": str(self.grpc), "PEDCAST_LB_STATS_PORT": str(self.stats), "PEDCAST_IMAGE": IMAGE}
+        self.rest, self.grpc, self.stats, self.grpc_unchecked = free_port(), free_port(), free_port(), free_port()
+        self.env = {**os.environ, "PEDCAST_LB_REST_PORT": str(self.rest), "PEDCAST_LB_GRPC_PORT": str(self.grpc), "PEDCAST_LB_STATS_PORT": str(self.stats),
+                    "PEDCAST_LB_GRPC_UNCHECKED_PORT": str(self.grpc_unchecked), "PEDCAST_IMAGE": IMAGE}
 
     def compose(self, *args, check_rc=True):
         return run(*COMPOSE, "-p", PROJECT, "-f", os.path.join(ROOT, "docker/compose.yaml"), *args, env=self.env, check_rc=check_rc)
@@ -360,16 +363,21 @@ def start_loads(stack, body_file):
         [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc}", "--scene", os.path.join(ROOT, "examples/typical.json"),
          "--mode", "unary", "--concurrency", "4", "--duration", f"{LOAD_S:.0f}", "--warmup", "0", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # No retries at all (--retry-for 0), through the frontend without health checks: a plain LB and a plain client.
+    unchecked = subprocess.Popen(
+        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc_unchecked}", "--scene", os.path.join(ROOT, "examples/typical.json"),
+         "--mode", "unary", "--concurrency", "2", "--duration", f"{LOAD_S:.0f}", "--warmup", "0", "--retry-for", "0", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     fleet = subprocess.Popen(
         [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--ticks", f"{LOAD_S / 0.4:.0f}", "--tick-every", "0.4", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "fleet_sim": fleet}
+    return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "grpc_load_no_retry_unchecked_lb": unchecked, "fleet_sim": fleet}
 
 
 def finish_loads(started):
     started["thread"].join(LOAD_S + 60)
     results = dict(started["loads"])
-    for key in ("grpc_load", "fleet_sim"):
+    for key in ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim"):
         out, err = started[key].communicate(timeout=LOAD_S + 120)
         lines = [ln for ln in out.splitlines() if ln.strip().startswith("{")]
         results[key] = json.loads(lines[-1]) if lines else {"exit_status": started[key].returncode, "stderr": err[-2000:]}
@@ -384,7 +392,7 @@ def report_loads(results):
         return
     log(f"REST through the LB (wrk -c8 {LOAD_S:.0f} s): {rest['requests']} answers, {rest['rps']:.0f}/s, p99 {rest['p99_ms']:.1f} ms, non-2xx {rest['non_2xx']}, socket errors {rest['errors']}")
     check(rest["requests"] > 0 and rest["non_2xx"] == 0 and sum(rest["errors"].values()) == 0, "0 failed REST requests through the LB across the kill and the roll")
-    for key in ("grpc_load", "fleet_sim"):
+    for key in ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim"):
         r = results[key]
         log(f"{key} through the LB: {json.dumps({k: r.get(k) for k in ('ok', 'answers', 'errors', 'lost', 'retries', 'reconnects', 'exit_status') if k in r})}")
         check(r.get("exit_status") == 0 and r.get("lost") == 0 and not r.get("errors"), f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')})")
