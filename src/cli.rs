@@ -62,7 +62,7 @@ fn probe_cmd(args: ProbeArgs) -> anyhow::Result<u8> {
 
 fn serve(args: ServeArgs) -> anyhow::Result<u8> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
-    let code = runtime.block_on(async move {
+    let stop = runtime.block_on(async move {
         let metrics = crate::metrics::install();
         let files = conn::raise_file_limit();
         let drain = Drain { delay: Duration::from_secs_f64(args.drain_delay_s.max(0.0)), timeout: Duration::from_secs_f64(args.drain_timeout_s.max(0.0)) };
@@ -118,7 +118,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
             registry = loading => registry?,
             () = shutdown.wait() => {
                 tracing::info!("stopped before the models were loaded");
-                return Ok(0);
+                return anyhow::Ok(Stop::BeforeLoaded);
             }
         };
         let predictor = Predictor::new(registry, args.predictor_config());
@@ -157,11 +157,20 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         http_result?;
         grpc_result.context("the gRPC server task failed")??;
         tracing::info!("stopped");
-        Ok(0)
-    });
-    // Without waiting for blocking tasks: a model load cut short by a stop is not waited for.
-    runtime.shutdown_background();
-    code
+        Ok(Stop::Drained)
+    })?;
+    if stop == Stop::BeforeLoaded {
+        // The model load still running in the blocking pool is not waited for (dropping the runtime would).
+        runtime.shutdown_background();
+    }
+    Ok(0)
+}
+
+/// How `serve` ended (both are exit status 0).
+#[derive(PartialEq)]
+enum Stop {
+    Drained,
+    BeforeLoaded,
 }
 
 /// The listen backlog of both ports (tokio's own default for `TcpListener::bind`).
