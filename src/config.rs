@@ -228,6 +228,11 @@ pub struct ConnArgs {
     /// Seconds between HTTP/2 PINGs on a connection (0 = none); one unanswered within 20 s closes it.
     #[arg(long, env = "PEDCAST_HTTP2_KEEPALIVE_S", default_value_t = ConnConfig::DEFAULT_HTTP2_KEEPALIVE_INTERVAL.as_secs_f64())]
     pub http2_keepalive_s: f64,
+    /// Seconds after which an HTTP/2 connection is asked to close (GOAWAY; calls in progress finish), ±10% so that
+    /// clients do not all reconnect at once; 0 = never. Long-lived gRPC channels then spread over replicas added
+    /// since they connected (a Kubernetes Service or any L4 balancer balances per connection).
+    #[arg(long, env = "PEDCAST_HTTP2_MAX_CONNECTION_AGE_S", default_value_t = 0.0)]
+    pub http2_max_connection_age_s: f64,
 }
 
 /// Who may call, and how the bytes travel.
@@ -289,6 +294,7 @@ impl ServeArgs {
             http2_max_concurrent_streams: c.http2_max_concurrent_streams.max(1),
             http2_keepalive_interval: (c.http2_keepalive_s > 0.0).then(|| secs(c.http2_keepalive_s)),
             http2_keepalive_timeout: ConnConfig::DEFAULT_HTTP2_KEEPALIVE_TIMEOUT,
+            http2_max_age: (c.http2_max_connection_age_s > 0.0).then(|| secs(c.http2_max_connection_age_s)),
             tls: None,
         }
     }

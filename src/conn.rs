@@ -49,6 +49,8 @@ pub struct ConnConfig {
     /// HTTP/2 PING every this long on a connection, closed when unanswered within `http2_keepalive_timeout`.
     pub http2_keepalive_interval: Option<Duration>,
     pub http2_keepalive_timeout: Duration,
+    /// An HTTP/2 connection older than this (±10%) gets GOAWAY, so that clients reconnect through the balancer.
+    pub http2_max_age: Option<Duration>,
     pub tls: Option<tokio_rustls::TlsAcceptor>,
 }
 
@@ -62,6 +64,11 @@ impl ConnConfig {
     pub const DEFAULT_HTTP2_MAX_CONCURRENT_STREAMS: u32 = 64;
     pub const DEFAULT_HTTP2_KEEPALIVE_INTERVAL: Duration = Duration::from_secs(30);
     pub const DEFAULT_HTTP2_KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(20);
+}
+
+/// `age` ±10%, so that connections opened together (a client fleet restarted at once) do not all go at once.
+fn jittered(age: Duration) -> Duration {
+    age.mul_f64(0.9 + 0.2 * rand::random::<f64>())
 }
 
 /// How long an idle HTTP/1 connection stays open once the listener has closed.
@@ -170,7 +177,7 @@ fn drop_new_connections(listener: &TcpListener) {
 }
 
 async fn serve_connection(tcp: TcpStream, builder: &auto::Builder<TokioExecutor>, app: Router, config: &ConnConfig, drain: watch::Receiver<bool>) {
-    let activity = Arc::new(Activity::new());
+    let activity = Arc::new(Activity::new(config.http2_max_age.map(jittered)));
     match &config.tls {
         None => run(Watched::new(tcp, activity.clone()), builder, app, config, activity, drain).await,
         Some(acceptor) => match tokio::time::timeout(config.header_timeout, acceptor.accept(tcp)).await {
@@ -258,6 +265,8 @@ struct Activity {
     write_blocked_since: AtomicU64,
     /// The connection speaks HTTP/2: its bytes between requests are pings and settings, not a request head.
     http2: AtomicBool,
+    /// When an HTTP/2 connection is asked to go (`ConnConfig::http2_max_age`), since `epoch`.
+    max_age: Option<Duration>,
     first_read: AtomicBool,
     changed: Notify,
 }
@@ -274,8 +283,9 @@ enum Verdict {
 }
 
 impl Activity {
-    fn new() -> Self {
+    fn new(max_age: Option<Duration>) -> Self {
         Activity {
+            max_age,
             epoch: Instant::now(),
             active: AtomicUsize::new(0),
             idle_since: AtomicU64::new(0),
@@ -314,6 +324,11 @@ impl Activity {
         if draining && (self.http2.load(Ordering::Relaxed) || active) {
             return Verdict::Shutdown("drain");
         }
+        if let Some(age) = self.http2_age_limit() {
+            if now >= age {
+                return Verdict::Shutdown("max_age");
+            }
+        }
         let silent = self.first_read.load(Ordering::Relaxed);
         if draining && silent && now >= self.at(0, DRAIN_IDLE_GRACE) {
             return Verdict::Shutdown("drain");
@@ -345,6 +360,10 @@ impl Activity {
         if draining && self.first_read.load(Ordering::Relaxed) {
             at = at.min(self.at(0, DRAIN_IDLE_GRACE));
         }
+        // Once past, the GOAWAY has been sent: nothing more to wake for.
+        if let Some(age) = self.http2_age_limit().filter(|age| *age > Instant::now()) {
+            at = at.min(age);
+        }
         if self.active.load(Ordering::Acquire) == 0 && head == NONE {
             let since = self.idle_since.load(Ordering::Acquire);
             let idle_for = if draining { DRAIN_IDLE_GRACE.min(config.idle_timeout) } else { config.idle_timeout };
@@ -364,6 +383,12 @@ impl Activity {
                 self.changed.notify_one();
             }
         }
+    }
+
+    /// When this connection is too old, if it speaks HTTP/2 and there is an age limit. HTTP/1 has no need: its
+    /// clients and balancers open connections per request in flight, and closing an idle one races the next request.
+    fn http2_age_limit(&self) -> Option<Instant> {
+        self.max_age.filter(|_| self.http2.load(Ordering::Relaxed)).map(|age| self.epoch + age)
     }
 
     /// HTTP/2 clients may open a connection well before their first call (gRPC channels do): once the preface
@@ -520,4 +545,48 @@ pub fn tls_acceptor(cert: &std::path::Path, key: &std::path::Path, alpn: &[&[u8]
         .context("the certificate and the private key do not make a TLS configuration")?;
     config.alpn_protocols = alpn.iter().map(|p| p.to_vec()).collect();
     Ok(tokio_rustls::TlsAcceptor::from(Arc::new(config)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(max_age: Option<Duration>) -> ConnConfig {
+        ConnConfig {
+            transport: "grpc",
+            max_connections: 1,
+            header_timeout: Duration::from_secs(3600),
+            idle_timeout: Duration::from_secs(3600),
+            send_timeout: Duration::from_secs(3600),
+            http2_only: true,
+            http2_max_concurrent_streams: 1,
+            http2_keepalive_interval: None,
+            http2_keepalive_timeout: Duration::from_secs(1),
+            http2_max_age: max_age,
+            tls: None,
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn an_http2_connection_past_its_age_is_asked_to_go_and_an_http1_one_is_not() {
+        let age = Duration::from_secs(60);
+        let (http2, http1) = (Activity::new(Some(age)), Activity::new(Some(age)));
+        http2.on_read(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n");
+        http1.on_read(b"GET / HTTP/1.1\r\n");
+        let cfg = config(Some(age));
+        assert!(matches!(http2.verdict(&cfg, false), Verdict::Wait(at) if at == http2.epoch + age));
+        tokio::time::advance(age + Duration::from_millis(1)).await;
+        assert!(matches!(http2.verdict(&cfg, false), Verdict::Shutdown("max_age")));
+        // once asked, nothing more to wake for: no busy loop until the calls in progress finish
+        assert!(http2.next_check(&cfg, false) > Instant::now() + Duration::from_secs(60));
+        assert!(matches!(http1.verdict(&cfg, false), Verdict::Wait(_)));
+    }
+
+    #[test]
+    fn ages_are_spread_by_ten_percent() {
+        let ages: Vec<Duration> = (0..200).map(|_| jittered(Duration::from_secs(100))).collect();
+        assert!(ages.iter().all(|a| (90.0..=110.0).contains(&a.as_secs_f64())));
+        let spread = ages.iter().max().unwrap().as_secs_f64() - ages.iter().min().unwrap().as_secs_f64();
+        assert!(spread > 10.0, "{spread}");
+    }
 }

@@ -206,3 +206,24 @@ fn fleet_sim_survives_a_replica_loss() {
     assert_eq!((s["responses"].as_u64(), s["errors"].as_u64()), (Some(240), Some(0)), "{s}");
     assert_eq!(s["pedestrians_predicted"].as_u64(), Some(240 * 6), "{s}");
 }
+
+/// `--http2-max-connection-age-s`: a channel's connection is sent GOAWAY when it is too old and the client
+/// reconnects (through a balancer, possibly to another replica). A tonic client sees the one call that races the
+/// GOAWAY fail (`Cancelled: connection was not ready`): grpc_load sends it again, so nothing is lost.
+#[test]
+fn grpc_load_loses_nothing_when_connections_are_aged_out() {
+    let server = Server::start(&["--http2-max-connection-age-s", "0.5"]);
+    let out = Command::new(example("grpc_load"))
+        .args(["--addr", &server.grpc, "--scene"])
+        .arg(root().join("examples/typical.json"))
+        .args(["--mode", "unary", "--concurrency", "2", "--duration", "3", "--warmup", "0", "--model", "linear", "--json"])
+        .output()
+        .expect("run grpc_load");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
+    let aged = metric(&server, r#"pedcast_connections_closed_total{transport="grpc",reason="max_age"}"#);
+    eprintln!("{} answers, {} retries, {aged} connections aged out", v["requests"], v["retries"]);
+    assert_eq!((v["errors"].as_u64(), v["lost"].as_u64()), (Some(0), Some(0)), "{v}");
+    assert!(aged >= 2.0, "{aged} connections closed for their age in 3 s with a 0.5 s limit");
+}

@@ -100,6 +100,10 @@ spec:
               value: "2"
             - name: PEDCAST_MAX_IN_FLIGHT
               value: "256"
+            # gRPC channels through a ClusterIP Service stay on one pod for life; a GOAWAY every ~5 min (±10%)
+            # makes them reconnect, so pods added by the autoscaler get their share (README.md, "gRPC").
+            - name: PEDCAST_HTTP2_MAX_CONNECTION_AGE_S
+              value: "300"
           ports:
             - name: http
               containerPort: 8080
