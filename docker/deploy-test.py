@@ -10,9 +10,10 @@
    examples/fleet_sim.py, streams) through the load balancer for LOAD_S seconds. While all 3 are up, each replica
    gets at least 20% of what HAProxy sent (its stats, per server); then one replica is killed with SIGKILL (its
    restart policy starts it again, and it must rejoin), later another is rolled (SIGTERM, drain, start again).
-   0 failed REST requests, 0 lost gRPC predictions; retries are counted and reported. Beside them, a grpc_load
-   that never retries (--retry-for 0) goes through a frontend with no health checks at all: a plain load balancer
-   and a plain client must see no failure either (a replica takes no call before its models are loaded).
+   0 failed REST requests, 0 lost gRPC predictions; retries are counted and reported. Beside them, from just
+   after the SIGKILL to the end, a grpc_load that never retries (--retry-for 0) goes through a frontend with no
+   health checks at all: a plain load balancer and a plain client must see no failure either, through the
+   killed replica's restart and the roll (a replica takes no call before its models are loaded).
 
 Prints every figure and writes them to target/deploy-test/summary.json. Run from the repository root, with the
 image built (`make image`) and the debug grpc_load example built; the Makefile target does both.
@@ -305,6 +306,8 @@ def compose_stack(body_file):
         log(f"SIGKILL pedcast-2 (pid {pid} on this host)")
         killed_at = time.monotonic()
         os.kill(pid, signal.SIGKILL)
+        time.sleep(0.2)
+        loads["grpc_load_no_retry_unchecked_lb"] = start_plain_client(stack, LOAD_S - (time.monotonic() - loads["started_at"]) - 1)
         wait_until("HAProxy to take the killed replica out", 10, lambda: not stack.up("pedcast-2"))
         if wait_until("the killed replica to be restarted by its restart policy and rejoin", 60,
                       lambda: int(inspect(victim, "{{.RestartCount}}") or 0) > restarts and stack.up("pedcast-2")):
@@ -363,15 +366,20 @@ def start_loads(stack, body_file):
         [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc}", "--scene", os.path.join(ROOT, "examples/typical.json"),
          "--mode", "unary", "--concurrency", "4", "--duration", f"{LOAD_S:.0f}", "--warmup", "0", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    # No retries at all (--retry-for 0), through the frontend without health checks: a plain LB and a plain client.
-    unchecked = subprocess.Popen(
-        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc_unchecked}", "--scene", os.path.join(ROOT, "examples/typical.json"),
-         "--mode", "unary", "--concurrency", "2", "--duration", f"{LOAD_S:.0f}", "--warmup", "0", "--retry-for", "0", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     fleet = subprocess.Popen(
         [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--ticks", f"{LOAD_S / 0.4:.0f}", "--tick-every", "0.4", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "grpc_load_no_retry_unchecked_lb": unchecked, "fleet_sim": fleet}
+    return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "fleet_sim": fleet, "started_at": time.monotonic()}
+
+
+def start_plain_client(stack, seconds):
+    """No retries at all (--retry-for 0), through the frontend without health checks: a plain LB and a plain client.
+    Started just after the SIGKILL: the calls in flight at a SIGKILL can be lost without a retry somewhere, but from
+    then on, through the killed replica's restart and the roll, a replica must take no call it cannot answer."""
+    return subprocess.Popen(
+        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc_unchecked}", "--scene", os.path.join(ROOT, "examples/typical.json"),
+         "--mode", "unary", "--concurrency", "2", "--duration", f"{seconds:.0f}", "--warmup", "0", "--retry-for", "0", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def finish_loads(started):

@@ -10,6 +10,9 @@
 //! - On drain (the listener has closed): HTTP/2 connections get GOAWAY at once; HTTP/1 ones are closed after the
 //!   answer in progress, or once idle for `DRAIN_IDLE_GRACE`, so that a request the client sent just before it saw
 //!   the close is still answered (closing an idle HTTP/1 connection always races the client's next request).
+//! - An HTTP/2 connection older than `http2_max_age` (±10%) gets GOAWAY, so that clients reconnect.
+//! - A graceful close lingers: after our FIN, what the client still sends is read and dropped until it closes too
+//!   (at most `LINGER`), so that the kernel never resets a connection whose last answer is still on its way.
 
 use std::convert::Infallible;
 use std::pin::Pin;
@@ -457,11 +460,16 @@ impl http_body::Body for GuardedBody {
 struct Watched<I> {
     io: I,
     activity: Arc<Activity>,
+    /// Set once our side is shut down: until then, see `poll_shutdown`.
+    linger: Option<Pin<Box<tokio::time::Sleep>>>,
 }
+
+/// How long a closing connection keeps reading (and dropping) what its client still sends.
+const LINGER: Duration = Duration::from_secs(2);
 
 impl<I> Watched<I> {
     fn new(io: I, activity: Arc<Activity>) -> Self {
-        Watched { io, activity }
+        Watched { io, activity, linger: None }
     }
 }
 
@@ -477,7 +485,7 @@ impl<I: AsyncRead + Unpin> AsyncRead for Watched<I> {
     }
 }
 
-impl<I: AsyncWrite + Unpin> AsyncWrite for Watched<I> {
+impl<I: AsyncRead + AsyncWrite + Unpin> AsyncWrite for Watched<I> {
     fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<std::io::Result<usize>> {
         let polled = Pin::new(&mut self.io).poll_write(cx, buf);
         self.activity.on_write(polled.is_pending());
@@ -500,8 +508,30 @@ impl<I: AsyncWrite + Unpin> AsyncWrite for Watched<I> {
         polled
     }
 
+    /// A lingering close: our FIN goes after the answers still queued, then we read and drop what the client sends
+    /// until it closes too (or `LINGER` passes). Closing a socket with unread bytes in it (a client's last HTTP/2
+    /// WINDOW_UPDATE or PING) makes the kernel send RST and drop the answers not yet sent: a client reading slowly
+    /// would lose the end of its last answer, during a drain above all.
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
-        Pin::new(&mut self.io).poll_shutdown(cx)
+        let this = &mut *self;
+        if this.linger.is_none() {
+            std::task::ready!(Pin::new(&mut this.io).poll_shutdown(cx))?;
+            this.linger = Some(Box::pin(tokio::time::sleep(LINGER)));
+        }
+        let mut scratch = [0u8; 4096];
+        loop {
+            if this.linger.as_mut().is_some_and(|t| std::future::Future::poll(t.as_mut(), cx).is_ready()) {
+                return Poll::Ready(Ok(()));
+            }
+            let mut buf = ReadBuf::new(&mut scratch);
+            match Pin::new(&mut this.io).poll_read(cx, &mut buf) {
+                Poll::Ready(Ok(())) if buf.filled().is_empty() => return Poll::Ready(Ok(())),
+                Poll::Ready(Ok(())) => continue,
+                // The client has gone: nothing left to protect.
+                Poll::Ready(Err(_)) => return Poll::Ready(Ok(())),
+                Poll::Pending => return Poll::Pending,
+            }
+        }
     }
 }
 
@@ -580,6 +610,37 @@ mod tests {
         // once asked, nothing more to wake for: no busy loop until the calls in progress finish
         assert!(http2.next_check(&cfg, false) > Instant::now() + Duration::from_secs(60));
         assert!(matches!(http1.verdict(&cfg, false), Verdict::Wait(_)));
+    }
+
+    /// The client's last bytes sit unread in our socket while our answer is still queued behind a slow reader:
+    /// a plain close would reset the connection and drop the rest of the answer. The lingering close delivers it.
+    #[tokio::test]
+    async fn a_lingering_close_delivers_the_whole_answer_to_a_slow_reader_that_sent_more() {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        // Small buffers, so that the answer fits only partly into the client's socket and the rest waits in ours.
+        let listen = tokio::net::TcpSocket::new_v4().unwrap();
+        listen.set_send_buffer_size(256 << 10).unwrap();
+        listen.bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        let listener = listen.listen(8).unwrap();
+        let dial = tokio::net::TcpSocket::new_v4().unwrap();
+        dial.set_recv_buffer_size(32 << 10).unwrap();
+        let mut client = dial.connect(listener.local_addr().unwrap()).await.unwrap();
+        let (server, _) = listener.accept().await.unwrap();
+        client.write_all(b"late WINDOW_UPDATE").await.unwrap();
+        let answer = vec![7u8; 200 << 10];
+        let sent = answer.len();
+        let serving = tokio::spawn(async move {
+            let mut io = Watched::new(server, Arc::new(Activity::new(None)));
+            io.write_all(&answer).await.unwrap();
+            io.shutdown().await.unwrap();
+        });
+        // The client reads only once the server has written everything and closed its side.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let mut got = Vec::new();
+        let read = client.read_to_end(&mut got).await;
+        assert!(read.is_ok() && got.len() == sent, "read {} of {sent} bytes, then {read:?}", got.len());
+        drop(client);
+        serving.await.unwrap();
     }
 
     #[test]
