@@ -254,16 +254,18 @@ class Stack:
         names = run(ENGINE, "ps", "-a", "--filter", f"label=com.docker.compose.project={PROJECT}", "--filter", f"label=com.docker.compose.service={service}", "--format", "{{.Names}}").stdout.split()
         return names[0]
 
+    def stats_rows(self):
+        """HAProxy's stats, one dict per frontend, backend and server row."""
+        with urllib.request.urlopen(f"http://127.0.0.1:{self.stats}/stats;csv", timeout=5) as resp:
+            text = resp.read().decode().lstrip("# ")
+        return list(csv.DictReader(io.StringIO(text)))
+
     def servers(self):
         """HAProxy's per-server rows: {(backend, server): row}."""
-        with urllib.request.urlopen(f"http://127.0.0.1:{self.stats}/stats;csv", timeout=5) as resp:
-            text = resp.read().decode().lstrip("# ")
-        return {(r["pxname"], r["svname"]): r for r in csv.DictReader(io.StringIO(text)) if r["svname"] not in ("FRONTEND", "BACKEND")}
+        return {(r["pxname"], r["svname"]): r for r in self.stats_rows() if r["svname"] not in ("FRONTEND", "BACKEND")}
 
     def backend_rows(self):
-        with urllib.request.urlopen(f"http://127.0.0.1:{self.stats}/stats;csv", timeout=5) as resp:
-            text = resp.read().decode().lstrip("# ")
-        return {r["pxname"]: r for r in csv.DictReader(io.StringIO(text)) if r["svname"] == "BACKEND"}
+        return {r["pxname"]: r for r in self.stats_rows() if r["svname"] == "BACKEND"}
 
     def up(self, replica):
         rows = self.servers()
