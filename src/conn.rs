@@ -327,10 +327,8 @@ impl Activity {
         if draining && (self.http2.load(Ordering::Relaxed) || active) {
             return Verdict::Shutdown("drain");
         }
-        if let Some(age) = self.http2_age_limit() {
-            if now >= age {
-                return Verdict::Shutdown("max_age");
-            }
+        if self.http2_age_limit().is_some_and(|age| now >= age) {
+            return Verdict::Shutdown("max_age");
         }
         let silent = self.first_read.load(Ordering::Relaxed);
         if draining && silent && now >= self.at(0, DRAIN_IDLE_GRACE) {
