@@ -7,6 +7,7 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use crate::admission::ReceiveRules;
+use crate::batch::BatchConfig;
 use crate::conn::ConnConfig;
 use crate::eval;
 use crate::grpc::GrpcConfig;
@@ -176,6 +177,17 @@ pub struct ServeArgs {
     /// answered 503 `inference_timeout`; 0 = no deadline.
     #[arg(long, env = "PEDCAST_INFERENCE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_INFERENCE_TIMEOUT.as_millis() as u64)]
     pub inference_timeout_ms: u64,
+    /// Most scenes of concurrent requests run as one batch (same model and num_samples, padded with masks);
+    /// 1 turns batching off, so that every scene runs alone (README, "Batching").
+    #[arg(long, env = "PEDCAST_BATCH_MAX_SCENES", default_value_t = BatchConfig::DEFAULT.max_scenes as u16, value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub batch_max_scenes: u16,
+    /// Most padded pedestrian rows in a batch (scenes × the largest scene's pedestrians).
+    #[arg(long, env = "PEDCAST_BATCH_MAX_PEDESTRIANS", default_value_t = BatchConfig::DEFAULT.max_pedestrians)]
+    pub batch_max_pedestrians: usize,
+    /// How long a scene that could run waits for more scenes to batch with, in microseconds (at most 2000);
+    /// 0 runs at once with the scenes already waiting.
+    #[arg(long, env = "PEDCAST_BATCH_MAX_WAIT_US", default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=2000))]
+    pub batch_max_wait_us: u64,
     /// Longest time to receive a request body (REST) or a Predict message (gRPC), in seconds, whatever its rate.
     #[arg(long, env = "PEDCAST_BODY_TIMEOUT_S", default_value_t = 30)]
     pub body_timeout_s: u64,
@@ -311,6 +323,11 @@ impl ServeArgs {
             queue_timeout: Duration::from_millis(self.queue_timeout_ms),
             inference_timeout: (self.inference_timeout_ms > 0).then(|| Duration::from_millis(self.inference_timeout_ms)),
             max_running_cost: self.max_running_cost,
+            batching: BatchConfig {
+                max_scenes: self.batch_max_scenes as usize,
+                max_pedestrians: self.batch_max_pedestrians.max(1),
+                max_wait: Duration::from_micros(self.batch_max_wait_us),
+            },
         }
     }
 }

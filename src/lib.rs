@@ -8,6 +8,7 @@
 
 pub mod admission;
 pub mod auth;
+pub mod batch;
 pub mod cli;
 pub mod config;
 pub mod conn;

@@ -14,6 +14,7 @@ pub const INFERENCE_SECONDS: &str = "pedcast_inference_seconds";
 pub const INFERENCES_RUNNING: &str = "pedcast_inferences_running";
 pub const SERIALIZATION_SECONDS: &str = "pedcast_serialization_seconds";
 pub const SCENE_PEDESTRIANS: &str = "pedcast_scene_pedestrians";
+pub const BATCH_SCENES: &str = "pedcast_batch_scenes";
 pub const REJECTED: &str = "pedcast_rejected_total";
 pub const CONNECTIONS: &str = "pedcast_connections_open";
 pub const CONNECTIONS_CLOSED: &str = "pedcast_connections_closed_total";
@@ -33,6 +34,7 @@ pub fn install() -> PrometheusHandle {
             let builder = PrometheusBuilder::new()
                 .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), &seconds)
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(SCENE_PEDESTRIANS.into()), &counts))
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_SCENES.into()), &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0]))
                 .expect("static, non-empty buckets");
             let handle = match builder.install_recorder() {
                 Ok(h) => h,
@@ -57,6 +59,7 @@ fn describe() {
     describe_gauge!(INFERENCES_RUNNING, "inferences running now");
     describe_histogram!(SERIALIZATION_SECONDS, Unit::Seconds, "response serialization");
     describe_histogram!(SCENE_PEDESTRIANS, "pedestrians predicted per scene");
+    describe_histogram!(BATCH_SCENES, "scenes per model run (1 unless batching is on)");
     describe_counter!(REJECTED, "requests refused for overload, by reason");
     describe_gauge!(CONNECTIONS, "open connections, by transport");
     describe_counter!(

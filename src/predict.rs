@@ -4,15 +4,17 @@
 //! A request is validated first, so that a scene that breaks a rule is answered without taking capacity. Then it
 //! takes an admission place, a batch one per scene (at most `concurrency + queue_capacity` of them; none free →
 //! `Overloaded` at once), and waits at most `queue_timeout` until its cost fits the running budget and one of
-//! `concurrency` inference slots is free. Overload never hangs and never queues without bound. Each scene runs
-//! alone (B = 1) so that its bytes do not depend on which other scenes happen to share a batch.
+//! `concurrency` inference slots is free. Overload never hangs and never queues without bound. With batching off
+//! each scene runs alone (B = 1), so that its bytes do not depend on which other scenes happen to share a run;
+//! with it on (`batch`), a scene that gets a slot takes the waiting scenes of the same model and S into its run.
 
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
 use metrics::{counter, gauge, histogram};
-use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio::sync::{oneshot, OwnedSemaphorePermit, Semaphore};
 
+use crate::batch::{BatchConfig, BatchKey, Packed, SceneInput, Waiting};
 use crate::contract::{self, DT, PRED_LEN};
 use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
@@ -35,6 +37,7 @@ pub struct PredictorConfig {
     /// Most pair-samples (`SceneTensors::cost`) running at once: what bounds the memory of inference whatever
     /// the core count, while cheap scenes still run side by side.
     pub max_running_cost: u64,
+    pub batching: BatchConfig,
 }
 
 impl PredictorConfig {
@@ -61,6 +64,7 @@ impl Default for PredictorConfig {
             queue_timeout: Self::DEFAULT_QUEUE_TIMEOUT,
             inference_timeout: Some(Self::DEFAULT_INFERENCE_TIMEOUT),
             max_running_cost: Self::DEFAULT_MAX_RUNNING_COST,
+            batching: BatchConfig::OFF,
         }
     }
 }
@@ -78,6 +82,29 @@ struct Inner {
     admission: Arc<Semaphore>,
     slots: Arc<Semaphore>,
     running_cost: Arc<Semaphore>,
+    /// Scenes waiting for a slot that a leading scene may take into its run (batching on only).
+    waiting: Waiting<Candidate>,
+}
+
+/// A listed scene, with the channel its leader answers it on.
+struct Candidate {
+    prepared: Prepared,
+    /// Its share of the running budget, in permits.
+    cost: u32,
+    reply: oneshot::Sender<Result<Forecast, PredictError>>,
+    _queued: Queued,
+}
+
+/// Unlists a scene when its caller goes away before it ran (and does nothing once it was taken).
+struct Unlist<'a> {
+    waiting: &'a Waiting<Candidate>,
+    id: u64,
+}
+
+impl Drop for Unlist<'_> {
+    fn drop(&mut self) {
+        self.waiting.take(self.id);
+    }
 }
 
 /// A scene that passed validation, with the model and seed it will run with and what it costs that model.
@@ -97,6 +124,7 @@ impl Predictor {
             admission: Arc::new(Semaphore::new(concurrency + config.queue_capacity)),
             slots: Arc::new(Semaphore::new(concurrency)),
             running_cost: Arc::new(Semaphore::new(config.max_running_cost.clamp(1, u32::MAX as u64) as usize)),
+            waiting: Waiting::default(),
             config,
         };
         Predictor { inner: Arc::new(inner) }
@@ -164,6 +192,19 @@ impl Predictor {
         infer(&p, None)
     }
 
+    /// The scenes of `reqs` as one batched run where they share model and S (else each alone), without admission:
+    /// what the server's batching does, for the tests and benchmarks that compare it with scenes run alone.
+    pub fn predict_blocking_batched(&self, reqs: &[PredictRequest]) -> Vec<Result<Forecast, PredictError>> {
+        let prepared: Vec<Result<Prepared, PredictError>> = reqs.iter().map(|r| self.prepare(r)).collect();
+        let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
+        let same = ok.windows(2).all(|w| Arc::ptr_eq(&w[0].model, &w[1].model) && w[0].tensors.num_samples == w[1].tensors.num_samples);
+        let mut runs = match same && ok.iter().all(|p| p.tensors.n() > 0) {
+            true => infer_batch(&ok, None).into_iter(),
+            false => ok.iter().map(|p| infer(p, None)).collect::<Vec<_>>().into_iter(),
+        };
+        prepared.into_iter().map(|p| p.and_then(|_| runs.next().expect("one result per scene"))).collect()
+    }
+
     /// Validation of a large scene (up to 600 frames of 2,000 agents) takes milliseconds: those run on the
     /// blocking pool so that they do not stall the other requests of an async worker.
     async fn prepare_async(&self, req: PredictRequest) -> Result<Prepared, PredictError> {
@@ -202,30 +243,26 @@ impl Predictor {
         self.inner.admission.clone().try_acquire_many_owned(scenes as u32).map_err(|_| refused("queue full"))
     }
 
+    /// A scene's share of the running budget, in permits: its pair-samples, within what the budget can give.
+    fn cost_permits(&self, p: &Prepared) -> u32 {
+        p.work.pair_samples.clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32
+    }
+
     /// Waits for the scene's share of the running budget and an inference slot, then infers on the blocking pool
     /// under the inference deadline. Dropping the future while it waits gives the place in the queue back at once.
     async fn queue_and_infer(&self, p: Prepared) -> Result<Forecast, PredictError> {
+        if self.inner.config.batching.enabled() && p.tensors.n() > 0 {
+            return self.queue_and_infer_batched(p).await;
+        }
         let waited = Instant::now();
         let queued = Queued::new();
-        // The running budget first (FIFO: a costly scene is not starved by cheap ones behind it), then a core.
-        let cost = p.work.pair_samples.clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32;
-        let budget = self.inner.running_cost.clone();
-        let slots = self.inner.slots.clone();
-        let slot = tokio::time::timeout(self.inner.config.queue_timeout, async move {
-            let budget = budget.acquire_many_owned(cost).await?;
-            let slot = slots.acquire_owned().await?;
-            Ok::<_, tokio::sync::AcquireError>((budget, slot))
-        })
-        .await;
+        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(self.cost_permits(&p))).await;
         drop(queued);
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let slot = match slot {
             Ok(Ok(slot)) => slot,
             Ok(Err(_closed)) => return Err(PredictError::ShuttingDown),
-            Err(_elapsed) => {
-                counter!(m::REJECTED, "reason" => "queue_timeout").increment(1);
-                return Err(PredictError::Overloaded { reason: "queue wait timed out", retry_after_s: 1 });
-            }
+            Err(_elapsed) => return Err(queue_timed_out()),
         };
         let timeout = self.inner.config.inference_timeout;
         let joined = tokio::task::spawn_blocking(move || {
@@ -239,6 +276,97 @@ impl Predictor {
         // A panic in inference is a bug: the caller gets `internal`, the server stays up.
         joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
     }
+
+    /// The running budget first (FIFO: a costly scene is not starved by cheap ones behind it), then a core.
+    fn budget_and_slot(&self, cost: u32) -> impl std::future::Future<Output = Result<(OwnedSemaphorePermit, OwnedSemaphorePermit), tokio::sync::AcquireError>> {
+        let (budget, slots) = (self.inner.running_cost.clone(), self.inner.slots.clone());
+        async move {
+            let budget = budget.acquire_many_owned(cost).await?;
+            let slot = slots.acquire_owned().await?;
+            Ok((budget, slot))
+        }
+    }
+
+    /// As `queue_and_infer`, but listed while it waits: a scene that leads first (gets a slot) may take this one
+    /// into its run, and this one, when it gets a slot first, leads and takes the listed scenes that fit.
+    async fn queue_and_infer_batched(&self, p: Prepared) -> Result<Forecast, PredictError> {
+        let waited = Instant::now();
+        let cost = self.cost_permits(&p);
+        let key = BatchKey { model: p.model.clone(), num_samples: p.tensors.num_samples };
+        let pedestrians = p.tensors.n();
+        let (reply, mut answer) = oneshot::channel();
+        let waiting = &self.inner.waiting;
+        let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _queued: Queued::new() });
+        let _unlist = Unlist { waiting, id };
+        let answered = |answer: Result<Result<Forecast, PredictError>, oneshot::error::RecvError>| {
+            answer.unwrap_or_else(|_| Err(PredictError::Internal { message: "the batch this scene ran in failed".into() }))
+        };
+        let turn = tokio::time::timeout(self.inner.config.queue_timeout, async {
+            tokio::select! {
+                biased;
+                answer = &mut answer => Err(answer),
+                slot = self.budget_and_slot(cost) => Ok(slot),
+            }
+        })
+        .await;
+        let own = match turn {
+            Ok(Err(answer)) => return answered(answer),
+            Ok(Ok(slot)) => match waiting.take(id) {
+                Some(own) => (own, slot),
+                // Taken into another scene's run while this one waited for its slot.
+                None => return answered(answer.await),
+            },
+            Err(_elapsed) => match waiting.take(id) {
+                Some(_) => {
+                    histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
+                    return Err(queue_timed_out());
+                }
+                None => return answered(answer.await),
+            },
+        };
+        let (Candidate { prepared, _queued, .. }, slot) = match own {
+            (own, Ok(slot)) => (own, slot),
+            (_, Err(_closed)) => return Err(PredictError::ShuttingDown),
+        };
+        drop(_queued);
+        let batching = self.inner.config.batching;
+        if !batching.max_wait.is_zero() {
+            tokio::time::sleep(batching.max_wait).await;
+        }
+        let budget = &self.inner.running_cost;
+        let mut joined_budget = Vec::new();
+        let others = waiting.take_batch(&key, pedestrians, &batching, |c, _, _| match budget.clone().try_acquire_many_owned(c.cost) {
+            Ok(permits) => {
+                joined_budget.push(permits);
+                true
+            }
+            Err(_) => false,
+        });
+        let wait = waited.elapsed().as_secs_f64();
+        histogram!(m::QUEUE_WAIT_SECONDS).record(wait);
+        let timeout = self.inner.config.inference_timeout;
+        let joined = tokio::task::spawn_blocking(move || {
+            let _slot_and_budget = (slot, joined_budget);
+            let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
+            let scenes: Vec<&Prepared> = std::iter::once(&prepared).chain(&others).collect();
+            gauge!(m::INFERENCES_RUNNING).increment(1.0);
+            let mut results = infer_batch(&scenes, timeout.map(|t| Instant::now() + t)).into_iter();
+            gauge!(m::INFERENCES_RUNNING).decrement(1.0);
+            let own = results.next().expect("one result per scene");
+            for (reply, result) in replies.into_iter().zip(results) {
+                // A caller that went away while its scene ran: nobody to answer.
+                let _ = reply.send(result);
+            }
+            own
+        })
+        .await;
+        joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
+    }
+}
+
+fn queue_timed_out() -> PredictError {
+    counter!(m::REJECTED, "reason" => "queue_timeout").increment(1);
+    PredictError::Overloaded { reason: "queue wait timed out", retry_after_s: 1 }
 }
 
 /// A scene waiting for an inference slot, counted in the queue gauge until it gets one or its caller goes away
@@ -270,18 +398,63 @@ fn infer(p: &Prepared, deadline: Option<Instant>) -> Result<Forecast, PredictErr
         let noise = sampling::noise(p.seed, s, n, info.noise_dim);
         let mask = vec![1.0f32; n];
         let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
-        p.model.run_until(&input, deadline).map_err(|source| match source {
-            EngineError::DeadlineExceeded { seconds } => PredictError::InferenceTimeout { model: info.name.clone(), seconds },
-            source => PredictError::Inference { model: info.name.clone(), source },
-        })?
+        p.model.run_until(&input, deadline).map_err(|source| engine_failed(&info.name, source))?
     };
-    if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
-        return Err(PredictError::Inference { model: info.name.clone(), source: EngineError::NonFiniteOutput { index: i } });
-    }
-    let forecast = assemble(p, &pred);
+    let forecast = answer(p, &pred)?;
     histogram!(m::INFERENCE_SECONDS, "model" => info.name.clone()).record(started.elapsed().as_secs_f64());
     histogram!(m::SCENE_PEDESTRIANS).record(n as f64);
+    histogram!(m::BATCH_SCENES).record(1.0);
     Ok(forecast)
+}
+
+/// Scenes of one model and S in one run, each padded to the largest; results in the scenes' order. A failed run
+/// fails every scene of it; a non-finite output fails only the scene whose rows it is in.
+fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>) -> Vec<Result<Forecast, PredictError>> {
+    let [first, ..] = scenes else { return Vec::new() };
+    if scenes.len() == 1 {
+        return vec![infer(first, deadline)];
+    }
+    let started = Instant::now();
+    let info = first.model.info();
+    let (s, k) = (first.tensors.num_samples as usize, info.noise_dim);
+    let noises: Vec<Vec<f32>> = scenes.iter().map(|p| sampling::noise(p.seed, s, p.tensors.n(), k)).collect();
+    let inputs: Vec<SceneInput> = scenes
+        .iter()
+        .zip(&noises)
+        .map(|(p, noise)| {
+            let t = &p.tensors;
+            SceneInput { n: t.n(), m: t.m(), ped_obs: &t.ped_obs, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise }
+        })
+        .collect();
+    let packed = Packed::new(&inputs, s, k);
+    let pred = match first.model.run_until(&packed.input(), deadline) {
+        Ok(pred) => pred,
+        Err(source) => return vec![Err(engine_failed(&info.name, source)); scenes.len()],
+    };
+    let results = scenes.iter().enumerate().map(|(bi, p)| answer(p, &packed.scene_pred(&pred, bi, p.tensors.n()))).collect();
+    let per_scene = started.elapsed().as_secs_f64() / scenes.len() as f64;
+    for p in scenes {
+        histogram!(m::INFERENCE_SECONDS, "model" => info.name.clone()).record(per_scene);
+        histogram!(m::SCENE_PEDESTRIANS).record(p.tensors.n() as f64);
+    }
+    histogram!(m::BATCH_SCENES).record(scenes.len() as f64);
+    results
+}
+
+fn engine_failed(model: &str, source: EngineError) -> PredictError {
+    match source {
+        EngineError::DeadlineExceeded { seconds } => PredictError::InferenceTimeout { model: model.to_string(), seconds },
+        source => PredictError::Inference { model: model.to_string(), source },
+    }
+}
+
+/// The scene's forecast from its rows of `pred` ([S, N, 12, 2]), which must all be finite.
+fn answer(p: &Prepared, pred: &[f32]) -> Result<Forecast, PredictError> {
+    if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
+        let model = p.model.info().name.clone();
+        return Err(PredictError::Inference { model, source: EngineError::NonFiniteOutput { index: i } });
+    }
+    Ok(assemble(p, pred))
 }
 
 /// `pred` [1, S, N, 12, 2], relative to the scene origin, as the caller's forecast: positions moved back into the
@@ -367,6 +540,8 @@ mod tests {
         gate: Option<Arc<Gate>>,
         entered: AtomicUsize,
         output_nan: bool,
+        /// B of every run, in the order they started.
+        batches: Mutex<Vec<usize>>,
     }
 
     const K: usize = 4;
@@ -385,7 +560,7 @@ mod tests {
             trained_on: "nothing".into(),
             noise_dim: K,
         };
-        Walker { info, gate: None, entered: AtomicUsize::new(0), output_nan: false }
+        Walker { info, gate: None, entered: AtomicUsize::new(0), output_nan: false, batches: Mutex::new(Vec::new()) }
     }
 
     impl Engine for Walker {
@@ -398,6 +573,7 @@ mod tests {
             if deadline.is_some_and(|d| d <= Instant::now()) {
                 return Err(EngineError::DeadlineExceeded { seconds: 0.0 });
             }
+            self.batches.lock().unwrap().push(x.b);
             self.entered.fetch_add(1, Ordering::SeqCst);
             if let Some(gate) = &self.gate {
                 gate.wait();
@@ -435,6 +611,7 @@ mod tests {
             queue_timeout: Duration::from_millis(queue_timeout_ms),
             inference_timeout: None,
             max_running_cost: u64::MAX,
+            batching: BatchConfig::OFF,
         }
     }
 
@@ -521,8 +698,12 @@ mod tests {
         queue_capacity: usize,
         queue_timeout_ms: u64,
     ) -> (Predictor, Arc<Walker>, Arc<Gate>, tokio::task::JoinHandle<Result<Forecast, PredictError>>) {
+        busy_with(config(1, queue_capacity, queue_timeout_ms)).await
+    }
+
+    async fn busy_with(config: PredictorConfig) -> (Predictor, Arc<Walker>, Arc<Gate>, tokio::task::JoinHandle<Result<Forecast, PredictError>>) {
         let gate = Arc::new(Gate::default());
-        let (p, engine) = predictor(Walker { gate: Some(gate.clone()), ..walker("walker") }, config(1, queue_capacity, queue_timeout_ms));
+        let (p, engine) = predictor(Walker { gate: Some(gate.clone()), ..walker("walker") }, config);
         let running = tokio::spawn({
             let p = p.clone();
             async move { p.predict(scene(1, 0.0, 1, 2)).await }
@@ -623,5 +804,76 @@ mod tests {
         assert_eq!(engine.entered.load(Ordering::SeqCst), 1, "no scene of the dropped batch ran");
         let huge = (0..5).map(|i| Ok(scene(1, 0.0, i, 2))).collect();
         assert!(p.predict_batch(huge).await.unwrap_err().to_string().contains("split it"));
+    }
+
+    fn batching(max_scenes: usize, queue_timeout_ms: u64) -> PredictorConfig {
+        PredictorConfig { batching: BatchConfig { max_scenes, ..BatchConfig::DEFAULT }, ..config(1, 16, queue_timeout_ms) }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn scenes_waiting_for_a_slot_run_as_one_batch_and_answer_as_they_do_alone() {
+        let (p, engine, gate, running) = busy_with(batching(3, 5_000)).await;
+        let spawn = |req: PredictRequest| {
+            let p = p.clone();
+            tokio::spawn(async move { p.predict(req).await })
+        };
+        // three of one kind (one beyond max_scenes), one with other samples
+        let same = [scene(2, 0.0, 21, 4), scene(5, 10.0, 22, 4), scene(1, -3.0, 23, 4), scene(3, 0.0, 24, 4)];
+        let other = scene(2, 0.0, 25, 7);
+        let mut waiting = Vec::new();
+        for req in same.iter().chain([&other]) {
+            waiting.push(spawn(req.clone()));
+            let listed = waiting.len();
+            until(|| p.inner.waiting.len() == listed).await;
+        }
+        gate.open();
+        running.await.unwrap().unwrap();
+        let (alone, _) = predictor(walker("walker"), config(1, 0, 100));
+        for (task, req) in waiting.into_iter().zip(same.iter().chain([&other])) {
+            let mut want = alone.predict_blocking(req).unwrap();
+            want.model_version = "0123456789ab".into();
+            assert_eq!(task.await.unwrap().unwrap(), want);
+        }
+        let mut batches = engine.batches.lock().unwrap().clone();
+        assert_eq!(batches.remove(0), 1, "the run that held the slot");
+        batches.sort();
+        assert_eq!(batches, vec![1, 1, 3], "3 of a kind in one run; the 4th and the other S alone");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_listed_scene_whose_caller_went_away_never_runs_and_a_listed_one_times_out() {
+        let (p, engine, gate, running) = busy_with(batching(8, 300)).await;
+        let abandoned = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(1, 0.0, 2, 2)).await }
+        });
+        until(|| p.inner.waiting.len() == 1).await;
+        abandoned.abort();
+        until(|| p.inner.waiting.is_empty()).await;
+        let started = Instant::now();
+        let e = p.predict(scene(1, 0.0, 3, 2)).await.unwrap_err();
+        assert!(started.elapsed() >= Duration::from_millis(300));
+        assert!(e.to_string().contains("queue wait timed out"), "{e}");
+        assert!(p.inner.waiting.is_empty());
+        let next = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(2, 0.0, 4, 2)).await }
+        });
+        until(|| p.inner.waiting.len() == 1).await;
+        gate.open();
+        running.await.unwrap().unwrap();
+        assert_eq!(next.await.unwrap().unwrap().pedestrians.len(), 2);
+        assert_eq!(*engine.batches.lock().unwrap(), vec![1, 1], "neither the abandoned nor the timed-out scene ran");
+    }
+
+    #[test]
+    fn a_blocking_batch_equals_its_scenes_run_alone() {
+        let (p, engine) = predictor(walker("walker"), config(1, 0, 100));
+        let reqs = [scene(4, 0.0, 1, 6), scene(1, 7.0, 2, 6), scene(9, -2.0, 3, 6)];
+        let batched = p.predict_blocking_batched(&reqs);
+        assert_eq!(*engine.batches.lock().unwrap(), vec![3]);
+        for (got, req) in batched.into_iter().zip(&reqs) {
+            assert_eq!(got.unwrap(), p.predict_blocking(req).unwrap());
+        }
     }
 }

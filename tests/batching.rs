@@ -1,0 +1,115 @@
+//! Dynamic batching on the real models and ONNX Runtime: scenes run in one padded batch answer what they answer
+//! alone within the contract's tolerance (1e-4 m, models/README.md) plus the 0.1 mm rounding of answers, for
+//! every shipped model; and a server with batching on batches concurrent requests and answers each as a server
+//! with batching off does.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use pedcast::model::{self, RuntimeOptions};
+use pedcast::predict::{Predictor, PredictorConfig};
+use pedcast::scene::{Forecast, PredictRequest};
+use serde_json::Value;
+
+/// The contract's 1e-4 m for padding and extra scenes, plus one 0.1 mm rounding step of the answer.
+const TOLERANCE_M: f64 = 2e-4;
+
+fn largest_difference(a: &Forecast, b: &Forecast) -> f64 {
+    assert_eq!(a.pedestrians.len(), b.pedestrians.len());
+    let mut worst = 0.0f64;
+    for (pa, pb) in a.pedestrians.iter().zip(&b.pedestrians) {
+        assert_eq!(pa.id, pb.id);
+        let tracks = pa.samples.iter().zip(&pb.samples).chain([(&pa.mean, &pb.mean)]);
+        for (sa, sb) in tracks {
+            for (xa, xb) in sa.iter().zip(sb) {
+                worst = worst.max((xa[0] - xb[0]).abs()).max((xa[1] - xb[1]).abs());
+            }
+        }
+    }
+    worst
+}
+
+fn request(peds: usize, vehicles: usize, seed: u64, model: &str) -> PredictRequest {
+    let mut req: PredictRequest = serde_json::from_value(synth(peds, vehicles, seed, 2.5)).expect("a scene");
+    req.model = Some(model.to_string());
+    req.seed = Some(seed);
+    req
+}
+
+#[test]
+fn every_model_answers_a_padded_batch_as_it_answers_each_scene_alone() {
+    let registry = model::load(&RuntimeOptions {
+        models_dir: root().join("models"),
+        ort_lib: Some(ort_lib()),
+        pool_size: 1,
+        default_model: None,
+        skip_invalid_models: false,
+    })
+    .expect("the shipped models load");
+    let predictor = Predictor::new(registry, PredictorConfig::default());
+    for name in shipped_models() {
+        // scenes of different sizes, one without vehicles: every kind of padding
+        let reqs = [request(12, 6, 1, &name), request(3, 0, 2, &name), request(20, 2, 3, &name), request(1, 1, 4, &name)];
+        let batched = predictor.predict_blocking_batched(&reqs);
+        let mut worst = 0.0f64;
+        for (got, req) in batched.iter().zip(&reqs) {
+            let got = got.as_ref().unwrap_or_else(|e| panic!("{name}: {e}"));
+            let alone = predictor.predict_blocking(req).unwrap();
+            assert_eq!((got.seed, got.pedestrians.len()), (alone.seed, alone.pedestrians.len()));
+            worst = worst.max(largest_difference(got, &alone));
+        }
+        println!("{name}: largest difference batched vs alone {worst:.2e} m");
+        assert!(worst <= TOLERANCE_M, "{name}: batched answers differ by {worst} m");
+    }
+}
+
+/// Forecasts of `reqs` sent all at once from as many threads.
+fn concurrently(server: &Server, reqs: &[Value]) -> Vec<Value> {
+    let url = server.url("/v1/predict");
+    std::thread::scope(|s| {
+        let handles: Vec<_> = reqs
+            .iter()
+            .map(|req| {
+                let url = &url;
+                s.spawn(move || {
+                    let (status, body) = post_json(url, req);
+                    assert_eq!(status, 200, "{body}");
+                    body
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("a client thread")).collect()
+    })
+}
+
+#[test]
+fn a_server_with_batching_on_batches_concurrent_requests_and_answers_as_without() {
+    // One inference slot and the slowest model, so that requests wait while one runs and are batched.
+    let batched = Server::start(&["--pool-size", "1", "--batch-max-scenes", "8"]);
+    let alone = Server::start(&["--pool-size", "1"]);
+    let reqs: Vec<Value> = (0..24)
+        .map(|i| {
+            let mut scene = synth(4 + i % 9, i % 4, 100 + i as u64, 2.5);
+            scene["model"] = "social-lstm".into();
+            scene["seed"] = (100 + i).into();
+            scene
+        })
+        .collect();
+    let got = concurrently(&batched, &reqs);
+    let runs = metric(&batched, "pedcast_batch_scenes_count");
+    let scenes = metric(&batched, "pedcast_batch_scenes_sum");
+    println!("{scenes} scenes in {runs} runs");
+    assert_eq!(scenes, 24.0);
+    assert!(runs < scenes, "no two requests ran in one batch: {runs} runs for {scenes} scenes");
+    // the unbatched server, one request at a time: every run has one scene
+    let want: Vec<Value> = reqs.iter().map(|r| post_json(&alone.url("/v1/predict"), r).1).collect();
+    assert_eq!(metric(&alone, "pedcast_batch_scenes_count"), 24.0);
+    for (g, w) in got.iter().zip(&want) {
+        let (g, w): (Forecast, Forecast) = (serde_json::from_value(g.clone()).unwrap(), serde_json::from_value(w.clone()).unwrap());
+        let d = largest_difference(&g, &w);
+        assert!(d <= TOLERANCE_M, "seed {}: {d} m apart", g.seed);
+    }
+    wait_for("the queue to empty", Duration::from_secs(5), || metric(&batched, "pedcast_queue_depth") == 0.0);
+}
