@@ -20,9 +20,15 @@ use pedcast::validate::{validate, Limits};
 
 fn bench(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let registry =
-        model::load(&RuntimeOptions { models_dir: root.join("models"), ort_lib: None, pool_size: 1, default_model: None, skip_invalid_models: false })
-            .expect("models load (run scripts/fetch-ort.sh first)");
+    let registry = model::load(&RuntimeOptions {
+        models_dir: root.join("models"),
+        ort_lib: None,
+        pool_size: 1,
+        parallel_threads: 1,
+        default_model: None,
+        skip_invalid_models: false,
+    })
+    .expect("models load (run scripts/fetch-ort.sh first)");
     let models: Vec<String> = match std::env::var("PEDCAST_BENCH_MODELS") {
         Ok(list) => list.split(',').map(str::to_string).collect(),
         Err(_) => registry.models().map(|m| m.info().name.clone()).collect(),

@@ -107,7 +107,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
             });
         }
 
-        let options = args.runtime.runtime_options();
+        let options = args.runtime_options();
         let load_delay = Duration::from_millis(args.debug_load_delay_ms);
         let loading = async move {
             tokio::time::sleep(load_delay).await;
@@ -128,7 +128,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         let grpc_listener = listen(grpc_port, "--grpc-addr")?;
         tracing::info!("listening on {}://{}", scheme(grpc_conns.tls.is_some(), "grpc", "grpcs"), grpc_listener.local_addr()?);
         let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state, grpc_conns, shutdown.clone(), drain));
-        spawn_model_reloads(&reload, predictor.clone(), args.runtime.runtime_options());
+        spawn_model_reloads(&reload, predictor.clone(), args.runtime_options());
 
         let draining = Arc::new(AtomicBool::new(false));
         let cors_origins = args

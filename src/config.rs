@@ -86,6 +86,7 @@ impl RuntimeArgs {
             models_dir: self.models_dir.clone(),
             ort_lib: self.ort_lib.clone(),
             pool_size: self.pool_size(),
+            parallel_threads: 1,
             default_model: self.default_model.clone(),
             skip_invalid_models: self.skip_invalid_models,
         }
@@ -177,6 +178,10 @@ pub struct ServeArgs {
     /// answered 503 `inference_timeout`; 0 = no deadline.
     #[arg(long, env = "PEDCAST_INFERENCE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_INFERENCE_TIMEOUT.as_millis() as u64)]
     pub inference_timeout_ms: u64,
+    /// A scene that costs at least this many pair-samples (as for --max-scene-cost) runs on all cores when they
+    /// are all idle (each model gets one more session, with --pool-size threads); 0 = every scene on one thread.
+    #[arg(long, env = "PEDCAST_PARALLEL_MIN_COST", default_value_t = PredictorConfig::DEFAULT_PARALLEL_MIN_COST)]
+    pub parallel_min_cost: u64,
     /// Most scenes of concurrent requests run as one batch (same model and num_samples, padded with masks);
     /// 1 turns batching off, so that every scene runs alone (README, "Batching").
     #[arg(long, env = "PEDCAST_BATCH_MAX_SCENES", default_value_t = BatchConfig::DEFAULT.max_scenes as u16, value_parser = clap::value_parser!(u16).range(1..=64))]
@@ -315,6 +320,12 @@ impl ServeArgs {
         ReceiveRules { min_rate: self.min_body_rate.max(1), grace: ReceiveRules::DEFAULT_GRACE, timeout: Duration::from_secs(self.body_timeout_s.max(1)) }
     }
 
+    /// The models as `serve` loads them: with a parallel session each when large scenes may use one.
+    pub fn runtime_options(&self) -> RuntimeOptions {
+        let threads = if self.parallel_min_cost > 0 { self.runtime.pool_size() } else { 1 };
+        RuntimeOptions { parallel_threads: threads, ..self.runtime.runtime_options() }
+    }
+
     pub fn predictor_config(&self) -> PredictorConfig {
         PredictorConfig {
             limits: self.limits.limits(),
@@ -323,6 +334,7 @@ impl ServeArgs {
             queue_timeout: Duration::from_millis(self.queue_timeout_ms),
             inference_timeout: (self.inference_timeout_ms > 0).then(|| Duration::from_millis(self.inference_timeout_ms)),
             max_running_cost: self.max_running_cost,
+            parallel_min_cost: self.parallel_min_cost,
             batching: BatchConfig {
                 max_scenes: self.batch_max_scenes as usize,
                 max_pedestrians: self.batch_max_pedestrians.max(1),

@@ -91,6 +91,17 @@ pub trait Engine: Send + Sync {
     fn run(&self, input: &ModelInput) -> Result<Vec<f32>, EngineError> {
         self.run_until(input, None)
     }
+
+    /// Threads `run_parallel_until` runs a graph on; 1 when the engine has no parallel runner.
+    fn parallelism(&self) -> usize {
+        1
+    }
+
+    /// `run_until` on `parallelism()` threads, for a large scene while the other cores are idle: the caller
+    /// holds that many inference slots.
+    fn run_parallel_until(&self, input: &ModelInput, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
+        self.run_until(input, deadline)
+    }
 }
 
 #[cfg(test)]

@@ -3,7 +3,8 @@
 //!
 //! `Session::run` takes `&mut self`, so concurrency comes from several sessions per model, each running one
 //! graph on one thread (intra-op threads 1, no spinning): the caller bounds how many run at once, and a spinning
-//! thread pool per session would only steal the cores the other sessions need.
+//! thread pool per session would only steal the cores the other sessions need. One more session per model runs
+//! on all cores (`parallel_threads`), for a large scene that arrives while the cores are idle.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -31,6 +32,8 @@ pub struct OrtModel {
     info: ModelInfo,
     sessions: Mutex<Vec<Session>>,
     returned: Condvar,
+    /// A session with `threads` intra-op threads, when more than one.
+    parallel: Option<(Mutex<Session>, usize)>,
 }
 
 impl Engine for OrtModel {
@@ -54,6 +57,20 @@ impl Engine for OrtModel {
         self.sessions.lock().unwrap_or_else(|p| p.into_inner()).push(session);
         self.returned.notify_one();
         result
+    }
+
+    fn parallelism(&self) -> usize {
+        self.parallel.as_ref().map_or(1, |(_, threads)| *threads)
+    }
+
+    fn run_parallel_until(&self, x: &ModelInput, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
+        match &self.parallel {
+            Some((session, _)) => {
+                x.check(self.info.noise_dim)?;
+                run_session(&mut session.lock().unwrap_or_else(|p| p.into_inner()), x, self.info.noise_dim, deadline)
+            }
+            None => self.run_until(x, deadline),
+        }
     }
 }
 
@@ -156,6 +173,8 @@ pub struct RuntimeOptions {
     pub models_dir: PathBuf,
     pub ort_lib: Option<PathBuf>,
     pub pool_size: usize,
+    /// Intra-op threads of each model's parallel session (for large scenes while the cores are idle); 1 = none.
+    pub parallel_threads: usize,
     pub default_model: Option<String>,
     /// Log and leave out a file that breaks the contract instead of refusing to start.
     pub skip_invalid_models: bool,
@@ -205,7 +224,7 @@ fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Regi
     let env = environment(opts.ort_lib.as_deref())?;
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
     for path in files {
-        match load_model(env, &path, opts.pool_size.max(1)) {
+        match load_model(env, &path, opts) {
             Ok(model) => {
                 tracing::info!(model = %model.info.name, version = %model.info.version, sessions = opts.pool_size, "loaded model");
                 models.push(Arc::new(model));
@@ -245,7 +264,7 @@ pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloa
             kept += 1;
             continue;
         }
-        match load_model(env, &path, opts.pool_size.max(1)) {
+        match load_model(env, &path, opts) {
             Ok(model) => {
                 loaded.push(format!("{}@{}", model.info.name, model.info.version));
                 models.push(Arc::new(model));
@@ -317,27 +336,32 @@ fn environment(lib: Option<&Path>) -> anyhow::Result<&'static Environment> {
     Ok(ENV.get_or_init(|| env))
 }
 
-fn load_model(env: &Environment, path: &Path, pool_size: usize) -> anyhow::Result<OrtModel> {
+fn load_model(env: &Environment, path: &Path, opts: &RuntimeOptions) -> anyhow::Result<OrtModel> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let version = version_of(&bytes);
     let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
-    let mut sessions = Vec::with_capacity(pool_size);
-    for _ in 0..pool_size {
-        sessions.push(build_session(env, &bytes).map_err(|e| anyhow::anyhow!("{}: ONNX Runtime cannot load it: {e}", path.display()))?);
+    let cannot_load = |e: ort::Error| anyhow::anyhow!("{}: ONNX Runtime cannot load it: {e}", path.display());
+    let mut sessions = Vec::with_capacity(opts.pool_size.max(1));
+    for _ in 0..opts.pool_size.max(1) {
+        sessions.push(build_session(env, &bytes, 1).map_err(cannot_load)?);
     }
     let info = check_contract(&sessions[0], &stem, version).map_err(|e| anyhow::anyhow!("{}: breaks the pedcast contract v1: {e}", path.display()))?;
-    Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new() })
+    let parallel = match opts.parallel_threads {
+        0 | 1 => None,
+        threads => Some((Mutex::new(build_session(env, &bytes, threads).map_err(cannot_load)?), threads)),
+    };
+    Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new(), parallel })
 }
 
 // The builder's error type carries the builder and is neither Send nor Sync: it stays in here as ort::Error.
-fn build_session(env: &Environment, bytes: &[u8]) -> ort::Result<Session> {
+fn build_session(env: &Environment, bytes: &[u8], threads: usize) -> ort::Result<Session> {
     // No arena and no memory pattern: with both, every pooled session keeps the peak of the largest scene it
     // ever ran (4.8 GB after one 512 × 512 scene per model); without, memory goes back (README, "Memory").
     Session::builder(env)?
         .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(false).build()])?
         .with_memory_pattern(false)?
         .with_optimization_level(GraphOptimizationLevel::All)?
-        .with_intra_threads(1)?
+        .with_intra_threads(threads)?
         .with_inter_threads(1)?
         .with_intra_op_spinning(false)?
         .with_inter_op_spinning(false)?

@@ -37,6 +37,9 @@ pub struct PredictorConfig {
     /// Most pair-samples (`SceneTensors::cost`) running at once: what bounds the memory of inference whatever
     /// the core count, while cheap scenes still run side by side.
     pub max_running_cost: u64,
+    /// A scene of at least this many pair-samples runs on the engine's parallel runner when every inference slot
+    /// is free and nothing waits; 0 = never.
+    pub parallel_min_cost: u64,
     pub batching: BatchConfig,
 }
 
@@ -48,6 +51,9 @@ impl PredictorConfig {
     /// One costliest legal scene (`Limits::DEFAULT.max_scene_cost`) at a time.
     pub const DEFAULT_MAX_RUNNING_COST: u64 = Limits::DEFAULT.max_scene_cost;
     pub const DEFAULT_INFERENCE_TIMEOUT: Duration = Duration::from_secs(30);
+    /// About 5 ms of the pairwise models on one thread (si-pvi-conv: the crowded scene, 570,000, takes ~39 ms):
+    /// below it, waking a second thread costs more than it saves.
+    pub const DEFAULT_PARALLEL_MIN_COST: u64 = 100_000;
 
     /// One inference per core.
     pub fn default_concurrency() -> usize {
@@ -64,6 +70,7 @@ impl Default for PredictorConfig {
             queue_timeout: Self::DEFAULT_QUEUE_TIMEOUT,
             inference_timeout: Some(Self::DEFAULT_INFERENCE_TIMEOUT),
             max_running_cost: Self::DEFAULT_MAX_RUNNING_COST,
+            parallel_min_cost: 0,
             batching: BatchConfig::OFF,
         }
     }
@@ -189,7 +196,7 @@ impl Predictor {
     /// own concurrency.
     pub fn predict_blocking(&self, req: &PredictRequest) -> Result<Forecast, PredictError> {
         let p = self.prepare(req)?;
-        infer(&p, None)
+        infer(&p, None, false)
     }
 
     /// The scenes of `reqs` as one batched run where they share model and S (else each alone), without admission:
@@ -199,8 +206,8 @@ impl Predictor {
         let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
         let same = ok.windows(2).all(|w| Arc::ptr_eq(&w[0].model, &w[1].model) && w[0].tensors.num_samples == w[1].tensors.num_samples);
         let mut runs = match same && ok.iter().all(|p| p.tensors.n() > 0) {
-            true => infer_batch(&ok, None).into_iter(),
-            false => ok.iter().map(|p| infer(p, None)).collect::<Vec<_>>().into_iter(),
+            true => infer_batch(&ok, None, false).into_iter(),
+            false => ok.iter().map(|p| infer(p, None, false)).collect::<Vec<_>>().into_iter(),
         };
         prepared.into_iter().map(|p| p.and_then(|_| runs.next().expect("one result per scene"))).collect()
     }
@@ -265,16 +272,28 @@ impl Predictor {
             Err(_elapsed) => return Err(queue_timed_out()),
         };
         let timeout = self.inner.config.inference_timeout;
+        let idle_cores = self.idle_cores(&p);
         let joined = tokio::task::spawn_blocking(move || {
             let _slot_and_budget = slot;
             gauge!(m::INFERENCES_RUNNING).increment(1.0);
-            let out = infer(&p, timeout.map(|t| Instant::now() + t));
+            let out = infer(&p, timeout.map(|t| Instant::now() + t), idle_cores.is_some());
             gauge!(m::INFERENCES_RUNNING).decrement(1.0);
             out
         })
         .await;
         // A panic in inference is a bug: the caller gets `internal`, the server stays up.
         joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
+    }
+
+    /// The other cores' inference slots, for a scene large enough to run on all of them, when all are free (so
+    /// nothing waits for them); the scene's own slot is already held.
+    fn idle_cores(&self, p: &Prepared) -> Option<OwnedSemaphorePermit> {
+        let min_cost = self.inner.config.parallel_min_cost;
+        let threads = p.model.parallelism().min(self.inner.config.concurrency.max(1));
+        if min_cost == 0 || p.work.pair_samples < min_cost || threads < 2 {
+            return None;
+        }
+        self.inner.slots.clone().try_acquire_many_owned(threads as u32 - 1).ok()
     }
 
     /// The running budget first (FIFO: a costly scene is not starved by cheap ones behind it), then a core.
@@ -342,15 +361,16 @@ impl Predictor {
             }
             Err(_) => false,
         });
-        let wait = waited.elapsed().as_secs_f64();
-        histogram!(m::QUEUE_WAIT_SECONDS).record(wait);
+        histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let timeout = self.inner.config.inference_timeout;
+        let idle_cores = if others.is_empty() { self.idle_cores(&prepared) } else { None };
         let joined = tokio::task::spawn_blocking(move || {
-            let _slot_and_budget = (slot, joined_budget);
+            let parallel = idle_cores.is_some();
+            let _slots_and_budget = (slot, idle_cores, joined_budget);
             let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
             let scenes: Vec<&Prepared> = std::iter::once(&prepared).chain(&others).collect();
             gauge!(m::INFERENCES_RUNNING).increment(1.0);
-            let mut results = infer_batch(&scenes, timeout.map(|t| Instant::now() + t)).into_iter();
+            let mut results = infer_batch(&scenes, timeout.map(|t| Instant::now() + t), parallel).into_iter();
             gauge!(m::INFERENCES_RUNNING).decrement(1.0);
             let own = results.next().expect("one result per scene");
             for (reply, result) in replies.into_iter().zip(results) {
@@ -386,7 +406,8 @@ impl Drop for Queued {
     }
 }
 
-fn infer(p: &Prepared, deadline: Option<Instant>) -> Result<Forecast, PredictError> {
+/// One scene alone (B = 1); on the engine's parallel runner when `parallel` (the caller holds the cores).
+fn infer(p: &Prepared, deadline: Option<Instant>, parallel: bool) -> Result<Forecast, PredictError> {
     let started = Instant::now();
     let t = &p.tensors;
     let info = p.model.info();
@@ -398,7 +419,8 @@ fn infer(p: &Prepared, deadline: Option<Instant>) -> Result<Forecast, PredictErr
         let noise = sampling::noise(p.seed, s, n, info.noise_dim);
         let mask = vec![1.0f32; n];
         let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
-        p.model.run_until(&input, deadline).map_err(|source| engine_failed(&info.name, source))?
+        let run = if parallel { p.model.run_parallel_until(&input, deadline) } else { p.model.run_until(&input, deadline) };
+        run.map_err(|source| engine_failed(&info.name, source))?
     };
     let forecast = answer(p, &pred)?;
     histogram!(m::INFERENCE_SECONDS, "model" => info.name.clone()).record(started.elapsed().as_secs_f64());
@@ -409,10 +431,10 @@ fn infer(p: &Prepared, deadline: Option<Instant>) -> Result<Forecast, PredictErr
 
 /// Scenes of one model and S in one run, each padded to the largest; results in the scenes' order. A failed run
 /// fails every scene of it; a non-finite output fails only the scene whose rows it is in.
-fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>) -> Vec<Result<Forecast, PredictError>> {
+fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>, parallel: bool) -> Vec<Result<Forecast, PredictError>> {
     let [first, ..] = scenes else { return Vec::new() };
     if scenes.len() == 1 {
-        return vec![infer(first, deadline)];
+        return vec![infer(first, deadline, parallel)];
     }
     let started = Instant::now();
     let info = first.model.info();
@@ -542,6 +564,9 @@ mod tests {
         output_nan: bool,
         /// B of every run, in the order they started.
         batches: Mutex<Vec<usize>>,
+        /// Threads of its parallel runner (1: none), and the runs it made.
+        threads: usize,
+        parallel_runs: AtomicUsize,
     }
 
     const K: usize = 4;
@@ -560,7 +585,15 @@ mod tests {
             trained_on: "nothing".into(),
             noise_dim: K,
         };
-        Walker { info, gate: None, entered: AtomicUsize::new(0), output_nan: false, batches: Mutex::new(Vec::new()) }
+        Walker {
+            info,
+            gate: None,
+            entered: AtomicUsize::new(0),
+            output_nan: false,
+            batches: Mutex::new(Vec::new()),
+            threads: 1,
+            parallel_runs: AtomicUsize::new(0),
+        }
     }
 
     impl Engine for Walker {
@@ -595,6 +628,15 @@ mod tests {
             }
             Ok(out)
         }
+
+        fn parallelism(&self) -> usize {
+            self.threads
+        }
+
+        fn run_parallel_until(&self, x: &ModelInput, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
+            self.parallel_runs.fetch_add(1, Ordering::SeqCst);
+            self.run_until(x, deadline)
+        }
     }
 
     fn predictor(engine: Walker, config: PredictorConfig) -> (Predictor, Arc<Walker>) {
@@ -611,6 +653,7 @@ mod tests {
             queue_timeout: Duration::from_millis(queue_timeout_ms),
             inference_timeout: None,
             max_running_cost: u64::MAX,
+            parallel_min_cost: 0,
             batching: BatchConfig::OFF,
         }
     }
@@ -875,5 +918,39 @@ mod tests {
         for (got, req) in batched.into_iter().zip(&reqs) {
             assert_eq!(got.unwrap(), p.predict_blocking(req).unwrap());
         }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_large_scene_runs_on_all_cores_only_when_they_are_idle() {
+        let gate = Arc::new(Gate::default());
+        let (p, engine) = predictor(Walker { threads: 2, gate: Some(gate.clone()), ..walker("walker") }, config_with_min_cost(20));
+        gate.open();
+        // 5 pedestrians × 2 samples = 10 pair-samples (a model without interactions): below the threshold
+        p.predict(scene(5, 0.0, 1, 2)).await.unwrap();
+        assert_eq!(engine.parallel_runs.load(Ordering::SeqCst), 0);
+        let large = p.predict(scene(10, 0.0, 1, 2)).await.unwrap();
+        assert_eq!(engine.parallel_runs.load(Ordering::SeqCst), 1);
+        assert_eq!(large, p.predict_blocking(&scene(10, 0.0, 1, 2)).unwrap(), "the same answer on one thread");
+        // with one scene running, the other core is not idle
+        let gate = Arc::new(Gate::default());
+        let (p, engine) = predictor(Walker { threads: 2, gate: Some(gate.clone()), ..walker("walker") }, config_with_min_cost(20));
+        let running = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(1, 0.0, 1, 2)).await }
+        });
+        until(|| engine.entered.load(Ordering::SeqCst) == 1).await;
+        let large = tokio::spawn({
+            let p = p.clone();
+            async move { p.predict(scene(10, 0.0, 1, 2)).await }
+        });
+        until(|| engine.entered.load(Ordering::SeqCst) == 2).await;
+        gate.open();
+        running.await.unwrap().unwrap();
+        large.await.unwrap().unwrap();
+        assert_eq!(engine.parallel_runs.load(Ordering::SeqCst), 0);
+    }
+
+    fn config_with_min_cost(min_cost: u64) -> PredictorConfig {
+        PredictorConfig { parallel_min_cost: min_cost, ..config(2, 4, 5_000) }
     }
 }

@@ -38,6 +38,7 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
         models_dir: root().join("models"),
         ort_lib: Some(ort_lib()),
         pool_size: 1,
+        parallel_threads: 1,
         default_model: None,
         skip_invalid_models: false,
     })

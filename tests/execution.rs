@@ -1,16 +1,19 @@
-//! Dynamic batching on the real models and ONNX Runtime: scenes run in one padded batch answer what they answer
-//! alone within the contract's tolerance (1e-4 m, models/README.md) plus the 0.1 mm rounding of answers, for
-//! every shipped model; and a server with batching on batches concurrent requests and answers each as a server
-//! with batching off does.
+//! The ways a scene can run, on the real models and ONNX Runtime: in one padded batch with others, its answer is
+//! what it is alone within the contract's tolerance (1e-4 m, models/README.md) plus the 0.1 mm rounding of
+//! answers, for every shipped model, and a server with batching on batches concurrent requests and answers each as
+//! a server with batching off does; on a model's parallel session (all cores, for a large scene), it is the same
+//! bits as on one thread.
 
 mod common;
 
 use std::time::Duration;
 
 use common::*;
+use pedcast::engine::ModelInput;
 use pedcast::model::{self, RuntimeOptions};
 use pedcast::predict::{Predictor, PredictorConfig};
 use pedcast::scene::{Forecast, PredictRequest};
+use pedcast::validate::{validate, Limits};
 use serde_json::Value;
 
 /// The contract's 1e-4 m for padding and extra scenes, plus one 0.1 mm rounding step of the answer.
@@ -44,6 +47,7 @@ fn every_model_answers_a_padded_batch_as_it_answers_each_scene_alone() {
         models_dir: root().join("models"),
         ort_lib: Some(ort_lib()),
         pool_size: 1,
+        parallel_threads: 1,
         default_model: None,
         skip_invalid_models: false,
     })
@@ -112,4 +116,27 @@ fn a_server_with_batching_on_batches_concurrent_requests_and_answers_as_without(
         assert!(d <= TOLERANCE_M, "seed {}: {d} m apart", g.seed);
     }
     wait_for("the queue to empty", Duration::from_secs(5), || metric(&batched, "pedcast_queue_depth") == 0.0);
+}
+
+#[test]
+fn every_model_answers_the_same_bits_on_its_parallel_session_as_on_one_thread() {
+    let registry = model::load(&RuntimeOptions {
+        models_dir: root().join("models"),
+        ort_lib: Some(ort_lib()),
+        pool_size: 1,
+        parallel_threads: 2,
+        default_model: None,
+        skip_invalid_models: false,
+    })
+    .expect("the shipped models load");
+    let req = request(60, 12, 9, "linear");
+    let t = validate(&req, &Limits::default()).unwrap();
+    for m in registry.models() {
+        assert_eq!(m.parallelism(), 2);
+        let noise = pedcast::sampling::noise(9, 20, t.n(), m.info().noise_dim);
+        let mask = vec![1.0f32; t.n()];
+        let x = ModelInput { b: 1, n: t.n(), m: t.m(), s: 20, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
+        let (one, parallel) = (m.run(&x).unwrap(), m.run_parallel_until(&x, None).unwrap());
+        assert!(one.iter().zip(&parallel).all(|(a, b)| a.to_bits() == b.to_bits()), "{}: parallel run differs", m.info().name);
+    }
 }
