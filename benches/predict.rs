@@ -2,6 +2,8 @@
 //! vehicles) and crowded (150, 40) example scenes with 20 samples:
 //!
 //! - `raw_ort`: `Engine::run` on tensors prepared once (what ONNX Runtime alone costs for the scene);
+//! - `raw_ort_b{B}`: the same scene B times in one run (B = 4 and 16 for the typical scene, 2 and 4 for the
+//!   crowded one), per run: divided by B, what a scene costs when batched;
 //! - `in_process`: JSON body → parse → validate → noise → `Model::run` → forecast → JSON bytes, as a request
 //!   goes through the service minus the socket.
 //!
@@ -11,6 +13,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use pedcast::batch::{Packed, SceneInput};
 use pedcast::engine::ModelInput;
 use pedcast::json;
 use pedcast::model::{self, RuntimeOptions};
@@ -64,6 +67,12 @@ fn bench(c: &mut Criterion) {
                     black_box(m.run(&x).unwrap())
                 })
             });
+            let batch_sizes: &[usize] = if name == "typical" { &[4, 16] } else { &[2, 4] };
+            for &b in batch_sizes {
+                let scene = SceneInput { n: t.n(), m: t.m(), ped_obs: &t.ped_obs, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
+                let packed = Packed::new(&vec![scene; b], 20, m.info().noise_dim);
+                group.bench_function(BenchmarkId::new(format!("raw_ort_b{b}"), model), |bench| bench.iter(|| black_box(m.run(&packed.input()).unwrap())));
+            }
             group.bench_function(BenchmarkId::new("in_process", model), |b| {
                 b.iter(|| {
                     let req: PredictRequest = json::parse(black_box(&body)).unwrap();

@@ -1,10 +1,17 @@
 #!/usr/bin/env bash
-# Load test: pedcast against the Python reference server of ../shared/bench (FastAPI + onnxruntime, 2 workers),
-# same model, same scenes, same wrk settings, in one run; then the criterion bench of the in-process path
-# against raw ONNX Runtime. Writes bench/results.md.
+# The service against its limits, side by side in one run (make bench; issue "Performance to the limit"):
+#   - load (wrk) on pedcast with batching off (the default) and on, on the Python reference server of
+#     ../shared/bench (FastAPI + onnxruntime, 2 workers), and on a build of an older commit (BASELINE_REV), same
+#     model, same scenes, same wrk settings; for pedcast the server's CPU time per answer (utime + stime of the
+#     process from /proc/PID/stat over the wrk run, divided by the 200 answers);
+#   - the raw ONNX Runtime cost of the same scenes on one thread, at B = 1 and batched (criterion), and the
+#     in-process path (JSON in → JSON out, minus the socket);
+#   - memory: RSS with every model loaded, idle and at its peak under the crowded load;
+#   - the latency of a lone crowded request with large scenes on all cores (the default) and on one thread.
+# Writes bench/results.md.
 #
 #   scripts/bench.sh                      # MODEL defaults to si-pvi-conv when shipped, else linear
-#   MODEL=linear DURATION=10s CONNS=32 scripts/bench.sh
+#   MODEL=linear DURATION=10s CONNS=32 BASELINE_REV=none scripts/bench.sh
 #
 # Needs: target/release/pedcast (make build), wrk (Debian package wrk), ../shared/bench, and a Python with the
 # reference server's requirements (REF_PY, default /tmp/refenv/bin/python; created when missing).
@@ -16,9 +23,9 @@ MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo 
 DURATION="${DURATION:-10s}"
 CONNS="${CONNS:-32}"
 THREADS="${THREADS:-2}"
-PORT_RS="${PORT_RS:-18080}"
-PORT_PY="${PORT_PY:-18090}"
+BATCH="${BATCH:-16}"
 REF_PY="${REF_PY:-/tmp/refenv/bin/python}"
+BASELINE_REV="${BASELINE_REV:-6c6cd8b}"
 OUT="${OUT:-bench/results.md}"
 
 [[ -x target/release/pedcast ]] || { echo "build first: make build" >&2; exit 1; }
@@ -28,34 +35,83 @@ if [[ ! -x "$REF_PY" ]]; then
     python3 -m venv "$(dirname "$(dirname "$REF_PY")")"
     "$REF_PY" -m pip install -q -r "$SHARED/requirements.txt"
 fi
+ORT_LIB="$PWD/.ort/libonnxruntime.so.$(cat scripts/ort-version)"
+
+# The older build, from `git archive` into target/baseline/<rev> (built once, kept).
+BASELINE_BIN=""
+if [[ "$BASELINE_REV" != none ]] && git rev-parse -q --verify "$BASELINE_REV^{commit}" >/dev/null; then
+    BASE_DIR="target/baseline/$(git rev-parse --short "$BASELINE_REV")"
+    if [[ ! -x "$BASE_DIR/target/release/pedcast" ]]; then
+        mkdir -p "$BASE_DIR/src"
+        git archive "$BASELINE_REV" | tar -x -C "$BASE_DIR/src"
+        cargo build --release --quiet --manifest-path "$BASE_DIR/src/Cargo.toml" --target-dir "$BASE_DIR/target"
+    fi
+    BASELINE_BIN="$BASE_DIR/target/release/pedcast"
+fi
 
 LOGDIR="$(mktemp -d)"
 PIDS=()
-cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; }
+cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; }
 trap cleanup EXIT
 
-target/release/pedcast serve --http-addr "127.0.0.1:$PORT_RS" --grpc-addr 127.0.0.1:0 --default-model "$MODEL" >"$LOGDIR/pedcast.log" 2>&1 &
-PIDS+=($!)
-MODEL="models/$MODEL.onnx" "$(dirname "$REF_PY")/uvicorn" reference_server:app --app-dir "$SHARED" \
-    --host 127.0.0.1 --port "$PORT_PY" --workers 2 >"$LOGDIR/reference.log" 2>&1 &
-PIDS+=($!)
-for port in "$PORT_RS" "$PORT_PY"; do
-    for _ in $(seq 1 200); do
-        curl -sf "http://127.0.0.1:$port/readyz" >/dev/null && break
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+
+declare -A PORT PID
+start_pedcast() { # name binary models_dir [flags...]
+    local name=$1 bin=$2 models=$3; shift 3
+    PORT[$name]="$(free_port)"
+    ORT_DYLIB_PATH="$ORT_LIB" "$bin" serve --http-addr "127.0.0.1:${PORT[$name]}" --grpc-addr 127.0.0.1:0 \
+        --models-dir "$models" --default-model "$MODEL" "$@" >"$LOGDIR/$name.log" 2>&1 &
+    PID[$name]=$!
+    PIDS+=($!)
+}
+wait_ready() { # name
+    for _ in $(seq 1 600); do
+        curl -sf "http://127.0.0.1:${PORT[$1]}/readyz" >/dev/null && return 0
         sleep 0.1
     done
-    curl -sf "http://127.0.0.1:$port/readyz" >/dev/null || { echo "server on $port did not start" >&2; cat "$LOGDIR"/*.log >&2; exit 1; }
+    echo "$1 did not start" >&2; cat "$LOGDIR/$1.log" >&2; exit 1
+}
+
+SERVERS=(pedcast pedcast-batched)
+start_pedcast pedcast target/release/pedcast models
+start_pedcast pedcast-batched target/release/pedcast models --batch-max-scenes "$BATCH"
+if [[ -n "$BASELINE_BIN" ]]; then
+    start_pedcast baseline "$BASELINE_BIN" "$BASE_DIR/src/models"
+    SERVERS+=(baseline)
+fi
+PORT[python]="$(free_port)"
+MODEL="models/$MODEL.onnx" "$(dirname "$REF_PY")/uvicorn" reference_server:app --app-dir "$SHARED" \
+    --host 127.0.0.1 --port "${PORT[python]}" --workers 2 >"$LOGDIR/python.log" 2>&1 &
+PIDS+=($!)
+for s in "${SERVERS[@]}" python; do wait_ready "$s"; done
+
+# The values of /proc/PID/status lines, in MB.
+rss_mb() { awk -v k="$2:" '$1 == k { printf "%.0f", $2 / 1024 }' "/proc/$1/status"; }
+cpu_ticks() { awk '{ print $14 + $15 }' "/proc/$1/stat"; }
+TICK="$(getconf CLK_TCK)"
+
+# Both must answer the scene with 200 before they are timed.
+for scene in typical crowded; do
+    for s in "${SERVERS[@]}" python; do
+        code="$(curl -s -o /dev/null -w '%{http_code}' -H 'content-type: application/json' --data-binary @"$SHARED/scenes/$scene.json" "http://127.0.0.1:${PORT[$s]}/v1/predict")"
+        [[ "$code" == 200 ]] || { echo "$s answered $code for $scene" >&2; exit 1; }
+    done
 done
+RSS_IDLE="$(rss_mb "${PID[pedcast]}" VmRSS)"
 
 # wrk's latency figures in ms, whatever unit it printed.
 to_ms() { awk '{ v=$1; if (v ~ /us$/) { sub(/us$/,"",v); v=v/1000 } else if (v ~ /ms$/) { sub(/ms$/,"",v) } else if (v ~ /s$/) { sub(/s$/,"",v); v=v*1000 } printf "%.2f", v }'; }
 
-run_wrk() { # name url scene -> "ok_rps p50 p99 non2xx socket_errors"
-    local out
+run_wrk() { # server scene -> "ok_rps p50 p99 non2xx socket_errors cpu_us_per_answer"
+    local s=$1 scene=$2 out before after
+    local pid="${PID[$s]:-}"
+    [[ -n "$pid" ]] && before="$(cpu_ticks "$pid")"
     # A long timeout, so that slow answers are measured rather than dropped as socket errors.
-    out="$(BODY="$3" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" --timeout 60s -s "$SHARED/post.lua" --latency "$2" 2>&1)"
-    echo "$out" > "$LOGDIR/wrk-$1.txt"
-    local total secs p50 p99 bad errs ok
+    out="$(BODY="$SHARED/scenes/$scene.json" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" --timeout 60s -s "$SHARED/post.lua" --latency "http://127.0.0.1:${PORT[$s]}" 2>&1)"
+    [[ -n "$pid" ]] && after="$(cpu_ticks "$pid")"
+    echo "$out" > "$LOGDIR/wrk-$s-$scene.txt"
+    local total secs p50 p99 bad errs ok cpu=n/a
     total="$(echo "$out" | awk '/requests in/ {print $1}')"
     secs="$(echo "$out" | awk '/requests in/ {v=$4; sub(/s,$/,"",v); print v}')"
     p50="$(echo "$out" | awk '$1=="50%" {print $2}' | to_ms)"
@@ -63,70 +119,114 @@ run_wrk() { # name url scene -> "ok_rps p50 p99 non2xx socket_errors"
     bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
     errs="$(echo "$out" | awk '/Socket errors/ {gsub(/,/,""); print $4+$6+$8+$10}')"
     ok="$(python3 -c "print('%.1f' % (($total - ${bad:-0}) / $secs))")"
-    echo "$ok $p50 $p99 ${bad:-0} ${errs:-0}"
+    [[ -n "$pid" ]] && cpu="$(python3 -c "print('%.0f' % (($after - $before) / $TICK * 1e6 / max(1, $total - ${bad:-0})))")"
+    echo "$ok $p50 $p99 ${bad:-0} ${errs:-0} $cpu"
 }
-
-# Both must answer the scene with 200 before they are timed.
-for scene in typical crowded; do
-    for port in "$PORT_RS" "$PORT_PY"; do
-        code="$(curl -s -o /dev/null -w '%{http_code}' -H 'content-type: application/json' --data-binary @"$SHARED/scenes/$scene.json" "http://127.0.0.1:$port/v1/predict")"
-        [[ "$code" == 200 ]] || { echo "port $port answered $code for $scene" >&2; exit 1; }
-    done
-done
 
 declare -A R
 for scene in typical crowded; do
-    R[$scene,python]="$(run_wrk "python-$scene" "http://127.0.0.1:$PORT_PY" "$SHARED/scenes/$scene.json")"
-    R[$scene,pedcast]="$(run_wrk "pedcast-$scene" "http://127.0.0.1:$PORT_RS" "$SHARED/scenes/$scene.json")"
+    for s in python "${SERVERS[@]}"; do
+        R[$scene,$s]="$(run_wrk "$s" "$scene")"
+    done
 done
+RSS_PEAK="$(rss_mb "${PID[pedcast]}" VmHWM)"
+RSS_AFTER="$(rss_mb "${PID[pedcast]}" VmRSS)"
 cleanup
 PIDS=()
 
-# In-process path vs raw ONNX Runtime (criterion), same model, examples/ scenes of the same sizes.
+# A lone crowded request: large scenes on all cores when idle (the default) against one thread, alternating.
+start_pedcast parallel target/release/pedcast models
+start_pedcast one-thread target/release/pedcast models --parallel-min-cost 0
+wait_ready parallel
+wait_ready one-thread
+lone_ms() { curl -s -o /dev/null -w '%{time_total}' -H 'content-type: application/json' --data-binary @"$SHARED/scenes/crowded.json" "http://127.0.0.1:${PORT[$1]}/v1/predict"; }
+LONE_PAR=(); LONE_ONE=()
+for _ in $(seq 1 15); do
+    LONE_PAR+=("$(lone_ms parallel)")
+    LONE_ONE+=("$(lone_ms one-thread)")
+done
+median_ms() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { printf "%.1f", v[int((NR + 1) / 2)] * 1000 }'; }
+LONE_PAR_MS="$(median_ms "${LONE_PAR[@]}")"
+LONE_ONE_MS="$(median_ms "${LONE_ONE[@]}")"
+cleanup
+PIDS=()
+
+# Raw ONNX Runtime and the in-process path (criterion), same model, examples/ scenes of the same sizes.
 PEDCAST_BENCH_MODELS="$MODEL" cargo bench --bench predict -- --noplot >"$LOGDIR/criterion.txt" 2>&1
 est() { python3 -c "import json,sys; print('%.1f' % (json.load(open(sys.argv[1]))['mean']['point_estimate']/1000))" "target/criterion/$1/$2/$MODEL/new/estimates.json"; }
+declare -A RAW RAWBEST
+for scene in typical crowded; do
+    RAW[$scene]="$(est "$scene" raw_ort)"
+    if [[ $scene == typical ]]; then sizes=(4 16); else sizes=(2 4); fi
+    best="${RAW[$scene]} 1"
+    for b in "${sizes[@]}"; do
+        best="$(python3 -c "a, ab = '$best'.split(); v = $(est "$scene" "raw_ort_b$b") / $b; print(f'{v:.1f} $b' if v < float(a) else '$best')")"
+    done
+    RAWBEST[$scene]="$best"
+done
+
+ratio() { python3 -c "print('%.2fx' % ($1 / $2) if '$1' != 'n/a' and $2 > 0 else 'n/a')"; }
+label() { case $1 in python) echo "python reference";; pedcast) echo "pedcast";; pedcast-batched) echo "pedcast, --batch-max-scenes $BATCH";; baseline) echo "pedcast at $BASELINE_REV";; esac; }
 
 mkdir -p "$(dirname "$OUT")"
 {
     echo "# Benchmark results"
     echo
-    echo "Written by \`scripts/bench.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
-    echo "on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), loadavg before the run: $(cut -d' ' -f1-3 /proc/loadavg)."
-    echo "Server, reference server and wrk share these cores (and whatever else runs on the machine): compare the"
-    echo "ratios of one run, not absolute numbers across runs."
+    echo "Written by \`scripts/bench.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS BATCH=$BATCH BASELINE_REV=$BASELINE_REV) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "at commit $(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src models || echo ' with local changes'), on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), loadavg before the run: $(cut -d' ' -f1-3 /proc/loadavg)."
+    echo "Servers and wrk share these cores (and whatever else runs on the machine): compare the ratios of one run,"
+    echo "not absolute numbers across runs. CPU per answer (the server's utime + stime over the wrk run, divided by its"
+    echo "200 answers) is steadier than answers per second on a shared machine."
     echo
-    echo "## Load test: pedcast vs the Python reference server, model \`$MODEL\`"
+    echo "## Load: pedcast against the Python reference and the raw ONNX Runtime cost, model \`$MODEL\`"
     echo
     echo "\`wrk -t$THREADS -c$CONNS -d$DURATION -s ../shared/bench/post.lua --latency\` with \`BODY=../shared/bench/scenes/<scene>.json\`"
     echo "(typical: 12 pedestrians, 6 vehicles; crowded: 150, 40; 20 samples, seed 42). pedcast: \`target/release/pedcast serve"
-    echo "--default-model $MODEL\` (pool = cores). Reference: \`uvicorn reference_server:app --workers 2\` (one onnxruntime"
-    echo "session per worker, intra-op threads 1)."
+    echo "--default-model $MODEL\` (pool = cores; batching off unless named). Reference: \`uvicorn reference_server:app --workers 2\`"
+    echo "(one onnxruntime session per worker, intra-op threads 1). Raw ONNX Runtime: the criterion bench below, one thread."
     echo
-    echo "| scene | server | 200s per second | p50 ms | p99 ms | non-2xx | socket errors | throughput ratio |"
-    echo "|---|---|---|---|---|---|---|---|"
+    echo "| scene | server | 200s per second | p50 ms | p99 ms | non-2xx | socket errors | CPU µs per answer | CPU per answer / raw run at B=1 | throughput vs reference |"
+    echo "|---|---|---|---|---|---|---|---|---|---|"
     for scene in typical crowded; do
-        read -r prps pp50 pp99 pbad perr <<<"${R[$scene,python]}"
-        read -r rrps rp50 rp99 rbad rerr <<<"${R[$scene,pedcast]}"
-        ratio="$(python3 -c "print('%.1fx' % ($rrps / $prps) if $prps > 0 else 'n/a')")"
-        echo "| $scene | python reference | $prps | $pp50 | $pp99 | $pbad | $perr | 1x |"
-        echo "| $scene | pedcast | $rrps | $rp50 | $rp99 | $rbad | $rerr | $ratio |"
+        read -r prps _ <<<"${R[$scene,python]}"
+        for s in python "${SERVERS[@]}"; do
+            read -r rps p50 p99 bad err cpu <<<"${R[$scene,$s]}"
+            echo "| $scene | $(label "$s") | $rps | $p50 | $p99 | $bad | $err | $cpu | $(ratio "$cpu" "${RAW[$scene]}") | $(ratio "$rps" "$prps") |"
+        done
+        read -r best b <<<"${RAWBEST[$scene]}"
+        echo "| $scene | raw ONNX Runtime, one thread | | | | | | B=1: ${RAW[$scene]}; best B=$b: $best per scene | 1x | |"
     done
     echo
     echo "Latencies are of all answers, 503s included (pedcast answers 503 overloaded when a request would wait more than"
-    echo "\`--queue-timeout-ms\` for an inference slot); the ratio compares 200 answers per second."
+    echo "\`--queue-timeout-ms\` for an inference slot); the throughput ratio compares 200 answers per second."
+    echo
+    echo "## A lone crowded request"
+    echo
+    echo "Median of 15 sequential \`curl\` posts of the crowded scene to an idle server each, alternating: large scenes on all"
+    echo "cores when they are idle (the default, \`--parallel-min-cost $(target/release/pedcast serve --help | awk '/--parallel-min-cost/ {f=1} f && /default:/ {gsub(/.*default: |\]/, ""); print; exit}')\`) against one thread (\`--parallel-min-cost 0\`)."
+    echo
+    echo "| runs on | median ms | ratio |"
+    echo "|---|---|---|"
+    echo "| one thread | $LONE_ONE_MS | 1x |"
+    echo "| all cores ($(nproc)) | $LONE_PAR_MS | $(ratio "$LONE_PAR_MS" "$LONE_ONE_MS") |"
+    echo
+    echo "## Memory"
+    echo
+    echo "\`pedcast serve\` with every model of models/ loaded ($(ls models/*.onnx | wc -l) files; pool = cores, plus one parallel session per model):"
+    echo "RSS idle after one answer of each scene: $RSS_IDLE MB; peak (VmHWM) over the load runs above: $RSS_PEAK MB; RSS after them: $RSS_AFTER MB."
     echo
     echo "## In-process path vs raw ONNX Runtime (criterion, one thread)"
     echo
     echo "\`PEDCAST_BENCH_MODELS=$MODEL cargo bench --bench predict\`: \`raw_ort\` is \`Engine::run\` on prepared tensors;"
-    echo "\`in_process\` is JSON bytes → parse → validate → noise → run → forecast → JSON bytes. Scenes: \`examples/typical.json\`"
-    echo "(12, 6) and \`examples/crowded.json\` (150, 40), 20 samples. Mean time per scene."
+    echo "\`in_process\` is JSON bytes → parse → validate → noise → run → forecast → the server's JSON writer. Scenes:"
+    echo "\`examples/typical.json\` (12, 6) and \`examples/crowded.json\` (150, 40), 20 samples. Mean time per scene."
     echo
-    echo "| scene | raw ORT µs | in-process µs | overhead |"
-    echo "|---|---|---|---|"
+    echo "| scene | raw ORT µs, B=1 | raw ORT µs per scene, best batch | in-process µs | in-process overhead over raw B=1 |"
+    echo "|---|---|---|---|---|"
     for scene in typical crowded; do
-        raw="$(est "$scene" raw_ort)"
         full="$(est "$scene" in_process)"
-        echo "| $scene | $raw | $full | $(python3 -c "print('%+.0f%%' % (100 * ($full / $raw - 1)))") |"
+        read -r best b <<<"${RAWBEST[$scene]}"
+        echo "| $scene | ${RAW[$scene]} | $best (B=$b) | $full | $(python3 -c "print('%+.0f%%' % (100 * ($full / ${RAW[$scene]} - 1)))") |"
     done
 } >"$OUT"
 cp "$LOGDIR"/wrk-*.txt "$LOGDIR/criterion.txt" "$(dirname "$OUT")/" 2>/dev/null || true

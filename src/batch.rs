@@ -120,6 +120,7 @@ impl<T> Waiting<T> {
 
 /// One scene's share of a batch: its tensors (`ped_obs` [N, 8, 2], `veh_obs` [M, 8, 2], `veh_mask` [M, 8],
 /// `noise` [S, N, K]) as it would run alone.
+#[derive(Clone, Copy)]
 pub struct SceneInput<'a> {
     pub n: usize,
     pub m: usize,

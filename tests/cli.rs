@@ -172,3 +172,20 @@ fn a_port_in_use_stops_the_start_before_the_models_load() {
         assert!(!err.contains("loaded model"), "{err}");
     }
 }
+
+#[test]
+fn every_serve_flag_is_in_the_readme_configuration_table() {
+    let out = Command::new(bin()).args(["serve", "--help"]).output().expect("run pedcast");
+    let help = String::from_utf8_lossy(&out.stdout);
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let section = readme.split("\n## Configuration").nth(1).and_then(|s| s.split("\n## ").next()).expect("a Configuration section");
+    let flags: Vec<&str> = help
+        .split_whitespace()
+        .filter(|w| w.starts_with("--") && w.len() > 2)
+        .map(|w| w.trim_end_matches([',', '.', ')']).split('=').next().unwrap_or(w))
+        .filter(|f| !["--help", "--version"].contains(f))
+        .collect();
+    assert!(flags.len() > 30, "too few flags found in the help: {flags:?}");
+    let missing: Vec<&&str> = flags.iter().filter(|f| !section.contains(&format!("`{f}`"))).collect();
+    assert!(missing.is_empty(), "flags of `pedcast serve --help` missing from the README's Configuration table: {missing:?}");
+}
