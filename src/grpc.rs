@@ -627,7 +627,7 @@ mod tests {
 
     #[test]
     fn forecasts_become_flat_row_major_floats() {
-        let track = |base: f64| (0..12).map(|k| [base + k as f64 * 0.1, -base]).collect::<Vec<_>>();
+        let track = |base: f64| std::array::from_fn(|k| [base + k as f64 * 0.1, -base]);
         let f = Forecast {
             model: "m".into(),
             model_version: "v".into(),

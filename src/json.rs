@@ -101,6 +101,8 @@ const DIGIT_PAIRS: &[u8; 200] = b"0001020304050607080910111213141516171819202122
 5051525354555657585960616263646566676869707172737475767778798081828384858687888990919293949596979899";
 
 /// `v` to 4 decimals, always with a decimal point (so it reads back as a float): 12.5 → "12.5", 3 → "3.0".
+/// The digits go into a fixed 32-byte buffer that is appended whole and then cut to length: a copy of a constant
+/// size compiles to a few vector moves, where one of the number's own length was a call to memcpy per coordinate.
 fn write_coord(out: &mut Vec<u8>, v: f64) {
     let Some(scaled) = tenth_mm(v) else {
         return write_f64(out, v);
@@ -112,21 +114,34 @@ fn write_coord(out: &mut Vec<u8>, v: f64) {
         len = 1;
     }
     let a = scaled.unsigned_abs();
-    let mut ints = itoa::Buffer::new();
-    let int = ints.format(a / 10_000).as_bytes();
-    buf[len..len + int.len()].copy_from_slice(int);
-    len += int.len();
+    // Integer digits, last first, into the end of a small buffer (|v| < 1e11 m after the 0.1 mm scaling check).
+    let mut int = a / 10_000;
+    let mut digits = [0u8; 20];
+    let mut at = digits.len();
+    loop {
+        at -= 1;
+        digits[at] = b'0' + (int % 10) as u8;
+        int /= 10;
+        if int == 0 {
+            break;
+        }
+    }
+    let int_len = digits.len() - at;
+    buf[len..len + int_len].copy_from_slice(&digits[at..]);
+    len += int_len;
     buf[len] = b'.';
     len += 1;
     let frac = (a % 10_000) as usize;
     let (hi, lo) = (frac / 100 * 2, frac % 100 * 2);
     buf[len..len + 2].copy_from_slice(&DIGIT_PAIRS[hi..hi + 2]);
     buf[len + 2..len + 4].copy_from_slice(&DIGIT_PAIRS[lo..lo + 2]);
-    let mut digits = 4;
-    while digits > 1 && buf[len + digits - 1] == b'0' {
-        digits -= 1;
+    let mut decimals = 4;
+    while decimals > 1 && buf[len + decimals - 1] == b'0' {
+        decimals -= 1;
     }
-    out.extend_from_slice(&buf[..len + digits]);
+    let start = out.len();
+    out.extend_from_slice(&buf);
+    out.truncate(start + len + decimals);
 }
 
 /// Parses a JSON body, telling a syntax error (400 malformed_json) from a well-formed body of the wrong shape
@@ -210,6 +225,29 @@ mod tests {
     }
 
     #[test]
+    fn coordinates_are_written_as_their_shortest_four_decimal_spelling() {
+        let spelled = |v: f64| {
+            let mut out = b"x".to_vec();
+            write_coord(&mut out, v);
+            String::from_utf8(out[1..].to_vec()).unwrap()
+        };
+        for (v, want) in [(0.0, "0.0"), (-0.00004, "0.0"), (12.5, "12.5"), (3.0, "3.0"), (-7.00005, "-7.0001"), (123456789.98765, "123456789.9877")] {
+            assert_eq!(spelled(v), want, "{v}");
+        }
+        let mut rng = 0x2545f4914f6cdd1du64;
+        for _ in 0..100_000 {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            let v = (rng as i64 as f64) / 9.2e13;
+            let text = spelled(v);
+            assert_eq!(text.parse::<f64>().unwrap(), crate::scene::round_tenth_mm(v), "{v} → {text}");
+            let decimals = text.split('.').nth(1).unwrap();
+            assert!(decimals.len() <= 4 && (decimals == "0" || !decimals.ends_with('0')), "{v} → {text}");
+        }
+    }
+
+    #[test]
     fn syntax_error_is_malformed() {
         assert!(matches!(parse::<PredictRequest>(b"{\"frames\": ["), Err(PredictError::MalformedJson { .. })));
         assert!(matches!(parse::<PredictRequest>(br#"{"frames": []} x"#), Err(PredictError::MalformedJson { .. })));
@@ -229,7 +267,7 @@ mod tests {
     fn hand_written_json_reads_back_as_the_serde_json() {
         let id = |i: i64| if i % 2 == 0 { AgentId::Int(i) } else { AgentId::Str(format!("p\"{i}\\")) };
         let coords = [0.0, -0.0, 1.0, -1.5, 12.3456, -0.0001, 0.0004, 99999.9999, -100004.25, 3.1e20, 7.0e-3];
-        let track: Vec<[f64; 2]> = (0..12).map(|k| [coords[k % coords.len()], coords[(k * 7 + 3) % coords.len()]]).collect();
+        let track: crate::scene::Track = std::array::from_fn(|k| [coords[k % coords.len()], coords[(k * 7 + 3) % coords.len()]]);
         let f = Forecast {
             model: "m".into(),
             model_version: "0123456789ab".into(),
@@ -238,7 +276,7 @@ mod tests {
             horizon: (1..=12).map(|k| 0.4 * k as f64).collect(),
             num_samples: 2,
             seed: (1 << 53) - 1,
-            pedestrians: (0..3).map(|i| PedestrianForecast { id: id(i), observed_steps: 8, mean: track.clone(), samples: vec![track.clone(); 2] }).collect(),
+            pedestrians: (0..3).map(|i| PedestrianForecast { id: id(i), observed_steps: 8, mean: track, samples: vec![track; 2] }).collect(),
             skipped: vec![Skipped { id: id(5), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
         };
         let ours: serde_json::Value = serde_json::from_slice(&forecast(&f)).unwrap();

@@ -21,7 +21,7 @@ use crate::error::PredictError;
 use crate::metrics as m;
 use crate::registry::{Registry, ReloadStatus};
 use crate::sampling;
-use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, PredictRequest};
+use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, PredictRequest, Track};
 use crate::validate::{self, Limits, SceneTensors, Work};
 
 #[derive(Debug, Clone)]
@@ -494,19 +494,17 @@ fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         .iter()
         .map(|&i| {
             let mut sum = [[0.0f64; 2]; PRED_LEN];
-            let samples: Vec<Vec<[f64; 2]>> = (0..s)
+            let samples: Vec<Track> = (0..s)
                 .map(|si| {
-                    (0..PRED_LEN)
-                        .map(|k| {
-                            let [x, y] = at(si, i, k);
-                            sum[k][0] += x;
-                            sum[k][1] += y;
-                            [round_tenth_mm(x), round_tenth_mm(y)]
-                        })
-                        .collect()
+                    std::array::from_fn(|k| {
+                        let [x, y] = at(si, i, k);
+                        sum[k][0] += x;
+                        sum[k][1] += y;
+                        [round_tenth_mm(x), round_tenth_mm(y)]
+                    })
                 })
                 .collect();
-            let mean = sum.iter().map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]).collect();
+            let mean = sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]);
             PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples }
         })
         .collect();

@@ -199,11 +199,15 @@ pub struct PedestrianForecast {
     pub id: AgentId,
     /// How many of the 8 observation steps came from the caller's frames; the rest were extrapolated.
     pub observed_steps: u8,
-    /// Per-step mean over the samples, [12][2].
-    pub mean: Vec<[f64; 2]>,
-    /// [S][12][2].
-    pub samples: Vec<Vec<[f64; 2]>>,
+    /// Per-step mean over the samples.
+    pub mean: Track,
+    /// [S] tracks.
+    pub samples: Vec<Track>,
 }
+
+/// The 12 forecast positions of one pedestrian, [12][2]; fixed-size, so that a forecast of S samples takes one
+/// allocation per pedestrian, not S + 1.
+pub type Track = [[f64; 2]; crate::contract::PRED_LEN];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Skipped {
