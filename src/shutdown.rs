@@ -14,11 +14,13 @@ pub struct Shutdown {
 }
 
 impl Shutdown {
-    /// A shutdown on SIGTERM or SIGINT from now on.
+    /// A shutdown on SIGTERM or SIGINT from now on: the handlers are in place when this returns (a signal
+    /// right after, e.g. once the "ports reserved" line is logged, is a shutdown, not the default action's kill).
     pub fn on_signals() -> Shutdown {
         let (trigger, shutdown) = Shutdown::manual();
+        let signals = signals();
         tokio::spawn(async move {
-            signal().await;
+            signals.await;
             trigger.stop();
         });
         shutdown
@@ -90,24 +92,27 @@ where
     }
 }
 
-/// Resolves on SIGTERM or SIGINT.
-async fn signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
+/// Registers for SIGTERM and SIGINT at once; the future resolves on the first of them.
+fn signals() -> impl std::future::Future<Output = ()> {
     #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        let (term, int) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt()));
+        async move {
+            let wait = |s: std::io::Result<tokio::signal::unix::Signal>| async move {
+                match s {
+                    Ok(mut s) => drop(s.recv().await),
+                    Err(_) => std::future::pending::<()>().await,
+                }
+            };
+            tokio::select! {
+                () = wait(term) => {},
+                () = wait(int) => {},
             }
-            Err(_) => std::future::pending::<()>().await,
         }
-    };
+    }
     #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => {},
-        _ = term => {},
+    async {
+        let _ = tokio::signal::ctrl_c().await;
     }
 }
