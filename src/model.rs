@@ -4,7 +4,8 @@
 //! `Session::run` takes `&mut self`, so concurrency comes from several sessions per model, each running one
 //! graph on one thread (intra-op threads 1, no spinning): the caller bounds how many run at once, and a spinning
 //! thread pool per session would only steal the cores the other sessions need. One more session per model runs
-//! on all cores (`parallel_threads`), for a large scene that arrives while the cores are idle.
+//! on all cores (`parallel_threads`), for a large scene that arrives while the cores are idle; it is built when
+//! the model first gets such a scene, so that models that never do cost no memory for it.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -13,7 +14,7 @@ use std::sync::{Arc, Condvar, Mutex, OnceLock, Weak};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use ort::environment::Environment;
+use ort::environment::{Environment, GlobalThreadPoolOptions};
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::{RunOptions, Session};
 use ort::value::{TensorElementType, TensorRef};
@@ -32,8 +33,12 @@ pub struct OrtModel {
     info: ModelInfo,
     sessions: Mutex<Vec<Session>>,
     returned: Condvar,
-    /// A session with `threads` intra-op threads, when more than one.
-    parallel: Option<(Mutex<Session>, usize)>,
+    /// Threads of the parallel session (1: none), and the session once built.
+    parallel_threads: usize,
+    parallel: OnceLock<Result<Mutex<Session>, String>>,
+    runtime: &'static Runtime,
+    /// The file's bytes, kept while a parallel session may still be built from them.
+    bytes: Vec<u8>,
 }
 
 impl Engine for OrtModel {
@@ -60,16 +65,28 @@ impl Engine for OrtModel {
     }
 
     fn parallelism(&self) -> usize {
-        self.parallel.as_ref().map_or(1, |(_, threads)| *threads)
+        self.parallel_threads
     }
 
     fn run_parallel_until(&self, x: &ModelInput, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
-        match &self.parallel {
-            Some((session, _)) => {
+        if self.parallel_threads < 2 {
+            return self.run_until(x, deadline);
+        }
+        let session = self.parallel.get_or_init(|| {
+            let started = Instant::now();
+            let built = build_session(self.runtime, &self.bytes, self.parallel_threads).map(Mutex::new).map_err(|e| e.to_string());
+            match &built {
+                Ok(_) => tracing::info!(model = %self.info.name, threads = self.parallel_threads, ms = started.elapsed().as_millis() as u64, "built the parallel session"),
+                Err(e) => tracing::warn!(model = %self.info.name, error = %e, "cannot build the parallel session; large scenes run on one thread"),
+            }
+            built
+        });
+        match session {
+            Ok(session) => {
                 x.check(self.info.noise_dim)?;
                 run_session(&mut session.lock().unwrap_or_else(|p| p.into_inner()), x, self.info.noise_dim, deadline)
             }
-            None => self.run_until(x, deadline),
+            Err(_) => self.run_until(x, deadline),
         }
     }
 }
@@ -221,7 +238,7 @@ fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 }
 
 fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Registry> {
-    let env = environment(opts.ort_lib.as_deref())?;
+    let env = environment(opts.ort_lib.as_deref(), opts.parallel_threads)?;
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
     for path in files {
         match load_model(env, &path, opts) {
@@ -254,7 +271,7 @@ pub struct Reloaded {
 /// loaded model (and its sessions), new and changed ones are loaded and checked against the contract. Any file
 /// that fails fails the whole reload (unless `skip_invalid_models`), so that the caller keeps the old set.
 pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloaded> {
-    let env = environment(opts.ort_lib.as_deref())?;
+    let env = environment(opts.ort_lib.as_deref(), opts.parallel_threads)?;
     let (mut models, mut loaded, mut kept): (Vec<Arc<dyn Engine>>, Vec<String>, usize) = (Vec::new(), Vec::new(), 0);
     for path in model_files(&opts.models_dir)? {
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
@@ -319,24 +336,40 @@ fn return_large_blocks_to_the_system() {
     }
 }
 
-/// ONNX Runtime is loaded once per process; every registry shares the one environment.
-fn environment(lib: Option<&Path>) -> anyhow::Result<&'static Environment> {
-    static ENV: OnceLock<Environment> = OnceLock::new();
+/// ONNX Runtime is loaded once per process; every registry shares the one environment. The first load decides
+/// whether it has a global intra-op thread pool of `parallel_threads` (more than 1): every model's parallel
+/// session runs on that one pool, instead of a pool of its own per model (17 models: 17 idle threads and ~40 MB).
+fn environment(lib: Option<&Path>, parallel_threads: usize) -> anyhow::Result<&'static Runtime> {
+    static ENV: OnceLock<Runtime> = OnceLock::new();
     if let Some(env) = ENV.get() {
         return Ok(env);
     }
     return_large_blocks_to_the_system();
     let path = find_ort_lib(lib)?;
     let path = path.canonicalize().unwrap_or(path);
-    let env = ort::init_from(&path)
+    let cannot_create = |e: ort::Error| anyhow::anyhow!("cannot create the ONNX Runtime environment: {e}");
+    let mut builder = ort::init_from(&path)
         .with_context(|| format!("cannot load ONNX Runtime from {}; reinstall it with `{INSTALL_HINT}`", path.display()))?
-        .with_name("pedcast")
-        .build()
-        .map_err(|e| anyhow::anyhow!("cannot create the ONNX Runtime environment: {e}"))?;
-    Ok(ENV.get_or_init(|| env))
+        .with_name("pedcast");
+    if parallel_threads > 1 {
+        let pool = GlobalThreadPoolOptions::default()
+            .with_intra_threads(parallel_threads)
+            .and_then(|p| p.with_inter_threads(1))
+            .and_then(|p| p.with_spin_control(false))
+            .map_err(cannot_create)?;
+        builder = builder.with_global_thread_pool(pool);
+    }
+    let env = builder.build().map_err(cannot_create)?;
+    Ok(ENV.get_or_init(|| Runtime { env, global_pool: parallel_threads > 1 }))
 }
 
-fn load_model(env: &Environment, path: &Path, opts: &RuntimeOptions) -> anyhow::Result<OrtModel> {
+/// The process's ONNX Runtime environment, and whether it has the global thread pool.
+struct Runtime {
+    env: Environment,
+    global_pool: bool,
+}
+
+fn load_model(env: &'static Runtime, path: &Path, opts: &RuntimeOptions) -> anyhow::Result<OrtModel> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let version = version_of(&bytes);
     let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
@@ -346,26 +379,33 @@ fn load_model(env: &Environment, path: &Path, opts: &RuntimeOptions) -> anyhow::
         sessions.push(build_session(env, &bytes, 1).map_err(cannot_load)?);
     }
     let info = check_contract(&sessions[0], &stem, version).map_err(|e| anyhow::anyhow!("{}: breaks the pedcast contract v1: {e}", path.display()))?;
-    let parallel = match opts.parallel_threads {
-        0 | 1 => None,
-        threads => Some((Mutex::new(build_session(env, &bytes, threads).map_err(cannot_load)?), threads)),
+    let (parallel_threads, bytes) = match opts.parallel_threads {
+        0 | 1 => (1, Vec::new()),
+        threads => (threads, bytes),
     };
-    Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new(), parallel })
+    Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new(), parallel_threads, parallel: OnceLock::new(), runtime: env, bytes })
 }
 
 // The builder's error type carries the builder and is neither Send nor Sync: it stays in here as ort::Error.
-fn build_session(env: &Environment, bytes: &[u8], threads: usize) -> ort::Result<Session> {
+/// A session on one thread of its own, or on `threads` of them: the environment's global pool when it has one
+/// (a session with a thread count of its own would not use it), else a pool of its own.
+fn build_session(runtime: &Runtime, bytes: &[u8], threads: usize) -> ort::Result<Session> {
     // No arena and no memory pattern: with both, every pooled session keeps the peak of the largest scene it
     // ever ran (4.8 GB after one 512 × 512 scene per model); without, memory goes back (README, "Memory").
-    Session::builder(env)?
+    let builder = Session::builder(&runtime.env)?
         .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(false).build()])?
         .with_memory_pattern(false)?
-        .with_optimization_level(GraphOptimizationLevel::All)?
-        .with_intra_threads(threads)?
-        .with_inter_threads(1)?
-        .with_intra_op_spinning(false)?
-        .with_inter_op_spinning(false)?
-        .commit_from_memory(bytes)
+        .with_optimization_level(GraphOptimizationLevel::All)?;
+    let mut builder = match threads > 1 && runtime.global_pool {
+        true => builder,
+        false => builder
+            .with_independent_thread_pool()?
+            .with_intra_threads(threads)?
+            .with_inter_threads(1)?
+            .with_intra_op_spinning(false)?
+            .with_inter_op_spinning(false)?,
+    };
+    builder.commit_from_memory(bytes)
 }
 
 fn check_contract(session: &Session, stem: &str, version: String) -> Result<ModelInfo, String> {
