@@ -11,6 +11,7 @@ and, for the velocity variants, the relative velocity.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .geometry import safe_norm
@@ -39,6 +40,35 @@ def pair_inputs(rel_vel: bool) -> int:
     return 5 if rel_vel else 3
 
 
+def pairs(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Coordinate-first differences of every pair: a [C,...,N], b [C,...,M] -> [C,...,N,M], entry i,j = b_j - a_i.
+    Coordinates first, so that the broadcast runs along the contiguous agent axis (with the coordinate last,
+    onnxruntime broadcasts element by element over a last axis of size 2, several times slower)."""
+    return b[..., None, :] - a[..., :, None]
+
+
+def pair_mlp(net: nn.Sequential, rel: torch.Tensor, rel_vel: torch.Tensor | None) -> torch.Tensor:
+    """net(pair_features(rel, rel_vel)), computed for speed (issue 10), channels first: rel, rel_vel [2, ...]
+    (coordinate-first, see `pairs`) -> [out, ...]. The pairs are one 2-D matrix [F, pairs], so that every layer
+    is one GEMM (weight @ activations + bias) whose ReLU onnxruntime fuses into it (on [..., pairs, F] tensors the
+    exported MatMul and its broadcast bias Add were most of a crowded scene's time); the scaling of the pair inputs
+    is folded into the first layer's weight (a constant of the exported graph), so no pass over the pairs divides."""
+    dist = torch.sqrt((rel * rel).sum(0, keepdim=True) + 1e-6)  # safe_norm
+    x = torch.cat([rel, dist] + ([rel_vel] if rel_vel is not None else []), 0)
+    lead = x.shape[1:]
+    x = x.reshape(x.shape[0], -1)
+    first = net[0]
+    scale = torch.tensor([1 / POSITION_SCALE] * 3 + [1 / VELOCITY_SCALE] * 2, dtype=first.weight.dtype,
+                         device=first.weight.device)[: first.in_features]
+    for i, layer in enumerate(net):
+        if isinstance(layer, nn.Linear):
+            w = layer.weight * scale if i == 0 else layer.weight
+            x = torch.addmm(layer.bias[:, None], w, x)
+        else:
+            x = layer(x)
+    return x.reshape(x.shape[0], *lead)
+
+
 class SocialMaxPool(nn.Module):
     """SI feature of each pedestrian from the other real pedestrians of its scene (zeros when alone)."""
 
@@ -49,12 +79,13 @@ class SocialMaxPool(nn.Module):
 
     def forward(self, pos: torch.Tensor, vel: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """pos, vel [B,N,2], mask [B,N] -> [B,N,out]."""
-        rel = pos[:, None] - pos[:, :, None]  # [B,N,N,2], entry i,k = X^k - X^i
-        rel_v = (vel[:, None] - vel[:, :, None]) if self.rel_vel else None
-        h = self.net(pair_features(rel, rel_v))  # [B,N,N,out], >= 0 after the ReLU
+        pc = pos.permute(2, 0, 1)  # [2,B,N]
+        rel = pairs(pc, pc)  # [2,B,N,N], entry i,k = X^k - X^i
+        rel_v = pairs(vel.permute(2, 0, 1), vel.permute(2, 0, 1)) if self.rel_vel else None
+        h = pair_mlp(self.net, rel, rel_v)  # [out,B,N,N], >= 0 after the ReLU
         n = mask.shape[1]
         others = mask[:, None, :] * (1 - torch.eye(n, dtype=mask.dtype, device=mask.device))  # [B,N,N]
-        return (h * others[..., None]).amax(2)  # masked entries are 0, the floor of a ReLU output
+        return (h * others).amax(3).permute(1, 2, 0)  # masked entries are 0, the floor of a ReLU output
 
 
 class PVIExtractor(nn.Module):
@@ -75,9 +106,12 @@ class PVIExtractor(nn.Module):
 
 def pvi(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: bool, ped_pos: torch.Tensor,
         ped_vel: torch.Tensor, veh_pos: torch.Tensor, veh_vel: torch.Tensor, veh_mask: torch.Tensor) -> torch.Tensor:
-    """The PVI aggregation with the given networks (see PVIExtractor.forward for the shapes)."""
-    state = vehicle_state(veh_vel) * veh_mask[..., None]  # m^j [B,M,T,out]
-    rel = veh_pos[:, None] - ped_pos[:, :, None]  # d^ij [B,N,M,T,2]
-    rel_v = (veh_vel[:, None] - ped_vel[:, :, None]) if rel_vel else None
-    weights = torch.sigmoid(vehicle_weights(pair_features(rel, rel_v))[..., 0]) * veh_mask[:, None]
-    return torch.einsum("bnmt,bmtw->bntw", weights, state)
+    """The PVI aggregation with the given networks (see PVIExtractor.forward for the shapes), time-major inside:
+    pairs [B,T,N,M], so that the sum over vehicles is one batched matrix product."""
+    mask_t = veh_mask.transpose(1, 2)  # [B,T,M]
+    state = vehicle_state(veh_vel).transpose(1, 2) * mask_t[..., None]  # m^j [B,T,M,out]
+    cf = lambda x: x.permute(3, 0, 2, 1)  # noqa: E731  [B,A,T,2] -> [2,B,T,A]
+    rel = pairs(cf(ped_pos), cf(veh_pos))  # d^ij [2,B,T,N,M]
+    rel_v = pairs(cf(ped_vel), cf(veh_vel)) if rel_vel else None
+    weights = torch.sigmoid(pair_mlp(vehicle_weights, rel, rel_v)[0]) * mask_t[:, :, None]  # [B,T,N,M]
+    return torch.matmul(weights, state).transpose(1, 2)  # [B,N,T,out]

@@ -39,10 +39,9 @@ from ..geometry import (
     displacements,
     future_displacements,
     masked_nll,
-    relative_positions,
     safe_norm,
 )
-from ..interactions import mlp, pair_features, pair_inputs
+from ..interactions import mlp, pair_inputs, pair_mlp, pairs
 from ..interactions import pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
@@ -133,9 +132,10 @@ class ConvPredictor(ContractModel):
             # counting the self loop): a high-pass operator; the residual above carries the pedestrian's own motion
             inv = a.sum(-1).clamp(min=1e-6).rsqrt()
             return eye * pair_mask - inv[..., :, None] * a * inv[..., None, :]
-        rel = relative_positions(ped_obs, ped_obs)  # [B,N,N,T,2], entry i,k = X^k - X^i
-        rel_v = relative_positions(disp, disp) if self.rel_vel else None
-        logits = self.social_weights(pair_features(rel, rel_v))[..., 0].permute(0, 3, 1, 2)  # [B,T,N,N]
+        pos = ped_obs.permute(3, 0, 2, 1)  # [2,B,T,N]: coordinate-first, time-major, as A is
+        rel = pairs(pos, pos)  # [2,B,T,N,N], entry i,k = X^k - X^i
+        rel_v = pairs(disp.permute(3, 0, 2, 1), disp.permute(3, 0, 2, 1)) if self.rel_vel else None
+        logits = pair_mlp(self.social_weights, rel, rel_v)[0]  # [B,T,N,N]
         logits = logits.masked_fill(pair_mask < 0.5, -1e4)
         return torch.softmax(logits, -1) * pair_mask
 
@@ -147,9 +147,16 @@ class ConvPredictor(ContractModel):
         e = self.embed(disp)  # [B,N,T,W]
         if self.social == "none":
             f = e
+        elif self.social == "learned":
+            # At t = 0 every displacement is zero, so e_0^k is the same vector for all k and, the learned weights
+            # of a real pedestrian summing to 1 over real k, f_0^i = e_0^i (0 for a padded one): the weights of the
+            # first step are never computed (1/8 of the pairs; issue 10).
+            a = self._adjacency(ped_obs[:, :, 1:], ped_mask, disp[:, :, 1:])  # [B,T-1,N,N]
+            rest = torch.matmul(a, e[:, :, 1:].transpose(1, 2)).transpose(1, 2)  # sum_k A_t^ik e_t^k, [B,N,T-1,W]
+            f = torch.cat([e[:, :, :1] * ped_mask[:, :, None, None], rest], 2)
         else:
             a = self._adjacency(ped_obs, ped_mask, disp)  # [B,T,N,N]
-            f = torch.einsum("btik,bktw->bitw", a, e)
+            f = torch.matmul(a, e.transpose(1, 2)).transpose(1, 2)  # sum_k A_t^ik e_t^k, [B,N,T,W]
         if self.pvi:
             vdisp, _ = displacements(veh_obs, veh_mask)
             v = pvi_features(self.vehicle_state, self.vehicle_weights, self.rel_vel, ped_obs, disp, veh_obs, vdisp,
