@@ -11,7 +11,6 @@ and, for the velocity variants, the relative velocity.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .geometry import safe_norm

@@ -5,9 +5,11 @@ What makes the training form's graph slow at B = 1 is not arithmetic but node co
 `si-pvi-lstm-vel`, 3,200 for `social-lstm`, each costing onnxruntime a few µs whatever its size): every
 nn.LSTMCell step becomes two Gemms, a Split and eight element-wise nodes, every `reshape(b * s * n, ...)` a chain
 of Shape/Gather/Mul/Concat, and every Gaussian sample a dozen slices. Here:
-- the encoders run as one ONNX `LSTM` node over the 8 observed steps (nn.LSTM holding the LSTMCell's weights);
-- a decoder step is one `LSTM` node of sequence length 1, its state kept in the node's own [1, R, H] layout;
-- the noise of all 12 steps is split once, and a sample is drawn with 12 nodes instead of ~20;
+- the encoders of `lstm`, `si-*lstm*` and `social-gan` run as one ONNX `LSTM` node over the 8 observed steps
+  (nn.LSTM holding the LSTMCell's weights);
+- a decoder step (and every Social-LSTM step) is `Cell`: one GEMM and 8 element-wise nodes (an ONNX `LSTM` node
+  of sequence length 1 was slower: ~0.4 ms per call at R = 240 rows);
+- the noise of all 12 steps is split once, and a sample is drawn with 14 nodes instead of ~20;
 - shapes are written with -1 and constants, so no Shape arithmetic is left in the loop.
 
 `fast_form(model)` returns the inference form of a training model (the model itself for families that need none).
@@ -15,7 +17,6 @@ of Shape/Gather/Mul/Concat, and every Gaussian sample a dozen slices. Here:
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ..contract import PRED_LEN, ContractModel, tie
@@ -37,9 +38,9 @@ def lstm_from_cell(cell: nn.LSTMCell) -> nn.LSTM:
 
 
 class Cell(nn.Module):
-    """nn.LSTMCell's step as 2 GEMMs (the input one accumulating onto the recurrent one, biases pre-summed) and 8
-    element-wise nodes on [R, 4H] gates reordered (i, f, o, g), so that one Sigmoid covers three gates. For
-    sequence length 1 this beats the ONNX LSTM node, whose kernel costs ~0.4 ms per call at R = 240."""
+    """nn.LSTMCell's step as one GEMM over [x, h] (two or three accumulating GEMMs when the input comes in halves;
+    biases pre-summed) and 8 element-wise nodes on [R, 4H] gates reordered (i, f, o, g), so that one Sigmoid covers
+    three gates. For sequence length 1 this beats the ONNX LSTM node (~0.4 ms per call at R = 240 rows)."""
 
     def __init__(self, cell: nn.LSTMCell, split: int | None = None):
         super().__init__()
@@ -170,11 +171,10 @@ class FastSocialGAN(ContractModel):
 
 class FastSocialLSTM(ContractModel):
     """SocialLSTM's forward with fewer nodes per step: each pair's grid cell is looked up in a table over the 6 x 6
-    cells around the grid (the outer ring meaning "outside") and one-hot encoded by one OneHot node (17 classes,
-    the 17th "not pooled": outside, self or padded, and dropped); the neighbour projection and the grid embedding
-    are folded into one matrix (pool_embed(sum_k onehot_ikg P h_k) = relu(sum_k,g onehot_ikg (h_k U_g) + b)), so
-    the pooling is one batched matrix product; the LSTM input weight is split by input half instead of
-    concatenating; the cell is `Cell`."""
+    cells around the grid (the outer ring meaning "outside"), pairs not pooled (outside, self, padded) get cell 16,
+    and one Equal against the 16 cells gives the one-hot [R, N(i), 16, N(k)] directly in the layout of one batched
+    matrix product with the projected neighbour states (instead of the mask products and the Einsum); the LSTM
+    input weight is split by input half instead of concatenating; the cell is `Cell`."""
 
     def __init__(self, m: SocialLSTM):
         super().__init__()
@@ -199,7 +199,8 @@ class FastSocialLSTM(ContractModel):
         index = torch.where(others, self.table[ring], GRID * GRID).to(pos.dtype)  # [R,N,N]
         onehot = (index[:, :, None, :] == self.cells[:, None]).to(pos.dtype)  # [R,N(i),G*G,N(k)]
         ph = m.pool_project(h).reshape(r, n, POOL_DIM)  # [R,N,P]
-        social = torch.matmul(onehot.reshape(r, -1, n), ph).reshape(-1, GRID * GRID * POOL_DIM)  # [R*N, G*G*P], index g * P + p
+        # [R*N, G*G*P], input index g * P + p, as SocialLSTM pools
+        social = torch.matmul(onehot.reshape(r, -1, n), ph).reshape(-1, GRID * GRID * POOL_DIM)
         pooled = m.pool_embed(social)
         return self.encoder_cell([m.embed(disp.reshape(-1, 2)), pooled], h, c)
 
