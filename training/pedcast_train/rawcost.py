@@ -18,6 +18,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -108,19 +109,31 @@ def median_us(runs: dict[str, tuple[ort.InferenceSession, dict]], repeats: int, 
 
 
 def print_rows(pairs: list[tuple[str, Path]], args: argparse.Namespace) -> None:
-    variants = [("service", {})]
+    """Time one group: its files under the service's options or, with --options, each file under every variant
+    below, all interleaved."""
+    variants: list[tuple[str, dict]] = [("service (all)", {})]
     if args.options:
         variants += [("extended", {"level": "extended"}), ("basic", {"level": "basic"}),
-                     ("disable", {"level": "disable"}), ("arena+pattern", {"arena": True, "mem_pattern": True})]
-    for vname, kw in variants:
-        sessions = {label: session(path, **kw) for label, path in pairs}
-        cells: dict[str, list[float]] = {label: [] for label in sessions}
+                     ("disable", {"level": "disable"}),
+                     ("all + arena + mem pattern", {"arena": True, "mem_pattern": True}),
+                     ("offline (extended), loaded with disable", {"offline": True})]
+    with tempfile.TemporaryDirectory() as tmp:
+        sessions = {}
+        for label, path in pairs:
+            for vname, kw in variants:
+                if kw.get("offline"):  # an offline-optimised file, as a service could ship it beside the model
+                    offline = Path(tmp) / f"{path.stem}.offline.onnx"
+                    session(path, level="extended", optimized_out=offline)
+                    sessions[(label, vname)] = session(offline, level="disable")
+                else:
+                    sessions[(label, vname)] = session(path, **kw)
+        cells: dict[tuple[str, str], list[float]] = {key: [] for key in sessions}
         for scene in ("typical", "crowded"):
-            runs = {label: (sess, scene_feeds(scene, noise_dim(sess))) for label, sess in sessions.items()}
-            for label, us in median_us(runs, args.repeats, args.budget).items():
-                cells[label].append(us)
-        for label, (typical, crowded) in cells.items():
-            print(f"| `{label}` | {vname} | {typical:.0f} | {crowded:.0f} |", flush=True)
+            runs = {key: (sess, scene_feeds(scene, noise_dim(sess))) for key, sess in sessions.items()}
+            for key, us in median_us(runs, args.repeats, args.budget).items():
+                cells[key].append(us)
+    for (label, vname), (typical, crowded) in cells.items():
+        print(f"| `{label}` | {vname} | {typical:.0f} | {crowded:.0f} |", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compare", action="append", default=[], metavar="OLD=NEW",
                    help="time OLD and NEW side by side (repeatable)")
     p.add_argument("--options", action="store_true",
-                   help="also time each file under other session options (levels, arena, memory pattern)")
+                   help="also time each file under other session options (optimisation levels, CPU arena and memory "
+                        "pattern, an offline-optimised file), interleaved")
     p.add_argument("--repeats", type=int, default=200)
     p.add_argument("--budget", type=float, default=8.0, help="seconds per file and scene, at most (about)")
     p.add_argument("--group", type=int, help=argparse.SUPPRESS)
