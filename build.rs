@@ -1,4 +1,5 @@
-//! Generates the gRPC code of `proto/pedcast/v1/predictor.proto` into OUT_DIR (nothing generated is committed),
+//! Generates the gRPC code of `proto/pedcast/v1/predictor.proto` and of the Open Inference Protocol's
+//! `proto/inference/v2/grpc_service.proto` into OUT_DIR (nothing generated is committed),
 //! with the `protoc` of the protoc-bin-vendored crate, so that no system protobuf compiler is needed.
 //! `google.rpc.Status` and the error details (proto/google/rpc/, error_details.proto copied from tonic-types 0.14.9)
 //! map onto tonic-types' own types; the file descriptor set (the protos, their imports and their comments) is
@@ -8,10 +9,7 @@
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let protoc = match std::env::var_os("PROTOC") {
-        Some(p) => PathBuf::from(p),
-        None => protoc_bin_vendored::protoc_bin_path()?,
-    };
+    let protoc = protoc_path()?;
     let wkt = protoc_bin_vendored::include_path()?;
     let mut config = tonic_prost_build::Config::new();
     config.protoc_executable(protoc);
@@ -26,6 +24,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &[PathBuf::from("proto/pedcast/v1/predictor.proto"), PathBuf::from("proto/google/rpc/error_details.proto")],
             &[PathBuf::from("proto"), wkt],
         )?;
+    // The Open Inference Protocol (KServe V2, proto/inference/v2/grpc_service.proto): its own package and descriptor
+    // set, served beside pedcast.v1 (src/v2/grpc.rs).
+    let mut config = tonic_prost_build::Config::new();
+    config.protoc_executable(protoc_path()?);
+    // Raw tensor contents as `bytes::Bytes`: decoded without a copy of each tensor.
+    config.bytes([".inference.ModelInferRequest.raw_input_contents", ".inference.ModelInferResponse.raw_output_contents"]);
+    tonic_prost_build::configure().file_descriptor_set_path(out.join("inference_descriptor.bin")).compile_with_config(
+        config,
+        &[PathBuf::from("proto/inference/v2/grpc_service.proto")],
+        &[PathBuf::from("proto")],
+    )?;
     println!("cargo:rerun-if-changed=proto");
     // The ONNX Runtime version is written once, in scripts/ort-version, for the build, the Makefile and the
     // install script alike.
@@ -34,4 +43,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed=scripts/ort-version");
     println!("cargo:rerun-if-env-changed=PROTOC");
     Ok(())
+}
+
+fn protoc_path() -> Result<PathBuf, Box<dyn std::error::Error>> {
+    Ok(match std::env::var_os("PROTOC") {
+        Some(p) => PathBuf::from(p),
+        None => protoc_bin_vendored::protoc_bin_path()?,
+    })
 }

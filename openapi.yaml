@@ -559,6 +559,7 @@ components:
                 - unknown_agent_type
                 - insufficient_history
                 - parameter_out_of_range
+                - invalid_tensor
                 - overloaded
                 - shutting_down
                 - inference_timeout

@@ -61,6 +61,37 @@ impl ModelInput<'_> {
     }
 }
 
+/// `ModelInput` with its own buffers: raw tensors a client sent (the Open Inference Protocol, `v2`), on their way
+/// to the blocking pool.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OwnedModelInput {
+    pub b: usize,
+    pub n: usize,
+    pub m: usize,
+    pub s: usize,
+    pub ped_obs: Vec<f32>,
+    pub ped_mask: Vec<f32>,
+    pub veh_obs: Vec<f32>,
+    pub veh_mask: Vec<f32>,
+    pub noise: Vec<f32>,
+}
+
+impl OwnedModelInput {
+    pub fn as_input(&self) -> ModelInput<'_> {
+        ModelInput {
+            b: self.b,
+            n: self.n,
+            m: self.m,
+            s: self.s,
+            ped_obs: &self.ped_obs,
+            ped_mask: &self.ped_mask,
+            veh_obs: &self.veh_obs,
+            veh_mask: &self.veh_mask,
+            noise: &self.noise,
+        }
+    }
+}
+
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum EngineError {
     #[error("{input} has {got} values, the shape needs {expected}")]

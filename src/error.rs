@@ -82,6 +82,10 @@ pub enum PredictError {
     InsufficientHistory { given: f64, needed: f64 },
     #[error("{name} is {value}, outside the accepted range {allowed}")]
     ParameterOutOfRange { name: &'static str, value: String, allowed: String },
+    /// Raw tensors (the Open Inference Protocol, `v2`) that are not the contract's: a missing or unknown input, a
+    /// wrong datatype or shape, contents of the wrong size, a non-finite value.
+    #[error("input {input}: {reason}")]
+    InvalidTensor { input: String, reason: String },
 
     // ------------------------------------------------------------------ the server cannot take it now
     #[error("the server is at capacity ({reason}); retry after {retry_after_s} s")]
@@ -118,7 +122,7 @@ impl PredictError {
     pub fn kind(&self) -> ErrorKind {
         use PredictError::*;
         match self {
-            MalformedJson { .. } | InvalidRequest { .. } => ErrorKind::Malformed,
+            MalformedJson { .. } | InvalidRequest { .. } | InvalidTensor { .. } => ErrorKind::Malformed,
             UnknownModel { .. } | ModelVersionNotLoaded { .. } => ErrorKind::UnknownModel,
             NumSamplesOutOfRange { .. }
             | NoFrames
@@ -155,6 +159,7 @@ impl PredictError {
         let one = |path: &str, reason: String| vec![Detail::new(path, reason)];
         match self {
             InvalidRequest { path, reason } => one(path, reason.clone()),
+            InvalidTensor { input, reason } => one(input, reason.clone()),
             NumSamplesOutOfRange { max, .. } => one("num_samples", format!("must be in 1..={max}")),
             NoFrames => one("frames", "must not be empty".into()),
             TooManyFrames { limit, .. } => one("frames", format!("at most {limit} frames")),
@@ -252,6 +257,7 @@ code_table! {
     ShuttingDown => "shutting_down",
     InferenceTimeout => "inference_timeout",
     ParameterOutOfRange => "parameter_out_of_range",
+    InvalidTensor => "invalid_tensor",
     Inference => "inference_failed",
     Internal => "internal",
 }

@@ -6,6 +6,8 @@
 use std::collections::HashMap;
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures_util::{Stream, StreamExt};
@@ -240,18 +242,28 @@ pub struct GrpcState {
     /// end UNAVAILABLE, so that their clients move to another replica instead of holding this one until the drain
     /// timeout.
     streams_closing: tokio::sync::watch::Sender<bool>,
+    /// Set with health NOT_SERVING: the Open Inference Protocol's ServerReady answers false.
+    draining: Arc<AtomicBool>,
 }
 
 impl GrpcState {
     /// SERVING, for "" and the prediction service, until `draining`.
     pub async fn new(predictor: Predictor, config: GrpcConfig, shared: Shared) -> Self {
-        let st = GrpcState { predictor, health: HealthReporter::new(), config, shared, streams_closing: tokio::sync::watch::Sender::new(false) };
+        let st = GrpcState {
+            predictor,
+            health: HealthReporter::new(),
+            config,
+            shared,
+            streams_closing: tokio::sync::watch::Sender::new(false),
+            draining: Arc::new(AtomicBool::new(false)),
+        };
         st.set_health(ServingStatus::Serving).await;
         st
     }
 
     /// Draining: health NOT_SERVING (calls are still answered until the listener closes).
     pub async fn draining(&self) {
+        self.draining.store(true, Ordering::SeqCst);
         self.set_health(ServingStatus::NotServing).await;
     }
 
@@ -264,10 +276,10 @@ impl GrpcState {
 
 /// The gRPC calls being handled (an open stream counts once), as `pedcast_requests_in_flight{transport="grpc"}`;
 /// dropped with the call, also when the client cancels it.
-struct InFlight;
+pub(crate) struct InFlight;
 
 impl InFlight {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         gauge!(m::IN_FLIGHT, "transport" => "grpc").increment(1.0);
         InFlight
     }
@@ -281,10 +293,10 @@ impl Drop for InFlight {
 
 /// One request in the request metrics, with its code, or `Cancelled` when the call (or the stream it came on)
 /// was dropped before the answer.
-struct Recorded {
-    route: &'static str,
-    started: Instant,
-    answered: Option<(String, Code)>,
+pub(crate) struct Recorded {
+    pub(crate) route: &'static str,
+    pub(crate) started: Instant,
+    pub(crate) answered: Option<(String, Code)>,
 }
 
 impl Drop for Recorded {
@@ -450,6 +462,7 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: C
         tonic_reflection::server::Builder::configure()
             .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(crate::v2::grpc::pb::FILE_DESCRIPTOR_SET)
     };
     let reflection_v1 = reflection().build_v1()?;
     let reflection_v1alpha = reflection().build_v1alpha()?;
@@ -459,9 +472,22 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: C
         PredictorServer::new(state.clone()).max_decoding_message_size(state.config.max_recv_bytes).max_encoding_message_size(state.config.max_send_bytes),
         move |req: Request<()>| check_key(&keys, &req).map(|()| req),
     );
+    // The Open Inference Protocol (KServe V2) beside pedcast.v1, under the same keys and limits: src/v2/grpc.rs.
+    let keys = state.shared.keys.clone();
+    let v2 = tonic::service::interceptor::InterceptedService::new(
+        crate::v2::grpc::GrpcInferenceServiceServer::new(crate::v2::grpc::V2Service::new(
+            state.predictor.clone(),
+            state.shared.places.clone(),
+            state.draining.clone(),
+        ))
+        .max_decoding_message_size(state.config.max_recv_bytes)
+        .max_encoding_message_size(state.config.max_send_bytes),
+        move |req: Request<()>| check_key(&keys, &req).map(|()| req),
+    );
     let receive = state.shared.receive.clone();
     let app = tonic::service::Routes::new(health)
         .add_service(predictor)
+        .add_service(v2)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
         .prepare()
@@ -528,10 +554,10 @@ fn check_key(keys: &ApiKeys, req: &Request<()>) -> Result<(), Status> {
     })
 }
 
-/// A unary Predict's message is received under the receive budget and the minimum rate it shares with REST
+/// A unary Predict's (or V2 ModelInfer's) message is received under the receive budget and the minimum rate it shares with REST
 /// bodies (a stream's messages are bounded by its window and HTTP/2 flow control instead).
 fn receiving(receive: &ReceiveBudget, req: axum::extract::Request) -> axum::extract::Request {
-    if req.uri().path() != PREDICT {
+    if req.uri().path() != PREDICT && req.uri().path() != crate::v2::grpc::MODEL_INFER {
         return req;
     }
     req.map(|body| {

@@ -34,7 +34,8 @@ use crate::predict::Predictor;
 use crate::scene::{BatchRequest, PredictRequest};
 use crate::shutdown::{self, Drain, Shutdown};
 
-/// Every route of the API, as openapi.yaml must list it (a test holds the two together).
+/// Every route of the native API, as openapi.yaml must list it (a test holds the two together); the Open Inference
+/// Protocol's are `v2::http::ROUTES`, specified by that protocol.
 pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/v1/predict"),
     ("POST", "/v1/predict/batch"),
@@ -189,7 +190,7 @@ impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T>
     }
 }
 
-async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> {
+pub(crate) async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> {
     let limit = st.max_body_bytes;
     match axum::body::to_bytes(Body::new(st.receive.receive(body)), limit).await {
         Ok(bytes) => Ok(bytes),
@@ -209,7 +210,7 @@ async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> 
 
 /// The model a response was computed with, for the request metrics.
 #[derive(Clone)]
-struct ModelLabel(String);
+pub(crate) struct ModelLabel(pub(crate) String);
 
 fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -> Response {
     histogram!(m::SERIALIZATION_SECONDS).record(serialize_started.elapsed().as_secs_f64());
@@ -409,7 +410,9 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         .route("/v1/predict/batch", post(predict_batch))
         .route("/v1/synth", get(crate::viewer::synth).route_layer(middleware::from_fn_with_state(st.clone(), take_place)))
         .route("/v1/models", get(list_models))
-        .route("/v1/models/{name}", get(get_model));
+        .route("/v1/models/{name}", get(get_model))
+        // The Open Inference Protocol (KServe V2) beside the native API: src/v2/http.rs.
+        .merge(crate::v2::http::keyed_routes());
     if !st.metrics_elsewhere {
         keyed = keyed.route("/metrics", get(metrics_text));
     }
@@ -419,7 +422,12 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
     if st.keys.enabled() {
         keyed = keyed.route_layer(middleware::from_fn_with_state(st.clone(), require_key));
     }
-    let api = keyed.route("/healthz", get(healthz)).route("/readyz", get(readyz)).route("/openapi.yaml", get(openapi)).route("/", get(crate::viewer::index));
+    let api = keyed
+        .merge(crate::v2::http::open_routes())
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/openapi.yaml", get(openapi))
+        .route("/", get(crate::viewer::index));
     let make_id = MakeId { prefix: rand::random(), next: Arc::new(AtomicU64::new(1)) };
     let trace = TraceLayer::new_for_http()
         .make_span_with(|req: &axum::http::Request<Body>| {

@@ -5,6 +5,8 @@
 //! thin adapters over it, started and stopped together by `shutdown`; `model` is the ONNX Runtime engine that
 //! `cli` loads into the registry (the only module that touches `ort`); `json` is the REST spelling of the core's
 //! types. Both transports serve through `conn` (connections) and `admission` (bodies, places), and check `auth`.
+//! `v2` is the Open Inference Protocol (KServe V2) on raw tensors, served by both transports beside the native
+//! API (`v2::http`, `v2::grpc`) over `predict`'s `infer_tensors`.
 
 pub mod admission;
 pub mod auth;
@@ -28,5 +30,6 @@ pub mod sampling;
 pub mod scene;
 pub mod shutdown;
 pub mod synth;
+pub mod v2;
 pub mod validate;
 pub mod viewer;

@@ -14,7 +14,7 @@ use metrics::{counter, gauge, histogram};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use crate::contract::{self, DT, PRED_LEN};
-use crate::engine::{Engine, EngineError, ModelInput};
+use crate::engine::{Engine, EngineError, ModelInfo, ModelInput, OwnedModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::registry::{Registry, ReloadStatus};
@@ -326,6 +326,88 @@ fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         seed: p.seed,
         pedestrians,
         skipped: t.skipped.clone(),
+    }
+}
+
+/// Raw tensors of the contract (the Open Inference Protocol, `v2`) through the same admission, queue, running
+/// budget, inference slots, deadline and metrics as scenes.
+impl Predictor {
+    /// `pred` [B, S, N, 12, 2] for raw contract inputs, with the model that computed it. The transport has checked
+    /// the tensors' names, shapes and values (`v2::model_input`); here they are checked against the model (K),
+    /// costed like B scenes (`Work::of_sizes`) against the same limits, and take B places in the queue.
+    pub async fn infer_tensors(&self, model: Option<&str>, input: OwnedModelInput) -> Result<(ModelInfo, Vec<f32>), PredictError> {
+        let model = self.registry().resolve(model)?.clone();
+        let info = model.info().clone();
+        if input.b == 0 || input.n == 0 || input.m == 0 || input.s == 0 {
+            let reason = format!("B, N, M and S must be at least 1, got {}, {}, {}, {}", input.b, input.n, input.m, input.s);
+            return Err(PredictError::InvalidTensor { input: "inputs".into(), reason });
+        }
+        if let Err(EngineError::InputSize { input: name, got, expected }) = input.as_input().check(info.noise_dim) {
+            let reason = format!("has {got} values, its shape needs {expected} (noise's last axis K is {} for model {})", info.noise_dim, info.name);
+            return Err(PredictError::InvalidTensor { input: name.into(), reason });
+        }
+        let limit = self.limits().max_batch_scenes;
+        if input.b > limit {
+            return Err(PredictError::TooManyScenes { count: input.b, limit });
+        }
+        let work = Work::of_sizes(input.b, input.n, input.m, input.s, info.uses_social, info.uses_vehicles);
+        work.check(&info.name, self.limits())?;
+        let _admitted = self.admit(input.b)?;
+        let name = info.name.clone();
+        let pred = self
+            .run_admitted(work.pair_samples, move |deadline| {
+                let started = Instant::now();
+                let pred = model.run_until(&input.as_input(), deadline).map_err(|source| match source {
+                    EngineError::DeadlineExceeded { seconds } => PredictError::InferenceTimeout { model: name.clone(), seconds },
+                    source => PredictError::Inference { model: name.clone(), source },
+                })?;
+                if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
+                    return Err(PredictError::Inference { model: name, source: EngineError::NonFiniteOutput { index: i } });
+                }
+                histogram!(m::INFERENCE_SECONDS, "model" => name).record(started.elapsed().as_secs_f64());
+                Ok(pred)
+            })
+            .await?;
+        Ok((info, pred))
+    }
+
+    /// `run` on the blocking pool under the inference deadline, once `cost` fits the running budget and an
+    /// inference slot is free: the queue of `queue_and_infer`, for work that is not a scene.
+    async fn run_admitted<T: Send + 'static>(
+        &self,
+        cost: u64,
+        run: impl FnOnce(Option<Instant>) -> Result<T, PredictError> + Send + 'static,
+    ) -> Result<T, PredictError> {
+        let waited = Instant::now();
+        let queued = Queued::new();
+        let cost = cost.clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32;
+        let (budget, slots) = (self.inner.running_cost.clone(), self.inner.slots.clone());
+        let slot = tokio::time::timeout(self.inner.config.queue_timeout, async move {
+            let budget = budget.acquire_many_owned(cost).await?;
+            let slot = slots.acquire_owned().await?;
+            Ok::<_, tokio::sync::AcquireError>((budget, slot))
+        })
+        .await;
+        drop(queued);
+        histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
+        let slot = match slot {
+            Ok(Ok(slot)) => slot,
+            Ok(Err(_closed)) => return Err(PredictError::ShuttingDown),
+            Err(_elapsed) => {
+                counter!(m::REJECTED, "reason" => "queue_timeout").increment(1);
+                return Err(PredictError::Overloaded { reason: "queue wait timed out", retry_after_s: 1 });
+            }
+        };
+        let timeout = self.inner.config.inference_timeout;
+        let joined = tokio::task::spawn_blocking(move || {
+            let _slot_and_budget = slot;
+            gauge!(m::INFERENCES_RUNNING).increment(1.0);
+            let out = run(timeout.map(|t| Instant::now() + t));
+            gauge!(m::INFERENCES_RUNNING).decrement(1.0);
+            out
+        })
+        .await;
+        joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
     }
 }
 

@@ -156,6 +156,17 @@ impl Work {
         Work { pedestrians: n, partners, pairs, pair_samples: t.num_samples as u64 * pairs.max(n) }
     }
 
+    /// What raw tensors of B scenes with N pedestrians, M vehicles and S samples each cost (the Open Inference
+    /// Protocol's `infer`, `v2`): B scenes' pairs, times the samples, as `of` counts them for one scene (every
+    /// vehicle counts, masked or not: the model looks at all M).
+    pub fn of_sizes(b: usize, n: usize, m: usize, s: usize, social: bool, vehicles: bool) -> Work {
+        let (b, n, m, s) = (b as u64, n as u64, m as u64, s as u64);
+        let partners = if social { n } else { 0 } + if vehicles { m } else { 0 };
+        let pedestrians = b.saturating_mul(n);
+        let pairs = pedestrians.saturating_mul(partners);
+        Work { pedestrians, partners, pairs, pair_samples: s.saturating_mul(pairs.max(pedestrians)) }
+    }
+
     /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which and by how much.
     pub fn check(&self, model: &str, limits: &Limits) -> Result<(), PredictError> {
         if self.pairs > limits.max_scene_pairs {
