@@ -2,7 +2,8 @@
 # Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
 # the Python environment .venv from training/requirements.txt, .venv-examples (grpcio, for
 # examples/fleet_sim.py) from examples/requirements.txt, and .venv-conformance (schemathesis, for
-# tests/conformance.rs) from tests/conformance/requirements.txt.
+# tests/conformance.rs) from tests/conformance/requirements.txt, and .venv-v2 (tritonclient and onnxruntime, for
+# tests/v2.rs) from tests/v2/requirements.txt.
 
 PYTHON ?= python3
 ORT_VERSION := $(shell cat scripts/ort-version)
@@ -10,9 +11,10 @@ ORT_LIB := .ort/libonnxruntime.so.$(ORT_VERSION)
 VENV_STAMP := .venv/.installed
 EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
+V2_VENV_STAMP := .venv-v2/.installed
 CARGO ?= cargo
 
-.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
+.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -20,7 +22,7 @@ ARGS ?=
 run: build
 	./target/release/pedcast serve $(ARGS)
 
-test: ort venv venv-examples venv-conformance
+test: ort venv venv-examples venv-conformance venv-v2
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
 
@@ -103,6 +105,15 @@ $(CONFORMANCE_VENV_STAMP): tests/conformance/requirements.txt
 	.venv-conformance/bin/python -m pip install --quiet -r tests/conformance/requirements.txt
 	touch $@
 
+# tests/v2.rs runs tests/v2/check.py (the Open Inference Protocol through the real tritonclient) from this environment.
+venv-v2: $(V2_VENV_STAMP)
+
+$(V2_VENV_STAMP): tests/v2/requirements.txt
+	test -x .venv-v2/bin/python || $(PYTHON) -m venv .venv-v2
+	.venv-v2/bin/python -m pip install --quiet --upgrade pip
+	.venv-v2/bin/python -m pip install --quiet -r tests/v2/requirements.txt
+	touch $@
+
 venv: $(VENV_STAMP)
 
 $(VENV_STAMP): training/requirements.txt
@@ -114,6 +125,11 @@ $(VENV_STAMP): training/requirements.txt
 # Load test of pedcast against the Python reference server of ../shared/bench (needs wrk and ../shared).
 bench: build
 	scripts/bench.sh
+
+# pedcast's V2 infer beside Seldon MLServer on the same ONNX file and body (needs wrk, ../shared/bench/mlserver and
+# .venv-mls; bench/results-v2.md).
+bench-v2: build
+	scripts/bench-v2.sh
 
 # The example scenes, from the synthetic scene generator.
 examples: build

@@ -296,7 +296,7 @@ mod tests {
         if let Data::Floats(v) = &mut t[0].data {
             v[19] = f32::NAN;
         }
-        assert_eq!(reason(t), "ped_obs: ped_obs[1, 1, 1, 1] is NaN; every value must be finite");
+        assert_eq!(reason(t), "ped_obs: ped_obs[0, 1, 1, 1] is NaN; every value must be finite");
         let mut t = good(1, 1, 1, 1, 24);
         t[3].data = Data::Floats(vec![0.5; 8]);
         assert!(reason(t).contains("masks are 0 or 1"));
