@@ -56,12 +56,12 @@ $(DEPLOY_VENV_STAMP): docker/requirements.txt
 k8s-check:
 	PYTHON=$(PYTHON) docker/k8s/check.sh
 
-# The habits CI keeps (.ci/run): formatted (the fuzz crate too), no clippy warnings, ruff-clean Python (training, the schemathesis hooks, docker/).
+# The habits CI keeps (.ci/run): formatted (the fuzz crate too), no clippy warnings, ruff-clean Python (training, the schemathesis hooks, the V2 check, docker/).
 lint: venv
 	$(CARGO) fmt --check
 	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check training tests/conformance docker
+	.venv/bin/ruff check training tests/conformance tests/v2 docker
 
 # The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), each for FUZZ_SECONDS from the committed corpus
 # fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a failing input to

@@ -38,7 +38,7 @@ def tensors(rng, b, n, m, s, k):
     veh_mask = np.ones((b, m, 8), np.float32)
     veh_mask[0, 0, 0] = 0.0
     noise = rng.standard_normal((b, s, n, k)).astype(np.float32)
-    return dict(ped_obs=ped_obs, ped_mask=ped_mask, veh_obs=veh_obs, veh_mask=veh_mask, noise=noise)
+    return {"ped_obs": ped_obs, "ped_mask": ped_mask, "veh_obs": veh_obs, "veh_mask": veh_mask, "noise": noise}
 
 
 def reference(path):
