@@ -276,13 +276,13 @@ components:
   # schemathesis holds every error answer to these.
   responses:
     BadRequest:
-      description: 'Malformed JSON (`malformed_json`) or a body (or query) that does not fit the schema (`invalid_request`, with the path).'
+      description: 'Malformed JSON (`malformed_json`) or a body (or query) that does not fit the schema (`invalid_request`, with the path). `invalid_tensor` is the code of the Open Inference Protocol''s routes (`/v2/...`, specified by that protocol, not here), listed so that every code of the core is under its status.'
       content:
         application/json:
           schema:
             allOf:
               - { $ref: '#/components/schemas/Error' }
-              - { properties: { error: { properties: { code: { enum: [malformed_json, invalid_request] } } } } }
+              - { properties: { error: { properties: { code: { enum: [malformed_json, invalid_request, invalid_tensor] } } } } }
     NotFound:
       description: 'Unknown model (`unknown_model`), a `name@version` whose version is not the loaded one (`model_version_not_loaded`), or an unknown route (`route_not_found`).'
       content:
