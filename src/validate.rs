@@ -705,5 +705,9 @@ mod tests {
         let e = w.check("m", &l(5, 120)).unwrap_err();
         assert_eq!(e.code(), "too_many_pairs");
         assert!(e.to_string().contains("6 pairs (2 pedestrians × 3 agents each looks at)"), "{e}");
+        // raw tensors of the same sizes cost the same; B scenes cost B times one
+        assert_eq!(Work::of_sizes(1, 2, 1, 20, true, true), w);
+        assert_eq!(Work::of_sizes(1, 2, 1, 20, false, false), Work::of(&t, false, false));
+        assert_eq!(Work::of_sizes(3, 2, 1, 20, true, true), Work { pedestrians: 6, partners: 3, pairs: 18, pair_samples: 360 });
     }
 }
