@@ -16,7 +16,7 @@ use tokio::sync::{oneshot, OwnedSemaphorePermit, Semaphore};
 
 use crate::batch::{BatchConfig, BatchKey, Packed, SceneInput, Waiting};
 use crate::contract::{self, DT, PRED_LEN};
-use crate::engine::{Engine, EngineError, ModelInput};
+use crate::engine::{Engine, EngineError, ModelInfo, ModelInput, OwnedModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::registry::{Registry, ReloadStatus};
@@ -252,7 +252,11 @@ impl Predictor {
 
     /// A scene's share of the running budget, in permits: its pair-samples, within what the budget can give.
     fn cost_permits(&self, p: &Prepared) -> u32 {
-        p.work.pair_samples.clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32
+        self.budget_permits(p.work.pair_samples)
+    }
+
+    fn budget_permits(&self, pair_samples: u64) -> u32 {
+        pair_samples.clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32
     }
 
     /// Waits for the scene's share of the running budget and an inference slot, then infers on the blocking pool
@@ -261,9 +265,22 @@ impl Predictor {
         if self.inner.config.batching.enabled() && p.tensors.n() > 0 {
             return self.queue_and_infer_batched(p).await;
         }
+        let (cost, work) = (self.cost_permits(&p), Some((p.work.pair_samples, p.model.clone())));
+        self.run_admitted(cost, work, move |deadline, parallel| infer(&p, deadline, parallel)).await
+    }
+
+    /// `run` on the blocking pool under the inference deadline, once `cost` (permits of the running budget) fits
+    /// and an inference slot is free; for a scene (`scene`: its pair-samples and model) large enough, on all cores
+    /// when they are idle (`run`'s second argument). Dropping the future while it waits gives the place back.
+    async fn run_admitted<T: Send + 'static>(
+        &self,
+        cost: u32,
+        scene: Option<(u64, Arc<dyn Engine>)>,
+        run: impl FnOnce(Option<Instant>, bool) -> Result<T, PredictError> + Send + 'static,
+    ) -> Result<T, PredictError> {
         let waited = Instant::now();
         let queued = Queued::new();
-        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(self.cost_permits(&p))).await;
+        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(cost)).await;
         drop(queued);
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let slot = match slot {
@@ -272,11 +289,12 @@ impl Predictor {
             Err(_elapsed) => return Err(queue_timed_out()),
         };
         let timeout = self.inner.config.inference_timeout;
-        let idle_cores = self.idle_cores(&p);
+        let idle_cores = scene.and_then(|(pair_samples, model)| self.idle_cores(pair_samples, &*model));
         let joined = tokio::task::spawn_blocking(move || {
-            let _slot_and_budget = slot;
+            let parallel = idle_cores.is_some();
+            let _slots_and_budget = (slot, idle_cores);
             gauge!(m::INFERENCES_RUNNING).increment(1.0);
-            let out = infer(&p, timeout.map(|t| Instant::now() + t), idle_cores.is_some());
+            let out = run(timeout.map(|t| Instant::now() + t), parallel);
             gauge!(m::INFERENCES_RUNNING).decrement(1.0);
             out
         })
@@ -287,10 +305,10 @@ impl Predictor {
 
     /// The other cores' inference slots, for a scene large enough to run on all of them, when all are free (so
     /// nothing waits for them); the scene's own slot is already held.
-    fn idle_cores(&self, p: &Prepared) -> Option<OwnedSemaphorePermit> {
+    fn idle_cores(&self, pair_samples: u64, model: &dyn Engine) -> Option<OwnedSemaphorePermit> {
         let min_cost = self.inner.config.parallel_min_cost;
-        let threads = p.model.parallelism().min(self.inner.config.concurrency.max(1));
-        if min_cost == 0 || p.work.pair_samples < min_cost || threads < 2 {
+        let threads = model.parallelism().min(self.inner.config.concurrency.max(1));
+        if min_cost == 0 || pair_samples < min_cost || threads < 2 {
             return None;
         }
         self.inner.slots.clone().try_acquire_many_owned(threads as u32 - 1).ok()
@@ -363,7 +381,7 @@ impl Predictor {
         });
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let timeout = self.inner.config.inference_timeout;
-        let idle_cores = if others.is_empty() { self.idle_cores(&prepared) } else { None };
+        let idle_cores = if others.is_empty() { self.idle_cores(prepared.work.pair_samples, &*prepared.model) } else { None };
         let joined = tokio::task::spawn_blocking(move || {
             let parallel = idle_cores.is_some();
             let _slots_and_budget = (slot, idle_cores, joined_budget);
@@ -519,6 +537,47 @@ fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         seed: p.seed,
         pedestrians,
         skipped: t.skipped.clone(),
+    }
+}
+
+/// Raw tensors of the contract (the Open Inference Protocol, `v2`) through the same admission, queue, running
+/// budget, inference slots, deadline and metrics as scenes.
+impl Predictor {
+    /// `pred` [B, S, N, 12, 2] for raw contract inputs, with the model that computed it. The transport has checked
+    /// the tensors' names, shapes and values (`v2::model_input`); here they are checked against the model (K),
+    /// costed like B scenes (`Work::of_sizes`) against the same limits, and take B places in the queue.
+    pub async fn infer_tensors(&self, model: Option<&str>, input: OwnedModelInput) -> Result<(ModelInfo, Vec<f32>), PredictError> {
+        let model = self.registry().resolve(model)?.clone();
+        let info = model.info().clone();
+        if input.b == 0 || input.n == 0 || input.m == 0 || input.s == 0 {
+            let reason = format!("B, N, M and S must be at least 1, got {}, {}, {}, {}", input.b, input.n, input.m, input.s);
+            return Err(PredictError::InvalidTensor { input: "inputs".into(), reason });
+        }
+        if let Err(EngineError::InputSize { input: name, got, expected }) = input.as_input().check(info.noise_dim) {
+            let reason = format!("has {got} values, its shape needs {expected} (noise's last axis K is {} for model {})", info.noise_dim, info.name);
+            return Err(PredictError::InvalidTensor { input: name.into(), reason });
+        }
+        let limit = self.limits().max_batch_scenes;
+        if input.b > limit {
+            return Err(PredictError::TooManyScenes { count: input.b, limit });
+        }
+        let work = Work::of_sizes(input.b, input.n, input.m, input.s, info.uses_social, info.uses_vehicles);
+        work.check(&info.name, self.limits())?;
+        let _admitted = self.admit(input.b)?;
+        let name = info.name.clone();
+        let cost = self.budget_permits(work.pair_samples);
+        let pred = self
+            .run_admitted(cost, None, move |deadline, _| {
+                let started = Instant::now();
+                let pred = model.run_until(&input.as_input(), deadline).map_err(|source| engine_failed(&name, source))?;
+                if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
+                    return Err(PredictError::Inference { model: name, source: EngineError::NonFiniteOutput { index: i } });
+                }
+                histogram!(m::INFERENCE_SECONDS, "model" => name).record(started.elapsed().as_secs_f64());
+                Ok(pred)
+            })
+            .await?;
+        Ok((info, pred))
     }
 }
 

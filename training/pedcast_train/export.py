@@ -18,7 +18,7 @@ import onnx
 import torch
 
 from . import models
-from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, ContractModel, example_inputs, metadata
+from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, PRED_LEN, ContractModel, example_inputs, metadata
 from .parity import check_parity
 
 OPSET = 17
@@ -37,12 +37,22 @@ def export(model: ContractModel, out: Path, trained_on: str) -> None:
     if present != list(INPUTS):
         raise RuntimeError(f"{out}: graph inputs are {present}, the contract needs {list(INPUTS)}: tie every "
                            f"input into the graph (contract.tie)")
+    pin_output_shape(proto)
     del proto.metadata_props[:]
     for key, value in metadata(model, trained_on).items():
         proto.metadata_props.add(key=key, value=value)
     proto.producer_name = "pedcast-training"
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))
+
+
+def pin_output_shape(proto: onnx.ModelProto) -> None:
+    """`pred`'s step and coordinate axes as the static 12 and 2 of the contract: the exporter can leave them as
+    symbols (`Addpred_dim_3`) when the last op is an Add of two dynamic shapes."""
+    dims = next(o for o in proto.graph.output if o.name == OUTPUT).type.tensor_type.shape.dim
+    for axis, size in ((3, PRED_LEN), (4, 2)):
+        dims[axis].Clear()
+        dims[axis].dim_value = size
 
 
 def main(argv: list[str] | None = None) -> int:

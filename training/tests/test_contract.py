@@ -58,6 +58,9 @@ def test_metadata_and_signature(model):
     shapes = {i.name: i.shape for i in sess.get_inputs()}
     assert all(isinstance(d, str) for d in shapes["ped_obs"][:2]) and shapes["ped_obs"][2:] == [8, 2]
     assert all(isinstance(d, str) for d in shapes["noise"][:3])
+    # the output's step and coordinate axes are static, as the contract's [B, S, N, 12, 2] says (V2 metadata and
+    # tritonclient read them from the graph)
+    assert sess.get_outputs()[0].shape[3:] == [12, 2]
 
 
 def test_shape_and_finite(model):
