@@ -9,6 +9,12 @@ info:
     Frames may come at any rate: they are resampled onto the model's 8 observation steps t0 - 0.4 k s
     (k = 7..0), t0 being the last frame's time, and must cover t0 - 2.8 s.
     Every failure answers an `Error` object with a stable `code`.
+
+    Compression: every answer of 32 bytes or more comes in gzip or zstd when `Accept-Encoding` names one
+    (`Content-Encoding` says which; `Vary: Accept-Encoding`). Request bodies may be sent in gzip or zstd
+    (`Content-Encoding`); the size limit (413 `body_too_large`) applies to the decoded body, and another coding
+    is refused with 415 `unsupported_content_encoding`.
+    Tracing: with `--otlp-endpoint`, a W3C `traceparent` header makes the request's spans part of the caller's trace.
 servers:
   - url: http://localhost:8080
 # No key unless the server runs with --api-keys-file (then the routes that list 401 need one).
@@ -117,6 +123,7 @@ paths:
         '404': { $ref: '#/components/responses/NotFound' }
         '408': { $ref: '#/components/responses/Timeout' }
         '413': { $ref: '#/components/responses/TooLarge' }
+        '415': { $ref: '#/components/responses/UnsupportedEncoding' }
         '422': { $ref: '#/components/responses/Unprocessable' }
         '500': { $ref: '#/components/responses/Internal' }
         '503': { $ref: '#/components/responses/Unavailable' }
@@ -143,6 +150,7 @@ paths:
         '400': { $ref: '#/components/responses/BadRequest' }
         '408': { $ref: '#/components/responses/Timeout' }
         '413': { $ref: '#/components/responses/TooLarge' }
+        '415': { $ref: '#/components/responses/UnsupportedEncoding' }
         '422': { $ref: '#/components/responses/Unprocessable' }
         '500': { $ref: '#/components/responses/Internal' }
         '503': { $ref: '#/components/responses/Unavailable' }
@@ -310,13 +318,23 @@ components:
               - { $ref: '#/components/schemas/Error' }
               - { properties: { error: { properties: { code: { enum: [body_timeout] } } } } }
     TooLarge:
-      description: 'The body exceeds the size limit (`body_too_large`).'
+      description: 'The body exceeds the size limit (`body_too_large`); for a gzip or zstd body, its decoded size does.'
       content:
         application/json:
           schema:
             allOf:
               - { $ref: '#/components/schemas/Error' }
               - { properties: { error: { properties: { code: { enum: [body_too_large] } } } } }
+    UnsupportedEncoding:
+      description: 'The body comes in a content coding other than gzip or zstd (`unsupported_content_encoding`); `Accept-Encoding` lists those taken.'
+      headers:
+        Accept-Encoding: { schema: { type: string, const: 'gzip, zstd' } }
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [unsupported_content_encoding] } } } } }
     Unprocessable:
       description: 'A scene that breaks a rule; the code says which one.'
       content:
@@ -539,6 +557,7 @@ components:
                 - method_not_allowed
                 - api_key_missing
                 - api_key_unknown
+                - unsupported_content_encoding
                 - unknown_model
                 - model_version_not_loaded
                 - num_samples_out_of_range

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use futures_util::{Stream, StreamExt};
 use metrics::{counter, gauge, histogram};
 use prost::Message;
+use tonic::codec::CompressionEncoding;
 use tonic::{Code, Request, Response, Status, Streaming};
 use tonic_health::pb::health_server::HealthServer;
 use tonic_health::server::{HealthReporter, HealthService};
@@ -456,7 +457,16 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: C
     let health = HealthServer::new(HealthService::from_health_reporter(state.health.clone()));
     let keys = state.shared.keys.clone();
     let predictor = tonic::service::interceptor::InterceptedService::new(
-        PredictorServer::new(state.clone()).max_decoding_message_size(state.config.max_recv_bytes).max_encoding_message_size(state.config.max_send_bytes),
+        // gzip and zstd both ways, per call: a request message may come compressed (its decoded size is held to
+        // --grpc-max-recv-bytes as it is decoded: RESOURCE_EXHAUSTED beyond), and an answer is compressed when the
+        // client's grpc-accept-encoding names one of them.
+        PredictorServer::new(state.clone())
+            .max_decoding_message_size(state.config.max_recv_bytes)
+            .max_encoding_message_size(state.config.max_send_bytes)
+            .accept_compressed(CompressionEncoding::Gzip)
+            .accept_compressed(CompressionEncoding::Zstd)
+            .send_compressed(CompressionEncoding::Gzip)
+            .send_compressed(CompressionEncoding::Zstd),
         move |req: Request<()>| check_key(&keys, &req).map(|()| req),
     );
     let receive = state.shared.receive.clone();

@@ -19,6 +19,8 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::CompressionLayer;
+use tower_http::decompression::RequestDecompressionLayer;
 use tower_http::request_id::{MakeRequestId, PropagateRequestIdLayer, RequestId, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
 use tower_http::LatencyUnit;
@@ -94,12 +96,14 @@ pub enum ApiError {
     RouteNotFound { method: String, path: String },
     #[error("method {method} is not allowed on {path}")]
     MethodNotAllowed { method: String, path: String },
+    #[error("the request body is encoded as {encoding:?}; send it as is, or as gzip or zstd (Content-Encoding)")]
+    UnsupportedEncoding { encoding: String },
 }
 
 impl ApiError {
     /// The codes of the HTTP-only cases; the core's are `PredictError::CODES`.
     pub const CODES: &'static [&'static str] =
-        &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed", "api_key_missing", "api_key_unknown"];
+        &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed", "api_key_missing", "api_key_unknown", "unsupported_content_encoding"];
 
     pub fn code(&self) -> &'static str {
         match self {
@@ -109,6 +113,7 @@ impl ApiError {
             ApiError::RouteNotFound { .. } => Self::CODES[2],
             ApiError::MethodNotAllowed { .. } => Self::CODES[3],
             ApiError::Auth(e) => e.code(),
+            ApiError::UnsupportedEncoding { .. } => Self::CODES[6],
         }
     }
 
@@ -121,6 +126,7 @@ impl ApiError {
             ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Auth(_) => StatusCode::UNAUTHORIZED,
+            ApiError::UnsupportedEncoding { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
         }
     }
 
@@ -150,6 +156,10 @@ impl IntoResponse for ApiError {
             ApiError::Auth(_) => {
                 resp.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer realm=\"pedcast\""));
             }
+            // RFC 9110 §15.5.16: a 415 for a content coding lists the codings the server takes.
+            ApiError::UnsupportedEncoding { .. } => {
+                resp.headers_mut().insert(header::ACCEPT_ENCODING, HeaderValue::from_static(REQUEST_ENCODINGS));
+            }
             _ => {}
         }
         resp
@@ -176,6 +186,11 @@ impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T>
     type Rejection = ApiError;
 
     async fn from_request(req: Request, st: &AppState) -> Result<Self, ApiError> {
+        // `decompress` (RequestDecompressionLayer) has decoded gzip and zstd bodies and removed their header; any
+        // other coding is still named here.
+        if let Some(encoding) = req.headers().get(header::CONTENT_ENCODING).filter(|v| !v.as_bytes().eq_ignore_ascii_case(b"identity")) {
+            return Err(ApiError::UnsupportedEncoding { encoding: String::from_utf8_lossy(encoding.as_bytes()).into_owned() });
+        }
         let bytes = read_body(req.into_body(), st).await?;
         let place = st.places.take()?;
         let parsed = if bytes.len() <= PARSE_INLINE_MAX {
@@ -189,6 +204,12 @@ impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T>
     }
 }
 
+/// The content codings a request body may come in (`Content-Encoding`), besides none.
+pub const REQUEST_ENCODINGS: &str = "gzip, zstd";
+
+/// A body as it arrives, or decoded from gzip or zstd as it arrives: the size limit, the receive budget and the
+/// rate apply to the decoded bytes, so that a small compressed body that inflates past `--max-body-bytes` is
+/// refused with 413 once the limit's worth has been decoded, never decoded whole.
 async fn read_body(body: Body, st: &AppState) -> Result<bytes::Bytes, ApiError> {
     let limit = st.max_body_bytes;
     match axum::body::to_bytes(Body::new(st.receive.receive(body)), limit).await {
@@ -436,6 +457,10 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         .layer(middleware::from_fn(track))
         .layer(middleware::from_fn_with_state(st.clone(), close_when_draining))
         .layer(ServiceBuilder::new().layer(SetRequestIdLayer::x_request_id(make_id)).layer(trace).layer(PropagateRequestIdLayer::x_request_id()))
+        // Answers in gzip or zstd when the client accepts one (Accept-Encoding), bodies decoded from them
+        // (Content-Encoding; `JsonBody` refuses other codings with 415 and reads the decoded bytes under the limit).
+        .layer(compression())
+        .layer(RequestDecompressionLayer::new().gzip(true).zstd(true).pass_through_unaccepted(true))
         // Outermost: an oversized or garbled id never reaches the logs or the answer.
         .layer(middleware::from_fn(sanitize_request_id));
     let api = match cors(&st.cors_origins) {
@@ -444,6 +469,12 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
         None => api,
     };
     api.with_state(st)
+}
+
+/// gzip or zstd answers for clients that accept them (tower-http's default predicate: not for bodies under 32
+/// bytes, images, gRPC or event streams), at the default levels (gzip 6, zstd 3).
+fn compression() -> CompressionLayer {
+    CompressionLayer::new().gzip(true).zstd(true)
 }
 
 /// Answers preflights and adds the CORS headers for the allowed origins, nothing for others.
@@ -456,7 +487,14 @@ fn cors(origins: &[HeaderValue]) -> Option<tower_http::cors::CorsLayer> {
         CorsLayer::new()
             .allow_origin(AllowOrigin::list(origins.iter().cloned()))
             .allow_methods([Method::GET, Method::POST])
-            .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION, header::HeaderName::from_static("x-request-id")])
+            .allow_headers([
+                header::CONTENT_TYPE,
+                header::CONTENT_ENCODING,
+                header::AUTHORIZATION,
+                header::HeaderName::from_static("x-request-id"),
+                header::HeaderName::from_static("traceparent"),
+                header::HeaderName::from_static("tracestate"),
+            ])
             .expose_headers([header::RETRY_AFTER, header::HeaderName::from_static("x-request-id")])
             .max_age(Duration::from_secs(600)),
     )
@@ -464,7 +502,9 @@ fn cors(origins: &[HeaderValue]) -> Option<tower_http::cors::CorsLayer> {
 
 /// The router of `--metrics-addr`: `/metrics` alone, without keys (keep that address off the public network).
 pub fn metrics_router(handle: PrometheusHandle) -> Router {
-    Router::new().route("/metrics", get(move || async move { ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], handle.render()).into_response() }))
+    Router::new()
+        .route("/metrics", get(move || async move { ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], handle.render()).into_response() }))
+        .layer(compression())
 }
 
 /// Serves until `shutdown`, then drains (`shutdown::serve_and_drain`): `/readyz` answers 503 from the start of
