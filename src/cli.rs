@@ -6,8 +6,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use tracing_subscriber::EnvFilter;
-
 use axum::http::HeaderValue;
 
 use crate::admission::{Places, ReceiveBudget};
@@ -21,23 +19,16 @@ use crate::registry::ReloadStatus;
 use crate::reload::Reload;
 use crate::scene::PredictRequest;
 use crate::shutdown::{Drain, Shutdown};
-use crate::{eval, grpc, json, model, synth};
-
-pub fn init_tracing(format: LogFormat, filter: &str) {
-    let filter = EnvFilter::try_new(filter).unwrap_or_else(|_| EnvFilter::new("info"));
-    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi);
-    let _ = match format {
-        LogFormat::Human => builder.try_init(),
-        LogFormat::Json => builder.json().flatten_event(true).with_current_span(true).try_init(),
-    };
-}
+use crate::{eval, grpc, json, model, synth, telemetry};
 
 /// Executes a command; `Ok(code)` is the process exit status.
 pub fn execute(cli: Cli) -> anyhow::Result<u8> {
-    init_tracing(cli.log_format, &cli.log);
+    // `serve` installs its own, in its runtime (the OTLP exporter's client lives there).
+    if !matches!(cli.command, Command::Serve(_)) {
+        telemetry::init(cli.log_format, &cli.log, None)?;
+    }
     match cli.command {
-        Command::Serve(args) => serve(*args),
+        Command::Serve(args) => serve(*args, cli.log_format, &cli.log),
         Command::Predict(args) => predict(args),
         Command::Models(args) => models(args),
         Command::Synth(args) => synth_cmd(args),
@@ -60,8 +51,12 @@ fn probe_cmd(args: ProbeArgs) -> anyhow::Result<u8> {
     }
 }
 
-fn serve(args: ServeArgs) -> anyhow::Result<u8> {
+fn serve(args: ServeArgs, log_format: LogFormat, log: &str) -> anyhow::Result<u8> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
+    let telemetry = {
+        let _in_runtime = runtime.enter();
+        telemetry::init(log_format, log, args.otlp_endpoint.as_deref())?
+    };
     let stop = runtime.block_on(async move {
         let metrics = crate::metrics::install();
         let files = conn::raise_file_limit();
@@ -158,7 +153,10 @@ fn serve(args: ServeArgs) -> anyhow::Result<u8> {
         grpc_result.context("the gRPC server task failed")??;
         tracing::info!("stopped");
         Ok(Stop::Drained)
-    })?;
+    });
+    // After the drain, while the runtime still runs: the spans of the last requests are exported.
+    telemetry.shutdown();
+    let stop = stop?;
     if stop == Stop::BeforeLoaded {
         // The model load still running in the blocking pool is not waited for (dropping the runtime would).
         runtime.shutdown_background();

@@ -150,6 +150,10 @@ pub struct ServeArgs {
     /// Serve `/metrics` on this address only (without API keys) instead of on the REST listener.
     #[arg(long, env = "PEDCAST_METRICS_ADDR")]
     pub metrics_addr: Option<SocketAddr>,
+    /// Export OpenTelemetry spans of every request over OTLP/gRPC to this collector, e.g. `http://collector:4317`;
+    /// a request's `traceparent` (W3C) is then its parent. Off by default: no exporter, nothing installed.
+    #[arg(long, env = "PEDCAST_OTLP_ENDPOINT")]
+    pub otlp_endpoint: Option<String>,
     #[command(flatten)]
     pub grpc: GrpcArgs,
     #[command(flatten)]

@@ -28,6 +28,7 @@ use crate::metrics as m;
 use crate::predict::Predictor;
 use crate::scene::{self, AgentId, AgentKind, Forecast};
 use crate::shutdown::{self, Drain, Shutdown};
+use crate::telemetry;
 
 /// The generated messages, client and server of `pedcast.v1` (from build.rs, into OUT_DIR).
 pub mod pb {
@@ -301,18 +302,22 @@ impl Drop for Recorded {
 async fn predict_one(predictor: &Predictor, places: &Places, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
     let mut recorded = Recorded { route, started: Instant::now(), answered: None };
     let request_id = req.request_id.clone();
-    let span = tracing::debug_span!("grpc", method = route, request_id = %request_id);
+    // One per message, under the call's span (`call_span`): a stream's messages are siblings.
+    let span = tracing::debug_span!("predict", method = route, request_id = %request_id, model = tracing::field::Empty, code = tracing::field::Empty);
     let answer = match places.take() {
-        Ok(_place) => predictor.predict(to_core(req)).instrument(span).await,
+        Ok(_place) => predictor.predict(to_core(req)).instrument(span.clone()).await,
         Err(e) => Err(e),
     };
     match answer {
         Ok(forecast) => {
+            span.record("model", forecast.model.as_str()).record("code", "Ok");
             recorded.answered = Some((forecast.model.clone(), Code::Ok));
-            Ok(to_pb(request_id, forecast))
+            // The message the handler returns; tonic encodes it (protobuf, compression) as the answer is sent.
+            Ok(tracing::debug_span!(parent: &span, "serialize", format = "protobuf").in_scope(|| to_pb(request_id, forecast)))
         }
         Err(e) => {
             let status = status_of(&e);
+            span.record("code", tracing::field::debug(status.code()));
             recorded.answered = Some(("none".to_string(), status.code()));
             Err((request_id, status))
         }
@@ -371,15 +376,17 @@ impl PredictorRpc for GrpcState {
         let send_timeout = self.config.stream_send_timeout;
         let mut closing = self.streams_closing.subscribe();
         let closing_now = closing.clone();
-        let mut answers =
-            request
-                .into_inner()
-                .take_until(Box::pin(async move {
-                    let _ = closing.wait_for(|closing| *closing).await;
-                }))
-                .map(move |msg| {
-                    let (predictor, places) = (predictor.clone(), places.clone());
-                    AbortOnDrop(tokio::spawn(async move {
+        // The call's span, for the requests' tasks (spawned, so not under it by themselves).
+        let call = tracing::Span::current();
+        let mut answers = request
+            .into_inner()
+            .take_until(Box::pin(async move {
+                let _ = closing.wait_for(|closing| *closing).await;
+            }))
+            .map(move |msg| {
+                let (predictor, places, call) = (predictor.clone(), places.clone(), call.clone());
+                AbortOnDrop(tokio::spawn(
+                    async move {
                         match msg {
                             Ok(req) => Ok(predict_one(&predictor, &places, PREDICT_STREAM, req).await.unwrap_or_else(|(request_id, status)| {
                                 pb::PredictResponse { request_id, error: Some(rpc_status(&status)), ..Default::default() }
@@ -387,9 +394,11 @@ impl PredictorRpc for GrpcState {
                             // The stream itself broke (e.g. a message over the size limit): it ends with that status.
                             Err(status) => Err(status),
                         }
-                    }))
-                })
-                .buffered(window);
+                    }
+                    .instrument(call),
+                ))
+            })
+            .buffered(window);
         // One more slot than the window, kept for the status that ends a stream its client stopped reading.
         let (tx, rx) = tokio::sync::mpsc::channel(window + 1);
         tokio::spawn(async move {
@@ -478,6 +487,7 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: C
         .into_axum_router()
         .layer(axum::middleware::map_request(move |req: axum::extract::Request| std::future::ready(receiving(&receive, req))))
         .layer(axum::middleware::from_fn(client_deadline))
+        .layer(axum::middleware::from_fn(call_span))
         .layer(tower_http::catch_panic::CatchPanicLayer::custom(panic_status));
     let streams_closing = state.streams_closing.clone();
     let serve = |close: tokio::sync::oneshot::Receiver<()>| {
@@ -492,6 +502,26 @@ pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: C
     };
     let announce = async move { state.draining().await };
     shutdown::serve_and_drain("grpc", serve, shutdown, announce, drain).await
+}
+
+/// A span for each call of the prediction service (health and reflection calls have none), the continuation of the
+/// caller's `traceparent` metadata (`telemetry::continue_trace`); for a stream it lasts until its last request is
+/// answered.
+async fn call_span(req: axum::extract::Request, next: axum::middleware::Next) -> axum::response::Response {
+    let Some(method) = req.uri().path().strip_prefix("/pedcast.v1.Predictor/").map(str::to_string) else {
+        return next.run(req).await;
+    };
+    let span = tracing::info_span!(
+        "grpc",
+        rpc.method = %method,
+        trace_id = tracing::field::Empty,
+        otel.name = tracing::field::Empty,
+        otel.kind = tracing::field::Empty,
+        rpc.system = "grpc",
+        rpc.service = SERVICE_NAME,
+    );
+    telemetry::continue_trace(&span, &format!("{SERVICE_NAME}/{method}"), req.headers());
+    next.run(req).instrument(span).await
 }
 
 /// The client's deadline (`grpc-timeout`, as the gRPC over HTTP/2 spec writes it): a call not answered by then is

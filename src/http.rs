@@ -35,6 +35,7 @@ use crate::metrics as m;
 use crate::predict::Predictor;
 use crate::scene::{BatchRequest, PredictRequest};
 use crate::shutdown::{self, Drain, Shutdown};
+use crate::telemetry;
 
 /// Every route of the API, as openapi.yaml must list it (a test holds the two together).
 pub const ROUTES: &[(&str, &str)] = &[
@@ -242,7 +243,7 @@ fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -
 async fn predict(State(st): State<AppState>, JsonBody(req, _place): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
     let forecast = st.predictor.predict(req).await?;
     let started = Instant::now();
-    let json = json::forecast(&forecast);
+    let json = tracing::debug_span!("serialize", format = "json").in_scope(|| json::forecast(&forecast));
     Ok(forecast_response(json, forecast.model, started))
 }
 
@@ -257,6 +258,7 @@ async fn predict_batch(State(st): State<AppState>, JsonBody(batch, _place): Json
         _ => "mixed".to_string(),
     };
     let started = Instant::now();
+    let _serialize = tracing::debug_span!("serialize", format = "json", scenes = results.len()).entered();
     let mut json = b"{\"results\":[".to_vec();
     for (i, r) in results.iter().enumerate() {
         if i > 0 {
@@ -321,6 +323,12 @@ async fn track(req: Request, next: Next) -> Response {
     let mut tracked = Tracked::new(route);
     let resp = next.run(req).await;
     let model = resp.extensions().get::<ModelLabel>().map_or_else(|| "none".to_string(), |l| l.0.clone());
+    // On the request span (the trace layer's, outside this one): its log line and exported attributes.
+    let span = tracing::Span::current();
+    span.record("model", model.as_str()).record("status", resp.status().as_u16());
+    if resp.status().is_server_error() {
+        span.record("otel.status_code", "error");
+    }
     tracked.finish(model, resp.status().as_u16());
     resp
 }
@@ -445,7 +453,21 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
     let trace = TraceLayer::new_for_http()
         .make_span_with(|req: &axum::http::Request<Body>| {
             let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("-");
-            tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %id)
+            let route = req.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str());
+            let span = tracing::info_span!(
+                "request",
+                method = %req.method(),
+                path = %req.uri().path(),
+                request_id = %id,
+                trace_id = tracing::field::Empty,
+                model = tracing::field::Empty,
+                status = tracing::field::Empty,
+                otel.name = tracing::field::Empty,
+                otel.kind = tracing::field::Empty,
+                otel.status_code = tracing::field::Empty,
+            );
+            telemetry::continue_trace(&span, &format!("{} {route}", req.method()), req.headers());
+            span
         })
         .on_request(())
         .on_response(DefaultOnResponse::new().level(Level::INFO).latency_unit(LatencyUnit::Micros));

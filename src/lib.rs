@@ -4,7 +4,9 @@
 //! `sampling` → `contract`, `scene`, `error`. `predict` is the transport-independent core; `http` and `grpc` are
 //! thin adapters over it, started and stopped together by `shutdown`; `model` is the ONNX Runtime engine that
 //! `cli` loads into the registry (the only module that touches `ort`); `json` is the REST spelling of the core's
-//! types. Both transports serve through `conn` (connections) and `admission` (bodies, places), and check `auth`.
+//! types. Both transports serve through `conn` (connections) and `admission` (bodies, places), and check `auth`;
+//! `telemetry` installs the logs and, with `--otlp-endpoint`, the span export, and gives both adapters the caller's
+//! trace context (`predict` only opens `tracing` spans).
 
 pub mod admission;
 pub mod auth;
@@ -29,5 +31,6 @@ pub mod sampling;
 pub mod scene;
 pub mod shutdown;
 pub mod synth;
+pub mod telemetry;
 pub mod validate;
 pub mod viewer;

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use metrics::{counter, gauge, histogram};
 use tokio::sync::{oneshot, OwnedSemaphorePermit, Semaphore};
+use tracing::Instrument;
 
 use crate::batch::{BatchConfig, BatchKey, Packed, SceneInput, Waiting};
 use crate::contract::{self, DT, PRED_LEN};
@@ -263,7 +264,9 @@ impl Predictor {
         }
         let waited = Instant::now();
         let queued = Queued::new();
-        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(self.cost_permits(&p))).await;
+        let (model, pedestrians, vehicles, samples) = (p.model.info().name.as_str(), p.tensors.n(), p.tensors.m(), p.tensors.num_samples);
+        let queue_wait = tracing::debug_span!("queue_wait", model, pedestrians, vehicles, samples, pair_samples = p.work.pair_samples);
+        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(self.cost_permits(&p))).instrument(queue_wait).await;
         drop(queued);
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let slot = match slot {
@@ -273,7 +276,10 @@ impl Predictor {
         };
         let timeout = self.inner.config.inference_timeout;
         let idle_cores = self.idle_cores(&p);
+        let (model, pedestrians, vehicles, samples) = (p.model.info().name.as_str(), p.tensors.n(), p.tensors.m(), p.tensors.num_samples);
+        let inference = tracing::debug_span!("inference", model, pedestrians, vehicles, samples, pair_samples = p.work.pair_samples);
         let joined = tokio::task::spawn_blocking(move || {
+            let _span = inference.entered();
             let _slot_and_budget = slot;
             gauge!(m::INFERENCES_RUNNING).increment(1.0);
             let out = infer(&p, timeout.map(|t| Instant::now() + t), idle_cores.is_some());
@@ -313,6 +319,7 @@ impl Predictor {
         let cost = self.cost_permits(&p);
         let key = BatchKey { model: p.model.clone(), num_samples: p.tensors.num_samples };
         let pedestrians = p.tensors.n();
+        let queue_wait = tracing::debug_span!("queue_wait", model = p.model.info().name.as_str(), pedestrians, vehicles = p.tensors.m(), samples = p.tensors.num_samples);
         let (reply, mut answer) = oneshot::channel();
         let waiting = &self.inner.waiting;
         let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _queued: Queued::new() });
@@ -327,6 +334,7 @@ impl Predictor {
                 slot = self.budget_and_slot(cost) => Ok(slot),
             }
         })
+        .instrument(queue_wait)
         .await;
         let own = match turn {
             Ok(Err(answer)) => return answered(answer),
@@ -364,7 +372,10 @@ impl Predictor {
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let timeout = self.inner.config.inference_timeout;
         let idle_cores = if others.is_empty() { self.idle_cores(&prepared) } else { None };
+        let (model, vehicles, samples) = (prepared.model.info().name.as_str(), prepared.tensors.m(), prepared.tensors.num_samples);
+        let inference = tracing::debug_span!("inference", model, pedestrians, vehicles, samples, batch_scenes = others.len() + 1);
         let joined = tokio::task::spawn_blocking(move || {
+            let _span = inference.entered();
             let parallel = idle_cores.is_some();
             let _slots_and_budget = (slot, idle_cores, joined_budget);
             let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
