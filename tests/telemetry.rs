@@ -139,6 +139,8 @@ const REST_TRACE: &str = "4bf92f3577b34da6a3ce929d0e0e4736";
 const REST_CALLER: &str = "00f067aa0ba902b7";
 const GRPC_TRACE: &str = "0af7651916cd43dd8448eb211c80319c";
 const GRPC_CALLER: &str = "b7ad6b7169203331";
+const STREAM_TRACE: &str = "5b8efff798038103d269b633813fc60c";
+const STREAM_CALLER: &str = "eee19b7ec3c1b174";
 
 #[test]
 fn spans_reach_a_real_otlp_receiver_as_children_of_the_callers_traceparent() {
@@ -167,7 +169,18 @@ fn spans_reach_a_real_otlp_receiver_as_children_of_the_callers_traceparent() {
         let req: pedcast::scene::PredictRequest = pedcast::json::parse(&scene).unwrap();
         let mut request = tonic::Request::new(pedcast::grpc::from_core(&req, "traced-grpc"));
         request.metadata_mut().insert("traceparent", format!("00-{GRPC_TRACE}-{GRPC_CALLER}-01").parse().unwrap());
-        client.predict(request).await.expect("gRPC predict").into_inner()
+        let answer = client.predict(request).await.expect("gRPC predict").into_inner();
+        // A stream of two requests under one traceparent.
+        let messages = ["stream-1", "stream-2"].map(|id| pedcast::grpc::from_core(&req, id));
+        let mut request = tonic::Request::new(tokio_stream::iter(messages));
+        request.metadata_mut().insert("traceparent", format!("00-{STREAM_TRACE}-{STREAM_CALLER}-01").parse().unwrap());
+        let mut answers = client.predict_stream(request).await.expect("stream").into_inner();
+        let mut ids = Vec::new();
+        while let Some(a) = answers.message().await.expect("stream answer") {
+            ids.push(a.request_id);
+        }
+        assert_eq!(ids, ["stream-1", "stream-2"]);
+        answer
     });
     assert_eq!(grpc_answer.pedestrians.len(), pedestrians);
 
@@ -192,6 +205,15 @@ fn spans_reach_a_real_otlp_receiver_as_children_of_the_callers_traceparent() {
     assert_eq!(message.len(), 1, "one predict span per message");
     assert_eq!(attr(message[0], "request_id").as_deref(), Some("traced-grpc"));
     assert_eq!(attr(message[0], "code").as_deref(), Some("Ok"));
+
+    let stream = Trace::of(&spans, STREAM_TRACE);
+    let call = stream.child_of(STREAM_CALLER);
+    assert_eq!(call.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(), ["pedcast.v1.Predictor/PredictStream"]);
+    let mut messages: Vec<String> =
+        stream.child_of(&hex(&call[0].span_id)).iter().filter(|s| s.name == "predict").filter_map(|s| attr(s, "request_id")).collect();
+    messages.sort();
+    assert_eq!(messages, ["stream-1", "stream-2"], "one predict span per message, under the call's span");
+    assert_eq!(stream.named("inference").len(), 2);
 
     // The request without a traceparent: a server span that is the root of another trace.
     let others: Vec<&Span> = spans.iter().filter(|s| s.name == "POST /v1/predict" && hex(&s.trace_id) != REST_TRACE).collect();
