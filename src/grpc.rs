@@ -520,7 +520,7 @@ async fn call_span(req: axum::extract::Request, next: axum::middleware::Next) ->
         rpc.system = "grpc",
         rpc.service = SERVICE_NAME,
     );
-    telemetry::continue_trace(&span, &format!("{SERVICE_NAME}/{method}"), req.headers());
+    telemetry::continue_trace(&span, || format!("{SERVICE_NAME}/{method}"), req.headers());
     next.run(req).instrument(span).await
 }
 

@@ -453,7 +453,7 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
     let trace = TraceLayer::new_for_http()
         .make_span_with(|req: &axum::http::Request<Body>| {
             let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("-");
-            let route = req.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str());
+
             let span = tracing::info_span!(
                 "request",
                 method = %req.method(),
@@ -466,7 +466,8 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
                 otel.kind = tracing::field::Empty,
                 otel.status_code = tracing::field::Empty,
             );
-            telemetry::continue_trace(&span, &format!("{} {route}", req.method()), req.headers());
+            let route = || format!("{} {}", req.method(), req.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str()));
+            telemetry::continue_trace(&span, route, req.headers());
             span
         })
         .on_request(())

@@ -103,16 +103,16 @@ fn exported(meta: &Metadata<'_>) -> bool {
 
 /// Makes `span`, the server span of one request (declared with the fields `otel.name`, `otel.kind` and
 /// `trace_id`, left empty), the continuation of the caller's trace: its parent is the `traceparent` of `headers`
-/// (HTTP headers or gRPC metadata) and `trace_id` names the trace in the request's log lines. Call it before the
-/// span is entered.
-pub fn continue_trace(span: &Span, name: &str, headers: &HeaderMap) {
+/// (HTTP headers or gRPC metadata) and `trace_id` names the trace in the request's log lines; `name` (the span's
+/// name in the export) is called only when exporting. Call it before the span is entered.
+pub fn continue_trace(span: &Span, name: impl FnOnce() -> String, headers: &HeaderMap) {
     if !exporting() {
         if let Some(trace_id) = headers.get("traceparent").and_then(|v| v.to_str().ok()).and_then(traceparent_trace_id) {
             span.record("trace_id", tracing::field::display(trace_id));
         }
         return;
     }
-    span.record("otel.name", name);
+    span.record("otel.name", name());
     span.record("otel.kind", "server");
     let parent = TraceContextPropagator::new().extract(&Headers(headers));
     let _ = span.set_parent(parent);
