@@ -319,7 +319,8 @@ impl Predictor {
         let cost = self.cost_permits(&p);
         let key = BatchKey { model: p.model.clone(), num_samples: p.tensors.num_samples };
         let pedestrians = p.tensors.n();
-        let queue_wait = tracing::debug_span!("queue_wait", model = p.model.info().name.as_str(), pedestrians, vehicles = p.tensors.m(), samples = p.tensors.num_samples);
+        let queue_wait =
+            tracing::debug_span!("queue_wait", model = p.model.info().name.as_str(), pedestrians, vehicles = p.tensors.m(), samples = p.tensors.num_samples);
         let (reply, mut answer) = oneshot::channel();
         let waiting = &self.inner.waiting;
         let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _queued: Queued::new() });
