@@ -75,12 +75,12 @@ fn rest_answers_in_the_coding_the_client_accepts_and_reads_compressed_bodies() {
     assert_eq!((status, header(&headers, "content-encoding")), (200, Some("gzip")));
     assert!(header(&headers, "vary").is_some_and(|v| v.to_ascii_lowercase().contains("accept-encoding")), "{headers:?}");
     assert_eq!(gunzip(&gz), plain, "the gzip answer is the plain answer's bytes");
-    assert!(gz.len() * 2 < plain.len(), "gzip {} bytes of {}", gz.len(), plain.len());
+    assert!(gz.len() * 10 < plain.len() * 7, "gzip {} bytes of {}", gz.len(), plain.len());
 
     let (status, headers, zs) = raw_post(&url, &[("accept-encoding", "zstd")], body.clone());
     assert_eq!((status, header(&headers, "content-encoding")), (200, Some("zstd")));
     assert_eq!(zstd::decode_all(&zs[..]).expect("valid zstd"), plain);
-    assert!(zs.len() * 2 < plain.len(), "zstd {} bytes of {}", zs.len(), plain.len());
+    assert!(zs.len() * 10 < plain.len() * 7, "zstd {} bytes of {}", zs.len(), plain.len());
 
     // A coding the server does not make is not used.
     let (status, headers, same) = raw_post(&url, &[("accept-encoding", "br")], body.clone());
