@@ -496,8 +496,8 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
 
 /// gzip or zstd answers for clients that accept them (tower-http's default predicate: not for bodies under 32
 /// bytes, images, gRPC or event streams), at the fastest levels (gzip 1, zstd 1): a typical answer is 55 kB of
-/// numbers, which gzip 6 shrinks only to 38% instead of 44% but at several times the CPU of gzip 1, and the CPU
-/// is the inference's (bench/compression.md).
+/// numbers, which gzip 6 shrinks to 38% instead of 46% but at several times the CPU of gzip 1, and that CPU is
+/// the inference's (bench/compression.md).
 fn compression() -> CompressionLayer {
     CompressionLayer::new().gzip(true).zstd(true).quality(tower_http::CompressionLevel::Fastest)
 }
