@@ -453,19 +453,26 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
     let trace = TraceLayer::new_for_http()
         .make_span_with(|req: &axum::http::Request<Body>| {
             let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("-");
-
-            let span = tracing::info_span!(
-                "request",
-                method = %req.method(),
-                path = %req.uri().path(),
-                request_id = %id,
-                trace_id = tracing::field::Empty,
-                model = tracing::field::Empty,
-                status = tracing::field::Empty,
-                otel.name = tracing::field::Empty,
-                otel.kind = tracing::field::Empty,
-                otel.status_code = tracing::field::Empty,
-            );
+            macro_rules! request_span {
+                ($target:expr) => {
+                    tracing::info_span!(
+                        target: $target,
+                        "request",
+                        method = %req.method(),
+                        path = %req.uri().path(),
+                        request_id = %id,
+                        trace_id = tracing::field::Empty,
+                        model = tracing::field::Empty,
+                        status = tracing::field::Empty,
+                        otel.name = tracing::field::Empty,
+                        otel.kind = tracing::field::Empty,
+                        otel.status_code = tracing::field::Empty,
+                    )
+                };
+            }
+            // The API's routes are exported; probes, metrics, the spec and the viewer page are logged only (a load
+            // balancer's checks would otherwise fill the traces).
+            let span = if req.uri().path().starts_with("/v1/") { request_span!("pedcast::http") } else { request_span!(telemetry::LOGGED_ONLY) };
             let route = || format!("{} {}", req.method(), req.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str()));
             telemetry::continue_trace(&span, route, req.headers());
             span

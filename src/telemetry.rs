@@ -95,10 +95,14 @@ pub fn init(format: LogFormat, filter: &str, otlp_endpoint: Option<&str>) -> any
     Ok(Telemetry { provider: Some(provider) })
 }
 
+/// The target of spans that are logged but never exported (the REST probes' request spans).
+pub const LOGGED_ONLY: &str = "pedcast_logged_only";
+
 /// What the exporting layer sees: pedcast's spans at DEBUG or above, its WARN and ERROR events (span events).
 fn exported(meta: &Metadata<'_>) -> bool {
     let level = if meta.is_span() { Level::DEBUG } else { Level::WARN };
-    meta.target().starts_with("pedcast") && *meta.level() <= level
+    let target = meta.target();
+    (target == "pedcast" || target.starts_with("pedcast::")) && *meta.level() <= level
 }
 
 /// Makes `span`, the server span of one request (declared with the fields `otel.name`, `otel.kind` and
@@ -106,17 +110,21 @@ fn exported(meta: &Metadata<'_>) -> bool {
 /// (HTTP headers or gRPC metadata) and `trace_id` names the trace in the request's log lines; `name` (the span's
 /// name in the export) is called only when exporting. Call it before the span is entered.
 pub fn continue_trace(span: &Span, name: impl FnOnce() -> String, headers: &HeaderMap) {
-    if !exporting() {
-        if let Some(trace_id) = headers.get("traceparent").and_then(|v| v.to_str().ok()).and_then(traceparent_trace_id) {
+    if exporting() {
+        span.record("otel.name", name());
+        span.record("otel.kind", "server");
+        let parent = TraceContextPropagator::new().extract(&Headers(headers));
+        let _ = span.set_parent(parent);
+        let trace_id = span.context().span().span_context().trace_id();
+        // Invalid for a span the exporter does not see (`LOGGED_ONLY`): it is logged like one without export.
+        if trace_id != opentelemetry::trace::TraceId::INVALID {
             span.record("trace_id", tracing::field::display(trace_id));
+            return;
         }
-        return;
     }
-    span.record("otel.name", name());
-    span.record("otel.kind", "server");
-    let parent = TraceContextPropagator::new().extract(&Headers(headers));
-    let _ = span.set_parent(parent);
-    span.record("trace_id", tracing::field::display(span.context().span().span_context().trace_id()));
+    if let Some(trace_id) = headers.get("traceparent").and_then(|v| v.to_str().ok()).and_then(traceparent_trace_id) {
+        span.record("trace_id", tracing::field::display(trace_id));
+    }
 }
 
 /// The trace id of a W3C `traceparent` (`00-<32 hex>-<16 hex>-<2 hex>`), if it is one.
@@ -184,6 +192,7 @@ mod tests {
         assert!(exported(&meta("pedcast::predict", Level::DEBUG, Kind::SPAN)));
         assert!(!exported(&meta("pedcast::predict", Level::TRACE, Kind::SPAN)));
         assert!(!exported(&meta("h2::proto", Level::INFO, Kind::SPAN)));
+        assert!(!exported(&meta(LOGGED_ONLY, Level::INFO, Kind::SPAN)));
         assert!(exported(&meta("pedcast::http", Level::ERROR, Kind::EVENT)));
         assert!(!exported(&meta("pedcast::http", Level::INFO, Kind::EVENT)));
     }

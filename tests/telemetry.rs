@@ -139,6 +139,7 @@ const REST_TRACE: &str = "4bf92f3577b34da6a3ce929d0e0e4736";
 const REST_CALLER: &str = "00f067aa0ba902b7";
 const GRPC_TRACE: &str = "0af7651916cd43dd8448eb211c80319c";
 const GRPC_CALLER: &str = "b7ad6b7169203331";
+const PROBE_TRACE: &str = "11111111111111111111111111111111";
 const STREAM_TRACE: &str = "5b8efff798038103d269b633813fc60c";
 const STREAM_CALLER: &str = "eee19b7ec3c1b174";
 
@@ -164,6 +165,11 @@ fn spans_reach_a_real_otlp_receiver_as_children_of_the_callers_traceparent() {
     assert!(pedestrians >= 10, "{forecast}");
     // Without a traceparent: a trace of its own.
     assert_eq!(client().post(server.url("/v1/predict")).body(scene.clone()).send().unwrap().status(), 200);
+    // Probes, with a traceparent even: logged, not exported.
+    for path in ["/readyz", "/healthz", "/metrics"] {
+        let resp = client().get(server.url(path)).header("traceparent", format!("00-{PROBE_TRACE}-{REST_CALLER}-01")).send().unwrap();
+        assert_eq!(resp.status(), 200, "{path}");
+    }
     let grpc_answer = rt.block_on(async {
         let mut client = PredictorClient::connect(server.grpc.clone()).await.expect("connect");
         let req: pedcast::scene::PredictRequest = pedcast::json::parse(&scene).unwrap();
@@ -234,8 +240,9 @@ fn spans_reach_a_real_otlp_receiver_as_children_of_the_callers_traceparent() {
             assert_eq!(line["span"]["request_id"], id, "{line}");
         }
     }
-    // Health checks and other routes make no noise in the export.
-    assert!(spans.iter().all(|s| s.name != "GET /readyz" && !s.name.starts_with("grpc.health")));
+    // Probes make no noise in the export, but are logged with the trace id.
+    assert!(Trace::of(&spans, PROBE_TRACE).spans.is_empty(), "probe spans exported");
+    assert!(logs.iter().any(|l| l.contains(PROBE_TRACE) && l.contains("/readyz")), "{}", logs.join("\n"));
 }
 
 #[test]
