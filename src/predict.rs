@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use metrics::{counter, gauge, histogram};
 use tokio::sync::{oneshot, OwnedSemaphorePermit, Semaphore};
+use tracing::Instrument;
 
 use crate::batch::{BatchConfig, BatchKey, Packed, SceneInput, Waiting};
 use crate::contract::{self, DT, PRED_LEN};
@@ -265,8 +266,8 @@ impl Predictor {
         if self.inner.config.batching.enabled() && p.tensors.n() > 0 {
             return self.queue_and_infer_batched(p).await;
         }
-        let (cost, work) = (self.cost_permits(&p), Some((p.work.pair_samples, p.model.clone())));
-        self.run_admitted(cost, work, move |deadline, parallel| infer(&p, deadline, parallel)).await
+        let (cost, work, spans) = (self.cost_permits(&p), Some((p.work.pair_samples, p.model.clone())), Spans::of(&p));
+        self.run_admitted(cost, work, spans, move |deadline, parallel| infer(&p, deadline, parallel)).await
     }
 
     /// `run` on the blocking pool under the inference deadline, once `cost` (permits of the running budget) fits
@@ -276,11 +277,12 @@ impl Predictor {
         &self,
         cost: u32,
         scene: Option<(u64, Arc<dyn Engine>)>,
+        spans: Spans,
         run: impl FnOnce(Option<Instant>, bool) -> Result<T, PredictError> + Send + 'static,
     ) -> Result<T, PredictError> {
         let waited = Instant::now();
         let queued = Queued::new();
-        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(cost)).await;
+        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(cost)).instrument(spans.queue_wait()).await;
         drop(queued);
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let slot = match slot {
@@ -290,7 +292,9 @@ impl Predictor {
         };
         let timeout = self.inner.config.inference_timeout;
         let idle_cores = scene.and_then(|(pair_samples, model)| self.idle_cores(pair_samples, &*model));
+        let inference = spans.inference();
         let joined = tokio::task::spawn_blocking(move || {
+            let _span = inference.entered();
             let parallel = idle_cores.is_some();
             let _slots_and_budget = (slot, idle_cores);
             gauge!(m::INFERENCES_RUNNING).increment(1.0);
@@ -331,6 +335,8 @@ impl Predictor {
         let cost = self.cost_permits(&p);
         let key = BatchKey { model: p.model.clone(), num_samples: p.tensors.num_samples };
         let pedestrians = p.tensors.n();
+        let queue_wait =
+            tracing::debug_span!("queue_wait", model = p.model.info().name.as_str(), pedestrians, vehicles = p.tensors.m(), samples = p.tensors.num_samples);
         let (reply, mut answer) = oneshot::channel();
         let waiting = &self.inner.waiting;
         let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _queued: Queued::new() });
@@ -345,6 +351,7 @@ impl Predictor {
                 slot = self.budget_and_slot(cost) => Ok(slot),
             }
         })
+        .instrument(queue_wait)
         .await;
         let own = match turn {
             Ok(Err(answer)) => return answered(answer),
@@ -382,7 +389,10 @@ impl Predictor {
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let timeout = self.inner.config.inference_timeout;
         let idle_cores = if others.is_empty() { self.idle_cores(prepared.work.pair_samples, &*prepared.model) } else { None };
+        let (model, vehicles, samples) = (prepared.model.info().name.as_str(), prepared.tensors.m(), prepared.tensors.num_samples);
+        let inference = tracing::debug_span!("inference", model, pedestrians, vehicles, samples, batch_scenes = others.len() + 1);
         let joined = tokio::task::spawn_blocking(move || {
+            let _span = inference.entered();
             let parallel = idle_cores.is_some();
             let _slots_and_budget = (slot, idle_cores, joined_budget);
             let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
@@ -399,6 +409,37 @@ impl Predictor {
         })
         .await;
         joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
+    }
+}
+
+/// What the core's spans of one request say (DEBUG spans: off unless tracing export or a debug filter asks for
+/// them). Each span is made when its part starts: a span's start time is when it is made.
+struct Spans {
+    model: String,
+    pedestrians: usize,
+    vehicles: usize,
+    samples: usize,
+    pair_samples: u64,
+}
+
+impl Spans {
+    fn of(p: &Prepared) -> Spans {
+        let t = &p.tensors;
+        Spans::sized(&p.model.info().name, t.n(), t.m(), t.num_samples as usize, p.work.pair_samples)
+    }
+
+    fn sized(model: &str, pedestrians: usize, vehicles: usize, samples: usize, pair_samples: u64) -> Spans {
+        Spans { model: model.to_string(), pedestrians, vehicles, samples, pair_samples }
+    }
+
+    fn queue_wait(&self) -> tracing::Span {
+        let Spans { model, pedestrians, vehicles, samples, pair_samples } = self;
+        tracing::debug_span!("queue_wait", model = model.as_str(), pedestrians, vehicles, samples, pair_samples)
+    }
+
+    fn inference(&self) -> tracing::Span {
+        let Spans { model, pedestrians, vehicles, samples, pair_samples } = self;
+        tracing::debug_span!("inference", model = model.as_str(), pedestrians, vehicles, samples, pair_samples)
     }
 }
 
@@ -567,7 +608,7 @@ impl Predictor {
         let name = info.name.clone();
         let cost = self.budget_permits(work.pair_samples);
         let pred = self
-            .run_admitted(cost, None, move |deadline, _| {
+            .run_admitted(cost, None, Spans::sized(&info.name, input.b * input.n, input.b * input.m, input.s, work.pair_samples), move |deadline, _| {
                 let started = Instant::now();
                 let pred = model.run_until(&input.as_input(), deadline).map_err(|source| engine_failed(&name, source))?;
                 if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
