@@ -14,7 +14,7 @@ MODELS="${MODELS:-linear social-stgcnn si-pvi-conv si-pvi-conv-vel-latent social
 SCENES="${SCENES:-typical crowded}"
 DURATION="${DURATION:-5s}"
 CONNS="${CONNS:-32}"
-BATCH="${BATCH:-16}"
+BATCH="${BATCH:-8}"
 OUT="${OUT:-bench/batching.md}"
 
 [[ -x target/release/pedcast ]] || { echo "build first: make build" >&2; exit 1; }

@@ -92,6 +92,15 @@ impl Engine for OrtModel {
 }
 
 fn run_session(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
+    use std::sync::atomic::Ordering;
+    RUNS.fetch_add(1, Ordering::Relaxed);
+    RUNNING.fetch_add(1, Ordering::Relaxed);
+    let result = run_session_counted(session, x, k, deadline);
+    RUNNING.fetch_sub(1, Ordering::Relaxed);
+    result
+}
+
+fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
     let runtime = |e: ort::Error| EngineError::Runtime(e.to_string());
     let inputs = ort::inputs![
         "ped_obs" => TensorRef::from_array_view(([x.b, x.n, OBS_LEN, 2], x.ped_obs)).map_err(runtime)?,
@@ -327,12 +336,42 @@ pub fn find_ort_lib(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
 
 /// glibc serves a freed large block again from its heap, and raises its mmap threshold each time one is freed,
 /// so after one large scene the tensors of every later one come from a heap that never shrinks (RSS stayed at
-/// the peak). A fixed threshold keeps every block above it in its own mapping, returned to the system on free.
+/// the peak). A fixed threshold keeps every block above it in its own mapping, returned to the system on free;
+/// but a threshold as low as 256 KiB made every intermediate tensor of a batched or crowded run a fresh mapping,
+/// zeroed page by page (16,600 page faults per crowded `si-pvi-conv` answer, and batched LSTM runs that cost 1.3 to
+/// 1.6× the CPU per scene of single ones). So blocks up to 64 MiB come from the heap, reused run after run, and
+/// a trimmer hands the heap's free pages back once the runs stop (`trim_when_idle`).
 fn return_large_blocks_to_the_system() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only sets an allocator parameter; it is called before any session exists.
+    // SAFETY: mallopt only sets allocator parameters; it is called before any session exists.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 * 1024);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 64 << 20);
+    }
+    std::thread::Builder::new().name("pedcast-trim".into()).spawn(trim_when_idle).expect("spawn the heap trimmer");
+}
+
+/// Runs started, and running now, over all sessions: what the trimmer watches.
+static RUNS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static RUNNING: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Once a second: if runs happened since the last look and none is running now, `malloc_trim` returns the free
+/// pages of every glibc arena to the system. Under steady load the heap keeps its working set; after it, RSS
+/// falls back within about a second.
+fn trim_when_idle() {
+    use std::sync::atomic::Ordering;
+    let mut seen = 0;
+    loop {
+        std::thread::sleep(std::time::Duration::from_secs(1));
+        let runs = RUNS.load(Ordering::Relaxed);
+        if runs != seen && RUNNING.load(Ordering::Relaxed) == 0 {
+            seen = runs;
+            #[cfg(all(target_os = "linux", target_env = "gnu"))]
+            // SAFETY: malloc_trim only releases free memory of the allocator's own arenas.
+            unsafe {
+                libc::malloc_trim(0);
+            }
+        }
     }
 }
 

@@ -100,6 +100,10 @@ struct Candidate {
     /// Its share of the running budget, in permits.
     cost: u32,
     reply: oneshot::Sender<Result<Forecast, PredictError>>,
+    /// Dropped when a leader takes the scene, so that its own wait for a slot ends at once: a taken scene still
+    /// queued for a slot would be handed one when it frees, and hand it on, a task wake-up per taken scene in
+    /// which the slot sits idle.
+    _taken: oneshot::Sender<()>,
     _queued: Queued,
 }
 
@@ -338,8 +342,9 @@ impl Predictor {
         let queue_wait =
             tracing::debug_span!("queue_wait", model = p.model.info().name.as_str(), pedestrians, vehicles = p.tensors.m(), samples = p.tensors.num_samples);
         let (reply, mut answer) = oneshot::channel();
+        let (taken, mut taken_by_leader) = oneshot::channel::<()>();
         let waiting = &self.inner.waiting;
-        let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _queued: Queued::new() });
+        let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _taken: taken, _queued: Queued::new() });
         let _unlist = Unlist { waiting, id };
         let answered = |answer: Result<Result<Forecast, PredictError>, oneshot::error::RecvError>| {
             answer.unwrap_or_else(|_| Err(PredictError::Internal { message: "the batch this scene ran in failed".into() }))
@@ -347,14 +352,17 @@ impl Predictor {
         let turn = tokio::time::timeout(self.inner.config.queue_timeout, async {
             tokio::select! {
                 biased;
-                answer = &mut answer => Err(answer),
+                answer = &mut answer => Err(Some(answer)),
+                _ = &mut taken_by_leader => Err(None),
                 slot = self.budget_and_slot(cost) => Ok(slot),
             }
         })
         .instrument(queue_wait)
         .await;
         let own = match turn {
-            Ok(Err(answer)) => return answered(answer),
+            Ok(Err(Some(answer))) => return answered(answer),
+            // Taken into another scene's run: its answer comes when that run ends.
+            Ok(Err(None)) => return answered(answer.await),
             Ok(Ok(slot)) => match waiting.take(id) {
                 Some(own) => (own, slot),
                 // Taken into another scene's run while this one waited for its slot.
@@ -386,6 +394,8 @@ impl Predictor {
             }
             Err(_) => false,
         });
+        // Their `taken` senders drop here, which ends their own waits for a slot.
+        let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let timeout = self.inner.config.inference_timeout;
         let idle_cores = if others.is_empty() { self.idle_cores(prepared.work.pair_samples, &*prepared.model) } else { None };
@@ -395,7 +405,6 @@ impl Predictor {
             let _span = inference.entered();
             let parallel = idle_cores.is_some();
             let _slots_and_budget = (slot, idle_cores, joined_budget);
-            let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
             let scenes: Vec<&Prepared> = std::iter::once(&prepared).chain(&others).collect();
             gauge!(m::INFERENCES_RUNNING).increment(1.0);
             let mut results = infer_batch(&scenes, timeout.map(|t| Instant::now() + t), parallel).into_iter();
