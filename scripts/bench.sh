@@ -123,9 +123,21 @@ run_wrk() { # server scene -> "ok_rps p50 p99 non2xx socket_errors cpu_us_per_an
     echo "$ok $p50 $p99 ${bad:-0} ${errs:-0} $cpu"
 }
 
+# A server still working off requests that wrk left queued when it stopped (the reference takes seconds per
+# crowded scene) would take the cores from the next run: wait until every server process and child is idle.
+all_ticks() { for p in $(pgrep -d ' ' -P "$$"; pgrep -d ' ' -f "reference_server:app"); do awk '{ s += $14 + $15 } END { printf "%d ", s }' "/proc/$p/stat" 2>/dev/null; done; }
+settle() {
+    local before after
+    for _ in $(seq 1 120); do
+        before="$(all_ticks)"; sleep 0.5; after="$(all_ticks)"
+        [[ "$before" == "$after" ]] && return 0
+    done
+}
+
 declare -A R
 for scene in typical crowded; do
     for s in python "${SERVERS[@]}"; do
+        settle
         R[$scene,$s]="$(run_wrk "$s" "$scene")"
     done
 done

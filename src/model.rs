@@ -338,15 +338,16 @@ pub fn find_ort_lib(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
 /// so after one large scene the tensors of every later one come from a heap that never shrinks (RSS stayed at
 /// the peak). A fixed threshold keeps every block above it in its own mapping, returned to the system on free;
 /// but a threshold as low as 256 KiB made every intermediate tensor of a batched or crowded run a fresh mapping,
-/// zeroed page by page (16,600 page faults per crowded `si-pvi-conv` answer, and batched LSTM runs that cost 1.3 to
-/// 1.6× the CPU per scene of single ones). So blocks up to 64 MiB come from the heap, reused run after run, and
-/// a trimmer hands the heap's free pages back once the runs stop (`trim_when_idle`).
+/// zeroed page by page: batched LSTM runs cost 1.3 to 1.6× the CPU per scene of single ones. So blocks up to 4 MiB
+/// (a batch of typical scenes' tensors) come from the heap, reused run after run, and a trimmer hands the heap's
+/// free pages back once the runs stop (`trim_when_idle`); larger ones (a crowded scene's pairwise tensors, tens of
+/// MB) keep their own mappings. At 64 MiB a crowded load left RSS at 640 MB that the trimmer did not get back.
 fn return_large_blocks_to_the_system() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; it is called before any session exists.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 4 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 4 << 20);
     }
     std::thread::Builder::new().name("pedcast-trim".into()).spawn(trim_when_idle).expect("spawn the heap trimmer");
 }
