@@ -124,13 +124,14 @@ run_wrk() { # server scene -> "ok_rps p50 p99 non2xx socket_errors cpu_us_per_an
 }
 
 # A server still working off requests that wrk left queued when it stopped (the reference takes seconds per
-# crowded scene) would take the cores from the next run: wait until every server process and child is idle.
-all_ticks() { for p in $(pgrep -d ' ' -P "$$"; pgrep -d ' ' -f "reference_server:app"); do awk '{ s += $14 + $15 } END { printf "%d ", s }' "/proc/$p/stat" 2>/dev/null; done; }
+# crowded scene) would take the cores from the next run: wait (at most a minute) until the machine's cores are
+# at least 80% idle over half a second.
+busy_jiffies() { awk '/^cpu / { print $2 + $3 + $4 + $7 + $8, $2 + $3 + $4 + $5 + $6 + $7 + $8 }' /proc/stat; }
 settle() {
-    local before after
+    local b0 t0 b1 t1
     for _ in $(seq 1 120); do
-        before="$(all_ticks)"; sleep 0.5; after="$(all_ticks)"
-        [[ "$before" == "$after" ]] && return 0
+        read -r b0 t0 <<<"$(busy_jiffies)"; sleep 0.5; read -r b1 t1 <<<"$(busy_jiffies)"
+        (( (b1 - b0) * 5 <= (t1 - t0) )) && return 0
     done
 }
 

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Where the server's CPU goes under load: `perf record` on `target/release/pedcast serve` while wrk posts one scene,
+# then the share of each library and of the service's own stages (inclusive, from DWARF call graphs). Prints a
+# Markdown section (bench/results.md, "Where the CPU goes", is this script's output).
+#
+#   scripts/profile.sh                         # MODEL=si-pvi-conv SCENE=typical FLAGS="" SECONDS_=8
+#   FLAGS="--batch-max-scenes 8" scripts/profile.sh
+#
+# Needs perf (Debian package linux-perf) and wrk.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SHARED="${SHARED:-../shared/bench}"
+MODEL="${MODEL:-si-pvi-conv}"
+SCENE="${SCENE:-typical}"
+FLAGS="${FLAGS:-}"
+SECONDS_="${SECONDS_:-8}"
+command -v perf >/dev/null || { echo "perf is missing: apt-get install -y linux-perf" >&2; exit 1; }
+
+DATA="$(mktemp -d)"
+PORT="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
+# shellcheck disable=SC2086
+target/release/pedcast serve --http-addr "127.0.0.1:$PORT" --grpc-addr 127.0.0.1:0 --default-model "$MODEL" $FLAGS >"$DATA/server.log" 2>&1 &
+PID=$!
+trap 'kill $PID 2>/dev/null || true' EXIT
+for _ in $(seq 1 600); do curl -sf "http://127.0.0.1:$PORT/readyz" >/dev/null && break; sleep 0.1; done
+BODY="$SHARED/scenes/$SCENE.json" wrk -t2 -c32 -d"$((SECONDS_ + 4))s" -s "$SHARED/post.lua" "http://127.0.0.1:$PORT" >/dev/null 2>&1 &
+WRK=$!
+sleep 2
+perf record -q -F 499 --call-graph dwarf,16384 -p "$PID" -o "$DATA/perf.data" -- sleep "$SECONDS_" 2>/dev/null
+wait "$WRK"
+share() { # inclusive share of the samples whose stack holds a symbol matching $1
+    perf report -i "$DATA/perf.data" --children --sort sym -g none 2>/dev/null | awk -v pat="$1" '$0 ~ pat { gsub(/%/, "", $1); if ($1 > best) best = $1 } END { printf "%.1f", best }'
+}
+echo "## Where the CPU goes"
+echo
+echo "\`scripts/profile.sh\` (MODEL=$MODEL SCENE=$SCENE FLAGS=\"$FLAGS\"): \`perf record -F 499 --call-graph dwarf\` on the server for"
+echo "${SECONDS_} s under \`wrk -t2 -c32\` with \`../shared/bench/scenes/$SCENE.json\`, $(date -u '+%Y-%m-%d %H:%M UTC'), commit $(git rev-parse --short HEAD)."
+echo
+echo "By library (self time):"
+echo
+echo "| library | share of the server's CPU |"
+echo "|---|---|"
+perf report -i "$DATA/perf.data" --no-children --sort dso -g none 2>/dev/null | awk '/%/ && $1+0 >= 0.5 { printf "| %s | %s |\n", $2, $1 }'
+echo
+echo "By stage (inclusive: a stage's own code and what it calls):"
+echo
+echo "| stage | share |"
+echo "|---|---|"
+echo "| ONNX Runtime run (\`Engine::run_until\`) | $(share 'as pedcast::engine::Engine>::run_until')% |"
+echo "| noise (\`sampling::noise\`) | $(share 'pedcast::sampling::noise')% |"
+echo "| forecast assembly (\`predict::assemble\`) | $(share 'pedcast::predict::assemble')% |"
+echo "| JSON answer (\`json::forecast\`) | $(share 'pedcast::json::forecast')% |"
+echo "| JSON request (\`json::parse\`) | $(share 'pedcast::json::parse')% |"
+echo "| validation (\`validate::validate\`) | $(share 'pedcast::validate::validate')% |"
+echo "| HTTP/1 connection (hyper dispatcher, reads and writes) | $(share 'hyper::proto::h1::dispatch::Dispatcher<D,Bs,I,T>::poll_catch')% |"
+echo "| malloc and free (\`_int_malloc\`, \`_int_free\`) | $(share ' _int_malloc$') + $(share ' _int_free$')% |"
+echo "| page faults (kernel) | $(share 'asm_exc_page_fault')% |"
