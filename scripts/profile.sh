@@ -29,8 +29,10 @@ WRK=$!
 sleep 2
 perf record -q -F 499 --call-graph dwarf,16384 -p "$PID" -o "$DATA/perf.data" -- sleep "$SECONDS_" 2>/dev/null
 wait "$WRK"
+# One report of inclusive shares per symbol (unwinding the DWARF stacks is the slow part: once).
+perf report -i "$DATA/perf.data" --children --sort sym -g none 2>/dev/null >"$DATA/children.txt"
 share() { # inclusive share of the samples whose stack holds a symbol matching $1
-    perf report -i "$DATA/perf.data" --children --sort sym -g none 2>/dev/null | awk -v pat="$1" '$0 ~ pat { gsub(/%/, "", $1); if ($1 > best) best = $1 } END { printf "%.1f", best }'
+    awk -v pat="$1" '$0 ~ pat { gsub(/%/, "", $1); if ($1 + 0 > best) best = $1 + 0 } END { printf "%.1f", best }' "$DATA/children.txt"
 }
 echo "## Where the CPU goes"
 echo
