@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crate::contract::{OBS_LEN, PRED_LEN};
-use crate::engine::{Engine, ModelInput};
+use crate::engine::{Engine, ModelInput, OwnedModelInput};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BatchConfig {
@@ -131,17 +131,7 @@ pub struct SceneInput<'a> {
 }
 
 /// B scenes as one set of contract inputs, each padded to the largest N and M with masked rows.
-pub struct Packed {
-    pub b: usize,
-    pub n: usize,
-    pub m: usize,
-    pub s: usize,
-    ped_obs: Vec<f32>,
-    ped_mask: Vec<f32>,
-    veh_obs: Vec<f32>,
-    veh_mask: Vec<f32>,
-    noise: Vec<f32>,
-}
+pub struct Packed(OwnedModelInput);
 
 impl Packed {
     pub fn new(scenes: &[SceneInput], s: usize, k: usize) -> Packed {
@@ -149,7 +139,7 @@ impl Packed {
         let n = scenes.iter().map(|x| x.n).max().unwrap_or(0);
         let m = scenes.iter().map(|x| x.m).max().unwrap_or(0);
         let (ped_row, veh_row) = (OBS_LEN * 2, OBS_LEN * 2);
-        let mut p = Packed {
+        let mut p = OwnedModelInput {
             b,
             n,
             m,
@@ -170,29 +160,20 @@ impl Packed {
                 p.noise[to..][..x.n * k].copy_from_slice(&x.noise[si * x.n * k..][..x.n * k]);
             }
         }
-        p
+        Packed(p)
     }
 
     pub fn input(&self) -> ModelInput<'_> {
-        ModelInput {
-            b: self.b,
-            n: self.n,
-            m: self.m,
-            s: self.s,
-            ped_obs: &self.ped_obs,
-            ped_mask: &self.ped_mask,
-            veh_obs: &self.veh_obs,
-            veh_mask: &self.veh_mask,
-            noise: &self.noise,
-        }
+        self.0.as_input()
     }
 
     /// Scene `bi`'s rows of `pred` [B, S, N, 12, 2]: `pred` [S, n, 12, 2], as a run of that scene alone answers.
     pub fn scene_pred(&self, pred: &[f32], bi: usize, n: usize) -> Vec<f32> {
         let row = PRED_LEN * 2;
-        let mut out = Vec::with_capacity(self.s * n * row);
-        for si in 0..self.s {
-            out.extend_from_slice(&pred[((bi * self.s + si) * self.n) * row..][..n * row]);
+        let x = &self.0;
+        let mut out = Vec::with_capacity(x.s * n * row);
+        for si in 0..x.s {
+            out.extend_from_slice(&pred[((bi * x.s + si) * x.n) * row..][..n * row]);
         }
         out
     }
@@ -276,7 +257,8 @@ mod tests {
         let engine = counter();
         let scenes = [scene(3, 1, 4, 0.0), scene(7, 5, 4, 100.0), scene(1, 2, 4, -50.0)];
         let packed = Packed::new(&scenes.iter().map(input).collect::<Vec<_>>(), 4, 3);
-        assert_eq!((packed.b, packed.n, packed.m, packed.s), (3, 7, 5, 4));
+        let x = packed.input();
+        assert_eq!((x.b, x.n, x.m, x.s), (3, 7, 5, 4));
         let pred = engine.run(&packed.input()).unwrap();
         for (bi, x) in scenes.iter().enumerate() {
             let alone = engine.run(&Packed::new(&[input(x)], 4, 3).input()).unwrap();
