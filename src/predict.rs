@@ -339,8 +339,7 @@ impl Predictor {
         let cost = self.cost_permits(&p);
         let key = BatchKey { model: p.model.clone(), num_samples: p.tensors.num_samples };
         let pedestrians = p.tensors.n();
-        let queue_wait =
-            tracing::debug_span!("queue_wait", model = p.model.info().name.as_str(), pedestrians, vehicles = p.tensors.m(), samples = p.tensors.num_samples);
+        let queue_wait = Spans::of(&p).queue_wait();
         let (reply, mut answer) = oneshot::channel();
         let (taken, mut taken_by_leader) = oneshot::channel::<()>();
         let waiting = &self.inner.waiting;

@@ -10,7 +10,6 @@ use std::time::Duration;
 
 use common::*;
 use pedcast::engine::ModelInput;
-use pedcast::model::{self, RuntimeOptions};
 use pedcast::predict::{Predictor, PredictorConfig};
 use pedcast::scene::{Forecast, PredictRequest};
 use pedcast::validate::{validate, Limits};
@@ -43,15 +42,7 @@ fn request(peds: usize, vehicles: usize, seed: u64, model: &str) -> PredictReque
 
 #[test]
 fn every_model_answers_a_padded_batch_as_it_answers_each_scene_alone() {
-    let registry = model::load(&RuntimeOptions {
-        models_dir: root().join("models"),
-        ort_lib: Some(ort_lib()),
-        pool_size: 1,
-        parallel_threads: 1,
-        default_model: None,
-        skip_invalid_models: false,
-    })
-    .expect("the shipped models load");
+    let registry = load_shipped(1);
     let predictor = Predictor::new(registry, PredictorConfig::default());
     for name in shipped_models() {
         // scenes of different sizes, one without vehicles: every kind of padding
@@ -120,15 +111,7 @@ fn a_server_with_batching_on_batches_concurrent_requests_and_answers_as_without(
 
 #[test]
 fn every_model_answers_the_same_bits_on_its_parallel_session_as_on_one_thread() {
-    let registry = model::load(&RuntimeOptions {
-        models_dir: root().join("models"),
-        ort_lib: Some(ort_lib()),
-        pool_size: 1,
-        parallel_threads: 2,
-        default_model: None,
-        skip_invalid_models: false,
-    })
-    .expect("the shipped models load");
+    let registry = load_shipped(2);
     let req = request(60, 12, 9, "linear");
     let t = validate(&req, &Limits::default()).unwrap();
     for m in registry.models() {

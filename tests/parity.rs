@@ -7,7 +7,6 @@ use std::process::Command;
 
 use common::*;
 use pedcast::engine::ModelInput;
-use pedcast::model::{self, RuntimeOptions};
 use pedcast::validate::{validate, Limits};
 
 const PY: &str = r#"
@@ -34,15 +33,7 @@ fn write_f32(path: &std::path::Path, v: &[f32]) {
 
 #[test]
 fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
-    let registry = model::load(&RuntimeOptions {
-        models_dir: root().join("models"),
-        ort_lib: Some(ort_lib()),
-        pool_size: 1,
-        parallel_threads: 1,
-        default_model: None,
-        skip_invalid_models: false,
-    })
-    .expect("models load");
+    let registry = load_shipped(1);
     // One realistic scene from the validation layer (B = 1) and one padded two-scene batch (B = 2).
     let scene: pedcast::scene::PredictRequest = serde_json::from_value(synth(9, 4, 21, 10.0)).unwrap();
     let t = validate(&scene, &Limits::default()).unwrap();

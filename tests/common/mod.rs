@@ -24,6 +24,20 @@ pub fn ort_lib() -> PathBuf {
     p
 }
 
+/// Every shipped model on the tests' ONNX Runtime, one session each, with a parallel session of
+/// `parallel_threads` (1: none).
+pub fn load_shipped(parallel_threads: usize) -> pedcast::registry::Registry {
+    let opts = pedcast::model::RuntimeOptions {
+        models_dir: root().join("models"),
+        ort_lib: Some(ort_lib()),
+        pool_size: 1,
+        parallel_threads,
+        default_model: None,
+        skip_invalid_models: false,
+    };
+    pedcast::model::load(&opts).expect("the shipped models load")
+}
+
 /// Names of the shipped models: every models/*.onnx.
 pub fn shipped_models() -> Vec<String> {
     let mut names: Vec<String> = std::fs::read_dir(root().join("models"))
