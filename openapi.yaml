@@ -179,6 +179,20 @@ paths:
             application/json:
               schema: { $ref: '#/components/schemas/ModelInfo' }
         '404': { $ref: '#/components/responses/NotFound' }
+  /v1/admin/reload:
+    post:
+      operationId: reloadModels
+      summary: 'Reloads the models folder, as SIGHUP does, and answers when it is done. Only with `--admin-routes` (else 404 `route_not_found`), behind the API keys when there are any.'
+      description: 'New and changed files are loaded and checked against the contract; the new set goes into service whole, and requests in flight finish on the model they started with. If any file fails, the models in service stay and the answer is 409 `models_not_reloaded` with the reason naming the file. The outcome is also `last_reload` in `GET /v1/models`. Also re-reads `--api-keys-file`.'
+      responses:
+        '401': { $ref: '#/components/responses/Unauthorized' }
+        '200':
+          description: The new set is in service.
+          content:
+            application/json:
+              schema: { $ref: '#/components/schemas/ReloadStatus' }
+        '404': { $ref: '#/components/responses/NotFound' }
+        '409': { $ref: '#/components/responses/Conflict' }
   /healthz:
     get:
       operationId: healthz
@@ -299,6 +313,14 @@ components:
             allOf:
               - { $ref: '#/components/schemas/Error' }
               - { properties: { error: { properties: { code: { enum: [unknown_model, model_version_not_loaded, route_not_found] } } } } }
+    Conflict:
+      description: 'A reload of the models folder failed: a file cannot be loaded or breaks the contract, so nothing changed (`models_not_reloaded`, naming the file).'
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [models_not_reloaded] } } } } }
     Unauthorized:
       description: 'With `--api-keys-file`: no `Authorization: Bearer <key>` (`api_key_missing`) or a key the server does not have (`api_key_unknown`). Without keys, never.'
       headers:
@@ -525,17 +547,19 @@ components:
           type: array
           items: { $ref: '#/components/schemas/ModelInfo' }
         last_reload:
-          description: 'The outcome of the last reload of the models folder (SIGHUP); absent before the first. On failure the models listed are the ones from before it.'
-          type: object
-          additionalProperties: false
-          required: [ok, at, loaded, kept, removed]
-          properties:
-            ok: { type: boolean }
-            at: { type: number, description: 'When it finished, Unix seconds.' }
-            loaded: { type: array, items: { type: string }, description: 'New or changed files loaded, as name@version.' }
-            kept: { type: integer, minimum: 0 }
-            removed: { type: array, items: { type: string } }
-            error: { type: string, description: 'Why it failed, naming the file.' }
+          description: 'The outcome of the last reload of the models folder (SIGHUP, `POST /v1/admin/reload` or the folder watch); absent before the first. On failure the models listed are the ones from before it.'
+          $ref: '#/components/schemas/ReloadStatus'
+    ReloadStatus:
+      type: object
+      additionalProperties: false
+      required: [ok, at, loaded, kept, removed]
+      properties:
+        ok: { type: boolean }
+        at: { type: number, description: 'When it finished, Unix seconds.' }
+        loaded: { type: array, items: { type: string }, description: 'New or changed files loaded, as name@version.' }
+        kept: { type: integer, minimum: 0 }
+        removed: { type: array, items: { type: string } }
+        error: { type: string, description: 'Why it failed, naming the file.' }
     Error:
       type: object
       additionalProperties: false
@@ -582,6 +606,7 @@ components:
                 - overloaded
                 - shutting_down
                 - inference_timeout
+                - models_not_reloaded
                 - inference_failed
                 - internal
             message: { type: string }

@@ -15,7 +15,6 @@ use crate::conn::{self, ConnConfig};
 use crate::error::ErrorEnvelope;
 use crate::http::{self, AppState};
 use crate::predict::{Predictor, PredictorConfig};
-use crate::registry::ReloadStatus;
 use crate::reload::Reload;
 use crate::scene::PredictRequest;
 use crate::shutdown::{Drain, Shutdown};
@@ -123,7 +122,13 @@ fn serve(args: ServeArgs, log_format: LogFormat, log: &str) -> anyhow::Result<u8
         let grpc_listener = listen(grpc_port, "--grpc-addr")?;
         tracing::info!("listening on {}://{}", scheme(grpc_conns.tls.is_some(), "grpc", "grpcs"), grpc_listener.local_addr()?);
         let grpc_server = tokio::spawn(grpc::serve(grpc_listener, grpc_state, grpc_conns, shutdown.clone(), drain));
-        spawn_model_reloads(&reload, predictor.clone(), args.runtime_options());
+        reload.serve_models(predictor.clone(), args.runtime_options());
+        if args.watch_models_s > 0.0 {
+            reload.watch_folder(args.runtime.models_dir.clone(), Duration::from_secs_f64(args.watch_models_s));
+        }
+        if args.security.admin_routes && !shared.keys.enabled() {
+            tracing::warn!("POST /v1/admin/reload is on without API keys: anyone who reaches the REST port can reload the models");
+        }
 
         let draining = Arc::new(AtomicBool::new(false));
         let cors_origins = args
@@ -142,6 +147,7 @@ fn serve(args: ServeArgs, log_format: LogFormat, log: &str) -> anyhow::Result<u8
             keys: shared.keys,
             cors_origins,
             metrics_elsewhere: args.metrics_addr.is_some(),
+            admin_reload: args.security.admin_routes.then_some(reload),
         };
         let app = http::router(state, args.debug_routes);
         let listener = listen(http_port, "--http-addr")?;
@@ -188,37 +194,6 @@ fn reserve(addr: std::net::SocketAddr, flag: &str) -> anyhow::Result<tokio::net:
 
 fn listen(socket: tokio::net::TcpSocket, flag: &str) -> anyhow::Result<tokio::net::TcpListener> {
     socket.listen(LISTEN_BACKLOG).with_context(|| format!("cannot listen on the address of {flag}"))
-}
-
-/// On every SIGHUP, the models folder again (`model::reload`): the new set goes into service whole, or, if any
-/// file fails, the old one stays and `GET /v1/models` says why (`last_reload`).
-fn spawn_model_reloads(reload: &Reload, predictor: Predictor, options: model::RuntimeOptions) {
-    use metrics::{counter, gauge};
-    let mut generation = reload.subscribe();
-    tokio::spawn(async move {
-        while generation.changed().await.is_ok() {
-            let (current, opts) = (predictor.registry(), options.clone());
-            let outcome = tokio::task::spawn_blocking(move || model::reload(&opts, &current))
-                .await
-                .unwrap_or_else(|e| Err(anyhow::anyhow!("the reload task failed: {e}")));
-            let at = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
-            let status = match outcome {
-                Ok(r) => {
-                    tracing::info!(loaded = %r.loaded.join(", "), kept = r.kept, removed = %r.removed.join(", "), "models reloaded");
-                    let status = ReloadStatus { ok: true, at, loaded: r.loaded, kept: r.kept, removed: r.removed, error: None };
-                    predictor.replace_registry(r.registry);
-                    status
-                }
-                Err(e) => {
-                    tracing::error!(error = %format!("{e:#}"), "models not reloaded; the models in service stay");
-                    ReloadStatus { ok: false, at, loaded: Vec::new(), kept: 0, removed: Vec::new(), error: Some(format!("{e:#}")) }
-                }
-            };
-            counter!(crate::metrics::MODEL_RELOADS, "result" => if status.ok { "ok" } else { "failed" }).increment(1);
-            gauge!(crate::metrics::MODEL_RELOAD_FAILED).set(if status.ok { 0.0 } else { 1.0 });
-            predictor.record_reload(status);
-        }
-    });
 }
 
 /// The predictor of an offline command that answers with one model: `model`, else the default.

@@ -220,6 +220,10 @@ pub struct ServeArgs {
     /// on; the environment cannot.
     #[arg(long)]
     pub debug_routes: bool,
+    /// Reload the models folder when its *.onnx files change (checked every this many seconds, and read once a
+    /// change has stayed for one more); 0: off (SIGHUP and the admin route still reload).
+    #[arg(long, env = "PEDCAST_WATCH_MODELS_S", default_value_t = 0.0)]
+    pub watch_models_s: f64,
     /// Test hook: waits this long before loading the models (to observe the start-up health states).
     #[arg(long, env = "PEDCAST_DEBUG_LOAD_DELAY_MS", hide = true, default_value_t = 0)]
     pub debug_load_delay_ms: u64,
@@ -263,6 +267,10 @@ pub struct SecurityArgs {
     /// health and reflection) then needs `Authorization: Bearer <key>`; re-read on SIGHUP.
     #[arg(long, env = "PEDCAST_API_KEYS_FILE")]
     pub api_keys_file: Option<PathBuf>,
+    /// Adds POST /v1/admin/reload, which reloads the models folder (as SIGHUP does) and answers with the outcome;
+    /// behind the API keys when there are any (without keys, anyone who reaches the port may reload).
+    #[arg(long, env = "PEDCAST_ADMIN_ROUTES")]
+    pub admin_routes: bool,
     /// TLS certificate chain (PEM) for both listeners; needs --tls-key.
     #[arg(long, env = "PEDCAST_TLS_CERT", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,

@@ -92,6 +92,9 @@ pub enum PredictError {
     Overloaded { reason: &'static str, retry_after_s: u64 },
     #[error("the server is shutting down; retry on another instance")]
     ShuttingDown,
+    /// A reload of the models folder (the admin route) that failed: the models in service stay.
+    #[error("the models folder was not reloaded, the models in service stay: {reason}; fix or remove the file and reload again")]
+    ModelsNotReloaded { reason: String },
     #[error("model {model} was stopped after {seconds} s, the inference deadline; the server is busy or the scene too large for this model (send fewer samples or agents, or pick a cheaper model)")]
     InferenceTimeout { model: String, seconds: f64 },
 
@@ -115,6 +118,8 @@ pub enum ErrorKind {
     ShuttingDown,
     /// The work was stopped at its deadline.
     DeadlineExceeded,
+    /// What the server holds (its models folder) does not allow the operation.
+    Conflict,
     Bug,
 }
 
@@ -145,6 +150,7 @@ impl PredictError {
             Overloaded { .. } => ErrorKind::Overloaded,
             ShuttingDown => ErrorKind::ShuttingDown,
             InferenceTimeout { .. } => ErrorKind::DeadlineExceeded,
+            ModelsNotReloaded { .. } => ErrorKind::Conflict,
             Inference { .. } | Internal { .. } => ErrorKind::Bug,
         }
     }
@@ -256,6 +262,7 @@ code_table! {
     Overloaded => "overloaded",
     ShuttingDown => "shutting_down",
     InferenceTimeout => "inference_timeout",
+    ModelsNotReloaded => "models_not_reloaded",
     ParameterOutOfRange => "parameter_out_of_range",
     InvalidTensor => "invalid_tensor",
     Inference => "inference_failed",

@@ -57,6 +57,7 @@ pub fn code_of(e: &PredictError) -> Code {
         ErrorKind::UnknownModel => Code::NotFound,
         ErrorKind::ShuttingDown => Code::Unavailable,
         ErrorKind::DeadlineExceeded => Code::DeadlineExceeded,
+        ErrorKind::Conflict => Code::FailedPrecondition,
         ErrorKind::Bug => Code::Internal,
     }
 }
@@ -452,9 +453,18 @@ impl PredictorRpc for GrpcState {
 
     async fn list_models(&self, _request: Request<pb::ListModelsRequest>) -> Result<Response<pb::ListModelsResponse>, Status> {
         let reg = self.predictor.registry();
+        let last_reload = self.predictor.last_reload().map(|r| pb::ReloadStatus {
+            ok: r.ok,
+            at: r.at,
+            loaded: r.loaded,
+            kept: u32::try_from(r.kept).unwrap_or(u32::MAX),
+            removed: r.removed,
+            error: r.error.unwrap_or_default(),
+        });
         Ok(Response::new(pb::ListModelsResponse {
             default_model: reg.default_name().to_string(),
             models: reg.models().map(|m| model_info(m.info())).collect(),
+            last_reload,
         }))
     }
 }

@@ -33,6 +33,7 @@ use crate::error::{panic_message, Detail, ErrorBody, ErrorEnvelope, ErrorKind, P
 use crate::json;
 use crate::metrics as m;
 use crate::predict::Predictor;
+use crate::reload::Reload;
 use crate::scene::{BatchRequest, PredictRequest};
 use crate::shutdown::{self, Drain, Shutdown};
 use crate::telemetry;
@@ -50,6 +51,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/openapi.yaml"),
     ("GET", "/"),
     ("GET", "/v1/synth"),
+    ("POST", "/v1/admin/reload"),
 ];
 
 pub const OPENAPI_YAML: &str = include_str!("../openapi.yaml");
@@ -70,6 +72,8 @@ pub struct AppState {
     pub cors_origins: Vec<HeaderValue>,
     /// `/metrics` is served on its own listener (`--metrics-addr`), not on this one.
     pub metrics_elsewhere: bool,
+    /// `--admin-routes`: POST /v1/admin/reload asks this for a reload.
+    pub admin_reload: Option<Reload>,
 }
 
 /// The statuses of core errors, by kind.
@@ -78,6 +82,7 @@ pub fn status_of(e: &PredictError) -> StatusCode {
         ErrorKind::Malformed => StatusCode::BAD_REQUEST,
         ErrorKind::UnknownModel => StatusCode::NOT_FOUND,
         ErrorKind::SceneRule => StatusCode::UNPROCESSABLE_ENTITY,
+        ErrorKind::Conflict => StatusCode::CONFLICT,
         ErrorKind::Overloaded | ErrorKind::ShuttingDown | ErrorKind::DeadlineExceeded => StatusCode::SERVICE_UNAVAILABLE,
         ErrorKind::Bug => StatusCode::INTERNAL_SERVER_ERROR,
     }
@@ -286,6 +291,12 @@ async fn get_model(State(st): State<AppState>, Path(name): Path<String>) -> Resu
     Ok(json_response(StatusCode::OK, registry.resolve(Some(&name))?.info()))
 }
 
+/// Reloads the models folder as SIGHUP does and answers with the outcome (the `last_reload` of `GET /v1/models`).
+async fn admin_reload(State(st): State<AppState>) -> Result<Response, ApiError> {
+    let reload = st.admin_reload.as_ref().expect("the route exists only with a Reload");
+    Ok(json_response(StatusCode::OK, &reload.models("POST /v1/admin/reload").await?))
+}
+
 async fn healthz() -> Response {
     json_response(StatusCode::OK, &serde_json::json!({"status": "ok"}))
 }
@@ -447,6 +458,9 @@ pub fn router(st: AppState, debug_routes: bool) -> Router {
     }
     if debug_routes {
         keyed = keyed.route("/v1/debug/panic", post(debug_panic));
+    }
+    if st.admin_reload.is_some() {
+        keyed = keyed.route("/v1/admin/reload", post(admin_reload));
     }
     if st.keys.enabled() {
         keyed = keyed.route_layer(middleware::from_fn_with_state(st.clone(), require_key));

@@ -91,7 +91,7 @@ fn ok_answers(har: &Value, path: &str) -> Vec<Value> {
 
 #[test]
 fn the_server_conforms_to_the_spec_it_serves() {
-    let server = Server::start(&[]);
+    let server = Server::start(&["--admin-routes"]);
     let examples = env_or("PEDCAST_SCHEMATHESIS_EXAMPLES", MAX_EXAMPLES).to_string();
     let seed = env_or("PEDCAST_SCHEMATHESIS_SEED", SEED).to_string();
     let started = Instant::now();

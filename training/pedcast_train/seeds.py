@@ -4,10 +4,12 @@
         --runs runs/dut-select/si-pvi-lstm-vel runs/dut-select/si-pvi-lstm-vel-seed1
 
 Each `--runs` group (the first group may follow the command directly) is one model trained with several seeds; each
-run directory holds the `best.pt` that training chose on its selection part. Every checkpoint is evaluated under
-the standard protocol (evaluate.run_protocol, noise seed 0) on each `--part` (default: DUT select and DUT val), and
-a Markdown table prints, per group and part, mean ± sample standard deviation (n − 1) over the seeds of
-best-of-20 ADE, FDE, miss rate and KDE NLL, followed by the per-seed values.
+entry is a run directory, holding the `best.pt` that training chose on its selection part, or a record that an
+earlier call wrote with `--record DIR` (`DIR/MODEL-seedS.json`: the run's summary and its metrics), so that tables
+can be printed again after `runs/` is gone (the shipped records are in `training/seed-records/`). Every checkpoint
+is evaluated under the standard protocol (evaluate.run_protocol, noise seed 0) on each `--part` (default: DUT
+select and DUT val), and a Markdown table prints, per group and part, mean ± sample standard deviation (n − 1)
+over the seeds of best-of-20 ADE, FDE, miss rate and KDE NLL, followed by the per-seed values.
 """
 from __future__ import annotations
 
@@ -30,34 +32,58 @@ def mean_sd(values: list[float]) -> str:
     return f"{np.mean(values):.3f} ± {np.std(values, ddof=1):.3f}"
 
 
-def measure(run_dir: Path, parts: list[str], dataset: str, cache: dict, root: Path) -> dict[str, dict]:
+def measure(run_dir: Path, parts: list[str], dataset: str, cache: dict, root: Path) -> dict:
+    """One run's record: its model, seed and training summary, and the protocol's metrics on each part."""
     from .train import load_checkpoint
 
+    run = json.loads((run_dir / "run.json").read_text())
     model, _ = load_checkpoint(run_dir / "best.pt")
-    out = {}
+    results = {}
     for part in parts:
         if part not in cache:
             cache[part] = data.load(dataset, part, root)
-        out[part] = run_protocol(torch_predictor(model), cache[part], model.noise_dim, seed=0)
-    return out
+        metrics = run_protocol(torch_predictor(model), cache[part], model.noise_dim, seed=0)
+        results[part] = {k: float(metrics[k]) for k in METRICS}
+    return {"model": run["model"], "seed": run["seed"], "dataset": dataset, "best_epoch": run["best_epoch"],
+            "wall_minutes": run["wall_minutes"], "command": run["command"], "results": results}
 
 
-def table(groups: list[list[Path]], parts: list[str], dataset: str, root: Path = data.DATA_ROOT) -> list[str]:
-    cache: dict = {}
+def table(groups: list[list[dict]], parts: list[str]) -> list[str]:
+    """Mean ± sd per group (one model's records over seeds) and part, then the per-seed values."""
     rows = ["| model | seeds | part | ADE | FDE | miss rate | KDE NLL |", "|---|---|---|---|---|---|---|"]
     per_seed = []
-    for runs in groups:
-        records = [json.loads((r / "run.json").read_text()) for r in runs]
+    for records in groups:
         name = records[0]["model"]
+        dataset = records[0]["dataset"]
         seeds = [rec["seed"] for rec in records]
-        results = [measure(r, parts, dataset, cache, root) for r in runs]
         for part in parts:
-            cells = [mean_sd([res[part][k] for res in results]) for k in METRICS]
+            results = [rec["results"][part] for rec in records]
+            cells = [mean_sd([res[k] for res in results]) for k in METRICS]
             rows.append(f"| `{name}` | {', '.join(map(str, seeds))} | {dataset} {part} | " + " | ".join(cells) + " |")
             per_seed.append(f"- `{name}` {dataset} {part}: " + "; ".join(
-                f"seed {s}: ADE {res[part]['ade']:.3f}, FDE {res[part]['fde']:.3f}" for s, res in zip(seeds, results,
-                                                                                                        strict=True)))
+                f"seed {s}: ADE {res['ade']:.3f}, FDE {res['fde']:.3f}" for s, res in zip(seeds, results, strict=True)))
     return rows + [""] + per_seed
+
+
+def load_group(paths: list[Path], parts: list[str], dataset: str, root: Path, cache: dict,
+               record_dir: Path | None) -> list[dict]:
+    """Each path is a run directory (measured now, and recorded when asked) or a record written earlier."""
+    records = []
+    for path in paths:
+        if path.is_dir():
+            rec = measure(path, parts, dataset, cache, root)
+            if record_dir is not None:
+                record_dir.mkdir(parents=True, exist_ok=True)
+                out = record_dir / f"{rec['model']}-seed{rec['seed']}.json"
+                out.write_text(json.dumps(rec, indent=1) + "\n")
+                print(f"recorded {out}")
+        else:
+            rec = json.loads(path.read_text())
+            missing = [p for p in parts if p not in rec["results"]]
+            if missing:
+                raise SystemExit(f"{path} has no results for {missing}: measure the run directory again")
+        records.append(rec)
+    return records
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,11 +93,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", default="dut")
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
     p.add_argument("--part", action="append", help="parts to measure (default: select and val)")
+    p.add_argument("--record", type=Path, help="write each measured run's record (JSON) into this folder")
     args = p.parse_args(argv)
-    groups = ([args.first] if args.first else []) + args.runs
-    if not groups:
-        p.error("give at least one group of run directories")
-    print("\n".join(table(groups, args.part or ["select", "val"], args.data, args.root)))
+    paths = ([args.first] if args.first else []) + args.runs
+    if not paths:
+        p.error("give at least one group of run directories or records")
+    parts = args.part or ["select", "val"]
+    cache: dict = {}
+    groups = [load_group(g, parts, args.data, args.root, cache, args.record) for g in paths]
+    print("\n".join(table(groups, parts)))
     return 0
 
 

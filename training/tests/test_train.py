@@ -101,6 +101,12 @@ def test_seeds_table_gives_mean_and_spread(tmp_path):
         assert train.main(["--model", "conv", "--data", "dut", "--root", str(root), "--batch-peds", "64",
                            "--epochs", "1", "--select-on", "select", "--seed", str(seed), "--out", str(out)]) == 0
         runs.append(out)
-    rows = seeds.table([runs], ["select", "val"], "dut", root)
+    records = seeds.load_group(runs, ["select", "val"], "dut", root, {}, tmp_path / "records")
+    rows = seeds.table([records], ["select", "val"])
     assert rows[2].startswith("| `conv` | 0, 1 | dut select | ") and " ± " in rows[2]
     assert any(r.startswith("- `conv` dut val: seed 0: ADE") for r in rows)
+    # The records print the same table without the run directories.
+    saved = sorted((tmp_path / "records").glob("conv-seed*.json"))
+    assert [p.name for p in saved] == ["conv-seed0.json", "conv-seed1.json"]
+    again = seeds.load_group(saved, ["select", "val"], "dut", root, {}, None)
+    assert seeds.table([again], ["select", "val"]) == rows
