@@ -8,7 +8,8 @@
 //! `telemetry` installs the logs and, with `--otlp-endpoint`, the span export, and gives both adapters the caller's
 //! trace context (`predict` only opens `tracing` spans). `v2` is the Open Inference Protocol (KServe V2) on raw
 //! tensors, served by both transports beside the native API (`v2::http`, `v2::grpc`) over `predict`'s
-//! `infer_tensors`; `batch` packs the scenes of concurrent requests into one run.
+//! `infer_tensors`; `batch` packs the scenes of concurrent requests into one run; `heap` is how malloc serves ONNX Runtime's
+//! tensors.
 
 pub mod admission;
 pub mod auth;
@@ -21,6 +22,7 @@ pub mod engine;
 pub mod error;
 pub mod eval;
 pub mod grpc;
+pub mod heap;
 pub mod http;
 pub mod json;
 pub mod metrics;

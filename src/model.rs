@@ -92,12 +92,8 @@ impl Engine for OrtModel {
 }
 
 fn run_session(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
-    use std::sync::atomic::Ordering;
-    RUNS.fetch_add(1, Ordering::Relaxed);
-    RUNNING.fetch_add(1, Ordering::Relaxed);
-    let result = run_session_counted(session, x, k, deadline);
-    RUNNING.fetch_sub(1, Ordering::Relaxed);
-    result
+    let _running = crate::heap::Running::start();
+    run_session_counted(session, x, k, deadline)
 }
 
 fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
@@ -334,48 +330,6 @@ pub fn find_ort_lib(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     candidates.into_iter().find(|p| p.is_file()).ok_or_else(|| missing(Path::new(DEFAULT_ORT_LIB)))
 }
 
-/// glibc serves a freed large block again from its heap, and raises its mmap threshold each time one is freed,
-/// so after one large scene the tensors of every later one come from a heap that never shrinks (RSS stayed at
-/// the peak). A fixed threshold keeps every block above it in its own mapping, returned to the system on free;
-/// but a threshold as low as 256 KiB made every intermediate tensor of a batched or crowded run a fresh mapping,
-/// zeroed page by page: batched LSTM runs cost 1.3 to 1.6× the CPU per scene of single ones. So blocks up to 4 MiB
-/// (a batch of typical scenes' tensors) come from the heap, reused run after run, and a trimmer hands the heap's
-/// free pages back once the runs stop (`trim_when_idle`); larger ones (a crowded scene's pairwise tensors, tens of
-/// MB) keep their own mappings. At 64 MiB a crowded load left RSS at 640 MB that the trimmer did not get back.
-fn return_large_blocks_to_the_system() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only sets allocator parameters; it is called before any session exists.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 4 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 4 << 20);
-    }
-    std::thread::Builder::new().name("pedcast-trim".into()).spawn(trim_when_idle).expect("spawn the heap trimmer");
-}
-
-/// Runs started, and running now, over all sessions: what the trimmer watches.
-static RUNS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-static RUNNING: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-
-/// Once a second: if runs happened since the last look and none is running now, `malloc_trim` returns the free
-/// pages of every glibc arena to the system. Under steady load the heap keeps its working set; after it, RSS
-/// falls back within about a second.
-fn trim_when_idle() {
-    use std::sync::atomic::Ordering;
-    let mut seen = 0;
-    loop {
-        std::thread::sleep(std::time::Duration::from_secs(1));
-        let runs = RUNS.load(Ordering::Relaxed);
-        if runs != seen && RUNNING.load(Ordering::Relaxed) == 0 {
-            seen = runs;
-            #[cfg(all(target_os = "linux", target_env = "gnu"))]
-            // SAFETY: malloc_trim only releases free memory of the allocator's own arenas.
-            unsafe {
-                libc::malloc_trim(0);
-            }
-        }
-    }
-}
-
 /// ONNX Runtime is loaded once per process; every registry shares the one environment. The first load decides
 /// whether it has a global intra-op thread pool of `parallel_threads` (more than 1): every model's parallel
 /// session runs on that one pool, instead of a pool of its own per model (17 models: 17 idle threads and ~40 MB).
@@ -384,7 +338,7 @@ fn environment(lib: Option<&Path>, parallel_threads: usize) -> anyhow::Result<&'
     if let Some(env) = ENV.get() {
         return Ok(env);
     }
-    return_large_blocks_to_the_system();
+    crate::heap::return_large_blocks_to_the_system();
     let path = find_ort_lib(lib)?;
     let path = path.canonicalize().unwrap_or(path);
     let cannot_create = |e: ort::Error| anyhow::anyhow!("cannot create the ONNX Runtime environment: {e}");

@@ -189,3 +189,28 @@ fn every_serve_flag_is_in_the_readme_configuration_table() {
     let missing: Vec<&&str> = flags.iter().filter(|f| !section.contains(&format!("`{f}`"))).collect();
     assert!(missing.is_empty(), "flags of `pedcast serve --help` missing from the README's Configuration table: {missing:?}");
 }
+
+/// src/heap.rs: where the kernel gives transparent huge pages to memory that asks (`[madvise]`), the server
+/// restarts itself once with glibc's huge-page tunable added; PEDCAST_NO_HUGE_PAGES, a huge-page tunable set by
+/// the operator and other kernel modes leave the process as started. (Read from the server's own log line:
+/// glibc rewrites the start-up copy of GLIBC_TUNABLES that /proc/PID/environ shows.)
+#[test]
+fn the_server_asks_for_huge_pages_unless_told_not_to() {
+    let heap_line =
+        |server: &Server| -> String { server.log_lines().into_iter().find(|l| l.contains("heap: blocks over 4 MiB")).expect("the heap policy is logged") };
+    let mode = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled").unwrap_or_default();
+    let asks = mode.contains("[madvise]") && cfg!(target_env = "gnu");
+    let server = Server::start(&[]);
+    let line = heap_line(&server);
+    assert!(line.contains(&format!("huge_pages={asks}")), "THP mode {mode:?}: {line}");
+    // The re-executed server is the process that was started (its PID) and it serves.
+    assert_eq!(post_json(&server.url("/v1/predict"), &synth(3, 1, 1, 2.5)).0, 200);
+    drop(server);
+    let line = heap_line(&Server::start_with_env(&[], &[("PEDCAST_NO_HUGE_PAGES", "1")]));
+    assert!(line.contains("huge_pages=false"), "{line}");
+    let line = heap_line(&Server::start_with_env(&[], &[("GLIBC_TUNABLES", "glibc.malloc.arena_max=4")]));
+    let want = if asks { "glibc.malloc.arena_max=4:glibc.malloc.hugetlb=1" } else { "glibc.malloc.arena_max=4" };
+    assert!(line.contains(&format!("glibc_tunables={want}")), "{line}");
+    let line = heap_line(&Server::start_with_env(&[], &[("GLIBC_TUNABLES", "glibc.malloc.hugetlb=0")]));
+    assert!(line.contains("huge_pages=false") && line.contains("glibc_tunables=glibc.malloc.hugetlb=0"), "{line}");
+}

@@ -66,13 +66,19 @@ impl Server {
     }
 
     pub fn start_with_models(models: &Path, extra: &[&str]) -> Server {
-        Self::spawn("127.0.0.1:0", models, extra)
+        Self::spawn("127.0.0.1:0", models, extra, &[])
+    }
+
+    /// `start` with these environment variables set for the server.
+    pub fn start_with_env(extra: &[&str], envs: &[(&str, &str)]) -> Server {
+        Self::spawn("127.0.0.1:0", &root().join("models"), extra, envs)
     }
 
     /// `pedcast serve` with its gRPC listener on `grpc_addr` (host:port, or 127.0.0.1:0), REST on 127.0.0.1:0;
     /// returns once it listens, which is once its models are loaded.
-    fn spawn(grpc_addr: &str, models: &Path, extra: &[&str]) -> Server {
+    fn spawn(grpc_addr: &str, models: &Path, extra: &[&str], envs: &[(&str, &str)]) -> Server {
         let mut child = Command::new(bin())
+            .envs(envs.iter().copied())
             .arg("serve")
             .args(["--http-addr", "127.0.0.1:0", "--grpc-addr", grpc_addr, "--models-dir"])
             .arg(models)
@@ -161,7 +167,7 @@ impl Server {
     /// `pedcast serve` as `start_with_models` starts it, but with its gRPC listener on the fixed `grpc_addr`
     /// (host:port), where a client keeps dialling after this server is gone; returns once it listens.
     pub fn start_at(grpc_addr: &str, models: &Path, extra: &[&str]) -> Server {
-        Self::spawn(grpc_addr, models, extra)
+        Self::spawn(grpc_addr, models, extra, &[])
     }
 
     /// SIGKILL, as a replica is lost: no drain, its connections reset. Returns once it has exited.
