@@ -14,18 +14,22 @@ pub const NO_HUGE_PAGES_ENV: &str = "PEDCAST_NO_HUGE_PAGES";
 
 /// Starts the process again, once, with `glibc.malloc.hugetlb=1` added to `GLIBC_TUNABLES`, where the kernel gives
 /// transparent huge pages only to memory that asks (`madvise`, the common default) and nobody chose otherwise.
-/// Why: a crowded scene's tensors are fresh mappings on every run, and faulting them in 4 KiB at a time cost
-/// about a third of its CPU: with huge pages the same load answered 31.5 instead of 22.4 crowded scenes a
-/// second, typical scenes and memory unchanged (`scripts/bench-heap.sh`, bench/heap.md).
-/// glibc reads tunables only at start, and `mallopt` has no such parameter, hence the exec; it keeps the PID, the
-/// arguments, the environment and the open files. Must run before any thread starts. Returns if nothing is to
-/// be done or the exec fails.
+/// Why: a crowded scene's tensors are fresh mappings on every run, and faulting them in 4 KiB at a time cost a
+/// fifth of its CPU: with huge pages a crowded load took 0.80× the CPU per answer (31 instead of 23 answers a
+/// second), typical scenes and memory unchanged (`scripts/bench-heap.sh`, bench/heap.md). glibc reads tunables
+/// only at start, and `mallopt` has no such parameter, hence the exec; it keeps the PID, the arguments, the
+/// environment and the open files. Only for the commands that run models; must run before any thread starts.
+/// Returns if nothing is to be done or the exec fails.
 pub fn reexec_with_huge_pages() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         use std::os::unix::process::CommandExt;
         let tunables = std::env::var("GLIBC_TUNABLES").unwrap_or_default();
         if tunables.contains(HUGE_PAGES_TUNABLE) || std::env::var_os(NO_HUGE_PAGES_ENV).is_some() {
+            return;
+        }
+        // Only the commands that run models (not `probe`, a container's health check every few seconds).
+        if !std::env::args_os().any(|a| a == "serve" || a == "predict" || a == "eval") {
             return;
         }
         // "always" gives huge pages without asking, "never" never does: only under "madvise" does asking help.
