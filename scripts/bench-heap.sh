@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Huge pages for large tensors (src/heap.rs) on and off, side by side: `pedcast serve` (release build, every model
-# of models/, default flags) as started (huge pages asked for by the re-exec with glibc.malloc.hugetlb=1) and with
-# PEDCAST_NO_HUGE_PAGES=1, alternating ROUNDS times; each server gets a wrk run of the crowded and then of the
-# typical scene of ../shared/bench. Per run: answers per second, server CPU per answer (utime + stime from
-# /proc/PID/stat over the run), peak RSS (VmHWM) and RSS 3 s after the run. Writes bench/heap.md.
+# How tensors get their memory, the default against another setting, side by side: `pedcast serve` (release
+# build, every model of models/, default flags) as started and with OTHER (an environment variable), alternating
+# ROUNDS times; each server gets a wrk run of the crowded and then of the typical scene of ../shared/bench. Per
+# run: answers per second, server CPU per answer (utime + stime from /proc/PID/stat over the run), peak RSS (VmHWM)
+# and RSS 3 s after the run.
 #
-#   scripts/bench-heap.sh            # MODEL=si-pvi-conv DURATION=10s CONNS=16 ROUNDS=2
+#   scripts/bench-heap.sh                                          # huge pages (src/heap.rs): bench/heap.md
+#   OTHER=PEDCAST_ARENA=1 OUT=bench/arena.md scripts/bench-heap.sh  # ONNX Runtime's arena (src/model.rs)
+#   (MODEL=si-pvi-conv DURATION=10s CONNS=16 ROUNDS=2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,6 +17,7 @@ DURATION="${DURATION:-10s}"
 CONNS="${CONNS:-16}"
 ROUNDS="${ROUNDS:-2}"
 OUT="${OUT:-bench/heap.md}"
+OTHER="${OTHER:-PEDCAST_NO_HUGE_PAGES=1}"
 [[ -x target/release/pedcast ]] || { echo "build first: make build" >&2; exit 1; }
 command -v wrk >/dev/null || { echo "wrk is missing: apt-get install -y wrk" >&2; exit 1; }
 [[ -d "$SHARED" ]] || { echo "no $SHARED (the benchmark scenes)" >&2; exit 1; }
@@ -60,14 +63,14 @@ print('| $label | ${tunables:-(none)} | $scene | %.1f | %.0f | $idle | $hwm | $(
 
 rows=()
 for round in $(seq 1 "$ROUNDS"); do
-    while IFS= read -r row; do rows+=("$row"); done < <(one_server "huge pages (default)")
-    while IFS= read -r row; do rows+=("$row"); done < <(one_server "PEDCAST_NO_HUGE_PAGES=1" PEDCAST_NO_HUGE_PAGES=1)
+    while IFS= read -r row; do rows+=("$row"); done < <(one_server "default")
+    while IFS= read -r row; do rows+=("$row"); done < <(one_server "$OTHER" "$OTHER")
 done
 
 {
-    echo "# Huge pages for large tensors, on and off"
+    echo "# The default against $OTHER"
     echo
-    echo "Written by \`scripts/bench-heap.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "Written by \`scripts/bench-heap.sh\` (OTHER=$OTHER MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
     echo "at commit $(git rev-parse --short HEAD), on $(nproc) cores, loadavg before the run: $(cut -d' ' -f1-3 /proc/loadavg);"
     echo "transparent huge pages: \`$(cat /sys/kernel/mm/transparent_hugepage/enabled 2>/dev/null || echo unknown)\`."
     echo "The two servers alternate; \`wrk -t2 -c$CONNS -d$DURATION\` on \`$SHARED/scenes/<scene>.json\`, one server at a time."

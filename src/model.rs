@@ -106,18 +106,16 @@ fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline
         "noise" => TensorRef::from_array_view(([x.b, x.s, x.n, k], x.noise)).map_err(runtime)?,
     ];
     let started = Instant::now();
-    let options = match deadline {
-        Some(deadline) => {
-            let options = Arc::new(RunOptions::new().map_err(runtime)?);
-            watchdog().stop_at(deadline, &options);
-            Some(options)
-        }
-        None => None,
-    };
-    let outputs = match &options {
-        None => session.run(inputs),
-        Some(options) => session.run_with_options(inputs, &**options),
-    };
+    let mut options = RunOptions::new().map_err(runtime)?;
+    if use_arena() {
+        // With the arena (`PEDCAST_ARENA=1`), it hands back what this run took once it ends (see build_session).
+        options.set("memory.enable_memory_arena_shrinkage", "cpu:0").map_err(runtime)?;
+    }
+    let options = Arc::new(options);
+    if let Some(deadline) = deadline {
+        watchdog().stop_at(deadline, &options);
+    }
+    let outputs = session.run_with_options(inputs, &*options);
     let outputs = outputs.map_err(|e| match deadline.is_some_and(|d| Instant::now() >= d) {
         true => EngineError::DeadlineExceeded { seconds: (started.elapsed().as_secs_f64() * 1000.0).round() / 1000.0 },
         false => runtime(e),
@@ -380,15 +378,26 @@ fn load_model(env: &'static Runtime, path: &Path, opts: &RuntimeOptions) -> anyh
     Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new(), parallel_threads, parallel: OnceLock::new(), runtime: env, bytes })
 }
 
+/// Environment variable that turns ONNX Runtime's arena and memory pattern on (bench/arena.md).
+pub const ARENA_ENV: &str = "PEDCAST_ARENA";
+
+fn use_arena() -> bool {
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| std::env::var_os(ARENA_ENV).is_some_and(|v| v == "1"))
+}
+
 // The builder's error type carries the builder and is neither Send nor Sync: it stays in here as ort::Error.
 /// A session on one thread of its own, or on `threads` of them: the environment's global pool when it has one
 /// (a session with a thread count of its own would not use it), else a pool of its own.
 fn build_session(runtime: &Runtime, bytes: &[u8], threads: usize) -> ort::Result<Session> {
-    // No arena and no memory pattern: with both, every pooled session keeps the peak of the largest scene it
-    // ever ran (4.8 GB after one 512 × 512 scene per model); without, memory goes back (README, "Memory").
+    // No arena and no memory pattern by default. Both reuse a run's buffers from layer to layer (crowded scenes
+    // 0.92–0.95× the CPU, typical ones 0.94–0.97×: bench/arena.md), but even with the arena shrunk after every run
+    // (`run_session`) a session kept about 10 MB after a large scene (all 17 models after a 512 × 512 scene: RSS
+    // 217 MB against 140 MB), and without the shrink every pooled session keeps the peak of the largest scene it
+    // ever ran (4.8 GB after one 512 × 512 scene per model). `PEDCAST_ARENA=1` chooses the CPU over the memory.
     let builder = Session::builder(&runtime.env)?
-        .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(false).build()])?
-        .with_memory_pattern(false)?
+        .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(use_arena()).build()])?
+        .with_memory_pattern(use_arena())?
         .with_optimization_level(GraphOptimizationLevel::All)?;
     let mut builder = match threads > 1 && runtime.global_pool {
         true => builder,
