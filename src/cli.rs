@@ -306,6 +306,8 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
         miss_rate: totals.miss_rate(),
         kde_nll: totals.kde_nll(),
         kde_degenerate_rate: totals.kde_degenerate_rate(),
+        vehicle_proximity_rate: totals.vehicle_proximity_rates().0,
+        vehicle_proximity_rate_05: totals.vehicle_proximity_rates().1,
         samples: args.samples,
         seed: args.seed,
         seconds: (started.elapsed().as_secs_f64() * 100.0).round() / 100.0,

@@ -2,7 +2,8 @@
 //! (`Predictor::predict_blocking`: validation, noise, inference, assembly), so the number measures what clients
 //! get. The window protocol is the training evaluator's (training/pedcast_train/data.py): 20 consecutive
 //! 0.4 s steps, pedestrians present in all 20 are fed and scored, vehicles observed at any of the first 8 steps
-//! enter with per-step masks; ETH/UCY windows need 2 such pedestrians, DUT windows 1.
+//! enter with per-step masks (and their true positions over the next 12 score the vehicle proximity rates);
+//! ETH/UCY windows need 2 such pedestrians, DUT windows 1.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -34,7 +35,8 @@ pub struct Window {
     pub source: String,
     /// [N][20] positions
     pub peds: Vec<(i64, Vec<[f64; 2]>)>,
-    /// vehicle id, position per step where observed among the first 8
+    /// Vehicles observed at any of the first 8 steps: id, position at each of the 20 steps where observed (the
+    /// first 8 are sent, the next 12 are the truth that the proximity rates compare with).
     pub vehs: Vec<(i64, Vec<Option<[f64; 2]>>)>,
 }
 
@@ -54,6 +56,11 @@ pub struct EvalReport {
     pub kde_nll: Option<f64>,
     /// Share of pedestrian-steps whose samples have a singular covariance (counted at the floor).
     pub kde_degenerate_rate: Option<f64>,
+    /// Share of predicted points (sample, pedestrian, step) strictly within `PROXIMITY_M` of a vehicle's true
+    /// position at that step, over the points of steps where a vehicle is observed; 0 without such steps.
+    pub vehicle_proximity_rate: f64,
+    /// The same within `PROXIMITY_05_M`.
+    pub vehicle_proximity_rate_05: f64,
     pub samples: i64,
     pub seed: u64,
     pub seconds: f64,
@@ -146,8 +153,8 @@ pub fn windows(table: &Table, source: &str, min_peds: usize) -> Vec<Window> {
         }
         let seen: Vec<(i64, Vec<Option<[f64; 2]>>)> = vehs
             .iter()
-            .map(|(id, tr)| (*id, steps[..OBS_LEN].iter().map(|f| tr.get(f).copied()).collect::<Vec<_>>()))
-            .filter(|(_, obs)| obs.iter().any(Option::is_some))
+            .map(|(id, tr)| (*id, steps.iter().map(|f| tr.get(f).copied()).collect::<Vec<_>>()))
+            .filter(|(_, seen)| seen[..OBS_LEN].iter().any(Option::is_some))
             .collect();
         out.push(Window { source: source.to_string(), peds: full, vehs: seen });
     }
@@ -191,6 +198,9 @@ pub const MISS_M: f64 = 2.0;
 pub const KDE_LOG_PDF_FLOOR: f64 = -20.0;
 /// Below this determinant (m⁴) the samples' covariance counts as singular: the step scores the floor.
 pub const KDE_MIN_DET: f64 = 1e-12;
+/// A predicted point this close to a vehicle's true position (metres, strictly) counts as near it.
+pub const PROXIMITY_M: f64 = 1.0;
+pub const PROXIMITY_05_M: f64 = 0.5;
 
 /// Sums over pedestrian-windows, the way `training/pedcast_train/metrics.py` (`Totals`) adds them up.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -204,6 +214,11 @@ pub struct Totals {
     pub kde_log_pdf: f64,
     pub kde_degenerate: usize,
     pub ped_steps: usize,
+    /// Predicted points within `PROXIMITY_M` / `PROXIMITY_05_M` of a vehicle's true position at their step, and
+    /// the predicted points of steps where some vehicle is observed.
+    pub near_vehicle: usize,
+    pub near_vehicle_05: usize,
+    pub points_with_vehicles: usize,
 }
 
 impl Totals {
@@ -215,6 +230,14 @@ impl Totals {
         self.kde_log_pdf += o.kde_log_pdf;
         self.kde_degenerate += o.kde_degenerate;
         self.ped_steps += o.ped_steps;
+        self.near_vehicle += o.near_vehicle;
+        self.near_vehicle_05 += o.near_vehicle_05;
+        self.points_with_vehicles += o.points_with_vehicles;
+    }
+
+    pub fn vehicle_proximity_rates(&self) -> (f64, f64) {
+        let points = self.points_with_vehicles.max(1) as f64;
+        (self.near_vehicle as f64 / points, self.near_vehicle_05 as f64 / points)
     }
 
     pub fn miss_rate(&self) -> f64 {
@@ -271,6 +294,8 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
     let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
     let mut t = Totals { pedestrians: forecast.pedestrians.len(), ..Totals::default() };
+    // The vehicles' true positions at each future step.
+    let vehicles_at: Vec<Vec<[f64; 2]>> = (OBS_LEN..SEQ_LEN).map(|k| w.vehs.iter().filter_map(|(_, seen)| seen[k]).collect()).collect();
     for ped in &forecast.pedestrians {
         let gt = &truth[&ped.id.to_string()][OBS_LEN..];
         let dist = |a: &[f64; 2], b: &[f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
@@ -283,6 +308,14 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
         t.ade += best_ade;
         t.fde += best_fde;
         t.misses += (best_fde > MISS_M) as usize;
+        for s in &ped.samples {
+            for (p, vehicles) in s.iter().zip(&vehicles_at).filter(|(_, v)| !v.is_empty()) {
+                let nearest = vehicles.iter().map(|v| dist(p, v)).fold(f64::INFINITY, f64::min);
+                t.near_vehicle += (nearest < PROXIMITY_M) as usize;
+                t.near_vehicle_05 += (nearest < PROXIMITY_05_M) as usize;
+                t.points_with_vehicles += 1;
+            }
+        }
         // a density needs samples
         if ped.samples.len() > 1 {
             for (k, g) in gt.iter().enumerate() {
@@ -341,7 +374,7 @@ mod tests {
 
     #[test]
     fn windows_follow_the_protocol() {
-        // pedestrian 1 in grid frames 0..25, pedestrian 2 in 3..25, vehicle 7 in frames 5..9 only
+        // pedestrian 1 in grid frames 0..25, pedestrian 2 in 3..25, vehicle 7 in frames 5..9 only, vehicle 8 in 20..25
         let mut t: Table = Vec::new();
         for f in 0..25 {
             t.push((f, 1, f as f64, 0.0, false));
@@ -351,18 +384,24 @@ mod tests {
             if (5..9).contains(&f) {
                 t.push((f, 7, 1.0, 1.0, true));
             }
+            // vehicle 8: only ever in a window's future steps (frames 20..25 are steps 15..19 at start 5)
+            if f >= 20 {
+                t.push((f, 8, 2.0, 2.0, true));
+            }
         }
         let one = windows(&t, "x", 1);
         assert_eq!(one.len(), 25 - 20 + 1);
         let two = windows(&t, "x", 2);
         assert_eq!(two.len(), 25 - 3 - 20 + 1);
-        // window at start 0: vehicle observed at steps 5, 6, 7
+        // window at start 0: vehicle observed at steps 5, 6, 7, and seen at 8 (a future step)
         assert_eq!(one[0].vehs.len(), 1);
-        assert_eq!(one[0].vehs[0].1.iter().filter(|o| o.is_some()).count(), 3);
+        let seen = |w: &Window, steps: std::ops::Range<usize>| w.vehs[0].1[steps].iter().filter(|o| o.is_some()).count();
+        assert_eq!((seen(&one[0], 0..OBS_LEN), seen(&one[0], OBS_LEN..SEQ_LEN)), (3, 1));
         // window at start 2: vehicle at steps 3..7
-        assert_eq!(one[2].vehs[0].1.iter().filter(|o| o.is_some()).count(), 4);
-        // a vehicle's observations are only ever kept for the 8 observed steps
-        assert!(one.iter().all(|w| w.vehs.iter().all(|v| v.1.len() == OBS_LEN)));
+        assert_eq!(seen(&one[2], 0..OBS_LEN), 4);
+        // vehicle 8, never observed among a window's first 8 steps, enters none
+        assert!(one.iter().all(|w| w.vehs.iter().all(|v| v.0 == 7)));
+        assert!(one.iter().all(|w| w.vehs.iter().all(|v| v.1.len() == SEQ_LEN && v.1[..OBS_LEN].iter().any(Option::is_some))));
     }
 
     #[test]

@@ -154,6 +154,14 @@ fn eval_agrees_with_the_training_evaluator() {
         assert!(rust["kde_nll"].as_f64().is_some(), "{rust}");
         // linear is deterministic: every step is degenerate and scores the floor, in both
         assert_eq!((rust["kde_nll"].as_f64(), rust["kde_degenerate_rate"].as_f64()), (py["kde_nll"].as_f64(), py["kde_degenerate_rate"].as_f64()), "{format}");
+        // the same points near the same vehicles, but for a point on a 1 m or 0.5 m line by rounding (answers are
+        // rounded to 0.1 mm, Python's are float32); the DUT data must have some within 1 m, ETH/UCY has no vehicles
+        for key in ["vehicle_proximity_rate", "vehicle_proximity_rate_05"] {
+            let (a, b) = (rust[key].as_f64().unwrap(), py[key].as_f64().unwrap());
+            // (the DUT data gives 0.0023, i.e. a point near is ~4% of the rate: one point may flip)
+            assert!((a - b).abs() <= 0.05 * b, "{format} {key}: rust {a} vs python {b}");
+        }
+        assert_eq!(py["vehicle_proximity_rate"].as_f64().unwrap() > 0.0, format == "dut", "{format}: {py}");
     }
 }
 
