@@ -125,14 +125,15 @@ run_wrk() { # server scene -> "ok_rps p50 p99 non2xx socket_errors cpu_us_per_an
 
 # A server still working off requests that wrk left queued when it stopped (the reference takes seconds per
 # crowded scene) would take the cores from the next run: wait (at most a minute) until the machine's cores are
-# at least 80% idle over half a second.
-busy_jiffies() { awk '/^cpu / { print $2 + $3 + $4 + $7 + $8, $2 + $3 + $4 + $5 + $6 + $7 + $8 }' /proc/stat; }
+# at least 80% idle over half a second (time of niced processes, which yield to the servers, counts as idle).
+busy_jiffies() { awk '/^cpu / { print $2 + $4 + $7 + $8, $2 + $3 + $4 + $5 + $6 + $7 + $8 }' /proc/stat; }
 settle() {
     local b0 t0 b1 t1
     for _ in $(seq 1 120); do
         read -r b0 t0 <<<"$(busy_jiffies)"; sleep 0.5; read -r b1 t1 <<<"$(busy_jiffies)"
         (( (b1 - b0) * 5 <= (t1 - t0) )) && return 0
     done
+    echo "the cores did not settle within a minute; running anyway" >&2
 }
 
 declare -A R
@@ -165,7 +166,10 @@ cleanup
 PIDS=()
 
 # Raw ONNX Runtime and the in-process path (criterion), same model, examples/ scenes of the same sizes.
-PEDCAST_BENCH_MODELS="$MODEL" cargo bench --bench predict -- --noplot >"$LOGDIR/criterion.txt" 2>&1
+# With the heap the server runs with: the GLIBC_TUNABLES its start-up log names (huge pages, src/heap.rs), which
+# the bench binary (criterion's main, not pedcast's) would not set for itself.
+SERVER_TUNABLES="$(sed -n 's/.*glibc_tunables=\([^ ]*\).*/\1/p' "$LOGDIR/pedcast.log" | head -n 1 | sed 's/\x1b\[[0-9;]*m//g')"
+GLIBC_TUNABLES="$SERVER_TUNABLES" PEDCAST_BENCH_MODELS="$MODEL" cargo bench --bench predict -- --noplot >"$LOGDIR/criterion.txt" 2>&1
 est() { python3 -c "import json,sys; print('%.1f' % (json.load(open(sys.argv[1]))['mean']['point_estimate']/1000))" "target/criterion/$1/$2/$MODEL/new/estimates.json"; }
 declare -A RAW RAWBEST
 for scene in typical crowded; do
@@ -230,7 +234,7 @@ mkdir -p "$(dirname "$OUT")"
     echo
     echo "## In-process path vs raw ONNX Runtime (criterion, one thread)"
     echo
-    echo "\`PEDCAST_BENCH_MODELS=$MODEL cargo bench --bench predict\`: \`raw_ort\` is \`Engine::run\` on prepared tensors;"
+    echo "\`GLIBC_TUNABLES=${SERVER_TUNABLES:-} PEDCAST_BENCH_MODELS=$MODEL cargo bench --bench predict\` (the server's GLIBC_TUNABLES, from its log): \`raw_ort\` is \`Engine::run\` on prepared tensors;"
     echo "\`in_process\` is JSON bytes → parse → validate → noise → run → forecast → the server's JSON writer. Scenes:"
     echo "\`examples/typical.json\` (12, 6) and \`examples/crowded.json\` (150, 40), 20 samples. Mean time per scene."
     echo
