@@ -9,7 +9,7 @@
 //! trace context (`predict` only opens `tracing` spans). `v2` is the Open Inference Protocol (KServe V2) on raw
 //! tensors, served by both transports beside the native API (`v2::http`, `v2::grpc`) over `predict`'s
 //! `infer_tensors`; `batch` packs the scenes of concurrent requests into one run; `heap` is how malloc serves ONNX Runtime's
-//! tensors.
+//! tensors; `reload` re-reads the models folder and the API keys (SIGHUP, the admin route, the folder watch).
 
 pub mod admission;
 pub mod auth;
