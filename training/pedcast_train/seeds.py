@@ -65,6 +65,23 @@ def table(groups: list[list[dict]], parts: list[str]) -> list[str]:
     return rows + [""] + per_seed
 
 
+def effects(pair: tuple[list[dict], list[dict]], parts: list[str]) -> list[str]:
+    """Rows comparing model B with model A per part and metric: the means, B − A, and whether the difference
+    exceeds the spread (|B − A| > 2 × the larger of the two sample standard deviations): only then is it an effect."""
+    a, b = pair
+    rows = []
+    for part in parts:
+        for k in METRICS:
+            va, vb = [r["results"][part][k] for r in a], [r["results"][part][k] for r in b]
+            spread = 2 * max(np.std(va, ddof=1), np.std(vb, ddof=1))
+            delta = float(np.mean(vb) - np.mean(va))
+            verdict = "within the spread" if abs(delta) <= spread else ("B lower" if delta < 0 else "B higher")
+            names = f"| `{a[0]['model']}` | `{b[0]['model']}` | {a[0]['dataset']} {part} | {k} |"
+            share = 100 * delta / np.mean(va)
+            rows.append(f"{names} {np.mean(va):.3f} | {np.mean(vb):.3f} | {delta:+.3f} ({share:+.0f}%) | {spread:.3f} | {verdict} |")
+    return rows
+
+
 def load_group(paths: list[Path], parts: list[str], dataset: str, root: Path, cache: dict,
                record_dir: Path | None) -> list[dict]:
     """Each path is a run directory (measured now, and recorded when asked) or a record written earlier."""
@@ -94,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
     p.add_argument("--part", action="append", help="parts to measure (default: select and val)")
     p.add_argument("--record", type=Path, help="write each measured run's record (JSON) into this folder")
+    p.add_argument("--pairs", action="store_true",
+                   help="groups are pairs (A B A B ...): after the table, each B against its A (see `effects`)")
     args = p.parse_args(argv)
     paths = ([args.first] if args.first else []) + args.runs
     if not paths:
@@ -102,6 +121,13 @@ def main(argv: list[str] | None = None) -> int:
     cache: dict = {}
     groups = [load_group(g, parts, args.data, args.root, cache, args.record) for g in paths]
     print("\n".join(table(groups, parts)))
+    if args.pairs:
+        if len(groups) % 2:
+            p.error("--pairs needs an even number of groups")
+        print("\n| A | B | part | metric | A | B | B − A | 2 × larger sd | effect |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for i in range(0, len(groups), 2):
+            print("\n".join(effects((groups[i], groups[i + 1]), parts)))
     return 0
 
 

@@ -110,3 +110,12 @@ def test_seeds_table_gives_mean_and_spread(tmp_path):
     assert [p.name for p in saved] == ["conv-seed0.json", "conv-seed1.json"]
     again = seeds.load_group(saved, ["select", "val"], "dut", root, {}, None)
     assert seeds.table([again], ["select", "val"]) == rows
+    # A model against itself shifted: an effect only where the shift exceeds twice the spread.
+    shifted = [json.loads(json.dumps(r)) for r in again]
+    spread = max(abs(again[0]["results"]["val"]["ade"] - again[1]["results"]["val"]["ade"]), 1e-6)
+    for r in shifted:
+        r["results"]["val"]["ade"] -= 10 * spread
+    rows = seeds.effects((again, shifted), ["val"])
+    verdicts = {row.split(" | ")[2] + " " + row.split(" | ")[3]: row.rsplit(" | ", 1)[1] for row in rows}
+    assert verdicts["dut val ade"] == "B lower |"
+    assert verdicts["dut val fde"] == "within the spread |"
