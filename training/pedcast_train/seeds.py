@@ -78,7 +78,8 @@ def effects(pair: tuple[list[dict], list[dict]], parts: list[str]) -> list[str]:
             verdict = "within the spread" if abs(delta) <= spread else ("B lower" if delta < 0 else "B higher")
             names = f"| `{a[0]['model']}` | `{b[0]['model']}` | {a[0]['dataset']} {part} | {k} |"
             share = 100 * delta / np.mean(va)
-            rows.append(f"{names} {np.mean(va):.3f} | {np.mean(vb):.3f} | {delta:+.3f} ({share:+.0f}%) | {spread:.3f} | {verdict} |")
+            means = f"{np.mean(va):.3f} | {np.mean(vb):.3f}"
+            rows.append(f"{names} {means} | {delta:+.3f} ({share:+.0f}%) | {spread:.3f} | {verdict} |")
     return rows
 
 
