@@ -69,8 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.checkpoint:
         from .train import load_checkpoint
         model = load_checkpoint(args.checkpoint)[0]
-        run = args.checkpoint.parent / "run.json"
-        record = json.loads(run.read_text()) if run.exists() else None
+        # A run directory's run.json, or the record kept beside a checkpoint (seed-records/MODEL-seedS.run.json).
+        beside = (args.checkpoint.with_suffix(".run.json"), args.checkpoint.parent / "run.json")
+        run = next((r for r in beside if r.exists()), None)
+        record = json.loads(run.read_text()) if run else None
     else:
         model = models.build(args.model)
     if args.name:
@@ -80,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     export(model, args.out, trained_on)
     worst = check_parity(model, args.out)
     if record is not None:
-        shutil.copyfile(args.checkpoint.parent / "run.json", args.out.with_suffix(".run.json"))
+        shutil.copyfile(run, args.out.with_suffix(".run.json"))
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes), ONNX vs PyTorch max |diff| {worst:.2e} m")
     return 0
 

@@ -119,3 +119,16 @@ def test_seeds_table_gives_mean_and_spread(tmp_path):
     verdicts = {row.split(" | ")[2] + " " + row.split(" | ")[3]: row.rsplit(" | ", 1)[1] for row in rows}
     assert verdicts["dut val ade"] == "B lower |"
     assert verdicts["dut val fde"] == "within the spread |"
+    # A checkpoint kept beside its run record (seed-records/MODEL-seedS.{pt,run.json}) exports with that record.
+    import shutil
+
+    import onnx
+
+    from pedcast_train.export import main as export_main
+    shutil.copyfile(runs[1] / "best.pt", tmp_path / "records" / "conv-seed1.pt")
+    shutil.copyfile(runs[1] / "run.json", tmp_path / "records" / "conv-seed1.run.json")
+    onnx_path = tmp_path / "conv-seed1.onnx"
+    assert export_main(["--checkpoint", str(tmp_path / "records" / "conv-seed1.pt"), "--out", str(onnx_path)]) == 0
+    meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
+    assert meta["pedcast.trained_on"] == "dut-fit"
+    assert json.loads(onnx_path.with_suffix(".run.json").read_text())["seed"] == 1
