@@ -53,8 +53,9 @@ pub fn reexec_with_huge_pages() {
 /// (a batch of typical scenes' tensors) come from the heap, reused run after run, and a trimmer hands the heap's
 /// free pages back once the runs stop (`trim_when_idle`); larger ones keep their own mappings (faulted in as huge
 /// pages, `reexec_with_huge_pages`). At 64 MiB a crowded load left RSS at 640 MB that the trimmer did not get
-/// back, and with fewer glibc arenas (`M_ARENA_MAX` 2, so that 64 MiB would not multiply by threads) typical
-/// scenes cost 1.2× the CPU.
+/// back (bench/heap-64mib.md); fewer glibc arenas (`M_ARENA_MAX` 2, so that the reused blocks would not multiply
+/// by threads) got RSS back but made typical scenes costlier (arena lock contention), in a one-off build that
+/// skipped these calls.
 pub fn return_large_blocks_to_the_system() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; it is called before any session exists.
