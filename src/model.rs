@@ -393,7 +393,7 @@ fn build_session(runtime: &Runtime, bytes: &[u8], threads: usize) -> ort::Result
     // No arena and no memory pattern by default. Both reuse a run's buffers from layer to layer (crowded scenes
     // 0.92–0.95× the CPU, typical ones 0.94–0.97×: bench/arena.md), but even with the arena shrunk after every run
     // (`run_session`) a session kept about 10 MB after a large scene (all 17 models after a 512 × 512 scene: RSS
-    // 217 MB against 140 MB), and without the shrink every pooled session keeps the peak of the largest scene it
+    // 219 MB against 142 MB), and without the shrink every pooled session keeps the peak of the largest scene it
     // ever ran (4.8 GB after one 512 × 512 scene per model). `PEDCAST_ARENA=1` chooses the CPU over the memory.
     let builder = Session::builder(&runtime.env)?
         .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(use_arena()).build()])?
