@@ -106,16 +106,26 @@ fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline
         "noise" => TensorRef::from_array_view(([x.b, x.s, x.n, k], x.noise)).map_err(runtime)?,
     ];
     let started = Instant::now();
-    let mut options = RunOptions::new().map_err(runtime)?;
-    if use_arena() {
-        // With the arena (`PEDCAST_ARENA=1`), it hands back what this run took once it ends (see build_session).
-        options.set("memory.enable_memory_arena_shrinkage", "cpu:0").map_err(runtime)?;
-    }
-    let options = Arc::new(options);
-    if let Some(deadline) = deadline {
-        watchdog().stop_at(deadline, &options);
-    }
-    let outputs = session.run_with_options(inputs, &*options);
+    // Run options only where a run needs them: a deadline to stop at, or the arena to shrink.
+    let options = match (deadline, use_arena()) {
+        (None, false) => None,
+        (deadline, arena) => {
+            let mut options = RunOptions::new().map_err(runtime)?;
+            if arena {
+                // With the arena (`PEDCAST_ARENA=1`), it hands back what this run took once it ends (see build_session).
+                options.set("memory.enable_memory_arena_shrinkage", "cpu:0").map_err(runtime)?;
+            }
+            let options = Arc::new(options);
+            if let Some(deadline) = deadline {
+                watchdog().stop_at(deadline, &options);
+            }
+            Some(options)
+        }
+    };
+    let outputs = match &options {
+        None => session.run(inputs),
+        Some(options) => session.run_with_options(inputs, &**options),
+    };
     let outputs = outputs.map_err(|e| match deadline.is_some_and(|d| Instant::now() >= d) {
         true => EngineError::DeadlineExceeded { seconds: (started.elapsed().as_secs_f64() * 1000.0).round() / 1000.0 },
         false => runtime(e),
@@ -391,7 +401,7 @@ fn use_arena() -> bool {
 /// (a session with a thread count of its own would not use it), else a pool of its own.
 fn build_session(runtime: &Runtime, bytes: &[u8], threads: usize) -> ort::Result<Session> {
     // No arena and no memory pattern by default. Both reuse a run's buffers from layer to layer (crowded scenes
-    // 0.92–0.95× the CPU, typical ones 0.94–0.97×: bench/arena.md), but even with the arena shrunk after every run
+    // 0.95× the CPU, typical ones 0.96×: bench/arena.md), but even with the arena shrunk after every run
     // (`run_session`) a session kept about 10 MB after a large scene (all 17 models after a 512 × 512 scene: RSS
     // 219 MB against 142 MB), and without the shrink every pooled session keeps the peak of the largest scene it
     // ever ran (4.8 GB after one 512 × 512 scene per model). `PEDCAST_ARENA=1` chooses the CPU over the memory.

@@ -25,9 +25,14 @@ pub struct Reload {
 }
 
 impl Reload {
+    /// A trigger that only `ask` fires.
+    fn new() -> Reload {
+        Reload { asked: Arc::new(watch::channel(0).0), models_done: Arc::new(watch::channel((0, None)).0) }
+    }
+
     /// A trigger fired by SIGHUP from now on (never on other platforms), and by `ask`.
     pub fn on_sighup() -> Reload {
-        let reload = Reload { asked: Arc::new(watch::channel(0).0), models_done: Arc::new(watch::channel((0, None)).0) };
+        let reload = Reload::new();
         #[cfg(unix)]
         match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()) {
             Ok(mut hup) => {
@@ -164,7 +169,7 @@ mod tests {
 
     #[tokio::test]
     async fn asks_while_a_reload_runs_are_served_by_the_next_one() {
-        let reload = Reload { asked: Arc::new(watch::channel(0).0), models_done: Arc::new(watch::channel((0, None)).0) };
+        let reload = Reload::new();
         let mut asked = reload.subscribe();
         assert_eq!(reload.ask("test"), 1);
         assert_eq!(reload.ask("test"), 2);
