@@ -144,13 +144,26 @@ def load_dut(part: str, root: Path = DATA_ROOT, files: Sequence[Path] | None = N
     return [w for f in files for phase in read_dut(f) for w in windows_from_table(phase, f.stem, min_peds=1)]
 
 
+def load_eth_ucy_all(root: Path = DATA_ROOT) -> list[Window]:
+    """Windows of all eight ETH/UCY source files (`eth-ucy/raw/all_data`), each scene once (the leave-one-out
+    splits repeat scenes across their parts): pedestrians only, so every window's vehicles are the masked dummy."""
+    files = sorted((root / "eth-ucy" / "raw" / "all_data").glob("*.txt"))
+    if not files:
+        raise FileNotFoundError(f"no ETH/UCY files under {root / 'eth-ucy' / 'raw' / 'all_data'}")
+    return [w for f in files for w in windows_from_table(read_eth_ucy(f), f.stem, min_peds=2)]
+
+
 def load(dataset: str, part: str, root: Path = DATA_ROOT) -> list[Window]:
-    """`dataset` is `dut` or `eth-ucy/<split>`."""
+    """`dataset` is `dut`, `eth-ucy/<split>`, or `dut+eth-ucy`: DUT, with every ETH/UCY scene added to the parts
+    trained on (`train`, `fit`) and nothing added to the parts that choose and report (`select`, `val`)."""
     if dataset == "dut":
         return load_dut(part, root)
+    if dataset == "dut+eth-ucy":
+        return load_dut(part, root) + (load_eth_ucy_all(root) if part in ("train", "fit") else [])
     if dataset.startswith("eth-ucy/"):
         return load_eth_ucy(dataset.split("/", 1)[1], part, root)
-    raise ValueError(f"unknown dataset {dataset!r}: use 'dut' or 'eth-ucy/<{'|'.join(ETH_UCY_SPLITS)}>'")
+    raise ValueError(f"unknown dataset {dataset!r}: use 'dut', 'dut+eth-ucy' or "
+                     f"'eth-ucy/<{'|'.join(ETH_UCY_SPLITS)}>'")
 
 
 # ---------------------------------------------------------------------------------------------- batches

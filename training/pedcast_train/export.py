@@ -19,6 +19,7 @@ import torch
 
 from . import models
 from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, PRED_LEN, ContractModel, example_inputs, metadata
+from .models.fast import fast_form
 from .parity import check_parity
 
 OPSET = 17
@@ -79,7 +80,9 @@ def main(argv: list[str] | None = None) -> int:
         model.name = args.name
     default = f"{record['data'].replace('/', '-')}-{record.get('train_part', 'train')}" if record else "none"
     trained_on = args.trained_on or default
-    export(model, args.out, trained_on)
+    # The graph shipped is the inference form (models/fast.py; the model itself for most families), held to the
+    # training model by the parity check, so that a file exported from a checkpoint is the file shipped.
+    export(fast_form(model), args.out, trained_on)
     worst = check_parity(model, args.out)
     if record is not None:
         shutil.copyfile(run, args.out.with_suffix(".run.json"))

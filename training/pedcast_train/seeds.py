@@ -5,16 +5,19 @@
 
 Each `--runs` group (the first group may follow the command directly) is one model trained with several seeds; each
 entry is a run directory, holding the `best.pt` that training chose on its selection part, or a record that an
-earlier call wrote with `--record DIR` (`DIR/MODEL-seedS.json`: the run's summary and its metrics), so that tables
+earlier call wrote with `--record DIR` (`DIR/RUN.json`, RUN the run directory's name, `MODEL-seedS`: the run's
+summary and its metrics), so that tables
 can be printed again after `runs/` is gone (the shipped records are in `training/seed-records/`). Every checkpoint
 is evaluated under the standard protocol (evaluate.run_protocol, noise seed 0) on each `--part` (default: DUT
 select and DUT val), and a Markdown table prints, per group and part, mean ± sample standard deviation (n − 1)
-over the seeds of best-of-20 ADE, FDE, miss rate and KDE NLL, followed by the per-seed values.
+over the seeds of best-of-20 ADE, FDE, miss rate and KDE NLL, followed by the per-seed values. `--best` prints
+instead the seed of each group that `train_all.sh select` ships (the one best on DUT select).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -44,8 +47,20 @@ def measure(run_dir: Path, parts: list[str], dataset: str, cache: dict, root: Pa
             cache[part] = data.load(dataset, part, root)
         metrics = run_protocol(torch_predictor(model), cache[part], model.noise_dim, seed=0)
         results[part] = {k: float(metrics[k]) for k in METRICS}
-    return {"model": run["model"], "seed": run["seed"], "dataset": dataset, "best_epoch": run["best_epoch"],
+    return {"model": run["model"], "seed": run["seed"], "dataset": dataset, "trained_on": run.get("data", "dut"),
+            "best_epoch": run["best_epoch"],
             "wall_minutes": run["wall_minutes"], "command": run["command"], "results": results}
+
+
+def label(record: dict) -> str:
+    """The model's name, and its training data where that is not DUT alone."""
+    trained_on = record.get("trained_on", "dut")
+    return f"`{record['model']}`" + ("" if trained_on == "dut" else f" (trained on {trained_on})")
+
+
+def best(records: list[dict], part: str = "select") -> dict:
+    """The record of the seed to ship: lowest best-of-20 ADE on `part`, then lowest FDE."""
+    return min(records, key=lambda r: (r["results"][part]["ade"], r["results"][part]["fde"]))
 
 
 def table(groups: list[list[dict]], parts: list[str]) -> list[str]:
@@ -53,14 +68,14 @@ def table(groups: list[list[dict]], parts: list[str]) -> list[str]:
     rows = ["| model | seeds | part | ADE | FDE | miss rate | KDE NLL |", "|---|---|---|---|---|---|---|"]
     per_seed = []
     for records in groups:
-        name = records[0]["model"]
+        name = label(records[0])
         dataset = records[0]["dataset"]
         seeds = [rec["seed"] for rec in records]
         for part in parts:
             results = [rec["results"][part] for rec in records]
             cells = [mean_sd([res[k] for res in results]) for k in METRICS]
-            rows.append(f"| `{name}` | {', '.join(map(str, seeds))} | {dataset} {part} | " + " | ".join(cells) + " |")
-            per_seed.append(f"- `{name}` {dataset} {part}: " + "; ".join(
+            rows.append(f"| {name} | {', '.join(map(str, seeds))} | {dataset} {part} | " + " | ".join(cells) + " |")
+            per_seed.append(f"- {name} {dataset} {part}: " + "; ".join(
                 f"seed {s}: ADE {res['ade']:.3f}, FDE {res['fde']:.3f}" for s, res in zip(seeds, results, strict=True)))
     return rows + [""] + per_seed
 
@@ -76,7 +91,7 @@ def effects(pair: tuple[list[dict], list[dict]], parts: list[str]) -> list[str]:
             spread = 2 * max(np.std(va, ddof=1), np.std(vb, ddof=1))
             delta = float(np.mean(vb) - np.mean(va))
             verdict = "within the spread" if abs(delta) <= spread else ("B lower" if delta < 0 else "B higher")
-            names = f"| `{a[0]['model']}` | `{b[0]['model']}` | {a[0]['dataset']} {part} | {k} |"
+            names = f"| {label(a[0])} | {label(b[0])} | {a[0]['dataset']} {part} | {k} |"
             share = 100 * delta / np.mean(va)
             means = f"{np.mean(va):.3f} | {np.mean(vb):.3f}"
             rows.append(f"{names} {means} | {delta:+.3f} ({share:+.0f}%) | {spread:.3f} | {verdict} |")
@@ -92,7 +107,7 @@ def load_group(paths: list[Path], parts: list[str], dataset: str, root: Path, ca
             rec = measure(path, parts, dataset, cache, root)
             if record_dir is not None:
                 record_dir.mkdir(parents=True, exist_ok=True)
-                out = record_dir / f"{rec['model']}-seed{rec['seed']}.json"
+                out = record_dir / f"{path.name}.json"  # MODEL-seedS, or MODEL+DATA-seedS
                 out.write_text(json.dumps(rec, indent=1) + "\n")
                 print(f"recorded {out}")
         else:
@@ -102,6 +117,29 @@ def load_group(paths: list[Path], parts: list[str], dataset: str, root: Path, ca
                 raise SystemExit(f"{path} has no results for {missing}: measure the run directory again")
         records.append(rec)
     return records
+
+
+def brace(paths: list[Path]) -> str:
+    """A group of paths as the shell brace form that printed it (`dir/X-seed{0,1,2}.json`) where they differ only
+    in the seed number, else the paths themselves."""
+    parts = [re.fullmatch(r"(.*-seed)(\d+)(\.json)?", str(p)) for p in paths]
+    if len(paths) > 1 and all(parts) and len({(m.group(1), m.group(3)) for m in parts}) == 1:
+        head, tail = parts[0].group(1), parts[0].group(3) or ""
+        return f"{head}{{{','.join(m.group(2) for m in parts)}}}{tail}"
+    return " ".join(map(str, paths))
+
+
+def write_block(path: Path, block: str, command: str, lines: list[str]) -> None:
+    """Replace the text between `<!-- BEGIN GENERATED: seeds BLOCK -->` and its END marker in `path` with the
+    command and what it printed."""
+    begin, end = f"<!-- BEGIN GENERATED: seeds {block} -->", f"<!-- END GENERATED: seeds {block} -->"
+    text = path.read_text()
+    if begin not in text or end not in text:
+        raise SystemExit(f"{path} has no {begin} … {end} block")
+    head, rest = text.split(begin, 1)
+    tail = rest.split(end, 1)[1]
+    body = [f"Printed by `cd training && {command}`:", ""] + lines
+    path.write_text(head + begin + "\n" + "\n".join(body) + "\n" + end + tail)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -114,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--record", type=Path, help="write each measured run's record (JSON) into this folder")
     p.add_argument("--pairs", action="store_true",
                    help="groups are pairs (A B A B ...): after the table, each B against its A (see `effects`)")
+    p.add_argument("--best", action="store_true",
+                   help="print only the seed of each group best on DUT select (the one shipped; see `best`)")
+    p.add_argument("--write", type=Path, metavar="FILE",
+                   help="also write the command and its tables into FILE's `seeds BLOCK` generated block")
+    p.add_argument("--block", default="claims", help="the block's name (with --write)")
     args = p.parse_args(argv)
     paths = ([args.first] if args.first else []) + args.runs
     if not paths:
@@ -121,14 +164,24 @@ def main(argv: list[str] | None = None) -> int:
     parts = args.part or ["select", "val"]
     cache: dict = {}
     groups = [load_group(g, parts, args.data, args.root, cache, args.record) for g in paths]
-    print("\n".join(table(groups, parts)))
+    if args.best:
+        print("\n".join(str(best(g)["seed"]) for g in groups))
+        return 0
+    lines = table(groups, parts)
     if args.pairs:
         if len(groups) % 2:
             p.error("--pairs needs an even number of groups")
-        print("\n| A | B | part | metric | A | B | B − A | 2 × larger sd | effect |")
-        print("|---|---|---|---|---|---|---|---|---|")
+        lines += ["", "| A | B | part | metric | A | B | B − A | 2 × larger sd | effect |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for i in range(0, len(groups), 2):
-            print("\n".join(effects((groups[i], groups[i + 1]), parts)))
+            lines += effects((groups[i], groups[i + 1]), parts)
+    print("\n".join(lines))
+    if args.write:
+        options = [f"--part {x}" for x in args.part or []] + (["--pairs"] if args.pairs else [])
+        if args.data != "dut":
+            options.append(f"--data {args.data}")
+        command = " ".join(["python -m pedcast_train.seeds"] + [f"--runs {brace(g)}" for g in paths] + options)
+        write_block(args.write, args.block, command, lines)
     return 0
 
 

@@ -42,7 +42,8 @@ def save_checkpoint(path: Path, model: ContractModel, **extra) -> None:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help=f"one of {', '.join(models.names())}")
-    p.add_argument("--data", default="dut", help="dut or eth-ucy/<split>")
+    p.add_argument("--data", default="dut",
+                   help="dut, eth-ucy/<split>, or dut+eth-ucy (DUT with all ETH/UCY pedestrians added to training)")
     p.add_argument("--select-on", choices=["val", "select"], default="val",
                    help="the part that chooses the best epoch: `val` (train on train; how the files shipped before "
                         "issue 11 were made) or, for DUT, `select` (train on `fit`, choose on `select`, and leave "
@@ -101,8 +102,8 @@ def parts(args: argparse.Namespace) -> tuple[str, str]:
     """(the part trained on, the part that chooses the best epoch)."""
     if args.select_on == "val":
         return "train", "val"
-    if args.data != "dut":
-        raise ValueError("--select-on select is defined for --data dut only")
+    if args.data not in ("dut", "dut+eth-ucy"):
+        raise ValueError("--select-on select is defined for --data dut and dut+eth-ucy only")
     return "fit", "select"
 
 

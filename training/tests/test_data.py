@@ -99,3 +99,24 @@ def test_dut_parts_split_by_clip(tmp_path):
     assert stems["select"] == ["intersection_06", "roundabout_11"]
     assert stems["fit"] == ["intersection_01", "roundabout_03"]
     assert not set(data.DUT_SELECT_CLIPS) & set(data.DUT_VAL_CLIPS)
+
+
+def test_dut_plus_eth_ucy_adds_pedestrians_to_the_trained_parts_only(tmp_path):
+    dut = tmp_path / "dut"
+    dut.mkdir()
+    rows = ["frame_id,agent_id,x,y,type_id"] + [f"{fr},7,{0.13 * fr},1.0,0" for fr in range(100)]
+    for clip in ("intersection_01", data.DUT_SELECT_CLIPS[0], data.DUT_VAL_CLIPS[0]):
+        (dut / f"{clip}.txt").write_text("\n".join(rows) + "\n")
+    raw = tmp_path / "eth-ucy" / "raw" / "all_data"
+    raw.mkdir(parents=True)
+    write_eth_ucy(raw / "scene.txt", {1: range(0, 25), 2: range(0, 22), 3: range(3, 30)})
+    eth = data.load_eth_ucy_all(tmp_path)
+    assert len(eth) == 6 and all(len(w.veh) == 0 for w in eth)
+    for part in ("fit", "train"):
+        combined = data.load("dut+eth-ucy", part, tmp_path)
+        assert len(combined) == len(data.load("dut", part, tmp_path)) + len(eth)
+        assert {w.source for w in combined} >= {"intersection_01", "scene"}
+    for part in ("select", "val"):
+        dut_only = data.load("dut+eth-ucy", part, tmp_path)
+        assert [w.source for w in dut_only] == [w.source for w in data.load("dut", part, tmp_path)]
+        assert all(w.source != "scene" for w in dut_only)

@@ -97,7 +97,7 @@ def test_seeds_table_gives_mean_and_spread(tmp_path):
     write_clip(root / "dut" / "intersection_06.txt", 4)  # a selection clip
     runs = []
     for seed in (0, 1):
-        out = tmp_path / f"s{seed}"
+        out = tmp_path / f"conv-seed{seed}"  # a record is named after its run directory
         assert train.main(["--model", "conv", "--data", "dut", "--root", str(root), "--batch-peds", "64",
                            "--epochs", "1", "--select-on", "select", "--seed", str(seed), "--out", str(out)]) == 0
         runs.append(out)
@@ -119,6 +119,17 @@ def test_seeds_table_gives_mean_and_spread(tmp_path):
     verdicts = {row.split(" | ")[2] + " " + row.split(" | ")[3]: row.rsplit(" | ", 1)[1] for row in rows}
     assert verdicts["dut val ade"] == "B lower |"
     assert verdicts["dut val fde"] == "within the spread |"
+    # The seed shipped is the one best on select; --write puts the command and its tables into a document.
+    winner = min(again, key=lambda r: r["results"]["select"]["ade"])
+    assert seeds.best(again)["seed"] == winner["seed"]
+    doc = tmp_path / "MODELS.md"
+    doc.write_text("intro\n<!-- BEGIN GENERATED: seeds t -->\nstale\n<!-- END GENERATED: seeds t -->\nend\n")
+    argv = ["--runs", *map(str, saved), "--root", str(root), "--write", str(doc), "--block", "t"]
+    assert seeds.main(argv) == 0
+    text = doc.read_text()
+    assert "stale" not in text and text.startswith("intro\n") and text.endswith("end\n")
+    assert f"--runs {tmp_path}/records/conv-seed{{0,1}}.json`" in text and rows[0] not in text
+    assert "\n".join(seeds.table([again], ["select", "val"])) in text
     # A checkpoint kept beside its run record (seed-records/MODEL-seedS.{pt,run.json}) exports with that record.
     import shutil
 
