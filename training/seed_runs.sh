@@ -7,7 +7,7 @@
 # (export.py reads the run.json beside a checkpoint): `runs/` is not kept between sessions, and a recorded run is
 # skipped. Resumable (--resume) and deterministic for a seed (same seed = same weights).
 # Usage: [SEEDS="1 2"] [DATA=dut+eth-ucy] ./seed_runs.sh [MODEL ...]   (default: the claim pairs below; two
-# invocations with different models or seeds use both cores). Then `./train_all.sh select` ships the seed best on
+# invocations with different models or seeds use both cores). Then `./train_all.sh ship` exports the seed best on
 # DUT select per model, and `python -m pedcast_train.seeds seed-records/A-seed{0,1,2}.json --runs … --pairs` prints
 # the tables of models/MODELS.md.
 set -euo pipefail

@@ -22,6 +22,7 @@ from . import data
 from .evaluate import onnx_predictor, run_protocol
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+SEED_RECORDS = Path(__file__).resolve().parents[1] / "seed-records"
 BEGIN, END = "<!-- BEGIN GENERATED: python -m pedcast_train.report -->", "<!-- END GENERATED -->"
 DUT_ORDER = ["linear", "conv", "social-stgcnn", "social-iwstcnn", "pvi-conv", "si-pvi-conv"]
 # Files trained on DUT fit (the selection split's complement) are also measured on DUT select, where variants and
@@ -138,8 +139,8 @@ def dut_section(cache: dict, results: dict) -> list[str]:
         rows.append(f"| `{name}` | {parameters(path)} | {path.stat().st_size / 1024:.1f} KiB | {trained} | {best} "
                     f"| {wall} | {metric_cells(m)} | {microseconds_per_scene(path):.0f} |")
         if rec:
-            commands.append(f"- `{name}`: `{rec['command']}`, then `python -m pedcast_train.export --checkpoint "
-                            f"{_run_dir(rec)}/best.pt --out ../models/{name}.onnx`")
+            commands.append(f"- `{name}`{_seed_note(name, rec)}: `{rec['command']}`, then `python -m "
+                            f"pedcast_train.export --checkpoint {_checkpoint(rec)} --out ../models/{name}.onnx`")
         else:
             commands.append(f"- `{name}`: `python -m pedcast_train.export --model {name} --out ../models/{name}.onnx "
                             f"--trained-on none`")
@@ -150,8 +151,8 @@ def dut_section(cache: dict, results: dict) -> list[str]:
     n = cv["cv"]["pedestrians"]
     rows += ["", f"{n} pedestrian-windows in {cv['cv']['scenes']} scenes. The data README gives CVM-S 0.396 / 0.787 "
              "and CV 0.595 / 1.212 on the same windows (CVM-S differs slightly with the random headings).", "",
-             "Commands (run in `training/`; `./train_all.sh dut`, `./train_all.sh sequential` and "
-             "`./train_all.sh select` run them all):",
+             "Commands (run in `training/`; `./train_all.sh dut` runs them all, `./train_all.sh ship` only the "
+             "exports from the checkpoints kept in `seed-records/`):",
              ""] + commands
     return rows
 
@@ -228,6 +229,20 @@ def paper_tables(results: dict) -> list[str]:
 def _run_dir(rec: dict) -> str:
     parts = rec["command"].split()
     return parts[parts.index("--out") + 1]
+
+
+def _checkpoint(rec: dict) -> str:
+    """The checkpoint the file was exported from: the one kept in seed-records/ when there is one."""
+    kept = SEED_RECORDS / f"{Path(_run_dir(rec)).name}.pt"
+    return f"seed-records/{kept.name}" if kept.exists() else f"{_run_dir(rec)}/best.pt"
+
+
+def _seed_note(name: str, rec: dict) -> str:
+    """Which of the recorded seeds this is, where there are several (the one best on DUT select ships)."""
+    seeds = sorted(int(p.stem.rsplit("-seed", 1)[1]) for p in SEED_RECORDS.glob(f"{name}-seed[0-9].json"))
+    if len(seeds) < 2:
+        return ""
+    return f" (seed {rec['seed']}, the best on DUT select of seeds {', '.join(map(str, seeds))})"
 
 
 def _baseline(kind: str):

@@ -11,7 +11,7 @@ can be printed again after `runs/` is gone (the shipped records are in `training
 is evaluated under the standard protocol (evaluate.run_protocol, noise seed 0) on each `--part` (default: DUT
 select and DUT val), and a Markdown table prints, per group and part, mean ± sample standard deviation (n − 1)
 over the seeds of best-of-20 ADE, FDE, miss rate and KDE NLL, followed by the per-seed values. `--best` prints
-instead the seed of each group that `train_all.sh select` ships (the one best on DUT select).
+instead the seed of each group that `train_all.sh ship` ships (the one best on DUT select).
 """
 from __future__ import annotations
 
