@@ -33,6 +33,9 @@ SAMPLER_VARIANTS = {
     "si-pvi-conv-vel-latent": dict(VELOCITY_VARIANTS["si-pvi-conv-vel"], sampler="latent",
                                    description="SI-PVI-Conv-vel backbone with a per-sample 16-d latent decoded into "
                                                "the whole future, trained with the variety loss (K = 16)."),
+    "si-conv-vel-latent": dict(VELOCITY_VARIANTS["si-conv-vel"], sampler="latent",
+                               description="SI-Conv-vel backbone with a per-sample 16-d latent decoded into the whole "
+                                           "future (the no-PVI twin of si-pvi-conv-vel-latent; K = 16)."),
 }
 
 REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
