@@ -18,6 +18,7 @@ import onnx
 import torch
 
 from . import models
+from .chunking import CHUNK, chunk_pair_mlps
 from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, PRED_LEN, ContractModel, example_inputs, metadata
 from .models.fast import fast_form
 from .parity import check_parity
@@ -27,7 +28,9 @@ OPSET = 17
 warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
 
 
-def export(model: ContractModel, out: Path, trained_on: str) -> None:
+def export(model: ContractModel, out: Path, trained_on: str, chunk: int = CHUNK) -> None:
+    """`model` as a contract v1 file at `out`, its pairwise MLPs run in blocks of `chunk` pairs in large scenes
+    (chunking.py; 0: not)."""
     model.eval()
     out.parent.mkdir(parents=True, exist_ok=True)
     args = example_inputs(k=model.noise_dim)
@@ -39,6 +42,8 @@ def export(model: ContractModel, out: Path, trained_on: str) -> None:
         raise RuntimeError(f"{out}: graph inputs are {present}, the contract needs {list(INPUTS)}: tie every "
                            f"input into the graph (contract.tie)")
     pin_output_shape(proto)
+    if chunk:
+        chunk_pair_mlps(proto, chunk)
     del proto.metadata_props[:]
     for key, value in metadata(model, trained_on).items():
         proto.metadata_props.add(key=key, value=value)

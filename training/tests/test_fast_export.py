@@ -150,3 +150,30 @@ def test_fast_export_reads_back_the_weights_and_keeps_the_answers(name: str, tmp
     fresh = ort.InferenceSession(str(new), providers=["CPUExecutionProvider"])
     assert [i.name for i in fresh.get_inputs()] == list(INPUTS)
     assert [i.shape for i in fresh.get_inputs()] == [i.shape for i in sess.get_inputs()]
+
+
+@pytest.mark.parametrize("name", ["si-pvi-conv-vel", "si-pvi-lstm"])
+def test_pair_mlps_in_blocks_give_the_same_answers(name: str, tmp_path: Path):
+    """chunking.py: with blocks of 8 pairs every scene below but the lone pedestrian runs its pairwise MLPs in
+    blocks (P not a multiple of the block: padded and cut), and the answers are those of the unchunked graph."""
+    import onnx
+    import onnxruntime as ort
+
+    from pedcast_train.chunking import find_chains
+    from pedcast_train.export import export
+
+    model = fast_form(models.build(name))
+    randomise(model, seed=2)
+    whole, blocks = tmp_path / "whole.onnx", tmp_path / "blocks.onnx"
+    export(model, whole, "test", chunk=0)
+    export(model, blocks, "test", chunk=8)
+    chains = find_chains(onnx.load(str(whole)).graph)
+    chained = sum(n.op_type == "Gemm" for c in chains for n in c)
+    assert len(chains) >= 2 and chained >= 2 * len(chains)  # the SI and PVI weights' MLPs at least
+    before = [n.op_type for n in onnx.load(str(whole)).graph.node]
+    after = [n.op_type for n in onnx.load(str(blocks)).graph.node]
+    assert after.count("If") == len(chains) and after.count("Gemm") == before.count("Gemm") - chained
+    a, b = (ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]) for p in (whole, blocks))
+    for inputs in scenes(model.noise_dim, seed=5):
+        feeds = {key: v.numpy() for key, v in zip(INPUTS, inputs, strict=True)}
+        assert np.abs(a.run(["pred"], feeds)[0] - b.run(["pred"], feeds)[0]).max() <= 1e-6
