@@ -537,6 +537,7 @@ components:
         dt: { type: number, const: 0.4 }
         trained_on: { type: string }
         noise_dim: { type: integer, minimum: 1 }
+        use_for: { type: string, description: 'what to use the model for (models/MODELS.md, "Which model for what"); absent when the file does not say' }
     ModelList:
       type: object
       additionalProperties: false

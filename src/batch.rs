@@ -225,6 +225,7 @@ mod tests {
             dt: 0.4,
             trained_on: String::new(),
             noise_dim: 3,
+            use_for: None,
         }))
     }
 

@@ -24,6 +24,9 @@ pub struct ModelInfo {
     pub trained_on: String,
     /// K, the static last dimension of `noise`.
     pub noise_dim: usize,
+    /// What to use the model for (`pedcast.use_for`, optional): models/MODELS.md's "Which model for what".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub use_for: Option<String>,
 }
 
 /// Contract inputs for B scenes of N pedestrians, M vehicles and S samples, row-major.

@@ -205,6 +205,7 @@ fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         dt: m.dt,
         trained_on: m.trained_on.clone(),
         noise_dim: m.noise_dim as u32,
+        use_for: m.use_for.clone().unwrap_or_default(),
     }
 }
 

@@ -488,6 +488,7 @@ fn check_contract(session: &Session, stem: &str, version: String) -> Result<Mode
         dt: DT,
         trained_on: get("pedcast.trained_on")?,
         noise_dim: k as usize,
+        use_for: meta.custom("pedcast.use_for").filter(|v| !v.is_empty()),
     })
 }
 

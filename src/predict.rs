@@ -690,6 +690,7 @@ mod tests {
             dt: DT,
             trained_on: "nothing".into(),
             noise_dim: K,
+            use_for: None,
         };
         Walker {
             info,

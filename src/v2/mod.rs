@@ -325,6 +325,7 @@ mod tests {
             dt: 0.4,
             trained_on: String::new(),
             noise_dim: 16,
+            use_for: None,
         };
         let meta = model_metadata(&info);
         assert_eq!(meta.inputs.iter().map(|t| t.name).collect::<Vec<_>>(), INPUTS);

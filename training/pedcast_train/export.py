@@ -47,6 +47,8 @@ def export(model: ContractModel, out: Path, trained_on: str, chunk: int = CHUNK)
     del proto.metadata_props[:]
     for key, value in metadata(model, trained_on).items():
         proto.metadata_props.add(key=key, value=value)
+    if model.name in models.USE_FOR:
+        proto.metadata_props.add(key="pedcast.use_for", value=models.USE_FOR[model.name])
     proto.producer_name = "pedcast-training"
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))

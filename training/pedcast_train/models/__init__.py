@@ -48,6 +48,23 @@ REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
     "social-gan": (SocialGAN, {}),
 }
 
+# What each shipped model is for, written into its file (`pedcast.use_for`) and served by `GET /v1/models`; the
+# measured grounds are in models/MODELS.md ("Which model for what").
+_ABLATION = "an ablation of Zhang & Berger's tables (which interaction or input helps), for comparison"
+_BASELINE = "a published baseline of Zhang & Berger's Table I, for comparison"
+USE_FOR = {
+    "si-pvi-conv-vel-latent": "the default: the most accurate PVI model on DUT val within 1 ms per typical scene "
+                              "(the rule in models/MODELS.md); its 20 samples are 20 coherent paths",
+    "linear": "a deterministic reference: closed form, the same numbers for any seed",
+    "conv": "the cheapest learned forecast (each pedestrian alone, no interactions)",
+    "pvi-conv": "a cheap learned forecast that reads the vehicles (no pedestrian interactions)",
+    "si-pvi-conv": "Zhang & Berger's proposed convolutional model, for comparison with the paper",
+    "si-pvi-lstm": "Zhang & Berger's proposed LSTM model, for comparison with the paper",
+    "social-lstm": _BASELINE, "social-gan": _BASELINE, "social-stgcnn": _BASELINE, "social-iwstcnn": _BASELINE,
+    **{name: _ABLATION for name in ("lstm", "si-lstm", "si-lstm-vel", "si-pvi-lstm-vel", "pvi-conv-vel",
+                                    "si-conv-vel", "si-pvi-conv-vel", "si-pvi-conv-vel-corr", "si-conv-vel-latent")},
+}
+
 
 def build(name: str) -> ContractModel:
     """The model shipped as `models/<name>.onnx`, untrained."""
