@@ -71,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--name", help="file stem and pedcast.model (default: the model's name)")
     p.add_argument("--trained-on", help="pedcast.trained_on (default: from the run record, or 'none')")
+    p.add_argument("--chunk", type=int, default=CHUNK,
+                   help="pairs per block of the pairwise MLPs in large scenes (chunking.py; 0: no blocks)")
     args = p.parse_args(argv)
 
     record = None
@@ -89,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     trained_on = args.trained_on or default
     # The graph shipped is the inference form (models/fast.py; the model itself for most families), held to the
     # training model by the parity check, so that a file exported from a checkpoint is the file shipped.
-    export(fast_form(model), args.out, trained_on)
+    export(fast_form(model), args.out, trained_on, args.chunk)
     worst = check_parity(model, args.out)
     if record is not None:
         shutil.copyfile(run, args.out.with_suffix(".run.json"))
