@@ -6,12 +6,12 @@ weights). In a crowded scene (150 pedestrians: P = 157,500) every hidden activat
 matrix, written to memory by one GEMM and read back by the next, and the GEMMs (K = 32) wait on memory rather than
 compute. This pass rewrites each such chain as
 
-    If(P > CHUNK) then: Scan over ceil(P / CHUNK) column blocks of X, the chain on each block   else: the chain
+    If(P > BLOCKS × MIN_BLOCK) then: Split X into BLOCKS column blocks, the chain on each, Concat   else: the chain
 
 so that a block's activations stay in the cache between layers, and no large matrix is allocated (the peak memory
-of a crowded run drops too). The blocks are of equal size ceil(P / n) (X padded by fewer than n zero columns,
-their outputs cut off again), and every output column is computed from its own input column by the same
-weights, as before. Small scenes take the `else` branch: the original nodes.
+of a crowded run drops too). Every output column is still computed from its own input column by the same weights
+and the same kernels: the answers are the same (tests/test_fast_export.py). Small scenes take the `else`
+branch, the original nodes.
 """
 from __future__ import annotations
 
@@ -19,7 +19,13 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-CHUNK = 4096  # pairs per block: a 32-channel activation block is 512 KiB, an EPYC core's L2
+# 32 blocks: crowded si-pvi-conv (P = 157,500 social pairs) in blocks of 4,922 pairs, whose 32-channel activations
+# (630 KB) stay in the cache; 16 and 64 blocks, and blocks of 1,024 to 8,192 pairs (a Scan over padded blocks, an
+# earlier version), were as fast or slower (`pedcast_train.rawcost --compare`, issue 10). Scenes of fewer than
+# BLOCKS × MIN_BLOCK pairs run the chain whole: their activations fit in the cache anyway, and 32 small GEMMs
+# would cost more than one.
+BLOCKS = 32
+MIN_BLOCK = 1024
 
 
 def _consumers(graph: onnx.GraphProto) -> dict[str, list[onnx.NodeProto]]:
@@ -75,14 +81,17 @@ def _const(name: str, values: list[int]) -> onnx.NodeProto:
                                                                              values))
 
 
-def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int, chunk: int = CHUNK) -> None:
-    """Replace `chain` in `graph` by If(P > chunk, Scan over column blocks, the chain itself)."""
+def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int, blocks: int = BLOCKS,
+                min_block: int = MIN_BLOCK) -> None:
+    """Replace `chain` in `graph` by If(P > blocks × min_block, the chain on each of `blocks` column blocks of X,
+    the chain itself)."""
+    if min_block < blocks:
+        raise ValueError("min_block < blocks: the last block could be empty")
     x, y = chain[0].input[1], chain[-1].output[0]
-    p = f"pair_chunks{index}"
-    n = lambda s: f"{p}/{s}"  # noqa: E731
+    n = lambda s: f"pair_blocks{index}/{s}"  # noqa: E731
 
-    def body_chain(prefix: str, src: str, dst: str) -> list[onnx.NodeProto]:
-        """Copies of the chain's nodes reading `src` and writing `dst` (weights from the outer graph)."""
+    def copy_chain(prefix: str, src: str, dst: str) -> list[onnx.NodeProto]:
+        """Copies of the chain's nodes reading `src` and writing `dst` (the weights are the outer graph's)."""
         nodes, cur = [], src
         for k, node in enumerate(chain):
             out = dst if k == len(chain) - 1 else f"{prefix}/{k}"
@@ -96,40 +105,27 @@ def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int,
             cur = out
         return nodes
 
-    # Scan body: one block [F, chunk] -> [out, chunk].
-    scan_body = helper.make_graph(body_chain(n("block"), n("x_block"), n("y_block")), n("scan_body"),
-                                  [helper.make_tensor_value_info(n("x_block"), TensorProto.FLOAT, None)],
-                                  [helper.make_tensor_value_info(n("y_block"), TensorProto.FLOAT, None)])
-    chunked = [
+    # Blocks of width w = ceil(P / blocks), the last one P - (blocks - 1) w wide (> 0 for P > blocks²: the If).
+    split = [
         helper.make_node("Shape", [x], [n("shape")]),  # [F, P]
-        _const(n("one"), [1]), _const(n("two"), [2]), _const(n("zero"), [0]), _const(n("chunk"), [chunk]),
-        _const(n("minus1"), [-1]),
+        _const(n("one"), [1]), _const(n("two"), [2]), _const(n("k"), [blocks]), _const(n("k_minus1"), [blocks - 1]),
         helper.make_node("Slice", [n("shape"), n("one"), n("two")], [n("P")]),
-        helper.make_node("Slice", [n("shape"), n("zero"), n("one")], [n("F")]),
-        helper.make_node("Add", [n("P"), n("chunk")], [n("P_plus")]),
-        helper.make_node("Sub", [n("P_plus"), n("one")], [n("P_round")]),
-        helper.make_node("Div", [n("P_round"), n("chunk")], [n("blocks")]),  # ceil(P / chunk)
-        helper.make_node("Add", [n("P"), n("blocks")], [n("P_plus_n")]),
-        helper.make_node("Sub", [n("P_plus_n"), n("one")], [n("P_round_n")]),
-        helper.make_node("Div", [n("P_round_n"), n("blocks")], [n("width")]),  # ceil(P / blocks) <= chunk
-        helper.make_node("Mul", [n("blocks"), n("width")], [n("padded")]),
-        helper.make_node("Sub", [n("padded"), n("P")], [n("extra")]),
-        helper.make_node("Concat", [n("zero"), n("zero"), n("zero"), n("extra")], [n("pads")], axis=0),
-        helper.make_node("Pad", [x, n("pads")], [n("x_padded")]),  # [F, blocks * width]
-        helper.make_node("Concat", [n("F"), n("blocks"), n("width")], [n("x_shape")], axis=0),
-        helper.make_node("Reshape", [n("x_padded"), n("x_shape")], [n("x_3d")]),
-        helper.make_node("Transpose", [n("x_3d")], [n("x_blocks")], perm=[1, 0, 2]),  # [blocks, F, width]
-        helper.make_node("Scan", [n("x_blocks")], [n("y_blocks")], num_scan_inputs=1, body=scan_body),
-        helper.make_node("Transpose", [n("y_blocks")], [n("y_3d")], perm=[1, 0, 2]),  # [out, blocks, width]
-        helper.make_node("Concat", [n("minus1"), n("padded")], [n("y_shape")], axis=0),
-        helper.make_node("Reshape", [n("y_3d"), n("y_shape")], [n("y_padded")]),
-        helper.make_node("Slice", [n("y_padded"), n("zero"), n("P"), n("one")], [n("y_then")]),
+        helper.make_node("Add", [n("P"), n("k_minus1")], [n("P_round")]),
+        helper.make_node("Div", [n("P_round"), n("k")], [n("width")]),
+        helper.make_node("Expand", [n("width"), n("k_minus1")], [n("widths")]),
+        helper.make_node("Mul", [n("width"), n("k_minus1")], [n("head")]),
+        helper.make_node("Sub", [n("P"), n("head")], [n("last")]),
+        helper.make_node("Concat", [n("widths"), n("last")], [n("sizes")], axis=0),
+        helper.make_node("Split", [x, n("sizes")], [n(f"x{i}") for i in range(blocks)], axis=1),
     ]
-    then_graph = helper.make_graph(chunked, n("then"), [],
-                                   [helper.make_tensor_value_info(n("y_then"), TensorProto.FLOAT, None)])
-    else_graph = helper.make_graph(body_chain(n("whole"), x, n("y_else")), n("else"), [],
-                                   [helper.make_tensor_value_info(n("y_else"), TensorProto.FLOAT, None)])
-    graph.initializer.extend([numpy_helper.from_array(np.array(chunk, np.int64), n("threshold")),
+    for i in range(blocks):
+        split += copy_chain(n(f"block{i}"), n(f"x{i}"), n(f"y{i}"))
+    split.append(helper.make_node("Concat", [n(f"y{i}") for i in range(blocks)], [n("y_blocks")], axis=1))
+    then_graph = helper.make_graph(split, n("blocks"), [],
+                                   [helper.make_tensor_value_info(n("y_blocks"), TensorProto.FLOAT, None)])
+    else_graph = helper.make_graph(copy_chain(n("whole"), x, n("y_whole")), n("whole"), [],
+                                   [helper.make_tensor_value_info(n("y_whole"), TensorProto.FLOAT, None)])
+    graph.initializer.extend([numpy_helper.from_array(np.array(blocks * min_block, np.int64), n("threshold")),
                               numpy_helper.from_array(np.array(1, np.int64), n("axis1"))])
     guard = [
         helper.make_node("Shape", [x], [n("outer_shape")]),
@@ -144,9 +140,9 @@ def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int,
         graph.node.insert(position + k, node)
 
 
-def chunk_pair_mlps(proto: onnx.ModelProto, chunk: int = CHUNK) -> int:
+def chunk_pair_mlps(proto: onnx.ModelProto, blocks: int = BLOCKS, min_block: int = MIN_BLOCK) -> int:
     """Rewrite every pairwise MLP chain of `proto` (see the module docstring); returns how many."""
     chains = find_chains(proto.graph)
     for index, chain in enumerate(chains):
-        chunk_chain(proto.graph, chain, index, chunk)
+        chunk_chain(proto.graph, chain, index, blocks, min_block)
     return len(chains)

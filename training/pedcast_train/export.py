@@ -18,7 +18,7 @@ import onnx
 import torch
 
 from . import models
-from .chunking import CHUNK, chunk_pair_mlps
+from .chunking import chunk_pair_mlps
 from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, PRED_LEN, ContractModel, example_inputs, metadata
 from .models.fast import fast_form
 from .parity import check_parity
@@ -28,9 +28,9 @@ OPSET = 17
 warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
 
 
-def export(model: ContractModel, out: Path, trained_on: str, chunk: int = CHUNK) -> None:
-    """`model` as a contract v1 file at `out`, its pairwise MLPs run in blocks of `chunk` pairs in large scenes
-    (chunking.py; 0: not)."""
+def export(model: ContractModel, out: Path, trained_on: str, blocks: bool = True) -> None:
+    """`model` as a contract v1 file at `out`, its pairwise MLPs run in column blocks in large scenes (chunking.py)
+    unless `blocks` is false."""
     model.eval()
     out.parent.mkdir(parents=True, exist_ok=True)
     args = example_inputs(k=model.noise_dim)
@@ -42,8 +42,8 @@ def export(model: ContractModel, out: Path, trained_on: str, chunk: int = CHUNK)
         raise RuntimeError(f"{out}: graph inputs are {present}, the contract needs {list(INPUTS)}: tie every "
                            f"input into the graph (contract.tie)")
     pin_output_shape(proto)
-    if chunk:
-        chunk_pair_mlps(proto, chunk)
+    if blocks:
+        chunk_pair_mlps(proto)
     del proto.metadata_props[:]
     for key, value in metadata(model, trained_on).items():
         proto.metadata_props.add(key=key, value=value)
@@ -71,8 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--name", help="file stem and pedcast.model (default: the model's name)")
     p.add_argument("--trained-on", help="pedcast.trained_on (default: from the run record, or 'none')")
-    p.add_argument("--chunk", type=int, default=CHUNK,
-                   help="pairs per block of the pairwise MLPs in large scenes (chunking.py; 0: no blocks)")
+    p.add_argument("--no-blocks", action="store_true",
+                   help="the pairwise MLPs whole in every scene (chunking.py: in blocks in large scenes)")
     args = p.parse_args(argv)
 
     record = None
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     trained_on = args.trained_on or default
     # The graph shipped is the inference form (models/fast.py; the model itself for most families), held to the
     # training model by the parity check, so that a file exported from a checkpoint is the file shipped.
-    export(fast_form(model), args.out, trained_on, args.chunk)
+    export(fast_form(model), args.out, trained_on, blocks=not args.no_blocks)
     worst = check_parity(model, args.out)
     if record is not None:
         shutil.copyfile(run, args.out.with_suffix(".run.json"))

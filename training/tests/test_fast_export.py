@@ -154,20 +154,22 @@ def test_fast_export_reads_back_the_weights_and_keeps_the_answers(name: str, tmp
 
 @pytest.mark.parametrize("name", ["si-pvi-conv-vel", "si-pvi-lstm"])
 def test_pair_mlps_in_blocks_give_the_same_answers(name: str, tmp_path: Path):
-    """chunking.py: with blocks of 8 pairs every scene below but the lone pedestrian runs its pairwise MLPs in
-    blocks (P not a multiple of the block: padded and cut), and the answers are those of the unchunked graph."""
+    """chunking.py: with 4 blocks of at least 8 pairs, every scene below but the lone pedestrian runs its pairwise
+    MLPs in blocks (P not a multiple of 4 in some: a narrower last block), with the answers of the whole graph."""
     import onnx
     import onnxruntime as ort
 
-    from pedcast_train.chunking import find_chains
+    from pedcast_train import chunking
     from pedcast_train.export import export
 
     model = fast_form(models.build(name))
     randomise(model, seed=2)
     whole, blocks = tmp_path / "whole.onnx", tmp_path / "blocks.onnx"
-    export(model, whole, "test", chunk=0)
-    export(model, blocks, "test", chunk=8)
-    chains = find_chains(onnx.load(str(whole)).graph)
+    export(model, whole, "test", blocks=False)
+    proto = onnx.load(str(whole))
+    chunking.chunk_pair_mlps(proto, blocks=4, min_block=8)
+    onnx.save(proto, str(blocks))
+    chains = chunking.find_chains(onnx.load(str(whole)).graph)
     chained = sum(n.op_type == "Gemm" for c in chains for n in c)
     assert len(chains) >= 2 and chained >= 2 * len(chains)  # the SI and PVI weights' MLPs at least
     before = [n.op_type for n in onnx.load(str(whole)).graph.node]
