@@ -21,6 +21,12 @@ fn every_shipped_model_forecasts_a_typical_scene() {
     let served: Vec<&str> = list["models"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
     let shipped = shipped_models();
     assert_eq!(served, shipped.iter().map(String::as_str).collect::<Vec<_>>());
+    // Every shipped file says what it is for (`pedcast.use_for`), and the default's says that it is the default.
+    for m in list["models"].as_array().unwrap() {
+        assert!(m["use_for"].as_str().is_some_and(|u| !u.is_empty()), "{}: no use_for", m["name"]);
+    }
+    let default = list["models"].as_array().unwrap().iter().find(|m| m["name"] == list["default"]).unwrap();
+    assert!(default["use_for"].as_str().unwrap().starts_with("the default"), "{default}");
 
     let scene = synth(12, 6, 11, 2.5);
     for model in &shipped {

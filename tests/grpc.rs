@@ -72,6 +72,7 @@ fn every_shipped_model_forecasts_over_grpc_and_list_models_agrees_with_rest() {
         for (info, rest) in list.models.iter().zip(rest_list["models"].as_array().unwrap()) {
             assert_eq!(info.version, rest["version"].as_str().unwrap());
             assert_eq!(info.stochastic, rest["stochastic"].as_bool().unwrap());
+            assert_eq!(info.use_for, rest["use_for"].as_str().unwrap());
             assert_eq!((info.obs_len, info.pred_len, info.dt), (8, 12, 0.4));
         }
         for info in &list.models {

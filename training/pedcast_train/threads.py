@@ -2,12 +2,14 @@
 
     python -m pedcast_train.threads ../models/si-pvi-conv.onnx --scene crowded --threads 2
 
-Times one scene (B = 1) under three sessions, interleaved round-robin so that a shared machine's load falls on all
+Times one scene (B = 1) under four sessions, interleaved round-robin so that a shared machine's load falls on all
 alike: one thread (how the service runs every scene under load), `--threads` intra-op threads with spinning off
-(how the service's parallel session runs a large scene when the cores are idle), and the same with spinning on
-(ONNX Runtime's default). Then, from ONNX Runtime's own profile of `--profile-runs` runs per session, the time per
-operator type, so that the operators that do not get faster with threads can be named. Run it on idle cores: with
-other work on them, the threaded sessions measure the contention, not the graph.
+(how the service's parallel session runs a large scene when the cores are idle), the same with spinning on (ONNX
+Runtime's default), and `--threads` inter-op threads (independent nodes at once, e.g. the column blocks of
+chunking.py) with one intra-op thread. Then, from ONNX Runtime's own profile of `--profile-runs` runs per
+session, the time per operator type, so that the operators that do not get faster with threads can be named (a
+node's time includes its subgraphs': an If's includes the blocks inside it). Run it on idle cores: with other work
+on them, the threaded sessions measure the contention, not the graph.
 """
 from __future__ import annotations
 
@@ -22,19 +24,22 @@ import onnxruntime as ort
 from .rawcost import median_us, noise_dim, scene_feeds
 
 
-def session(path: Path, threads: int, spinning: bool, profile_dir: Path | None = None) -> ort.InferenceSession:
-    """The service's session options (sequential, ORT_ENABLE_ALL, no arena, no memory pattern) on `threads`."""
+def session(path: Path, threads: int, spinning: bool, profile_dir: Path | None = None,
+            inter_op: bool = False) -> ort.InferenceSession:
+    """The service's session options (sequential, ORT_ENABLE_ALL, no arena, no memory pattern) on `threads`
+    intra-op threads, or with `inter_op` on `threads` inter-op threads (independent nodes at once, ORT_PARALLEL)
+    and one intra-op thread."""
     opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.intra_op_num_threads = 1 if inter_op else threads
+    opts.inter_op_num_threads = threads if inter_op else 1
+    opts.execution_mode = ort.ExecutionMode.ORT_PARALLEL if inter_op else ort.ExecutionMode.ORT_SEQUENTIAL
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     opts.enable_cpu_mem_arena = False
     opts.enable_mem_pattern = False
     opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
     if profile_dir is not None:
         opts.enable_profiling = True
-        opts.profile_file_prefix = str(profile_dir / f"t{threads}-spin{int(spinning)}")
+        opts.profile_file_prefix = str(profile_dir / f"t{threads}-spin{int(spinning)}-inter{int(inter_op)}")
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
@@ -60,9 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=float, default=20.0, help="seconds per session for the timing, at most (about)")
     p.add_argument("--profile-runs", type=int, default=5)
     args = p.parse_args(argv)
-    variants = {"1 thread": (1, False), f"{args.threads} threads, spinning off": (args.threads, False),
-                f"{args.threads} threads, spinning on": (args.threads, True)}
-    sessions = {label: session(args.file, t, s) for label, (t, s) in variants.items()}
+    variants = {"1 thread": (1, False, False), f"{args.threads} threads, spinning off": (args.threads, False, False),
+                f"{args.threads} threads, spinning on": (args.threads, True, False),
+                f"{args.threads} inter-op threads, spinning off": (args.threads, False, True)}
+    sessions = {label: session(args.file, t, s, inter_op=i) for label, (t, s, i) in variants.items()}
     feeds = scene_feeds(args.scene, noise_dim(next(iter(sessions.values()))))
     times = median_us({label: (sess, feeds) for label, sess in sessions.items()}, args.repeats, args.budget)
     one = times["1 thread"]
@@ -71,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     for label, us in times.items():
         print(f"| {label} | {us:.0f} | {us / one:.2f} |")
     with tempfile.TemporaryDirectory() as tmp:
-        profiles = {label: op_times(session(args.file, t, s, Path(tmp)), feeds, args.profile_runs)
-                    for label, (t, s) in variants.items()}
+        profiles = {label: op_times(session(args.file, t, s, Path(tmp), i), feeds, args.profile_runs)
+                    for label, (t, s, i) in variants.items()}
     ops = sorted(profiles["1 thread"], key=lambda op: -profiles["1 thread"][op])
     labels = list(variants)
     print("\nONNX Runtime's profile: µs per run in each operator type (kernel time; ratio to one thread)")

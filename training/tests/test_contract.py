@@ -6,6 +6,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 
+from pedcast_train import models
 from pedcast_train.contract import INPUTS, OUTPUT
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
@@ -52,6 +53,8 @@ def test_metadata_and_signature(model):
     for flag in ("pedcast.uses_vehicles", "pedcast.uses_social", "pedcast.stochastic"):
         assert meta[flag] in ("true", "false")
     assert meta["pedcast.description"] and "\n" not in meta["pedcast.description"]
+    if "benchmarks" not in path.parts:  # a served file says what it is for (GET /v1/models: use_for)
+        assert meta.get("pedcast.use_for") == models.USE_FOR[path.stem]
     assert [i.name for i in sess.get_inputs()] == list(INPUTS)
     assert [o.name for o in sess.get_outputs()] == [OUTPUT]
     assert isinstance(k, int) and k > 0
