@@ -29,7 +29,7 @@ if [ "$what" = dut ] || [ "$what" = all ]; then
   SEEDS=0 ./seed_runs.sh "${OTHERS[@]}"
   # The experiments of models/MODELS.md that ship no file: PVI under the latent sampler, ETH/UCY added to DUT fit.
   ./seed_runs.sh si-conv-vel-latent
-  DATA=dut+eth-ucy SEEDS=0 ./seed_runs.sh si-pvi-conv-vel-latent
+  DATA=dut+eth-ucy ./seed_runs.sh si-pvi-conv-vel-latent
 fi
 if [ "$what" = dut ] || [ "$what" = ship ] || [ "$what" = all ]; then
   $PY -m pedcast_train.export --model linear --out ../models/linear.onnx --trained-on none
