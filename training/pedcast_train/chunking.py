@@ -1,5 +1,7 @@
 """Run the pairwise MLPs of an exported graph in chunks of pairs, when there are many pairs (issue 10).
 
+    python -m pedcast_train.chunking OLD.onnx=NEW.onnx ...   # the same answers? (export --no-blocks makes OLD)
+
 `interactions.pair_mlp` computes an MLP over every pair of a scene as a chain of Gemm nodes, channels first:
 Gemm(W1, X, b1) -> Relu -> Gemm(W2, ., b2) -> ... with X [F, P], P the number of pairs (N² × T for the social
 weights). In a crowded scene (150 pedestrians: P = 157,500) every hidden activation of that chain is a 20 MB
@@ -146,3 +148,34 @@ def chunk_pair_mlps(proto: onnx.ModelProto, blocks: int = BLOCKS, min_block: int
     for index, chain in enumerate(chains):
         chunk_chain(proto.graph, chain, index, blocks, min_block)
     return len(chains)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print max |Δpred| between files with and without blocks (OLD=NEW pairs) on the contract test scenes and the
+    typical and crowded benchmark scenes, with fixed noise; exit 1 if any differs by more than 1e-6 m."""
+    import argparse
+
+    import onnxruntime as ort
+
+    from .fast_export import contract_scenes
+    from .rawcost import noise_dim, scene_feeds
+
+    p = argparse.ArgumentParser(description=main.__doc__)
+    p.add_argument("pairs", nargs="+", metavar="OLD=NEW")
+    args = p.parse_args(argv)
+    worst = 0.0
+    for pair in args.pairs:
+        old, new = (ort.InferenceSession(f, providers=["CPUExecutionProvider"]) for f in pair.split("=", 1))
+        k = noise_dim(old)
+        diffs = {}
+        for label, feeds in ([("contract", f) for f in contract_scenes(k)]
+                             + [(s, scene_feeds(s, k)) for s in ("typical", "crowded")]):
+            d = float(np.abs(old.run(["pred"], feeds)[0] - new.run(["pred"], feeds)[0]).max())
+            diffs[label] = max(diffs.get(label, 0.0), d)
+        worst = max(worst, *diffs.values())
+        print(f"{pair}: max |Δpred| " + ", ".join(f"{k} {v:.2e} m" for k, v in diffs.items()), flush=True)
+    return 1 if worst > 1e-6 else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
