@@ -148,20 +148,29 @@ RSS_AFTER="$(rss_mb "${PID[pedcast]}" VmRSS)"
 cleanup
 PIDS=()
 
-# A lone crowded request: large scenes on all cores when idle (the default) against one thread, alternating.
+# A lone crowded request: large scenes on all cores when idle (the default) against one thread, and against the
+# older build (its own models, its defaults), alternating.
 start_pedcast parallel target/release/pedcast models
 start_pedcast one-thread target/release/pedcast models --parallel-min-cost 0
 wait_ready parallel
 wait_ready one-thread
+if [[ -n "$BASELINE_BIN" ]]; then
+    start_pedcast baseline "$BASELINE_BIN" "$BASE_DIR/src/models"
+    wait_ready baseline
+fi
 lone_ms() { curl -s -o /dev/null -w '%{time_total}' -H 'content-type: application/json' --data-binary @"$SHARED/scenes/crowded.json" "http://127.0.0.1:${PORT[$1]}/v1/predict"; }
-LONE_PAR=(); LONE_ONE=()
+LONE_PAR=(); LONE_ONE=(); LONE_BASE=()
 for _ in $(seq 1 15); do
     LONE_PAR+=("$(lone_ms parallel)")
     LONE_ONE+=("$(lone_ms one-thread)")
+    if [[ -n "$BASELINE_BIN" ]]; then LONE_BASE+=("$(lone_ms baseline)"); fi
 done
 median_ms() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { printf "%.1f", v[int((NR + 1) / 2)] * 1000 }'; }
 LONE_PAR_MS="$(median_ms "${LONE_PAR[@]}")"
 LONE_ONE_MS="$(median_ms "${LONE_ONE[@]}")"
+LONE_BASE_MS=""
+if [[ -n "$BASELINE_BIN" ]]; then LONE_BASE_MS="$(median_ms "${LONE_BASE[@]}")"; fi
+to_base() { if [[ -n "$LONE_BASE_MS" ]]; then ratio "$1" "$LONE_BASE_MS"; fi; }
 cleanup
 PIDS=()
 
@@ -220,12 +229,14 @@ mkdir -p "$(dirname "$OUT")"
     echo "## A lone crowded request"
     echo
     echo "Median of 15 sequential \`curl\` posts of the crowded scene to an idle server each, alternating: large scenes on all"
-    echo "cores when they are idle (the default, \`--parallel-min-cost $(target/release/pedcast serve --help | awk '/--parallel-min-cost/ {f=1} f && /default:/ {gsub(/.*default: |\]/, ""); print; exit}')\`) against one thread (\`--parallel-min-cost 0\`)."
+    echo "cores when they are idle (the default, \`--parallel-min-cost $(target/release/pedcast serve --help | awk '/--parallel-min-cost/ {f=1} f && /default:/ {gsub(/.*default: |\]/, ""); print; exit}')\`) against one thread (\`--parallel-min-cost 0\`)"
+    echo "and against the build of $BASELINE_REV with its own models."
     echo
-    echo "| runs on | median ms | ratio |"
-    echo "|---|---|---|"
-    echo "| one thread | $LONE_ONE_MS | 1x |"
-    echo "| all cores ($(nproc)) | $LONE_PAR_MS | $(ratio "$LONE_PAR_MS" "$LONE_ONE_MS") |"
+    echo "| runs on | median ms | ratio to one thread | ratio to $BASELINE_REV |"
+    echo "|---|---|---|---|"
+    echo "| one thread | $LONE_ONE_MS | 1x | $(to_base "$LONE_ONE_MS") |"
+    echo "| all cores ($(nproc)) | $LONE_PAR_MS | $(ratio "$LONE_PAR_MS" "$LONE_ONE_MS") | $(to_base "$LONE_PAR_MS") |"
+    if [[ -n "$LONE_BASE_MS" ]]; then echo "| pedcast at $BASELINE_REV | $LONE_BASE_MS | | 1x |"; fi
     echo
     echo "## Memory"
     echo
