@@ -5,7 +5,8 @@
 //! graph on one thread (intra-op threads 1, no spinning): the caller bounds how many run at once, and a spinning
 //! thread pool per session would only steal the cores the other sessions need. One more session per model runs
 //! on all cores (`parallel_threads`), for a large scene that arrives while the cores are idle; it is built when
-//! the model first gets such a scene, so that models that never do cost no memory for it.
+//! the model first gets such a scene, so that models that never do cost no memory for it, and that first scene
+//! is timed on both: the model keeps using the parallel session only if it was faster (`OrtModel::time_both`).
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -36,6 +37,8 @@ pub struct OrtModel {
     /// Threads of the parallel session (1: none), and the session once built.
     parallel_threads: usize,
     parallel: OnceLock<Result<Mutex<Session>, String>>,
+    /// Whether large scenes run on the parallel session, once the first one has been timed on both.
+    use_parallel: OnceLock<bool>,
     runtime: &'static Runtime,
     /// The file's bytes, kept while a parallel session may still be built from them.
     bytes: Vec<u8>,
@@ -81,13 +84,53 @@ impl Engine for OrtModel {
             }
             built
         });
-        match session {
-            Ok(session) => {
-                x.check(self.info.noise_dim)?;
-                run_session(&mut session.lock().unwrap_or_else(|p| p.into_inner()), x, self.info.noise_dim, deadline)
+        let Ok(session) = session else {
+            return self.run_until(x, deadline);
+        };
+        x.check(self.info.noise_dim)?;
+        let k = self.info.noise_dim;
+        let mut parallel = session.lock().unwrap_or_else(|p| p.into_inner());
+        match self.use_parallel.get() {
+            Some(true) => run_session(&mut parallel, x, k, deadline),
+            Some(false) => {
+                drop(parallel);
+                self.run_until(x, deadline)
             }
-            Err(_) => self.run_until(x, deadline),
+            None => {
+                let (out, use_parallel) = self.time_both(&mut parallel, x, deadline)?;
+                let _ = self.use_parallel.set(use_parallel);
+                Ok(out)
+            }
         }
+    }
+}
+
+/// The parallel session is kept only where it saves at least this share of a one-thread run: threads help the
+/// LSTM family's many small nodes (0.67× on 2 cores), not the conv family's cache-sized GEMM blocks (0.99–1.13×),
+/// by `python -m pedcast_train.threads FILE --scene crowded` (training/pedcast_train/threads.py).
+const PARALLEL_MUST_SAVE: f64 = 0.1;
+
+impl OrtModel {
+    /// Times `x` twice on the parallel session and twice on one thread, alternating (the first run of a fresh
+    /// session is its slowest), and says whether the parallel session is the faster (by the faster run of each);
+    /// the answer is the parallel one, and the two must be the same bits (else one thread is chosen, so that a
+    /// model's answers never depend on which session ran them).
+    fn time_both(&self, parallel: &mut Session, x: &ModelInput, deadline: Option<Instant>) -> Result<(Vec<f32>, bool), EngineError> {
+        let k = self.info.noise_dim;
+        let (mut best_parallel, mut best_one) = (f64::INFINITY, f64::INFINITY);
+        let (mut out, mut one) = (Vec::new(), Vec::new());
+        for _ in 0..2 {
+            let started = Instant::now();
+            out = run_session(parallel, x, k, deadline)?;
+            best_parallel = best_parallel.min(started.elapsed().as_secs_f64());
+            let started = Instant::now();
+            one = self.run_until(x, deadline)?;
+            best_one = best_one.min(started.elapsed().as_secs_f64());
+        }
+        let same = out.iter().zip(&one).all(|(a, b)| a.to_bits() == b.to_bits());
+        let use_parallel = same && best_parallel < (1.0 - PARALLEL_MUST_SAVE) * best_one;
+        tracing::info!(model = %self.info.name, threads = self.parallel_threads, parallel_ms = best_parallel * 1e3, one_thread_ms = best_one * 1e3, same_answer = same, use_parallel, "timed a large scene on the parallel session and on one thread");
+        Ok((out, use_parallel))
     }
 }
 
@@ -385,7 +428,7 @@ fn load_model(env: &'static Runtime, path: &Path, opts: &RuntimeOptions) -> anyh
         0 | 1 => (1, Vec::new()),
         threads => (threads, bytes),
     };
-    Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new(), parallel_threads, parallel: OnceLock::new(), runtime: env, bytes })
+    Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new(), parallel_threads, parallel: OnceLock::new(), use_parallel: OnceLock::new(), runtime: env, bytes })
 }
 
 /// Environment variable that turns ONNX Runtime's arena and memory pattern on (bench/arena.md).

@@ -119,7 +119,34 @@ fn every_model_answers_the_same_bits_on_its_parallel_session_as_on_one_thread() 
         let noise = pedcast::sampling::noise(9, 20, t.n(), m.info().noise_dim);
         let mask = vec![1.0f32; t.n()];
         let x = ModelInput { b: 1, n: t.n(), m: t.m(), s: 20, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
-        let (one, parallel) = (m.run(&x).unwrap(), m.run_parallel_until(&x, None).unwrap());
-        assert!(one.iter().zip(&parallel).all(|(a, b)| a.to_bits() == b.to_bits()), "{}: parallel run differs", m.info().name);
+        // The first large scene is timed on both sessions (and answered by the parallel one); the next runs on the
+        // faster: the same bits either way.
+        let one = m.run(&x).unwrap();
+        for _ in 0..2 {
+            let parallel = m.run_parallel_until(&x, None).unwrap();
+            assert!(one.iter().zip(&parallel).all(|(a, b)| a.to_bits() == b.to_bits()), "{}: parallel run differs", m.info().name);
+        }
     }
+}
+
+/// A large scene on an idle real server: the first is timed on the parallel session and on one thread (the choice
+/// is logged), later ones run on the faster; every answer is the same bytes.
+#[test]
+fn a_server_times_its_first_large_scene_on_both_sessions_and_answers_the_same() {
+    let server = Server::start(&["--parallel-min-cost", "1000", "--default-model", "si-pvi-lstm-vel"]);
+    let mut scene = synth(40, 8, 5, 2.5);
+    scene["seed"] = serde_json::json!(5);
+    let answers: Vec<Value> = (0..3).map(|_| post_json(&server.url("/v1/predict"), &scene)).map(|(status, body)| {
+        assert_eq!(status, 200, "{body}");
+        body
+    }).collect();
+    assert!(answers.iter().all(|a| a == &answers[0]), "answers differ between the sessions");
+    let mut timed = Vec::new();
+    wait_for("the timing log line", Duration::from_secs(5), || {
+        timed.extend(server.log_lines().into_iter().filter(|l| l.contains("timed a large scene")));
+        !timed.is_empty()
+    });
+    assert_eq!(timed.len(), 1, "timed more than once: {timed:?}");
+    let line = &timed[0];
+    assert!(line.contains("si-pvi-lstm-vel") && line.contains("same_answer=true") && line.contains("use_parallel="), "{line}");
 }
