@@ -8,7 +8,7 @@ weights). In a crowded scene (150 pedestrians: P = 157,500) every hidden activat
 matrix, written to memory by one GEMM and read back by the next, and the GEMMs (K = 32) wait on memory rather than
 compute. This pass rewrites each such chain as
 
-    If(P > THRESHOLD) then: Scan the chain over column blocks of X of at most BLOCK pairs   else: the chain
+    If(P > BLOCKS × MIN_BLOCK) then: Split X into BLOCKS column blocks, the chain on each, Concat   else: the chain
 
 so that a block's activations stay in the cache between layers, and no large matrix is allocated (the peak memory
 of a crowded run drops too). Every output column is still computed from its own input column by the same weights
@@ -21,14 +21,16 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-# Blocks of at most 4,096 pairs: crowded si-pvi-conv (P = 157,500 social pairs) in 39 blocks whose 32-channel
-# activations (512 KiB) stay in a core's 1 MiB L2 between the layers. Measured with `pedcast_train.rawcost
-# --compare` and scripts/memory-probe.py (issue 10): blocks of 1,024 to 8,192 pairs were within 5% of each other;
-# 32 blocks by Split (32 copies of the chain's nodes instead of one Scan body) were 5-8% faster in crowded scenes
-# but added 31 MB to an idle server's RSS over the 17 files (16 blocks: 17 MB), against 7 MB for the Scan.
-# Scenes of at most THRESHOLD pairs run the chain whole: their activations fit in the caches anyway.
-BLOCK = 4096
-THRESHOLD = 32768
+# 32 blocks: crowded si-pvi-conv (P = 157,500 social pairs) in blocks of 4,922 pairs, whose 32-channel activations
+# (630 KB) stay in a core's 1 MiB L2 between the layers. Measured (issue 10; `pedcast_train.rawcost --compare`,
+# scripts/memory-probe.py, and the server's VmHWM over 10 s of wrk on the crowded scene, 3 rounds alternating):
+# 16 and 64 blocks were 2-6% slower in crowded scenes; a Scan over blocks of 4,096 pairs (one copy of the chain's
+# nodes, not 32) was 5-8% slower and raised the peak under load to 279-291 MB, against 199-237 MB with 32 blocks
+# and 248-260 MB without blocks, though it added only 7 MB to an idle server with the 17 files, where the 32 copies
+# add 31 MB. Scenes of at most BLOCKS × MIN_BLOCK pairs run the chain whole: their activations fit in the caches
+# anyway, and 32 small GEMMs would cost more than one.
+BLOCKS = 32
+MIN_BLOCK = 1024
 
 
 def _consumers(graph: onnx.GraphProto) -> dict[str, list[onnx.NodeProto]]:
@@ -84,10 +86,12 @@ def _const(name: str, values: list[int]) -> onnx.NodeProto:
                                                                              values))
 
 
-def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int, block: int = BLOCK,
-                threshold: int = THRESHOLD) -> None:
-    """Replace `chain` in `graph` by If(P > threshold, a Scan of the chain over column blocks of X of at most
-    `block` pairs, the chain itself)."""
+def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int, blocks: int = BLOCKS,
+                min_block: int = MIN_BLOCK) -> None:
+    """Replace `chain` in `graph` by If(P > blocks × min_block, the chain on each of `blocks` column blocks of X,
+    the chain itself)."""
+    if min_block < blocks:
+        raise ValueError("min_block < blocks: the last block could be empty")
     x, y = chain[0].input[1], chain[-1].output[0]
     n = lambda s: f"pair_blocks{index}/{s}"  # noqa: E731
 
@@ -106,41 +110,27 @@ def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int,
             cur = out
         return nodes
 
-    # n = ceil(P / block) blocks of w = ceil(P / n) <= block pairs: X padded by n w - P < n zero columns to
-    # [F, n, w], scanned block by block, the outputs [n, out, w] put back in pair order and cut to P.
-    body = helper.make_graph(copy_chain(n("block"), n("x_block"), n("y_block")), n("scan_body"),
-                             [helper.make_tensor_value_info(n("x_block"), TensorProto.FLOAT, None)],
-                             [helper.make_tensor_value_info(n("y_block"), TensorProto.FLOAT, None)])
-    blocks = [
+    # Blocks of width w = ceil(P / blocks), the last one P - (blocks - 1) w wide (> 0 for P > blocks²: the If).
+    split = [
         helper.make_node("Shape", [x], [n("shape")]),  # [F, P]
-        _const(n("zero"), [0]), _const(n("one"), [1]), _const(n("two"), [2]), _const(n("block_max"), [block]),
-        _const(n("minus1"), [-1]),
+        _const(n("one"), [1]), _const(n("two"), [2]), _const(n("k"), [blocks]), _const(n("k_minus1"), [blocks - 1]),
         helper.make_node("Slice", [n("shape"), n("one"), n("two")], [n("P")]),
-        helper.make_node("Slice", [n("shape"), n("zero"), n("one")], [n("F")]),
-        helper.make_node("Add", [n("P"), n("block_max")], [n("P_up")]),
-        helper.make_node("Sub", [n("P_up"), n("one")], [n("P_up1")]),
-        helper.make_node("Div", [n("P_up1"), n("block_max")], [n("count")]),  # n = ceil(P / block)
-        helper.make_node("Add", [n("P"), n("count")], [n("P_upn")]),
-        helper.make_node("Sub", [n("P_upn"), n("one")], [n("P_upn1")]),
-        helper.make_node("Div", [n("P_upn1"), n("count")], [n("width")]),  # w = ceil(P / n)
-        helper.make_node("Mul", [n("count"), n("width")], [n("padded")]),
-        helper.make_node("Sub", [n("padded"), n("P")], [n("extra")]),
-        helper.make_node("Concat", [n("zero"), n("zero"), n("zero"), n("extra")], [n("pads")], axis=0),
-        helper.make_node("Pad", [x, n("pads")], [n("x_padded")]),  # [F, n w]
-        helper.make_node("Concat", [n("F"), n("count"), n("width")], [n("x_shape")], axis=0),
-        helper.make_node("Reshape", [n("x_padded"), n("x_shape")], [n("x_3d")]),
-        helper.make_node("Transpose", [n("x_3d")], [n("x_blocks")], perm=[1, 0, 2]),  # [n, F, w]
-        helper.make_node("Scan", [n("x_blocks")], [n("y_blocks")], num_scan_inputs=1, body=body),  # [n, out, w]
-        helper.make_node("Transpose", [n("y_blocks")], [n("y_3d")], perm=[1, 0, 2]),  # [out, n, w]
-        helper.make_node("Concat", [n("minus1"), n("padded")], [n("y_shape")], axis=0),
-        helper.make_node("Reshape", [n("y_3d"), n("y_shape")], [n("y_padded")]),
-        helper.make_node("Slice", [n("y_padded"), n("zero"), n("P"), n("one")], [n("y_cut")]),
+        helper.make_node("Add", [n("P"), n("k_minus1")], [n("P_round")]),
+        helper.make_node("Div", [n("P_round"), n("k")], [n("width")]),
+        helper.make_node("Expand", [n("width"), n("k_minus1")], [n("widths")]),
+        helper.make_node("Mul", [n("width"), n("k_minus1")], [n("head")]),
+        helper.make_node("Sub", [n("P"), n("head")], [n("last")]),
+        helper.make_node("Concat", [n("widths"), n("last")], [n("sizes")], axis=0),
+        helper.make_node("Split", [x, n("sizes")], [n(f"x{i}") for i in range(blocks)], axis=1),
     ]
-    then_graph = helper.make_graph(blocks, n("blocks"), [],
-                                   [helper.make_tensor_value_info(n("y_cut"), TensorProto.FLOAT, None)])
+    for i in range(blocks):
+        split += copy_chain(n(f"block{i}"), n(f"x{i}"), n(f"y{i}"))
+    split.append(helper.make_node("Concat", [n(f"y{i}") for i in range(blocks)], [n("y_blocks")], axis=1))
+    then_graph = helper.make_graph(split, n("blocks"), [],
+                                   [helper.make_tensor_value_info(n("y_blocks"), TensorProto.FLOAT, None)])
     else_graph = helper.make_graph(copy_chain(n("whole"), x, n("y_whole")), n("whole"), [],
                                    [helper.make_tensor_value_info(n("y_whole"), TensorProto.FLOAT, None)])
-    graph.initializer.extend([numpy_helper.from_array(np.array(threshold, np.int64), n("threshold")),
+    graph.initializer.extend([numpy_helper.from_array(np.array(blocks * min_block, np.int64), n("threshold")),
                               numpy_helper.from_array(np.array(1, np.int64), n("axis1"))])
     guard = [
         helper.make_node("Shape", [x], [n("outer_shape")]),
@@ -155,11 +145,11 @@ def chunk_chain(graph: onnx.GraphProto, chain: list[onnx.NodeProto], index: int,
         graph.node.insert(position + k, node)
 
 
-def chunk_pair_mlps(proto: onnx.ModelProto, block: int = BLOCK, threshold: int = THRESHOLD) -> int:
+def chunk_pair_mlps(proto: onnx.ModelProto, blocks: int = BLOCKS, min_block: int = MIN_BLOCK) -> int:
     """Rewrite every pairwise MLP chain of `proto` (see the module docstring); returns how many."""
     chains = find_chains(proto.graph)
     for index, chain in enumerate(chains):
-        chunk_chain(proto.graph, chain, index, block, threshold)
+        chunk_chain(proto.graph, chain, index, blocks, min_block)
     return len(chains)
 
 

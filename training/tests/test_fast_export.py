@@ -154,9 +154,8 @@ def test_fast_export_reads_back_the_weights_and_keeps_the_answers(name: str, tmp
 
 @pytest.mark.parametrize("name", ["si-pvi-conv-vel", "si-pvi-lstm"])
 def test_pair_mlps_in_blocks_give_the_same_answers(name: str, tmp_path: Path):
-    """chunking.py: with blocks of at most 64 pairs above 16 pairs, every scene below but the lone pedestrian runs
-    its pairwise MLPs in blocks (P not a multiple of the width in some: padded and cut), with the answers of the
-    whole graph."""
+    """chunking.py: with 4 blocks of at least 8 pairs, every scene below but the lone pedestrian runs its pairwise
+    MLPs in blocks (P not a multiple of 4 in some: a narrower last block), with the answers of the whole graph."""
     import onnx
     import onnxruntime as ort
 
@@ -168,7 +167,7 @@ def test_pair_mlps_in_blocks_give_the_same_answers(name: str, tmp_path: Path):
     whole, blocks = tmp_path / "whole.onnx", tmp_path / "blocks.onnx"
     export(model, whole, "test", blocks=False)
     proto = onnx.load(str(whole))
-    chunking.chunk_pair_mlps(proto, block=64, threshold=16)
+    chunking.chunk_pair_mlps(proto, blocks=4, min_block=8)
     onnx.save(proto, str(blocks))
     chains = chunking.find_chains(onnx.load(str(whole)).graph)
     chained = sum(n.op_type == "Gemm" for c in chains for n in c)
@@ -176,9 +175,9 @@ def test_pair_mlps_in_blocks_give_the_same_answers(name: str, tmp_path: Path):
     before = [n.op_type for n in onnx.load(str(whole)).graph.node]
     after = [n.op_type for n in onnx.load(str(blocks)).graph.node]
     assert after.count("If") == len(chains) and after.count("Gemm") == before.count("Gemm") - chained
-    scans = [n for node in onnx.load(str(blocks)).graph.node if node.op_type == "If"
-             for branch in node.attribute for n in branch.g.node if n.op_type == "Scan"]
-    assert len(scans) == len(chains)
+    splits = [n for node in onnx.load(str(blocks)).graph.node if node.op_type == "If"
+              for branch in node.attribute for n in branch.g.node if n.op_type == "Split"]
+    assert len(splits) == len(chains)
     a, b = (ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]) for p in (whole, blocks))
     for inputs in scenes(model.noise_dim, seed=5):
         feeds = {key: v.numpy() for key, v in zip(INPUTS, inputs, strict=True)}
