@@ -428,7 +428,16 @@ fn load_model(env: &'static Runtime, path: &Path, opts: &RuntimeOptions) -> anyh
         0 | 1 => (1, Vec::new()),
         threads => (threads, bytes),
     };
-    Ok(OrtModel { info, sessions: Mutex::new(sessions), returned: Condvar::new(), parallel_threads, parallel: OnceLock::new(), use_parallel: OnceLock::new(), runtime: env, bytes })
+    Ok(OrtModel {
+        info,
+        sessions: Mutex::new(sessions),
+        returned: Condvar::new(),
+        parallel_threads,
+        parallel: OnceLock::new(),
+        use_parallel: OnceLock::new(),
+        runtime: env,
+        bytes,
+    })
 }
 
 /// Environment variable that turns ONNX Runtime's arena and memory pattern on (bench/arena.md).

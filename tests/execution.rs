@@ -136,10 +136,13 @@ fn a_server_times_its_first_large_scene_on_both_sessions_and_answers_the_same() 
     let server = Server::start(&["--parallel-min-cost", "1000", "--default-model", "si-pvi-lstm-vel"]);
     let mut scene = synth(40, 8, 5, 2.5);
     scene["seed"] = serde_json::json!(5);
-    let answers: Vec<Value> = (0..3).map(|_| post_json(&server.url("/v1/predict"), &scene)).map(|(status, body)| {
-        assert_eq!(status, 200, "{body}");
-        body
-    }).collect();
+    let answers: Vec<Value> = (0..3)
+        .map(|_| post_json(&server.url("/v1/predict"), &scene))
+        .map(|(status, body)| {
+            assert_eq!(status, 200, "{body}");
+            body
+        })
+        .collect();
     assert!(answers.iter().all(|a| a == &answers[0]), "answers differ between the sessions");
     let mut timed = Vec::new();
     wait_for("the timing log line", Duration::from_secs(5), || {
