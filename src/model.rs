@@ -98,7 +98,9 @@ impl Engine for OrtModel {
             }
             None => {
                 let (out, use_parallel) = self.time_both(&mut parallel, x, deadline)?;
-                let _ = self.use_parallel.set(use_parallel);
+                if let Some(use_parallel) = use_parallel {
+                    let _ = self.use_parallel.set(use_parallel);
+                }
                 Ok(out)
             }
         }
@@ -111,26 +113,33 @@ impl Engine for OrtModel {
 const PARALLEL_MUST_SAVE: f64 = 0.1;
 
 impl OrtModel {
-    /// Times `x` twice on the parallel session and twice on one thread, alternating (the first run of a fresh
-    /// session is its slowest), and says whether the parallel session is the faster (by the faster run of each);
-    /// the answer is the parallel one, and the two must be the same bits (else one thread is chosen, so that a
-    /// model's answers never depend on which session ran them).
-    fn time_both(&self, parallel: &mut Session, x: &ModelInput, deadline: Option<Instant>) -> Result<(Vec<f32>, bool), EngineError> {
+    /// Answers `x` on the parallel session, then times it once more there and twice on one thread, alternating
+    /// (the first run of a fresh session is its slowest), and says whether the parallel session is the faster (by
+    /// the faster run of each), and the two answers must be the same bits (else one thread is chosen, so that a
+    /// model's answers never depend on which session ran them). Only the answer's run can fail the request: if a
+    /// timing run does (its deadline), the answer goes back undecided, and the next large scene times again.
+    fn time_both(&self, parallel: &mut Session, x: &ModelInput, deadline: Option<Instant>) -> Result<(Vec<f32>, Option<bool>), EngineError> {
         let k = self.info.noise_dim;
-        let (mut best_parallel, mut best_one) = (f64::INFINITY, f64::INFINITY);
-        let (mut out, mut one) = (Vec::new(), Vec::new());
-        for _ in 0..2 {
+        let started = Instant::now();
+        let out = run_session(parallel, x, k, deadline)?;
+        let mut best_parallel = started.elapsed().as_secs_f64();
+        let mut best_one = f64::INFINITY;
+        let mut same = true;
+        for round in 0..2 {
             let started = Instant::now();
-            out = run_session(parallel, x, k, deadline)?;
-            best_parallel = best_parallel.min(started.elapsed().as_secs_f64());
-            let started = Instant::now();
-            one = self.run_until(x, deadline)?;
+            let Ok(one) = self.run_until(x, deadline) else { return Ok((out, None)) };
             best_one = best_one.min(started.elapsed().as_secs_f64());
+            same &= out.iter().zip(&one).all(|(a, b)| a.to_bits() == b.to_bits());
+            if round == 0 {
+                let started = Instant::now();
+                let Ok(again) = run_session(parallel, x, k, deadline) else { return Ok((out, None)) };
+                best_parallel = best_parallel.min(started.elapsed().as_secs_f64());
+                same &= again.iter().zip(&out).all(|(a, b)| a.to_bits() == b.to_bits());
+            }
         }
-        let same = out.iter().zip(&one).all(|(a, b)| a.to_bits() == b.to_bits());
         let use_parallel = same && best_parallel < (1.0 - PARALLEL_MUST_SAVE) * best_one;
         tracing::info!(model = %self.info.name, threads = self.parallel_threads, parallel_ms = best_parallel * 1e3, one_thread_ms = best_one * 1e3, same_answer = same, use_parallel, "timed a large scene on the parallel session and on one thread");
-        Ok((out, use_parallel))
+        Ok((out, Some(use_parallel)))
     }
 }
 
