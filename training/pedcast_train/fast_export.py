@@ -17,7 +17,9 @@ tests/test_fast_export.py.
 
 The input must be a file in its first export (the training form's graph, as every file was before issue 10): the
 files this writes fold constants into their weights and cannot be read back by it (re-run it on the old file,
-`git show <commit>:models/<name>.onnx`).
+`git show <commit>:models/<name>.onnx`). Since issue 11 every shipped file is exported from its checkpoint
+(`training/seed-records/`) by `export.py`, which writes the fast form itself: this module is for files that exist
+only as ONNX.
 """
 from __future__ import annotations
 
