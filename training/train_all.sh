@@ -19,6 +19,7 @@ OTHERS=(conv pvi-conv pvi-conv-vel social-iwstcnn lstm social-gan social-lstm)
 ship() {  # model: export the recorded seed that is best on DUT select (pedcast_train.seeds --best)
   local m=$1 records seed
   records=(seed-records/"$m"-seed[0-9].json)
+  [ -f "${records[0]}" ] || { echo "no seed records of $m: ./train_all.sh dut trains them" >&2; exit 1; }
   seed=$($PY -m pedcast_train.seeds --best "${records[@]}")
   echo "$m: seed $seed of ${#records[@]}"
   $PY -m pedcast_train.export --checkpoint "seed-records/$m-seed$seed.pt" --out "../models/$m.onnx"

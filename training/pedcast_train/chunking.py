@@ -5,8 +5,8 @@
 `interactions.pair_mlp` computes an MLP over every pair of a scene as a chain of Gemm nodes, channels first:
 Gemm(W1, X, b1) -> Relu -> Gemm(W2, ., b2) -> ... with X [F, P], P the number of pairs (N² × T for the social
 weights). In a crowded scene (150 pedestrians: P = 157,500) every hidden activation of that chain is a 20 MB
-matrix, written to memory by one GEMM and read back by the next, and the GEMMs (K = 32) wait on memory rather than
-compute. This pass rewrites each such chain as
+matrix, written to memory by one GEMM and read back by the next (in blocks, the same GEMMs take 0.62-0.76× the
+time: models/MODELS.md, "E"). This pass rewrites each such chain as
 
     If(P > BLOCKS × MIN_BLOCK) then: Split X into BLOCKS column blocks, the chain on each, Concat   else: the chain
 
@@ -22,13 +22,13 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 # 32 blocks: crowded si-pvi-conv (P = 157,500 social pairs) in blocks of 4,922 pairs, whose 32-channel activations
-# (630 KB) stay in a core's 1 MiB L2 between the layers. Measured (issue 10; `pedcast_train.rawcost --compare`,
-# scripts/memory-probe.py, and the server's VmHWM over 10 s of wrk on the crowded scene, 3 rounds alternating):
-# 16 and 64 blocks were 2-6% slower in crowded scenes; a Scan over blocks of 4,096 pairs (one copy of the chain's
-# nodes, not 32) was 5-8% slower and raised the peak under load to 279-291 MB, against 199-237 MB with 32 blocks
-# and 248-260 MB without blocks, though it added only 7 MB to an idle server with the 17 files, where the 32 copies
-# add 31 MB. Scenes of at most BLOCKS × MIN_BLOCK pairs run the chain whole: their activations fit in the caches
-# anyway, and 32 small GEMMs would cost more than one.
+# (630 KB) fit in a core's 1 MiB L2. Measured (issue 10; `pedcast_train.rawcost --compare`, scripts/memory-probe.py,
+# and scripts/peak-rss.sh, 3 rounds alternating): 64 blocks were 6% slower in the crowded scene, 16 level in the
+# raw run but 4-6% slower under load; a Scan over blocks of 4,096 pairs (one copy of the chain's nodes, not 32) was
+# 5-8% slower and raised the peak under load to 279-291 MB, against 199-237 MB with 32 blocks and 248-260 MB
+# without, though it added only 7 MB to an idle server with the 17 files, where the 32 copies add 31 MB. Scenes of
+# at most BLOCKS × MIN_BLOCK pairs run the original nodes (the typical scene's 1,008 social pairs among them), so
+# that small scenes pay only for the If.
 BLOCKS = 32
 MIN_BLOCK = 1024
 
@@ -160,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import onnxruntime as ort
 
+    # here, not at the top: fast_export imports export, which imports this module
     from .fast_export import contract_scenes
     from .rawcost import noise_dim, scene_feeds
 

@@ -66,13 +66,20 @@ def scene_feeds(name_or_path: str | Path, k: int, batch: int = 1, noise_seed: in
 
 
 def session(path: Path | str, level: str = "all", arena: bool = False, mem_pattern: bool = False,
-            optimized_out: Path | None = None) -> ort.InferenceSession:
-    """A session as the service builds it (one thread, sequential, ORT_ENABLE_ALL, no arena, no memory pattern),
-    unless told otherwise."""
+            optimized_out: Path | None = None, threads: int = 1, spinning: bool = False, inter_op: bool = False,
+            profile_prefix: str | None = None) -> ort.InferenceSession:
+    """A session as the service builds it (one thread, sequential, ORT_ENABLE_ALL, no arena, no memory pattern,
+    no spinning), unless told otherwise: `threads` intra-op threads, or with `inter_op` that many inter-op threads
+    (independent nodes at once, ORT_PARALLEL) and one intra-op thread; ONNX Runtime's profile with
+    `profile_prefix`."""
     opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.intra_op_num_threads = 1 if inter_op else threads
+    opts.inter_op_num_threads = threads if inter_op else 1
+    opts.execution_mode = ort.ExecutionMode.ORT_PARALLEL if inter_op else ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+    if profile_prefix is not None:
+        opts.enable_profiling = True
+        opts.profile_file_prefix = profile_prefix
     opts.graph_optimization_level = {"disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
                                      "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
                                      "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,

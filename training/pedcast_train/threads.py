@@ -21,26 +21,7 @@ from pathlib import Path
 
 import onnxruntime as ort
 
-from .rawcost import median_us, noise_dim, scene_feeds
-
-
-def session(path: Path, threads: int, spinning: bool, profile_dir: Path | None = None,
-            inter_op: bool = False) -> ort.InferenceSession:
-    """The service's session options (sequential, ORT_ENABLE_ALL, no arena, no memory pattern) on `threads`
-    intra-op threads, or with `inter_op` on `threads` inter-op threads (independent nodes at once, ORT_PARALLEL)
-    and one intra-op thread."""
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1 if inter_op else threads
-    opts.inter_op_num_threads = threads if inter_op else 1
-    opts.execution_mode = ort.ExecutionMode.ORT_PARALLEL if inter_op else ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.enable_cpu_mem_arena = False
-    opts.enable_mem_pattern = False
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
-    if profile_dir is not None:
-        opts.enable_profiling = True
-        opts.profile_file_prefix = str(profile_dir / f"t{threads}-spin{int(spinning)}-inter{int(inter_op)}")
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+from .rawcost import median_us, noise_dim, scene_feeds, session
 
 
 def op_times(sess: ort.InferenceSession, feeds: dict, runs: int) -> dict[str, float]:
@@ -68,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     variants = {"1 thread": (1, False, False), f"{args.threads} threads, spinning off": (args.threads, False, False),
                 f"{args.threads} threads, spinning on": (args.threads, True, False),
                 f"{args.threads} inter-op threads, spinning off": (args.threads, False, True)}
-    sessions = {label: session(args.file, t, s, inter_op=i) for label, (t, s, i) in variants.items()}
+    sessions = {label: session(args.file, threads=t, spinning=s, inter_op=i) for label, (t, s, i) in variants.items()}
     feeds = scene_feeds(args.scene, noise_dim(next(iter(sessions.values()))))
     times = median_us({label: (sess, feeds) for label, sess in sessions.items()}, args.repeats, args.budget)
     one = times["1 thread"]
@@ -77,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     for label, us in times.items():
         print(f"| {label} | {us:.0f} | {us / one:.2f} |")
     with tempfile.TemporaryDirectory() as tmp:
-        profiles = {label: op_times(session(args.file, t, s, Path(tmp), i), feeds, args.profile_runs)
+        profiles = {label: op_times(session(args.file, threads=t, spinning=s, inter_op=i,
+                                            profile_prefix=f"{tmp}/t{t}-spin{int(s)}-inter{int(i)}"),
+                                    feeds, args.profile_runs)
                     for label, (t, s, i) in variants.items()}
     ops = sorted(profiles["1 thread"], key=lambda op: -profiles["1 thread"][op])
     labels = list(variants)
