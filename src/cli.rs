@@ -58,6 +58,7 @@ fn serve(args: ServeArgs, log_format: LogFormat, log: &str) -> anyhow::Result<u8
     };
     let stop = runtime.block_on(async move {
         let metrics = crate::metrics::install();
+        let _upkeep = crate::metrics::Upkeep::start(metrics.clone());
         let files = conn::raise_file_limit();
         let drain = Drain { delay: Duration::from_secs_f64(args.drain_delay_s.max(0.0)), timeout: Duration::from_secs_f64(args.drain_timeout_s.max(0.0)) };
         // One signal, two servers: each drains on its own (health / readiness off, delay, close, wait).

@@ -1,6 +1,7 @@
 //! Prometheus metrics: the names in one place, and the recorder the `/metrics` route renders.
 
 use std::sync::OnceLock;
+use std::time::Duration;
 
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 
@@ -45,6 +46,34 @@ pub fn install() -> PrometheusHandle {
             handle
         })
         .clone()
+}
+
+/// How often the recorder folds its histograms' samples into their buckets. The recorder keeps every sample
+/// until then (`install_recorder` starts no upkeep of its own, unlike the exporter's `install`), so without this
+/// each request's histogram samples stayed in memory until a scrape of `/metrics`: about 150 bytes per request
+/// where nothing scrapes. Bound: the samples of one interval.
+pub const UPKEEP_INTERVAL: Duration = Duration::from_secs(1);
+
+/// The recorder's upkeep, run every `UPKEEP_INTERVAL` on the runtime it was started on, until dropped.
+pub struct Upkeep(tokio::task::JoinHandle<()>);
+
+impl Upkeep {
+    pub fn start(handle: PrometheusHandle) -> Upkeep {
+        Upkeep(tokio::spawn(async move {
+            let mut every = tokio::time::interval(UPKEEP_INTERVAL);
+            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                every.tick().await;
+                handle.run_upkeep();
+            }
+        }))
+    }
+}
+
+impl Drop for Upkeep {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
 }
 
 fn describe() {
