@@ -13,10 +13,10 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use pedcast::batch::{Packed, SceneInput};
+use pedcast::engine::models::{self as model, RuntimeOptions};
 use pedcast::engine::ModelInput;
 use pedcast::json;
-use pedcast::model::{self, RuntimeOptions};
+use pedcast::predict::batch::{Packed, SceneInput};
 use pedcast::predict::{Predictor, PredictorConfig};
 use pedcast::scene::PredictRequest;
 use pedcast::validate::{validate, Limits};

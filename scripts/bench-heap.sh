@@ -5,8 +5,8 @@
 # run: answers per second, server CPU per answer (utime + stime from /proc/PID/stat over the run), peak RSS (VmHWM)
 # and RSS 3 s after the run.
 #
-#   scripts/bench-heap.sh                                          # huge pages (src/heap.rs): bench/heap.md
-#   OTHER=PEDCAST_ARENA=1 OUT=bench/arena.md scripts/bench-heap.sh  # ONNX Runtime's arena (src/model.rs)
+#   scripts/bench-heap.sh                                          # huge pages (src/engine/heap.rs): bench/heap.md
+#   OTHER=PEDCAST_ARENA=1 OUT=bench/arena.md scripts/bench-heap.sh  # ONNX Runtime's arena (src/engine/onnx.rs)
 #   (MODEL=si-pvi-conv DURATION=10s CONNS=16 ROUNDS=2)
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -175,7 +175,7 @@ cleanup
 PIDS=()
 
 # Raw ONNX Runtime and the in-process path (criterion), same model, examples/ scenes of the same sizes.
-# With the heap the server runs with: the GLIBC_TUNABLES its start-up log names (huge pages, src/heap.rs), which
+# With the heap the server runs with: the GLIBC_TUNABLES its start-up log names (huge pages, src/engine/heap.rs), which
 # the bench binary (criterion's main, not pedcast's) would not set for itself.
 SERVER_TUNABLES="$(sed -n 's/.*glibc_tunables=\([^ ]*\).*/\1/p' "$LOGDIR/pedcast.log" | head -n 1 | sed 's/\x1b\[[0-9;]*m//g')"
 GLIBC_TUNABLES="$SERVER_TUNABLES" PEDCAST_BENCH_MODELS="$MODEL" cargo bench --bench predict -- --noplot >"$LOGDIR/criterion.txt" 2>&1

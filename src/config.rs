@@ -2,17 +2,17 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use crate::admission::ReceiveRules;
-use crate::batch::BatchConfig;
-use crate::conn::ConnConfig;
+use crate::engine::models::RuntimeOptions;
 use crate::eval;
 use crate::grpc::GrpcConfig;
-use crate::model::RuntimeOptions;
+use crate::predict::batch::BatchConfig;
 use crate::predict::PredictorConfig;
+use crate::serve::admission::ReceiveRules;
+use crate::serve::conn::ConnConfig;
+pub use crate::serve::telemetry::LogFormat;
 use crate::validate::Limits;
 
 #[derive(Debug, Parser)]
@@ -31,12 +31,6 @@ pub struct Cli {
 }
 
 const GLOBAL: &str = "Global options (any command)";
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum LogFormat {
-    Human,
-    Json,
-}
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
@@ -229,7 +223,7 @@ pub struct ServeArgs {
     pub debug_load_delay_ms: u64,
 }
 
-/// The rules of both listeners' connections (src/conn.rs).
+/// The rules of both listeners' connections (src/serve/conn.rs).
 #[derive(Debug, Clone, Args)]
 pub struct ConnArgs {
     /// Open connections per listener; more wait in the kernel's accept backlog.
@@ -304,54 +298,6 @@ impl GrpcArgs {
             stream_window: self.grpc_stream_window.max(1),
             stream_send_timeout: ConnConfig::DEFAULT_SEND_TIMEOUT,
             debug_panic: false,
-        }
-    }
-}
-
-impl ServeArgs {
-    /// The rules of a listener, without TLS.
-    pub fn conn_config(&self, transport: &'static str, http2_only: bool) -> ConnConfig {
-        let secs = |s: f64| Duration::from_secs_f64(s.max(0.001));
-        let c = &self.conns;
-        ConnConfig {
-            transport,
-            max_connections: c.max_connections.max(1),
-            header_timeout: secs(c.header_timeout_s),
-            idle_timeout: secs(c.idle_timeout_s),
-            send_timeout: secs(c.send_timeout_s),
-            http2_only,
-            http2_max_concurrent_streams: c.http2_max_concurrent_streams.max(1),
-            http2_keepalive_interval: (c.http2_keepalive_s > 0.0).then(|| secs(c.http2_keepalive_s)),
-            http2_keepalive_timeout: ConnConfig::DEFAULT_HTTP2_KEEPALIVE_TIMEOUT,
-            http2_max_age: (c.http2_max_connection_age_s > 0.0).then(|| secs(c.http2_max_connection_age_s)),
-            tls: None,
-        }
-    }
-
-    pub fn receive_rules(&self) -> ReceiveRules {
-        ReceiveRules { min_rate: self.min_body_rate.max(1), grace: ReceiveRules::DEFAULT_GRACE, timeout: Duration::from_secs(self.body_timeout_s.max(1)) }
-    }
-
-    /// The models as `serve` loads them: with a parallel session each when large scenes may use one.
-    pub fn runtime_options(&self) -> RuntimeOptions {
-        let threads = if self.parallel_min_cost > 0 { self.runtime.pool_size() } else { 1 };
-        RuntimeOptions { parallel_threads: threads, ..self.runtime.runtime_options() }
-    }
-
-    pub fn predictor_config(&self) -> PredictorConfig {
-        PredictorConfig {
-            limits: self.limits.limits(),
-            concurrency: self.runtime.pool_size(),
-            queue_capacity: self.queue_capacity,
-            queue_timeout: Duration::from_millis(self.queue_timeout_ms),
-            inference_timeout: (self.inference_timeout_ms > 0).then(|| Duration::from_millis(self.inference_timeout_ms)),
-            max_running_cost: self.max_running_cost,
-            parallel_min_cost: self.parallel_min_cost,
-            batching: BatchConfig {
-                max_scenes: self.batch_max_scenes as usize,
-                max_pedestrians: self.batch_max_pedestrians.max(1),
-                max_wait: Duration::from_micros(self.batch_max_wait_us),
-            },
         }
     }
 }

@@ -6,8 +6,6 @@
 
 use serde::Serialize;
 
-use crate::engine::EngineError;
-
 /// Where in the request a problem sits (`frames[3].agents[2].x`) and what is wrong there.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Detail {
@@ -27,6 +25,24 @@ pub struct ErrorBody {
     pub code: &'static str,
     pub message: String,
     pub details: Vec<Detail>,
+}
+
+/// What a model run can fail with (the `Engine` trait's error), carried by `PredictError::Inference`.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum EngineError {
+    #[error("{input} has {got} values, the shape needs {expected}")]
+    InputSize { input: &'static str, got: usize, expected: usize },
+    #[error("pred has shape {got:?}, expected {expected:?}")]
+    OutputShape { got: Vec<i64>, expected: [usize; 5] },
+    /// A model must answer finite positions; the first offending value, as a flat index into `pred`.
+    #[error("non-finite output at flat index {index}")]
+    NonFiniteOutput { index: usize },
+    /// The run was stopped at its deadline.
+    #[error("stopped after {seconds} s, the inference deadline")]
+    DeadlineExceeded { seconds: f64 },
+    /// The runtime itself failed; its own words.
+    #[error("{0}")]
+    Runtime(String),
 }
 
 #[derive(Debug, Clone, thiserror::Error)]

@@ -3,7 +3,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
-    pedcast::heap::reexec_with_huge_pages();
+    pedcast::engine::heap::reexec_with_huge_pages();
     let cli = pedcast::config::Cli::parse();
     match pedcast::cli::execute(cli) {
         Ok(code) => ExitCode::from(code),

@@ -22,7 +22,7 @@ fn addr(server: &Server) -> String {
 
 /// Lets this test process open as many sockets as its hard limit allows (the attacks open over a thousand).
 fn raise_own_file_limit() {
-    assert!(pedcast::conn::raise_file_limit() >= 4096, "these tests need an open-file hard limit of at least 4096");
+    assert!(pedcast::serve::conn::raise_file_limit() >= 4096, "these tests need an open-file hard limit of at least 4096");
 }
 
 /// Typical scenes, one after another on one keep-alive client, for `span`: every answer must be a 200.

@@ -198,7 +198,7 @@ fn every_serve_flag_is_in_the_readme_configuration_table() {
     assert!(missing.is_empty(), "flags of `pedcast serve --help` missing from the README's Configuration table: {missing:?}");
 }
 
-/// src/heap.rs: where the kernel gives transparent huge pages to memory that asks (`[madvise]`), the server
+/// src/engine/heap.rs: where the kernel gives transparent huge pages to memory that asks (`[madvise]`), the server
 /// restarts itself once with glibc's huge-page tunable added; PEDCAST_NO_HUGE_PAGES, a huge-page tunable set by
 /// the operator and other kernel modes leave the process as started. (Read from the server's own log line:
 /// glibc rewrites the start-up copy of GLIBC_TUNABLES that /proc/PID/environ shows.)

@@ -182,7 +182,7 @@ fn default_by_the_rule() -> String {
 #[test]
 fn the_default_model_is_the_one_the_written_rule_picks() {
     let picked = default_by_the_rule();
-    assert_eq!(picked, pedcast::registry::PREFERRED_DEFAULT, "models/MODELS.md's rule picks {picked}: update registry::PREFERRED_DEFAULT");
+    assert_eq!(picked, pedcast::engine::registry::PREFERRED_DEFAULT, "models/MODELS.md's rule picks {picked}: update registry::PREFERRED_DEFAULT");
     let (code, out, err) = run_bin(&["models", "--ort-lib", ort_lib().to_str().unwrap(), "--models-dir", root().join("models").to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     let list: Value = serde_json::from_str(&out).unwrap();

@@ -24,9 +24,8 @@ const MARGIN_BYTES: u64 = 2 << 20;
 
 /// One pedestrian walking east for 2.8 s, forecast by `linear` with 2 samples.
 fn scene() -> String {
-    let frames: Vec<String> = (0..8)
-        .map(|i| format!(r#"{{"t":{:.1},"agents":[{{"id":"p","type":"pedestrian","x":{:.1},"y":0.0}}]}}"#, i as f64 * 0.4, i as f64 * 0.5))
-        .collect();
+    let frames: Vec<String> =
+        (0..8).map(|i| format!(r#"{{"t":{:.1},"agents":[{{"id":"p","type":"pedestrian","x":{:.1},"y":0.0}}]}}"#, i as f64 * 0.4, i as f64 * 0.5)).collect();
     format!(r#"{{"model":"linear","num_samples":2,"frames":[{}]}}"#, frames.join(","))
 }
 
@@ -88,7 +87,8 @@ fn memory_stays_flat_under_load_when_nothing_scrapes() {
     let host = server.base.trim_start_matches("http://").to_string();
     let body = scene();
     let readyz = format!("GET /readyz HTTP/1.1\r\nhost: {host}\r\n\r\n").into_bytes();
-    let predict = format!("POST /v1/predict HTTP/1.1\r\nhost: {host}\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n{body}", body.len()).into_bytes();
+    let predict =
+        format!("POST /v1/predict HTTP/1.1\r\nhost: {host}\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n{body}", body.len()).into_bytes();
     assert_eq!(KeepAlive::connect(&server.base).send(&predict), 200, "the soak scene is answered");
 
     let done = Arc::new(AtomicUsize::new(0));

@@ -11,8 +11,8 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use pedcast::v2::grpc::pb::{self, grpc_inference_service_client::GrpcInferenceServiceClient};
-use pedcast::v2::grpc::MODEL_INFER;
+use pedcast::grpc::v2::pb::{self, grpc_inference_service_client::GrpcInferenceServiceClient};
+use pedcast::grpc::v2::MODEL_INFER;
 use serde_json::{json, Value};
 use tonic::Code;
 

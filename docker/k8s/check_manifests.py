@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-# What pedcast serves (src/http.rs routes, src/config.rs defaults): REST on 8080 with /readyz (200 once the
+# What pedcast serves (src/http/mod.rs routes, src/config.rs defaults): REST on 8080 with /readyz (200 once the
 # models are loaded, 503 while draining) and /healthz; gRPC on 50051.
 REST_PORT = 8080
 GRPC_PORT = 50051

@@ -19,15 +19,15 @@ pub fn bin() -> &'static str {
 
 /// The ONNX Runtime library the tests use; `make test` installs it (scripts/fetch-ort.sh).
 pub fn ort_lib() -> PathBuf {
-    let p = std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).unwrap_or_else(|| root().join(pedcast::model::DEFAULT_ORT_LIB));
+    let p = std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).unwrap_or_else(|| root().join(pedcast::engine::onnx::DEFAULT_ORT_LIB));
     assert!(p.is_file(), "ONNX Runtime missing at {}: run scripts/fetch-ort.sh (make test does)", p.display());
     p
 }
 
 /// Every shipped model on the tests' ONNX Runtime, one session each, with a parallel session of
 /// `parallel_threads` (1: none).
-pub fn load_shipped(parallel_threads: usize) -> pedcast::registry::Registry {
-    let opts = pedcast::model::RuntimeOptions {
+pub fn load_shipped(parallel_threads: usize) -> pedcast::engine::registry::Registry {
+    let opts = pedcast::engine::models::RuntimeOptions {
         models_dir: root().join("models"),
         ort_lib: Some(ort_lib()),
         pool_size: 1,
@@ -35,7 +35,7 @@ pub fn load_shipped(parallel_threads: usize) -> pedcast::registry::Registry {
         default_model: None,
         skip_invalid_models: false,
     };
-    pedcast::model::load(&opts).expect("the shipped models load")
+    pedcast::engine::models::load(&opts).expect("the shipped models load")
 }
 
 /// Names of the shipped models: every models/*.onnx.

@@ -160,9 +160,9 @@ def main(argv: list[str] | None = None) -> int:
 
     import onnxruntime as ort
 
-    # here, not at the top: fast_export imports export, which imports this module
-    from .fast_export import contract_scenes
-    from .rawcost import noise_dim, scene_feeds
+    # here, not at the top (rawcost imports onnxruntime too): export.py imports this module, and exporting needs
+    # neither
+    from .rawcost import contract_scenes, noise_dim, scene_feeds
 
     p = argparse.ArgumentParser(description=main.__doc__)
     p.add_argument("pairs", nargs="+", metavar="OLD=NEW")

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from . import data
+from .checkpoint import load_checkpoint
 from .contract import PRED_LEN
 from .metrics import Totals
 
@@ -89,7 +90,6 @@ def main(argv: list[str] | None = None) -> int:
         predict, k = onnx_predictor(args.onnx)
         name = args.onnx.stem
     elif args.checkpoint:
-        from .train import load_checkpoint
         model = load_checkpoint(args.checkpoint)[0]
         predict, k, name = torch_predictor(model), model.noise_dim, model.name
     else:

@@ -18,6 +18,7 @@ import onnx
 import torch
 
 from . import models
+from .checkpoint import load_checkpoint
 from .chunking import chunk_pair_mlps
 from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, PRED_LEN, ContractModel, example_inputs, metadata
 from .models.fast import fast_form
@@ -77,7 +78,6 @@ def main(argv: list[str] | None = None) -> int:
 
     record = None
     if args.checkpoint:
-        from .train import load_checkpoint
         model = load_checkpoint(args.checkpoint)[0]
         # A run directory's run.json, or the record kept beside a checkpoint (seed-records/MODEL-seedS.run.json).
         beside = (args.checkpoint.with_suffix(".run.json"), args.checkpoint.parent / "run.json")

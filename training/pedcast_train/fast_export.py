@@ -38,7 +38,7 @@ from . import models
 from .contract import INPUTS, OUTPUT, ContractModel
 from .export import export
 from .models.fast import fast_form
-from .rawcost import scene_feeds
+from .rawcost import contract_scenes, scene_feeds
 
 TOLERANCE_M = 1e-5
 # Far from the origin float32 itself is coarser than that: forecasts reach ~30 m on the contract scenes, where
@@ -114,31 +114,6 @@ def load_shipped(path: Path) -> tuple[ContractModel, dict[str, str]]:
     model.load_state_dict(weights_from_onnx(proto, model))
     model.eval()
     return model, meta
-
-
-def contract_scenes(k: int) -> list[dict[str, np.ndarray]]:
-    """The scenes of tests/test_contract.py (the same generator and seeds) plus the padded two-scene batch, a
-    lone pedestrian and an all-masked vehicle."""
-    rng = np.random.default_rng(0)
-
-    def scene(n: int, m: int, s: int = 6) -> dict[str, np.ndarray]:
-        steps = np.arange(8, dtype=np.float32)[:, None]
-        ped = (rng.normal(size=(1, n, 1, 2)) * 4 + rng.normal(size=(1, n, 1, 2)) * 0.5 * steps).astype(np.float32)
-        veh = (rng.normal(size=(1, m, 1, 2)) * 8 + rng.normal(size=(1, m, 1, 2)) * 2.5 * steps).astype(np.float32)
-        vmask = np.ones((1, m, 8), np.float32)
-        vmask[0, 0, :3] = 0
-        return {"ped_obs": ped, "ped_mask": np.ones((1, n), np.float32), "veh_obs": veh * vmask[..., None],
-                "veh_mask": vmask, "noise": rng.normal(size=(1, s, n, k)).astype(np.float32)}
-
-    out = [scene(5, 3), scene(4, 2), scene(6, 3), scene(3, 2), scene(1, 2), scene(4, 2)]
-    a, b = scene(7, 4), scene(7, 4)
-    b["ped_mask"][0, 4:] = 0
-    b["veh_mask"][0, 2:] = 0
-    out.append({key: np.concatenate([a[key], b[key]], 0) for key in INPUTS})
-    lone = scene(1, 1)
-    lone["veh_mask"][:] = 0
-    out.append(lone)
-    return out
 
 
 def differences(old: Path, new: Path, model: ContractModel) -> tuple[float, float, float, bool]:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checkpoint import load_checkpoint
 from .contract import INPUTS, ContractModel, example_inputs
 
 TOLERANCE_M = 1e-4
@@ -37,8 +38,6 @@ def check_parity(model: ContractModel, path: Path, tolerance: float = TOLERANCE_
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .train import load_checkpoint
-
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--onnx", type=Path, required=True)

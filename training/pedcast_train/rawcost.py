@@ -10,6 +10,9 @@ ORT_ENABLE_ALL, no CPU arena, no memory pattern. Times are the median of `--repe
 after warm-up, in µs per scene. Each model (or OLD=NEW pair) is timed in its own process, so that one model's
 allocations do not change another's; an old and a new file are timed interleaved (round-robin), so that a shared
 machine's load falls on both alike and their ratio holds.
+
+The scenes that check a rewritten graph's answers are here too, for fast_export.py and chunking.py alike (as
+contract feeds): `scene_feeds` for the benchmark scenes, `contract_scenes` for those of tests/test_contract.py.
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from .contract import OBS_LEN
+from .contract import INPUTS, OBS_LEN
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = {"typical": ROOT / "examples" / "typical.json", "crowded": ROOT / "examples" / "crowded.json"}
@@ -63,6 +66,31 @@ def scene_feeds(name_or_path: str | Path, k: int, batch: int = 1, noise_seed: in
     rep = lambda x: np.repeat(x, batch, 0)  # noqa: E731
     noise = np.random.default_rng(noise_seed).standard_normal((batch, s, ped.shape[1], k)).astype(np.float32)
     return {"ped_obs": rep(ped), "ped_mask": rep(mask), "veh_obs": rep(veh), "veh_mask": rep(vmask), "noise": noise}
+
+
+def contract_scenes(k: int) -> list[dict[str, np.ndarray]]:
+    """The scenes of tests/test_contract.py (the same generator and seeds) plus the padded two-scene batch, a
+    lone pedestrian and an all-masked vehicle."""
+    rng = np.random.default_rng(0)
+
+    def scene(n: int, m: int, s: int = 6) -> dict[str, np.ndarray]:
+        steps = np.arange(8, dtype=np.float32)[:, None]
+        ped = (rng.normal(size=(1, n, 1, 2)) * 4 + rng.normal(size=(1, n, 1, 2)) * 0.5 * steps).astype(np.float32)
+        veh = (rng.normal(size=(1, m, 1, 2)) * 8 + rng.normal(size=(1, m, 1, 2)) * 2.5 * steps).astype(np.float32)
+        vmask = np.ones((1, m, 8), np.float32)
+        vmask[0, 0, :3] = 0
+        return {"ped_obs": ped, "ped_mask": np.ones((1, n), np.float32), "veh_obs": veh * vmask[..., None],
+                "veh_mask": vmask, "noise": rng.normal(size=(1, s, n, k)).astype(np.float32)}
+
+    out = [scene(5, 3), scene(4, 2), scene(6, 3), scene(3, 2), scene(1, 2), scene(4, 2)]
+    a, b = scene(7, 4), scene(7, 4)
+    b["ped_mask"][0, 4:] = 0
+    b["veh_mask"][0, 2:] = 0
+    out.append({key: np.concatenate([a[key], b[key]], 0) for key in INPUTS})
+    lone = scene(1, 1)
+    lone["veh_mask"][:] = 0
+    out.append(lone)
+    return out
 
 
 def session(path: Path | str, level: str = "all", arena: bool = False, mem_pattern: bool = False,

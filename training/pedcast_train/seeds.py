@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import data
+from .checkpoint import load_checkpoint
 from .evaluate import run_protocol, torch_predictor
 
 METRICS = ("ade", "fde", "miss_rate", "kde_nll")
@@ -37,8 +38,6 @@ def mean_sd(values: list[float]) -> str:
 
 def measure(run_dir: Path, parts: list[str], dataset: str, cache: dict, root: Path) -> dict:
     """One run's record: its model, seed and training summary, and the protocol's metrics on each part."""
-    from .train import load_checkpoint
-
     run = json.loads((run_dir / "run.json").read_text())
     model, _ = load_checkpoint(run_dir / "best.pt")
     results = {}

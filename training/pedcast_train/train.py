@@ -21,22 +21,9 @@ import numpy as np
 import torch
 
 from . import data, models
+from .checkpoint import load_checkpoint, save_checkpoint
 from .contract import ContractModel
 from .evaluate import run_protocol, torch_predictor
-
-
-def load_checkpoint(path: Path) -> tuple[ContractModel, dict]:
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    model = models.rebuild(ckpt["family"], ckpt["config"])
-    model.load_state_dict(ckpt["model"])
-    model.eval()
-    return model, ckpt
-
-
-def save_checkpoint(path: Path, model: ContractModel, **extra) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save({"family": type(model).__name__, "config": model.config(), "model": model.state_dict(), **extra}, tmp)
-    tmp.replace(path)  # atomic: a run killed mid-write keeps the previous checkpoint
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

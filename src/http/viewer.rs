@@ -9,19 +9,19 @@ use axum::extract::{RawQuery, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 
+use super::api::{ApiError, AppState};
 use crate::error::PredictError;
-use crate::http::{ApiError, AppState};
 use crate::synth::{self, SynthOptions};
 
-const INDEX_HTML: &str = include_str!("../viewer/index.html");
-const VIEWER_CSS: &str = include_str!("../viewer/viewer.css");
-const VIEWER_JS: &str = include_str!("../viewer/viewer.js");
+const INDEX_HTML: &str = include_str!("../../viewer/index.html");
+const VIEWER_CSS: &str = include_str!("../../viewer/viewer.css");
+const VIEWER_JS: &str = include_str!("../../viewer/viewer.js");
 
 /// The built-in examples: the files of examples/, so that the page shows exactly what the README's curl sends.
 const EXAMPLES: &[(&str, &str)] = &[
-    ("typical", include_str!("../examples/typical.json")),
-    ("typical-10hz", include_str!("../examples/typical-10hz.json")),
-    ("crowded", include_str!("../examples/crowded.json")),
+    ("typical", include_str!("../../examples/typical.json")),
+    ("typical-10hz", include_str!("../../examples/typical-10hz.json")),
+    ("crowded", include_str!("../../examples/crowded.json")),
 ];
 
 /// Scripts and styles are inline and nothing else may load: the page must work where there is no internet, and

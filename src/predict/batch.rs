@@ -10,10 +10,20 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
+use metrics::histogram;
+use tokio::sync::oneshot;
+use tracing::Instrument;
+
+use super::infer::{assemble, engine_failed, finite, infer, record, Prepared};
+use super::schedule::{queue_timed_out, Queued, Schedule};
 use crate::contract::{OBS_LEN, PRED_LEN};
 use crate::engine::{Engine, ModelInput, OwnedModelInput};
+use crate::error::PredictError;
+use crate::metrics as m;
+use crate::sampling;
+use crate::scene::Forecast;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BatchConfig {
@@ -179,11 +189,153 @@ impl Packed {
     }
 }
 
+/// A listed scene, with the channel its leader answers it on.
+pub(super) struct Candidate {
+    prepared: Prepared,
+    /// Its share of the running budget, in permits.
+    cost: u32,
+    reply: oneshot::Sender<Result<Forecast, PredictError>>,
+    /// Dropped when a leader takes the scene, so that its own wait for a slot ends at once: a taken scene still
+    /// queued for a slot would be handed one when it frees, and hand it on, a task wake-up per taken scene in
+    /// which the slot sits idle.
+    _taken: oneshot::Sender<()>,
+    _queued: Queued,
+}
+
+/// Unlists a scene when its caller goes away before it ran (and does nothing once it was taken).
+struct Unlist<'a> {
+    waiting: &'a Waiting<Candidate>,
+    id: u64,
+}
+
+impl Drop for Unlist<'_> {
+    fn drop(&mut self) {
+        self.waiting.take(self.id);
+    }
+}
+
+/// A scene through the queue with batching on: listed while it waits, so that a scene that leads first (gets a
+/// slot) may take this one into its run, and this one, when it gets a slot first, leads and takes the listed
+/// scenes that fit.
+pub(super) async fn queue_and_infer(waiting: &Waiting<Candidate>, schedule: &Schedule, batching: BatchConfig, p: Prepared) -> Result<Forecast, PredictError> {
+    let waited = Instant::now();
+    let cost = schedule.cost_permits(p.work.pair_samples);
+    let key = BatchKey { model: p.model.clone(), num_samples: p.tensors.num_samples };
+    let pedestrians = p.tensors.n();
+    let queue_wait = p.spans().queue_wait();
+    let (reply, mut answer) = oneshot::channel();
+    let (taken, mut taken_by_leader) = oneshot::channel::<()>();
+    let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _taken: taken, _queued: Queued::new() });
+    let _unlist = Unlist { waiting, id };
+    let answered = |answer: Result<Result<Forecast, PredictError>, oneshot::error::RecvError>| {
+        answer.unwrap_or_else(|_| Err(PredictError::Internal { message: "the batch this scene ran in failed".into() }))
+    };
+    let turn = tokio::time::timeout(schedule.gates().queue_timeout, async {
+        tokio::select! {
+            biased;
+            answer = &mut answer => Err(Some(answer)),
+            _ = &mut taken_by_leader => Err(None),
+            held = schedule.budget_and_slot(cost) => Ok(held),
+        }
+    })
+    .instrument(queue_wait)
+    .await;
+    let own = match turn {
+        Ok(Err(Some(answer))) => return answered(answer),
+        // Taken into another scene's run: its answer comes when that run ends.
+        Ok(Err(None)) => return answered(answer.await),
+        Ok(Ok(held)) => match waiting.take(id) {
+            Some(own) => (own, held),
+            // Taken into another scene's run while this one waited for its slot.
+            None => return answered(answer.await),
+        },
+        Err(_elapsed) => match waiting.take(id) {
+            Some(_) => {
+                histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
+                return Err(queue_timed_out());
+            }
+            None => return answered(answer.await),
+        },
+    };
+    let (Candidate { prepared, _queued, .. }, mut held) = match own {
+        (own, Ok(held)) => (own, held),
+        (_, Err(_closed)) => return Err(PredictError::ShuttingDown),
+    };
+    drop(_queued);
+    if !batching.max_wait.is_zero() {
+        tokio::time::sleep(batching.max_wait).await;
+    }
+    let mut joined_budget = Vec::new();
+    let others = waiting.take_batch(&key, pedestrians, &batching, |c, _, _| match schedule.try_budget(c.cost) {
+        Some(permits) => {
+            joined_budget.push(permits);
+            true
+        }
+        None => false,
+    });
+    held.add(joined_budget);
+    // Their `taken` senders drop here, which ends their own waits for a slot.
+    let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
+    histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
+    let parallel = others.is_empty() && schedule.take_idle_cores(&mut held, prepared.work.pair_samples, &*prepared.model);
+    let (model, vehicles, samples) = (prepared.model.info().name.as_str(), prepared.tensors.m(), prepared.tensors.num_samples);
+    let inference = tracing::debug_span!("inference", model, pedestrians, vehicles, samples, batch_scenes = others.len() + 1);
+    schedule
+        .on_blocking_pool(inference, held, move |deadline| {
+            let scenes: Vec<&Prepared> = std::iter::once(&prepared).chain(&others).collect();
+            let mut results = infer_batch(&scenes, deadline, parallel).into_iter();
+            let own = results.next().expect("one result per scene");
+            for (reply, result) in replies.into_iter().zip(results) {
+                // A caller that went away while its scene ran: nobody to answer.
+                let _ = reply.send(result);
+            }
+            own
+        })
+        .await
+}
+
+/// Scenes of one model and S in one run, each padded to the largest; results in the scenes' order. A failed run
+/// fails every scene of it; a non-finite output fails only the scene whose rows it is in.
+pub(super) fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>, parallel: bool) -> Vec<Result<Forecast, PredictError>> {
+    let [first, ..] = scenes else { return Vec::new() };
+    if scenes.len() == 1 {
+        return vec![infer(first, deadline, parallel)];
+    }
+    let started = Instant::now();
+    let info = first.model.info();
+    let (s, k) = (first.tensors.num_samples as usize, info.noise_dim);
+    let noises: Vec<Vec<f32>> = scenes.iter().map(|p| sampling::noise(p.seed, s, p.tensors.n(), k)).collect();
+    let inputs: Vec<SceneInput> = scenes
+        .iter()
+        .zip(&noises)
+        .map(|(p, noise)| {
+            let t = &p.tensors;
+            SceneInput { n: t.n(), m: t.m(), ped_obs: &t.ped_obs, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise }
+        })
+        .collect();
+    let packed = Packed::new(&inputs, s, k);
+    let pred = match first.model.run_until(&packed.input(), deadline) {
+        Ok(pred) => pred,
+        Err(source) => return vec![Err(engine_failed(&info.name, source)); scenes.len()],
+    };
+    let results = scenes
+        .iter()
+        .enumerate()
+        .map(|(bi, p)| {
+            let pred = packed.scene_pred(&pred, bi, p.tensors.n());
+            finite(&info.name, &pred).map(|()| assemble(p, &pred))
+        })
+        .collect();
+    let per_scene = started.elapsed().as_secs_f64() / scenes.len() as f64;
+    record(&info.name, per_scene, scenes.iter().map(|p| p.tensors.n()));
+    histogram!(m::BATCH_SCENES).record(scenes.len() as f64);
+    results
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::engine::{EngineError, ModelInfo};
-    use std::time::Instant;
 
     /// `pred` = the last observed position plus the pedestrian's first noise value, plus the number of real
     /// pedestrians and observed vehicle steps in its scene: any leak of padding or of another scene shows.

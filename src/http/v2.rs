@@ -3,8 +3,6 @@
 //! (`Inference-Header-Content-Length`) in, either out. Errors are the protocol's `{"error": "<message>"}` with the
 //! status of `http::ApiError::status`.
 
-use std::sync::atomic::Ordering;
-
 use axum::extract::{Path, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -16,9 +14,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 use serde_json::{Map, Value};
 
-use super::{model_input, model_metadata, model_ready, model_ref, pred_shape, Data, InputTensor, EXTENSIONS, FP32, OUTPUT, SERVER_NAME};
+use super::api::{read_body, ApiError, AppState, ModelLabel};
 use crate::error::PredictError;
-use crate::http::{read_body, ApiError, AppState, ModelLabel};
+use crate::predict::tensors::{model_input, model_metadata, model_ready, model_ref, pred_shape, Data, InputTensor, EXTENSIONS, FP32, OUTPUT, SERVER_NAME};
 
 /// The header of the binary tensor extension: the length of the JSON part of a body, binary tensors after it.
 pub const HEADER_LENGTH: &str = "inference-header-content-length";
@@ -92,7 +90,7 @@ async fn live() -> Response {
 }
 
 async fn server_ready(State(st): State<AppState>) -> Result<Response, V2Error> {
-    if st.draining.load(Ordering::SeqCst) {
+    if st.shared.draining.is_announced() {
         return Err(PredictError::ShuttingDown.into());
     }
     Ok(json(StatusCode::OK, &serde_json::json!({ "ready": true })))
@@ -216,7 +214,7 @@ const PARSE_INLINE_MAX: usize = 64 * 1024;
 async fn infer_model(st: AppState, name: String, version: String, req: Request) -> Result<Response, V2Error> {
     let json_length = header_length(req.headers())?;
     let body = read_body(req.into_body(), &st).await?;
-    let _place = st.places.take()?;
+    let admitted = st.predictor.admit()?;
     let parsed = if body.len() <= PARSE_INLINE_MAX {
         parse(body, json_length)
     } else {
@@ -228,7 +226,7 @@ async fn infer_model(st: AppState, name: String, version: String, req: Request) 
     let noise_dim = st.predictor.registry().resolve(Some(&model))?.info().noise_dim;
     let input = model_input(parsed.tensors, noise_dim, st.predictor.limits())?;
     let shape = pred_shape(input.b, input.s, input.n);
-    let (info, pred) = st.predictor.infer_tensors(Some(&model), input).await?;
+    let (info, pred) = admitted.infer_tensors(Some(&model), input).await?;
     let mut out = InferResponse {
         model_name: &info.name,
         model_version: &info.version,

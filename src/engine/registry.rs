@@ -1,6 +1,6 @@
 //! The models a server has loaded, by name, and which one answers requests that name none. The registry does
 //! not know how a model runs: it holds engines (`engine::Engine`), so the core resolves names and lists models
-//! the same way whether they run on ONNX Runtime (`model::load`) or on a test's own engine.
+//! the same way whether they run on ONNX Runtime (`models::load`) or on a test's own engine.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;

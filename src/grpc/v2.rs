@@ -4,18 +4,15 @@
 //! `raw_output_contents`. Errors are `grpc::status_of`'s (INVALID_ARGUMENT, NOT_FOUND, RESOURCE_EXHAUSTED, …).
 //! The protocol's RPCs not declared in the proto answer UNIMPLEMENTED.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Instant;
-
 use bytes::Bytes;
-use tonic::{Code, Request, Response, Status};
+use tonic::{Request, Response, Status};
 
-use super::{model_input, model_metadata, model_ready, model_ref, pred_shape, Data, InputTensor, EXTENSIONS, FP32, OUTPUT, SERVER_NAME};
-use crate::admission::Places;
+use super::convert::status_of;
 use crate::error::PredictError;
-use crate::grpc::{status_of, InFlight, Recorded};
-use crate::predict::Predictor;
+use crate::predict::tensors::{model_input, model_metadata, model_ready, model_ref, pred_shape, Data, InputTensor, EXTENSIONS, FP32, OUTPUT, SERVER_NAME};
+use crate::predict::{Admitted, Predictor};
+use crate::serve::request::{InFlight, Recorded};
+use crate::serve::Draining;
 
 /// The generated messages and service of `inference` (from build.rs, into OUT_DIR).
 pub mod pb {
@@ -34,17 +31,16 @@ pub const MODEL_INFER: &str = "/inference.GRPCInferenceService/ModelInfer";
 #[derive(Clone)]
 pub struct V2Service {
     predictor: Predictor,
-    places: Places,
-    /// Set on SIGTERM: ServerReady answers false from then on.
-    draining: Arc<AtomicBool>,
+    /// Announced on SIGTERM: ServerReady answers false from then on.
+    draining: Draining,
 }
 
 impl V2Service {
-    pub fn new(predictor: Predictor, places: Places, draining: Arc<AtomicBool>) -> Self {
-        V2Service { predictor, places, draining }
+    pub fn new(predictor: Predictor, draining: Draining) -> Self {
+        V2Service { predictor, draining }
     }
 
-    async fn infer(&self, req: pb::ModelInferRequest) -> Result<pb::ModelInferResponse, PredictError> {
+    async fn infer(&self, admitted: &Admitted, req: pb::ModelInferRequest) -> Result<pb::ModelInferResponse, PredictError> {
         let model = model_ref(&req.model_name, &req.model_version);
         let noise_dim = self.predictor.registry().resolve(Some(&model))?.info().noise_dim;
         if let Some(o) = req.outputs.iter().find(|o| o.name != OUTPUT) {
@@ -73,7 +69,7 @@ impl V2Service {
         }
         let input = model_input(tensors, noise_dim, self.predictor.limits())?;
         let shape = pred_shape(input.b, input.s, input.n);
-        let (info, pred) = self.predictor.infer_tensors(Some(&model), input).await?;
+        let (info, pred) = admitted.infer_tensors(Some(&model), input).await?;
         let mut bytes = Vec::with_capacity(pred.len() * 4);
         for v in &pred {
             bytes.extend_from_slice(&v.to_le_bytes());
@@ -102,7 +98,7 @@ impl GrpcInferenceService for V2Service {
     }
 
     async fn server_ready(&self, _: Request<pb::ServerReadyRequest>) -> Result<Response<pb::ServerReadyResponse>, Status> {
-        Ok(Response::new(pb::ServerReadyResponse { ready: !self.draining.load(Ordering::SeqCst) }))
+        Ok(Response::new(pb::ServerReadyResponse { ready: !self.draining.is_announced() }))
     }
 
     async fn model_ready(&self, req: Request<pb::ModelReadyRequest>) -> Result<Response<pb::ModelReadyResponse>, Status> {
@@ -123,7 +119,11 @@ impl GrpcInferenceService for V2Service {
         let registry = self.predictor.registry();
         let model = registry.resolve(Some(&model_ref(&req.name, &req.version))).map_err(|e| status_of(&e))?;
         let meta = model_metadata(model.info());
-        let tensor = |t: super::TensorMeta| pb::model_metadata_response::TensorMetadata { name: t.name.into(), datatype: t.datatype.into(), shape: t.shape };
+        let tensor = |t: crate::predict::tensors::TensorMeta| pb::model_metadata_response::TensorMetadata {
+            name: t.name.into(),
+            datatype: t.datatype.into(),
+            shape: t.shape,
+        };
         Ok(Response::new(pb::ModelMetadataResponse {
             name: meta.name,
             versions: meta.versions,
@@ -134,20 +134,20 @@ impl GrpcInferenceService for V2Service {
     }
 
     async fn model_infer(&self, req: Request<pb::ModelInferRequest>) -> Result<Response<pb::ModelInferResponse>, Status> {
-        let _in_flight = InFlight::new();
-        let mut recorded = Recorded { route: MODEL_INFER, started: Instant::now(), answered: None };
-        let answer = match self.places.take() {
-            Ok(_place) => self.infer(req.into_inner()).await,
+        let _in_flight = InFlight::new("grpc");
+        let mut recorded = Recorded::start("grpc", MODEL_INFER, "Cancelled");
+        let answer = match self.predictor.admit() {
+            Ok(admitted) => self.infer(&admitted, req.into_inner()).await,
             Err(e) => Err(e),
         };
         match answer {
             Ok(resp) => {
-                recorded.answered = Some((resp.model_name.clone(), Code::Ok));
+                recorded.answer(resp.model_name.as_str(), "Ok");
                 Ok(Response::new(resp))
             }
             Err(e) => {
                 let status = status_of(&e);
-                recorded.answered = Some(("none".to_string(), status.code()));
+                recorded.answer("none", format!("{:?}", status.code()));
                 Err(status)
             }
         }

@@ -1,4 +1,4 @@
-//! Reloading what the server read at start: the API keys (`auth`) and the models folder (`model::reload`). A
+//! Reloading what the server read at start: the API keys (`auth`) and the models folder (`models::reload`). A
 //! reload is asked for by SIGHUP (which would otherwise end the process), by the admin route
 //! (`POST /v1/admin/reload`, which waits for the models' outcome) or by a change in the watched models folder;
 //! a part that re-reads its files subscribes with `Reload::subscribe`. Asks that arrive while the models reload
@@ -11,10 +11,10 @@ use std::time::{Duration, SystemTime};
 use metrics::{counter, gauge};
 use tokio::sync::watch;
 
+use crate::engine::models;
+use crate::engine::registry::ReloadStatus;
 use crate::error::PredictError;
-use crate::model;
 use crate::predict::Predictor;
-use crate::registry::ReloadStatus;
 
 /// Counts the reloads asked for; a subscriber sees each change. Cloned handles share the count.
 #[derive(Clone)]
@@ -25,14 +25,14 @@ pub struct Reload {
 }
 
 impl Reload {
-    /// A trigger that only `ask` fires.
-    fn new() -> Reload {
+    /// A trigger that only `ask` fires (embedders, tests).
+    pub fn manual() -> Reload {
         Reload { asked: Arc::new(watch::channel(0).0), models_done: Arc::new(watch::channel((0, None)).0) }
     }
 
     /// A trigger fired by SIGHUP from now on (never on other platforms), and by `ask`.
     pub fn on_sighup() -> Reload {
-        let reload = Reload::new();
+        let reload = Reload::manual();
         #[cfg(unix)]
         match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()) {
             Ok(mut hup) => {
@@ -79,7 +79,7 @@ impl Reload {
 
     /// Reloads the models folder on every ask from now on: the new set goes into service whole, or, if any file
     /// fails, the old one stays and `GET /v1/models` says why (`last_reload`).
-    pub fn serve_models(&self, predictor: Predictor, options: model::RuntimeOptions) {
+    pub fn serve_models(&self, predictor: Predictor, options: models::RuntimeOptions) {
         let (mut asked, done) = (self.asked.subscribe(), self.models_done.clone());
         tokio::spawn(async move {
             while asked.changed().await.is_ok() {
@@ -114,10 +114,10 @@ impl Reload {
     }
 }
 
-async fn reload_models(predictor: &Predictor, options: model::RuntimeOptions) -> ReloadStatus {
+async fn reload_models(predictor: &Predictor, options: models::RuntimeOptions) -> ReloadStatus {
     let current = predictor.registry();
     let outcome =
-        tokio::task::spawn_blocking(move || model::reload(&options, &current)).await.unwrap_or_else(|e| Err(anyhow::anyhow!("the reload task failed: {e}")));
+        tokio::task::spawn_blocking(move || models::reload(&options, &current)).await.unwrap_or_else(|e| Err(anyhow::anyhow!("the reload task failed: {e}")));
     let at = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
     let status = match outcome {
         Ok(r) => {
@@ -169,7 +169,7 @@ mod tests {
 
     #[tokio::test]
     async fn asks_while_a_reload_runs_are_served_by_the_next_one() {
-        let reload = Reload::new();
+        let reload = Reload::manual();
         let mut asked = reload.subscribe();
         assert_eq!(reload.ask("test"), 1);
         assert_eq!(reload.ask("test"), 2);

@@ -5,16 +5,13 @@
 //! by each transport's one mapping. `http` and `grpc` are thin adapters; inference goes through
 //! `Predictor::infer_tensors`, so raw tensors share admission, limits and metrics with scenes.
 
-pub mod grpc;
-pub mod http;
-
 use bytes::Bytes;
 use serde::Serialize;
 
 use crate::contract::{OBS_LEN, PRED_LEN};
+use crate::engine::registry::Registry;
 use crate::engine::{ModelInfo, OwnedModelInput};
 use crate::error::PredictError;
-use crate::registry::Registry;
 use crate::validate::{Limits, COORD_LIMIT_M, MAX_SAMPLES};
 
 /// The server's name in the server metadata.

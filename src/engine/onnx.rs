@@ -8,22 +8,20 @@
 //! the model first gets such a scene, so that models that never do cost no memory for it, and that first scene
 //! is timed on both: the model keeps using the parallel session only if it was faster (`OrtModel::time_both`).
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Condvar, Mutex, OnceLock, Weak};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
 use std::time::Instant;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use ort::environment::{Environment, GlobalThreadPoolOptions};
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::{RunOptions, Session};
 use ort::value::{TensorElementType, TensorRef};
 use sha2::{Digest, Sha256};
 
+use super::deadline;
 use crate::contract::{self, DT, OBS_LEN, PRED_LEN};
 use crate::engine::{Engine, EngineError, ModelInfo, ModelInput};
-use crate::registry::Registry;
 
 pub const ORT_VERSION: &str = env!("PEDCAST_ORT_VERSION");
 pub const DEFAULT_ORT_LIB: &str = concat!(".ort/libonnxruntime.so.", env!("PEDCAST_ORT_VERSION"));
@@ -144,7 +142,7 @@ impl OrtModel {
 }
 
 fn run_session(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
-    let _running = crate::heap::Running::start();
+    let _running = crate::engine::heap::Running::start();
     run_session_counted(session, x, k, deadline)
 }
 
@@ -169,7 +167,7 @@ fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline
             }
             let options = Arc::new(options);
             if let Some(deadline) = deadline {
-                watchdog().stop_at(deadline, &options);
+                deadline::stop_at(deadline, &options);
             }
             Some(options)
         }
@@ -190,202 +188,8 @@ fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline
     Ok(data.to_vec())
 }
 
-/// One thread that stops runs at their deadlines (ONNX Runtime's terminate flag, checked between operators), so
-/// that a deadline costs a heap entry, not a thread per run.
-struct Watchdog {
-    due: Mutex<Deadlines<RunOptions>>,
-    changed: Condvar,
-}
-
-/// The deadlines not yet passed. A run that finishes leaves its entry behind (a heap cannot remove from the
-/// middle), so without pruning the heap would hold one entry per run of the last inference timeout: at 2,000 runs/s
-/// and a 30 s timeout, 60,000. Bound: pruning the finished runs' entries whenever the heap doubles keeps it under
-/// twice the runs in flight (at most the sessions of all models) plus `PRUNE_FLOOR`, at O(1) amortized per run.
-struct Deadlines<T> {
-    heap: BinaryHeap<Reverse<Due<T>>>,
-    prune_at: usize,
-}
-
-const PRUNE_FLOOR: usize = 64;
-
-impl<T> Deadlines<T> {
-    fn push(&mut self, due: Due<T>) {
-        self.heap.push(Reverse(due));
-        if self.heap.len() > self.prune_at {
-            self.heap.retain(|Reverse(d)| d.1.strong_count() > 0);
-            self.heap.shrink_to(2 * self.heap.len().max(PRUNE_FLOOR));
-            self.prune_at = (2 * self.heap.len()).max(PRUNE_FLOOR);
-        }
-    }
-}
-
-struct Due<T>(Instant, Weak<T>);
-
-impl<T> PartialEq for Due<T> {
-    fn eq(&self, other: &Self) -> bool {
-        self.0 == other.0
-    }
-}
-impl<T> Eq for Due<T> {}
-impl<T> PartialOrd for Due<T> {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
-}
-impl<T> Ord for Due<T> {
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        self.0.cmp(&other.0)
-    }
-}
-
-impl Watchdog {
-    fn stop_at(&self, deadline: Instant, run: &Arc<RunOptions>) {
-        self.due.lock().unwrap_or_else(|p| p.into_inner()).push(Due(deadline, Arc::downgrade(run)));
-        self.changed.notify_one();
-    }
-
-    fn watch(&self) {
-        let mut due = self.due.lock().unwrap_or_else(|p| p.into_inner());
-        loop {
-            let now = Instant::now();
-            while due.heap.peek().is_some_and(|Reverse(d)| d.0 <= now) {
-                let Reverse(Due(_, run)) = due.heap.pop().expect("peeked");
-                // A run that already finished has dropped its options: nothing to stop.
-                if let Some(run) = run.upgrade() {
-                    let _ = run.terminate();
-                }
-            }
-            due = match due.heap.peek().map(|Reverse(d)| d.0) {
-                Some(next) => self.changed.wait_timeout(due, next - now).unwrap_or_else(|p| p.into_inner()).0,
-                None => self.changed.wait(due).unwrap_or_else(|p| p.into_inner()),
-            };
-        }
-    }
-}
-
-fn watchdog() -> &'static Watchdog {
-    static WATCHDOG: OnceLock<&'static Watchdog> = OnceLock::new();
-    WATCHDOG.get_or_init(|| {
-        let dog: &'static Watchdog = Box::leak(Box::new(Watchdog { due: Mutex::new(Deadlines { heap: BinaryHeap::new(), prune_at: PRUNE_FLOOR }), changed: Condvar::new() }));
-        std::thread::Builder::new().name("pedcast-deadlines".into()).spawn(|| dog.watch()).expect("spawn the deadline thread");
-        dog
-    })
-}
-
-#[derive(Debug, Clone)]
-pub struct RuntimeOptions {
-    pub models_dir: PathBuf,
-    pub ort_lib: Option<PathBuf>,
-    pub pool_size: usize,
-    /// Intra-op threads of each model's parallel session (for large scenes while the cores are idle); 1 = none.
-    pub parallel_threads: usize,
-    pub default_model: Option<String>,
-    /// Log and leave out a file that breaks the contract instead of refusing to start.
-    pub skip_invalid_models: bool,
-}
-
-/// Loads every `*.onnx` directly in `models_dir` (not its subfolders: benchmarks/ holds per-split models that are
-/// not served), each checked against the contract, each with `pool_size` sessions.
-pub fn load(opts: &RuntimeOptions) -> anyhow::Result<Registry> {
-    load_files(opts, model_files(&opts.models_dir)?)
-}
-
-/// Loads only the model `name` names, else the one `load` would make the default, so that an offline command
-/// answering with one model does not pay for loading them all. A name that is not a file of the folder loads
-/// every model, so that the answer is the API's `unknown_model` with the list of the others.
-pub fn load_one(opts: &RuntimeOptions, name: Option<&str>) -> anyhow::Result<Registry> {
-    let files = model_files(&opts.models_dir)?;
-    let stem = |p: &PathBuf| p.file_stem().and_then(|s| s.to_str()).map(str::to_string);
-    let stems: Vec<String> = files.iter().filter_map(stem).collect();
-    // The registry's own choice of default (registry::Registry::new), made from the file names before loading.
-    // A pinned `name@version` is the file `name` (the registry checks the version).
-    let wanted = name
-        .map(|n| n.split_once('@').map_or(n, |(n, _)| n))
-        .or(opts.default_model.as_deref())
-        .map(str::to_string)
-        .or_else(|| stems.iter().find(|s| *s == crate::registry::PREFERRED_DEFAULT).or(stems.first()).cloned());
-    match wanted {
-        Some(wanted) if stems.contains(&wanted) => {
-            let opts = RuntimeOptions { default_model: Some(wanted.clone()), ..opts.clone() };
-            load_files(&opts, files.into_iter().filter(|p| stem(p).as_deref() == Some(wanted.as_str())).collect())
-        }
-        _ => load_files(opts, files),
-    }
-}
-
-/// Every `*.onnx` directly in `dir`, by name.
-fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("cannot read the models folder {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "onnx"))
-        .collect();
-    files.sort();
-    Ok(files)
-}
-
-fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Registry> {
-    let env = environment(opts.ort_lib.as_deref(), opts.parallel_threads)?;
-    let mut models: Vec<Arc<dyn Engine>> = Vec::new();
-    for path in files {
-        match load_model(env, &path, opts) {
-            Ok(model) => {
-                tracing::info!(model = %model.info.name, version = %model.info.version, sessions = opts.pool_size, "loaded model");
-                models.push(Arc::new(model));
-            }
-            Err(e) if opts.skip_invalid_models => tracing::error!("skipping {}: {e:#}", path.display()),
-            Err(e) => return Err(e),
-        }
-    }
-    if models.is_empty() {
-        bail!("no usable *.onnx model in {}", opts.models_dir.display());
-    }
-    Registry::new(models, opts.default_model.as_deref())
-}
-
-/// What a reload changed.
-pub struct Reloaded {
-    pub registry: Registry,
-    /// Models loaded from new or changed files, as `name@version`.
-    pub loaded: Vec<String>,
-    /// Models kept as they were (same file contents).
-    pub kept: usize,
-    /// Models whose file is gone.
-    pub removed: Vec<String>,
-}
-
-/// The models folder again, next to the registry in service: files whose contents did not change keep their
-/// loaded model (and its sessions), new and changed ones are loaded and checked against the contract. Any file
-/// that fails fails the whole reload (unless `skip_invalid_models`), so that the caller keeps the old set.
-pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloaded> {
-    let env = environment(opts.ort_lib.as_deref(), opts.parallel_threads)?;
-    let (mut models, mut loaded, mut kept): (Vec<Arc<dyn Engine>>, Vec<String>, usize) = (Vec::new(), Vec::new(), 0);
-    for path in model_files(&opts.models_dir)? {
-        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
-        let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        if let Some(same) = current.get(stem).filter(|m| m.info().version == version_of(&bytes)) {
-            models.push(same.clone());
-            kept += 1;
-            continue;
-        }
-        match load_model(env, &path, opts) {
-            Ok(model) => {
-                loaded.push(format!("{}@{}", model.info.name, model.info.version));
-                models.push(Arc::new(model));
-            }
-            Err(e) if opts.skip_invalid_models => tracing::error!("skipping {}: {e:#}", path.display()),
-            Err(e) => return Err(e),
-        }
-    }
-    if models.is_empty() {
-        bail!("no usable *.onnx model in {}", opts.models_dir.display());
-    }
-    let removed = current.names().into_iter().filter(|n| !models.iter().any(|m| m.info().name == *n)).map(str::to_string).collect();
-    Ok(Reloaded { registry: Registry::new(models, opts.default_model.as_deref())?, loaded, kept, removed })
-}
-
 /// A model file's version: the first 12 hex digits of its sha256.
-fn version_of(bytes: &[u8]) -> String {
+pub(super) fn version_of(bytes: &[u8]) -> String {
     Sha256::digest(bytes).iter().take(6).map(|b| format!("{b:02x}")).collect()
 }
 
@@ -420,7 +224,7 @@ fn environment(lib: Option<&Path>, parallel_threads: usize) -> anyhow::Result<&'
     if let Some(env) = ENV.get() {
         return Ok(env);
     }
-    crate::heap::return_large_blocks_to_the_system();
+    crate::engine::heap::return_large_blocks_to_the_system();
     let path = find_ort_lib(lib)?;
     let path = path.canonicalize().unwrap_or(path);
     let cannot_create = |e: ort::Error| anyhow::anyhow!("cannot create the ONNX Runtime environment: {e}");
@@ -445,17 +249,32 @@ struct Runtime {
     global_pool: bool,
 }
 
-fn load_model(env: &'static Runtime, path: &Path, opts: &RuntimeOptions) -> anyhow::Result<OrtModel> {
+/// ONNX Runtime ready to load model files: the process's one environment.
+pub(super) struct Loader(&'static Runtime);
+
+impl Loader {
+    pub fn new(lib: Option<&Path>, parallel_threads: usize) -> anyhow::Result<Loader> {
+        environment(lib, parallel_threads).map(Loader)
+    }
+
+    /// A model file with `pool_size` sessions, checked against the contract, and its file's bytes kept for a
+    /// parallel session of `parallel_threads` when that is more than 1.
+    pub fn load(&self, path: &Path, pool_size: usize, parallel_threads: usize) -> anyhow::Result<OrtModel> {
+        load_model(self.0, path, pool_size, parallel_threads)
+    }
+}
+
+fn load_model(env: &'static Runtime, path: &Path, pool_size: usize, parallel_threads: usize) -> anyhow::Result<OrtModel> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let version = version_of(&bytes);
     let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
     let cannot_load = |e: ort::Error| anyhow::anyhow!("{}: ONNX Runtime cannot load it: {e}", path.display());
-    let mut sessions = Vec::with_capacity(opts.pool_size.max(1));
-    for _ in 0..opts.pool_size.max(1) {
+    let mut sessions = Vec::with_capacity(pool_size.max(1));
+    for _ in 0..pool_size.max(1) {
         sessions.push(build_session(env, &bytes, 1).map_err(cannot_load)?);
     }
     let info = check_contract(&sessions[0], &stem, version).map_err(|e| anyhow::anyhow!("{}: breaks the pedcast contract v1: {e}", path.display()))?;
-    let (parallel_threads, bytes) = match opts.parallel_threads {
+    let (parallel_threads, bytes) = match parallel_threads {
         0 | 1 => (1, Vec::new()),
         threads => (threads, bytes),
     };
@@ -578,7 +397,6 @@ fn check_contract(session: &Session, stem: &str, version: String) -> Result<Mode
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::time::Duration;
 
     #[test]
     fn the_onnx_runtime_version_is_the_one_training_pins() {
@@ -586,24 +404,5 @@ mod tests {
         let want = format!("onnxruntime=={ORT_VERSION}");
         assert!(pins.lines().any(|l| l.trim() == want), "training/requirements.txt does not pin {want}");
         assert!(DEFAULT_ORT_LIB.ends_with(ORT_VERSION));
-    }
-
-    #[test]
-    fn finished_runs_do_not_pile_up_in_the_deadline_heap() {
-        let far = Instant::now() + Duration::from_secs(3600);
-        let mut deadlines = Deadlines { heap: BinaryHeap::new(), prune_at: PRUNE_FLOOR };
-        let in_flight: Vec<Arc<()>> = (0..10).map(|_| Arc::new(())).collect();
-        for run in &in_flight {
-            deadlines.push(Due(far, Arc::downgrade(run)));
-        }
-        for _ in 0..100_000 {
-            // A run that finished before its deadline: its options are gone, its entry is not due for an hour.
-            let finished = Arc::new(());
-            deadlines.push(Due(far, Arc::downgrade(&finished)));
-        }
-        assert!(deadlines.heap.len() <= 2 * in_flight.len() + PRUNE_FLOOR + 1, "{} entries", deadlines.heap.len());
-        assert!(deadlines.heap.capacity() <= 4 * PRUNE_FLOOR, "capacity {}", deadlines.heap.capacity());
-        let live = deadlines.heap.iter().filter(|Reverse(d)| d.1.strong_count() > 0).count();
-        assert_eq!(live, in_flight.len(), "a run still in flight lost its deadline");
     }
 }

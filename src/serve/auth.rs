@@ -10,7 +10,7 @@ use std::sync::{Arc, RwLock};
 use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 
-use crate::reload::Reload;
+use crate::serve::reload::Reload;
 
 /// The keys in force; `None` when the server runs without keys.
 #[derive(Clone, Default)]

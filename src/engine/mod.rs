@@ -1,6 +1,12 @@
 //! The seam between the core and whatever runs a model graph: the core hands an engine the contract's input
-//! tensors and gets `pred` back. ONNX Runtime is one engine (`model::OrtModel`); the core's unit tests run on a
+//! tensors and gets `pred` back. ONNX Runtime is one engine (`onnx::OrtModel`); the core's unit tests run on a
 //! small engine of their own, so that admission, queueing and assembly are tested without model files.
+
+mod deadline;
+pub mod heap;
+pub mod models;
+pub mod onnx;
+pub mod registry;
 
 use std::time::Instant;
 
@@ -95,22 +101,7 @@ impl OwnedModelInput {
     }
 }
 
-#[derive(Debug, Clone, thiserror::Error)]
-pub enum EngineError {
-    #[error("{input} has {got} values, the shape needs {expected}")]
-    InputSize { input: &'static str, got: usize, expected: usize },
-    #[error("pred has shape {got:?}, expected {expected:?}")]
-    OutputShape { got: Vec<i64>, expected: [usize; 5] },
-    /// A model must answer finite positions; the first offending value, as a flat index into `pred`.
-    #[error("non-finite output at flat index {index}")]
-    NonFiniteOutput { index: usize },
-    /// The run was stopped at its deadline.
-    #[error("stopped after {seconds} s, the inference deadline")]
-    DeadlineExceeded { seconds: f64 },
-    /// The runtime itself failed; its own words.
-    #[error("{0}")]
-    Runtime(String),
-}
+pub use crate::error::EngineError;
 
 /// A loaded model. Implementations are shared across threads and may block: the core calls `run` on its
 /// blocking pool and bounds how many run at once.

@@ -1,33 +1,42 @@
 //! The transport-independent core: a scene request in, a forecast out. Validation, admission, queueing, noise,
 //! inference and the assembly of forecasts live here; the REST and gRPC adapters only translate.
 //!
-//! A request is validated first, so that a scene that breaks a rule is answered without taking capacity. Then it
-//! takes an admission place, a batch one per scene (at most `concurrency + queue_capacity` of them; none free →
-//! `Overloaded` at once), and waits at most `queue_timeout` until its cost fits the running budget and one of
-//! `concurrency` inference slots is free. Overload never hangs and never queues without bound. With batching off
-//! each scene runs alone (B = 1), so that its bytes do not depend on which other scenes happen to share a run;
-//! with it on (`batch`), a scene that gets a slot takes the waiting scenes of the same model and S into its run.
+//! A transport admits each request once (`Predictor::admit`: a request place, or `Overloaded` at once) and asks
+//! the core through the `Admitted` it gets. A scene is validated first, so that a scene that breaks a rule is
+//! answered without taking capacity; then it waits in the queue for the running budget and an inference slot
+//! (`schedule`, every gate in one place). With batching off each scene runs alone (B = 1), so that its bytes do
+//! not depend on which other scenes happen to share a run; with it on (`batch`), a scene that gets a slot takes
+//! the waiting scenes of the same model and S into its run. `infer` runs a scene and assembles its forecast;
+//! `tensors` checks the raw tensors of the Open Inference Protocol, which share every gate with scenes.
+
+pub mod batch;
+mod infer;
+mod schedule;
+pub mod tensors;
 
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
-use metrics::{counter, gauge, histogram};
-use tokio::sync::{oneshot, OwnedSemaphorePermit, Semaphore};
-use tracing::Instrument;
+use metrics::histogram;
 
-use crate::batch::{BatchConfig, BatchKey, Packed, SceneInput, Waiting};
-use crate::contract::{self, DT, PRED_LEN};
-use crate::engine::{Engine, EngineError, ModelInfo, ModelInput, OwnedModelInput};
+pub use schedule::RequestPlace;
+
+use crate::engine::registry::{Registry, ReloadStatus};
+use crate::engine::{EngineError, ModelInfo, OwnedModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::registry::{Registry, ReloadStatus};
 use crate::sampling;
-use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, PredictRequest, Track};
-use crate::validate::{self, Limits, SceneTensors, Work};
+use crate::scene::{Forecast, PredictRequest};
+use crate::validate::{self, Limits, Work};
+use batch::{BatchConfig, Candidate, Waiting};
+use infer::{engine_failed, finite, infer, record, Prepared};
+use schedule::{Gates, Schedule, Spans};
 
 #[derive(Debug, Clone)]
 pub struct PredictorConfig {
     pub limits: Limits,
+    /// Requests between their parsed body and their answer, over both transports (`--max-in-flight`).
+    pub max_in_flight: usize,
     /// Inferences at once; one per core keeps every core busy without oversubscribing.
     pub concurrency: usize,
     /// Requests admitted beyond those running.
@@ -45,12 +54,13 @@ pub struct PredictorConfig {
 }
 
 impl PredictorConfig {
+    pub const DEFAULT_MAX_IN_FLIGHT: usize = 256;
     pub const DEFAULT_QUEUE_CAPACITY: usize = 64;
     pub const DEFAULT_QUEUE_TIMEOUT: Duration = Duration::from_secs(2);
-    /// A safety net, not a budget: the scene limits keep the costliest legal scene of the slowest model
-    /// (social-lstm) well under it.
     /// One costliest legal scene (`Limits::DEFAULT.max_scene_cost`) at a time.
     pub const DEFAULT_MAX_RUNNING_COST: u64 = Limits::DEFAULT.max_scene_cost;
+    /// A safety net, not a budget: the scene limits keep the costliest legal scene of the slowest model
+    /// (social-lstm) well under it.
     pub const DEFAULT_INFERENCE_TIMEOUT: Duration = Duration::from_secs(30);
     /// About 5 ms of the pairwise models on one thread (si-pvi-conv: the crowded scene, 570,000, takes ~39 ms):
     /// below it, waking a second thread costs more than it saves.
@@ -66,6 +76,7 @@ impl Default for PredictorConfig {
     fn default() -> Self {
         Self {
             limits: Limits::DEFAULT,
+            max_in_flight: Self::DEFAULT_MAX_IN_FLIGHT,
             concurrency: Self::default_concurrency(),
             queue_capacity: Self::DEFAULT_QUEUE_CAPACITY,
             queue_timeout: Self::DEFAULT_QUEUE_TIMEOUT,
@@ -87,55 +98,33 @@ struct Inner {
     registry: RwLock<Arc<Registry>>,
     last_reload: Mutex<Option<ReloadStatus>>,
     config: PredictorConfig,
-    admission: Arc<Semaphore>,
-    slots: Arc<Semaphore>,
-    running_cost: Arc<Semaphore>,
+    schedule: Schedule,
     /// Scenes waiting for a slot that a leading scene may take into its run (batching on only).
     waiting: Waiting<Candidate>,
 }
 
-/// A listed scene, with the channel its leader answers it on.
-struct Candidate {
-    prepared: Prepared,
-    /// Its share of the running budget, in permits.
-    cost: u32,
-    reply: oneshot::Sender<Result<Forecast, PredictError>>,
-    /// Dropped when a leader takes the scene, so that its own wait for a slot ends at once: a taken scene still
-    /// queued for a slot would be handed one when it frees, and hand it on, a task wake-up per taken scene in
-    /// which the slot sits idle.
-    _taken: oneshot::Sender<()>,
-    _queued: Queued,
-}
-
-/// Unlists a scene when its caller goes away before it ran (and does nothing once it was taken).
-struct Unlist<'a> {
-    waiting: &'a Waiting<Candidate>,
-    id: u64,
-}
-
-impl Drop for Unlist<'_> {
-    fn drop(&mut self) {
-        self.waiting.take(self.id);
-    }
-}
-
-/// A scene that passed validation, with the model and seed it will run with and what it costs that model.
-struct Prepared {
-    model: Arc<dyn Engine>,
-    tensors: SceneTensors,
-    seed: u64,
-    work: Work,
+/// A request the core has admitted: what a transport asks through, once it has parsed the request. Its place is
+/// given back when this is dropped, so a transport holds it until the answer is sent.
+pub struct Admitted {
+    predictor: Predictor,
+    _place: RequestPlace,
 }
 
 impl Predictor {
     pub fn new(registry: Registry, config: PredictorConfig) -> Self {
-        let concurrency = config.concurrency.max(1);
+        let gates = Gates {
+            max_in_flight: config.max_in_flight,
+            concurrency: config.concurrency,
+            queue_capacity: config.queue_capacity,
+            queue_timeout: config.queue_timeout,
+            inference_timeout: config.inference_timeout,
+            max_running_cost: config.max_running_cost,
+            parallel_min_cost: config.parallel_min_cost,
+        };
         let inner = Inner {
             registry: RwLock::new(Arc::new(registry)),
             last_reload: Mutex::new(None),
-            admission: Arc::new(Semaphore::new(concurrency + config.queue_capacity)),
-            slots: Arc::new(Semaphore::new(concurrency)),
-            running_cost: Arc::new(Semaphore::new(config.max_running_cost.clamp(1, u32::MAX as u64) as usize)),
+            schedule: Schedule::new(gates),
             waiting: Waiting::default(),
             config,
         };
@@ -165,36 +154,20 @@ impl Predictor {
         &self.inner.config.limits
     }
 
-    pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
-        let prepared = self.prepare_async(req).await?;
-        let _admitted = self.admit(1)?;
-        self.queue_and_infer(prepared).await
+    /// The one admission of a request, for every transport: a request place, or `Overloaded` at once when all
+    /// are taken. Probes and metrics take none: an overloaded server must still say so.
+    pub fn admit(&self) -> Result<Admitted, PredictError> {
+        Ok(Admitted { predictor: self.clone(), _place: self.inner.schedule.admit()? })
     }
 
-    /// Scenes in, results in the same order out; one bad scene fails only itself. The batch as a whole fails
-    /// only when it is too large or the server cannot admit it. Every valid scene takes its own place in the queue
-    /// (all or none), and the scenes wait in this future: when the caller goes away, those not yet running are
-    /// dropped with it.
+    /// `admit`, then `Admitted::predict`.
+    pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
+        self.admit()?.predict(req).await
+    }
+
+    /// `admit`, then `Admitted::predict_batch`.
     pub async fn predict_batch(&self, scenes: Vec<Result<PredictRequest, PredictError>>) -> Result<Vec<Result<Forecast, PredictError>>, PredictError> {
-        let limit = self.limits().max_batch_scenes;
-        if scenes.len() > limit {
-            return Err(PredictError::TooManyScenes { count: scenes.len(), limit });
-        }
-        let mut prepared: Vec<Result<Prepared, PredictError>> = Vec::with_capacity(scenes.len());
-        for scene in scenes {
-            prepared.push(match scene {
-                Ok(req) => self.prepare_async(req).await,
-                Err(e) => Err(e),
-            });
-        }
-        let _admitted = self.admit(prepared.iter().filter(|p| p.is_ok()).count())?;
-        let runs = prepared.into_iter().map(|p| async move {
-            match p {
-                Ok(p) => self.queue_and_infer(p).await,
-                Err(e) => Err(e),
-            }
-        });
-        Ok(futures_util::future::join_all(runs).await)
+        self.admit()?.predict_batch(scenes).await
     }
 
     /// The same path without admission or async: for the CLI, the evaluator and benchmarks, which bound their
@@ -211,7 +184,7 @@ impl Predictor {
         let ok: Vec<&Prepared> = prepared.iter().filter_map(|p| p.as_ref().ok()).collect();
         let same = ok.windows(2).all(|w| Arc::ptr_eq(&w[0].model, &w[1].model) && w[0].tensors.num_samples == w[1].tensors.num_samples);
         let mut runs = match same && ok.iter().all(|p| p.tensors.n() > 0) {
-            true => infer_batch(&ok, None, false).into_iter(),
+            true => batch::infer_batch(&ok, None, false).into_iter(),
             false => ok.iter().map(|p| infer(p, None, false)).collect::<Vec<_>>().into_iter(),
         };
         prepared.into_iter().map(|p| p.and_then(|_| runs.next().expect("one result per scene"))).collect()
@@ -242,361 +215,61 @@ impl Predictor {
         Ok(Prepared { model, tensors, seed, work })
     }
 
-    /// `scenes` places in the queue at once, or none.
-    fn admit(&self, scenes: usize) -> Result<OwnedSemaphorePermit, PredictError> {
-        let capacity = self.inner.config.concurrency.max(1) + self.inner.config.queue_capacity;
-        let refused = |reason| {
-            counter!(m::REJECTED, "reason" => "queue_full").increment(1);
-            PredictError::Overloaded { reason, retry_after_s: 1 }
-        };
-        if scenes > capacity {
-            return Err(refused("the batch has more scenes than the server queues; split it"));
-        }
-        self.inner.admission.clone().try_acquire_many_owned(scenes as u32).map_err(|_| refused("queue full"))
-    }
-
-    /// A scene's share of the running budget, in permits: its pair-samples, within what the budget can give.
-    fn cost_permits(&self, p: &Prepared) -> u32 {
-        self.budget_permits(p.work.pair_samples)
-    }
-
-    fn budget_permits(&self, pair_samples: u64) -> u32 {
-        pair_samples.clamp(1, self.inner.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32
-    }
-
     /// Waits for the scene's share of the running budget and an inference slot, then infers on the blocking pool
     /// under the inference deadline. Dropping the future while it waits gives the place in the queue back at once.
     async fn queue_and_infer(&self, p: Prepared) -> Result<Forecast, PredictError> {
-        if self.inner.config.batching.enabled() && p.tensors.n() > 0 {
-            return self.queue_and_infer_batched(p).await;
+        let (schedule, batching) = (&self.inner.schedule, self.inner.config.batching);
+        if batching.enabled() && p.tensors.n() > 0 {
+            return batch::queue_and_infer(&self.inner.waiting, schedule, batching, p).await;
         }
-        let (cost, work, spans) = (self.cost_permits(&p), Some((p.work.pair_samples, p.model.clone())), Spans::of(&p));
-        self.run_admitted(cost, work, spans, move |deadline, parallel| infer(&p, deadline, parallel)).await
+        let (cost, scene, spans) = (schedule.cost_permits(p.work.pair_samples), Some((p.work.pair_samples, p.model.clone())), p.spans());
+        schedule.run_admitted(cost, scene, spans, move |deadline, parallel| infer(&p, deadline, parallel)).await
+    }
+}
+
+impl Admitted {
+    pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
+        let p = &self.predictor;
+        let prepared = p.prepare_async(req).await?;
+        let _queued = p.inner.schedule.queue(1)?;
+        p.queue_and_infer(prepared).await
     }
 
-    /// `run` on the blocking pool under the inference deadline, once `cost` (permits of the running budget) fits
-    /// and an inference slot is free; for a scene (`scene`: its pair-samples and model) large enough, on all cores
-    /// when they are idle (`run`'s second argument). Dropping the future while it waits gives the place back.
-    async fn run_admitted<T: Send + 'static>(
-        &self,
-        cost: u32,
-        scene: Option<(u64, Arc<dyn Engine>)>,
-        spans: Spans,
-        run: impl FnOnce(Option<Instant>, bool) -> Result<T, PredictError> + Send + 'static,
-    ) -> Result<T, PredictError> {
-        let waited = Instant::now();
-        let queued = Queued::new();
-        let slot = tokio::time::timeout(self.inner.config.queue_timeout, self.budget_and_slot(cost)).instrument(spans.queue_wait()).await;
-        drop(queued);
-        histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
-        let slot = match slot {
-            Ok(Ok(slot)) => slot,
-            Ok(Err(_closed)) => return Err(PredictError::ShuttingDown),
-            Err(_elapsed) => return Err(queue_timed_out()),
-        };
-        let timeout = self.inner.config.inference_timeout;
-        let idle_cores = scene.and_then(|(pair_samples, model)| self.idle_cores(pair_samples, &*model));
-        let inference = spans.inference();
-        let joined = tokio::task::spawn_blocking(move || {
-            let _span = inference.entered();
-            let parallel = idle_cores.is_some();
-            let _slots_and_budget = (slot, idle_cores);
-            gauge!(m::INFERENCES_RUNNING).increment(1.0);
-            let out = run(timeout.map(|t| Instant::now() + t), parallel);
-            gauge!(m::INFERENCES_RUNNING).decrement(1.0);
-            out
-        })
-        .await;
-        // A panic in inference is a bug: the caller gets `internal`, the server stays up.
-        joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
-    }
-
-    /// The other cores' inference slots, for a scene large enough to run on all of them, when all are free (so
-    /// nothing waits for them); the scene's own slot is already held.
-    fn idle_cores(&self, pair_samples: u64, model: &dyn Engine) -> Option<OwnedSemaphorePermit> {
-        let min_cost = self.inner.config.parallel_min_cost;
-        let threads = model.parallelism().min(self.inner.config.concurrency.max(1));
-        if min_cost == 0 || pair_samples < min_cost || threads < 2 {
-            return None;
+    /// Scenes in, results in the same order out; one bad scene fails only itself. The batch as a whole fails
+    /// only when it is too large or the server cannot queue it. Every valid scene takes its own place in the queue
+    /// (all or none), and the scenes wait in this future: when the caller goes away, those not yet running are
+    /// dropped with it.
+    pub async fn predict_batch(&self, scenes: Vec<Result<PredictRequest, PredictError>>) -> Result<Vec<Result<Forecast, PredictError>>, PredictError> {
+        let p = &self.predictor;
+        let limit = p.limits().max_batch_scenes;
+        if scenes.len() > limit {
+            return Err(PredictError::TooManyScenes { count: scenes.len(), limit });
         }
-        self.inner.slots.clone().try_acquire_many_owned(threads as u32 - 1).ok()
-    }
-
-    /// The running budget first (FIFO: a costly scene is not starved by cheap ones behind it), then a core.
-    fn budget_and_slot(&self, cost: u32) -> impl std::future::Future<Output = Result<(OwnedSemaphorePermit, OwnedSemaphorePermit), tokio::sync::AcquireError>> {
-        let (budget, slots) = (self.inner.running_cost.clone(), self.inner.slots.clone());
-        async move {
-            let budget = budget.acquire_many_owned(cost).await?;
-            let slot = slots.acquire_owned().await?;
-            Ok((budget, slot))
+        let mut prepared: Vec<Result<Prepared, PredictError>> = Vec::with_capacity(scenes.len());
+        for scene in scenes {
+            prepared.push(match scene {
+                Ok(req) => p.prepare_async(req).await,
+                Err(e) => Err(e),
+            });
         }
-    }
-
-    /// As `queue_and_infer`, but listed while it waits: a scene that leads first (gets a slot) may take this one
-    /// into its run, and this one, when it gets a slot first, leads and takes the listed scenes that fit.
-    async fn queue_and_infer_batched(&self, p: Prepared) -> Result<Forecast, PredictError> {
-        let waited = Instant::now();
-        let cost = self.cost_permits(&p);
-        let key = BatchKey { model: p.model.clone(), num_samples: p.tensors.num_samples };
-        let pedestrians = p.tensors.n();
-        let queue_wait = Spans::of(&p).queue_wait();
-        let (reply, mut answer) = oneshot::channel();
-        let (taken, mut taken_by_leader) = oneshot::channel::<()>();
-        let waiting = &self.inner.waiting;
-        let id = waiting.list(key.clone(), pedestrians, Candidate { prepared: p, cost, reply, _taken: taken, _queued: Queued::new() });
-        let _unlist = Unlist { waiting, id };
-        let answered = |answer: Result<Result<Forecast, PredictError>, oneshot::error::RecvError>| {
-            answer.unwrap_or_else(|_| Err(PredictError::Internal { message: "the batch this scene ran in failed".into() }))
-        };
-        let turn = tokio::time::timeout(self.inner.config.queue_timeout, async {
-            tokio::select! {
-                biased;
-                answer = &mut answer => Err(Some(answer)),
-                _ = &mut taken_by_leader => Err(None),
-                slot = self.budget_and_slot(cost) => Ok(slot),
+        let _queued = p.inner.schedule.queue(prepared.iter().filter(|p| p.is_ok()).count())?;
+        let runs = prepared.into_iter().map(|prepared| async move {
+            match prepared {
+                Ok(prepared) => p.queue_and_infer(prepared).await,
+                Err(e) => Err(e),
             }
-        })
-        .instrument(queue_wait)
-        .await;
-        let own = match turn {
-            Ok(Err(Some(answer))) => return answered(answer),
-            // Taken into another scene's run: its answer comes when that run ends.
-            Ok(Err(None)) => return answered(answer.await),
-            Ok(Ok(slot)) => match waiting.take(id) {
-                Some(own) => (own, slot),
-                // Taken into another scene's run while this one waited for its slot.
-                None => return answered(answer.await),
-            },
-            Err(_elapsed) => match waiting.take(id) {
-                Some(_) => {
-                    histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
-                    return Err(queue_timed_out());
-                }
-                None => return answered(answer.await),
-            },
-        };
-        let (Candidate { prepared, _queued, .. }, slot) = match own {
-            (own, Ok(slot)) => (own, slot),
-            (_, Err(_closed)) => return Err(PredictError::ShuttingDown),
-        };
-        drop(_queued);
-        let batching = self.inner.config.batching;
-        if !batching.max_wait.is_zero() {
-            tokio::time::sleep(batching.max_wait).await;
-        }
-        let budget = &self.inner.running_cost;
-        let mut joined_budget = Vec::new();
-        let others = waiting.take_batch(&key, pedestrians, &batching, |c, _, _| match budget.clone().try_acquire_many_owned(c.cost) {
-            Ok(permits) => {
-                joined_budget.push(permits);
-                true
-            }
-            Err(_) => false,
         });
-        // Their `taken` senders drop here, which ends their own waits for a slot.
-        let (others, replies): (Vec<Prepared>, Vec<_>) = others.into_iter().map(|c| (c.prepared, c.reply)).unzip();
-        histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
-        let timeout = self.inner.config.inference_timeout;
-        let idle_cores = if others.is_empty() { self.idle_cores(prepared.work.pair_samples, &*prepared.model) } else { None };
-        let (model, vehicles, samples) = (prepared.model.info().name.as_str(), prepared.tensors.m(), prepared.tensors.num_samples);
-        let inference = tracing::debug_span!("inference", model, pedestrians, vehicles, samples, batch_scenes = others.len() + 1);
-        let joined = tokio::task::spawn_blocking(move || {
-            let _span = inference.entered();
-            let parallel = idle_cores.is_some();
-            let _slots_and_budget = (slot, idle_cores, joined_budget);
-            let scenes: Vec<&Prepared> = std::iter::once(&prepared).chain(&others).collect();
-            gauge!(m::INFERENCES_RUNNING).increment(1.0);
-            let mut results = infer_batch(&scenes, timeout.map(|t| Instant::now() + t), parallel).into_iter();
-            gauge!(m::INFERENCES_RUNNING).decrement(1.0);
-            let own = results.next().expect("one result per scene");
-            for (reply, result) in replies.into_iter().zip(results) {
-                // A caller that went away while its scene ran: nobody to answer.
-                let _ = reply.send(result);
-            }
-            own
-        })
-        .await;
-        joined.unwrap_or_else(|e| Err(PredictError::Internal { message: format!("inference task failed: {e}") }))
-    }
-}
-
-/// What the core's spans of one request say (DEBUG spans: off unless tracing export or a debug filter asks for
-/// them). Each span is made when its part starts: a span's start time is when it is made.
-struct Spans {
-    model: String,
-    pedestrians: usize,
-    vehicles: usize,
-    samples: usize,
-    pair_samples: u64,
-}
-
-impl Spans {
-    fn of(p: &Prepared) -> Spans {
-        let t = &p.tensors;
-        Spans::sized(&p.model.info().name, t.n(), t.m(), t.num_samples as usize, p.work.pair_samples)
+        Ok(futures_util::future::join_all(runs).await)
     }
 
-    fn sized(model: &str, pedestrians: usize, vehicles: usize, samples: usize, pair_samples: u64) -> Spans {
-        Spans { model: model.to_string(), pedestrians, vehicles, samples, pair_samples }
-    }
-
-    fn queue_wait(&self) -> tracing::Span {
-        let Spans { model, pedestrians, vehicles, samples, pair_samples } = self;
-        tracing::debug_span!("queue_wait", model = model.as_str(), pedestrians, vehicles, samples, pair_samples)
-    }
-
-    fn inference(&self) -> tracing::Span {
-        let Spans { model, pedestrians, vehicles, samples, pair_samples } = self;
-        tracing::debug_span!("inference", model = model.as_str(), pedestrians, vehicles, samples, pair_samples)
-    }
-}
-
-fn queue_timed_out() -> PredictError {
-    counter!(m::REJECTED, "reason" => "queue_timeout").increment(1);
-    PredictError::Overloaded { reason: "queue wait timed out", retry_after_s: 1 }
-}
-
-/// A scene waiting for an inference slot, counted in the queue gauge until it gets one or its caller goes away
-/// (a dropped future, e.g. a cancelled gRPC stream, must not leave the gauge up).
-struct Queued;
-
-impl Queued {
-    fn new() -> Self {
-        gauge!(m::QUEUE_DEPTH).increment(1.0);
-        Queued
-    }
-}
-
-impl Drop for Queued {
-    fn drop(&mut self) {
-        gauge!(m::QUEUE_DEPTH).decrement(1.0);
-    }
-}
-
-/// One scene alone (B = 1); on the engine's parallel runner when `parallel` (the caller holds the cores).
-fn infer(p: &Prepared, deadline: Option<Instant>, parallel: bool) -> Result<Forecast, PredictError> {
-    let started = Instant::now();
-    let t = &p.tensors;
-    let info = p.model.info();
-    let (n, m, s) = (t.n(), t.m(), t.num_samples as usize);
-    // A scene with nobody to predict is an answer (all skipped), not an error, and needs no model.
-    let pred = if n == 0 {
-        Vec::new()
-    } else {
-        let noise = sampling::noise(p.seed, s, n, info.noise_dim);
-        let mask = vec![1.0f32; n];
-        let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
-        let run = if parallel { p.model.run_parallel_until(&input, deadline) } else { p.model.run_until(&input, deadline) };
-        run.map_err(|source| engine_failed(&info.name, source))?
-    };
-    let forecast = answer(p, &pred)?;
-    histogram!(m::INFERENCE_SECONDS, "model" => info.name.clone()).record(started.elapsed().as_secs_f64());
-    histogram!(m::SCENE_PEDESTRIANS).record(n as f64);
-    histogram!(m::BATCH_SCENES).record(1.0);
-    Ok(forecast)
-}
-
-/// Scenes of one model and S in one run, each padded to the largest; results in the scenes' order. A failed run
-/// fails every scene of it; a non-finite output fails only the scene whose rows it is in.
-fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>, parallel: bool) -> Vec<Result<Forecast, PredictError>> {
-    let [first, ..] = scenes else { return Vec::new() };
-    if scenes.len() == 1 {
-        return vec![infer(first, deadline, parallel)];
-    }
-    let started = Instant::now();
-    let info = first.model.info();
-    let (s, k) = (first.tensors.num_samples as usize, info.noise_dim);
-    let noises: Vec<Vec<f32>> = scenes.iter().map(|p| sampling::noise(p.seed, s, p.tensors.n(), k)).collect();
-    let inputs: Vec<SceneInput> = scenes
-        .iter()
-        .zip(&noises)
-        .map(|(p, noise)| {
-            let t = &p.tensors;
-            SceneInput { n: t.n(), m: t.m(), ped_obs: &t.ped_obs, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise }
-        })
-        .collect();
-    let packed = Packed::new(&inputs, s, k);
-    let pred = match first.model.run_until(&packed.input(), deadline) {
-        Ok(pred) => pred,
-        Err(source) => return vec![Err(engine_failed(&info.name, source)); scenes.len()],
-    };
-    let results = scenes.iter().enumerate().map(|(bi, p)| answer(p, &packed.scene_pred(&pred, bi, p.tensors.n()))).collect();
-    let per_scene = started.elapsed().as_secs_f64() / scenes.len() as f64;
-    for p in scenes {
-        histogram!(m::INFERENCE_SECONDS, "model" => info.name.clone()).record(per_scene);
-        histogram!(m::SCENE_PEDESTRIANS).record(p.tensors.n() as f64);
-    }
-    histogram!(m::BATCH_SCENES).record(scenes.len() as f64);
-    results
-}
-
-fn engine_failed(model: &str, source: EngineError) -> PredictError {
-    match source {
-        EngineError::DeadlineExceeded { seconds } => PredictError::InferenceTimeout { model: model.to_string(), seconds },
-        source => PredictError::Inference { model: model.to_string(), source },
-    }
-}
-
-/// The scene's forecast from its rows of `pred` ([S, N, 12, 2]), which must all be finite.
-fn answer(p: &Prepared, pred: &[f32]) -> Result<Forecast, PredictError> {
-    if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
-        let model = p.model.info().name.clone();
-        return Err(PredictError::Inference { model, source: EngineError::NonFiniteOutput { index: i } });
-    }
-    Ok(assemble(p, pred))
-}
-
-/// `pred` [1, S, N, 12, 2], relative to the scene origin, as the caller's forecast: positions moved back into the
-/// caller's frame and rounded to 0.1 mm, with the per-step mean over the samples (of the unrounded positions).
-fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
-    let t = &p.tensors;
-    let (n, s) = (t.n(), t.num_samples as usize);
-    let [ox, oy] = t.origin;
-    let at = |si: usize, i: usize, k: usize| {
-        let base = ((si * n + i) * PRED_LEN + k) * 2;
-        [ox + pred[base] as f64, oy + pred[base + 1] as f64]
-    };
-    let pedestrians = t
-        .listed
-        .iter()
-        .map(|&i| {
-            let mut sum = [[0.0f64; 2]; PRED_LEN];
-            let samples: Vec<Track> = (0..s)
-                .map(|si| {
-                    std::array::from_fn(|k| {
-                        let [x, y] = at(si, i, k);
-                        sum[k][0] += x;
-                        sum[k][1] += y;
-                        [round_tenth_mm(x), round_tenth_mm(y)]
-                    })
-                })
-                .collect();
-            let mean = sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]);
-            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples }
-        })
-        .collect();
-    let info = p.model.info();
-    Forecast {
-        model: info.name.clone(),
-        model_version: info.version.clone(),
-        dt: DT,
-        t0: t.t0,
-        horizon: contract::horizon(t.t0),
-        num_samples: t.num_samples,
-        seed: p.seed,
-        pedestrians,
-        skipped: t.skipped.clone(),
-    }
-}
-
-/// Raw tensors of the contract (the Open Inference Protocol, `v2`) through the same admission, queue, running
-/// budget, inference slots, deadline and metrics as scenes.
-impl Predictor {
-    /// `pred` [B, S, N, 12, 2] for raw contract inputs, with the model that computed it. The transport has checked
-    /// the tensors' names, shapes and values (`v2::model_input`); here they are checked against the model (K),
-    /// costed like B scenes (`Work::of_sizes`) against the same limits, and take B places in the queue.
+    /// `pred` [B, S, N, 12, 2] for raw contract inputs (the Open Inference Protocol), with the model that computed
+    /// it, through the same queue, running budget, inference slots, deadline and metrics as scenes. The transport
+    /// has checked the tensors' names, shapes and values (`tensors::model_input`); here they are checked against
+    /// the model (K), costed like B scenes (`Work::of_sizes`) against the same limits, and take B places in the
+    /// queue.
     pub async fn infer_tensors(&self, model: Option<&str>, input: OwnedModelInput) -> Result<(ModelInfo, Vec<f32>), PredictError> {
-        let model = self.registry().resolve(model)?.clone();
+        let p = &self.predictor;
+        let model = p.registry().resolve(model)?.clone();
         let info = model.info().clone();
         if input.b == 0 || input.n == 0 || input.m == 0 || input.s == 0 {
             let reason = format!("B, N, M and S must be at least 1, got {}, {}, {}, {}", input.b, input.n, input.m, input.s);
@@ -606,23 +279,24 @@ impl Predictor {
             let reason = format!("has {got} values, its shape needs {expected} (noise's last axis K is {} for model {})", info.noise_dim, info.name);
             return Err(PredictError::InvalidTensor { input: name.into(), reason });
         }
-        let limit = self.limits().max_batch_scenes;
+        let limit = p.limits().max_batch_scenes;
         if input.b > limit {
             return Err(PredictError::TooManyScenes { count: input.b, limit });
         }
         let work = Work::of_sizes(input.b, input.n, input.m, input.s, info.uses_social, info.uses_vehicles);
-        work.check(&info.name, self.limits())?;
-        let _admitted = self.admit(input.b)?;
+        work.check(&info.name, p.limits())?;
+        let schedule = &p.inner.schedule;
+        let _queued = schedule.queue(input.b)?;
         let name = info.name.clone();
-        let cost = self.budget_permits(work.pair_samples);
-        let pred = self
-            .run_admitted(cost, None, Spans::sized(&info.name, input.b * input.n, input.b * input.m, input.s, work.pair_samples), move |deadline, _| {
+        let cost = schedule.cost_permits(work.pair_samples);
+        let spans =
+            Spans { model: info.name.clone(), pedestrians: input.b * input.n, vehicles: input.b * input.m, samples: input.s, pair_samples: work.pair_samples };
+        let pred = schedule
+            .run_admitted(cost, None, spans, move |deadline, _| {
                 let started = Instant::now();
                 let pred = model.run_until(&input.as_input(), deadline).map_err(|source| engine_failed(&name, source))?;
-                if let Some(i) = pred.iter().position(|v| !v.is_finite()) {
-                    return Err(PredictError::Inference { model: name, source: EngineError::NonFiniteOutput { index: i } });
-                }
-                histogram!(m::INFERENCE_SECONDS, "model" => name).record(started.elapsed().as_secs_f64());
+                finite(&name, &pred)?;
+                record(&name, started.elapsed().as_secs_f64(), []);
                 Ok(pred)
             })
             .await?;
@@ -640,9 +314,9 @@ mod tests {
     use std::sync::{Condvar, Mutex};
 
     use super::*;
-    use crate::contract::OBS_LEN;
-    use crate::engine::{EngineError, ModelInfo};
-    use crate::scene::{Agent, AgentId, Frame};
+    use crate::contract::{DT, OBS_LEN, PRED_LEN};
+    use crate::engine::{Engine, EngineError, ModelInfo, ModelInput};
+    use crate::scene::{round_tenth_mm, Agent, AgentId, Frame};
 
     #[derive(Default)]
     struct Gate {
@@ -755,6 +429,7 @@ mod tests {
     fn config(concurrency: usize, queue_capacity: usize, queue_timeout_ms: u64) -> PredictorConfig {
         PredictorConfig {
             limits: Limits::DEFAULT,
+            max_in_flight: PredictorConfig::DEFAULT_MAX_IN_FLIGHT,
             concurrency,
             queue_capacity,
             queue_timeout: Duration::from_millis(queue_timeout_ms),
@@ -869,7 +544,7 @@ mod tests {
             let p = p.clone();
             async move { p.predict(scene(2, 0.0, 2, 2)).await }
         });
-        until(|| p.inner.admission.available_permits() == 0).await;
+        until(|| p.inner.schedule.queue_places_free() == 0).await;
         let started = Instant::now();
         let e = p.predict(scene(1, 0.0, 3, 2)).await.unwrap_err();
         assert_eq!((e.code(), e.retry_after()), ("overloaded", Some(1)));
@@ -878,7 +553,7 @@ mod tests {
         gate.open();
         assert_eq!(running.await.unwrap().unwrap().pedestrians.len(), 1);
         assert_eq!(queued.await.unwrap().unwrap().pedestrians.len(), 2);
-        assert_eq!(p.inner.admission.available_permits(), 2);
+        assert_eq!(p.inner.schedule.queue_places_free(), 2);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -900,9 +575,9 @@ mod tests {
             let p = p.clone();
             async move { p.predict(scene(1, 0.0, 2, 2)).await }
         });
-        until(|| p.inner.admission.available_permits() == 0).await;
+        until(|| p.inner.schedule.queue_places_free() == 0).await;
         abandoned.abort();
-        until(|| p.inner.admission.available_permits() == 1).await;
+        until(|| p.inner.schedule.queue_places_free() == 1).await;
         let next = tokio::spawn({
             let p = p.clone();
             async move { p.predict(scene(3, 0.0, 3, 2)).await }
@@ -945,10 +620,10 @@ mod tests {
             let p = p.clone();
             async move { p.predict_batch((0..3).map(|i| Ok(scene(1, 0.0, i, 2))).collect()).await }
         });
-        until(|| p.inner.admission.available_permits() == 0).await;
+        until(|| p.inner.schedule.queue_places_free() == 0).await;
         assert_eq!(p.predict(scene(1, 0.0, 9, 2)).await.unwrap_err().code(), "overloaded");
         batch.abort();
-        until(|| p.inner.admission.available_permits() == 3).await;
+        until(|| p.inner.schedule.queue_places_free() == 3).await;
         gate.open();
         running.await.unwrap().unwrap();
         assert_eq!(engine.entered.load(Ordering::SeqCst), 1, "no scene of the dropped batch ran");

@@ -1,0 +1,294 @@
+#!/usr/bin/env python3
+"""The layer check: imports run one way, top to bottom, and nothing imports in a circle.
+
+    python3 scripts/layers.py            # check src/ and training/ against LAYERS and the README's table
+    python3 scripts/layers.py --readme   # print the README's Architecture table (what the check compares)
+
+Each tree's modules are nodes: a Rust file (`src/predict/schedule.rs` is `predict::schedule`, a `mod.rs` its
+folder), a Python module of `training/pedcast_train`. An edge is any path into another module of the same tree:
+`crate::a::b` (in `use` trees too, braces and all), `super::x`, `pedcast::a` (the binary), `from .a import b`,
+`from . import a` (also inside functions). A module's top-level unit is its first segment (`predict`).
+
+It fails on:
+- a cycle among modules (files), within a unit too: `http/mod.rs` using `http/v2.rs` which uses `http/mod.rs`;
+- an edge from a unit to a unit in a higher layer, or to another unit of its own layer (units side by side do not
+  know each other), unless the layer is a `shared` one (the vocabulary at the bottom);
+- a unit that no layer lists (a new module must be placed), or a README table that is not the one printed here.
+
+Standard library only: it runs before anything is installed.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# (layer, units, what it owns), top to bottom. `shared`: its units may import each other (acyclically).
+RUST_LAYERS: list[tuple[str, list[str], str, bool]] = [
+    ("commands", ["main", "cli", "config", "app", "eval", "probe"], "the `pedcast` commands, their flags, and `app::build`, which composes a server", True),
+    ("adapters", ["http", "grpc"], "REST (axum) and gRPC (tonic), each with its Open Inference Protocol routes: translation only", False),
+    ("serving", ["serve"], "what both transports share: connections, TLS, API keys, admission of requests, the drain, reload, telemetry, the request metrics", False),
+    ("core", ["predict"], "the transport-independent core: the Predictor API, scheduling, batching, inference and assembly", False),
+    ("engine", ["engine"], "the Engine trait, the model registry and ONNX Runtime (sessions, loading, the contract check, deadlines, the heap)", False),
+    ("vocabulary", ["json", "synth", "validate", "sampling", "scene", "error", "contract", "metrics"], "the core's types and rules: scenes, validation, errors, the contract, metric names", True),
+]
+
+PY_LAYERS: list[tuple[str, list[str], str, bool]] = [
+    ("commands", ["seeds", "report", "threads", "fast_export"], "runs over seeds, the report, measurements", True),
+    ("pipeline", ["train", "export", "evaluate", "parity", "chunking", "rawcost", "checkpoint"], "training, export to ONNX, evaluation, parity", True),
+    ("models", ["models"], "one module per model family, and their inference forms", True),
+    ("foundations", ["data", "contract", "metrics", "geometry", "interactions"], "the data and its windows, the contract, metrics, geometry", True),
+]
+
+
+def rust_modules(src: Path) -> dict[str, Path]:
+    mods: dict[str, Path] = {}
+    for path in sorted(src.rglob("*.rs")):
+        rel = path.relative_to(src).with_suffix("")
+        parts = list(rel.parts)
+        if parts == ["lib"]:
+            continue
+        if parts[-1] == "mod":
+            parts = parts[:-1]
+        mods["::".join(parts)] = path
+    return mods
+
+
+TESTS = re.compile(r"^#\[cfg\(test\)\]\s*(?:pub(?:\(crate\))?\s+)?mod\s+\w+\s*\{", re.M)
+
+
+def without_tests(text: str) -> str:
+    """The file before its inline test module (the last item of a file, by this project's habit)."""
+    m = TESTS.search(text)
+    return text[: m.start()] if m else text
+
+
+MAX_CODE_LINES = 450
+
+
+def oversized(src: Path) -> list[str]:
+    out = []
+    for path in sorted(src.rglob("*.rs")):
+        n = len(without_tests(path.read_text()).splitlines())
+        if n > MAX_CODE_LINES:
+            out.append(f"src: {path.relative_to(ROOT)} has {n} lines of code, over {MAX_CODE_LINES} (inline tests not counted): split it by job")
+    return out
+
+
+def strip_rust(text: str) -> str:
+    """Comments and string literals out, so that a path in a doc comment or a message is not an import."""
+    text = re.sub(r"//[^\n]*", "", text)
+    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+    text = re.sub(r'r#*"(?:.|\n)*?"#*', '""', text)
+    return re.sub(r'"(?:\\.|[^"\\])*"', '""', text)
+
+
+def use_paths(tree: str, prefix: list[str]) -> list[list[str]]:
+    """`a::{b, c::{d, e}}` → [a::b, a::c::d, a::c::e]."""
+    tree = tree.strip()
+    out: list[list[str]] = []
+    depth, start, items = 0, 0, []
+    brace = tree.find("{")
+    if brace < 0:
+        path = [p.strip() for p in tree.split(" as ")[0].split("::") if p.strip()]
+        return [prefix + path]
+    head = [p.strip() for p in tree[:brace].split("::") if p.strip()]
+    inner = tree[brace + 1 : tree.rfind("}")]
+    for i, ch in enumerate(inner):
+        if ch == "{":
+            depth += 1
+        elif ch == "}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            items.append(inner[start:i])
+            start = i + 1
+    items.append(inner[start:])
+    for item in items:
+        if item.strip():
+            out.extend(use_paths(item, prefix + head))
+    return out
+
+
+def rust_edges(mods: dict[str, Path], src: Path) -> dict[str, set[str]]:
+    names = set(mods)
+    edges: dict[str, set[str]] = {m: set() for m in mods}
+
+    def resolve(segments: list[str]) -> str | None:
+        for n in range(len(segments), 0, -1):
+            cand = "::".join(segments[:n])
+            if cand in names:
+                return cand
+        return None
+
+    for mod, path in mods.items():
+        text = strip_rust(without_tests(path.read_text()))
+        # `super` is the parent module, for `a/mod.rs` and `a.rs` alike (the module `a`).
+        here = mod.split("::")
+        parent = here[:-1]
+        paths: list[list[str]] = []
+        for m in re.finditer(r"\buse\s+([^;]+);", text):
+            paths.extend(use_paths(m.group(1), []))
+        for m in re.finditer(r"\b(crate|super|pedcast)((?:::[A-Za-z_][A-Za-z0-9_]*)+)", text):
+            paths.append([m.group(1)] + [p for p in m.group(2).split("::") if p])
+        for p in paths:
+            if not p:
+                continue
+            if p[0] in ("crate", "pedcast"):
+                target = resolve(p[1:])
+            elif p[0] == "super":
+                base = list(parent)
+                rest = p[1:]
+                while rest and rest[0] == "super":
+                    base, rest = base[:-1], rest[1:]
+                target = resolve(base + rest)
+            elif p[0] == "self":
+                target = resolve(here + p[1:])
+            else:
+                continue
+            # A parent using its child is an edge too (`mod child;` itself is not): with the child's `super::` back
+            # up, the two are a circle, as two files side by side would be.
+            if target and target != mod:
+                edges[mod].add(target)
+    return edges
+
+
+def py_edges(pkg: Path) -> dict[str, set[str]]:
+    mods: dict[str, Path] = {}
+    for path in sorted(pkg.rglob("*.py")):
+        rel = path.relative_to(pkg).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        if parts:
+            mods[".".join(parts)] = path
+    edges: dict[str, set[str]] = {m: set() for m in mods}
+    for mod, path in mods.items():
+        is_pkg = path.name == "__init__.py"
+        here = mod.split(".") if is_pkg else mod.split(".")[:-1]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom) or node.level == 0:
+                continue
+            base = here[: len(here) - (node.level - 1)] if node.level > 1 else here
+            targets = []
+            if node.module:
+                targets.append(base + node.module.split("."))
+            else:
+                targets.extend(base + [a.name] for a in node.names)
+            if node.module:
+                targets.extend(base + node.module.split(".") + [a.name] for a in node.names)
+            for t in targets:
+                for n in range(len(t), 0, -1):
+                    cand = ".".join(t[:n])
+                    if cand in mods:
+                        if cand != mod:
+                            edges[mod].add(cand)
+                        break
+    return edges
+
+
+def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """Every strongly connected component of more than one module (Tarjan), as a sorted list."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    found: list[list[str]] = []
+    counter = [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    sys.setrecursionlimit(10_000)
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def check_layers(tree: str, edges: dict[str, set[str]], layers, sep: str) -> list[str]:
+    problems: list[str] = []
+    rank: dict[str, int] = {}
+    shared: dict[int, bool] = {}
+    for i, (_, units, _, is_shared) in enumerate(layers):
+        shared[i] = is_shared
+        for u in units:
+            rank[u] = i
+    unit = lambda m: m.split(sep)[0]
+    for m in sorted(edges):
+        if unit(m) not in rank:
+            problems.append(f"{tree}: module {m} is in no layer: add its unit {unit(m)!r} to scripts/layers.py and the README")
+    for m in sorted(edges):
+        for t in sorted(edges[m]):
+            a, b = unit(m), unit(t)
+            if a == b or a not in rank or b not in rank:
+                continue
+            if rank[b] < rank[a]:
+                problems.append(f"{tree}: {m} imports {t}, a higher layer ({layers[rank[b]][0]} above {layers[rank[a]][0]})")
+            elif rank[b] == rank[a] and not shared[rank[a]]:
+                problems.append(f"{tree}: {m} imports {t}, beside it in the layer {layers[rank[a]][0]}")
+    for comp in cycles(edges):
+        problems.append(f"{tree}: import cycle among {', '.join(comp)}")
+    return problems
+
+
+def readme_table() -> str:
+    lines = []
+    for tree, layers, fmt in (("src/", RUST_LAYERS, "`{}`"), ("training/pedcast_train/", PY_LAYERS, "`{}`")):
+        lines.append(f"| {tree} layer, top to bottom | modules | what it owns |")
+        lines.append("|---|---|---|")
+        for name, units, owns, is_shared in layers:
+            mods = ", ".join(fmt.format(u) for u in units)
+            lines.append(f"| {name}{' (may import each other)' if is_shared else ''} | {mods} | {owns} |")
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+BEGIN, END = "<!-- layers:begin (scripts/layers.py --readme) -->", "<!-- layers:end -->"
+
+
+def main() -> int:
+    if sys.argv[1:] == ["--readme"]:
+        print(readme_table(), end="")
+        return 0
+    src, pkg = ROOT / "src", ROOT / "training" / "pedcast_train"
+    problems = check_layers("src", rust_edges(rust_modules(src), src), RUST_LAYERS, "::") + oversized(src)
+    problems += check_layers("training", py_edges(pkg), PY_LAYERS, ".")
+    readme = (ROOT / "README.md").read_text()
+    if BEGIN not in readme or END not in readme:
+        problems.append(f"README.md: no layers table between {BEGIN} and {END}")
+    elif readme.split(BEGIN, 1)[1].split(END, 1)[0].strip() != readme_table().strip():
+        problems.append("README.md: the layers table differs from scripts/layers.py: paste `python3 scripts/layers.py --readme` in")
+    for p in problems:
+        print(p)
+    if problems:
+        print(f"layer check: {len(problems)} problem(s)")
+        return 1
+    print("layer check: imports run one way in src/ and training/, no cycles")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

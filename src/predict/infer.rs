@@ -1,0 +1,130 @@
+//! A validated scene through its model and back into the caller's frame: the noise its seed gives, one run (alone
+//! or with other scenes in a batch), the check that every output is finite, and the assembly of the forecast.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use metrics::histogram;
+
+use super::schedule::Spans;
+use crate::contract::{self, DT, PRED_LEN};
+use crate::engine::{Engine, EngineError, ModelInput};
+use crate::error::PredictError;
+use crate::metrics as m;
+use crate::sampling;
+use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, Track};
+use crate::validate::{SceneTensors, Work};
+
+/// A scene that passed validation, with the model and seed it will run with and what it costs that model.
+pub(super) struct Prepared {
+    pub model: Arc<dyn Engine>,
+    pub tensors: SceneTensors,
+    pub seed: u64,
+    pub work: Work,
+}
+
+impl Prepared {
+    pub fn spans(&self) -> Spans {
+        let t = &self.tensors;
+        Spans {
+            model: self.model.info().name.clone(),
+            pedestrians: t.n(),
+            vehicles: t.m(),
+            samples: t.num_samples as usize,
+            pair_samples: self.work.pair_samples,
+        }
+    }
+}
+
+/// One scene alone (B = 1); on the engine's parallel runner when `parallel` (the caller holds the cores).
+pub(super) fn infer(p: &Prepared, deadline: Option<Instant>, parallel: bool) -> Result<Forecast, PredictError> {
+    let started = Instant::now();
+    let t = &p.tensors;
+    let info = p.model.info();
+    let (n, m, s) = (t.n(), t.m(), t.num_samples as usize);
+    // A scene with nobody to predict is an answer (all skipped), not an error, and needs no model.
+    let pred = if n == 0 {
+        Vec::new()
+    } else {
+        let noise = sampling::noise(p.seed, s, n, info.noise_dim);
+        let mask = vec![1.0f32; n];
+        let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
+        let run = if parallel { p.model.run_parallel_until(&input, deadline) } else { p.model.run_until(&input, deadline) };
+        run.map_err(|source| engine_failed(&info.name, source))?
+    };
+    finite(&info.name, &pred)?;
+    let forecast = assemble(p, &pred);
+    record(&info.name, started.elapsed().as_secs_f64(), [n]);
+    histogram!(m::BATCH_SCENES).record(1.0);
+    Ok(forecast)
+}
+
+/// The inference metrics of a run: `seconds` per scene, and each scene's pedestrians (none for raw tensors).
+pub(super) fn record(model: &str, seconds: f64, pedestrians: impl IntoIterator<Item = usize>) {
+    let mut scenes = 0;
+    for n in pedestrians {
+        histogram!(m::SCENE_PEDESTRIANS).record(n as f64);
+        scenes += 1;
+    }
+    for _ in 0..scenes.max(1) {
+        histogram!(m::INFERENCE_SECONDS, "model" => model.to_string()).record(seconds);
+    }
+}
+
+pub(super) fn engine_failed(model: &str, source: EngineError) -> PredictError {
+    match source {
+        EngineError::DeadlineExceeded { seconds } => PredictError::InferenceTimeout { model: model.to_string(), seconds },
+        source => PredictError::Inference { model: model.to_string(), source },
+    }
+}
+
+/// A model must answer finite positions: the first value that is not fails the scene (or the raw request).
+pub(super) fn finite(model: &str, pred: &[f32]) -> Result<(), PredictError> {
+    match pred.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(PredictError::Inference { model: model.to_string(), source: EngineError::NonFiniteOutput { index } }),
+        None => Ok(()),
+    }
+}
+
+/// `pred` [1, S, N, 12, 2], relative to the scene origin, as the caller's forecast: positions moved back into the
+/// caller's frame and rounded to 0.1 mm, with the per-step mean over the samples (of the unrounded positions).
+pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
+    let t = &p.tensors;
+    let (n, s) = (t.n(), t.num_samples as usize);
+    let [ox, oy] = t.origin;
+    let at = |si: usize, i: usize, k: usize| {
+        let base = ((si * n + i) * PRED_LEN + k) * 2;
+        [ox + pred[base] as f64, oy + pred[base + 1] as f64]
+    };
+    let pedestrians = t
+        .listed
+        .iter()
+        .map(|&i| {
+            let mut sum = [[0.0f64; 2]; PRED_LEN];
+            let samples: Vec<Track> = (0..s)
+                .map(|si| {
+                    std::array::from_fn(|k| {
+                        let [x, y] = at(si, i, k);
+                        sum[k][0] += x;
+                        sum[k][1] += y;
+                        [round_tenth_mm(x), round_tenth_mm(y)]
+                    })
+                })
+                .collect();
+            let mean = sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]);
+            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples }
+        })
+        .collect();
+    let info = p.model.info();
+    Forecast {
+        model: info.name.clone(),
+        model_version: info.version.clone(),
+        dt: DT,
+        t0: t.t0,
+        horizon: contract::horizon(t.t0),
+        num_samples: t.num_samples,
+        seed: p.seed,
+        pedestrians,
+        skipped: t.skipped.clone(),
+    }
+}
