@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """The layer check: imports run one way, top to bottom, and nothing imports in a circle.
 
-    python3 scripts/layers.py            # check src/ and training/ against LAYERS and the README's table
-    python3 scripts/layers.py --readme   # print the README's Architecture table (what the check compares)
+    python3 scripts/layers.py                # check src/ and training/ against the layers and the README's table
+    python3 scripts/layers.py --readme       # print the README's Architecture table (what the check compares)
+    python3 scripts/layers.py --root DIR     # check another checkout (tests/layers.rs: a copy with a cycle)
 
 Each tree's modules are nodes: a Rust file (`src/predict/schedule.rs` is `predict::schedule`, a `mod.rs` its
 folder), a Python module of `training/pedcast_train`. An edge is any path into another module of the same tree:
@@ -29,10 +30,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # (layer, units, what it owns), top to bottom. `shared`: its units may import each other (acyclically).
 RUST_LAYERS: list[tuple[str, list[str], str, bool]] = [
-    ("commands", ["main", "cli", "config", "app", "eval", "probe"], "the `pedcast` commands, their flags, and `app::build`, which composes a server", True),
+    ("commands", ["main", "cli", "config", "app", "eval", "probe"], "the `pedcast` commands, their flags, and `app::serve`, which composes a server (the seam `main` and the tests use)", True),
     ("adapters", ["http", "grpc"], "REST (axum) and gRPC (tonic), each with its Open Inference Protocol routes: translation only", False),
-    ("serving", ["serve"], "what both transports share: connections, TLS, API keys, admission of requests, the drain, reload, telemetry, the request metrics", False),
-    ("core", ["predict"], "the transport-independent core: the Predictor API, scheduling, batching, inference and assembly", False),
+    ("serving", ["serve"], "what both transports share: connections and their rules, TLS, API keys, bodies received under one budget, the drain, reload, telemetry, the request metrics", False),
+    ("core", ["predict"], "the transport-independent core: the Predictor API, the admission of requests and every other gate (`schedule`), batching, inference and assembly, raw tensors", False),
     ("engine", ["engine"], "the Engine trait, the model registry and ONNX Runtime (sessions, loading, the contract check, deadlines, the heap)", False),
     ("vocabulary", ["json", "synth", "validate", "sampling", "scene", "error", "contract", "metrics"], "the core's types and rules: scenes, validation, errors, the contract, metric names", True),
 ]
@@ -70,12 +71,12 @@ def without_tests(text: str) -> str:
 MAX_CODE_LINES = 450
 
 
-def oversized(src: Path) -> list[str]:
+def oversized(src: Path, root: Path) -> list[str]:
     out = []
     for path in sorted(src.rglob("*.rs")):
         n = len(without_tests(path.read_text()).splitlines())
         if n > MAX_CODE_LINES:
-            out.append(f"src: {path.relative_to(ROOT)} has {n} lines of code, over {MAX_CODE_LINES} (inline tests not counted): split it by job")
+            out.append(f"src: {path.relative_to(root)} has {n} lines of code, over {MAX_CODE_LINES} (inline tests not counted): split it by job")
     return out
 
 
@@ -134,6 +135,8 @@ def rust_edges(mods: dict[str, Path], src: Path) -> dict[str, set[str]]:
             paths.extend(use_paths(m.group(1), []))
         for m in re.finditer(r"\b(crate|super|pedcast)((?:::[A-Za-z_][A-Za-z0-9_]*)+)", text):
             paths.append([m.group(1)] + [p for p in m.group(2).split("::") if p])
+        for m in re.finditer(r"(?<![:\w])([a-z_][a-z0-9_]*)((?:::[A-Za-z_][A-Za-z0-9_]*)+)", text):
+            paths.append([m.group(1)] + [p for p in m.group(2).split("::") if p])
         for p in paths:
             if not p:
                 continue
@@ -147,6 +150,9 @@ def rust_edges(mods: dict[str, Path], src: Path) -> dict[str, set[str]]:
                 target = resolve(base + rest)
             elif p[0] == "self":
                 target = resolve(here + p[1:])
+            elif "::".join(here + p[:1]) in names:
+                # `use child::X` and `child::f()`: a path relative to this module, into a child of it.
+                target = resolve(here + p)
             else:
                 continue
             # A parent using its child is an edge too (`mod child;` itself is not): with the child's `super::` back
@@ -270,13 +276,18 @@ BEGIN, END = "<!-- layers:begin (scripts/layers.py --readme) -->", "<!-- layers:
 
 
 def main() -> int:
-    if sys.argv[1:] == ["--readme"]:
+    args = sys.argv[1:]
+    if args == ["--readme"]:
         print(readme_table(), end="")
         return 0
-    src, pkg = ROOT / "src", ROOT / "training" / "pedcast_train"
-    problems = check_layers("src", rust_edges(rust_modules(src), src), RUST_LAYERS, "::") + oversized(src)
+    root = Path(args[1]) if args[:1] == ["--root"] and len(args) == 2 else ROOT
+    if args and root is ROOT:
+        print(__doc__)
+        return 2
+    src, pkg = root / "src", root / "training" / "pedcast_train"
+    problems = check_layers("src", rust_edges(rust_modules(src), src), RUST_LAYERS, "::") + oversized(src, root)
     problems += check_layers("training", py_edges(pkg), PY_LAYERS, ".")
-    readme = (ROOT / "README.md").read_text()
+    readme = (root / "README.md").read_text()
     if BEGIN not in readme or END not in readme:
         problems.append(f"README.md: no layers table between {BEGIN} and {END}")
     elif readme.split(BEGIN, 1)[1].split(END, 1)[0].strip() != readme_table().strip():
