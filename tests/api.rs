@@ -13,7 +13,7 @@ fn last_position(scene: &Value, id: &Value) -> [f64; 2] {
 
 #[test]
 fn every_shipped_model_forecasts_a_typical_scene() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let (status, list, _) = get(&server.url("/v1/models"));
     assert_eq!(status, 200);
     let list: Value = serde_json::from_str(&list).unwrap();
@@ -74,7 +74,7 @@ fn every_shipped_model_forecasts_a_typical_scene() {
 
 #[test]
 fn same_seed_gives_the_same_bytes_whatever_the_batch_or_concurrency() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let mut scene = synth(12, 6, 5, 2.5);
     scene["seed"] = json!(1234);
     let body = scene.to_string();
@@ -121,7 +121,7 @@ fn straight_walk(hz: f64, frames: usize) -> Value {
 
 #[test]
 fn ten_hertz_and_jittered_scenes_are_resampled_onto_the_model_grid() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let (s, grid) = post_json(&server.url("/v1/predict"), &straight_walk(2.5, 8));
     assert_eq!(s, 200, "{grid}");
     let (s, ten) = post_json(&server.url("/v1/predict"), &straight_walk(10.0, 29));
@@ -160,7 +160,7 @@ fn ten_hertz_and_jittered_scenes_are_resampled_onto_the_model_grid() {
 
 #[test]
 fn partial_tracks_and_other_agents_are_reported() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let mut scene = straight_walk(2.5, 8);
     let frames = scene["frames"].as_array_mut().unwrap();
     frames[5]["agents"].as_array_mut().unwrap().push(json!({"id": 2, "type": "pedestrian", "x": 0, "y": 0}));
@@ -193,7 +193,7 @@ fn scene_with(f: impl FnOnce(&mut Value)) -> Value {
 
 #[test]
 fn every_broken_rule_gets_its_status_and_code() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let url = server.url("/v1/predict");
     let raw = |body: &str| {
         let (s, v, _) = post(&url, body.to_string());
@@ -283,7 +283,7 @@ fn every_broken_rule_gets_its_status_and_code() {
 
 #[test]
 fn bodies_over_the_limit_get_413() {
-    let server = Server::start(&["--max-body-bytes", "20000"]);
+    let server = Local::start(&["--max-body-bytes", "20000"]);
     let big = synth(40, 10, 1, 2.5).to_string();
     assert!(big.len() > 20000 && big.len() < 200_000, "{}", big.len());
     let (s, v, _) = post(&server.url("/v1/predict"), big);
@@ -294,7 +294,7 @@ fn bodies_over_the_limit_get_413() {
 
 #[test]
 fn a_bad_scene_fails_only_itself_in_a_batch() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let good = synth(5, 2, 9, 2.5);
     let batch = json!({"scenes": [
         good,

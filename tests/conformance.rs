@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use base64::Engine as _;
 use serde_json::Value;
 
-use common::{root, Server};
+use common::{root, Local};
 
 /// Cases per operation and phase: the whole test binary stays within about a minute on the 2-core machine
 /// (README, "Fuzzing and conformance", has the measured time).
@@ -91,7 +91,7 @@ fn ok_answers(har: &Value, path: &str) -> Vec<Value> {
 
 #[test]
 fn the_server_conforms_to_the_spec_it_serves() {
-    let server = Server::start(&["--admin-routes"]);
+    let server = Local::start(&["--admin-routes"]);
     let examples = env_or("PEDCAST_SCHEMATHESIS_EXAMPLES", MAX_EXAMPLES).to_string();
     let seed = env_or("PEDCAST_SCHEMATHESIS_SEED", SEED).to_string();
     let started = Instant::now();
@@ -124,7 +124,7 @@ fn altered_spec(dir: &Path, from: &str, to: &str) -> String {
 /// own checks and through hooks.py's.
 #[test]
 fn a_spec_that_disagrees_with_the_server_fails_the_run() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let dir = tempfile::tempdir().expect("tempdir");
 
     // A response schema the forecasts break: at most 1 sample, while the examples ask for 2 and 4.

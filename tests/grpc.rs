@@ -58,7 +58,7 @@ fn metric(text: &str, name_and_labels: &str) -> Option<f64> {
 
 #[test]
 fn every_shipped_model_forecasts_over_grpc_and_list_models_agrees_with_rest() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let rt = rt();
     let scene = synth(12, 6, 11, 2.5);
     let (_, rest_list, _) = get(&server.url("/v1/models"));
@@ -113,7 +113,7 @@ fn every_shipped_model_forecasts_over_grpc_and_list_models_agrees_with_rest() {
 /// REST number converted to the nearest f32, and every other field must be equal.
 #[test]
 fn rest_and_grpc_give_identical_forecasts_for_the_same_scene_model_and_seed() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let rt = rt();
     let mut scene = synth(12, 6, 21, 10.0);
     scene["seed"] = json!(987654321u64);
@@ -195,7 +195,7 @@ fn bad_scenes() -> Vec<(&'static str, Value, u16, Code)> {
 
 #[test]
 fn errors_carry_the_rest_codes_paths_and_reasons() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let rt = rt();
     let mut client = rt.block_on(connect(&server.grpc));
     for (what, scene, http_status, code) in bad_scenes() {
@@ -266,7 +266,7 @@ fn a_panicking_handler_is_answered_internal_and_the_connection_stays_up() {
 
 #[test]
 fn a_message_over_the_size_limit_is_refused_and_the_server_stays_up() {
-    let server = Server::start(&["--grpc-max-recv-bytes", "65536", "--grpc-max-send-bytes", "200000"]);
+    let server = Local::start(&["--grpc-max-recv-bytes", "65536", "--grpc-max-send-bytes", "200000"]);
     let rt = rt();
     let mut client = rt.block_on(connect(&server.grpc));
     let big = request(&synth(400, 40, 5, 2.5), "big");
@@ -631,7 +631,7 @@ fn reflection_lists_and_describes_the_service() {
     use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
     use tonic_reflection::pb::v1::ServerReflectionRequest;
     use tonic_reflection::pb::v1alpha;
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let rt = rt();
     rt.block_on(async {
         let channel = Channel::from_shared(server.grpc.clone()).unwrap().connect().await.unwrap();

@@ -85,7 +85,7 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
 
 #[test]
 fn a_scene_over_the_cost_budget_is_refused_with_the_numbers() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let mut scene = synth(512, 512, 5, 2.5);
     scene["model"] = json!("si-pvi-conv");
     let (status, body) = post_json(&server.url("/v1/predict"), &scene);
@@ -106,7 +106,7 @@ fn a_scene_over_the_cost_budget_is_refused_with_the_numbers() {
 
 #[test]
 fn an_inference_past_its_deadline_is_stopped_and_answered() {
-    let server = Server::start(&["--inference-timeout-ms", "100"]);
+    let server = Local::start(&["--inference-timeout-ms", "100"]);
     let mut scene = synth(173, 0, 6, 2.5);
     scene["num_samples"] = json!(100);
     scene["model"] = json!("social-lstm");
@@ -173,7 +173,7 @@ fn by_id(forecast: &Value) -> std::collections::BTreeMap<String, Value> {
 
 #[test]
 fn answers_do_not_depend_on_the_order_agents_are_listed_in() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     for model in ["si-pvi-conv", "social-lstm", "si-pvi-lstm-vel"] {
         let mut scene = synth(12, 6, 3, 10.0);
         scene["model"] = json!(model);
@@ -192,7 +192,7 @@ fn answers_do_not_depend_on_the_order_agents_are_listed_in() {
 
 #[test]
 fn timestamps_in_another_unit_and_long_gaps_are_not_taken_at_face_value() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let url = server.url("/v1/predict");
     let scene = synth(3, 1, 2, 2.5);
     let retime = |f: &dyn Fn(f64) -> f64| {
@@ -216,7 +216,7 @@ fn timestamps_in_another_unit_and_long_gaps_are_not_taken_at_face_value() {
     let (status, body) = post_json(&url, &gap);
     assert_eq!(status, 200, "{body}");
     assert_eq!(body["skipped"][0]["reason"], "too_few_observed_steps", "{body}");
-    let bridged = Server::start(&["--max-gap-s", "3"]);
+    let bridged = Local::start(&["--max-gap-s", "3"]);
     let (status, body) = post_json(&bridged.url("/v1/predict"), &gap);
     assert_eq!(status, 200, "{body}");
     assert_eq!(body["pedestrians"][0]["observed_steps"], 2, "{body}");
@@ -227,7 +227,7 @@ fn timestamps_in_another_unit_and_long_gaps_are_not_taken_at_face_value() {
 
 #[test]
 fn oversized_request_ids_are_replaced_and_the_answer_says_so() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let long = "x".repeat(400 * 1024);
     let resp = client().get(server.url("/healthz")).header("x-request-id", &long).send().expect("answered");
     assert_eq!(resp.status().as_u16(), 200);

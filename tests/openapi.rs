@@ -50,7 +50,7 @@ fn every_error_code_of_the_core_is_in_the_error_schema() {
 #[test]
 fn every_documented_request_example_is_accepted() {
     let doc = common::openapi();
-    let server = common::Server::start(&[]);
+    let server = common::Local::start(&[]);
     let mut seen = 0;
     for (path, request, answer) in [("/v1/predict", "PredictRequest", "Forecast"), ("/v1/predict/batch", "BatchRequest", "BatchResponse")] {
         let examples = doc["paths"][path]["post"]["requestBody"]["content"]["application/json"]["examples"]

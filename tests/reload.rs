@@ -33,7 +33,7 @@ fn change_description(file: &Path, description: &str) {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
-fn catalog(server: &Server) -> Value {
+fn catalog(server: &impl Serves) -> Value {
     serde_json::from_str(&get(&server.url("/v1/models")).1).unwrap()
 }
 
@@ -45,7 +45,7 @@ fn sighup(server: &Server) {
     unsafe { libc::kill(server.pid(), libc::SIGHUP) };
 }
 
-fn admin_reload(server: &Server, key: Option<&str>) -> (u16, Value) {
+fn admin_reload(server: &impl Serves, key: Option<&str>) -> (u16, Value) {
     let mut req = client().post(server.url("/v1/admin/reload"));
     if let Some(key) = key {
         req = req.bearer_auth(key);
@@ -152,7 +152,7 @@ fn a_broken_file_leaves_the_models_in_service_and_says_why() {
 #[test]
 fn name_at_version_pins_the_file_that_answers() {
     let dir = models_dir();
-    let server = Server::start_with_models(dir.path(), &[]);
+    let server = Local::start_with_models(dir.path(), &[]);
     let v = version(&catalog(&server), "linear");
     let mut scene = synth(3, 1, 1, 2.5);
     scene["model"] = json!(format!("linear@{}", &v[..6]));
@@ -170,14 +170,14 @@ fn name_at_version_pins_the_file_that_answers() {
 #[test]
 fn the_admin_route_is_off_unless_enabled_and_behind_the_api_keys() {
     let dir = models_dir();
-    let server = Server::start_with_models(dir.path(), &[]);
+    let server = Local::start_with_models(dir.path(), &[]);
     let (status, body) = admin_reload(&server, None);
     assert_error(status, &body, 404, "route_not_found");
     drop(server);
 
     let keys = dir.path().join("keys");
     std::fs::write(&keys, "k-admin\n").unwrap();
-    let server = Server::start_with_models(dir.path(), &["--admin-routes", "--api-keys-file", keys.to_str().unwrap()]);
+    let server = Local::start_with_models(dir.path(), &["--admin-routes", "--api-keys-file", keys.to_str().unwrap()]);
     let (status, body) = admin_reload(&server, None);
     assert_error(status, &body, 401, "api_key_missing");
     let (status, body) = admin_reload(&server, Some("k-other"));

@@ -125,7 +125,7 @@ fn tls_serves_rest_and_grpc_and_plain_text_is_not_answered() {
 
 #[test]
 fn cors_answers_preflights_for_allowed_origins_only() {
-    let server = Server::start(&["--cors-origin", "https://ops.example.com,https://sim.example.com"]);
+    let server = Local::start(&["--cors-origin", "https://ops.example.com,https://sim.example.com"]);
     let preflight = |origin: &str| {
         client()
             .request(reqwest::Method::OPTIONS, server.url("/v1/predict"))
@@ -145,7 +145,7 @@ fn cors_answers_preflights_for_allowed_origins_only() {
     assert_eq!(resp.status(), 200);
     assert_eq!(resp.headers()["access-control-allow-origin"], "https://ops.example.com");
     // Without the option, no CORS headers at all.
-    let plain = Server::start(&[]);
+    let plain = Local::start(&[]);
     let resp = client().get(plain.url("/v1/models")).header("origin", "https://ops.example.com").send().unwrap();
     assert!(resp.headers().get("access-control-allow-origin").is_none());
 }

@@ -16,7 +16,7 @@ use pedcast::grpc::v2::MODEL_INFER;
 use serde_json::{json, Value};
 use tonic::Code;
 
-use common::{client, get, hold_a_place, metric, root, shipped_models, Server};
+use common::{client, get, hold_a_place, metric, root, shipped_models, Local, Server};
 
 fn python() -> PathBuf {
     let bin = root().join(".venv-v2/bin/python");
@@ -30,7 +30,7 @@ fn host_port(url: &str) -> String {
 
 #[test]
 fn tritonclient_lists_describes_and_runs_every_shipped_model_as_onnxruntime_does() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let started = Instant::now();
     let out = Command::new(python())
         .arg(root().join("tests/v2/check.py"))
@@ -80,7 +80,7 @@ fn error_of(body: &[u8]) -> String {
 
 #[test]
 fn rest_bodies_tritonclient_cannot_send_are_answered_in_the_protocols_words() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let url = server.url("/v2/models/linear/infer");
     // nested data is row-major like flat data: the same answer
     let flat = json!({"inputs": inputs(2, 3), "outputs": [{"name": "pred"}]});
@@ -197,7 +197,7 @@ fn api_keys_guard_the_protocol_but_not_its_rest_health_probes() {
     let dir = tempfile::tempdir().unwrap();
     let keys = dir.path().join("keys");
     std::fs::write(&keys, "k-one\n").unwrap();
-    let server = Server::start(&["--api-keys-file", keys.to_str().unwrap()]);
+    let server = Local::start(&["--api-keys-file", keys.to_str().unwrap()]);
     for open in ["/v2/health/live", "/v2/health/ready"] {
         assert_eq!(get(&server.url(open)).0, 200, "{open}");
     }

@@ -8,14 +8,14 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{assert_error, assert_schema, get, hold_a_place, post, Server};
+use common::{assert_error, assert_schema, get, hold_a_place, post, Local, Server};
 use serde_json::{json, Value};
 
 // ------------------------------------------------------------------------------------------------ /v1/synth
 
 #[test]
 fn synth_serves_the_scene_pedcast_synth_writes() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let (status, body, headers) = get(&server.url("/v1/synth?pedestrians=12&vehicles=6&seed=1"));
     assert_eq!(status, 200, "{body}");
     assert_eq!(headers["content-type"], "application/json");
@@ -42,7 +42,7 @@ fn synth_serves_the_scene_pedcast_synth_writes() {
 
 #[test]
 fn synth_refuses_what_the_server_would_refuse_with_the_api_errors() {
-    let server = Server::start(&["--max-pedestrians", "5", "--max-vehicles", "4", "--max-frames", "50", "--max-body-bytes", "20000"]);
+    let server = Local::start(&["--max-pedestrians", "5", "--max-vehicles", "4", "--max-frames", "50", "--max-body-bytes", "20000"]);
     let check = |query: &str, want_status: u16, want_code: &str, want_path: &str| {
         let (status, text, _) = get(&server.url(&format!("/v1/synth?{query}")));
         let body: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{query}: not JSON ({e}): {text}"));
@@ -80,7 +80,7 @@ fn synth_is_admitted_like_the_prediction_routes() {
 
 #[test]
 fn the_page_is_self_contained() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let (status, page, headers) = get(&server.url("/"));
     assert_eq!(status, 200);
     assert_eq!(headers["content-type"], "text/html; charset=utf-8");
@@ -317,7 +317,7 @@ fn last_point(d: &str) -> [f64; 2] {
 
 #[test]
 fn the_viewer_predicts_and_draws_scenes_in_chromium() {
-    let server = Server::start(&[]);
+    let server = Local::start(&[]);
     let browser = Browser::start();
     let started = Instant::now();
     browser.goto(&server.url("/"));

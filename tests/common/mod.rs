@@ -229,7 +229,7 @@ pub fn rss_mb(pid: i32) -> f64 {
 }
 
 /// The value of a metric line that starts with `prefix` (name and labels), summed over matching lines.
-pub fn metric(server: &Server, prefix: &str) -> f64 {
+pub fn metric(server: &impl Serves, prefix: &str) -> f64 {
     let (_, text, _) = get(&server.url("/metrics"));
     text.lines().filter(|l| l.starts_with(prefix)).filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok()).sum()
 }
@@ -244,9 +244,9 @@ pub fn wait_for(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) {
 
 /// A client that announces a body and sends only part of it: it holds some of the receive budget (never a
 /// prediction place) until dropped or cut off by the minimum body rate.
-pub fn slow_body(server: &Server) -> std::net::TcpStream {
+pub fn slow_body(server: &impl Serves) -> std::net::TcpStream {
     use std::io::Write;
-    let addr = server.base.trim_start_matches("http://").to_string();
+    let addr = server.base().trim_start_matches("http://").to_string();
     let mut slow = std::net::TcpStream::connect(&addr).expect("connect");
     write!(slow, "POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 1000\r\n\r\n{{\"frames\"").unwrap();
     slow.flush().unwrap();
@@ -256,13 +256,13 @@ pub fn slow_body(server: &Server) -> std::net::TcpStream {
 
 /// A complete, heavy request (16 crowded scenes × 100 samples with `linear`) sent on a raw connection whose answer
 /// is never read: with `--pool-size 1` it holds its prediction place for seconds. Returns once it is running.
-pub fn hold_a_place(server: &Server) -> std::net::TcpStream {
+pub fn hold_a_place(server: &impl Serves) -> std::net::TcpStream {
     use std::io::Write;
     let mut scene = synth(150, 40, 4, 2.5);
     scene["num_samples"] = serde_json::json!(100);
     scene["model"] = serde_json::json!("linear");
     let body = serde_json::json!({"scenes": vec![scene; 16]}).to_string();
-    let addr = server.base.trim_start_matches("http://").to_string();
+    let addr = server.base().trim_start_matches("http://").to_string();
     let mut s = std::net::TcpStream::connect(addr).expect("connect");
     write!(s, "POST /v1/predict/batch HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
     s.flush().unwrap();
@@ -309,4 +309,56 @@ pub fn documented_codes(status: u16) -> Option<Vec<String>> {
     let schema = &doc["components"]["responses"][name]["content"]["application/json"]["schema"];
     let codes = schema["allOf"].as_array()?.iter().find_map(|part| part["properties"]["error"]["properties"]["code"]["enum"].as_array())?;
     Some(codes.iter().filter_map(|c| c.as_str().map(str::to_string)).collect())
+}
+
+/// `pedcast serve` in this test's own process (`pedcast::app::InProcess`, the seam `main` also goes through), on
+/// 127.0.0.1:0 with the same flags as `Server::start`: for tests that need no process boundary (no signal, no
+/// log line, no RSS of its own, no exit status). What a process has once is shared by every `Local` of one test
+/// binary: the metrics recorder (counts add up across them) and ONNX Runtime's environment (the first server's
+/// parallel pool), so tests of those start a `Server`.
+pub struct Local {
+    pub base: String,
+    /// `http://127.0.0.1:PORT` of the gRPC listener.
+    pub grpc: String,
+    _server: pedcast::app::InProcess,
+}
+
+impl Local {
+    pub fn start(extra: &[&str]) -> Local {
+        Self::start_with_models(&root().join("models"), extra)
+    }
+
+    pub fn start_with_models(models: &Path, extra: &[&str]) -> Local {
+        use clap::Parser;
+        let (models, ort) = (models.to_string_lossy().into_owned(), ort_lib().to_string_lossy().into_owned());
+        let argv = ["pedcast", "serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--models-dir", &models, "--ort-lib", &ort];
+        let cli = pedcast::config::Cli::try_parse_from(argv.iter().copied().chain(extra.iter().copied())).unwrap_or_else(|e| panic!("flags {extra:?}: {e}"));
+        let pedcast::config::Command::Serve(args) = cli.command else { unreachable!("serve") };
+        let server = pedcast::app::InProcess::start(*args).expect("pedcast serve in-process");
+        Local { base: server.base(), grpc: format!("http://{}", server.grpc), _server: server }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+}
+
+/// What the helpers need of a server, in a process of its own or in-process.
+pub trait Serves {
+    fn base(&self) -> &str;
+    fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base(), path)
+    }
+}
+
+impl Serves for Server {
+    fn base(&self) -> &str {
+        &self.base
+    }
+}
+
+impl Serves for Local {
+    fn base(&self) -> &str {
+        &self.base
+    }
 }
