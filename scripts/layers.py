@@ -59,7 +59,7 @@ def rust_modules(src: Path) -> dict[str, Path]:
     return mods
 
 
-TESTS = re.compile(r"^#\[cfg\(test\)\]\s*(?:pub(?:\(crate\))?\s+)?mod\s+\w+\s*\{", re.M)
+TESTS = re.compile(r"^#\[cfg\(test\)\]\s*(?:pub(?:\(crate\))?\s+)?mod\s+\w+\s*\{", re.MULTILINE)
 
 
 def without_tests(text: str) -> str:
@@ -83,7 +83,7 @@ def oversized(src: Path, root: Path) -> list[str]:
 def strip_rust(text: str) -> str:
     """Comments and string literals out, so that a path in a doc comment or a message is not an import."""
     text = re.sub(r"//[^\n]*", "", text)
-    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+    text = re.sub(r"/\*.*?\*/", "", text, flags=re.DOTALL)
     text = re.sub(r'r#*"(?:.|\n)*?"#*', '""', text)
     return re.sub(r'"(?:\\.|[^"\\])*"', '""', text)
 

@@ -22,8 +22,6 @@ pub(super) fn panic_status(err: Box<dyn std::any::Any + Send + 'static>) -> toni
     status_of(&PredictError::Internal { message: "the server hit a bug; it has been logged".into() }).into_http()
 }
 
-/// Serves Predictor, Health and reflection until `shutdown`, then drains (`shutdown::serve_and_drain`): health
-
 /// A span for each call of the prediction service (health and reflection calls have none), the continuation of the
 /// caller's `traceparent` metadata (`telemetry::continue_trace`); for a stream it lasts until its last request is
 /// answered.

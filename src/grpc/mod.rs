@@ -236,6 +236,7 @@ impl PredictorRpc for GrpcState {
     }
 }
 
+/// Serves Predictor, Health and reflection until `shutdown`, then drains (`shutdown::serve_and_drain`): health
 /// NOT_SERVING from the start of the drain delay.
 pub async fn serve(listener: tokio::net::TcpListener, state: GrpcState, conns: ConnConfig, shutdown: Shutdown, drain: Drain) -> anyhow::Result<()> {
     let reflection = || {

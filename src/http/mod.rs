@@ -3,8 +3,8 @@
 
 mod api;
 mod v1;
-pub mod v2;
-pub mod viewer;
+mod v2;
+mod viewer;
 
 pub use api::{status_of, ApiError, AppState, REQUEST_ENCODINGS};
 pub use v1::{OPENAPI_YAML, ROUTES};

@@ -14,7 +14,7 @@ use crate::metrics as m;
 use crate::scene::{BatchRequest, PredictRequest};
 
 /// Every route of the native API, as openapi.yaml must list it (a test holds the two together); the Open Inference
-/// Protocol's are `v2::http::ROUTES`, specified by that protocol.
+/// Protocol's routes (`v2.rs`) are specified by that protocol.
 pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/v1/predict"),
     ("POST", "/v1/predict/batch"),

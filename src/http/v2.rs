@@ -21,20 +21,6 @@ use crate::predict::tensors::{model_input, model_metadata, model_ready, model_re
 /// The header of the binary tensor extension: the length of the JSON part of a body, binary tensors after it.
 pub const HEADER_LENGTH: &str = "inference-header-content-length";
 
-/// Every V2 route, as `(method, path)`.
-pub const ROUTES: &[(&str, &str)] = &[
-    ("GET", "/v2"),
-    ("GET", "/v2/health/live"),
-    ("GET", "/v2/health/ready"),
-    ("GET", "/v2/models/{name}"),
-    ("GET", "/v2/models/{name}/versions/{version}"),
-    ("GET", "/v2/models/{name}/ready"),
-    ("GET", "/v2/models/{name}/versions/{version}/ready"),
-    ("POST", "/v2/models/{name}/infer"),
-    ("POST", "/v2/models/{name}/versions/{version}/infer"),
-    ("POST", "/v2/repository/index"),
-];
-
 /// A failure in the protocol's words.
 pub struct V2Error(ApiError);
 

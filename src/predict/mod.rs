@@ -12,7 +12,7 @@
 pub mod batch;
 mod infer;
 mod schedule;
-pub mod tensors;
+pub(crate) mod tensors;
 
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};

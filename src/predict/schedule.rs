@@ -220,3 +220,48 @@ impl Drop for Queued {
         gauge!(m::QUEUE_DEPTH).decrement(1.0);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gates(max_in_flight: usize, concurrency: usize, queue_capacity: usize) -> Gates {
+        Gates {
+            max_in_flight,
+            concurrency,
+            queue_capacity,
+            queue_timeout: Duration::from_secs(1),
+            inference_timeout: None,
+            max_running_cost: 100,
+            parallel_min_cost: 0,
+        }
+    }
+
+    #[test]
+    fn request_places_refuse_at_once_when_taken() {
+        let schedule = Schedule::new(gates(2, 1, 0));
+        let (a, _b) = (schedule.admit().unwrap(), schedule.admit().unwrap());
+        assert_eq!(schedule.admit().err().map(|e| e.code()), Some("overloaded"));
+        drop(a);
+        assert!(schedule.admit().is_ok());
+    }
+
+    #[test]
+    fn queue_places_are_taken_all_or_none() {
+        let schedule = Schedule::new(gates(8, 1, 2));
+        let refused = schedule.queue(4).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(refused.contains("split it"), "{refused}");
+        let two = schedule.queue(2).unwrap();
+        assert_eq!(schedule.queue_places_free(), 1);
+        assert!(schedule.queue(2).is_err(), "two places asked for, one free: none taken");
+        assert_eq!(schedule.queue_places_free(), 1);
+        drop(two);
+        assert_eq!(schedule.queue_places_free(), 3);
+    }
+
+    #[test]
+    fn a_scene_costs_its_pair_samples_within_the_budget() {
+        let schedule = Schedule::new(gates(8, 1, 0));
+        assert_eq!((schedule.cost_permits(0), schedule.cost_permits(40), schedule.cost_permits(1_000_000)), (1, 40, 100));
+    }
+}

@@ -1,7 +1,7 @@
-//! What a request must get before the core sees it, the same for REST and gRPC: its body must arrive at a
-//! minimum rate within a memory budget shared by every body being received (`ReceivingBody`), and only then does
-//! it take one of the prediction places (`Places`). A client that uploads slowly therefore holds a little of the
-//! receive budget for a bounded time, never a place that a complete request could use.
+//! How a request's body must arrive before the core sees the request, the same for REST and gRPC: at a minimum
+//! rate, within a memory budget shared by every body being received (`ReceivingBody`). Only then does the
+//! transport admit the request (`Predictor::admit`, a request place). A client that uploads slowly therefore
+//! holds a little of the receive budget for a bounded time, never a place that a complete request could use.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -17,27 +17,6 @@ use tokio::time::{Instant, Sleep};
 
 use crate::error::PredictError;
 use crate::metrics as m;
-
-/// Prediction requests whose body has arrived, from parsing to the answer, over both transports.
-#[derive(Clone)]
-pub struct Places(Arc<Semaphore>);
-
-/// One request's place; given back when dropped (the permit is held for that, never read).
-pub struct Place(#[allow(dead_code)] OwnedSemaphorePermit);
-
-impl Places {
-    pub fn new(n: usize) -> Self {
-        Places(Arc::new(Semaphore::new(n.max(1))))
-    }
-
-    /// A place, or `Overloaded` at once when every place is taken.
-    pub fn take(&self) -> Result<Place, PredictError> {
-        self.0.clone().try_acquire_owned().map(Place).map_err(|_| {
-            counter!(m::REJECTED, "reason" => "in_flight_limit").increment(1);
-            PredictError::Overloaded { reason: "too many requests in flight", retry_after_s: 1 }
-        })
-    }
-}
 
 /// How request bodies must arrive.
 #[derive(Debug, Clone, Copy)]
@@ -249,14 +228,5 @@ mod tests {
         assert!(matches!(receive_error(err.as_ref()), Some(ReceiveError::BudgetFull)), "{err}");
         drop(held);
         assert!(budget.receive(trickle(1, 1000, Duration::ZERO)).collect().await.is_ok());
-    }
-
-    #[test]
-    fn places_refuse_at_once_when_taken() {
-        let places = Places::new(2);
-        let (_a, _b) = (places.take().unwrap(), places.take().unwrap());
-        assert_eq!(places.take().err().map(|e| e.code()), Some("overloaded"));
-        drop(_a);
-        assert!(places.take().is_ok());
     }
 }

@@ -1,14 +1,14 @@
 //! What both transports share: connections (`conn`), API keys (`auth`), the admission of requests (`admission`),
 //! the drain (`shutdown`), the reload of models and keys (`reload`), logs and trace export (`telemetry`).
 
-pub mod admission;
-pub mod auth;
+pub(crate) mod admission;
+pub(crate) mod auth;
 pub mod conn;
-pub mod reload;
-pub mod request;
+pub(crate) mod reload;
+pub(crate) mod request;
 mod rules;
-pub mod shutdown;
-pub mod telemetry;
+pub(crate) mod shutdown;
+pub(crate) mod telemetry;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
