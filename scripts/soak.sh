@@ -7,7 +7,7 @@
 #
 #   scripts/soak.sh                         # make soak builds first; 2 x 10 minutes
 #   SOAK_SECONDS=120 OUT=/tmp/soak.md scripts/soak.sh
-#   BIN=/path/to/other/pedcast scripts/soak.sh   # another build, e.g. one from before the fix
+#   BEFORE_BIN=/path/to/old/pedcast scripts/soak.sh   # a third phase first: that build, nothing scraping
 #
 # Needs: target/release/pedcast (make build), wrk, jq, ../shared/bench/scenes (typical, crowded).
 set -euo pipefail
@@ -20,6 +20,7 @@ SAMPLE_S="${SAMPLE_S:-10}"
 SCRAPE_S="${SCRAPE_S:-5}"
 OUT="${OUT:-bench/soak.md}"
 BIN="${BIN:-target/release/pedcast}"
+BEFORE_BIN="${BEFORE_BIN:-}"
 
 command -v wrk >/dev/null || { echo "wrk is missing: apt-get install -y wrk" >&2; exit 1; }
 command -v jq >/dev/null || { echo "jq is missing: apt-get install -y jq" >&2; exit 1; }
@@ -32,11 +33,12 @@ PIDS=()
 cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; }
 trap cleanup EXIT
 
-# phase NAME SCRAPE(0|1): one server, the mixed load, RSS samples in $WORK/NAME.csv, totals in $WORK/NAME.totals.
+# phase NAME SCRAPE(0|1) BINARY: one server, the mixed load, RSS samples in $WORK/NAME.csv, totals in
+# $WORK/NAME.totals.
 phase() {
-    local name=$1 scrape=$2 http grpc model k t0 now pid
+    local name=$1 scrape=$2 binary=$3 http grpc model k t0 now pid
     http="$(bench_free_port)" grpc="$(bench_free_port)"
-    "$BIN" serve --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" >"$WORK/$name.log" 2>&1 &
+    "$binary" serve --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" >"$WORK/$name.log" 2>&1 &
     pid=$!
     PIDS+=("$pid")
     bench_wait_ready "http://127.0.0.1:$http/readyz" 120 || { cat "$WORK/$name.log" >&2; exit 1; }
@@ -85,17 +87,23 @@ phase() {
 }
 
 LOAD_BEFORE="$(cut -d' ' -f1-3 /proc/loadavg)"
-phase quiet 0
-phase scraped 1
+PHASES=()
+if [[ -n $BEFORE_BIN ]]; then
+    phase before 0 "$BEFORE_BIN"
+    PHASES+=(before)
+fi
+phase quiet 0 "$BIN"
+phase scraped 1 "$BIN"
+PHASES+=(quiet scraped)
 
-python3 - "$WORK" "$OUT" "$SOAK_SECONDS" "$SAMPLE_S" "$SCRAPE_S" "$LOAD_BEFORE" "$BIN" <<'PY'
+python3 - "$WORK" "$OUT" "$SOAK_SECONDS" "$SAMPLE_S" "$SCRAPE_S" "$LOAD_BEFORE" "$BIN" "$BEFORE_BIN" "${PHASES[@]}" <<'PY'
 import csv, datetime, os, platform, subprocess, sys
-work, out, seconds, sample_s, scrape_s, load, binary = sys.argv[1:]
+work, out, seconds, sample_s, scrape_s, load, binary, before_bin, *order = sys.argv[1:]
 seconds = float(seconds)
 names = {"rest-typical": "REST typical (wrk -c4)", "rest-crowded": "REST crowded (wrk -c1)", "v2": "V2 infer, typical tensors (wrk -c2)",
          "grpc-unary": "gRPC unary Predict, typical (grpc_load -c2)", "grpc-stream": "gRPC PredictStream, typical (grpc_load -c2)"}
 phases = {}
-for phase in ("quiet", "scraped"):
+for phase in order:
     rows = list(csv.DictReader(open(f"{work}/{phase}.csv")))
     t = [float(r["t_s"]) for r in rows]
     rss = [int(r["rss_kb"]) * 1024 for r in rows]
@@ -124,10 +132,11 @@ with open(out, "w") as f:
       "under all five loads at once, twice: first with nothing scraping `/metrics` (quiet), then a fresh server with "
       f"`/metrics` scraped every {scrape_s} s (scraped). RSS (`VmRSS` of `/proc/PID/status`) every {sample_s} s; the slope is "
       "a least-squares fit over the samples after the first minute (warm-up: pools, arenas and connections fill), divided "
-      "by the phase's mean request rate for bytes per request.")
+      "by the phase's mean request rate for bytes per request."
+      + (f" The phase `before` ran first, on `{before_bin}` (a build from before the fix), nothing scraping." if before_bin else ""))
     w()
-    w("| | quiet | scraped |")
-    w("|---|---|---|")
+    w("| | " + " | ".join(phases) + " |")
+    w("|" + "---|" * (len(phases) + 1))
     for key, label in names.items():
         w(f"| {label}: answers (errors) | " + " | ".join(f"{p['totals'][key][0]:,} ({p['totals'][key][1]})" for p in phases.values()) + " |")
     w("| all answers | " + " | ".join(f"{p['n']:,}" for p in phases.values()) + " |")
@@ -138,12 +147,10 @@ with open(out, "w") as f:
     w()
     w("The curve (RSS in MB at each sample):")
     w()
-    w("| t (s) | quiet | scraped |")
-    w("|---|---|---|")
-    q, s = phases["quiet"], phases["scraped"]
-    for i in range(max(len(q["t"]), len(s["t"]))):
-        cell = lambda p: mb(p["rss"][i]) if i < len(p["rss"]) else ""
-        t = q["t"][i] if i < len(q["t"]) else s["t"][i]
-        w(f"| {t:.0f} | {cell(q)} | {cell(s)} |")
+    w("| t (s) | " + " | ".join(phases) + " |")
+    w("|" + "---|" * (len(phases) + 1))
+    longest = max(phases.values(), key=lambda p: len(p["t"]))
+    for i, t in enumerate(longest["t"]):
+        w(f"| {t:.0f} | " + " | ".join(mb(p["rss"][i]) if i < len(p["rss"]) else "" for p in phases.values()) + " |")
 print(open(out).read())
 PY

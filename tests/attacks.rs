@@ -1,6 +1,7 @@
 //! Hardening II: each attack of issue 14, repeated against the real server on loopback with bounded loops, and
-//! what must hold meanwhile: the server stays up, a well-behaved client's typical requests keep a p99 ≤ 250 ms,
-//! memory stays within its budget, nothing is lost across a drain, and the gauges come back to 0.
+//! what must hold meanwhile: the server stays up, a well-behaved client's typical requests keep a p99 within
+//! `SLOWDOWN` × their p99 alone (measured in the same run, just before the attack), memory stays within its budget,
+//! nothing is lost across a drain, and the gauges come back to 0.
 
 mod common;
 
@@ -13,8 +14,17 @@ use common::*;
 use pedcast::grpc::pb::{self, predictor_client::PredictorClient};
 use serde_json::{json, Value};
 
-/// The p99 a well-behaved client must keep while an attack runs.
-const P99_BUDGET: Duration = Duration::from_millis(250);
+/// How much slower a well-behaved client's p99 may get while an attack runs than it was alone, in the same run: a
+/// ratio, so that a machine busy with other work (a parallel build) slows both alike and fails neither.
+const SLOWDOWN: u32 = 5;
+/// The p99 alone is taken as at least this: a few milliseconds alone are mostly scheduling noise, and five times
+/// noise would fail a server that is not slowed at all.
+const P99_FLOOR: Duration = Duration::from_millis(20);
+
+fn assert_not_slowed(attacked: Duration, alone: Duration) {
+    let limit = alone.max(P99_FLOOR) * SLOWDOWN;
+    assert!(attacked <= limit, "p99 {attacked:?} beside the attack, {alone:?} alone: over {SLOWDOWN} × (limit {limit:?})");
+}
 
 fn addr(server: &Server) -> String {
     server.base.trim_start_matches("http://").to_string()
@@ -120,7 +130,7 @@ fn five_hundred_slow_uploads_neither_starve_nor_slow_complete_requests() {
     eprintln!(
         "{n} typical requests beside 500 slow uploads: p99 {p:?} (alone, just before: {alone:?}); {cut} uploads cut off; RSS {idle:.0} → peak {peak:.0} MB"
     );
-    assert!(p <= P99_BUDGET, "p99 {p:?}");
+    assert_not_slowed(p, alone);
     assert!(cut >= 500, "the slow uploads were not cut off ({cut})");
     assert!(peak - idle < 200.0, "RSS grew from {idle:.0} to {peak:.0} MB");
     assert!(metric(&server, "pedcast_rejected_total{reason=\"slow_body\"}") >= 500.0);
@@ -131,6 +141,7 @@ fn five_hundred_slow_uploads_neither_starve_nor_slow_complete_requests() {
 fn a_thousand_idle_sockets_and_slow_headers_are_closed_without_blocking_anyone() {
     raise_own_file_limit();
     let server = Server::start(&["--header-timeout-s", "3", "--idle-timeout-s", "4"]);
+    let alone = p99(typical_latencies(&server.url("/v1/predict"), Duration::from_secs(2)));
     let opened = Instant::now();
     let mut idle: Vec<TcpStream> = (0..1100).map(|_| TcpStream::connect(addr(&server)).expect("connect")).collect();
     // And a hundred that send their headers a byte at a time.
@@ -150,8 +161,8 @@ fn a_thousand_idle_sockets_and_slow_headers_are_closed_without_blocking_anyone()
         took
     });
     let p = p99(took);
-    eprintln!("typical requests beside 1,200 idle or trickling sockets: p99 {p:?}");
-    assert!(p <= P99_BUDGET, "p99 {p:?}");
+    eprintln!("typical requests beside 1,200 idle or trickling sockets: p99 {p:?} (alone, just before: {alone:?})");
+    assert_not_slowed(p, alone);
     // Every one of them is closed by the server after the header timeout (EOF or reset, not a timeout here).
     for s in &mut idle {
         s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
