@@ -1,4 +1,5 @@
-# pedcast: `make run` serves the shipped models on :8080 (flags in ARGS="…"), `make test` runs every test (Rust and Python).
+# pedcast: `make run` serves the shipped models on :8080 (flags in ARGS="…"), `make test` runs every test (Rust and Python),
+# `make check` the fast loop (layers, lint, unit and in-process tests).
 # Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
 # the Python environment .venv from training/requirements.txt, .venv-examples (grpcio, for
 # examples/fleet_sim.py) from examples/requirements.txt, and .venv-conformance (schemathesis, for
@@ -14,7 +15,7 @@ CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 V2_VENV_STAMP := .venv-v2/.installed
 CARGO ?= cargo
 
-.PHONY: run test lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
+.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -22,9 +23,26 @@ ARGS ?=
 run: build
 	./target/release/pedcast serve $(ARGS)
 
-test: ort venv venv-examples venv-conformance venv-v2
+test: system-packages ort venv venv-examples venv-conformance venv-v2
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
+
+# The Debian packages the tests need (scripts/system-packages.sh): installed where this user can (root, or
+# passwordless sudo), else the exact command to run is printed and make stops here, before anything builds.
+system-packages:
+	scripts/system-packages.sh install test
+
+# The fast loop (README, "Tests"): the layer check, lint, the unit tests and the tests that run the server
+# in-process (`in_process::` in tests/*.rs), without the tests that need the binary, the Python training tests or
+# the container. `make test` is the whole suite.
+IN_PROCESS_TESTS := api grpc hardening openapi reload security v2 viewer conformance
+check: system-packages ort venv venv-conformance venv-v2 lint
+	$(CARGO) test --lib --test layers --test fuzz_corpus
+	$(CARGO) test $(addprefix --test ,$(IN_PROCESS_TESTS)) in_process::
+
+# Memory under 2 x 10 minutes of mixed load, without and with scraping (bench/soak.md; needs wrk, jq, ../shared).
+soak: build
+	scripts/soak.sh
 
 build: ort
 	$(CARGO) build --release
@@ -56,8 +74,10 @@ $(DEPLOY_VENV_STAMP): docker/requirements.txt
 k8s-check:
 	PYTHON=$(PYTHON) docker/k8s/check.sh
 
-# The habits CI keeps (.ci/run): formatted (the fuzz crate too), no clippy warnings, ruff-clean Python (training, the schemathesis hooks, the V2 check, docker/).
+# The habits CI keeps (.ci/run): imports in layers (scripts/layers.py), formatted (the fuzz crate too), no clippy
+# warnings, ruff-clean Python (training, the schemathesis hooks, the V2 check, docker/, the layer check).
 lint: venv
+	python3 scripts/layers.py
 	$(CARGO) fmt --check
 	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings

@@ -8,6 +8,7 @@
 #   MODELS="linear si-pvi-conv" SCENES=typical DURATION=5s scripts/bench-batching.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODELS="${MODELS:-linear social-stgcnn si-pvi-conv si-pvi-conv-vel-latent social-gan si-pvi-lstm-vel social-lstm}"
@@ -24,41 +25,36 @@ LOGDIR="$(mktemp -d)"
 PIDS=()
 cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; }
 trap cleanup EXIT
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 
 declare -A PORT PID
 start() { # name flags...
     local name=$1; shift
-    PORT[$name]="$(free_port)"
-    target/release/pedcast serve --http-addr "127.0.0.1:${PORT[$name]}" --grpc-addr 127.0.0.1:0 "$@" >"$LOGDIR/$name.log" 2>&1 &
-    PID[$name]=$!
-    PIDS+=($!)
+    PORT[$name]="$(bench_free_port)"
+    bench_serve target/release/pedcast "$LOGDIR/$name.log" "${PORT[$name]}" 0 "$@"
+    PID[$name]=$BENCH_PID
+    PIDS+=("$BENCH_PID")
 }
 start off
 start on --batch-max-scenes "$BATCH"
 for s in off on; do
-    for _ in $(seq 1 600); do curl -sf "http://127.0.0.1:${PORT[$s]}/readyz" >/dev/null && break; sleep 0.1; done
-    curl -sf "http://127.0.0.1:${PORT[$s]}/readyz" >/dev/null || { echo "$s did not start" >&2; cat "$LOGDIR/$s.log" >&2; exit 1; }
+    bench_wait_ready "http://127.0.0.1:${PORT[$s]}/readyz" 60 || { echo "$s did not start" >&2; cat "$LOGDIR/$s.log" >&2; exit 1; }
 done
 TICK="$(getconf CLK_TCK)"
-cpu_ticks() { awk '{ print $14 + $15 }' "/proc/$1/stat"; }
 batches() { curl -s "http://127.0.0.1:${PORT[$1]}/metrics" | awk '/^pedcast_batch_scenes_sum/ { s = $2 } /^pedcast_batch_scenes_count/ { c = $2 } END { print s + 0, c + 0 }'; }
 
 run() { # server body -> "ok_rps cpu_us_per_answer p99_ms scenes_per_run"
-    local s=$1 body=$2 before after out total secs bad ok b0 c0 b1 c1
+    local s=$1 body=$2 before after out total secs bad ok p99 b0 c0 b1 c1
     read -r b0 c0 <<<"$(batches "$s")"
-    before="$(cpu_ticks "${PID[$s]}")"
+    before="$(bench_cpu_ticks "${PID[$s]}")"
     out="$(BODY="$body" wrk -t2 -c"$CONNS" -d"$DURATION" --timeout 60s -s "$SHARED/post.lua" --latency "http://127.0.0.1:${PORT[$s]}" 2>&1)"
-    after="$(cpu_ticks "${PID[$s]}")"
+    after="$(bench_cpu_ticks "${PID[$s]}")"
     read -r b1 c1 <<<"$(batches "$s")"
-    total="$(echo "$out" | awk '/requests in/ {print $1}')"
-    secs="$(echo "$out" | awk '/requests in/ {v=$4; sub(/s,$/,"",v); print v}')"
-    bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
-    ok=$((total - ${bad:-0}))
-    python3 -c "
-p99 = '$(echo "$out" | awk '$1=="99%" {print $2}')'
-ms = float(p99[:-2]) if p99.endswith('ms') else float(p99[:-2]) / 1000 if p99.endswith('us') else float(p99[:-1]) * 1000
-print('%.1f %.0f %.1f %.1f' % ($ok / $secs, ($after - $before) / $TICK * 1e6 / max(1, $ok), ms, ($b1 - $b0) / max(1, $c1 - $c0)))"
+    total="$(bench_wrk_total "$out")"
+    secs="$(bench_wrk_secs "$out")"
+    bad="$(bench_wrk_non2xx "$out")"
+    p99="$(bench_wrk_latency_ms "$out" 99 %.1f)"
+    ok=$((total - bad))
+    python3 -c "print('%.1f %.0f $p99 %.1f' % ($ok / $secs, ($after - $before) / $TICK * 1e6 / max(1, $ok), ($b1 - $b0) / max(1, $c1 - $c0)))"
 }
 
 {

@@ -10,6 +10,7 @@
 # Needs: target/release/pedcast (make build), wrk, curl, gzip, zstd (Debian packages).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 
 MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo linear )}"
 SCENE="${SCENE:-../shared/bench/scenes/typical.json}"
@@ -29,10 +30,9 @@ PID=""
 cleanup() { [[ -n "$PID" ]] && kill "$PID" 2>/dev/null || true; rm -rf "$WORK"; }
 trap cleanup EXIT
 
-target/release/pedcast serve --http-addr "127.0.0.1:$PORT" --grpc-addr 127.0.0.1:0 --default-model "$MODEL" >"$WORK/pedcast.log" 2>&1 &
-PID=$!
-for _ in $(seq 1 600); do curl -sf "http://127.0.0.1:$PORT/readyz" >/dev/null && break; sleep 0.1; done
-curl -sf "http://127.0.0.1:$PORT/readyz" >/dev/null || { cat "$WORK/pedcast.log" >&2; exit 1; }
+bench_serve target/release/pedcast "$WORK/pedcast.log" "$PORT" 0 --default-model "$MODEL"
+PID=$BENCH_PID
+bench_wait_ready "http://127.0.0.1:$PORT/readyz" 60 || { cat "$WORK/pedcast.log" >&2; exit 1; }
 
 URL="http://127.0.0.1:$PORT/v1/predict"
 gzip -6 -c "$SCENE" >"$WORK/scene.json.gz"

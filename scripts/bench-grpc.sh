@@ -12,6 +12,7 @@
 # (cargo build --release --bin pedcast --example grpc_load), wrk (Debian package wrk), ../shared/bench.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo linear )}"
@@ -29,17 +30,11 @@ command -v wrk >/dev/null || { echo "wrk is missing: apt-get install -y wrk" >&2
 [[ -d "$SHARED/scenes" ]] || { echo "no $SHARED/scenes" >&2; exit 1; }
 
 LOGDIR="$(mktemp -d)"
-target/release/pedcast serve --http-addr "127.0.0.1:$PORT_HTTP" --grpc-addr "127.0.0.1:$PORT_GRPC" --default-model "$MODEL" \
-    >"$LOGDIR/pedcast.log" 2>&1 &
-PID=$!
+bench_serve target/release/pedcast "$LOGDIR/pedcast.log" "$PORT_HTTP" "$PORT_GRPC" --default-model "$MODEL"
+PID=$BENCH_PID
 trap 'kill $PID 2>/dev/null || true' EXIT
-for _ in $(seq 1 300); do
-    curl -sf "http://127.0.0.1:$PORT_HTTP/readyz" >/dev/null && break
-    sleep 0.1
-done
-curl -sf "http://127.0.0.1:$PORT_HTTP/readyz" >/dev/null || { echo "pedcast did not start" >&2; cat "$LOGDIR/pedcast.log" >&2; exit 1; }
+bench_wait_ready "http://127.0.0.1:$PORT_HTTP/readyz" 30 || { echo "pedcast did not start" >&2; cat "$LOGDIR/pedcast.log" >&2; exit 1; }
 
-to_ms() { awk '{ v=$1; if (v ~ /us$/) { sub(/us$/,"",v); v=v/1000 } else if (v ~ /ms$/) { sub(/ms$/,"",v) } else if (v ~ /s$/) { sub(/s$/,"",v); v=v*1000 } printf "%.2f", v }'; }
 field() { python3 -c "import json,sys; print(json.loads(sys.argv[1])[sys.argv[2]])" "$1" "$2"; }
 
 rows=()
@@ -47,12 +42,12 @@ for scene in typical crowded; do
     body="$SHARED/scenes/$scene.json"
     out="$(BODY="$body" wrk -t"$THREADS" -c"$CONNS" -d"${DURATION}s" -s "$SHARED/post.lua" --latency "http://127.0.0.1:$PORT_HTTP" 2>&1)"
     echo "$out" >"$LOGDIR/wrk-grpc-run-$scene.txt"
-    rps="$(echo "$out" | awk '/Requests\/sec/ {printf "%.1f", $2}')"
-    p50="$(echo "$out" | awk '$1=="50%" {print $2}' | to_ms)"
-    p90="$(echo "$out" | awk '$1=="90%" {print $2}' | to_ms)"
-    p99="$(echo "$out" | awk '$1=="99%" {print $2}' | to_ms)"
-    bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
-    rows+=("| $scene | REST (wrk) | $rps | $p50 | $p90 | $p99 | ${bad:-0} |")
+    rps="$(bench_wrk_rate "$out" %.1f)"
+    p50="$(bench_wrk_latency_ms "$out" 50)"
+    p90="$(bench_wrk_latency_ms "$out" 90)"
+    p99="$(bench_wrk_latency_ms "$out" 99)"
+    bad="$(bench_wrk_non2xx "$out")"
+    rows+=("| $scene | REST (wrk) | $rps | $p50 | $p90 | $p99 | $bad |")
     for mode in unary stream; do
         j="$($LOAD --addr "http://127.0.0.1:$PORT_GRPC" --scene "$body" --mode "$mode" --concurrency "$CONNS" --duration "$DURATION" --json)"
         echo "$j" >"$LOGDIR/grpc_load-$mode-$scene.json"

@@ -10,6 +10,7 @@
 #   (MODEL=si-pvi-conv DURATION=10s CONNS=16 ROUNDS=2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-si-pvi-conv}"
@@ -21,20 +22,17 @@ OTHER="${OTHER:-PEDCAST_NO_HUGE_PAGES=1}"
 [[ -x target/release/pedcast ]] || { echo "build first: make build" >&2; exit 1; }
 command -v wrk >/dev/null || { echo "wrk is missing: apt-get install -y wrk" >&2; exit 1; }
 [[ -d "$SHARED" ]] || { echo "no $SHARED (the benchmark scenes)" >&2; exit 1; }
-ORT_LIB="$PWD/.ort/libonnxruntime.so.$(cat scripts/ort-version)"
 TICK="$(getconf CLK_TCK)"
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
-kb_to_mb() { awk -v k="$2:" '$1 == k { printf "%.0f", $2 / 1024 }' "/proc/$1/status"; }
-cpu_ticks() { awk '{ print $14 + $15 }' "/proc/$1/stat"; }
 
-one_server() { # label [env...] -> table rows
+one_server() { # label [NAME=VALUE...] -> table rows
     local label=$1; shift
     local port pid
-    port="$(free_port)"
-    env ORT_DYLIB_PATH="$ORT_LIB" "$@" target/release/pedcast serve --http-addr "127.0.0.1:$port" --grpc-addr 127.0.0.1:0 \
-        --default-model "$MODEL" >/dev/null 2>&1 &
-    pid=$!
-    for _ in $(seq 1 600); do curl -sf "http://127.0.0.1:$port/readyz" >/dev/null && break; sleep 0.1; done
+    # The server's environment: the caller's, ORT_DYLIB_PATH (lib-bench.sh) and NAME=VALUE, for this call only.
+    if (($#)); then local -x "$@"; fi
+    port="$(bench_free_port)"
+    bench_serve target/release/pedcast /dev/null "$port" 0 --default-model "$MODEL"
+    pid=$BENCH_PID
+    bench_wait_ready "http://127.0.0.1:$port/readyz" 60 || true # as before: the runs go on
     local tunables
     tunables="$(tr '\0' '\n' <"/proc/$pid/environ" | sed -n 's/^GLIBC_TUNABLES=//p')"
     for scene in crowded typical; do
@@ -42,21 +40,21 @@ one_server() { # label [env...] -> table rows
     done
     sleep 2
     local idle before after out total secs
-    idle="$(kb_to_mb "$pid" VmRSS)"
+    idle="$(bench_mem_mb "$pid" VmRSS)"
     for scene in crowded typical; do
-        before="$(cpu_ticks "$pid")"
+        before="$(bench_cpu_ticks "$pid")"
         out="$(BODY="$SHARED/scenes/$scene.json" wrk -t2 -c"$CONNS" -d"$DURATION" --timeout 60s -s "$SHARED/post.lua" "http://127.0.0.1:$port" 2>&1)"
-        after="$(cpu_ticks "$pid")"
-        total="$(echo "$out" | awk '/requests in/ {print $1}')"
-        secs="$(echo "$out" | awk '/requests in/ {v=$4; sub(/s,$/,"",v); print v}')"
+        after="$(bench_cpu_ticks "$pid")"
+        total="$(bench_wrk_total "$out")"
+        secs="$(bench_wrk_secs "$out")"
         local bad
-        bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
+        bad="$(bench_wrk_non2xx "$out")"
         local hwm
-        hwm="$(kb_to_mb "$pid" VmHWM)"
+        hwm="$(bench_mem_mb "$pid" VmHWM)"
         sleep 3
         python3 -c "
-ok = $total - ${bad:-0}
-print('| $label | ${tunables:-(none)} | $scene | %.1f | %.0f | $idle | $hwm | $(kb_to_mb "$pid" VmRSS) |' % (ok / $secs, ($after - $before) / $TICK * 1e6 / max(1, ok)))"
+ok = $total - $bad
+print('| $label | ${tunables:-(none)} | $scene | %.1f | %.0f | $idle | $hwm | $(bench_mem_mb "$pid" VmRSS) |' % (ok / $secs, ($after - $before) / $TICK * 1e6 / max(1, ok)))"
     done
     kill "$pid"; wait "$pid" 2>/dev/null || true
 }

@@ -13,6 +13,7 @@
 # missing, as ../shared/bench/mlserver/README.md says).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL=si-pvi-conv
@@ -29,7 +30,7 @@ command -v wrk >/dev/null || { echo "wrk is missing: apt-get install -y wrk" >&2
 [[ -d "$SHARED/mlserver" ]] || { echo "no $SHARED/mlserver" >&2; exit 1; }
 if [[ ! -x .venv-mls/bin/mlserver ]]; then
     python3 -m venv .venv-mls
-    .venv-mls/bin/pip install -q mlserver==1.7.1 onnxruntime==1.31.1 numpy
+    .venv-mls/bin/pip install -q mlserver==1.7.1 "onnxruntime==$ORT_VERSION" numpy
 fi
 
 LOGDIR="$(mktemp -d)"
@@ -42,17 +43,13 @@ PIDS=()
 cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; }
 trap cleanup EXIT
 
-target/release/pedcast serve --http-addr "127.0.0.1:$PORT_RS" --grpc-addr 127.0.0.1:0 >"$LOGDIR/pedcast.log" 2>&1 &
-PIDS+=($!)
+bench_serve target/release/pedcast "$LOGDIR/pedcast.log" "$PORT_RS" 0
+PIDS+=("$BENCH_PID")
 P="$PWD"
 (cd "$SHARED/mlserver" && MODEL="$P/models/$MODEL.onnx" exec "$P/.venv-mls/bin/mlserver" start .) >"$LOGDIR/mlserver.log" 2>&1 &
 PIDS+=($!)
 for port in "$PORT_RS" "$PORT_MLS"; do
-    for _ in $(seq 1 600); do
-        curl -sf "http://127.0.0.1:$port/v2/models/$MODEL/ready" >/dev/null && break
-        sleep 0.2
-    done
-    curl -sf "http://127.0.0.1:$port/v2/models/$MODEL/ready" >/dev/null || { echo "server on $port did not start" >&2; cat "$LOGDIR"/*.log >&2; exit 1; }
+    bench_wait_ready "http://127.0.0.1:$port/v2/models/$MODEL/ready" 120 || { echo "server on $port did not start" >&2; cat "$LOGDIR"/*.log >&2; exit 1; }
 done
 
 # Both answer the body with 200, and the same pred.
@@ -69,19 +66,17 @@ print(f"same shape {list(x.shape)}, max |difference| {float(np.max(np.abs(x - y)
 PY
 )"
 
-to_ms() { awk '{ v=$1; if (v ~ /us$/) { sub(/us$/,"",v); v=v/1000 } else if (v ~ /ms$/) { sub(/ms$/,"",v) } else if (v ~ /s$/) { sub(/s$/,"",v); v=v*1000 } printf "%.2f", v }'; }
-
 run_wrk() { # name port path body -> "ok_rps p50 p99 non2xx socket_errors"
     local out total secs p50 p99 bad errs
     out="$(BODY="$4" V2_PATH="$3" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" --timeout 60s -s bench/v2-infer.lua --latency "http://127.0.0.1:$2" 2>&1)"
     echo "$out" >"$LOGDIR/wrk-v2-$1.txt"
-    total="$(echo "$out" | awk '/requests in/ {print $1}')"
-    secs="$(echo "$out" | awk '/requests in/ {v=$4; sub(/s,$/,"",v); print v}')"
-    p50="$(echo "$out" | awk '$1=="50%" {print $2}' | to_ms)"
-    p99="$(echo "$out" | awk '$1=="99%" {print $2}' | to_ms)"
-    bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
-    errs="$(echo "$out" | awk '/Socket errors/ {gsub(/,/,""); print $4+$6+$8+$10}')"
-    echo "$(python3 -c "print('%.1f' % (($total - ${bad:-0}) / $secs))") $p50 $p99 ${bad:-0} ${errs:-0}"
+    total="$(bench_wrk_total "$out")"
+    secs="$(bench_wrk_secs "$out")"
+    p50="$(bench_wrk_latency_ms "$out" 50)"
+    p99="$(bench_wrk_latency_ms "$out" 99)"
+    bad="$(bench_wrk_non2xx "$out")"
+    errs="$(bench_wrk_errors "$out")"
+    echo "$(python3 -c "print('%.1f' % (($total - $bad) / $secs))") $p50 $p99 $bad $errs"
 }
 
 LOAD_BEFORE="$(cut -d' ' -f1-3 /proc/loadavg)"

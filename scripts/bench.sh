@@ -17,6 +17,7 @@
 # reference server's requirements (REF_PY, default /tmp/refenv/bin/python; created when missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo linear )}"
@@ -35,7 +36,6 @@ if [[ ! -x "$REF_PY" ]]; then
     python3 -m venv "$(dirname "$(dirname "$REF_PY")")"
     "$REF_PY" -m pip install -q -r "$SHARED/requirements.txt"
 fi
-ORT_LIB="$PWD/.ort/libonnxruntime.so.$(cat scripts/ort-version)"
 
 # The older build, from `git archive` into target/baseline/<rev> (built once, kept).
 BASELINE_BIN=""
@@ -54,23 +54,16 @@ PIDS=()
 cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; }
 trap cleanup EXIT
 
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
-
 declare -A PORT PID
 start_pedcast() { # name binary models_dir [flags...]
     local name=$1 bin=$2 models=$3; shift 3
-    PORT[$name]="$(free_port)"
-    ORT_DYLIB_PATH="$ORT_LIB" "$bin" serve --http-addr "127.0.0.1:${PORT[$name]}" --grpc-addr 127.0.0.1:0 \
-        --models-dir "$models" --default-model "$MODEL" "$@" >"$LOGDIR/$name.log" 2>&1 &
-    PID[$name]=$!
-    PIDS+=($!)
+    PORT[$name]="$(bench_free_port)"
+    bench_serve "$bin" "$LOGDIR/$name.log" "${PORT[$name]}" 0 --models-dir "$models" --default-model "$MODEL" "$@"
+    PID[$name]=$BENCH_PID
+    PIDS+=("$BENCH_PID")
 }
 wait_ready() { # name
-    for _ in $(seq 1 600); do
-        curl -sf "http://127.0.0.1:${PORT[$1]}/readyz" >/dev/null && return 0
-        sleep 0.1
-    done
-    echo "$1 did not start" >&2; cat "$LOGDIR/$1.log" >&2; exit 1
+    bench_wait_ready "http://127.0.0.1:${PORT[$1]}/readyz" 60 || { echo "$1 did not start" >&2; cat "$LOGDIR/$1.log" >&2; exit 1; }
 }
 
 SERVERS=(pedcast pedcast-batched)
@@ -80,15 +73,12 @@ if [[ -n "$BASELINE_BIN" ]]; then
     start_pedcast baseline "$BASELINE_BIN" "$BASE_DIR/src/models"
     SERVERS+=(baseline)
 fi
-PORT[python]="$(free_port)"
+PORT[python]="$(bench_free_port)"
 MODEL="models/$MODEL.onnx" "$(dirname "$REF_PY")/uvicorn" reference_server:app --app-dir "$SHARED" \
     --host 127.0.0.1 --port "${PORT[python]}" --workers 2 >"$LOGDIR/python.log" 2>&1 &
 PIDS+=($!)
 for s in "${SERVERS[@]}" python; do wait_ready "$s"; done
 
-# The values of /proc/PID/status lines, in MB.
-rss_mb() { awk -v k="$2:" '$1 == k { printf "%.0f", $2 / 1024 }' "/proc/$1/status"; }
-cpu_ticks() { awk '{ print $14 + $15 }' "/proc/$1/stat"; }
 TICK="$(getconf CLK_TCK)"
 
 # Both must answer the scene with 200 before they are timed.
@@ -98,29 +88,26 @@ for scene in typical crowded; do
         [[ "$code" == 200 ]] || { echo "$s answered $code for $scene" >&2; exit 1; }
     done
 done
-RSS_IDLE="$(rss_mb "${PID[pedcast]}" VmRSS)"
-
-# wrk's latency figures in ms, whatever unit it printed.
-to_ms() { awk '{ v=$1; if (v ~ /us$/) { sub(/us$/,"",v); v=v/1000 } else if (v ~ /ms$/) { sub(/ms$/,"",v) } else if (v ~ /s$/) { sub(/s$/,"",v); v=v*1000 } printf "%.2f", v }'; }
+RSS_IDLE="$(bench_mem_mb "${PID[pedcast]}" VmRSS)"
 
 run_wrk() { # server scene -> "ok_rps p50 p99 non2xx socket_errors cpu_us_per_answer"
     local s=$1 scene=$2 out before after
     local pid="${PID[$s]:-}"
-    [[ -n "$pid" ]] && before="$(cpu_ticks "$pid")"
+    [[ -n "$pid" ]] && before="$(bench_cpu_ticks "$pid")"
     # A long timeout, so that slow answers are measured rather than dropped as socket errors.
     out="$(BODY="$SHARED/scenes/$scene.json" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" --timeout 60s -s "$SHARED/post.lua" --latency "http://127.0.0.1:${PORT[$s]}" 2>&1)"
-    [[ -n "$pid" ]] && after="$(cpu_ticks "$pid")"
+    [[ -n "$pid" ]] && after="$(bench_cpu_ticks "$pid")"
     echo "$out" > "$LOGDIR/wrk-$s-$scene.txt"
     local total secs p50 p99 bad errs ok cpu=n/a
-    total="$(echo "$out" | awk '/requests in/ {print $1}')"
-    secs="$(echo "$out" | awk '/requests in/ {v=$4; sub(/s,$/,"",v); print v}')"
-    p50="$(echo "$out" | awk '$1=="50%" {print $2}' | to_ms)"
-    p99="$(echo "$out" | awk '$1=="99%" {print $2}' | to_ms)"
-    bad="$(echo "$out" | awk '/Non-2xx/ {print $NF}')"
-    errs="$(echo "$out" | awk '/Socket errors/ {gsub(/,/,""); print $4+$6+$8+$10}')"
-    ok="$(python3 -c "print('%.1f' % (($total - ${bad:-0}) / $secs))")"
-    [[ -n "$pid" ]] && cpu="$(python3 -c "print('%.0f' % (($after - $before) / $TICK * 1e6 / max(1, $total - ${bad:-0})))")"
-    echo "$ok $p50 $p99 ${bad:-0} ${errs:-0} $cpu"
+    total="$(bench_wrk_total "$out")"
+    secs="$(bench_wrk_secs "$out")"
+    p50="$(bench_wrk_latency_ms "$out" 50)"
+    p99="$(bench_wrk_latency_ms "$out" 99)"
+    bad="$(bench_wrk_non2xx "$out")"
+    errs="$(bench_wrk_errors "$out")"
+    ok="$(python3 -c "print('%.1f' % (($total - $bad) / $secs))")"
+    [[ -n "$pid" ]] && cpu="$(python3 -c "print('%.0f' % (($after - $before) / $TICK * 1e6 / max(1, $total - $bad)))")"
+    echo "$ok $p50 $p99 $bad $errs $cpu"
 }
 
 # A server still working off requests that wrk left queued when it stopped (the reference takes seconds per
@@ -143,8 +130,8 @@ for scene in typical crowded; do
         R[$scene,$s]="$(run_wrk "$s" "$scene")"
     done
 done
-RSS_PEAK="$(rss_mb "${PID[pedcast]}" VmHWM)"
-RSS_AFTER="$(rss_mb "${PID[pedcast]}" VmRSS)"
+RSS_PEAK="$(bench_mem_mb "${PID[pedcast]}" VmHWM)"
+RSS_AFTER="$(bench_mem_mb "${PID[pedcast]}" VmRSS)"
 cleanup
 PIDS=()
 

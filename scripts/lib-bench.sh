@@ -1,6 +1,7 @@
-# Shared by the scripts under scripts/ (source it): a free port, a pedcast server started and waited for, the
-# process's memory, and wrk's output parsed. Every function prints its result; none exits the caller's shell
-# except `bench_start_pedcast`, which stops the script with the server's log when the server never gets ready.
+# Shared by the scripts under scripts/ (source it): a free port, a pedcast server started (and waited for), the
+# process's memory and CPU time, and wrk's output parsed. Every function prints its result; none exits the caller's
+# shell except `bench_start_pedcast`, which stops the script with the server's log when the server never gets ready.
+# Sourcing it sets ORT_VERSION (from scripts/ort-version) and exports ORT_DYLIB_PATH (the caller's, else .ort/'s).
 
 ORT_VERSION="$(cat "$(dirname "${BASH_SOURCE[0]}")/ort-version")"
 export ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$PWD/.ort/libonnxruntime.so.$ORT_VERSION}"
@@ -20,13 +21,20 @@ bench_wait_ready() {
     return 1
 }
 
-# bench_start_pedcast LOG HTTP_PORT GRPC_PORT [FLAGS...]: target/release/pedcast serve in the background, its
-# stderr in LOG; sets BENCH_PID and returns once /readyz answers.
-bench_start_pedcast() {
-    local log=$1 http=$2 grpc=$3
-    shift 3
-    target/release/pedcast serve --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" "$@" >"$log" 2>&1 &
+# bench_serve BINARY LOG HTTP_PORT GRPC_PORT [FLAGS...]: nothing; `BINARY serve` in the background, not waited for
+# (its output in LOG, GRPC_PORT 0 for any), its pid in BENCH_PID.
+bench_serve() {
+    local bin=$1 log=$2 http=$3 grpc=$4
+    shift 4
+    "$bin" serve --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" "$@" >"$log" 2>&1 &
     BENCH_PID=$!
+}
+
+# bench_start_pedcast LOG HTTP_PORT GRPC_PORT [FLAGS...]: bench_serve of target/release/pedcast, its output in
+# LOG; sets BENCH_PID and returns once /readyz answers.
+bench_start_pedcast() {
+    local log=$1 http=$2
+    bench_serve target/release/pedcast "$@"
     if ! bench_wait_ready "http://127.0.0.1:$http/readyz" 120; then
         echo "pedcast did not get ready on :$http" >&2
         cat "$log" >&2
@@ -39,20 +47,57 @@ bench_mem_kb() {
     awk -v k="$2:" '$1 == k { print $2 }' "/proc/$1/status"
 }
 
+# bench_mem_mb PID FIELD: the same field in MB, rounded to a whole number.
+bench_mem_mb() {
+    awk -v k="$2:" '$1 == k { printf "%.0f", $2 / 1024 }' "/proc/$1/status"
+}
+
+# bench_cpu_ticks PID: the process's CPU time so far (utime + stime of /proc/PID/stat), in clock ticks.
+bench_cpu_ticks() {
+    awk '{ print $14 + $15 }' "/proc/$1/stat"
+}
+
 # bench_wrk_total WRK_OUTPUT: the requests wrk completed ("N requests in ...").
 bench_wrk_total() {
     awk '/requests in/ { print $1 }' <<<"$1"
 }
 
-# bench_wrk_rate WRK_OUTPUT: wrk's "Requests/sec".
+# bench_wrk_secs WRK_OUTPUT: how long wrk ran, in seconds ("N requests in 10.03s, ...": 10.03).
+bench_wrk_secs() {
+    awk '/requests in/ { v = $4; sub(/s,$/, "", v); print v }' <<<"$1"
+}
+
+# bench_wrk_rate WRK_OUTPUT [FORMAT]: wrk's "Requests/sec", as wrk printed it or in the printf FORMAT (%.1f).
 bench_wrk_rate() {
-    awk '/Requests\/sec/ { print $2 }' <<<"$1"
+    awk -v f="${2:-}" '/Requests\/sec/ { if (f == "") print $2; else printf f, $2 }' <<<"$1"
+}
+
+# bench_wrk_latency_ms WRK_OUTPUT PERCENT [FORMAT]: that --latency percentile in ms, printf FORMAT (default %.2f).
+bench_wrk_latency_ms() {
+    awk -v p="$2%" -v f="${3:-%.2f}" '$1 == p {
+        v = $2
+        if (v ~ /us$/) { sub(/us$/, "", v); v = v / 1000 }
+        else if (v ~ /ms$/) { sub(/ms$/, "", v) }
+        else if (v ~ /s$/) { sub(/s$/, "", v); v = v * 1000 }
+        printf f, v
+    }' <<<"$1"
+}
+
+# bench_wrk_non2xx WRK_OUTPUT: the non-2xx (or 3xx) answers wrk counted, 0 when it printed none.
+bench_wrk_non2xx() {
+    local n
+    n="$(awk '/Non-2xx/ { print $NF }' <<<"$1")"
+    echo "${n:-0}"
+}
+
+# bench_wrk_errors WRK_OUTPUT: wrk's socket errors (connect + read + write + timeout), 0 when it printed none.
+bench_wrk_errors() {
+    local n
+    n="$(awk '/Socket errors/ { gsub(/,/, ""); print $4 + $6 + $8 + $10 }' <<<"$1")"
+    echo "${n:-0}"
 }
 
 # bench_wrk_bad WRK_OUTPUT: non-2xx answers plus socket errors.
 bench_wrk_bad() {
-    local non2xx errs
-    non2xx="$(awk '/Non-2xx/ { print $NF }' <<<"$1")"
-    errs="$(awk '/Socket errors/ { gsub(/,/, ""); print $4 + $6 + $8 + $10 }' <<<"$1")"
-    echo $((${non2xx:-0} + ${errs:-0}))
+    echo $(($(bench_wrk_non2xx "$1") + $(bench_wrk_errors "$1")))
 }

@@ -8,15 +8,14 @@
 # (peak RSS) and its RSS right after. Run it a few times, alternating what is compared: one run varies by ±20%.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 dir=$1 model=${2:-si-pvi-conv}
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
+port="$(bench_free_port)"
 log="$(mktemp)"
-ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$PWD/.ort/libonnxruntime.so.1.31.1}" target/release/pedcast serve \
-    --http-addr "127.0.0.1:$port" --grpc-addr 127.0.0.1:0 --models-dir "$dir" --default-model "$model" >"$log" 2>&1 &
-pid=$!
+bench_serve target/release/pedcast "$log" "$port" 0 --models-dir "$dir" --default-model "$model"
+pid=$BENCH_PID
 trap 'kill $pid 2>/dev/null; rm -f "$log"' EXIT
-for _ in $(seq 1 300); do curl -sf "http://127.0.0.1:$port/readyz" >/dev/null && break; sleep 0.1; done
-rate="$(BODY=../shared/bench/scenes/crowded.json wrk -t2 -c"${CONNS:-32}" -d10s --timeout 60s -s ../shared/bench/post.lua \
-    "http://127.0.0.1:$port" | awk '/Requests\/sec/ {print $2}')"
-mb() { awk -v k="$1:" '$1 == k { printf "%.0f", $2 / 1024 }' "/proc/$pid/status"; }
-echo "$dir: $rate answers/s, peak RSS $(mb VmHWM) MB, RSS after $(mb VmRSS) MB"
+bench_wait_ready "http://127.0.0.1:$port/readyz" 30 || true # as before: wrk runs anyway
+out="$(BODY=../shared/bench/scenes/crowded.json wrk -t2 -c"${CONNS:-32}" -d10s --timeout 60s -s ../shared/bench/post.lua \
+    "http://127.0.0.1:$port")"
+echo "$dir: $(bench_wrk_rate "$out") answers/s, peak RSS $(bench_mem_mb "$pid" VmHWM) MB, RSS after $(bench_mem_mb "$pid" VmRSS) MB"

@@ -9,6 +9,7 @@
 # Needs perf (Debian package linux-perf) and wrk.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/lib-bench.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-si-pvi-conv}"
@@ -18,12 +19,12 @@ SECONDS_="${SECONDS_:-8}"
 command -v perf >/dev/null || { echo "perf is missing: apt-get install -y linux-perf" >&2; exit 1; }
 
 DATA="$(mktemp -d)"
-PORT="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')"
+PORT="$(bench_free_port)"
 # shellcheck disable=SC2086
-target/release/pedcast serve --http-addr "127.0.0.1:$PORT" --grpc-addr 127.0.0.1:0 --default-model "$MODEL" $FLAGS >"$DATA/server.log" 2>&1 &
-PID=$!
+bench_serve target/release/pedcast "$DATA/server.log" "$PORT" 0 --default-model "$MODEL" $FLAGS
+PID=$BENCH_PID
 trap 'kill $PID 2>/dev/null || true' EXIT
-for _ in $(seq 1 600); do curl -sf "http://127.0.0.1:$PORT/readyz" >/dev/null && break; sleep 0.1; done
+bench_wait_ready "http://127.0.0.1:$PORT/readyz" 60 || true # as before: the profile runs anyway
 BODY="$SHARED/scenes/$SCENE.json" wrk -t2 -c32 -d"$((SECONDS_ + 4))s" -s "$SHARED/post.lua" "http://127.0.0.1:$PORT" >/dev/null 2>&1 &
 WRK=$!
 sleep 2

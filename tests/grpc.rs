@@ -56,114 +56,6 @@ fn metric(text: &str, name_and_labels: &str) -> Option<f64> {
     text.lines().find(|l| l.starts_with(name_and_labels) && l[name_and_labels.len()..].starts_with(' ')).and_then(|l| l.rsplit(' ').next()?.parse().ok())
 }
 
-#[test]
-fn every_shipped_model_forecasts_over_grpc_and_list_models_agrees_with_rest() {
-    let server = Local::start(&[]);
-    let rt = rt();
-    let scene = synth(12, 6, 11, 2.5);
-    let (_, rest_list, _) = get(&server.url("/v1/models"));
-    let rest_list: Value = serde_json::from_str(&rest_list).unwrap();
-    rt.block_on(async {
-        let mut client = connect(&server.grpc).await;
-        let list = client.list_models(pb::ListModelsRequest {}).await.expect("ListModels").into_inner();
-        assert_eq!(list.default_model, rest_list["default"].as_str().unwrap());
-        let names: Vec<String> = list.models.iter().map(|m| m.name.clone()).collect();
-        assert_eq!(names, shipped_models());
-        for (info, rest) in list.models.iter().zip(rest_list["models"].as_array().unwrap()) {
-            assert_eq!(info.version, rest["version"].as_str().unwrap());
-            assert_eq!(info.stochastic, rest["stochastic"].as_bool().unwrap());
-            assert_eq!(info.use_for, rest["use_for"].as_str().unwrap());
-            assert_eq!((info.obs_len, info.pred_len, info.dt), (8, 12, 0.4));
-        }
-        for info in &list.models {
-            let mut req = request(&scene, &format!("happy-{}", info.name));
-            req.model = info.name.clone();
-            let resp = client.predict(req).await.unwrap_or_else(|s| panic!("{}: {s:?}", info.name)).into_inner();
-            assert_eq!(resp.request_id, format!("happy-{}", info.name));
-            assert_eq!((resp.model.as_str(), resp.model_version.as_str()), (info.name.as_str(), info.version.as_str()));
-            assert_eq!((resp.num_samples, resp.dt, resp.t0), (20, 0.4, 1000.0));
-            assert_eq!(resp.horizon.len(), 12);
-            assert!(resp.error.is_none());
-            assert_eq!(resp.pedestrians.len(), 12, "{}", info.name);
-            for p in &resp.pedestrians {
-                assert_eq!(p.observed_steps, 8);
-                assert_eq!(p.mean.len(), 12 * 2);
-                assert_eq!(p.samples.len(), 20 * 12 * 2);
-                let [x0, y0] = last_position(&scene, &p.id);
-                for (i, pt) in p.samples.chunks(2).enumerate() {
-                    let k = i % 12;
-                    let d = ((pt[0] as f64 - x0).powi(2) + (pt[1] as f64 - y0).powi(2)).sqrt();
-                    assert!(pt[0].is_finite() && pt[1].is_finite());
-                    assert!(d < 2.0 + 4.0 * 0.4 * (k + 1) as f64, "{}: {} step {k} is {d:.1} m away", info.name, p.id);
-                }
-                let samples: Vec<&[f32]> = p.samples.chunks(24).collect();
-                if !info.stochastic {
-                    assert!(samples.iter().all(|s| s == &samples[0]), "{} is deterministic", info.name);
-                }
-            }
-            if info.stochastic {
-                let s: Vec<&[f32]> = resp.pedestrians[0].samples.chunks(24).collect();
-                assert!(s.iter().any(|x| x != &s[0]), "{} is stochastic, its samples must differ", info.name);
-            }
-        }
-    });
-}
-
-/// REST answers JSON numbers (f64, rounded to 0.1 mm); gRPC answers float32. Each gRPC float must be exactly the
-/// REST number converted to the nearest f32, and every other field must be equal.
-#[test]
-fn rest_and_grpc_give_identical_forecasts_for_the_same_scene_model_and_seed() {
-    let server = Local::start(&[]);
-    let rt = rt();
-    let mut scene = synth(12, 6, 21, 10.0);
-    scene["seed"] = json!(987654321u64);
-    scene["num_samples"] = json!(7);
-    // a cyclist, to compare `skipped` too
-    let last = scene["frames"].as_array_mut().unwrap().last_mut().unwrap();
-    last["agents"].as_array_mut().unwrap().push(json!({"id": "bike-1", "type": "cyclist", "x": 1.0, "y": 2.0}));
-    let mut client = rt.block_on(connect(&server.grpc));
-    for model in shipped_models() {
-        let mut req = scene.clone();
-        req["model"] = json!(model);
-        let (status, rest) = post_json(&server.url("/v1/predict"), &req);
-        assert_eq!(status, 200, "{rest}");
-        let g = rt.block_on(client.predict(request(&req, "eq"))).expect("Predict").into_inner();
-        assert_eq!(g.model, rest["model"].as_str().unwrap());
-        assert_eq!(g.model_version, rest["model_version"].as_str().unwrap());
-        assert_eq!(g.seed, 987654321);
-        assert_eq!(json!(g.seed), rest["seed"]);
-        assert_eq!(json!(g.num_samples), rest["num_samples"]);
-        assert_eq!(json!(g.dt), rest["dt"]);
-        assert_eq!(json!(g.t0), rest["t0"]);
-        assert_eq!(json!(g.horizon), rest["horizon"]);
-        let skipped: Vec<Value> =
-            g.skipped.iter().map(|s| json!({"id": s.id, "type": pb::AgentType::try_from(s.r#type).unwrap().as_str_name(), "reason": s.reason})).collect();
-        assert_eq!(skipped, vec![json!({"id": "bike-1", "type": "AGENT_TYPE_CYCLIST", "reason": "unsupported_type"})]);
-        assert_eq!(rest["skipped"][0]["reason"], "unsupported_type");
-        let peds = rest["pedestrians"].as_array().unwrap();
-        assert_eq!(g.pedestrians.len(), peds.len());
-        for (gp, rp) in g.pedestrians.iter().zip(peds) {
-            assert_eq!(json!(gp.id), rp["id"]);
-            assert_eq!(json!(gp.observed_steps), rp["observed_steps"]);
-            let flat = |v: &Value| -> Vec<f32> {
-                let mut out = Vec::new();
-                fn walk(v: &Value, out: &mut Vec<f32>) {
-                    match v {
-                        Value::Array(a) => a.iter().for_each(|x| walk(x, out)),
-                        x => out.push(x.as_f64().unwrap() as f32),
-                    }
-                }
-                walk(v, &mut out);
-                out
-            };
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&gp.mean), bits(&flat(&rp["mean"])), "{model} {}", gp.id);
-            assert_eq!(gp.samples.len(), 7 * 12 * 2);
-            assert_eq!(bits(&gp.samples), bits(&flat(&rp["samples"])), "{model} {}", gp.id);
-        }
-    }
-}
-
 /// Bad scenes, each with the REST code it must share: (scene, REST status, gRPC code).
 fn bad_scenes() -> Vec<(&'static str, Value, u16, Code)> {
     let good = synth(3, 1, 3, 2.5);
@@ -194,61 +86,6 @@ fn bad_scenes() -> Vec<(&'static str, Value, u16, Code)> {
 }
 
 #[test]
-fn errors_carry_the_rest_codes_paths_and_reasons() {
-    let server = Local::start(&[]);
-    let rt = rt();
-    let mut client = rt.block_on(connect(&server.grpc));
-    for (what, scene, http_status, code) in bad_scenes() {
-        let (status, body) = post_json(&server.url("/v1/predict"), &scene);
-        assert_eq!(status, http_status, "{what}: {body}");
-        let err = rt.block_on(client.predict(request(&scene, what))).expect_err(what);
-        assert_eq!(err.code(), code, "{what}: {err:?}");
-        assert_eq!(err.message(), body["error"]["message"].as_str().unwrap(), "{what}");
-        let (reason, violations) = error_parts(&err.get_error_details());
-        let (rest_code, rest_details) = rest_parts(&body);
-        assert_eq!(reason, rest_code, "{what}");
-        assert!(!violations.is_empty(), "{what}: no BadRequest");
-        assert_eq!(violations, rest_details, "{what}");
-    }
-    // An unspecified agent type is the REST unknown_agent_type, at the same path.
-    let mut req = request(&synth(3, 1, 3, 2.5), "type");
-    req.frames[5].agents[2].r#type = pb::AgentType::Unspecified.into();
-    let err = rt.block_on(client.predict(req.clone())).expect_err("unspecified type");
-    assert_eq!(err.code(), Code::InvalidArgument);
-    assert_eq!(
-        error_parts(&err.get_error_details()),
-        ("unknown_agent_type".into(), vec![("frames[5].agents[2].type".into(), "must be pedestrian, vehicle, cyclist or other".into())])
-    );
-    req.frames[5].agents[2].r#type = 42;
-    let err = rt.block_on(client.predict(req)).expect_err("unknown enum value");
-    assert_eq!(error_parts(&err.get_error_details()).0, "unknown_agent_type");
-    // NaN, which JSON cannot carry but protobuf can
-    let mut req = request(&synth(3, 1, 3, 2.5), "nan");
-    req.frames[6].agents[1].y = f64::NAN;
-    let err = rt.block_on(client.predict(req)).expect_err("NaN");
-    assert_eq!(err.code(), Code::InvalidArgument);
-    assert_eq!(error_parts(&err.get_error_details()), ("non_finite_number".into(), vec![("frames[6].agents[1].y".into(), "must be finite".into())]));
-    // bytes that are not a PredictRequest: `frames` (field 5) sent as a varint
-    #[derive(Clone, PartialEq, prost::Message)]
-    struct NotARequest {
-        #[prost(uint64, tag = "5")]
-        frames: u64,
-    }
-    let err = rt.block_on(async {
-        let channel = Channel::from_shared(server.grpc.clone()).unwrap().connect().await.unwrap();
-        let mut raw = tonic::client::Grpc::new(channel);
-        raw.ready().await.unwrap();
-        let codec = tonic_prost::ProstCodec::<NotARequest, pb::PredictResponse>::default();
-        raw.unary(tonic::Request::new(NotARequest { frames: 7 }), "/pedcast.v1.Predictor/Predict".parse().unwrap(), codec).await
-    });
-    let err = err.expect_err("undecodable");
-    assert_eq!(err.code(), Code::Internal, "{err:?}");
-    assert!(err.message().contains("decod"), "{err:?}");
-    // and the server is still up
-    assert!(rt.block_on(client.predict(request(&synth(3, 1, 3, 2.5), "after"))).is_ok());
-}
-
-#[test]
 fn a_panicking_handler_is_answered_internal_and_the_connection_stays_up() {
     let server = Server::start(&["--debug-routes"]);
     let rt = rt();
@@ -262,33 +99,6 @@ fn a_panicking_handler_is_answered_internal_and_the_connection_stays_up() {
     std::thread::sleep(Duration::from_millis(200));
     let logs = server.log_lines().join("\n");
     assert!(logs.contains("gRPC handler panicked") && logs.contains("panic requested through the debug hook"), "{logs}");
-}
-
-#[test]
-fn a_message_over_the_size_limit_is_refused_and_the_server_stays_up() {
-    let server = Local::start(&["--grpc-max-recv-bytes", "65536", "--grpc-max-send-bytes", "200000"]);
-    let rt = rt();
-    let mut client = rt.block_on(connect(&server.grpc));
-    let big = request(&synth(400, 40, 5, 2.5), "big");
-    assert!(big.encoded_len() > 65536, "{}", big.encoded_len());
-    let err = rt.block_on(client.predict(big.clone())).expect_err("too large");
-    assert_eq!(err.code(), Code::OutOfRange, "{err:?}");
-    assert!(err.message().contains("65536"), "{err:?}");
-    // an answer over the send limit: 50 pedestrians × 100 samples × 24 floats ≈ 480 kB
-    let mut large_answer = request(&synth(50, 0, 5, 2.5), "large-answer");
-    large_answer.num_samples = Some(100);
-    large_answer.model = "linear".into();
-    let err = rt.block_on(client.predict(large_answer)).expect_err("answer too large");
-    assert_eq!(err.code(), Code::OutOfRange, "{err:?}");
-    // on a stream, the oversize message ends the stream with the same status
-    let small = request(&synth(3, 1, 3, 2.5), "small");
-    let mut answers = rt.block_on(client.predict_stream(tokio_stream::iter(vec![small.clone(), big]))).expect("stream opens").into_inner();
-    let first = rt.block_on(answers.message()).expect("first answer").expect("some");
-    assert_eq!(first.request_id, "small");
-    let err = rt.block_on(answers.message()).expect_err("oversize ends the stream");
-    assert_eq!(err.code(), Code::OutOfRange);
-    // still serving
-    assert_eq!(rt.block_on(client.predict(small)).expect("served").into_inner().request_id, "small");
 }
 
 #[test]
@@ -624,45 +434,240 @@ impl Drop for KillOnDrop {
     }
 }
 
-#[test]
-fn reflection_lists_and_describes_the_service() {
-    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
-    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
-    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
-    use tonic_reflection::pb::v1::ServerReflectionRequest;
-    use tonic_reflection::pb::v1alpha;
-    let server = Local::start(&[]);
-    let rt = rt();
-    rt.block_on(async {
-        let channel = Channel::from_shared(server.grpc.clone()).unwrap().connect().await.unwrap();
-        let mut client = ServerReflectionClient::new(channel.clone());
-        let ask = |m: MessageRequest| ServerReflectionRequest { host: String::new(), message_request: Some(m) };
-        let reqs = vec![ask(MessageRequest::ListServices(String::new())), ask(MessageRequest::FileContainingSymbol("pedcast.v1.Predictor".into()))];
-        let mut answers = client.server_reflection_info(tokio_stream::iter(reqs)).await.unwrap().into_inner();
-        let list = answers.message().await.unwrap().unwrap().message_response.unwrap();
-        let MessageResponse::ListServicesResponse(list) = list else { panic!("{list:?}") };
-        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-        for want in ["pedcast.v1.Predictor", "grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection"] {
-            assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
-        }
-        let file = answers.message().await.unwrap().unwrap().message_response.unwrap();
-        let MessageResponse::FileDescriptorResponse(file) = file else { panic!("{file:?}") };
-        let files: Vec<prost_types::FileDescriptorProto> =
-            file.file_descriptor_proto.iter().map(|b| prost_types::FileDescriptorProto::decode(b.as_slice()).unwrap()).collect();
-        let proto = files.iter().find(|f| f.package() == "pedcast.v1").expect("pedcast.v1 file");
-        let methods: Vec<&str> = proto.service[0].method.iter().map(|m| m.name()).collect();
-        assert_eq!(methods, ["Predict", "PredictStream", "ListModels"]);
-        assert!(proto.dependency.iter().any(|d| d == "google/rpc/status.proto"));
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
 
-        // v1alpha, for older tools
-        let mut alpha = v1alpha::server_reflection_client::ServerReflectionClient::new(channel);
-        let req = v1alpha::ServerReflectionRequest {
-            host: String::new(),
-            message_request: Some(v1alpha::server_reflection_request::MessageRequest::ListServices(String::new())),
-        };
-        let mut answers = alpha.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
-        let resp = answers.message().await.unwrap().unwrap().message_response.unwrap();
-        let v1alpha::server_reflection_response::MessageResponse::ListServicesResponse(list) = resp else { panic!("{resp:?}") };
-        assert!(list.service.iter().any(|s| s.name == "pedcast.v1.Predictor"));
-    });
+    #[test]
+    fn every_shipped_model_forecasts_over_grpc_and_list_models_agrees_with_rest() {
+        let server = Local::start(&[]);
+        let rt = rt();
+        let scene = synth(12, 6, 11, 2.5);
+        let (_, rest_list, _) = get(&server.url("/v1/models"));
+        let rest_list: Value = serde_json::from_str(&rest_list).unwrap();
+        rt.block_on(async {
+            let mut client = connect(&server.grpc).await;
+            let list = client.list_models(pb::ListModelsRequest {}).await.expect("ListModels").into_inner();
+            assert_eq!(list.default_model, rest_list["default"].as_str().unwrap());
+            let names: Vec<String> = list.models.iter().map(|m| m.name.clone()).collect();
+            assert_eq!(names, shipped_models());
+            for (info, rest) in list.models.iter().zip(rest_list["models"].as_array().unwrap()) {
+                assert_eq!(info.version, rest["version"].as_str().unwrap());
+                assert_eq!(info.stochastic, rest["stochastic"].as_bool().unwrap());
+                assert_eq!(info.use_for, rest["use_for"].as_str().unwrap());
+                assert_eq!((info.obs_len, info.pred_len, info.dt), (8, 12, 0.4));
+            }
+            for info in &list.models {
+                let mut req = request(&scene, &format!("happy-{}", info.name));
+                req.model = info.name.clone();
+                let resp = client.predict(req).await.unwrap_or_else(|s| panic!("{}: {s:?}", info.name)).into_inner();
+                assert_eq!(resp.request_id, format!("happy-{}", info.name));
+                assert_eq!((resp.model.as_str(), resp.model_version.as_str()), (info.name.as_str(), info.version.as_str()));
+                assert_eq!((resp.num_samples, resp.dt, resp.t0), (20, 0.4, 1000.0));
+                assert_eq!(resp.horizon.len(), 12);
+                assert!(resp.error.is_none());
+                assert_eq!(resp.pedestrians.len(), 12, "{}", info.name);
+                for p in &resp.pedestrians {
+                    assert_eq!(p.observed_steps, 8);
+                    assert_eq!(p.mean.len(), 12 * 2);
+                    assert_eq!(p.samples.len(), 20 * 12 * 2);
+                    let [x0, y0] = last_position(&scene, &p.id);
+                    for (i, pt) in p.samples.chunks(2).enumerate() {
+                        let k = i % 12;
+                        let d = ((pt[0] as f64 - x0).powi(2) + (pt[1] as f64 - y0).powi(2)).sqrt();
+                        assert!(pt[0].is_finite() && pt[1].is_finite());
+                        assert!(d < 2.0 + 4.0 * 0.4 * (k + 1) as f64, "{}: {} step {k} is {d:.1} m away", info.name, p.id);
+                    }
+                    let samples: Vec<&[f32]> = p.samples.chunks(24).collect();
+                    if !info.stochastic {
+                        assert!(samples.iter().all(|s| s == &samples[0]), "{} is deterministic", info.name);
+                    }
+                }
+                if info.stochastic {
+                    let s: Vec<&[f32]> = resp.pedestrians[0].samples.chunks(24).collect();
+                    assert!(s.iter().any(|x| x != &s[0]), "{} is stochastic, its samples must differ", info.name);
+                }
+            }
+        });
+    }
+
+    /// REST answers JSON numbers (f64, rounded to 0.1 mm); gRPC answers float32. Each gRPC float must be exactly the
+    /// REST number converted to the nearest f32, and every other field must be equal.
+    #[test]
+    fn rest_and_grpc_give_identical_forecasts_for_the_same_scene_model_and_seed() {
+        let server = Local::start(&[]);
+        let rt = rt();
+        let mut scene = synth(12, 6, 21, 10.0);
+        scene["seed"] = json!(987654321u64);
+        scene["num_samples"] = json!(7);
+        // a cyclist, to compare `skipped` too
+        let last = scene["frames"].as_array_mut().unwrap().last_mut().unwrap();
+        last["agents"].as_array_mut().unwrap().push(json!({"id": "bike-1", "type": "cyclist", "x": 1.0, "y": 2.0}));
+        let mut client = rt.block_on(connect(&server.grpc));
+        for model in shipped_models() {
+            let mut req = scene.clone();
+            req["model"] = json!(model);
+            let (status, rest) = post_json(&server.url("/v1/predict"), &req);
+            assert_eq!(status, 200, "{rest}");
+            let g = rt.block_on(client.predict(request(&req, "eq"))).expect("Predict").into_inner();
+            assert_eq!(g.model, rest["model"].as_str().unwrap());
+            assert_eq!(g.model_version, rest["model_version"].as_str().unwrap());
+            assert_eq!(g.seed, 987654321);
+            assert_eq!(json!(g.seed), rest["seed"]);
+            assert_eq!(json!(g.num_samples), rest["num_samples"]);
+            assert_eq!(json!(g.dt), rest["dt"]);
+            assert_eq!(json!(g.t0), rest["t0"]);
+            assert_eq!(json!(g.horizon), rest["horizon"]);
+            let skipped: Vec<Value> =
+                g.skipped.iter().map(|s| json!({"id": s.id, "type": pb::AgentType::try_from(s.r#type).unwrap().as_str_name(), "reason": s.reason})).collect();
+            assert_eq!(skipped, vec![json!({"id": "bike-1", "type": "AGENT_TYPE_CYCLIST", "reason": "unsupported_type"})]);
+            assert_eq!(rest["skipped"][0]["reason"], "unsupported_type");
+            let peds = rest["pedestrians"].as_array().unwrap();
+            assert_eq!(g.pedestrians.len(), peds.len());
+            for (gp, rp) in g.pedestrians.iter().zip(peds) {
+                assert_eq!(json!(gp.id), rp["id"]);
+                assert_eq!(json!(gp.observed_steps), rp["observed_steps"]);
+                let flat = |v: &Value| -> Vec<f32> {
+                    let mut out = Vec::new();
+                    fn walk(v: &Value, out: &mut Vec<f32>) {
+                        match v {
+                            Value::Array(a) => a.iter().for_each(|x| walk(x, out)),
+                            x => out.push(x.as_f64().unwrap() as f32),
+                        }
+                    }
+                    walk(v, &mut out);
+                    out
+                };
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&gp.mean), bits(&flat(&rp["mean"])), "{model} {}", gp.id);
+                assert_eq!(gp.samples.len(), 7 * 12 * 2);
+                assert_eq!(bits(&gp.samples), bits(&flat(&rp["samples"])), "{model} {}", gp.id);
+            }
+        }
+    }
+
+    #[test]
+    fn errors_carry_the_rest_codes_paths_and_reasons() {
+        let server = Local::start(&[]);
+        let rt = rt();
+        let mut client = rt.block_on(connect(&server.grpc));
+        for (what, scene, http_status, code) in bad_scenes() {
+            let (status, body) = post_json(&server.url("/v1/predict"), &scene);
+            assert_eq!(status, http_status, "{what}: {body}");
+            let err = rt.block_on(client.predict(request(&scene, what))).expect_err(what);
+            assert_eq!(err.code(), code, "{what}: {err:?}");
+            assert_eq!(err.message(), body["error"]["message"].as_str().unwrap(), "{what}");
+            let (reason, violations) = error_parts(&err.get_error_details());
+            let (rest_code, rest_details) = rest_parts(&body);
+            assert_eq!(reason, rest_code, "{what}");
+            assert!(!violations.is_empty(), "{what}: no BadRequest");
+            assert_eq!(violations, rest_details, "{what}");
+        }
+        // An unspecified agent type is the REST unknown_agent_type, at the same path.
+        let mut req = request(&synth(3, 1, 3, 2.5), "type");
+        req.frames[5].agents[2].r#type = pb::AgentType::Unspecified.into();
+        let err = rt.block_on(client.predict(req.clone())).expect_err("unspecified type");
+        assert_eq!(err.code(), Code::InvalidArgument);
+        assert_eq!(
+            error_parts(&err.get_error_details()),
+            ("unknown_agent_type".into(), vec![("frames[5].agents[2].type".into(), "must be pedestrian, vehicle, cyclist or other".into())])
+        );
+        req.frames[5].agents[2].r#type = 42;
+        let err = rt.block_on(client.predict(req)).expect_err("unknown enum value");
+        assert_eq!(error_parts(&err.get_error_details()).0, "unknown_agent_type");
+        // NaN, which JSON cannot carry but protobuf can
+        let mut req = request(&synth(3, 1, 3, 2.5), "nan");
+        req.frames[6].agents[1].y = f64::NAN;
+        let err = rt.block_on(client.predict(req)).expect_err("NaN");
+        assert_eq!(err.code(), Code::InvalidArgument);
+        assert_eq!(error_parts(&err.get_error_details()), ("non_finite_number".into(), vec![("frames[6].agents[1].y".into(), "must be finite".into())]));
+        // bytes that are not a PredictRequest: `frames` (field 5) sent as a varint
+        #[derive(Clone, PartialEq, prost::Message)]
+        struct NotARequest {
+            #[prost(uint64, tag = "5")]
+            frames: u64,
+        }
+        let err = rt.block_on(async {
+            let channel = Channel::from_shared(server.grpc.clone()).unwrap().connect().await.unwrap();
+            let mut raw = tonic::client::Grpc::new(channel);
+            raw.ready().await.unwrap();
+            let codec = tonic_prost::ProstCodec::<NotARequest, pb::PredictResponse>::default();
+            raw.unary(tonic::Request::new(NotARequest { frames: 7 }), "/pedcast.v1.Predictor/Predict".parse().unwrap(), codec).await
+        });
+        let err = err.expect_err("undecodable");
+        assert_eq!(err.code(), Code::Internal, "{err:?}");
+        assert!(err.message().contains("decod"), "{err:?}");
+        // and the server is still up
+        assert!(rt.block_on(client.predict(request(&synth(3, 1, 3, 2.5), "after"))).is_ok());
+    }
+
+    #[test]
+    fn a_message_over_the_size_limit_is_refused_and_the_server_stays_up() {
+        let server = Local::start(&["--grpc-max-recv-bytes", "65536", "--grpc-max-send-bytes", "200000"]);
+        let rt = rt();
+        let mut client = rt.block_on(connect(&server.grpc));
+        let big = request(&synth(400, 40, 5, 2.5), "big");
+        assert!(big.encoded_len() > 65536, "{}", big.encoded_len());
+        let err = rt.block_on(client.predict(big.clone())).expect_err("too large");
+        assert_eq!(err.code(), Code::OutOfRange, "{err:?}");
+        assert!(err.message().contains("65536"), "{err:?}");
+        // an answer over the send limit: 50 pedestrians × 100 samples × 24 floats ≈ 480 kB
+        let mut large_answer = request(&synth(50, 0, 5, 2.5), "large-answer");
+        large_answer.num_samples = Some(100);
+        large_answer.model = "linear".into();
+        let err = rt.block_on(client.predict(large_answer)).expect_err("answer too large");
+        assert_eq!(err.code(), Code::OutOfRange, "{err:?}");
+        // on a stream, the oversize message ends the stream with the same status
+        let small = request(&synth(3, 1, 3, 2.5), "small");
+        let mut answers = rt.block_on(client.predict_stream(tokio_stream::iter(vec![small.clone(), big]))).expect("stream opens").into_inner();
+        let first = rt.block_on(answers.message()).expect("first answer").expect("some");
+        assert_eq!(first.request_id, "small");
+        let err = rt.block_on(answers.message()).expect_err("oversize ends the stream");
+        assert_eq!(err.code(), Code::OutOfRange);
+        // still serving
+        assert_eq!(rt.block_on(client.predict(small)).expect("served").into_inner().request_id, "small");
+    }
+
+    #[test]
+    fn reflection_lists_and_describes_the_service() {
+        use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+        use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+        use tonic_reflection::pb::v1::ServerReflectionRequest;
+        use tonic_reflection::pb::v1alpha;
+        let server = Local::start(&[]);
+        let rt = rt();
+        rt.block_on(async {
+            let channel = Channel::from_shared(server.grpc.clone()).unwrap().connect().await.unwrap();
+            let mut client = ServerReflectionClient::new(channel.clone());
+            let ask = |m: MessageRequest| ServerReflectionRequest { host: String::new(), message_request: Some(m) };
+            let reqs = vec![ask(MessageRequest::ListServices(String::new())), ask(MessageRequest::FileContainingSymbol("pedcast.v1.Predictor".into()))];
+            let mut answers = client.server_reflection_info(tokio_stream::iter(reqs)).await.unwrap().into_inner();
+            let list = answers.message().await.unwrap().unwrap().message_response.unwrap();
+            let MessageResponse::ListServicesResponse(list) = list else { panic!("{list:?}") };
+            let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+            for want in ["pedcast.v1.Predictor", "grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection"] {
+                assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
+            }
+            let file = answers.message().await.unwrap().unwrap().message_response.unwrap();
+            let MessageResponse::FileDescriptorResponse(file) = file else { panic!("{file:?}") };
+            let files: Vec<prost_types::FileDescriptorProto> =
+                file.file_descriptor_proto.iter().map(|b| prost_types::FileDescriptorProto::decode(b.as_slice()).unwrap()).collect();
+            let proto = files.iter().find(|f| f.package() == "pedcast.v1").expect("pedcast.v1 file");
+            let methods: Vec<&str> = proto.service[0].method.iter().map(|m| m.name()).collect();
+            assert_eq!(methods, ["Predict", "PredictStream", "ListModels"]);
+            assert!(proto.dependency.iter().any(|d| d == "google/rpc/status.proto"));
+
+            // v1alpha, for older tools
+            let mut alpha = v1alpha::server_reflection_client::ServerReflectionClient::new(channel);
+            let req = v1alpha::ServerReflectionRequest {
+                host: String::new(),
+                message_request: Some(v1alpha::server_reflection_request::MessageRequest::ListServices(String::new())),
+            };
+            let mut answers = alpha.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+            let resp = answers.message().await.unwrap().unwrap().message_response.unwrap();
+            let v1alpha::server_reflection_response::MessageResponse::ListServicesResponse(list) = resp else { panic!("{resp:?}") };
+            assert!(list.service.iter().any(|s| s.name == "pedcast.v1.Predictor"));
+        });
+    }
 }

@@ -84,42 +84,6 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
 }
 
 #[test]
-fn a_scene_over_the_cost_budget_is_refused_with_the_numbers() {
-    let server = Local::start(&[]);
-    let mut scene = synth(512, 512, 5, 2.5);
-    scene["model"] = json!("si-pvi-conv");
-    let (status, body) = post_json(&server.url("/v1/predict"), &scene);
-    assert_error(status, &body, 422, "too_many_pairs");
-    let message = body["error"]["message"].as_str().unwrap();
-    assert!(message.contains("for model si-pvi-conv the scene has 524288 pairs (512 pedestrians × 1024 agents each looks at)"), "{message}");
-    // a model without interactions takes the same scene
-    let mut plain = synth(512, 512, 5, 2.5);
-    plain["model"] = json!("linear");
-    assert_eq!(post_json(&server.url("/v1/predict"), &plain).0, 200);
-    let mut scene = synth(200, 40, 5, 2.5);
-    scene["num_samples"] = json!(100);
-    let (status, body) = post_json(&server.url("/v1/predict"), &scene);
-    assert_error(status, &body, 422, "scene_too_costly");
-    let message = body["error"]["message"].as_str().unwrap();
-    assert!(message.contains("4800000 pair-samples (100 samples × 48000 pairs)"), "{message}");
-}
-
-#[test]
-fn an_inference_past_its_deadline_is_stopped_and_answered() {
-    let server = Local::start(&["--inference-timeout-ms", "100"]);
-    let mut scene = synth(173, 0, 6, 2.5);
-    scene["num_samples"] = json!(100);
-    scene["model"] = json!("social-lstm");
-    let started = Instant::now();
-    let (status, body, headers) = post(&server.url("/v1/predict"), scene.to_string());
-    assert_error(status, &body, 503, "inference_timeout");
-    assert_eq!(headers.get("retry-after").map(|v| v.to_str().unwrap()), Some("1"));
-    // stopped, not run to the end (which takes seconds)
-    assert!(started.elapsed() < Duration::from_secs(3), "{:?}", started.elapsed());
-    assert_eq!(post_json(&server.url("/v1/predict"), &synth(12, 6, 1, 2.5)).0, 200);
-}
-
-#[test]
 fn a_batch_whose_client_hangs_up_gives_its_queue_places_back_before_its_scenes_run() {
     let server = Server::start(&["--pool-size", "1"]);
     let batch = json!({"scenes": (0..40).map(|i| crowded("si-pvi-conv", i)).collect::<Vec<_>>()}).to_string();
@@ -171,70 +135,111 @@ fn by_id(forecast: &Value) -> std::collections::BTreeMap<String, Value> {
     forecast["pedestrians"].as_array().unwrap().iter().map(|p| (p["id"].to_string(), p.clone())).collect()
 }
 
-#[test]
-fn answers_do_not_depend_on_the_order_agents_are_listed_in() {
-    let server = Local::start(&[]);
-    for model in ["si-pvi-conv", "social-lstm", "si-pvi-lstm-vel"] {
-        let mut scene = synth(12, 6, 3, 10.0);
-        scene["model"] = json!(model);
-        scene["seed"] = json!(11);
-        let (s, a) = post_json(&server.url("/v1/predict"), &scene);
-        let (t, b) = post_json(&server.url("/v1/predict"), &shuffled(&scene));
-        assert_eq!((s, t), (200, 200));
-        assert_eq!(by_id(&a), by_id(&b), "{model}");
-        // answers still list pedestrians as the client did
-        let ids = |f: &Value| f["pedestrians"].as_array().unwrap().iter().map(|p| p["id"].clone()).collect::<Vec<_>>();
-        let listed: Vec<Value> =
-            scene["frames"][0]["agents"].as_array().unwrap().iter().filter(|a| a["type"] == "pedestrian").map(|a| a["id"].clone()).collect();
-        assert_eq!(ids(&a), listed);
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
+
+    #[test]
+    fn a_scene_over_the_cost_budget_is_refused_with_the_numbers() {
+        let server = Local::start(&[]);
+        let mut scene = synth(512, 512, 5, 2.5);
+        scene["model"] = json!("si-pvi-conv");
+        let (status, body) = post_json(&server.url("/v1/predict"), &scene);
+        assert_error(status, &body, 422, "too_many_pairs");
+        let message = body["error"]["message"].as_str().unwrap();
+        assert!(message.contains("for model si-pvi-conv the scene has 524288 pairs (512 pedestrians × 1024 agents each looks at)"), "{message}");
+        // a model without interactions takes the same scene
+        let mut plain = synth(512, 512, 5, 2.5);
+        plain["model"] = json!("linear");
+        assert_eq!(post_json(&server.url("/v1/predict"), &plain).0, 200);
+        let mut scene = synth(200, 40, 5, 2.5);
+        scene["num_samples"] = json!(100);
+        let (status, body) = post_json(&server.url("/v1/predict"), &scene);
+        assert_error(status, &body, 422, "scene_too_costly");
+        let message = body["error"]["message"].as_str().unwrap();
+        assert!(message.contains("4800000 pair-samples (100 samples × 48000 pairs)"), "{message}");
     }
-}
 
-#[test]
-fn timestamps_in_another_unit_and_long_gaps_are_not_taken_at_face_value() {
-    let server = Local::start(&[]);
-    let url = server.url("/v1/predict");
-    let scene = synth(3, 1, 2, 2.5);
-    let retime = |f: &dyn Fn(f64) -> f64| {
-        let mut s = scene.clone();
-        for frame in s["frames"].as_array_mut().unwrap() {
-            frame["t"] = json!(f(frame["t"].as_f64().unwrap()));
+    #[test]
+    fn an_inference_past_its_deadline_is_stopped_and_answered() {
+        let server = Local::start(&["--inference-timeout-ms", "100"]);
+        let mut scene = synth(173, 0, 6, 2.5);
+        scene["num_samples"] = json!(100);
+        scene["model"] = json!("social-lstm");
+        let started = Instant::now();
+        let (status, body, headers) = post(&server.url("/v1/predict"), scene.to_string());
+        assert_error(status, &body, 503, "inference_timeout");
+        assert_eq!(headers.get("retry-after").map(|v| v.to_str().unwrap()), Some("1"));
+        // stopped, not run to the end (which takes seconds)
+        assert!(started.elapsed() < Duration::from_secs(3), "{:?}", started.elapsed());
+        assert_eq!(post_json(&server.url("/v1/predict"), &synth(12, 6, 1, 2.5)).0, 200);
+    }
+
+    #[test]
+    fn answers_do_not_depend_on_the_order_agents_are_listed_in() {
+        let server = Local::start(&[]);
+        for model in ["si-pvi-conv", "social-lstm", "si-pvi-lstm-vel"] {
+            let mut scene = synth(12, 6, 3, 10.0);
+            scene["model"] = json!(model);
+            scene["seed"] = json!(11);
+            let (s, a) = post_json(&server.url("/v1/predict"), &scene);
+            let (t, b) = post_json(&server.url("/v1/predict"), &shuffled(&scene));
+            assert_eq!((s, t), (200, 200));
+            assert_eq!(by_id(&a), by_id(&b), "{model}");
+            // answers still list pedestrians as the client did
+            let ids = |f: &Value| f["pedestrians"].as_array().unwrap().iter().map(|p| p["id"].clone()).collect::<Vec<_>>();
+            let listed: Vec<Value> =
+                scene["frames"][0]["agents"].as_array().unwrap().iter().filter(|a| a["type"] == "pedestrian").map(|a| a["id"].clone()).collect();
+            assert_eq!(ids(&a), listed);
         }
-        s
-    };
-    let (status, body) = post_json(&url, &retime(&|t| (1.7e9 + t) * 1e9));
-    assert_error(status, &body, 422, "timestamp_out_of_range");
-    assert!(body["error"]["message"].as_str().unwrap().contains("nanoseconds"), "{body}");
-    let (status, body) = post_json(&url, &retime(&|t| t * 1000.0));
-    assert_error(status, &body, 422, "time_unit_suspect");
-    let (status, body) = post_json(&url, &retime(&|t| t * 1e300));
-    assert_error(status, &body, 422, "timestamp_out_of_range");
-    // a pedestrian seen 2.8 s before t0 and at t0 only
-    let gap = json!({"seed": 1, "frames": [
-        {"t": 0.0, "agents": [{"id": 1, "type": "pedestrian", "x": 0.0, "y": 0.0}]},
-        {"t": 2.8, "agents": [{"id": 1, "type": "pedestrian", "x": 2.8, "y": 0.0}]}]});
-    let (status, body) = post_json(&url, &gap);
-    assert_eq!(status, 200, "{body}");
-    assert_eq!(body["skipped"][0]["reason"], "too_few_observed_steps", "{body}");
-    let bridged = Local::start(&["--max-gap-s", "3"]);
-    let (status, body) = post_json(&bridged.url("/v1/predict"), &gap);
-    assert_eq!(status, 200, "{body}");
-    assert_eq!(body["pedestrians"][0]["observed_steps"], 2, "{body}");
-    let (status, body) = post_json(&url, &json!({"frames": [{"t": 0.0, "agents": []}, {"t": 1.0, "agents": []}]}));
-    assert_error(status, &body, 422, "insufficient_history");
-    assert_eq!(body["error"]["details"][0]["reason"], "must be at most t0 - 2.8 s");
-}
+    }
 
-#[test]
-fn oversized_request_ids_are_replaced_and_the_answer_says_so() {
-    let server = Local::start(&[]);
-    let long = "x".repeat(400 * 1024);
-    let resp = client().get(server.url("/healthz")).header("x-request-id", &long).send().expect("answered");
-    assert_eq!(resp.status().as_u16(), 200);
-    let id = resp.headers().get("x-request-id").expect("an id").to_str().unwrap().to_string();
-    assert!(id.len() <= 128 && id != long);
-    assert!(resp.headers().get("x-request-id-replaced").is_some());
-    let resp = client().get(server.url("/healthz")).header("x-request-id", "trace-42").send().expect("answered");
-    assert_eq!(resp.headers().get("x-request-id").unwrap(), "trace-42");
-    assert!(resp.headers().get("x-request-id-replaced").is_none());
+    #[test]
+    fn timestamps_in_another_unit_and_long_gaps_are_not_taken_at_face_value() {
+        let server = Local::start(&[]);
+        let url = server.url("/v1/predict");
+        let scene = synth(3, 1, 2, 2.5);
+        let retime = |f: &dyn Fn(f64) -> f64| {
+            let mut s = scene.clone();
+            for frame in s["frames"].as_array_mut().unwrap() {
+                frame["t"] = json!(f(frame["t"].as_f64().unwrap()));
+            }
+            s
+        };
+        let (status, body) = post_json(&url, &retime(&|t| (1.7e9 + t) * 1e9));
+        assert_error(status, &body, 422, "timestamp_out_of_range");
+        assert!(body["error"]["message"].as_str().unwrap().contains("nanoseconds"), "{body}");
+        let (status, body) = post_json(&url, &retime(&|t| t * 1000.0));
+        assert_error(status, &body, 422, "time_unit_suspect");
+        let (status, body) = post_json(&url, &retime(&|t| t * 1e300));
+        assert_error(status, &body, 422, "timestamp_out_of_range");
+        // a pedestrian seen 2.8 s before t0 and at t0 only
+        let gap = json!({"seed": 1, "frames": [
+            {"t": 0.0, "agents": [{"id": 1, "type": "pedestrian", "x": 0.0, "y": 0.0}]},
+            {"t": 2.8, "agents": [{"id": 1, "type": "pedestrian", "x": 2.8, "y": 0.0}]}]});
+        let (status, body) = post_json(&url, &gap);
+        assert_eq!(status, 200, "{body}");
+        assert_eq!(body["skipped"][0]["reason"], "too_few_observed_steps", "{body}");
+        let bridged = Local::start(&["--max-gap-s", "3"]);
+        let (status, body) = post_json(&bridged.url("/v1/predict"), &gap);
+        assert_eq!(status, 200, "{body}");
+        assert_eq!(body["pedestrians"][0]["observed_steps"], 2, "{body}");
+        let (status, body) = post_json(&url, &json!({"frames": [{"t": 0.0, "agents": []}, {"t": 1.0, "agents": []}]}));
+        assert_error(status, &body, 422, "insufficient_history");
+        assert_eq!(body["error"]["details"][0]["reason"], "must be at most t0 - 2.8 s");
+    }
+
+    #[test]
+    fn oversized_request_ids_are_replaced_and_the_answer_says_so() {
+        let server = Local::start(&[]);
+        let long = "x".repeat(400 * 1024);
+        let resp = client().get(server.url("/healthz")).header("x-request-id", &long).send().expect("answered");
+        assert_eq!(resp.status().as_u16(), 200);
+        let id = resp.headers().get("x-request-id").expect("an id").to_str().unwrap().to_string();
+        assert!(id.len() <= 128 && id != long);
+        assert!(resp.headers().get("x-request-id-replaced").is_some());
+        let resp = client().get(server.url("/healthz")).header("x-request-id", "trace-42").send().expect("answered");
+        assert_eq!(resp.headers().get("x-request-id").unwrap(), "trace-42");
+        assert!(resp.headers().get("x-request-id-replaced").is_none());
+    }
 }

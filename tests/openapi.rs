@@ -45,40 +45,6 @@ fn every_error_code_of_the_core_is_in_the_error_schema() {
     }
 }
 
-/// The request examples are what schemathesis starts its success paths from (tests/conformance.rs): each must fit
-/// its schema and be answered 200, and the ones made by `pedcast synth` must be what that command writes today.
-#[test]
-fn every_documented_request_example_is_accepted() {
-    let doc = common::openapi();
-    let server = common::Local::start(&[]);
-    let mut seen = 0;
-    for (path, request, answer) in [("/v1/predict", "PredictRequest", "Forecast"), ("/v1/predict/batch", "BatchRequest", "BatchResponse")] {
-        let examples = doc["paths"][path]["post"]["requestBody"]["content"]["application/json"]["examples"]
-            .as_object()
-            .unwrap_or_else(|| panic!("{path} has no examples"));
-        for (name, example) in examples {
-            let value = &example["value"];
-            common::assert_schema(value, request);
-            let (status, body) = common::post_json(&server.url(path), value);
-            assert_eq!(status, 200, "example {name} of {path}: {body}");
-            common::assert_schema(&body, answer);
-            if path == "/v1/predict/batch" {
-                for r in body["results"].as_array().unwrap() {
-                    assert!(r["error"].is_null(), "example {name} of {path}: {r}");
-                }
-            }
-            if let Some(command) = example["summary"].as_str().and_then(|s| s.strip_prefix("pedcast synth ")) {
-                let out = std::process::Command::new(common::bin()).arg("synth").args(command.split_whitespace()).output().expect("pedcast synth");
-                assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-                let written: Value = serde_json::from_slice(&out.stdout).expect("synth writes JSON");
-                assert_eq!(value, &written, "example {name} is not what `pedcast synth {command}` writes");
-            }
-            seen += 1;
-        }
-    }
-    assert!(seen >= 5, "{seen} examples");
-}
-
 /// Each code is documented under exactly one status (the one `http::status_of` gives its kind; tests that expect a
 /// code check it through `common::assert_error`), but 405's, which no operation lists.
 #[test]
@@ -111,4 +77,43 @@ fn every_skip_reason_is_in_the_skipped_schema() {
         doc["components"]["schemas"]["Skipped"]["properties"]["reason"]["enum"].as_array().expect("reason enum").iter().map(|v| v.as_str().unwrap()).collect();
     let served: Vec<&str> = pedcast::scene::SkipReason::ALL.iter().map(|r| r.code()).collect();
     assert_eq!(documented, served);
+}
+
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
+
+    /// The request examples are what schemathesis starts its success paths from (tests/conformance.rs): each must fit
+    /// its schema and be answered 200, and the ones made by `pedcast synth` must be what that command writes today.
+    #[test]
+    fn every_documented_request_example_is_accepted() {
+        let doc = common::openapi();
+        let server = common::Local::start(&[]);
+        let mut seen = 0;
+        for (path, request, answer) in [("/v1/predict", "PredictRequest", "Forecast"), ("/v1/predict/batch", "BatchRequest", "BatchResponse")] {
+            let examples = doc["paths"][path]["post"]["requestBody"]["content"]["application/json"]["examples"]
+                .as_object()
+                .unwrap_or_else(|| panic!("{path} has no examples"));
+            for (name, example) in examples {
+                let value = &example["value"];
+                common::assert_schema(value, request);
+                let (status, body) = common::post_json(&server.url(path), value);
+                assert_eq!(status, 200, "example {name} of {path}: {body}");
+                common::assert_schema(&body, answer);
+                if path == "/v1/predict/batch" {
+                    for r in body["results"].as_array().unwrap() {
+                        assert!(r["error"].is_null(), "example {name} of {path}: {r}");
+                    }
+                }
+                if let Some(command) = example["summary"].as_str().and_then(|s| s.strip_prefix("pedcast synth ")) {
+                    let out = std::process::Command::new(common::bin()).arg("synth").args(command.split_whitespace()).output().expect("pedcast synth");
+                    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+                    let written: Value = serde_json::from_slice(&out.stdout).expect("synth writes JSON");
+                    assert_eq!(value, &written, "example {name} is not what `pedcast synth {command}` writes");
+                }
+                seen += 1;
+            }
+        }
+        assert!(seen >= 5, "{seen} examples");
+    }
 }

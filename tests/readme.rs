@@ -61,3 +61,18 @@ fn the_readme_commands_run() {
         }
     }
 }
+
+/// The README's "Needs" line names every Debian package `scripts/system-packages.sh` installs for the tests, and no
+/// package it does not.
+#[test]
+fn the_needs_line_lists_the_system_packages_of_the_tests() {
+    let out = Command::new("bash").arg(root().join("scripts/system-packages.sh")).args(["list", "test"]).output().expect("run the script");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let packages: Vec<String> = String::from_utf8_lossy(&out.stdout).lines().map(str::to_string).collect();
+    assert!(packages.len() >= 5, "{packages:?}");
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let needs = readme.split("\nNeeds: ").nth(1).and_then(|s| s.split("\n\n").next()).expect("a Needs: paragraph");
+    let listed = needs.split("Debian packages").nth(1).and_then(|s| s.split(" (`scripts/system-packages.sh").next()).expect("the Debian packages of the Needs line");
+    let named: Vec<&str> = listed.split('`').skip(1).step_by(2).collect();
+    assert_eq!(named, packages, "the README's Needs line against `scripts/system-packages.sh list test`");
+}

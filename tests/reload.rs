@@ -150,44 +150,6 @@ fn a_broken_file_leaves_the_models_in_service_and_says_why() {
 }
 
 #[test]
-fn name_at_version_pins_the_file_that_answers() {
-    let dir = models_dir();
-    let server = Local::start_with_models(dir.path(), &[]);
-    let v = version(&catalog(&server), "linear");
-    let mut scene = synth(3, 1, 1, 2.5);
-    scene["model"] = json!(format!("linear@{}", &v[..6]));
-    let (status, body) = post_json(&server.url("/v1/predict"), &scene);
-    assert_eq!(status, 200, "{body}");
-    assert_eq!((body["model"].as_str(), body["model_version"].as_str()), (Some("linear"), Some(v.as_str())));
-    scene["model"] = json!("linear@0000");
-    let (status, body) = post_json(&server.url("/v1/predict"), &scene);
-    assert_error(status, &body, 404, "model_version_not_loaded");
-    assert!(body["error"]["message"].as_str().unwrap().contains(&format!("linear@{v}")), "{body}");
-    scene["model"] = json!("linear@ab");
-    assert_error(post_json(&server.url("/v1/predict"), &scene).0, &post_json(&server.url("/v1/predict"), &scene).1, 404, "model_version_not_loaded");
-}
-
-#[test]
-fn the_admin_route_is_off_unless_enabled_and_behind_the_api_keys() {
-    let dir = models_dir();
-    let server = Local::start_with_models(dir.path(), &[]);
-    let (status, body) = admin_reload(&server, None);
-    assert_error(status, &body, 404, "route_not_found");
-    drop(server);
-
-    let keys = dir.path().join("keys");
-    std::fs::write(&keys, "k-admin\n").unwrap();
-    let server = Local::start_with_models(dir.path(), &["--admin-routes", "--api-keys-file", keys.to_str().unwrap()]);
-    let (status, body) = admin_reload(&server, None);
-    assert_error(status, &body, 401, "api_key_missing");
-    let (status, body) = admin_reload(&server, Some("k-other"));
-    assert_error(status, &body, 401, "api_key_unknown");
-    let (status, body) = admin_reload(&server, Some("k-admin"));
-    assert_eq!(status, 200, "{body}");
-    assert_eq!((body["ok"].clone(), body["kept"].clone(), body["loaded"].clone()), (json!(true), json!(2), json!([])));
-}
-
-#[test]
 fn a_failed_admin_reload_answers_409_naming_the_file_and_grpc_lists_it() {
     let dir = models_dir();
     let server = Server::start_with_models(dir.path(), &["--admin-routes"]);
@@ -229,4 +191,47 @@ fn a_watched_folder_reloads_when_a_file_changes() {
     std::fs::remove_file(dir.path().join("conv.onnx")).unwrap();
     wait_for("the removed file out of service", Duration::from_secs(30), || catalog(&server)["last_reload"]["removed"] == json!(["conv"]));
     assert_eq!(catalog(&server)["models"].as_array().unwrap().len(), 2);
+}
+
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
+
+    #[test]
+    fn name_at_version_pins_the_file_that_answers() {
+        let dir = models_dir();
+        let server = Local::start_with_models(dir.path(), &[]);
+        let v = version(&catalog(&server), "linear");
+        let mut scene = synth(3, 1, 1, 2.5);
+        scene["model"] = json!(format!("linear@{}", &v[..6]));
+        let (status, body) = post_json(&server.url("/v1/predict"), &scene);
+        assert_eq!(status, 200, "{body}");
+        assert_eq!((body["model"].as_str(), body["model_version"].as_str()), (Some("linear"), Some(v.as_str())));
+        scene["model"] = json!("linear@0000");
+        let (status, body) = post_json(&server.url("/v1/predict"), &scene);
+        assert_error(status, &body, 404, "model_version_not_loaded");
+        assert!(body["error"]["message"].as_str().unwrap().contains(&format!("linear@{v}")), "{body}");
+        scene["model"] = json!("linear@ab");
+        assert_error(post_json(&server.url("/v1/predict"), &scene).0, &post_json(&server.url("/v1/predict"), &scene).1, 404, "model_version_not_loaded");
+    }
+
+    #[test]
+    fn the_admin_route_is_off_unless_enabled_and_behind_the_api_keys() {
+        let dir = models_dir();
+        let server = Local::start_with_models(dir.path(), &[]);
+        let (status, body) = admin_reload(&server, None);
+        assert_error(status, &body, 404, "route_not_found");
+        drop(server);
+
+        let keys = dir.path().join("keys");
+        std::fs::write(&keys, "k-admin\n").unwrap();
+        let server = Local::start_with_models(dir.path(), &["--admin-routes", "--api-keys-file", keys.to_str().unwrap()]);
+        let (status, body) = admin_reload(&server, None);
+        assert_error(status, &body, 401, "api_key_missing");
+        let (status, body) = admin_reload(&server, Some("k-other"));
+        assert_error(status, &body, 401, "api_key_unknown");
+        let (status, body) = admin_reload(&server, Some("k-admin"));
+        assert_eq!(status, 200, "{body}");
+        assert_eq!((body["ok"].clone(), body["kept"].clone(), body["loaded"].clone()), (json!(true), json!(2), json!([])));
+    }
 }

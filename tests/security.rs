@@ -124,33 +124,6 @@ fn tls_serves_rest_and_grpc_and_plain_text_is_not_answered() {
 }
 
 #[test]
-fn cors_answers_preflights_for_allowed_origins_only() {
-    let server = Local::start(&["--cors-origin", "https://ops.example.com,https://sim.example.com"]);
-    let preflight = |origin: &str| {
-        client()
-            .request(reqwest::Method::OPTIONS, server.url("/v1/predict"))
-            .header("origin", origin)
-            .header("access-control-request-method", "POST")
-            .header("access-control-request-headers", "content-type,authorization")
-            .send()
-            .unwrap()
-    };
-    let ok = preflight("https://sim.example.com");
-    assert_eq!(ok.status(), 200);
-    assert_eq!(ok.headers()["access-control-allow-origin"], "https://sim.example.com");
-    assert!(ok.headers()["access-control-allow-methods"].to_str().unwrap().contains("POST"));
-    let other = preflight("https://evil.example.net");
-    assert!(other.headers().get("access-control-allow-origin").is_none());
-    let resp = client().post(server.url("/v1/predict")).header("origin", "https://ops.example.com").body(synth(3, 1, 1, 2.5).to_string()).send().unwrap();
-    assert_eq!(resp.status(), 200);
-    assert_eq!(resp.headers()["access-control-allow-origin"], "https://ops.example.com");
-    // Without the option, no CORS headers at all.
-    let plain = Local::start(&[]);
-    let resp = client().get(plain.url("/v1/models")).header("origin", "https://ops.example.com").send().unwrap();
-    assert!(resp.headers().get("access-control-allow-origin").is_none());
-}
-
-#[test]
 fn metrics_can_move_to_their_own_address() {
     let server = Server::start(&["--metrics-addr", "127.0.0.1:0"]);
     let line = server.log_lines().into_iter().find(|l| l.contains("metrics on http://")).expect("the metrics address is logged");
@@ -173,4 +146,36 @@ fn debug_routes_need_the_flag_and_not_the_environment() {
     let help = std::process::Command::new(bin()).args(["serve", "--help"]).output().unwrap();
     let help = String::from_utf8_lossy(&help.stdout);
     assert!(help.contains("--debug-routes") && help.contains("never in production"), "{help}");
+}
+
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
+
+    #[test]
+    fn cors_answers_preflights_for_allowed_origins_only() {
+        let server = Local::start(&["--cors-origin", "https://ops.example.com,https://sim.example.com"]);
+        let preflight = |origin: &str| {
+            client()
+                .request(reqwest::Method::OPTIONS, server.url("/v1/predict"))
+                .header("origin", origin)
+                .header("access-control-request-method", "POST")
+                .header("access-control-request-headers", "content-type,authorization")
+                .send()
+                .unwrap()
+        };
+        let ok = preflight("https://sim.example.com");
+        assert_eq!(ok.status(), 200);
+        assert_eq!(ok.headers()["access-control-allow-origin"], "https://sim.example.com");
+        assert!(ok.headers()["access-control-allow-methods"].to_str().unwrap().contains("POST"));
+        let other = preflight("https://evil.example.net");
+        assert!(other.headers().get("access-control-allow-origin").is_none());
+        let resp = client().post(server.url("/v1/predict")).header("origin", "https://ops.example.com").body(synth(3, 1, 1, 2.5).to_string()).send().unwrap();
+        assert_eq!(resp.status(), 200);
+        assert_eq!(resp.headers()["access-control-allow-origin"], "https://ops.example.com");
+        // Without the option, no CORS headers at all.
+        let plain = Local::start(&[]);
+        let resp = client().get(plain.url("/v1/models")).header("origin", "https://ops.example.com").send().unwrap();
+        assert!(resp.headers().get("access-control-allow-origin").is_none());
+    }
 }

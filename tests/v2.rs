@@ -28,28 +28,6 @@ fn host_port(url: &str) -> String {
     url.split("://").nth(1).unwrap_or(url).trim_end_matches('/').to_string()
 }
 
-#[test]
-fn tritonclient_lists_describes_and_runs_every_shipped_model_as_onnxruntime_does() {
-    let server = Local::start(&[]);
-    let started = Instant::now();
-    let out = Command::new(python())
-        .arg(root().join("tests/v2/check.py"))
-        .args(["--http", &host_port(&server.base), "--grpc", &host_port(&server.grpc), "--models"])
-        .arg(root().join("models"))
-        .output()
-        .expect("run tests/v2/check.py");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    eprintln!("{stdout}{stderr}tests/v2/check.py: {:.1} s", started.elapsed().as_secs_f64());
-    assert!(out.status.success(), "tritonclient against pedcast failed:\n{stdout}\n{stderr}");
-    let models = shipped_models();
-    for m in &models {
-        assert!(stdout.lines().any(|l| l.starts_with(&format!("{m}: ")) && l.contains("equal to onnxruntime")), "{m} was not checked:\n{stdout}");
-    }
-    let last: Value = serde_json::from_str(stdout.lines().last().unwrap_or_default()).expect("a JSON summary last");
-    assert_eq!(last, json!({"models": models.len(), "runs": 6 * models.len(), "equal": true}));
-}
-
 /// linear's five inputs for one scene of `n` pedestrians, one vehicle and `s` samples, as V2 JSON inputs.
 fn inputs(n: usize, s: usize) -> Vec<Value> {
     let ped: Vec<f32> = (0..n * 16).map(|i| (i % 16) as f32 * 0.2 + (i / 16) as f32).collect();
@@ -76,65 +54,6 @@ fn error_of(body: &[u8]) -> String {
     let obj = v.as_object().expect("an object");
     assert_eq!(obj.len(), 1, "a V2 error is {{\"error\": message}}: {v}");
     obj["error"].as_str().expect("error is a string").to_string()
-}
-
-#[test]
-fn rest_bodies_tritonclient_cannot_send_are_answered_in_the_protocols_words() {
-    let server = Local::start(&[]);
-    let url = server.url("/v2/models/linear/infer");
-    // nested data is row-major like flat data: the same answer
-    let flat = json!({"inputs": inputs(2, 3), "outputs": [{"name": "pred"}]});
-    let mut nested = flat.clone();
-    nested["inputs"][0]["data"] = json!(flat["inputs"][0]["data"].as_array().unwrap().chunks(2).map(|c| c.to_vec()).collect::<Vec<_>>());
-    let (s1, _, a) = post_raw(&url, flat.to_string().into_bytes(), None);
-    let (s2, _, b) = post_raw(&url, nested.to_string().into_bytes(), None);
-    assert_eq!((s1, s2), (200, 200), "{}", String::from_utf8_lossy(&b));
-    let (a, b): (Value, Value) = (serde_json::from_slice(&a).unwrap(), serde_json::from_slice(&b).unwrap());
-    assert_eq!(a["outputs"], b["outputs"]);
-    assert_eq!(a["outputs"][0]["shape"], json!([1, 3, 2, 12, 2]));
-    assert_eq!(a["outputs"][0]["data"].as_array().unwrap().len(), 3 * 2 * 24);
-
-    // binary tensors whose byte counts do not add up
-    let binary = |size_of_noise: usize, extra: usize| {
-        let mut header = json!({"inputs": inputs(1, 1), "parameters": {"binary_data_output": true}});
-        header["inputs"][4] = json!({"name": "noise", "shape": [1, 1, 1, 24], "datatype": "FP32", "parameters": {"binary_data_size": size_of_noise}});
-        let mut body = header.to_string().into_bytes();
-        let len = body.len();
-        body.extend(vec![0u8; size_of_noise + extra]);
-        (body, len)
-    };
-    let (body, len) = binary(96, 0);
-    let (s, h, answer) = post_raw(&url, body, Some(len));
-    assert_eq!(s, 200, "{}", String::from_utf8_lossy(&answer));
-    let header_len: usize = h["inference-header-content-length"].to_str().unwrap().parse().unwrap();
-    let head: Value = serde_json::from_slice(&answer[..header_len]).unwrap();
-    assert_eq!(head["outputs"][0]["parameters"]["binary_data_size"], 24 * 4);
-    assert_eq!(answer.len() - header_len, 24 * 4);
-    let (body, len) = binary(92, 0);
-    let (s, _, answer) = post_raw(&url, body, Some(len));
-    assert_eq!((s, error_of(&answer).as_str()), (400, "input noise: has 92 bytes; its shape [1, 1, 1, 24] needs 96 (FP32, 4 bytes each, little-endian)"));
-    let (body, len) = binary(96, 4);
-    let (s, _, answer) = post_raw(&url, body, Some(len));
-    assert_eq!(s, 400);
-    assert!(error_of(&answer).contains("4 binary bytes after the tensors"), "{}", error_of(&answer));
-    let (body, _) = binary(96, 0);
-    let n = body.len();
-    let (s, _, answer) = post_raw(&url, body, Some(n + 1));
-    assert_eq!(s, 400);
-    assert!(error_of(&answer).contains("more than the"), "{}", error_of(&answer));
-    let (body, _) = binary(96, 0);
-    let (s, _, answer) = post_raw(&url, body, None);
-    assert_eq!(s, 400, "binary bytes without the header are not JSON");
-    assert!(error_of(&answer).contains("not valid JSON"), "{}", error_of(&answer));
-
-    // the request counts in the metrics like any other, under its route and model
-    let ok = metric(&server, "pedcast_requests_total{route=\"/v2/models/{name}/infer\",model=\"linear\",status=\"200\",transport=\"http\"}");
-    assert!(ok >= 3.0, "{ok}");
-    let refused = metric(&server, "pedcast_requests_total{route=\"/v2/models/{name}/infer\",model=\"none\",status=\"400\",transport=\"http\"}");
-    assert!(refused >= 4.0, "{refused}");
-    assert!(metric(&server, "pedcast_inference_seconds_count{model=\"linear\"}") >= 3.0);
-    // a route of the protocol that is not served is the native 404
-    assert_eq!(get(&server.url("/v2/models/linear/config")).0, 404);
 }
 
 fn rt() -> tokio::runtime::Runtime {
@@ -192,26 +111,112 @@ fn raw_tensors_take_the_prediction_places_of_scenes() {
     assert!(grpc_requests("none", "ResourceExhausted") >= 1.0);
 }
 
-#[test]
-fn api_keys_guard_the_protocol_but_not_its_rest_health_probes() {
-    let dir = tempfile::tempdir().unwrap();
-    let keys = dir.path().join("keys");
-    std::fs::write(&keys, "k-one\n").unwrap();
-    let server = Local::start(&["--api-keys-file", keys.to_str().unwrap()]);
-    for open in ["/v2/health/live", "/v2/health/ready"] {
-        assert_eq!(get(&server.url(open)).0, 200, "{open}");
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
+
+    #[test]
+    fn tritonclient_lists_describes_and_runs_every_shipped_model_as_onnxruntime_does() {
+        let server = Local::start(&[]);
+        let started = Instant::now();
+        let out = Command::new(python())
+            .arg(root().join("tests/v2/check.py"))
+            .args(["--http", &host_port(&server.base), "--grpc", &host_port(&server.grpc), "--models"])
+            .arg(root().join("models"))
+            .output()
+            .expect("run tests/v2/check.py");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        eprintln!("{stdout}{stderr}tests/v2/check.py: {:.1} s", started.elapsed().as_secs_f64());
+        assert!(out.status.success(), "tritonclient against pedcast failed:\n{stdout}\n{stderr}");
+        let models = shipped_models();
+        for m in &models {
+            assert!(stdout.lines().any(|l| l.starts_with(&format!("{m}: ")) && l.contains("equal to onnxruntime")), "{m} was not checked:\n{stdout}");
+        }
+        let last: Value = serde_json::from_str(stdout.lines().last().unwrap_or_default()).expect("a JSON summary last");
+        assert_eq!(last, json!({"models": models.len(), "runs": 6 * models.len(), "equal": true}));
     }
-    for keyed in ["/v2", "/v2/models/linear", "/v2/models/linear/ready"] {
-        assert_eq!(get(&server.url(keyed)).0, 401, "{keyed}");
+
+    #[test]
+    fn rest_bodies_tritonclient_cannot_send_are_answered_in_the_protocols_words() {
+        let server = Local::start(&[]);
+        let url = server.url("/v2/models/linear/infer");
+        // nested data is row-major like flat data: the same answer
+        let flat = json!({"inputs": inputs(2, 3), "outputs": [{"name": "pred"}]});
+        let mut nested = flat.clone();
+        nested["inputs"][0]["data"] = json!(flat["inputs"][0]["data"].as_array().unwrap().chunks(2).map(|c| c.to_vec()).collect::<Vec<_>>());
+        let (s1, _, a) = post_raw(&url, flat.to_string().into_bytes(), None);
+        let (s2, _, b) = post_raw(&url, nested.to_string().into_bytes(), None);
+        assert_eq!((s1, s2), (200, 200), "{}", String::from_utf8_lossy(&b));
+        let (a, b): (Value, Value) = (serde_json::from_slice(&a).unwrap(), serde_json::from_slice(&b).unwrap());
+        assert_eq!(a["outputs"], b["outputs"]);
+        assert_eq!(a["outputs"][0]["shape"], json!([1, 3, 2, 12, 2]));
+        assert_eq!(a["outputs"][0]["data"].as_array().unwrap().len(), 3 * 2 * 24);
+
+        // binary tensors whose byte counts do not add up
+        let binary = |size_of_noise: usize, extra: usize| {
+            let mut header = json!({"inputs": inputs(1, 1), "parameters": {"binary_data_output": true}});
+            header["inputs"][4] = json!({"name": "noise", "shape": [1, 1, 1, 24], "datatype": "FP32", "parameters": {"binary_data_size": size_of_noise}});
+            let mut body = header.to_string().into_bytes();
+            let len = body.len();
+            body.extend(vec![0u8; size_of_noise + extra]);
+            (body, len)
+        };
+        let (body, len) = binary(96, 0);
+        let (s, h, answer) = post_raw(&url, body, Some(len));
+        assert_eq!(s, 200, "{}", String::from_utf8_lossy(&answer));
+        let header_len: usize = h["inference-header-content-length"].to_str().unwrap().parse().unwrap();
+        let head: Value = serde_json::from_slice(&answer[..header_len]).unwrap();
+        assert_eq!(head["outputs"][0]["parameters"]["binary_data_size"], 24 * 4);
+        assert_eq!(answer.len() - header_len, 24 * 4);
+        let (body, len) = binary(92, 0);
+        let (s, _, answer) = post_raw(&url, body, Some(len));
+        assert_eq!((s, error_of(&answer).as_str()), (400, "input noise: has 92 bytes; its shape [1, 1, 1, 24] needs 96 (FP32, 4 bytes each, little-endian)"));
+        let (body, len) = binary(96, 4);
+        let (s, _, answer) = post_raw(&url, body, Some(len));
+        assert_eq!(s, 400);
+        assert!(error_of(&answer).contains("4 binary bytes after the tensors"), "{}", error_of(&answer));
+        let (body, _) = binary(96, 0);
+        let n = body.len();
+        let (s, _, answer) = post_raw(&url, body, Some(n + 1));
+        assert_eq!(s, 400);
+        assert!(error_of(&answer).contains("more than the"), "{}", error_of(&answer));
+        let (body, _) = binary(96, 0);
+        let (s, _, answer) = post_raw(&url, body, None);
+        assert_eq!(s, 400, "binary bytes without the header are not JSON");
+        assert!(error_of(&answer).contains("not valid JSON"), "{}", error_of(&answer));
+
+        // the request counts in the metrics like any other, under its route and model
+        let ok = metric(&server, "pedcast_requests_total{route=\"/v2/models/{name}/infer\",model=\"linear\",status=\"200\",transport=\"http\"}");
+        assert!(ok >= 3.0, "{ok}");
+        let refused = metric(&server, "pedcast_requests_total{route=\"/v2/models/{name}/infer\",model=\"none\",status=\"400\",transport=\"http\"}");
+        assert!(refused >= 4.0, "{refused}");
+        assert!(metric(&server, "pedcast_inference_seconds_count{model=\"linear\"}") >= 3.0);
+        // a route of the protocol that is not served is the native 404
+        assert_eq!(get(&server.url("/v2/models/linear/config")).0, 404);
     }
-    let with_key = client().get(server.url("/v2/models/linear")).header("authorization", "Bearer k-one").send().unwrap();
-    assert_eq!(with_key.status(), 200);
-    let rt = rt();
-    let mut grpc = rt.block_on(GrpcInferenceServiceClient::connect(server.grpc.clone())).expect("connect");
-    let e = rt.block_on(grpc.server_live(pb::ServerLiveRequest {})).expect_err("no key");
-    assert_eq!(e.code(), Code::Unauthenticated);
-    let mut req = tonic::Request::new(pb::ModelMetadataRequest { name: "linear".into(), version: String::new() });
-    req.metadata_mut().insert("authorization", "Bearer k-one".parse().unwrap());
-    let meta = rt.block_on(grpc.model_metadata(req)).expect("with the key").into_inner();
-    assert_eq!(meta.inputs.len(), 5);
+
+    #[test]
+    fn api_keys_guard_the_protocol_but_not_its_rest_health_probes() {
+        let dir = tempfile::tempdir().unwrap();
+        let keys = dir.path().join("keys");
+        std::fs::write(&keys, "k-one\n").unwrap();
+        let server = Local::start(&["--api-keys-file", keys.to_str().unwrap()]);
+        for open in ["/v2/health/live", "/v2/health/ready"] {
+            assert_eq!(get(&server.url(open)).0, 200, "{open}");
+        }
+        for keyed in ["/v2", "/v2/models/linear", "/v2/models/linear/ready"] {
+            assert_eq!(get(&server.url(keyed)).0, 401, "{keyed}");
+        }
+        let with_key = client().get(server.url("/v2/models/linear")).header("authorization", "Bearer k-one").send().unwrap();
+        assert_eq!(with_key.status(), 200);
+        let rt = rt();
+        let mut grpc = rt.block_on(GrpcInferenceServiceClient::connect(server.grpc.clone())).expect("connect");
+        let e = rt.block_on(grpc.server_live(pb::ServerLiveRequest {})).expect_err("no key");
+        assert_eq!(e.code(), Code::Unauthenticated);
+        let mut req = tonic::Request::new(pb::ModelMetadataRequest { name: "linear".into(), version: String::new() });
+        req.metadata_mut().insert("authorization", "Bearer k-one".parse().unwrap());
+        let meta = rt.block_on(grpc.model_metadata(req)).expect("with the key").into_inner();
+        assert_eq!(meta.inputs.len(), 5);
+    }
 }

@@ -14,60 +14,6 @@ use serde_json::{json, Value};
 // ------------------------------------------------------------------------------------------------ /v1/synth
 
 #[test]
-fn synth_serves_the_scene_pedcast_synth_writes() {
-    let server = Local::start(&[]);
-    let (status, body, headers) = get(&server.url("/v1/synth?pedestrians=12&vehicles=6&seed=1"));
-    assert_eq!(status, 200, "{body}");
-    assert_eq!(headers["content-type"], "application/json");
-    // examples/typical.json is `pedcast synth --pedestrians 12 --vehicles 6 --seed 1`
-    let typical = std::fs::read_to_string(common::root().join("examples/typical.json")).unwrap();
-    assert_eq!(body, typical.trim_end());
-    assert_schema(&serde_json::from_str(&body).unwrap(), "PredictRequest");
-
-    let query = "pedestrians=3&vehicles=2&seed=5&hz=10&history_s=7.6&t0=50&num_samples=4";
-    let out = Command::new(common::bin())
-        .args(["synth", "--pedestrians", "3", "--vehicles", "2", "--seed", "5", "--hz", "10", "--history-s", "7.6", "--t0", "50", "--num-samples", "4"])
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    let (status, body, _) = get(&server.url(&format!("/v1/synth?{query}")));
-    assert_eq!(status, 200, "{body}");
-    assert_eq!(body, String::from_utf8(out.stdout).unwrap().trim_end());
-    let scene: Value = serde_json::from_str(&body).unwrap();
-    assert_eq!(scene["frames"].as_array().unwrap().len(), 77);
-    let (status, forecast, _) = post(&server.url("/v1/predict"), body);
-    assert_eq!(status, 200, "{forecast}");
-    assert_eq!(forecast["pedestrians"].as_array().unwrap().len(), 3);
-}
-
-#[test]
-fn synth_refuses_what_the_server_would_refuse_with_the_api_errors() {
-    let server = Local::start(&["--max-pedestrians", "5", "--max-vehicles", "4", "--max-frames", "50", "--max-body-bytes", "20000"]);
-    let check = |query: &str, want_status: u16, want_code: &str, want_path: &str| {
-        let (status, text, _) = get(&server.url(&format!("/v1/synth?{query}")));
-        let body: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{query}: not JSON ({e}): {text}"));
-        assert_error(status, &body, want_status, want_code);
-        if !want_path.is_empty() {
-            assert_eq!(body["error"]["details"][0]["path"], want_path, "{query}: {body}");
-        }
-    };
-    // the server's own limits, not the defaults
-    check("pedestrians=6", 422, "too_many_pedestrians", "");
-    check("pedestrians=5&vehicles=5", 422, "too_many_vehicles", "");
-    check("pedestrians=2&vehicles=1&hz=10&history_s=5", 422, "too_many_frames", "frames");
-    check("pedestrians=5&vehicles=4&hz=10&history_s=4.8", 422, "parameter_out_of_range", "scene");
-    check("pedestrians=2&hz=0", 422, "parameter_out_of_range", "hz");
-    check("pedestrians=2&hz=NaN", 422, "parameter_out_of_range", "hz");
-    check("pedestrians=2&history_s=1e9", 422, "parameter_out_of_range", "history_s");
-    check("pedestrians=2&num_samples=0", 422, "num_samples_out_of_range", "num_samples");
-    check("pedestrians=many", 400, "invalid_request", "pedestrians");
-    check("seed=-1", 400, "invalid_request", "seed");
-    check("colour=red", 400, "invalid_request", "colour");
-    let (status, _, _) = get(&server.url("/v1/synth?pedestrians=5&vehicles=4"));
-    assert_eq!(status, 200);
-}
-
-#[test]
 fn synth_is_admitted_like_the_prediction_routes() {
     let server = Server::start(&["--max-in-flight", "1", "--pool-size", "1"]);
     let _busy = hold_a_place(&server);
@@ -76,19 +22,6 @@ fn synth_is_admitted_like_the_prediction_routes() {
     assert_eq!(headers["retry-after"], "1");
     // the page itself is not a prediction route
     assert_eq!(get(&server.url("/")).0, 200);
-}
-
-#[test]
-fn the_page_is_self_contained() {
-    let server = Local::start(&[]);
-    let (status, page, headers) = get(&server.url("/"));
-    assert_eq!(status, 200);
-    assert_eq!(headers["content-type"], "text/html; charset=utf-8");
-    let csp = headers["content-security-policy"].to_str().unwrap();
-    assert!(csp.starts_with("default-src 'none'") && csp.contains("connect-src 'self'"), "{csp}");
-    // The only absolute URL is the SVG namespace, which is a name, not a fetch.
-    assert_eq!(page.matches("://").count(), page.matches("http://www.w3.org/2000/svg").count());
-    assert!(page.contains("\"crowded\":{\"num_samples\""));
 }
 
 // ------------------------------------------------------------------------------------------------ WebDriver
@@ -315,228 +248,303 @@ fn last_point(d: &str) -> [f64; 2] {
     [it.next().unwrap(), it.next().unwrap()]
 }
 
-#[test]
-fn the_viewer_predicts_and_draws_scenes_in_chromium() {
-    let server = Local::start(&[]);
-    let browser = Browser::start();
-    let started = Instant::now();
-    browser.goto(&server.url("/"));
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
 
-    // The page opens on examples/typical.json and predicts it with the default model.
-    let mut n = browser.wait_predicted(0);
-    let models: Value = serde_json::from_str(&get(&server.url("/v1/models")).1).unwrap();
-    let names: Vec<&str> = models["models"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
-    let options = browser.js("return [...document.querySelectorAll('#model-a option')].map(o => o.value)", json!([]));
-    assert_eq!(options, json!(names));
-    assert_eq!(browser.js("return document.getElementById('model-a').value", json!([])), models["default"]);
-    let description =
-        models["models"].as_array().unwrap().iter().find(|m| m["name"] == models["default"]).unwrap()["description"].as_str().unwrap().to_string();
-    assert!(browser.text("#model-a-desc").contains(&description));
-    let typical = std::fs::read_to_string(common::root().join("examples/typical.json")).unwrap();
-    let (_, want, _) = post(&server.url("/v1/predict"), typical.clone());
-    let peds = want["pedestrians"].as_array().unwrap();
-    assert_eq!(browser.count("#layer-samples path.sample"), peds.len() * 20);
-    assert_eq!(browser.count("#layer-means path.mean"), peds.len());
-    assert_eq!(browser.count("#layer-vehicles .veh-box"), 6);
-    assert_eq!(browser.count("#layer-agents circle.ped"), 12);
-    // what is drawn is what the API answered: the mean of the first pedestrian ends where the API says
-    let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
-    let end = last_point(d.as_str().unwrap());
-    let api_end = &peds[0]["mean"][11];
-    assert!((end[0] - api_end[0].as_f64().unwrap()).abs() < 1e-9 && (end[1] - api_end[1].as_f64().unwrap()).abs() < 1e-9, "{end:?} vs {api_end}");
-    let px_per_m = || {
-        let b = browser.js("const b = document.getElementById('scalebar').dataset; return [Number(b.metres), Number(b.pixels)]", json!([]));
-        let (m, px) = (b[0].as_f64().unwrap(), b[1].as_f64().unwrap());
-        assert!(m > 0.0 && px > 20.0, "{b}");
-        px / m
-    };
-    // Equal axes, y up, and the scale bar says the scale.
-    let v = browser.view();
-    assert!(v[0] > 0.0 && (v[0] + v[1]).abs() < 1e-9, "{v:?}");
-    assert!((px_per_m() - v[0]).abs() < 1e-6 * v[0], "{} vs {v:?}", px_per_m());
-    // Zoom with the wheel, pan by dragging, fit again with the button.
-    let view = browser.find("#view");
-    browser.actions(json!({"type": "wheel", "id": "wheel", "actions": [{"type": "scroll", "origin": { ELEMENT: view }, "x": 0, "y": 0, "deltaX": 0, "deltaY": -300, "duration": 0}]}));
-    let zoomed = browser.view();
-    assert!(zoomed[0] > 1.2 * v[0], "{zoomed:?} vs {v:?}");
-    assert!((px_per_m() - zoomed[0]).abs() < 1e-6 * zoomed[0]);
-    browser.actions(json!({"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": [
-        {"type": "pointerMove", "origin": { ELEMENT: view }, "x": 0, "y": 0, "duration": 0},
-        {"type": "pointerDown", "button": 0},
-        {"type": "pointerMove", "origin": "pointer", "x": 120, "y": 40, "duration": 100},
-        {"type": "pointerUp", "button": 0}]}));
-    let panned = browser.view();
-    assert!((panned[2] - zoomed[2] - 120.0).abs() < 2.0 && (panned[3] - zoomed[3] - 40.0).abs() < 2.0, "{panned:?} vs {zoomed:?}");
-    browser.click("#fit");
-    assert!((browser.view()[0] - v[0]).abs() < 1e-6 * v[0]);
+    #[test]
+    fn synth_serves_the_scene_pedcast_synth_writes() {
+        let server = Local::start(&[]);
+        let (status, body, headers) = get(&server.url("/v1/synth?pedestrians=12&vehicles=6&seed=1"));
+        assert_eq!(status, 200, "{body}");
+        assert_eq!(headers["content-type"], "application/json");
+        // examples/typical.json is `pedcast synth --pedestrians 12 --vehicles 6 --seed 1`
+        let typical = std::fs::read_to_string(common::root().join("examples/typical.json")).unwrap();
+        assert_eq!(body, typical.trim_end());
+        assert_schema(&serde_json::from_str(&body).unwrap(), "PredictRequest");
 
-    // From here on every prediction is the click's own.
-    browser.click("#auto");
-    browser.click("#example option[value='typical-10hz']");
-    browser.type_into("#num-samples", "5");
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    assert_eq!(browser.count("#layer-samples path.sample"), 12 * 5);
-
-    // A synthetic recording of 7.6 s: the page sends the first 2.8 s and draws the rest as the true future;
-    // two models overlaid.
-    browser.click("#synth");
-    browser.wait_for("the synthetic scene", "return document.getElementById('scene-info').textContent.includes('over 7.6 s')");
-    browser.click("#model-b option[value='linear']");
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    assert!(browser.text("#status").contains("t0 995.2"), "{}", browser.text("#status"));
-    assert_eq!(browser.count("#layer-samples path.sample.m-a"), 12 * 20);
-    assert_eq!(browser.count("#layer-samples path.sample.m-b[data-model='linear']"), 12 * 20);
-    assert_eq!(browser.count("#layer-truth path.truth"), 12);
-    assert_eq!(browser.count("#results td.ade"), 2);
-    let (_, synth, _) = get(&server.url("/v1/synth?pedestrians=12&vehicles=6&seed=1&hz=2.5&history_s=7.6"));
-    let mut sent: Value = serde_json::from_str(&synth).unwrap();
-    sent["frames"].as_array_mut().unwrap().truncate(8);
-    let (_, api, _) = post(&server.url("/v1/predict"), sent.to_string());
-    assert_eq!(api["t0"], json!(995.2));
-
-    // Hovering a pedestrian highlights its samples of both models, and only those.
-    browser.hover("#layer-agents circle.ped[data-ped='3']");
-    assert_eq!(browser.count("#layer-samples path.sample.hl"), 2 * 20);
-    assert_eq!(browser.count("#layer-samples path.sample.hl[data-ped='3']"), 2 * 20);
-    assert!(browser.text("#tooltip").contains("ped-3"), "{}", browser.text("#tooltip"));
-    std::fs::write(artifacts().join("viewer-hover.png"), browser.screenshot()).unwrap();
-    browser.hover("#toolbar");
-    assert_eq!(browser.count("#layer-samples path.sample.hl"), 0);
-
-    // The horizon slider cuts every sample at its step (t0 point + k steps).
-    browser.js("const h = document.getElementById('horizon'); h.value = 3; h.dispatchEvent(new Event('input'))", json!([]));
-    let d = browser.js("return document.querySelector('#layer-samples path.sample').getAttribute('d')", json!([]));
-    assert_eq!(d.as_str().unwrap().matches('L').count(), 3, "{d}");
-    browser.js("const h = document.getElementById('horizon'); h.value = 12; h.dispatchEvent(new Event('input'))", json!([]));
-    // Play animates the horizon from t0 on, a step per 0.4 s; vehicles of the recording move along.
-    browser.click("#play");
-    browser.wait_for("the animation", "return ['2', '3'].includes(document.getElementById('horizon').value)");
-    assert!(browser.count("#layer-vehicles .veh-ghost") > 0);
-    browser.click("#play");
-    let k = browser.js("return Number(document.getElementById('horizon').value)", json!([])).as_u64().unwrap();
-    let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
-    assert_eq!(d.as_str().unwrap().matches('L').count() as u64, k, "{d}");
-    browser.js("const h = document.getElementById('horizon'); h.value = 12; h.dispatchEvent(new Event('input'))", json!([]));
-
-    // The screenshot shows the scene, with both models' colours in it.
-    browser.js("document.getElementById('panel').scrollTop = 0", json!([]));
-    let png = browser.screenshot();
-    let shot = artifacts().join("viewer.png");
-    std::fs::write(&shot, &png).unwrap();
-    if let Some(copy) = std::env::var_os("PEDCAST_VIEWER_SCREENSHOT") {
-        std::fs::write(Path::new(&copy), &png).unwrap();
+        let query = "pedestrians=3&vehicles=2&seed=5&hz=10&history_s=7.6&t0=50&num_samples=4";
+        let out = Command::new(common::bin())
+            .args(["synth", "--pedestrians", "3", "--vehicles", "2", "--seed", "5", "--hz", "10", "--history-s", "7.6", "--t0", "50", "--num-samples", "4"])
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        let (status, body, _) = get(&server.url(&format!("/v1/synth?{query}")));
+        assert_eq!(status, 200, "{body}");
+        assert_eq!(body, String::from_utf8(out.stdout).unwrap().trim_end());
+        let scene: Value = serde_json::from_str(&body).unwrap();
+        assert_eq!(scene["frames"].as_array().unwrap().len(), 77);
+        let (status, forecast, _) = post(&server.url("/v1/predict"), body);
+        assert_eq!(status, 200, "{forecast}");
+        assert_eq!(forecast["pedestrians"].as_array().unwrap().len(), 3);
     }
-    let (px, width) = decode_png(&png);
-    assert!(width >= 1000, "{width}");
-    let mut colours: Vec<[u8; 3]> = px.clone();
-    colours.sort();
-    colours.dedup();
-    assert!(colours.len() > 200, "{} colours: blank? {}", colours.len(), shot.display());
-    let blue = px.iter().filter(|p| near(**p, 0x1c64c8, 40)).count();
-    let orange = px.iter().filter(|p| near(**p, 0xe8590c, 40)).count();
-    assert!(blue > 200 && orange > 200, "model colours: {blue} blue, {orange} orange pixels in {}", shot.display());
 
-    // The crowded example: 150 pedestrians, 40 vehicles, 2 models.
-    browser.click("#example option[value='crowded']");
-    let drawing = Instant::now();
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    eprintln!("crowded scene, 2 models: predicted and drawn in {:?}; the page says: {}", drawing.elapsed(), browser.text("#status"));
-    let crowded: Value = serde_json::from_str(&std::fs::read_to_string(common::root().join("examples/crowded.json")).unwrap()).unwrap();
-    let (_, want, _) = post(&server.url("/v1/predict"), crowded.to_string());
-    assert_eq!(browser.count("#layer-samples path.sample"), 2 * 20 * want["pedestrians"].as_array().unwrap().len());
-    assert_eq!(browser.count("#skipped li"), want["skipped"].as_array().unwrap().len());
-    std::fs::write(artifacts().join("viewer-crowded.png"), browser.screenshot()).unwrap();
+    #[test]
+    fn synth_refuses_what_the_server_would_refuse_with_the_api_errors() {
+        let server = Local::start(&["--max-pedestrians", "5", "--max-vehicles", "4", "--max-frames", "50", "--max-body-bytes", "20000"]);
+        let check = |query: &str, want_status: u16, want_code: &str, want_path: &str| {
+            let (status, text, _) = get(&server.url(&format!("/v1/synth?{query}")));
+            let body: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{query}: not JSON ({e}): {text}"));
+            assert_error(status, &body, want_status, want_code);
+            if !want_path.is_empty() {
+                assert_eq!(body["error"]["details"][0]["path"], want_path, "{query}: {body}");
+            }
+        };
+        // the server's own limits, not the defaults
+        check("pedestrians=6", 422, "too_many_pedestrians", "");
+        check("pedestrians=5&vehicles=5", 422, "too_many_vehicles", "");
+        check("pedestrians=2&vehicles=1&hz=10&history_s=5", 422, "too_many_frames", "frames");
+        check("pedestrians=5&vehicles=4&hz=10&history_s=4.8", 422, "parameter_out_of_range", "scene");
+        check("pedestrians=2&hz=0", 422, "parameter_out_of_range", "hz");
+        check("pedestrians=2&hz=NaN", 422, "parameter_out_of_range", "hz");
+        check("pedestrians=2&history_s=1e9", 422, "parameter_out_of_range", "history_s");
+        check("pedestrians=2&num_samples=0", 422, "num_samples_out_of_range", "num_samples");
+        check("pedestrians=many", 400, "invalid_request", "pedestrians");
+        check("seed=-1", 400, "invalid_request", "seed");
+        check("colour=red", 400, "invalid_request", "colour");
+        let (status, _, _) = get(&server.url("/v1/synth?pedestrians=5&vehicles=4"));
+        assert_eq!(status, 200);
+    }
 
-    // A synthetic scene the server's limits refuse: the error beside the synth form's input.
-    browser.type_into("#synth-pedestrians", "100000");
-    browser.click("#synth");
-    browser.wait_for("the synth error", "return document.getElementById('error').dataset.code === 'too_many_pedestrians'");
-    assert_eq!(browser.js("return document.getElementById('synth-pedestrians').classList.contains('offending')", json!([])), true);
-    assert_eq!(browser.js("return document.getElementById('error').closest('fieldset, section').id", json!([])), "scene-section");
-    browser.type_into("#synth-pedestrians", "12");
+    #[test]
+    fn the_page_is_self_contained() {
+        let server = Local::start(&[]);
+        let (status, page, headers) = get(&server.url("/"));
+        assert_eq!(status, 200);
+        assert_eq!(headers["content-type"], "text/html; charset=utf-8");
+        let csp = headers["content-security-policy"].to_str().unwrap();
+        assert!(csp.starts_with("default-src 'none'") && csp.contains("connect-src 'self'"), "{csp}");
+        // The only absolute URL is the SVG namespace, which is a name, not a fetch.
+        assert_eq!(page.matches("://").count(), page.matches("http://www.w3.org/2000/svg").count());
+        assert!(page.contains("\"crowded\":{\"num_samples\""));
+    }
 
-    // A scene with a coordinate out of range, uploaded as a file: the API's message and path, beside the input,
-    // and the offending value selected in the text.
-    let mut bad: Value = serde_json::from_str(&typical).unwrap();
-    bad["frames"][3]["agents"][2]["x"] = json!(250000.0);
-    let file = artifacts().join("bad-scene.json");
-    std::fs::write(&file, bad.to_string()).unwrap();
-    let input = browser.find("#file");
-    browser.post(&format!("/element/{input}/value"), json!({ "text": file.to_str().unwrap() }));
-    browser.wait_for("the uploaded scene", "return document.getElementById('status').textContent.includes('bad-scene.json')");
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    let (status, api_err, _) = post(&server.url("/v1/predict"), bad.to_string());
-    assert_eq!(status, 422);
-    let error_text = browser.text("#error");
-    assert!(error_text.contains(api_err["error"]["message"].as_str().unwrap()), "{error_text} vs {api_err}");
-    assert!(error_text.contains("frames[3].agents[2].x") && error_text.contains("coordinate_out_of_range"), "{error_text}");
-    assert_eq!(browser.js("return document.getElementById('error').closest('section').id", json!([])), "scene-section");
-    assert_eq!(browser.js("return document.getElementById('scene-text').dataset.selected", json!([])), "250000");
-    assert_eq!(browser.js("return document.body.dataset.state", json!([])), "error");
-    assert_eq!(browser.count("#layer-samples path.sample"), 0);
-    assert_eq!(browser.count("#layer-marks circle.error-mark"), 1);
-    std::fs::write(artifacts().join("viewer-error.png"), browser.screenshot()).unwrap();
+    #[test]
+    fn the_viewer_predicts_and_draws_scenes_in_chromium() {
+        let server = Local::start(&[]);
+        let browser = Browser::start();
+        let started = Instant::now();
+        browser.goto(&server.url("/"));
 
-    // Text that is not JSON goes to the server as it is; its syntax error is shown.
-    browser.type_into("#scene-text", "{\"frames\": [");
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    assert_eq!(browser.js("return document.getElementById('error').dataset.code", json!([])), "malformed_json");
+        // The page opens on examples/typical.json and predicts it with the default model.
+        let mut n = browser.wait_predicted(0);
+        let models: Value = serde_json::from_str(&get(&server.url("/v1/models")).1).unwrap();
+        let names: Vec<&str> = models["models"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+        let options = browser.js("return [...document.querySelectorAll('#model-a option')].map(o => o.value)", json!([]));
+        assert_eq!(options, json!(names));
+        assert_eq!(browser.js("return document.getElementById('model-a').value", json!([])), models["default"]);
+        let description =
+            models["models"].as_array().unwrap().iter().find(|m| m["name"] == models["default"]).unwrap()["description"].as_str().unwrap().to_string();
+        assert!(browser.text("#model-a-desc").contains(&description));
+        let typical = std::fs::read_to_string(common::root().join("examples/typical.json")).unwrap();
+        let (_, want, _) = post(&server.url("/v1/predict"), typical.clone());
+        let peds = want["pedestrians"].as_array().unwrap();
+        assert_eq!(browser.count("#layer-samples path.sample"), peds.len() * 20);
+        assert_eq!(browser.count("#layer-means path.mean"), peds.len());
+        assert_eq!(browser.count("#layer-vehicles .veh-box"), 6);
+        assert_eq!(browser.count("#layer-agents circle.ped"), 12);
+        // what is drawn is what the API answered: the mean of the first pedestrian ends where the API says
+        let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
+        let end = last_point(d.as_str().unwrap());
+        let api_end = &peds[0]["mean"][11];
+        assert!((end[0] - api_end[0].as_f64().unwrap()).abs() < 1e-9 && (end[1] - api_end[1].as_f64().unwrap()).abs() < 1e-9, "{end:?} vs {api_end}");
+        let px_per_m = || {
+            let b = browser.js("const b = document.getElementById('scalebar').dataset; return [Number(b.metres), Number(b.pixels)]", json!([]));
+            let (m, px) = (b[0].as_f64().unwrap(), b[1].as_f64().unwrap());
+            assert!(m > 0.0 && px > 20.0, "{b}");
+            px / m
+        };
+        // Equal axes, y up, and the scale bar says the scale.
+        let v = browser.view();
+        assert!(v[0] > 0.0 && (v[0] + v[1]).abs() < 1e-9, "{v:?}");
+        assert!((px_per_m() - v[0]).abs() < 1e-6 * v[0], "{} vs {v:?}", px_per_m());
+        // Zoom with the wheel, pan by dragging, fit again with the button.
+        let view = browser.find("#view");
+        browser.actions(json!({"type": "wheel", "id": "wheel", "actions": [{"type": "scroll", "origin": { ELEMENT: view }, "x": 0, "y": 0, "deltaX": 0, "deltaY": -300, "duration": 0}]}));
+        let zoomed = browser.view();
+        assert!(zoomed[0] > 1.2 * v[0], "{zoomed:?} vs {v:?}");
+        assert!((px_per_m() - zoomed[0]).abs() < 1e-6 * zoomed[0]);
+        browser.actions(json!({"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": [
+            {"type": "pointerMove", "origin": { ELEMENT: view }, "x": 0, "y": 0, "duration": 0},
+            {"type": "pointerDown", "button": 0},
+            {"type": "pointerMove", "origin": "pointer", "x": 120, "y": 40, "duration": 100},
+            {"type": "pointerUp", "button": 0}]}));
+        let panned = browser.view();
+        assert!((panned[2] - zoomed[2] - 120.0).abs() < 2.0 && (panned[3] - zoomed[3] - 40.0).abs() < 2.0, "{panned:?} vs {zoomed:?}");
+        browser.click("#fit");
+        assert!((browser.view()[0] - v[0]).abs() < 1e-6 * v[0]);
 
-    // Pasted text; agents the API skips are listed with their reason and marked on the map.
-    let small = json!({"frames": [
-        {"t": 0.0, "agents": [{"id": "a", "type": "pedestrian", "x": 0.0, "y": 0.0}, {"id": 9, "type": "vehicle", "x": -20.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 5.0, "y": -5.0}]},
-        {"t": 1.4, "agents": [{"id": "a", "type": "pedestrian", "x": 1.8, "y": 0.1}, {"id": 9, "type": "vehicle", "x": -6.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 7.0, "y": -5.0}]},
-        {"t": 2.8, "agents": [{"id": "a", "type": "pedestrian", "x": 3.6, "y": 0.2}, {"id": 9, "type": "vehicle", "x": 8.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 9.0, "y": -5.0}]}]});
-    browser.type_into("#scene-text", &small.to_string());
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    assert_eq!(browser.count("#skipped li[data-reason='unsupported_type']"), 1);
-    assert!(browser.text("#skipped").contains("c (cyclist)"), "{}", browser.text("#skipped"));
-    assert_eq!(browser.count("#layer-agents .skipped-mark"), 1);
-    assert_eq!(browser.count("#layer-samples path.sample"), 2 * 20);
+        // From here on every prediction is the click's own.
+        browser.click("#auto");
+        browser.click("#example option[value='typical-10hz']");
+        browser.type_into("#num-samples", "5");
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        assert_eq!(browser.count("#layer-samples path.sample"), 12 * 5);
 
-    // A file dropped on the page is loaded like an upload.
-    browser.js(
-        "const dt = new DataTransfer(); dt.items.add(new File([arguments[0]], 'dropped.json', {type: 'application/json'}));
-         document.getElementById('stage').dispatchEvent(new DragEvent('drop', {dataTransfer: dt, bubbles: true, cancelable: true}))",
-        json!([typical]),
-    );
-    browser.wait_for("the dropped scene", "return document.getElementById('status').textContent.includes('dropped.json')");
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    assert_eq!(browser.count("#layer-samples path.sample"), 2 * 12 * 20);
+        // A synthetic recording of 7.6 s: the page sends the first 2.8 s and draws the rest as the true future;
+        // two models overlaid.
+        browser.click("#synth");
+        browser.wait_for("the synthetic scene", "return document.getElementById('scene-info').textContent.includes('over 7.6 s')");
+        browser.click("#model-b option[value='linear']");
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        assert!(browser.text("#status").contains("t0 995.2"), "{}", browser.text("#status"));
+        assert_eq!(browser.count("#layer-samples path.sample.m-a"), 12 * 20);
+        assert_eq!(browser.count("#layer-samples path.sample.m-b[data-model='linear']"), 12 * 20);
+        assert_eq!(browser.count("#layer-truth path.truth"), 12);
+        assert_eq!(browser.count("#results td.ade"), 2);
+        let (_, synth, _) = get(&server.url("/v1/synth?pedestrians=12&vehicles=6&seed=1&hz=2.5&history_s=7.6"));
+        let mut sent: Value = serde_json::from_str(&synth).unwrap();
+        sent["frames"].as_array_mut().unwrap().truncate(8);
+        let (_, api, _) = post(&server.url("/v1/predict"), sent.to_string());
+        assert_eq!(api["t0"], json!(995.2));
 
-    // Seeds are u64: the page sends the digits as typed, beyond JavaScript's 2^53.
-    browser.click("#model-b option[value='']");
-    browser.type_into("#seed", "18446744073709551615");
-    browser.click("#predict");
-    n = browser.wait_predicted(n);
-    assert!(browser.text("#status").contains("seed 18446744073709551615"), "{}", browser.text("#status"));
-    let mut seeded: Value = serde_json::from_str(&typical).unwrap();
-    seeded["seed"] = json!(u64::MAX);
-    let (_, want, _) = post(&server.url("/v1/predict"), seeded.to_string());
-    let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
-    let end = last_point(d.as_str().unwrap());
-    assert!((end[0] - want["pedestrians"][0]["mean"][11][0].as_f64().unwrap()).abs() < 1e-9, "{end:?} vs {}", want["pedestrians"][0]["mean"][11]);
-    assert_eq!(browser.count("#layer-samples path.sample"), 12 * 20);
+        // Hovering a pedestrian highlights its samples of both models, and only those.
+        browser.hover("#layer-agents circle.ped[data-ped='3']");
+        assert_eq!(browser.count("#layer-samples path.sample.hl"), 2 * 20);
+        assert_eq!(browser.count("#layer-samples path.sample.hl[data-ped='3']"), 2 * 20);
+        assert!(browser.text("#tooltip").contains("ped-3"), "{}", browser.text("#tooltip"));
+        std::fs::write(artifacts().join("viewer-hover.png"), browser.screenshot()).unwrap();
+        browser.hover("#toolbar");
+        assert_eq!(browser.count("#layer-samples path.sample.hl"), 0);
 
-    // An error in a control is shown beside that control.
-    browser.click("#example option[value='typical']");
-    browser.type_into("#num-samples", "500");
-    browser.click("#predict");
-    browser.wait_predicted(n);
-    assert_eq!(browser.js("return document.getElementById('error').dataset.code", json!([])), "num_samples_out_of_range");
-    assert_eq!(browser.js("return document.getElementById('num-samples').classList.contains('offending')", json!([])), true);
-    assert!(browser.text("#error").contains("num_samples"));
-    assert_eq!(browser.js("return document.getElementById('error').previousElementSibling.contains(document.getElementById('num-samples'))", json!([])), true);
+        // The horizon slider cuts every sample at its step (t0 point + k steps).
+        browser.js("const h = document.getElementById('horizon'); h.value = 3; h.dispatchEvent(new Event('input'))", json!([]));
+        let d = browser.js("return document.querySelector('#layer-samples path.sample').getAttribute('d')", json!([]));
+        assert_eq!(d.as_str().unwrap().matches('L').count(), 3, "{d}");
+        browser.js("const h = document.getElementById('horizon'); h.value = 12; h.dispatchEvent(new Event('input'))", json!([]));
+        // Play animates the horizon from t0 on, a step per 0.4 s; vehicles of the recording move along.
+        browser.click("#play");
+        browser.wait_for("the animation", "return ['2', '3'].includes(document.getElementById('horizon').value)");
+        assert!(browser.count("#layer-vehicles .veh-ghost") > 0);
+        browser.click("#play");
+        let k = browser.js("return Number(document.getElementById('horizon').value)", json!([])).as_u64().unwrap();
+        let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
+        assert_eq!(d.as_str().unwrap().matches('L').count() as u64, k, "{d}");
+        browser.js("const h = document.getElementById('horizon'); h.value = 12; h.dispatchEvent(new Event('input'))", json!([]));
 
-    assert_eq!(browser.js("return document.body.dataset.bugs || '0'", json!([])), "0", "script errors in the page");
-    eprintln!("the browser steps took {:?}", started.elapsed());
-    // About 15 s on an idle machine; the bound keeps a hang from running for the 20 s of every wait in turn.
-    assert!(started.elapsed() < Duration::from_secs(90), "took {:?}", started.elapsed());
+        // The screenshot shows the scene, with both models' colours in it.
+        browser.js("document.getElementById('panel').scrollTop = 0", json!([]));
+        let png = browser.screenshot();
+        let shot = artifacts().join("viewer.png");
+        std::fs::write(&shot, &png).unwrap();
+        if let Some(copy) = std::env::var_os("PEDCAST_VIEWER_SCREENSHOT") {
+            std::fs::write(Path::new(&copy), &png).unwrap();
+        }
+        let (px, width) = decode_png(&png);
+        assert!(width >= 1000, "{width}");
+        let mut colours: Vec<[u8; 3]> = px.clone();
+        colours.sort();
+        colours.dedup();
+        assert!(colours.len() > 200, "{} colours: blank? {}", colours.len(), shot.display());
+        let blue = px.iter().filter(|p| near(**p, 0x1c64c8, 40)).count();
+        let orange = px.iter().filter(|p| near(**p, 0xe8590c, 40)).count();
+        assert!(blue > 200 && orange > 200, "model colours: {blue} blue, {orange} orange pixels in {}", shot.display());
+
+        // The crowded example: 150 pedestrians, 40 vehicles, 2 models.
+        browser.click("#example option[value='crowded']");
+        let drawing = Instant::now();
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        eprintln!("crowded scene, 2 models: predicted and drawn in {:?}; the page says: {}", drawing.elapsed(), browser.text("#status"));
+        let crowded: Value = serde_json::from_str(&std::fs::read_to_string(common::root().join("examples/crowded.json")).unwrap()).unwrap();
+        let (_, want, _) = post(&server.url("/v1/predict"), crowded.to_string());
+        assert_eq!(browser.count("#layer-samples path.sample"), 2 * 20 * want["pedestrians"].as_array().unwrap().len());
+        assert_eq!(browser.count("#skipped li"), want["skipped"].as_array().unwrap().len());
+        std::fs::write(artifacts().join("viewer-crowded.png"), browser.screenshot()).unwrap();
+
+        // A synthetic scene the server's limits refuse: the error beside the synth form's input.
+        browser.type_into("#synth-pedestrians", "100000");
+        browser.click("#synth");
+        browser.wait_for("the synth error", "return document.getElementById('error').dataset.code === 'too_many_pedestrians'");
+        assert_eq!(browser.js("return document.getElementById('synth-pedestrians').classList.contains('offending')", json!([])), true);
+        assert_eq!(browser.js("return document.getElementById('error').closest('fieldset, section').id", json!([])), "scene-section");
+        browser.type_into("#synth-pedestrians", "12");
+
+        // A scene with a coordinate out of range, uploaded as a file: the API's message and path, beside the input,
+        // and the offending value selected in the text.
+        let mut bad: Value = serde_json::from_str(&typical).unwrap();
+        bad["frames"][3]["agents"][2]["x"] = json!(250000.0);
+        let file = artifacts().join("bad-scene.json");
+        std::fs::write(&file, bad.to_string()).unwrap();
+        let input = browser.find("#file");
+        browser.post(&format!("/element/{input}/value"), json!({ "text": file.to_str().unwrap() }));
+        browser.wait_for("the uploaded scene", "return document.getElementById('status').textContent.includes('bad-scene.json')");
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        let (status, api_err, _) = post(&server.url("/v1/predict"), bad.to_string());
+        assert_eq!(status, 422);
+        let error_text = browser.text("#error");
+        assert!(error_text.contains(api_err["error"]["message"].as_str().unwrap()), "{error_text} vs {api_err}");
+        assert!(error_text.contains("frames[3].agents[2].x") && error_text.contains("coordinate_out_of_range"), "{error_text}");
+        assert_eq!(browser.js("return document.getElementById('error').closest('section').id", json!([])), "scene-section");
+        assert_eq!(browser.js("return document.getElementById('scene-text').dataset.selected", json!([])), "250000");
+        assert_eq!(browser.js("return document.body.dataset.state", json!([])), "error");
+        assert_eq!(browser.count("#layer-samples path.sample"), 0);
+        assert_eq!(browser.count("#layer-marks circle.error-mark"), 1);
+        std::fs::write(artifacts().join("viewer-error.png"), browser.screenshot()).unwrap();
+
+        // Text that is not JSON goes to the server as it is; its syntax error is shown.
+        browser.type_into("#scene-text", "{\"frames\": [");
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        assert_eq!(browser.js("return document.getElementById('error').dataset.code", json!([])), "malformed_json");
+
+        // Pasted text; agents the API skips are listed with their reason and marked on the map.
+        let small = json!({"frames": [
+            {"t": 0.0, "agents": [{"id": "a", "type": "pedestrian", "x": 0.0, "y": 0.0}, {"id": 9, "type": "vehicle", "x": -20.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 5.0, "y": -5.0}]},
+            {"t": 1.4, "agents": [{"id": "a", "type": "pedestrian", "x": 1.8, "y": 0.1}, {"id": 9, "type": "vehicle", "x": -6.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 7.0, "y": -5.0}]},
+            {"t": 2.8, "agents": [{"id": "a", "type": "pedestrian", "x": 3.6, "y": 0.2}, {"id": 9, "type": "vehicle", "x": 8.0, "y": 3.0}, {"id": "c", "type": "cyclist", "x": 9.0, "y": -5.0}]}]});
+        browser.type_into("#scene-text", &small.to_string());
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        assert_eq!(browser.count("#skipped li[data-reason='unsupported_type']"), 1);
+        assert!(browser.text("#skipped").contains("c (cyclist)"), "{}", browser.text("#skipped"));
+        assert_eq!(browser.count("#layer-agents .skipped-mark"), 1);
+        assert_eq!(browser.count("#layer-samples path.sample"), 2 * 20);
+
+        // A file dropped on the page is loaded like an upload.
+        browser.js(
+            "const dt = new DataTransfer(); dt.items.add(new File([arguments[0]], 'dropped.json', {type: 'application/json'}));
+             document.getElementById('stage').dispatchEvent(new DragEvent('drop', {dataTransfer: dt, bubbles: true, cancelable: true}))",
+            json!([typical]),
+        );
+        browser.wait_for("the dropped scene", "return document.getElementById('status').textContent.includes('dropped.json')");
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        assert_eq!(browser.count("#layer-samples path.sample"), 2 * 12 * 20);
+
+        // Seeds are u64: the page sends the digits as typed, beyond JavaScript's 2^53.
+        browser.click("#model-b option[value='']");
+        browser.type_into("#seed", "18446744073709551615");
+        browser.click("#predict");
+        n = browser.wait_predicted(n);
+        assert!(browser.text("#status").contains("seed 18446744073709551615"), "{}", browser.text("#status"));
+        let mut seeded: Value = serde_json::from_str(&typical).unwrap();
+        seeded["seed"] = json!(u64::MAX);
+        let (_, want, _) = post(&server.url("/v1/predict"), seeded.to_string());
+        let d = browser.js("return document.querySelector('#layer-means path.mean').getAttribute('d')", json!([]));
+        let end = last_point(d.as_str().unwrap());
+        assert!((end[0] - want["pedestrians"][0]["mean"][11][0].as_f64().unwrap()).abs() < 1e-9, "{end:?} vs {}", want["pedestrians"][0]["mean"][11]);
+        assert_eq!(browser.count("#layer-samples path.sample"), 12 * 20);
+
+        // An error in a control is shown beside that control.
+        browser.click("#example option[value='typical']");
+        browser.type_into("#num-samples", "500");
+        browser.click("#predict");
+        browser.wait_predicted(n);
+        assert_eq!(browser.js("return document.getElementById('error').dataset.code", json!([])), "num_samples_out_of_range");
+        assert_eq!(browser.js("return document.getElementById('num-samples').classList.contains('offending')", json!([])), true);
+        assert!(browser.text("#error").contains("num_samples"));
+        assert_eq!(
+            browser.js("return document.getElementById('error').previousElementSibling.contains(document.getElementById('num-samples'))", json!([])),
+            true
+        );
+
+        assert_eq!(browser.js("return document.body.dataset.bugs || '0'", json!([])), "0", "script errors in the page");
+        eprintln!("the browser steps took {:?}", started.elapsed());
+        // About 15 s on an idle machine; the bound keeps a hang from running for the 20 s of every wait in turn.
+        assert!(started.elapsed() < Duration::from_secs(90), "took {:?}", started.elapsed());
+    }
 }
