@@ -24,13 +24,17 @@ command -v wrk >/dev/null || { echo "wrk is missing: apt-get install -y wrk" >&2
 [[ -d "$SHARED" ]] || { echo "no $SHARED (the benchmark scenes)" >&2; exit 1; }
 TICK="$(getconf CLK_TCK)"
 
-one_server() { # label [NAME=VALUE...] -> table rows
+serve() { # port [env...]: the server, with env (NAME=VALUE) in its environment alone; sets BENCH_PID
+    local port=$1; shift
+    if (($#)); then local -x "$@"; fi
+    bench_serve target/release/pedcast /dev/null "$port" 0 --default-model "$MODEL"
+}
+
+one_server() { # label [env...] -> table rows
     local label=$1; shift
     local port pid
-    # The server's environment: the caller's, ORT_DYLIB_PATH (lib-bench.sh) and NAME=VALUE, for this call only.
-    if (($#)); then local -x "$@"; fi
     port="$(bench_free_port)"
-    bench_serve target/release/pedcast /dev/null "$port" 0 --default-model "$MODEL"
+    serve "$port" "$@"
     pid=$BENCH_PID
     bench_wait_ready "http://127.0.0.1:$port/readyz" 60 || true # as before: the runs go on
     local tunables
