@@ -1,3 +1,4 @@
+# shellcheck shell=bash
 # Shared by the scripts under scripts/ (source it): a free port, a pedcast server started (and waited for), the
 # process's memory and CPU time, and wrk's output parsed. Every function prints its result; none exits the caller's
 # shell except `bench_start_pedcast`, which stops the script with the server's log when the server never gets ready.
@@ -27,6 +28,7 @@ bench_serve() {
     local bin=$1 log=$2 http=$3 grpc=$4
     shift 4
     "$bin" serve --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" "$@" >"$log" 2>&1 &
+    # shellcheck disable=SC2034 # read by the scripts that source this
     BENCH_PID=$!
 }
 

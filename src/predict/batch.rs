@@ -61,6 +61,8 @@ impl BatchKey {
 }
 
 /// The scenes waiting for a slot, oldest first. `T` is what a leader needs to run a scene and answer its caller.
+/// Bound: a scene is listed only while it holds a place in the queue (`concurrency + queue_capacity` of them), and
+/// its drop guard unlists it when its caller goes away.
 pub struct Waiting<T> {
     entries: Mutex<Vec<Listed<T>>>,
     next_id: AtomicU64,

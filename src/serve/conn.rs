@@ -51,6 +51,7 @@ pub async fn serve(listener: TcpListener, app: Router, config: ConnConfig, close
         builder = builder.http2_only();
     }
     let builder = Arc::new(builder);
+    // Bound of everything a connection holds (its task, its `Activity`, hyper's buffers): `max_connections` of them.
     let slots = Arc::new(Semaphore::new(config.max_connections.max(1)));
     let (drain_tx, drain_rx) = watch::channel(false);
     let mut close = std::pin::pin!(close);

@@ -27,6 +27,9 @@ impl Drop for InFlight {
 
 /// One request in `pedcast_requests_total` and `pedcast_request_duration_seconds` when dropped: with the status
 /// it was answered with, or `unanswered` (HTTP's 499, gRPC's `Cancelled`) when it was dropped before an answer.
+/// Bound: the recorder keeps one series per label set, and every label comes from a closed set: routes by their
+/// template (`unmatched` for any other path), models by the registry's names (or `none`, `mixed`), statuses by the
+/// transport's codes. A client's own strings never become a label.
 pub struct Recorded {
     transport: &'static str,
     route: Cow<'static, str>,

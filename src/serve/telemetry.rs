@@ -6,7 +6,8 @@
 //! call sites. A request's `traceparent` then only names its trace id in the request's log lines.
 //!
 //! With an endpoint, every span of target `pedcast` at DEBUG or above is exported in batches (the SDK's batch
-//! processor: a thread of its own, a batch every 5 s or 512 spans, `OTEL_BSP_*` variables), with WARN and
+//! processor: a thread of its own, a batch every 5 s or 512 spans, `OTEL_BSP_*` variables; bound: its queue of
+//! 2,048 spans, beyond which spans are dropped, not kept, when the collector is slow or gone), with WARN and
 //! ERROR events as span events; a request's span is the child of the caller's `traceparent` (W3C TraceContext),
 //! else the root of a new trace, and its trace id is in the request's log lines either way. `shutdown`, at the
 //! end of the drain, exports what is left.
