@@ -36,7 +36,7 @@ one_server() { # label [env...] -> table rows
     port="$(bench_free_port)"
     serve "$port" "$@"
     pid=$BENCH_PID
-    bench_wait_ready "http://127.0.0.1:$port/readyz" 60 || true # as before: the runs go on
+    bench_wait_ready "http://127.0.0.1:$port/readyz" 60 || { echo "pedcast ($label) did not get ready on :$port" >&2; exit 1; }
     local tunables
     tunables="$(tr '\0' '\n' <"/proc/$pid/environ" | sed -n 's/^GLIBC_TUNABLES=//p')"
     for scene in crowded typical; do

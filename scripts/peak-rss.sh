@@ -15,7 +15,7 @@ log="$(mktemp)"
 bench_serve target/release/pedcast "$log" "$port" 0 --models-dir "$dir" --default-model "$model"
 pid=$BENCH_PID
 trap 'kill $pid 2>/dev/null; rm -f "$log"' EXIT
-bench_wait_ready "http://127.0.0.1:$port/readyz" 30 || true # as before: wrk runs anyway
+bench_wait_ready "http://127.0.0.1:$port/readyz" 30 || { echo "pedcast did not get ready:" >&2; cat "$log" >&2; exit 1; }
 out="$(BODY=../shared/bench/scenes/crowded.json wrk -t2 -c"${CONNS:-32}" -d10s --timeout 60s -s ../shared/bench/post.lua \
     "http://127.0.0.1:$port")"
 echo "$dir: $(bench_wrk_rate "$out") answers/s, peak RSS $(bench_mem_mb "$pid" VmHWM) MB, RSS after $(bench_mem_mb "$pid" VmRSS) MB"

@@ -24,7 +24,7 @@ PORT="$(bench_free_port)"
 bench_serve target/release/pedcast "$DATA/server.log" "$PORT" 0 --default-model "$MODEL" $FLAGS
 PID=$BENCH_PID
 trap 'kill $PID 2>/dev/null || true' EXIT
-bench_wait_ready "http://127.0.0.1:$PORT/readyz" 60 || true # as before: the profile runs anyway
+bench_wait_ready "http://127.0.0.1:$PORT/readyz" 60 || { echo "pedcast did not get ready:" >&2; cat "$DATA/server.log" >&2; exit 1; }
 BODY="$SHARED/scenes/$SCENE.json" wrk -t2 -c32 -d"$((SECONDS_ + 4))s" -s "$SHARED/post.lua" "http://127.0.0.1:$PORT" >/dev/null 2>&1 &
 WRK=$!
 sleep 2
