@@ -72,7 +72,8 @@ fn the_needs_line_lists_the_system_packages_of_the_tests() {
     assert!(packages.len() >= 5, "{packages:?}");
     let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
     let needs = readme.split("\nNeeds: ").nth(1).and_then(|s| s.split("\n\n").next()).expect("a Needs: paragraph");
-    let listed = needs.split("Debian packages").nth(1).and_then(|s| s.split(" (`scripts/system-packages.sh").next()).expect("the Debian packages of the Needs line");
+    let listed =
+        needs.split("Debian packages").nth(1).and_then(|s| s.split(" (`scripts/system-packages.sh").next()).expect("the Debian packages of the Needs line");
     let named: Vec<&str> = listed.split('`').skip(1).step_by(2).collect();
     assert_eq!(named, packages, "the README's Needs line against `scripts/system-packages.sh list test`");
 }

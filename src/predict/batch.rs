@@ -10,12 +10,13 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use metrics::histogram;
 use tokio::sync::oneshot;
 use tracing::Instrument;
 
+pub use super::config::BatchConfig;
 use super::infer::{assemble, engine_failed, finite, infer, record, Prepared};
 use super::schedule::{queue_timed_out, Queued, Schedule};
 use crate::contract::{OBS_LEN, PRED_LEN};
@@ -24,27 +25,6 @@ use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
 use crate::scene::Forecast;
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BatchConfig {
-    /// Most scenes in one run; 1 turns batching off.
-    pub max_scenes: usize,
-    /// Most padded pedestrian rows (scenes × the batch's largest N) in one run: bounds what padding wastes.
-    pub max_pedestrians: usize,
-    /// How long a leader whose batch is not full waits for more scenes before it runs; zero runs at once with
-    /// whatever is waiting.
-    pub max_wait: Duration,
-}
-
-impl BatchConfig {
-    pub const OFF: BatchConfig = BatchConfig { max_scenes: 1, ..Self::DEFAULT };
-    /// The server's default (`--batch-max-scenes` and friends).
-    pub const DEFAULT: BatchConfig = BatchConfig { max_scenes: 1, max_pedestrians: 256, max_wait: Duration::ZERO };
-
-    pub fn enabled(&self) -> bool {
-        self.max_scenes > 1
-    }
-}
 
 /// What a scene may be batched with: the same loaded model (not just the same name: a reload may serve another
 /// file under it) and the same number of samples.

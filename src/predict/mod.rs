@@ -10,15 +10,17 @@
 //! `tensors` checks the raw tensors of the Open Inference Protocol, which share every gate with scenes.
 
 pub mod batch;
+mod config;
 mod infer;
 mod schedule;
 pub(crate) mod tensors;
 
 use std::sync::{Arc, Mutex, RwLock};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use metrics::histogram;
 
+pub use config::PredictorConfig;
 pub use schedule::RequestPlace;
 
 use crate::engine::registry::{Registry, ReloadStatus};
@@ -28,65 +30,9 @@ use crate::metrics as m;
 use crate::sampling;
 use crate::scene::{Forecast, PredictRequest};
 use crate::validate::{self, Limits, Work};
-use batch::{BatchConfig, Candidate, Waiting};
+use batch::{Candidate, Waiting};
 use infer::{engine_failed, finite, infer, record, Prepared};
-use schedule::{Gates, Schedule, Spans};
-
-#[derive(Debug, Clone)]
-pub struct PredictorConfig {
-    pub limits: Limits,
-    /// Requests between their parsed body and their answer, over both transports (`--max-in-flight`).
-    pub max_in_flight: usize,
-    /// Inferences at once; one per core keeps every core busy without oversubscribing.
-    pub concurrency: usize,
-    /// Requests admitted beyond those running.
-    pub queue_capacity: usize,
-    pub queue_timeout: Duration,
-    /// Longest inference; a run still going is stopped and answered `inference_timeout`.
-    pub inference_timeout: Option<Duration>,
-    /// Most pair-samples (`SceneTensors::cost`) running at once: what bounds the memory of inference whatever
-    /// the core count, while cheap scenes still run side by side.
-    pub max_running_cost: u64,
-    /// A scene of at least this many pair-samples runs on the engine's parallel runner when every inference slot
-    /// is free and nothing waits; 0 = never.
-    pub parallel_min_cost: u64,
-    pub batching: BatchConfig,
-}
-
-impl PredictorConfig {
-    pub const DEFAULT_MAX_IN_FLIGHT: usize = 256;
-    pub const DEFAULT_QUEUE_CAPACITY: usize = 64;
-    pub const DEFAULT_QUEUE_TIMEOUT: Duration = Duration::from_secs(2);
-    /// One costliest legal scene (`Limits::DEFAULT.max_scene_cost`) at a time.
-    pub const DEFAULT_MAX_RUNNING_COST: u64 = Limits::DEFAULT.max_scene_cost;
-    /// A safety net, not a budget: the scene limits keep the costliest legal scene of the slowest model
-    /// (social-lstm) well under it.
-    pub const DEFAULT_INFERENCE_TIMEOUT: Duration = Duration::from_secs(30);
-    /// About 5 ms of the pairwise models on one thread (si-pvi-conv: the crowded scene, 570,000, takes ~39 ms):
-    /// below it, waking a second thread costs more than it saves.
-    pub const DEFAULT_PARALLEL_MIN_COST: u64 = 100_000;
-
-    /// One inference per core.
-    pub fn default_concurrency() -> usize {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    }
-}
-
-impl Default for PredictorConfig {
-    fn default() -> Self {
-        Self {
-            limits: Limits::DEFAULT,
-            max_in_flight: Self::DEFAULT_MAX_IN_FLIGHT,
-            concurrency: Self::default_concurrency(),
-            queue_capacity: Self::DEFAULT_QUEUE_CAPACITY,
-            queue_timeout: Self::DEFAULT_QUEUE_TIMEOUT,
-            inference_timeout: Some(Self::DEFAULT_INFERENCE_TIMEOUT),
-            max_running_cost: Self::DEFAULT_MAX_RUNNING_COST,
-            parallel_min_cost: 0,
-            batching: BatchConfig::OFF,
-        }
-    }
-}
+use schedule::{Schedule, Spans};
 
 #[derive(Clone)]
 pub struct Predictor {
@@ -112,19 +58,10 @@ pub struct Admitted {
 
 impl Predictor {
     pub fn new(registry: Registry, config: PredictorConfig) -> Self {
-        let gates = Gates {
-            max_in_flight: config.max_in_flight,
-            concurrency: config.concurrency,
-            queue_capacity: config.queue_capacity,
-            queue_timeout: config.queue_timeout,
-            inference_timeout: config.inference_timeout,
-            max_running_cost: config.max_running_cost,
-            parallel_min_cost: config.parallel_min_cost,
-        };
         let inner = Inner {
             registry: RwLock::new(Arc::new(registry)),
             last_reload: Mutex::new(None),
-            schedule: Schedule::new(gates),
+            schedule: Schedule::new(config.clone()),
             waiting: Waiting::default(),
             config,
         };
@@ -313,9 +250,12 @@ mod tests {
     use std::sync::atomic::{AtomicUsize, Ordering};
     use std::sync::{Condvar, Mutex};
 
+    use std::time::Duration;
+
     use super::*;
     use crate::contract::{DT, OBS_LEN, PRED_LEN};
     use crate::engine::{Engine, EngineError, ModelInfo, ModelInput};
+    use crate::predict::batch::BatchConfig;
     use crate::scene::{round_tenth_mm, Agent, AgentId, Frame};
 
     #[derive(Default)]

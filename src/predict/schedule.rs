@@ -7,30 +7,19 @@
 //! more runs start than it has sessions.
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use metrics::{counter, gauge, histogram};
 use tokio::sync::{AcquireError, OwnedSemaphorePermit, Semaphore};
 use tracing::Instrument;
 
+use super::config::PredictorConfig;
 use crate::engine::Engine;
 use crate::error::PredictError;
 use crate::metrics as m;
 
-/// How many of each gate, and how long a scene may wait.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Gates {
-    pub max_in_flight: usize,
-    pub concurrency: usize,
-    pub queue_capacity: usize,
-    pub queue_timeout: Duration,
-    pub inference_timeout: Option<Duration>,
-    pub max_running_cost: u64,
-    pub parallel_min_cost: u64,
-}
-
 pub(super) struct Schedule {
-    gates: Gates,
+    gates: PredictorConfig,
     requests: Arc<Semaphore>,
     queue: Arc<Semaphore>,
     slots: Arc<Semaphore>,
@@ -45,7 +34,7 @@ pub struct RequestPlace(#[allow(dead_code)] OwnedSemaphorePermit);
 pub(super) struct Held(#[allow(dead_code)] Vec<OwnedSemaphorePermit>);
 
 impl Schedule {
-    pub fn new(gates: Gates) -> Schedule {
+    pub fn new(gates: PredictorConfig) -> Schedule {
         let concurrency = gates.concurrency.max(1);
         Schedule {
             requests: Arc::new(Semaphore::new(gates.max_in_flight.max(1))),
@@ -56,7 +45,7 @@ impl Schedule {
         }
     }
 
-    pub fn gates(&self) -> &Gates {
+    pub fn gates(&self) -> &PredictorConfig {
         &self.gates
     }
 
@@ -225,16 +214,8 @@ impl Drop for Queued {
 mod tests {
     use super::*;
 
-    fn gates(max_in_flight: usize, concurrency: usize, queue_capacity: usize) -> Gates {
-        Gates {
-            max_in_flight,
-            concurrency,
-            queue_capacity,
-            queue_timeout: Duration::from_secs(1),
-            inference_timeout: None,
-            max_running_cost: 100,
-            parallel_min_cost: 0,
-        }
+    fn gates(max_in_flight: usize, concurrency: usize, queue_capacity: usize) -> PredictorConfig {
+        PredictorConfig { max_in_flight, concurrency, queue_capacity, max_running_cost: 100, ..PredictorConfig::default() }
     }
 
     #[test]

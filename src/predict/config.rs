@@ -1,0 +1,82 @@
+//! What the core is configured with: the scene limits, every gate of `schedule`, and batching (`batch`).
+
+use std::time::Duration;
+
+use crate::validate::Limits;
+
+#[derive(Debug, Clone)]
+pub struct PredictorConfig {
+    pub limits: Limits,
+    /// Requests between their parsed body and their answer, over both transports (`--max-in-flight`).
+    pub max_in_flight: usize,
+    /// Inferences at once; one per core keeps every core busy without oversubscribing.
+    pub concurrency: usize,
+    /// Requests admitted beyond those running.
+    pub queue_capacity: usize,
+    pub queue_timeout: Duration,
+    /// Longest inference; a run still going is stopped and answered `inference_timeout`.
+    pub inference_timeout: Option<Duration>,
+    /// Most pair-samples (`SceneTensors::cost`) running at once: what bounds the memory of inference whatever
+    /// the core count, while cheap scenes still run side by side.
+    pub max_running_cost: u64,
+    /// A scene of at least this many pair-samples runs on the engine's parallel runner when every inference slot
+    /// is free and nothing waits; 0 = never.
+    pub parallel_min_cost: u64,
+    pub batching: BatchConfig,
+}
+
+impl PredictorConfig {
+    pub const DEFAULT_MAX_IN_FLIGHT: usize = 256;
+    pub const DEFAULT_QUEUE_CAPACITY: usize = 64;
+    pub const DEFAULT_QUEUE_TIMEOUT: Duration = Duration::from_secs(2);
+    /// One costliest legal scene (`Limits::DEFAULT.max_scene_cost`) at a time.
+    pub const DEFAULT_MAX_RUNNING_COST: u64 = Limits::DEFAULT.max_scene_cost;
+    /// A safety net, not a budget: the scene limits keep the costliest legal scene of the slowest model
+    /// (social-lstm) well under it.
+    pub const DEFAULT_INFERENCE_TIMEOUT: Duration = Duration::from_secs(30);
+    /// About 5 ms of the pairwise models on one thread (si-pvi-conv: the crowded scene, 570,000, takes ~39 ms):
+    /// below it, waking a second thread costs more than it saves.
+    pub const DEFAULT_PARALLEL_MIN_COST: u64 = 100_000;
+
+    /// One inference per core.
+    pub fn default_concurrency() -> usize {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
+}
+
+impl Default for PredictorConfig {
+    fn default() -> Self {
+        Self {
+            limits: Limits::DEFAULT,
+            max_in_flight: Self::DEFAULT_MAX_IN_FLIGHT,
+            concurrency: Self::default_concurrency(),
+            queue_capacity: Self::DEFAULT_QUEUE_CAPACITY,
+            queue_timeout: Self::DEFAULT_QUEUE_TIMEOUT,
+            inference_timeout: Some(Self::DEFAULT_INFERENCE_TIMEOUT),
+            max_running_cost: Self::DEFAULT_MAX_RUNNING_COST,
+            parallel_min_cost: 0,
+            batching: BatchConfig::OFF,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchConfig {
+    /// Most scenes in one run; 1 turns batching off.
+    pub max_scenes: usize,
+    /// Most padded pedestrian rows (scenes × the batch's largest N) in one run: bounds what padding wastes.
+    pub max_pedestrians: usize,
+    /// How long a leader whose batch is not full waits for more scenes before it runs; zero runs at once with
+    /// whatever is waiting.
+    pub max_wait: Duration,
+}
+
+impl BatchConfig {
+    pub const OFF: BatchConfig = BatchConfig { max_scenes: 1, ..Self::DEFAULT };
+    /// The server's default (`--batch-max-scenes` and friends).
+    pub const DEFAULT: BatchConfig = BatchConfig { max_scenes: 1, max_pedestrians: 256, max_wait: Duration::ZERO };
+
+    pub fn enabled(&self) -> bool {
+        self.max_scenes > 1
+    }
+}
