@@ -316,6 +316,8 @@ pub(super) fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>, paral
 
 #[cfg(test)]
 mod tests {
+    use std::time::Duration;
+
     use super::*;
     use crate::engine::{EngineError, ModelInfo};
 
