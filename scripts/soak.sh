@@ -87,6 +87,8 @@ phase() {
 }
 
 LOAD_BEFORE="$(cut -d' ' -f1-3 /proc/loadavg)"
+# The tree the binary was built from, read now: the report is written 20 minutes later.
+COMMIT="$(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src || echo ' with uncommitted changes to src/')"
 PHASES=()
 if [[ -n $BEFORE_BIN ]]; then
     phase before 0 "$BEFORE_BIN"
@@ -96,9 +98,9 @@ phase quiet 0 "$BIN"
 phase scraped 1 "$BIN"
 PHASES+=(quiet scraped)
 
-python3 - "$WORK" "$OUT" "$SOAK_SECONDS" "$SAMPLE_S" "$SCRAPE_S" "$LOAD_BEFORE" "$BIN" "$BEFORE_BIN" "${PHASES[@]}" <<'PY'
-import csv, datetime, os, platform, subprocess, sys
-work, out, seconds, sample_s, scrape_s, load, binary, before_bin, *order = sys.argv[1:]
+python3 - "$WORK" "$OUT" "$SOAK_SECONDS" "$SAMPLE_S" "$SCRAPE_S" "$LOAD_BEFORE" "$BIN" "$BEFORE_BIN" "$COMMIT" "${PHASES[@]}" <<'PY'
+import csv, datetime, os, platform, sys
+work, out, seconds, sample_s, scrape_s, load, binary, before_bin, commit, *order = sys.argv[1:]
 seconds = float(seconds)
 names = {"rest-typical": "REST typical (wrk -c4)", "rest-crowded": "REST crowded (wrk -c1)", "v2": "V2 infer, typical tensors (wrk -c2)",
          "grpc-unary": "gRPC unary Predict, typical (grpc_load -c2)", "grpc-stream": "gRPC PredictStream, typical (grpc_load -c2)"}
@@ -121,7 +123,6 @@ for phase in order:
 
 mb = lambda b: f"{b / 1e6:.1f}"
 cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), platform.processor())
-commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
 with open(out, "w") as f:
     w = lambda s="": f.write(s + "\n")
     w("# Soak: memory under long mixed load")
