@@ -1,8 +1,8 @@
-//! Memory under steady load with nothing scraping `/metrics` (issue 32): the real binary answers a few hundred
-//! thousand cheap requests over keep-alive connections, and its RSS after them must be within a small margin of its
-//! RSS after the first tenth. Before the recorder's upkeep ran on its own, every request's histogram samples stayed
-//! in memory until a scrape, and this grew by several MB. A memory slope, not a timing: a busy machine only makes
-//! the run slower.
+//! Memory under steady load with nothing scraping `/metrics` (issue 32): the real binary answers 8,000 batches of 16
+//! cheap scenes (128,000 forecasts of `linear`) over keep-alive connections, and its RSS after them must be within
+//! a small margin of its RSS after the first fifth (the first tenth is still the heap's warm-up). Before the
+//! recorder's upkeep ran on its own, every request's histogram samples stayed in memory until a scrape, and this
+//! grew by several MB. A memory slope, not a timing: a busy machine only makes the run slower.
 
 mod common;
 
@@ -14,13 +14,16 @@ use std::time::{Duration, Instant};
 
 use common::{linear_only_models, Server};
 
-const REQUESTS: usize = 200_000;
+const REQUESTS: usize = 8_000;
+/// Four clients of 16 scenes each fit the default queue (64 places beyond the running ones) at once.
 const CLIENTS: usize = 4;
-/// Every PREDICT_EVERY-th request is a `linear` forecast (five histograms each), the others `GET /readyz` (one).
-const PREDICT_EVERY: usize = 16;
-/// What RSS may grow by from the first tenth to the end. The leak grew by about 8 MB here (18 bytes per `/readyz`
-/// and about 140 per forecast over 270,000 requests); the allocator's noise is well under 1 MB.
-const MARGIN_BYTES: u64 = 2 << 20;
+/// Scenes per request: every request is a batch of `linear` forecasts, whose every scene records four histogram
+/// samples (validation, queue wait, inference, pedestrians), so that a leak of samples shows in seconds.
+const SCENES: usize = 16;
+/// What RSS may grow by from the first fifth of the requests to the end. Without the recorder's upkeep it grew by
+/// 9.3 MB over the last 6,400 of 8,000 batches here (about 90 bytes per scene); with it, by 0.8 and 1.8 MB in two
+/// runs, and by 1.4 MB with `/metrics` scraped every 0.5 s: steps of the heap that shrink as it settles, not a leak.
+const MARGIN_BYTES: u64 = 4 << 20;
 
 /// One pedestrian walking east for 2.8 s, forecast by `linear` with 2 samples.
 fn scene() -> String {
@@ -85,48 +88,54 @@ fn memory_stays_flat_under_load_when_nothing_scrapes() {
     let models = linear_only_models();
     let server = Server::start_with_models(models.path(), &[]);
     let host = server.base.trim_start_matches("http://").to_string();
-    let body = scene();
-    let readyz = format!("GET /readyz HTTP/1.1\r\nhost: {host}\r\n\r\n").into_bytes();
-    let predict =
-        format!("POST /v1/predict HTTP/1.1\r\nhost: {host}\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n{body}", body.len()).into_bytes();
-    assert_eq!(KeepAlive::connect(&server.base).send(&predict), 200, "the soak scene is answered");
+    let body = format!(r#"{{"scenes":[{}]}}"#, vec![scene(); SCENES].join(","));
+    let batch = format!("POST /v1/predict/batch HTTP/1.1\r\nhost: {host}\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n{body}", body.len())
+        .into_bytes();
+    assert_eq!(KeepAlive::connect(&server.base).send(&batch), 200, "the soak batch is answered");
 
     let done = Arc::new(AtomicUsize::new(0));
     let started = Instant::now();
     let clients: Vec<_> = (0..CLIENTS)
         .map(|c| {
-            let (base, done, readyz, predict) = (server.base.clone(), done.clone(), readyz.clone(), predict.clone());
+            let (base, done, batch) = (server.base.clone(), done.clone(), batch.clone());
             std::thread::spawn(move || {
                 let mut conn = KeepAlive::connect(&base);
                 for i in (c..REQUESTS).step_by(CLIENTS) {
-                    let request = if i % PREDICT_EVERY == 0 { &predict } else { &readyz };
-                    assert_eq!(conn.send(request), 200, "request {i}");
+                    assert_eq!(conn.send(&batch), 200, "request {i}");
                     done.fetch_add(1, Ordering::Relaxed);
                 }
             })
         })
         .collect();
-    while done.load(Ordering::Relaxed) < REQUESTS / 10 {
-        std::thread::sleep(Duration::from_millis(5));
+    // RSS at every tenth of the requests, for the message; the assertion compares the end with the second tenth.
+    let mut tenths = Vec::new();
+    for tenth in 1..=10 {
+        while done.load(Ordering::Relaxed) < REQUESTS * tenth / 10 && !clients.iter().all(|c| c.is_finished()) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        tenths.push(rss_bytes(server.pid()));
     }
-    let after_a_tenth = rss_bytes(server.pid());
     for client in clients {
         client.join().expect("client");
     }
-    let at_the_end = rss_bytes(server.pid());
-    let grown = at_the_end.saturating_sub(after_a_tenth);
+    let (after_a_fifth, at_the_end) = (tenths[1], rss_bytes(server.pid()));
+    let grown = at_the_end.saturating_sub(after_a_fifth);
+    let curve: Vec<String> = tenths.iter().map(|b| format!("{:.1}", *b as f64 / 1e6)).collect();
     println!(
-        "{REQUESTS} requests in {:.1} s; RSS {:.1} MB after a tenth, {:.1} MB at the end: {:.2} bytes per request after the first tenth",
+        "{REQUESTS} requests in {:.1} s; RSS at each tenth (MB): {}; {:.2} bytes per request after the first fifth",
         started.elapsed().as_secs_f64(),
-        after_a_tenth as f64 / 1e6,
-        at_the_end as f64 / 1e6,
-        (at_the_end as f64 - after_a_tenth as f64) / (REQUESTS as f64 * 0.9),
+        curve.join(", "),
+        (at_the_end as f64 - after_a_fifth as f64) / (REQUESTS as f64 * 0.8),
     );
-    assert!(grown <= MARGIN_BYTES, "RSS grew by {grown} bytes over {} requests with nothing scraping", REQUESTS * 9 / 10);
+    assert!(
+        grown <= MARGIN_BYTES,
+        "RSS grew by {grown} bytes over {} requests with nothing scraping (MB at each tenth: {})",
+        REQUESTS * 4 / 5,
+        curve.join(", ")
+    );
 
     // The samples were folded into the histograms, not dropped: one scrape now sees every request.
     let text = common::client().get(server.url("/metrics")).send().expect("scrape").text().expect("body");
-    let count = metric(&text, r#"pedcast_request_duration_seconds_count{route="/readyz",transport="http"}"#);
-    let readyz_sent = REQUESTS - REQUESTS.div_ceil(PREDICT_EVERY);
-    assert_eq!(count as usize, readyz_sent, "the /readyz latency histogram counts every request");
+    let count = metric(&text, r#"pedcast_inference_seconds_count{model="linear"}"#);
+    assert_eq!(count as usize, (REQUESTS + 1) * SCENES, "the inference histogram counts every scene");
 }
