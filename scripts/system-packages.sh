@@ -31,6 +31,9 @@ CI=(
     "runc:runc"
     "netavark:/usr/lib/podman/netavark"
     "aardvark-dns:/usr/lib/podman/aardvark-dns"
+    # netavark sets up a container's network with iptables, which nothing above depends on: without it, a build
+    # step that reaches the network fails with "netavark: No such file or directory".
+    "iptables:iptables"
     "debootstrap:debootstrap"
     "wrk:wrk"
 )
