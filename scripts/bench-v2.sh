@@ -67,16 +67,10 @@ PY
 )"
 
 run_wrk() { # name port path body -> "ok_rps p50 p99 non2xx socket_errors"
-    local out total secs p50 p99 bad errs
+    local out
     out="$(BODY="$4" V2_PATH="$3" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" --timeout 60s -s bench/v2-infer.lua --latency "http://127.0.0.1:$2" 2>&1)"
     echo "$out" >"$LOGDIR/wrk-v2-$1.txt"
-    total="$(bench_wrk_total "$out")"
-    secs="$(bench_wrk_secs "$out")"
-    p50="$(bench_wrk_latency_ms "$out" 50)"
-    p99="$(bench_wrk_latency_ms "$out" 99)"
-    bad="$(bench_wrk_non2xx "$out")"
-    errs="$(bench_wrk_errors "$out")"
-    echo "$(python3 -c "print('%.1f' % (($total - $bad) / $secs))") $p50 $p99 $bad $errs"
+    bench_wrk_summary "$out"
 }
 
 LOAD_BEFORE="$(cut -d' ' -f1-3 /proc/loadavg)"

@@ -98,16 +98,10 @@ run_wrk() { # server scene -> "ok_rps p50 p99 non2xx socket_errors cpu_us_per_an
     out="$(BODY="$SHARED/scenes/$scene.json" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" --timeout 60s -s "$SHARED/post.lua" --latency "http://127.0.0.1:${PORT[$s]}" 2>&1)"
     [[ -n "$pid" ]] && after="$(bench_cpu_ticks "$pid")"
     echo "$out" > "$LOGDIR/wrk-$s-$scene.txt"
-    local total secs p50 p99 bad errs ok cpu=n/a
-    total="$(bench_wrk_total "$out")"
-    secs="$(bench_wrk_secs "$out")"
-    p50="$(bench_wrk_latency_ms "$out" 50)"
-    p99="$(bench_wrk_latency_ms "$out" 99)"
-    bad="$(bench_wrk_non2xx "$out")"
-    errs="$(bench_wrk_errors "$out")"
-    ok="$(python3 -c "print('%.1f' % (($total - $bad) / $secs))")"
-    [[ -n "$pid" ]] && cpu="$(python3 -c "print('%.0f' % (($after - $before) / $TICK * 1e6 / max(1, $total - $bad)))")"
-    echo "$ok $p50 $p99 $bad $errs $cpu"
+    local answered cpu=n/a
+    answered=$(($(bench_wrk_total "$out") - $(bench_wrk_non2xx "$out")))
+    [[ -n "$pid" ]] && cpu="$(python3 -c "print('%.0f' % (($after - $before) / $TICK * 1e6 / max(1, $answered)))")"
+    echo "$(bench_wrk_summary "$out") $cpu"
 }
 
 # A server still working off requests that wrk left queued when it stopped (the reference takes seconds per

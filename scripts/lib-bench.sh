@@ -1,7 +1,7 @@
 # shellcheck shell=bash
 # Shared by the scripts under scripts/ (source it): a free port, a pedcast server started (and waited for), the
 # process's memory and CPU time, and wrk's output parsed. Every function prints its result; none exits the caller's
-# shell except `bench_start_pedcast`, which stops the script with the server's log when the server never gets ready.
+# shell.
 # Sourcing it sets ORT_VERSION (from scripts/ort-version) and exports ORT_DYLIB_PATH (the caller's, else .ort/'s).
 
 ORT_VERSION="$(cat "$(dirname "${BASH_SOURCE[0]}")/ort-version")"
@@ -30,18 +30,6 @@ bench_serve() {
     "$bin" serve --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" "$@" >"$log" 2>&1 &
     # shellcheck disable=SC2034 # read by the scripts that source this
     BENCH_PID=$!
-}
-
-# bench_start_pedcast LOG HTTP_PORT GRPC_PORT [FLAGS...]: bench_serve of target/release/pedcast, its output in
-# LOG; sets BENCH_PID and returns once /readyz answers.
-bench_start_pedcast() {
-    local log=$1 http=$2
-    bench_serve target/release/pedcast "$@"
-    if ! bench_wait_ready "http://127.0.0.1:$http/readyz" 120; then
-        echo "pedcast did not get ready on :$http" >&2
-        cat "$log" >&2
-        exit 1
-    fi
 }
 
 # bench_mem_kb PID FIELD: a /proc/PID/status field in kB (VmRSS, VmHWM).
@@ -102,4 +90,12 @@ bench_wrk_errors() {
 # bench_wrk_bad WRK_OUTPUT: non-2xx answers plus socket errors.
 bench_wrk_bad() {
     echo $(($(bench_wrk_non2xx "$1") + $(bench_wrk_errors "$1")))
+}
+
+# bench_wrk_summary WRK_OUTPUT: "ok_rps p50_ms p99_ms non2xx socket_errors", the 2xx answers per second to one
+# decimal (the row every load-test table of scripts/ starts with).
+bench_wrk_summary() {
+    local total secs bad
+    total="$(bench_wrk_total "$1")" secs="$(bench_wrk_secs "$1")" bad="$(bench_wrk_non2xx "$1")"
+    echo "$(python3 -c "print('%.1f' % (($total - $bad) / $secs))") $(bench_wrk_latency_ms "$1" 50) $(bench_wrk_latency_ms "$1" 99) $bad $(bench_wrk_errors "$1")"
 }

@@ -182,13 +182,12 @@ pub async fn serve(
 }
 
 /// A server in this process, on a runtime of its own (its own thread), for tests and embedders: the same `serve`
-/// as `pedcast serve`, stopped by `stop` (or a drop) instead of a signal, and reloaded by `reload` instead of
-/// SIGHUP. The process-wide parts are shared by every such server of a process: the metrics recorder (so counts
+/// as `pedcast serve`, shut down (drain included) when dropped instead of on a signal; it has no SIGHUP reload.
+/// The process-wide parts are shared by every such server of a process: the metrics recorder (so counts
 /// add up across them) and the log subscriber (none unless the embedder installs one).
 pub struct InProcess {
     pub http: SocketAddr,
     pub grpc: SocketAddr,
-    reload: Reload,
     stop: Trigger,
     thread: Option<std::thread::JoinHandle<anyhow::Result<Stop>>>,
 }
@@ -199,15 +198,13 @@ impl InProcess {
         let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
         let ports = Ports::reserve(args.http_addr, args.grpc_addr)?;
         let (stop, shutdown) = Shutdown::manual();
-        let reload = Reload::manual();
         let (listening_tx, listening) = tokio::sync::oneshot::channel();
-        let for_thread = reload.clone();
         let thread = std::thread::Builder::new()
             .name("pedcast-in-process".into())
-            .spawn(move || runtime.block_on(serve(args, ports, shutdown, for_thread, Some(listening_tx))))
+            .spawn(move || runtime.block_on(serve(args, ports, shutdown, Reload::manual(), Some(listening_tx))))
             .context("cannot start the server thread")?;
         match listening.blocking_recv() {
-            Ok(at) => Ok(InProcess { http: at.http, grpc: at.grpc, reload, stop, thread: Some(thread) }),
+            Ok(at) => Ok(InProcess { http: at.http, grpc: at.grpc, stop, thread: Some(thread) }),
             Err(_) => Err(thread
                 .join()
                 .map_err(|_| anyhow::anyhow!("the server thread panicked"))?
@@ -220,29 +217,15 @@ impl InProcess {
     pub fn base(&self) -> String {
         format!("http://{}", self.http)
     }
-
-    /// Asks for a reload of the models folder and the keys, as SIGHUP does.
-    pub fn reload(&self, why: &str) {
-        self.reload.ask(why);
-    }
-
-    /// Shuts down as SIGTERM does (the drain included) and waits for the end.
-    pub fn stop(mut self) -> anyhow::Result<Stop> {
-        self.stop_and_join()
-    }
-
-    fn stop_and_join(&mut self) -> anyhow::Result<Stop> {
-        self.stop.stop();
-        match self.thread.take() {
-            Some(thread) => thread.join().map_err(|_| anyhow::anyhow!("the server thread panicked"))?,
-            None => Ok(Stop::Drained),
-        }
-    }
 }
 
 impl Drop for InProcess {
+    /// Shuts down as SIGTERM does and waits for the end of the drain.
     fn drop(&mut self) {
-        let _ = self.stop_and_join();
+        self.stop.stop();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
     }
 }
 

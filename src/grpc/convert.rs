@@ -25,6 +25,8 @@ use pb::AgentType;
 /// The health service name of the prediction service (besides "", the server as a whole).
 pub const SERVICE_NAME: &str = "pedcast.v1.Predictor";
 pub(super) const PREDICT: &str = "/pedcast.v1.Predictor/Predict";
+/// The status of a request whose client cancelled the call (or the stream it came on) before the answer.
+pub(super) const CANCELLED: &str = "Cancelled";
 pub(super) const PREDICT_STREAM: &str = "/pedcast.v1.Predictor/PredictStream";
 /// The domain of every `google.rpc.ErrorInfo` the server sends; its `reason` is the REST error code.
 pub const ERROR_DOMAIN: &str = "pedcast";

@@ -29,12 +29,9 @@ use crate::serve::conn::{self, ConnConfig};
 use crate::serve::request::{InFlight, Recorded};
 use crate::serve::shutdown::{self, Drain, Shutdown};
 use crate::serve::Shared;
-use convert::{model_info, reload_status, rpc_status, PREDICT, PREDICT_STREAM};
+use convert::{model_info, reload_status, rpc_status, CANCELLED, PREDICT, PREDICT_STREAM};
 use layers::{call_span, check_key, client_deadline, panic_status, receiving};
 use pb::predictor_server::{Predictor as PredictorRpc, PredictorServer};
-
-/// The status of a request whose client cancelled the call (or the stream it came on) before the answer.
-const CANCELLED: &str = "Cancelled";
 
 #[derive(Debug, Clone)]
 pub struct GrpcConfig {

@@ -7,7 +7,7 @@
 use bytes::Bytes;
 use tonic::{Request, Response, Status};
 
-use super::convert::status_of;
+use super::convert::{status_of, CANCELLED};
 use crate::error::PredictError;
 use crate::predict::tensors::{model_input, model_metadata, model_ready, model_ref, pred_shape, Data, InputTensor, EXTENSIONS, FP32, OUTPUT, SERVER_NAME};
 use crate::predict::{Admitted, Predictor};
@@ -135,7 +135,7 @@ impl GrpcInferenceService for V2Service {
 
     async fn model_infer(&self, req: Request<pb::ModelInferRequest>) -> Result<Response<pb::ModelInferResponse>, Status> {
         let _in_flight = InFlight::new("grpc");
-        let mut recorded = Recorded::start("grpc", MODEL_INFER, "Cancelled");
+        let mut recorded = Recorded::start("grpc", MODEL_INFER, CANCELLED);
         let answer = match self.predictor.admit() {
             Ok(admitted) => self.infer(&admitted, req.into_inner()).await,
             Err(e) => Err(e),

@@ -38,14 +38,14 @@ fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -
     resp
 }
 
-pub(super) async fn predict(State(_st): State<AppState>, JsonBody(req, admitted): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
+pub(super) async fn predict(JsonBody(req, admitted): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
     let forecast = admitted.predict(req).await?;
     let started = Instant::now();
     let json = tracing::debug_span!("serialize", format = "json").in_scope(|| json::forecast(&forecast));
     Ok(forecast_response(json, forecast.model, started))
 }
 
-pub(super) async fn predict_batch(State(_st): State<AppState>, JsonBody(batch, admitted): JsonBody<BatchRequest>) -> Result<Response, ApiError> {
+pub(super) async fn predict_batch(JsonBody(batch, admitted): JsonBody<BatchRequest>) -> Result<Response, ApiError> {
     let scenes = batch.scenes.iter().map(|raw| json::parse::<PredictRequest>(raw.get().as_bytes())).collect();
     let results = admitted.predict_batch(scenes).await?;
     let mut models: Vec<&str> = results.iter().filter_map(|r| r.as_ref().ok().map(|f| f.model.as_str())).collect();

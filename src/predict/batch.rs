@@ -212,7 +212,7 @@ pub(super) async fn queue_and_infer(waiting: &Waiting<Candidate>, schedule: &Sch
     let answered = |answer: Result<Result<Forecast, PredictError>, oneshot::error::RecvError>| {
         answer.unwrap_or_else(|_| Err(PredictError::Internal { message: "the batch this scene ran in failed".into() }))
     };
-    let turn = tokio::time::timeout(schedule.gates().queue_timeout, async {
+    let turn = tokio::time::timeout(schedule.config().queue_timeout, async {
         tokio::select! {
             biased;
             answer = &mut answer => Err(Some(answer)),

@@ -43,7 +43,7 @@ struct Inner {
     /// Replaced whole by a reload; a request holds the model it resolved until it is answered.
     registry: RwLock<Arc<Registry>>,
     last_reload: Mutex<Option<ReloadStatus>>,
-    config: PredictorConfig,
+    /// Every gate, and the configuration (`Schedule::config`).
     schedule: Schedule,
     /// Scenes waiting for a slot that a leading scene may take into its run (batching on only).
     waiting: Waiting<Candidate>,
@@ -58,13 +58,8 @@ pub struct Admitted {
 
 impl Predictor {
     pub fn new(registry: Registry, config: PredictorConfig) -> Self {
-        let inner = Inner {
-            registry: RwLock::new(Arc::new(registry)),
-            last_reload: Mutex::new(None),
-            schedule: Schedule::new(config.clone()),
-            waiting: Waiting::default(),
-            config,
-        };
+        let inner =
+            Inner { registry: RwLock::new(Arc::new(registry)), last_reload: Mutex::new(None), schedule: Schedule::new(config), waiting: Waiting::default() };
         Predictor { inner: Arc::new(inner) }
     }
 
@@ -88,7 +83,7 @@ impl Predictor {
     }
 
     pub fn limits(&self) -> &Limits {
-        &self.inner.config.limits
+        &self.inner.schedule.config().limits
     }
 
     /// The one admission of a request, for every transport: a request place, or `Overloaded` at once when all
@@ -97,12 +92,14 @@ impl Predictor {
         Ok(Admitted { predictor: self.clone(), _place: self.inner.schedule.admit()? })
     }
 
-    /// `admit`, then `Admitted::predict`.
+    /// `admit`, then `Admitted::predict` (the core's tests; a transport admits once and asks through `Admitted`).
+    #[cfg(test)]
     pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
         self.admit()?.predict(req).await
     }
 
-    /// `admit`, then `Admitted::predict_batch`.
+    /// `admit`, then `Admitted::predict_batch` (the core's tests).
+    #[cfg(test)]
     pub async fn predict_batch(&self, scenes: Vec<Result<PredictRequest, PredictError>>) -> Result<Vec<Result<Forecast, PredictError>>, PredictError> {
         self.admit()?.predict_batch(scenes).await
     }
@@ -155,7 +152,8 @@ impl Predictor {
     /// Waits for the scene's share of the running budget and an inference slot, then infers on the blocking pool
     /// under the inference deadline. Dropping the future while it waits gives the place in the queue back at once.
     async fn queue_and_infer(&self, p: Prepared) -> Result<Forecast, PredictError> {
-        let (schedule, batching) = (&self.inner.schedule, self.inner.config.batching);
+        let schedule = &self.inner.schedule;
+        let batching = schedule.config().batching;
         if batching.enabled() && p.tensors.n() > 0 {
             return batch::queue_and_infer(&self.inner.waiting, schedule, batching, p).await;
         }

@@ -3,8 +3,9 @@
 //! parsed body to its answer); each of its valid scenes then takes a place in the queue (at most
 //! `concurrency + queue_capacity`, all of a batch or none), and waits at most `queue_timeout` until its cost fits
 //! the running budget and one of `concurrency` inference slots is free. Every refusal is `Overloaded` at once:
-//! overload never hangs and never queues without bound. The engine's session pool is no gate: the slots never let
-//! more runs start than it has sessions.
+//! overload never hangs and never queues without bound. The engine's session pool is no gate where `concurrency`
+//! is its pool size, as `serve` and the offline commands set it: the slots never let more runs of one model start
+//! than it has sessions.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -19,7 +20,7 @@ use crate::error::PredictError;
 use crate::metrics as m;
 
 pub(super) struct Schedule {
-    gates: PredictorConfig,
+    config: PredictorConfig,
     requests: Arc<Semaphore>,
     queue: Arc<Semaphore>,
     slots: Arc<Semaphore>,
@@ -34,19 +35,20 @@ pub struct RequestPlace(#[allow(dead_code)] OwnedSemaphorePermit);
 pub(super) struct Held(#[allow(dead_code)] Vec<OwnedSemaphorePermit>);
 
 impl Schedule {
-    pub fn new(gates: PredictorConfig) -> Schedule {
-        let concurrency = gates.concurrency.max(1);
+    pub fn new(config: PredictorConfig) -> Schedule {
+        let concurrency = config.concurrency.max(1);
         Schedule {
-            requests: Arc::new(Semaphore::new(gates.max_in_flight.max(1))),
-            queue: Arc::new(Semaphore::new(concurrency + gates.queue_capacity)),
+            requests: Arc::new(Semaphore::new(config.max_in_flight.max(1))),
+            queue: Arc::new(Semaphore::new(concurrency + config.queue_capacity)),
             slots: Arc::new(Semaphore::new(concurrency)),
-            running_cost: Arc::new(Semaphore::new(gates.max_running_cost.clamp(1, u32::MAX as u64) as usize)),
-            gates,
+            running_cost: Arc::new(Semaphore::new(config.max_running_cost.clamp(1, u32::MAX as u64) as usize)),
+            config,
         }
     }
 
-    pub fn gates(&self) -> &PredictorConfig {
-        &self.gates
+    /// The core's configuration, which the schedule is made of (the predictor reads its limits and batching here).
+    pub fn config(&self) -> &PredictorConfig {
+        &self.config
     }
 
     /// A request place, or `Overloaded` at once when every place is taken.
@@ -59,7 +61,7 @@ impl Schedule {
 
     /// `scenes` places in the queue at once, or none.
     pub fn queue(&self, scenes: usize) -> Result<OwnedSemaphorePermit, PredictError> {
-        let capacity = self.gates.concurrency.max(1) + self.gates.queue_capacity;
+        let capacity = self.config.concurrency.max(1) + self.config.queue_capacity;
         let refused = |reason| {
             counter!(m::REJECTED, "reason" => "queue_full").increment(1);
             PredictError::Overloaded { reason, retry_after_s: 1 }
@@ -78,7 +80,7 @@ impl Schedule {
 
     /// A scene's share of the running budget, in permits: its pair-samples, within what the budget can give.
     pub fn cost_permits(&self, pair_samples: u64) -> u32 {
-        pair_samples.clamp(1, self.gates.max_running_cost.clamp(1, u32::MAX as u64)) as u32
+        pair_samples.clamp(1, self.config.max_running_cost.clamp(1, u32::MAX as u64)) as u32
     }
 
     /// `cost` more permits of the running budget if they are free now (a scene joining a leader's batch).
@@ -99,8 +101,8 @@ impl Schedule {
     /// The other cores' slots, for a scene large enough to run on all of them, when all are free (so nothing
     /// waits for them); the scene's own slot is already in `held`. True when taken.
     pub fn take_idle_cores(&self, held: &mut Held, pair_samples: u64, model: &dyn Engine) -> bool {
-        let min_cost = self.gates.parallel_min_cost;
-        let threads = model.parallelism().min(self.gates.concurrency.max(1));
+        let min_cost = self.config.parallel_min_cost;
+        let threads = model.parallelism().min(self.config.concurrency.max(1));
         if min_cost == 0 || pair_samples < min_cost || threads < 2 {
             return false;
         }
@@ -125,7 +127,7 @@ impl Schedule {
     ) -> Result<T, PredictError> {
         let waited = Instant::now();
         let queued = Queued::new();
-        let slot = tokio::time::timeout(self.gates.queue_timeout, self.budget_and_slot(cost)).instrument(spans.queue_wait()).await;
+        let slot = tokio::time::timeout(self.config.queue_timeout, self.budget_and_slot(cost)).instrument(spans.queue_wait()).await;
         drop(queued);
         histogram!(m::QUEUE_WAIT_SECONDS).record(waited.elapsed().as_secs_f64());
         let mut held = match slot {
@@ -145,7 +147,7 @@ impl Schedule {
         held: Held,
         run: impl FnOnce(Option<Instant>) -> Result<T, PredictError> + Send + 'static,
     ) -> Result<T, PredictError> {
-        let timeout = self.gates.inference_timeout;
+        let timeout = self.config.inference_timeout;
         let joined = tokio::task::spawn_blocking(move || {
             let _span = span.entered();
             let _held = held;
@@ -214,13 +216,13 @@ impl Drop for Queued {
 mod tests {
     use super::*;
 
-    fn gates(max_in_flight: usize, concurrency: usize, queue_capacity: usize) -> PredictorConfig {
+    fn config(max_in_flight: usize, concurrency: usize, queue_capacity: usize) -> PredictorConfig {
         PredictorConfig { max_in_flight, concurrency, queue_capacity, max_running_cost: 100, ..PredictorConfig::default() }
     }
 
     #[test]
     fn request_places_refuse_at_once_when_taken() {
-        let schedule = Schedule::new(gates(2, 1, 0));
+        let schedule = Schedule::new(config(2, 1, 0));
         let (a, _b) = (schedule.admit().unwrap(), schedule.admit().unwrap());
         assert_eq!(schedule.admit().err().map(|e| e.code()), Some("overloaded"));
         drop(a);
@@ -229,7 +231,7 @@ mod tests {
 
     #[test]
     fn queue_places_are_taken_all_or_none() {
-        let schedule = Schedule::new(gates(8, 1, 2));
+        let schedule = Schedule::new(config(8, 1, 2));
         let refused = schedule.queue(4).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(refused.contains("split it"), "{refused}");
         let two = schedule.queue(2).unwrap();
@@ -242,7 +244,7 @@ mod tests {
 
     #[test]
     fn a_scene_costs_its_pair_samples_within_the_budget() {
-        let schedule = Schedule::new(gates(8, 1, 0));
+        let schedule = Schedule::new(config(8, 1, 0));
         assert_eq!((schedule.cost_permits(0), schedule.cost_permits(40), schedule.cost_permits(1_000_000)), (1, 40, 100));
     }
 }
