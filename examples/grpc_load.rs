@@ -168,7 +168,8 @@ async fn unary(mut conn: Conn, id: usize, plan: Plan) -> Tally {
         match conn.call(call).await {
             Ok(_) => plan.record(&mut t, sent, true),
             Err(Failure::Refused(_)) => plan.record(&mut t, sent, false),
-            Err(Failure::Lost(_)) => {} // in conn.counts.lost
+            // Counted in conn.counts.lost; its status says where it was lost.
+            Err(Failure::Lost(s)) => eprintln!("lost: client {id}, request {n}: {:?}: {}", s.code(), s.message()),
         }
     }
     t.counts = conn.counts;

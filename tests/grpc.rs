@@ -426,6 +426,33 @@ fn an_open_stream_ends_unavailable_when_the_drain_closes_the_listener() {
     eprintln!("stream ended and process exited {:?} after SIGTERM", t.elapsed());
 }
 
+/// A call on a connection that the kernel completed while the listener was open is answered, even when the
+/// connection is still in the accept queue as the listener closes. Closing a listener resets what its queue holds,
+/// and behind nginx (a connection per call) that was a call sent and lost: nginx cannot retry a gRPC call once it
+/// has written it. `--max-connections 1` keeps the second connection in the queue, its call sent, until the drain.
+#[test]
+fn a_call_in_the_accept_queue_when_the_listener_closes_is_answered_not_reset() {
+    let mut server = Server::start(&["--max-connections", "1", "--drain-delay-s", "0.3", "--drain-timeout-s", "20"]);
+    let rt = rt();
+    rt.block_on(async {
+        let mut holder = connect(&server.grpc).await;
+        holder.predict(request(&synth(3, 1, 1, 2.5), "holder")).await.expect("the first connection is served");
+        // The TCP handshake and the HTTP/2 preface need no accept: the call waits in the kernel.
+        let mut queued = connect(&server.grpc).await;
+        let call = tokio::spawn(async move { queued.predict(request(&synth(3, 1, 2, 2.5), "queued")).await });
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(!call.is_finished(), "a second connection was served with --max-connections 1");
+        server.terminate();
+        // The holder gets GOAWAY and goes; the queued connection then gets its slot.
+        let answer = tokio::time::timeout(Duration::from_secs(20), call).await.expect("answered within 20 s").expect("joined");
+        let answer = answer.expect("the queued call is answered, not reset").into_inner();
+        assert_eq!((answer.request_id.as_str(), answer.pedestrians.len()), ("queued", 3));
+        drop(holder);
+    });
+    let exit = server.wait_exit(Duration::from_secs(20)).expect("exited");
+    assert!(exit.success(), "{exit:?}");
+}
+
 struct KillOnDrop(i32);
 
 impl Drop for KillOnDrop {

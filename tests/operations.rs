@@ -238,6 +238,34 @@ fn answers_during_the_drain_delay_close_their_connection() {
     assert!(status.success(), "{status:?}");
 }
 
+/// REST's side of `a_call_in_the_accept_queue_when_the_listener_closes_is_answered_not_reset` (tests/grpc.rs): a
+/// request sent on a connection still in the accept queue as the listener closes is answered, not reset.
+#[test]
+fn a_request_in_the_accept_queue_when_the_listener_closes_is_answered_not_reset() {
+    use std::io::{Read, Write};
+    let mut server = Server::start(&["--max-connections", "1", "--drain-delay-s", "0.3", "--drain-timeout-s", "20"]);
+    let addr = server.base.trim_start_matches("http://").to_string();
+    let mut holder = std::net::TcpStream::connect(&addr).expect("connect");
+    write!(holder, "GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    let mut head = [0u8; 12];
+    holder.read_exact(&mut head).expect("the first connection is served");
+    assert_eq!(&head, b"HTTP/1.1 200");
+    let body = synth(3, 1, 2, 2.5).to_string();
+    let mut queued = std::net::TcpStream::connect(&addr).expect("the kernel completes the handshake");
+    write!(queued, "POST /v1/predict HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
+    queued.set_read_timeout(Some(Duration::from_millis(300))).unwrap();
+    assert!(queued.read(&mut [0u8; 1]).is_err(), "a second connection was served with --max-connections 1");
+    server.terminate();
+    queued.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let mut answer = Vec::new();
+    queued.read_to_end(&mut answer).expect("the queued request is answered, not reset");
+    let answer = String::from_utf8_lossy(&answer);
+    assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+    drop(holder);
+    let exit = server.wait_exit(Duration::from_secs(20)).expect("exited");
+    assert!(exit.success(), "{exit:?}");
+}
+
 fn wait_until_not_ready(server: &Server) {
     let deadline = Instant::now() + Duration::from_secs(5);
     while get(&server.url("/readyz")).0 != 503 {

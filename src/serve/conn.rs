@@ -7,6 +7,8 @@
 //!   or headers a byte at a time, are closed.
 //! - One with no request for `idle_timeout` is closed gracefully (HTTP/2: GOAWAY).
 //! - One whose client stops reading (a write blocked for `send_timeout`) is closed.
+//! - On drain, the listener closes once its accept queue is empty (`take_the_backlog`): a connection the kernel
+//!   has completed may carry a request already, and closing the listener would reset it.
 //! - On drain (the listener has closed): HTTP/2 connections get GOAWAY at once; HTTP/1 ones are closed after the
 //!   answer in progress, or once idle for `DRAIN_IDLE_GRACE`, so that a request the client sent just before it saw
 //!   the close is still answered (closing an idle HTTP/1 connection always races the client's next request).
@@ -86,54 +88,100 @@ pub async fn serve(listener: TcpListener, app: Router, config: ConnConfig, close
         };
         spawn_connection(tcp, slot);
     }
-    take_the_backlog(listener, &slots, &spawn_connection).await;
+    // Before the backlog: a connection waiting for a slot gets one only once a connection in service has gone.
     let _ = drain_tx.send(true);
+    take_the_backlog(listener, &slots, &spawn_connection, transport).await;
     // Every connection holds a slot: all are back once the last connection has closed.
     let _ = slots.acquire_many(config.max_connections.max(1) as u32).await;
     Ok(())
 }
 
-/// Closing a listener resets the connections in its accept backlog, which the kernel has already completed and
-/// whose clients may have sent a request: take them first. Meanwhile a socket filter drops new SYNs, so that the
-/// backlog can be emptied; a client whose SYN was dropped retries it a second later and finds the listener closed
-/// (a refusal, which clients handle, not a request sent and lost).
-async fn take_the_backlog(listener: TcpListener, slots: &Arc<Semaphore>, spawn_connection: &impl Fn(TcpStream, tokio::sync::OwnedSemaphorePermit)) {
-    drop_new_connections(&listener);
-    let mut quiet = 0;
-    while quiet < 3 {
-        let Ok(slot) = slots.clone().try_acquire_owned() else { break };
-        match futures_util::FutureExt::now_or_never(listener.accept()) {
-            Some(Ok((tcp, _))) => {
-                quiet = 0;
-                spawn_connection(tcp, slot);
+/// How long, once new SYNs are dropped, the handshakes already under way get to complete into the accept queue:
+/// a round trip, with a wide margin for a loaded machine.
+const HANDSHAKE_GRACE: Duration = Duration::from_millis(20);
+
+/// Closing a listener resets the connections in its accept queue, which the kernel has completed and whose
+/// clients may have sent a request: a balancer with a connection per call (nginx) sends it at once, and cannot
+/// retry a call once sent. So every one is taken first, waiting for a free slot where all are in use.
+///
+/// Where the kernel lets this process filter its socket (root or CAP_NET_ADMIN on kernels that restrict classic
+/// BPF), new SYNs are dropped meanwhile: the queue empties and stays empty, the handshakes under way complete into
+/// it (their ACKs pass), and a client whose SYN was dropped retries it a second later, finds the listener closed
+/// and goes elsewhere (a refusal, which clients and balancers retry). Elsewhere, such as a container with every
+/// capability dropped, connections keep coming, so the listener closes in the same step as the kernel's answer
+/// that its queue is empty: only a handshake caught in the microseconds between can still be reset.
+async fn take_the_backlog(
+    listener: TcpListener,
+    slots: &Arc<Semaphore>,
+    spawn_connection: &impl Fn(TcpStream, tokio::sync::OwnedSemaphorePermit),
+    transport: &'static str,
+) {
+    let filtered = drop_new_syns(&listener);
+    // The kernel's own answer: tokio's readiness can lag behind a connection that has just arrived.
+    let Ok(listener) = listener.into_std() else { return };
+    let mut last_arrival = tokio::time::Instant::now();
+    let mut taken = 0u64;
+    loop {
+        let slot = slots.clone().acquire_owned().await.expect("the semaphore is never closed");
+        match listener.accept() {
+            Ok((tcp, _)) => {
+                last_arrival = tokio::time::Instant::now();
+                taken += 1;
+                match tcp.set_nonblocking(true).and_then(|()| TcpStream::from_std(tcp)) {
+                    Ok(tcp) => spawn_connection(tcp, slot),
+                    Err(e) => tracing::warn!(transport, error = %e, "cannot serve a connection from the accept queue"),
+                }
             }
-            Some(Err(_)) | None => {
-                quiet += 1;
-                tokio::time::sleep(Duration::from_millis(5)).await;
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                if filtered && last_arrival.elapsed() < HANDSHAKE_GRACE {
+                    drop(slot);
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                    continue;
+                }
+                break;
+            }
+            // A connection reset before it was taken, or out of file descriptors: the drain timeout bounds this.
+            Err(_) => {
+                drop(slot);
+                tokio::time::sleep(Duration::from_millis(1)).await;
             }
         }
     }
+    drop(listener);
+    tracing::info!(transport, taken, new_syns_dropped = filtered, "listener closed");
 }
 
-/// A classic BPF program that drops every packet, on the listening socket: SYNs stop reaching it, while the
-/// connections already in its backlog, which are sockets of their own, are not affected.
-fn drop_new_connections(listener: &TcpListener) {
+/// A classic BPF program on the listening socket that drops SYNs opening a connection (SYN without ACK) and lets
+/// every other packet through. A socket filter sees a TCP segment from its TCP header, whose byte 13 holds the
+/// flags. The connections already in the queue are sockets of their own, unaffected. False where the kernel
+/// refuses it.
+fn drop_new_syns(listener: &TcpListener) -> bool {
     use std::os::fd::AsRawFd;
-    let mut drop_all = [libc::sock_filter { code: (libc::BPF_RET | libc::BPF_K) as u16, jt: 0, jf: 0, k: 0 }];
-    let program = libc::sock_fprog { len: 1, filter: drop_all.as_mut_ptr() };
+    const SYN: u32 = 0x02;
+    const ACK: u32 = 0x10;
+    let op = |code: u32| code as u16;
+    let mut program = [
+        libc::sock_filter { code: op(libc::BPF_LD | libc::BPF_B | libc::BPF_ABS), jt: 0, jf: 0, k: 13 },
+        libc::sock_filter { code: op(libc::BPF_ALU | libc::BPF_AND | libc::BPF_K), jt: 0, jf: 0, k: SYN | ACK },
+        libc::sock_filter { code: op(libc::BPF_JMP | libc::BPF_JEQ | libc::BPF_K), jt: 0, jf: 1, k: SYN },
+        libc::sock_filter { code: op(libc::BPF_RET | libc::BPF_K), jt: 0, jf: 0, k: 0 },
+        libc::sock_filter { code: op(libc::BPF_RET | libc::BPF_K), jt: 0, jf: 0, k: u32::MAX },
+    ];
+    let fprog = libc::sock_fprog { len: program.len() as u16, filter: program.as_mut_ptr() };
     // SAFETY: the program outlives the call, which copies it into the kernel.
     let rc = unsafe {
         libc::setsockopt(
             listener.as_raw_fd(),
             libc::SOL_SOCKET,
             libc::SO_ATTACH_FILTER,
-            &program as *const libc::sock_fprog as *const libc::c_void,
+            &fprog as *const libc::sock_fprog as *const libc::c_void,
             std::mem::size_of::<libc::sock_fprog>() as libc::socklen_t,
         )
     };
     if rc != 0 {
-        tracing::debug!(error = %std::io::Error::last_os_error(), "cannot filter the listener; closing it may reset connections in its backlog");
+        tracing::debug!(error = %std::io::Error::last_os_error(), "cannot filter the listener: it closes when its accept queue is empty");
     }
+    rc == 0
 }
 
 async fn serve_connection(tcp: TcpStream, builder: &auto::Builder<TokioExecutor>, app: Router, config: &ConnConfig, drain: watch::Receiver<bool>) {
