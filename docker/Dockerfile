@@ -49,7 +49,8 @@ ENV PEDCAST_MODELS_DIR=/usr/share/pedcast/models \
 USER 10001:10001
 EXPOSE 8080 50051
 STOPSIGNAL SIGTERM
-# `pedcast probe` asks /readyz on PEDCAST_HTTP_ADDR's port: no curl in the image. A container was ready
+# `pedcast probe` asks /readyz on PEDCAST_HTTP_ADDR's port: no curl in the image. With PEDCAST_TLS_CERT set (the
+# server's TLS), it asks over TLS and trusts exactly that certificate, so the check needs no name in it to match. A container was ready
 # 8.7-9.3 s after `podman run` here (2 cores, all 17 models; make deploy-test's "container ready" line).
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 CMD ["/usr/local/bin/pedcast", "probe"]
 ENTRYPOINT ["/usr/local/bin/pedcast"]

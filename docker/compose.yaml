@@ -1,9 +1,11 @@
 # Three pedcast replicas behind HAProxy (docker/haproxy/haproxy.cfg says why HAProxy), REST and gRPC each on one
-# port of the load balancer, bound to loopback:
+# port of the load balancer, bound to loopback; beside it nginx, the passive balancer (docker/nginx/nginx.conf):
 #   make image && podman-compose -f docker/compose.yaml up -d      # or: docker compose -f docker/compose.yaml up -d
 #   curl -s localhost:8080/readyz          REST through the LB      (PEDCAST_LB_REST_PORT)
 #   grpc on localhost:50051                gRPC through the LB      (PEDCAST_LB_GRPC_PORT)
 #   curl -s 'localhost:8404/stats;csv'     HAProxy's per-replica counts (PEDCAST_LB_STATS_PORT)
+#   curl -s localhost:8081/readyz          REST through nginx      (PEDCAST_NGINX_REST_PORT)
+#   grpc on localhost:50061                gRPC through nginx      (PEDCAST_NGINX_GRPC_PORT)
 # `make deploy-test` runs it under load, kills and rolls replicas (docker/deploy-test.py).
 
 x-pedcast: &pedcast
@@ -22,13 +24,30 @@ x-pedcast: &pedcast
   # A replica that dies (crash, OOM kill: exit status ≠ 0) is started again; one stopped on purpose is not.
   restart: on-failure
 
+# Fixed replica addresses, for nginx (it resolves names once, at start; a restarted container would otherwise get
+# a new address). HAProxy finds the replicas by name.
+networks:
+  default:
+    ipam:
+      config:
+        - subnet: 10.89.250.0/24
+
 services:
   pedcast-1:
     <<: *pedcast
+    networks:
+      default:
+        ipv4_address: 10.89.250.11
   pedcast-2:
     <<: *pedcast
+    networks:
+      default:
+        ipv4_address: 10.89.250.12
   pedcast-3:
     <<: *pedcast
+    networks:
+      default:
+        ipv4_address: 10.89.250.13
   lb:
     image: pedcast-lb:latest
     build:
@@ -43,4 +62,18 @@ services:
       - "127.0.0.1:${PEDCAST_LB_STATS_PORT:-8404}:8404"
       # gRPC with no health checks (haproxy.cfg: for the deployment test)
       - "127.0.0.1:${PEDCAST_LB_GRPC_UNCHECKED_PORT:-50052}:50052"
+    stop_grace_period: 10s
+  nginx:
+    image: pedcast-nginx:latest
+    build:
+      context: nginx
+      args:
+        BASE_IMAGE: ${BASE_IMAGE:-debian:bookworm-slim}
+    read_only: true
+    tmpfs: [/tmp]
+    depends_on: [pedcast-1, pedcast-2, pedcast-3]
+    ports:
+      - "127.0.0.1:${PEDCAST_NGINX_REST_PORT:-8081}:8080"
+      - "127.0.0.1:${PEDCAST_NGINX_GRPC_PORT:-50061}:50051"
+    # SIGQUIT (its STOPSIGNAL) lets nginx finish what is in flight.
     stop_grace_period: 10s

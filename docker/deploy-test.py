@@ -6,14 +6,18 @@
    shipped model); it runs as uid 10001 with no effective capabilities and cannot write its root filesystem; its
    HEALTHCHECK reports healthy; the image is at most 200 MB; `stop` exits it 0 within the drain timeout. wrk
    measures its REST throughput directly.
-2. docker/compose.yaml (3 replicas behind HAProxy): REST load (wrk) and gRPC load (examples/grpc_load, unary, and
-   examples/fleet_sim.py, streams) through the load balancer for LOAD_S seconds. While all 3 are up, each replica
-   gets at least 20% of what HAProxy sent (its stats, per server); then one replica is killed with SIGKILL (its
-   restart policy starts it again, and it must rejoin), later another is rolled (SIGTERM, drain, start again).
-   0 failed REST requests, 0 lost gRPC predictions; retries are counted and reported. Beside them, from just
-   after the SIGKILL to the end, a grpc_load that never retries (--retry-for 0) goes through a frontend with no
-   health checks at all: a plain load balancer and a plain client must see no failure either, through the
-   killed replica's restart and the roll (a replica takes no call before its models are loaded).
+2. docker/compose.yaml (3 replicas behind HAProxy, and nginx beside it): REST load (wrk) and gRPC load
+   (examples/grpc_load, unary, and examples/fleet_sim.py, streams) through HAProxy for LOAD_S seconds. While all 3
+   are up, each replica gets at least 20% of what HAProxy sent (its stats, per server); then one replica is killed
+   with SIGKILL (its restart policy starts it again, and it must rejoin), later replicas are rolled ROLLS times
+   (SIGTERM, drain, start again; each must exit 0 and rejoin). 0 failed REST requests, 0 lost gRPC predictions;
+   retries are counted and reported. Beside them, from just after the SIGKILL to the end, a grpc_load that never
+   retries (--retry-for 0) goes through a HAProxy frontend with no health checks at all: a plain load balancer and
+   a plain client must see no failure either, through the killed replica's restart and the rolls (a replica takes
+   no call before its models are loaded). And from once the killed replica is back (a call in flight at a SIGKILL
+   is lost without a retry somewhere) to the end, through the rolls, REST (wrk) and gRPC (grpc_load, 4 clients,
+   --retry-for 0) go through nginx: passive, one upstream connection per call, retrying only what it can, with
+   clients that never retry. 0 failed calls there too: a graceful drain loses nothing.
 
 Prints every figure and writes them to target/deploy-test/summary.json. Run from the repository root, with the
 image built (`make image`) and the debug grpc_load example built; the Makefile target does both.
@@ -37,7 +41,8 @@ import urllib.request
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IMAGE = os.environ.get("IMAGE", "pedcast:latest")
 PROJECT = "pedcast-deploytest"
-LOAD_S = float(os.environ.get("LOAD_S", "45"))
+LOAD_S = float(os.environ.get("LOAD_S", "100"))
+ROLLS = int(os.environ.get("ROLLS", "5"))
 MAX_IMAGE_MB = 200
 SEED = 7
 with open(os.path.join(ROOT, "scripts/ort-version")) as _f:
@@ -243,8 +248,10 @@ REPLICAS = ["pedcast-1", "pedcast-2", "pedcast-3"]
 class Stack:
     def __init__(self):
         self.rest, self.grpc, self.stats, self.grpc_unchecked = free_port(), free_port(), free_port(), free_port()
+        self.nginx_rest, self.nginx_grpc = free_port(), free_port()
         self.env = {**os.environ, "PEDCAST_LB_REST_PORT": str(self.rest), "PEDCAST_LB_GRPC_PORT": str(self.grpc), "PEDCAST_LB_STATS_PORT": str(self.stats),
-                    "PEDCAST_LB_GRPC_UNCHECKED_PORT": str(self.grpc_unchecked), "PEDCAST_IMAGE": IMAGE}
+                    "PEDCAST_LB_GRPC_UNCHECKED_PORT": str(self.grpc_unchecked), "PEDCAST_NGINX_REST_PORT": str(self.nginx_rest),
+                    "PEDCAST_NGINX_GRPC_PORT": str(self.nginx_grpc), "PEDCAST_IMAGE": IMAGE}
 
     def compose(self, *args, check_rc=True):
         return run(*COMPOSE, "-p", PROJECT, "-f", os.path.join(ROOT, "docker/compose.yaml"), *args, env=self.env, check_rc=check_rc)
@@ -281,7 +288,7 @@ def compose_stack(body_file):
     stack = Stack()
     stack.compose("down", "-t", "1", check_rc=False)
     try:
-        log(f"compose up ({' '.join(COMPOSE)}): REST :{stack.rest}, gRPC :{stack.grpc}, HAProxy stats :{stack.stats}")
+        log(f"compose up ({' '.join(COMPOSE)}): REST :{stack.rest}, gRPC :{stack.grpc}, HAProxy stats :{stack.stats}; nginx REST :{stack.nginx_rest}, gRPC :{stack.nginx_grpc}")
         stack.compose("up", "-d", "--build")
         if not wait_until("all 3 replicas UP at the load balancer", 120, lambda: all(stack.up(r) for r in REPLICAS)):
             return
@@ -316,16 +323,12 @@ def compose_stack(body_file):
             summary["killed_rejoined_s"] = round(time.monotonic() - killed_at, 2)
             log(f"pedcast-2 restarted and back in the load balancer {summary['killed_rejoined_s']} s after SIGKILL")
 
-        rolled = stack.container("pedcast-3")
-        log("rolling pedcast-3: stop (SIGTERM, drain), start")
-        t = time.monotonic()
-        run(ENGINE, "stop", "-t", "30", rolled)
-        summary["rolled_stop_s"] = round(time.monotonic() - t, 2)
-        code = inspect(rolled, "{{.State.ExitCode}}")
-        check(code == "0", f"the rolled replica drained and exited {code} in {summary['rolled_stop_s']} s")
-        run(ENGINE, "start", rolled)
-        if wait_until("the rolled replica to rejoin", 60, lambda: stack.up("pedcast-3")):
-            summary["rolled_rejoined_s"] = round(time.monotonic() - t, 2)
+        wait_until("nginx to answer", 30, lambda: ready(stack.nginx_rest))
+        nginx_s = LOAD_S - (time.monotonic() - loads["started_at"]) - 1
+        nginx_until = time.monotonic() + nginx_s
+        loads.update(start_nginx_clients(stack, nginx_s, body_file))
+        roll(stack, ROLLS)
+        check(time.monotonic() < nginx_until, f"the {ROLLS} rolls ended within the load through nginx (raise LOAD_S={LOAD_S:.0f} if not)")
 
         results = finish_loads(loads)
         final = stack.servers()
@@ -337,10 +340,17 @@ def compose_stack(body_file):
             # HAProxy's log line per request (timers, retries, the server that answered), kept for a look afterwards
             with open(os.path.join(OUT, "lb.log"), "w") as f:
                 f.write(run(ENGINE, "logs", stack.container("lb"), check_rc=False).stdout)
+            # nginx's upstream errors and warnings (to stderr): a reset after a call was sent shows here
+            nginx_log = run(ENGINE, "logs", stack.container("nginx"), check_rc=False).stderr
+            with open(os.path.join(OUT, "nginx.log"), "w") as f:
+                f.write(nginx_log)
+            resets = [ln for ln in nginx_log.splitlines() if "while reading response header from upstream" in ln or "prematurely closed" in ln]
+            summary["nginx_upstream_resets"] = len(resets)
+            log(f"nginx: {len(resets)} upstream connections reset or closed before their answer (retried or not: see target/deploy-test/nginx.log)")
         except (IndexError, RuntimeError):
             pass
         if failures:
-            for service in REPLICAS + ["lb"]:
+            for service in REPLICAS + ["lb", "nginx"]:
                 try:
                     name = stack.container(service)
                     lines = run(ENGINE, "logs", name, check_rc=False).stderr.splitlines()
@@ -374,6 +384,42 @@ def start_loads(stack, body_file):
     return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "fleet_sim": fleet, "started_at": time.monotonic()}
 
 
+def roll(stack, times):
+    """Rolls replicas one after another (pedcast-3, -1, -2, ...): stop (SIGTERM, drain), start, back in HAProxy."""
+    summary["rolls"] = []
+    for i in range(times):
+        service = ("pedcast-3", "pedcast-1", "pedcast-2")[i % 3]
+        name = stack.container(service)
+        log(f"roll {i + 1}/{times}: {service}: stop (SIGTERM, drain), start")
+        t = time.monotonic()
+        run(ENGINE, "stop", "-t", "30", name)
+        stop_s = round(time.monotonic() - t, 2)
+        code = inspect(name, "{{.State.ExitCode}}")
+        check(code == "0", f"roll {i + 1}: {service} drained and exited {code} in {stop_s} s")
+        run(ENGINE, "start", name)
+        if wait_until(f"roll {i + 1}: {service} to rejoin", 60, lambda s=service: stack.up(s)):
+            summary["rolls"].append({"replica": service, "stop_s": stop_s, "rejoined_s": round(time.monotonic() - t, 2)})
+
+
+def start_nginx_clients(stack, seconds, body_file):
+    """REST (wrk) and gRPC (grpc_load, --retry-for 0) through nginx, for `seconds`: clients that never retry."""
+    out = {}
+
+    def wrk_thread():
+        try:
+            out["rest_nginx"] = wrk(f"http://127.0.0.1:{stack.nginx_rest}", seconds, 4, body_file)
+        except Exception as e:  # noqa: BLE001 - reported as a failure below
+            out["rest_nginx_error"] = str(e)
+
+    thread = threading.Thread(target=wrk_thread)
+    thread.start()
+    grpc_load = subprocess.Popen(
+        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.nginx_grpc}", "--scene", os.path.join(ROOT, "examples/typical.json"),
+         "--mode", "unary", "--concurrency", "4", "--duration", f"{seconds:.0f}", "--warmup", "0", "--retry-for", "0", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return {"nginx_thread": thread, "nginx_loads": out, "grpc_load_no_retry_nginx": grpc_load}
+
+
 def start_plain_client(stack, seconds):
     """No retries at all (--retry-for 0), through the frontend without health checks: a plain LB and a plain client.
     Started just after the SIGKILL: the calls in flight at a SIGKILL can be lost without a retry somewhere, but from
@@ -386,13 +432,19 @@ def start_plain_client(stack, seconds):
 
 def finish_loads(started):
     started["thread"].join(LOAD_S + 60)
-    results = dict(started["loads"])
-    for key in ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim"):
+    started["nginx_thread"].join(LOAD_S + 60)
+    results = {**started["loads"], **started["nginx_loads"]}
+    for key in GRPC_LOADS:
         out, err = started[key].communicate(timeout=LOAD_S + 120)
         lines = [ln for ln in out.splitlines() if ln.strip().startswith("{")]
         results[key] = json.loads(lines[-1]) if lines else {"exit_status": started[key].returncode, "stderr": err[-2000:]}
         results[key]["exit_status"] = started[key].returncode
+        # grpc_load says why each lost call was lost
+        results[key]["lost_because"] = [ln for ln in err.splitlines() if ln.startswith("lost:")][:5]
     return results
+
+
+GRPC_LOADS = ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim", "grpc_load_no_retry_nginx")
 
 
 def report_loads(results):
@@ -401,10 +453,14 @@ def report_loads(results):
     if not check(rest is not None, f"wrk ran through the LB ({results.get('rest_error', '')})"):
         return
     log(f"REST through the LB (wrk -c8 {LOAD_S:.0f} s): {rest['requests']} answers, {rest['rps']:.0f}/s, p99 {rest['p99_ms']:.1f} ms, non-2xx {rest['non_2xx']}, socket errors {rest['errors']}")
-    check(rest["requests"] > 0 and rest["non_2xx"] == 0 and sum(rest["errors"].values()) == 0, "0 failed REST requests through the LB across the kill and the roll")
-    for key in ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim"):
+    check(rest["requests"] > 0 and rest["non_2xx"] == 0 and sum(rest["errors"].values()) == 0, "0 failed REST requests through the LB across the kill and the rolls")
+    nginx = results.get("rest_nginx")
+    if check(nginx is not None, f"wrk ran through nginx ({results.get('rest_nginx_error', '')})"):
+        log(f"REST through nginx (wrk -c4, no retries): {nginx['requests']} answers, {nginx['rps']:.0f}/s, p99 {nginx['p99_ms']:.1f} ms, non-2xx {nginx['non_2xx']}, socket errors {nginx['errors']}")
+        check(nginx["requests"] > 0 and nginx["non_2xx"] == 0 and sum(nginx["errors"].values()) == 0, f"0 failed REST requests through nginx across {ROLLS} rolls")
+    for key in GRPC_LOADS:
         r = results[key]
-        log(f"{key} through the LB: {json.dumps({k: r.get(k) for k in ('ok', 'answers', 'errors', 'lost', 'retries', 'reconnects', 'exit_status') if k in r})}")
+        log(f"{key}: {json.dumps({k: r.get(k) for k in ('ok', 'answers', 'requests', 'errors', 'lost', 'lost_because', 'retries', 'reconnects', 'p99_ms', 'exit_status', 'stderr') if r.get(k) not in (None, [])})}")
         check(r.get("exit_status") == 0 and r.get("lost") == 0 and not r.get("errors"), f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')})")
 
 

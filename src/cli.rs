@@ -33,13 +33,14 @@ pub fn execute(cli: Cli) -> anyhow::Result<u8> {
 
 fn probe_cmd(args: ProbeArgs) -> anyhow::Result<u8> {
     let addr = crate::probe::loopback_for(args.http_addr);
-    match crate::probe::get(addr, &args.path, Duration::from_secs_f64(args.timeout_s.max(0.001))) {
+    let scheme = if args.tls_cert.is_some() { "https" } else { "http" };
+    match crate::probe::get(addr, &args.path, Duration::from_secs_f64(args.timeout_s.max(0.001)), args.tls_cert.as_deref()) {
         Ok(answer) => {
-            println!("http://{addr}{}: {} {}", args.path, answer.status, answer.body);
+            println!("{scheme}://{addr}{}: {} {}", args.path, answer.status, answer.body);
             Ok(if answer.status == 200 { 0 } else { 1 })
         }
         Err(e) => {
-            println!("http://{addr}{}: no answer ({e})", args.path);
+            println!("{scheme}://{addr}{}: no answer ({e})", args.path);
             Ok(1)
         }
     }

@@ -333,6 +333,10 @@ pub struct ProbeArgs {
     /// Seconds for the whole exchange.
     #[arg(long, default_value_t = 2.0)]
     pub timeout_s: f64,
+    /// The server's certificate chain, as given to `serve` (the same variable, so a container's HEALTHCHECK finds
+    /// it): then the probe speaks TLS and trusts exactly this chain's first certificate, whatever names it holds.
+    #[arg(long, env = "PEDCAST_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]

@@ -17,6 +17,20 @@ pub const FRAME_INTERVAL_S: (f64, f64) = (1e-3, 10.0);
 pub const OBSERVED_WITHIN_S: f64 = DT / 2.0;
 pub const DEFAULT_SAMPLES: u32 = 20;
 pub const MAX_SAMPLES: u32 = 100;
+/// Longest request id a client may send (REST's `x-request-id`, gRPC's `request_id`): an id pairs answers with
+/// requests and names them in logs, and every answer and log line copies it.
+pub const MAX_REQUEST_ID_LEN: usize = 128;
+
+/// A request id sent in a message (gRPC's `request_id`; empty is none): at most `MAX_REQUEST_ID_LEN` bytes.
+pub fn request_id(id: &str) -> Result<(), PredictError> {
+    if id.len() <= MAX_REQUEST_ID_LEN {
+        return Ok(());
+    }
+    Err(PredictError::InvalidRequest {
+        path: "request_id".into(),
+        reason: format!("it is {} bytes, more than the limit of {MAX_REQUEST_ID_LEN}; send a shorter id", id.len()),
+    })
+}
 /// A pedestrian needs this many real (observed or interpolated) steps; the rest are extrapolated.
 pub const MIN_OBSERVED_STEPS: usize = 2;
 /// Two times closer than this are the same instant: callers' clocks are rounded, 0.4·k is not exact in binary,

@@ -181,6 +181,64 @@ fn a_port_in_use_stops_the_start_before_the_models_load() {
     }
 }
 
+/// The README's Configuration table gives each flag's default as the code has it: `pedcast serve`'s own
+/// arguments (clap's), against the table's default cell, read as a number where it is one ("4 MiB" is 4194304,
+/// "131,072" is 131072; a remark in parentheses is dropped) or as text. Rows naming several flags give one default
+/// for all, or one each, comma-separated, in the same order.
+#[test]
+fn the_readme_configuration_table_gives_the_codes_defaults() {
+    use clap::CommandFactory;
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let section = readme.split("\n## Configuration").nth(1).and_then(|s| s.split("\n## ").next()).expect("a Configuration section");
+    let mut documented = std::collections::HashMap::new();
+    for row in section.lines().filter(|l| l.starts_with("| `--")) {
+        let cells: Vec<&str> = row.split(" | ").collect();
+        let flags: Vec<&str> = cells[0].split('`').filter(|f| f.starts_with("--")).collect();
+        let mut defaults: Vec<&str> = if flags.len() > 1 { cells[1].split(", ").collect() } else { vec![cells[1]] };
+        if defaults.len() == 1 {
+            defaults = vec![defaults[0]; flags.len()];
+        }
+        assert_eq!(flags.len(), defaults.len(), "row {row}: one default for all its flags, or one per flag");
+        for (flag, default) in flags.into_iter().zip(defaults) {
+            documented.insert(flag.to_string(), default.to_string());
+        }
+    }
+    let canonical = |text: &str| -> String {
+        let text = text.split(" (").next().unwrap().replace('`', "");
+        let text = text.trim();
+        let (number, unit) = text.split_once(' ').unwrap_or((text, ""));
+        let scale = match unit {
+            "KiB" => 1024.0,
+            "MiB" => 1024.0 * 1024.0,
+            _ => 1.0,
+        };
+        match number.replace(',', "").parse::<f64>() {
+            Ok(n) if unit.is_empty() || scale > 1.0 => format!("{}", n * scale),
+            _ => text.to_string(),
+        }
+    };
+    let cli = pedcast::config::Cli::command();
+    let serve = cli.find_subcommand("serve").expect("a serve command");
+    let mut compared = 0;
+    let mut wrong = Vec::new();
+    for arg in serve.get_arguments() {
+        let (Some(long), [default]) = (arg.get_long(), arg.get_default_values()) else { continue };
+        // A switch's default is off, which the table says in words; a hidden flag is for tests, not the table.
+        if !arg.get_action().takes_values() || arg.is_hide_set() {
+            continue;
+        }
+        let flag = format!("--{long}");
+        let code = canonical(&default.to_string_lossy());
+        match documented.get(&flag) {
+            Some(readme) if canonical(readme) == code => compared += 1,
+            Some(readme) => wrong.push(format!("{flag}: the code says {code}, the README {readme:?}")),
+            None => wrong.push(format!("{flag}: not in the table")),
+        }
+    }
+    assert!(compared > 30, "only {compared} defaults compared");
+    assert!(wrong.is_empty(), "the README's defaults disagree with the code:\n{}", wrong.join("\n"));
+}
+
 #[test]
 fn every_serve_flag_is_in_the_readme_configuration_table() {
     let out = Command::new(bin()).args(["serve", "--help"]).output().expect("run pedcast");

@@ -573,6 +573,36 @@ mod in_process {
         }
     }
 
+    /// A request id over REST's limit is refused (INVALID_ARGUMENT at `request_id`), not replaced as REST's header
+    /// is: in a stream the error answer carries the id as sent, in its place between its neighbours' answers.
+    #[test]
+    fn a_request_id_over_the_limit_is_invalid_argument_and_a_stream_answers_it_under_its_own_id() {
+        let server = Local::start(&[]);
+        let rt = rt();
+        let limit = pedcast::validate::MAX_REQUEST_ID_LEN;
+        let (at_limit, over) = ("a".repeat(limit), "b".repeat(limit + 1));
+        let scene = synth(3, 1, 1, 2.5);
+        rt.block_on(async {
+            let mut client = connect(&server.grpc).await;
+            let answer = client.predict(request(&scene, &at_limit)).await.expect("an id at the limit is served");
+            assert_eq!(answer.into_inner().request_id, at_limit);
+            let err = client.predict(request(&scene, &over)).await.expect_err("an id over the limit");
+            assert_eq!(err.code(), Code::InvalidArgument, "{err:?}");
+            let (reason, violations) = error_parts(&err.get_error_details());
+            assert_eq!(reason, "invalid_request");
+            assert_eq!(violations.len(), 1, "{violations:?}");
+            assert_eq!(violations[0].0, "request_id");
+            assert!(violations[0].1.contains(&format!("{} bytes, more than the limit of {limit}", limit + 1)), "{violations:?}");
+            let reqs = vec![request(&scene, "before"), request(&scene, &over), request(&scene, "after")];
+            let mut stream = client.predict_stream(tokio_stream::iter(reqs)).await.expect("stream").into_inner();
+            let mut answers = Vec::new();
+            while let Some(a) = stream.message().await.expect("the stream goes on") {
+                answers.push((a.request_id.clone(), a.error.map(|e| e.code)));
+            }
+            assert_eq!(answers, vec![("before".into(), None), (over.clone(), Some(Code::InvalidArgument as i32)), ("after".into(), None)]);
+        });
+    }
+
     #[test]
     fn errors_carry_the_rest_codes_paths_and_reasons() {
         let server = Local::start(&[]);

@@ -42,10 +42,11 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
     assert_eq!(post_json(&url, &synth(12, 6, 1, 2.5)).0, 200);
     let idle = rss_mb(pid);
     eprintln!("idle after one typical scene: {idle:.0} MB");
-    // At the default budgets (131,072 pairs and 3,000,000 pair-samples a scene, 3,000,000 running): the most
-    // pairs, two at once, for the pairwise models; the most pair-samples, for the per-sample social model, whose
-    // second copy waits for the first (and may be refused when that takes longer than the queue timeout).
-    let mut wide = synth(362, 0, 5, 2.5);
+    // At the default budgets (262,144 pairs and 3,000,000 pair-samples a scene, 3,000,000 running): the most
+    // pairs (512 pedestrians, the most a scene may have: 262,144 pairs, 11 samples to stay within the cost), two
+    // at once, for the pairwise models; the most pair-samples, for the per-sample social model, whose second copy
+    // waits for the first (and may be refused when that takes longer than the queue timeout).
+    let mut wide = synth(512, 0, 5, 2.5);
     wide["num_samples"] = json!(11);
     let mut deep = synth(173, 0, 6, 2.5);
     deep["num_samples"] = json!(100);

@@ -110,6 +110,29 @@ fn tls_serves_rest_and_grpc_and_plain_text_is_not_answered() {
     assert_eq!(resp.status(), 200);
     // Plain HTTP on the TLS port gets no HTTP answer.
     assert!(client().get(format!("http://127.0.0.1:{port}/healthz")).send().is_err());
+    // `pedcast probe` (the image's HEALTHCHECK) speaks TLS with the server's certificate, from the flag or from
+    // PEDCAST_TLS_CERT as a container has it; plain, or trusting another certificate, it reports not ready.
+    let other = dir.path().join("other.pem");
+    std::fs::write(&other, rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap().cert.pem()).unwrap();
+    let probe = |envs: &[(&str, &std::path::Path)], args: &[&str]| {
+        let out = std::process::Command::new(bin())
+            .arg("probe")
+            .args(["--http-addr", &format!("127.0.0.1:{port}")])
+            .args(args)
+            .envs(envs.iter().copied())
+            .output()
+            .unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stdout).trim().to_string())
+    };
+    let (code, said) = probe(&[], &["--tls-cert", cert_path.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(said.starts_with(&format!("https://127.0.0.1:{port}/readyz: 200 ")), "{said}");
+    assert_eq!(probe(&[("PEDCAST_TLS_CERT", &cert_path)], &[]).0, Some(0));
+    let (code, said) = probe(&[], &[]);
+    assert_eq!(code, Some(1), "{said}");
+    let (code, said) = probe(&[("PEDCAST_TLS_CERT", &other)], &[]);
+    assert_eq!(code, Some(1), "{said}");
+    assert!(said.contains("not the one in --tls-cert"), "{said}");
     // gRPC over TLS with Python's grpcio (the fleet simulations' client): the health check, raw bytes.
     let grpc_port = server.grpc.rsplit(':').next().unwrap();
     let script = format!(

@@ -1,82 +1,85 @@
 //! The inference deadline: one thread stops runs at their deadlines (ONNX Runtime's terminate flag, checked
-//! between operators), so that a deadline costs a heap entry, not a thread per run.
+//! between operators), so that a deadline costs a map entry for as long as its run lasts, not a thread per run.
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-use std::sync::{Arc, Condvar, Mutex, OnceLock, Weak};
+use std::collections::BTreeMap;
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
 use std::time::Instant;
 
 use ort::session::RunOptions;
 
-/// Stops the run of `run` (its options) at `deadline`, unless it has finished by then.
-pub(super) fn stop_at(deadline: Instant, run: &Arc<RunOptions>) {
-    watchdog().stop_at(deadline, run);
+/// Stops the run of `run` (its options) at `deadline`, unless the returned guard is dropped first: the run drops
+/// it when it ends, which takes its deadline out at once. The watchdog holds the runs in flight and nothing else.
+pub(super) fn stop_at(deadline: Instant, run: &Arc<RunOptions>) -> Armed {
+    let dog = watchdog();
+    let (key, earliest) = dog.due.lock().unwrap_or_else(|p| p.into_inner()).arm(deadline, run.clone());
+    // Only a new earliest deadline changes when the thread must wake.
+    if earliest {
+        dog.changed.notify_one();
+    }
+    Armed(key)
 }
+
+/// A deadline in force until dropped.
+pub(super) struct Armed(Key);
+
+impl Drop for Armed {
+    fn drop(&mut self) {
+        watchdog().due.lock().unwrap_or_else(|p| p.into_inner()).disarm(self.0);
+    }
+}
+
+/// A deadline, and a sequence number that tells apart runs with the same deadline.
+type Key = (Instant, u64);
 
 struct Watchdog {
     due: Mutex<Deadlines<RunOptions>>,
     changed: Condvar,
 }
 
-/// The deadlines not yet passed. A run that finishes leaves its entry behind (a heap cannot remove from the
-/// middle), so without pruning the heap would hold one entry per run of the last inference timeout: at 2,000 runs/s
-/// and a 30 s timeout, 60,000. Bound: pruning the finished runs' entries whenever the heap doubles keeps it under
-/// twice the runs in flight (at most the sessions of all models) plus `PRUNE_FLOOR`, at O(1) amortized per run.
+/// The deadlines of the runs in flight, earliest first.
 struct Deadlines<T> {
-    heap: BinaryHeap<Reverse<Due<T>>>,
-    prune_at: usize,
+    by_time: BTreeMap<Key, Arc<T>>,
+    next: u64,
 }
-
-const PRUNE_FLOOR: usize = 64;
 
 impl<T> Deadlines<T> {
-    fn push(&mut self, due: Due<T>) {
-        self.heap.push(Reverse(due));
-        if self.heap.len() > self.prune_at {
-            self.heap.retain(|Reverse(d)| d.1.strong_count() > 0);
-            self.heap.shrink_to(2 * self.heap.len().max(PRUNE_FLOOR));
-            self.prune_at = (2 * self.heap.len()).max(PRUNE_FLOOR);
-        }
+    fn new() -> Self {
+        Deadlines { by_time: BTreeMap::new(), next: 0 }
     }
-}
 
-struct Due<T>(Instant, Weak<T>);
+    /// Adds a deadline; also says whether it is now the earliest.
+    fn arm(&mut self, deadline: Instant, run: Arc<T>) -> (Key, bool) {
+        let key = (deadline, self.next);
+        self.next += 1;
+        self.by_time.insert(key, run);
+        (key, self.by_time.first_key_value().is_some_and(|(first, _)| *first == key))
+    }
 
-impl<T> PartialEq for Due<T> {
-    fn eq(&self, other: &Self) -> bool {
-        self.0 == other.0
+    /// Takes a deadline out; nothing when it has passed already.
+    fn disarm(&mut self, key: Key) {
+        self.by_time.remove(&key);
     }
-}
-impl<T> Eq for Due<T> {}
-impl<T> PartialOrd for Due<T> {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
+
+    /// Takes out the runs whose deadline is at or before `now`.
+    fn take_due(&mut self, now: Instant) -> Vec<Arc<T>> {
+        let later = self.by_time.split_off(&(now, u64::MAX));
+        std::mem::replace(&mut self.by_time, later).into_values().collect()
     }
-}
-impl<T> Ord for Due<T> {
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        self.0.cmp(&other.0)
+
+    fn earliest(&self) -> Option<Instant> {
+        self.by_time.first_key_value().map(|((at, _), _)| *at)
     }
 }
 
 impl Watchdog {
-    fn stop_at(&self, deadline: Instant, run: &Arc<RunOptions>) {
-        self.due.lock().unwrap_or_else(|p| p.into_inner()).push(Due(deadline, Arc::downgrade(run)));
-        self.changed.notify_one();
-    }
-
     fn watch(&self) {
         let mut due = self.due.lock().unwrap_or_else(|p| p.into_inner());
         loop {
             let now = Instant::now();
-            while due.heap.peek().is_some_and(|Reverse(d)| d.0 <= now) {
-                let Reverse(Due(_, run)) = due.heap.pop().expect("peeked");
-                // A run that already finished has dropped its options: nothing to stop.
-                if let Some(run) = run.upgrade() {
-                    let _ = run.terminate();
-                }
+            for run in due.take_due(now) {
+                let _ = run.terminate();
             }
-            due = match due.heap.peek().map(|Reverse(d)| d.0) {
+            due = match due.earliest() {
                 Some(next) => self.changed.wait_timeout(due, next - now).unwrap_or_else(|p| p.into_inner()).0,
                 None => self.changed.wait(due).unwrap_or_else(|p| p.into_inner()),
             };
@@ -87,8 +90,7 @@ impl Watchdog {
 fn watchdog() -> &'static Watchdog {
     static WATCHDOG: OnceLock<&'static Watchdog> = OnceLock::new();
     WATCHDOG.get_or_init(|| {
-        let dog: &'static Watchdog =
-            Box::leak(Box::new(Watchdog { due: Mutex::new(Deadlines { heap: BinaryHeap::new(), prune_at: PRUNE_FLOOR }), changed: Condvar::new() }));
+        let dog: &'static Watchdog = Box::leak(Box::new(Watchdog { due: Mutex::new(Deadlines::new()), changed: Condvar::new() }));
         std::thread::Builder::new().name("pedcast-deadlines".into()).spawn(|| dog.watch()).expect("spawn the deadline thread");
         dog
     })
@@ -100,21 +102,27 @@ mod tests {
     use std::time::Duration;
 
     #[test]
-    fn finished_runs_do_not_pile_up_in_the_deadline_heap() {
-        let far = Instant::now() + Duration::from_secs(3600);
-        let mut deadlines = Deadlines { heap: BinaryHeap::new(), prune_at: PRUNE_FLOOR };
-        let in_flight: Vec<Arc<()>> = (0..10).map(|_| Arc::new(())).collect();
-        for run in &in_flight {
-            deadlines.push(Due(far, Arc::downgrade(run)));
-        }
+    fn a_finished_run_leaves_nothing_behind_and_a_due_one_is_taken_once() {
+        let now = Instant::now();
+        let far = now + Duration::from_secs(3600);
+        let mut deadlines = Deadlines::new();
+        let in_flight: Vec<Key> = (0..10).map(|_| deadlines.arm(far, Arc::new(())).0).collect();
         for _ in 0..100_000 {
-            // A run that finished before its deadline: its options are gone, its entry is not due for an hour.
-            let finished = Arc::new(());
-            deadlines.push(Due(far, Arc::downgrade(&finished)));
+            // A run that finished long before its deadline.
+            let (key, _) = deadlines.arm(far, Arc::new(()));
+            deadlines.disarm(key);
         }
-        assert!(deadlines.heap.len() <= 2 * in_flight.len() + PRUNE_FLOOR + 1, "{} entries", deadlines.heap.len());
-        assert!(deadlines.heap.capacity() <= 4 * PRUNE_FLOOR, "capacity {}", deadlines.heap.capacity());
-        let live = deadlines.heap.iter().filter(|Reverse(d)| d.1.strong_count() > 0).count();
-        assert_eq!(live, in_flight.len(), "a run still in flight lost its deadline");
+        assert_eq!(deadlines.by_time.len(), in_flight.len());
+        let (due, earliest) = deadlines.arm(now, Arc::new(()));
+        assert!(earliest, "the nearest deadline is the earliest");
+        assert_eq!(deadlines.take_due(now).len(), 1);
+        assert!(deadlines.take_due(now).is_empty(), "a run is stopped once");
+        // Its run ends after the deadline stopped it: the guard's drop finds nothing to take out.
+        deadlines.disarm(due);
+        assert_eq!(deadlines.earliest(), Some(far));
+        for key in in_flight {
+            deadlines.disarm(key);
+        }
+        assert!(deadlines.by_time.is_empty());
     }
 }

@@ -166,15 +166,14 @@ fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline
                 options.set("memory.enable_memory_arena_shrinkage", "cpu:0").map_err(runtime)?;
             }
             let options = Arc::new(options);
-            if let Some(deadline) = deadline {
-                deadline::stop_at(deadline, &options);
-            }
-            Some(options)
+            // In force until the run ends, whichever way: then the watchdog forgets it.
+            let armed = deadline.map(|deadline| deadline::stop_at(deadline, &options));
+            Some((options, armed))
         }
     };
     let outputs = match &options {
         None => session.run(inputs),
-        Some(options) => session.run_with_options(inputs, &**options),
+        Some((options, _armed)) => session.run_with_options(inputs, &**options),
     };
     let outputs = outputs.map_err(|e| match deadline.is_some_and(|d| Instant::now() >= d) {
         true => EngineError::DeadlineExceeded { seconds: (started.elapsed().as_secs_f64() * 1000.0).round() / 1000.0 },

@@ -29,6 +29,7 @@ use crate::serve::conn::{self, ConnConfig};
 use crate::serve::request::{InFlight, Recorded};
 use crate::serve::shutdown::{self, Drain, Shutdown};
 use crate::serve::Shared;
+use crate::validate;
 use convert::{model_info, reload_status, rpc_status, CANCELLED, PREDICT, PREDICT_STREAM};
 use layers::{call_span, check_key, client_deadline, panic_status, receiving};
 use pb::predictor_server::{Predictor as PredictorRpc, PredictorServer};
@@ -90,7 +91,8 @@ async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::Predic
     let request_id = req.request_id.clone();
     // One per message, under the call's span (`call_span`): a stream's messages are siblings.
     let span = tracing::debug_span!("predict", method = route, request_id = %request_id, model = tracing::field::Empty, code = tracing::field::Empty);
-    let answer = match predictor.admit() {
+    // An over-long id is refused, not replaced: in a stream it is what pairs the answer with its request.
+    let answer = match validate::request_id(&request_id).and_then(|()| predictor.admit()) {
         Ok(admitted) => admitted.predict(to_core(req)).instrument(span.clone()).await,
         Err(e) => Err(e),
     };

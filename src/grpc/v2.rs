@@ -101,6 +101,8 @@ impl GrpcInferenceService for V2Service {
         Ok(Response::new(pb::ServerReadyResponse { ready: !self.draining.is_announced() }))
     }
 
+    /// False, not NOT_FOUND, for a model that is not loaded (REST answers 404): tritonclient's `is_model_ready`
+    /// raises on an error status, so a client asking "is it ready yet?" would get an exception instead of false.
     async fn model_ready(&self, req: Request<pb::ModelReadyRequest>) -> Result<Response<pb::ModelReadyResponse>, Status> {
         let req = req.into_inner();
         Ok(Response::new(pb::ModelReadyResponse { ready: model_ready(&self.predictor.registry(), &req.name, &req.version) }))

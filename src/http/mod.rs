@@ -39,6 +39,7 @@ use crate::serve::request::{InFlight, Recorded};
 use crate::serve::shutdown::{self, Drain, Shutdown};
 use crate::serve::telemetry;
 use crate::serve::Draining;
+use crate::validate::MAX_REQUEST_ID_LEN;
 use api::ModelLabel;
 
 /// Request counts and latency by route template (not the raw path: ids would explode the label set), with 499
@@ -82,10 +83,9 @@ impl MakeRequestId for MakeId {
     }
 }
 
-/// Longest `x-request-id` accepted from a client; longer ones (or ones with other than visible ASCII) are
-/// replaced by one of ours, and the answer says so in `x-request-id-replaced`.
-pub const MAX_REQUEST_ID_LEN: usize = 128;
-
+/// An `x-request-id` longer than `MAX_REQUEST_ID_LEN` (or with other than visible ASCII) is replaced by one of ours,
+/// and the answer says so in `x-request-id-replaced`: proxies set this header, so a bad one is not the client's
+/// error (gRPC's `request_id`, a field of the client's message, is refused instead).
 async fn sanitize_request_id(mut req: Request, next: Next) -> Response {
     let bad = req.headers().get("x-request-id").map(|v| v.is_empty() || v.len() > MAX_REQUEST_ID_LEN || !v.as_bytes().iter().all(|b| b.is_ascii_graphic()));
     if bad != Some(true) {
