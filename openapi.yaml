@@ -364,7 +364,7 @@ components:
           schema:
             allOf:
               - { $ref: '#/components/schemas/Error' }
-              - { properties: { error: { properties: { code: { enum: [num_samples_out_of_range, no_frames, too_many_frames, too_many_agents, too_many_pedestrians, too_many_vehicles, too_many_scenes, scene_too_costly, too_many_pairs, non_finite_number, timestamps_not_increasing, timestamp_out_of_range, time_unit_suspect, coordinate_out_of_range, duplicate_agent_id, unknown_agent_type, insufficient_history, parameter_out_of_range] } } } } }
+              - { properties: { error: { properties: { code: { enum: [num_samples_out_of_range, no_frames, too_many_frames, too_many_agents, too_many_pedestrians, too_many_vehicles, too_many_scenes, scene_too_costly, too_many_pairs, non_finite_number, timestamps_not_increasing, timestamp_out_of_range, time_unit_suspect, coordinate_out_of_range, duplicate_agent_id, unknown_agent_type, insufficient_history, parameter_out_of_range, invalid_output] } } } } }
     Internal:
       description: 'A bug (`internal`, `inference_failed`); logged with the request id.'
       content:
@@ -439,6 +439,51 @@ components:
           minItems: 1
           items: { $ref: '#/components/schemas/Frame' }
           description: 'oldest first, covering at least t0 - 2.8 s; at most 600 frames (configurable)'
+        output: { $ref: '#/components/schemas/OutputOptions' }
+    OutputOptions:
+      type: [object, 'null']
+      additionalProperties: false
+      description: 'what each pedestrian''s forecast carries besides `mean`; absent or null: the samples only. An unknown option or a bad value is 422 invalid_output, naming the field'
+      properties:
+        samples: { type: [boolean, 'null'], default: true, description: 'the raw samples; false leaves them out' }
+        modes:
+          type: [integer, 'null']
+          minimum: 1
+          maximum: 6
+          description: 'at most this many modes per pedestrian, and at most num_samples (422 invalid_output at output.modes otherwise): the samples reduced by non-maximum suppression on their endpoints (1.5 m), each with its share of the samples as probability'
+        gaussian: { type: [boolean, 'null'], default: false, description: 'a Gaussian per future step: mean, covariance and 90% ellipse' }
+    Mode:
+      type: object
+      additionalProperties: false
+      required: [probability, trajectory, samples]
+      properties:
+        probability: { type: number, minimum: 0, maximum: 1, description: 'the modes of a pedestrian sum to 1' }
+        trajectory: { $ref: '#/components/schemas/Trajectory' }
+        samples:
+          type: array
+          items: { type: integer, minimum: 0 }
+          description: 'indices (into samples) of the samples this mode stands for, ascending'
+    StepGaussian:
+      type: object
+      additionalProperties: false
+      required: [mean, cov, ellipse_90]
+      properties:
+        mean: { $ref: '#/components/schemas/Point' }
+        cov:
+          type: array
+          description: '[[xx, xy], [xy, yy]] in m², the samples'' unbiased covariance; zero for one sample or a deterministic model'
+          items: { $ref: '#/components/schemas/Point' }
+          minItems: 2
+          maxItems: 2
+        ellipse_90:
+          type: object
+          additionalProperties: false
+          required: [semi_major, semi_minor, angle]
+          description: 'the ellipse holding 90% of the Gaussian'
+          properties:
+            semi_major: { type: number, minimum: 0, description: metres }
+            semi_minor: { type: number, minimum: 0, description: metres }
+            angle: { type: number, description: 'of the major axis from +x, radians, in (−π/2, π/2]' }
     BatchRequest:
       type: object
       additionalProperties: false
@@ -466,7 +511,7 @@ components:
     PedestrianForecast:
       type: object
       additionalProperties: false
-      required: [id, observed_steps, mean, samples]
+      required: [id, observed_steps, mean]
       properties:
         id: { $ref: '#/components/schemas/AgentId' }
         observed_steps:
@@ -477,7 +522,20 @@ components:
         mean: { $ref: '#/components/schemas/Trajectory' }
         samples:
           type: array
+          description: 'num_samples trajectories; absent when output.samples is false'
           items: { $ref: '#/components/schemas/Trajectory' }
+        modes:
+          type: array
+          description: 'with output.modes: at most that many, most probable first; fewer when the samples hold fewer distinct trajectories (one for a deterministic model)'
+          items: { $ref: '#/components/schemas/Mode' }
+          minItems: 1
+          maxItems: 6
+        gaussian:
+          type: array
+          description: 'with output.gaussian: one per future step'
+          items: { $ref: '#/components/schemas/StepGaussian' }
+          minItems: 12
+          maxItems: 12
     Skipped:
       type: object
       additionalProperties: false
@@ -510,6 +568,7 @@ components:
         skipped:
           type: array
           items: { $ref: '#/components/schemas/Skipped' }
+        stochastic: { type: boolean, description: 'with output.gaussian: whether the model draws different samples at all (false: every covariance is zero)' }
     BatchResponse:
       type: object
       additionalProperties: false
@@ -603,6 +662,7 @@ components:
                 - unknown_agent_type
                 - insufficient_history
                 - parameter_out_of_range
+                - invalid_output
                 - invalid_tensor
                 - overloaded
                 - shutting_down

@@ -400,6 +400,34 @@ pub struct EvalArgs {
     /// Seed of the noise: window i draws from seed + i, so the same flags give the same numbers.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Also reduce each pedestrian's samples to at most this many modes (1..=6) and score them: minADE_K,
+    /// minFDE_K, miss rate and brier-minFDE_K, Argoverse 2's definitions.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=crate::modes::MAX_MODES as i64))]
+    pub modes: Option<u8>,
+    /// How samples become modes: `kmeans` (what the service answers with) or `nms:RADIUS_M` (endpoint
+    /// non-maximum suppression).
+    #[arg(long, default_value = "kmeans")]
+    pub reduction: ReductionArg,
     #[command(flatten)]
     pub runtime: RuntimeArgs,
+}
+
+/// `--reduction`, parsed.
+#[derive(Debug, Clone, Copy)]
+pub struct ReductionArg(pub crate::modes::Reduction);
+
+impl std::str::FromStr for ReductionArg {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        use crate::modes::Reduction;
+        match s.split_once(':') {
+            None if s == "kmeans" => Ok(ReductionArg(Reduction::KMeans)),
+            Some(("nms", r)) => match r.parse::<f64>() {
+                Ok(radius_m) if radius_m > 0.0 && radius_m.is_finite() => Ok(ReductionArg(Reduction::EndpointNms { radius_m })),
+                _ => Err(format!("nms:{r}: the radius must be a positive number of metres")),
+            },
+            _ => Err(format!("{s:?}: expected kmeans or nms:RADIUS_M")),
+        }
+    }
 }

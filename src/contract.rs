@@ -8,6 +8,9 @@ pub const VERSION: &str = "1";
 pub const OBS_LEN: usize = 8;
 /// Predicted steps: t0 + 0.4·k s, k = 1…12.
 pub const PRED_LEN: usize = 12;
+/// The 12 forecast positions of one pedestrian, [12][2]; fixed-size, so that a forecast of S samples takes one
+/// allocation per pedestrian, not S + 1.
+pub type Track = [[f64; 2]; PRED_LEN];
 /// Seconds between steps (2.5 Hz).
 pub const DT: f64 = 0.4;
 /// History the observed steps span: t0 − 2.8 s … t0.

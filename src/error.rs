@@ -96,6 +96,9 @@ pub enum PredictError {
     UnknownAgentType { path: String, value: String },
     #[error("the frames cover {given:.3} s of history before t0, the model needs {needed:.1} s (8 steps at 0.4 s); send older frames")]
     InsufficientHistory { given: f64, needed: f64 },
+    /// `output` asks for what no answer can carry: an unknown option, or modes out of range.
+    #[error("{path}: {reason}")]
+    InvalidOutput { path: String, reason: String },
     #[error("{name} is {value}, outside the accepted range {allowed}")]
     ParameterOutOfRange { name: &'static str, value: String, allowed: String },
     /// Raw tensors (the Open Inference Protocol, `v2`) that are not the contract's: a missing or unknown input, a
@@ -162,7 +165,8 @@ impl PredictError {
             | DuplicateAgentId { .. }
             | UnknownAgentType { .. }
             | InsufficientHistory { .. }
-            | ParameterOutOfRange { .. } => ErrorKind::SceneRule,
+            | ParameterOutOfRange { .. }
+            | InvalidOutput { .. } => ErrorKind::SceneRule,
             Overloaded { .. } => ErrorKind::Overloaded,
             ShuttingDown => ErrorKind::ShuttingDown,
             InferenceTimeout { .. } => ErrorKind::DeadlineExceeded,
@@ -180,7 +184,7 @@ impl PredictError {
         use PredictError::*;
         let one = |path: &str, reason: String| vec![Detail::new(path, reason)];
         match self {
-            InvalidRequest { path, reason } => one(path, reason.clone()),
+            InvalidRequest { path, reason } | InvalidOutput { path, reason } => one(path, reason.clone()),
             InvalidTensor { input, reason } => one(input, reason.clone()),
             NumSamplesOutOfRange { max, .. } => one("num_samples", format!("must be in 1..={max}")),
             NoFrames => one("frames", "must not be empty".into()),
@@ -280,6 +284,7 @@ code_table! {
     InferenceTimeout => "inference_timeout",
     ModelsNotReloaded => "models_not_reloaded",
     ParameterOutOfRange => "parameter_out_of_range",
+    InvalidOutput => "invalid_output",
     InvalidTensor => "invalid_tensor",
     Inference => "inference_failed",
     Internal => "internal",

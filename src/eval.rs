@@ -13,6 +13,7 @@ use anyhow::{bail, Context};
 use serde::Serialize;
 
 use crate::contract::{DT, OBS_LEN, PRED_LEN};
+use crate::modes::{self, Reduction};
 use crate::predict::Predictor;
 use crate::scene::{Agent, AgentId, Frame, PredictRequest};
 
@@ -61,9 +62,41 @@ pub struct EvalReport {
     pub vehicle_proximity_rate: f64,
     /// The same within `PROXIMITY_05_M`.
     pub vehicle_proximity_rate_05: f64,
+    /// With `--modes K`: the samples reduced to at most K modes (`modes::reduce`), scored as Argoverse 2 scores
+    /// them (`modes::score`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub modes: Option<ModesReport>,
     pub samples: i64,
     pub seed: u64,
     pub seconds: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ModesReport {
+    pub k: usize,
+    pub reduction: String,
+    pub min_ade: f64,
+    pub min_fde: f64,
+    /// Share of pedestrian-windows whose min FDE over the modes is above `MISS_M`.
+    pub miss_rate: f64,
+    pub brier_min_fde: f64,
+    /// Modes per pedestrian, on average (fewer than K where the samples have fewer distinct trajectories).
+    pub modes_per_pedestrian: f64,
+}
+
+impl ModesReport {
+    pub fn of(t: &Totals, k: usize, how: Reduction) -> ModesReport {
+        let n = t.pedestrians.max(1) as f64;
+        ModesReport {
+            k,
+            reduction: format!("{how:?}"),
+            min_ade: t.modes_ade / n,
+            min_fde: t.modes_fde / n,
+            miss_rate: t.modes_misses as f64 / n,
+            brier_min_fde: t.modes_brier_fde / n,
+            modes_per_pedestrian: t.modes_count as f64 / n,
+        }
+    }
 }
 
 /// The data files of DIR (or DIR itself when it is a file), sorted, optionally only the named stems.
@@ -172,7 +205,7 @@ pub fn window_request(w: &Window, model: Option<&str>, samples: i64, seed: u64) 
             Frame { t: DT * k as f64, agents }
         })
         .collect();
-    PredictRequest { model: model.map(str::to_string), num_samples: Some(samples), seed: Some(seed), frames }
+    PredictRequest { model: model.map(str::to_string), num_samples: Some(samples), seed: Some(seed), frames, output: None }
 }
 
 pub fn load(format: DataFormat, files: &[PathBuf]) -> anyhow::Result<Vec<Window>> {
@@ -192,8 +225,8 @@ pub fn load(format: DataFormat, files: &[PathBuf]) -> anyhow::Result<Vec<Window>
     Ok(out)
 }
 
-/// A pedestrian misses when its best-of-N final error is above this (metres).
-pub const MISS_M: f64 = 2.0;
+/// A pedestrian misses when its best-of-N final error is above this (metres): AV2's threshold.
+pub const MISS_M: f64 = modes::MISS_M;
 /// Log-densities are clipped below here, as Trajectron++ does.
 pub const KDE_LOG_PDF_FLOOR: f64 = -20.0;
 /// Below this determinant (m⁴) the samples' covariance counts as singular: the step scores the floor.
@@ -219,6 +252,12 @@ pub struct Totals {
     pub near_vehicle: usize,
     pub near_vehicle_05: usize,
     pub points_with_vehicles: usize,
+    /// Sums over pedestrian-windows of the modes' scores (`--modes`), and of how many modes each had.
+    pub modes_ade: f64,
+    pub modes_fde: f64,
+    pub modes_misses: usize,
+    pub modes_brier_fde: f64,
+    pub modes_count: usize,
 }
 
 impl Totals {
@@ -233,6 +272,11 @@ impl Totals {
         self.near_vehicle += o.near_vehicle;
         self.near_vehicle_05 += o.near_vehicle_05;
         self.points_with_vehicles += o.points_with_vehicles;
+        self.modes_ade += o.modes_ade;
+        self.modes_fde += o.modes_fde;
+        self.modes_misses += o.modes_misses;
+        self.modes_brier_fde += o.modes_brier_fde;
+        self.modes_count += o.modes_count;
     }
 
     pub fn vehicle_proximity_rates(&self) -> (f64, f64) {
@@ -290,7 +334,10 @@ pub fn kde_log_pdf(samples: &[[f64; 2]], truth: [f64; 2]) -> (f64, bool) {
 
 type Score = anyhow::Result<Totals>;
 
-fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64) -> Score {
+/// What to score besides the samples: their reduction to at most K modes.
+pub type ModesToScore = Option<(usize, Reduction)>;
+
+fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64, modes: ModesToScore) -> Score {
     let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
     let mut t = Totals { pedestrians: forecast.pedestrians.len(), ..Totals::default() };
@@ -308,6 +355,18 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
         t.ade += best_ade;
         t.fde += best_fde;
         t.misses += (best_fde > MISS_M) as usize;
+        if let Some((k, how)) = modes {
+            let reduced = modes::reduce(&ped.samples, k, how);
+            let trajectories: Vec<_> = reduced.iter().map(|m| m.trajectory).collect();
+            let probabilities: Vec<f64> = reduced.iter().map(|m| m.probability).collect();
+            let truth: crate::scene::Track = std::array::from_fn(|k| gt[k]);
+            let s = modes::score(&trajectories, &probabilities, &truth);
+            t.modes_ade += s.min_ade;
+            t.modes_fde += s.min_fde;
+            t.modes_misses += s.missed as usize;
+            t.modes_brier_fde += s.brier_min_fde;
+            t.modes_count += reduced.len();
+        }
         for s in &ped.samples {
             for (p, vehicles) in s.iter().zip(&vehicles_at).filter(|(_, v)| !v.is_empty()) {
                 let nearest = vehicles.iter().map(|v| dist(p, v)).fold(f64::INFINITY, f64::min);
@@ -335,7 +394,7 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
 
 /// Scores every window on `threads` threads; window i draws its noise from seed + i, and the sums run in window
 /// order, so the report is the same for any thread count.
-pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, samples: i64, seed: u64, threads: usize) -> anyhow::Result<Totals> {
+pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, samples: i64, seed: u64, modes: ModesToScore, threads: usize) -> anyhow::Result<Totals> {
     let next = AtomicUsize::new(0);
     let mut scores: Vec<Option<Score>> = (0..windows.len()).map(|_| None).collect();
     let chunks: Vec<Vec<(usize, Score)>> = std::thread::scope(|scope| {
@@ -348,7 +407,7 @@ pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, 
                         if i >= windows.len() {
                             break mine;
                         }
-                        mine.push((i, score(predictor, &windows[i], model, samples, seed.wrapping_add(i as u64))));
+                        mine.push((i, score(predictor, &windows[i], model, samples, seed.wrapping_add(i as u64), modes)));
                     }
                 })
             })

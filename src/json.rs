@@ -41,8 +41,40 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
         out.extend_from_slice(itoa::Buffer::new().format(p.observed_steps).as_bytes());
         out.extend_from_slice(b",\"mean\":");
         write_track(out, &p.mean);
-        out.extend_from_slice(b",\"samples\":");
-        write_array(out, &p.samples, |out, s| write_track(out, s));
+        if !p.samples.is_empty() {
+            out.extend_from_slice(b",\"samples\":");
+            write_array(out, &p.samples, |out, s| write_track(out, s));
+        }
+        if !p.modes.is_empty() {
+            out.extend_from_slice(b",\"modes\":");
+            write_array(out, &p.modes, |out, m| {
+                out.extend_from_slice(b"{\"probability\":");
+                write_f64(out, m.probability);
+                out.extend_from_slice(b",\"trajectory\":");
+                write_track(out, &m.trajectory);
+                out.extend_from_slice(b",\"samples\":");
+                write_array(out, &m.samples, |out, i| out.extend_from_slice(itoa::Buffer::new().format(*i).as_bytes()));
+                out.push(b'}');
+            });
+        }
+        if !p.gaussian.is_empty() {
+            out.extend_from_slice(b",\"gaussian\":");
+            write_array(out, &p.gaussian, |out, g| {
+                out.extend_from_slice(b"{\"mean\":");
+                write_array(out, &g.mean, |out, v| write_coord(out, *v));
+                out.extend_from_slice(b",\"cov\":[");
+                write_array(out, &g.cov[0], |out, v| write_f64(out, *v));
+                out.push(b',');
+                write_array(out, &g.cov[1], |out, v| write_f64(out, *v));
+                out.extend_from_slice(b"],\"ellipse_90\":{\"semi_major\":");
+                write_f64(out, g.ellipse.semi_major);
+                out.extend_from_slice(b",\"semi_minor\":");
+                write_f64(out, g.ellipse.semi_minor);
+                out.extend_from_slice(b",\"angle\":");
+                write_f64(out, g.ellipse.angle);
+                out.extend_from_slice(b"}}");
+            });
+        }
         out.push(b'}');
     });
     out.extend_from_slice(b",\"skipped\":");
@@ -55,6 +87,9 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
         write_str(out, k.reason.code());
         out.push(b'}');
     });
+    if let Some(stochastic) = f.stochastic {
+        out.extend_from_slice(if stochastic { b",\"stochastic\":true" } else { b",\"stochastic\":false" });
+    }
     out.push(b'}');
 }
 
@@ -165,7 +200,12 @@ pub fn parse<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, PredictError>
         use serde_json::error::Category;
         match inner.classify() {
             Category::Data => {
-                PredictError::InvalidRequest { path: if path == "." { String::new() } else { path }, reason: plain_types(&strip_position(&inner.to_string())) }
+                let reason = plain_types(&strip_position(&inner.to_string()));
+                // The answer options are a scene rule's business (422), as modes out of range are.
+                if path == "output" || path.starts_with("output.") {
+                    return PredictError::InvalidOutput { path, reason };
+                }
+                PredictError::InvalidRequest { path: if path == "." { String::new() } else { path }, reason }
             }
             Category::Syntax | Category::Eof | Category::Io => PredictError::MalformedJson { reason: inner.to_string() },
         }
@@ -200,7 +240,7 @@ fn plain_types(msg: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{PedestrianForecast, PredictRequest, SkipReason, Skipped};
+    use crate::scene::{Ellipse, Mode, PedestrianForecast, PredictRequest, SkipReason, Skipped, StepGaussian};
 
     #[test]
     fn wrong_type_names_the_path() {
@@ -276,8 +316,24 @@ mod tests {
             horizon: (1..=12).map(|k| 0.4 * k as f64).collect(),
             num_samples: 2,
             seed: (1 << 53) - 1,
-            pedestrians: (0..3).map(|i| PedestrianForecast { id: id(i), observed_steps: 8, mean: track, samples: vec![track; 2] }).collect(),
+            pedestrians: (0..3)
+                .map(|i| PedestrianForecast {
+                    id: id(i),
+                    observed_steps: 8,
+                    mean: track,
+                    // the second one with samples off
+                    samples: if i == 1 { Vec::new() } else { vec![track; 2] },
+                    modes: if i == 2 { Vec::new() } else { vec![Mode { probability: 0.55, trajectory: track, samples: vec![0, 1] }] },
+                    gaussian: if i == 0 {
+                        let ellipse = Ellipse { semi_major: 1.25, semi_minor: 0.0, angle: -0.785398163 };
+                        vec![StepGaussian { mean: [12.3456, -0.0001], cov: [[0.5, -1.0e-8], [-1.0e-8, 2.0]], ellipse }; 12]
+                    } else {
+                        Vec::new()
+                    },
+                })
+                .collect(),
             skipped: vec![Skipped { id: id(5), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
+            stochastic: Some(true),
         };
         let ours: serde_json::Value = serde_json::from_slice(&forecast(&f)).unwrap();
         let theirs = serde_json::to_value(&f).unwrap();

@@ -6,8 +6,9 @@
 //! (connections, API keys, admission of requests, the drain, reload, telemetry); `predict`, the
 //! transport-independent core (the Predictor API, scheduling, batching, inference, assembly, raw tensors);
 //! `engine`, the Engine trait, the model registry and ONNX Runtime (the only module that touches `ort`); and the
-//! vocabulary beneath them all: `scene`, `validate`, `error`, `contract`, `sampling`, `json` (the REST spelling of
-//! the core's types), `synth` and `metrics` (the metric names and the recorder).
+//! vocabulary beneath them all: `scene`, `validate`, `error`, `contract`, `sampling`, `modes` (modes and Gaussians
+//! of samples, and their scores), `json` (the REST spelling of the core's types), `synth` and `metrics` (the metric
+//! names and the recorder).
 
 pub mod app;
 pub mod cli;
@@ -20,6 +21,7 @@ pub mod grpc;
 pub mod http;
 pub mod json;
 mod metrics;
+pub mod modes;
 pub mod predict;
 mod probe;
 pub mod sampling;

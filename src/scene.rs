@@ -81,6 +81,38 @@ pub struct PredictRequest {
     #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "whole::option_u64")]
     pub seed: Option<u64>,
     pub frames: Vec<Frame>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub output: Option<OutputRequest>,
+}
+
+/// What a client asks an answer to carry besides each pedestrian's `mean` (REST and gRPC `output`), as sent;
+/// `validate::output` checks it into an `Output`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputRequest {
+    /// The raw samples; absent = true.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<bool>,
+    /// At most this many modes per pedestrian (1..=6, at most num_samples); absent = none.
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "whole::option_i64")]
+    pub modes: Option<i64>,
+    /// A Gaussian per step; absent = false.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gaussian: Option<bool>,
+}
+
+/// What an answer carries, checked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Output {
+    pub samples: bool,
+    pub modes: Option<usize>,
+    pub gaussian: bool,
+}
+
+impl Default for Output {
+    fn default() -> Self {
+        Output { samples: true, modes: None, gaussian: false }
+    }
 }
 
 /// The integers of the REST API are JSON Schema's (openapi.yaml): any number without a fractional part, `7.0` as
@@ -201,13 +233,19 @@ pub struct PedestrianForecast {
     pub observed_steps: u8,
     /// Per-step mean over the samples.
     pub mean: Track,
-    /// [S] tracks.
+    /// [S] tracks; none when the request turned them off.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub samples: Vec<Track>,
+    /// The samples as at most k weighted modes, most probable first, when asked for.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub modes: Vec<Mode>,
+    /// A Gaussian per future step, when asked for.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub gaussian: Vec<StepGaussian>,
 }
 
-/// The 12 forecast positions of one pedestrian, [12][2]; fixed-size, so that a forecast of S samples takes one
-/// allocation per pedestrian, not S + 1.
-pub type Track = [[f64; 2]; crate::contract::PRED_LEN];
+pub use crate::contract::Track;
+pub use crate::modes::{Ellipse, Mode, StepGaussian};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Skipped {
@@ -252,6 +290,9 @@ pub struct Forecast {
     pub seed: u64,
     pub pedestrians: Vec<PedestrianForecast>,
     pub skipped: Vec<Skipped>,
+    /// With Gaussians: whether the model draws different samples at all (false: every covariance is zero).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stochastic: Option<bool>,
 }
 
 /// `v` in units of 0.1 mm (the precision of every coordinate pedcast answers with), rounded half away from zero,

@@ -123,6 +123,7 @@ pub fn to_core(req: pb::PredictRequest) -> scene::PredictRequest {
                 agents: f.agents.into_iter().map(|a| scene::Agent { id: AgentId::Str(a.id), kind: agent_kind(a.r#type), x: a.x, y: a.y }).collect(),
             })
             .collect(),
+        output: req.output.map(|o| scene::OutputRequest { samples: o.samples, modes: o.modes.map(i64::from), gaussian: o.gaussian }),
     }
 }
 
@@ -142,6 +143,7 @@ pub fn from_core(req: &scene::PredictRequest, request_id: impl Into<String>) -> 
                 agents: f.agents.iter().map(|a| pb::Agent { id: id_text(&a.id), r#type: agent_type(&a.kind).into(), x: a.x, y: a.y }).collect(),
             })
             .collect(),
+        output: req.output.map(|o| pb::OutputOptions { samples: o.samples, modes: o.modes.map(|k| k.clamp(0, u32::MAX as i64) as u32), gaussian: o.gaussian }),
     }
 }
 
@@ -165,6 +167,18 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
                 observed_steps: p.observed_steps.into(),
                 mean: flat(&mut p.mean.iter()),
                 samples: flat(&mut p.samples.iter().flatten()),
+                modes: p.modes.iter().map(|m| pb::Mode { probability: m.probability, trajectory: flat(&mut m.trajectory.iter()), samples: m.samples.clone() }).collect(),
+                gaussian: p
+                    .gaussian
+                    .iter()
+                    .map(|g| pb::StepGaussian {
+                        mean: g.mean.to_vec(),
+                        cov: vec![g.cov[0][0], g.cov[0][1], g.cov[1][1]],
+                        semi_major: g.ellipse.semi_major,
+                        semi_minor: g.ellipse.semi_minor,
+                        angle: g.ellipse.angle,
+                    })
+                    .collect(),
             })
             .collect(),
         skipped: f
@@ -173,6 +187,7 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
             .map(|s| pb::Skipped { id: id_text(&s.id), r#type: agent_type(&s.kind).into(), reason: s.reason.code().to_string() })
             .collect(),
         error: None,
+        stochastic: f.stochastic,
     }
 }
 
@@ -220,6 +235,7 @@ mod tests {
             model: String::new(),
             num_samples: Some(7),
             seed: Some(42),
+            output: Some(pb::OutputOptions { samples: Some(false), modes: Some(3), gaussian: None }),
             frames: vec![pb::Frame {
                 t: 1.5,
                 agents: vec![
@@ -232,6 +248,7 @@ mod tests {
         };
         let core = to_core(req.clone());
         assert_eq!((core.model.clone(), core.num_samples, core.seed), (None, Some(7), Some(42)));
+        assert_eq!(core.output, Some(scene::OutputRequest { samples: Some(false), modes: Some(3), gaussian: None }));
         let agents = &core.frames[0].agents;
         assert_eq!(core.frames[0].t, 1.5);
         assert_eq!(agents.iter().map(|a| a.kind.as_str()).collect::<Vec<_>>(), ["pedestrian", "vehicle", "cyclist", "other"]);
@@ -263,9 +280,10 @@ mod tests {
                     Agent { id: AgentId::Str("v".into()), kind: "vehicle".into(), x: 0.0, y: 0.0 },
                 ],
             }],
+            output: Some(scene::OutputRequest { samples: None, modes: Some(6), gaussian: Some(true) }),
         };
         let back = to_core(from_core(&scene, "id"));
-        assert_eq!((back.model, back.num_samples, back.seed), (scene.model.clone(), scene.num_samples, scene.seed));
+        assert_eq!((back.model, back.num_samples, back.seed, back.output), (scene.model.clone(), scene.num_samples, scene.seed, scene.output));
         let ids: Vec<AgentId> = back.frames[0].agents.iter().map(|a| a.id.clone()).collect();
         assert_eq!(ids, [AgentId::Str("5".into()), AgentId::Str("v".into())]);
         assert_eq!(back.frames[0].agents[0].x, 1.25);
@@ -282,8 +300,16 @@ mod tests {
             horizon: (1..=12).map(|k| 10.0 + 0.4 * k as f64).collect(),
             num_samples: 2,
             seed: 3,
-            pedestrians: vec![PedestrianForecast { id: AgentId::Int(4), observed_steps: 6, mean: track(1.0), samples: vec![track(2.0), track(3.0)] }],
+            pedestrians: vec![PedestrianForecast {
+                id: AgentId::Int(4),
+                observed_steps: 6,
+                mean: track(1.0),
+                samples: vec![track(2.0), track(3.0)],
+                modes: vec![scene::Mode { probability: 1.0, trajectory: track(2.5), samples: vec![0, 1] }],
+                gaussian: Vec::new(),
+            }],
             skipped: vec![Skipped { id: AgentId::Str("c".into()), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
+            stochastic: None,
         };
         let pb = to_pb("r".into(), f.clone());
         assert_eq!((pb.request_id.as_str(), pb.model.as_str(), pb.num_samples, pb.seed, pb.t0), ("r", "m", 2, 3, 10.0));
@@ -297,6 +323,9 @@ mod tests {
         let s = &pb.skipped[0];
         assert_eq!((s.id.as_str(), s.r#type, s.reason.as_str()), ("c", AgentType::Cyclist as i32, "unsupported_type"));
         assert!(pb.error.is_none());
+        let m = &p.modes[0];
+        assert_eq!((m.probability, m.trajectory.len(), m.trajectory[0], m.samples.as_slice()), (1.0, 24, 2.5f32, &[0u32, 1][..]));
+        assert!(p.gaussian.is_empty() && pb.stochastic.is_none());
     }
 
     #[test]

@@ -12,7 +12,8 @@ use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
-use crate::scene::{round_tenth_mm, Forecast, PedestrianForecast, Track};
+use crate::modes;
+use crate::scene::{round_tenth_mm, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track};
 use crate::validate::{SceneTensors, Work};
 
 /// A scene that passed validation, with the model and seed it will run with and what it costs that model.
@@ -112,7 +113,9 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
                 })
                 .collect();
             let mean = sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]);
-            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples }
+            let (modes, gaussian) = summaries(&samples, &t.output);
+            let samples = if t.output.samples { samples } else { Vec::new() };
+            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian }
         })
         .collect();
     let info = p.model.info();
@@ -126,5 +129,32 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         seed: p.seed,
         pedestrians,
         skipped: t.skipped.clone(),
+        stochastic: t.output.gaussian.then_some(info.stochastic),
     }
+}
+
+/// The modes and Gaussians the request asked for, of one pedestrian's (rounded) samples, themselves rounded as
+/// every number of an answer is: positions to 0.1 mm, covariances to 0.01 mm², probabilities and angles to 1e-9.
+fn summaries(samples: &[Track], output: &Output) -> (Vec<Mode>, Vec<StepGaussian>) {
+    let round_track = |t: Track| t.map(|[x, y]| [round_tenth_mm(x), round_tenth_mm(y)]);
+    let fine = |v: f64, unit: f64| (v / unit).round() * unit;
+    let modes = output.modes.map_or_else(Vec::new, |k| {
+        modes::reduce(samples, k, modes::SERVED)
+            .into_iter()
+            .map(|m| Mode { probability: fine(m.probability, 1e-9), trajectory: round_track(m.trajectory), samples: m.samples })
+            .collect()
+    });
+    let gaussian = if output.gaussian {
+        modes::gaussians(samples)
+            .into_iter()
+            .map(|g| StepGaussian {
+                mean: g.mean.map(round_tenth_mm),
+                cov: g.cov.map(|row| row.map(|v| fine(v, 1e-8))),
+                ellipse: Ellipse { semi_major: round_tenth_mm(g.ellipse.semi_major), semi_minor: round_tenth_mm(g.ellipse.semi_minor), angle: fine(g.ellipse.angle, 1e-9) },
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    (modes, gaussian)
 }

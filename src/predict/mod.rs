@@ -388,7 +388,7 @@ mod tests {
                 Frame { t, agents }
             })
             .collect();
-        PredictRequest { model: None, num_samples: Some(samples), seed: Some(seed), frames }
+        PredictRequest { model: None, num_samples: Some(samples), seed: Some(seed), frames, output: None }
     }
 
     #[test]
