@@ -1,0 +1,172 @@
+//! Answers a planner can use (issue 26): modes and Gaussians asked for with `output`, on REST and gRPC.
+
+mod common;
+
+use common::*;
+use pedcast::grpc::pb::{self, predictor_client::PredictorClient};
+use serde_json::{json, Value};
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+}
+
+fn with_output(mut scene: Value, model: &str, output: Value) -> Value {
+    scene["model"] = json!(model);
+    scene["seed"] = json!(7);
+    scene["output"] = output;
+    scene
+}
+
+fn points(v: &Value) -> Vec<[f64; 2]> {
+    v.as_array().unwrap().iter().map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()]).collect()
+}
+
+/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
+mod in_process {
+    use super::*;
+
+    #[test]
+    fn modes_and_gaussians_are_what_was_asked_for_and_add_up() {
+        let server = Local::start(&[]);
+        let url = server.url("/v1/predict");
+        let scene = synth(12, 6, 3, 2.5);
+        // The samples beside the modes, to check the modes against them.
+        let (status, full) = post_json(&url, &with_output(scene.clone(), "si-pvi-conv-vel-latent", json!({"modes": 6, "gaussian": true})));
+        assert_eq!(status, 200, "{full}");
+        assert_schema(&full, "Forecast");
+        assert_eq!(full["stochastic"], true);
+        for p in full["pedestrians"].as_array().unwrap() {
+            let samples: Vec<Vec<[f64; 2]>> = p["samples"].as_array().unwrap().iter().map(points).collect();
+            let modes = p["modes"].as_array().unwrap();
+            assert!((1..=6).contains(&modes.len()), "{} modes", modes.len());
+            let total: f64 = modes.iter().map(|m| m["probability"].as_f64().unwrap()).sum();
+            assert!((total - 1.0).abs() < 1e-6, "probabilities sum to {total}");
+            // Every sample stands in exactly one mode, whose probability is its share.
+            let mut members: Vec<u64> = Vec::new();
+            for (i, m) in modes.iter().enumerate() {
+                let idx: Vec<u64> = m["samples"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+                assert!((m["probability"].as_f64().unwrap() - idx.len() as f64 / 20.0).abs() < 1e-9);
+                if i > 0 {
+                    assert!(m["probability"].as_f64() <= modes[i - 1]["probability"].as_f64(), "most probable first");
+                }
+                // A mode is one of the samples it stands for (non-maximum suppression keeps a sample).
+                let trajectory = points(&m["trajectory"]);
+                assert!(idx.iter().any(|&s| samples[s as usize] == trajectory), "a mode's trajectory is one of its samples");
+                members.extend(idx);
+            }
+            members.sort();
+            assert_eq!(members, (0..20).collect::<Vec<u64>>());
+            let gaussian = p["gaussian"].as_array().unwrap();
+            assert_eq!(gaussian.len(), 12);
+            for (k, g) in gaussian.iter().enumerate() {
+                let mean = points(&json!([g["mean"]]))[0];
+                let at_k: Vec<[f64; 2]> = samples.iter().map(|s| s[k]).collect();
+                let want = [at_k.iter().map(|p| p[0]).sum::<f64>() / 20.0, at_k.iter().map(|p| p[1]).sum::<f64>() / 20.0];
+                assert!((mean[0] - want[0]).abs() < 2e-4 && (mean[1] - want[1]).abs() < 2e-4, "step {k}: {mean:?} vs {want:?}");
+                let cov = points(&g["cov"]);
+                let var_x = at_k.iter().map(|p| (p[0] - want[0]).powi(2)).sum::<f64>() / 19.0;
+                assert!((cov[0][0] - var_x).abs() < 1e-6 + 1e-3 * var_x, "step {k}: var x {} vs {var_x}", cov[0][0]);
+                assert_eq!(cov[0][1], cov[1][0], "symmetric");
+                assert!(cov[0][0] >= 0.0 && cov[1][1] >= 0.0 && cov[0][0] * cov[1][1] - cov[0][1] * cov[1][0] >= -1e-12, "positive semi-definite");
+                let e = &g["ellipse_90"];
+                assert!(e["semi_major"].as_f64() >= e["semi_minor"].as_f64());
+            }
+        }
+        // Samples off: only what was asked for; the same modes, the same means.
+        let (status, lean) = post_json(&url, &with_output(scene.clone(), "si-pvi-conv-vel-latent", json!({"samples": false, "modes": 6})));
+        assert_eq!(status, 200, "{lean}");
+        assert_schema(&lean, "Forecast");
+        assert!(lean.get("stochastic").is_none());
+        for (a, b) in lean["pedestrians"].as_array().unwrap().iter().zip(full["pedestrians"].as_array().unwrap()) {
+            assert!(a.get("samples").is_none() && a.get("gaussian").is_none(), "{a}");
+            assert_eq!((&a["modes"], &a["mean"]), (&b["modes"], &b["mean"]));
+        }
+        // Absent output: the answer of before, byte for byte.
+        let plain = with_output(scene.clone(), "si-pvi-conv-vel-latent", Value::Null);
+        let (_, before, _) = post(&url, plain.to_string());
+        let mut no_key = plain.clone();
+        no_key.as_object_mut().unwrap().remove("output");
+        assert_eq!(post(&url, no_key.to_string()).1, before);
+        assert!(before["pedestrians"][0].get("modes").is_none());
+    }
+
+    #[test]
+    fn a_deterministic_model_has_one_mode_and_zero_covariances() {
+        let server = Local::start(&[]);
+        let (status, v) = post_json(&server.url("/v1/predict"), &with_output(synth(3, 1, 4, 2.5), "linear", json!({"modes": 6, "gaussian": true})));
+        assert_eq!(status, 200, "{v}");
+        assert_eq!(v["stochastic"], false);
+        for p in v["pedestrians"].as_array().unwrap() {
+            let modes = p["modes"].as_array().unwrap();
+            assert_eq!(modes.len(), 1);
+            assert_eq!(modes[0]["probability"], 1.0);
+            assert_eq!(modes[0]["trajectory"], p["mean"]);
+            for g in p["gaussian"].as_array().unwrap() {
+                assert_eq!(g["cov"], json!([[0.0, 0.0], [0.0, 0.0]]));
+                assert_eq!(g["ellipse_90"]["semi_major"], 0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn bad_output_options_are_422_invalid_output_naming_the_field() {
+        let server = Local::start(&[]);
+        let url = server.url("/v1/predict");
+        let cases = [
+            (json!({"modes": 0}), 20, "output.modes"),
+            (json!({"modes": 7}), 20, "output.modes"),
+            (json!({"modes": 4}), 3, "output.modes"),
+            (json!({"modes": 2.5}), 20, "output.modes"),
+            (json!({"mode": 2}), 20, "output.mode"),
+            (json!({"gaussian": "yes"}), 20, "output.gaussian"),
+            (json!(3), 20, "output"),
+        ];
+        for (output, samples, field) in cases {
+            let mut scene = with_output(synth(3, 1, 4, 2.5), "linear", output.clone());
+            scene["num_samples"] = json!(samples);
+            let (status, body) = post_json(&url, &scene);
+            assert_error(status, &body, 422, "invalid_output");
+            assert_eq!(body["error"]["details"][0]["path"], field, "{output}: {body}");
+        }
+        let mut scene = with_output(synth(3, 1, 4, 2.5), "linear", json!({"modes": 7}));
+        scene["num_samples"] = json!(3);
+        let (_, body) = post_json(&url, &scene);
+        assert!(body["error"]["message"].as_str().unwrap().contains("between 1 and 3"), "{body}");
+    }
+
+    #[test]
+    fn grpc_answers_the_same_modes_and_gaussians() {
+        let server = Local::start(&[]);
+        let scene = with_output(synth(6, 3, 5, 2.5), "si-pvi-conv", json!({"samples": false, "modes": 3, "gaussian": true}));
+        let (status, rest) = post_json(&server.url("/v1/predict"), &scene);
+        assert_eq!(status, 200, "{rest}");
+        let req: pedcast::scene::PredictRequest = pedcast::json::parse(scene.to_string().as_bytes()).unwrap();
+        let answer = rt().block_on(async {
+            let mut client = PredictorClient::connect(server.grpc.clone()).await.unwrap();
+            client.predict(pedcast::grpc::from_core(&req, "g")).await.expect("answered").into_inner()
+        });
+        assert_eq!(answer.stochastic, Some(true));
+        for (p, r) in answer.pedestrians.iter().zip(rest["pedestrians"].as_array().unwrap()) {
+            assert!(p.samples.is_empty());
+            let modes = r["modes"].as_array().unwrap();
+            assert_eq!(p.modes.len(), modes.len());
+            for (m, rm) in p.modes.iter().zip(modes) {
+                assert_eq!(m.probability, rm["probability"].as_f64().unwrap());
+                let flat: Vec<f32> = points(&rm["trajectory"]).iter().flat_map(|q| [q[0] as f32, q[1] as f32]).collect();
+                assert_eq!(m.trajectory, flat);
+                assert_eq!(m.samples, rm["samples"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as u32).collect::<Vec<_>>());
+            }
+            for (g, rg) in p.gaussian.iter().zip(r["gaussian"].as_array().unwrap()) {
+                let cov = points(&rg["cov"]);
+                assert_eq!(g.cov, vec![cov[0][0], cov[0][1], cov[1][1]]);
+                assert_eq!((g.semi_major, g.angle), (rg["ellipse_90"]["semi_major"].as_f64().unwrap(), rg["ellipse_90"]["angle"].as_f64().unwrap()));
+            }
+        }
+        // Out of range over gRPC: INVALID_ARGUMENT with the REST code and field.
+        let mut bad = pedcast::grpc::from_core(&req, "bad");
+        bad.output = Some(pb::OutputOptions { samples: None, modes: Some(9), gaussian: None });
+        let status = rt().block_on(async { PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(bad).await.expect_err("9 modes") });
+        assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
+        assert!(status.message().starts_with("output.modes:"), "{status:?}");
+    }
+}
