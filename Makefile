@@ -4,7 +4,8 @@
 # the Python environment .venv from training/requirements.txt, .venv-examples (grpcio, for
 # examples/fleet_sim.py) from examples/requirements.txt, and .venv-conformance (schemathesis, for
 # tests/conformance.rs) from tests/conformance/requirements.txt, and .venv-v2 (tritonclient and onnxruntime, for
-# tests/v2.rs) from tests/v2/requirements.txt.
+# tests/v2.rs) from tests/v2/requirements.txt, and .venv-av2 (Argoverse 2's metrics, for tests/av2.rs) from
+# tests/av2/requirements.txt.
 
 PYTHON ?= python3
 ORT_VERSION := $(shell cat scripts/ort-version)
@@ -13,9 +14,10 @@ VENV_STAMP := .venv/.installed
 EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 V2_VENV_STAMP := .venv-v2/.installed
+AV2_VENV_STAMP := .venv-av2/.installed
 CARGO ?= cargo
 
-.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
+.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -23,7 +25,7 @@ ARGS ?=
 run: build
 	./target/release/pedcast serve $(ARGS)
 
-test: system-packages ort venv venv-examples venv-conformance venv-v2
+test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
 
@@ -132,6 +134,16 @@ $(V2_VENV_STAMP): tests/v2/requirements.txt
 	test -x .venv-v2/bin/python || $(PYTHON) -m venv .venv-v2
 	.venv-v2/bin/python -m pip install --quiet --upgrade pip
 	.venv-v2/bin/python -m pip install --quiet -r tests/v2/requirements.txt
+	touch $@
+
+# tests/av2.rs runs tests/av2/check.py (Argoverse 2's metric functions) from this environment: av2 without its
+# dependencies (they would pull torch with CUDA), and exactly the packages its metrics import needs.
+venv-av2: $(AV2_VENV_STAMP)
+
+$(AV2_VENV_STAMP): tests/av2/requirements.txt
+	test -x .venv-av2/bin/python || $(PYTHON) -m venv .venv-av2
+	.venv-av2/bin/python -m pip install --quiet --upgrade pip
+	.venv-av2/bin/python -m pip install --quiet --no-deps -r tests/av2/requirements.txt
 	touch $@
 
 venv: $(VENV_STAMP)
