@@ -6,7 +6,12 @@ import json
 import sys
 
 import numpy as np
-from av2.datasets.motion_forecasting.eval.metrics import compute_ade, compute_brier_fde, compute_fde, compute_is_missed_prediction
+from av2.datasets.motion_forecasting.eval.metrics import (
+    compute_ade,
+    compute_brier_fde,
+    compute_fde,
+    compute_is_missed_prediction,
+)
 
 TOLERANCE = 1e-12
 
@@ -26,8 +31,14 @@ def main(path: str) -> int:
             "min_ade": float(compute_ade(forecast, truth).min()),
             "min_fde": float(fde[best]),
             "best": best,
-            "missed": bool(compute_is_missed_prediction(forecast, truth, miss_threshold_m=2.0)[best]),
-            "brier_min_fde": float(compute_brier_fde(forecast, truth, probabilities)[best]),
+            "missed": bool(
+                compute_is_missed_prediction(forecast, truth, miss_threshold_m=2.0)[
+                    best
+                ]
+            ),
+            "brier_min_fde": float(
+                compute_brier_fde(forecast, truth, probabilities)[best]
+            ),
         }
         ours = case["pedcast"]
         for key, want in theirs.items():
@@ -39,8 +50,10 @@ def main(path: str) -> int:
                     failures.append(f"case {i} {key}: pedcast {got!r}, av2 {want!r}")
             elif got != want:
                 failures.append(f"case {i} {key}: pedcast {got!r}, av2 {want!r}")
-    print(f"{len(cases)} cases against av2's compute_ade, compute_fde, compute_is_missed_prediction, compute_brier_fde: "
-          f"largest relative difference {worst:.3g}, {len(failures)} disagreements")
+    print(
+        f"{len(cases)} cases against av2's compute_ade, compute_fde, compute_is_missed_prediction, compute_brier_fde: "
+        f"largest relative difference {worst:.3g}, {len(failures)} disagreements"
+    )
     for line in failures[:20]:
         print(line)
     return 1 if failures else 0

@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""The "Modes" tables of models/MODELS.md, from `pedcast eval --modes 6` (the service's own path, `src/modes.rs`).
+
+1. The choice of reduction: every candidate on DUT select with the default model, scored by brier-minFDE_6.
+2. Every shipped model on DUT val with the served reduction: minADE_6, minFDE_6, miss rate and brier-minFDE_6,
+   beside best-of-20 ADE and FDE (what the reduction to 6 modes costs).
+
+    python3 scripts/modes_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
+
+With --write, the tables replace the block between `<!-- BEGIN GENERATED: modes -->` and `<!-- END GENERATED: modes -->`,
+under the exact command that made them. Progress goes to stderr.
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+VAL = "intersection_07,intersection_10,roundabout_02"
+SELECT = "intersection_06,intersection_11,roundabout_11"
+CANDIDATES = [
+    "kmeans",
+    "nms:0.5",
+    "nms:1",
+    "nms:1.25",
+    "nms:1.5",
+    "nms:1.75",
+    "nms:2",
+    "nms:2.5",
+    "nms:3",
+]
+BEGIN, END = "<!-- BEGIN GENERATED: modes -->", "<!-- END GENERATED: modes -->"
+
+
+def evaluate(
+    binary: str, data: str, files: str, model: str | None, reduction: str
+) -> dict:
+    cmd = [
+        binary,
+        "eval",
+        "--format",
+        "dut",
+        "--data",
+        data,
+        "--files",
+        files,
+        "--modes",
+        "6",
+        "--reduction",
+        reduction,
+        "--models-dir",
+        str(ROOT / "models"),
+    ]
+    if model:
+        cmd += ["--model", model]
+    started = time.monotonic()
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    report = json.loads(out.strip().splitlines()[-1])
+    print(
+        f"  {report['model']} {reduction} on {files.split(',')[0]}…: brier-minFDE_6 {report['modes']['brier_min_fde']:.3f} ({time.monotonic() - started:.0f} s)",
+        file=sys.stderr,
+    )
+    return report
+
+
+def models(binary: str) -> list[str]:
+    out = subprocess.run(
+        [binary, "models", "--models-dir", str(ROOT / "models")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return [m["name"] for m in json.loads(out)["models"]]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bin", default=str(ROOT / "target/release/pedcast"))
+    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
+    ap.add_argument("--write", type=Path)
+    args = ap.parse_args()
+
+    print("reductions on DUT select, default model:", file=sys.stderr)
+    choice = [evaluate(args.bin, args.data, SELECT, None, r) for r in CANDIDATES]
+    best = min(choice, key=lambda r: r["modes"]["brier_min_fde"])
+    lines = [
+        (
+            f"Reductions of the default model's 20 samples to at most 6 modes, on DUT select ({choice[0]['pedestrians']:,} pedestrian-windows;"
+            f" best-of-20 ADE / FDE {choice[0]['ade']:.3f} / {choice[0]['fde']:.3f}):"
+        ),
+        "",
+        "| reduction | modes per pedestrian | minADE_6 | minFDE_6 | miss rate (> 2 m) | brier-minFDE_6 |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in zip(CANDIDATES, choice):
+        m = r["modes"]
+        mark = " (served)" if r is best else ""
+        lines.append(
+            f"| `{name}`{mark} | {m['modes_per_pedestrian']:.2f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['miss_rate']:.3f} | {m['brier_min_fde']:.3f} |"
+        )
+    lines += [
+        "",
+        "Every shipped model on DUT val with the served reduction (probabilities: the modes' shares of the samples):",
+        "",
+        "| model | best-of-20 ADE / FDE | minADE_6 | minFDE_6 | minFDE_6 / best-of-20 FDE | miss rate (> 2 m) | brier-minFDE_6 | modes per pedestrian |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    served = CANDIDATES[choice.index(best)]
+    print(f"every model on DUT val with {served}:", file=sys.stderr)
+    for model in models(args.bin):
+        r = evaluate(args.bin, args.data, VAL, model, served)
+        m = r["modes"]
+        lines.append(
+            f"| `{model}` | {r['ade']:.3f} / {r['fde']:.3f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['min_fde'] / r['fde']:.2f}× | {m['miss_rate']:.3f} | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} |"
+        )
+    table = "\n".join(lines)
+    print(table)
+    if args.write:
+        text = args.write.read_text()
+        start, end = text.index(BEGIN), text.index(END)
+        command = "python3 scripts/modes_report.py --write models/MODELS.md"
+        text = (
+            text[: start + len(BEGIN)]
+            + f"\n`{command}` printed:\n\n"
+            + table
+            + "\n"
+            + text[end:]
+        )
+        args.write.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
