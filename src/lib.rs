@@ -24,6 +24,7 @@ mod metrics;
 pub mod modes;
 pub mod predict;
 mod probe;
+pub mod protobuf;
 pub mod sampling;
 pub mod scene;
 pub mod serve;

@@ -101,6 +101,25 @@ pub struct OutputRequest {
     pub gaussian: Option<bool>,
 }
 
+impl OutputRequest {
+    /// The answer options of a request, checked: modes within 1..=`MAX_MODES` and at most `num_samples`.
+    pub fn checked(req: Option<&OutputRequest>, num_samples: u32) -> Result<Output, PredictError> {
+        let Some(req) = req else { return Ok(Output::default()) };
+        let modes = match req.modes {
+            None => None,
+            Some(k) if (1..=MAX_MODES as i64).contains(&k) && k <= num_samples as i64 => Some(k as usize),
+            Some(k) => {
+                let most = MAX_MODES.min(num_samples as usize);
+                return Err(PredictError::InvalidOutput {
+                    path: "output.modes".into(),
+                    reason: format!("must be between 1 and {most} (at most {MAX_MODES}, and at most num_samples, {num_samples}); got {k}"),
+                });
+            }
+        };
+        Ok(Output { samples: req.samples.unwrap_or(true), modes, gaussian: req.gaussian.unwrap_or(false) })
+    }
+}
+
 /// What an answer carries, checked.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Output {
@@ -246,6 +265,8 @@ pub struct PedestrianForecast {
 
 pub use crate::contract::Track;
 pub use crate::modes::{Ellipse, Mode, StepGaussian};
+use crate::error::PredictError;
+use crate::modes::MAX_MODES;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Skipped {

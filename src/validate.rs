@@ -6,7 +6,6 @@ use std::collections::{HashMap, HashSet};
 
 use crate::contract::{observation_times, DT, HISTORY_S, OBS_LEN};
 use crate::error::PredictError;
-use crate::modes::MAX_MODES;
 use crate::scene::{AgentId, AgentKind, Frame, Output, OutputRequest, PredictRequest, SkipReason, Skipped};
 
 pub const COORD_LIMIT_M: f64 = 1e5;
@@ -140,7 +139,7 @@ struct Selection<'a> {
 /// A scene as the model's tensors: rules → tracks → who is predicted → tensors.
 pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, PredictError> {
     let num_samples = check_rules(req, limits)?;
-    let output = output(req.output.as_ref(), num_samples)?;
+    let output = OutputRequest::checked(req.output.as_ref(), num_samples)?;
     let t0 = req.frames[req.frames.len() - 1].t;
     let times = observation_times(t0);
     let tracks = tracks(&req.frames, &times);
@@ -152,23 +151,6 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
         return Err(PredictError::TooManyVehicles { count: selection.vehicles.len(), limit: limits.max_vehicles });
     }
     Ok(SceneTensors { output, ..tensors(selection, t0, num_samples) })
-}
-
-/// The answer options of a request, checked: modes within 1..=`MAX_MODES` and at most `num_samples`.
-pub fn output(req: Option<&OutputRequest>, num_samples: u32) -> Result<Output, PredictError> {
-    let Some(req) = req else { return Ok(Output::default()) };
-    let modes = match req.modes {
-        None => None,
-        Some(k) if (1..=MAX_MODES as i64).contains(&k) && k <= num_samples as i64 => Some(k as usize),
-        Some(k) => {
-            let most = MAX_MODES.min(num_samples as usize);
-            return Err(PredictError::InvalidOutput {
-                path: "output.modes".into(),
-                reason: format!("must be between 1 and {most} (at most {MAX_MODES}, and at most num_samples, {num_samples}); got {k}"),
-            });
-        }
-    };
-    Ok(Output { samples: req.samples.unwrap_or(true), modes, gaussian: req.gaussian.unwrap_or(false) })
 }
 
 /// What a scene costs a model: the agent pairs it looks at (each pedestrian with every pedestrian if it is
