@@ -29,6 +29,8 @@ paths:
       requestBody:
         required: true
         content:
+          application/x-protobuf:
+            schema: { type: string, format: binary, description: 'a pedcast.v1.PredictRequest (proto/pedcast/v1/predictor.proto), as gRPC takes it; bytes that are not one are 400 invalid_request' }
           application/json:
             schema: { $ref: '#/components/schemas/PredictRequest' }
             # Tests hold these to the server: each is answered 200 with a Forecast (tests/openapi.rs), the synth ones
@@ -115,12 +117,15 @@ paths:
       responses:
         '401': { $ref: '#/components/responses/Unauthorized' }
         '200':
-          description: The forecast.
+          description: 'The forecast: JSON, or with `Accept: application/x-protobuf` (preferred over JSON by q) the pedcast.v1.PredictResponse gRPC answers, byte for byte; `Vary: Accept`. Errors of such a request are the google.rpc.Status gRPC would send (ErrorInfo, BadRequest, RetryInfo), in protobuf, under the same HTTP status.'
           content:
             application/json:
               schema: { $ref: '#/components/schemas/Forecast' }
+            application/x-protobuf:
+              schema: { type: string, format: binary }
         '400': { $ref: '#/components/responses/BadRequest' }
         '404': { $ref: '#/components/responses/NotFound' }
+        '406': { $ref: '#/components/responses/NotAcceptable' }
         '408': { $ref: '#/components/responses/Timeout' }
         '413': { $ref: '#/components/responses/TooLarge' }
         '415': { $ref: '#/components/responses/UnsupportedEncoding' }
@@ -148,9 +153,10 @@ paths:
             application/json:
               schema: { $ref: '#/components/schemas/BatchResponse' }
         '400': { $ref: '#/components/responses/BadRequest' }
+        '406': { $ref: '#/components/responses/NotAcceptable' }
         '408': { $ref: '#/components/responses/Timeout' }
         '413': { $ref: '#/components/responses/TooLarge' }
-        '415': { $ref: '#/components/responses/UnsupportedEncoding' }
+        '415': { $ref: '#/components/responses/UnsupportedMedia' }
         '422': { $ref: '#/components/responses/Unprocessable' }
         '500': { $ref: '#/components/responses/Internal' }
         '503': { $ref: '#/components/responses/Unavailable' }
@@ -357,6 +363,22 @@ components:
             allOf:
               - { $ref: '#/components/schemas/Error' }
               - { properties: { error: { properties: { code: { enum: [unsupported_content_encoding] } } } } }
+    NotAcceptable:
+      description: '`Accept` takes neither JSON (nor `*/*`) nor, on /v1/predict, protobuf (`not_acceptable`); the batch route answers JSON only.'
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [not_acceptable] } } } } }
+    UnsupportedMedia:
+      description: 'The body comes in a content coding other than gzip or zstd (`unsupported_content_encoding`; `Accept-Encoding` lists those taken), or as protobuf, which the batch route does not take (`unsupported_media_type`).'
+      content:
+        application/json:
+          schema:
+            allOf:
+              - { $ref: '#/components/schemas/Error' }
+              - { properties: { error: { properties: { code: { enum: [unsupported_content_encoding, unsupported_media_type] } } } } }
     Unprocessable:
       description: 'A scene that breaks a rule; the code says which one.'
       content:
@@ -642,6 +664,8 @@ components:
                 - api_key_missing
                 - api_key_unknown
                 - unsupported_content_encoding
+                - not_acceptable
+                - unsupported_media_type
                 - unknown_model
                 - model_version_not_loaded
                 - num_samples_out_of_range

@@ -86,19 +86,77 @@ pub struct PredictRequest {
 }
 
 /// What a client asks an answer to carry besides each pedestrian's `mean` (REST and gRPC `output`), as sent;
-/// `validate::output` checks it into an `Output`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// `OutputRequest::checked` checks it into an `Output`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct OutputRequest {
     /// The raw samples; absent = true.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub samples: Option<bool>,
     /// At most this many modes per pedestrian (1..=6, at most num_samples); absent = none.
-    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "whole::option_i64")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub modes: Option<i64>,
     /// A Gaussian per step; absent = false.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub gaussian: Option<bool>,
+}
+
+/// An object only: serde's derive would also take `[true, 3]` for a struct, which the schema does not allow.
+/// Errors name their field (`output.modes`), as the derive's do.
+impl<'de> Deserialize<'de> for OutputRequest {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Fields;
+        struct Whole(Option<i64>);
+        impl<'de> Deserialize<'de> for Whole {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                whole::option_i64(d).map(Whole)
+            }
+        }
+        const NAMES: &[&str] = &["samples", "modes", "gaussian"];
+        /// A known option's name; an unknown one fails as its key is read, so that the error's path names it.
+        enum Name {
+            Samples,
+            Modes,
+            Gaussian,
+        }
+        impl<'de> Deserialize<'de> for Name {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                struct Names;
+                impl serde::de::Visitor<'_> for Names {
+                    type Value = Name;
+                    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                        f.write_str("samples, modes or gaussian")
+                    }
+                    fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Name, E> {
+                        match v {
+                            "samples" => Ok(Name::Samples),
+                            "modes" => Ok(Name::Modes),
+                            "gaussian" => Ok(Name::Gaussian),
+                            other => Err(E::unknown_field(other, NAMES)),
+                        }
+                    }
+                }
+                d.deserialize_identifier(Names)
+            }
+        }
+        impl<'de> serde::de::Visitor<'de> for Fields {
+            type Value = OutputRequest;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an object with samples, modes or gaussian")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<OutputRequest, A::Error> {
+                let mut out = OutputRequest::default();
+                while let Some(name) = map.next_key::<Name>()? {
+                    match name {
+                        Name::Samples => out.samples = map.next_value()?,
+                        Name::Modes => out.modes = map.next_value::<Whole>()?.0,
+                        Name::Gaussian => out.gaussian = map.next_value()?,
+                    }
+                }
+                Ok(out)
+            }
+        }
+        d.deserialize_map(Fields)
+    }
 }
 
 impl OutputRequest {

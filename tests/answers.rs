@@ -4,7 +4,9 @@ mod common;
 
 use common::*;
 use pedcast::grpc::pb::{self, predictor_client::PredictorClient};
+use prost::Message;
 use serde_json::{json, Value};
+use tonic_types::StatusExt;
 
 fn rt() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
@@ -120,6 +122,7 @@ mod in_process {
             (json!({"mode": 2}), 20, "output.mode"),
             (json!({"gaussian": "yes"}), 20, "output.gaussian"),
             (json!(3), 20, "output"),
+            (json!([null, null]), 20, "output"),
         ];
         for (output, samples, field) in cases {
             let mut scene = with_output(synth(3, 1, 4, 2.5), "linear", output.clone());
@@ -168,5 +171,75 @@ mod in_process {
         let status = rt().block_on(async { PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(bad).await.expect_err("9 modes") });
         assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
         assert!(status.message().starts_with("output.modes:"), "{status:?}");
+    }
+
+    const PROTOBUF: &str = "application/x-protobuf";
+
+    fn send(url: &str, body: Vec<u8>, content_type: &str, accept: Option<&str>) -> (u16, String, Vec<u8>) {
+        let mut req = client().post(url).header("content-type", content_type).body(body);
+        if let Some(accept) = accept {
+            req = req.header("accept", accept);
+        }
+        let resp = req.send().expect("answered");
+        let status = resp.status().as_u16();
+        let content_type = resp.headers().get("content-type").map(|v| v.to_str().unwrap().to_string()).unwrap_or_default();
+        (status, content_type, resp.bytes().unwrap().to_vec())
+    }
+
+    #[test]
+    fn rest_speaks_protobuf_when_asked_and_answers_what_grpc_does() {
+        let server = Local::start(&[]);
+        let url = server.url("/v1/predict");
+        let scene = with_output(synth(12, 6, 8, 2.5), "si-pvi-conv-vel-latent", json!({"modes": 3}));
+        let req: pedcast::scene::PredictRequest = pedcast::json::parse(scene.to_string().as_bytes()).unwrap();
+        let message = pedcast::grpc::from_core(&req, "pb-1");
+        let grpc = rt().block_on(async { PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(message.clone()).await.unwrap().into_inner() });
+        // protobuf in, protobuf out: gRPC's bytes exactly
+        let (status, content_type, bytes) = send(&url, message.encode_to_vec(), PROTOBUF, Some(PROTOBUF));
+        assert_eq!((status, content_type.as_str()), (200, PROTOBUF));
+        assert_eq!(bytes, grpc.encode_to_vec(), "the REST protobuf answer is gRPC's message");
+        // JSON in, protobuf out (the request id is gRPC's field, so empty here)
+        let (status, _, bytes) = send(&url, scene.to_string().into_bytes(), "application/json", Some("application/json;q=0.5, application/x-protobuf"));
+        assert_eq!(status, 200);
+        let answer = pb::PredictResponse::decode(bytes.as_slice()).unwrap();
+        assert_eq!((answer.request_id.as_str(), answer.pedestrians.len()), ("", 12));
+        assert_eq!(answer.pedestrians, grpc.pedestrians);
+        // protobuf in, JSON out when Accept does not prefer protobuf: the JSON body's answer
+        let (_, content_type, from_pb) = send(&url, message.encode_to_vec(), PROTOBUF, Some("*/*"));
+        let (_, _, from_json) = send(&url, scene.to_string().into_bytes(), "application/json", None);
+        assert_eq!((content_type.as_str(), from_pb), ("application/json", from_json));
+        // an error in protobuf: gRPC's Status, under the HTTP status JSON gets
+        let mut bad = message.clone();
+        bad.num_samples = Some(0);
+        let (status, content_type, bytes) = send(&url, bad.encode_to_vec(), PROTOBUF, Some(PROTOBUF));
+        assert_eq!((status, content_type.as_str()), (422, PROTOBUF));
+        let rpc = tonic_types::pb::Status::decode(bytes.as_slice()).unwrap();
+        assert_eq!(rpc.code, tonic::Code::InvalidArgument as i32);
+        let status = tonic::Status::with_details(tonic::Code::InvalidArgument, rpc.message.clone(), bytes.clone().into());
+        let details = status.get_error_details();
+        assert_eq!(details.error_info().map(|i| i.reason.as_str()), Some("num_samples_out_of_range"));
+        assert_eq!(details.bad_request().map(|b| b.field_violations[0].field.as_str()), Some("num_samples"));
+        // bytes that are not a PredictRequest
+        let (status, _, bytes) = send(&url, vec![0xff, 0xff, 0xff], PROTOBUF, None);
+        let body: Value = serde_json::from_slice(&bytes).unwrap();
+        assert_error(status, &body, 400, "invalid_request");
+    }
+
+    #[test]
+    fn accept_without_json_or_protobuf_is_406_and_the_batch_route_is_json_only() {
+        let server = Local::start(&[]);
+        let scene = synth(3, 1, 2, 2.5).to_string().into_bytes();
+        let (status, _, bytes) = send(&server.url("/v1/predict"), scene.clone(), "application/json", Some("text/html"));
+        assert_error(status, &serde_json::from_slice(&bytes).unwrap(), 406, "not_acceptable");
+        // a browser's Accept ends in */*: JSON
+        let (status, content_type, _) = send(&server.url("/v1/predict"), scene.clone(), "application/json", Some("text/html,application/xhtml+xml,*/*;q=0.8"));
+        assert_eq!((status, content_type.as_str()), (200, "application/json"));
+        let batch = format!("{{\"scenes\":[{}]}}", String::from_utf8(scene).unwrap()).into_bytes();
+        let (status, _, bytes) = send(&server.url("/v1/predict/batch"), batch.clone(), PROTOBUF, None);
+        let body: Value = serde_json::from_slice(&bytes).unwrap();
+        assert_error(status, &body, 415, "unsupported_media_type");
+        assert!(body["error"]["message"].as_str().unwrap().contains("JSON only"), "{body}");
+        let (status, _, bytes) = send(&server.url("/v1/predict/batch"), batch, "application/json", Some(PROTOBUF));
+        assert_error(status, &serde_json::from_slice(&bytes).unwrap(), 406, "not_acceptable");
     }
 }

@@ -2,7 +2,7 @@
 //! (`ApiError::status`; core errors by their kind, `status_of`), and bodies read under the server's limits.
 
 use axum::body::Body;
-use axum::extract::{FromRequest, Request};
+use axum::extract::Request;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use metrics_exporter_prometheus::PrometheusHandle;
@@ -61,12 +61,16 @@ pub enum ApiError {
     MethodNotAllowed { method: String, path: String },
     #[error("the request body is encoded as {encoding:?}; send it as is, or as gzip or zstd (Content-Encoding)")]
     UnsupportedEncoding { encoding: String },
+    #[error("no answer of {path} is {accept:?}; accept application/json (or */*){also}")]
+    NotAcceptable { path: &'static str, accept: String, also: &'static str },
+    #[error("{path} takes {takes}, not {content_type:?}")]
+    UnsupportedMediaType { path: &'static str, content_type: String, takes: &'static str },
 }
 
 impl ApiError {
     /// The codes of the HTTP-only cases; the core's are `PredictError::CODES`.
     pub const CODES: &'static [&'static str] =
-        &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed", "api_key_missing", "api_key_unknown", "unsupported_content_encoding"];
+        &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed", "api_key_missing", "api_key_unknown", "unsupported_content_encoding", "not_acceptable", "unsupported_media_type"];
 
     pub fn code(&self) -> &'static str {
         match self {
@@ -77,6 +81,8 @@ impl ApiError {
             ApiError::MethodNotAllowed { .. } => Self::CODES[3],
             ApiError::Auth(e) => e.code(),
             ApiError::UnsupportedEncoding { .. } => Self::CODES[6],
+            ApiError::NotAcceptable { .. } => Self::CODES[7],
+            ApiError::UnsupportedMediaType { .. } => Self::CODES[8],
         }
     }
 
@@ -89,7 +95,8 @@ impl ApiError {
             ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Auth(_) => StatusCode::UNAUTHORIZED,
-            ApiError::UnsupportedEncoding { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::UnsupportedEncoding { .. } | ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::NotAcceptable { .. } => StatusCode::NOT_ACCEPTABLE,
         }
     }
 
@@ -145,17 +152,11 @@ pub struct JsonBody<T>(pub T, pub Admitted);
 /// would stall every other connection served by the same async worker.
 const PARSE_INLINE_MAX: usize = 64 * 1024;
 
-impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T> {
-    type Rejection = ApiError;
-
-    async fn from_request(req: Request, st: &AppState) -> Result<Self, ApiError> {
-        // `decompress` (RequestDecompressionLayer) has decoded gzip and zstd bodies and removed their header; any
-        // other coding is still named here.
-        if let Some(encoding) = req.headers().get(header::CONTENT_ENCODING).filter(|v| !v.as_bytes().eq_ignore_ascii_case(b"identity")) {
-            return Err(ApiError::UnsupportedEncoding { encoding: String::from_utf8_lossy(encoding.as_bytes()).into_owned() });
-        }
-        let bytes = read_body(req.into_body(), st).await?;
-        let admitted = st.predictor.admit()?;
+impl<T: DeserializeOwned + Send + 'static> JsonBody<T> {
+    /// The body parsed as JSON, and its prediction place. The routes' extractor (`formats`) checks the media types
+    /// first.
+    pub(crate) async fn read(req: Request, st: &AppState) -> Result<Self, ApiError> {
+        let (bytes, admitted) = admitted_body(req, st).await?;
         let parsed = if bytes.len() <= PARSE_INLINE_MAX {
             json::parse(&bytes)
         } else {
@@ -165,6 +166,17 @@ impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for JsonBody<T>
         };
         Ok(JsonBody(parsed?, admitted))
     }
+}
+
+/// A prediction body (in a content coding taken, under the limits), then its prediction place.
+pub(crate) async fn admitted_body(req: Request, st: &AppState) -> Result<(bytes::Bytes, Admitted), ApiError> {
+    // `decompress` (RequestDecompressionLayer) has decoded gzip and zstd bodies and removed their header; any
+    // other coding is still named here.
+    if let Some(encoding) = req.headers().get(header::CONTENT_ENCODING).filter(|v| !v.as_bytes().eq_ignore_ascii_case(b"identity")) {
+        return Err(ApiError::UnsupportedEncoding { encoding: String::from_utf8_lossy(encoding.as_bytes()).into_owned() });
+    }
+    let bytes = read_body(req.into_body(), st).await?;
+    Ok((bytes, st.predictor.admit()?))
 }
 
 /// The content codings a request body may come in (`Content-Encoding`), besides none.

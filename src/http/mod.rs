@@ -2,6 +2,7 @@
 //! statuses in exactly one place, `ApiError::status` (core errors by their kind, `status_of`).
 
 mod api;
+mod formats;
 mod v1;
 mod v2;
 mod viewer;

@@ -3,13 +3,16 @@
 use std::time::Instant;
 
 use axum::extract::{Path, State};
-use axum::http::{header, Method, StatusCode, Uri};
+use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
+use prost::Message;
 use axum::response::{IntoResponse, Response};
 use metrics::histogram;
 
 use super::api::{json_response, ApiError, AppState, JsonBody, ModelLabel};
+use super::formats::{Format, Negotiated, SceneBody, PROTOBUF};
 use crate::error::{ErrorEnvelope, PredictError};
 use crate::json;
+use crate::protobuf;
 use crate::metrics as m;
 use crate::scene::{BatchRequest, PredictRequest};
 
@@ -38,11 +41,23 @@ fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -
     resp
 }
 
-pub(super) async fn predict(JsonBody(req, admitted): JsonBody<PredictRequest>) -> Result<Response, ApiError> {
-    let forecast = admitted.predict(req).await?;
+pub(super) async fn predict(body: SceneBody) -> Result<Response, Negotiated> {
+    let SceneBody { request, admitted, answer, request_id } = body;
+    let forecast = admitted.predict(request).await.map_err(|e| Negotiated(e.into(), answer))?;
     let started = Instant::now();
-    let json = tracing::debug_span!("serialize", format = "json").in_scope(|| json::forecast(&forecast));
-    Ok(forecast_response(json, forecast.model, started))
+    let model = forecast.model.clone();
+    let (bytes, content_type) = match answer {
+        Format::Json => (tracing::debug_span!("serialize", format = "json").in_scope(|| json::forecast(&forecast)), "application/json"),
+        Format::Protobuf => {
+            let message = tracing::debug_span!("serialize", format = "protobuf").in_scope(|| protobuf::to_pb(request_id, forecast).encode_to_vec());
+            (message, PROTOBUF)
+        }
+    };
+    let mut resp = forecast_response(bytes, model, started);
+    resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    // The answer depends on Accept: caches must keep the two apart.
+    resp.headers_mut().insert(header::VARY, HeaderValue::from_static("accept"));
+    Ok(resp)
 }
 
 pub(super) async fn predict_batch(JsonBody(batch, admitted): JsonBody<BatchRequest>) -> Result<Response, ApiError> {

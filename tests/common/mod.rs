@@ -295,20 +295,27 @@ pub fn assert_error(status: u16, body: &Value, want_status: u16, want_code: &str
     }
 }
 
-/// The codes openapi.yaml lists for an error status (its `components/responses` entry, as the operations refer to
-/// it), or None for a status no operation documents (405 is schemathesis's own check).
+/// The codes openapi.yaml lists for an error status (the `components/responses` entries the operations refer to
+/// for it, together), or None for a status no operation documents (405 is schemathesis's own check).
 pub fn documented_codes(status: u16) -> Option<Vec<String>> {
     let doc = openapi();
     let status = status.to_string();
-    let reference = doc["paths"]
+    let mut references: Vec<String> = doc["paths"]
         .as_object()?
         .values()
         .flat_map(|ops| ops.as_object().into_iter().flat_map(|o| o.values()))
-        .find_map(|op| op["responses"][&status]["$ref"].as_str().map(str::to_string))?;
-    let name = reference.rsplit('/').next()?;
-    let schema = &doc["components"]["responses"][name]["content"]["application/json"]["schema"];
-    let codes = schema["allOf"].as_array()?.iter().find_map(|part| part["properties"]["error"]["properties"]["code"]["enum"].as_array())?;
-    Some(codes.iter().filter_map(|c| c.as_str().map(str::to_string)).collect())
+        .filter_map(|op| op["responses"][&status]["$ref"].as_str().map(str::to_string))
+        .collect();
+    references.sort();
+    references.dedup();
+    let mut codes = Vec::new();
+    for reference in references {
+        let name = reference.rsplit('/').next()?;
+        let schema = &doc["components"]["responses"][name]["content"]["application/json"]["schema"];
+        let listed = schema["allOf"].as_array()?.iter().find_map(|part| part["properties"]["error"]["properties"]["code"]["enum"].as_array())?;
+        codes.extend(listed.iter().filter_map(|c| c.as_str().map(str::to_string)).filter(|c| !codes.contains(c)).collect::<Vec<_>>());
+    }
+    (!codes.is_empty()).then_some(codes)
 }
 
 /// `pedcast serve` in this test's own process (`pedcast::app::InProcess`, the seam `main` also goes through), on
