@@ -394,7 +394,15 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
 
 /// Scores every window on `threads` threads; window i draws its noise from seed + i, and the sums run in window
 /// order, so the report is the same for any thread count.
-pub fn evaluate(predictor: &Predictor, windows: &[Window], model: Option<&str>, samples: i64, seed: u64, modes: ModesToScore, threads: usize) -> anyhow::Result<Totals> {
+pub fn evaluate(
+    predictor: &Predictor,
+    windows: &[Window],
+    model: Option<&str>,
+    samples: i64,
+    seed: u64,
+    modes: ModesToScore,
+    threads: usize,
+) -> anyhow::Result<Totals> {
     let next = AtomicUsize::new(0);
     let mut scores: Vec<Option<Score>> = (0..windows.len()).map(|_| None).collect();
     let chunks: Vec<Vec<(usize, Score)>> = std::thread::scope(|scope| {

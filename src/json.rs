@@ -325,7 +325,7 @@ mod tests {
                     samples: if i == 1 { Vec::new() } else { vec![track; 2] },
                     modes: if i == 2 { Vec::new() } else { vec![Mode { probability: 0.55, trajectory: track, samples: vec![0, 1] }] },
                     gaussian: if i == 0 {
-                        let ellipse = Ellipse { semi_major: 1.25, semi_minor: 0.0, angle: -0.785398163 };
+                        let ellipse = Ellipse { semi_major: 1.25, semi_minor: 0.0, angle: -0.25 };
                         vec![StepGaussian { mean: [12.3456, -0.0001], cov: [[0.5, -1.0e-8], [-1.0e-8, 2.0]], ellipse }; 12]
                     } else {
                         Vec::new()

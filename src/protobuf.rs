@@ -159,7 +159,11 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
                 observed_steps: p.observed_steps.into(),
                 mean: flat(&mut p.mean.iter()),
                 samples: flat(&mut p.samples.iter().flatten()),
-                modes: p.modes.iter().map(|m| pb::Mode { probability: m.probability, trajectory: flat(&mut m.trajectory.iter()), samples: m.samples.clone() }).collect(),
+                modes: p
+                    .modes
+                    .iter()
+                    .map(|m| pb::Mode { probability: m.probability, trajectory: flat(&mut m.trajectory.iter()), samples: m.samples.clone() })
+                    .collect(),
                 gaussian: p
                     .gaussian
                     .iter()

@@ -322,9 +322,9 @@ pub struct PedestrianForecast {
 }
 
 pub use crate::contract::Track;
-pub use crate::modes::{Ellipse, Mode, StepGaussian};
 use crate::error::PredictError;
 use crate::modes::MAX_MODES;
+pub use crate::modes::{Ellipse, Mode, StepGaussian};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Skipped {

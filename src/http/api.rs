@@ -69,8 +69,17 @@ pub enum ApiError {
 
 impl ApiError {
     /// The codes of the HTTP-only cases; the core's are `PredictError::CODES`.
-    pub const CODES: &'static [&'static str] =
-        &["body_too_large", "body_timeout", "route_not_found", "method_not_allowed", "api_key_missing", "api_key_unknown", "unsupported_content_encoding", "not_acceptable", "unsupported_media_type"];
+    pub const CODES: &'static [&'static str] = &[
+        "body_too_large",
+        "body_timeout",
+        "route_not_found",
+        "method_not_allowed",
+        "api_key_missing",
+        "api_key_unknown",
+        "unsupported_content_encoding",
+        "not_acceptable",
+        "unsupported_media_type",
+    ];
 
     pub fn code(&self) -> &'static str {
         match self {

@@ -48,12 +48,7 @@ pub fn answer_format(headers: &HeaderMap) -> Option<Format> {
     for range in accept.split(',') {
         let mut parts = range.split(';');
         let media = parts.next().unwrap_or("").trim();
-        let q = parts
-            .filter_map(|p| p.trim().strip_prefix("q="))
-            .filter_map(|q| q.trim().parse::<f64>().ok())
-            .next()
-            .unwrap_or(1.0)
-            .clamp(0.0, 1.0);
+        let q = parts.filter_map(|p| p.trim().strip_prefix("q=")).filter_map(|q| q.trim().parse::<f64>().ok()).next().unwrap_or(1.0).clamp(0.0, 1.0);
         if is_protobuf(media) {
             proto = proto.max(q);
         } else if media.eq_ignore_ascii_case("application/json") || media == "*/*" || media.eq_ignore_ascii_case("application/*") {
@@ -135,7 +130,11 @@ impl<T: serde::de::DeserializeOwned + Send + 'static> FromRequest<AppState> for 
         let path = if req.uri().path() == "/v1/predict/batch" { "/v1/predict/batch" } else { "this route" };
         if body_format(req.headers()) == Format::Protobuf {
             let content_type = req.headers().get(header::CONTENT_TYPE).map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned()).unwrap_or_default();
-            return Err(ApiError::UnsupportedMediaType { path, content_type, takes: "JSON only (application/json); protobuf scenes go to /v1/predict one by one" });
+            return Err(ApiError::UnsupportedMediaType {
+                path,
+                content_type,
+                takes: "JSON only (application/json); protobuf scenes go to /v1/predict one by one",
+            });
         }
         if answer_format(req.headers()) != Some(Format::Json) {
             let accept = req.headers().get(header::ACCEPT).map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned()).unwrap_or_default();

@@ -4,16 +4,16 @@ use std::time::Instant;
 
 use axum::extract::{Path, State};
 use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
-use prost::Message;
 use axum::response::{IntoResponse, Response};
 use metrics::histogram;
+use prost::Message;
 
 use super::api::{json_response, ApiError, AppState, JsonBody, ModelLabel};
 use super::formats::{Format, Negotiated, SceneBody, PROTOBUF};
 use crate::error::{ErrorEnvelope, PredictError};
 use crate::json;
-use crate::protobuf;
 use crate::metrics as m;
+use crate::protobuf;
 use crate::scene::{BatchRequest, PredictRequest};
 
 /// Every route of the native API, as openapi.yaml must list it (a test holds the two together); the Open Inference

@@ -11,8 +11,8 @@ use crate::contract::{self, DT, PRED_LEN};
 use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::sampling;
 use crate::modes;
+use crate::sampling;
 use crate::scene::{round_tenth_mm, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track};
 use crate::validate::{SceneTensors, Work};
 
@@ -150,7 +150,11 @@ fn summaries(samples: &[Track], output: &Output) -> (Vec<Mode>, Vec<StepGaussian
             .map(|g| StepGaussian {
                 mean: g.mean.map(round_tenth_mm),
                 cov: g.cov.map(|row| row.map(|v| fine(v, 1e-8))),
-                ellipse: Ellipse { semi_major: round_tenth_mm(g.ellipse.semi_major), semi_minor: round_tenth_mm(g.ellipse.semi_minor), angle: fine(g.ellipse.angle, 1e-9) },
+                ellipse: Ellipse {
+                    semi_major: round_tenth_mm(g.ellipse.semi_major),
+                    semi_minor: round_tenth_mm(g.ellipse.semi_minor),
+                    angle: fine(g.ellipse.angle, 1e-9),
+                },
             })
             .collect()
     } else {
