@@ -73,7 +73,8 @@ fn rest_answers_in_the_coding_the_client_accepts_and_reads_compressed_bodies() {
 
     let (status, headers, gz) = raw_post(&url, &[("accept-encoding", "gzip")], body.clone());
     assert_eq!((status, header(&headers, "content-encoding")), (200, Some("gzip")));
-    assert!(header(&headers, "vary").is_some_and(|v| v.to_ascii_lowercase().contains("accept-encoding")), "{headers:?}");
+    // One Vary header per layer that varies (/v1/predict also varies by Accept): any of them may name it.
+    assert!(headers.get_all("vary").iter().any(|v| v.to_str().is_ok_and(|v| v.to_ascii_lowercase().contains("accept-encoding"))), "{headers:?}");
     assert_eq!(gunzip(&gz), plain, "the gzip answer is the plain answer's bytes");
     assert!(gz.len() * 10 < plain.len() * 7, "gzip {} bytes of {}", gz.len(), plain.len());
 
