@@ -547,4 +547,74 @@ mod in_process {
         // About 15 s on an idle machine; the bound keeps a hang from running for the 20 s of every wait in turn.
         assert!(started.elapsed() < Duration::from_secs(90), "took {:?}", started.elapsed());
     }
+
+    #[test]
+    fn the_viewer_draws_modes_and_ellipses_as_the_api_answers_them() {
+        let server = Local::start(&[]);
+        let browser = Browser::start();
+        browser.goto(&server.url("/"));
+        let n = browser.wait_predicted(0);
+        // The API's own answer to what the page sent (the page's request body, from the page).
+        let body = browser.js("return requestBody(document.getElementById('model-a').value, document.getElementById('seed').value.trim())", json!([]));
+        let (status, want, _) = post(&server.url("/v1/predict"), body.as_str().unwrap().to_string());
+        assert_eq!(status, 200, "{want}");
+        let peds = want["pedestrians"].as_array().unwrap();
+        let modes: Vec<&Value> = peds.iter().flat_map(|p| p["modes"].as_array().unwrap()).collect();
+        assert!(modes.len() > peds.len(), "the default model has pedestrians with several modes: {} for {}", modes.len(), peds.len());
+        let drawn = browser.js(
+            "return [...document.querySelectorAll('#layer-modes path.mode')].map(e => [Number(e.dataset.probability), Number(e.getAttribute('stroke-width')), e.getAttribute('d')])",
+            json!([]),
+        );
+        let labels = browser.js("return [...document.querySelectorAll('#layer-modes text.mode-label')].map(e => e.textContent)", json!([]));
+        assert_eq!((drawn.as_array().unwrap().len(), labels.as_array().unwrap().len()), (modes.len(), modes.len()));
+        for (i, m) in modes.iter().enumerate() {
+            let probability = m["probability"].as_f64().unwrap();
+            assert_eq!(drawn[i][0].as_f64().unwrap(), probability);
+            assert!((drawn[i][1].as_f64().unwrap() - (1.5 + 5.0 * probability)).abs() < 1e-9, "wider the likelier: {}", drawn[i]);
+            assert_eq!(labels[i], json!(format!("{}%", (probability * 100.0).round() as i64)));
+            let end = last_point(drawn[i][2].as_str().unwrap());
+            let want_end = &m["trajectory"][11];
+            assert!((end[0] - want_end[0].as_f64().unwrap()).abs() < 1e-9 && (end[1] - want_end[1].as_f64().unwrap()).abs() < 1e-9, "{end:?} vs {want_end}");
+        }
+        // The 90% ellipses at the horizon slider's step: the last one, then step 3.
+        let ellipse = |k: usize| {
+            assert_eq!(browser.count("#layer-ellipses ellipse"), peds.len());
+            let e = browser.js("const e = document.querySelector('#layer-ellipses ellipse'); return ['cx', 'cy', 'rx', 'ry'].map(a => Number(e.getAttribute(a)))", json!([]));
+            let g = &peds[0]["gaussian"][k - 1];
+            let want = [&g["mean"][0], &g["mean"][1], &g["ellipse_90"]["semi_major"], &g["ellipse_90"]["semi_minor"]];
+            for (a, b) in e.as_array().unwrap().iter().zip(want) {
+                assert!((a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-9, "step {k}: {e} vs {want:?}");
+            }
+        };
+        ellipse(12);
+        browser.js("const h = document.getElementById('horizon'); h.value = 3; h.dispatchEvent(new Event('input'))", json!([]));
+        ellipse(3);
+        std::fs::write(artifacts().join("viewer-modes.png"), browser.screenshot()).unwrap();
+        // Unticked: the page asks for no modes and draws none.
+        browser.click("#show-modes");
+        browser.wait_predicted(n);
+        assert_eq!((browser.count("#layer-modes path.mode"), browser.count("#layer-ellipses ellipse")), (0, 0));
+        assert_eq!(browser.js("return JSON.parse(requestBody('linear', '1')).output", json!([])), Value::Null);
+    }
+
+    #[test]
+    fn behind_api_keys_the_page_takes_a_key_for_its_calls_and_keeps_it_for_the_tab() {
+        let dir = tempfile::tempdir().unwrap();
+        let keys = dir.path().join("keys");
+        std::fs::write(&keys, "viewer-key-1\n").unwrap();
+        let server = Local::start(&["--api-keys-file", keys.to_str().unwrap()]);
+        let browser = Browser::start();
+        browser.goto(&server.url("/"));
+        // The page is served; its own calls are refused until it has a key.
+        browser.wait_for("the refusal", "return document.getElementById('error').textContent.includes('401')");
+        assert_eq!(browser.count("#model-a option"), 0);
+        browser.type_into("#api-key", "viewer-key-1");
+        browser.js("document.getElementById('api-key').dispatchEvent(new Event('change'))", json!([]));
+        browser.wait_predicted(0);
+        assert!(browser.count("#layer-samples path.sample") > 0);
+        // Kept for the tab: a reload predicts at once, with the key in its field.
+        browser.goto(&server.url("/"));
+        browser.wait_predicted(0);
+        assert_eq!(browser.js("return document.getElementById('api-key').value", json!([])), json!("viewer-key-1"));
+    }
 }

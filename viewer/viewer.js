@@ -13,6 +13,16 @@ const VEHICLE_LEN = 4.5;
 const VEHICLE_WID = 1.9;
 
 const $ = (id) => document.getElementById(id);
+// Modes asked for when the page draws them (`output.modes`, at most the samples).
+const MODES = 6;
+const KEY_STORE = 'pedcast-api-key';
+
+/** `fetch` with the API key of the field, when there is one (`Authorization: Bearer`). */
+function apiFetch(url, options = {}) {
+  const key = $('api-key').value.trim();
+  if (!key) return fetch(url, options);
+  return fetch(url, Object.assign({}, options, { headers: Object.assign({}, options.headers || {}, { authorization: `Bearer ${key}` }) }));
+}
 const EXAMPLES = JSON.parse($('examples').textContent);
 
 const state = {
@@ -283,7 +293,7 @@ async function loadSynth() {
   const url = 'v1/synth?' + params;
   clearError();
   try {
-    const resp = await fetch(url);
+    const resp = await apiFetch(url);
     const text = await resp.text();
     if (!resp.ok) return showApiError(resp.status, text, 'synth');
     $('example').value = '';
@@ -297,7 +307,7 @@ async function loadSynth() {
 // ---------------------------------------------------------------------------------------------- models
 
 async function loadModels() {
-  const resp = await fetch('v1/models');
+  const resp = await apiFetch('v1/models');
   if (!resp.ok) throw new Error(`GET /v1/models answered ${resp.status}`);
   const list = await resp.json();
   state.models = list.models;
@@ -336,6 +346,11 @@ function requestBody(model, seed) {
   const n = $('num-samples').value.trim();
   if (n !== '') body.num_samples = Number(n);
   else delete body.num_samples;
+  // The modes and Gaussians to draw, beside whatever output the scene asks for itself.
+  if ($('show-modes').checked) {
+    const samples = Number.isInteger(body.num_samples) ? body.num_samples : 20;
+    body.output = Object.assign({ modes: Math.max(1, Math.min(MODES, samples)), gaussian: true }, body.output || {});
+  }
   delete body.seed;
   if (seed === '') return JSON.stringify(body);
   // Seeds are u64 and JavaScript numbers stop being exact at 2^53: digits go into the JSON as they were typed.
@@ -375,7 +390,7 @@ async function predict() {
       const started = performance.now();
       let resp, text;
       try {
-        resp = await fetch('v1/predict', { method: 'POST', headers: { 'content-type': 'application/json' }, body: requestBody(model, seed) });
+        resp = await apiFetch('v1/predict', { method: 'POST', headers: { 'content-type': 'application/json' }, body: requestBody(model, seed) });
         text = await resp.text();
       } catch (e) {
         failure = () => showLocalError(`cannot reach the server: ${e.message}`);
@@ -509,7 +524,7 @@ function markAgentAt(path) {
 // ---------------------------------------------------------------------------------------------- drawing
 
 function draw() {
-  for (const id of ['layer-vehicles', 'layer-observed', 'layer-truth', 'layer-samples', 'layer-means', 'layer-agents']) clear(id);
+  for (const id of ['layer-vehicles', 'layer-observed', 'layer-truth', 'layer-samples', 'layer-means', 'layer-modes', 'layer-agents']) clear(id);
   clearSkipped();
   const sh = state.shape;
   if (!sh) return drawResults();
@@ -550,6 +565,16 @@ function draw() {
       }
       const m = el('path', { class: `mean ${cls}`, 'data-ped': tr ? tr.index : -1, 'data-model': r.forecast.model }, $('layer-means'));
       m.__points = prefix.concat(p.mean);
+      // Wider and darker the likelier; labelled with its probability at its end.
+      for (const mode of p.modes || []) {
+        const attrs = { class: `mode ${cls}`, 'data-ped': tr ? tr.index : -1, 'data-probability': mode.probability };
+        const e = el('path', Object.assign(attrs, { 'stroke-width': 1.5 + 5 * mode.probability, 'stroke-opacity': 0.35 + 0.65 * mode.probability }), $('layer-modes'));
+        e.__points = prefix.concat(mode.trajectory);
+        // Placed at the end of what the horizon shows (drawHorizon).
+        const label = el('text', { class: `mode-label ${cls}`, 'data-ped': tr ? tr.index : -1 }, $('layer-modes'));
+        label.textContent = `${Math.round(mode.probability * 100)}%`;
+        label.__trajectory = mode.trajectory;
+      }
     }
     for (const s of r.forecast.skipped) addSkipped(s, r.slot);
   }
@@ -581,10 +606,21 @@ function vehicleBox(tr, past, cls) {
 function drawHorizon() {
   const k = state.horizon;
   $('horizon-out').textContent = `+${fmt(k * DT, 1)} s`;
-  for (const e of document.querySelectorAll('#layer-samples path, #layer-means path')) {
+  for (const e of document.querySelectorAll('#layer-samples path, #layer-means path, #layer-modes path')) {
     const pts = e.__points;
     const n = pts.length > PRED_LEN ? k + 1 : k; // with the t0 point in front
     e.setAttribute('d', n > 1 ? pathD(pts.slice(0, n)) : '');
+  }
+  drawEllipses(k);
+  for (const label of document.querySelectorAll('#layer-modes text')) {
+    if (k < 1) {
+      label.setAttribute('display', 'none');
+      continue;
+    }
+    const [x, y] = label.__trajectory[k - 1];
+    label.removeAttribute('display');
+    // Text in a y-up world: flipped back, 0.5 m high.
+    label.setAttribute('transform', `translate(${x} ${y}) scale(0.04 -0.04)`);
   }
   const now = t0();
   for (const e of document.querySelectorAll('#layer-truth path')) {
@@ -600,6 +636,29 @@ function drawHorizon() {
       g.setAttribute('class', 'veh-ghost');
       g.setAttribute('transform', `translate(${p[0]} ${p[1]}) rotate(${(box.__heading * 180) / Math.PI})`);
       $('layer-vehicles').appendChild(g);
+    }
+  }
+}
+
+/** The 90% ellipse of every pedestrian's Gaussian at step k (none at t0). */
+function drawEllipses(k) {
+  clear('layer-ellipses');
+  if (k < 1) return;
+  for (const r of state.results) {
+    for (const p of r.forecast.pedestrians) {
+      const g = p.gaussian && p.gaussian[k - 1];
+      if (!g) continue;
+      const tr = state.shape && state.shape.tracks.get(idKey(p.id));
+      const e = g.ellipse_90;
+      el('ellipse', {
+        class: `ellipse m-${r.slot}`,
+        'data-ped': tr ? tr.index : -1,
+        cx: g.mean[0],
+        cy: g.mean[1],
+        rx: e.semi_major,
+        ry: e.semi_minor,
+        transform: `rotate(${(e.angle * 180) / Math.PI} ${g.mean[0]} ${g.mean[1]})`,
+      }, $('layer-ellipses'));
     }
   }
 }
@@ -937,6 +996,21 @@ window.addEventListener('unhandledrejection', (e) => bug(e.reason && e.reason.me
 
 setup();
 applyView();
+// The key of this tab, kept across reloads of the page but not beyond the tab; the models once it changes.
+$('api-key').value = sessionStorage.getItem(KEY_STORE) || '';
+$('api-key').addEventListener('change', () => {
+  sessionStorage.setItem(KEY_STORE, $('api-key').value.trim());
+  if (!state.models.length) {
+    loadModels()
+      .then(() => {
+        clearError();
+        $('example').value = 'typical';
+        loadExample('typical');
+      })
+      .catch((e) => showLocalError(`cannot load the models: ${e.message}`));
+  } else schedule();
+});
+$('show-modes').addEventListener('change', schedule);
 loadModels()
   .then(() => {
     $('example').value = 'typical';
