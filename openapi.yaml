@@ -605,7 +605,7 @@ components:
     ModelInfo:
       type: object
       additionalProperties: false
-      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim]
+      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature]
       properties:
         name: { type: string }
         version: { type: string, pattern: '^[0-9a-f]{12}$', description: 'first 12 hex digits of the file sha256' }
@@ -619,6 +619,7 @@ components:
         trained_on: { type: string }
         noise_dim: { type: integer, minimum: 1 }
         use_for: { type: string, description: 'what to use the model for (models/MODELS.md, "Which model for what"); absent when the file does not say' }
+        mode_temperature: { type: number, exclusiveMinimum: 0, description: 'the temperature of its modes'' probabilities (output.modes): the samples'' shares to the power 1/T, normalized; fitted on DUT select (models/MODELS.md, "Modes"); 1 = the shares' }
     ModelList:
       type: object
       additionalProperties: false

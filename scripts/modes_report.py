@@ -3,12 +3,18 @@
 
 1. The choice of reduction: every candidate on DUT select with the default model, scored by brier-minFDE_6.
 2. Every shipped model on DUT val with the served reduction: minADE_6, minFDE_6, miss rate and brier-minFDE_6,
-   beside best-of-20 ADE and FDE (what the reduction to 6 modes costs).
+   beside best-of-20 ADE and FDE (what the reduction to 6 modes costs); and the calibration of its probabilities
+   (the expected calibration error over 10 bins of the event "this mode ends closest"), raw shares against the
+   model's temperature.
 
     python3 scripts/modes_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
+    python3 scripts/modes_report.py --fit
 
-With --write, the tables replace the block between `<!-- BEGIN GENERATED: modes -->` and `<!-- END GENERATED: modes -->`,
-under the exact command that made them. Progress goes to stderr.
+--fit fits each model's temperature on DUT select instead (the grid value of lowest log loss of the mode that ends
+closest) into training/pedcast_train/mode_temperatures.json; `python -m pedcast_train.temperatures --models
+../models` (from training/) then writes them into the files. With --write, the tables replace the block between
+`<!-- BEGIN GENERATED: modes -->` and `<!-- END GENERATED: modes -->`, under the exact command that made them.
+Progress goes to stderr.
 """
 
 import argparse
@@ -21,76 +27,54 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 VAL = "intersection_07,intersection_10,roundabout_02"
 SELECT = "intersection_06,intersection_11,roundabout_11"
-CANDIDATES = [
-    "kmeans",
-    "nms:0.5",
-    "nms:1",
-    "nms:1.25",
-    "nms:1.5",
-    "nms:1.75",
-    "nms:2",
-    "nms:2.5",
-    "nms:3",
-]
+CANDIDATES = ["kmeans", "nms:0.5", "nms:1", "nms:1.25", "nms:1.5", "nms:1.75", "nms:2", "nms:2.5", "nms:3"]
+SERVED = "nms:1.5"
+GRID = [round(0.5 + 0.05 * i, 2) for i in range(31)]  # 0.5 .. 2.0
 BEGIN, END = "<!-- BEGIN GENERATED: modes -->", "<!-- END GENERATED: modes -->"
 
 
-def evaluate(
-    binary: str, data: str, files: str, model: str | None, reduction: str
-) -> dict:
-    cmd = [
-        binary,
-        "eval",
-        "--format",
-        "dut",
-        "--data",
-        data,
-        "--files",
-        files,
-        "--modes",
-        "6",
-        "--reduction",
-        reduction,
-        "--models-dir",
-        str(ROOT / "models"),
-    ]
+def evaluate(binary: str, data: str, files: str, model: str | None, reduction: str, temperatures: list[float] | None = None) -> dict:
+    cmd = [binary, "eval", "--format", "dut", "--data", data, "--files", files, "--modes", "6", "--reduction", reduction]
+    cmd += ["--models-dir", str(ROOT / "models")]
     if model:
         cmd += ["--model", model]
+    if temperatures:
+        cmd += ["--temperatures", ",".join(str(t) for t in temperatures)]
     started = time.monotonic()
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     report = json.loads(out.strip().splitlines()[-1])
-    print(
-        f"  {report['model']} {reduction} on {files.split(',')[0]}…: brier-minFDE_6 {report['modes']['brier_min_fde']:.3f} ({time.monotonic() - started:.0f} s)",
-        file=sys.stderr,
-    )
+    took = time.monotonic() - started
+    print(f"  {report['model']} {reduction} on {files.split(',')[0]}…: brier-minFDE_6 {report['modes']['brier_min_fde']:.3f} ({took:.0f} s)", file=sys.stderr)
     return report
 
 
 def models(binary: str) -> list[str]:
-    out = subprocess.run(
-        [binary, "models", "--models-dir", str(ROOT / "models")],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
+    out = subprocess.run([binary, "models", "--models-dir", str(ROOT / "models")], capture_output=True, text=True, check=True).stdout
     return [m["name"] for m in json.loads(out)["models"]]
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--bin", default=str(ROOT / "target/release/pedcast"))
-    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
-    ap.add_argument("--write", type=Path)
-    args = ap.parse_args()
+def fit(args: argparse.Namespace) -> int:
+    fitted = {}
+    for model in models(args.bin):
+        rows = evaluate(args.bin, args.data, SELECT, model, SERVED, GRID)["modes"]["calibration"][1:]
+        best = min(rows, key=lambda c: (round(c["nll"], 6), abs(c["temperature"] - 1.0)))
+        at_one = next(c["nll"] for c in rows if c["temperature"] == 1.0)
+        fitted[model] = best["temperature"]
+        print(f"{model}: T = {best['temperature']:g} (log loss {best['nll']:.4f}; at T = 1 {at_one:.4f})", file=sys.stderr)
+    out = ROOT / "training/pedcast_train/mode_temperatures.json"
+    out.write_text(json.dumps(fitted, indent=2, sort_keys=True) + "\n")
+    print(f"wrote {out.relative_to(ROOT)}", file=sys.stderr)
+    return 0
 
+
+def report(args: argparse.Namespace) -> int:
     print("reductions on DUT select, default model:", file=sys.stderr)
     choice = [evaluate(args.bin, args.data, SELECT, None, r) for r in CANDIDATES]
     best = min(choice, key=lambda r: r["modes"]["brier_min_fde"])
+    first = choice[0]
     lines = [
-        (
-            f"Reductions of the default model's 20 samples to at most 6 modes, on DUT select ({choice[0]['pedestrians']:,} pedestrian-windows;"
-            f" best-of-20 ADE / FDE {choice[0]['ade']:.3f} / {choice[0]['fde']:.3f}):"
-        ),
+        f"Reductions of the default model's 20 samples to at most 6 modes, on DUT select ({first['pedestrians']:,} pedestrian-windows;"
+        + f" best-of-20 ADE / FDE {first['ade']:.3f} / {first['fde']:.3f}; probabilities at the model's temperature):",
         "",
         "| reduction | modes per pedestrian | minADE_6 | minFDE_6 | miss rate (> 2 m) | brier-minFDE_6 |",
         "|---|---|---|---|---|---|",
@@ -98,23 +82,24 @@ def main() -> int:
     for name, r in zip(CANDIDATES, choice):
         m = r["modes"]
         mark = " (served)" if r is best else ""
-        lines.append(
-            f"| `{name}`{mark} | {m['modes_per_pedestrian']:.2f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['miss_rate']:.3f} | {m['brier_min_fde']:.3f} |"
-        )
+        lines.append(f"| `{name}`{mark} | {m['modes_per_pedestrian']:.2f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['miss_rate']:.3f} | {m['brier_min_fde']:.3f} |")
     lines += [
         "",
-        "Every shipped model on DUT val with the served reduction (probabilities: the modes' shares of the samples):",
+        "Every shipped model on DUT val with the served reduction, its probabilities at its temperature T (fitted on DUT"
+        + ' select); ECE: the expected calibration error over 10 equal-width bins of the event "this mode ends closest":',
         "",
-        "| model | best-of-20 ADE / FDE | minADE_6 | minFDE_6 | minFDE_6 / best-of-20 FDE | miss rate (> 2 m) | brier-minFDE_6 | modes per pedestrian |",
-        "|---|---|---|---|---|---|---|---|",
+        "| model | best-of-20 ADE / FDE | minADE_6 | minFDE_6 | minFDE_6 / best-of-20 FDE | miss rate (> 2 m) | brier-minFDE_6 | modes per pedestrian | T | ECE, raw shares | ECE at T |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     served = CANDIDATES[choice.index(best)]
     print(f"every model on DUT val with {served}:", file=sys.stderr)
     for model in models(args.bin):
-        r = evaluate(args.bin, args.data, VAL, model, served)
+        r = evaluate(args.bin, args.data, VAL, model, served, [1.0])
         m = r["modes"]
+        at_t, raw = m["calibration"][0], m["calibration"][1]
         lines.append(
-            f"| `{model}` | {r['ade']:.3f} / {r['fde']:.3f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['min_fde'] / r['fde']:.2f}× | {m['miss_rate']:.3f} | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} |"
+            f"| `{model}` | {r['ade']:.3f} / {r['fde']:.3f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['min_fde'] / r['fde']:.2f}× | {m['miss_rate']:.3f}"
+            + f" | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} | {m['temperature']:g} | {raw['ece']:.4f} | {at_t['ece']:.4f} |"
         )
     table = "\n".join(lines)
     print(table)
@@ -122,15 +107,19 @@ def main() -> int:
         text = args.write.read_text()
         start, end = text.index(BEGIN), text.index(END)
         command = "python3 scripts/modes_report.py --write models/MODELS.md"
-        text = (
-            text[: start + len(BEGIN)]
-            + f"\n`{command}` printed:\n\n"
-            + table
-            + "\n"
-            + text[end:]
-        )
+        text = text[: start + len(BEGIN)] + f"\n`{command}` printed:\n\n" + table + "\n" + text[end:]
         args.write.write_text(text)
     return 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bin", default=str(ROOT / "target/release/pedcast"))
+    ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
+    ap.add_argument("--write", type=Path)
+    ap.add_argument("--fit", action="store_true", help="fit the temperatures on DUT select instead")
+    args = ap.parse_args()
+    return fit(args) if args.fit else report(args)
 
 
 if __name__ == "__main__":

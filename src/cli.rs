@@ -165,8 +165,13 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
     let windows = eval::load(args.format.into(), &files)?;
     let predictor = offline_predictor(&args.runtime, args.model.as_deref())?;
     let model = predictor.registry().resolve(args.model.as_deref())?.info().name.clone();
-    let modes = args.modes.map(|k| (k as usize, args.reduction.0));
-    let totals = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, modes, args.runtime.pool_size())?;
+    let temperature = predictor.registry().resolve(Some(&model))?.info().mode_temperature;
+    let modes = args.modes.map(|k| eval::ModesScored {
+        k: k as usize,
+        how: args.reduction.0,
+        temperatures: std::iter::once(temperature).chain(args.temperatures.iter().copied()).collect(),
+    });
+    let totals = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, &modes, args.runtime.pool_size())?;
     let report = eval::EvalReport {
         model,
         format: format!("{:?}", args.format).to_lowercase(),
@@ -180,7 +185,7 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
         kde_degenerate_rate: totals.kde_degenerate_rate(),
         vehicle_proximity_rate: totals.vehicle_proximity_rates().0,
         vehicle_proximity_rate_05: totals.vehicle_proximity_rates().1,
-        modes: modes.map(|(k, how)| eval::ModesReport::of(&totals, k, how)),
+        modes: eval::ModesReport::of(&totals.modes, &modes),
         samples: args.samples,
         seed: args.seed,
         seconds: (started.elapsed().as_secs_f64() * 100.0).round() / 100.0,

@@ -404,10 +404,14 @@ pub struct EvalArgs {
     /// minFDE_K, miss rate and brier-minFDE_K, Argoverse 2's definitions.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=crate::modes::MAX_MODES as i64))]
     pub modes: Option<u8>,
-    /// How samples become modes: `kmeans` (what the service answers with) or `nms:RADIUS_M` (endpoint
-    /// non-maximum suppression).
-    #[arg(long, default_value = "kmeans")]
+    /// How samples become modes: `nms:RADIUS_M` (endpoint non-maximum suppression; the service answers with
+    /// nms:1.5) or `kmeans`.
+    #[arg(long, default_value = "nms:1.5")]
     pub reduction: ReductionArg,
+    /// With --modes, also score the modes' probabilities at these temperatures (comma-separated; 1 = the raw
+    /// shares): their calibration error and log loss, for fitting `pedcast.mode_temperature`.
+    #[arg(long, value_delimiter = ',')]
+    pub temperatures: Vec<f64>,
     #[command(flatten)]
     pub runtime: RuntimeArgs,
 }

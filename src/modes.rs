@@ -139,6 +139,65 @@ fn endpoint_nms(samples: &[Track], k: usize, radius_m: f64) -> Vec<Mode> {
     modes_of(samples, &assignment, chosen.len(), |c, _| samples[chosen[c]])
 }
 
+/// Probabilities from the modes' shares of the samples, at temperature `t`: share^(1/t), normalized. t = 1 gives
+/// the shares; t < 1 sharpens them (the likeliest mode gains), t > 1 flattens them.
+pub fn calibrated(shares: &[f64], t: f64) -> Vec<f64> {
+    if (t - 1.0).abs() < 1e-12 {
+        return shares.to_vec();
+    }
+    let powered: Vec<f64> = shares.iter().map(|s| s.powf(1.0 / t)).collect();
+    let total: f64 = powered.iter().sum();
+    powered.iter().map(|p| p / total).collect()
+}
+
+/// How well probabilities say which mode is the one closest to the truth at the end (the event calibrated):
+/// the expected calibration error over `BINS` equal-width bins of probability, and the mean negative log
+/// probability of that mode.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Calibration {
+    /// Per bin: modes, their summed probabilities, and how many were the closest.
+    bins: [(usize, f64, usize); Calibration::BINS],
+    nll: f64,
+    pedestrians: usize,
+}
+
+impl Calibration {
+    pub const BINS: usize = 10;
+
+    /// One pedestrian's modes: their probabilities and which was the closest at the end.
+    pub fn add(&mut self, probabilities: &[f64], best: usize) {
+        for (i, &p) in probabilities.iter().enumerate() {
+            let bin = ((p * Self::BINS as f64) as usize).min(Self::BINS - 1);
+            let b = &mut self.bins[bin];
+            b.0 += 1;
+            b.1 += p;
+            b.2 += (i == best) as usize;
+        }
+        self.nll -= probabilities[best].max(1e-12).ln();
+        self.pedestrians += 1;
+    }
+
+    pub fn merge(&mut self, o: &Calibration) {
+        for (a, b) in self.bins.iter_mut().zip(&o.bins) {
+            a.0 += b.0;
+            a.1 += b.1;
+            a.2 += b.2;
+        }
+        self.nll += o.nll;
+        self.pedestrians += o.pedestrians;
+    }
+
+    /// Σ over bins of (its share of the modes) × |mean probability − the rate at which its modes were the closest|.
+    pub fn ece(&self) -> f64 {
+        let total: usize = self.bins.iter().map(|b| b.0).sum();
+        self.bins.iter().filter(|b| b.0 > 0).map(|&(n, p, hits)| (n as f64 / total as f64) * (p / n as f64 - hits as f64 / n as f64).abs()).sum()
+    }
+
+    pub fn nll(&self) -> f64 {
+        self.nll / self.pedestrians.max(1) as f64
+    }
+}
+
 /// A Gaussian of one step: the samples' mean and covariance, and its 90% ellipse.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StepGaussian {

@@ -37,17 +37,23 @@ mod in_process {
         assert_eq!(status, 200, "{full}");
         assert_schema(&full, "Forecast");
         assert_eq!(full["stochastic"], true);
+        // The probabilities: the modes' shares of the samples at the model's temperature.
+        let (_, info, _) = get(&server.url("/v1/models/si-pvi-conv-vel-latent"));
+        let temperature = serde_json::from_str::<Value>(&info).unwrap()["mode_temperature"].as_f64().unwrap();
         for p in full["pedestrians"].as_array().unwrap() {
             let samples: Vec<Vec<[f64; 2]>> = p["samples"].as_array().unwrap().iter().map(points).collect();
             let modes = p["modes"].as_array().unwrap();
             assert!((1..=6).contains(&modes.len()), "{} modes", modes.len());
             let total: f64 = modes.iter().map(|m| m["probability"].as_f64().unwrap()).sum();
             assert!((total - 1.0).abs() < 1e-6, "probabilities sum to {total}");
-            // Every sample stands in exactly one mode, whose probability is its share.
+            // Every sample stands in exactly one mode, whose probability is its share at the temperature.
+            let shares: Vec<f64> = modes.iter().map(|m| m["samples"].as_array().unwrap().len() as f64 / 20.0).collect();
+            let total: f64 = shares.iter().map(|s| s.powf(1.0 / temperature)).sum();
             let mut members: Vec<u64> = Vec::new();
             for (i, m) in modes.iter().enumerate() {
                 let idx: Vec<u64> = m["samples"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
-                assert!((m["probability"].as_f64().unwrap() - idx.len() as f64 / 20.0).abs() < 1e-9);
+                let want = shares[i].powf(1.0 / temperature) / total;
+                assert!((m["probability"].as_f64().unwrap() - want).abs() < 1e-8, "{} vs {want} at T {temperature}", m["probability"]);
                 if i > 0 {
                     assert!(m["probability"].as_f64() <= modes[i - 1]["probability"].as_f64(), "most probable first");
                 }

@@ -33,6 +33,10 @@ pub struct ModelInfo {
     /// What to use the model for (`pedcast.use_for`, optional): models/MODELS.md's "Which model for what".
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub use_for: Option<String>,
+    /// The temperature of its modes' probabilities (`pedcast.mode_temperature`, 1 when absent): the answer's
+    /// probabilities are the samples' shares to the power 1/T, normalized (`modes::calibrated`), T fitted on DUT
+    /// select (models/MODELS.md, "Modes").
+    pub mode_temperature: f64,
 }
 
 /// Contract inputs for B scenes of N pedestrians, M vehicles and S samples, row-major.

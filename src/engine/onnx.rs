@@ -390,6 +390,13 @@ fn check_contract(session: &Session, stem: &str, version: String) -> Result<Mode
         trained_on: get("pedcast.trained_on")?,
         noise_dim: k as usize,
         use_for: meta.custom("pedcast.use_for").filter(|v| !v.is_empty()),
+        mode_temperature: match meta.custom("pedcast.mode_temperature") {
+            None => 1.0,
+            Some(t) => match t.parse::<f64>() {
+                Ok(t) if t.is_finite() && t > 0.0 => t,
+                _ => return Err(format!("metadata pedcast.mode_temperature is {t:?}, not a positive number")),
+            },
+        },
     })
 }
 

@@ -26,6 +26,7 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         trained_on: m.trained_on.clone(),
         noise_dim: m.noise_dim as u32,
         use_for: m.use_for.clone().unwrap_or_default(),
+        mode_temperature: m.mode_temperature,
     }
 }
 

@@ -113,7 +113,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
                 })
                 .collect();
             let mean = sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]);
-            let (modes, gaussian) = summaries(&samples, &t.output);
+            let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_temperature);
             let samples = if t.output.samples { samples } else { Vec::new() };
             PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian }
         })
@@ -133,15 +133,19 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
     }
 }
 
-/// The modes and Gaussians the request asked for, of one pedestrian's (rounded) samples, themselves rounded as
-/// every number of an answer is: positions to 0.1 mm, covariances to 0.01 mm², probabilities and angles to 1e-9.
-fn summaries(samples: &[Track], output: &Output) -> (Vec<Mode>, Vec<StepGaussian>) {
+/// The modes and Gaussians the request asked for, of one pedestrian's (rounded) samples, the modes' probabilities
+/// at the model's temperature; all rounded as every number of an answer is: positions to 0.1 mm, covariances to
+/// 0.01 mm², probabilities and angles to 1e-9.
+fn summaries(samples: &[Track], output: &Output, temperature: f64) -> (Vec<Mode>, Vec<StepGaussian>) {
     let round_track = |t: Track| t.map(|[x, y]| [round_tenth_mm(x), round_tenth_mm(y)]);
     let fine = |v: f64, unit: f64| (v / unit).round() * unit;
     let modes = output.modes.map_or_else(Vec::new, |k| {
-        modes::reduce(samples, k, modes::SERVED)
+        let reduced = modes::reduce(samples, k, modes::SERVED);
+        let shares: Vec<f64> = reduced.iter().map(|m| m.probability).collect();
+        reduced
             .into_iter()
-            .map(|m| Mode { probability: fine(m.probability, 1e-9), trajectory: round_track(m.trajectory), samples: m.samples })
+            .zip(modes::calibrated(&shares, temperature))
+            .map(|(m, p)| Mode { probability: fine(p, 1e-9), trajectory: round_track(m.trajectory), samples: m.samples })
             .collect()
     });
     let gaussian = if output.gaussian {

@@ -17,7 +17,7 @@ from pathlib import Path
 import onnx
 import torch
 
-from . import models
+from . import models, temperatures
 from .checkpoint import load_checkpoint
 from .chunking import chunk_pair_mlps
 from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, PRED_LEN, ContractModel, example_inputs, metadata
@@ -50,6 +50,8 @@ def export(model: ContractModel, out: Path, trained_on: str, blocks: bool = True
         proto.metadata_props.add(key=key, value=value)
     if model.name in models.USE_FOR:
         proto.metadata_props.add(key="pedcast.use_for", value=models.USE_FOR[model.name])
+    if model.name in temperatures.load():
+        temperatures.set_temperature(proto, temperatures.load()[model.name])
     proto.producer_name = "pedcast-training"
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))

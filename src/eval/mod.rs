@@ -13,9 +13,12 @@ use anyhow::{bail, Context};
 use serde::Serialize;
 
 use crate::contract::{DT, OBS_LEN, PRED_LEN};
-use crate::modes::{self, Reduction};
+use crate::modes;
 use crate::predict::Predictor;
 use crate::scene::{Agent, AgentId, Frame, PredictRequest};
+
+mod scored;
+pub use scored::{ModesReport, ModesScored, ModesToScore, ModesTotals};
 
 const SEQ_LEN: usize = OBS_LEN + PRED_LEN;
 
@@ -69,34 +72,6 @@ pub struct EvalReport {
     pub samples: i64,
     pub seed: u64,
     pub seconds: f64,
-}
-
-#[derive(Debug, Serialize)]
-pub struct ModesReport {
-    pub k: usize,
-    pub reduction: String,
-    pub min_ade: f64,
-    pub min_fde: f64,
-    /// Share of pedestrian-windows whose min FDE over the modes is above `MISS_M`.
-    pub miss_rate: f64,
-    pub brier_min_fde: f64,
-    /// Modes per pedestrian, on average (fewer than K where the samples have fewer distinct trajectories).
-    pub modes_per_pedestrian: f64,
-}
-
-impl ModesReport {
-    pub fn of(t: &Totals, k: usize, how: Reduction) -> ModesReport {
-        let n = t.pedestrians.max(1) as f64;
-        ModesReport {
-            k,
-            reduction: format!("{how:?}"),
-            min_ade: t.modes_ade / n,
-            min_fde: t.modes_fde / n,
-            miss_rate: t.modes_misses as f64 / n,
-            brier_min_fde: t.modes_brier_fde / n,
-            modes_per_pedestrian: t.modes_count as f64 / n,
-        }
-    }
 }
 
 /// The data files of DIR (or DIR itself when it is a file), sorted, optionally only the named stems.
@@ -236,7 +211,7 @@ pub const PROXIMITY_M: f64 = 1.0;
 pub const PROXIMITY_05_M: f64 = 0.5;
 
 /// Sums over pedestrian-windows, the way `training/pedcast_train/metrics.py` (`Totals`) adds them up.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Totals {
     pub pedestrians: usize,
     /// Sums of best-of-N ADE and FDE.
@@ -252,12 +227,8 @@ pub struct Totals {
     pub near_vehicle: usize,
     pub near_vehicle_05: usize,
     pub points_with_vehicles: usize,
-    /// Sums over pedestrian-windows of the modes' scores (`--modes`), and of how many modes each had.
-    pub modes_ade: f64,
-    pub modes_fde: f64,
-    pub modes_misses: usize,
-    pub modes_brier_fde: f64,
-    pub modes_count: usize,
+    /// With `--modes`: the modes' scores and calibration.
+    pub modes: ModesTotals,
 }
 
 impl Totals {
@@ -272,11 +243,7 @@ impl Totals {
         self.near_vehicle += o.near_vehicle;
         self.near_vehicle_05 += o.near_vehicle_05;
         self.points_with_vehicles += o.points_with_vehicles;
-        self.modes_ade += o.modes_ade;
-        self.modes_fde += o.modes_fde;
-        self.modes_misses += o.modes_misses;
-        self.modes_brier_fde += o.modes_brier_fde;
-        self.modes_count += o.modes_count;
+        self.modes.add(&o.modes);
     }
 
     pub fn vehicle_proximity_rates(&self) -> (f64, f64) {
@@ -334,10 +301,9 @@ pub fn kde_log_pdf(samples: &[[f64; 2]], truth: [f64; 2]) -> (f64, bool) {
 
 type Score = anyhow::Result<Totals>;
 
-/// What to score besides the samples: their reduction to at most K modes.
-pub type ModesToScore = Option<(usize, Reduction)>;
 
-fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64, modes: ModesToScore) -> Score {
+
+fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64, modes: &ModesToScore) -> Score {
     let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
     let mut t = Totals { pedestrians: forecast.pedestrians.len(), ..Totals::default() };
@@ -355,17 +321,8 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
         t.ade += best_ade;
         t.fde += best_fde;
         t.misses += (best_fde > MISS_M) as usize;
-        if let Some((k, how)) = modes {
-            let reduced = modes::reduce(&ped.samples, k, how);
-            let trajectories: Vec<_> = reduced.iter().map(|m| m.trajectory).collect();
-            let probabilities: Vec<f64> = reduced.iter().map(|m| m.probability).collect();
-            let truth: crate::scene::Track = std::array::from_fn(|k| gt[k]);
-            let s = modes::score(&trajectories, &probabilities, &truth);
-            t.modes_ade += s.min_ade;
-            t.modes_fde += s.min_fde;
-            t.modes_misses += s.missed as usize;
-            t.modes_brier_fde += s.brier_min_fde;
-            t.modes_count += reduced.len();
+        if let Some(scored) = modes {
+            t.modes.score(&ped.samples, gt, scored);
         }
         for s in &ped.samples {
             for (p, vehicles) in s.iter().zip(&vehicles_at).filter(|(_, v)| !v.is_empty()) {
@@ -400,7 +357,7 @@ pub fn evaluate(
     model: Option<&str>,
     samples: i64,
     seed: u64,
-    modes: ModesToScore,
+    modes: &ModesToScore,
     threads: usize,
 ) -> anyhow::Result<Totals> {
     let next = AtomicUsize::new(0);

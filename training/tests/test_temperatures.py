@@ -1,0 +1,30 @@
+"""The modes' temperature in a contract file's metadata (pedcast_train.temperatures)."""
+
+import onnx
+from onnx import TensorProto, helper
+
+from pedcast_train import temperatures
+
+
+def tiny_model() -> onnx.ModelProto:
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g", [x], [y])
+    model = helper.make_model(graph)
+    model.metadata_props.add(key="pedcast.model", value="m")
+    model.metadata_props.add(key=temperatures.KEY, value="3")
+    return model
+
+
+def test_set_temperature_replaces_the_key_and_keeps_the_others() -> None:
+    model = tiny_model()
+    temperatures.set_temperature(model, 0.85)
+    meta = [(p.key, p.value) for p in model.metadata_props]
+    assert meta == [("pedcast.model", "m"), (temperatures.KEY, "0.85")]
+
+
+def test_the_fitted_temperatures_are_positive_and_name_shipped_models() -> None:
+    fitted = temperatures.load()
+    assert fitted, "mode_temperatures.json is missing"
+    assert all(t > 0 for t in fitted.values())
+    assert "si-pvi-conv-vel-latent" in fitted
