@@ -340,6 +340,27 @@ mod tests {
     }
 
     #[test]
+    fn a_temperature_sharpens_or_flattens_the_shares_and_calibration_error_is_binned() {
+        let shares = [0.5, 0.3, 0.2];
+        assert_eq!(calibrated(&shares, 1.0), shares.to_vec());
+        let sharp = calibrated(&shares, 0.5);
+        let want = [0.25 / 0.38, 0.09 / 0.38, 0.04 / 0.38];
+        assert!(sharp.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{sharp:?}");
+        let flat = calibrated(&shares, 2.0);
+        assert!(flat[0] < 0.5 && flat[2] > 0.2 && (flat.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{flat:?}");
+        // Two pedestrians, 0.7 / 0.3 each, the likelier mode closest once: 0.7 said, 0.5 seen, in both bins.
+        let mut c = Calibration::default();
+        c.add(&[0.7, 0.3], 0);
+        c.add(&[0.7, 0.3], 1);
+        assert!((c.ece() - 0.2).abs() < 1e-12, "{}", c.ece());
+        assert!((c.nll() - (-(0.7f64.ln()) - 0.3f64.ln()) / 2.0).abs() < 1e-12);
+        let mut both = Calibration::default();
+        both.merge(&c);
+        both.merge(&c);
+        assert!((both.ece() - c.ece()).abs() < 1e-12 && (both.nll() - c.nll()).abs() < 1e-12);
+    }
+
+    #[test]
     fn scores_take_the_closest_endpoint_and_its_probability() {
         let truth = straight(1.0, 0.0);
         let modes = [straight(0.0, 1.0), straight(1.0, 0.1), straight(1.2, 0.0)];

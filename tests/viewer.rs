@@ -579,7 +579,10 @@ mod in_process {
         // The 90% ellipses at the horizon slider's step: the last one, then step 3.
         let ellipse = |k: usize| {
             assert_eq!(browser.count("#layer-ellipses ellipse"), peds.len());
-            let e = browser.js("const e = document.querySelector('#layer-ellipses ellipse'); return ['cx', 'cy', 'rx', 'ry'].map(a => Number(e.getAttribute(a)))", json!([]));
+            let e = browser.js(
+                "const e = document.querySelector('#layer-ellipses ellipse'); return ['cx', 'cy', 'rx', 'ry'].map(a => Number(e.getAttribute(a)))",
+                json!([]),
+            );
             let g = &peds[0]["gaussian"][k - 1];
             let want = [&g["mean"][0], &g["mean"][1], &g["ellipse_90"]["semi_major"], &g["ellipse_90"]["semi_minor"]];
             for (a, b) in e.as_array().unwrap().iter().zip(want) {

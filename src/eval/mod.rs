@@ -301,8 +301,6 @@ pub fn kde_log_pdf(samples: &[[f64; 2]], truth: [f64; 2]) -> (f64, bool) {
 
 type Score = anyhow::Result<Totals>;
 
-
-
 fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64, modes: &ModesToScore) -> Score {
     let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();

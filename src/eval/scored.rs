@@ -107,7 +107,12 @@ impl ModesReport {
             brier_min_fde: t.brier_fde / n,
             modes_per_pedestrian: t.count as f64 / n,
             temperature: s.temperatures[0],
-            calibration: s.temperatures.iter().zip(&t.calibration).map(|(&temperature, c)| CalibrationReport { temperature, ece: c.ece(), nll: c.nll() }).collect(),
+            calibration: s
+                .temperatures
+                .iter()
+                .zip(&t.calibration)
+                .map(|(&temperature, c)| CalibrationReport { temperature, ece: c.ece(), nll: c.nll() })
+                .collect(),
         })
     }
 }

@@ -361,7 +361,8 @@ mod tests {
             dt: 0.4,
             trained_on: String::new(),
             noise_dim: 3,
-            use_for: None, mode_temperature: 1.0,
+            use_for: None,
+            mode_temperature: 1.0,
         }))
     }
 

@@ -302,7 +302,8 @@ mod tests {
             dt: DT,
             trained_on: "nothing".into(),
             noise_dim: K,
-            use_for: None, mode_temperature: 1.0,
+            use_for: None,
+            mode_temperature: 1.0,
         };
         Walker {
             info,

@@ -322,7 +322,8 @@ mod tests {
             dt: 0.4,
             trained_on: String::new(),
             noise_dim: 16,
-            use_for: None, mode_temperature: 1.0,
+            use_for: None,
+            mode_temperature: 1.0,
         };
         let meta = model_metadata(&info);
         assert_eq!(meta.inputs.iter().map(|t| t.name).collect::<Vec<_>>(), INPUTS);
