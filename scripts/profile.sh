@@ -5,6 +5,7 @@
 #
 #   scripts/profile.sh                         # MODEL=si-pvi-conv SCENE=typical FLAGS="" SECONDS_=8
 #   FLAGS="--batch-max-scenes 8" scripts/profile.sh
+#   BODY=modes.json scripts/profile.sh         # another body than the scene's (e.g. one asking for modes only)
 #
 # Needs perf (Debian package linux-perf) and wrk.
 set -euo pipefail
@@ -16,6 +17,7 @@ MODEL="${MODEL:-si-pvi-conv}"
 SCENE="${SCENE:-typical}"
 FLAGS="${FLAGS:-}"
 SECONDS_="${SECONDS_:-8}"
+BODY="${BODY:-$SHARED/scenes/$SCENE.json}"
 command -v perf >/dev/null || { echo "perf is missing: apt-get install -y linux-perf" >&2; exit 1; }
 
 DATA="$(mktemp -d)"
@@ -25,7 +27,7 @@ bench_serve target/release/pedcast "$DATA/server.log" "$PORT" 0 --default-model 
 PID=$BENCH_PID
 trap 'kill $PID 2>/dev/null || true' EXIT
 bench_wait_ready "http://127.0.0.1:$PORT/readyz" 60 || { echo "pedcast did not get ready:" >&2; cat "$DATA/server.log" >&2; exit 1; }
-BODY="$SHARED/scenes/$SCENE.json" wrk -t2 -c32 -d"$((SECONDS_ + 4))s" -s "$SHARED/post.lua" "http://127.0.0.1:$PORT" >/dev/null 2>&1 &
+BODY="$BODY" wrk -t2 -c32 -d"$((SECONDS_ + 4))s" -s "$SHARED/post.lua" "http://127.0.0.1:$PORT" >/dev/null 2>&1 &
 WRK=$!
 sleep 2
 perf record -q -F 499 --call-graph dwarf,16384 -p "$PID" -o "$DATA/perf.data" -- sleep "$SECONDS_" 2>/dev/null
@@ -38,7 +40,7 @@ share() { # inclusive share of the samples whose stack holds a symbol matching $
 echo "## Where the CPU goes"
 echo
 echo "\`scripts/profile.sh\` (MODEL=$MODEL SCENE=$SCENE FLAGS=\"$FLAGS\"): \`perf record -F 499 --call-graph dwarf\` on the server for"
-echo "${SECONDS_} s under \`wrk -t2 -c32\` with \`../shared/bench/scenes/$SCENE.json\`, $(date -u '+%Y-%m-%d %H:%M UTC'), commit $(git rev-parse --short HEAD)."
+echo "${SECONDS_} s under \`wrk -t2 -c32\` with \`$BODY\`, $(date -u '+%Y-%m-%d %H:%M UTC'), commit $(git rev-parse --short HEAD)."
 echo
 echo "By library (self time):"
 echo
@@ -52,7 +54,8 @@ echo "| stage | share |"
 echo "|---|---|"
 echo "| ONNX Runtime run (\`Engine::run_until\`) | $(share 'as pedcast::engine::Engine>::run_until')% |"
 echo "| noise (\`sampling::noise\`) | $(share 'pedcast::sampling::noise')% |"
-echo "| forecast assembly (\`predict::assemble\`) | $(share 'pedcast::predict::assemble')% |"
+echo "| forecast assembly (\`predict::infer::assemble\`) | $(share 'pedcast::predict::infer::assemble')% |"
+echo "| of it, modes and Gaussians (\`modes::reduce\`, \`modes::gaussians\`) | $(share 'pedcast::modes::reduce') + $(share 'pedcast::modes::gaussians')% |"
 echo "| JSON answer (\`json::forecast\`) | $(share 'pedcast::json::forecast')% |"
 echo "| JSON request (\`json::parse\`) | $(share 'pedcast::json::parse')% |"
 echo "| validation (\`validate::validate\`) | $(share 'pedcast::validate::validate')% |"
