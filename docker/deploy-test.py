@@ -362,26 +362,37 @@ def compose_stack(body_file):
         stack.compose("down", "-t", "30", check_rc=False)
 
 
+def wrk_in_thread(url, seconds, connections, body_file, into, key):
+    """wrk in a thread of its own: its figures into `into[key]`, or its failure into `into[key + "_error"]`."""
+
+    def run_wrk():
+        try:
+            into[key] = wrk(url, seconds, connections, body_file)
+        except Exception as e:  # noqa: BLE001 - reported as a failure below
+            into[key + "_error"] = str(e)
+
+    thread = threading.Thread(target=run_wrk)
+    thread.start()
+    return thread
+
+
+def grpc_load(port, seconds, concurrency, *extra):
+    """examples/grpc_load, unary, on the typical scene, its JSON figures on stdout."""
+    return subprocess.Popen(
+        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{port}", "--scene", os.path.join(ROOT, "examples/typical.json"),
+         "--mode", "unary", "--concurrency", str(concurrency), "--duration", f"{seconds:.0f}", "--warmup", "0", *extra, "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def start_loads(stack, body_file):
     """REST (wrk), gRPC unary (grpc_load) and gRPC streams (fleet_sim.py) through the LB, for LOAD_S seconds."""
     loads = {}
-
-    def wrk_thread():
-        try:
-            loads["rest"] = wrk(f"http://127.0.0.1:{stack.rest}", LOAD_S, 8, body_file)
-        except Exception as e:  # noqa: BLE001 - reported as a failure below
-            loads["rest_error"] = str(e)
-
-    thread = threading.Thread(target=wrk_thread)
-    thread.start()
-    grpc_load = subprocess.Popen(
-        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc}", "--scene", os.path.join(ROOT, "examples/typical.json"),
-         "--mode", "unary", "--concurrency", "4", "--duration", f"{LOAD_S:.0f}", "--warmup", "0", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    thread = wrk_in_thread(f"http://127.0.0.1:{stack.rest}", LOAD_S, 8, body_file, loads, "rest")
+    unary = grpc_load(stack.grpc, LOAD_S, 4)
     fleet = subprocess.Popen(
         [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--ticks", f"{LOAD_S / 0.4:.0f}", "--tick-every", "0.4", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return {"thread": thread, "loads": loads, "grpc_load": grpc_load, "fleet_sim": fleet, "started_at": time.monotonic()}
+    return {"thread": thread, "loads": loads, "grpc_load": unary, "fleet_sim": fleet, "started_at": time.monotonic()}
 
 
 def roll(stack, times):
@@ -404,30 +415,15 @@ def roll(stack, times):
 def start_nginx_clients(stack, seconds, body_file):
     """REST (wrk) and gRPC (grpc_load, --retry-for 0) through nginx, for `seconds`: clients that never retry."""
     out = {}
-
-    def wrk_thread():
-        try:
-            out["rest_nginx"] = wrk(f"http://127.0.0.1:{stack.nginx_rest}", seconds, 4, body_file)
-        except Exception as e:  # noqa: BLE001 - reported as a failure below
-            out["rest_nginx_error"] = str(e)
-
-    thread = threading.Thread(target=wrk_thread)
-    thread.start()
-    grpc_load = subprocess.Popen(
-        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.nginx_grpc}", "--scene", os.path.join(ROOT, "examples/typical.json"),
-         "--mode", "unary", "--concurrency", "4", "--duration", f"{seconds:.0f}", "--warmup", "0", "--retry-for", "0", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return {"nginx_thread": thread, "nginx_loads": out, "grpc_load_no_retry_nginx": grpc_load}
+    thread = wrk_in_thread(f"http://127.0.0.1:{stack.nginx_rest}", seconds, 4, body_file, out, "rest_nginx")
+    return {"nginx_thread": thread, "nginx_loads": out, "grpc_load_no_retry_nginx": grpc_load(stack.nginx_grpc, seconds, 4, "--retry-for", "0")}
 
 
 def start_plain_client(stack, seconds):
     """No retries at all (--retry-for 0), through the frontend without health checks: a plain LB and a plain client.
     Started just after the SIGKILL: the calls in flight at a SIGKILL can be lost without a retry somewhere, but from
-    then on, through the killed replica's restart and the roll, a replica must take no call it cannot answer."""
-    return subprocess.Popen(
-        [os.path.join(ROOT, "target/debug/examples/grpc_load"), "--addr", f"http://127.0.0.1:{stack.grpc_unchecked}", "--scene", os.path.join(ROOT, "examples/typical.json"),
-         "--mode", "unary", "--concurrency", "2", "--duration", f"{seconds:.0f}", "--warmup", "0", "--retry-for", "0", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    then on, through the killed replica's restart and the rolls, a replica must take no call it cannot answer."""
+    return grpc_load(stack.grpc_unchecked, seconds, 2, "--retry-for", "0")
 
 
 def finish_loads(started):
