@@ -112,7 +112,7 @@ fn python_eval(root_dir: &Path, model: &str, data: &str, part: &str) -> Value {
     let py = root().join(".venv/bin/python");
     assert!(py.is_file(), "{} is missing: run `make test`", py.display());
     let out = Command::new(py)
-        .args(["-m", "pedcast_train.evaluate", "--onnx"])
+        .args(["-m", "pedcast_train.evaluate", "--modes", "6", "--onnx"])
         .arg(root().join(format!("models/{model}.onnx")))
         .args(["--data", data, "--part", part, "--root"])
         .arg(root_dir)
@@ -132,7 +132,7 @@ fn eval_agrees_with_the_training_evaluator() {
         ("dut", format!("{d}/dut"), "intersection_07,intersection_10,roundabout_02", "dut", "val"),
         ("eth-ucy", format!("{d}/eth-ucy/eth/test"), "", "eth-ucy/eth", "test"),
     ] {
-        let mut args = vec!["eval", "--format", format, "--data", &data, "--model", "linear"];
+        let mut args = vec!["eval", "--format", format, "--data", &data, "--model", "linear", "--modes", "6"];
         if !files.is_empty() {
             args.extend(["--files", files]);
         }
@@ -162,6 +162,15 @@ fn eval_agrees_with_the_training_evaluator() {
             assert!((a - b).abs() <= 0.05 * b, "{format} {key}: rust {a} vs python {b}");
         }
         assert_eq!(py["vehicle_proximity_rate"].as_f64().unwrap() > 0.0, format == "dut", "{format}: {py}");
+        // The modes (one for a deterministic model: its sample, probability 1), scored alike.
+        let modes = &rust["modes"];
+        for (ours, theirs) in [("min_ade", "modes_min_ade"), ("min_fde", "modes_min_fde"), ("brier_min_fde", "modes_brier_min_fde")] {
+            let (a, b) = (modes[ours].as_f64().unwrap(), py[theirs].as_f64().unwrap());
+            assert!((a - b).abs() <= 0.01 * b, "{format} {ours}: rust {a} vs python {b}");
+        }
+        let (a, b) = (modes["miss_rate"].as_f64().unwrap(), py["modes_missed"].as_f64().unwrap());
+        assert!((a - b).abs() * n <= 1.0, "{format} modes miss rate: rust {a} vs python {b}");
+        assert_eq!(modes["modes_per_pedestrian"], json!(1.0), "{format}");
     }
 }
 

@@ -35,10 +35,11 @@ Predictor = Callable[[data.Batch, torch.Tensor], torch.Tensor]
 
 
 def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: int, samples: int = NUM_SAMPLES,
-                 seed: int = 0) -> dict[str, float]:
-    """Metrics of `predict(batch, noise) -> pred [B,S,N,12,2]` over all windows, noise drawn from `seed`."""
+                 seed: int = 0, modes: int = 0) -> dict[str, float]:
+    """Metrics of `predict(batch, noise) -> pred [B,S,N,12,2]` over all windows, noise drawn from `seed`; with
+    `modes`, also the samples reduced to at most that many modes, scored (`modes_*`, raw shares as probabilities)."""
     g = torch.Generator().manual_seed(seed)
-    totals = Totals()
+    totals = Totals(modes=modes)
     for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
         b = data.collate(group)
         noise = torch.randn(b.ped_obs.shape[0], samples, b.ped_obs.shape[1], noise_dim, generator=g)
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
     p.add_argument("--samples", type=int, default=NUM_SAMPLES)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--modes", type=int, default=0, help="also score the samples as at most this many modes (modes.py)")
     args = p.parse_args(argv)
 
     windows = data.load(args.data, args.part, args.root)
@@ -94,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         predict, k, name = torch_predictor(model), model.noise_dim, model.name
     else:
         predict, k, name = constant_velocity(args.baseline == "cvm-s"), 1, args.baseline
-    result = run_protocol(predict, windows, k, args.samples, args.seed)
+    result = run_protocol(predict, windows, k, args.samples, args.seed, args.modes)
     result.update(model=name, data=args.data, part=args.part, samples=args.samples, seed=args.seed,
                   seconds=round(time.perf_counter() - started, 2))
     json.dump(result, sys.stdout)

@@ -22,11 +22,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
+
+from .modes import reduce_nms, score
 
 PROXIMITY_M = 1.0
 PROXIMITY_05_M = 0.5
 MISS_M = 2.0
+MODE_SCORES = ("min_ade", "min_fde", "missed", "brier_min_fde")  # modes.score's, summed with `Totals(modes=k)`
 KDE_LOG_PDF_FLOOR = -20.0
 KDE_MIN_DET = 1e-12
 
@@ -73,6 +77,8 @@ class Totals:
     kde_degenerate: int = 0
     ped_steps: int = 0
     points_with_vehicles: float = 0.0  # predicted points of steps where at least one vehicle is observed
+    modes: int = 0  # with k > 0: each pedestrian's samples also reduced to at most k modes (modes.py) and scored
+    modes_sums: dict = field(default_factory=lambda: dict.fromkeys(MODE_SCORES, 0.0))
     extra: dict = field(default_factory=dict)
 
     def add(self, pred: torch.Tensor, fut: torch.Tensor, ped_mask: torch.Tensor, veh_fut: torch.Tensor,
@@ -108,6 +114,13 @@ class Totals:
         self.near_vehicle += float((near & pm).sum())
         self.near_vehicle_05 += float((near_05 & pm).sum())
         self.points_with_vehicles += float((has_veh & pm).sum())
+        if self.modes:
+            samples = pred.detach().double().numpy()
+            truth = fut.detach().double().numpy()
+            for b, n in zip(*np.nonzero(real.numpy()), strict=True):
+                trajectories, shares = reduce_nms(samples[b, :, n], self.modes)
+                for key, value in score(trajectories, shares, truth[b, n]).items():
+                    self.modes_sums[key] += value
 
     def summary(self) -> dict[str, float]:
         p = max(self.peds, 1)
@@ -125,4 +138,5 @@ class Totals:
             "kde_degenerate_rate": self.kde_degenerate / self.ped_steps if self.ped_steps else None,
             "vehicle_proximity_rate": self.near_vehicle / max(self.points_with_vehicles, 1.0),
             "vehicle_proximity_rate_05": self.near_vehicle_05 / max(self.points_with_vehicles, 1.0),
+            **({f"modes_{key}": value / p for key, value in self.modes_sums.items()} if self.modes else {}),
         }

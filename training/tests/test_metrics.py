@@ -68,3 +68,20 @@ def test_deterministic_forecasts_count_as_the_floor():
     t.add(fut[:, None].repeat(1, 20, 1, 1, 1), fut, torch.ones(1, 1), torch.zeros(1, 1, 12, 2), torch.zeros(1, 1, 12))
     s = t.summary()
     assert s["kde_nll"] == -KDE_LOG_PDF_FLOOR and s["kde_degenerate_rate"] == 1.0
+
+
+def test_modes_are_the_services_endpoint_nms_and_av2_scores() -> None:
+    """The Python side of src/modes.rs's unit tests: two groups of samples are two modes with their shares."""
+    import numpy as np
+
+    from pedcast_train.modes import reduce_nms, score
+
+    steps = np.arange(1, 13)[:, None] * 0.4
+    east = [np.hstack([steps * (1.0 + 0.01 * i), 0 * steps]) for i in range(14)]
+    north = [np.hstack([0 * steps, steps * (1.0 + 0.01 * i)]) for i in range(6)]
+    trajectories, shares = reduce_nms(np.stack(east + north), 6, 1.0)
+    assert shares.tolist() == [0.7, 0.3]
+    assert trajectories[0][-1][0] > 4.0 and trajectories[1][-1][1] > 4.0
+    truth = np.hstack([steps, 0 * steps])
+    s = score(trajectories, shares, truth)
+    assert s["missed"] == 0.0 and abs(s["brier_min_fde"] - (s["min_fde"] + 0.09)) < 1e-12
