@@ -472,14 +472,14 @@ components:
           type: [integer, 'null']
           minimum: 1
           maximum: 6
-          description: 'at most this many modes per pedestrian, and at most num_samples (422 invalid_output at output.modes otherwise): the samples reduced by non-maximum suppression on their endpoints (1.5 m), each with its share of the samples as probability'
+          description: 'at most this many modes per pedestrian, and at most num_samples (422 invalid_output at output.modes otherwise): the samples reduced by non-maximum suppression on their endpoints (1.5 m), each with a probability: its share of the samples at the model''s temperature (mode_temperature of GET /v1/models), the modes'' summing to 1'
         gaussian: { type: [boolean, 'null'], default: false, description: 'a Gaussian per future step: mean, covariance and 90% ellipse' }
     Mode:
       type: object
       additionalProperties: false
       required: [probability, trajectory, samples]
       properties:
-        probability: { type: number, minimum: 0, maximum: 1, description: 'the modes of a pedestrian sum to 1' }
+        probability: { type: number, minimum: 0, maximum: 1, description: 'share^(1/T) normalized, T the model''s mode_temperature; the modes of a pedestrian sum to 1' }
         trajectory: { $ref: '#/components/schemas/Trajectory' }
         samples:
           type: array

@@ -57,7 +57,7 @@ fn every_error_code_is_documented_under_one_status() {
         .map(|v| v.as_str().unwrap().to_string())
         .collect();
     let mut listed: Vec<String> = Vec::new();
-    for status in [400, 401, 404, 408, 409, 413, 415, 422, 500, 503] {
+    for status in [400, 401, 404, 406, 408, 409, 413, 415, 422, 500, 503] {
         listed.extend(common::documented_codes(status).unwrap_or_else(|| panic!("no codes documented for {status}")));
     }
     listed.push("method_not_allowed".to_string());
