@@ -404,9 +404,9 @@ pub struct EvalArgs {
     /// minFDE_K, miss rate and brier-minFDE_K, Argoverse 2's definitions.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=crate::modes::MAX_MODES as i64))]
     pub modes: Option<u8>,
-    /// How samples become modes: `nms:RADIUS_M` (endpoint non-maximum suppression; the service answers with
-    /// nms:1.5) or `kmeans`.
-    #[arg(long, default_value = "nms:1.5")]
+    /// How samples become modes: `nms:RADIUS_M` (endpoint non-maximum suppression) or `kmeans`; the default is
+    /// what the service answers with.
+    #[arg(long, default_value_t = ReductionArg(crate::modes::SERVED))]
     pub reduction: ReductionArg,
     /// With --modes, also score the modes' probabilities at these temperatures (comma-separated; 1 = the raw
     /// shares): their calibration error and log loss, for fitting `pedcast.mode_temperature`.
@@ -419,6 +419,15 @@ pub struct EvalArgs {
 /// `--reduction`, parsed.
 #[derive(Debug, Clone, Copy)]
 pub struct ReductionArg(pub crate::modes::Reduction);
+
+impl std::fmt::Display for ReductionArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            crate::modes::Reduction::KMeans => f.write_str("kmeans"),
+            crate::modes::Reduction::EndpointNms { radius_m } => write!(f, "nms:{radius_m}"),
+        }
+    }
+}
 
 impl std::str::FromStr for ReductionArg {
     type Err = String;

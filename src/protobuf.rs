@@ -1,5 +1,5 @@
 //! The protobuf spelling of the core's types (`pedcast.v1`): the generated messages, requests and forecasts to
-//! and from the core's, and the one mapping from core errors to gRPC statuses (`code_of` by kind; `status_of`
+//! and from the core's, and the one mapping from core errors to gRPC statuses (`code_of` by kind; `status`
 //! with the REST code and details). gRPC speaks it, and so does REST for a client that asks for protobuf.
 
 use std::collections::HashMap;
@@ -40,14 +40,10 @@ pub fn code_of(e: &PredictError) -> Code {
 
 /// The status a client gets for a core error: its code, the same sentence as REST, and as details an ErrorInfo
 /// (reason = the REST code), a BadRequest with the REST details (field = path, description = reason) and, where
-/// waiting helps, a RetryInfo.
-pub fn status_of(e: &PredictError) -> Status {
+/// waiting helps, a RetryInfo. Not logged here: each transport logs its answers once (`grpc::status_of`,
+/// `ApiError`'s response).
+pub fn status(e: &PredictError) -> Status {
     let code = code_of(e);
-    if code == Code::Internal {
-        tracing::error!(code = e.code(), "{e}");
-    } else {
-        tracing::debug!(code = e.code(), "{e}");
-    }
     let mut details = ErrorDetails::new();
     details.set_error_info(e.code(), ERROR_DOMAIN, HashMap::new());
     let violations: Vec<FieldViolation> = e.details().into_iter().map(|d| FieldViolation::new(d.path, d.reason)).collect();
@@ -298,13 +294,13 @@ mod tests {
     #[test]
     fn core_errors_map_to_codes_by_kind_with_their_details() {
         let e = PredictError::CoordinateOutOfRange { path: "frames[0].agents[1].x".into(), value: 2e5, limit: 1e5 };
-        let status = status_of(&e);
+        let status = status(&e);
         assert_eq!(status.code(), Code::InvalidArgument);
         let details = status.get_error_details();
         assert_eq!(details.error_info().map(|i| i.reason.as_str()), Some("coordinate_out_of_range"));
         assert_eq!(details.bad_request().map(|b| b.field_violations[0].field.as_str()), Some("frames[0].agents[1].x"));
         assert_eq!(code_of(&PredictError::Overloaded { reason: "queue full", retry_after_s: 1 }), Code::ResourceExhausted);
-        assert!(status_of(&PredictError::ShuttingDown).get_error_details().retry_info().is_some());
+        assert!(super::status(&PredictError::ShuttingDown).get_error_details().retry_info().is_some());
         assert_eq!(code_of(&PredictError::UnknownModel { name: "x".into(), available: "a".into() }), Code::NotFound);
     }
 }

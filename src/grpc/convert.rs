@@ -3,7 +3,18 @@
 
 use crate::engine::registry::ReloadStatus;
 use crate::engine::ModelInfo;
-pub use crate::protobuf::{code_of, from_core, pb, rpc_status, status_of, to_core, to_pb, ERROR_DOMAIN};
+use crate::error::PredictError;
+pub use crate::protobuf::{code_of, from_core, pb, rpc_status, to_core, to_pb, ERROR_DOMAIN};
+
+/// `protobuf::status`, logged: at error level for a bug, else at debug (REST logs its own answers).
+pub fn status_of(e: &PredictError) -> tonic::Status {
+    if code_of(e) == tonic::Code::Internal {
+        tracing::error!(code = e.code(), "{e}");
+    } else {
+        tracing::debug!(code = e.code(), "{e}");
+    }
+    crate::protobuf::status(e)
+}
 
 /// The health service name of the prediction service (besides "", the server as a whole).
 pub const SERVICE_NAME: &str = "pedcast.v1.Predictor";

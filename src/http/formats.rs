@@ -79,7 +79,7 @@ impl IntoResponse for Negotiated {
         let Negotiated(error, format) = self;
         let status = match (&error, format) {
             (_, Format::Json) => return error.into_response(),
-            (ApiError::Core(e), Format::Protobuf) => protobuf::rpc_status(&protobuf::status_of(e)),
+            (ApiError::Core(e), Format::Protobuf) => protobuf::rpc_status(&protobuf::status(e)),
             // What only HTTP has: its code as the ErrorInfo reason, under UNKNOWN.
             (other, Format::Protobuf) => pb_status_of_http(other),
         };

@@ -34,9 +34,9 @@ pub const ROUTES: &[(&str, &str)] = &[
 
 pub const OPENAPI_YAML: &str = include_str!("../../openapi.yaml");
 
-fn forecast_response(json: Vec<u8>, model: String, serialize_started: Instant) -> Response {
+fn forecast_response(body: Vec<u8>, content_type: &'static str, model: String, serialize_started: Instant) -> Response {
     histogram!(m::SERIALIZATION_SECONDS).record(serialize_started.elapsed().as_secs_f64());
-    let mut resp = (StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response();
+    let mut resp = (StatusCode::OK, [(header::CONTENT_TYPE, content_type)], body).into_response();
     resp.extensions_mut().insert(ModelLabel(model));
     resp
 }
@@ -53,8 +53,7 @@ pub(super) async fn predict(body: SceneBody) -> Result<Response, Negotiated> {
             (message, PROTOBUF)
         }
     };
-    let mut resp = forecast_response(bytes, model, started);
-    resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    let mut resp = forecast_response(bytes, content_type, model, started);
     // The answer depends on Accept: caches must keep the two apart.
     resp.headers_mut().insert(header::VARY, HeaderValue::from_static("accept"));
     Ok(resp)
@@ -83,7 +82,7 @@ pub(super) async fn predict_batch(JsonBody(batch, admitted): JsonBody<BatchReque
         }
     }
     json.extend_from_slice(b"]}");
-    Ok(forecast_response(json, label, started))
+    Ok(forecast_response(json, "application/json", label, started))
 }
 
 pub(super) async fn list_models(State(st): State<AppState>) -> Response {
