@@ -655,9 +655,11 @@ components:
           properties:
             code:
               type: string
+              description: 'Stable; clients branch on it. session_protocol, too_many_session_scenes, session_memory_exceeded, session_expired and session_idle come only from the gRPC Session RPC (its ErrorInfo reasons); they are listed so that the codes have one list.'
               enum:
                 - malformed_json
                 - invalid_request
+                - session_protocol
                 - body_too_large
                 - body_timeout
                 - route_not_found
@@ -676,6 +678,8 @@ components:
                 - too_many_pedestrians
                 - too_many_vehicles
                 - too_many_scenes
+                - too_many_session_scenes
+                - session_memory_exceeded
                 - scene_too_costly
                 - too_many_pairs
                 - non_finite_number
@@ -692,6 +696,8 @@ components:
                 - overloaded
                 - shutting_down
                 - inference_timeout
+                - session_expired
+                - session_idle
                 - models_not_reloaded
                 - inference_failed
                 - internal

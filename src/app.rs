@@ -275,6 +275,7 @@ impl ServeArgs {
                 max_pedestrians: self.batch_max_pedestrians.max(1),
                 max_wait: Duration::from_micros(self.batch_max_wait_us),
             },
+            sessions: self.sessions.limits(),
         }
     }
 }

@@ -48,6 +48,9 @@ pub enum EngineError {
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum PredictError {
     // ------------------------------------------------------------------ the request is not a request
+    /// A session's messages out of order: a tick before `open`, a second `open`, a scene without an id.
+    #[error("{reason}")]
+    SessionProtocol { reason: String },
     #[error("the request body is not valid JSON ({reason}); send one JSON object")]
     MalformedJson { reason: String },
     #[error("the request does not match the API schema at {path}: {reason}")]
@@ -80,6 +83,12 @@ pub enum PredictError {
     SceneTooCostly { model: String, cost: u64, limit: u64, units: u64 },
     #[error("the batch has {count} scenes, more than the limit of {limit}; split it")]
     TooManyScenes { count: usize, limit: usize },
+    /// A session (gRPC `Session`) holds as many scenes as it may; a scene it does not know yet is refused.
+    #[error("the session holds {limit} scenes, its limit (--session-max-scenes); end scenes it no longer needs, or open another session")]
+    TooManySessionScenes { limit: usize },
+    /// A session's frames would hold more bytes than it may.
+    #[error("the session would hold {would_hold} bytes of history, more than its limit of {limit} (--session-max-bytes); send fewer agents or scenes, or open another session")]
+    SessionMemoryExceeded { would_hold: usize, limit: usize },
     #[error("{path} is not a finite number")]
     NonFiniteNumber { path: String },
     #[error("timestamps must increase strictly: {path} is {} but the frame before is at {}", Secs(*t), Secs(*prev))]
@@ -114,6 +123,14 @@ pub enum PredictError {
     /// A reload of the models folder (the admin route) that failed: the models in service stay.
     #[error("the models folder was not reloaded, the models in service stay: {reason}; fix or remove the file and reload again")]
     ModelsNotReloaded { reason: String },
+    /// A session is ended at its lifetime (`--session-max-lifetime-s`), as a connection is at its maximum age: the
+    /// client opens another and sends again each scene's retained frames.
+    #[error("the session reached its lifetime of {seconds} s and was ended; open a new session and send again each scene's retained frames")]
+    SessionExpired { seconds: u64 },
+    #[error(
+        "the session received nothing for {seconds} s (--session-idle-timeout-s) and was ended; open a new session and send again each scene's retained frames"
+    )]
+    SessionIdle { seconds: u64 },
     #[error("model {model} was stopped after {seconds} s, the inference deadline; the server is busy or the scene too large for this model (send fewer samples or agents, or pick a cheaper model)")]
     InferenceTimeout { model: String, seconds: f64 },
 
@@ -146,7 +163,7 @@ impl PredictError {
     pub fn kind(&self) -> ErrorKind {
         use PredictError::*;
         match self {
-            MalformedJson { .. } | InvalidRequest { .. } | InvalidTensor { .. } => ErrorKind::Malformed,
+            MalformedJson { .. } | InvalidRequest { .. } | InvalidTensor { .. } | SessionProtocol { .. } => ErrorKind::Malformed,
             UnknownModel { .. } | ModelVersionNotLoaded { .. } => ErrorKind::UnknownModel,
             NumSamplesOutOfRange { .. }
             | NoFrames
@@ -166,10 +183,12 @@ impl PredictError {
             | UnknownAgentType { .. }
             | InsufficientHistory { .. }
             | ParameterOutOfRange { .. }
+            | TooManySessionScenes { .. }
+            | SessionMemoryExceeded { .. }
             | InvalidOutput { .. } => ErrorKind::SceneRule,
             Overloaded { .. } => ErrorKind::Overloaded,
             ShuttingDown => ErrorKind::ShuttingDown,
-            InferenceTimeout { .. } => ErrorKind::DeadlineExceeded,
+            InferenceTimeout { .. } | SessionExpired { .. } | SessionIdle { .. } => ErrorKind::DeadlineExceeded,
             ModelsNotReloaded { .. } => ErrorKind::Conflict,
             Inference { .. } | Internal { .. } => ErrorKind::Bug,
         }
@@ -191,6 +210,9 @@ impl PredictError {
             TooManyFrames { limit, .. } => one("frames", format!("at most {limit} frames")),
             TooManyAgents { frame, limit, .. } => one(&format!("frames[{frame}].agents"), format!("at most {limit} agents")),
             TooManyScenes { limit, .. } => one("scenes", format!("at most {limit} scenes")),
+            TooManySessionScenes { limit } => one("scene_id", format!("at most {limit} scenes held at once")),
+            SessionMemoryExceeded { limit, .. } => one("frames", format!("the session's history must be at most {limit} bytes")),
+            SessionProtocol { reason } => one("session", reason.clone()),
             TooManyPairs { limit, .. } => one("frames", format!("the pairs of agents the model looks at must be at most {limit}")),
             SceneTooCostly { limit, .. } => one("num_samples", format!("num_samples × the pairs the model looks at must be at most {limit}")),
             NonFiniteNumber { path } => one(path, "must be finite".into()),
@@ -259,6 +281,7 @@ macro_rules! code_table {
 
 code_table! {
     MalformedJson => "malformed_json",
+    SessionProtocol => "session_protocol",
     InvalidRequest => "invalid_request",
     UnknownModel => "unknown_model",
     ModelVersionNotLoaded => "model_version_not_loaded",
@@ -269,6 +292,8 @@ code_table! {
     TooManyPedestrians => "too_many_pedestrians",
     TooManyVehicles => "too_many_vehicles",
     TooManyScenes => "too_many_scenes",
+    TooManySessionScenes => "too_many_session_scenes",
+    SessionMemoryExceeded => "session_memory_exceeded",
     SceneTooCostly => "scene_too_costly",
     TooManyPairs => "too_many_pairs",
     NonFiniteNumber => "non_finite_number",
@@ -282,6 +307,8 @@ code_table! {
     Overloaded => "overloaded",
     ShuttingDown => "shutting_down",
     InferenceTimeout => "inference_timeout",
+    SessionExpired => "session_expired",
+    SessionIdle => "session_idle",
     ModelsNotReloaded => "models_not_reloaded",
     ParameterOutOfRange => "parameter_out_of_range",
     InvalidOutput => "invalid_output",

@@ -23,6 +23,11 @@ pub const ACCEPT_ERRORS: &str = "pedcast_accept_errors_total";
 pub const AUTH_FAILURES: &str = "pedcast_auth_failures_total";
 pub const MODEL_RELOADS: &str = "pedcast_model_reloads_total";
 pub const MODEL_RELOAD_FAILED: &str = "pedcast_model_reload_failed";
+pub const SESSIONS_OPEN: &str = "pedcast_sessions_open";
+pub const SESSION_SCENES: &str = "pedcast_session_scenes_held";
+pub const SESSION_BYTES: &str = "pedcast_session_bytes_held";
+pub const SESSION_BOUNDS: &str = "pedcast_session_bounds_total";
+pub const SESSION_FORECASTS: &str = "pedcast_session_forecasts_total";
 
 /// Installs the process-wide recorder once; later calls get the same handle (tests and benches build several
 /// servers in one process).
@@ -99,4 +104,9 @@ fn describe() {
     describe_counter!(MODEL_RELOADS, "reloads of the models folder (SIGHUP), by result (ok, failed)");
     describe_gauge!(MODEL_RELOAD_FAILED, "1 when the last reload failed and the models before it are still in service, else 0");
     describe_counter!(AUTH_FAILURES, "requests refused for a missing or unknown API key, by transport");
+    describe_gauge!(SESSIONS_OPEN, "gRPC sessions open (the cap: --max-sessions)");
+    describe_gauge!(SESSION_SCENES, "scenes held by open sessions (per session at most --session-max-scenes)");
+    describe_gauge!(SESSION_BYTES, Unit::Bytes, "history held by open sessions (per session at most --session-max-bytes)");
+    describe_counter!(SESSION_BOUNDS, "session bounds reached, by bound (scenes, bytes, scene_idle, session_idle, lifetime)");
+    describe_counter!(SESSION_FORECASTS, "forecasts asked of sessions, by outcome (forecast, warming_up, error)");
 }

@@ -103,16 +103,34 @@ pub fn to_core(req: pb::PredictRequest) -> scene::PredictRequest {
         model: (!req.model.is_empty()).then_some(req.model),
         num_samples: req.num_samples.map(i64::from),
         seed: req.seed,
-        frames: req
-            .frames
-            .into_iter()
-            .map(|f| scene::Frame {
-                t: f.t,
-                agents: f.agents.into_iter().map(|a| scene::Agent { id: AgentId::Str(a.id), kind: agent_kind(a.r#type), x: a.x, y: a.y }).collect(),
-            })
-            .collect(),
-        output: req.output.map(|o| scene::OutputRequest { samples: o.samples, modes: o.modes.map(i64::from), gaussian: o.gaussian }),
+        frames: frames_to_core(req.frames),
+        output: req.output.map(output_to_core),
     }
+}
+
+/// Frames as the core's; ids are text.
+pub fn frames_to_core(frames: Vec<pb::Frame>) -> Vec<scene::Frame> {
+    frames
+        .into_iter()
+        .map(|f| scene::Frame {
+            t: f.t,
+            agents: f.agents.into_iter().map(|a| scene::Agent { id: AgentId::Str(a.id), kind: agent_kind(a.r#type), x: a.x, y: a.y }).collect(),
+        })
+        .collect()
+}
+
+pub fn compact_to_core(c: pb::CompactFrame) -> scene::CompactFrame {
+    scene::CompactFrame {
+        t: c.t,
+        roster_reset: c.roster_reset,
+        roster_add: c.roster_add.into_iter().map(|a| (AgentId::Str(a.id), agent_kind(a.r#type))).collect(),
+        agents: c.agents,
+        xy: c.xy,
+    }
+}
+
+pub fn output_to_core(o: pb::OutputOptions) -> scene::OutputRequest {
+    scene::OutputRequest { samples: o.samples, modes: o.modes.map(i64::from), gaussian: o.gaussian }
 }
 
 /// A scene request (e.g. a REST body read with `json::parse`) as a gRPC request; for clients (the examples,

@@ -70,6 +70,18 @@ pub struct Frame {
     pub agents: Vec<Agent>,
 }
 
+/// A session's frame as indices into its scene's roster of agents (gRPC `CompactFrame`).
+#[derive(Debug, Clone, Default)]
+pub struct CompactFrame {
+    pub t: f64,
+    pub roster_reset: bool,
+    /// Agents appended to the roster: id and type.
+    pub roster_add: Vec<(AgentId, String)>,
+    pub agents: Vec<u32>,
+    /// x, y per agent.
+    pub xy: Vec<f64>,
+}
+
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PredictRequest {

@@ -220,35 +220,7 @@ fn check_rules(req: &PredictRequest, limits: &Limits) -> Result<u32, PredictErro
     }
     let mut seen: HashSet<&AgentId> = HashSet::new();
     for (i, frame) in frames.iter().enumerate() {
-        if !frame.t.is_finite() {
-            return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].t") });
-        }
-        if frame.t.abs() > TIME_LIMIT_S {
-            return Err(PredictError::TimestampOutOfRange { path: format!("frames[{i}].t"), value: frame.t, limit: TIME_LIMIT_S });
-        }
-        if i > 0 && frame.t <= frames[i - 1].t {
-            return Err(PredictError::TimestampsNotIncreasing { path: format!("frames[{i}].t"), t: frame.t, prev: frames[i - 1].t });
-        }
-        if frame.agents.len() > limits.max_agents_per_frame {
-            return Err(PredictError::TooManyAgents { frame: i, count: frame.agents.len(), limit: limits.max_agents_per_frame });
-        }
-        seen.clear();
-        for (j, a) in frame.agents.iter().enumerate() {
-            for (axis, v) in [("x", a.x), ("y", a.y)] {
-                if !v.is_finite() {
-                    return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].agents[{j}].{axis}") });
-                }
-                if v.abs() > COORD_LIMIT_M {
-                    return Err(PredictError::CoordinateOutOfRange { path: format!("frames[{i}].agents[{j}].{axis}"), value: v, limit: COORD_LIMIT_M });
-                }
-            }
-            if AgentKind::parse(&a.kind).is_none() {
-                return Err(PredictError::UnknownAgentType { path: format!("frames[{i}].agents[{j}].type"), value: a.kind.clone() });
-            }
-            if !seen.insert(&a.id) {
-                return Err(PredictError::DuplicateAgentId { path: format!("frames[{i}].agents[{j}].id"), id: a.id.to_string(), frame: i });
-            }
-        }
+        check_frame(i, frame, i.checked_sub(1).map(|p| frames[p].t), limits, &mut seen)?;
     }
     if let Some(median) = median_interval(frames) {
         if !(FRAME_INTERVAL_S.0..=FRAME_INTERVAL_S.1).contains(&median) {
@@ -260,6 +232,41 @@ fn check_rules(req: &PredictRequest, limits: &Limits) -> Result<u32, PredictErro
         return Err(PredictError::InsufficientHistory { given, needed: HISTORY_S });
     }
     Ok(num_samples)
+}
+
+/// The rules on one frame, `frames[i]` of its request, after a frame at `prev_t`: what a session checks of each
+/// frame as it arrives (`predict::session`), so that a frame it keeps can never fail the scene later.
+pub fn check_frame<'a>(i: usize, frame: &'a Frame, prev_t: Option<f64>, limits: &Limits, seen: &mut HashSet<&'a AgentId>) -> Result<(), PredictError> {
+    if !frame.t.is_finite() {
+        return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].t") });
+    }
+    if frame.t.abs() > TIME_LIMIT_S {
+        return Err(PredictError::TimestampOutOfRange { path: format!("frames[{i}].t"), value: frame.t, limit: TIME_LIMIT_S });
+    }
+    if let Some(prev) = prev_t.filter(|&prev| frame.t <= prev) {
+        return Err(PredictError::TimestampsNotIncreasing { path: format!("frames[{i}].t"), t: frame.t, prev });
+    }
+    if frame.agents.len() > limits.max_agents_per_frame {
+        return Err(PredictError::TooManyAgents { frame: i, count: frame.agents.len(), limit: limits.max_agents_per_frame });
+    }
+    seen.clear();
+    for (j, a) in frame.agents.iter().enumerate() {
+        for (axis, v) in [("x", a.x), ("y", a.y)] {
+            if !v.is_finite() {
+                return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].agents[{j}].{axis}") });
+            }
+            if v.abs() > COORD_LIMIT_M {
+                return Err(PredictError::CoordinateOutOfRange { path: format!("frames[{i}].agents[{j}].{axis}"), value: v, limit: COORD_LIMIT_M });
+            }
+        }
+        if AgentKind::parse(&a.kind).is_none() {
+            return Err(PredictError::UnknownAgentType { path: format!("frames[{i}].agents[{j}].type"), value: a.kind.clone() });
+        }
+        if !seen.insert(&a.id) {
+            return Err(PredictError::DuplicateAgentId { path: format!("frames[{i}].agents[{j}].id"), id: a.id.to_string(), frame: i });
+        }
+    }
+    Ok(())
 }
 
 /// Each agent's observations, in order of first appearance. Only the frames from the last one at or before the

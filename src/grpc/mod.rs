@@ -3,13 +3,14 @@
 //! errors to gRPC statuses in exactly one place, `status_of`. Beside the `pedcast.v1.Predictor` service it serves
 //! `grpc.health.v1.Health` and server reflection (v1 and v1alpha).
 
+mod calls;
 mod convert;
 mod layers;
+mod session;
 pub mod v2;
 
 pub use convert::{code_of, from_core, pb, status_of, to_core, to_pb, ERROR_DOMAIN, SERVICE_NAME};
 
-use std::future::Future;
 use std::pin::Pin;
 use std::time::Duration;
 
@@ -22,15 +23,14 @@ use tonic_health::server::{HealthReporter, HealthService};
 use tonic_health::ServingStatus;
 use tracing::Instrument;
 
-use crate::error::PredictError;
 use crate::metrics as m;
 use crate::predict::Predictor;
 use crate::serve::conn::{self, ConnConfig};
-use crate::serve::request::{InFlight, Recorded};
+use crate::serve::request::InFlight;
 use crate::serve::shutdown::{self, Drain, Shutdown};
 use crate::serve::Shared;
-use crate::validate;
-use convert::{model_info, reload_status, rpc_status, CANCELLED, PREDICT, PREDICT_STREAM};
+use calls::{predict_one, AbortOnDrop};
+use convert::{model_info, reload_status, rpc_status, PREDICT, PREDICT_STREAM};
 use layers::{call_span, check_key, client_deadline, panic_status, receiving};
 use pb::predictor_server::{Predictor as PredictorRpc, PredictorServer};
 
@@ -81,53 +81,6 @@ impl GrpcState {
         for name in ["", SERVICE_NAME] {
             self.health.set_service_status(name, status).await;
         }
-    }
-}
-
-/// One request through the core, in one of the prediction places shared with REST, answered as a response or as
-/// the status `Predict` would fail with.
-async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
-    let mut recorded = Recorded::start("grpc", route, CANCELLED);
-    let request_id = req.request_id.clone();
-    // One per message, under the call's span (`call_span`): a stream's messages are siblings.
-    let span = tracing::debug_span!("predict", method = route, request_id = %request_id, model = tracing::field::Empty, code = tracing::field::Empty);
-    // An over-long id is refused, not replaced: in a stream it is what pairs the answer with its request.
-    let answer = match validate::request_id(&request_id).and_then(|()| predictor.admit()) {
-        Ok(admitted) => admitted.predict(to_core(req)).instrument(span.clone()).await,
-        Err(e) => Err(e),
-    };
-    match answer {
-        Ok(forecast) => {
-            span.record("model", forecast.model.as_str()).record("code", "Ok");
-            recorded.answer(forecast.model.as_str(), "Ok");
-            // The message the handler returns; tonic encodes it (protobuf, compression) as the answer is sent.
-            Ok(tracing::debug_span!(parent: &span, "serialize", format = "protobuf").in_scope(|| to_pb(request_id, forecast)))
-        }
-        Err(e) => {
-            let status = status_of(&e);
-            span.record("code", tracing::field::debug(status.code()));
-            recorded.answer("none", format!("{:?}", status.code()));
-            Err((request_id, status))
-        }
-    }
-}
-
-/// A spawned request of a stream, aborted when the stream is dropped before its answer is taken.
-struct AbortOnDrop(tokio::task::JoinHandle<Result<pb::PredictResponse, Status>>);
-
-impl Future for AbortOnDrop {
-    type Output = Result<pb::PredictResponse, Status>;
-
-    fn poll(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Self::Output> {
-        Pin::new(&mut self.0)
-            .poll(cx)
-            .map(|joined| joined.unwrap_or_else(|e| Err(status_of(&PredictError::Internal { message: format!("stream task failed: {e}") }))))
-    }
-}
-
-impl Drop for AbortOnDrop {
-    fn drop(&mut self) {
-        self.0.abort();
     }
 }
 
@@ -222,6 +175,14 @@ impl PredictorRpc for GrpcState {
             }
         });
         Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+    }
+
+    type SessionStream = session::SessionStream;
+
+    /// The scenes of a simulation, one frame per tick (`session`).
+    async fn session(&self, request: Request<Streaming<pb::SessionRequest>>) -> Result<Response<session::SessionStream>, Status> {
+        let (window, send_timeout) = (self.config.stream_window.max(1), self.config.stream_send_timeout);
+        Ok(Response::new(session::serve(self.predictor.clone(), request.into_inner(), window, send_timeout, self.streams_closing.subscribe())))
     }
 
     async fn list_models(&self, _request: Request<pb::ListModelsRequest>) -> Result<Response<pb::ListModelsResponse>, Status> {

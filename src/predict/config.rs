@@ -23,6 +23,7 @@ pub struct PredictorConfig {
     /// is free and nothing waits; 0 = never.
     pub parallel_min_cost: u64,
     pub batching: BatchConfig,
+    pub sessions: super::session::SessionLimits,
 }
 
 impl PredictorConfig {
@@ -56,6 +57,7 @@ impl Default for PredictorConfig {
             max_running_cost: Self::DEFAULT_MAX_RUNNING_COST,
             parallel_min_cost: 0,
             batching: BatchConfig::OFF,
+            sessions: super::session::SessionLimits::DEFAULT,
         }
     }
 }

@@ -13,6 +13,7 @@ pub mod batch;
 mod config;
 mod infer;
 mod schedule;
+pub mod session;
 pub(crate) mod tensors;
 
 use std::sync::{Arc, Mutex, RwLock};
@@ -22,6 +23,7 @@ use metrics::histogram;
 
 pub use config::PredictorConfig;
 pub use schedule::RequestPlace;
+pub use session::{SeedPolicy, Session, SessionLimits, SessionOptions};
 
 use crate::engine::registry::{Registry, ReloadStatus};
 use crate::engine::{EngineError, ModelInfo, OwnedModelInput};
@@ -47,6 +49,7 @@ struct Inner {
     schedule: Schedule,
     /// Scenes waiting for a slot that a leading scene may take into its run (batching on only).
     waiting: Waiting<Candidate>,
+    sessions: session::SessionCap,
 }
 
 /// A request the core has admitted: what a transport asks through, once it has parsed the request. Its place is
@@ -58,8 +61,14 @@ pub struct Admitted {
 
 impl Predictor {
     pub fn new(registry: Registry, config: PredictorConfig) -> Self {
-        let inner =
-            Inner { registry: RwLock::new(Arc::new(registry)), last_reload: Mutex::new(None), schedule: Schedule::new(config), waiting: Waiting::default() };
+        let sessions = session::SessionCap::new(config.sessions.max_sessions);
+        let inner = Inner {
+            registry: RwLock::new(Arc::new(registry)),
+            last_reload: Mutex::new(None),
+            schedule: Schedule::new(config),
+            waiting: Waiting::default(),
+            sessions,
+        };
         Predictor { inner: Arc::new(inner) }
     }
 
@@ -90,6 +99,14 @@ impl Predictor {
     /// are taken. Probes and metrics take none: an overloaded server must still say so.
     pub fn admit(&self) -> Result<Admitted, PredictError> {
         Ok(Admitted { predictor: self.clone(), _place: self.inner.schedule.admit()? })
+    }
+
+    /// A session (`session`): its options checked as a `Predict`'s would be (the model named is loaded, the samples
+    /// and output options in range), under the sessions-per-process cap. Its forecasts are admitted one by one.
+    pub fn open_session(&self, options: SessionOptions) -> Result<Session, PredictError> {
+        self.registry().resolve(options.model.as_deref())?;
+        let config = self.inner.schedule.config();
+        Session::open(&self.inner.sessions, options, config.sessions.clone(), config.limits.clone(), Instant::now())
     }
 
     /// `admit`, then `Admitted::predict` (the core's tests; a transport admits once and asks through `Admitted`).
@@ -376,6 +393,7 @@ mod tests {
             max_running_cost: u64::MAX,
             parallel_min_cost: 0,
             batching: BatchConfig::OFF,
+            sessions: SessionLimits::DEFAULT,
         }
     }
 

@@ -1,5 +1,6 @@
 //! Command line and environment: every flag can also be set as `PEDCAST_<FLAG>` (e.g. `PEDCAST_HTTP_ADDR`).
 
+mod sessions;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
@@ -158,6 +159,8 @@ pub struct ServeArgs {
     pub runtime: RuntimeArgs,
     #[command(flatten)]
     pub limits: LimitArgs,
+    #[command(flatten)]
+    pub sessions: sessions::SessionArgs,
     /// Requests admitted beyond those running; more are answered 503 at once.
     #[arg(long, env = "PEDCAST_QUEUE_CAPACITY", default_value_t = PredictorConfig::DEFAULT_QUEUE_CAPACITY)]
     pub queue_capacity: usize,

@@ -1,0 +1,75 @@
+//! One prediction through the core as every pedcast.v1 RPC makes it (Predict, each PredictStream message, each
+//! session forecast), and the spawned task a streamed one runs in.
+
+use std::future::Future;
+use std::pin::Pin;
+
+use tonic::Status;
+use tracing::Instrument;
+
+use super::convert::{pb, status_of, to_core, to_pb, CANCELLED};
+use crate::error::PredictError;
+use crate::predict::Predictor;
+use crate::scene::PredictRequest as Scene;
+use crate::serve::request::Recorded;
+use crate::validate;
+
+/// One request through the core, in one of the prediction places shared with REST, answered as a response or as
+/// the status `Predict` would fail with.
+pub(super) async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
+    let request_id = req.request_id.clone();
+    // An over-long id is refused, not replaced: in a stream it is what pairs the answer with its request.
+    match validate::request_id(&request_id) {
+        Ok(()) => predict_scene(predictor, route, request_id, to_core(req)).await,
+        Err(e) => {
+            let status = status_of(&e);
+            Recorded::start("grpc", route, CANCELLED).answer("none", format!("{:?}", status.code()));
+            Err((request_id, status))
+        }
+    }
+}
+
+/// A scene already in the core's terms (a session's held frames, or a converted request) through admission and
+/// the core.
+pub(super) async fn predict_scene(predictor: &Predictor, route: &'static str, request_id: String, req: Scene) -> Result<pb::PredictResponse, (String, Status)> {
+    let mut recorded = Recorded::start("grpc", route, CANCELLED);
+    // One per message, under the call's span (`call_span`): a stream's messages are siblings.
+    let span = tracing::debug_span!("predict", method = route, request_id = %request_id, model = tracing::field::Empty, code = tracing::field::Empty);
+    let answer = match predictor.admit() {
+        Ok(admitted) => admitted.predict(req).instrument(span.clone()).await,
+        Err(e) => Err(e),
+    };
+    match answer {
+        Ok(forecast) => {
+            span.record("model", forecast.model.as_str()).record("code", "Ok");
+            recorded.answer(forecast.model.as_str(), "Ok");
+            // The message the handler returns; tonic encodes it (protobuf, compression) as the answer is sent.
+            Ok(tracing::debug_span!(parent: &span, "serialize", format = "protobuf").in_scope(|| to_pb(request_id, forecast)))
+        }
+        Err(e) => {
+            let status = status_of(&e);
+            span.record("code", tracing::field::debug(status.code()));
+            recorded.answer("none", format!("{:?}", status.code()));
+            Err((request_id, status))
+        }
+    }
+}
+
+/// A spawned request of a stream, aborted when the stream is dropped before its answer is taken.
+pub(super) struct AbortOnDrop<T>(pub(super) tokio::task::JoinHandle<Result<T, Status>>);
+
+impl<T> Future for AbortOnDrop<T> {
+    type Output = Result<T, Status>;
+
+    fn poll(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Self::Output> {
+        Pin::new(&mut self.0)
+            .poll(cx)
+            .map(|joined| joined.unwrap_or_else(|e| Err(status_of(&PredictError::Internal { message: format!("stream task failed: {e}") }))))
+    }
+}
+
+impl<T> Drop for AbortOnDrop<T> {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}

@@ -1,0 +1,245 @@
+//! The `Session` RPC: messages in, the core's `Session` (`predict::session`) holding each scene's history, and its
+//! answers out. Like `PredictStream`, up to `--grpc-stream-window` forecasts are in flight at once, each its own
+//! task, and answers leave in the order of the updates through a channel as deep as the window: a client that
+//! stops reading stops the session from reading its ticks, and after `stream_send_timeout` the session ends
+//! (DEADLINE_EXCEEDED). A client that goes away drops the session, and with it every scene and forecast at once.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::time::{Duration, Instant};
+
+use futures_util::stream::FuturesOrdered;
+use futures_util::{Stream, StreamExt};
+use metrics::counter;
+use tokio::sync::mpsc;
+use tonic::{Status, Streaming};
+use tracing::Instrument;
+
+use super::calls::{predict_scene, AbortOnDrop};
+use super::convert::{pb, rpc_status, status_of, CANCELLED};
+use crate::error::PredictError;
+use crate::metrics as m;
+use crate::predict::session::{EndReason, SceneStep};
+use crate::predict::{Predictor, SeedPolicy, Session, SessionOptions};
+use crate::protobuf::{compact_to_core, frames_to_core, output_to_core};
+use crate::serve::request::InFlight;
+use pb::scene_answer::Answer;
+use pb::session_request::Kind;
+use pb::session_response::Kind as Reply;
+
+pub(super) const SESSION: &str = "/pedcast.v1.Predictor/Session";
+
+pub(super) type SessionStream = Pin<Box<dyn Stream<Item = Result<pb::SessionResponse, Status>> + Send + 'static>>;
+
+/// How often idle scenes, the session's lifetime and its idleness are checked.
+const UPKEEP: Duration = Duration::from_millis(500);
+
+type Pending = FuturesOrdered<Answering>;
+
+/// An answer in line: known at once (warming up, an error, an ended scene) or a forecast's task.
+enum Answering {
+    Ready(Option<Box<pb::SessionResponse>>),
+    Running(AbortOnDrop<pb::SessionResponse>),
+}
+
+impl Future for Answering {
+    type Output = Result<pb::SessionResponse, Status>;
+
+    fn poll(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Self::Output> {
+        match &mut *self {
+            Answering::Ready(answer) => std::task::Poll::Ready(Ok(*answer.take().expect("an answer is taken once"))),
+            Answering::Running(task) => Pin::new(task).poll(cx),
+        }
+    }
+}
+
+/// How a session's answers flow: `--grpc-stream-window` and the send timeout, as for `PredictStream`, and the
+/// signal that the listener has closed in a drain.
+struct Flow {
+    window: usize,
+    send_timeout: Duration,
+    closing: tokio::sync::watch::Receiver<bool>,
+}
+
+pub(super) fn serve(
+    predictor: Predictor,
+    inbound: Streaming<pb::SessionRequest>,
+    window: usize,
+    send_timeout: Duration,
+    closing: tokio::sync::watch::Receiver<bool>,
+) -> SessionStream {
+    // One more slot than the window, for the status that ends the session.
+    let (tx, rx) = mpsc::channel(window + 1);
+    let call = tracing::Span::current();
+    tokio::spawn(async move { drive(predictor, inbound, tx, Flow { window, send_timeout, closing }).await }.instrument(call));
+    Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
+}
+
+async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>, tx: mpsc::Sender<Result<pb::SessionResponse, Status>>, flow: Flow) {
+    let _in_flight = InFlight::new("grpc");
+    let Flow { window, send_timeout, mut closing } = flow;
+    let mut session = match open(&predictor, inbound.next().await) {
+        Ok(session) => session,
+        Err(status) => {
+            let _ = tx.send(Err(status)).await;
+            return;
+        }
+    };
+    let limits = session.limits().clone();
+    let opened = pb::SessionOpened {
+        model: predictor.registry().resolve(session_model(&session)).map(|m| m.info().name.clone()).unwrap_or_default(),
+        seed: session.base_seed(),
+        max_scenes: u32::try_from(limits.max_scenes).unwrap_or(u32::MAX),
+        max_bytes: limits.max_bytes as u64,
+        idle_timeout_s: limits.idle_timeout.as_secs_f64(),
+        max_lifetime_s: limits.max_lifetime.as_secs_f64(),
+    };
+    if tx.send(Ok(pb::SessionResponse { kind: Some(Reply::Opened(opened)) })).await.is_err() {
+        return;
+    }
+    let mut upkeep = tokio::time::interval(UPKEEP);
+    let mut pending = Pending::new();
+    let mut reading = true;
+    let mut end: Option<Status> = None;
+    while reading || !pending.is_empty() {
+        tokio::select! {
+            biased;
+            () = tx.closed() => return,
+            Some(answer) = pending.next(), if !pending.is_empty() => {
+                match tx.send_timeout(answer, send_timeout).await {
+                    Ok(()) => {}
+                    Err(mpsc::error::SendTimeoutError::Closed(_)) => return,
+                    Err(mpsc::error::SendTimeoutError::Timeout(_)) => {
+                        counter!(m::REJECTED, "reason" => "stream_not_read").increment(1);
+                        end = Some(Status::deadline_exceeded(format!("the client did not read its answers for {} s; the session was ended", send_timeout.as_secs())));
+                        break;
+                    }
+                }
+            }
+            () = async { let _ = closing.wait_for(|closing| *closing).await; }, if reading => {
+                reading = false;
+                end = Some(Status::unavailable("the server is shutting down: open a new session elsewhere and send again each scene's retained frames and the forecasts that got no answer"));
+            }
+            msg = inbound.next(), if reading && pending.len() < window => match msg {
+                // The client closed its side: answer what it asked, then end OK.
+                None => reading = false,
+                Some(Err(status)) => {
+                    end = Some(status);
+                    break;
+                }
+                Some(Ok(req)) => {
+                    session.touch(Instant::now());
+                    if let Err(e) = take(&predictor, &mut session, req, &mut pending) {
+                        end = Some(status_of(&e));
+                        break;
+                    }
+                }
+            },
+            _ = upkeep.tick() => {
+                let now = Instant::now();
+                for id in session.end_idle_scenes(now) {
+                    pending.push_back(ready(ended(id, EndReason::Idle)));
+                }
+                if let Some(e) = session.over(now).filter(|_| reading) {
+                    reading = false;
+                    end = Some(status_of(&e));
+                }
+            }
+        }
+    }
+    if let Some(status) = end {
+        let _ = tx.send(Err(status)).await;
+    }
+}
+
+/// The session the first message opens, or the status that refuses it.
+fn open(predictor: &Predictor, first: Option<Result<pb::SessionRequest, Status>>) -> Result<Session, Status> {
+    let open = match first {
+        None => return Err(status_of(&protocol("the stream ended before its first message, `open`"))),
+        Some(Err(status)) => return Err(status),
+        Some(Ok(pb::SessionRequest { kind: Some(Kind::Open(open)) })) => open,
+        Some(Ok(_)) => return Err(status_of(&protocol("the first message of a session must be `open`"))),
+    };
+    let seed_policy = match pb::SeedPolicy::try_from(open.seed_policy) {
+        Ok(pb::SeedPolicy::Unspecified | pb::SeedPolicy::PerForecast) => SeedPolicy::PerForecast,
+        Ok(pb::SeedPolicy::Fixed) => SeedPolicy::Fixed,
+        Err(_) => return Err(status_of(&protocol(format!("seed_policy {} is not a SeedPolicy", open.seed_policy)))),
+    };
+    let options = SessionOptions {
+        model: (!open.model.is_empty()).then_some(open.model),
+        num_samples: open.num_samples.map(i64::from),
+        seed: open.seed,
+        seed_policy,
+        output: open.output.map(output_to_core),
+    };
+    predictor.open_session(options).map_err(|e| status_of(&e))
+}
+
+fn session_model(session: &Session) -> Option<&str> {
+    session.options().model.as_deref()
+}
+
+fn protocol(reason: impl Into<String>) -> PredictError {
+    PredictError::SessionProtocol { reason: reason.into() }
+}
+
+/// One message after `open`: each scene's update, in order, then the scenes it ends. A second `open` ends the
+/// session (the error returned).
+fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, pending: &mut Pending) -> Result<(), PredictError> {
+    let tick = match req.kind {
+        Some(Kind::Tick(tick)) => tick,
+        Some(Kind::Open(_)) => return Err(protocol("a session is opened once; `open` came again")),
+        None => return Err(protocol("a message without `open` or `tick`")),
+    };
+    let now = Instant::now();
+    for update in tick.scenes {
+        let t = update.compact.as_ref().map(|c| c.t).or(update.frames.last().map(|f| f.t)).or_else(|| session.last_t(&update.scene_id)).unwrap_or(0.0);
+        let step = session.update(&update.scene_id, frames_to_core(update.frames), update.compact.map(compact_to_core), update.forecast, now);
+        let scene_id = update.scene_id;
+        match step {
+            SceneStep::Held => {}
+            SceneStep::Forecast { request, .. } => {
+                counter!(m::SESSION_FORECASTS, "outcome" => "forecast").increment(1);
+                let predictor = predictor.clone();
+                pending.push_back(Answering::Running(AbortOnDrop(tokio::spawn(
+                    async move {
+                        let answer = match predict_scene(&predictor, SESSION, String::new(), request).await {
+                            Ok(forecast) => Answer::Forecast(forecast),
+                            Err((_, status)) => Answer::Error(rpc_status(&status)),
+                        };
+                        Ok(response(scene_id, t, answer))
+                    }
+                    .in_current_span(),
+                ))));
+            }
+            SceneStep::WarmingUp { history_s, needed_s } => {
+                counter!(m::SESSION_FORECASTS, "outcome" => "warming_up").increment(1);
+                pending.push_back(ready(response(scene_id, t, Answer::WarmingUp(pb::WarmingUp { history_s, needed_s }))));
+            }
+            SceneStep::Failed(e) => {
+                counter!(m::SESSION_FORECASTS, "outcome" => "error").increment(1);
+                let status = status_of(&e);
+                crate::serve::request::Recorded::start("grpc", SESSION, CANCELLED).answer("none", format!("{:?}", status.code()));
+                pending.push_back(ready(response(scene_id, t, Answer::Error(rpc_status(&status)))));
+            }
+        }
+    }
+    for scene_id in tick.end_scenes {
+        session.end(&scene_id);
+        pending.push_back(ready(ended(scene_id, EndReason::Asked)));
+    }
+    Ok(())
+}
+
+fn response(scene_id: String, t: f64, answer: Answer) -> pb::SessionResponse {
+    pb::SessionResponse { kind: Some(Reply::Answer(pb::SceneAnswer { scene_id, t, answer: Some(answer) })) }
+}
+
+fn ended(scene_id: String, reason: EndReason) -> pb::SessionResponse {
+    response(scene_id, 0.0, Answer::Ended(reason.as_str().to_string()))
+}
+
+/// An answer known now, in line with the forecasts before it.
+fn ready(answer: pb::SessionResponse) -> Answering {
+    Answering::Ready(Some(Box::new(answer)))
+}

@@ -1,0 +1,488 @@
+//! Sessions: a simulation sends one frame per scene per tick, and the core keeps each scene's history, so that a
+//! forecast costs the client one frame, not the whole window.
+//!
+//! A scene's history is exactly what `validate` reads of a scene: the frames from the last one at or before the
+//! first observation step (t0 − 2.8 s) on; older frames cannot shape a forecast and are dropped as frames arrive.
+//! Every frame is checked as it arrives (`validate::check_frame`, the rules `Predict` applies), so a kept frame
+//! never fails a later forecast. A forecast is then a `Predict` of the held frames, with the session's options and
+//! the seed `seed_for` derives: the same bytes as `Predict` on those frames with that seed, by construction.
+//!
+//! The seed depends on the session's base seed, the scene's id and the forecast's t0 only, not on how many ticks
+//! came before: a client that resumes on another replica, resending the retained frames, gets the answers it
+//! would have had.
+
+use std::collections::{HashMap, HashSet, VecDeque};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use metrics::{counter, gauge};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+
+use crate::contract::{observation_times, HISTORY_S};
+use crate::error::PredictError;
+use crate::metrics as m;
+use crate::scene::{Agent, AgentId, CompactFrame, Frame, OutputRequest, PredictRequest};
+use crate::validate::{self, Limits, TIME_EPS};
+
+/// The bounds of every session (`pedcast serve --session-*`, `--max-sessions`).
+#[derive(Debug, Clone)]
+pub struct SessionLimits {
+    /// Sessions open at once in the process; counted apart from `--max-in-flight`, which counts forecasts.
+    pub max_sessions: usize,
+    pub max_scenes: usize,
+    /// History held by one session, as `held_bytes` counts it.
+    pub max_bytes: usize,
+    /// A scene without a frame for this long is ended; a session that receives nothing for this long ends.
+    pub idle_timeout: Duration,
+    /// A session ends at this age, as a connection does at its maximum age, so that long runs rebalance.
+    pub max_lifetime: Duration,
+}
+
+impl SessionLimits {
+    pub const DEFAULT: SessionLimits = SessionLimits {
+        max_sessions: 64,
+        max_scenes: 256,
+        max_bytes: 64 << 20,
+        idle_timeout: Duration::from_secs(30),
+        max_lifetime: Duration::from_secs(3600),
+    };
+}
+
+impl Default for SessionLimits {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// How a session seeds its forecasts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SeedPolicy {
+    /// Each forecast its own seed, `seed_for(base, scene_id, t0)`.
+    #[default]
+    PerForecast,
+    /// Every forecast the base seed.
+    Fixed,
+}
+
+/// What a client opens a session with: the options of every forecast it will ask.
+#[derive(Debug, Clone, Default)]
+pub struct SessionOptions {
+    pub model: Option<String>,
+    pub num_samples: Option<i64>,
+    /// Drawn by the server when absent.
+    pub seed: Option<u64>,
+    pub seed_policy: SeedPolicy,
+    pub output: Option<OutputRequest>,
+}
+
+/// The seed of the forecast of scene `scene_id` at t0 (the time of its last frame) under base seed `base`:
+/// SplitMix64 of `base` XOR the FNV-1a 64 hash of the id's UTF-8 bytes XOR the bits of t0 as an IEEE 754 double.
+/// Clients can compute it; every answer also carries it.
+pub fn seed_for(base: u64, scene_id: &str, t0: f64) -> u64 {
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+    for byte in scene_id.bytes() {
+        hash = (hash ^ u64::from(byte)).wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    splitmix64(base ^ hash ^ t0.to_bits())
+}
+
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// What a scene's update comes to.
+#[derive(Debug)]
+pub enum SceneStep {
+    /// The frames were kept; no forecast was asked.
+    Held,
+    /// A forecast to run: `Predict` of this request. `t0` is its last frame's time.
+    Forecast { request: PredictRequest, t0: f64 },
+    /// A forecast was asked, but the scene holds less history than the models need.
+    WarmingUp { history_s: f64, needed_s: f64 },
+    /// The update broke a rule; nothing of it was kept.
+    Failed(PredictError),
+}
+
+/// Why a scene stopped being held.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndReason {
+    Asked,
+    Idle,
+}
+
+impl EndReason {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EndReason::Asked => "ended",
+            EndReason::Idle => "idle",
+        }
+    }
+}
+
+/// The sessions-per-process cap, shared by every session of a `Predictor`.
+#[derive(Clone)]
+pub(crate) struct SessionCap(Arc<Semaphore>);
+
+impl SessionCap {
+    pub(crate) fn new(limit: usize) -> Self {
+        SessionCap(Arc::new(Semaphore::new(limit)))
+    }
+}
+
+/// One client's scenes and their history. Dropping it (the client's stream ended or vanished) frees everything
+/// at once, and its place under the cap.
+pub struct Session {
+    options: SessionOptions,
+    base_seed: u64,
+    limits: SessionLimits,
+    frame_limits: Limits,
+    scenes: HashMap<String, SceneHistory>,
+    bytes: usize,
+    opened: Instant,
+    last_message: Instant,
+    _place: OwnedSemaphorePermit,
+}
+
+struct SceneHistory {
+    frames: VecDeque<Frame>,
+    /// The agents `CompactFrame`s name by index: id and type.
+    roster: Vec<(AgentId, String)>,
+    /// Of the frames and the roster.
+    bytes: usize,
+    last_frame: Instant,
+}
+
+impl Session {
+    /// A session under `cap`, or `Overloaded` when the process holds as many as it may.
+    pub(crate) fn open(cap: &SessionCap, options: SessionOptions, limits: SessionLimits, frame_limits: Limits, now: Instant) -> Result<Session, PredictError> {
+        let place = cap.0.clone().try_acquire_owned().map_err(|_| {
+            counter!(m::REJECTED, "reason" => "sessions").increment(1);
+            PredictError::Overloaded { reason: "as many sessions open as --max-sessions allows", retry_after_s: 1 }
+        })?;
+        let num_samples = validate::num_samples(&PredictRequest { num_samples: options.num_samples, ..Default::default() })?;
+        OutputRequest::checked(options.output.as_ref(), num_samples)?;
+        gauge!(m::SESSIONS_OPEN).increment(1.0);
+        let base_seed = options.seed.unwrap_or_else(rand::random);
+        Ok(Session { options, base_seed, limits, frame_limits, scenes: HashMap::new(), bytes: 0, opened: now, last_message: now, _place: place })
+    }
+
+    /// The seed forecasts derive theirs from: the client's, or the one drawn at `open`.
+    pub fn base_seed(&self) -> u64 {
+        self.base_seed
+    }
+
+    pub fn options(&self) -> &SessionOptions {
+        &self.options
+    }
+
+    pub fn limits(&self) -> &SessionLimits {
+        &self.limits
+    }
+
+    /// A message arrived: the session is not idle.
+    pub fn touch(&mut self, now: Instant) {
+        self.last_message = now;
+    }
+
+    /// `frames`, then `compact`, for scene `scene_id` (a new scene if it is not held), then, if `forecast`, what
+    /// the forecast is.
+    pub fn update(&mut self, scene_id: &str, frames: Vec<Frame>, compact: Option<CompactFrame>, forecast: bool, now: Instant) -> SceneStep {
+        match self.take_frames(scene_id, frames, compact, now) {
+            Err(e) => SceneStep::Failed(e),
+            Ok(()) if !forecast => SceneStep::Held,
+            Ok(()) => self.forecast(scene_id),
+        }
+    }
+
+    fn take_frames(&mut self, scene_id: &str, mut frames: Vec<Frame>, compact: Option<CompactFrame>, now: Instant) -> Result<(), PredictError> {
+        if scene_id.is_empty() {
+            return Err(PredictError::SessionProtocol { reason: "scene_id must not be empty".into() });
+        }
+        validate::request_id(scene_id)
+            .map_err(|_| PredictError::SessionProtocol { reason: format!("scene_id is longer than {} bytes", validate::MAX_REQUEST_ID_LEN) })?;
+        let known = self.scenes.get(scene_id);
+        if known.is_none() && self.scenes.len() >= self.limits.max_scenes {
+            counter!(m::SESSION_BOUNDS, "bound" => "scenes").increment(1);
+            return Err(PredictError::TooManySessionScenes { limit: self.limits.max_scenes });
+        }
+        let roster = match compact {
+            Some(c) => {
+                let (frame, roster) = expand(known.map_or(&[][..], |s| &s.roster[..]), c, frames.len())?;
+                frames.push(frame);
+                Some(roster)
+            }
+            None => None,
+        };
+        let mut prev_t = known.and_then(|s| s.frames.back()).map(|f| f.t);
+        let mut seen = HashSet::new();
+        for (i, frame) in frames.iter().enumerate() {
+            validate::check_frame(i, frame, prev_t, &self.frame_limits, &mut seen)?;
+            prev_t = Some(frame.t);
+        }
+        let (old_bytes, old_roster) = known.map_or((0, 0), |s| (s.bytes, roster_bytes(&s.roster)));
+        let new_roster = roster.as_deref().map_or(old_roster, roster_bytes);
+        let would_hold = self.bytes - old_roster + new_roster + frames.iter().map(held_bytes).sum::<usize>();
+        if would_hold > self.limits.max_bytes {
+            counter!(m::SESSION_BOUNDS, "bound" => "bytes").increment(1);
+            return Err(PredictError::SessionMemoryExceeded { would_hold, limit: self.limits.max_bytes });
+        }
+        let scene = match self.scenes.get_mut(scene_id) {
+            Some(scene) => scene,
+            None => {
+                gauge!(m::SESSION_SCENES).increment(1.0);
+                self.scenes.entry(scene_id.to_string()).or_insert(SceneHistory { frames: VecDeque::new(), roster: Vec::new(), bytes: 0, last_frame: now })
+            }
+        };
+        if !frames.is_empty() {
+            scene.last_frame = now;
+        }
+        scene.frames.extend(frames);
+        if let Some(roster) = roster {
+            scene.roster = roster;
+        }
+        scene.drop_unused();
+        scene.bytes = scene.frames.iter().map(held_bytes).sum::<usize>() + new_roster;
+        self.bytes = self.bytes - old_bytes + scene.bytes;
+        gauge!(m::SESSION_BYTES).increment(scene.bytes as f64 - old_bytes as f64);
+        Ok(())
+    }
+
+    fn forecast(&self, scene_id: &str) -> SceneStep {
+        let frames = self.scenes.get(scene_id).map(|s| &s.frames);
+        let (Some(first), Some(last)) = (frames.and_then(|f| f.front()), frames.and_then(|f| f.back())) else {
+            return SceneStep::WarmingUp { history_s: 0.0, needed_s: HISTORY_S };
+        };
+        let history_s = last.t - first.t;
+        if history_s < HISTORY_S - TIME_EPS {
+            return SceneStep::WarmingUp { history_s, needed_s: HISTORY_S };
+        }
+        let t0 = last.t;
+        let seed = match self.options.seed_policy {
+            SeedPolicy::PerForecast => seed_for(self.base_seed, scene_id, t0),
+            SeedPolicy::Fixed => self.base_seed,
+        };
+        let request = PredictRequest {
+            model: self.options.model.clone(),
+            num_samples: self.options.num_samples,
+            seed: Some(seed),
+            frames: frames.into_iter().flatten().cloned().collect(),
+            output: self.options.output,
+        };
+        SceneStep::Forecast { request, t0 }
+    }
+
+    /// Stops holding `scene_id`; false if it was not held.
+    pub fn end(&mut self, scene_id: &str) -> bool {
+        self.scenes.remove(scene_id).map(|scene| self.forget(&scene)).is_some()
+    }
+
+    /// The scenes that have had no frame for the idle timeout, ended.
+    pub fn end_idle_scenes(&mut self, now: Instant) -> Vec<String> {
+        let idle = self.limits.idle_timeout;
+        let ended: Vec<String> = self.scenes.iter().filter(|(_, s)| now.duration_since(s.last_frame) >= idle).map(|(id, _)| id.clone()).collect();
+        for id in &ended {
+            self.end(id);
+            counter!(m::SESSION_BOUNDS, "bound" => "scene_idle").increment(1);
+        }
+        ended
+    }
+
+    /// Why the session must end now, if it must: its lifetime is over, or nothing arrived for the idle timeout.
+    pub fn over(&self, now: Instant) -> Option<PredictError> {
+        if now.duration_since(self.opened) >= self.limits.max_lifetime {
+            counter!(m::SESSION_BOUNDS, "bound" => "lifetime").increment(1);
+            return Some(PredictError::SessionExpired { seconds: self.limits.max_lifetime.as_secs() });
+        }
+        if now.duration_since(self.last_message) >= self.limits.idle_timeout {
+            counter!(m::SESSION_BOUNDS, "bound" => "session_idle").increment(1);
+            return Some(PredictError::SessionIdle { seconds: self.limits.idle_timeout.as_secs() });
+        }
+        None
+    }
+
+    /// The time of the last frame held for `scene_id`.
+    pub fn last_t(&self, scene_id: &str) -> Option<f64> {
+        self.scenes.get(scene_id).and_then(|s| s.frames.back()).map(|f| f.t)
+    }
+
+    pub fn scenes_held(&self) -> usize {
+        self.scenes.len()
+    }
+
+    pub fn bytes_held(&self) -> usize {
+        self.bytes
+    }
+
+    fn forget(&mut self, scene: &SceneHistory) {
+        self.bytes -= scene.bytes;
+        gauge!(m::SESSION_SCENES).decrement(1.0);
+        gauge!(m::SESSION_BYTES).decrement(scene.bytes as f64);
+    }
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        gauge!(m::SESSIONS_OPEN).decrement(1.0);
+        gauge!(m::SESSION_SCENES).decrement(self.scenes.len() as f64);
+        gauge!(m::SESSION_BYTES).decrement(self.bytes as f64);
+    }
+}
+
+impl SceneHistory {
+    /// Drops the frames no forecast can read any more: those before the last one at or before t0 − 2.8 s, as
+    /// `validate` reads a scene.
+    fn drop_unused(&mut self) {
+        let Some(last) = self.frames.back() else { return };
+        let first_step = observation_times(last.t)[0];
+        while self.frames.len() > 1 && self.frames[1].t <= first_step + TIME_EPS {
+            self.frames.pop_front();
+        }
+    }
+}
+
+/// What a frame costs to hold: the structures and the text of its ids and types.
+fn held_bytes(frame: &Frame) -> usize {
+    std::mem::size_of::<Frame>() + frame.agents.iter().map(|a| std::mem::size_of::<Agent>() + text_bytes(&a.id, &a.kind)).sum::<usize>()
+}
+
+fn roster_bytes(roster: &[(AgentId, String)]) -> usize {
+    roster.iter().map(|(id, kind)| std::mem::size_of::<(AgentId, String)>() + text_bytes(id, kind)).sum()
+}
+
+fn text_bytes(id: &AgentId, kind: &str) -> usize {
+    kind.len() + if let AgentId::Str(s) = id { s.len() } else { 0 }
+}
+
+/// A compact frame, `frames[i]` of its update, as a frame, with the roster it leaves (`roster` is the scene's
+/// now): the caller keeps both only if the whole update passes.
+fn expand(roster: &[(AgentId, String)], c: CompactFrame, i: usize) -> Result<(Frame, Vec<(AgentId, String)>), PredictError> {
+    let mut roster = if c.roster_reset { Vec::new() } else { roster.to_vec() };
+    roster.extend(c.roster_add);
+    if c.xy.len() != 2 * c.agents.len() {
+        let reason = format!("must hold x and y of each of the {} agents: {} numbers, not {}", c.agents.len(), 2 * c.agents.len(), c.xy.len());
+        return Err(PredictError::InvalidRequest { path: "compact.xy".into(), reason });
+    }
+    let mut agents = Vec::with_capacity(c.agents.len());
+    for (j, (&index, xy)) in c.agents.iter().zip(c.xy.chunks_exact(2)).enumerate() {
+        let Some((id, kind)) = roster.get(index as usize) else {
+            let reason = format!("{index} is not an index of the scene's roster of {} agents (frames[{i}])", roster.len());
+            return Err(PredictError::InvalidRequest { path: format!("compact.agents[{j}]"), reason });
+        };
+        agents.push(Agent { id: id.clone(), kind: kind.clone(), x: xy[0], y: xy[1] });
+    }
+    Ok((Frame { t: c.t, agents }, roster))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Agent, AgentId};
+
+    fn frame(t: f64, x: f64) -> Frame {
+        Frame { t, agents: vec![Agent { id: AgentId::Int(1), kind: "pedestrian".into(), x, y: 0.0 }] }
+    }
+
+    fn session(limits: SessionLimits) -> Session {
+        let cap = SessionCap::new(limits.max_sessions);
+        Session::open(&cap, SessionOptions { seed: Some(7), ..Default::default() }, limits, Limits::DEFAULT, Instant::now()).unwrap()
+    }
+
+    #[test]
+    fn a_scene_warms_up_then_forecasts_on_the_frames_it_holds() {
+        let mut s = session(SessionLimits::DEFAULT);
+        let now = Instant::now();
+        for i in 0..28 {
+            let step = s.update("a", vec![frame(i as f64 * 0.1, i as f64 * 0.1)], None, true, now);
+            assert!(matches!(step, SceneStep::WarmingUp { needed_s, .. } if needed_s == HISTORY_S), "{i}: {step:?}");
+        }
+        let SceneStep::Forecast { request, t0 } = s.update("a", vec![frame(2.8, 2.8)], None, true, now) else { panic!() };
+        assert_eq!((t0, request.frames.len(), request.seed), (2.8, 29, Some(seed_for(7, "a", 2.8))));
+        // At 10 Hz a scene holds 29 frames: t0 − 2.8 s … t0.
+        for i in 29..100 {
+            s.update("a", vec![frame(i as f64 * 0.1, 0.0)], None, false, now);
+        }
+        let SceneStep::Forecast { request, .. } = s.update("a", vec![], None, true, now) else { panic!() };
+        assert_eq!(request.frames.len(), 29);
+        assert!((request.frames[0].t - 7.1).abs() < 1e-9, "{}", request.frames[0].t);
+        assert_eq!(s.bytes_held(), request.frames.iter().map(held_bytes).sum::<usize>());
+    }
+
+    #[test]
+    fn a_bad_frame_is_refused_and_not_kept() {
+        let mut s = session(SessionLimits::DEFAULT);
+        let now = Instant::now();
+        s.update("a", vec![frame(1.0, 0.0)], None, false, now);
+        let SceneStep::Failed(e) = s.update("a", vec![frame(0.5, 0.0)], None, false, now) else { panic!() };
+        assert_eq!((e.code(), e.details()[0].path.as_str()), ("timestamps_not_increasing", "frames[0].t"));
+        let SceneStep::Failed(e) = s.update("a", vec![frame(2.0, f64::NAN)], None, true, now) else { panic!() };
+        assert_eq!(e.code(), "non_finite_number");
+        let SceneStep::WarmingUp { history_s, .. } = s.update("a", vec![], None, true, now) else { panic!() };
+        assert_eq!(history_s, 0.0);
+    }
+
+    #[test]
+    fn a_compact_frame_is_the_frame_it_names_by_roster_index() {
+        let mut s = session(SessionLimits::DEFAULT);
+        let now = Instant::now();
+        let add = vec![(AgentId::Str("v".into()), "vehicle".into()), (AgentId::Int(1), "pedestrian".into())];
+        let compact = CompactFrame { t: 0.0, roster_reset: false, roster_add: add, agents: vec![1], xy: vec![0.5, 0.0] };
+        assert!(matches!(s.update("a", vec![], Some(compact), false, now), SceneStep::Held));
+        let bad = CompactFrame { t: 0.1, agents: vec![2], xy: vec![0.0, 0.0], ..Default::default() };
+        let SceneStep::Failed(e) = s.update("a", vec![], Some(bad), false, now) else { panic!() };
+        assert_eq!((e.code(), e.details()[0].path.as_str()), ("invalid_request", "compact.agents[0]"));
+        for i in 1..=28 {
+            let c = CompactFrame { t: i as f64 * 0.1, agents: vec![1, 0], xy: vec![0.5 + i as f64 * 0.1, 0.0, 9.0, 9.0], ..Default::default() };
+            s.update("a", vec![], Some(c), false, now);
+        }
+        let SceneStep::Forecast { request, .. } = s.update("a", vec![], None, true, now) else { panic!() };
+        let last = request.frames.last().unwrap();
+        assert_eq!((last.agents[0].id.clone(), last.agents[1].kind.as_str(), last.agents[1].x), (AgentId::Int(1), "vehicle", 9.0));
+        let SceneStep::Failed(e) = s.update("a", vec![], Some(CompactFrame { t: 3.0, agents: vec![0], xy: vec![1.0], ..Default::default() }), false, now)
+        else {
+            panic!()
+        };
+        assert_eq!(e.details()[0].path, "compact.xy");
+    }
+
+    #[test]
+    fn bounds_refuse_with_their_codes() {
+        let mut s = session(SessionLimits { max_scenes: 2, max_bytes: 2_000, ..SessionLimits::DEFAULT });
+        let now = Instant::now();
+        assert!(matches!(s.update("a", vec![frame(0.0, 0.0)], None, false, now), SceneStep::Held));
+        assert!(matches!(s.update("b", vec![], None, false, now), SceneStep::Held));
+        let SceneStep::Failed(e) = s.update("c", vec![], None, false, now) else { panic!() };
+        assert_eq!(e.code(), "too_many_session_scenes");
+        let many: Vec<Frame> = (1..40).map(|i| frame(i as f64 * 0.01, 0.0)).collect();
+        let SceneStep::Failed(e) = s.update("a", many, None, false, now) else { panic!() };
+        assert_eq!(e.code(), "session_memory_exceeded");
+        assert!(s.end("b") && !s.end("b"));
+        assert_eq!(s.scenes_held(), 1);
+        let later = now + Duration::from_secs(31);
+        assert_eq!(s.end_idle_scenes(later), vec!["a".to_string()]);
+        assert_eq!((s.scenes_held(), s.bytes_held()), (0, 0));
+        assert_eq!(s.over(later).map(|e| e.code()), Some("session_idle"));
+    }
+
+    #[test]
+    fn the_cap_counts_open_sessions() {
+        let cap = SessionCap::new(1);
+        let open = || Session::open(&cap, SessionOptions::default(), SessionLimits::DEFAULT, Limits::DEFAULT, Instant::now());
+        let first = open().unwrap();
+        assert_eq!(open().err().map(|e| e.code()), Some("overloaded"));
+        drop(first);
+        assert!(open().is_ok());
+    }
+
+    #[test]
+    fn seeds_depend_on_base_scene_and_time_only() {
+        assert_eq!(seed_for(1, "a", 2.8), seed_for(1, "a", 2.8));
+        assert_ne!(seed_for(1, "a", 2.8), seed_for(1, "b", 2.8));
+        assert_ne!(seed_for(1, "a", 2.8), seed_for(1, "a", 3.2));
+        assert_ne!(seed_for(1, "a", 2.8), seed_for(2, "a", 2.8));
+        // The documented derivation, spelled out for one case (FNV-1a of "a" is 0xaf63dc4c8601ec8c).
+        assert_eq!(seed_for(0, "a", 0.0), splitmix64(0xaf63_dc4c_8601_ec8c));
+    }
+}
