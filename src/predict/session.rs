@@ -251,13 +251,15 @@ impl Session {
     }
 
     fn forecast(&self, scene_id: &str) -> SceneStep {
+        // 2.8, not 0.4 × 7 = 2.8000000000000003: what a client reads.
+        let needed_s = (HISTORY_S * 1e9).round() / 1e9;
         let frames = self.scenes.get(scene_id).map(|s| &s.frames);
         let (Some(first), Some(last)) = (frames.and_then(|f| f.front()), frames.and_then(|f| f.back())) else {
-            return SceneStep::WarmingUp { history_s: 0.0, needed_s: HISTORY_S };
+            return SceneStep::WarmingUp { history_s: 0.0, needed_s };
         };
         let history_s = last.t - first.t;
         if history_s < HISTORY_S - TIME_EPS {
-            return SceneStep::WarmingUp { history_s, needed_s: HISTORY_S };
+            return SceneStep::WarmingUp { history_s, needed_s };
         }
         let t0 = last.t;
         let seed = match self.options.seed_policy {
@@ -396,7 +398,7 @@ mod tests {
         let now = Instant::now();
         for i in 0..28 {
             let step = s.update("a", vec![frame(i as f64 * 0.1, i as f64 * 0.1)], None, true, now);
-            assert!(matches!(step, SceneStep::WarmingUp { needed_s, .. } if needed_s == HISTORY_S), "{i}: {step:?}");
+            assert!(matches!(step, SceneStep::WarmingUp { needed_s, .. } if needed_s == 2.8), "{i}: {step:?}");
         }
         let SceneStep::Forecast { request, t0 } = s.update("a", vec![frame(2.8, 2.8)], None, true, now) else { panic!() };
         assert_eq!((t0, request.frames.len(), request.seed), (2.8, 29, Some(seed_for(7, "a", 2.8))));
