@@ -82,7 +82,7 @@ fn parse() -> Opts {
         hz: 10.0,
         ticks: 400,
         every: 4,
-        max_outstanding: 64,
+        max_outstanding: 128,
         pace: false,
         seed: 7,
         model: String::new(),
@@ -253,7 +253,9 @@ async fn run_session(o: &Opts, sim: &Sim, report: &mut Report) -> Result<(), Str
         let mut rosters: Rosters = vec![Default::default(); sim.ids.len()];
         let mut next_at = Instant::now();
         let ended = loop {
-            let can_send = next < o.ticks && outstanding.len() + o.scenes <= o.max_outstanding.max(o.scenes);
+            // A tick goes out when its forecasts fit under --max-outstanding (a tick always fits an empty window).
+            let asking = if next < o.ticks && sim.asks(o, next) { o.scenes } else { 0 };
+            let can_send = next < o.ticks && (outstanding.is_empty() || outstanding.len() + asking <= o.max_outstanding);
             let due = !o.pace || Instant::now() >= next_at;
             if next == o.ticks && outstanding.is_empty() {
                 tx = None; // half-close: the server ends the session OK

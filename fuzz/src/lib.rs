@@ -6,7 +6,7 @@
 use pedcast::contract::OBS_LEN;
 use pedcast::error::{ErrorEnvelope, PredictError};
 use pedcast::scene::PredictRequest;
-use pedcast::validate::{self, Limits, Work, MAX_SAMPLES};
+use pedcast::validate::{self, Limits, MAX_SAMPLES};
 
 /// The kinds of model a scene is costed for (`uses_social`, `uses_vehicles`): the shipped models have all four.
 const MODEL_KINDS: [(&str, bool, bool); 4] = [("linear", false, false), ("social", true, false), ("vehicles", false, true), ("social-vehicles", true, true)];
@@ -35,7 +35,7 @@ pub fn check_request(req: &PredictRequest) {
                 assert!(t.veh_mask.iter().all(|&v| v == 0.0 || v == 1.0));
                 assert!(n <= limits.max_pedestrians && t.num_vehicles <= limits.max_vehicles);
                 for (name, social, vehicles) in MODEL_KINDS {
-                    let work = Work::of(&t, social, vehicles);
+                    let work = t.work(social, vehicles);
                     if let Err(e) = work.check(name, limits) {
                         check_error(&e);
                     }

@@ -9,8 +9,8 @@ use tracing::Instrument;
 
 use super::convert::{pb, status_of, to_core, to_pb, CANCELLED};
 use crate::error::PredictError;
-use crate::predict::Predictor;
-use crate::scene::PredictRequest as Scene;
+use crate::predict::{Predictor, PreparedScene};
+use crate::scene::{Forecast, PredictRequest as Scene};
 use crate::serve::request::Recorded;
 use crate::validate;
 
@@ -29,17 +29,31 @@ pub(super) async fn predict_one(predictor: &Predictor, route: &'static str, req:
     }
 }
 
-/// A scene already in the core's terms (a session's held frames, or a converted request) through admission and
-/// the core.
-pub(super) async fn predict_scene(predictor: &Predictor, route: &'static str, request_id: String, req: Scene) -> Result<pb::PredictResponse, (String, Status)> {
+/// A scene in the core's terms through admission and the core.
+async fn predict_scene(predictor: &Predictor, route: &'static str, request_id: String, req: Scene) -> Result<pb::PredictResponse, (String, Status)> {
+    answered(route, request_id, async move { predictor.admit()?.predict(req).await }).await
+}
+
+/// A session's forecast, validated on the frames it holds (`Predictor::prepare_scene`), through admission and the
+/// rest of the core.
+pub(super) async fn predict_prepared(
+    predictor: &Predictor,
+    route: &'static str,
+    prepared: Result<PreparedScene, PredictError>,
+) -> Result<pb::PredictResponse, Status> {
+    answered(route, String::new(), async move { predictor.admit()?.predict_prepared(prepared?).await }).await.map_err(|(_, status)| status)
+}
+
+/// A forecast as its answer or its status, recorded in the request metrics and under a span of its own.
+async fn answered(
+    route: &'static str,
+    request_id: String,
+    forecast: impl Future<Output = Result<Forecast, PredictError>>,
+) -> Result<pb::PredictResponse, (String, Status)> {
     let mut recorded = Recorded::start("grpc", route, CANCELLED);
     // One per message, under the call's span (`call_span`): a stream's messages are siblings.
     let span = tracing::debug_span!("predict", method = route, request_id = %request_id, model = tracing::field::Empty, code = tracing::field::Empty);
-    let answer = match predictor.admit() {
-        Ok(admitted) => admitted.predict(req).instrument(span.clone()).await,
-        Err(e) => Err(e),
-    };
-    match answer {
+    match forecast.instrument(span.clone()).await {
         Ok(forecast) => {
             span.record("model", forecast.model.as_str()).record("code", "Ok");
             recorded.answer(forecast.model.as_str(), "Ok");

@@ -1,21 +1,22 @@
 //! The `Session` RPC: messages in, the core's `Session` (`predict::session`) holding each scene's history, and its
-//! answers out. Like `PredictStream`, up to `--grpc-stream-window` forecasts are in flight at once, each its own
-//! task, and answers leave in the order of the updates through a channel as deep as the window: a client that
-//! stops reading stops the session from reading its ticks, and after `stream_send_timeout` the session ends
-//! (DEADLINE_EXCEEDED). A client that goes away drops the session, and with it every scene and forecast at once.
+//! answers out. Like `PredictStream`, up to `--grpc-stream-window` forecasts run at once, each its own task, the
+//! session reads no further tick while as many answers are pending, and answers leave in the order of the updates
+//! through a channel as deep as the window: a client that stops reading stops the session from reading its ticks,
+//! and after `stream_send_timeout` the session ends (DEADLINE_EXCEEDED). A client that goes away drops the session, and with it every scene and forecast at once.
 
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures_util::stream::FuturesOrdered;
 use futures_util::{Stream, StreamExt};
 use metrics::counter;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, Semaphore};
 use tonic::{Status, Streaming};
 use tracing::Instrument;
 
-use super::calls::{predict_scene, AbortOnDrop};
+use super::calls::{predict_prepared, AbortOnDrop};
 use super::convert::{pb, rpc_status, status_of, CANCELLED};
 use crate::error::PredictError;
 use crate::metrics as m;
@@ -30,6 +31,9 @@ use pb::session_response::Kind as Reply;
 pub(super) const SESSION: &str = "/pedcast.v1.Predictor/Session";
 
 pub(super) type SessionStream = Pin<Box<dyn Stream<Item = Result<pb::SessionResponse, Status>> + Send + 'static>>;
+
+/// Agents in a scene's held frames above which its validation leaves the runtime's worker to others.
+const LARGE_HISTORY_AGENTS: usize = 4096;
 
 /// How often idle scenes, the session's lifetime and its idleness are checked.
 const UPKEEP: Duration = Duration::from_millis(500);
@@ -99,6 +103,7 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
     }
     let mut upkeep = tokio::time::interval(UPKEEP);
     let mut pending = Pending::new();
+    let running = Arc::new(Semaphore::new(window));
     let mut reading = true;
     let mut end: Option<Status> = None;
     while reading || !pending.is_empty() {
@@ -129,7 +134,7 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
                 }
                 Some(Ok(req)) => {
                     session.touch(Instant::now());
-                    if let Err(e) = take(&predictor, &mut session, req, &mut pending) {
+                    if let Err(e) = take(&predictor, &mut session, req, &mut pending, &running) {
                         end = Some(status_of(&e));
                         break;
                     }
@@ -185,7 +190,7 @@ fn protocol(reason: impl Into<String>) -> PredictError {
 
 /// One message after `open`: each scene's update, in order, then the scenes it ends. A second `open` ends the
 /// session (the error returned).
-fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, pending: &mut Pending) -> Result<(), PredictError> {
+fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, pending: &mut Pending, running: &Arc<Semaphore>) -> Result<(), PredictError> {
     let tick = match req.kind {
         Some(Kind::Tick(tick)) => tick,
         Some(Kind::Open(_)) => return Err(protocol("a session is opened once; `open` came again")),
@@ -198,14 +203,28 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
         let scene_id = update.scene_id;
         match step {
             SceneStep::Held => {}
-            SceneStep::Forecast { request, .. } => {
+            SceneStep::Forecast { .. } => {
                 counter!(m::SESSION_FORECASTS, "outcome" => "forecast").increment(1);
-                let predictor = predictor.clone();
+                // Validated here, on the frames the session lends: only the tensors go to the forecast's task.
+                let prepared = session.with_request(&scene_id, |req| {
+                    // A large history (thousands of agents) is validated off the runtime's turn, as Predict does.
+                    let agents: usize = req.frames.iter().map(|f| f.agents.len()).sum();
+                    let multi_thread = tokio::runtime::Handle::current().runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread;
+                    if agents > LARGE_HISTORY_AGENTS && multi_thread {
+                        tokio::task::block_in_place(|| predictor.prepare_scene(req))
+                    } else {
+                        predictor.prepare_scene(req)
+                    }
+                });
+                let (predictor, running) = (predictor.clone(), running.clone());
                 pending.push_back(Answering::Running(AbortOnDrop(tokio::spawn(
                     async move {
-                        let answer = match predict_scene(&predictor, SESSION, String::new(), request).await {
+                        // At most the window's forecasts run at once, whatever a tick asks: the others wait here,
+                        // not in the core's queue, which would refuse a large tick for being large.
+                        let _running = running.acquire_owned().await.map_err(|_| Status::internal("the session's window closed"))?;
+                        let answer = match predict_prepared(&predictor, SESSION, prepared).await {
                             Ok(forecast) => Answer::Forecast(forecast),
-                            Err((_, status)) => Answer::Error(rpc_status(&status)),
+                            Err(status) => Answer::Error(rpc_status(&status)),
                         };
                         Ok(response(scene_id, t, answer))
                     }

@@ -31,7 +31,7 @@ use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
 use crate::scene::{Forecast, PredictRequest};
-use crate::validate::{self, Limits, Work};
+use crate::validate::{self, Checked, Limits, Work};
 use batch::{Candidate, Waiting};
 use infer::{engine_failed, finite, infer, record, Prepared};
 use schedule::{Schedule, Spans};
@@ -155,11 +155,15 @@ impl Predictor {
     }
 
     fn prepare(&self, req: &PredictRequest) -> Result<Prepared, PredictError> {
+        self.prepare_checked(req, Checked::No)
+    }
+
+    fn prepare_checked(&self, req: &PredictRequest, checked: Checked) -> Result<Prepared, PredictError> {
         let model = self.registry().resolve(req.model.as_deref())?.clone();
         let started = Instant::now();
-        let tensors = validate::validate(req, self.limits())?;
+        let tensors = validate::validate_frames(req, self.limits(), checked)?;
         let info = model.info();
-        let work = Work::of(&tensors, info.uses_social, info.uses_vehicles);
+        let work = tensors.work(info.uses_social, info.uses_vehicles);
         work.check(&info.name, self.limits())?;
         histogram!(m::VALIDATION_SECONDS).record(started.elapsed().as_secs_f64());
         let seed = req.seed.unwrap_or_else(sampling::fresh_seed);
@@ -179,12 +183,29 @@ impl Predictor {
     }
 }
 
+/// A scene validated into tensors for its model (`Predictor::prepare_scene`), waiting to be admitted.
+pub struct PreparedScene(Prepared);
+
+impl Predictor {
+    /// What `Admitted::predict` does first, on a borrowed request whose frames each passed
+    /// `validate::check_frame` in order as they arrived: a session validates the frames it holds without copying
+    /// or checking them again, then admits the forecast (`Admitted::predict_prepared`).
+    pub fn prepare_scene(&self, req: &PredictRequest) -> Result<PreparedScene, PredictError> {
+        self.prepare_checked(req, Checked::EachFrame).map(PreparedScene)
+    }
+}
+
 impl Admitted {
     pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
+        let prepared = self.predictor.prepare_async(req).await?;
+        self.predict_prepared(PreparedScene(prepared)).await
+    }
+
+    /// The rest of `predict`: the queue and the inference.
+    pub async fn predict_prepared(&self, prepared: PreparedScene) -> Result<Forecast, PredictError> {
         let p = &self.predictor;
-        let prepared = p.prepare_async(req).await?;
         let _queued = p.inner.schedule.queue(1)?;
-        p.queue_and_infer(prepared).await
+        p.queue_and_infer(prepared.0).await
     }
 
     /// Scenes in, results in the same order out; one bad scene fails only itself. The batch as a whole fails

@@ -98,8 +98,8 @@ fn splitmix64(x: u64) -> u64 {
 pub enum SceneStep {
     /// The frames were kept; no forecast was asked.
     Held,
-    /// A forecast to run: `Predict` of this request. `t0` is its last frame's time.
-    Forecast { request: PredictRequest, t0: f64 },
+    /// A forecast to run: `Predict` of the held frames (`with_request`) at t0, their last frame's time.
+    Forecast { t0: f64 },
     /// A forecast was asked, but the scene holds less history than the models need.
     WarmingUp { history_s: f64, needed_s: f64 },
     /// The update broke a rule; nothing of it was kept.
@@ -224,7 +224,8 @@ impl Session {
         }
         let (old_bytes, old_roster) = known.map_or((0, 0), |s| (s.bytes, roster_bytes(&s.roster)));
         let new_roster = roster.as_deref().map_or(old_roster, roster_bytes);
-        let would_hold = self.bytes - old_roster + new_roster + frames.iter().map(held_bytes).sum::<usize>();
+        let added: usize = frames.iter().map(held_bytes).sum();
+        let would_hold = self.bytes - old_roster + new_roster + added;
         if would_hold > self.limits.max_bytes {
             counter!(m::SESSION_BOUNDS, "bound" => "bytes").increment(1);
             return Err(PredictError::SessionMemoryExceeded { would_hold, limit: self.limits.max_bytes });
@@ -243,8 +244,8 @@ impl Session {
         if let Some(roster) = roster {
             scene.roster = roster;
         }
-        scene.drop_unused();
-        scene.bytes = scene.frames.iter().map(held_bytes).sum::<usize>() + new_roster;
+        let dropped = scene.drop_unused();
+        scene.bytes = old_bytes - old_roster + added - dropped + new_roster;
         self.bytes = self.bytes - old_bytes + scene.bytes;
         gauge!(m::SESSION_BYTES).increment(scene.bytes as f64 - old_bytes as f64);
         Ok(())
@@ -261,7 +262,14 @@ impl Session {
         if history_s < HISTORY_S - TIME_EPS {
             return SceneStep::WarmingUp { history_s, needed_s };
         }
-        let t0 = last.t;
+        SceneStep::Forecast { t0: last.t }
+    }
+
+    /// `f` of the `Predict` request a forecast of `scene_id` is now: the held frames (lent, not copied), the
+    /// session's options and the seed of the forecast (`seed_for`, or the base seed).
+    pub fn with_request<T>(&mut self, scene_id: &str, f: impl FnOnce(&PredictRequest) -> T) -> T {
+        let held = self.scenes.get_mut(scene_id).map(|s| std::mem::take(&mut s.frames)).unwrap_or_default();
+        let t0 = held.back().map_or(0.0, |f| f.t);
         let seed = match self.options.seed_policy {
             SeedPolicy::PerForecast => seed_for(self.base_seed, scene_id, t0),
             SeedPolicy::Fixed => self.base_seed,
@@ -270,10 +278,14 @@ impl Session {
             model: self.options.model.clone(),
             num_samples: self.options.num_samples,
             seed: Some(seed),
-            frames: frames.into_iter().flatten().cloned().collect(),
+            frames: Vec::from(held),
             output: self.options.output,
         };
-        SceneStep::Forecast { request, t0 }
+        let answer = f(&request);
+        if let Some(scene) = self.scenes.get_mut(scene_id) {
+            scene.frames = VecDeque::from(request.frames);
+        }
+        answer
     }
 
     /// Stops holding `scene_id`; false if it was not held.
@@ -335,13 +347,15 @@ impl Drop for Session {
 
 impl SceneHistory {
     /// Drops the frames no forecast can read any more: those before the last one at or before t0 − 2.8 s, as
-    /// `validate` reads a scene.
-    fn drop_unused(&mut self) {
-        let Some(last) = self.frames.back() else { return };
+    /// `validate` reads a scene. Returns their bytes.
+    fn drop_unused(&mut self) -> usize {
+        let Some(last) = self.frames.back() else { return 0 };
         let first_step = observation_times(last.t)[0];
+        let mut dropped = 0;
         while self.frames.len() > 1 && self.frames[1].t <= first_step + TIME_EPS {
-            self.frames.pop_front();
+            dropped += self.frames.pop_front().as_ref().map_or(0, held_bytes);
         }
+        dropped
     }
 }
 
@@ -400,13 +414,15 @@ mod tests {
             let step = s.update("a", vec![frame(i as f64 * 0.1, i as f64 * 0.1)], None, true, now);
             assert!(matches!(step, SceneStep::WarmingUp { needed_s, .. } if needed_s == 2.8), "{i}: {step:?}");
         }
-        let SceneStep::Forecast { request, t0 } = s.update("a", vec![frame(2.8, 2.8)], None, true, now) else { panic!() };
-        assert_eq!((t0, request.frames.len(), request.seed), (2.8, 29, Some(seed_for(7, "a", 2.8))));
+        let SceneStep::Forecast { t0 } = s.update("a", vec![frame(2.8, 2.8)], None, true, now) else { panic!() };
+        let (frames, seed) = s.with_request("a", |r| (r.frames.len(), r.seed));
+        assert_eq!((t0, frames, seed), (2.8, 29, Some(seed_for(7, "a", 2.8))));
         // At 10 Hz a scene holds 29 frames: t0 − 2.8 s … t0.
         for i in 29..100 {
             s.update("a", vec![frame(i as f64 * 0.1, 0.0)], None, false, now);
         }
-        let SceneStep::Forecast { request, .. } = s.update("a", vec![], None, true, now) else { panic!() };
+        assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
+        let request = s.with_request("a", |r| r.clone());
         assert_eq!(request.frames.len(), 29);
         assert!((request.frames[0].t - 7.1).abs() < 1e-9, "{}", request.frames[0].t);
         assert_eq!(s.bytes_held(), request.frames.iter().map(held_bytes).sum::<usize>());
@@ -439,7 +455,8 @@ mod tests {
             let c = CompactFrame { t: i as f64 * 0.1, agents: vec![1, 0], xy: vec![0.5 + i as f64 * 0.1, 0.0, 9.0, 9.0], ..Default::default() };
             s.update("a", vec![], Some(c), false, now);
         }
-        let SceneStep::Forecast { request, .. } = s.update("a", vec![], None, true, now) else { panic!() };
+        assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
+        let request = s.with_request("a", |r| r.clone());
         let last = request.frames.last().unwrap();
         assert_eq!((last.agents[0].id.clone(), last.agents[1].kind.as_str(), last.agents[1].x), (AgentId::Int(1), "vehicle", 9.0));
         let SceneStep::Failed(e) = s.update("a", vec![], Some(CompactFrame { t: 3.0, agents: vec![0], xy: vec![1.0], ..Default::default() }), false, now)

@@ -6,6 +6,9 @@ use std::collections::{HashMap, HashSet};
 
 use crate::contract::{observation_times, DT, HISTORY_S, OBS_LEN};
 use crate::error::PredictError;
+mod limits;
+pub use limits::{Limits, Work};
+
 use crate::scene::{AgentId, AgentKind, Frame, Output, OutputRequest, PredictRequest, SkipReason, Skipped};
 
 pub const COORD_LIMIT_M: f64 = 1e5;
@@ -37,44 +40,6 @@ pub const MIN_OBSERVED_STEPS: usize = 2;
 /// and 0.1 ms still resolves f64 unix-epoch seconds (ulp ≈ 2.4e-7 s).
 pub const TIME_EPS: f64 = 1e-4;
 
-#[derive(Debug, Clone)]
-pub struct Limits {
-    pub max_frames: usize,
-    pub max_agents_per_frame: usize,
-    pub max_pedestrians: usize,
-    pub max_vehicles: usize,
-    pub max_batch_scenes: usize,
-    /// Longest interval between two observations of an agent that is bridged by interpolation; at a longer gap
-    /// the track breaks (a pedestrian's earlier observations are not used, a vehicle is masked in the gap).
-    pub max_gap_s: f64,
-    /// Most pairs of agents a model may look at in one scene (`Work::pairs`): what the pairwise models' memory
-    /// grows with (README, "Memory").
-    pub max_scene_pairs: u64,
-    /// Most pair-samples one scene may ask for (`Work::pair_samples`): what the per-sample social models' time and
-    /// memory grow with (social-lstm).
-    pub max_scene_cost: u64,
-}
-
-impl Limits {
-    /// The server's defaults (`pedcast serve --help` shows the same numbers, taken from here).
-    pub const DEFAULT: Limits = Limits {
-        max_frames: 600,
-        max_agents_per_frame: 2000,
-        max_pedestrians: 512,
-        max_vehicles: 512,
-        max_batch_scenes: 64,
-        max_gap_s: 2.0,
-        max_scene_pairs: 262_144,
-        max_scene_cost: 3_000_000,
-    };
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self::DEFAULT
-    }
-}
-
 /// One scene ready for the model (B = 1). Positions are relative to `origin`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneTensors {
@@ -100,6 +65,11 @@ pub struct SceneTensors {
 }
 
 impl SceneTensors {
+    /// What the scene costs a model that is `social` and uses `vehicles` (`Work`).
+    pub fn work(&self, social: bool, vehicles: bool) -> Work {
+        Work::of_scene(self.n(), self.num_vehicles, self.num_samples, social, vehicles)
+    }
+
     pub fn n(&self) -> usize {
         self.ped_ids.len()
     }
@@ -138,7 +108,19 @@ struct Selection<'a> {
 
 /// A scene as the model's tensors: rules → tracks → who is predicted → tensors.
 pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, PredictError> {
-    let num_samples = check_rules(req, limits)?;
+    validate_frames(req, limits, Checked::No)
+}
+
+/// Whether each frame has passed `check_frame` in order already (a session's): then only the rules on the frames
+/// as a whole are checked again. The tensors are the same either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Checked {
+    No,
+    EachFrame,
+}
+
+pub fn validate_frames(req: &PredictRequest, limits: &Limits, checked: Checked) -> Result<SceneTensors, PredictError> {
+    let num_samples = check_rules(req, limits, checked)?;
     let output = OutputRequest::checked(req.output.as_ref(), num_samples)?;
     let t0 = req.frames[req.frames.len() - 1].t;
     let times = observation_times(t0);
@@ -153,63 +135,9 @@ pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, P
     Ok(SceneTensors { output, ..tensors(selection, t0, num_samples) })
 }
 
-/// What a scene costs a model: the agent pairs it looks at (each pedestrian with every pedestrian if it is
-/// social, with every vehicle if it uses vehicles) and those times the samples. Time and memory of the
-/// interaction models grow with these; a model without interactions costs one unit per pedestrian and sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Work {
-    pub pedestrians: u64,
-    /// Agents each pedestrian is paired with.
-    pub partners: u64,
-    pub pairs: u64,
-    pub pair_samples: u64,
-}
-
-impl Work {
-    pub fn of(t: &SceneTensors, social: bool, vehicles: bool) -> Work {
-        let n = t.n() as u64;
-        let partners = if social { n } else { 0 } + if vehicles { t.num_vehicles as u64 } else { 0 };
-        let pairs = n * partners;
-        Work { pedestrians: n, partners, pairs, pair_samples: t.num_samples as u64 * pairs.max(n) }
-    }
-
-    /// What raw tensors of B scenes with N pedestrians, M vehicles and S samples each cost (the Open Inference
-    /// Protocol's `infer`, `v2`): B scenes' pairs, times the samples, as `of` counts them for one scene (every
-    /// vehicle counts, masked or not: the model looks at all M).
-    pub fn of_sizes(b: usize, n: usize, m: usize, s: usize, social: bool, vehicles: bool) -> Work {
-        let (b, n, m, s) = (b as u64, n as u64, m as u64, s as u64);
-        let partners = if social { n } else { 0 } + if vehicles { m } else { 0 };
-        let pedestrians = b.saturating_mul(n);
-        let pairs = pedestrians.saturating_mul(partners);
-        Work { pedestrians, partners, pairs, pair_samples: s.saturating_mul(pairs.max(pedestrians)) }
-    }
-
-    /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which and by how much.
-    pub fn check(&self, model: &str, limits: &Limits) -> Result<(), PredictError> {
-        if self.pairs > limits.max_scene_pairs {
-            return Err(PredictError::TooManyPairs {
-                model: model.to_string(),
-                pairs: self.pairs,
-                limit: limits.max_scene_pairs,
-                pedestrians: self.pedestrians,
-                partners: self.partners,
-            });
-        }
-        if self.pair_samples > limits.max_scene_cost {
-            return Err(PredictError::SceneTooCostly {
-                model: model.to_string(),
-                cost: self.pair_samples,
-                limit: limits.max_scene_cost,
-                units: self.pairs.max(self.pedestrians),
-            });
-        }
-        Ok(())
-    }
-}
-
 /// Every rule on every frame, before any work: a client learns about the first broken rule, wherever it is.
 /// Returns the number of samples asked for.
-fn check_rules(req: &PredictRequest, limits: &Limits) -> Result<u32, PredictError> {
+fn check_rules(req: &PredictRequest, limits: &Limits, checked: Checked) -> Result<u32, PredictError> {
     let num_samples = num_samples(req)?;
     let frames = &req.frames;
     if frames.is_empty() {
@@ -219,7 +147,7 @@ fn check_rules(req: &PredictRequest, limits: &Limits) -> Result<u32, PredictErro
         return Err(PredictError::TooManyFrames { count: frames.len(), limit: limits.max_frames });
     }
     let mut seen: HashSet<&AgentId> = HashSet::new();
-    for (i, frame) in frames.iter().enumerate() {
+    for (i, frame) in frames.iter().enumerate().filter(|_| checked == Checked::No) {
         check_frame(i, frame, i.checked_sub(1).map(|p| frames[p].t), limits, &mut seen)?;
     }
     if let Some(median) = median_interval(frames) {
@@ -653,6 +581,18 @@ mod tests {
     }
 
     #[test]
+    fn frames_checked_one_by_one_give_the_same_tensors_and_the_same_scene_rules() {
+        let scene =
+            crate::synth::scene(&crate::synth::SynthOptions { pedestrians: 5, vehicles: 2, seed: 3, hz: 10.0, history_s: 3.0, t0: 50.0, num_samples: 20 });
+        assert_eq!(validate(&scene, &Limits::DEFAULT).unwrap(), validate_frames(&scene, &Limits::DEFAULT, Checked::EachFrame).unwrap());
+        // The rules on the frames as a whole still hold.
+        let short = PredictRequest { frames: scene.frames[20..].to_vec(), ..scene.clone() };
+        assert_eq!(validate_frames(&short, &Limits::DEFAULT, Checked::EachFrame).unwrap_err().code(), "insufficient_history");
+        let many = Limits { max_frames: 10, ..Limits::DEFAULT };
+        assert_eq!(validate_frames(&scene, &many, Checked::EachFrame).unwrap_err().code(), "too_many_frames");
+    }
+
+    #[test]
     fn long_gaps_break_tracks_instead_of_being_bridged() {
         // pedestrian 5 at t0 − 2.8 and t0 only: one gap of 2.8 s
         let mut req = walking(8, 2.5);
@@ -718,11 +658,11 @@ mod tests {
         }
         let t = validate(&req, &Limits::default()).unwrap();
         // 2 pedestrians, 1 vehicle, 20 samples
-        assert_eq!(Work::of(&t, true, true), Work { pedestrians: 2, partners: 3, pairs: 6, pair_samples: 120 });
-        assert_eq!(Work::of(&t, false, true).pairs, 2);
-        assert_eq!(Work::of(&t, false, false), Work { pedestrians: 2, partners: 0, pairs: 0, pair_samples: 40 });
+        assert_eq!(t.work(true, true), Work { pedestrians: 2, partners: 3, pairs: 6, pair_samples: 120 });
+        assert_eq!(t.work(false, true).pairs, 2);
+        assert_eq!(t.work(false, false), Work { pedestrians: 2, partners: 0, pairs: 0, pair_samples: 40 });
         let l = |max_scene_pairs, max_scene_cost| Limits { max_scene_pairs, max_scene_cost, ..Limits::default() };
-        let w = Work::of(&t, true, true);
+        let w = t.work(true, true);
         assert!(w.check("m", &l(6, 120)).is_ok());
         let e = w.check("m", &l(6, 119)).unwrap_err();
         assert_eq!(e.code(), "scene_too_costly");
@@ -732,7 +672,7 @@ mod tests {
         assert!(e.to_string().contains("6 pairs (2 pedestrians × 3 agents each looks at)"), "{e}");
         // raw tensors of the same sizes cost the same; B scenes cost B times one
         assert_eq!(Work::of_sizes(1, 2, 1, 20, true, true), w);
-        assert_eq!(Work::of_sizes(1, 2, 1, 20, false, false), Work::of(&t, false, false));
+        assert_eq!(Work::of_sizes(1, 2, 1, 20, false, false), t.work(false, false));
         assert_eq!(Work::of_sizes(3, 2, 1, 20, true, true), Work { pedestrians: 6, partners: 3, pairs: 18, pair_samples: 360 });
     }
 }

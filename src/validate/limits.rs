@@ -1,0 +1,95 @@
+//! What a scene may hold (`Limits`, the server's `--max-*` flags) and what it costs a model (`Work`).
+
+use crate::error::PredictError;
+
+#[derive(Debug, Clone)]
+pub struct Limits {
+    pub max_frames: usize,
+    pub max_agents_per_frame: usize,
+    pub max_pedestrians: usize,
+    pub max_vehicles: usize,
+    pub max_batch_scenes: usize,
+    /// Longest interval between two observations of an agent that is bridged by interpolation; at a longer gap
+    /// the track breaks (a pedestrian's earlier observations are not used, a vehicle is masked in the gap).
+    pub max_gap_s: f64,
+    /// Most pairs of agents a model may look at in one scene (`Work::pairs`): what the pairwise models' memory
+    /// grows with (README, "Memory").
+    pub max_scene_pairs: u64,
+    /// Most pair-samples one scene may ask for (`Work::pair_samples`): what the per-sample social models' time and
+    /// memory grow with (social-lstm).
+    pub max_scene_cost: u64,
+}
+
+impl Limits {
+    /// The server's defaults (`pedcast serve --help` shows the same numbers, taken from here).
+    pub const DEFAULT: Limits = Limits {
+        max_frames: 600,
+        max_agents_per_frame: 2000,
+        max_pedestrians: 512,
+        max_vehicles: 512,
+        max_batch_scenes: 64,
+        max_gap_s: 2.0,
+        max_scene_pairs: 262_144,
+        max_scene_cost: 3_000_000,
+    };
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// What a scene costs a model: the agent pairs it looks at (each pedestrian with every pedestrian if it is
+/// social, with every vehicle if it uses vehicles) and those times the samples. Time and memory of the
+/// interaction models grow with these; a model without interactions costs one unit per pedestrian and sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Work {
+    pub pedestrians: u64,
+    /// Agents each pedestrian is paired with.
+    pub partners: u64,
+    pub pairs: u64,
+    pub pair_samples: u64,
+}
+
+impl Work {
+    pub fn of_scene(pedestrians: usize, vehicles: usize, num_samples: u32, social: bool, uses_vehicles: bool) -> Work {
+        let n = pedestrians as u64;
+        let partners = if social { n } else { 0 } + if uses_vehicles { vehicles as u64 } else { 0 };
+        let pairs = n * partners;
+        Work { pedestrians: n, partners, pairs, pair_samples: num_samples as u64 * pairs.max(n) }
+    }
+
+    /// What raw tensors of B scenes with N pedestrians, M vehicles and S samples each cost (the Open Inference
+    /// Protocol's `infer`, `v2`): B scenes' pairs, times the samples, as `of` counts them for one scene (every
+    /// vehicle counts, masked or not: the model looks at all M).
+    pub fn of_sizes(b: usize, n: usize, m: usize, s: usize, social: bool, vehicles: bool) -> Work {
+        let (b, n, m, s) = (b as u64, n as u64, m as u64, s as u64);
+        let partners = if social { n } else { 0 } + if vehicles { m } else { 0 };
+        let pedestrians = b.saturating_mul(n);
+        let pairs = pedestrians.saturating_mul(partners);
+        Work { pedestrians, partners, pairs, pair_samples: s.saturating_mul(pairs.max(pedestrians)) }
+    }
+
+    /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which and by how much.
+    pub fn check(&self, model: &str, limits: &Limits) -> Result<(), PredictError> {
+        if self.pairs > limits.max_scene_pairs {
+            return Err(PredictError::TooManyPairs {
+                model: model.to_string(),
+                pairs: self.pairs,
+                limit: limits.max_scene_pairs,
+                pedestrians: self.pedestrians,
+                partners: self.partners,
+            });
+        }
+        if self.pair_samples > limits.max_scene_cost {
+            return Err(PredictError::SceneTooCostly {
+                model: model.to_string(),
+                cost: self.pair_samples,
+                limit: limits.max_scene_cost,
+                units: self.pairs.max(self.pedestrians),
+            });
+        }
+        Ok(())
+    }
+}
