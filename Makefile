@@ -58,7 +58,7 @@ image: build
 # another rolled: 0 failed requests, 0 lost predictions (docker/deploy-test.py; README, "Deploy"). Needs podman
 # (or docker) with compose, wrk, and root or rootless podman set up.
 deploy-test: image venv-examples venv-deploy
-	$(CARGO) build --example grpc_load
+	$(CARGO) build --example grpc_load --example fleet_session
 	.venv-examples/bin/python docker/deploy-test.py
 
 # podman-compose from PyPI (pinned in docker/requirements.txt): Debian bookworm's 1.0.3 ignores stop_grace_period

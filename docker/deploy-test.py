@@ -17,7 +17,10 @@
    no call before its models are loaded). And from once the killed replica is back (a call in flight at a SIGKILL
    is lost without a retry somewhere) to the end, through the rolls, REST (wrk) and gRPC (grpc_load, 4 clients,
    --retry-for 0) go through nginx: passive, one upstream connection per call, retrying only what it can, with
-   clients that never retry. 0 failed calls there too: a graceful drain loses nothing.
+   clients that never retry. 0 failed calls there too: a graceful drain loses nothing. A simulation's Session
+   (examples/fleet_session, 8 scenes at 10 Hz) runs through HAProxy from the start and another through nginx with
+   the nginx clients: each resumes on another replica when its replica is killed or drained, loses no forecast,
+   and answers exactly what an undisturbed run of the same session (afterwards, all replicas up) answers.
 
 Prints every figure and writes them to target/deploy-test/summary.json. Run from the repository root, with the
 image built (`make image`) and the debug grpc_load example built; the Makefile target does both.
@@ -335,6 +338,7 @@ def compose_stack(body_file):
         summary["lb_answers"] = {f"{b}/{s}": n for (b, s), n in answered(final).items()}
         summary["lb_retries"] = {b: {"retries": int(r["wretr"] or 0), "redispatches": int(r["wredis"] or 0)} for b, r in stack.backend_rows().items() if b.startswith("pedcast")}
         report_loads(results)
+        undisturbed_sessions(stack, results)
     finally:
         try:
             # HAProxy's log line per request (timers, retries, the server that answered), kept for a look afterwards
@@ -392,7 +396,8 @@ def start_loads(stack, body_file):
     fleet = subprocess.Popen(
         [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--ticks", f"{LOAD_S / 0.4:.0f}", "--tick-every", "0.4", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return {"thread": thread, "loads": loads, "grpc_load": unary, "fleet_sim": fleet, "started_at": time.monotonic()}
+    session = fleet_session(stack.grpc, SESSION_TICKS_LB, "session-lb")
+    return {"thread": thread, "loads": loads, "grpc_load": unary, "fleet_sim": fleet, "fleet_session": session, "started_at": time.monotonic()}
 
 
 def roll(stack, times):
@@ -416,7 +421,42 @@ def start_nginx_clients(stack, seconds, body_file):
     """REST (wrk) and gRPC (grpc_load, --retry-for 0) through nginx, for `seconds`: clients that never retry."""
     out = {}
     thread = wrk_in_thread(f"http://127.0.0.1:{stack.nginx_rest}", seconds, 4, body_file, out, "rest_nginx")
-    return {"nginx_thread": thread, "nginx_loads": out, "grpc_load_no_retry_nginx": grpc_load(stack.nginx_grpc, seconds, 4, "--retry-for", "0")}
+    session = fleet_session(stack.nginx_grpc, session_ticks_nginx(seconds), "session-nginx")
+    return {"nginx_thread": thread, "nginx_loads": out, "grpc_load_no_retry_nginx": grpc_load(stack.nginx_grpc, seconds, 4, "--retry-for", "0"), "fleet_session_nginx": session}
+
+
+# examples/fleet_session: SESSION_SCENES scenes at 10 Hz in one Session, a forecast per scene every 0.4 s, resumed on
+# another replica whenever its stream breaks (a SIGKILL, a roll's drain).
+SESSION_SCENES = 8
+SESSION_TICKS_LB = int((LOAD_S - 3) * 10)
+
+
+def session_ticks_nginx(seconds):
+    return int((seconds - 2) * 10)
+
+
+def fleet_session(port, ticks, name, paced=True):
+    """A simulation's session through the load balancer at `port`, its forecasts' digests in OUT/name.digests."""
+    cmd = [os.path.join(ROOT, "target/debug/examples/fleet_session"), "--addr", f"http://127.0.0.1:{port}", "--scenes", str(SESSION_SCENES),
+           "--pedestrians", "6", "--vehicles", "3", "--ticks", str(ticks), "--seed", str(SEED), "--digests", os.path.join(OUT, f"{name}.digests")]
+    return subprocess.Popen(cmd + (["--pace"] if paced else []), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def undisturbed_sessions(stack, results):
+    """Each session load again, unpaced, through HAProxy with every replica up: the same forecasts, the same bytes."""
+    for key, name, ticks in (("fleet_session", "session-lb", SESSION_TICKS_LB), ("fleet_session_nginx", "session-nginx", results["fleet_session_nginx"].get("ticks"))):
+        if not ticks:
+            continue
+        calm_run = fleet_session(stack.grpc, ticks, f"{name}-undisturbed", paced=False)
+        _, err = calm_run.communicate(timeout=300)
+        if not check(calm_run.returncode == 0, f"{key}: the undisturbed run ended 0 ({err[-500:]})"):
+            continue
+        with open(os.path.join(OUT, f"{name}.digests")) as a, open(os.path.join(OUT, f"{name}-undisturbed.digests")) as b:
+            disturbed, calm = a.read(), b.read()
+        r = results[key]
+        check(r.get("resumes", 0) >= 1, f"{key}: its session was broken and resumed ({r.get('resumes')} resumes)")
+        check(disturbed == calm and r.get("forecasts", 0) > 0,
+              f"{key}: its {r.get('forecasts')} forecasts are those of an undisturbed run ({len(calm.splitlines())} digests compared)")
 
 
 def start_plain_client(stack, seconds):
@@ -440,7 +480,7 @@ def finish_loads(started):
     return results
 
 
-GRPC_LOADS = ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim", "grpc_load_no_retry_nginx")
+GRPC_LOADS = ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim", "grpc_load_no_retry_nginx", "fleet_session", "fleet_session_nginx")
 
 
 def report_loads(results):
@@ -456,8 +496,8 @@ def report_loads(results):
         check(nginx["requests"] > 0 and nginx["non_2xx"] == 0 and sum(nginx["errors"].values()) == 0, f"0 failed REST requests through nginx across {ROLLS} rolls")
     for key in GRPC_LOADS:
         r = results[key]
-        log(f"{key}: {json.dumps({k: r.get(k) for k in ('ok', 'answers', 'requests', 'errors', 'lost', 'lost_because', 'retries', 'reconnects', 'p99_ms', 'exit_status', 'stderr') if r.get(k) not in (None, [])})}")
-        check(r.get("exit_status") == 0 and r.get("lost") == 0 and not r.get("errors"), f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')})")
+        log(f"{key}: {json.dumps({k: r.get(k) for k in ('ok', 'answers', 'requests', 'forecasts', 'errors', 'lost', 'lost_because', 'retries', 'reconnects', 'resumes', 'p99_ms', 'exit_status', 'stderr') if r.get(k) not in (None, [])})}")
+        check(r.get("exit_status") == 0 and r.get("lost") == 0 and not r.get("errors"), f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')}, resumes {r.get('resumes')})")
 
 
 def main():

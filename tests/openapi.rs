@@ -46,7 +46,7 @@ fn every_error_code_of_the_core_is_in_the_error_schema() {
 }
 
 /// Each code is documented under exactly one status (the one `http::status_of` gives its kind; tests that expect a
-/// code check it through `common::assert_error`), but 405's, which no operation lists.
+/// code check it through `common::assert_error`), but 405's, which no operation lists, and the Session RPC's.
 #[test]
 fn every_error_code_is_documented_under_one_status() {
     let doc = common::openapi();
@@ -61,6 +61,8 @@ fn every_error_code_is_documented_under_one_status() {
         listed.extend(common::documented_codes(status).unwrap_or_else(|| panic!("no codes documented for {status}")));
     }
     listed.push("method_not_allowed".to_string());
+    // The gRPC Session's own codes (the schema's description says so): no REST route answers them.
+    listed.extend(["session_protocol", "too_many_session_scenes", "session_memory_exceeded", "session_expired", "session_idle"].map(String::from));
     let mut sorted = listed.clone();
     sorted.sort();
     sorted.dedup();
