@@ -472,14 +472,14 @@ components:
           type: [integer, 'null']
           minimum: 1
           maximum: 6
-          description: 'at most this many modes per pedestrian, and at most num_samples (422 invalid_output at output.modes otherwise): the samples reduced by non-maximum suppression on their endpoints (1.5 m), each with a probability: its share of the samples at the model''s temperature (mode_temperature of GET /v1/models), the modes'' summing to 1'
+          description: 'at most this many modes per pedestrian, and at most num_samples (422 invalid_output at output.modes otherwise): the samples reduced by non-maximum suppression on their endpoints (1.5 m), each with a probability made from its share of the samples by the model''s calibration (mode_temperature and mode_distance_weight of GET /v1/models), the modes'' summing to 1, most probable first'
         gaussian: { type: [boolean, 'null'], default: false, description: 'a Gaussian per future step: mean, covariance and 90% ellipse' }
     Mode:
       type: object
       additionalProperties: false
       required: [probability, trajectory, samples]
       properties:
-        probability: { type: number, minimum: 0, maximum: 1, description: 'share^(1/T) normalized, T the model''s mode_temperature; the modes of a pedestrian sum to 1' }
+        probability: { type: number, minimum: 0, maximum: 1, description: 'from the mode''s share of the samples as the model''s mode_temperature says; the modes of a pedestrian sum to 1' }
         trajectory: { $ref: '#/components/schemas/Trajectory' }
         samples:
           type: array
@@ -605,7 +605,7 @@ components:
     ModelInfo:
       type: object
       additionalProperties: false
-      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature]
+      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight]
       properties:
         name: { type: string }
         version: { type: string, pattern: '^[0-9a-f]{12}$', description: 'first 12 hex digits of the file sha256' }
@@ -619,7 +619,8 @@ components:
         trained_on: { type: string }
         noise_dim: { type: integer, minimum: 1 }
         use_for: { type: string, description: 'what to use the model for (models/MODELS.md, "Which model for what"); absent when the file does not say' }
-        mode_temperature: { type: number, exclusiveMinimum: 0, description: 'the temperature of its modes'' probabilities (output.modes): the samples'' shares to the power 1/T, normalized; fitted on DUT select (models/MODELS.md, "Modes"); 1 = the shares' }
+        mode_temperature: { type: number, exclusiveMinimum: 0, description: 'T of its modes'' probabilities (output.modes), the softmax of ln(share) / T + w · ln(1 + d): share the samples'' share of the mode, d the distance (m) from its endpoint to that of the mode of the largest share; T and w fitted on DUT select (models/MODELS.md, "Modes"); T = 1 and w = 0 give the shares' }
+        mode_distance_weight: { type: number, minimum: -10, maximum: 10, description: 'w of the modes'' probabilities (mode_temperature says how); 0 when the file sets none' }
     ModelList:
       type: object
       additionalProperties: false

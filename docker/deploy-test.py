@@ -451,6 +451,8 @@ def undisturbed_sessions(stack, results):
         _, err = calm_run.communicate(timeout=300)
         if not check(calm_run.returncode == 0, f"{key}: the undisturbed run ended 0 ({err[-500:]})"):
             continue
+        if not os.path.exists(os.path.join(OUT, f"{name}.digests")):
+            continue  # the client failed, and said so above
         with open(os.path.join(OUT, f"{name}.digests")) as a, open(os.path.join(OUT, f"{name}-undisturbed.digests")) as b:
             disturbed, calm = a.read(), b.read()
         r = results[key]

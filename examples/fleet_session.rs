@@ -303,10 +303,22 @@ async fn run_session(o: &Opts, sim: &Sim, report: &mut Report) -> Result<(), Str
     Ok(())
 }
 
-/// A session ends in a way a client resumes from: the transport broke, the server drains or the session reached
-/// its lifetime or idle timeout.
+/// A session ends in a way a client resumes from: anything but the server refusing the session itself (bad
+/// options, no such model, no key). A break is not always a clean status: a balancer whose upstream vanished can
+/// end the stream without trailers (UNKNOWN, "missing grpc-status trailer"). Resuming never does harm: the answers
+/// are the same, and one already had is counted as a duplicate and ignored.
 fn resumable(status: &tonic::Status) -> bool {
-    retryable(status) || status.code() == Code::DeadlineExceeded || status.code() == Code::Unavailable
+    retryable(status)
+        || !matches!(
+            status.code(),
+            Code::InvalidArgument
+                | Code::NotFound
+                | Code::Unauthenticated
+                | Code::PermissionDenied
+                | Code::Unimplemented
+                | Code::OutOfRange
+                | Code::FailedPrecondition
+        )
 }
 
 /// Each scene's roster in the current session (`CompactFrame`): agent id → index. A new session starts empty.

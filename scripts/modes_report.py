@@ -5,13 +5,13 @@
 2. Every shipped model on DUT val with the served reduction: minADE_6, minFDE_6, miss rate and brier-minFDE_6,
    beside best-of-20 ADE and FDE (what the reduction to 6 modes costs); and the calibration of its probabilities
    (the expected calibration error over 10 bins of the event "this mode ends closest"), raw shares against the
-   model's temperature.
+   model's calibration (its temperature T and distance weight w: src/modes.rs, `calibrated`).
 
     python3 scripts/modes_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
     python3 scripts/modes_report.py --fit
 
---fit fits each model's temperature on DUT select instead (the grid value of lowest log loss of the mode that ends
-closest) into training/pedcast_train/mode_temperatures.json; `python -m pedcast_train.temperatures --models
+--fit fits each model's T and w on DUT select instead (the grid point of lowest log loss of the mode that ends
+closest) into training/pedcast_train/mode_calibration.json; `python -m pedcast_train.temperatures --models
 ../models` (from training/) then writes them into the files. With --write, the tables replace the block between
 `<!-- BEGIN GENERATED: modes -->` and `<!-- END GENERATED: modes -->`, under the exact command that made them.
 Progress goes to stderr.
@@ -29,17 +29,21 @@ VAL = "intersection_07,intersection_10,roundabout_02"
 SELECT = "intersection_06,intersection_11,roundabout_11"
 CANDIDATES = ["kmeans", "nms:0.5", "nms:1", "nms:1.25", "nms:1.5", "nms:1.75", "nms:2", "nms:2.5", "nms:3"]
 SERVED = "nms:1.5"
-GRID = [round(0.5 + 0.05 * i, 2) for i in range(31)]  # 0.5 .. 2.0
+GRID = [round(0.5 + 0.05 * i, 2) for i in range(51)]  # T: 0.5 .. 3.0
+WEIGHTS = [round(-1.0 + 0.05 * i, 2) for i in range(25)]  # w: -1.0 .. 0.2
 BEGIN, END = "<!-- BEGIN GENERATED: modes -->", "<!-- END GENERATED: modes -->"
 
 
-def evaluate(binary: str, data: str, files: str, model: str | None, reduction: str, temperatures: list[float] | None = None) -> dict:
+def evaluate(binary: str, data: str, files: str, model: str | None, reduction: str, temperatures: list[float] | None = None,
+             weights: list[float] | None = None) -> dict:
     cmd = [binary, "eval", "--format", "dut", "--data", data, "--files", files, "--modes", "6", "--reduction", reduction]
     cmd += ["--models-dir", str(ROOT / "models")]
     if model:
         cmd += ["--model", model]
     if temperatures:
         cmd += ["--temperatures", ",".join(str(t) for t in temperatures)]
+    if weights:
+        cmd += ["--distance-weights", ",".join(str(w) for w in weights)]
     started = time.monotonic()
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     report = json.loads(out.strip().splitlines()[-1])
@@ -56,12 +60,13 @@ def models(binary: str) -> list[str]:
 def fit(args: argparse.Namespace) -> int:
     fitted = {}
     for model in models(args.bin):
-        rows = evaluate(args.bin, args.data, SELECT, model, SERVED, GRID)["modes"]["calibration"][1:]
-        best = min(rows, key=lambda c: (round(c["nll"], 6), abs(c["temperature"] - 1.0)))
-        at_one = next(c["nll"] for c in rows if c["temperature"] == 1.0)
-        fitted[model] = best["temperature"]
-        print(f"{model}: T = {best['temperature']:g} (log loss {best['nll']:.4f}; at T = 1 {at_one:.4f})", file=sys.stderr)
-    out = ROOT / "training/pedcast_train/mode_temperatures.json"
+        rows = evaluate(args.bin, args.data, SELECT, model, SERVED, GRID, WEIGHTS)["modes"]["calibration"][1:]
+        # Ties (a model with one mode per pedestrian scores alike everywhere) go to the raw shares.
+        best = min(rows, key=lambda c: (round(c["nll"], 6), abs(c["temperature"] - 1.0) + abs(c["distance_weight"])))
+        raw = next(c["nll"] for c in rows if c["temperature"] == 1.0 and c["distance_weight"] == 0.0)
+        fitted[model] = {"temperature": best["temperature"], "distance_weight": best["distance_weight"]}
+        print(f"{model}: T = {best['temperature']:g}, w = {best['distance_weight']:g} (log loss {best['nll']:.4f}; raw {raw:.4f})", file=sys.stderr)
+    out = ROOT / "training/pedcast_train/mode_calibration.json"
     out.write_text(json.dumps(fitted, indent=2, sort_keys=True) + "\n")
     print(f"wrote {out.relative_to(ROOT)}", file=sys.stderr)
     return 0
@@ -85,11 +90,12 @@ def report(args: argparse.Namespace) -> int:
         lines.append(f"| `{name}`{mark} | {m['modes_per_pedestrian']:.2f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['miss_rate']:.3f} | {m['brier_min_fde']:.3f} |")
     lines += [
         "",
-        "Every shipped model on DUT val with the served reduction, its probabilities at its temperature T (fitted on DUT"
-        + ' select); ECE: the expected calibration error over 10 equal-width bins of the event "this mode ends closest":',
+        "Every shipped model on DUT val with the served reduction, its probabilities by its calibration (T and w, fitted on"
+        + ' DUT select); ECE: the expected calibration error over 10 equal-width bins of the event "this mode ends closest";'
+        + " log loss: the mean negative log probability of that mode:",
         "",
-        "| model | best-of-20 ADE / FDE | minADE_6 | minFDE_6 | minFDE_6 / best-of-20 FDE | miss rate (> 2 m) | brier-minFDE_6 | modes per pedestrian | T | ECE, raw shares | ECE at T |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| model | best-of-20 ADE / FDE | minADE_6 | minFDE_6 | minFDE_6 / best-of-20 FDE | miss rate (> 2 m) | brier-minFDE_6 | modes per pedestrian | T | w | ECE, raw shares | ECE, calibrated | log loss, raw | log loss, calibrated |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     served = CANDIDATES[choice.index(best)]
     print(f"every model on DUT val with {served}:", file=sys.stderr)
@@ -99,7 +105,8 @@ def report(args: argparse.Namespace) -> int:
         at_t, raw = m["calibration"][0], m["calibration"][1]
         lines.append(
             f"| `{model}` | {r['ade']:.3f} / {r['fde']:.3f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['min_fde'] / r['fde']:.2f}× | {m['miss_rate']:.3f}"
-            + f" | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} | {m['temperature']:g} | {raw['ece']:.4f} | {at_t['ece']:.4f} |"
+            + f" | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} | {m['temperature']:g} | {m['distance_weight']:g} | {raw['ece']:.4f} | {at_t['ece']:.4f}"
+            + f" | {raw['nll']:.4f} | {at_t['nll']:.4f} |"
         )
     table = "\n".join(lines)
     print(table)

@@ -165,12 +165,13 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
     let windows = eval::load(args.format.into(), &files)?;
     let predictor = offline_predictor(&args.runtime, args.model.as_deref())?;
     let model = predictor.registry().resolve(args.model.as_deref())?.info().name.clone();
-    let temperature = predictor.registry().resolve(Some(&model))?.info().mode_temperature;
-    let modes = args.modes.map(|k| eval::ModesScored {
-        k: k as usize,
-        how: args.reduction.0,
-        temperatures: std::iter::once(temperature).chain(args.temperatures.iter().copied()).collect(),
-    });
+    let own = predictor.registry().resolve(Some(&model))?.info().mode_calibration();
+    let weights = if args.distance_weights.is_empty() { vec![0.0] } else { args.distance_weights.clone() };
+    let grid = args
+        .temperatures
+        .iter()
+        .flat_map(|&temperature| weights.iter().map(move |&distance_weight| crate::modes::ModeCalibration { temperature, distance_weight }));
+    let modes = args.modes.map(|k| eval::ModesScored { k: k as usize, how: args.reduction.0, calibrations: std::iter::once(own).chain(grid).collect() });
     let totals = eval::evaluate(&predictor, &windows, Some(&model), args.samples, args.seed, &modes, args.runtime.pool_size())?;
     let report = eval::EvalReport {
         model,

@@ -139,13 +139,38 @@ fn endpoint_nms(samples: &[Track], k: usize, radius_m: f64) -> Vec<Mode> {
     modes_of(samples, &assignment, chosen.len(), |c, _| samples[chosen[c]])
 }
 
-/// Probabilities from the modes' shares of the samples, at temperature `t`: share^(1/t), normalized. t = 1 gives
-/// the shares; t < 1 sharpens them (the likeliest mode gains), t > 1 flattens them.
-pub fn calibrated(shares: &[f64], t: f64) -> Vec<f64> {
-    if (t - 1.0).abs() < 1e-12 {
-        return shares.to_vec();
+/// How a model's modes become probabilities (`pedcast.mode_temperature` T and `pedcast.mode_distance_weight` w in
+/// its file, fitted on DUT select: models/MODELS.md, "Modes").
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ModeCalibration {
+    pub temperature: f64,
+    pub distance_weight: f64,
+}
+
+impl ModeCalibration {
+    /// The samples' shares as they are.
+    pub const RAW: ModeCalibration = ModeCalibration { temperature: 1.0, distance_weight: 0.0 };
+}
+
+/// Probabilities of `modes` (as `reduce` orders them, the largest share first): the softmax of
+/// ln(share) / T + w · ln(1 + d), d the distance in metres from the mode's endpoint to the first mode's. T = 1 and
+/// w = 0 give the shares; T < 1 sharpens them, T > 1 flattens them, and w < 0 makes a mode that ends far from the
+/// likeliest one less likely than its share says.
+pub fn calibrated(modes: &[Mode], c: ModeCalibration) -> Vec<f64> {
+    if c == ModeCalibration::RAW {
+        return modes.iter().map(|m| m.probability).collect();
     }
-    let powered: Vec<f64> = shares.iter().map(|s| s.powf(1.0 / t)).collect();
+    let Some(first) = modes.first().map(|m| m.trajectory[PRED_LEN - 1]) else { return Vec::new() };
+    let logits: Vec<f64> = modes
+        .iter()
+        .map(|m| {
+            let end = m.trajectory[PRED_LEN - 1];
+            let d = ((end[0] - first[0]).powi(2) + (end[1] - first[1]).powi(2)).sqrt();
+            m.probability.ln() / c.temperature + c.distance_weight * d.ln_1p()
+        })
+        .collect();
+    let top = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let powered: Vec<f64> = logits.iter().map(|l| (l - top).exp()).collect();
     let total: f64 = powered.iter().sum();
     powered.iter().map(|p| p / total).collect()
 }
@@ -340,14 +365,24 @@ mod tests {
     }
 
     #[test]
-    fn a_temperature_sharpens_or_flattens_the_shares_and_calibration_error_is_binned() {
-        let shares = [0.5, 0.3, 0.2];
-        assert_eq!(calibrated(&shares, 1.0), shares.to_vec());
-        let sharp = calibrated(&shares, 0.5);
+    fn a_temperature_sharpens_or_flattens_the_shares_a_distance_weight_discounts_far_modes_and_calibration_error_is_binned() {
+        // Three modes of 0.5, 0.3, 0.2 ending 0, 3 and e − 1 m from the first mode's endpoint.
+        let modes: Vec<Mode> = [(0.5, 0.0), (0.3, 3.0), (0.2, std::f64::consts::E - 1.0)]
+            .iter()
+            .map(|&(p, x)| Mode { probability: p, trajectory: [[x, 0.0]; PRED_LEN], samples: vec![] })
+            .collect();
+        let at = |temperature, distance_weight| calibrated(&modes, ModeCalibration { temperature, distance_weight });
+        assert_eq!(at(1.0, 0.0), vec![0.5, 0.3, 0.2]);
+        let sharp = at(0.5, 0.0);
         let want = [0.25 / 0.38, 0.09 / 0.38, 0.04 / 0.38];
         assert!(sharp.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{sharp:?}");
-        let flat = calibrated(&shares, 2.0);
+        let flat = at(2.0, 0.0);
         assert!(flat[0] < 0.5 && flat[2] > 0.2 && (flat.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{flat:?}");
+        // w = −1: shares divided by 1 + d (1, 4, e), normalized.
+        let far = at(1.0, -1.0);
+        let total = 0.5 + 0.3 / 4.0 + 0.2 / std::f64::consts::E;
+        let want = [0.5 / total, 0.075 / total, 0.2 / std::f64::consts::E / total];
+        assert!(far.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{far:?}");
         // Two pedestrians, 0.7 / 0.3 each, the likelier mode closest once: 0.7 said, 0.5 seen, in both bins.
         let mut c = Calibration::default();
         c.add(&[0.7, 0.3], 0);

@@ -37,9 +37,11 @@ mod in_process {
         assert_eq!(status, 200, "{full}");
         assert_schema(&full, "Forecast");
         assert_eq!(full["stochastic"], true);
-        // The probabilities: the modes' shares of the samples at the model's temperature.
+        // The probabilities: the modes' shares of the samples, calibrated as the model says (the documented softmax).
         let (_, info, _) = get(&server.url("/v1/models/si-pvi-conv-vel-latent"));
-        let temperature = serde_json::from_str::<Value>(&info).unwrap()["mode_temperature"].as_f64().unwrap();
+        let info: Value = serde_json::from_str(&info).unwrap();
+        let (temperature, weight) = (info["mode_temperature"].as_f64().unwrap(), info["mode_distance_weight"].as_f64().unwrap());
+        assert!(weight < 0.0, "the default model's fit discounts far modes: {info}");
         for p in full["pedestrians"].as_array().unwrap() {
             let samples: Vec<Vec<[f64; 2]>> = p["samples"].as_array().unwrap().iter().map(points).collect();
             let modes = p["modes"].as_array().unwrap();
@@ -48,12 +50,20 @@ mod in_process {
             assert!((total - 1.0).abs() < 1e-6, "probabilities sum to {total}");
             // Every sample stands in exactly one mode, whose probability is its share at the temperature.
             let shares: Vec<f64> = modes.iter().map(|m| m["samples"].as_array().unwrap().len() as f64 / 20.0).collect();
-            let total: f64 = shares.iter().map(|s| s.powf(1.0 / temperature)).sum();
+            // d: from the endpoint of the mode of the largest share (of equals, the one holding the lowest sample).
+            let first_sample = |m: &Value| m["samples"][0].as_u64().unwrap();
+            let top = (0..modes.len()).min_by_key(|&i| ((-(shares[i] * 20.0)) as i64, first_sample(&modes[i]))).unwrap();
+            let end = |m: &Value| points(&m["trajectory"])[11];
+            let logit = |i: usize| {
+                let (a, b) = (end(&modes[i]), end(&modes[top]));
+                shares[i].ln() / temperature + weight * ((a[0] - b[0]).hypot(a[1] - b[1])).ln_1p()
+            };
+            let total: f64 = (0..modes.len()).map(|i| logit(i).exp()).sum();
             let mut members: Vec<u64> = Vec::new();
             for (i, m) in modes.iter().enumerate() {
                 let idx: Vec<u64> = m["samples"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
-                let want = shares[i].powf(1.0 / temperature) / total;
-                assert!((m["probability"].as_f64().unwrap() - want).abs() < 1e-8, "{} vs {want} at T {temperature}", m["probability"]);
+                let want = logit(i).exp() / total;
+                assert!((m["probability"].as_f64().unwrap() - want).abs() < 1e-6, "{} vs {want} at T {temperature}, w {weight}", m["probability"]);
                 if i > 0 {
                     assert!(m["probability"].as_f64() <= modes[i - 1]["probability"].as_f64(), "most probable first");
                 }

@@ -712,7 +712,7 @@ mod in_process {
                 file.file_descriptor_proto.iter().map(|b| prost_types::FileDescriptorProto::decode(b.as_slice()).unwrap()).collect();
             let proto = files.iter().find(|f| f.package() == "pedcast.v1").expect("pedcast.v1 file");
             let methods: Vec<&str> = proto.service[0].method.iter().map(|m| m.name()).collect();
-            assert_eq!(methods, ["Predict", "PredictStream", "ListModels"]);
+            assert_eq!(methods, ["Predict", "PredictStream", "ListModels", "Session"]);
             assert!(proto.dependency.iter().any(|d| d == "google/rpc/status.proto"));
 
             // v1alpha, for older tools

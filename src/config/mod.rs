@@ -1,13 +1,13 @@
 //! Command line and environment: every flag can also be set as `PEDCAST_<FLAG>` (e.g. `PEDCAST_HTTP_ADDR`).
 
+mod eval_args;
+mod runtime;
 mod sessions;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 
-use crate::engine::models::RuntimeOptions;
-use crate::eval;
 use crate::grpc::GrpcConfig;
 use crate::predict::batch::BatchConfig;
 use crate::predict::PredictorConfig;
@@ -15,6 +15,8 @@ use crate::serve::admission::ReceiveRules;
 use crate::serve::conn::ConnConfig;
 pub use crate::serve::telemetry::LogFormat;
 use crate::validate::Limits;
+pub use eval_args::{DataFormat, EvalArgs, ReductionArg};
+pub use runtime::RuntimeArgs;
 
 #[derive(Debug, Parser)]
 #[command(name = "pedcast", version, about = "Pedestrian trajectory forecasts from ONNX models, over HTTP and gRPC or offline")]
@@ -48,44 +50,6 @@ pub enum Command {
     /// Ask a running server whether it is ready (GET /readyz): exit status 0 if it answers 200, else 1. The
     /// container image's HEALTHCHECK.
     Probe(ProbeArgs),
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct RuntimeArgs {
-    /// Folder whose `*.onnx` files are the models (not its subfolders).
-    #[arg(long, env = "PEDCAST_MODELS_DIR", default_value = "models")]
-    pub models_dir: PathBuf,
-    /// The ONNX Runtime library (libonnxruntime.so of the version in scripts/ort-version); else ORT_DYLIB_PATH,
-    /// else .ort/ (see scripts/fetch-ort.sh).
-    #[arg(long, env = "PEDCAST_ORT_LIB")]
-    pub ort_lib: Option<PathBuf>,
-    /// Model for requests that name none [default: si-pvi-conv-vel-latent (the rule of models/MODELS.md), else the
-    /// first model by name].
-    #[arg(long, env = "PEDCAST_DEFAULT_MODEL")]
-    pub default_model: Option<String>,
-    /// ONNX Runtime sessions per model, which is also how many inferences run at once [default: cores].
-    #[arg(long, env = "PEDCAST_POOL_SIZE")]
-    pub pool_size: Option<usize>,
-    /// Log and leave out model files that break the contract instead of refusing to start.
-    #[arg(long, env = "PEDCAST_SKIP_INVALID_MODELS")]
-    pub skip_invalid_models: bool,
-}
-
-impl RuntimeArgs {
-    pub fn pool_size(&self) -> usize {
-        self.pool_size.unwrap_or_else(PredictorConfig::default_concurrency).max(1)
-    }
-
-    pub fn runtime_options(&self) -> RuntimeOptions {
-        RuntimeOptions {
-            models_dir: self.models_dir.clone(),
-            ort_lib: self.ort_lib.clone(),
-            pool_size: self.pool_size(),
-            parallel_threads: 1,
-            default_model: self.default_model.clone(),
-            skip_invalid_models: self.skip_invalid_models,
-        }
-    }
 }
 
 #[derive(Debug, Clone, Args)]
@@ -364,86 +328,4 @@ pub struct SynthArgs {
     /// Write here instead of stdout.
     #[arg(long, short)]
     pub out: Option<PathBuf>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum DataFormat {
-    /// Tab-separated `frame ped_id x y`, frames stepping by 10 = 0.4 s; every *.txt of DIR.
-    EthUcy,
-    /// CSV `frame_id,agent_id,x,y,type_id` at 10 Hz (type 0 pedestrian, 1 vehicle); every *.txt/*.csv of DIR.
-    Dut,
-}
-
-impl From<DataFormat> for eval::DataFormat {
-    fn from(f: DataFormat) -> Self {
-        match f {
-            DataFormat::EthUcy => eval::DataFormat::EthUcy,
-            DataFormat::Dut => eval::DataFormat::Dut,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct EvalArgs {
-    /// How the data files are written.
-    #[arg(long, value_enum)]
-    pub format: DataFormat,
-    /// A folder of data files, or one file.
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Only files whose stem is in this comma-separated list (e.g. the DUT val clips).
-    #[arg(long, value_delimiter = ',')]
-    pub files: Vec<String>,
-    /// Model to evaluate (a file stem of --models-dir) [default: the one `serve` makes the default].
-    #[arg(long)]
-    pub model: Option<String>,
-    /// Samples drawn per pedestrian, the N of best-of-N ADE/FDE (1..=100).
-    #[arg(long, default_value_t = 20)]
-    pub samples: i64,
-    /// Seed of the noise: window i draws from seed + i, so the same flags give the same numbers.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Also reduce each pedestrian's samples to at most this many modes (1..=6) and score them: minADE_K,
-    /// minFDE_K, miss rate and brier-minFDE_K, Argoverse 2's definitions.
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=crate::modes::MAX_MODES as i64))]
-    pub modes: Option<u8>,
-    /// How samples become modes: `nms:RADIUS_M` (endpoint non-maximum suppression) or `kmeans`; the default is
-    /// what the service answers with.
-    #[arg(long, default_value_t = ReductionArg(crate::modes::SERVED))]
-    pub reduction: ReductionArg,
-    /// With --modes, also score the modes' probabilities at these temperatures (comma-separated; 1 = the raw
-    /// shares): their calibration error and log loss, for fitting `pedcast.mode_temperature`.
-    #[arg(long, value_delimiter = ',')]
-    pub temperatures: Vec<f64>,
-    #[command(flatten)]
-    pub runtime: RuntimeArgs,
-}
-
-/// `--reduction`, parsed.
-#[derive(Debug, Clone, Copy)]
-pub struct ReductionArg(pub crate::modes::Reduction);
-
-impl std::fmt::Display for ReductionArg {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self.0 {
-            crate::modes::Reduction::KMeans => f.write_str("kmeans"),
-            crate::modes::Reduction::EndpointNms { radius_m } => write!(f, "nms:{radius_m}"),
-        }
-    }
-}
-
-impl std::str::FromStr for ReductionArg {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        use crate::modes::Reduction;
-        match s.split_once(':') {
-            None if s == "kmeans" => Ok(ReductionArg(Reduction::KMeans)),
-            Some(("nms", r)) => match r.parse::<f64>() {
-                Ok(radius_m) if radius_m > 0.0 && radius_m.is_finite() => Ok(ReductionArg(Reduction::EndpointNms { radius_m })),
-                _ => Err(format!("nms:{r}: the radius must be a positive number of metres")),
-            },
-            _ => Err(format!("{s:?}: expected kmeans or nms:RADIUS_M")),
-        }
-    }
 }

@@ -33,10 +33,17 @@ pub struct ModelInfo {
     /// What to use the model for (`pedcast.use_for`, optional): models/MODELS.md's "Which model for what".
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub use_for: Option<String>,
-    /// The temperature of its modes' probabilities (`pedcast.mode_temperature`, 1 when absent): the answer's
-    /// probabilities are the samples' shares to the power 1/T, normalized (`modes::calibrated`), T fitted on DUT
-    /// select (models/MODELS.md, "Modes").
+    /// How its modes' probabilities are made (`modes::calibrated`, fitted on DUT select: models/MODELS.md,
+    /// "Modes"): the temperature T of the shares (`pedcast.mode_temperature`, 1 when absent) and the weight w of
+    /// each mode's distance from the likeliest (`pedcast.mode_distance_weight`, 0 when absent).
     pub mode_temperature: f64,
+    pub mode_distance_weight: f64,
+}
+
+impl ModelInfo {
+    pub fn mode_calibration(&self) -> crate::modes::ModeCalibration {
+        crate::modes::ModeCalibration { temperature: self.mode_temperature, distance_weight: self.mode_distance_weight }
+    }
 }
 
 /// Contract inputs for B scenes of N pedestrians, M vehicles and S samples, row-major.

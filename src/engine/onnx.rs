@@ -397,6 +397,13 @@ fn check_contract(session: &Session, stem: &str, version: String) -> Result<Mode
                 _ => return Err(format!("metadata pedcast.mode_temperature is {t:?}, not a positive number")),
             },
         },
+        mode_distance_weight: match meta.custom("pedcast.mode_distance_weight") {
+            None => 0.0,
+            Some(w) => match w.parse::<f64>() {
+                Ok(w) if w.is_finite() && w.abs() <= 10.0 => w,
+                _ => return Err(format!("metadata pedcast.mode_distance_weight is {w:?}, not a number within ±10")),
+            },
+        },
     })
 }
 

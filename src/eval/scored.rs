@@ -1,20 +1,20 @@
 //! `pedcast eval --modes K`: each pedestrian's samples reduced to at most K modes (`modes::reduce`), scored as
-//! Argoverse 2 scores them (`modes::score`), and their probabilities' calibration at the model's temperature and
-//! at others (`--temperatures`), for fitting it.
+//! Argoverse 2 scores them (`modes::score`), and their probabilities' calibration as the model makes them and as
+//! others would (`--temperatures` × `--distance-weights`), for fitting it.
 
 use serde::Serialize;
 
 use crate::contract::PRED_LEN;
-use crate::modes::{self, Reduction};
+use crate::modes::{self, ModeCalibration, Reduction};
 use crate::scene::Track;
 
-/// What to score besides the samples: their reduction to at most K modes, with probabilities at each of
-/// `temperatures` (the first, the model's own, is what the brier-minFDE uses).
+/// What to score besides the samples: their reduction to at most K modes, with probabilities by each of
+/// `calibrations` (the first, the model's own, is what the brier-minFDE uses).
 #[derive(Debug, Clone)]
 pub struct ModesScored {
     pub k: usize,
     pub how: Reduction,
-    pub temperatures: Vec<f64>,
+    pub calibrations: Vec<ModeCalibration>,
 }
 
 pub type ModesToScore = Option<ModesScored>;
@@ -37,9 +37,8 @@ impl ModesTotals {
     pub fn score(&mut self, samples: &[Track], truth: &[[f64; 2]], scored: &ModesScored) {
         let reduced = modes::reduce(samples, scored.k, scored.how);
         let trajectories: Vec<Track> = reduced.iter().map(|m| m.trajectory).collect();
-        let shares: Vec<f64> = reduced.iter().map(|m| m.probability).collect();
         let truth: Track = std::array::from_fn(|k| truth[k.min(PRED_LEN - 1)]);
-        let at: Vec<Vec<f64>> = scored.temperatures.iter().map(|&t| modes::calibrated(&shares, t)).collect();
+        let at: Vec<Vec<f64>> = scored.calibrations.iter().map(|&c| modes::calibrated(&reduced, c)).collect();
         let s = modes::score(&trajectories, &at[0], &truth);
         self.calibration.resize(at.len(), modes::Calibration::default());
         for (c, probabilities) in self.calibration.iter_mut().zip(&at) {
@@ -78,16 +77,19 @@ pub struct ModesReport {
     pub brier_min_fde: f64,
     /// Modes per pedestrian, on average (fewer than K where the samples have fewer distinct trajectories).
     pub modes_per_pedestrian: f64,
-    /// The model's temperature (`pedcast.mode_temperature`), which the figures above use.
+    /// The model's calibration (`pedcast.mode_temperature`, `pedcast.mode_distance_weight`), which the figures
+    /// above use.
     pub temperature: f64,
-    /// How well the probabilities say which mode ends closest, at the model's temperature, then at each of
-    /// `--temperatures` (the temperature 1 is the raw shares).
+    pub distance_weight: f64,
+    /// How well the probabilities say which mode ends closest, by the model's calibration, then by each of
+    /// `--temperatures` × `--distance-weights` (temperature 1 and weight 0 are the raw shares).
     pub calibration: Vec<CalibrationReport>,
 }
 
 #[derive(Debug, Serialize)]
 pub struct CalibrationReport {
     pub temperature: f64,
+    pub distance_weight: f64,
     /// The expected calibration error over 10 equal-width bins.
     pub ece: f64,
     /// The mean negative log probability of the mode that ends closest.
@@ -106,12 +108,13 @@ impl ModesReport {
             miss_rate: t.misses as f64 / n,
             brier_min_fde: t.brier_fde / n,
             modes_per_pedestrian: t.count as f64 / n,
-            temperature: s.temperatures[0],
+            temperature: s.calibrations[0].temperature,
+            distance_weight: s.calibrations[0].distance_weight,
             calibration: s
-                .temperatures
+                .calibrations
                 .iter()
                 .zip(&t.calibration)
-                .map(|(&temperature, c)| CalibrationReport { temperature, ece: c.ece(), nll: c.nll() })
+                .map(|(&m, c)| CalibrationReport { temperature: m.temperature, distance_weight: m.distance_weight, ece: c.ece(), nll: c.nll() })
                 .collect(),
         })
     }

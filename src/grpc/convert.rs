@@ -38,6 +38,7 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         noise_dim: m.noise_dim as u32,
         use_for: m.use_for.clone().unwrap_or_default(),
         mode_temperature: m.mode_temperature,
+        mode_distance_weight: m.mode_distance_weight,
     }
 }
 

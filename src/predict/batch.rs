@@ -363,6 +363,7 @@ mod tests {
             noise_dim: 3,
             use_for: None,
             mode_temperature: 1.0,
+            mode_distance_weight: 0.0,
         }))
     }
 

@@ -113,7 +113,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
                 })
                 .collect();
             let mean = sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]);
-            let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_temperature);
+            let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_calibration());
             let samples = if t.output.samples { samples } else { Vec::new() };
             PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian }
         })
@@ -134,19 +134,22 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
 }
 
 /// The modes and Gaussians the request asked for, of one pedestrian's (rounded) samples, the modes' probabilities
-/// at the model's temperature; all rounded as every number of an answer is: positions to 0.1 mm, covariances to
+/// as the model's calibration makes them, most probable first; all rounded as every number of an answer is: positions to 0.1 mm, covariances to
 /// 0.01 mm², probabilities and angles to 1e-9.
-fn summaries(samples: &[Track], output: &Output, temperature: f64) -> (Vec<Mode>, Vec<StepGaussian>) {
+fn summaries(samples: &[Track], output: &Output, calibration: modes::ModeCalibration) -> (Vec<Mode>, Vec<StepGaussian>) {
     let round_track = |t: Track| t.map(|[x, y]| [round_tenth_mm(x), round_tenth_mm(y)]);
     let fine = |v: f64, unit: f64| (v / unit).round() * unit;
     let modes = output.modes.map_or_else(Vec::new, |k| {
         let reduced = modes::reduce(samples, k, modes::SERVED);
-        let shares: Vec<f64> = reduced.iter().map(|m| m.probability).collect();
-        reduced
+        let probabilities = modes::calibrated(&reduced, calibration);
+        let mut modes: Vec<Mode> = reduced
             .into_iter()
-            .zip(modes::calibrated(&shares, temperature))
+            .zip(probabilities)
             .map(|(m, p)| Mode { probability: fine(p, 1e-9), trajectory: round_track(m.trajectory), samples: m.samples })
-            .collect()
+            .collect();
+        // A distance weight can put a mode of a smaller share ahead; equal ones keep reduce's order.
+        modes.sort_by(|a, b| b.probability.total_cmp(&a.probability));
+        modes
     });
     let gaussian = if output.gaussian {
         modes::gaussians(samples)

@@ -342,6 +342,7 @@ mod tests {
             noise_dim: K,
             use_for: None,
             mode_temperature: 1.0,
+            mode_distance_weight: 0.0,
         };
         Walker {
             info,

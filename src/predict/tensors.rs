@@ -324,6 +324,7 @@ mod tests {
             noise_dim: 16,
             use_for: None,
             mode_temperature: 1.0,
+            mode_distance_weight: 0.0,
         };
         let meta = model_metadata(&info);
         assert_eq!(meta.inputs.iter().map(|t| t.name).collect::<Vec<_>>(), INPUTS);

@@ -51,7 +51,7 @@ def export(model: ContractModel, out: Path, trained_on: str, blocks: bool = True
     if model.name in models.USE_FOR:
         proto.metadata_props.add(key="pedcast.use_for", value=models.USE_FOR[model.name])
     if model.name in temperatures.load():
-        temperatures.set_temperature(proto, temperatures.load()[model.name])
+        temperatures.set_calibration(proto, temperatures.load()[model.name])
     proto.producer_name = "pedcast-training"
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))

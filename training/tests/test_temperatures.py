@@ -1,4 +1,4 @@
-"""The modes' temperature in a contract file's metadata (pedcast_train.temperatures)."""
+"""The modes' calibration in a contract file's metadata (pedcast_train.temperatures)."""
 
 import onnx
 from onnx import TensorProto, helper
@@ -23,8 +23,15 @@ def test_set_temperature_replaces_the_key_and_keeps_the_others() -> None:
     assert meta == [("pedcast.model", "m"), (temperatures.KEY, "0.85")]
 
 
-def test_the_fitted_temperatures_are_positive_and_name_shipped_models() -> None:
+def test_set_calibration_writes_both_keys() -> None:
+    model = tiny_model()
+    temperatures.set_calibration(model, {"temperature": 1.2, "distance_weight": -0.25})
+    meta = [(p.key, p.value) for p in model.metadata_props]
+    assert meta == [("pedcast.model", "m"), (temperatures.KEY, "1.2"), (temperatures.DISTANCE_KEY, "-0.25")]
+
+
+def test_the_fitted_calibrations_are_in_range_and_name_shipped_models() -> None:
     fitted = temperatures.load()
-    assert fitted, "mode_temperatures.json is missing"
-    assert all(t > 0 for t in fitted.values())
+    assert fitted, "mode_calibration.json is missing"
+    assert all(c["temperature"] > 0 and abs(c["distance_weight"]) <= 10 for c in fitted.values())
     assert "si-pvi-conv-vel-latent" in fitted
