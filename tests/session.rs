@@ -252,6 +252,21 @@ mod in_process {
     }
 
     #[test]
+    fn a_session_ends_at_its_lifetime_after_answering_what_it_read() {
+        let server = Local::start(&["--session-max-lifetime-s", "1"]);
+        rt().block_on(async {
+            let mut client = connect(&server.grpc).await;
+            let mut s = open(&mut client, pb::SessionOpen { model: "linear".into(), ..Default::default() }).await.unwrap();
+            assert_eq!(s.opened.max_lifetime_s, 1.0);
+            let sent = frames(2, 0, 1, 10.0, 3.0);
+            s.send(vec![update("a", sent, true)]).await;
+            assert!(matches!(s.answer().await.answer, Some(Answer::Forecast(_))));
+            let end = s.end().await;
+            assert_eq!((end.code(), reason(&end).as_str()), (Code::DeadlineExceeded, "session_expired"));
+        });
+    }
+
+    #[test]
     fn every_bound_has_its_error() {
         let server = Local::start(&["--max-sessions", "1", "--session-max-scenes", "2", "--session-max-bytes", "20000", "--session-idle-timeout-s", "1"]);
         rt().block_on(async {
