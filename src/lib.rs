@@ -19,6 +19,7 @@ pub mod error;
 mod eval;
 pub mod grpc;
 pub mod http;
+pub mod joint;
 pub mod json;
 mod metrics;
 pub mod modes;

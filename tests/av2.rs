@@ -1,7 +1,9 @@
 //! pedcast's mode scores against Argoverse 2's own functions (issue 26): `pedcast::modes::score`, which
 //! `pedcast eval --modes` sums, on arrays this test makes (random trajectories, ties, a final error of exactly
 //! 2 m, and the modes `pedcast::modes::reduce` makes of random samples), is recomputed by tests/av2/check.py with
-//! av2's `compute_ade`, `compute_fde`, `compute_is_missed_prediction` and `compute_brier_fde`, from `.venv-av2`.
+//! av2's `compute_ade`, `compute_fde`, `compute_is_missed_prediction` and `compute_brier_fde`, from `.venv-av2`;
+//! and the joint-world scores of `pedcast::joint` (issue 30), by tests/av2/check_worlds.py with av2's
+//! `compute_world_ade`, `compute_world_fde`, `compute_world_brier_fde` and `compute_world_collisions`.
 
 mod common;
 
@@ -83,5 +85,46 @@ fn mode_scores_equal_argoverse_2s_own_functions() {
     let said = String::from_utf8_lossy(&out.stdout);
     eprintln!("{said}{}", String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "pedcast's scores disagree with av2's:\n{said}");
+    assert!(said.contains(&format!("{} cases", cases.len())), "{said}");
+}
+
+#[test]
+fn world_scores_equal_argoverse_2s_own_functions() {
+    use pedcast::joint;
+    let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+    let mut cases = Vec::new();
+    for actors in 1..=6 {
+        for worlds_n in [1, 3, 20] {
+            for _ in 0..5 {
+                // Actors a few metres apart, so that some worlds collide at 1 m and some do not.
+                let truth: Vec<Track> = (0..actors).map(|_| rng.walk(0.6)).collect();
+                let worlds: Vec<Vec<Track>> = (0..actors).map(|_| (0..worlds_n).map(|_| rng.walk(0.6)).collect()).collect();
+                let weights: Vec<f64> = (0..worlds_n).map(|_| rng.unit() + 1e-3).collect();
+                let total: f64 = weights.iter().sum();
+                let probabilities: Vec<f64> = weights.iter().map(|w| w / total).collect();
+                let (ade, fde) = joint::world_errors(&worlds, &truth);
+                cases.push(json!({
+                    "worlds": worlds, "truth": truth, "probabilities": probabilities,
+                    "pedcast": {"ade": ade, "fde": fde, "brier_fde": joint::world_brier_fde(&fde, &probabilities),
+                                "collisions": joint::collisions(&worlds, joint::COLLISION_M)},
+                }));
+            }
+        }
+    }
+    let collided = cases
+        .iter()
+        .flat_map(|c| c["pedcast"]["collisions"].as_array().unwrap().iter().flat_map(|a| a.as_array().unwrap().clone()))
+        .filter(|v| v == &json!(true))
+        .count();
+    assert!(collided > 0, "the cases must hold collisions");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("worlds.json");
+    std::fs::write(&path, serde_json::to_vec(&cases).unwrap()).unwrap();
+    let python = root().join(".venv-av2/bin/python");
+    assert!(python.is_file(), "{} is missing: run `make test` (it creates .venv-av2 from tests/av2/requirements.txt)", python.display());
+    let out = std::process::Command::new(python).arg(root().join("tests/av2/check_worlds.py")).arg(&path).output().expect("python runs");
+    let said = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{said}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "pedcast's world scores disagree with av2's:\n{said}");
     assert!(said.contains(&format!("{} cases", cases.len())), "{said}");
 }

@@ -162,6 +162,17 @@ fn eval_agrees_with_the_training_evaluator() {
             assert!((a - b).abs() <= 0.05 * b, "{format} {key}: rust {a} vs python {b}");
         }
         assert_eq!(py["vehicle_proximity_rate"].as_f64().unwrap() > 0.0, format == "dut", "{format}: {py}");
+        // The samples as joint worlds: the per-scene minimum, and pedestrians within 1 m of each other (the same
+        // pairs but for one on the 1 m line by rounding; people walk side by side, so the truth has some).
+        for key in ["ade_scene_min", "fde_scene_min"] {
+            let (a, b) = (rust[key].as_f64().unwrap(), py[key].as_f64().unwrap());
+            assert!((a - b).abs() <= 0.01 * b, "{format} {key}: rust {a} vs python {b}");
+        }
+        for key in ["collision_rate", "collision_rate_true", "overlap_rate", "overlap_rate_true"] {
+            let (a, b) = (rust[key].as_f64().unwrap(), py[key].as_f64().unwrap());
+            assert!((a - b).abs() <= 0.02 * b.max(0.01), "{format} {key}: rust {a} vs python {b}");
+        }
+        assert!(py["collision_rate_true"].as_f64().unwrap() > 0.0, "{format}: {py}");
         // The modes (one for a deterministic model: its sample, probability 1), scored alike.
         let modes = &rust["modes"];
         for (ours, theirs) in [("min_ade", "modes_min_ade"), ("min_fde", "modes_min_fde"), ("brier_min_fde", "modes_brier_min_fde")] {

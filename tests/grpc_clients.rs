@@ -12,14 +12,6 @@ use std::time::{Duration, Instant};
 use common::*;
 use serde_json::Value;
 
-/// target/<profile>/examples/<name>, next to this test's own target/<profile>/deps/.
-fn example(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().and_then(|d| d.parent()).unwrap().join("examples").join(name);
-    assert!(p.is_file(), "{} is missing: `cargo test` builds the examples (run it without --test filters once)", p.display());
-    p
-}
-
 fn python() -> PathBuf {
     let py = root().join(".venv-examples/bin/python");
     assert!(py.is_file(), "{} is missing: run `make test` (it creates .venv-examples from examples/requirements.txt)", py.display());

@@ -6,7 +6,6 @@
 
 mod common;
 
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -299,14 +298,25 @@ mod in_process {
             assert!(open(&mut client, Default::default()).await.is_ok());
         });
     }
-}
 
-/// target/<profile>/examples/<name>, next to this test's own target/<profile>/deps/.
-fn example(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().and_then(|d| d.parent()).unwrap().join("examples").join(name);
-    assert!(p.is_file(), "{} is missing: `cargo test` builds the examples (run it without --test filters once)", p.display());
-    p
+    #[test]
+    fn api_keys_guard_sessions() {
+        let dir = tempfile::tempdir().unwrap();
+        let keys = dir.path().join("keys");
+        std::fs::write(&keys, "session-key\n").unwrap();
+        let server = Local::start(&["--api-keys-file", keys.to_str().unwrap()]);
+        rt().block_on(async {
+            let mut client = connect(&server.grpc).await;
+            let refused = open(&mut client, Default::default()).await.err().expect("no key");
+            assert_eq!(refused.code(), Code::Unauthenticated);
+            let (tx, rx) = mpsc::channel(1);
+            tx.send(pb::SessionRequest { kind: Some(Kind::Open(Default::default())) }).await.unwrap();
+            let mut req = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+            req.metadata_mut().insert("authorization", "Bearer session-key".parse().unwrap());
+            let mut answers = client.session(req).await.expect("with the key").into_inner();
+            assert!(matches!(answers.message().await.unwrap(), Some(pb::SessionResponse { kind: Some(Reply::Opened(_)) })));
+        });
+    }
 }
 
 #[test]
@@ -327,25 +337,6 @@ fn the_session_gauges_count_what_is_held_and_a_vanished_client_frees_it_all() {
         wait("the session freed", &|| metric(&server, "pedcast_sessions_open") == 0.0);
         let held = tokio::task::block_in_place(|| (metric(&server, "pedcast_session_scenes_held"), metric(&server, "pedcast_session_bytes_held")));
         assert_eq!(held, (0.0, 0.0));
-    });
-}
-
-#[test]
-fn api_keys_guard_sessions() {
-    let dir = tempfile::tempdir().unwrap();
-    let keys = dir.path().join("keys");
-    std::fs::write(&keys, "session-key\n").unwrap();
-    let server = Server::start(&["--api-keys-file", keys.to_str().unwrap()]);
-    rt().block_on(async {
-        let mut client = connect(&server.grpc).await;
-        let refused = open(&mut client, Default::default()).await.err().expect("no key");
-        assert_eq!(refused.code(), Code::Unauthenticated);
-        let (tx, rx) = mpsc::channel(1);
-        tx.send(pb::SessionRequest { kind: Some(Kind::Open(Default::default())) }).await.unwrap();
-        let mut req = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-        req.metadata_mut().insert("authorization", "Bearer session-key".parse().unwrap());
-        let mut answers = client.session(req).await.expect("with the key").into_inner();
-        assert!(matches!(answers.message().await.unwrap(), Some(pb::SessionResponse { kind: Some(Reply::Opened(_)) })));
     });
 }
 

@@ -12,13 +12,15 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::{bail, Context};
 use serde::Serialize;
 
-use crate::contract::{DT, OBS_LEN, PRED_LEN};
+use crate::contract::{Track, DT, OBS_LEN, PRED_LEN};
 use crate::modes;
 use crate::predict::Predictor;
 use crate::scene::{Agent, AgentId, Frame, PredictRequest};
 
 mod scored;
+mod worlds;
 pub use scored::{ModesReport, ModesScored, ModesToScore, ModesTotals};
+pub use worlds::{WorldReport, WorldTotals};
 
 const SEQ_LEN: usize = OBS_LEN + PRED_LEN;
 
@@ -65,6 +67,9 @@ pub struct EvalReport {
     pub vehicle_proximity_rate: f64,
     /// The same within `PROXIMITY_05_M`.
     pub vehicle_proximity_rate_05: f64,
+    /// Each window's samples as joint worlds: per-scene minADE/minFDE and pedestrian collisions (`worlds`).
+    #[serde(flatten)]
+    pub worlds: WorldReport,
     /// With `--modes K`: the samples reduced to at most K modes (`modes::reduce`), scored as Argoverse 2 scores
     /// them (`modes::score`).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -229,6 +234,7 @@ pub struct Totals {
     pub points_with_vehicles: usize,
     /// With `--modes`: the modes' scores and calibration.
     pub modes: ModesTotals,
+    pub worlds: WorldTotals,
 }
 
 impl Totals {
@@ -244,6 +250,7 @@ impl Totals {
         self.near_vehicle_05 += o.near_vehicle_05;
         self.points_with_vehicles += o.points_with_vehicles;
         self.modes.add(&o.modes);
+        self.worlds.add(&o.worlds);
     }
 
     pub fn vehicle_proximity_rates(&self) -> (f64, f64) {
@@ -341,6 +348,9 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
             }
         }
     }
+    let worlds: Vec<Vec<Track>> = forecast.pedestrians.iter().map(|p| p.samples.clone()).collect();
+    let futures: Vec<Track> = forecast.pedestrians.iter().map(|p| std::array::from_fn(|k| truth[&p.id.to_string()][OBS_LEN + k])).collect();
+    t.worlds.score(&worlds, &futures);
     if forecast.pedestrians.len() != w.peds.len() {
         bail!("window of {}: {} pedestrians fed, {} predicted", w.source, w.peds.len(), forecast.pedestrians.len());
     }

@@ -184,6 +184,14 @@ impl Drop for Server {
     }
 }
 
+/// target/<profile>/examples/<name>, next to this test's own target/<profile>/deps/.
+pub fn example(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let p = exe.parent().and_then(|d| d.parent()).unwrap().join("examples").join(name);
+    assert!(p.is_file(), "{} is missing: `cargo test` builds the examples (run it without --test filters once)", p.display());
+    p
+}
+
 pub fn client() -> reqwest::blocking::Client {
     reqwest::blocking::Client::builder().timeout(Duration::from_secs(120)).build().expect("client")
 }

@@ -16,6 +16,11 @@
 - `vehicle_proximity_rate` (1 m) and `vehicle_proximity_rate_05` (0.5 m): share of predicted points (sample,
   pedestrian, step) that lie strictly within PROXIMITY_M = 1 m (PROXIMITY_05_M = 0.5 m) of at least one vehicle's
   true position at the same step, over the predicted points of steps where at least one vehicle is observed.
+- `collision_rate`: share of (pedestrian, sample) pairs in which the pedestrian comes strictly within COLLISION_M =
+  1 m of another pedestrian of its window at the same step in the same sample (sample s of every pedestrian as one
+  world: Argoverse 2's `compute_world_collisions` and its threshold); `collision_rate_true`: the share of
+  pedestrians whose true future does so (src/joint.rs computes both for `pedcast eval`); `overlap_rate`,
+  `overlap_rate_true`: the same within BODY_OVERLAP_M = 0.3 m, where bodies would overlap.
 """
 from __future__ import annotations
 
@@ -29,6 +34,8 @@ from .modes import reduce_nms, score
 
 PROXIMITY_M = 1.0
 PROXIMITY_05_M = 0.5
+COLLISION_M = 1.0
+BODY_OVERLAP_M = 0.3
 MISS_M = 2.0
 MODE_SCORES = ("min_ade", "min_fde", "missed", "brier_min_fde")  # modes.score's, summed with `Totals(modes=k)`
 KDE_LOG_PDF_FLOOR = -20.0
@@ -77,6 +84,11 @@ class Totals:
     kde_degenerate: int = 0
     ped_steps: int = 0
     points_with_vehicles: float = 0.0  # predicted points of steps where at least one vehicle is observed
+    collided: int = 0  # (pedestrian, sample) pairs within COLLISION_M of another pedestrian at some step
+    collision_cases: int = 0
+    collided_true: int = 0  # pedestrians whose true future is within COLLISION_M of another's
+    overlapped: int = 0  # the same two counts within BODY_OVERLAP_M
+    overlapped_true: int = 0
     modes: int = 0  # with k > 0: each pedestrian's samples also reduced to at most k modes (modes.py) and scored
     modes_sums: dict = field(default_factory=lambda: dict.fromkeys(MODE_SCORES, 0.0))
     extra: dict = field(default_factory=dict)
@@ -114,6 +126,7 @@ class Totals:
         self.near_vehicle += float((near & pm).sum())
         self.near_vehicle_05 += float((near_05 & pm).sum())
         self.points_with_vehicles += float((has_veh & pm).sum())
+        self.add_collisions(pred, fut, real)
         if self.modes:
             samples = pred.detach().double().numpy()
             truth = fut.detach().double().numpy()
@@ -121,6 +134,18 @@ class Totals:
                 trajectories, shares = reduce_nms(samples[b, :, n], self.modes)
                 for key, value in score(trajectories, shares, truth[b, n]).items():
                     self.modes_sums[key] += value
+
+    def add_collisions(self, pred: torch.Tensor, fut: torch.Tensor, real: torch.Tensor) -> None:
+        """Pedestrian-pedestrian collisions within each sample, and within the true futures (`collision_rate`)."""
+        pair = real[:, :, None] & real[:, None, :] & ~torch.eye(real.shape[1], dtype=torch.bool)[None]  # [B,N,N]
+        d = (pred[:, :, :, None] - pred[:, :, None]).norm(dim=-1).amin(-1)  # [B,S,N,N]: closest at any step
+        d_true = (fut[:, :, None] - fut[:, None]).norm(dim=-1).amin(-1)  # [B,N,N]
+        self.collision_cases += int(real.sum()) * pred.shape[1]
+        for radius, key in ((COLLISION_M, "collided"), (BODY_OVERLAP_M, "overlapped")):
+            hit = ((d < radius) & pair[:, None]).any(-1)  # [B,S,N]
+            setattr(self, key, getattr(self, key) + int((hit & real[:, None]).sum()))
+            hit_true = ((d_true < radius) & pair).any(-1)[real]
+            setattr(self, f"{key}_true", getattr(self, f"{key}_true") + int(hit_true.sum()))
 
     def summary(self) -> dict[str, float]:
         p = max(self.peds, 1)
@@ -138,5 +163,9 @@ class Totals:
             "kde_degenerate_rate": self.kde_degenerate / self.ped_steps if self.ped_steps else None,
             "vehicle_proximity_rate": self.near_vehicle / max(self.points_with_vehicles, 1.0),
             "vehicle_proximity_rate_05": self.near_vehicle_05 / max(self.points_with_vehicles, 1.0),
+            "collision_rate": self.collided / max(self.collision_cases, 1),
+            "collision_rate_true": self.collided_true / p,
+            "overlap_rate": self.overlapped / max(self.collision_cases, 1),
+            "overlap_rate_true": self.overlapped_true / p,
             **({f"modes_{key}": value / p for key, value in self.modes_sums.items()} if self.modes else {}),
         }
