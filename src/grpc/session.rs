@@ -135,8 +135,9 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
                 Some(Ok(req)) => {
                     session.touch(Instant::now());
                     if let Err(e) = take(&predictor, &mut session, req, &mut pending, &running) {
+                        // Out of order: what was asked before is still answered, then the session ends.
+                        reading = false;
                         end = Some(status_of(&e));
-                        break;
                     }
                 }
             },
