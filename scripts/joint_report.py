@@ -18,9 +18,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from modes_report import write_generated
+
 ROOT = Path(__file__).resolve().parent.parent
 VAL = "intersection_07,intersection_10,roundabout_02"
-BEGIN, END = "<!-- BEGIN GENERATED: joint -->", "<!-- END GENERATED: joint -->"
 
 
 def main() -> int:
@@ -53,11 +54,7 @@ def main() -> int:
     table = "\n".join(lines)
     print(table)
     if args.write:
-        text = args.write.read_text()
-        start, end = text.index(BEGIN), text.index(END)
-        command = "python3 scripts/joint_report.py --write models/MODELS.md"
-        text = text[: start + len(BEGIN)] + f"\n`{command}` printed:\n\n" + table + "\n" + text[end:]
-        args.write.write_text(text)
+        write_generated(args.write, "joint", "python3 scripts/joint_report.py --write models/MODELS.md", table)
     return 0
 
 

@@ -31,7 +31,6 @@ CANDIDATES = ["kmeans", "nms:0.5", "nms:1", "nms:1.25", "nms:1.5", "nms:1.75", "
 SERVED = "nms:1.5"
 GRID = [round(0.5 + 0.05 * i, 2) for i in range(51)]  # T: 0.5 .. 3.0
 WEIGHTS = [round(-1.0 + 0.05 * i, 2) for i in range(25)]  # w: -1.0 .. 0.2
-BEGIN, END = "<!-- BEGIN GENERATED: modes -->", "<!-- END GENERATED: modes -->"
 
 
 def evaluate(binary: str, data: str, files: str, model: str | None, reduction: str, temperatures: list[float] | None = None,
@@ -111,12 +110,17 @@ def report(args: argparse.Namespace) -> int:
     table = "\n".join(lines)
     print(table)
     if args.write:
-        text = args.write.read_text()
-        start, end = text.index(BEGIN), text.index(END)
-        command = "python3 scripts/modes_report.py --write models/MODELS.md"
-        text = text[: start + len(BEGIN)] + f"\n`{command}` printed:\n\n" + table + "\n" + text[end:]
-        args.write.write_text(text)
+        write_generated(args.write, "modes", "python3 scripts/modes_report.py --write models/MODELS.md", table)
     return 0
+
+
+def write_generated(path: Path, block: str, command: str, table: str) -> None:
+    """`table` in place of the block between `<!-- BEGIN GENERATED: block -->` and `<!-- END GENERATED: block -->`
+    of `path`, under the exact command that made it (scripts/joint_report.py writes its block with this too)."""
+    begin, end = f"<!-- BEGIN GENERATED: {block} -->", f"<!-- END GENERATED: {block} -->"
+    text = path.read_text()
+    start, stop = text.index(begin), text.index(end)
+    path.write_text(text[: start + len(begin)] + f"\n`{command}` printed:\n\n" + table + "\n" + text[stop:])
 
 
 def main() -> int:

@@ -43,6 +43,20 @@ fn case(trajectories: &[Track], probabilities: &[f64], truth: &Track) -> Value {
     })
 }
 
+/// `script` (from `.venv-av2`) recomputes every case with av2's functions; it must agree on all of them.
+fn av2_agrees(script: &str, cases: &[Value]) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cases.json");
+    std::fs::write(&path, serde_json::to_vec(cases).unwrap()).unwrap();
+    let python = root().join(".venv-av2/bin/python");
+    assert!(python.is_file(), "{} is missing: run `make test` (it creates .venv-av2 from tests/av2/requirements.txt)", python.display());
+    let out = std::process::Command::new(python).arg(root().join(script)).arg(&path).output().expect("python runs");
+    let said = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{said}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "pedcast's scores disagree with av2's ({script}):\n{said}");
+    assert!(said.contains(&format!("{} cases", cases.len())), "{said}");
+}
+
 #[test]
 fn mode_scores_equal_argoverse_2s_own_functions() {
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
@@ -76,16 +90,7 @@ fn mode_scores_equal_argoverse_2s_own_functions() {
             cases.push(case(&trajectories, &probabilities, &rng.walk(1.5)));
         }
     }
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("cases.json");
-    std::fs::write(&path, serde_json::to_vec(&cases).unwrap()).unwrap();
-    let python = root().join(".venv-av2/bin/python");
-    assert!(python.is_file(), "{} is missing: run `make test` (it creates .venv-av2 from tests/av2/requirements.txt)", python.display());
-    let out = std::process::Command::new(python).arg(root().join("tests/av2/check.py")).arg(&path).output().expect("python runs");
-    let said = String::from_utf8_lossy(&out.stdout);
-    eprintln!("{said}{}", String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "pedcast's scores disagree with av2's:\n{said}");
-    assert!(said.contains(&format!("{} cases", cases.len())), "{said}");
+    av2_agrees("tests/av2/check.py", &cases);
 }
 
 #[test]
@@ -117,14 +122,5 @@ fn world_scores_equal_argoverse_2s_own_functions() {
         .filter(|v| v == &json!(true))
         .count();
     assert!(collided > 0, "the cases must hold collisions");
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("worlds.json");
-    std::fs::write(&path, serde_json::to_vec(&cases).unwrap()).unwrap();
-    let python = root().join(".venv-av2/bin/python");
-    assert!(python.is_file(), "{} is missing: run `make test` (it creates .venv-av2 from tests/av2/requirements.txt)", python.display());
-    let out = std::process::Command::new(python).arg(root().join("tests/av2/check_worlds.py")).arg(&path).output().expect("python runs");
-    let said = String::from_utf8_lossy(&out.stdout);
-    eprintln!("{said}{}", String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "pedcast's world scores disagree with av2's:\n{said}");
-    assert!(said.contains(&format!("{} cases", cases.len())), "{said}");
+    av2_agrees("tests/av2/check_worlds.py", &cases);
 }

@@ -91,7 +91,7 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
     };
     let limits = session.limits().clone();
     let opened = pb::SessionOpened {
-        model: predictor.registry().resolve(session_model(&session)).map(|m| m.info().name.clone()).unwrap_or_default(),
+        model: predictor.registry().resolve(session.options().model.as_deref()).map(|m| m.info().name.clone()).unwrap_or_default(),
         seed: session.base_seed(),
         max_scenes: u32::try_from(limits.max_scenes).unwrap_or(u32::MAX),
         max_bytes: limits.max_bytes as u64,
@@ -179,10 +179,6 @@ fn open(predictor: &Predictor, first: Option<Result<pb::SessionRequest, Status>>
         output: open.output.map(output_to_core),
     };
     predictor.open_session(options).map_err(|e| status_of(&e))
-}
-
-fn session_model(session: &Session) -> Option<&str> {
-    session.options().model.as_deref()
 }
 
 fn protocol(reason: impl Into<String>) -> PredictError {
