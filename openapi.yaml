@@ -605,7 +605,7 @@ components:
     ModelInfo:
       type: object
       additionalProperties: false
-      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight]
+      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight, scene_noise_dim, joint]
       properties:
         name: { type: string }
         version: { type: string, pattern: '^[0-9a-f]{12}$', description: 'first 12 hex digits of the file sha256' }
@@ -621,6 +621,8 @@ components:
         use_for: { type: string, description: 'what to use the model for (models/MODELS.md, "Which model for what"); absent when the file does not say' }
         mode_temperature: { type: number, exclusiveMinimum: 0, description: 'T of its modes'' probabilities (output.modes), the softmax of ln(share) / T + w · ln(1 + d): share the samples'' share of the mode, d the distance (m) from its endpoint to that of the mode of the largest share; T and w fitted on DUT select (models/MODELS.md, "Modes"); T = 1 and w = 0 give the shares' }
         mode_distance_weight: { type: number, minimum: -10, maximum: 10, description: 'w of the modes'' probabilities (mode_temperature says how); 0 when the file sets none' }
+        scene_noise_dim: { type: integer, minimum: 0, description: 'contract v1.1 (models/README.md): how many of the last components of each noise row are one draw per sample of the scene, the same for every pedestrian; 0 for a v1 file. The service draws them so; a V2 (tensor) client must too' }
+        joint: { type: boolean, description: 'sample s of every pedestrian is one joint world of the scene, to be used together; false: each pedestrian''s samples are drawn on their own' }
     ModelList:
       type: object
       additionalProperties: false

@@ -49,7 +49,7 @@ fn bench(c: &mut Criterion) {
             req.num_samples = Some(20);
             let body = serde_json::to_vec(&req).unwrap();
             let t = validate(&req, &Limits::default()).unwrap();
-            let noise = pedcast::sampling::noise(7, 20, t.n(), m.info().noise_dim);
+            let noise = pedcast::sampling::noise(7, 20, t.n(), m.info().noise_dim, m.info().scene_noise_dim);
             let mask = vec![1.0f32; t.n()];
             group.bench_function(BenchmarkId::new("raw_ort", model), |b| {
                 b.iter(|| {

@@ -2,8 +2,11 @@
 //! names and ranks of the graph's inputs and output. Validation builds tensors to it, the registry checks files
 //! against it, the evaluator windows datasets by it; training mirrors it in `training/pedcast_train/contract.py`.
 
-/// The contract version a model file declares in its `pedcast.contract` metadata.
-pub const VERSION: &str = "1";
+/// The contract versions a model file may declare in its `pedcast.contract` metadata: v1, and v1.1, which adds
+/// `pedcast.scene_noise_dim` (the last components of each noise row drawn once per sample of the scene) and
+/// `pedcast.joint` (sample s of every pedestrian is one world).
+pub const VERSIONS: [&str; 2] = ["1", VERSION_SCENE_NOISE];
+pub const VERSION_SCENE_NOISE: &str = "1.1";
 /// Observed steps a model sees: t0 − 0.4·k s, k = 7…0.
 pub const OBS_LEN: usize = 8;
 /// Predicted steps: t0 + 0.4·k s, k = 1…12.

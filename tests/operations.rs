@@ -139,8 +139,28 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
     let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
     assert_eq!(code, 2);
     assert!(err.contains("renamed.onnx") && err.contains("pedcast.model"), "{err}");
-    // and a file that is not ONNX at all
     std::fs::remove_file(dir.path().join("renamed.onnx")).unwrap();
+    // contract v1.1's keys: required with 1.1, refused with 1, and D at most K
+    let scene_noise = dir.path().join("linear.onnx");
+    for (meta, says) in [
+        (&[("pedcast.contract", "1.1")][..], "pedcast.scene_noise_dim is missing"),
+        (&[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "99"), ("pedcast.joint", "true")][..], "not a whole number from 0 to K"),
+        (&[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1")][..], "pedcast.joint is None"),
+        (&[("pedcast.joint", "true")][..], "need pedcast.contract \"1.1\""),
+        (&[("pedcast.contract", "2")][..], "pedcast.contract is \"2\""),
+    ] {
+        set_metadata(&linear, &scene_noise, meta);
+        let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+        assert_eq!(code, 2, "{meta:?}");
+        assert!(err.contains("linear.onnx") && err.contains(says), "{meta:?}: {err}");
+    }
+    set_metadata(&linear, &scene_noise, &[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1"), ("pedcast.joint", "false")]);
+    let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+    assert_eq!(code, 0, "{err}");
+    let listed: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!((listed["models"][0]["scene_noise_dim"].clone(), listed["models"][0]["joint"].clone()), (json!(1), json!(false)));
+    std::fs::copy(&linear, &scene_noise).unwrap();
+    // and a file that is not ONNX at all
     std::fs::write(dir.path().join("broken.onnx"), b"not a model").unwrap();
     let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
     assert_eq!(code, 2);
@@ -154,6 +174,25 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
     let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort, "--skip-invalid-models", "--default-model", "nope"]);
     assert_eq!(code, 2);
     assert!(err.contains("nope"), "{err}");
+}
+
+/// `src` with the metadata keys set (added where absent), written to `dst`.
+fn set_metadata(src: &std::path::Path, dst: &std::path::Path, keys: &[(&str, &str)]) {
+    let script = "import onnx, sys\n\
+                  m = onnx.load(sys.argv[1])\n\
+                  props = {p.key: p for p in m.metadata_props}\n\
+                  for kv in sys.argv[3:]:\n    \
+                      k, v = kv.split('=', 1)\n    \
+                      (props[k] if k in props else m.metadata_props.add(key=k)).value = v\n\
+                  onnx.save(m, sys.argv[2])\n";
+    let out = Command::new(root().join(".venv/bin/python"))
+        .args(["-c", script])
+        .arg(src)
+        .arg(dst)
+        .args(keys.iter().map(|(k, v)| format!("{k}={v}")))
+        .output()
+        .expect("python runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 /// The rule of models/MODELS.md ("The default model"), applied to its first table: among the PVI models whose time

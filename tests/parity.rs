@@ -41,16 +41,16 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
     for model in registry.models() {
         let k = model.info().noise_dim;
         let (n, m) = (t.n(), t.m());
-        let b1 = (1, n, m, 7, t.ped_obs.clone(), vec![1.0; n], t.veh_obs.clone(), t.veh_mask.clone(), pedcast::sampling::noise(3, 7, n, k));
+        let b1 = (1, n, m, 7, t.ped_obs.clone(), vec![1.0; n], t.veh_obs.clone(), t.veh_mask.clone(), pedcast::sampling::noise(3, 7, n, k, 0));
         let (b, n2, m2, s2) = (2, 4, 2, 3);
-        let pos = pedcast::sampling::noise(5, b, n2, 8 * 2);
+        let pos = pedcast::sampling::noise(5, b, n2, 8 * 2, 0);
         let ped_obs: Vec<f32> = pos.iter().enumerate().map(|(i, v)| v * 0.05 + ((i / 2) % 8) as f32 * 0.5).collect();
         let mut ped_mask = vec![1.0; b * n2];
         ped_mask[7] = 0.0; // one padded pedestrian in the second scene
-        let veh_obs: Vec<f32> = pedcast::sampling::noise(6, b, m2, 16).iter().map(|v| v * 5.0).collect();
+        let veh_obs: Vec<f32> = pedcast::sampling::noise(6, b, m2, 16, 0).iter().map(|v| v * 5.0).collect();
         let mut veh_mask = vec![1.0; b * m2 * 8];
         veh_mask[..3].fill(0.0);
-        let b2 = (b, n2, m2, s2, ped_obs, ped_mask, veh_obs, veh_mask, pedcast::sampling::noise(8, b * s2, n2, k));
+        let b2 = (b, n2, m2, s2, ped_obs, ped_mask, veh_obs, veh_mask, pedcast::sampling::noise(8, b * s2, n2, k, 0));
         for (b, n, m, s, ped_obs, ped_mask, veh_obs, veh_mask, noise) in [b1, b2] {
             let rust = model
                 .run(&ModelInput { b, n, m, s, ped_obs: &ped_obs, ped_mask: &ped_mask, veh_obs: &veh_obs, veh_mask: &veh_mask, noise: &noise })

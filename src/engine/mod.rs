@@ -38,6 +38,11 @@ pub struct ModelInfo {
     /// each mode's distance from the likeliest (`pedcast.mode_distance_weight`, 0 when absent).
     pub mode_temperature: f64,
     pub mode_distance_weight: f64,
+    /// How many of the last components of each noise row are one draw per sample of the scene, the same for
+    /// every pedestrian (contract v1.1, `pedcast.scene_noise_dim`; 0 for v1 files).
+    pub scene_noise_dim: usize,
+    /// Whether sample s of every pedestrian is one joint world of the scene (`pedcast.joint`; false for v1).
+    pub joint: bool,
 }
 
 impl ModelInfo {

@@ -1,4 +1,4 @@
-//! Models on ONNX Runtime: every `*.onnx` of the models folder, checked against contract v1 (models/README.md),
+//! Models on ONNX Runtime: every `*.onnx` of the models folder, checked against contract v1 or v1.1 (models/README.md),
 //! each an `Engine` with a pool of sessions. This is the only module that touches `ort`.
 //!
 //! `Session::run` takes `&mut self`, so concurrency comes from several sessions per model, each running one
@@ -272,7 +272,8 @@ fn load_model(env: &'static Runtime, path: &Path, pool_size: usize, parallel_thr
     for _ in 0..pool_size.max(1) {
         sessions.push(build_session(env, &bytes, 1).map_err(cannot_load)?);
     }
-    let info = check_contract(&sessions[0], &stem, version).map_err(|e| anyhow::anyhow!("{}: breaks the pedcast contract v1: {e}", path.display()))?;
+    let info =
+        check_contract(&sessions[0], &stem, version).map_err(|e| anyhow::anyhow!("{}: breaks the pedcast contract (models/README.md): {e}", path.display()))?;
     let (parallel_threads, bytes) = match parallel_threads {
         0 | 1 => (1, Vec::new()),
         threads => (threads, bytes),
@@ -369,7 +370,11 @@ fn check_contract(session: &Session, stem: &str, version: String) -> Result<Mode
         v if v == want => Ok(()),
         v => Err(format!("metadata {key} is {v:?}, the contract says {want:?}")),
     };
-    expect("pedcast.contract", contract::VERSION)?;
+    let version_declared = get("pedcast.contract")?;
+    if !contract::VERSIONS.contains(&version_declared.as_str()) {
+        return Err(format!("metadata pedcast.contract is {version_declared:?}, the contract says one of {:?}", contract::VERSIONS));
+    }
+    let (scene_noise_dim, joint) = scene_noise(&meta, version_declared == contract::VERSION_SCENE_NOISE, k as usize)?;
     expect("pedcast.model", stem)?;
     expect("pedcast.obs_len", &OBS_LEN.to_string())?;
     expect("pedcast.pred_len", &PRED_LEN.to_string())?;
@@ -404,7 +409,33 @@ fn check_contract(session: &Session, stem: &str, version: String) -> Result<Mode
                 _ => return Err(format!("metadata pedcast.mode_distance_weight is {w:?}, not a number within ±10")),
             },
         },
+        scene_noise_dim,
+        joint,
     })
+}
+
+/// Contract v1.1's `pedcast.scene_noise_dim` (0 ≤ it ≤ K) and `pedcast.joint`, both required there; a v1 file
+/// has neither, and one that declares them is told to say 1.1.
+fn scene_noise(meta: &ort::session::ModelMetadata<'_>, v11: bool, k: usize) -> Result<(usize, bool), String> {
+    let (dim, joint) = (meta.custom("pedcast.scene_noise_dim"), meta.custom("pedcast.joint"));
+    if !v11 {
+        return match dim.is_some() || joint.is_some() {
+            true => Err(format!("metadata pedcast.scene_noise_dim and pedcast.joint need pedcast.contract \"{}\"", contract::VERSION_SCENE_NOISE)),
+            false => Ok((0, false)),
+        };
+    }
+    let dim = dim.ok_or("metadata pedcast.scene_noise_dim is missing (contract 1.1)")?;
+    let dim = dim
+        .parse::<usize>()
+        .ok()
+        .filter(|&d| d <= k)
+        .ok_or_else(|| format!("metadata pedcast.scene_noise_dim is {dim:?}, not a whole number from 0 to K = {k}"))?;
+    let joint = match joint.as_deref() {
+        Some("true") => true,
+        Some("false") => false,
+        other => return Err(format!("metadata pedcast.joint is {other:?}, not true or false (contract 1.1)")),
+    };
+    Ok((dim, joint))
 }
 
 #[cfg(test)]

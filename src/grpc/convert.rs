@@ -39,6 +39,8 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         use_for: m.use_for.clone().unwrap_or_default(),
         mode_temperature: m.mode_temperature,
         mode_distance_weight: m.mode_distance_weight,
+        scene_noise_dim: m.scene_noise_dim as u32,
+        joint: m.joint,
     }
 }
 

@@ -286,7 +286,7 @@ pub(super) fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>, paral
     let started = Instant::now();
     let info = first.model.info();
     let (s, k) = (first.tensors.num_samples as usize, info.noise_dim);
-    let noises: Vec<Vec<f32>> = scenes.iter().map(|p| sampling::noise(p.seed, s, p.tensors.n(), k)).collect();
+    let noises: Vec<Vec<f32>> = scenes.iter().map(|p| sampling::noise(p.seed, s, p.tensors.n(), k, info.scene_noise_dim)).collect();
     let inputs: Vec<SceneInput> = scenes
         .iter()
         .zip(&noises)
@@ -364,6 +364,8 @@ mod tests {
             use_for: None,
             mode_temperature: 1.0,
             mode_distance_weight: 0.0,
+            scene_noise_dim: 0,
+            joint: false,
         }))
     }
 

@@ -47,7 +47,7 @@ pub(super) fn infer(p: &Prepared, deadline: Option<Instant>, parallel: bool) -> 
     let pred = if n == 0 {
         Vec::new()
     } else {
-        let noise = sampling::noise(p.seed, s, n, info.noise_dim);
+        let noise = sampling::noise(p.seed, s, n, info.noise_dim, info.scene_noise_dim);
         let mask = vec![1.0f32; n];
         let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
         let run = if parallel { p.model.run_parallel_until(&input, deadline) } else { p.model.run_until(&input, deadline) };

@@ -343,6 +343,8 @@ mod tests {
             use_for: None,
             mode_temperature: 1.0,
             mode_distance_weight: 0.0,
+            scene_noise_dim: 0,
+            joint: false,
         };
         Walker {
             info,
@@ -438,7 +440,7 @@ mod tests {
         let f = p.predict_blocking(&scene(2, 1000.0, 3, 5)).unwrap();
         assert_eq!((f.model.as_str(), f.model_version.as_str(), f.num_samples, f.seed, f.t0), ("walker", "0123456789ab", 5, 3, 100.0));
         assert_eq!(f.horizon, (1..=12).map(|k| ((100.0 + 0.4 * k as f64) * 1e6).round() / 1e6).collect::<Vec<_>>());
-        let noise = sampling::noise(3, 5, 2, K);
+        let noise = sampling::noise(3, 5, 2, K, 0);
         for (i, ped) in f.pedestrians.iter().enumerate() {
             assert_eq!((ped.id.clone(), ped.observed_steps, ped.samples.len()), (AgentId::Int(i as i64), 8, 5));
             for (si, sample) in ped.samples.iter().enumerate() {

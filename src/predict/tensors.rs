@@ -325,6 +325,8 @@ mod tests {
             use_for: None,
             mode_temperature: 1.0,
             mode_distance_weight: 0.0,
+            scene_noise_dim: 0,
+            joint: false,
         };
         let meta = model_metadata(&info);
         assert_eq!(meta.inputs.iter().map(|t| t.name).collect::<Vec<_>>(), INPUTS);

@@ -12,6 +12,7 @@ SEQ_LEN = OBS_LEN + PRED_LEN
 DT = 0.4  # seconds between steps
 
 CONTRACT_VERSION = "1"
+CONTRACT_VERSION_SCENE_NOISE = "1.1"  # v1 plus `pedcast.scene_noise_dim` and `pedcast.joint` (models/README.md)
 INPUTS = ("ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise")
 OUTPUT = "pred"
 DYNAMIC_AXES = {
@@ -38,6 +39,10 @@ class ContractModel(nn.Module):
     uses_vehicles: bool = False
     uses_social: bool = False
     stochastic: bool = True
+    # contract v1.1: the last `scene_noise_dim` components of noise[b, s, i] are one draw per sample of the scene,
+    # the same for every pedestrian i (draw_noise); `joint`: sample s of every pedestrian is one world
+    scene_noise_dim: int = 0
+    joint: bool = False
 
     def loss(self, ped_obs: torch.Tensor, ped_mask: torch.Tensor, veh_obs: torch.Tensor, veh_mask: torch.Tensor,
              ped_fut: torch.Tensor) -> torch.Tensor:
@@ -50,8 +55,10 @@ class ContractModel(nn.Module):
 
 def metadata(model: ContractModel, trained_on: str) -> dict[str, str]:
     flag = lambda b: "true" if b else "false"  # noqa: E731
+    v11 = model.scene_noise_dim > 0 or model.joint
+    extra = {"pedcast.scene_noise_dim": str(model.scene_noise_dim), "pedcast.joint": flag(model.joint)} if v11 else {}
     return {
-        "pedcast.contract": CONTRACT_VERSION,
+        "pedcast.contract": CONTRACT_VERSION_SCENE_NOISE if v11 else CONTRACT_VERSION,
         "pedcast.model": model.name,
         "pedcast.obs_len": str(OBS_LEN),
         "pedcast.pred_len": str(PRED_LEN),
@@ -61,7 +68,20 @@ def metadata(model: ContractModel, trained_on: str) -> dict[str, str]:
         "pedcast.stochastic": flag(model.stochastic),
         "pedcast.trained_on": trained_on,
         "pedcast.description": model.description,
+        **extra,
     }
+
+
+def draw_noise(b: int, s: int, n: int, k: int, scene_noise_dim: int = 0,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+    """The contract's noise [B,S,N,K]: i.i.d. standard normal, except that the last `scene_noise_dim` components
+    are one draw per (scene, sample), repeated for every pedestrian (v1.1). With 0 it is one `torch.randn` call,
+    so that v1 models see exactly the draws they always saw for a seed."""
+    if scene_noise_dim == 0:
+        return torch.randn(b, s, n, k, generator=generator)
+    own = torch.randn(b, s, n, k - scene_noise_dim, generator=generator)
+    shared = torch.randn(b, s, 1, scene_noise_dim, generator=generator).expand(b, s, n, scene_noise_dim)
+    return torch.cat([own, shared], -1)
 
 
 def tie(x: torch.Tensor) -> torch.Tensor:

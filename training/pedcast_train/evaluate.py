@@ -25,7 +25,7 @@ import torch
 
 from . import data
 from .checkpoint import load_checkpoint
-from .contract import PRED_LEN
+from .contract import PRED_LEN, draw_noise
 from .metrics import Totals
 
 NUM_SAMPLES = 20
@@ -35,14 +35,15 @@ Predictor = Callable[[data.Batch, torch.Tensor], torch.Tensor]
 
 
 def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: int, samples: int = NUM_SAMPLES,
-                 seed: int = 0, modes: int = 0) -> dict[str, float]:
-    """Metrics of `predict(batch, noise) -> pred [B,S,N,12,2]` over all windows, noise drawn from `seed`; with
-    `modes`, also the samples reduced to at most that many modes, scored (`modes_*`, raw shares as probabilities)."""
+                 seed: int = 0, modes: int = 0, scene_noise_dim: int = 0) -> dict[str, float]:
+    """Metrics of `predict(batch, noise) -> pred [B,S,N,12,2]` over all windows, noise drawn from `seed` (its last
+    `scene_noise_dim` components shared by a scene's pedestrians, contract v1.1); with `modes`, also the samples
+    reduced to at most that many modes, scored (`modes_*`, raw shares as probabilities)."""
     g = torch.Generator().manual_seed(seed)
     totals = Totals(modes=modes)
     for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
         b = data.collate(group)
-        noise = torch.randn(b.ped_obs.shape[0], samples, b.ped_obs.shape[1], noise_dim, generator=g)
+        noise = draw_noise(b.ped_obs.shape[0], samples, b.ped_obs.shape[1], noise_dim, scene_noise_dim, g)
         with torch.no_grad():
             pred = predict(b, noise)
         totals.add(pred, b.ped_fut, b.ped_mask, b.veh_fut, b.veh_fut_mask)
@@ -56,20 +57,22 @@ def torch_predictor(model: torch.nn.Module) -> Predictor:
     return predict
 
 
-def onnx_predictor(path: Path) -> tuple[Predictor, int]:
-    """An onnxruntime session as a predictor (one thread, as the service runs it), and the model's K."""
+def onnx_predictor(path: Path) -> tuple[Predictor, int, int]:
+    """An onnxruntime session as a predictor (one thread, as the service runs it), the model's K and how many of
+    its components are drawn per scene (`pedcast.scene_noise_dim`, 0 before contract v1.1)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
     k = next(i for i in sess.get_inputs() if i.name == "noise").shape[-1]
+    scene_k = int(sess.get_modelmeta().custom_metadata_map.get("pedcast.scene_noise_dim", "0"))
 
     def predict(b: data.Batch, noise: torch.Tensor) -> torch.Tensor:
         feeds = {"ped_obs": b.ped_obs.numpy(), "ped_mask": b.ped_mask.numpy(), "veh_obs": b.veh_obs.numpy(),
                  "veh_mask": b.veh_mask.numpy(), "noise": noise.numpy()}
         return torch.from_numpy(sess.run(["pred"], feeds)[0])
-    return predict, int(k)
+    return predict, int(k), scene_k
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,14 +92,14 @@ def main(argv: list[str] | None = None) -> int:
     windows = data.load(args.data, args.part, args.root)
     started = time.perf_counter()
     if args.onnx:
-        predict, k = onnx_predictor(args.onnx)
+        predict, k, scene_k = onnx_predictor(args.onnx)
         name = args.onnx.stem
     elif args.checkpoint:
         model = load_checkpoint(args.checkpoint)[0]
-        predict, k, name = torch_predictor(model), model.noise_dim, model.name
+        predict, k, scene_k, name = torch_predictor(model), model.noise_dim, model.scene_noise_dim, model.name
     else:
-        predict, k, name = constant_velocity(args.baseline == "cvm-s"), 1, args.baseline
-    result = run_protocol(predict, windows, k, args.samples, args.seed, args.modes)
+        predict, k, scene_k, name = constant_velocity(args.baseline == "cvm-s"), 1, 0, args.baseline
+    result = run_protocol(predict, windows, k, args.samples, args.seed, args.modes, scene_k)
     result.update(model=name, data=args.data, part=args.part, samples=args.samples, seed=args.seed,
                   seconds=round(time.perf_counter() - started, 2))
     json.dump(result, sys.stdout)

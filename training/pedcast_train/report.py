@@ -81,8 +81,8 @@ def evaluate(path: Path, dataset: str, part: str, windows_cache: dict) -> dict:
     key = (dataset, part)
     if key not in windows_cache:
         windows_cache[key] = data.load(dataset, part)
-    predict, k = onnx_predictor(path)
-    return run_protocol(predict, windows_cache[key], k, seed=0)
+    predict, k, scene_k = onnx_predictor(path)
+    return run_protocol(predict, windows_cache[key], k, seed=0, scene_noise_dim=scene_k)
 
 
 def fmt(x: float) -> str:

@@ -27,6 +27,8 @@ from .checkpoint import load_checkpoint
 from .evaluate import run_protocol, torch_predictor
 
 METRICS = ("ade", "fde", "miss_rate", "kde_nll")
+# recorded beside METRICS since issue 30 (older records lack them): the samples read as joint worlds
+JOINT_METRICS = ("ade_scene_min", "fde_scene_min", "overlap_rate", "overlap_rate_true")
 
 
 def mean_sd(values: list[float]) -> str:
@@ -44,8 +46,9 @@ def measure(run_dir: Path, parts: list[str], dataset: str, cache: dict, root: Pa
     for part in parts:
         if part not in cache:
             cache[part] = data.load(dataset, part, root)
-        metrics = run_protocol(torch_predictor(model), cache[part], model.noise_dim, seed=0)
-        results[part] = {k: float(metrics[k]) for k in METRICS}
+        metrics = run_protocol(torch_predictor(model), cache[part], model.noise_dim, seed=0,
+                               scene_noise_dim=model.scene_noise_dim)
+        results[part] = {k: float(metrics[k]) for k in METRICS + JOINT_METRICS}
     return {"model": run["model"], "seed": run["seed"], "dataset": dataset, "trained_on": run.get("data", "dut"),
             "best_epoch": run["best_epoch"],
             "wall_minutes": run["wall_minutes"], "command": run["command"], "results": results}

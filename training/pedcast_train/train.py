@@ -158,7 +158,8 @@ def end_epoch(run: Run, val_w: list[data.Window], out: Path, epoch: int, losses:
     """Best-of-20 validation, the history entry, `best.pt` when the validation ADE improved, and `last.pt`."""
     model = run.model
     model.cpu()
-    val = run_protocol(torch_predictor(model), val_w, model.noise_dim, seed=0)
+    val = run_protocol(torch_predictor(model), val_w, model.noise_dim, seed=0,
+                       scene_noise_dim=model.scene_noise_dim)
     model.to(run.device)
     run.elapsed += time.perf_counter() - t0
     run.history.append({"epoch": epoch, "loss": float(np.mean(losses)), "val_ade": val["ade"],

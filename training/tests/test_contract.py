@@ -1,4 +1,4 @@
-"""Contract v1 guarantees (models/README.md), checked on every shipped ONNX file."""
+"""Contract v1 and v1.1 guarantees (models/README.md), checked on every shipped ONNX file."""
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +47,11 @@ def test_metadata_and_signature(model):
     proto = onnx.load(str(path), load_external_data=False)
     meta = {p.key: p.value for p in proto.metadata_props}
     assert [key for key in KEYS if key not in meta] == []
-    assert meta["pedcast.contract"] == "1"
+    assert meta["pedcast.contract"] in ("1", "1.1")
+    if meta["pedcast.contract"] == "1.1":  # scene-level noise: the last scene_noise_dim of K, and joint worlds
+        assert 0 <= int(meta["pedcast.scene_noise_dim"]) <= k and meta["pedcast.joint"] in ("true", "false")
+    else:
+        assert "pedcast.scene_noise_dim" not in meta and "pedcast.joint" not in meta
     assert meta["pedcast.model"] == path.stem
     assert (meta["pedcast.obs_len"], meta["pedcast.pred_len"], float(meta["pedcast.dt"])) == ("8", "12", 0.4)
     for flag in ("pedcast.uses_vehicles", "pedcast.uses_social", "pedcast.stochastic"):
@@ -140,3 +144,20 @@ def test_deterministic_models_give_identical_samples(model):
         assert spread < 1e-6
     else:
         assert spread > 1e-3, "a stochastic model's samples must differ (real samples, not copies)"
+
+
+def test_a_joint_models_pedestrians_share_their_sample_s_world(model):
+    """v1.1: the shared components of sample s, changed for every pedestrian alike, move every pedestrian's sample
+    s and no other sample."""
+    path, sess, k = model
+    meta = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    shared = int(meta.get("pedcast.scene_noise_dim", "0"))
+    if shared == 0:
+        pytest.skip("no scene-level noise")
+    feeds = scene(np.random.default_rng(6), 4, 2, k)
+    feeds["noise"][..., k - shared:] = feeds["noise"][:, :, :1, k - shared:]  # one draw per sample, as served
+    moved = dict(feeds, noise=feeds["noise"].copy())
+    moved["noise"][:, 0, :, k - shared:] = np.random.default_rng(7).normal(size=shared).astype(np.float32)
+    before, after = run(sess, feeds), run(sess, moved)
+    assert (np.abs(after[:, 0] - before[:, 0]).reshape(4, -1).max(1) > 1e-3).all()
+    np.testing.assert_allclose(after[:, 1:], before[:, 1:], atol=TOL)

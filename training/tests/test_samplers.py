@@ -1,11 +1,12 @@
-"""The convolutional family's samplers: per-step, time-correlated and latent (models/conv.py)."""
+"""The convolutional family's samplers: per-step, time-correlated, latent and world (joint) (models/conv.py)."""
 import math
 
 import torch
 
 from pedcast_train import models
-from pedcast_train.contract import PRED_LEN, example_inputs
+from pedcast_train.contract import PRED_LEN, draw_noise, example_inputs, metadata
 from pedcast_train.geometry import Gaussian2d, future_displacements, masked_nll
+from pedcast_train.models.conv import ConvPredictor
 
 
 def test_time_correlation_starts_as_identity_and_keeps_unit_rows():
@@ -72,3 +73,32 @@ def test_latent_sampler_uses_its_own_noise_size_and_the_variety_loss_trains():
     loss = model.loss(ped_obs, ped_mask, veh_obs, veh_mask, fut)
     loss.backward()
     assert loss.item() > 0 and model.decoder[0].weight.grad.abs().sum() > 0
+
+
+def test_draw_noise_shares_the_scene_components_and_keeps_v1_draws():
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    assert torch.equal(draw_noise(2, 4, 3, 16, 0, g()), torch.randn(2, 4, 3, 16, generator=g()))
+    z = draw_noise(2, 4, 3, 16, 6, g())
+    assert torch.equal(z[..., 10:], z[:, :, :1, 10:].expand(2, 4, 3, 6))  # one world per (scene, sample)
+    assert not torch.equal(z[:, :, 0, :10], z[:, :, 1, :10])  # and each pedestrian its own rest
+    assert not torch.equal(z[:, 0, 0, 10:], z[:, 1, 0, 10:])
+
+
+def test_world_sampler_is_contract_v1_1_and_its_losses_see_the_scene():
+    torch.manual_seed(4)
+    model = models.build("si-pvi-conv-vel-joint")
+    assert (model.noise_dim, model.scene_noise_dim, model.joint) == (16, 16, True)
+    meta = metadata(model, "dut-fit")
+    assert (meta["pedcast.contract"], meta["pedcast.scene_noise_dim"], meta["pedcast.joint"]) == ("1.1", "16", "true")
+    assert "pedcast.joint" not in metadata(models.build("si-pvi-conv-vel-latent"), "dut-fit")
+    ped_obs, ped_mask, veh_obs, veh_mask, _ = example_inputs(2, 3, 2, 4, k=16, seed=5)
+    fut = ped_obs[:, :, -1:] + (ped_obs[:, :, -1:] - ped_obs[:, :, -2:-1]) * torch.arange(1, 13.0)[:, None]
+    loss = model.loss(ped_obs, ped_mask, veh_obs, veh_mask, fut)
+    loss.backward()
+    assert loss.item() > 0 and model.decoder[0].weight.grad.abs().sum() > 0
+    # the overlap hinge: two pedestrians 0.1 m apart for all 12 steps in one world, counted for each of the pair
+    last = torch.tensor([[[0.0, 0.0], [0.1, 0.0], [5.0, 0.0]]])
+    pos = torch.zeros(1, 1, 3, PRED_LEN, 2)
+    got = ConvPredictor.overlap(last, pos, torch.ones(1, 3))
+    assert abs(got.item() - 2 * PRED_LEN * (0.3 - 0.1)) < 1e-3
+    assert ConvPredictor.overlap(last, pos, torch.tensor([[1.0, 0.0, 1.0]])).item() == 0.0

@@ -37,12 +37,24 @@ SAMPLER_VARIANTS = {
                                description="SI-Conv-vel backbone with a per-sample 16-d latent decoded into the whole "
                                            "future (the no-PVI twin of si-pvi-conv-vel-latent; K = 16)."),
 }
+# Samples that are joint worlds (contract v1.1, conv.py "world"): one latent per sample of the scene (issue 30).
+JOINT_VARIANTS = {
+    "si-pvi-conv-vel-world": dict(VELOCITY_VARIANTS["si-pvi-conv-vel"], sampler="world", scene_weight=1.0,
+                                  description="SI-PVI-Conv-vel backbone with one 16-d latent per sample shared by "
+                                              "the scene's pedestrians (joint worlds), trained with the per-"
+                                              "pedestrian and the scene variety loss (K = 16, all shared)."),
+    "si-pvi-conv-vel-joint": dict(VELOCITY_VARIANTS["si-pvi-conv-vel"], sampler="world", scene_weight=1.0,
+                                  collision_weight=1.0,
+                                  description="si-pvi-conv-vel-world trained with a hinge on pedestrians of one "
+                                              "world closer than 0.3 m (joint worlds; K = 16, all shared)."),
+}
 
 REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
     "linear": (LinearExtrapolation, {}),
     **{name: (ConvPredictor, config) for name, config in CONV_MODELS.items()},
     **{name: (ConvPredictor, config) for name, config in VELOCITY_VARIANTS.items()},
     **{name: (ConvPredictor, config) for name, config in SAMPLER_VARIANTS.items()},
+    **{name: (ConvPredictor, config) for name, config in JOINT_VARIANTS.items()},
     **{name: (LSTMPredictor, config) for name, config in LSTM_MODELS.items()},
     "social-lstm": (SocialLSTM, {}),
     "social-gan": (SocialGAN, {}),

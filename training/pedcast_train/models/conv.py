@@ -26,6 +26,13 @@ How the S samples are drawn from the backbone's output (`sampler`; K, the noise 
   "latent" a per-sample latent z (K = LATENT_DIM) decoded, with the backbone's 12 x 5 outputs of the pedestrian,
            into all 12 displacements at once by an MLP (residual on the backbone's mu). Trained with the variety
            loss of Social-GAN: per pedestrian, the smallest average displacement error over VARIETY_K samples.
+  "world"  the "latent" decoder, but z is one draw per sample of the scene, shared by all its pedestrians
+           (contract v1.1: `pedcast.scene_noise_dim` = K, so the service sends the same noise row to every
+           pedestrian of a sample): sample s of every pedestrian is one world. Each pedestrian's z is still N(0, I),
+           so the per-pedestrian variety loss sees what "latent" sees; beside it, `scene_weight` times the scene's
+           variety loss (the smallest mean ADE of the scene's pedestrians over VARIETY_K worlds) makes a world
+           coherent, and `collision_weight` times a hinge on pedestrians of one world closer than COLLISION_M at
+           the same step keeps them from walking through each other.
 """
 from __future__ import annotations
 
@@ -45,10 +52,11 @@ from ..interactions import mlp, pair_inputs, pair_mlp, pairs
 from ..interactions import pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
-SAMPLERS = ("step", "corr", "latent")
+SAMPLERS = ("step", "corr", "latent", "world")
 LATENT_DIM = 16
 LATENT_HIDDEN = 64
 VARIETY_K = 20
+COLLISION_M = 0.3  # src/joint.rs BODY_OVERLAP_M: closer, two bodies overlap (rare in the truth)
 
 CONV_MODELS: dict[str, dict] = {
     "conv": dict(social="none", pvi=False,
@@ -69,7 +77,8 @@ CONV_MODELS: dict[str, dict] = {
 class ConvPredictor(ContractModel):
     def __init__(self, name: str, social: str, pvi: bool, description: str = "", rel_vel: bool = False,
                  width: int = GAUSSIAN_PARAMS, hidden: int = 32, txp_layers: int = 5, dropout: float = 0.0,
-                 sampler: str = "step", latent: int = LATENT_DIM):
+                 sampler: str = "step", latent: int = LATENT_DIM, scene_weight: float = 0.0,
+                 collision_weight: float = 0.0):
         super().__init__()
         if social not in ("none", "graph", "learned"):
             raise ValueError(f"social must be none, graph or learned, not {social!r}")
@@ -107,14 +116,18 @@ class ConvPredictor(ContractModel):
         if sampler == "corr":
             self.time_mix = nn.Parameter(torch.zeros(PRED_LEN, PRED_LEN))  # below the diagonal: C's free entries
             self.time_log_diag = nn.Parameter(torch.zeros(PRED_LEN))
-        if sampler == "latent":
+        self.scene_weight, self.collision_weight = scene_weight, collision_weight
+        if sampler in ("latent", "world"):
             self.noise_dim = latent
+            self.scene_noise_dim = latent if sampler == "world" else 0
+            self.joint = sampler == "world"
             self.decoder = mlp([PRED_LEN * GAUSSIAN_PARAMS + latent, LATENT_HIDDEN, LATENT_HIDDEN, PRED_LEN * 2])
 
     def config(self) -> dict:
         return dict(name=self.name, social=self.social, pvi=self.pvi, description=self.description,
                     rel_vel=self.rel_vel, width=self.width, hidden=self.hidden, txp_layers=self.txp_layers,
-                    dropout=self.dropout_p, sampler=self.sampler, latent=self.latent)
+                    dropout=self.dropout_p, sampler=self.sampler, latent=self.latent,
+                    scene_weight=self.scene_weight, collision_weight=self.collision_weight)
 
     # ------------------------------------------------------------------------------------------ streams
 
@@ -194,7 +207,7 @@ class ConvPredictor(ContractModel):
 
     def sample_displacements(self, raw: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Displacements [B,S,N,12,2] from the backbone's raw [B,N,12,5] and the contract's noise [B,S,N,K]."""
-        if self.sampler == "latent":
+        if self.sampler in ("latent", "world"):
             return self._latent_displacements(raw, noise)
         b, s, n, _ = noise.shape
         z = noise.reshape(b, s, n, PRED_LEN, 2)
@@ -219,10 +232,34 @@ class ConvPredictor(ContractModel):
         if self.sampler == "corr":
             return self.correlated_nll(Gaussian2d(raw), target, ped_mask)
         b, n = ped_mask.shape
-        z = torch.randn(b, VARIETY_K, n, self.latent, dtype=raw.dtype, device=raw.device)
+        if self.sampler == "world":
+            z = torch.randn(b, VARIETY_K, 1, self.latent, dtype=raw.dtype, device=raw.device).expand(-1, -1, n, -1)
+        else:
+            z = torch.randn(b, VARIETY_K, n, self.latent, dtype=raw.dtype, device=raw.device)
         pos = torch.cumsum(self._latent_displacements(raw, z), 3)  # [B,K,N,12,2] relative to the last position
         ade = safe_norm(pos - torch.cumsum(target, 2)[:, None]).mean(-1)  # [B,K,N]
-        return (ade.min(1).values * ped_mask).sum() / ped_mask.sum().clamp(min=1)
+        real = ped_mask.sum().clamp(min=1)
+        loss = (ade.min(1).values * ped_mask).sum() / real
+        if self.sampler == "world":
+            loss = loss + self.scene_weight * self.world_variety(ade, ped_mask) / real
+            loss = loss + self.collision_weight * self.overlap(ped_obs[:, :, -1], pos, ped_mask) / real
+        return loss
+
+    @staticmethod
+    def world_variety(ade: torch.Tensor, ped_mask: torch.Tensor) -> torch.Tensor:
+        """Per scene, its pedestrians' ADE summed in the world where their mean is smallest; ade [B,K,N]."""
+        return (ade * ped_mask[:, None]).sum(-1).min(1).values.sum()
+
+    @staticmethod
+    def overlap(last: torch.Tensor, pos: torch.Tensor, ped_mask: torch.Tensor) -> torch.Tensor:
+        """By how much pairs of real pedestrians of one world come closer than COLLISION_M, summed over pairs and
+        steps, averaged over the worlds (per pedestrian of a pair: each pair counts twice); pos [B,K,N,12,2]
+        relative to last [B,N,2]."""
+        at = last[:, None, :, None] + pos  # [B,K,N,12,2]
+        d = safe_norm(at[:, :, :, None] - at[:, :, None, :])  # [B,K,N,N,12]
+        others = 1 - torch.eye(ped_mask.shape[1], dtype=pos.dtype, device=pos.device)
+        pair = ped_mask[:, :, None] * ped_mask[:, None, :] * others
+        return (torch.relu(COLLISION_M - d) * pair[:, None, :, :, None]).sum() / pos.shape[1]
 
     def correlated_nll(self, g: Gaussian2d, target: torch.Tensor, ped_mask: torch.Tensor) -> torch.Tensor:
         """The joint NLL of the 12 displacements under the "corr" sampler, per step (divided by 12, so that it
