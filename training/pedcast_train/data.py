@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,10 @@ DUT_VAL_CLIPS = ("intersection_07", "intersection_10", "roundabout_02")
 # in every one of them; 2,059 pedestrian-windows in 251 windows (val: 2,916 in 130), 3.4% of the training clips'.
 DUT_SELECT_CLIPS = ("intersection_06", "intersection_11", "roundabout_11")
 DUT_PARTS = ("train", "val", "fit", "select")
+# The budgeted selection protocol (issue 30, models/MODELS.md "Choosing by folds"): the DUT training clips (select
+# included) in DUT_FOLDS folds, crosswalk and shared-space clips dealt out in turn in name order, so that every fold
+# holds both kinds. Part `foldK` is fold K, `foldK-rest` the other training clips.
+DUT_FOLDS = 4
 
 
 @dataclass
@@ -134,7 +139,14 @@ def dut_clips(part: str, root: Path = DATA_ROOT) -> list[Path]:
         return [f for f in files if f.stem in DUT_SELECT_CLIPS]
     if part == "fit":
         return [f for f in files if f.stem not in DUT_VAL_CLIPS and f.stem not in DUT_SELECT_CLIPS]
-    raise ValueError(f"DUT has parts {', '.join(DUT_PARTS)} here (test clips are held back), not {part!r}")
+    fold = re.fullmatch(r"fold(\d+)(-rest)?", part)
+    if fold and int(fold.group(1)) < DUT_FOLDS:
+        train = [f for f in files if f.stem not in DUT_VAL_CLIPS]
+        dealt = [f for kind in ("intersection", "roundabout") for f in train if f.stem.startswith(kind)]
+        held = {f.stem for f in dealt[int(fold.group(1))::DUT_FOLDS]}
+        return [f for f in train if (f.stem in held) != bool(fold.group(2))]
+    raise ValueError(f"DUT has parts {', '.join(DUT_PARTS)} and fold0..fold{DUT_FOLDS - 1} (each with -rest) here "
+                     f"(test clips are held back), not {part!r}")
 
 
 def load_dut(part: str, root: Path = DATA_ROOT, files: Sequence[Path] | None = None) -> list[Window]:
@@ -159,7 +171,8 @@ def load(dataset: str, part: str, root: Path = DATA_ROOT) -> list[Window]:
     if dataset == "dut":
         return load_dut(part, root)
     if dataset == "dut+eth-ucy":
-        return load_dut(part, root) + (load_eth_ucy_all(root) if part in ("train", "fit") else [])
+        trained_on = part in ("train", "fit") or part.endswith("-rest")
+        return load_dut(part, root) + (load_eth_ucy_all(root) if trained_on else [])
     if dataset.startswith("eth-ucy/"):
         return load_eth_ucy(dataset.split("/", 1)[1], part, root)
     raise ValueError(f"unknown dataset {dataset!r}: use 'dut', 'dut+eth-ucy' or "

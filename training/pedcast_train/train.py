@@ -35,6 +35,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="the part that chooses the best epoch: `val` (train on train; how the files shipped before "
                         "issue 11 were made) or, for DUT, `select` (train on `fit`, choose on `select`, and leave "
                         "val untouched)")
+    p.add_argument("--fold", type=int, help="for DUT: train on the other training clips (`foldK-rest`) and measure "
+                                            "each epoch on fold K (data.DUT_FOLDS; overrides --select-on)")
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--epochs", type=int, default=40)
@@ -87,6 +89,10 @@ def load_windows(args: argparse.Namespace) -> tuple[list[data.Window], list[data
 
 def parts(args: argparse.Namespace) -> tuple[str, str]:
     """(the part trained on, the part that chooses the best epoch)."""
+    if getattr(args, "fold", None) is not None:
+        if args.data not in ("dut", "dut+eth-ucy"):
+            raise ValueError("--fold is defined for --data dut and dut+eth-ucy only")
+        return f"fold{args.fold}-rest", f"fold{args.fold}"
     if args.select_on == "val":
         return "train", "val"
     if args.data not in ("dut", "dut+eth-ucy"):

@@ -9,7 +9,8 @@ from pedcast_train.geometry import Gaussian2d, masked_nll
 def test_registry_lists_every_shipped_name_once_in_order():
     assert models.names() == ["linear", "conv", "social-stgcnn", "social-iwstcnn", "pvi-conv", "si-pvi-conv",
                               "pvi-conv-vel", "si-pvi-conv-vel", "si-conv-vel", "si-pvi-conv-vel-corr",
-                              "si-pvi-conv-vel-latent", "si-conv-vel-latent", "lstm", "si-lstm", "si-pvi-lstm",
+                              "si-pvi-conv-vel-latent", "si-conv-vel-latent", "si-pvi-conv-vel-world",
+                              "si-pvi-conv-vel-joint", "lstm", "si-lstm", "si-pvi-lstm",
                               "si-lstm-vel", "si-pvi-lstm-vel", "social-lstm", "social-gan"]
     for name in models.names():
         model = models.build(name)

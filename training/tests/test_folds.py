@@ -1,0 +1,37 @@
+"""The folds of the budgeted selection protocol (data.DUT_FOLDS) and the rule that reads them (folds.py)."""
+import json
+
+from pedcast_train import data, folds
+
+
+def test_folds_split_the_training_clips_by_kind_and_never_touch_val(tmp_path):
+    root = tmp_path / "data"
+    (root / "dut").mkdir(parents=True)
+    names = [f"intersection_{i:02d}" for i in range(1, 12)] + [f"roundabout_{i:02d}" for i in range(1, 6)]
+    for name in names:
+        (root / "dut" / f"{name}.txt").write_text("")
+    held = [set(f.stem for f in data.dut_clips(f"fold{k}", root)) for k in range(data.DUT_FOLDS)]
+    train = {f.stem for f in data.dut_clips("train", root)}
+    assert set().union(*held) == train and sum(map(len, held)) == len(train)  # a partition of the training clips
+    assert all(any(c.startswith("roundabout") for c in h) for h in held)  # each fold holds both kinds
+    for k in range(data.DUT_FOLDS):
+        assert {f.stem for f in data.dut_clips(f"fold{k}-rest", root)} == train - held[k]
+    assert not train & set(data.DUT_VAL_CLIPS)
+
+
+def test_the_rule_adopts_added_data_only_on_most_folds_and_the_mean(tmp_path):
+    def record(name, k, ade):
+        history = [{"epoch": e, "val_ade": ade + (19 - e) * 0.01, "val_fde": 2 * ade} for e in range(20)]
+        (tmp_path / f"{name}-fold{k}.run.json").write_text(json.dumps(
+            {"epochs": 20, "wall_minutes": 10.0, "history": history}))
+
+    for k, (alone, more) in enumerate([(0.30, 0.29), (0.30, 0.29), (0.30, 0.31), (0.30, 0.29)]):
+        record("m", k, alone)
+        if k < 3:
+            record("m+dut+eth-ucy", k, more)
+    assert folds.table(tmp_path, "m")[1] is None  # fold 3 has no run with the added data yet
+    record("m+dut+eth-ucy", 3, 0.29)
+    lines, adopt = folds.table(tmp_path, "m")
+    assert adopt is True and "lower with it on 3 of 4 folds" in lines[-1]
+    record("m+dut+eth-ucy", 0, 0.40)  # now lower on 2 folds only
+    assert folds.table(tmp_path, "m")[1] is False
