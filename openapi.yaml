@@ -474,6 +474,22 @@ components:
           maximum: 6
           description: 'at most this many modes per pedestrian, and at most num_samples (422 invalid_output at output.modes otherwise): the samples reduced by non-maximum suppression on their endpoints (1.5 m), each with a probability made from its share of the samples by the model''s calibration (mode_temperature and mode_distance_weight of GET /v1/models), the modes'' summing to 1, most probable first'
         gaussian: { type: [boolean, 'null'], default: false, description: 'a Gaussian per future step: mean, covariance and 90% ellipse' }
+        worlds:
+          type: [integer, 'null']
+          minimum: 1
+          maximum: 6
+          description: 'at most this many scene-level modes (joint worlds; Argoverse 2''s one probability vector per scenario), and at most num_samples (422 invalid_output at output.worlds otherwise): the samples as worlds (sample s of every pedestrian) reduced by non-maximum suppression at 1.5 m on the mean over pedestrians of their endpoints'' distance, each with its share of the samples as probability, most probable first. Meant for a model whose joint (GET /v1/models) is true: for another, sample s of two pedestrians are unrelated draws'
+    World:
+      type: object
+      additionalProperties: false
+      required: [probability, sample, samples]
+      properties:
+        probability: { type: number, minimum: 0, maximum: 1, description: 'its share of the samples; the worlds of a forecast sum to 1' }
+        sample: { type: integer, minimum: 0, description: 'the sample that makes this world: each pedestrian''s trajectory in it (its worlds, in this order) is its sample of this index' }
+        samples:
+          type: array
+          items: { type: integer, minimum: 0 }
+          description: 'indices of the samples this world stands for, ascending'
     Mode:
       type: object
       additionalProperties: false
@@ -558,6 +574,12 @@ components:
           items: { $ref: '#/components/schemas/StepGaussian' }
           minItems: 12
           maxItems: 12
+        worlds:
+          type: array
+          description: 'with output.worlds: the pedestrian''s trajectory in each of the forecast''s worlds, in their order'
+          items: { $ref: '#/components/schemas/Trajectory' }
+          minItems: 1
+          maxItems: 6
     Skipped:
       type: object
       additionalProperties: false
@@ -590,6 +612,11 @@ components:
         skipped:
           type: array
           items: { $ref: '#/components/schemas/Skipped' }
+        worlds:
+          type: array
+          description: 'with output.worlds: at most that many scene-level modes, most probable first (none when no pedestrian is predicted)'
+          items: { $ref: '#/components/schemas/World' }
+          maxItems: 6
         stochastic: { type: boolean, description: 'with output.gaussian: whether the model draws different samples at all (false: every covariance is zero)' }
     BatchResponse:
       type: object

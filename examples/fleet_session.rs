@@ -196,7 +196,7 @@ fn fnv(bytes: &[u8]) -> u64 {
 }
 
 fn output(o: &Opts) -> Option<pb::OutputOptions> {
-    o.modes.map(|k| pb::OutputOptions { modes: Some(k), samples: Some(false), gaussian: None })
+    o.modes.map(|k| pb::OutputOptions { modes: Some(k), samples: Some(false), gaussian: None, worlds: None })
 }
 
 // ---------------------------------------------------------------------------------------------- session mode

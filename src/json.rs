@@ -75,6 +75,10 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
                 out.extend_from_slice(b"}}");
             });
         }
+        if !p.worlds.is_empty() {
+            out.extend_from_slice(b",\"worlds\":");
+            write_array(out, &p.worlds, |out, t| write_track(out, t));
+        }
         out.push(b'}');
     });
     out.extend_from_slice(b",\"skipped\":");
@@ -87,6 +91,18 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
         write_str(out, k.reason.code());
         out.push(b'}');
     });
+    if !f.worlds.is_empty() {
+        out.extend_from_slice(b",\"worlds\":");
+        write_array(out, &f.worlds, |out, w| {
+            out.extend_from_slice(b"{\"probability\":");
+            write_f64(out, w.probability);
+            out.extend_from_slice(b",\"sample\":");
+            out.extend_from_slice(itoa::Buffer::new().format(w.sample).as_bytes());
+            out.extend_from_slice(b",\"samples\":");
+            write_array(out, &w.samples, |out, i| out.extend_from_slice(itoa::Buffer::new().format(*i).as_bytes()));
+            out.push(b'}');
+        });
+    }
     if let Some(stochastic) = f.stochastic {
         out.extend_from_slice(if stochastic { b",\"stochastic\":true" } else { b",\"stochastic\":false" });
     }
@@ -240,7 +256,7 @@ fn plain_types(msg: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{Ellipse, Mode, PedestrianForecast, PredictRequest, SkipReason, Skipped, StepGaussian};
+    use crate::scene::{Ellipse, Mode, PedestrianForecast, PredictRequest, SkipReason, Skipped, StepGaussian, World};
 
     #[test]
     fn wrong_type_names_the_path() {
@@ -330,9 +346,11 @@ mod tests {
                     } else {
                         Vec::new()
                     },
+                    worlds: vec![track; 2],
                 })
                 .collect(),
             skipped: vec![Skipped { id: id(5), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
+            worlds: vec![World { probability: 0.5, sample: 1, samples: vec![1] }, World { probability: 0.5, sample: 0, samples: vec![0] }],
             stochastic: Some(true),
         };
         let ours: serde_json::Value = serde_json::from_slice(&forecast(&f)).unwrap();

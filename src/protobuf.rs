@@ -130,7 +130,7 @@ pub fn compact_to_core(c: pb::CompactFrame) -> scene::CompactFrame {
 }
 
 pub fn output_to_core(o: pb::OutputOptions) -> scene::OutputRequest {
-    scene::OutputRequest { samples: o.samples, modes: o.modes.map(i64::from), gaussian: o.gaussian }
+    scene::OutputRequest { samples: o.samples, modes: o.modes.map(i64::from), gaussian: o.gaussian, worlds: o.worlds.map(i64::from) }
 }
 
 /// A scene request (e.g. a REST body read with `json::parse`) as a gRPC request; for clients (the examples,
@@ -149,7 +149,10 @@ pub fn from_core(req: &scene::PredictRequest, request_id: impl Into<String>) -> 
                 agents: f.agents.iter().map(|a| pb::Agent { id: id_text(&a.id), r#type: agent_type(&a.kind).into(), x: a.x, y: a.y }).collect(),
             })
             .collect(),
-        output: req.output.map(|o| pb::OutputOptions { samples: o.samples, modes: o.modes.map(|k| k.clamp(0, u32::MAX as i64) as u32), gaussian: o.gaussian }),
+        output: req.output.map(|o| {
+            let count = |k: Option<i64>| k.map(|k| k.clamp(0, u32::MAX as i64) as u32);
+            pb::OutputOptions { samples: o.samples, modes: count(o.modes), gaussian: o.gaussian, worlds: count(o.worlds) }
+        }),
     }
 }
 
@@ -189,8 +192,10 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
                         angle: g.ellipse.angle,
                     })
                     .collect(),
+                worlds: flat(&mut p.worlds.iter().flatten()),
             })
             .collect(),
+        worlds: f.worlds.iter().map(|w| pb::World { probability: w.probability, sample: w.sample, samples: w.samples.clone() }).collect(),
         skipped: f
             .skipped
             .iter()
@@ -216,7 +221,7 @@ mod tests {
             model: String::new(),
             num_samples: Some(7),
             seed: Some(42),
-            output: Some(pb::OutputOptions { samples: Some(false), modes: Some(3), gaussian: None }),
+            output: Some(pb::OutputOptions { samples: Some(false), modes: Some(3), gaussian: None, worlds: None }),
             frames: vec![pb::Frame {
                 t: 1.5,
                 agents: vec![
@@ -229,7 +234,7 @@ mod tests {
         };
         let core = to_core(req.clone());
         assert_eq!((core.model.clone(), core.num_samples, core.seed), (None, Some(7), Some(42)));
-        assert_eq!(core.output, Some(scene::OutputRequest { samples: Some(false), modes: Some(3), gaussian: None }));
+        assert_eq!(core.output, Some(scene::OutputRequest { samples: Some(false), modes: Some(3), gaussian: None, worlds: None }));
         let agents = &core.frames[0].agents;
         assert_eq!(core.frames[0].t, 1.5);
         assert_eq!(agents.iter().map(|a| a.kind.as_str()).collect::<Vec<_>>(), ["pedestrian", "vehicle", "cyclist", "other"]);
@@ -261,7 +266,7 @@ mod tests {
                     Agent { id: AgentId::Str("v".into()), kind: "vehicle".into(), x: 0.0, y: 0.0 },
                 ],
             }],
-            output: Some(scene::OutputRequest { samples: None, modes: Some(6), gaussian: Some(true) }),
+            output: Some(scene::OutputRequest { samples: None, modes: Some(6), gaussian: Some(true), worlds: Some(2) }),
         };
         let back = to_core(from_core(&scene, "id"));
         assert_eq!((back.model, back.num_samples, back.seed, back.output), (scene.model.clone(), scene.num_samples, scene.seed, scene.output));
@@ -288,8 +293,10 @@ mod tests {
                 samples: vec![track(2.0), track(3.0)],
                 modes: vec![scene::Mode { probability: 1.0, trajectory: track(2.5), samples: vec![0, 1] }],
                 gaussian: Vec::new(),
+                worlds: vec![track(3.0)],
             }],
             skipped: vec![Skipped { id: AgentId::Str("c".into()), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
+            worlds: vec![scene::World { probability: 1.0, sample: 1, samples: vec![0, 1] }],
             stochastic: None,
         };
         let pb = to_pb("r".into(), f.clone());
@@ -307,6 +314,7 @@ mod tests {
         let m = &p.modes[0];
         assert_eq!((m.probability, m.trajectory.len(), m.trajectory[0], m.samples.as_slice()), (1.0, 24, 2.5f32, &[0u32, 1][..]));
         assert!(p.gaussian.is_empty() && pb.stochastic.is_none());
+        assert_eq!((p.worlds.len(), p.worlds[0], pb.worlds[0].sample, pb.worlds[0].samples.as_slice()), (24, 3.0f32, 1, &[0u32, 1][..]));
     }
 
     #[test]

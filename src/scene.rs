@@ -110,6 +110,9 @@ pub struct OutputRequest {
     /// A Gaussian per step; absent = false.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gaussian: Option<bool>,
+    /// At most this many scene-level modes (joint worlds, 1..=6, at most num_samples); absent = none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub worlds: Option<i64>,
 }
 
 /// An object only: serde's derive would also take `[true, 3]` for a struct, which the schema does not allow.
@@ -123,12 +126,13 @@ impl<'de> Deserialize<'de> for OutputRequest {
                 whole::option_i64(d).map(Whole)
             }
         }
-        const NAMES: &[&str] = &["samples", "modes", "gaussian"];
+        const NAMES: &[&str] = &["samples", "modes", "gaussian", "worlds"];
         /// A known option's name; an unknown one fails as its key is read, so that the error's path names it.
         enum Name {
             Samples,
             Modes,
             Gaussian,
+            Worlds,
         }
         impl<'de> Deserialize<'de> for Name {
             fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
@@ -136,13 +140,14 @@ impl<'de> Deserialize<'de> for OutputRequest {
                 impl serde::de::Visitor<'_> for Names {
                     type Value = Name;
                     fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                        f.write_str("samples, modes or gaussian")
+                        f.write_str("samples, modes, gaussian or worlds")
                     }
                     fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Name, E> {
                         match v {
                             "samples" => Ok(Name::Samples),
                             "modes" => Ok(Name::Modes),
                             "gaussian" => Ok(Name::Gaussian),
+                            "worlds" => Ok(Name::Worlds),
                             other => Err(E::unknown_field(other, NAMES)),
                         }
                     }
@@ -153,7 +158,7 @@ impl<'de> Deserialize<'de> for OutputRequest {
         impl<'de> serde::de::Visitor<'de> for Fields {
             type Value = OutputRequest;
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("an object with samples, modes or gaussian")
+                f.write_str("an object with samples, modes, gaussian or worlds")
             }
             fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<OutputRequest, A::Error> {
                 let mut out = OutputRequest::default();
@@ -162,6 +167,7 @@ impl<'de> Deserialize<'de> for OutputRequest {
                         Name::Samples => out.samples = map.next_value()?,
                         Name::Modes => out.modes = map.next_value::<Whole>()?.0,
                         Name::Gaussian => out.gaussian = map.next_value()?,
+                        Name::Worlds => out.worlds = map.next_value::<Whole>()?.0,
                     }
                 }
                 Ok(out)
@@ -172,21 +178,23 @@ impl<'de> Deserialize<'de> for OutputRequest {
 }
 
 impl OutputRequest {
-    /// The answer options of a request, checked: modes within 1..=`MAX_MODES` and at most `num_samples`.
+    /// The answer options of a request, checked: modes and worlds within 1..=`MAX_MODES` and at most
+    /// `num_samples`.
     pub fn checked(req: Option<&OutputRequest>, num_samples: u32) -> Result<Output, PredictError> {
         let Some(req) = req else { return Ok(Output::default()) };
-        let modes = match req.modes {
-            None => None,
-            Some(k) if (1..=MAX_MODES as i64).contains(&k) && k <= num_samples as i64 => Some(k as usize),
+        let count = |k: Option<i64>, field: &str| match k {
+            None => Ok(None),
+            Some(k) if (1..=MAX_MODES as i64).contains(&k) && k <= num_samples as i64 => Ok(Some(k as usize)),
             Some(k) => {
                 let most = MAX_MODES.min(num_samples as usize);
-                return Err(PredictError::InvalidOutput {
-                    path: "output.modes".into(),
+                Err(PredictError::InvalidOutput {
+                    path: format!("output.{field}"),
                     reason: format!("must be between 1 and {most} (at most {MAX_MODES}, and at most num_samples, {num_samples}); got {k}"),
-                });
+                })
             }
         };
-        Ok(Output { samples: req.samples.unwrap_or(true), modes, gaussian: req.gaussian.unwrap_or(false) })
+        let (modes, worlds) = (count(req.modes, "modes")?, count(req.worlds, "worlds")?);
+        Ok(Output { samples: req.samples.unwrap_or(true), modes, gaussian: req.gaussian.unwrap_or(false), worlds })
     }
 }
 
@@ -196,11 +204,12 @@ pub struct Output {
     pub samples: bool,
     pub modes: Option<usize>,
     pub gaussian: bool,
+    pub worlds: Option<usize>,
 }
 
 impl Default for Output {
     fn default() -> Self {
-        Output { samples: true, modes: None, gaussian: false }
+        Output { samples: true, modes: None, gaussian: false, worlds: None }
     }
 }
 
@@ -331,10 +340,14 @@ pub struct PedestrianForecast {
     /// A Gaussian per future step, when asked for.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub gaussian: Vec<StepGaussian>,
+    /// With `output.worlds`: the pedestrian's trajectory in each of the forecast's `worlds`, in their order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub worlds: Vec<Track>,
 }
 
 pub use crate::contract::Track;
 use crate::error::PredictError;
+pub use crate::joint::World;
 use crate::modes::MAX_MODES;
 pub use crate::modes::{Ellipse, Mode, StepGaussian};
 
@@ -381,6 +394,9 @@ pub struct Forecast {
     pub seed: u64,
     pub pedestrians: Vec<PedestrianForecast>,
     pub skipped: Vec<Skipped>,
+    /// With `output.worlds`: at most that many scene-level modes, most probable first (`joint::reduce_worlds`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub worlds: Vec<World>,
     /// With Gaussians: whether the model draws different samples at all (false: every covariance is zero).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stochastic: Option<bool>,

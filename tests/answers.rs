@@ -19,6 +19,9 @@ fn with_output(mut scene: Value, model: &str, output: Value) -> Value {
     scene
 }
 
+/// The model whose samples are joint worlds that the worlds tests ask (models/MODELS.md, "Joint futures").
+const JOINT_MODEL: &str = "si-pvi-conv-vel-latent";
+
 fn points(v: &Value) -> Vec<[f64; 2]> {
     v.as_array().unwrap().iter().map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()]).collect()
 }
@@ -126,6 +129,60 @@ mod in_process {
         }
     }
 
+    /// Scene-level modes (issue 30, part 3): each world is sample `sample` of every pedestrian, the worlds split
+    /// the samples by their pedestrians' endpoints together, and gRPC answers the same.
+    #[test]
+    fn worlds_are_one_sample_of_every_pedestrian_and_grpc_answers_the_same() {
+        let server = Local::start(&[]);
+        let model = JOINT_MODEL;
+        let scene = with_output(synth(8, 3, 11, 2.5), model, json!({"worlds": 6}));
+        let (status, full) = post_json(&server.url("/v1/predict"), &scene);
+        assert_eq!(status, 200, "{full}");
+        assert_schema(&full, "Forecast");
+        let worlds = full["worlds"].as_array().unwrap();
+        assert!((1..=6).contains(&worlds.len()), "{} worlds", worlds.len());
+        let total: f64 = worlds.iter().map(|w| w["probability"].as_f64().unwrap()).sum();
+        assert!((total - 1.0).abs() < 1e-6, "probabilities sum to {total}");
+        let members: Vec<Vec<usize>> = worlds.iter().map(|w| w["samples"].as_array().unwrap().iter().map(|i| i.as_u64().unwrap() as usize).collect()).collect();
+        let mut all: Vec<usize> = members.concat();
+        all.sort();
+        assert_eq!(all, (0..20).collect::<Vec<_>>(), "every sample in exactly one world");
+        let peds = full["pedestrians"].as_array().unwrap();
+        let samples: Vec<Vec<Vec<[f64; 2]>>> = peds.iter().map(|p| p["samples"].as_array().unwrap().iter().map(points).collect()).collect();
+        let end = |s: usize| samples.iter().map(|p| p[s][11]).collect::<Vec<_>>();
+        let apart = |a: usize, b: usize| end(a).iter().zip(end(b)).map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1])).sum::<f64>() / peds.len() as f64;
+        let made_of: Vec<usize> = worlds.iter().map(|w| w["sample"].as_u64().unwrap() as usize).collect();
+        for (j, w) in worlds.iter().enumerate() {
+            assert!(members[j].contains(&made_of[j]), "{w}");
+            assert_eq!(w["probability"].as_f64().unwrap(), members[j].len() as f64 / 20.0);
+            // each pedestrian's trajectory in world j is its sample `sample`
+            for (p, own) in peds.iter().zip(&samples) {
+                assert_eq!(points(&p["worlds"][j]), own[made_of[j]]);
+            }
+            // a world's samples lie nearest its own (ties to the earlier world), and the worlds 1.5 m apart
+            for &s in &members[j] {
+                assert!(made_of.iter().all(|&o| apart(s, made_of[j]) <= apart(s, o)), "sample {s} of world {j}");
+            }
+            assert!(made_of.iter().filter(|&&o| o != made_of[j]).all(|&o| apart(o, made_of[j]) > 1.5));
+        }
+        // without the samples, over gRPC: the same worlds, each pedestrian's trajectories flattened
+        let lean = with_output(synth(8, 3, 11, 2.5), model, json!({"worlds": 6, "samples": false}));
+        let req: pedcast::scene::PredictRequest = pedcast::json::parse(lean.to_string().as_bytes()).unwrap();
+        let answer = rt().block_on(async {
+            let mut client = PredictorClient::connect(server.grpc.clone()).await.unwrap();
+            client.predict(pedcast::grpc::from_core(&req, "w")).await.expect("answered").into_inner()
+        });
+        assert_eq!(answer.worlds.len(), worlds.len());
+        for (w, rw) in answer.worlds.iter().zip(worlds) {
+            assert_eq!((w.probability, w.sample as u64), (rw["probability"].as_f64().unwrap(), rw["sample"].as_u64().unwrap()));
+        }
+        for (p, r) in answer.pedestrians.iter().zip(peds) {
+            let flat: Vec<f32> = r["worlds"].as_array().unwrap().iter().flat_map(points).flat_map(|q| [q[0] as f32, q[1] as f32]).collect();
+            assert!(p.samples.is_empty());
+            assert_eq!(p.worlds, flat);
+        }
+    }
+
     #[test]
     fn bad_output_options_are_422_invalid_output_naming_the_field() {
         let server = Local::start(&[]);
@@ -135,6 +192,9 @@ mod in_process {
             (json!({"modes": 7}), 20, "output.modes"),
             (json!({"modes": 4}), 3, "output.modes"),
             (json!({"modes": 2.5}), 20, "output.modes"),
+            (json!({"worlds": 0}), 20, "output.worlds"),
+            (json!({"worlds": 7}), 20, "output.worlds"),
+            (json!({"worlds": 4}), 3, "output.worlds"),
             (json!({"mode": 2}), 20, "output.mode"),
             (json!({"gaussian": "yes"}), 20, "output.gaussian"),
             (json!(3), 20, "output"),
@@ -183,7 +243,7 @@ mod in_process {
         }
         // Out of range over gRPC: INVALID_ARGUMENT with the REST code and field.
         let mut bad = pedcast::grpc::from_core(&req, "bad");
-        bad.output = Some(pb::OutputOptions { samples: None, modes: Some(9), gaussian: None });
+        bad.output = Some(pb::OutputOptions { samples: None, modes: Some(9), gaussian: None, worlds: None });
         let status = rt().block_on(async { PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(bad).await.expect_err("9 modes") });
         assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
         assert!(status.message().starts_with("output.modes:"), "{status:?}");

@@ -11,10 +11,10 @@ use crate::contract::{self, DT, PRED_LEN};
 use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::modes;
 use crate::sampling;
-use crate::scene::{round_tenth_mm, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track};
+use crate::scene::{round_tenth_mm, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track, World};
 use crate::validate::{SceneTensors, Work};
+use crate::{joint, modes};
 
 /// A scene that passed validation, with the model and seed it will run with and what it costs that model.
 pub(super) struct Prepared {
@@ -97,7 +97,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         let base = ((si * n + i) * PRED_LEN + k) * 2;
         [ox + pred[base] as f64, oy + pred[base + 1] as f64]
     };
-    let pedestrians = t
+    let (means, tracks): (Vec<Track>, Vec<Vec<Track>>) = t
         .listed
         .iter()
         .map(|&i| {
@@ -112,10 +112,25 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
                     })
                 })
                 .collect();
-            let mean = sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]);
+            (sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]), samples)
+        })
+        .unzip();
+    // Scene-level modes: the same NMS radius as a pedestrian's modes, over the worlds' mean endpoint distance.
+    let modes::Reduction::EndpointNms { radius_m } = modes::SERVED else { unreachable!("modes are served by endpoint NMS") };
+    let worlds: Vec<World> = t.output.worlds.map_or_else(Vec::new, |k| {
+        let mut worlds = joint::reduce_worlds(&tracks, k, radius_m);
+        worlds.iter_mut().for_each(|w| w.probability = (w.probability * 1e9).round() / 1e9);
+        worlds
+    });
+    let pedestrians = t
+        .listed
+        .iter()
+        .zip(means.into_iter().zip(tracks))
+        .map(|(&i, (mean, samples))| {
             let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_calibration());
+            let in_worlds = worlds.iter().map(|w| samples[w.sample as usize]).collect();
             let samples = if t.output.samples { samples } else { Vec::new() };
-            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian }
+            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian, worlds: in_worlds }
         })
         .collect();
     let info = p.model.info();
@@ -129,6 +144,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         seed: p.seed,
         pedestrians,
         skipped: t.skipped.clone(),
+        worlds,
         stochastic: t.output.gaussian.then_some(info.stochastic),
     }
 }
