@@ -186,7 +186,7 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
         kde_degenerate_rate: totals.kde_degenerate_rate(),
         vehicle_proximity_rate: totals.vehicle_proximity_rates().0,
         vehicle_proximity_rate_05: totals.vehicle_proximity_rates().1,
-        worlds: eval::WorldReport::of(&totals.worlds),
+        worlds: eval::WorldReport::of(&totals.worlds, modes.as_ref().map(|m| m.k)),
         modes: eval::ModesReport::of(&totals.modes, &modes),
         samples: args.samples,
         seed: args.seed,

@@ -31,7 +31,9 @@ pub enum Reduction {
 
 /// The reduction the service answers with: of k-means and endpoint NMS at radii from 0.5 to 3 m, NMS at 1.5 m
 /// scored the lowest brier-minFDE_6 on DUT select with the default model (`models/MODELS.md`, "Modes").
-pub const SERVED: Reduction = Reduction::EndpointNms { radius_m: 1.5 };
+pub const SERVED: Reduction = Reduction::EndpointNms { radius_m: SERVED_RADIUS_M };
+/// Its radius, which scene-level modes (`joint::reduce_worlds`) use too.
+pub const SERVED_RADIUS_M: f64 = 1.5;
 
 /// At most `k` modes of `samples`, most probable first (ties: the one whose first sample comes first). Fewer when
 /// the samples hold fewer distinct trajectories: a deterministic model's identical samples are one mode of

@@ -350,7 +350,7 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
     }
     let worlds: Vec<Vec<Track>> = forecast.pedestrians.iter().map(|p| p.samples.clone()).collect();
     let futures: Vec<Track> = forecast.pedestrians.iter().map(|p| std::array::from_fn(|k| truth[&p.id.to_string()][OBS_LEN + k])).collect();
-    t.worlds.score(&worlds, &futures);
+    t.worlds.score(&worlds, &futures, modes.as_ref().map(|m| m.k));
     if forecast.pedestrians.len() != w.peds.len() {
         bail!("window of {}: {} pedestrians fed, {} predicted", w.source, w.peds.len(), forecast.pedestrians.len());
     }

@@ -115,10 +115,8 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
             (sum.map(|[x, y]| [round_tenth_mm(x / s as f64), round_tenth_mm(y / s as f64)]), samples)
         })
         .unzip();
-    // Scene-level modes: the same NMS radius as a pedestrian's modes, over the worlds' mean endpoint distance.
-    let modes::Reduction::EndpointNms { radius_m } = modes::SERVED else { unreachable!("modes are served by endpoint NMS") };
     let worlds: Vec<World> = t.output.worlds.map_or_else(Vec::new, |k| {
-        let mut worlds = joint::reduce_worlds(&tracks, k, radius_m);
+        let mut worlds = joint::reduce_worlds(&tracks, k, modes::SERVED_RADIUS_M);
         worlds.iter_mut().for_each(|w| w.probability = (w.probability * 1e9).round() / 1e9);
         worlds
     });
