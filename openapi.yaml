@@ -656,6 +656,7 @@ components:
       required: [default, models]
       properties:
         default: { type: string }
+        default_joint: { type: string, description: 'the model a gRPC Session that names none is opened with: a joint one (joint: true), the one the rule of models/MODELS.md ("The default for joint use") picks where loaded, or --default-joint-model; absent when no joint model is loaded (such a session gets default)' }
         models:
           type: array
           items: { $ref: '#/components/schemas/ModelInfo' }

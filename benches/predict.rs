@@ -29,6 +29,7 @@ fn bench(c: &mut Criterion) {
         pool_size: 1,
         parallel_threads: 1,
         default_model: None,
+        default_joint_model: None,
         skip_invalid_models: false,
     })
     .expect("models load (run scripts/fetch-ort.sh first)");

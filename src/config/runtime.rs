@@ -21,6 +21,10 @@ pub struct RuntimeArgs {
     /// first model by name].
     #[arg(long, env = "PEDCAST_DEFAULT_MODEL")]
     pub default_model: Option<String>,
+    /// Model for sessions that name none; it must draw joint worlds [default: si-pvi-conv-vel-joint (the rule of
+    /// models/MODELS.md), else the first joint model by name, else the default model].
+    #[arg(long, env = "PEDCAST_DEFAULT_JOINT_MODEL")]
+    pub default_joint_model: Option<String>,
     /// ONNX Runtime sessions per model, which is also how many inferences run at once [default: cores].
     #[arg(long, env = "PEDCAST_POOL_SIZE")]
     pub pool_size: Option<usize>,
@@ -41,6 +45,7 @@ impl RuntimeArgs {
             pool_size: self.pool_size(),
             parallel_threads: 1,
             default_model: self.default_model.clone(),
+            default_joint_model: self.default_joint_model.clone(),
             skip_invalid_models: self.skip_invalid_models,
         }
     }

@@ -18,6 +18,8 @@ pub struct RuntimeOptions {
     /// Intra-op threads of each model's parallel session (for large scenes while the cores are idle); 1 = none.
     pub parallel_threads: usize,
     pub default_model: Option<String>,
+    /// For sessions that name no model: a joint one (`Registry::with_joint_default`).
+    pub default_joint_model: Option<String>,
     /// Log and leave out a file that breaks the contract instead of refusing to start.
     pub skip_invalid_models: bool,
 }
@@ -44,7 +46,8 @@ pub fn load_one(opts: &RuntimeOptions, name: Option<&str>) -> anyhow::Result<Reg
         .or_else(|| stems.iter().find(|s| *s == crate::engine::registry::PREFERRED_DEFAULT).or(stems.first()).cloned());
     match wanted {
         Some(wanted) if stems.contains(&wanted) => {
-            let opts = RuntimeOptions { default_model: Some(wanted.clone()), ..opts.clone() };
+            // One model: a session default of another (a joint model) is not loaded, and an offline command opens none.
+            let opts = RuntimeOptions { default_model: Some(wanted.clone()), default_joint_model: None, ..opts.clone() };
             load_files(&opts, files.into_iter().filter(|p| stem(p).as_deref() == Some(wanted.as_str())).collect())
         }
         _ => load_files(opts, files),
@@ -78,7 +81,7 @@ fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Regi
     if models.is_empty() {
         bail!("no usable *.onnx model in {}", opts.models_dir.display());
     }
-    Registry::new(models, opts.default_model.as_deref())
+    Registry::new(models, opts.default_model.as_deref())?.with_joint_default(opts.default_joint_model.as_deref())
 }
 
 /// What a reload changed.
@@ -119,5 +122,6 @@ pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloa
         bail!("no usable *.onnx model in {}", opts.models_dir.display());
     }
     let removed = current.names().into_iter().filter(|n| !models.iter().any(|m| m.info().name == *n)).map(str::to_string).collect();
-    Ok(Reloaded { registry: Registry::new(models, opts.default_model.as_deref())?, loaded, kept, removed })
+    let registry = Registry::new(models, opts.default_model.as_deref())?.with_joint_default(opts.default_joint_model.as_deref())?;
+    Ok(Reloaded { registry, loaded, kept, removed })
 }

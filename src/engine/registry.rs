@@ -14,16 +14,24 @@ use crate::error::PredictError;
 /// The model a deployment serves when a request names none, when it is there: the one the rule in
 /// models/MODELS.md ("The default model") picks, which a test applies to that file's table.
 pub const PREFERRED_DEFAULT: &str = "si-pvi-conv-vel-latent";
+/// The model a session that names none is opened with, when it is there: the joint model (its samples are
+/// worlds, `ModelInfo::joint`) that the rule in models/MODELS.md ("The default for joint use") picks.
+pub const PREFERRED_JOINT_DEFAULT: &str = "si-pvi-conv-vel-joint";
 
 pub struct Registry {
     models: BTreeMap<String, Arc<dyn Engine>>,
     default: String,
+    /// For uses that read sample s of every pedestrian together (sessions): a joint model, if one is loaded.
+    joint_default: Option<String>,
 }
 
 /// The model list as clients see it (`GET /v1/models`, `pedcast models`).
 #[derive(Debug, Serialize)]
 pub struct Catalog<'a> {
     pub default: &'a str,
+    /// The model a session that names none gets (a joint one); absent when no joint model is loaded.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_joint: Option<&'a str>,
     pub models: Vec<&'a ModelInfo>,
     /// The outcome of the last reload (SIGHUP), if there was one.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -63,7 +71,29 @@ impl Registry {
                 first
             }
         };
-        Ok(Registry { models, default })
+        let joint = |name: &str| models.get(name).is_some_and(|m| m.info().joint);
+        let joint_default = if joint(PREFERRED_JOINT_DEFAULT) { Some(PREFERRED_JOINT_DEFAULT.to_string()) } else { models.keys().find(|n| joint(n)).cloned() };
+        Ok(Registry { models, default, joint_default })
+    }
+
+    /// `name` as the model that sessions naming none get; it must be loaded and joint.
+    pub fn with_joint_default(mut self, name: Option<&str>) -> anyhow::Result<Registry> {
+        match name {
+            None => {}
+            Some(name) if self.models.get(name).is_some_and(|m| m.info().joint) => self.joint_default = Some(name.to_string()),
+            Some(name) if self.models.contains_key(name) => bail!("the default joint model {name:?} does not draw joint worlds (its joint is false)"),
+            Some(name) => bail!("the default joint model {name:?} is not among the loaded models ({})", self.names().join(", ")),
+        }
+        Ok(self)
+    }
+
+    /// The model for a use that reads the samples as joint worlds: the one named, else the joint default, else
+    /// the default.
+    pub fn resolve_joint(&self, name: Option<&str>) -> Result<&Arc<dyn Engine>, PredictError> {
+        match (name, &self.joint_default) {
+            (None, Some(joint)) => Ok(&self.models[joint]),
+            _ => self.resolve(name),
+        }
     }
 
     pub fn get(&self, name: &str) -> Option<&Arc<dyn Engine>> {
@@ -95,6 +125,10 @@ impl Registry {
         &self.default
     }
 
+    pub fn joint_default_name(&self) -> Option<&str> {
+        self.joint_default.as_deref()
+    }
+
     /// By name.
     pub fn models(&self) -> impl Iterator<Item = &Arc<dyn Engine>> {
         self.models.values()
@@ -106,6 +140,6 @@ impl Registry {
     }
 
     pub fn catalog(&self) -> Catalog<'_> {
-        Catalog { default: &self.default, models: self.models().map(|m| m.info()).collect(), last_reload: None }
+        Catalog { default: &self.default, default_joint: self.joint_default.as_deref(), models: self.models().map(|m| m.info()).collect(), last_reload: None }
     }
 }

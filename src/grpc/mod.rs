@@ -190,6 +190,7 @@ impl PredictorRpc for GrpcState {
         let last_reload = self.predictor.last_reload().map(reload_status);
         Ok(Response::new(pb::ListModelsResponse {
             default_model: reg.default_name().to_string(),
+            default_joint_model: reg.joint_default_name().unwrap_or_default().to_string(),
             models: reg.models().map(|m| model_info(m.info())).collect(),
             last_reload,
         }))

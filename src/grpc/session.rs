@@ -91,7 +91,7 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
     };
     let limits = session.limits().clone();
     let opened = pb::SessionOpened {
-        model: predictor.registry().resolve(session.options().model.as_deref()).map(|m| m.info().name.clone()).unwrap_or_default(),
+        model: session.options().model.clone().unwrap_or_default(),
         seed: session.base_seed(),
         max_scenes: u32::try_from(limits.max_scenes).unwrap_or(u32::MAX),
         max_bytes: limits.max_bytes as u64,

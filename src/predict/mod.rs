@@ -103,8 +103,11 @@ impl Predictor {
 
     /// A session (`session`): its options checked as a `Predict`'s would be (the model named is loaded, the samples
     /// and output options in range), under the sessions-per-process cap. Its forecasts are admitted one by one.
-    pub fn open_session(&self, options: SessionOptions) -> Result<Session, PredictError> {
-        self.registry().resolve(options.model.as_deref())?;
+    /// A session that names no model gets the joint default (a simulation reads sample s of every pedestrian as
+    /// one world), else the default; its options then name it.
+    pub fn open_session(&self, mut options: SessionOptions) -> Result<Session, PredictError> {
+        let model = self.registry().resolve_joint(options.model.as_deref())?.info().name.clone();
+        options.model.get_or_insert(model);
         let config = self.inner.schedule.config();
         Session::open(&self.inner.sessions, options, config.sessions.clone(), config.limits.clone(), Instant::now())
     }

@@ -33,6 +33,7 @@ pub fn load_shipped(parallel_threads: usize) -> pedcast::engine::registry::Regis
         pool_size: 1,
         parallel_threads,
         default_model: None,
+        default_joint_model: None,
         skip_invalid_models: false,
     };
     pedcast::engine::models::load(&opts).expect("the shipped models load")
