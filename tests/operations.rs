@@ -195,36 +195,59 @@ fn set_metadata(src: &std::path::Path, dst: &std::path::Path, keys: &[(&str, &st
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
-/// The rule of models/MODELS.md ("The default model"), applied to its first table: among the PVI models whose time
-/// per typical scene is at most `MAX_US` µs, the lowest best-of-20 ADE on DUT val (then FDE).
-fn default_by_the_rule() -> String {
+/// A rule of models/MODELS.md applied to its first table: among the models that `eligible` admits whose time per
+/// typical scene is at most `MAX_US` µs, the lowest pair of numbers in the column `ranked_by` ("ADE / FDE").
+fn picked_by_rule(eligible: impl Fn(&str) -> bool, ranked_by: &str) -> Option<String> {
     const MAX_US: f64 = 1000.0;
     let text = std::fs::read_to_string(root().join("models/MODELS.md")).expect("models/MODELS.md");
     let mut lines = text.lines().skip_while(|l| !l.starts_with("| model | params |"));
     let header: Vec<String> = lines.next().expect("the first table").split('|').map(|c| c.trim().to_string()).collect();
     let col = |name: &str| header.iter().position(|c| c == name).unwrap_or_else(|| panic!("no column {name:?} in {header:?}"));
-    let (ade_fde, us) = (col("ADE / FDE"), col("µs / scene"));
+    let (ranked, us) = (col(ranked_by), col("µs / scene"));
     let mut best: Option<(f64, f64, String)> = None;
     for row in lines.skip(1).take_while(|l| l.starts_with('|')) {
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         let Some(name) = cells[1].strip_prefix('`').and_then(|c| c.strip_suffix('`')) else { continue };
         let Ok(cost) = cells[us].parse::<f64>() else { continue };
-        let mut errs = cells[ade_fde].split('/').map(|v| v.trim().parse::<f64>().expect("ADE / FDE numbers"));
+        let mut errs = cells[ranked].split('/').map(|v| v.trim().parse::<f64>().expect("ADE / FDE numbers"));
         let (ade, fde) = (errs.next().unwrap(), errs.next().unwrap());
-        if name.contains("pvi") && cost <= MAX_US && best.as_ref().is_none_or(|b| (ade, fde) < (b.0, b.1)) {
+        if eligible(name) && cost <= MAX_US && best.as_ref().is_none_or(|b| (ade, fde) < (b.0, b.1)) {
             best = Some((ade, fde, name.to_string()));
         }
     }
-    best.expect("a PVI model within the budget").2
+    best.map(|b| b.2)
+}
+
+/// The rule of models/MODELS.md ("The default model"): among the PVI models within the budget, the lowest
+/// best-of-20 ADE on DUT val (then FDE).
+fn default_by_the_rule() -> String {
+    picked_by_rule(|name| name.contains("pvi"), "ADE / FDE").expect("a PVI model within the budget")
+}
+
+/// The shipped models as `pedcast models` lists them (the loaded files' metadata).
+fn shipped_catalog() -> Value {
+    let (code, out, err) = run_bin(&["models", "--ort-lib", ort_lib().to_str().unwrap(), "--models-dir", root().join("models").to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    serde_json::from_str(&out).unwrap()
+}
+
+/// The rule of models/MODELS.md ("The default for joint use"): among the models whose samples are joint worlds
+/// (`joint` in their files) within the budget, the lowest per-scene minADE on DUT val (then minFDE).
+#[test]
+fn the_default_for_joint_use_is_the_one_the_written_rule_picks() {
+    let catalog = shipped_catalog();
+    let joint: Vec<String> =
+        catalog["models"].as_array().unwrap().iter().filter(|m| m["joint"] == true).map(|m| m["name"].as_str().unwrap().to_string()).collect();
+    let picked = picked_by_rule(|name| joint.iter().any(|j| j == name), "per-scene min ADE / FDE").expect("a joint model within the budget");
+    assert_eq!(picked, pedcast::engine::registry::PREFERRED_JOINT_DEFAULT, "models/MODELS.md's rule picks {picked}: update registry::PREFERRED_JOINT_DEFAULT");
+    assert_eq!(catalog["default_joint"], json!(picked));
 }
 
 #[test]
 fn the_default_model_is_the_one_the_written_rule_picks() {
     let picked = default_by_the_rule();
     assert_eq!(picked, pedcast::engine::registry::PREFERRED_DEFAULT, "models/MODELS.md's rule picks {picked}: update registry::PREFERRED_DEFAULT");
-    let (code, out, err) = run_bin(&["models", "--ort-lib", ort_lib().to_str().unwrap(), "--models-dir", root().join("models").to_str().unwrap()]);
-    assert_eq!(code, 0, "{err}");
-    let list: Value = serde_json::from_str(&out).unwrap();
+    let list = shipped_catalog();
     let want = if shipped_models().contains(&picked) { picked } else { shipped_models()[0].clone() };
     assert_eq!(list["default"], json!(want));
 }
