@@ -238,9 +238,15 @@ fn the_default_for_joint_use_is_the_one_the_written_rule_picks() {
     let catalog = shipped_catalog();
     let joint: Vec<String> =
         catalog["models"].as_array().unwrap().iter().filter(|m| m["joint"] == true).map(|m| m["name"].as_str().unwrap().to_string()).collect();
-    let picked = picked_by_rule(|name| joint.iter().any(|j| j == name), "per-scene min ADE / FDE").expect("a joint model within the budget");
-    assert_eq!(picked, pedcast::engine::registry::PREFERRED_JOINT_DEFAULT, "models/MODELS.md's rule picks {picked}: update registry::PREFERRED_JOINT_DEFAULT");
-    assert_eq!(catalog["default_joint"], json!(picked));
+    let preferred = pedcast::engine::registry::PREFERRED_JOINT_DEFAULT;
+    match picked_by_rule(|name| joint.iter().any(|j| j == name), "per-scene min ADE / FDE") {
+        Some(picked) => {
+            assert_eq!(picked, preferred, "models/MODELS.md's rule picks {picked}: update registry::PREFERRED_JOINT_DEFAULT");
+            assert_eq!(catalog["default_joint"], json!(picked));
+        }
+        // no joint model in the table within the budget: none is preferred among those shipped
+        None => assert!(!joint.iter().any(|j| j == preferred) && catalog["default_joint"].is_null(), "{catalog}"),
+    }
 }
 
 #[test]
