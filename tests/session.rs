@@ -148,6 +148,30 @@ mod in_process {
         });
     }
 
+    /// A simulation reads sample s of every pedestrian as one world: a session that names no model gets the joint
+    /// default of `GET /v1/models` (else the default), and its forecasts are that model's.
+    #[test]
+    fn a_session_that_names_no_model_opens_with_the_joint_default() {
+        let server = Local::start(&[]);
+        let catalog: serde_json::Value = serde_json::from_str(&get(&server.url("/v1/models")).1).unwrap();
+        let want = catalog["default_joint"].as_str().or(catalog["default"].as_str()).unwrap().to_string();
+        rt().block_on(async {
+            let mut client = connect(&server.grpc).await;
+            let listed = client.list_models(pb::ListModelsRequest {}).await.unwrap().into_inner();
+            assert_eq!(listed.default_joint_model, catalog["default_joint"].as_str().unwrap_or_default());
+            let mut s = open(&mut client, pb::SessionOpen { seed: Some(2), ..Default::default() }).await.unwrap();
+            assert_eq!(s.opened.model, want);
+            let sent = frames(4, 1, 2, 10.0, 3.0);
+            s.send(vec![update("a", sent.clone(), true)]).await;
+            let a = s.answer().await;
+            let Some(Answer::Forecast(f)) = a.answer else { panic!("{a:?}") };
+            assert_eq!(f.model, want);
+            if catalog["default_joint"].is_string() {
+                assert_ne!(want, catalog["default"].as_str().unwrap(), "the joint default is not the default model");
+            }
+        });
+    }
+
     #[test]
     fn a_scene_warms_up_and_its_errors_are_its_own_while_the_session_goes_on() {
         let server = Local::start(&[]);
