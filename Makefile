@@ -37,7 +37,7 @@ system-packages:
 # The fast loop (README, "Tests"): the layer check, lint, the unit tests and the tests that run the server
 # in-process (`in_process::` in tests/*.rs), without the tests that need the binary, the Python training tests or
 # the container. `make test` is the whole suite.
-IN_PROCESS_TESTS := api grpc hardening openapi reload security v2 viewer conformance answers session
+IN_PROCESS_TESTS := api grpc hardening openapi reload security v2 viewer conformance answers session conflicts
 check: system-packages ort venv venv-conformance venv-v2 lint
 	$(CARGO) test --lib --test layers --test fuzz_corpus
 	$(CARGO) test $(addprefix --test ,$(IN_PROCESS_TESTS)) in_process::

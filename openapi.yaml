@@ -386,7 +386,7 @@ components:
           schema:
             allOf:
               - { $ref: '#/components/schemas/Error' }
-              - { properties: { error: { properties: { code: { enum: [num_samples_out_of_range, no_frames, too_many_frames, too_many_agents, too_many_pedestrians, too_many_vehicles, too_many_scenes, scene_too_costly, too_many_pairs, non_finite_number, timestamps_not_increasing, timestamp_out_of_range, time_unit_suspect, coordinate_out_of_range, duplicate_agent_id, unknown_agent_type, insufficient_history, parameter_out_of_range, invalid_output] } } } } }
+              - { properties: { error: { properties: { code: { enum: [num_samples_out_of_range, no_frames, too_many_frames, too_many_agents, too_many_pedestrians, too_many_vehicles, too_many_scenes, scene_too_costly, too_many_pairs, non_finite_number, timestamps_not_increasing, timestamp_out_of_range, time_unit_suspect, coordinate_out_of_range, duplicate_agent_id, unknown_agent_type, insufficient_history, parameter_out_of_range, invalid_output, invalid_plan] } } } } }
     Internal:
       description: 'A bug (`internal`, `inference_failed`); logged with the request id.'
       content:
@@ -462,6 +462,55 @@ components:
           items: { $ref: '#/components/schemas/Frame' }
           description: 'oldest first, covering at least t0 - 2.8 s; at most 600 frames (configurable)'
         output: { $ref: '#/components/schemas/OutputOptions' }
+        plans:
+          type: array
+          maxItems: 16
+          items: { $ref: '#/components/schemas/Plan' }
+          description: 'vehicles'' planned futures, which output.conflicts scores each pedestrian against; each error is 422 invalid_plan at its path (plans[i].path[k][0], …)'
+    Plan:
+      type: object
+      additionalProperties: false
+      required: [id, path]
+      properties:
+        id: { type: string, minLength: 1, description: 'an observed vehicle''s id (as text) makes this that vehicle''s plan, in place of its constant-velocity extrapolation; any other id that is no pedestrian''s is a vehicle of its own (e.g. the planner''s); unique among the plans' }
+        path:
+          type: array
+          items: { $ref: '#/components/schemas/Point' }
+          minItems: 12
+          maxItems: 12
+          description: 'where the vehicle will be at the forecast''s 12 horizon times, in the caller''s frame (metres within ±100000); its heading is the path''s direction'
+        footprint: { $ref: '#/components/schemas/Footprint' }
+    Footprint:
+      type: [object, 'null']
+      additionalProperties: false
+      required: [length, width]
+      description: 'the vehicle''s outline; absent: 4.5 m × 1.8 m, a passenger car'
+      properties:
+        length: { type: number, exclusiveMinimum: 0, maximum: 30, description: 'metres along the heading' }
+        width: { type: number, exclusiveMinimum: 0, maximum: 30, description: 'metres across it' }
+    ConflictOptions:
+      type: [object, 'null']
+      additionalProperties: false
+      description: 'each pedestrian''s conflicts with every vehicle observed at t0 (its plan, else its last velocity held) and every plan of a vehicle not observed (README, "Conflicts"); 422 invalid_output at output.conflicts.margin / .threshold out of range'
+      properties:
+        margin: { type: [number, 'null'], minimum: 0, maximum: 10, default: 0.5, description: 'metres the footprint is grown by on every side: half a shoulder width plus the error of a tracked centre' }
+        threshold: { type: [number, 'null'], minimum: 0, exclusiveMaximum: 1, default: 0.05, description: 'the probability a step''s must exceed to be first_step: with 20 samples, at least two' }
+    Conflict:
+      type: object
+      additionalProperties: false
+      required: [vehicle, source, probability, per_step, min_distance]
+      properties:
+        vehicle: { type: string }
+        source: { type: string, enum: [plan, constant_velocity], description: 'the request''s plan of that id, or an observed vehicle''s last velocity held for 4.8 s' }
+        probability: { type: number, minimum: 0, maximum: 1, description: 'the share of the samples in which the pedestrian is inside the vehicle''s footprint (centred on its position, along its heading), grown by the margin, at some step' }
+        per_step:
+          type: array
+          items: { type: number, minimum: 0, maximum: 1 }
+          minItems: 12
+          maxItems: 12
+          description: 'the same share at each of the 12 steps'
+        first_step: { type: integer, minimum: 1, maximum: 12, description: 'the first step (1 = t0 + 0.4 s) whose probability exceeds the threshold; absent when none does' }
+        min_distance: { type: number, minimum: 0, description: 'the smallest distance over samples and steps from the pedestrian to the footprint (not grown), metres; 0 where a sample is inside it' }
     OutputOptions:
       type: [object, 'null']
       additionalProperties: false
@@ -479,6 +528,7 @@ components:
           minimum: 1
           maximum: 6
           description: 'at most this many scene-level modes (joint worlds; Argoverse 2''s one probability vector per scenario), and at most num_samples (422 invalid_output at output.worlds otherwise): the samples as worlds (sample s of every pedestrian) reduced by non-maximum suppression at 1.5 m on the mean over pedestrians of their endpoints'' distance, each with its share of the samples as probability, most probable first. Meant for a model whose joint (GET /v1/models) is true: for another, sample s of two pedestrians are unrelated draws'
+        conflicts: { $ref: '#/components/schemas/ConflictOptions' }
     World:
       type: object
       additionalProperties: false
@@ -580,6 +630,10 @@ components:
           items: { $ref: '#/components/schemas/Trajectory' }
           minItems: 1
           maxItems: 6
+        conflicts:
+          type: array
+          description: 'with output.conflicts: one per vehicle future, observed vehicles by id, then the plans of vehicles not observed, in request order'
+          items: { $ref: '#/components/schemas/Conflict' }
     Skipped:
       type: object
       additionalProperties: false
@@ -723,6 +777,7 @@ components:
                 - insufficient_history
                 - parameter_out_of_range
                 - invalid_output
+                - invalid_plan
                 - invalid_tensor
                 - overloaded
                 - shutting_down

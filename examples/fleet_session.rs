@@ -196,7 +196,7 @@ fn fnv(bytes: &[u8]) -> u64 {
 }
 
 fn output(o: &Opts) -> Option<pb::OutputOptions> {
-    o.modes.map(|k| pb::OutputOptions { modes: Some(k), samples: Some(false), gaussian: None, worlds: None })
+    o.modes.map(|k| pb::OutputOptions { modes: Some(k), samples: Some(false), gaussian: None, ..Default::default() })
 }
 
 // ---------------------------------------------------------------------------------------------- session mode
@@ -430,6 +430,7 @@ async fn run_stream(o: &Opts, sim: &Sim, report: &mut Report) -> Result<(), Stri
                     seed: Some(seed_for(o.seed, &sim.ids[scene], sim.times[k])),
                     frames,
                     output: output(o),
+                    plans: Vec::new(),
                 };
                 report.asked += 1;
                 report.request_bytes += req.encoded_len() as u64 + 5;

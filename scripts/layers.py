@@ -35,7 +35,7 @@ RUST_LAYERS: list[tuple[str, list[str], str, bool]] = [
     ("serving", ["serve"], "what both transports share: connections and their rules, TLS, API keys, bodies received under one budget, the drain, reload, telemetry, the request metrics", False),
     ("core", ["predict"], "the transport-independent core: the Predictor API, the admission of requests and every other gate (`schedule`), batching, inference and assembly, raw tensors", False),
     ("engine", ["engine"], "the Engine trait, the model registry and ONNX Runtime (sessions, loading, the contract check, deadlines, the heap)", False),
-    ("vocabulary", ["json", "protobuf", "synth", "validate", "sampling", "modes", "joint", "scene", "error", "contract", "metrics"], "the core's types and rules: scenes, validation, errors, the contract, modes and Gaussians of samples, their JSON and protobuf spellings, metric names", True),
+    ("vocabulary", ["json", "protobuf", "synth", "validate", "sampling", "modes", "joint", "conflicts", "scene", "error", "contract", "metrics"], "the core's types and rules: scenes, validation, errors, the contract, modes and Gaussians of samples, conflicts with vehicles' futures, their JSON and protobuf spellings, metric names", True),
 ]
 
 PY_LAYERS: list[tuple[str, list[str], str, bool]] = [

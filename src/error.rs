@@ -108,6 +108,10 @@ pub enum PredictError {
     /// `output` asks for what no answer can carry: an unknown option, or modes out of range.
     #[error("{path}: {reason}")]
     InvalidOutput { path: String, reason: String },
+    /// A vehicle plan (`plans`) that breaks a rule: too many, a repeated or a pedestrian's id, not 12 finite
+    /// positions in range, a footprint out of range.
+    #[error("{path}: {reason}")]
+    InvalidPlan { path: String, reason: String },
     #[error("{name} is {value}, outside the accepted range {allowed}")]
     ParameterOutOfRange { name: &'static str, value: String, allowed: String },
     /// Raw tensors (the Open Inference Protocol, `v2`) that are not the contract's: a missing or unknown input, a
@@ -185,7 +189,8 @@ impl PredictError {
             | ParameterOutOfRange { .. }
             | TooManySessionScenes { .. }
             | SessionMemoryExceeded { .. }
-            | InvalidOutput { .. } => ErrorKind::SceneRule,
+            | InvalidOutput { .. }
+            | InvalidPlan { .. } => ErrorKind::SceneRule,
             Overloaded { .. } => ErrorKind::Overloaded,
             ShuttingDown => ErrorKind::ShuttingDown,
             InferenceTimeout { .. } | SessionExpired { .. } | SessionIdle { .. } => ErrorKind::DeadlineExceeded,
@@ -203,7 +208,7 @@ impl PredictError {
         use PredictError::*;
         let one = |path: &str, reason: String| vec![Detail::new(path, reason)];
         match self {
-            InvalidRequest { path, reason } | InvalidOutput { path, reason } => one(path, reason.clone()),
+            InvalidRequest { path, reason } | InvalidOutput { path, reason } | InvalidPlan { path, reason } => one(path, reason.clone()),
             InvalidTensor { input, reason } => one(input, reason.clone()),
             NumSamplesOutOfRange { max, .. } => one("num_samples", format!("must be in 1..={max}")),
             NoFrames => one("frames", "must not be empty".into()),
@@ -312,6 +317,7 @@ code_table! {
     ModelsNotReloaded => "models_not_reloaded",
     ParameterOutOfRange => "parameter_out_of_range",
     InvalidOutput => "invalid_output",
+    InvalidPlan => "invalid_plan",
     InvalidTensor => "invalid_tensor",
     Inference => "inference_failed",
     Internal => "internal",

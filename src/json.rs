@@ -4,7 +4,7 @@
 use serde::Deserialize;
 
 use crate::error::PredictError;
-use crate::scene::{tenth_mm, AgentId, Forecast};
+use crate::scene::{tenth_mm, AgentId, Forecast, FutureSource};
 
 /// A forecast as the JSON the REST API answers.
 pub fn forecast(f: &Forecast) -> Vec<u8> {
@@ -78,6 +78,28 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
         if !p.worlds.is_empty() {
             out.extend_from_slice(b",\"worlds\":");
             write_array(out, &p.worlds, |out, t| write_track(out, t));
+        }
+        if !p.conflicts.is_empty() {
+            out.extend_from_slice(b",\"conflicts\":");
+            write_array(out, &p.conflicts, |out, c| {
+                out.extend_from_slice(b"{\"vehicle\":");
+                write_str(out, &c.vehicle);
+                out.extend_from_slice(match c.source {
+                    FutureSource::Plan => b",\"source\":\"plan\"",
+                    FutureSource::ConstantVelocity => b",\"source\":\"constant_velocity\"",
+                });
+                out.extend_from_slice(b",\"probability\":");
+                write_f64(out, c.probability);
+                out.extend_from_slice(b",\"per_step\":");
+                write_array(out, &c.per_step, |out, p| write_f64(out, *p));
+                if let Some(k) = c.first_step {
+                    out.extend_from_slice(b",\"first_step\":");
+                    out.extend_from_slice(itoa::Buffer::new().format(k).as_bytes());
+                }
+                out.extend_from_slice(b",\"min_distance\":");
+                write_f64(out, c.min_distance);
+                out.push(b'}');
+            });
         }
         out.push(b'}');
     });
@@ -256,7 +278,7 @@ fn plain_types(msg: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{Ellipse, Mode, PedestrianForecast, PredictRequest, SkipReason, Skipped, StepGaussian, World};
+    use crate::scene::{Conflict, Ellipse, Mode, PedestrianForecast, PredictRequest, SkipReason, Skipped, StepGaussian, World};
 
     #[test]
     fn wrong_type_names_the_path() {
@@ -347,6 +369,16 @@ mod tests {
                         Vec::new()
                     },
                     worlds: vec![track; 2],
+                    conflicts: (0..i)
+                        .map(|k| Conflict {
+                            vehicle: format!("v\"{k}"),
+                            source: if k == 0 { FutureSource::Plan } else { FutureSource::ConstantVelocity },
+                            probability: 0.35,
+                            per_step: std::array::from_fn(|s| s as f64 * 0.05),
+                            first_step: (k == 1).then_some(3),
+                            min_distance: 0.1234,
+                        })
+                        .collect(),
                 })
                 .collect(),
             skipped: vec![Skipped { id: id(5), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],

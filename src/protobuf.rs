@@ -105,7 +105,14 @@ pub fn to_core(req: pb::PredictRequest) -> scene::PredictRequest {
         seed: req.seed,
         frames: frames_to_core(req.frames),
         output: req.output.map(output_to_core),
+        plans: req.plans.into_iter().map(plan_to_core).collect(),
     }
+}
+
+/// A plan as the core's; an odd count of numbers leaves its last position half NaN, for validation to name.
+fn plan_to_core(p: pb::Plan) -> scene::Plan {
+    let path = p.path.chunks(2).map(|c| [c[0], c.get(1).copied().unwrap_or(f64::NAN)]).collect();
+    scene::Plan { id: p.id, path, footprint: p.footprint.map(|f| scene::Footprint { length: f.length, width: f.width }) }
 }
 
 /// Frames as the core's; ids are text.
@@ -130,7 +137,13 @@ pub fn compact_to_core(c: pb::CompactFrame) -> scene::CompactFrame {
 }
 
 pub fn output_to_core(o: pb::OutputOptions) -> scene::OutputRequest {
-    scene::OutputRequest { samples: o.samples, modes: o.modes.map(i64::from), gaussian: o.gaussian, worlds: o.worlds.map(i64::from) }
+    scene::OutputRequest {
+        samples: o.samples,
+        modes: o.modes.map(i64::from),
+        gaussian: o.gaussian,
+        worlds: o.worlds.map(i64::from),
+        conflicts: o.conflicts.map(|c| scene::ConflictRequest { margin: c.margin, threshold: c.threshold }),
+    }
 }
 
 /// A scene request (e.g. a REST body read with `json::parse`) as a gRPC request; for clients (the examples,
@@ -151,8 +164,18 @@ pub fn from_core(req: &scene::PredictRequest, request_id: impl Into<String>) -> 
             .collect(),
         output: req.output.map(|o| {
             let count = |k: Option<i64>| k.map(|k| k.clamp(0, u32::MAX as i64) as u32);
-            pb::OutputOptions { samples: o.samples, modes: count(o.modes), gaussian: o.gaussian, worlds: count(o.worlds) }
+            let conflicts = o.conflicts.map(|c| pb::ConflictOptions { margin: c.margin, threshold: c.threshold });
+            pb::OutputOptions { samples: o.samples, modes: count(o.modes), gaussian: o.gaussian, worlds: count(o.worlds), conflicts }
         }),
+        plans: req
+            .plans
+            .iter()
+            .map(|p| pb::Plan {
+                id: p.id.clone(),
+                path: p.path.iter().flatten().copied().collect(),
+                footprint: p.footprint.map(|f| pb::Footprint { length: f.length, width: f.width }),
+            })
+            .collect(),
     }
 }
 
@@ -193,6 +216,22 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
                     })
                     .collect(),
                 worlds: flat(&mut p.worlds.iter().flatten()),
+                conflicts: p
+                    .conflicts
+                    .iter()
+                    .map(|c| pb::Conflict {
+                        vehicle: c.vehicle.clone(),
+                        source: match c.source {
+                            scene::FutureSource::Plan => pb::FutureSource::Plan,
+                            scene::FutureSource::ConstantVelocity => pb::FutureSource::ConstantVelocity,
+                        }
+                        .into(),
+                        probability: c.probability,
+                        per_step: c.per_step.to_vec(),
+                        first_step: c.first_step.map(u32::from),
+                        min_distance: c.min_distance,
+                    })
+                    .collect(),
             })
             .collect(),
         worlds: f.worlds.iter().map(|w| pb::World { probability: w.probability, sample: w.sample, samples: w.samples.clone() }).collect(),
@@ -221,7 +260,8 @@ mod tests {
             model: String::new(),
             num_samples: Some(7),
             seed: Some(42),
-            output: Some(pb::OutputOptions { samples: Some(false), modes: Some(3), gaussian: None, worlds: None }),
+            output: Some(pb::OutputOptions { samples: Some(false), modes: Some(3), gaussian: None, worlds: None, conflicts: None }),
+            plans: vec![pb::Plan { id: "ego".into(), path: (0..23).map(f64::from).collect(), footprint: None }],
             frames: vec![pb::Frame {
                 t: 1.5,
                 agents: vec![
@@ -234,7 +274,11 @@ mod tests {
         };
         let core = to_core(req.clone());
         assert_eq!((core.model.clone(), core.num_samples, core.seed), (None, Some(7), Some(42)));
-        assert_eq!(core.output, Some(scene::OutputRequest { samples: Some(false), modes: Some(3), gaussian: None, worlds: None }));
+        assert_eq!(core.output, Some(scene::OutputRequest { samples: Some(false), modes: Some(3), gaussian: None, worlds: None, conflicts: None }));
+        // 23 numbers: 12 positions, the last half NaN, for validation to name
+        let path = &core.plans[0].path;
+        assert_eq!((path.len(), path[0], path[11][0]), (12, [0.0, 1.0], 22.0));
+        assert!(path[11][1].is_nan());
         let agents = &core.frames[0].agents;
         assert_eq!(core.frames[0].t, 1.5);
         assert_eq!(agents.iter().map(|a| a.kind.as_str()).collect::<Vec<_>>(), ["pedestrian", "vehicle", "cyclist", "other"]);
@@ -266,10 +310,18 @@ mod tests {
                     Agent { id: AgentId::Str("v".into()), kind: "vehicle".into(), x: 0.0, y: 0.0 },
                 ],
             }],
-            output: Some(scene::OutputRequest { samples: None, modes: Some(6), gaussian: Some(true), worlds: Some(2) }),
+            output: Some(scene::OutputRequest {
+                samples: None,
+                modes: Some(6),
+                gaussian: Some(true),
+                worlds: Some(2),
+                conflicts: Some(scene::ConflictRequest { margin: Some(0.25), threshold: None }),
+            }),
+            plans: vec![scene::Plan { id: "ego".into(), path: vec![[1.0, 2.0]; 12], footprint: Some(scene::Footprint { length: 5.0, width: 2.0 }) }],
         };
         let back = to_core(from_core(&scene, "id"));
         assert_eq!((back.model, back.num_samples, back.seed, back.output), (scene.model.clone(), scene.num_samples, scene.seed, scene.output));
+        assert_eq!(back.plans, scene.plans);
         let ids: Vec<AgentId> = back.frames[0].agents.iter().map(|a| a.id.clone()).collect();
         assert_eq!(ids, [AgentId::Str("5".into()), AgentId::Str("v".into())]);
         assert_eq!(back.frames[0].agents[0].x, 1.25);
@@ -294,6 +346,14 @@ mod tests {
                 modes: vec![scene::Mode { probability: 1.0, trajectory: track(2.5), samples: vec![0, 1] }],
                 gaussian: Vec::new(),
                 worlds: vec![track(3.0)],
+                conflicts: vec![scene::Conflict {
+                    vehicle: "7".into(),
+                    source: scene::FutureSource::ConstantVelocity,
+                    probability: 0.5,
+                    per_step: [0.5; 12],
+                    first_step: Some(1),
+                    min_distance: 0.0,
+                }],
             }],
             skipped: vec![Skipped { id: AgentId::Str("c".into()), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
             worlds: vec![scene::World { probability: 1.0, sample: 1, samples: vec![0, 1] }],
@@ -315,6 +375,8 @@ mod tests {
         assert_eq!((m.probability, m.trajectory.len(), m.trajectory[0], m.samples.as_slice()), (1.0, 24, 2.5f32, &[0u32, 1][..]));
         assert!(p.gaussian.is_empty() && pb.stochastic.is_none());
         assert_eq!((p.worlds.len(), p.worlds[0], pb.worlds[0].sample, pb.worlds[0].samples.as_slice()), (24, 3.0f32, 1, &[0u32, 1][..]));
+        let c = &p.conflicts[0];
+        assert_eq!((c.vehicle.as_str(), c.source(), c.per_step.len(), c.first_step), ("7", pb::FutureSource::ConstantVelocity, 12, Some(1)));
     }
 
     #[test]

@@ -95,6 +95,9 @@ pub struct PredictRequest {
     pub frames: Vec<Frame>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub output: Option<OutputRequest>,
+    /// Vehicles' planned futures, for `output.conflicts` (`conflicts::Plan`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub plans: Vec<Plan>,
 }
 
 /// What a client asks an answer to carry besides each pedestrian's `mean` (REST and gRPC `output`), as sent;
@@ -113,6 +116,9 @@ pub struct OutputRequest {
     /// At most this many scene-level modes (joint worlds, 1..=6, at most num_samples); absent = none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub worlds: Option<i64>,
+    /// Each pedestrian's conflicts with every vehicle's future (its plan, else constant velocity); absent = none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub conflicts: Option<ConflictRequest>,
 }
 
 /// An object only: serde's derive would also take `[true, 3]` for a struct, which the schema does not allow.
@@ -126,13 +132,14 @@ impl<'de> Deserialize<'de> for OutputRequest {
                 whole::option_i64(d).map(Whole)
             }
         }
-        const NAMES: &[&str] = &["samples", "modes", "gaussian", "worlds"];
+        const NAMES: &[&str] = &["samples", "modes", "gaussian", "worlds", "conflicts"];
         /// A known option's name; an unknown one fails as its key is read, so that the error's path names it.
         enum Name {
             Samples,
             Modes,
             Gaussian,
             Worlds,
+            Conflicts,
         }
         impl<'de> Deserialize<'de> for Name {
             fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
@@ -140,7 +147,7 @@ impl<'de> Deserialize<'de> for OutputRequest {
                 impl serde::de::Visitor<'_> for Names {
                     type Value = Name;
                     fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                        f.write_str("samples, modes, gaussian or worlds")
+                        f.write_str("samples, modes, gaussian, worlds or conflicts")
                     }
                     fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Name, E> {
                         match v {
@@ -148,6 +155,7 @@ impl<'de> Deserialize<'de> for OutputRequest {
                             "modes" => Ok(Name::Modes),
                             "gaussian" => Ok(Name::Gaussian),
                             "worlds" => Ok(Name::Worlds),
+                            "conflicts" => Ok(Name::Conflicts),
                             other => Err(E::unknown_field(other, NAMES)),
                         }
                     }
@@ -158,7 +166,7 @@ impl<'de> Deserialize<'de> for OutputRequest {
         impl<'de> serde::de::Visitor<'de> for Fields {
             type Value = OutputRequest;
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("an object with samples, modes, gaussian or worlds")
+                f.write_str("an object with samples, modes, gaussian, worlds or conflicts")
             }
             fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<OutputRequest, A::Error> {
                 let mut out = OutputRequest::default();
@@ -168,6 +176,7 @@ impl<'de> Deserialize<'de> for OutputRequest {
                         Name::Modes => out.modes = map.next_value::<Whole>()?.0,
                         Name::Gaussian => out.gaussian = map.next_value()?,
                         Name::Worlds => out.worlds = map.next_value::<Whole>()?.0,
+                        Name::Conflicts => out.conflicts = map.next_value()?,
                     }
                 }
                 Ok(out)
@@ -194,22 +203,24 @@ impl OutputRequest {
             }
         };
         let (modes, worlds) = (count(req.modes, "modes")?, count(req.worlds, "worlds")?);
-        Ok(Output { samples: req.samples.unwrap_or(true), modes, gaussian: req.gaussian.unwrap_or(false), worlds })
+        let conflicts = req.conflicts.map(|c| c.checked().map_err(|(path, reason)| PredictError::InvalidOutput { path, reason })).transpose()?;
+        Ok(Output { samples: req.samples.unwrap_or(true), modes, gaussian: req.gaussian.unwrap_or(false), worlds, conflicts })
     }
 }
 
 /// What an answer carries, checked.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Output {
     pub samples: bool,
     pub modes: Option<usize>,
     pub gaussian: bool,
     pub worlds: Option<usize>,
+    pub conflicts: Option<ConflictSettings>,
 }
 
 impl Default for Output {
     fn default() -> Self {
-        Output { samples: true, modes: None, gaussian: false, worlds: None }
+        Output { samples: true, modes: None, gaussian: false, worlds: None, conflicts: None }
     }
 }
 
@@ -343,8 +354,13 @@ pub struct PedestrianForecast {
     /// With `output.worlds`: the pedestrian's trajectory in each of the forecast's `worlds`, in their order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub worlds: Vec<Track>,
+    /// With `output.conflicts`: one per vehicle future (observed vehicles in id order, then the plans of vehicles
+    /// not observed, in request order).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub conflicts: Vec<Conflict>,
 }
 
+pub use crate::conflicts::{Conflict, ConflictRequest, ConflictSettings, Footprint, FutureSource, Plan};
 pub use crate::contract::Track;
 use crate::error::PredictError;
 pub use crate::joint::World;

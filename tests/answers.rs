@@ -243,7 +243,7 @@ mod in_process {
         }
         // Out of range over gRPC: INVALID_ARGUMENT with the REST code and field.
         let mut bad = pedcast::grpc::from_core(&req, "bad");
-        bad.output = Some(pb::OutputOptions { samples: None, modes: Some(9), gaussian: None, worlds: None });
+        bad.output = Some(pb::OutputOptions { samples: None, modes: Some(9), gaussian: None, ..Default::default() });
         let status = rt().block_on(async { PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(bad).await.expect_err("9 modes") });
         assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
         assert!(status.message().starts_with("output.modes:"), "{status:?}");

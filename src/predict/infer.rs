@@ -12,9 +12,9 @@ use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
-use crate::scene::{round_tenth_mm, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track, World};
+use crate::scene::{round_tenth_mm, Conflict, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track, World};
 use crate::validate::{SceneTensors, Work};
-use crate::{joint, modes};
+use crate::{conflicts, joint, modes};
 
 /// A scene that passed validation, with the model and seed it will run with and what it costs that model.
 pub(super) struct Prepared {
@@ -127,8 +127,12 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         .map(|(&i, (mean, samples))| {
             let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_calibration());
             let in_worlds = worlds.iter().map(|w| samples[w.sample as usize]).collect();
+            let conflicts = t.output.conflicts.map_or_else(Vec::new, |settings| {
+                let rounded = |c: Conflict| Conflict { min_distance: round_tenth_mm(c.min_distance), ..c };
+                t.futures.iter().map(|v| rounded(conflicts::conflict(&samples, v, &settings))).collect()
+            });
             let samples = if t.output.samples { samples } else { Vec::new() };
-            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian, worlds: in_worlds }
+            PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian, worlds: in_worlds, conflicts }
         })
         .collect();
     let info = p.model.info();

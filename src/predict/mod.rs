@@ -434,7 +434,7 @@ mod tests {
                 Frame { t, agents }
             })
             .collect();
-        PredictRequest { model: None, num_samples: Some(samples), seed: Some(seed), frames, output: None }
+        PredictRequest { model: None, num_samples: Some(samples), seed: Some(seed), frames, output: None, plans: Vec::new() }
     }
 
     #[test]

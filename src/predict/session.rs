@@ -280,6 +280,7 @@ impl Session {
             seed: Some(seed),
             frames: Vec::from(held),
             output: self.options.output,
+            plans: Vec::new(),
         };
         let answer = f(&request);
         if let Some(scene) = self.scenes.get_mut(scene_id) {

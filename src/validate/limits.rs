@@ -2,6 +2,9 @@
 
 use crate::error::PredictError;
 
+/// Coordinates beyond ±this many metres are not a street scene (and f64 keeps 0.1 mm far beyond it).
+pub const COORD_LIMIT_M: f64 = 1e5;
+
 #[derive(Debug, Clone)]
 pub struct Limits {
     pub max_frames: usize,
@@ -69,6 +72,13 @@ impl Work {
         let pedestrians = b.saturating_mul(n);
         let pairs = pedestrians.saturating_mul(partners);
         Work { pedestrians, partners, pairs, pair_samples: s.saturating_mul(pairs.max(pedestrians)) }
+    }
+
+    /// The scene's work with its pedestrians also scored against `futures` vehicle futures (`output.conflicts`):
+    /// each pedestrian × future is one more pair, and costs its samples.
+    pub fn with_conflicts(self, futures: usize, num_samples: u32) -> Work {
+        let pairs = self.pairs + self.pedestrians * futures as u64;
+        Work { partners: self.partners + futures as u64, pairs, pair_samples: num_samples as u64 * pairs.max(self.pedestrians), ..self }
     }
 
     /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which and by how much.

@@ -7,11 +7,14 @@ use std::collections::{HashMap, HashSet};
 use crate::contract::{observation_times, DT, HISTORY_S, OBS_LEN};
 use crate::error::PredictError;
 mod limits;
+mod plans;
 pub use limits::{Limits, Work};
+
+use crate::conflicts::VehicleFuture;
 
 use crate::scene::{AgentId, AgentKind, Frame, Output, OutputRequest, PredictRequest, SkipReason, Skipped};
 
-pub const COORD_LIMIT_M: f64 = 1e5;
+pub use limits::COORD_LIMIT_M;
 /// |t| beyond this is not seconds: Unix time in seconds is 1.8e9 now, in milliseconds 1.8e12.
 pub const TIME_LIMIT_S: f64 = 1e10;
 /// Frame intervals a tracker can plausibly have; a scene whose median interval is outside is in another unit.
@@ -62,12 +65,15 @@ pub struct SceneTensors {
     pub skipped: Vec<Skipped>,
     /// What the answer carries besides the means.
     pub output: Output,
+    /// With `output.conflicts`: the vehicle futures each pedestrian's samples are scored against, in the caller's
+    /// frame (`plans::futures`).
+    pub futures: Vec<VehicleFuture>,
 }
 
 impl SceneTensors {
     /// What the scene costs a model that is `social` and uses `vehicles` (`Work`).
     pub fn work(&self, social: bool, vehicles: bool) -> Work {
-        Work::of_scene(self.n(), self.num_vehicles, self.num_samples, social, vehicles)
+        Work::of_scene(self.n(), self.num_vehicles, self.num_samples, social, vehicles).with_conflicts(self.futures.len(), self.num_samples)
     }
 
     pub fn n(&self) -> usize {
@@ -132,7 +138,19 @@ pub fn validate_frames(req: &PredictRequest, limits: &Limits, checked: Checked) 
     if selection.vehicles.len() > limits.max_vehicles {
         return Err(PredictError::TooManyVehicles { count: selection.vehicles.len(), limit: limits.max_vehicles });
     }
-    Ok(SceneTensors { output, ..tensors(selection, t0, num_samples) })
+    let text = |id: &AgentId| canonical(id).0.into_owned();
+    if !req.plans.is_empty() {
+        plans::check(&req.plans, &selection.pedestrians.iter().map(|p| text(p.0)).collect())?;
+    }
+    let futures = if output.conflicts.is_some() {
+        let mut vehicles: Vec<_> = selection.vehicles.iter().collect();
+        vehicles.sort_by(|a, b| canonical(a.0).cmp(&canonical(b.0)));
+        let observed: Vec<plans::Observed> = vehicles.into_iter().map(|(id, (pos, mask))| (text(id), *pos, *mask)).collect();
+        plans::futures(&req.plans, &observed)
+    } else {
+        Vec::new()
+    };
+    Ok(SceneTensors { output, futures, ..tensors(selection, t0, num_samples) })
 }
 
 /// Every rule on every frame, before any work: a client learns about the first broken rule, wherever it is.
@@ -318,6 +336,7 @@ fn tensors(mut sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
         num_vehicles: sel.vehicles.len(),
         skipped: sel.skipped,
         output: Output::default(),
+        futures: Vec::new(),
     }
 }
 
