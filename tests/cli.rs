@@ -173,6 +173,18 @@ fn eval_agrees_with_the_training_evaluator() {
             assert!((a - b).abs() <= 0.02 * b.max(0.01), "{format} {key}: rust {a} vs python {b}");
         }
         assert!(py["collision_rate_true"].as_f64().unwrap() > 0.0, "{format}: {py}");
+        // Conflicts against the vehicles' true futures as plans: the same cases, outcomes and predictions (linear's
+        // are 0 or 1), but for points on the footprint's edge by rounding: this data walks and drives on a 0.4 m
+        // grid, and a pedestrian 1.4 m beside a car's centre line is exactly on its grown edge (0.9 + 0.5 m).
+        if format == "dut" {
+            let (ours, theirs) = (&rust["conflicts"], &py["conflicts"]);
+            assert_eq!(ours["cases"], theirs["cases"], "rust {ours} python {theirs}");
+            assert!(ours["cases"].as_u64().unwrap() > 50 && theirs["observed_rate"].as_f64().unwrap() > 0.0, "{theirs}");
+            for key in ["observed_rate", "mean_predicted", "brier"] {
+                let (a, b) = (ours[key].as_f64().unwrap(), theirs[key].as_f64().unwrap());
+                assert!((a - b).abs() <= 0.05, "conflicts {key}: rust {a} vs python {b}");
+            }
+        }
         // The modes (one for a deterministic model: its sample, probability 1), scored alike.
         let modes = &rust["modes"];
         for (ours, theirs) in [("min_ade", "modes_min_ade"), ("min_fde", "modes_min_fde"), ("brier_min_fde", "modes_brier_min_fde")] {

@@ -15,10 +15,12 @@ use serde::Serialize;
 use crate::contract::{Track, DT, OBS_LEN, PRED_LEN};
 use crate::modes;
 use crate::predict::Predictor;
-use crate::scene::{Agent, AgentId, Frame, PredictRequest};
+use crate::scene::{Agent, AgentId, Frame, OutputRequest, PredictRequest};
 
+mod conflicts;
 mod scored;
 mod worlds;
+pub use conflicts::{ConflictReport, ConflictTotals};
 pub use scored::{ModesReport, ModesScored, ModesToScore, ModesTotals};
 pub use worlds::{WorldReport, WorldTotals};
 
@@ -74,6 +76,8 @@ pub struct EvalReport {
     /// them (`modes::score`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub modes: Option<ModesReport>,
+    /// The conflict probabilities against the vehicles' true futures as plans, and what happened (`conflicts`).
+    pub conflicts: ConflictReport,
     pub samples: i64,
     pub seed: u64,
     pub seconds: f64,
@@ -174,14 +178,18 @@ pub fn windows(table: &Table, source: &str, min_peds: usize) -> Vec<Window> {
     out
 }
 
+/// A window's vehicle as the requests name it.
+fn vehicle_id(id: i64) -> AgentId {
+    AgentId::Str(format!("v{id}"))
+}
+
 /// The window's first 8 steps as a request, t0 = 2.8 s.
 pub fn window_request(w: &Window, model: Option<&str>, samples: i64, seed: u64) -> PredictRequest {
     let frames = (0..OBS_LEN)
         .map(|k| {
             let mut agents: Vec<Agent> =
                 w.peds.iter().map(|(id, p)| Agent { id: AgentId::Str(format!("p{id}")), kind: "pedestrian".into(), x: p[k][0], y: p[k][1] }).collect();
-            agents
-                .extend(w.vehs.iter().filter_map(|(id, obs)| obs[k].map(|[x, y]| Agent { id: AgentId::Str(format!("v{id}")), kind: "vehicle".into(), x, y })));
+            agents.extend(w.vehs.iter().filter_map(|(id, obs)| obs[k].map(|[x, y]| Agent { id: vehicle_id(*id), kind: "vehicle".into(), x, y })));
             Frame { t: DT * k as f64, agents }
         })
         .collect();
@@ -235,6 +243,7 @@ pub struct Totals {
     /// With `--modes`: the modes' scores and calibration.
     pub modes: ModesTotals,
     pub worlds: WorldTotals,
+    pub conflicts: ConflictTotals,
 }
 
 impl Totals {
@@ -251,6 +260,7 @@ impl Totals {
         self.points_with_vehicles += o.points_with_vehicles;
         self.modes.add(&o.modes);
         self.worlds.add(&o.worlds);
+        self.conflicts.add(&o.conflicts);
     }
 
     pub fn vehicle_proximity_rates(&self) -> (f64, f64) {
@@ -309,7 +319,13 @@ pub fn kde_log_pdf(samples: &[[f64; 2]], truth: [f64; 2]) -> (f64, bool) {
 type Score = anyhow::Result<Totals>;
 
 fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, seed: u64, modes: &ModesToScore) -> Score {
-    let forecast = predictor.predict_blocking(&window_request(w, model, samples, seed)).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
+    // Each vehicle observed at t0 whose future covers the 12 steps, as its own plan: conflicts against what it did.
+    let plans: Vec<(crate::scene::Plan, &[Option<[f64; 2]>])> =
+        w.vehs.iter().filter_map(|(id, seen)| conflicts::true_plan(&format!("v{id}"), seen).map(|p| (p, seen.as_slice()))).collect();
+    let mut request = window_request(w, model, samples, seed);
+    request.plans = plans.iter().map(|(p, _)| p.clone()).collect();
+    request.output = Some(OutputRequest { conflicts: Some(Default::default()), ..Default::default() });
+    let forecast = predictor.predict_blocking(&request).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
     let mut t = Totals { pedestrians: forecast.pedestrians.len(), ..Totals::default() };
     // The vehicles' true positions at each future step.
@@ -351,6 +367,8 @@ fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samples: i64, s
     let worlds: Vec<Vec<Track>> = forecast.pedestrians.iter().map(|p| p.samples.clone()).collect();
     let futures: Vec<Track> = forecast.pedestrians.iter().map(|p| std::array::from_fn(|k| truth[&p.id.to_string()][OBS_LEN + k])).collect();
     t.worlds.score(&worlds, &futures, modes.as_ref().map(|m| m.k));
+    let track = |id: &str| -> Track { std::array::from_fn(|k| truth[id][OBS_LEN + k]) };
+    t.conflicts.score(&forecast, track, &plans);
     if forecast.pedestrians.len() != w.peds.len() {
         bail!("window of {}: {} pedestrians fed, {} predicted", w.source, w.peds.len(), forecast.pedestrians.len());
     }

@@ -35,10 +35,11 @@ Predictor = Callable[[data.Batch, torch.Tensor], torch.Tensor]
 
 
 def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: int, samples: int = NUM_SAMPLES,
-                 seed: int = 0, modes: int = 0, scene_noise_dim: int = 0) -> dict[str, float]:
+                 seed: int = 0, modes: int = 0, scene_noise_dim: int = 0, conflicts: bool = False) -> dict[str, float]:
     """Metrics of `predict(batch, noise) -> pred [B,S,N,12,2]` over all windows, noise drawn from `seed` (its last
     `scene_noise_dim` components shared by a scene's pedestrians, contract v1.1); with `modes`, also the samples
-    reduced to at most that many modes, scored (`modes_*`, raw shares as probabilities)."""
+    reduced to at most that many modes, scored (`modes_*`, raw shares as probabilities); with `conflicts`,
+    the conflict calibration (`conflicts`, metrics.Totals.add_conflicts; the command line always adds it)."""
     g = torch.Generator().manual_seed(seed)
     totals = Totals(modes=modes)
     for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
@@ -47,6 +48,8 @@ def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: 
         with torch.no_grad():
             pred = predict(b, noise)
         totals.add(pred, b.ped_fut, b.ped_mask, b.veh_fut, b.veh_fut_mask)
+        if conflicts:
+            totals.add_conflicts(pred, b)
     return totals.summary()
 
 
@@ -99,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         predict, k, scene_k, name = torch_predictor(model), model.noise_dim, model.scene_noise_dim, model.name
     else:
         predict, k, scene_k, name = constant_velocity(args.baseline == "cvm-s"), 1, 0, args.baseline
-    result = run_protocol(predict, windows, k, args.samples, args.seed, args.modes, scene_k)
+    result = run_protocol(predict, windows, k, args.samples, args.seed, args.modes, scene_k, conflicts=True)
     result.update(model=name, data=args.data, part=args.part, samples=args.samples, seed=args.seed,
                   seconds=round(time.perf_counter() - started, 2))
     json.dump(result, sys.stdout)

@@ -21,6 +21,13 @@
   world: Argoverse 2's `compute_world_collisions` and its threshold); `collision_rate_true`: the share of
   pedestrians whose true future does so (src/joint.rs computes both for `pedcast eval`); `overlap_rate`,
   `overlap_rate_true`: the same within BODY_OVERLAP_M = 0.3 m, where bodies would overlap.
+- `conflicts` (`Totals.add_conflicts`, as src/eval/conflicts.rs and src/conflicts.rs define it): every pedestrian
+  with every vehicle observed at t0 whose true future covers the 12 steps. The vehicle's footprint (CONFLICT_LENGTH_M
+  x CONFLICT_WIDTH_M, centred on its true position, its long side along its heading: the direction of travel
+  around the step, kept through stops, else its last observed one, else +x) grown by CONFLICT_MARGIN_M; the
+  predicted probability is the share of samples inside it at some step, the outcome whether the true future is.
+  Reported: the cases, the observed rate, the mean prediction, the Brier score and that of always predicting the
+  observed rate, and reliability bins (exactly 0, then tenths (lo, hi]) with their counts.
 """
 from __future__ import annotations
 
@@ -37,6 +44,9 @@ PROXIMITY_05_M = 0.5
 COLLISION_M = 1.0
 BODY_OVERLAP_M = 0.3
 MISS_M = 2.0
+CONFLICT_LENGTH_M, CONFLICT_WIDTH_M, CONFLICT_MARGIN_M = 4.5, 1.8, 0.5  # src/conflicts.rs's defaults
+STILL_M = 1e-3  # a vehicle that moves less between steps keeps its heading
+CONFLICT_BINS = 11
 MODE_SCORES = ("min_ade", "min_fde", "missed", "brier_min_fde")  # modes.score's, summed with `Totals(modes=k)`
 KDE_LOG_PDF_FLOOR = -20.0
 KDE_MIN_DET = 1e-12
@@ -92,6 +102,9 @@ class Totals:
     modes: int = 0  # with k > 0: each pedestrian's samples also reduced to at most k modes (modes.py) and scored
     modes_sums: dict = field(default_factory=lambda: dict.fromkeys(MODE_SCORES, 0.0))
     extra: dict = field(default_factory=dict)
+    # conflicts: per reliability bin [cases, summed prediction, positives]
+    conflict_bins: list = field(default_factory=lambda: [[0, 0.0, 0] for _ in range(CONFLICT_BINS)])
+    conflict_squared_error: float = 0.0
 
     def add(self, pred: torch.Tensor, fut: torch.Tensor, ped_mask: torch.Tensor, veh_fut: torch.Tensor,
             veh_fut_mask: torch.Tensor) -> None:
@@ -147,6 +160,34 @@ class Totals:
             hit_true = ((d_true < radius) & pair).any(-1)[real]
             setattr(self, f"{key}_true", getattr(self, f"{key}_true") + int(hit_true.sum()))
 
+    def add_conflicts(self, pred: torch.Tensor, b) -> None:
+        """Each real pedestrian of batch `b` (data.Batch) against each vehicle observed at t0 whose true future
+        covers the 12 steps: its samples' conflict probability beside whether its true future conflicted."""
+        samples, truth = pred.detach().double().numpy(), b.ped_fut.double().numpy()
+        veh_obs, veh_mask = b.veh_obs.double().numpy(), b.veh_mask.numpy() > 0.5
+        veh_fut, fut_mask = b.veh_fut.double().numpy(), b.veh_fut_mask.numpy() > 0.5
+        for w in range(samples.shape[0]):
+            for j in np.nonzero(veh_mask[w, :, -1] & fut_mask[w].all(-1))[0]:
+                before = veh_obs[w, j, -2] if veh_mask[w, j, -2] else None
+                centre, heading = veh_fut[w, j], headings(veh_obs[w, j, -1], veh_fut[w, j], before)
+                for n in np.nonzero(b.ped_mask[w].numpy() > 0.5)[0]:
+                    p = float(inside(samples[w, :, n], centre, heading).any(-1).mean())
+                    happened = bool(inside(truth[w, n][None], centre, heading).any())
+                    cell = self.conflict_bins[0 if p <= 0 else min(max(math.ceil(p * 10), 1), 10)]
+                    cell[0], cell[1], cell[2] = cell[0] + 1, cell[1] + p, cell[2] + happened
+                    self.conflict_squared_error += (p - happened) ** 2
+
+    def conflict_summary(self) -> dict:
+        cases = sum(c[0] for c in self.conflict_bins)
+        n, positives = max(cases, 1), sum(c[2] for c in self.conflict_bins)
+        rate = positives / n
+        bins = [{"lo": 0.0 if i == 0 else (i - 1) / 10, "hi": 0.0 if i == 0 else i / 10, "cases": c[0],
+                 "mean_predicted": c[1] / c[0] if c[0] else None, "observed_rate": c[2] / c[0] if c[0] else None}
+                for i, c in enumerate(self.conflict_bins)]
+        return {"cases": cases, "observed_rate": rate, "mean_predicted": sum(c[1] for c in self.conflict_bins) / n,
+                "brier": self.conflict_squared_error / n, "brier_of_the_rate": rate * (1 - rate), "bins": bins,
+                "margin_m": CONFLICT_MARGIN_M, "footprint_m": [CONFLICT_LENGTH_M, CONFLICT_WIDTH_M]}
+
     def summary(self) -> dict[str, float]:
         p = max(self.peds, 1)
         return {
@@ -168,4 +209,35 @@ class Totals:
             "overlap_rate": self.overlapped / max(self.collision_cases, 1),
             "overlap_rate_true": self.overlapped_true / p,
             **({f"modes_{key}": value / p for key, value in self.modes_sums.items()} if self.modes else {}),
+            **({"conflicts": self.conflict_summary()} if any(c[0] for c in self.conflict_bins) else {}),
         }
+
+
+def unit(v: np.ndarray) -> np.ndarray | None:
+    norm = float(np.hypot(v[0], v[1]))
+    return v / norm if norm > STILL_M else None
+
+
+def headings(last: np.ndarray, path: np.ndarray, before: np.ndarray | None) -> np.ndarray:
+    """[12,2] unit headings of a vehicle at `path` [12,2] after `last`: the direction of travel around each step
+    (from the point before it to the point after it, the last step's from its own), kept through stops, the first
+    known taken back to the start; with no movement, the direction from `before` to `last`, else +x."""
+    points = np.concatenate([last[None], path])
+    found = [unit(points[min(k + 2, len(points) - 1)] - points[k]) for k in range(len(path))]
+    for k in range(1, len(found)):
+        if found[k] is None:
+            found[k] = found[k - 1]
+    known = [h for h in found if h is not None]
+    first = known[0] if known else (unit(last - before) if before is not None else None)
+    first = np.array([1.0, 0.0]) if first is None else first
+    return np.stack([first if h is None else h for h in found])
+
+
+def inside(points: np.ndarray, centre: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """[S,12]: whether each of `points` [S,12,2] is inside the footprint at `centre` [12,2] pointing along
+    `heading` [12,2], grown by the margin."""
+    d = points - centre
+    along = d[..., 0] * heading[:, 0] + d[..., 1] * heading[:, 1]
+    across = -d[..., 0] * heading[:, 1] + d[..., 1] * heading[:, 0]
+    return ((np.abs(along) <= CONFLICT_LENGTH_M / 2 + CONFLICT_MARGIN_M)
+            & (np.abs(across) <= CONFLICT_WIDTH_M / 2 + CONFLICT_MARGIN_M))

@@ -85,3 +85,22 @@ def test_modes_are_the_services_endpoint_nms_and_av2_scores() -> None:
     truth = np.hstack([steps, 0 * steps])
     s = score(trajectories, shares, truth)
     assert s["missed"] == 0.0 and abs(s["brier_min_fde"] - (s["min_fde"] + 0.09)) < 1e-12
+
+
+def test_conflicts_use_the_services_footprint_and_headings():
+    import numpy as np
+
+    from pedcast_train.metrics import headings, inside
+
+    # A car driving +x at 2 m per step from x = 0, then stopped after step 6: the heading stays +x.
+    path = np.array([[2.0 * min(k, 6), 0.0] for k in range(1, 13)])
+    h = headings(np.zeros(2), path, None)
+    assert np.allclose(h, [[1.0, 0.0]] * 12)
+    # 1.2 m beside its centre line (inside the 0.9 + 0.5 m grown half-width) at x = 10, 2 m beside: outside
+    beside, clear = np.full((12, 2), [10.0, 1.2]), np.full((12, 2), [10.0, 2.0])
+    hits = inside(np.stack([beside, clear]), path, h)
+    assert hits[0, 3:6].all() and not hits[0, :3].any() and not hits[1].any()
+    # a vehicle that never moves points the way it was seen going, else +x
+    still = np.zeros((12, 2))
+    assert np.allclose(headings(np.zeros(2), still, np.array([0.0, -1.0])), [[0.0, 1.0]] * 12)
+    assert np.allclose(headings(np.zeros(2), still, None), [[1.0, 0.0]] * 12)
