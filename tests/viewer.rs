@@ -242,6 +242,10 @@ fn artifacts() -> PathBuf {
 }
 
 /// The last point of an SVG path `M x y L x y …` as the page drew it.
+fn points_of(v: &Value) -> [f64; 2] {
+    [v[0].as_f64().unwrap(), v[1].as_f64().unwrap()]
+}
+
 fn last_point(d: &str) -> [f64; 2] {
     let tail = d.rsplit(['L', 'M']).next().unwrap();
     let mut it = tail.split_whitespace().map(|v| v.parse::<f64>().unwrap());
@@ -598,6 +602,85 @@ mod in_process {
         browser.wait_predicted(n);
         assert_eq!((browser.count("#layer-modes path.mode"), browser.count("#layer-ellipses ellipse")), (0, 0));
         assert_eq!(browser.js("return JSON.parse(requestBody('linear', '1')).output", json!([])), Value::Null);
+    }
+
+    /// A plan pasted and a plan drawn (issue 27): the page sends them, lists each pedestrian–vehicle conflict the
+    /// API answers, likeliest first, and rings the pedestrians at risk.
+    #[test]
+    fn the_viewer_takes_drawn_and_pasted_plans_and_lists_the_apis_conflicts() {
+        let server = Local::start(&[]);
+        let browser = Browser::start();
+        browser.goto(&server.url("/"));
+        let mut n = browser.wait_predicted(0);
+        // Pasted: a car along the first pedestrian's mean.
+        browser.js(
+            "const t = document.getElementById('plans-text'); \
+             t.value = JSON.stringify([{id: 'ego', path: state.results[0].forecast.pedestrians[0].mean}]); t.dispatchEvent(new Event('input'))",
+            json!([]),
+        );
+        n = browser.wait_predicted(n);
+        assert_eq!(browser.text("#plans-info"), "1 plan");
+        assert_eq!(browser.count("#layer-plans path.plan"), 1);
+        let check = |browser: &Browser| {
+            let body = browser.js("return requestBody(document.getElementById('model-a').value, document.getElementById('seed').value.trim())", json!([]));
+            let (status, want, _) = post(&server.url("/v1/predict"), body.as_str().unwrap().to_string());
+            assert_eq!(status, 200, "{want}");
+            let mut expected: Vec<(String, f64)> = Vec::new();
+            let mut at_risk = 0;
+            for p in want["pedestrians"].as_array().unwrap() {
+                let hits: Vec<&Value> = p["conflicts"].as_array().unwrap().iter().filter(|c| c["probability"].as_f64().unwrap() > 0.0).collect();
+                at_risk += !hits.is_empty() as usize;
+                expected.extend(hits.iter().map(|c| (c["vehicle"].as_str().unwrap().to_string(), c["probability"].as_f64().unwrap())));
+            }
+            expected.sort_by(|a, b| b.1.total_cmp(&a.1));
+            let rows = browser
+                .js("return [...document.querySelectorAll('#conflicts tr[data-ped]')].map(r => [r.dataset.vehicle, Number(r.dataset.probability)])", json!([]));
+            let mut listed: Vec<(String, f64)> =
+                rows.as_array().unwrap().iter().map(|r| (r[0].as_str().unwrap().to_string(), r[1].as_f64().unwrap())).collect();
+            assert!(listed.windows(2).all(|w| w[0].1 >= w[1].1), "likeliest first: {listed:?}");
+            listed.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            expected.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            assert_eq!(listed, expected);
+            assert_eq!(browser.count("#layer-conflicts circle.conflict-ring"), at_risk);
+            want
+        };
+        let want = check(&browser);
+        let ego = &want["pedestrians"][0]["conflicts"].as_array().unwrap().iter().find(|c| c["vehicle"] == "ego").unwrap()["probability"];
+        assert!(ego.as_f64().unwrap() > 0.5, "a car along the pedestrian's mean meets most of its samples: {ego}");
+        // Drawn: two clicks on the drawing, then Done: a plan of 12 positions from 1/12 of the way to the second.
+        let view = browser.find("#view");
+        browser.type_into("#plan-id", "drawn");
+        browser.click("#draw-plan");
+        browser.actions(json!({"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"}, "actions": [
+            {"type": "pointerMove", "origin": { ELEMENT: view }, "x": -120, "y": 0, "duration": 0},
+            {"type": "pointerDown", "button": 0}, {"type": "pointerUp", "button": 0},
+            {"type": "pointerMove", "origin": { ELEMENT: view }, "x": 120, "y": 0, "duration": 0},
+            {"type": "pointerDown", "button": 0}, {"type": "pointerUp", "button": 0}]}));
+        assert_eq!(browser.text("#draw-plan"), "Done (2)");
+        browser.click("#draw-plan");
+        n = browser.wait_predicted(n);
+        let plans = browser.js("return state.plans", json!([]));
+        assert_eq!(plans.as_array().unwrap().iter().map(|p| p["id"].as_str().unwrap()).collect::<Vec<_>>(), ["ego", "drawn"]);
+        let path = plans[1]["path"].as_array().unwrap();
+        assert_eq!(path.len(), 12);
+        let (first, last) = (points_of(&path[0]), points_of(&path[11]));
+        // evenly spaced along a horizontal line 240 px long
+        let step = (last[0] - first[0]) / 11.0;
+        assert!(step > 0.0 && (first[1] - last[1]).abs() < 1e-2, "{path:?}");
+        for (k, p) in path.iter().enumerate() {
+            let p = points_of(p);
+            assert!((p[0] - (first[0] + step * k as f64)).abs() < 2e-3 && (p[1] - first[1]).abs() < 1e-2, "{k}: {p:?}");
+        }
+        check(&browser);
+        std::fs::write(artifacts().join("viewer-conflicts.png"), browser.screenshot()).unwrap();
+        // Cleared and unticked: no plans, no conflicts asked.
+        browser.click("#clear-plans");
+        browser.click("#show-conflicts");
+        browser.wait_predicted(n);
+        assert_eq!((browser.count("#layer-plans path.plan"), browser.count("#conflicts tr[data-ped]")), (0, 0));
+        let body = browser.js("return JSON.parse(requestBody('linear', '1'))", json!([]));
+        assert!(body.get("plans").is_none() && body["output"].get("conflicts").is_none(), "{}", body["output"]);
+        assert_eq!(browser.js("return Number(document.body.dataset.bugs || 0)", json!([])), json!(0));
     }
 
     #[test]

@@ -40,6 +40,8 @@ const state = {
   failed: false,
   view: { s: 10, tx: 0, ty: 0 },
   userMoved: false,
+  plans: [], // the vehicles' plans sent with every prediction (#plans-text)
+  drawing: null, // {points: [[x, y], …]} while a plan is being drawn
 };
 
 // ---------------------------------------------------------------------------------------------- helpers
@@ -351,6 +353,9 @@ function requestBody(model, seed) {
     const samples = Number.isInteger(body.num_samples) ? body.num_samples : 20;
     body.output = Object.assign({ modes: Math.max(1, Math.min(MODES, samples)), gaussian: true }, body.output || {});
   }
+  // The plans drawn or pasted, beside the scene's own, and the conflicts to list.
+  if (state.plans.length) body.plans = (Array.isArray(body.plans) ? body.plans : []).concat(state.plans);
+  if ($('show-conflicts').checked) body.output = Object.assign({ conflicts: {} }, body.output || {});
   delete body.seed;
   if (seed === '') return JSON.stringify(body);
   // Seeds are u64 and JavaScript numbers stop being exact at 2^53: digits go into the JSON as they were typed.
@@ -578,8 +583,126 @@ function draw() {
     }
     for (const s of r.forecast.skipped) addSkipped(s, r.slot);
   }
+  drawPlans();
+  drawConflicts();
   drawHorizon();
   drawResults();
+}
+
+// ---------------------------------------------------------------------------------------------- plans and conflicts
+
+/** `points` (two or more clicks) as a plan's 12 positions: at k/12 of the way along them, k = 1…12. */
+function resample(points) {
+  const lengths = [0];
+  for (let i = 1; i < points.length; i++) lengths.push(lengths[i - 1] + Math.hypot(points[i][0] - points[i - 1][0], points[i][1] - points[i - 1][1]));
+  const total = lengths[lengths.length - 1];
+  const path = [];
+  for (let k = 1; k <= PRED_LEN; k++) {
+    const d = (total * k) / PRED_LEN;
+    let i = 1;
+    while (i < points.length - 1 && lengths[i] < d) i++;
+    const seg = lengths[i] - lengths[i - 1];
+    const w = seg > 0 ? (d - lengths[i - 1]) / seg : 1;
+    const round = (v) => Math.round(v * 1000) / 1000;
+    path.push([round(points[i - 1][0] + w * (points[i][0] - points[i - 1][0])), round(points[i - 1][1] + w * (points[i][1] - points[i - 1][1]))]);
+  }
+  return path;
+}
+
+/** #plans-text as the plans to send: a JSON array of {id, path, footprint?}, or a note of what is wrong. */
+function readPlans() {
+  const text = $('plans-text').value.trim();
+  const info = $('plans-info');
+  info.classList.remove('bad');
+  if (!text) {
+    state.plans = [];
+    info.textContent = '';
+    return;
+  }
+  try {
+    const plans = JSON.parse(text);
+    if (!Array.isArray(plans)) throw new Error('plans are a JSON array');
+    state.plans = plans;
+    info.textContent = `${plans.length} plan${plans.length === 1 ? '' : 's'}`;
+  } catch (e) {
+    state.plans = [];
+    info.textContent = `not sent: ${e.message}`;
+    info.classList.add('bad');
+  }
+}
+
+function setPlans(plans) {
+  $('plans-text').value = plans.length ? '[\n' + plans.map((p) => '  ' + JSON.stringify(p)).join(',\n') + '\n]' : '';
+  readPlans();
+  draw();
+  schedule();
+}
+
+function toggleDrawing() {
+  const svg = $('view');
+  if (!state.drawing) {
+    state.drawing = { points: [] };
+    svg.classList.add('drawing');
+    $('draw-plan').textContent = 'Done';
+    return;
+  }
+  const { points } = state.drawing;
+  state.drawing = null;
+  svg.classList.remove('drawing');
+  $('draw-plan').textContent = 'Draw';
+  clear('layer-plans');
+  if (points.length < 2) return draw();
+  const id = $('plan-id').value.trim() || 'ego';
+  setPlans(state.plans.filter((p) => p.id !== id).concat([{ id, path: resample(points) }]));
+}
+
+function drawPlans() {
+  clear('layer-plans');
+  for (const plan of state.plans) {
+    if (!plan || !Array.isArray(plan.path) || plan.path.length < 2) continue;
+    el('path', { class: 'plan', 'data-plan': plan.id, d: pathD(plan.path) }, $('layer-plans'));
+  }
+  if (state.drawing && state.drawing.points.length) {
+    const pts = state.drawing.points;
+    if (pts.length > 1) el('path', { class: 'plan-draft', d: pathD(pts) }, $('layer-plans'));
+    for (const [x, y] of pts) el('circle', { class: 'plan-point', cx: x, cy: y, r: 0.25 }, $('layer-plans'));
+  }
+  const ids = $('vehicle-ids');
+  ids.innerHTML = '';
+  if (state.shape) for (const tr of state.shape.tracks.values()) if (tr.type === 'vehicle') el('option', { value: idText(tr.id) }, ids);
+}
+
+/** Each pedestrian whose samples come into a vehicle's footprint: a ring at t0, thicker the likelier, and a row
+ *  of the table, likeliest first (the first model's answer). */
+function drawConflicts() {
+  clear('layer-conflicts');
+  const table = $('conflicts');
+  table.innerHTML = '';
+  const r = state.results[0];
+  if (!r || !$('show-conflicts').checked) return;
+  const sh = state.shape;
+  const rows = [];
+  for (const p of r.forecast.pedestrians) for (const c of p.conflicts || []) if (c.probability > 0) rows.push({ p, c });
+  rows.sort((x, y) => y.c.probability - x.c.probability || (x.c.first_step || 13) - (y.c.first_step || 13));
+  let html = '<tr><th>pedestrian</th><th>vehicle</th><th>probability</th><th>from</th><th>closest</th></tr>';
+  const worst = new Map();
+  for (const { p, c } of rows) {
+    const tr = sh && sh.tracks.get(idKey(p.id));
+    const index = tr ? tr.index : -1;
+    const from = c.first_step ? `+${fmt(c.first_step * DT, 1)} s` : '–';
+    const source = c.source === 'plan' ? 'plan' : 'const. velocity';
+    html += `<tr data-ped="${index}" data-vehicle="${escapeHtml(c.vehicle)}" data-probability="${c.probability}" class="${c.probability >= 0.5 ? 'hot' : ''}"><td>${escapeHtml(idText(p.id))}</td><td>${escapeHtml(c.vehicle)} <small>${source}</small></td><td>${Math.round(c.probability * 100)}%</td><td>${from}</td><td>${fmt(c.min_distance)} m</td></tr>`;
+    if (tr && !(worst.get(index) >= c.probability)) worst.set(index, c.probability);
+  }
+  if (!rows.length) html += '<tr><td colspan="5" class="note">no sample comes into a vehicle\'s footprint</td></tr>';
+  table.innerHTML = html;
+  const now = t0();
+  for (const [index, probability] of worst) {
+    const tr = [...sh.tracks.values()].find((t) => t.index === index);
+    const p = tr && at(tr, now);
+    if (!p) continue;
+    el('circle', { class: 'conflict-ring', 'data-ped': index, 'data-probability': probability, cx: p[0], cy: p[1], r: 0.9, 'stroke-width': 1 + 4 * probability }, $('layer-conflicts'));
+  }
 }
 
 function vehicleBox(tr, past, cls) {
@@ -818,6 +941,13 @@ function setupView() {
   let drag = null;
   svg.addEventListener('pointerdown', (e) => {
     if (e.button !== 0) return;
+    if (state.drawing) {
+      const r = svg.getBoundingClientRect();
+      state.drawing.points.push(toWorld(e.clientX - r.left, e.clientY - r.top).map((v) => Math.round(v * 1000) / 1000));
+      $('draw-plan').textContent = `Done (${state.drawing.points.length})`;
+      drawPlans();
+      return;
+    }
     drag = { x: e.clientX, y: e.clientY, tx: state.view.tx, ty: state.view.ty };
     svg.setPointerCapture(e.pointerId);
     svg.classList.add('panning');
@@ -978,6 +1108,19 @@ function setup() {
     drawHorizon();
   });
   $('play').addEventListener('click', togglePlay);
+  $('draw-plan').addEventListener('click', toggleDrawing);
+  $('clear-plans').addEventListener('click', () => setPlans([]));
+  $('plans-text').addEventListener('input', () => {
+    readPlans();
+    draw();
+    schedule();
+  });
+  $('show-conflicts').addEventListener('change', schedule);
+  $('conflicts').addEventListener('mouseover', (e) => {
+    const row = e.target.closest('tr[data-ped]');
+    if (row && row.dataset.ped !== '-1') highlight(row.dataset.ped, e);
+  });
+  $('conflicts').addEventListener('mouseout', unhighlight);
   $('fit').addEventListener('click', () => {
     state.userMoved = false;
     fit();
