@@ -8,7 +8,7 @@
    model's calibration (its temperature T and distance weight w: src/modes.rs, `calibrated`).
 
     python3 scripts/modes_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
-    python3 scripts/modes_report.py --fit
+    python3 scripts/modes_report.py --fit [--only MODEL ...]
 
 --fit fits each model's T and w on DUT select instead (the grid point of lowest log loss of the mode that ends
 closest) into training/pedcast_train/mode_calibration.json; `python -m pedcast_train.temperatures --models
@@ -57,15 +57,16 @@ def models(binary: str) -> list[str]:
 
 
 def fit(args: argparse.Namespace) -> int:
-    fitted = {}
-    for model in models(args.bin):
+    out = ROOT / "training/pedcast_train/mode_calibration.json"
+    # --only refits the models named and keeps the others' fits (the same files fit the same way again)
+    fitted = json.loads(out.read_text()) if args.only else {}
+    for model in args.only or models(args.bin):
         rows = evaluate(args.bin, args.data, SELECT, model, SERVED, GRID, WEIGHTS)["modes"]["calibration"][1:]
         # Ties (a model with one mode per pedestrian scores alike everywhere) go to the raw shares.
         best = min(rows, key=lambda c: (round(c["nll"], 6), abs(c["temperature"] - 1.0) + abs(c["distance_weight"])))
         raw = next(c["nll"] for c in rows if c["temperature"] == 1.0 and c["distance_weight"] == 0.0)
         fitted[model] = {"temperature": best["temperature"], "distance_weight": best["distance_weight"]}
         print(f"{model}: T = {best['temperature']:g}, w = {best['distance_weight']:g} (log loss {best['nll']:.4f}; raw {raw:.4f})", file=sys.stderr)
-    out = ROOT / "training/pedcast_train/mode_calibration.json"
     out.write_text(json.dumps(fitted, indent=2, sort_keys=True) + "\n")
     print(f"wrote {out.relative_to(ROOT)}", file=sys.stderr)
     return 0
@@ -129,6 +130,7 @@ def main() -> int:
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
     ap.add_argument("--write", type=Path)
     ap.add_argument("--fit", action="store_true", help="fit the temperatures on DUT select instead")
+    ap.add_argument("--only", nargs="+", metavar="MODEL", help="with --fit: refit these models only, keeping the others'")
     args = ap.parse_args()
     return fit(args) if args.fit else report(args)
 

@@ -15,6 +15,8 @@ what=${1:-all}
 CLAIMS=(si-lstm si-pvi-lstm si-lstm-vel si-pvi-lstm-vel social-stgcnn si-pvi-conv si-conv-vel si-pvi-conv-vel
         si-pvi-conv-vel-latent)
 OTHERS=(conv pvi-conv pvi-conv-vel social-iwstcnn lstm social-gan social-lstm)
+# The joint model of issue 30 (three seeds; its pilot twin si-pvi-conv-vel-world, seed 0, ships no file).
+JOINT=(si-pvi-conv-vel-joint)
 
 ship() {  # model: export the recorded seed that is best on DUT select (pedcast_train.seeds --best)
   local m=$1 records seed
@@ -28,13 +30,15 @@ ship() {  # model: export the recorded seed that is best on DUT select (pedcast_
 if [ "$what" = dut ] || [ "$what" = all ]; then
   ./seed_runs.sh "${CLAIMS[@]}"
   SEEDS=0 ./seed_runs.sh "${OTHERS[@]}"
+  ./seed_runs.sh "${JOINT[@]}"
+  SEEDS=0 ./seed_runs.sh si-pvi-conv-vel-world
   # The experiments of models/MODELS.md that ship no file: PVI under the latent sampler, ETH/UCY added to DUT fit.
   ./seed_runs.sh si-conv-vel-latent
   DATA=dut+eth-ucy ./seed_runs.sh si-pvi-conv-vel-latent
 fi
 if [ "$what" = dut ] || [ "$what" = ship ] || [ "$what" = all ]; then
   $PY -m pedcast_train.export --model linear --out ../models/linear.onnx --trained-on none
-  for m in "${CLAIMS[@]}" "${OTHERS[@]}"; do ship "$m"; done
+  for m in "${CLAIMS[@]}" "${OTHERS[@]}" "${JOINT[@]}"; do ship "$m"; done
 fi
 train_export() {  # data name out-onnx epochs
   local data=$1 name=$2 out=$3 epochs=$4 run="runs/${1}/${2}"

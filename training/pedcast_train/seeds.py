@@ -65,9 +65,15 @@ def best(records: list[dict], part: str = "select") -> dict:
     return min(records, key=lambda r: (r["results"][part]["ade"], r["results"][part]["fde"]))
 
 
-def table(groups: list[list[dict]], parts: list[str]) -> list[str]:
+HEADS = {"ade": "ADE", "fde": "FDE", "miss_rate": "miss rate", "kde_nll": "KDE NLL",
+         "ade_scene_min": "per-scene minADE", "fde_scene_min": "per-scene minFDE", "overlap_rate": "within 0.3 m",
+         "overlap_rate_true": "within 0.3 m, truth"}
+
+
+def table(groups: list[list[dict]], parts: list[str], metrics: tuple[str, ...] = METRICS) -> list[str]:
     """Mean ± sd per group (one model's records over seeds) and part, then the per-seed values."""
-    rows = ["| model | seeds | part | ADE | FDE | miss rate | KDE NLL |", "|---|---|---|---|---|---|---|"]
+    rows = ["| model | seeds | part | " + " | ".join(HEADS[k] for k in metrics) + " |",
+            "|---|---|---|" + "---|" * len(metrics)]
     per_seed = []
     for records in groups:
         name = label(records[0])
@@ -75,20 +81,21 @@ def table(groups: list[list[dict]], parts: list[str]) -> list[str]:
         seeds = [rec["seed"] for rec in records]
         for part in parts:
             results = [rec["results"][part] for rec in records]
-            cells = [mean_sd([res[k] for res in results]) for k in METRICS]
+            cells = [mean_sd([res[k] for res in results]) for k in metrics]
             rows.append(f"| {name} | {', '.join(map(str, seeds))} | {dataset} {part} | " + " | ".join(cells) + " |")
             per_seed.append(f"- {name} {dataset} {part}: " + "; ".join(
-                f"seed {s}: ADE {res['ade']:.3f}, FDE {res['fde']:.3f}" for s, res in zip(seeds, results, strict=True)))
+                f"seed {s}: " + ", ".join(f"{HEADS[k]} {res[k]:.3f}" for k in metrics[:2])
+                for s, res in zip(seeds, results, strict=True)))
     return rows + [""] + per_seed
 
 
-def effects(pair: tuple[list[dict], list[dict]], parts: list[str]) -> list[str]:
+def effects(pair: tuple[list[dict], list[dict]], parts: list[str], metrics: tuple[str, ...] = METRICS) -> list[str]:
     """Rows comparing model B with model A per part and metric: the means, B − A, and whether the difference
     exceeds the spread (|B − A| > 2 × the larger of the two sample standard deviations): only then is it an effect."""
     a, b = pair
     rows = []
     for part in parts:
-        for k in METRICS:
+        for k in metrics:
             va, vb = [r["results"][part][k] for r in a], [r["results"][part][k] for r in b]
             spread = 2 * max(np.std(va, ddof=1), np.std(vb, ddof=1))
             delta = float(np.mean(vb) - np.mean(va))
@@ -159,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--write", type=Path, metavar="FILE",
                    help="also write the command and its tables into FILE's `seeds BLOCK` generated block")
     p.add_argument("--block", default="claims", help="the block's name (with --write)")
+    p.add_argument("--joint", action="store_true",
+                   help="the samples as joint worlds: per-pedestrian ADE beside the per-scene minADE and minFDE and "
+                        "the share of pedestrian-samples within 0.3 m of another (records made since issue 30)")
     args = p.parse_args(argv)
     paths = ([args.first] if args.first else []) + args.runs
     if not paths:
@@ -169,17 +179,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.best:
         print("\n".join(str(best(g)["seed"]) for g in groups))
         return 0
-    lines = table(groups, parts)
+    metrics = ("ade", "ade_scene_min", "fde_scene_min", "overlap_rate") if args.joint else METRICS
+    missing = [r["model"] for g in groups for r in g if any(k not in r["results"][parts[0]] for k in metrics)]
+    if missing:
+        p.error(f"records without the joint metrics ({', '.join(sorted(set(missing)))}): "
+                "measure their run directories again")
+    lines = table(groups, parts, metrics)
     if args.pairs:
         if len(groups) % 2:
             p.error("--pairs needs an even number of groups")
         lines += ["", "| A | B | part | metric | A | B | B − A | 2 × larger sd | effect |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for i in range(0, len(groups), 2):
-            lines += effects((groups[i], groups[i + 1]), parts)
+            lines += effects((groups[i], groups[i + 1]), parts, metrics)
     print("\n".join(lines))
     if args.write:
-        options = [f"--part {x}" for x in args.part or []] + (["--pairs"] if args.pairs else [])
+        options = [f"--part {x}" for x in args.part or []] + (["--pairs"] if args.pairs else []) + (
+            ["--joint"] if args.joint else [])
         if args.data != "dut":
             options.append(f"--data {args.data}")
         command = " ".join(["python -m pedcast_train.seeds"] + [f"--runs {brace(g)}" for g in paths] + options)

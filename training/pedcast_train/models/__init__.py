@@ -67,6 +67,8 @@ _BASELINE = "a published baseline of Zhang & Berger's Table I, for comparison"
 USE_FOR = {
     "si-pvi-conv-vel-latent": "the default: the most accurate PVI model on DUT val within 1 ms per typical scene "
                               "(the rule in models/MODELS.md); its 20 samples are 20 coherent paths",
+    "si-pvi-conv-vel-joint": "the default for joint use (sessions, simulations, output.worlds): its sample s of every "
+                             "pedestrian is one world of the scene (the rule in models/MODELS.md)",
     "linear": "a deterministic reference: closed form, the same numbers for any seed",
     "conv": "the cheapest learned forecast (each pedestrian alone, no interactions)",
     "pvi-conv": "a cheap learned forecast that reads the vehicles (no pedestrian interactions)",
