@@ -158,13 +158,15 @@ fn local(p: [f64; 2], c: [f64; 2], h: [f64; 2]) -> [f64; 2] {
 /// The conflicts of a pedestrian's `samples` with `vehicle`, as `settings` say.
 pub fn conflict(samples: &[Track], vehicle: &VehicleFuture, settings: &ConflictSettings) -> Conflict {
     let (half_l, half_w) = (vehicle.footprint.length / 2.0, vehicle.footprint.width / 2.0);
-    let (mut inside_at, mut inside_any, mut min_distance) = ([0usize; PRED_LEN], 0usize, f64::INFINITY);
+    // The squared distance is compared, and its root taken once: a root (or libm's hypot) per point would cost
+    // more than the rest of the test.
+    let (mut inside_at, mut inside_any, mut min_sq) = ([0usize; PRED_LEN], 0usize, f64::INFINITY);
     for sample in samples {
         let mut any = false;
         for k in 0..PRED_LEN {
             let [a, c] = local(sample[k], vehicle.path[k], vehicle.heading[k]);
             let (out_a, out_c) = ((a.abs() - half_l).max(0.0), (c.abs() - half_w).max(0.0));
-            min_distance = min_distance.min(out_a.hypot(out_c));
+            min_sq = min_sq.min(out_a * out_a + out_c * out_c);
             if a.abs() <= half_l + settings.margin && c.abs() <= half_w + settings.margin {
                 inside_at[k] += 1;
                 any = true;
@@ -175,7 +177,7 @@ pub fn conflict(samples: &[Track], vehicle: &VehicleFuture, settings: &ConflictS
     let s = samples.len().max(1) as f64;
     let per_step = inside_at.map(|c| c as f64 / s);
     let first_step = per_step.iter().position(|&p| p > settings.threshold).map(|k| k as u8 + 1);
-    Conflict { vehicle: vehicle.id.clone(), source: vehicle.source, probability: inside_any as f64 / s, per_step, first_step, min_distance }
+    Conflict { vehicle: vehicle.id.clone(), source: vehicle.source, probability: inside_any as f64 / s, per_step, first_step, min_distance: min_sq.sqrt() }
 }
 
 /// A vehicle observed at its last two steps (`positions` at steps 7 and 8 of the observation, `None` where
