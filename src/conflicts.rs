@@ -6,7 +6,7 @@
 //! (the direction of its path), grown by a margin on every side. A sample is in conflict at a step when the
 //! pedestrian's position is inside it.
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::contract::{Track, PRED_LEN};
 
@@ -44,8 +44,38 @@ pub struct Footprint {
 pub struct Plan {
     pub id: String,
     pub path: Vec<[f64; 2]>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "optional_object")]
     pub footprint: Option<Footprint>,
+}
+
+/// `T` from an object only: serde's derive would also take `[4.5, 1.8]` for a struct, which the schema does not
+/// allow (as `scene::OutputRequest`'s own deserializer refuses for `output`).
+struct Object<T>(T);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Fields<T>(std::marker::PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> serde::de::Visitor<'de> for Fields<T> {
+            type Value = T;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
+                T::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+            }
+        }
+        d.deserialize_map(Fields(std::marker::PhantomData)).map(Object)
+    }
+}
+
+/// An object, or null for none.
+pub fn optional_object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    Ok(Option::<Object<T>>::deserialize(d)?.map(|o| o.0))
+}
+
+/// `plans`: an array of objects.
+pub fn plans<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Plan>, D::Error> {
+    Ok(Vec::<Object<Plan>>::deserialize(d)?.into_iter().map(|o| o.0).collect())
 }
 
 /// `output.conflicts` as sent: absent fields take the defaults above.
@@ -238,6 +268,23 @@ mod tests {
         assert_eq!(conflict(&[east], &parked, &settings()).probability, 1.0);
         let unknown = VehicleFuture::new("u".into(), [[0.0, 6.0]; PRED_LEN], None, None, DEFAULT_FOOTPRINT, FutureSource::Plan);
         assert_eq!(unknown.heading[0], [1.0, 0.0]);
+    }
+
+    #[test]
+    fn plans_footprints_and_options_are_objects_only() {
+        let parse = |body: &str| crate::json::parse::<crate::scene::PredictRequest>(body.as_bytes());
+        let ok = parse(r#"{"frames": [], "plans": [{"id": "a", "path": [], "footprint": null}], "output": {"conflicts": null}}"#).unwrap();
+        assert_eq!((ok.plans[0].footprint, ok.output.unwrap().conflicts), (None, None));
+        let parsed = parse(r#"{"frames": [], "plans": [{"id": "a", "path": [], "footprint": {"length": 4, "width": 2}}]}"#).unwrap();
+        assert_eq!(parsed.plans[0].footprint, Some(Footprint { length: 4.0, width: 2.0 }));
+        for body in [
+            r#"{"frames": [], "plans": [["a", []]]}"#,
+            r#"{"frames": [], "plans": [{"id": "a", "path": [], "footprint": [4, 2]}]}"#,
+            r#"{"frames": [], "output": {"conflicts": [null, null]}}"#,
+            r#"{"frames": [], "output": {"conflicts": {"radius": 1}}}"#,
+        ] {
+            assert!(parse(body).is_err(), "{body}");
+        }
     }
 
     #[test]

@@ -96,7 +96,7 @@ pub struct PredictRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub output: Option<OutputRequest>,
     /// Vehicles' planned futures, for `output.conflicts` (`conflicts::Plan`).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty", deserialize_with = "crate::conflicts::plans")]
     pub plans: Vec<Plan>,
 }
 
@@ -126,6 +126,12 @@ pub struct OutputRequest {
 impl<'de> Deserialize<'de> for OutputRequest {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         struct Fields;
+        struct Conflicts(Option<ConflictRequest>);
+        impl<'de> Deserialize<'de> for Conflicts {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                crate::conflicts::optional_object(d).map(Conflicts)
+            }
+        }
         struct Whole(Option<i64>);
         impl<'de> Deserialize<'de> for Whole {
             fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
@@ -176,7 +182,7 @@ impl<'de> Deserialize<'de> for OutputRequest {
                         Name::Modes => out.modes = map.next_value::<Whole>()?.0,
                         Name::Gaussian => out.gaussian = map.next_value()?,
                         Name::Worlds => out.worlds = map.next_value::<Whole>()?.0,
-                        Name::Conflicts => out.conflicts = map.next_value()?,
+                        Name::Conflicts => out.conflicts = map.next_value::<Conflicts>()?.0,
                     }
                 }
                 Ok(out)

@@ -17,6 +17,8 @@ RULES_BEYOND_THE_SCHEMA = {
     "too_many_vehicles",
     "too_many_pairs",
     "scene_too_costly",
+    # plans whose ids repeat or name a pedestrian, or whose positions are out of the coordinate range
+    "invalid_plan",
     # GET /v1/synth: a scene over the body size limit
     "parameter_out_of_range",
 }
