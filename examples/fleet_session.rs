@@ -345,7 +345,7 @@ fn tick(sim: &Sim, o: &Opts, k: usize, outstanding: &mut Outstanding, rosters: &
                 compact.agents.push(index);
                 compact.xy.extend([a.x, a.y]);
             }
-            pb::SceneUpdate { scene_id: sim.ids[i].clone(), frames: vec![], forecast, compact: Some(compact) }
+            pb::SceneUpdate { scene_id: sim.ids[i].clone(), frames: vec![], forecast, compact: Some(compact), plans: Vec::new() }
         })
         .collect();
     pb::SessionRequest { kind: Some(pb::session_request::Kind::Tick(pb::SessionTick { scenes, end_scenes: vec![] })) }
@@ -359,7 +359,13 @@ fn resume(sim: &Sim, next: usize, outstanding: &Outstanding) -> Vec<pb::SessionR
         .map(|i| {
             let asks: Vec<usize> = outstanding.range((i, 0)..(i + 1, 0)).map(|(&(_, k), _)| k).collect();
             let mut start = sim.window_start(asks.first().copied().unwrap_or(last));
-            let update = |frames: &[pb::Frame], forecast| pb::SceneUpdate { scene_id: sim.ids[i].clone(), frames: frames.to_vec(), forecast, compact: None };
+            let update = |frames: &[pb::Frame], forecast| pb::SceneUpdate {
+                scene_id: sim.ids[i].clone(),
+                frames: frames.to_vec(),
+                forecast,
+                compact: None,
+                plans: Vec::new(),
+            };
             let mut updates = Vec::new();
             for &k in &asks {
                 updates.push(update(&sim.frames[i][start..=k], true));

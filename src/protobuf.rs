@@ -105,8 +105,12 @@ pub fn to_core(req: pb::PredictRequest) -> scene::PredictRequest {
         seed: req.seed,
         frames: frames_to_core(req.frames),
         output: req.output.map(output_to_core),
-        plans: req.plans.into_iter().map(plan_to_core).collect(),
+        plans: plans_to_core(req.plans),
     }
+}
+
+pub fn plans_to_core(plans: Vec<pb::Plan>) -> Vec<scene::Plan> {
+    plans.into_iter().map(plan_to_core).collect()
 }
 
 /// A plan as the core's; an odd count of numbers leaves its last position half NaN, for validation to name.

@@ -51,7 +51,7 @@ async fn open(client: &mut PredictorClient<Channel>, open: pb::SessionOpen) -> R
 }
 
 fn update(scene_id: &str, frames: Vec<pb::Frame>, forecast: bool) -> pb::SceneUpdate {
-    pb::SceneUpdate { scene_id: scene_id.into(), frames, forecast, compact: None }
+    pb::SceneUpdate { scene_id: scene_id.into(), frames, forecast, compact: None, plans: Vec::new() }
 }
 
 fn tick(scenes: Vec<pb::SceneUpdate>) -> pb::SessionRequest {
@@ -145,6 +145,40 @@ mod in_process {
                     assert_eq!(f.encode_to_vec(), want.encode_to_vec(), "{model} at tick {k}: the session's forecast is not Predict's");
                 }
             }
+        });
+    }
+
+    /// A forecast's own plans (issue 27): its conflicts are those `Predict` answers for the held frames and plans.
+    #[test]
+    fn a_forecasts_plans_give_the_conflicts_of_predict_on_the_held_frames() {
+        let server = Local::start(&[]);
+        rt().block_on(async {
+            let mut client = connect(&server.grpc).await;
+            let output = pb::OutputOptions { samples: Some(false), conflicts: Some(pb::ConflictOptions::default()), ..Default::default() };
+            let options = pb::SessionOpen { model: "si-pvi-conv".into(), seed: Some(4), output: Some(output.clone()), ..Default::default() };
+            let mut s = open(&mut client, options).await.unwrap();
+            let sent = frames(5, 2, 6, 10.0, 3.0);
+            let plan = pb::Plan { id: "ego".into(), path: (1..=12).flat_map(|k| [-12.0 + 2.0 * k as f64, 2.0]).collect(), footprint: None };
+            let mut u = update("a", sent.clone(), true);
+            u.plans = vec![plan.clone()];
+            s.send(vec![u]).await;
+            let a = s.answer().await;
+            let Some(Answer::Forecast(f)) = a.answer else { panic!("{a:?}") };
+            assert!(f.pedestrians.iter().all(|p| p.conflicts.len() == 3), "2 vehicles and the plan: {f:?}");
+            let req = pb::PredictRequest {
+                model: "si-pvi-conv".into(),
+                seed: Some(f.seed),
+                frames: held(&sent),
+                output: Some(output),
+                plans: vec![plan],
+                ..Default::default()
+            };
+            let want = client.predict(req).await.unwrap().into_inner();
+            assert_eq!(f.encode_to_vec(), want.encode_to_vec());
+            // plans are the forecast's own: the next forecast without them has the vehicles only
+            s.send(vec![update("a", vec![], true)]).await;
+            let Some(Answer::Forecast(g)) = s.answer().await.answer else { panic!() };
+            assert!(g.pedestrians.iter().all(|p| p.conflicts.len() == 2));
         });
     }
 

@@ -22,7 +22,7 @@ use crate::error::PredictError;
 use crate::metrics as m;
 use crate::predict::session::{EndReason, SceneStep};
 use crate::predict::{Predictor, SeedPolicy, Session, SessionOptions};
-use crate::protobuf::{compact_to_core, frames_to_core, output_to_core};
+use crate::protobuf::{compact_to_core, frames_to_core, output_to_core, plans_to_core};
 use crate::serve::request::InFlight;
 use pb::scene_answer::Answer;
 use pb::session_request::Kind;
@@ -203,7 +203,7 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
             SceneStep::Forecast { .. } => {
                 counter!(m::SESSION_FORECASTS, "outcome" => "forecast").increment(1);
                 // Validated here, on the frames the session lends: only the tensors go to the forecast's task.
-                let prepared = session.with_request(&scene_id, |req| {
+                let prepared = session.with_request(&scene_id, plans_to_core(update.plans), |req| {
                     // A large history (thousands of agents) is validated off the runtime's turn, as Predict does.
                     let agents: usize = req.frames.iter().map(|f| f.agents.len()).sum();
                     let multi_thread = tokio::runtime::Handle::current().runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread;

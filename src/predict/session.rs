@@ -21,7 +21,7 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use crate::contract::{observation_times, HISTORY_S};
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::scene::{Agent, AgentId, CompactFrame, Frame, OutputRequest, PredictRequest};
+use crate::scene::{Agent, AgentId, CompactFrame, Frame, OutputRequest, Plan, PredictRequest};
 use crate::validate::{self, Limits, TIME_EPS};
 
 /// The bounds of every session (`pedcast serve --session-*`, `--max-sessions`).
@@ -266,8 +266,8 @@ impl Session {
     }
 
     /// `f` of the `Predict` request a forecast of `scene_id` is now: the held frames (lent, not copied), the
-    /// session's options and the seed of the forecast (`seed_for`, or the base seed).
-    pub fn with_request<T>(&mut self, scene_id: &str, f: impl FnOnce(&PredictRequest) -> T) -> T {
+    /// session's options, the seed of the forecast (`seed_for`, or the base seed) and the forecast's own `plans`.
+    pub fn with_request<T>(&mut self, scene_id: &str, plans: Vec<Plan>, f: impl FnOnce(&PredictRequest) -> T) -> T {
         let held = self.scenes.get_mut(scene_id).map(|s| std::mem::take(&mut s.frames)).unwrap_or_default();
         let t0 = held.back().map_or(0.0, |f| f.t);
         let seed = match self.options.seed_policy {
@@ -280,7 +280,7 @@ impl Session {
             seed: Some(seed),
             frames: Vec::from(held),
             output: self.options.output,
-            plans: Vec::new(),
+            plans,
         };
         let answer = f(&request);
         if let Some(scene) = self.scenes.get_mut(scene_id) {
@@ -416,14 +416,14 @@ mod tests {
             assert!(matches!(step, SceneStep::WarmingUp { needed_s, .. } if needed_s == 2.8), "{i}: {step:?}");
         }
         let SceneStep::Forecast { t0 } = s.update("a", vec![frame(2.8, 2.8)], None, true, now) else { panic!() };
-        let (frames, seed) = s.with_request("a", |r| (r.frames.len(), r.seed));
+        let (frames, seed) = s.with_request("a", Vec::new(), |r| (r.frames.len(), r.seed));
         assert_eq!((t0, frames, seed), (2.8, 29, Some(seed_for(7, "a", 2.8))));
         // At 10 Hz a scene holds 29 frames: t0 − 2.8 s … t0.
         for i in 29..100 {
             s.update("a", vec![frame(i as f64 * 0.1, 0.0)], None, false, now);
         }
         assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
-        let request = s.with_request("a", |r| r.clone());
+        let request = s.with_request("a", Vec::new(), |r| r.clone());
         assert_eq!(request.frames.len(), 29);
         assert!((request.frames[0].t - 7.1).abs() < 1e-9, "{}", request.frames[0].t);
         assert_eq!(s.bytes_held(), request.frames.iter().map(held_bytes).sum::<usize>());
@@ -457,7 +457,7 @@ mod tests {
             s.update("a", vec![], Some(c), false, now);
         }
         assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
-        let request = s.with_request("a", |r| r.clone());
+        let request = s.with_request("a", Vec::new(), |r| r.clone());
         let last = request.frames.last().unwrap();
         assert_eq!((last.agents[0].id.clone(), last.agents[1].kind.as_str(), last.agents[1].x), (AgentId::Int(1), "vehicle", 9.0));
         let SceneStep::Failed(e) = s.update("a", vec![], Some(CompactFrame { t: 3.0, agents: vec![0], xy: vec![1.0], ..Default::default() }), false, now)
