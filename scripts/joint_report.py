@@ -4,7 +4,8 @@ shipped model on DUT val, its samples read as joint worlds (sample s of every pe
 best-of-20 ADE and FDE per pedestrian beside the per-scene minADE and minFDE (the one sample best for the window's
 pedestrians together), and the rates of predicted pedestrian–pedestrian collisions (within 1 m, Argoverse 2's
 threshold, and within 0.3 m, where bodies overlap, at the same step in the same sample) beside the same rates in the
-true futures.
+true futures; and the samples as 6 scene-level modes (`output.worlds: 6`, one probability vector per window, their
+shares): Argoverse 2's world minFDE_6 and world brier-minFDE_6 (`pedcast eval --modes 6`).
 
     python3 scripts/joint_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
 
@@ -32,8 +33,9 @@ def main() -> int:
     args = ap.parse_args()
     listed = subprocess.run([args.bin, "models", "--models-dir", str(ROOT / "models")], capture_output=True, text=True, check=True).stdout
     rows = []
-    for model in [m["name"] for m in json.loads(listed)["models"]]:
-        cmd = [args.bin, "eval", "--format", "dut", "--data", args.data, "--files", VAL, "--models-dir", str(ROOT / "models"), "--model", model]
+    joint = {m["name"]: m["joint"] for m in json.loads(listed)["models"]}
+    for model in joint:
+        cmd = [args.bin, "eval", "--format", "dut", "--data", args.data, "--files", VAL, "--models-dir", str(ROOT / "models"), "--model", model, "--modes", "6"]
         r = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
         print(f"  {model}: scene minADE {r['ade_scene_min']:.3f}, collisions {r['collision_rate']:.4f}", file=sys.stderr)
         rows.append(r)
@@ -43,13 +45,14 @@ def main() -> int:
         + f" the share of pedestrian-samples within {rows[0]['collision_m']:g} m (within {rows[0]['overlap_m']:g} m) of another pedestrian"
         + f" at the same step, where the true futures' share is {truth:.4f} ({overlap:.4f}):",
         "",
-        f"| model | best-of-20 ADE / FDE, per pedestrian | per-scene minADE / minFDE | per-scene / per-pedestrian ADE | within {rows[0]['collision_m']:g} m | within {rows[0]['overlap_m']:g} m |",
-        "|---|---|---|---|---|---|",
+        f"| model | joint | best-of-20 ADE / FDE, per pedestrian | per-scene minADE / minFDE | per-scene / per-pedestrian ADE | within {rows[0]['collision_m']:g} m | within {rows[0]['overlap_m']:g} m | 6 worlds: minFDE / brier-minFDE |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| `{r['model']}` | {r['ade']:.3f} / {r['fde']:.3f} | {r['ade_scene_min']:.3f} / {r['fde_scene_min']:.3f} | {r['ade_scene_min'] / r['ade']:.2f}×"
-            + f" | {r['collision_rate']:.4f} | {r['overlap_rate']:.4f} |"
+            f"| `{r['model']}` | {'yes' if joint[r['model']] else 'no'} | {r['ade']:.3f} / {r['fde']:.3f} | {r['ade_scene_min']:.3f} / {r['fde_scene_min']:.3f}"
+            + f" | {r['ade_scene_min'] / r['ade']:.2f}× | {r['collision_rate']:.4f} | {r['overlap_rate']:.4f}"
+            + f" | {r['world_modes_fde_min']:.3f} / {r['world_modes_brier_fde_min']:.3f} |"
         )
     table = "\n".join(lines)
     print(table)

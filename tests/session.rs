@@ -155,7 +155,7 @@ mod in_process {
         rt().block_on(async {
             let mut client = connect(&server.grpc).await;
             let output = pb::OutputOptions { samples: Some(false), conflicts: Some(pb::ConflictOptions::default()), ..Default::default() };
-            let options = pb::SessionOpen { model: "si-pvi-conv".into(), seed: Some(4), output: Some(output.clone()), ..Default::default() };
+            let options = pb::SessionOpen { model: "si-pvi-conv".into(), seed: Some(4), output: Some(output), ..Default::default() };
             let mut s = open(&mut client, options).await.unwrap();
             let sent = frames(5, 2, 6, 10.0, 3.0);
             let plan = pb::Plan { id: "ego".into(), path: (1..=12).flat_map(|k| [-12.0 + 2.0 * k as f64, 2.0]).collect(), footprint: None };
