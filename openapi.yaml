@@ -472,7 +472,7 @@ components:
       additionalProperties: false
       required: [id, path]
       properties:
-        id: { type: string, minLength: 1, description: 'an observed vehicle''s id (as text) makes this that vehicle''s plan, in place of its constant-velocity extrapolation; any other id that is no pedestrian''s is a vehicle of its own (e.g. the planner''s); unique among the plans' }
+        id: { type: string, minLength: 1, description: 'an observed vehicle''s id (as text) makes this that vehicle''s plan, in place of its constant-velocity extrapolation; any other id that is no pedestrian''s, cyclist''s or other agent''s in the frames is a vehicle of its own (e.g. the planner''s); unique among the plans' }
         path:
           type: array
           items: { $ref: '#/components/schemas/Point' }

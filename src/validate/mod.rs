@@ -140,7 +140,7 @@ pub fn validate_frames(req: &PredictRequest, limits: &Limits, checked: Checked) 
     }
     let text = |id: &AgentId| canonical(id).0.into_owned();
     if !req.plans.is_empty() {
-        plans::check(&req.plans, &selection.pedestrians.iter().map(|p| text(p.0)).collect())?;
+        plans::check(&req.plans, &tracks.iter().filter(|t| t.kind != AgentKind::Vehicle).map(|t| text(t.id)).collect())?;
     }
     let futures = if output.conflicts.is_some() {
         let mut vehicles: Vec<_> = selection.vehicles.iter().collect();

@@ -16,9 +16,10 @@ fn invalid(path: String, reason: String) -> PredictError {
     PredictError::InvalidPlan { path, reason }
 }
 
-/// Every rule on the plans: at most `MAX_PLANS`, ids unique and none a pedestrian's (a plan is a vehicle's), 12
-/// finite positions within the coordinate range, a footprint of positive size up to `MAX_FOOTPRINT_M`.
-pub(super) fn check(plans: &[Plan], pedestrians: &HashSet<String>) -> Result<(), PredictError> {
+/// Every rule on the plans: at most `MAX_PLANS`, ids unique and none of an agent that is not a vehicle (a plan is a
+/// vehicle's; `others` are the ids of the frames' pedestrians, cyclists and others), 12 finite positions within
+/// the coordinate range, a footprint of positive size up to `MAX_FOOTPRINT_M`.
+pub(super) fn check(plans: &[Plan], others: &HashSet<String>) -> Result<(), PredictError> {
     if plans.len() > MAX_PLANS {
         return Err(invalid("plans".into(), format!("at most {MAX_PLANS} plans; got {}", plans.len())));
     }
@@ -30,10 +31,10 @@ pub(super) fn check(plans: &[Plan], pedestrians: &HashSet<String>) -> Result<(),
         if !ids.insert(&plan.id) {
             return Err(invalid(format!("plans[{i}].id"), format!("{:?} names two plans; give each vehicle one", plan.id)));
         }
-        if pedestrians.contains(&plan.id) {
+        if others.contains(&plan.id) {
             return Err(invalid(
                 format!("plans[{i}].id"),
-                format!("{:?} is a pedestrian's id; a plan is a vehicle's (an observed vehicle's id makes it that vehicle's plan)", plan.id),
+                format!("{:?} is the id of an agent in the frames that is not a vehicle; a plan is a vehicle's (an observed vehicle's id makes it that vehicle's plan)", plan.id),
             ));
         }
         if plan.path.len() != PRED_LEN {
