@@ -20,7 +20,7 @@ fn with_output(mut scene: Value, model: &str, output: Value) -> Value {
 }
 
 /// The model whose samples are joint worlds that the worlds tests ask (models/MODELS.md, "Joint futures").
-const JOINT_MODEL: &str = "si-pvi-conv-vel-latent";
+const JOINT_MODEL: &str = "si-pvi-conv-vel-joint";
 
 fn points(v: &Value) -> Vec<[f64; 2]> {
     v.as_array().unwrap().iter().map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()]).collect()
