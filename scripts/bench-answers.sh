@@ -23,6 +23,7 @@ OUT="${OUT:-bench/answers.md}"
 [[ -x .venv-examples/bin/python ]] || { echo "make venv-examples first (grpcio-tools, for the protobuf body)" >&2; exit 1; }
 [[ -d "$SHARED" ]] || { echo "no $SHARED (the benchmark scenes)" >&2; exit 1; }
 TICK="$(getconf CLK_TCK)"
+LOADAVG="$(cut -d' ' -f1-3 /proc/loadavg)"
 WORK="$(mktemp -d)"
 trap 'kill "${PID:-}" 2>/dev/null || true; rm -rf "$WORK"' EXIT
 
@@ -103,7 +104,7 @@ RAW="$(python3 -c "import json; print('%.1f' % (json.load(open('target/criterion
     echo "# What an answer costs, by what it carries"
     echo
     echo "Written by \`scripts/bench-answers.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'), at commit"
-    echo "$(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src models || echo ' with local changes'), on $(nproc) cores; one server, batching off, the typical scene of"
+    echo "$(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src models || echo ' with local changes'), on $(nproc) cores (loadavg before the run: $LOADAVG); one server, batching off, the typical scene of"
     echo "../shared/bench (12 pedestrians, 6 vehicles, 20 samples). CPU per answer: the server's utime + stime over a run / its"
     echo "answers, one figure per round (the variants take turns). The raw ONNX Runtime run at B = 1 is criterion's \`typical/raw_ort\`"
     echo "(\`Engine::run\` on prepared tensors, one thread) with the server's GLIBC_TUNABLES."

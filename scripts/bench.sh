@@ -237,6 +237,14 @@ mkdir -p "$(dirname "$OUT")"
         read -r best b <<<"${RAWBEST[$scene]}"
         echo "| $scene | ${RAW[$scene]} | $best (B=$b) | $full | $(python3 -c "print('%+.0f%%' % (100 * ($full / ${RAW[$scene]} - 1)))") |"
     done
+    # What an answer costs by what it carries (modes, protobuf, conflicts against plans) is another script's run,
+    # side by side in its own: its table, as it wrote it.
+    if [[ -f bench/answers.md ]]; then
+        echo
+        echo "## What an answer costs, by what it carries (\`scripts/bench-answers.sh\`, bench/answers.md)"
+        echo
+        sed -n '3,$p' bench/answers.md
+    fi
 } >"$OUT"
 cp "$LOGDIR"/wrk-*.txt "$LOGDIR/criterion.txt" "$(dirname "$OUT")/" 2>/dev/null || true
 cat "$OUT"
