@@ -601,7 +601,8 @@ mod in_process {
         browser.click("#show-modes");
         browser.wait_predicted(n);
         assert_eq!((browser.count("#layer-modes path.mode"), browser.count("#layer-ellipses ellipse")), (0, 0));
-        assert_eq!(browser.js("return JSON.parse(requestBody('linear', '1')).output", json!([])), Value::Null);
+        // (the conflicts the page lists by default are asked for beside)
+        assert_eq!(browser.js("return JSON.parse(requestBody('linear', '1')).output", json!([])), json!({"conflicts": {}}));
     }
 
     /// A plan pasted and a plan drawn (issue 27): the page sends them, lists each pedestrian–vehicle conflict the
