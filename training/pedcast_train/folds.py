@@ -6,7 +6,8 @@ Reads the run records that `fold_runs.sh` writes (MODEL[+DATA]-foldK.run.json: 2
 minus fold K, each epoch measured best-of-20 on fold K) and prints, per fold, the last epoch's ADE / FDE of the model
 trained on DUT alone and with every ETH/UCY scene added, the difference, and the verdict of the written rule: the
 added data is adopted when it lowers the last-epoch ADE on at least FOLDS_TO_WIN folds and on the mean over folds.
-The last epoch decides, so that no epoch is chosen on the fold it is measured on.
+The last epoch decides, so that no epoch is chosen on the fold it is measured on. The verdict "keep" is given as
+soon as the folds run leave the added data too few folds to win, whatever the others show.
 """
 from __future__ import annotations
 
@@ -50,6 +51,12 @@ def table(folder: Path, model: str, added: str = "dut+eth-ucy") -> tuple[list[st
         rows.append(f"| {k} | {clips} | {cell(alone[k])} | {cell(more[k])} | {d:+.4f} | "
                     f"{alone[k]['wall_minutes']:.1f} / {more[k]['wall_minutes']:.1f} |")
     if len(diffs) < data.DUT_FOLDS:
+        lost = sum(d >= 0 for d in diffs)
+        if lost > data.DUT_FOLDS - FOLDS_TO_WIN:
+            verdict = (f"{len(diffs)} of {data.DUT_FOLDS} folds have both runs, and {added} is not lower on {lost} of"
+                       f" them: it can no longer be lower on {FOLDS_TO_WIN} folds, so the rule says, whatever the other"
+                       " folds show: keep DUT alone.")
+            return rows + ["", verdict], False
         return rows + ["", f"{len(diffs)} of {data.DUT_FOLDS} folds have both runs: no verdict yet."], None
     mean = sum(diffs) / len(diffs)
     wins = sum(d < 0 for d in diffs)

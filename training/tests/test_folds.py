@@ -29,9 +29,25 @@ def test_the_rule_adopts_added_data_only_on_most_folds_and_the_mean(tmp_path):
         record("m", k, alone)
         if k < 3:
             record("m+dut+eth-ucy", k, more)
-    assert folds.table(tmp_path, "m")[1] is None  # fold 3 has no run with the added data yet
+    assert folds.table(tmp_path, "m")[1] is None  # fold 3 has no run with the added data yet: 3 may still win
     record("m+dut+eth-ucy", 3, 0.29)
     lines, adopt = folds.table(tmp_path, "m")
     assert adopt is True and "lower with it on 3 of 4 folds" in lines[-1]
     record("m+dut+eth-ucy", 0, 0.40)  # now lower on 2 folds only
     assert folds.table(tmp_path, "m")[1] is False
+
+
+def test_the_rule_keeps_dut_alone_once_the_added_data_cannot_win_enough_folds(tmp_path):
+    def record(name, k, ade):
+        history = [{"epoch": 19, "val_ade": ade, "val_fde": 2 * ade}]
+        (tmp_path / f"{name}-fold{k}.run.json").write_text(json.dumps({"epochs": 20, "wall_minutes": 1.0,
+                                                                        "history": history}))
+
+    for k, (alone, more) in enumerate([(0.30, 0.31), (0.30, 0.29)]):
+        record("m", k, alone)
+        record("m+dut+eth-ucy", k, more)
+    assert folds.table(tmp_path, "m")[1] is None  # lost 1 of 2: folds 2 and 3 could still make 3 wins
+    record("m", 2, 0.30)
+    record("m+dut+eth-ucy", 2, 0.30)  # level is not lower
+    lines, adopt = folds.table(tmp_path, "m")
+    assert adopt is False and "keep DUT alone" in lines[-1]
