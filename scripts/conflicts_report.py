@@ -12,15 +12,12 @@ With --write, the tables replace the block between `<!-- BEGIN GENERATED: confli
 """
 
 import argparse
-import json
-import subprocess
 import sys
 from pathlib import Path
 
-from modes_report import write_generated
+from modes_report import eval_val, shipped, write_generated
 
 ROOT = Path(__file__).resolve().parent.parent
-VAL = "intersection_07,intersection_10,roundabout_02"
 
 
 def cell(b: dict) -> str:
@@ -33,11 +30,9 @@ def main() -> int:
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
     ap.add_argument("--write", type=Path)
     args = ap.parse_args()
-    listed = subprocess.run([args.bin, "models", "--models-dir", str(ROOT / "models")], capture_output=True, text=True, check=True).stdout
     rows = []
-    for model in [m["name"] for m in json.loads(listed)["models"] if m["uses_vehicles"]]:
-        cmd = [args.bin, "eval", "--format", "dut", "--data", args.data, "--files", VAL, "--models-dir", str(ROOT / "models"), "--model", model]
-        r = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
+    for model in [m["name"] for m in shipped(args.bin) if m["uses_vehicles"]]:
+        r = eval_val(args.bin, args.data, model)
         print(f"  {model}: Brier {r['conflicts']['brier']:.4f}", file=sys.stderr)
         rows.append(r)
     c0 = rows[0]["conflicts"]

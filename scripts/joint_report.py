@@ -14,15 +14,12 @@ With --write, the table replaces the block between `<!-- BEGIN GENERATED: joint 
 """
 
 import argparse
-import json
-import subprocess
 import sys
 from pathlib import Path
 
-from modes_report import write_generated
+from modes_report import eval_val, shipped, write_generated
 
 ROOT = Path(__file__).resolve().parent.parent
-VAL = "intersection_07,intersection_10,roundabout_02"
 
 
 def main() -> int:
@@ -31,12 +28,10 @@ def main() -> int:
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
     ap.add_argument("--write", type=Path)
     args = ap.parse_args()
-    listed = subprocess.run([args.bin, "models", "--models-dir", str(ROOT / "models")], capture_output=True, text=True, check=True).stdout
     rows = []
-    joint = {m["name"]: m["joint"] for m in json.loads(listed)["models"]}
+    joint = {m["name"]: m["joint"] for m in shipped(args.bin)}
     for model in joint:
-        cmd = [args.bin, "eval", "--format", "dut", "--data", args.data, "--files", VAL, "--models-dir", str(ROOT / "models"), "--model", model, "--modes", "6"]
-        r = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
+        r = eval_val(args.bin, args.data, model, "--modes", "6")
         print(f"  {model}: scene minADE {r['ade_scene_min']:.3f}, collisions {r['collision_rate']:.4f}", file=sys.stderr)
         rows.append(r)
     truth, overlap = rows[0]["collision_rate_true"], rows[0]["overlap_rate_true"]

@@ -51,9 +51,20 @@ def evaluate(binary: str, data: str, files: str, model: str | None, reduction: s
     return report
 
 
-def models(binary: str) -> list[str]:
+def shipped(binary: str) -> list[dict]:
+    """The shipped models as `pedcast models` lists them (GET /v1/models' ModelInfo)."""
     out = subprocess.run([binary, "models", "--models-dir", str(ROOT / "models")], capture_output=True, text=True, check=True).stdout
-    return [m["name"] for m in json.loads(out)["models"]]
+    return json.loads(out)["models"]
+
+
+def models(binary: str) -> list[str]:
+    return [m["name"] for m in shipped(binary)]
+
+
+def eval_val(binary: str, data: str, model: str, *extra: str) -> dict:
+    """`pedcast eval`'s report of `model` on DUT val (the joint and conflicts reports read theirs this way)."""
+    cmd = [binary, "eval", "--format", "dut", "--data", data, "--files", VAL, "--models-dir", str(ROOT / "models"), "--model", model, *extra]
+    return json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
 
 
 def fit(args: argparse.Namespace) -> int:

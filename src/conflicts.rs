@@ -155,6 +155,14 @@ impl VehicleFuture {
         let heading = heading.map(|h| h.unwrap_or(first));
         VehicleFuture { id, path, heading, footprint, source }
     }
+
+    /// `path` of a vehicle seen at `last` at t0 and at `before` a step earlier (where it was): its heading at rest
+    /// is the direction of that last step. What the service builds for an observed vehicle's future, and what
+    /// `pedcast eval` builds of a vehicle's true one.
+    pub fn observed(id: String, path: Track, last: [f64; 2], before: Option<[f64; 2]>, footprint: Footprint, source: FutureSource) -> VehicleFuture {
+        let seen_heading = before.map(|b| [last[0] - b[0], last[1] - b[1]]);
+        VehicleFuture::new(id, path, Some(last), seen_heading, footprint, source)
+    }
 }
 
 fn unit(v: [f64; 2]) -> Option<[f64; 2]> {

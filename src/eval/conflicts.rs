@@ -36,9 +36,8 @@ pub fn true_plan(id: &str, seen: &[Option<[f64; 2]>]) -> Option<Plan> {
 /// The vehicle's true future as the service builds a plan's (`validate::plans::futures`).
 fn true_future(plan: &Plan, seen: &[Option<[f64; 2]>]) -> VehicleFuture {
     let last = seen[OBS_LEN - 1].expect("a plan's vehicle is observed at t0");
-    let heading = seen[OBS_LEN - 2].map(|b| [last[0] - b[0], last[1] - b[1]]);
     let path: Track = std::array::from_fn(|k| plan.path[k]);
-    VehicleFuture::new(plan.id.clone(), path, Some(last), heading, DEFAULT_FOOTPRINT, FutureSource::Plan)
+    VehicleFuture::observed(plan.id.clone(), path, last, seen[OBS_LEN - 2], DEFAULT_FOOTPRINT, FutureSource::Plan)
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

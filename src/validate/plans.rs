@@ -68,17 +68,16 @@ pub(super) fn futures(plans: &[Plan], vehicles: &[Observed]) -> Vec<VehicleFutur
         let id = id.clone();
         let last = pos[OBS_LEN - 1];
         let before = mask[OBS_LEN - 2].then_some(pos[OBS_LEN - 2]);
-        let seen_heading = before.map(|b| [last[0] - b[0], last[1] - b[1]]);
-        match plan_of(&id) {
+        out.push(match plan_of(&id) {
             Some(plan) => {
                 let path = std::array::from_fn(|k| plan.path[k]);
-                out.push(VehicleFuture::new(id, path, Some(last), seen_heading, plan.footprint.unwrap_or(DEFAULT_FOOTPRINT), FutureSource::Plan));
+                VehicleFuture::observed(id, path, last, before, plan.footprint.unwrap_or(DEFAULT_FOOTPRINT), FutureSource::Plan)
             }
             None => {
                 let path = constant_velocity([before, Some(last)]).expect("observed at t0");
-                out.push(VehicleFuture::new(id, path, Some(last), seen_heading, DEFAULT_FOOTPRINT, FutureSource::ConstantVelocity));
+                VehicleFuture::observed(id, path, last, before, DEFAULT_FOOTPRINT, FutureSource::ConstantVelocity)
             }
-        }
+        });
     }
     let shown: HashSet<&String> = observed.iter().map(|(id, _, _)| id).collect();
     for plan in plans.iter().filter(|p| !shown.contains(&p.id)) {
