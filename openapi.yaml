@@ -686,7 +686,7 @@ components:
     ModelInfo:
       type: object
       additionalProperties: false
-      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight, scene_noise_dim, joint]
+      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight, scene_noise_dim, joint, neighbours, vehicle_neighbours]
       properties:
         name: { type: string }
         version: { type: string, pattern: '^[0-9a-f]{12}$', description: 'first 12 hex digits of the file sha256' }
@@ -704,6 +704,8 @@ components:
         mode_distance_weight: { type: number, minimum: -10, maximum: 10, description: 'w of the modes'' probabilities (mode_temperature says how); 0 when the file sets none' }
         scene_noise_dim: { type: integer, minimum: 0, description: 'contract v1.1 (models/README.md): how many of the last components of each noise row are one draw per sample of the scene, the same for every pedestrian; 0 for a v1 file. The service draws them so; a V2 (tensor) client must too' }
         joint: { type: boolean, description: 'sample s of every pedestrian is one joint world of the scene, to be used together; false: each pedestrian''s samples are drawn on their own' }
+        neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest pedestrians each pedestrian''s interactions see; 0: all of them (a full-pair model). A scene costs a neighbourhood model N·k pairs, not N² (README, "Crowds")' }
+        vehicle_neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest vehicles each pedestrian''s interactions see; 0: all of them' }
     ModelList:
       type: object
       additionalProperties: false

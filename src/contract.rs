@@ -4,9 +4,11 @@
 
 /// The contract versions a model file may declare in its `pedcast.contract` metadata: v1, and v1.1, which adds
 /// `pedcast.scene_noise_dim` (the last components of each noise row drawn once per sample of the scene) and
-/// `pedcast.joint` (sample s of every pedestrian is one world).
-pub const VERSIONS: [&str; 2] = ["1", VERSION_SCENE_NOISE];
+/// `pedcast.joint` (sample s of every pedestrian is one world), and v1.2, which adds `pedcast.neighbours` and
+/// `pedcast.vehicle_neighbours` (how many nearest agents each pedestrian's interactions see).
+pub const VERSIONS: [&str; 3] = ["1", VERSION_SCENE_NOISE, VERSION_NEIGHBOURS];
 pub const VERSION_SCENE_NOISE: &str = "1.1";
+pub const VERSION_NEIGHBOURS: &str = "1.2";
 /// Observed steps a model sees: t0 − 0.4·k s, k = 7…0.
 pub const OBS_LEN: usize = 8;
 /// Predicted steps: t0 + 0.4·k s, k = 1…12.

@@ -77,10 +77,11 @@ pub enum PredictError {
     TooManyPedestrians { count: usize, limit: usize },
     #[error("the scene has {count} vehicles, more than the limit of {limit}")]
     TooManyVehicles { count: usize, limit: usize },
-    #[error("for model {model} the scene has {pairs} pairs ({pedestrians} pedestrians × {partners} agents each looks at), more than the limit of {limit}; send fewer agents (those far from the pedestrians matter least) or pick a model without interactions")]
-    TooManyPairs { model: String, pairs: u64, limit: u64, pedestrians: u64, partners: u64 },
-    #[error("for model {model} the scene asks for {cost} pair-samples ({} samples × {units} pairs), more than the limit of {limit}; send fewer samples or agents", cost / units.max(&1))]
-    SceneTooCostly { model: String, cost: u64, limit: u64, units: u64 },
+    /// `instead`: empty, or ", or use a neighbourhood model … (its names)" (`Work::check`).
+    #[error("for model {model} the scene has {pairs} pairs ({pedestrians} pedestrians × {partners} agents each looks at), more than the limit of {limit}; send fewer agents (those far from the pedestrians matter least), pick a model without interactions{instead}")]
+    TooManyPairs { model: String, pairs: u64, limit: u64, pedestrians: u64, partners: u64, instead: String },
+    #[error("for model {model} the scene asks for {cost} pair-samples ({} samples × {units} pairs), more than the limit of {limit}; send fewer samples or agents{instead}", cost / units.max(&1))]
+    SceneTooCostly { model: String, cost: u64, limit: u64, units: u64, instead: String },
     #[error("the batch has {count} scenes, more than the limit of {limit}; split it")]
     TooManyScenes { count: usize, limit: usize },
     /// A session (gRPC `Session`) holds as many scenes as it may; a scene it does not know yet is refused.

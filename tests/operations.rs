@@ -148,6 +148,26 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
         (&[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1")][..], "pedcast.joint is None"),
         (&[("pedcast.joint", "true")][..], "need pedcast.contract \"1.1\""),
         (&[("pedcast.contract", "2")][..], "pedcast.contract is \"2\""),
+        // v1.2's neighbour counts: required with 1.2 (beside v1.1's keys), refused before
+        (&[("pedcast.contract", "1.2"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false")][..], "pedcast.neighbours is missing"),
+        (
+            &[("pedcast.contract", "1.2"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.neighbours", "8")][..],
+            "pedcast.vehicle_neighbours is missing",
+        ),
+        (
+            &[
+                ("pedcast.contract", "1.2"),
+                ("pedcast.scene_noise_dim", "0"),
+                ("pedcast.joint", "false"),
+                ("pedcast.neighbours", "-1"),
+                ("pedcast.vehicle_neighbours", "8"),
+            ][..],
+            "not a whole number",
+        ),
+        (
+            &[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.neighbours", "8")][..],
+            "needs pedcast.contract \"1.2\"",
+        ),
     ] {
         set_metadata(&linear, &scene_noise, meta);
         let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
@@ -159,6 +179,19 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
     assert_eq!(code, 0, "{err}");
     let listed: Value = serde_json::from_str(&out).unwrap();
     assert_eq!((listed["models"][0]["scene_noise_dim"].clone(), listed["models"][0]["joint"].clone()), (json!(1), json!(false)));
+    assert_eq!((listed["models"][0]["neighbours"].clone(), listed["models"][0]["vehicle_neighbours"].clone()), (json!(0), json!(0)));
+    let v12 = [
+        ("pedcast.contract", "1.2"),
+        ("pedcast.scene_noise_dim", "0"),
+        ("pedcast.joint", "false"),
+        ("pedcast.neighbours", "8"),
+        ("pedcast.vehicle_neighbours", "4"),
+    ];
+    set_metadata(&linear, &scene_noise, &v12);
+    let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+    assert_eq!(code, 0, "{err}");
+    let listed: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!((listed["models"][0]["neighbours"].clone(), listed["models"][0]["vehicle_neighbours"].clone()), (json!(8), json!(4)));
     std::fs::copy(&linear, &scene_noise).unwrap();
     // and a file that is not ONNX at all
     std::fs::write(dir.path().join("broken.onnx"), b"not a model").unwrap();

@@ -6,10 +6,16 @@
 use pedcast::contract::OBS_LEN;
 use pedcast::error::{ErrorEnvelope, PredictError};
 use pedcast::scene::PredictRequest;
-use pedcast::validate::{self, Limits, MAX_SAMPLES};
+use pedcast::validate::{self, Interactions, Limits, Partners, MAX_SAMPLES};
 
 /// The kinds of model a scene is costed for (`uses_social`, `uses_vehicles`): the shipped models have all four.
-const MODEL_KINDS: [(&str, bool, bool); 4] = [("linear", false, false), ("social", true, false), ("vehicles", false, true), ("social-vehicles", true, true)];
+const MODEL_KINDS: [(&str, Interactions); 5] = [
+    ("linear", Interactions::all(false, false)),
+    ("social", Interactions::all(true, false)),
+    ("vehicles", Interactions::all(false, true)),
+    ("social-vehicles", Interactions::all(true, true)),
+    ("neighbourhood", Interactions { pedestrians: Partners::Nearest(2), vehicles: Partners::Nearest(2) }),
+];
 
 pub fn check_request(req: &PredictRequest) {
     // The server's defaults, and small limits so that short inputs reach the limit checks too.
@@ -34,9 +40,9 @@ pub fn check_request(req: &PredictRequest) {
                 assert!(t.ped_obs.iter().chain(&t.veh_obs).all(|v| v.is_finite()), "non-finite tensor value");
                 assert!(t.veh_mask.iter().all(|&v| v == 0.0 || v == 1.0));
                 assert!(n <= limits.max_pedestrians && t.num_vehicles <= limits.max_vehicles);
-                for (name, social, vehicles) in MODEL_KINDS {
-                    let work = t.work(social, vehicles);
-                    if let Err(e) = work.check(name, limits) {
+                for (name, with) in MODEL_KINDS {
+                    let work = t.work(with);
+                    if let Err(e) = work.check(name, limits, || vec!["neighbourhood".into()]) {
                         check_error(&e);
                     }
                 }

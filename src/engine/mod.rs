@@ -2,6 +2,7 @@
 //! tensors and gets `pred` back. ONNX Runtime is one engine (`onnx::OrtModel`); the core's unit tests run on a
 //! small engine of their own, so that admission, queueing and assembly are tested without model files.
 
+mod contract_check;
 mod deadline;
 pub mod heap;
 pub mod models;
@@ -43,9 +44,27 @@ pub struct ModelInfo {
     pub scene_noise_dim: usize,
     /// Whether sample s of every pedestrian is one joint world of the scene (`pedcast.joint`; false for v1).
     pub joint: bool,
+    /// How many nearest pedestrians and vehicles each pedestrian's interactions see (contract v1.2,
+    /// `pedcast.neighbours` and `pedcast.vehicle_neighbours`); 0: all of them, as before v1.2.
+    pub neighbours: usize,
+    pub vehicle_neighbours: usize,
 }
 
 impl ModelInfo {
+    /// The agents it pairs each pedestrian with, which a scene's cost counts (`Work`).
+    pub fn interactions(&self) -> crate::validate::Interactions {
+        use crate::validate::Partners;
+        crate::validate::Interactions {
+            pedestrians: Partners::of(self.uses_social, self.neighbours),
+            vehicles: Partners::of(self.uses_vehicles, self.vehicle_neighbours),
+        }
+    }
+
+    /// Whether it pairs each pedestrian with its nearest agents only (contract v1.2).
+    pub fn is_neighbourhood(&self) -> bool {
+        self.neighbours > 0 || self.vehicle_neighbours > 0
+    }
+
     pub fn mode_calibration(&self) -> crate::modes::ModeCalibration {
         crate::modes::ModeCalibration { temperature: self.mode_temperature, distance_weight: self.mode_distance_weight }
     }

@@ -41,6 +41,8 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         mode_distance_weight: m.mode_distance_weight,
         scene_noise_dim: m.scene_noise_dim as u32,
         joint: m.joint,
+        neighbours: m.neighbours as u32,
+        vehicle_neighbours: m.vehicle_neighbours as u32,
     }
 }
 

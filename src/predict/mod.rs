@@ -166,8 +166,8 @@ impl Predictor {
         let started = Instant::now();
         let tensors = validate::validate_frames(req, self.limits(), checked)?;
         let info = model.info();
-        let work = tensors.work(info.uses_social, info.uses_vehicles);
-        work.check(&info.name, self.limits())?;
+        let work = tensors.work(info.interactions());
+        work.check(&info.name, self.limits(), || self.registry().neighbourhood_models())?;
         histogram!(m::VALIDATION_SECONDS).record(started.elapsed().as_secs_f64());
         let seed = req.seed.unwrap_or_else(sampling::fresh_seed);
         Ok(Prepared { model, tensors, seed, work })
@@ -259,8 +259,8 @@ impl Admitted {
         if input.b > limit {
             return Err(PredictError::TooManyScenes { count: input.b, limit });
         }
-        let work = Work::of_sizes(input.b, input.n, input.m, input.s, info.uses_social, info.uses_vehicles);
-        work.check(&info.name, p.limits())?;
+        let work = Work::of_sizes(input.b, input.n, input.m, input.s, info.interactions());
+        work.check(&info.name, p.limits(), || p.registry().neighbourhood_models())?;
         let schedule = &p.inner.schedule;
         let _queued = schedule.queue(input.b)?;
         let name = info.name.clone();
@@ -347,6 +347,8 @@ mod tests {
             mode_temperature: 1.0,
             mode_distance_weight: 0.0,
             scene_noise_dim: 0,
+            neighbours: 0,
+            vehicle_neighbours: 0,
             joint: false,
         };
         Walker {

@@ -326,6 +326,8 @@ mod tests {
             mode_temperature: 1.0,
             mode_distance_weight: 0.0,
             scene_noise_dim: 0,
+            neighbours: 0,
+            vehicle_neighbours: 0,
             joint: false,
         };
         let meta = model_metadata(&info);

@@ -43,9 +43,52 @@ impl Default for Limits {
     }
 }
 
-/// What a scene costs a model: the agent pairs it looks at (each pedestrian with every pedestrian if it is
-/// social, with every vehicle if it uses vehicles) and those times the samples. Time and memory of the
-/// interaction models grow with these; a model without interactions costs one unit per pedestrian and sample.
+/// Which agents of a kind a model pairs each pedestrian with: none, every one, or its k nearest (contract v1.2,
+/// a neighbourhood model: N·k pairs instead of N²).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Partners {
+    None,
+    All,
+    Nearest(usize),
+}
+
+impl Partners {
+    /// From a model's `uses_*` flag and its neighbour count (0: all).
+    pub const fn of(used: bool, neighbours: usize) -> Partners {
+        match (used, neighbours) {
+            (false, _) => Partners::None,
+            (true, 0) => Partners::All,
+            (true, k) => Partners::Nearest(k),
+        }
+    }
+
+    fn count(self, agents: u64) -> u64 {
+        match self {
+            Partners::None => 0,
+            Partners::All => agents,
+            Partners::Nearest(k) => agents.min(k as u64),
+        }
+    }
+}
+
+/// The agents a model pairs each pedestrian with (`ModelInfo::interactions`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Interactions {
+    pub pedestrians: Partners,
+    pub vehicles: Partners,
+}
+
+impl Interactions {
+    /// A full-pair model's: every pedestrian (if social) and every vehicle (if it uses them).
+    pub const fn all(social: bool, vehicles: bool) -> Interactions {
+        Interactions { pedestrians: Partners::of(social, 0), vehicles: Partners::of(vehicles, 0) }
+    }
+}
+
+/// What a scene costs a model: the agent pairs it looks at (each pedestrian with every pedestrian, or its k
+/// nearest, if it is social; likewise with the vehicles if it uses them) and those times the samples. Time and
+/// memory of the interaction models grow with these; a model without interactions costs one unit per
+/// pedestrian and sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Work {
     pub pedestrians: u64,
@@ -56,9 +99,9 @@ pub struct Work {
 }
 
 impl Work {
-    pub fn of_scene(pedestrians: usize, vehicles: usize, num_samples: u32, social: bool, uses_vehicles: bool) -> Work {
+    pub fn of_scene(pedestrians: usize, vehicles: usize, num_samples: u32, with: Interactions) -> Work {
         let n = pedestrians as u64;
-        let partners = if social { n } else { 0 } + if uses_vehicles { vehicles as u64 } else { 0 };
+        let partners = with.pedestrians.count(n) + with.vehicles.count(vehicles as u64);
         let pairs = n * partners;
         Work { pedestrians: n, partners, pairs, pair_samples: num_samples as u64 * pairs.max(n) }
     }
@@ -66,9 +109,9 @@ impl Work {
     /// What raw tensors of B scenes with N pedestrians, M vehicles and S samples each cost (the Open Inference
     /// Protocol's `infer`, `v2`): B scenes' pairs, times the samples, as `of` counts them for one scene (every
     /// vehicle counts, masked or not: the model looks at all M).
-    pub fn of_sizes(b: usize, n: usize, m: usize, s: usize, social: bool, vehicles: bool) -> Work {
+    pub fn of_sizes(b: usize, n: usize, m: usize, s: usize, with: Interactions) -> Work {
         let (b, n, m, s) = (b as u64, n as u64, m as u64, s as u64);
-        let partners = if social { n } else { 0 } + if vehicles { m } else { 0 };
+        let partners = with.pedestrians.count(n) + with.vehicles.count(m);
         let pedestrians = b.saturating_mul(n);
         let pairs = pedestrians.saturating_mul(partners);
         Work { pedestrians, partners, pairs, pair_samples: s.saturating_mul(pairs.max(pedestrians)) }
@@ -81,25 +124,35 @@ impl Work {
         Work { partners: self.partners + futures as u64, pairs, pair_samples: num_samples as u64 * pairs.max(self.pedestrians), ..self }
     }
 
-    /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which and by how much.
-    pub fn check(&self, model: &str, limits: &Limits) -> Result<(), PredictError> {
-        if self.pairs > limits.max_scene_pairs {
-            return Err(PredictError::TooManyPairs {
+    /// Within `max_scene_pairs` and `max_scene_cost`, or the error that says which, by how much, and what to do
+    /// instead: `neighbourhood_models` (called only then) names the loaded models that pair each pedestrian with
+    /// its nearest agents only, which a crowd costs far less.
+    pub fn check(&self, model: &str, limits: &Limits, neighbourhood_models: impl FnOnce() -> Vec<String>) -> Result<(), PredictError> {
+        let too_many_pairs = self.pairs > limits.max_scene_pairs;
+        if !too_many_pairs && self.pair_samples <= limits.max_scene_cost {
+            return Ok(());
+        }
+        let others: Vec<String> = neighbourhood_models().into_iter().filter(|m| m != model).collect();
+        let instead = match others.is_empty() {
+            true => String::new(),
+            false => format!(", or use a neighbourhood model, which pairs each pedestrian with its nearest agents only ({})", others.join(", ")),
+        };
+        Err(match too_many_pairs {
+            true => PredictError::TooManyPairs {
                 model: model.to_string(),
                 pairs: self.pairs,
                 limit: limits.max_scene_pairs,
                 pedestrians: self.pedestrians,
                 partners: self.partners,
-            });
-        }
-        if self.pair_samples > limits.max_scene_cost {
-            return Err(PredictError::SceneTooCostly {
+                instead,
+            },
+            false => PredictError::SceneTooCostly {
                 model: model.to_string(),
                 cost: self.pair_samples,
                 limit: limits.max_scene_cost,
                 units: self.pairs.max(self.pedestrians),
-            });
-        }
-        Ok(())
+                instead,
+            },
+        })
     }
 }

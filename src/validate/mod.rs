@@ -8,7 +8,7 @@ use crate::contract::{observation_times, DT, HISTORY_S, OBS_LEN};
 use crate::error::PredictError;
 mod limits;
 mod plans;
-pub use limits::{Limits, Work};
+pub use limits::{Interactions, Limits, Partners, Work};
 
 use crate::conflicts::VehicleFuture;
 
@@ -71,9 +71,9 @@ pub struct SceneTensors {
 }
 
 impl SceneTensors {
-    /// What the scene costs a model that is `social` and uses `vehicles` (`Work`).
-    pub fn work(&self, social: bool, vehicles: bool) -> Work {
-        Work::of_scene(self.n(), self.num_vehicles, self.num_samples, social, vehicles).with_conflicts(self.futures.len(), self.num_samples)
+    /// What the scene costs a model that pairs each pedestrian `with` those agents (`Work`).
+    pub fn work(&self, with: Interactions) -> Work {
+        Work::of_scene(self.n(), self.num_vehicles, self.num_samples, with).with_conflicts(self.futures.len(), self.num_samples)
     }
 
     pub fn n(&self) -> usize {
@@ -677,21 +677,31 @@ mod tests {
         }
         let t = validate(&req, &Limits::default()).unwrap();
         // 2 pedestrians, 1 vehicle, 20 samples
-        assert_eq!(t.work(true, true), Work { pedestrians: 2, partners: 3, pairs: 6, pair_samples: 120 });
-        assert_eq!(t.work(false, true).pairs, 2);
-        assert_eq!(t.work(false, false), Work { pedestrians: 2, partners: 0, pairs: 0, pair_samples: 40 });
+        assert_eq!(t.work(Interactions::all(true, true)), Work { pedestrians: 2, partners: 3, pairs: 6, pair_samples: 120 });
+        assert_eq!(t.work(Interactions::all(false, true)).pairs, 2);
+        assert_eq!(t.work(Interactions::all(false, false)), Work { pedestrians: 2, partners: 0, pairs: 0, pair_samples: 40 });
         let l = |max_scene_pairs, max_scene_cost| Limits { max_scene_pairs, max_scene_cost, ..Limits::default() };
-        let w = t.work(true, true);
-        assert!(w.check("m", &l(6, 120)).is_ok());
-        let e = w.check("m", &l(6, 119)).unwrap_err();
+        let w = t.work(Interactions::all(true, true));
+        let none = Vec::new;
+        assert!(w.check("m", &l(6, 120), none).is_ok());
+        let e = w.check("m", &l(6, 119), none).unwrap_err();
         assert_eq!(e.code(), "scene_too_costly");
         assert!(e.to_string().contains("120 pair-samples (20 samples × 6 pairs)"), "{e}");
-        let e = w.check("m", &l(5, 120)).unwrap_err();
+        assert!(!e.to_string().contains("neighbourhood"), "{e}");
+        let e = w.check("m", &l(5, 120), none).unwrap_err();
         assert_eq!(e.code(), "too_many_pairs");
         assert!(e.to_string().contains("6 pairs (2 pedestrians × 3 agents each looks at)"), "{e}");
+        // the errors name the loaded neighbourhood models other than the one refused
+        let e = w.check("m", &l(5, 120), || vec!["m".into(), "m-k8".into()]).unwrap_err();
+        assert!(e.to_string().ends_with("or use a neighbourhood model, which pairs each pedestrian with its nearest agents only (m-k8)"), "{e}");
+        // a neighbourhood model pairs each pedestrian with at most k of each kind
+        let nearest = |k| Interactions { pedestrians: Partners::Nearest(k), vehicles: Partners::Nearest(k) };
+        assert_eq!(t.work(nearest(1)), Work { pedestrians: 2, partners: 2, pairs: 4, pair_samples: 80 });
+        assert_eq!(t.work(nearest(8)), t.work(Interactions::all(true, true)));
+        assert_eq!(Work::of_sizes(1, 2000, 400, 20, nearest(8)).pairs, 2000 * 16);
         // raw tensors of the same sizes cost the same; B scenes cost B times one
-        assert_eq!(Work::of_sizes(1, 2, 1, 20, true, true), w);
-        assert_eq!(Work::of_sizes(1, 2, 1, 20, false, false), t.work(false, false));
-        assert_eq!(Work::of_sizes(3, 2, 1, 20, true, true), Work { pedestrians: 6, partners: 3, pairs: 18, pair_samples: 360 });
+        assert_eq!(Work::of_sizes(1, 2, 1, 20, Interactions::all(true, true)), w);
+        assert_eq!(Work::of_sizes(1, 2, 1, 20, Interactions::all(false, false)), t.work(Interactions::all(false, false)));
+        assert_eq!(Work::of_sizes(3, 2, 1, 20, Interactions::all(true, true)), Work { pedestrians: 6, partners: 3, pairs: 18, pair_samples: 360 });
     }
 }

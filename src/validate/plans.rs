@@ -132,7 +132,7 @@ mod tests {
         // a plan with an observed vehicle's id is that vehicle's, and it costs the scene one pair per pedestrian
         let t = validate(&scene(vec![plan("9")]), &Limits::default()).unwrap();
         assert_eq!((t.futures.len(), t.futures[0].source, t.futures[0].path[0]), (1, FutureSource::Plan, [1.0, -5.0]));
-        assert_eq!(t.work(false, false).pairs, 1);
+        assert_eq!(t.work(crate::validate::Interactions::all(false, false)).pairs, 1);
         // without output.conflicts the plans are checked but no future is built
         let mut plain = scene(vec![plan("ego")]);
         plain.output = None;

@@ -13,6 +13,7 @@ DT = 0.4  # seconds between steps
 
 CONTRACT_VERSION = "1"
 CONTRACT_VERSION_SCENE_NOISE = "1.1"  # v1 plus `pedcast.scene_noise_dim` and `pedcast.joint` (models/README.md)
+CONTRACT_VERSION_NEIGHBOURS = "1.2"  # v1.1 plus `pedcast.neighbours` and `pedcast.vehicle_neighbours`
 INPUTS = ("ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise")
 OUTPUT = "pred"
 DYNAMIC_AXES = {
@@ -43,6 +44,9 @@ class ContractModel(nn.Module):
     # the same for every pedestrian i (draw_noise); `joint`: sample s of every pedestrian is one world
     scene_noise_dim: int = 0
     joint: bool = False
+    # contract v1.2: how many nearest pedestrians / vehicles each pedestrian's interactions see (0: all of them)
+    neighbours: int = 0
+    vehicle_neighbours: int = 0
 
     def loss(self, ped_obs: torch.Tensor, ped_mask: torch.Tensor, veh_obs: torch.Tensor, veh_mask: torch.Tensor,
              ped_fut: torch.Tensor) -> torch.Tensor:
@@ -55,10 +59,15 @@ class ContractModel(nn.Module):
 
 def metadata(model: ContractModel, trained_on: str) -> dict[str, str]:
     flag = lambda b: "true" if b else "false"  # noqa: E731
-    v11 = model.scene_noise_dim > 0 or model.joint
+    v12 = model.neighbours > 0 or model.vehicle_neighbours > 0
+    v11 = model.scene_noise_dim > 0 or model.joint or v12
     extra = {"pedcast.scene_noise_dim": str(model.scene_noise_dim), "pedcast.joint": flag(model.joint)} if v11 else {}
+    if v12:
+        extra |= {"pedcast.neighbours": str(model.neighbours),
+                  "pedcast.vehicle_neighbours": str(model.vehicle_neighbours)}
+    version = CONTRACT_VERSION_NEIGHBOURS if v12 else CONTRACT_VERSION_SCENE_NOISE if v11 else CONTRACT_VERSION
     return {
-        "pedcast.contract": CONTRACT_VERSION_SCENE_NOISE if v11 else CONTRACT_VERSION,
+        "pedcast.contract": version,
         "pedcast.model": model.name,
         "pedcast.obs_len": str(OBS_LEN),
         "pedcast.pred_len": str(PRED_LEN),

@@ -7,6 +7,15 @@
 
 Pair inputs are the relative position scaled to O(1), its length (a distance cue the MLP need not learn to build),
 and, for the velocity variants, the relative velocity.
+
+Neighbourhood variants (issue 31, contract v1.2 `pedcast.neighbours` / `pedcast.vehicle_neighbours`) run the pair
+MLPs only on each pedestrian's k nearest pedestrians (by distance at the last observed step) and k nearest vehicles
+(by the closest observed distance), so that a scene costs N·k pairs instead of N². The selection is one TopK over
+squared distances, which the exported graph computes for every pair (two subtractions and a square each, no MLP).
+Ties: TopK orders equal keys by index, so which of two agents tied at the k-th place is kept would depend on the
+order of the input; every agent tied with the k-th nearest is kept instead, up to TIE_MARGIN of them beyond k
+(`nearest`), so the answer does not depend on the order while fewer than TIE_MARGIN + 1 agents are at exactly the
+k-th distance.
 """
 from __future__ import annotations
 
@@ -17,6 +26,34 @@ from .geometry import safe_norm
 
 POSITION_SCALE = 5.0  # metres
 VELOCITY_SCALE = 1.0  # metres per 0.4 s step
+TIE_MARGIN = 4  # agents tied with the k-th nearest kept beyond k (the permutation guarantee under ties)
+FAR = 1e30  # the key of a candidate that is not one (padded, absent, or the pedestrian itself)
+
+
+def nearest(key: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per row of key [B,N,M] (squared distances, FAR where j is no candidate for i): the indices [B,N,k+m] of the
+    k smallest and of those tied with the k-th (m = TIE_MARGIN), and keep [B,N,k+m] (1 for a kept candidate).
+    The candidates are padded with k+m non-candidates first, so one TopK of fixed width works for any M >= 1;
+    an index >= M is a pad (`gather_agents` gives zeros there)."""
+    width = k + TIE_MARGIN
+    # [B,N,width] by broadcasting: an exported Expand to -1 fails in onnxruntime (the contract has M >= 1)
+    pad = (key * 0).sum(-1, keepdim=True) + torch.full((width,), FAR, dtype=key.dtype, device=key.device)
+    vals, idx = torch.topk(torch.cat([key, pad], -1), width, dim=-1, largest=False, sorted=True)
+    keep = (vals <= vals[..., k - 1:k]) & (vals < FAR)
+    return idx, keep.to(key.dtype)
+
+
+def gather_agents(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """x [B,M,...] per agent, idx [B,N,W] from `nearest` -> [B,N,W,...]: agent idx[b,i,w] of scene b (zeros for a
+    pad). One Gather over the flattened batch, so no [B,N,M,...] tensor is built."""
+    b, width = idx.shape[0], idx.shape[2]
+    rest = x.shape[2:]
+    zeros = torch.zeros((width, *(1 for _ in rest)), dtype=x.dtype, device=x.device)
+    padded = torch.cat([x, x[:, :1] * 0 + zeros], 1)  # [B,M+W,...]
+    rows = padded.shape[1]
+    flat = padded.reshape(-1, *rest)
+    offsets = torch.arange(b, device=idx.device)[:, None, None] * rows
+    return flat[(idx + offsets).reshape(-1)].reshape(b, -1, width, *rest)
 
 
 def mlp(sizes: list[int], final_activation: bool = False) -> nn.Sequential:
@@ -69,30 +106,42 @@ def pair_mlp(net: nn.Sequential, rel: torch.Tensor, rel_vel: torch.Tensor | None
 
 
 class SocialMaxPool(nn.Module):
-    """SI feature of each pedestrian from the other real pedestrians of its scene (zeros when alone)."""
+    """SI feature of each pedestrian from the other real pedestrians of its scene (zeros when alone), or from its
+    `neighbours` nearest of them when that is not 0."""
 
-    def __init__(self, out: int, hidden: int, rel_vel: bool):
+    def __init__(self, out: int, hidden: int, rel_vel: bool, neighbours: int = 0):
         super().__init__()
-        self.rel_vel = rel_vel
+        self.rel_vel, self.neighbours = rel_vel, neighbours
         self.net = mlp([pair_inputs(rel_vel), hidden, out], final_activation=True)
 
     def forward(self, pos: torch.Tensor, vel: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """pos, vel [B,N,2], mask [B,N] -> [B,N,out]."""
         pc = pos.permute(2, 0, 1)  # [2,B,N]
         rel = pairs(pc, pc)  # [2,B,N,N], entry i,k = X^k - X^i
-        rel_v = pairs(vel.permute(2, 0, 1), vel.permute(2, 0, 1)) if self.rel_vel else None
-        h = pair_mlp(self.net, rel, rel_v)  # [out,B,N,N], >= 0 after the ReLU
         n = mask.shape[1]
         others = mask[:, None, :] * (1 - torch.eye(n, dtype=mask.dtype, device=mask.device))  # [B,N,N]
+        if self.neighbours:
+            return self._nearest(pos, vel, mask, (rel * rel).sum(0), others)
+        rel_v = pairs(vel.permute(2, 0, 1), vel.permute(2, 0, 1)) if self.rel_vel else None
+        h = pair_mlp(self.net, rel, rel_v)  # [out,B,N,N], >= 0 after the ReLU
         return (h * others).amax(3).permute(1, 2, 0)  # masked entries are 0, the floor of a ReLU output
+
+    def _nearest(self, pos, vel, mask, dist2, others) -> torch.Tensor:
+        key = torch.where(others * mask[:, :, None] > 0.5, dist2, torch.full_like(dist2, FAR))
+        idx, keep = nearest(key, self.neighbours)  # [B,N,W]
+        rel = (gather_agents(pos, idx) - pos[:, :, None]).permute(3, 0, 1, 2)  # [2,B,N,W]
+        rel_v = (gather_agents(vel, idx) - vel[:, :, None]).permute(3, 0, 1, 2) if self.rel_vel else None
+        h = pair_mlp(self.net, rel, rel_v)  # [out,B,N,W]
+        return (h * keep).amax(3).permute(1, 2, 0)
 
 
 class PVIExtractor(nn.Module):
-    """PVI feature of each pedestrian from all vehicles of its scene, at any number of steps T."""
+    """PVI feature of each pedestrian from all vehicles of its scene (or its `neighbours` nearest), at any number of
+    steps T."""
 
-    def __init__(self, out: int, hidden: int, rel_vel: bool):
+    def __init__(self, out: int, hidden: int, rel_vel: bool, neighbours: int = 0):
         super().__init__()
-        self.rel_vel = rel_vel
+        self.rel_vel, self.neighbours = rel_vel, neighbours
         self.vehicle_state = mlp([2, out], final_activation=True)
         self.vehicle_weights = mlp([pair_inputs(rel_vel), hidden, hidden, 1])
 
@@ -100,17 +149,38 @@ class PVIExtractor(nn.Module):
                 veh_mask: torch.Tensor) -> torch.Tensor:
         """ped_pos, ped_vel [B,N,T,2], veh_pos, veh_vel [B,M,T,2], veh_mask [B,M,T] -> [B,N,T,out]."""
         return pvi(self.vehicle_state, self.vehicle_weights, self.rel_vel, ped_pos, ped_vel, veh_pos, veh_vel,
-                   veh_mask)
+                   veh_mask, self.neighbours)
 
 
 def pvi(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: bool, ped_pos: torch.Tensor,
-        ped_vel: torch.Tensor, veh_pos: torch.Tensor, veh_vel: torch.Tensor, veh_mask: torch.Tensor) -> torch.Tensor:
+        ped_vel: torch.Tensor, veh_pos: torch.Tensor, veh_vel: torch.Tensor, veh_mask: torch.Tensor,
+        neighbours: int = 0) -> torch.Tensor:
     """The PVI aggregation with the given networks (see PVIExtractor.forward for the shapes), time-major inside:
-    pairs [B,T,N,M], so that the sum over vehicles is one batched matrix product."""
+    pairs [B,T,N,M], so that the sum over vehicles is one batched matrix product. With `neighbours`, over each
+    pedestrian's nearest vehicles only (by the smallest distance at a step where the vehicle was observed)."""
     mask_t = veh_mask.transpose(1, 2)  # [B,T,M]
-    state = vehicle_state(veh_vel).transpose(1, 2) * mask_t[..., None]  # m^j [B,T,M,out]
     cf = lambda x: x.permute(3, 0, 2, 1)  # noqa: E731  [B,A,T,2] -> [2,B,T,A]
     rel = pairs(cf(ped_pos), cf(veh_pos))  # d^ij [2,B,T,N,M]
+    if neighbours:
+        dist2 = (rel * rel).sum(0)  # [B,T,N,M]
+        key = torch.where(mask_t[:, :, None] > 0.5, dist2, torch.full_like(dist2, FAR)).amin(1)  # [B,N,M]
+        return pvi_nearest(vehicle_state, vehicle_weights, rel_vel, ped_pos, ped_vel, veh_pos, veh_vel, veh_mask,
+                           nearest(key, neighbours))
+    state = vehicle_state(veh_vel).transpose(1, 2) * mask_t[..., None]  # m^j [B,T,M,out]
     rel_v = pairs(cf(ped_vel), cf(veh_vel)) if rel_vel else None
     weights = torch.sigmoid(pair_mlp(vehicle_weights, rel, rel_v)[0]) * mask_t[:, :, None]  # [B,T,N,M]
     return torch.matmul(weights, state).transpose(1, 2)  # [B,N,T,out]
+
+
+def pvi_nearest(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: bool, ped_pos: torch.Tensor,
+                ped_vel: torch.Tensor, veh_pos: torch.Tensor, veh_vel: torch.Tensor, veh_mask: torch.Tensor,
+                chosen: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """`pvi` over the vehicles `chosen` by `nearest` for each pedestrian: [B,N,T,out]."""
+    idx, keep = chosen  # [B,N,W]
+    state = gather_agents(vehicle_state(veh_vel) * veh_mask[..., None], idx)  # m^j [B,N,W,T,out]
+    observed = gather_agents(veh_mask, idx) * keep[..., None]  # [B,N,W,T]
+    to_cf = lambda x: x.permute(4, 0, 1, 2, 3)  # noqa: E731  [B,N,W,T,2] -> [2,B,N,W,T]
+    rel = to_cf(gather_agents(veh_pos, idx) - ped_pos[:, :, None])
+    rel_v = to_cf(gather_agents(veh_vel, idx) - ped_vel[:, :, None]) if rel_vel else None
+    weights = torch.sigmoid(pair_mlp(vehicle_weights, rel, rel_v)[0]) * observed  # [B,N,W,T]
+    return (weights[..., None] * state).sum(2)  # [B,N,T,out]

@@ -47,11 +47,15 @@ def test_metadata_and_signature(model):
     proto = onnx.load(str(path), load_external_data=False)
     meta = {p.key: p.value for p in proto.metadata_props}
     assert [key for key in KEYS if key not in meta] == []
-    assert meta["pedcast.contract"] in ("1", "1.1")
-    if meta["pedcast.contract"] == "1.1":  # scene-level noise: the last scene_noise_dim of K, and joint worlds
+    assert meta["pedcast.contract"] in ("1", "1.1", "1.2")
+    if meta["pedcast.contract"] != "1":  # scene-level noise: the last scene_noise_dim of K, and joint worlds
         assert 0 <= int(meta["pedcast.scene_noise_dim"]) <= k and meta["pedcast.joint"] in ("true", "false")
     else:
         assert "pedcast.scene_noise_dim" not in meta and "pedcast.joint" not in meta
+    if meta["pedcast.contract"] == "1.2":  # how many nearest pedestrians and vehicles the interactions see
+        assert int(meta["pedcast.neighbours"]) >= 0 and int(meta["pedcast.vehicle_neighbours"]) >= 0
+    else:
+        assert "pedcast.neighbours" not in meta and "pedcast.vehicle_neighbours" not in meta
     assert meta["pedcast.model"] == path.stem
     assert (meta["pedcast.obs_len"], meta["pedcast.pred_len"], float(meta["pedcast.dt"])) == ("8", "12", 0.4)
     for flag in ("pedcast.uses_vehicles", "pedcast.uses_social", "pedcast.stochastic"):

@@ -11,7 +11,8 @@ def test_registry_lists_every_shipped_name_once_in_order():
                               "pvi-conv-vel", "si-pvi-conv-vel", "si-conv-vel", "si-pvi-conv-vel-corr",
                               "si-pvi-conv-vel-latent", "si-conv-vel-latent", "si-pvi-conv-vel-world",
                               "si-pvi-conv-vel-joint", "lstm", "si-lstm", "si-pvi-lstm",
-                              "si-lstm-vel", "si-pvi-lstm-vel", "social-lstm", "social-gan"]
+                              "si-lstm-vel", "si-pvi-lstm-vel", "social-lstm", "social-gan",
+                              "si-pvi-conv-vel-latent-k8", "si-pvi-lstm-vel-k8"]
     for name in models.names():
         model = models.build(name)
         assert model.name == name

@@ -48,6 +48,21 @@ JOINT_VARIANTS = {
                                   description="si-pvi-conv-vel-world trained with a hinge on pedestrians of one "
                                               "world closer than 0.3 m (joint worlds; K = 16, all shared)."),
 }
+# Interactions limited to each pedestrian's nearest agents (contract v1.2, interactions.nearest; issue 31): a scene
+# costs N·k pairs instead of N². k = 8 pedestrians by measurement (`python -m pedcast_train.neighbourhood`, in
+# models/MODELS.md "Neighbourhoods"); 8 vehicles, more than any DUT pedestrian has within 20 m, so that on DUT the
+# vehicle stream is its full-pair twin's and only a crowd of vehicles is cut.
+NEIGHBOURS, VEHICLE_NEIGHBOURS = 8, 8
+NEIGHBOURHOOD_VARIANTS = {
+    "si-pvi-conv-vel-latent-k8": (ConvPredictor, dict(
+        SAMPLER_VARIANTS["si-pvi-conv-vel-latent"], neighbours=NEIGHBOURS, vehicle_neighbours=VEHICLE_NEIGHBOURS,
+        description="si-pvi-conv-vel-latent whose interactions see each pedestrian's 8 nearest pedestrians and 8 "
+                    "nearest vehicles (N·k pairs, not N²; K = 16).")),
+    "si-pvi-lstm-vel-k8": (LSTMPredictor, dict(
+        LSTM_MODELS["si-pvi-lstm-vel"], neighbours=NEIGHBOURS, vehicle_neighbours=VEHICLE_NEIGHBOURS,
+        description="si-pvi-lstm-vel whose interactions see each pedestrian's 8 nearest pedestrians and 8 nearest "
+                    "vehicles (N·k pairs, not N²).")),
+}
 
 REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
     "linear": (LinearExtrapolation, {}),
@@ -58,6 +73,7 @@ REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
     **{name: (LSTMPredictor, config) for name, config in LSTM_MODELS.items()},
     "social-lstm": (SocialLSTM, {}),
     "social-gan": (SocialGAN, {}),
+    **NEIGHBOURHOOD_VARIANTS,
 }
 
 # What each shipped model is for, written into its file (`pedcast.use_for`) and served by `GET /v1/models`; the
@@ -70,6 +86,10 @@ USE_FOR = {
     "si-pvi-conv-vel-joint": "the default for joint use (sessions, simulations, output.worlds): its sample s of every "
                              "pedestrian is one world of the scene (the rule in models/MODELS.md)",
     "linear": "a deterministic reference: closed form, the same numbers for any seed",
+    "si-pvi-conv-vel-latent-k8": "crowds: the default's design on each pedestrian's 8 nearest pedestrians and "
+                                 "vehicles, so cost grows with N, not N² (admits thousands of pedestrians)",
+    "si-pvi-lstm-vel-k8": "crowds, sequential: si-pvi-lstm-vel on each pedestrian's 8 nearest pedestrians and "
+                          "vehicles",
     "conv": "the cheapest learned forecast (each pedestrian alone, no interactions)",
     "pvi-conv": "a cheap learned forecast that reads the vehicles (no pedestrian interactions)",
     "si-pvi-conv": "Zhang & Berger's proposed convolutional model, for comparison with the paper",

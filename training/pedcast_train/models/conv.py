@@ -48,7 +48,7 @@ from ..geometry import (
     masked_nll,
     safe_norm,
 )
-from ..interactions import mlp, pair_inputs, pair_mlp, pairs
+from ..interactions import FAR, gather_agents, mlp, nearest, pair_inputs, pair_mlp, pairs
 from ..interactions import pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
@@ -78,7 +78,7 @@ class ConvPredictor(ContractModel):
     def __init__(self, name: str, social: str, pvi: bool, description: str = "", rel_vel: bool = False,
                  width: int = GAUSSIAN_PARAMS, hidden: int = 32, txp_layers: int = 5, dropout: float = 0.0,
                  sampler: str = "step", latent: int = LATENT_DIM, scene_weight: float = 0.0,
-                 collision_weight: float = 0.0):
+                 collision_weight: float = 0.0, neighbours: int = 0, vehicle_neighbours: int = 0):
         super().__init__()
         if social not in ("none", "graph", "learned"):
             raise ValueError(f"social must be none, graph or learned, not {social!r}")
@@ -89,6 +89,11 @@ class ConvPredictor(ContractModel):
         self.width, self.hidden, self.txp_layers, self.dropout_p = width, hidden, txp_layers, dropout
         self.uses_social = social != "none"
         self.uses_vehicles = pvi
+        if neighbours and social != "learned":
+            raise ValueError("neighbours needs the learned social weights")
+        if vehicle_neighbours and not pvi:
+            raise ValueError("vehicle_neighbours needs the PVI stream")
+        self.neighbours, self.vehicle_neighbours = neighbours, vehicle_neighbours  # 0: all (interactions.nearest)
         rel_in = pair_inputs(rel_vel)
         # Social-STGCNN's graph convolution embeds linearly; the paper's phi is a ReLU embedding
         self.embed = nn.Linear(2, width) if social == "graph" else mlp([2, width], final_activation=True)
@@ -127,7 +132,8 @@ class ConvPredictor(ContractModel):
         return dict(name=self.name, social=self.social, pvi=self.pvi, description=self.description,
                     rel_vel=self.rel_vel, width=self.width, hidden=self.hidden, txp_layers=self.txp_layers,
                     dropout=self.dropout_p, sampler=self.sampler, latent=self.latent,
-                    scene_weight=self.scene_weight, collision_weight=self.collision_weight)
+                    scene_weight=self.scene_weight, collision_weight=self.collision_weight,
+                    neighbours=self.neighbours, vehicle_neighbours=self.vehicle_neighbours)
 
     # ------------------------------------------------------------------------------------------ streams
 
@@ -152,6 +158,24 @@ class ConvPredictor(ContractModel):
         logits = logits.masked_fill(pair_mask < 0.5, -1e4)
         return torch.softmax(logits, -1) * pair_mask
 
+    def _nearest_social(self, ped_obs, ped_mask, disp, e) -> torch.Tensor:
+        """sum_k A_t^ik e_t^k [B,N,T,W] over the pedestrian itself and its `neighbours` nearest real pedestrians at
+        the last observed step (the softmax over them alone), at every step given (interactions.nearest)."""
+        last = ped_obs[:, :, -1].permute(2, 0, 1)  # [2,B,N]
+        rel = pairs(last, last)
+        dist2 = (rel * rel).sum(0)  # [B,N,N]
+        pair = ped_mask[:, :, None] * ped_mask[:, None, :]
+        eye = torch.eye(ped_mask.shape[1], dtype=ped_obs.dtype, device=ped_obs.device)
+        key = torch.where(pair > 0.5, dist2, torch.full_like(dist2, FAR))
+        key = torch.where(eye * pair > 0.5, torch.full_like(dist2, -1.0), key)  # itself first, ahead of any tie
+        idx, keep = nearest(key, self.neighbours + 1)  # [B,N,W]
+        to_cf = lambda x: x.permute(4, 0, 1, 2, 3)  # noqa: E731  [B,N,W,T,2] -> [2,B,N,W,T]
+        rel = to_cf(gather_agents(ped_obs, idx) - ped_obs[:, :, None])
+        rel_v = to_cf(gather_agents(disp, idx) - disp[:, :, None]) if self.rel_vel else None
+        logits = pair_mlp(self.social_weights, rel, rel_v)[0]  # [B,N,W,T]
+        a = torch.softmax(logits.masked_fill(keep[..., None] < 0.5, -1e4), 2) * keep[..., None]
+        return (a[..., None] * gather_agents(e, idx)).sum(2)
+
     # ------------------------------------------------------------------------------------------ model
 
     def backbone(self, ped_obs, ped_mask, veh_obs, veh_mask) -> torch.Tensor:
@@ -164,8 +188,11 @@ class ConvPredictor(ContractModel):
             # At t = 0 every displacement is zero, so e_0^k is the same vector for all k and, the learned weights
             # of a real pedestrian summing to 1 over real k, f_0^i = e_0^i (0 for a padded one): the weights of the
             # first step are never computed (1/8 of the pairs; issue 10).
-            a = self._adjacency(ped_obs[:, :, 1:], ped_mask, disp[:, :, 1:])  # [B,T-1,N,N]
-            rest = torch.matmul(a, e[:, :, 1:].transpose(1, 2)).transpose(1, 2)  # sum_k A_t^ik e_t^k, [B,N,T-1,W]
+            if self.neighbours:
+                rest = self._nearest_social(ped_obs[:, :, 1:], ped_mask, disp[:, :, 1:], e[:, :, 1:])
+            else:
+                a = self._adjacency(ped_obs[:, :, 1:], ped_mask, disp[:, :, 1:])  # [B,T-1,N,N]
+                rest = torch.matmul(a, e[:, :, 1:].transpose(1, 2)).transpose(1, 2)  # sum_k A_t^ik e_t^k
             f = torch.cat([e[:, :, :1] * ped_mask[:, :, None, None], rest], 2)
         else:
             a = self._adjacency(ped_obs, ped_mask, disp)  # [B,T,N,N]
@@ -173,7 +200,7 @@ class ConvPredictor(ContractModel):
         if self.pvi:
             vdisp, _ = displacements(veh_obs, veh_mask)
             v = pvi_features(self.vehicle_state, self.vehicle_weights, self.rel_vel, ped_obs, disp, veh_obs, vdisp,
-                             veh_mask)
+                             veh_mask, self.vehicle_neighbours)
             h = torch.cat([f, v], -1)
         else:
             h = f

@@ -33,20 +33,23 @@ LSTM_MODELS: dict[str, dict] = {
 
 class LSTMPredictor(ContractModel):
     def __init__(self, name: str, social: bool, pvi: bool, description: str = "", rel_vel: bool = False,
-                 embed: int = 16, hidden: int = 48, inter: int = 16):
+                 embed: int = 16, hidden: int = 48, inter: int = 16, neighbours: int = 0,
+                 vehicle_neighbours: int = 0):
         super().__init__()
         self.name, self.description = name, description
         self.social, self.pvi, self.rel_vel = social, pvi, rel_vel
         self.embed_dim, self.hidden, self.inter = embed, hidden, inter
         self.uses_social, self.uses_vehicles = social, pvi
+        self.neighbours = neighbours if social else 0  # 0: all (interactions.nearest)
+        self.vehicle_neighbours = vehicle_neighbours if pvi else 0
         self.embed = mlp([2, embed], final_activation=True)
         self.encoder = nn.LSTMCell(embed, hidden)
         context = hidden
         if social:
-            self.si = SocialMaxPool(inter, inter, rel_vel)
+            self.si = SocialMaxPool(inter, inter, rel_vel, self.neighbours)
             context += inter
         if pvi:
-            self.pvi_net = PVIExtractor(inter, inter, rel_vel)
+            self.pvi_net = PVIExtractor(inter, inter, rel_vel, self.vehicle_neighbours)
             context += inter
         self.init_h = nn.Sequential(nn.Linear(context, hidden), nn.Tanh())
         self.decoder = nn.LSTMCell(embed, hidden)
@@ -54,7 +57,8 @@ class LSTMPredictor(ContractModel):
 
     def config(self) -> dict:
         return dict(name=self.name, social=self.social, pvi=self.pvi, description=self.description,
-                    rel_vel=self.rel_vel, embed=self.embed_dim, hidden=self.hidden, inter=self.inter)
+                    rel_vel=self.rel_vel, embed=self.embed_dim, hidden=self.hidden, inter=self.inter,
+                    neighbours=self.neighbours, vehicle_neighbours=self.vehicle_neighbours)
 
     def encode(self, ped_obs, ped_mask, veh_obs, veh_mask) -> tuple[torch.Tensor, torch.Tensor]:
         """Decoder initial state h [B,N,H] and the last observed displacement [B,N,2]."""

@@ -1,0 +1,140 @@
+//! The contract check of a loaded graph (models/README.md): its inputs and output, and the metadata every
+//! version declares, read into the `ModelInfo` the registry serves.
+
+use ort::session::Session;
+use ort::value::TensorElementType;
+
+use crate::contract::{self, DT, OBS_LEN, PRED_LEN};
+use crate::engine::ModelInfo;
+
+pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> Result<ModelInfo, String> {
+    let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
+    for (name, rank) in contract::INPUTS {
+        let input = session.inputs().iter().find(|i| i.name() == name).ok_or_else(|| format!("input {name} is missing (inputs: {names:?})"))?;
+        if input.dtype().tensor_type() != Some(TensorElementType::Float32) {
+            return Err(format!("input {name} is {:?}, not float32", input.dtype()));
+        }
+        let shape = input.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
+        if shape.len() != rank {
+            return Err(format!("input {name} has rank {}, the contract says {rank}", shape.len()));
+        }
+        let fixed: &[(usize, i64)] = match name {
+            "ped_obs" | "veh_obs" => &[(2, OBS_LEN as i64), (3, 2)],
+            "veh_mask" => &[(2, OBS_LEN as i64)],
+            _ => &[],
+        };
+        for &(axis, size) in fixed {
+            if shape[axis] != size && shape[axis] != -1 {
+                return Err(format!("input {name} has size {} on axis {axis}, the contract says {size}", shape[axis]));
+            }
+        }
+    }
+    if let Some(extra) = names.iter().find(|n| !contract::INPUTS.iter().any(|(i, _)| i == *n)) {
+        return Err(format!("input {extra} is not in the contract"));
+    }
+    let noise = session.inputs().iter().find(|i| i.name() == "noise").expect("checked");
+    let k = noise.dtype().tensor_shape().map(|s| s[3]).unwrap_or(-1);
+    if k <= 0 {
+        return Err("the last axis of noise (K) must be static".into());
+    }
+    let pred = session.outputs().iter().find(|o| o.name() == contract::OUTPUT).ok_or("output pred is missing")?;
+    let shape = pred.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
+    if shape.len() != 5 || (shape[3] != PRED_LEN as i64 && shape[3] != -1) || (shape[4] != 2 && shape[4] != -1) {
+        return Err(format!("output pred has shape {shape:?}, the contract says [B, S, N, {PRED_LEN}, 2]"));
+    }
+
+    let meta = session.metadata().map_err(|e| format!("cannot read metadata: {e}"))?;
+    let get = |key: &str| meta.custom(key).ok_or_else(|| format!("metadata {key} is missing"));
+    let flag = |key: &str| match get(key)?.as_str() {
+        "true" => Ok(true),
+        "false" => Ok(false),
+        other => Err(format!("metadata {key} is {other:?}, not true or false")),
+    };
+    let expect = |key: &str, want: &str| match get(key)? {
+        v if v == want => Ok(()),
+        v => Err(format!("metadata {key} is {v:?}, the contract says {want:?}")),
+    };
+    let version_declared = get("pedcast.contract")?;
+    if !contract::VERSIONS.contains(&version_declared.as_str()) {
+        return Err(format!("metadata pedcast.contract is {version_declared:?}, the contract says one of {:?}", contract::VERSIONS));
+    }
+    let v12 = version_declared == contract::VERSION_NEIGHBOURS;
+    let (scene_noise_dim, joint) = scene_noise(&meta, v12 || version_declared == contract::VERSION_SCENE_NOISE, k as usize)?;
+    let (neighbours, vehicle_neighbours) = (neighbour_count(&meta, "pedcast.neighbours", v12)?, neighbour_count(&meta, "pedcast.vehicle_neighbours", v12)?);
+    expect("pedcast.model", stem)?;
+    expect("pedcast.obs_len", &OBS_LEN.to_string())?;
+    expect("pedcast.pred_len", &PRED_LEN.to_string())?;
+    let dt = get("pedcast.dt")?;
+    if dt.parse::<f64>().map_or(true, |v| (v - DT).abs() > 1e-9) {
+        return Err(format!("metadata pedcast.dt is {dt:?}, the contract says \"{DT}\""));
+    }
+    Ok(ModelInfo {
+        name: stem.to_string(),
+        version,
+        description: get("pedcast.description")?,
+        uses_vehicles: flag("pedcast.uses_vehicles")?,
+        uses_social: flag("pedcast.uses_social")?,
+        stochastic: flag("pedcast.stochastic")?,
+        obs_len: OBS_LEN,
+        pred_len: PRED_LEN,
+        dt: DT,
+        trained_on: get("pedcast.trained_on")?,
+        noise_dim: k as usize,
+        use_for: meta.custom("pedcast.use_for").filter(|v| !v.is_empty()),
+        mode_temperature: match meta.custom("pedcast.mode_temperature") {
+            None => 1.0,
+            Some(t) => match t.parse::<f64>() {
+                Ok(t) if t.is_finite() && t > 0.0 => t,
+                _ => return Err(format!("metadata pedcast.mode_temperature is {t:?}, not a positive number")),
+            },
+        },
+        mode_distance_weight: match meta.custom("pedcast.mode_distance_weight") {
+            None => 0.0,
+            Some(w) => match w.parse::<f64>() {
+                Ok(w) if w.is_finite() && w.abs() <= 10.0 => w,
+                _ => return Err(format!("metadata pedcast.mode_distance_weight is {w:?}, not a number within ±10")),
+            },
+        },
+        scene_noise_dim,
+        joint,
+        neighbours,
+        vehicle_neighbours,
+    })
+}
+
+/// Contract v1.2's `pedcast.neighbours` or `pedcast.vehicle_neighbours`: a whole number, 0 meaning every agent,
+/// required there; an earlier file has neither, and one that declares it is told to say 1.2.
+fn neighbour_count(meta: &ort::session::ModelMetadata<'_>, key: &str, v12: bool) -> Result<usize, String> {
+    match (meta.custom(key), v12) {
+        (None, false) => Ok(0),
+        (Some(_), false) => Err(format!("metadata {key} needs pedcast.contract \"{}\"", contract::VERSION_NEIGHBOURS)),
+        (None, true) => Err(format!("metadata {key} is missing (contract 1.2)")),
+        (Some(v), true) => {
+            v.parse::<usize>().ok().filter(|&k| k <= 1 << 20).ok_or_else(|| format!("metadata {key} is {v:?}, not a whole number (0: all agents)"))
+        }
+    }
+}
+
+/// Contract v1.1's `pedcast.scene_noise_dim` (0 ≤ it ≤ K) and `pedcast.joint`, both required there; a v1 file
+/// has neither, and one that declares them is told to say 1.1.
+fn scene_noise(meta: &ort::session::ModelMetadata<'_>, v11: bool, k: usize) -> Result<(usize, bool), String> {
+    let (dim, joint) = (meta.custom("pedcast.scene_noise_dim"), meta.custom("pedcast.joint"));
+    if !v11 {
+        return match dim.is_some() || joint.is_some() {
+            true => Err(format!("metadata pedcast.scene_noise_dim and pedcast.joint need pedcast.contract \"{}\"", contract::VERSION_SCENE_NOISE)),
+            false => Ok((0, false)),
+        };
+    }
+    let dim = dim.ok_or("metadata pedcast.scene_noise_dim is missing (contract 1.1)")?;
+    let dim = dim
+        .parse::<usize>()
+        .ok()
+        .filter(|&d| d <= k)
+        .ok_or_else(|| format!("metadata pedcast.scene_noise_dim is {dim:?}, not a whole number from 0 to K = {k}"))?;
+    let joint = match joint.as_deref() {
+        Some("true") => true,
+        Some("false") => false,
+        other => return Err(format!("metadata pedcast.joint is {other:?}, not true or false (contract 1.1)")),
+    };
+    Ok((dim, joint))
+}

@@ -1,0 +1,132 @@
+"""How many neighbours do the interactions need? The measurement behind the neighbourhood models (issue 31).
+
+    python -m pedcast_train.neighbourhood seed-records/si-pvi-conv-vel-latent-seed0.pt \
+        seed-records/si-pvi-lstm-vel-seed0.pt
+
+Two tables, printed as markdown:
+1. How many agents a pedestrian has around it in DUT (at the last observed step, per DUT part): the count of other
+   pedestrians and of observed vehicles within 2, 5, 10 and 20 m, median / 99th percentile / maximum.
+2. What limiting a trained full-pair model to its k nearest pedestrians and vehicles (or to those within a radius)
+   does to its answers, with the model's own weights (no retraining): best-of-20 ADE on DUT fit (mean 48
+   pedestrians a window, where a limit bites) and select, and the mean displacement between the limited and the
+   full model's samples for the same noise. A k at which the answers barely move needs no retraining to be
+   faithful; training at that k (models/__init__.py NEIGHBOURHOOD_VARIANTS) then removes what is left.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import data, interactions
+from .checkpoint import load_checkpoint
+from .contract import ContractModel, draw_noise
+from .evaluate import EVAL_BATCH_PEDS, NUM_SAMPLES
+from .geometry import safe_norm
+from .models import conv
+
+KS = (1, 2, 4, 8, 16, 32)
+RADII_M = (2.0, 5.0, 10.0, 20.0)
+PARTS = ("fit", "select")
+
+
+def crowding(windows: list[data.Window]) -> dict[str, list[float]]:
+    """Per real pedestrian, other pedestrians and observed vehicles within each radius at the last observed step."""
+    out: dict[str, list[float]] = {f"{kind} {r:g} m": [] for kind in ("pedestrians", "vehicles") for r in RADII_M}
+    for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
+        b = data.collate(group)
+        last = b.ped_obs[:, :, -1]
+        d_ped = safe_norm(last[:, :, None] - last[:, None, :], eps=0.0)  # [B,N,N]
+        n = last.shape[1]
+        others = b.ped_mask[:, :, None] * b.ped_mask[:, None, :] * (1 - torch.eye(n))
+        d_veh = safe_norm(last[:, :, None] - b.veh_obs[:, None, :, -1], eps=0.0)  # [B,N,M]
+        seen = b.veh_mask[:, None, :, -1]
+        real = b.ped_mask > 0.5
+        for r in RADII_M:
+            out[f"pedestrians {r:g} m"] += ((d_ped <= r) * others).sum(-1)[real].tolist()
+            out[f"vehicles {r:g} m"] += ((d_veh <= r) * seen).sum(-1)[real].tolist()
+    return out
+
+
+@contextmanager
+def within_radius(radius_m: float | None) -> Iterator[None]:
+    """While active, `nearest` treats agents beyond the radius as no candidates (a radius limit on top of k)."""
+    original = interactions.nearest
+    if radius_m is None:
+        yield
+        return
+
+    def limited(key: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return original(torch.where(key > radius_m ** 2, torch.full_like(key, interactions.FAR), key), k)
+
+    interactions.nearest = conv.nearest = limited
+    try:
+        yield
+    finally:
+        interactions.nearest = conv.nearest = original
+
+
+def limited(model: ContractModel, k: int) -> ContractModel:
+    """The model with the same weights, its interactions limited to k pedestrians and k vehicles (0: all)."""
+    config = model.config()
+    config.update(neighbours=k if model.uses_social else 0, vehicle_neighbours=k if model.uses_vehicles else 0)
+    out = type(model)(**config).eval()
+    out.load_state_dict(model.state_dict())
+    return out
+
+
+def compare(full: ContractModel, model: ContractModel, windows: list[data.Window]) -> tuple[float, float]:
+    """(best-of-20 ADE of `model`, mean |model - full| over samples and steps), the same noise for both."""
+    g = torch.Generator().manual_seed(0)
+    ade_sum = moved = real = 0.0
+    for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
+        b = data.collate(group)
+        noise = draw_noise(b.ped_obs.shape[0], NUM_SAMPLES, b.ped_obs.shape[1], full.noise_dim,
+                           full.scene_noise_dim, g)
+        with torch.no_grad():
+            pred = model(b.ped_obs, b.ped_mask, b.veh_obs, b.veh_mask, noise)
+            ref = pred if model is full else full(b.ped_obs, b.ped_mask, b.veh_obs, b.veh_mask, noise)
+        mask = b.ped_mask[:, None, :, None]
+        ade = safe_norm(pred - b.ped_fut[:, None], eps=0.0).mean(-1)  # [B,S,N]
+        ade_sum += (ade.min(1).values * b.ped_mask).sum().item()
+        moved += (safe_norm(pred - ref, eps=0.0) * mask).sum().item() / (NUM_SAMPLES * pred.shape[3])
+        real += b.ped_mask.sum().item()
+    return ade_sum / real, moved / real
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoints", type=Path, nargs="*")
+    p.add_argument("--root", type=Path, default=data.DATA_ROOT)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    parts = {part: data.load("dut", part, args.root) for part in PARTS + ("val",)}
+    print("| DUT part | around each pedestrian at t0 | median | p99 | max |\n|---|---|---|---|---|")
+    for part, windows in parts.items():
+        for what, counts in crowding(windows).items():
+            c = np.array(counts)
+            print(f"| {part} | {what} | {np.median(c):g} | {np.percentile(c, 99):g} | {c.max():g} |")
+    sys.stdout.flush()
+    for path in args.checkpoints:
+        full = load_checkpoint(path)[0].eval()
+        print(f"\n`{full.name}` ({path.name}), limited at inference:\n")
+        print("| limit | " + " | ".join(f"ADE {part} | moved {part}" for part in PARTS) + " |")
+        print("|---|" + "---|---|" * len(PARTS))
+        rows = [(f"k = {k}", limited(full, k), None) for k in KS]
+        rows += [(f"within {r:g} m (k = 64)", limited(full, 64), r) for r in RADII_M]
+        rows.append(("all (full pairs)", full, None))
+        for label, model, radius in rows:
+            with within_radius(radius):
+                cells = [compare(full, model, parts[part]) for part in PARTS]
+            print(f"| {label} | " + " | ".join(f"{ade:.4f} | {moved:.4f}" for ade, moved in cells) + " |")
+            sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
