@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from pedcast_train import interactions, models
-from pedcast_train.contract import example_inputs, metadata
+from pedcast_train.contract import INPUTS, example_inputs, metadata
 from pedcast_train.export import export
 
 NAMES = list(models.NEIGHBOURHOOD_VARIANTS)
@@ -79,6 +79,6 @@ def test_the_exported_graph_answers_as_pytorch_on_a_crowd(name, tmp_path):
     for n, m in ((1, 1), (30, 14), (60, 3)):
         args = crowd(n, m, near.noise_dim, seed=n) if n > 5 else list(example_inputs(b=1, n=n, m=m, s=3,
                                                                                    k=near.noise_dim))
-        feeds = dict(zip(("ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise"), (a.numpy() for a in args), strict=True))
+        feeds = dict(zip(INPUTS, (a.numpy() for a in args), strict=True))
         with torch.no_grad():
             np.testing.assert_allclose(sess.run(["pred"], feeds)[0], near(*args).numpy(), atol=1e-4)
