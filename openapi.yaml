@@ -686,7 +686,7 @@ components:
     ModelInfo:
       type: object
       additionalProperties: false
-      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight, scene_noise_dim, joint, neighbours, vehicle_neighbours]
+      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight, scene_noise_dim, joint, neighbours, vehicle_neighbours, batch_exact]
       properties:
         name: { type: string }
         version: { type: string, pattern: '^[0-9a-f]{12}$', description: 'first 12 hex digits of the file sha256' }
@@ -706,6 +706,7 @@ components:
         joint: { type: boolean, description: 'sample s of every pedestrian is one joint world of the scene, to be used together; false: each pedestrian''s samples are drawn on their own' }
         neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest pedestrians each pedestrian''s interactions see; 0: all of them (a full-pair model). A scene costs a neighbourhood model N·k pairs, not N² (README, "Crowds")' }
         vehicle_neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest vehicles each pedestrian''s interactions see; 0: all of them' }
+        batch_exact: { type: boolean, description: 'a scene batched with others gets the bits it gets alone, on the grid of models/batching.json measured on this file and this ONNX Runtime; the server batches such models by default (README, "Batching")' }
     ModelList:
       type: object
       additionalProperties: false

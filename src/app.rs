@@ -271,7 +271,8 @@ impl ServeArgs {
             max_running_cost: self.max_running_cost,
             parallel_min_cost: self.parallel_min_cost,
             batching: BatchConfig {
-                max_scenes: self.batch_max_scenes as usize,
+                max_scenes: self.batch_max_scenes.map_or(BatchConfig::DEFAULT.max_scenes, usize::from),
+                exact_only: self.batch_max_scenes.is_none(),
                 max_pedestrians: self.batch_max_pedestrians.max(1),
                 max_wait: Duration::from_micros(self.batch_max_wait_us),
             },

@@ -5,9 +5,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
-use crate::config::{Cli, Command, EvalArgs, LogFormat, PredictArgs, ProbeArgs, RuntimeArgs, ServeArgs, SynthArgs};
+use crate::config::{BatchingArgs, Cli, Command, EvalArgs, LogFormat, PredictArgs, ProbeArgs, RuntimeArgs, ServeArgs, SynthArgs};
+use crate::engine::batching::{BatchingEntry, BatchingTable};
 use crate::engine::models;
+use crate::engine::onnx::ORT_VERSION;
 use crate::error::ErrorEnvelope;
+use crate::predict::exactness;
 use crate::predict::{Predictor, PredictorConfig};
 use crate::scene::PredictRequest;
 use crate::serve::reload::Reload;
@@ -28,7 +31,28 @@ pub fn execute(cli: Cli) -> anyhow::Result<u8> {
         Command::Synth(args) => synth_cmd(args),
         Command::Eval(args) => eval_cmd(args),
         Command::Probe(args) => probe_cmd(args),
+        Command::Batching(args) => batching_cmd(args),
     }
+}
+
+fn batching_cmd(mut args: BatchingArgs) -> anyhow::Result<u8> {
+    args.runtime.pool_size = Some(1);
+    let registry = models::load(&args.runtime.runtime_options())?;
+    let infos: Vec<_> = registry.models().map(|m| m.info().clone()).collect();
+    let predictor = Predictor::new(registry, PredictorConfig::default());
+    let mut table = BatchingTable { onnxruntime: ORT_VERSION.to_string(), grid: exactness::GRID.to_string(), models: Default::default() };
+    for info in infos {
+        let measured = predictor.batching_exactness(&info.name).map_err(|e| anyhow::anyhow!("{}: {e}", info.name))?;
+        tracing::info!(model = %info.name, exact = measured.exact, largest_difference_m = measured.largest_difference_m, "measured");
+        let entry = BatchingEntry { version: info.version, exact: measured.exact, largest_difference_m: measured.largest_difference_m };
+        table.models.insert(info.name, entry);
+    }
+    let json = serde_json::to_string_pretty(&table)? + "\n";
+    match args.write {
+        Some(path) => std::fs::write(&path, json).with_context(|| format!("cannot write {}", path.display()))?,
+        None => print!("{json}"),
+    }
+    Ok(0)
 }
 
 fn probe_cmd(args: ProbeArgs) -> anyhow::Result<u8> {

@@ -9,7 +9,10 @@ mod common;
 use std::time::Duration;
 
 use common::*;
+use pedcast::engine::batching::BatchingTable;
+use pedcast::engine::onnx::ORT_VERSION;
 use pedcast::engine::ModelInput;
+use pedcast::predict::exactness;
 use pedcast::predict::{Predictor, PredictorConfig};
 use pedcast::scene::{Forecast, PredictRequest};
 use pedcast::validate::{validate, Limits};
@@ -57,6 +60,31 @@ fn every_model_answers_a_padded_batch_as_it_answers_each_scene_alone() {
         }
         println!("{name}: largest difference batched vs alone {worst:.2e} m");
         assert!(worst <= TOLERANCE_M, "{name}: batched answers differ by {worst} m");
+    }
+}
+
+/// models/batching.json, which the server's default batching follows, says for every shipped file what the grid
+/// measures on it (`pedcast batching --write models/batching.json` rewrites it), and the registry reads it.
+#[test]
+fn the_batching_table_is_what_the_grid_measures_on_the_shipped_files() {
+    let table = BatchingTable::read(&root().join("models")).unwrap().expect("models/batching.json");
+    assert_eq!(table.onnxruntime, ORT_VERSION, "measured with another ONNX Runtime: rerun pedcast batching --write models/batching.json");
+    assert_eq!(table.grid, exactness::GRID);
+    let registry = load_shipped(1);
+    let infos: Vec<_> = registry.models().map(|m| m.info().clone()).collect();
+    let predictor = Predictor::new(registry, PredictorConfig::default());
+    assert_eq!(table.models.keys().collect::<Vec<_>>(), {
+        let mut n: Vec<_> = infos.iter().map(|i| &i.name).collect();
+        n.sort();
+        n
+    });
+    for info in &infos {
+        let entry = &table.models[&info.name];
+        assert_eq!(entry.version, info.version, "{}: the table is for another file", info.name);
+        let measured = predictor.batching_exactness(&info.name).unwrap();
+        println!("{}: exact {} (largest difference {:.2e} m)", info.name, measured.exact, measured.largest_difference_m);
+        assert_eq!((measured.exact, measured.largest_difference_m), (entry.exact, entry.largest_difference_m), "{}", info.name);
+        assert_eq!(info.batch_exact, entry.exact, "{}: the registry did not take the table's word", info.name);
     }
 }
 

@@ -50,6 +50,19 @@ pub enum Command {
     /// Ask a running server whether it is ready (GET /readyz): exit status 0 if it answers 200, else 1. The
     /// container image's HEALTHCHECK.
     Probe(ProbeArgs),
+    /// Measure which models answer a scene batched with others with the bits they answer it alone, on a fixed
+    /// grid of batch compositions: prints the batching table (models/batching.json, which the server's default
+    /// batching follows).
+    Batching(BatchingArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BatchingArgs {
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
+    /// Write the table to this file (models/batching.json) instead of printing it.
+    #[arg(long)]
+    pub write: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -147,10 +160,12 @@ pub struct ServeArgs {
     /// are all idle (each model gets one more session, with --pool-size threads); 0 = every scene on one thread.
     #[arg(long, env = "PEDCAST_PARALLEL_MIN_COST", default_value_t = PredictorConfig::DEFAULT_PARALLEL_MIN_COST)]
     pub parallel_min_cost: u64,
-    /// Most scenes of concurrent requests run as one batch (same model and num_samples, padded with masks);
-    /// 1 turns batching off, so that every scene runs alone (README, "Batching").
-    #[arg(long, env = "PEDCAST_BATCH_MAX_SCENES", default_value_t = BatchConfig::DEFAULT.max_scenes as u16, value_parser = clap::value_parser!(u16).range(1..=64))]
-    pub batch_max_scenes: u16,
+    /// Most scenes of concurrent requests run as one batch (same model and num_samples, padded with masks), for
+    /// every model; 1 turns batching off, so that every scene runs alone. Absent: batches of up to 8 for the
+    /// models whose batched answers are the bits of their answers alone (`batch_exact` in GET /v1/models), none
+    /// for the others (README, "Batching").
+    #[arg(long, env = "PEDCAST_BATCH_MAX_SCENES", value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub batch_max_scenes: Option<u16>,
     /// Most padded pedestrian rows in a batch (scenes × the largest scene's pedestrians).
     #[arg(long, env = "PEDCAST_BATCH_MAX_PEDESTRIANS", default_value_t = BatchConfig::DEFAULT.max_pedestrians)]
     pub batch_max_pedestrians: usize,

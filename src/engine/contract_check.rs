@@ -99,6 +99,7 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         joint,
         neighbours,
         vehicle_neighbours,
+        batch_exact: false, // the models folder's batching table says (engine::batching)
     })
 }
 

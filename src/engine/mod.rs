@@ -2,6 +2,7 @@
 //! tensors and gets `pred` back. ONNX Runtime is one engine (`onnx::OrtModel`); the core's unit tests run on a
 //! small engine of their own, so that admission, queueing and assembly are tested without model files.
 
+pub mod batching;
 mod contract_check;
 mod deadline;
 pub mod heap;
@@ -48,6 +49,11 @@ pub struct ModelInfo {
     /// `pedcast.neighbours` and `pedcast.vehicle_neighbours`); 0: all of them, as before v1.2.
     pub neighbours: usize,
     pub vehicle_neighbours: usize,
+    /// Whether a scene batched with others gets the bits it gets alone, on every composition of the grid that
+    /// models/batching.json records for this file's version and this ONNX Runtime (`batching`): the server
+    /// batches only such models by default.
+    #[serde(default)]
+    pub batch_exact: bool,
 }
 
 impl ModelInfo {

@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context};
 
+use super::batching::BatchingTable;
 use super::onnx::{version_of, Loader};
 use super::registry::Registry;
 use super::Engine;
@@ -67,11 +68,12 @@ fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 
 fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Registry> {
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
+    let table = BatchingTable::read(&opts.models_dir)?;
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
     for path in files {
-        match loader.load(&path, opts.pool_size, opts.parallel_threads) {
+        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| m.with_batching(table.as_ref())) {
             Ok(model) => {
-                tracing::info!(model = %model.info().name, version = %model.info().version, sessions = opts.pool_size, "loaded model");
+                tracing::info!(model = %model.info().name, version = %model.info().version, sessions = opts.pool_size, batch_exact = model.info().batch_exact, "loaded model");
                 models.push(Arc::new(model));
             }
             Err(e) if opts.skip_invalid_models => tracing::error!("skipping {}: {e:#}", path.display()),
@@ -96,10 +98,11 @@ pub struct Reloaded {
 }
 
 /// The models folder again, next to the registry in service: files whose contents did not change keep their
-/// loaded model (and its sessions), new and changed ones are loaded and checked against the contract. Any file
+/// loaded model (and its sessions, and its `batch_exact`: the batching table is read for the others), new and changed ones are loaded and checked against the contract. Any file
 /// that fails fails the whole reload (unless `skip_invalid_models`), so that the caller keeps the old set.
 pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloaded> {
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
+    let table = BatchingTable::read(&opts.models_dir)?;
     let (mut models, mut loaded, mut kept): (Vec<Arc<dyn Engine>>, Vec<String>, usize) = (Vec::new(), Vec::new(), 0);
     for path in model_files(&opts.models_dir)? {
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
@@ -109,7 +112,7 @@ pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloa
             kept += 1;
             continue;
         }
-        match loader.load(&path, opts.pool_size, opts.parallel_threads) {
+        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| m.with_batching(table.as_ref())) {
             Ok(model) => {
                 loaded.push(format!("{}@{}", model.info().name, model.info().version));
                 models.push(Arc::new(model));

@@ -111,6 +111,12 @@ impl Engine for OrtModel {
 const PARALLEL_MUST_SAVE: f64 = 0.1;
 
 impl OrtModel {
+    /// The model with `batch_exact` as the models folder's batching table says (false without one).
+    pub fn with_batching(mut self, table: Option<&super::batching::BatchingTable>) -> OrtModel {
+        self.info.batch_exact = table.is_some_and(|t| t.exact(&self.info));
+        self
+    }
+
     /// Answers `x` on the parallel session, then times it once more there and twice on one thread, alternating
     /// (the first run of a fresh session is its slowest), and says whether the parallel session is the faster (by
     /// the faster run of each), and the two answers must be the same bits (else one thread is chosen, so that a

@@ -43,6 +43,7 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         joint: m.joint,
         neighbours: m.neighbours as u32,
         vehicle_neighbours: m.vehicle_neighbours as u32,
+        batch_exact: m.batch_exact,
     }
 }
 

@@ -367,6 +367,7 @@ mod tests {
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,
+            batch_exact: false,
             joint: false,
         }))
     }

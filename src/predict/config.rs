@@ -2,6 +2,7 @@
 
 use std::time::Duration;
 
+use crate::engine::ModelInfo;
 use crate::validate::Limits;
 
 #[derive(Debug, Clone)]
@@ -66,6 +67,10 @@ impl Default for PredictorConfig {
 pub struct BatchConfig {
     /// Most scenes in one run; 1 turns batching off.
     pub max_scenes: usize,
+    /// `max_scenes` applies only to the models whose batched answers are the bits of their answers alone
+    /// (`ModelInfo::batch_exact`, models/batching.json); the others run each scene alone. The server's default;
+    /// an explicit `--batch-max-scenes` applies to every model.
+    pub exact_only: bool,
     /// Most padded pedestrian rows (scenes × the batch's largest N) in one run: bounds what padding wastes.
     pub max_pedestrians: usize,
     /// How long a leader whose batch is not full waits for more scenes before it runs; zero runs at once with
@@ -74,11 +79,16 @@ pub struct BatchConfig {
 }
 
 impl BatchConfig {
-    pub const OFF: BatchConfig = BatchConfig { max_scenes: 1, ..Self::DEFAULT };
-    /// The server's default (`--batch-max-scenes` and friends).
-    pub const DEFAULT: BatchConfig = BatchConfig { max_scenes: 1, max_pedestrians: 256, max_wait: Duration::ZERO };
+    pub const OFF: BatchConfig = BatchConfig { max_scenes: 1, exact_only: false, ..Self::DEFAULT };
+    /// The server's default (`--batch-max-scenes` absent, and friends): batches of up to 8 scenes for the models
+    /// whose batched answers are exact, none for the others.
+    pub const DEFAULT: BatchConfig = BatchConfig { max_scenes: 8, exact_only: true, max_pedestrians: 256, max_wait: Duration::ZERO };
 
-    pub fn enabled(&self) -> bool {
-        self.max_scenes > 1
+    /// Most scenes in one run of `model`: 1 (each scene alone) for a model not batched.
+    pub fn max_scenes_for(&self, model: &ModelInfo) -> usize {
+        match self.exact_only && !model.batch_exact {
+            true => 1,
+            false => self.max_scenes,
+        }
     }
 }

@@ -11,6 +11,7 @@
 
 pub mod batch;
 mod config;
+pub mod exactness;
 mod infer;
 mod schedule;
 pub mod session;
@@ -178,8 +179,9 @@ impl Predictor {
     async fn queue_and_infer(&self, p: Prepared) -> Result<Forecast, PredictError> {
         let schedule = &self.inner.schedule;
         let batching = schedule.config().batching;
-        if batching.enabled() && p.tensors.n() > 0 {
-            return batch::queue_and_infer(&self.inner.waiting, schedule, batching, p).await;
+        let max_scenes = batching.max_scenes_for(p.model.info());
+        if max_scenes > 1 && p.tensors.n() > 0 {
+            return batch::queue_and_infer(&self.inner.waiting, schedule, batch::BatchConfig { max_scenes, ..batching }, p).await;
         }
         let (cost, scene, spans) = (schedule.cost_permits(p.work.pair_samples), Some((p.work.pair_samples, p.model.clone())), p.spans());
         schedule.run_admitted(cost, scene, spans, move |deadline, parallel| infer(&p, deadline, parallel)).await
@@ -349,6 +351,7 @@ mod tests {
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,
+            batch_exact: false,
             joint: false,
         };
         Walker {
@@ -618,7 +621,7 @@ mod tests {
     }
 
     fn batching(max_scenes: usize, queue_timeout_ms: u64) -> PredictorConfig {
-        PredictorConfig { batching: BatchConfig { max_scenes, ..BatchConfig::DEFAULT }, ..config(1, 16, queue_timeout_ms) }
+        PredictorConfig { batching: BatchConfig { max_scenes, ..BatchConfig::OFF }, ..config(1, 16, queue_timeout_ms) }
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -328,6 +328,7 @@ mod tests {
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,
+            batch_exact: false,
             joint: false,
         };
         let meta = model_metadata(&info);

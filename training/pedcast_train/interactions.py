@@ -10,8 +10,9 @@ and, for the velocity variants, the relative velocity.
 
 Neighbourhood variants (issue 31, contract v1.2 `pedcast.neighbours` / `pedcast.vehicle_neighbours`) run the pair
 MLPs only on each pedestrian's k nearest pedestrians (by distance at the last observed step) and k nearest vehicles
-(by the closest observed distance), so that a scene costs N·k pairs instead of N². The selection is one TopK over
-squared distances, which the exported graph computes for every pair (two subtractions and a square each, no MLP).
+(by the distance from the pedestrian's last position to where the vehicle was last seen), so that a scene costs N·k
+pairs instead of N². The selection is one TopK over squared distances, which the exported graph computes for every
+pair (two subtractions and a square each, no MLP).
 Ties: TopK orders equal keys by index, so which of two agents tied at the k-th place is kept would depend on the
 order of the input; every agent tied with the k-th nearest is kept instead, up to TIE_MARGIN of them beyond k
 (`nearest`), so the answer does not depend on the order while fewer than TIE_MARGIN + 1 agents are at exactly the
@@ -116,23 +117,34 @@ class SocialMaxPool(nn.Module):
 
     def forward(self, pos: torch.Tensor, vel: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """pos, vel [B,N,2], mask [B,N] -> [B,N,out]."""
+        if self.neighbours:
+            return self._nearest(pos, vel, mask)
         pc = pos.permute(2, 0, 1)  # [2,B,N]
         rel = pairs(pc, pc)  # [2,B,N,N], entry i,k = X^k - X^i
         n = mask.shape[1]
         others = mask[:, None, :] * (1 - torch.eye(n, dtype=mask.dtype, device=mask.device))  # [B,N,N]
-        if self.neighbours:
-            return self._nearest(pos, vel, mask, (rel * rel).sum(0), others)
         rel_v = pairs(vel.permute(2, 0, 1), vel.permute(2, 0, 1)) if self.rel_vel else None
         h = pair_mlp(self.net, rel, rel_v)  # [out,B,N,N], >= 0 after the ReLU
         return (h * others).amax(3).permute(1, 2, 0)  # masked entries are 0, the floor of a ReLU output
 
-    def _nearest(self, pos, vel, mask, dist2, others) -> torch.Tensor:
-        key = torch.where(others * mask[:, :, None] > 0.5, dist2, torch.full_like(dist2, FAR))
-        idx, keep = nearest(key, self.neighbours)  # [B,N,W]
+    def _nearest(self, pos, vel, mask) -> torch.Tensor:
+        idx, keep = nearest(pedestrian_key(pos, mask), self.neighbours + 1)  # [B,N,W], itself among them
+        itself = idx == torch.arange(idx.shape[1], device=idx.device)[None, :, None]
+        keep = keep * (~itself).to(keep.dtype)
         rel = (gather_agents(pos, idx) - pos[:, :, None]).permute(3, 0, 1, 2)  # [2,B,N,W]
         rel_v = (gather_agents(vel, idx) - vel[:, :, None]).permute(3, 0, 1, 2) if self.rel_vel else None
         h = pair_mlp(self.net, rel, rel_v)  # [out,B,N,W]
         return (h * keep).amax(3).permute(1, 2, 0)
+
+
+def pedestrian_key(pos: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The `nearest` key of pedestrian k for pedestrian i [B,N,N]: their squared distance at pos [B,N,2], FAR for a
+    padded k. The pedestrian itself is at distance 0, so it comes first (with any coincident with it). Each
+    coordinate on its own and no mask of the diagonal: in a crowd these passes over all N² pairs are what the
+    selection costs, so there are as few of them as can be."""
+    dx = pairs(pos[None, ..., 0], pos[None, ..., 0])[0]  # [B,N,N], entry i,k = x^k - x^i
+    dy = pairs(pos[None, ..., 1], pos[None, ..., 1])[0]
+    return dx * dx + dy * dy + ((1 - mask) * FAR)[:, None, :]
 
 
 class PVIExtractor(nn.Module):
@@ -157,19 +169,32 @@ def pvi(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: bool, ped
         neighbours: int = 0) -> torch.Tensor:
     """The PVI aggregation with the given networks (see PVIExtractor.forward for the shapes), time-major inside:
     pairs [B,T,N,M], so that the sum over vehicles is one batched matrix product. With `neighbours`, over each
-    pedestrian's nearest vehicles only (by the smallest distance at a step where the vehicle was observed)."""
+    pedestrian's nearest vehicles only (`vehicle_key`)."""
+    if neighbours:
+        return pvi_nearest(vehicle_state, vehicle_weights, rel_vel, ped_pos, ped_vel, veh_pos, veh_vel, veh_mask,
+                           nearest(vehicle_key(ped_pos[:, :, -1], veh_pos, veh_mask), neighbours))
     mask_t = veh_mask.transpose(1, 2)  # [B,T,M]
     cf = lambda x: x.permute(3, 0, 2, 1)  # noqa: E731  [B,A,T,2] -> [2,B,T,A]
     rel = pairs(cf(ped_pos), cf(veh_pos))  # d^ij [2,B,T,N,M]
-    if neighbours:
-        dist2 = (rel * rel).sum(0)  # [B,T,N,M]
-        key = torch.where(mask_t[:, :, None] > 0.5, dist2, torch.full_like(dist2, FAR)).amin(1)  # [B,N,M]
-        return pvi_nearest(vehicle_state, vehicle_weights, rel_vel, ped_pos, ped_vel, veh_pos, veh_vel, veh_mask,
-                           nearest(key, neighbours))
     state = vehicle_state(veh_vel).transpose(1, 2) * mask_t[..., None]  # m^j [B,T,M,out]
     rel_v = pairs(cf(ped_vel), cf(veh_vel)) if rel_vel else None
     weights = torch.sigmoid(pair_mlp(vehicle_weights, rel, rel_v)[0]) * mask_t[:, :, None]  # [B,T,N,M]
     return torch.matmul(weights, state).transpose(1, 2)  # [B,N,T,out]
+
+
+def vehicle_key(ped_last: torch.Tensor, veh_pos: torch.Tensor, veh_mask: torch.Tensor) -> torch.Tensor:
+    """The `nearest` key of vehicle j for pedestrian i [B,N,M]: the squared distance from the pedestrian's last
+    position ped_last [B,N,2] to where the vehicle was last observed (veh_pos [B,M,T,2], veh_mask [B,M,T]), FAR
+    for a vehicle never observed. One distance per pair, not one per step: in a crowd this pass over all N × M
+    pairs is what the selection costs."""
+    steps = torch.arange(1, veh_mask.shape[2] + 1, dtype=veh_mask.dtype, device=veh_mask.device)
+    latest = (veh_mask * steps).amax(2, keepdim=True)  # [B,M,1], 0 when never observed
+    at_latest = ((veh_mask * steps == latest) & (latest > 0)).to(veh_pos.dtype)  # [B,M,T] one-hot
+    last = (veh_pos * at_latest[..., None]).sum(2).permute(2, 0, 1)  # [2,B,M]
+    rel = pairs(ped_last.permute(2, 0, 1), last)  # [2,B,N,M]
+    dist2 = (rel * rel).sum(0)
+    seen = latest.transpose(1, 2) > 0  # [B,1,M]
+    return torch.where(seen, dist2, torch.full_like(dist2, FAR))
 
 
 def pvi_nearest(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: bool, ped_pos: torch.Tensor,

@@ -82,3 +82,10 @@ def test_the_exported_graph_answers_as_pytorch_on_a_crowd(name, tmp_path):
         feeds = dict(zip(INPUTS, (a.numpy() for a in args), strict=True))
         with torch.no_grad():
             np.testing.assert_allclose(sess.run(["pred"], feeds)[0], near(*args).numpy(), atol=1e-4)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_inference_form_keeps_the_neighbour_counts(name):
+    from pedcast_train.models.fast import fast_form
+    model = models.build(name)
+    assert metadata(fast_form(model), "none") == metadata(model, "none")

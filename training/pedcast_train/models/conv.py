@@ -48,7 +48,7 @@ from ..geometry import (
     masked_nll,
     safe_norm,
 )
-from ..interactions import FAR, gather_agents, mlp, nearest, pair_inputs, pair_mlp, pairs
+from ..interactions import gather_agents, mlp, nearest, pair_inputs, pair_mlp, pairs, pedestrian_key
 from ..interactions import pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
@@ -161,18 +161,12 @@ class ConvPredictor(ContractModel):
     def _nearest_social(self, ped_obs, ped_mask, disp, e) -> torch.Tensor:
         """sum_k A_t^ik e_t^k [B,N,T,W] over the pedestrian itself and its `neighbours` nearest real pedestrians at
         the last observed step (the softmax over them alone), at every step given (interactions.nearest)."""
-        last = ped_obs[:, :, -1].permute(2, 0, 1)  # [2,B,N]
-        rel = pairs(last, last)
-        dist2 = (rel * rel).sum(0)  # [B,N,N]
-        pair = ped_mask[:, :, None] * ped_mask[:, None, :]
-        eye = torch.eye(ped_mask.shape[1], dtype=ped_obs.dtype, device=ped_obs.device)
-        key = torch.where(pair > 0.5, dist2, torch.full_like(dist2, FAR))
-        key = torch.where(eye * pair > 0.5, torch.full_like(dist2, -1.0), key)  # itself first, ahead of any tie
-        idx, keep = nearest(key, self.neighbours + 1)  # [B,N,W]
+        idx, keep = nearest(pedestrian_key(ped_obs[:, :, -1], ped_mask), self.neighbours + 1)  # [B,N,W], itself 1st
         to_cf = lambda x: x.permute(4, 0, 1, 2, 3)  # noqa: E731  [B,N,W,T,2] -> [2,B,N,W,T]
         rel = to_cf(gather_agents(ped_obs, idx) - ped_obs[:, :, None])
         rel_v = to_cf(gather_agents(disp, idx) - disp[:, :, None]) if self.rel_vel else None
         logits = pair_mlp(self.social_weights, rel, rel_v)[0]  # [B,N,W,T]
+        keep = keep * ped_mask[:, :, None]  # a padded pedestrian's row is 0, as in `_adjacency`
         a = torch.softmax(logits.masked_fill(keep[..., None] < 0.5, -1e4), 2) * keep[..., None]
         return (a[..., None] * gather_agents(e, idx)).sum(2)
 

@@ -85,6 +85,7 @@ class FastLSTMPredictor(ContractModel):
         self.m = m
         self.name, self.description, self.noise_dim = m.name, m.description, m.noise_dim
         self.uses_social, self.uses_vehicles, self.stochastic = m.uses_social, m.uses_vehicles, m.stochastic
+        self.neighbours, self.vehicle_neighbours = m.neighbours, m.vehicle_neighbours  # contract v1.2
         self.encoder = lstm_from_cell(m.encoder)
         self.decoder = Cell(m.decoder)
 
