@@ -436,7 +436,7 @@ components:
         agents:
           type: array
           items: { $ref: '#/components/schemas/Agent' }
-          description: 'ids unique within the frame; at most 2000 agents (configurable)'
+          description: 'ids unique within the frame; at most 4096 agents (configurable)'
     PredictRequest:
       type: object
       additionalProperties: false

@@ -322,14 +322,15 @@ mod in_process {
                 .collect();
             json!({"model": "linear", "frames": frames})
         };
-        let (s, v) = post_json(&url, &crowd(2000, "other"));
+        let limits = pedcast::validate::Limits::DEFAULT;
+        let (s, v) = post_json(&url, &crowd(limits.max_agents_per_frame, "other"));
         assert_error(s, &v, 422, "too_many_agents");
-        let (s, v) = post_json(&url, &crowd(512, "pedestrian"));
+        let (s, v) = post_json(&url, &crowd(limits.max_pedestrians, "pedestrian"));
         assert_error(s, &v, 422, "too_many_pedestrians");
-        let (s, v) = post_json(&url, &crowd(513, "vehicle"));
+        let (s, v) = post_json(&url, &crowd(limits.max_vehicles + 1, "vehicle"));
         assert_error(s, &v, 422, "too_many_vehicles");
-        let (s, v) = post_json(&url, &crowd(511, "pedestrian"));
-        assert_eq!(s, 200, "512 pedestrians are within the limit: {}", v["error"]);
+        let (s, v) = post_json(&url, &crowd(limits.max_pedestrians - 1, "pedestrian"));
+        assert_eq!(s, 200, "{} pedestrians are within the limit: {}", limits.max_pedestrians, v["error"]);
         let (s, v) = post_json(&server.url("/v1/predict/batch"), &json!({"scenes": vec![straight_walk(2.5, 8); 65]}));
         assert_error(s, &v, 422, "too_many_scenes");
 

@@ -43,9 +43,12 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
     let idle = rss_mb(pid);
     eprintln!("idle after one typical scene: {idle:.0} MB");
     // At the default budgets (262,144 pairs and 3,000,000 pair-samples a scene, 3,000,000 running): the most
-    // pairs (512 pedestrians, the most a scene may have: 262,144 pairs, 11 samples to stay within the cost), two
-    // at once, for the pairwise models; the most pair-samples, for the per-sample social model, whose second copy
-    // waits for the first (and may be refused when that takes longer than the queue timeout).
+    // pairs (512 pedestrians, the most a full-pair social model admits: 262,144 pairs, 11 samples to stay within
+    // the cost), two at once, for the pairwise models; the most pair-samples, for the per-sample social model,
+    // whose second copy waits for the first (and may be refused when that takes longer than the queue timeout);
+    // and the most pedestrians a scene may have, with vehicles at 20%, for the neighbourhood model.
+    let limits = pedcast::validate::Limits::DEFAULT;
+    let crowd = synth(limits.max_pedestrians, limits.max_pedestrians / 5, 7, 2.5);
     let mut wide = synth(512, 0, 5, 2.5);
     wide["num_samples"] = json!(11);
     let mut deep = synth(173, 0, 6, 2.5);
@@ -60,7 +63,7 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
             }
         });
         let mut answers = Vec::new();
-        for (model, scene) in [("si-pvi-conv-vel", &wide), ("social-iwstcnn", &wide), ("social-lstm", &deep), ("si-pvi-conv", &deep)] {
+        for (model, scene) in [("si-pvi-conv-vel", &wide), ("social-iwstcnn", &wide), ("social-lstm", &deep), ("si-pvi-conv", &deep), ("si-pvi-conv-vel-latent-k8", &crowd)] {
             let mut scene = scene.clone();
             scene["model"] = json!(model);
             let pair: Vec<(u16, Value)> = std::thread::scope(|t| {

@@ -17,6 +17,8 @@ CLAIMS=(si-lstm si-pvi-lstm si-lstm-vel si-pvi-lstm-vel social-stgcnn si-pvi-con
 OTHERS=(conv pvi-conv pvi-conv-vel social-iwstcnn lstm social-gan social-lstm)
 # The joint model of issue 30 (three seeds; its pilot twin si-pvi-conv-vel-world, seed 0, ships no file).
 JOINT=(si-pvi-conv-vel-joint)
+# The neighbourhood variants of issue 31 (three seeds each): each pedestrian's 8 nearest pedestrians and vehicles.
+NEIGHBOURHOOD=(si-pvi-conv-vel-latent-k8 si-pvi-lstm-vel-k8)
 
 ship() {  # model: export the recorded seed that is best on DUT select (pedcast_train.seeds --best)
   local m=$1 records seed
@@ -31,6 +33,7 @@ if [ "$what" = dut ] || [ "$what" = all ]; then
   ./seed_runs.sh "${CLAIMS[@]}"
   SEEDS=0 ./seed_runs.sh "${OTHERS[@]}"
   ./seed_runs.sh "${JOINT[@]}"
+  ./seed_runs.sh "${NEIGHBOURHOOD[@]}"
   SEEDS=0 ./seed_runs.sh si-pvi-conv-vel-world
   # The experiments of models/MODELS.md that ship no file: PVI under the latent sampler, ETH/UCY added to DUT fit.
   ./seed_runs.sh si-conv-vel-latent
@@ -38,7 +41,7 @@ if [ "$what" = dut ] || [ "$what" = all ]; then
 fi
 if [ "$what" = dut ] || [ "$what" = ship ] || [ "$what" = all ]; then
   $PY -m pedcast_train.export --model linear --out ../models/linear.onnx --trained-on none
-  for m in "${CLAIMS[@]}" "${OTHERS[@]}" "${JOINT[@]}"; do ship "$m"; done
+  for m in "${CLAIMS[@]}" "${OTHERS[@]}" "${JOINT[@]}" "${NEIGHBOURHOOD[@]}"; do ship "$m"; done
 fi
 train_export() {  # data name out-onnx epochs
   local data=$1 name=$2 out=$3 epochs=$4 run="runs/${1}/${2}"

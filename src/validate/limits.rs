@@ -27,8 +27,8 @@ impl Limits {
     /// The server's defaults (`pedcast serve --help` shows the same numbers, taken from here).
     pub const DEFAULT: Limits = Limits {
         max_frames: 600,
-        max_agents_per_frame: 2000,
-        max_pedestrians: 512,
+        max_agents_per_frame: 4096,
+        max_pedestrians: 2048,
         max_vehicles: 512,
         max_batch_scenes: 64,
         max_gap_s: 2.0,

@@ -131,8 +131,9 @@ class SocialMaxPool(nn.Module):
         idx, keep = nearest(pedestrian_key(pos, mask), self.neighbours + 1)  # [B,N,W], itself among them
         itself = idx == torch.arange(idx.shape[1], device=idx.device)[None, :, None]
         keep = keep * (~itself).to(keep.dtype)
-        rel = (gather_agents(pos, idx) - pos[:, :, None]).permute(3, 0, 1, 2)  # [2,B,N,W]
-        rel_v = (gather_agents(vel, idx) - vel[:, :, None]).permute(3, 0, 1, 2) if self.rel_vel else None
+        own = torch.cat([pos, vel], -1)  # one Gather for both
+        rel = (gather_agents(own, idx) - own[:, :, None]).permute(3, 0, 1, 2)  # [4,B,N,W]: position, velocity
+        rel, rel_v = rel[:2], (rel[2:] if self.rel_vel else None)
         h = pair_mlp(self.net, rel, rel_v)  # [out,B,N,W]
         return (h * keep).amax(3).permute(1, 2, 0)
 
@@ -202,10 +203,12 @@ def pvi_nearest(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: b
                 chosen: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
     """`pvi` over the vehicles `chosen` by `nearest` for each pedestrian: [B,N,T,out]."""
     idx, keep = chosen  # [B,N,W]
-    state = gather_agents(vehicle_state(veh_vel) * veh_mask[..., None], idx)  # m^j [B,N,W,T,out]
-    observed = gather_agents(veh_mask, idx) * keep[..., None]  # [B,N,W,T]
+    # one Gather for all a vehicle carries: position, velocity, observed, movement state m^j (masked)
+    carried = torch.cat([veh_pos, veh_vel, veh_mask[..., None], vehicle_state(veh_vel) * veh_mask[..., None]], -1)
+    near = gather_agents(carried, idx)  # [B,N,W,T,5+out]
+    observed, state = near[..., 4] * keep[..., None], near[..., 5:]  # [B,N,W,T], [B,N,W,T,out]
     to_cf = lambda x: x.permute(4, 0, 1, 2, 3)  # noqa: E731  [B,N,W,T,2] -> [2,B,N,W,T]
-    rel = to_cf(gather_agents(veh_pos, idx) - ped_pos[:, :, None])
-    rel_v = to_cf(gather_agents(veh_vel, idx) - ped_vel[:, :, None]) if rel_vel else None
+    rel = to_cf(near[..., 0:2] - ped_pos[:, :, None])
+    rel_v = to_cf(near[..., 2:4] - ped_vel[:, :, None]) if rel_vel else None
     weights = torch.sigmoid(pair_mlp(vehicle_weights, rel, rel_v)[0]) * observed  # [B,N,W,T]
     return (weights[..., None] * state).sum(2)  # [B,N,T,out]

@@ -162,13 +162,13 @@ class ConvPredictor(ContractModel):
         """sum_k A_t^ik e_t^k [B,N,T,W] over the pedestrian itself and its `neighbours` nearest real pedestrians at
         the last observed step (the softmax over them alone), at every step given (interactions.nearest)."""
         idx, keep = nearest(pedestrian_key(ped_obs[:, :, -1], ped_mask), self.neighbours + 1)  # [B,N,W], itself 1st
-        to_cf = lambda x: x.permute(4, 0, 1, 2, 3)  # noqa: E731  [B,N,W,T,2] -> [2,B,N,W,T]
-        rel = to_cf(gather_agents(ped_obs, idx) - ped_obs[:, :, None])
-        rel_v = to_cf(gather_agents(disp, idx) - disp[:, :, None]) if self.rel_vel else None
-        logits = pair_mlp(self.social_weights, rel, rel_v)[0]  # [B,N,W,T]
+        own = torch.cat([ped_obs, disp], -1)  # [B,N,T,4]
+        near = gather_agents(torch.cat([own, e], -1), idx)  # one Gather: [B,N,W,T,4+W_e]
+        rel = (near[..., :4] - own[:, :, None]).permute(4, 0, 1, 2, 3)  # [4,B,N,W,T]: position, displacement
+        logits = pair_mlp(self.social_weights, rel[:2], rel[2:] if self.rel_vel else None)[0]  # [B,N,W,T]
         keep = keep * ped_mask[:, :, None]  # a padded pedestrian's row is 0, as in `_adjacency`
         a = torch.softmax(logits.masked_fill(keep[..., None] < 0.5, -1e4), 2) * keep[..., None]
-        return (a[..., None] * gather_agents(e, idx)).sum(2)
+        return (a[..., None] * near[..., 4:]).sum(2)
 
     # ------------------------------------------------------------------------------------------ model
 
