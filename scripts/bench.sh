@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # The service against its limits, side by side in one run (make bench; issue "Performance to the limit"):
-#   - load (wrk) on pedcast with batching off (the default) and on, on the Python reference server of
+#   - load (wrk) on pedcast with the default flags (batching on for the models whose batched answers are exact,
+#     models/batching.json) and with batching off (--batch-max-scenes 1), on the Python reference server of
 #     ../shared/bench (FastAPI + onnxruntime, 2 workers), and on a build of an older commit (BASELINE_REV), same
-#     model, same scenes, same wrk settings; for pedcast the server's CPU time per answer (utime + stime of the
-#     process from /proc/PID/stat over the wrk run, divided by the 200 answers);
+#     model, same scenes, same wrk settings; on the crowded scene also pedcast with its own default model and with
+#     its neighbourhood variant (CROWD_MODEL, issue 31); for pedcast the server's CPU time per answer (utime + stime
+#     of the process from /proc/PID/stat over the wrk run, divided by the 200 answers);
 #   - the raw ONNX Runtime cost of the same scenes on one thread, at B = 1 and batched (criterion), and the
 #     in-process path (JSON in → JSON out, minus the socket);
 #   - memory: RSS with every model loaded, idle and at its peak under the crowded load;
@@ -24,7 +26,7 @@ MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo 
 DURATION="${DURATION:-10s}"
 CONNS="${CONNS:-32}"
 THREADS="${THREADS:-2}"
-BATCH="${BATCH:-8}"
+CROWD_MODEL="${CROWD_MODEL:-si-pvi-conv-vel-latent-k8}"
 REF_PY="${REF_PY:-/tmp/refenv/bin/python}"
 BASELINE_REV="${BASELINE_REV:-6c6cd8b}"
 OUT="${OUT:-bench/results.md}"
@@ -55,10 +57,13 @@ cleanup() { for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done; wait 
 trap cleanup EXIT
 
 declare -A PORT PID
-start_pedcast() { # name binary models_dir [flags...]
+start_pedcast() { # name binary models_dir [flags...] (--default-model MODEL unless the flags name one, or "own")
     local name=$1 bin=$2 models=$3; shift 3
     PORT[$name]="$(bench_free_port)"
-    bench_serve "$bin" "$LOGDIR/$name.log" "${PORT[$name]}" 0 --models-dir "$models" --default-model "$MODEL" "$@"
+    local model=(--default-model "$MODEL")
+    if [[ " $* " == *" --default-model "* ]]; then model=(); fi
+    if [[ "${1:-}" == own ]]; then model=(); shift; fi
+    bench_serve "$bin" "$LOGDIR/$name.log" "${PORT[$name]}" 0 --models-dir "$models" "${model[@]}" "$@"
     PID[$name]=$BENCH_PID
     PIDS+=("$BENCH_PID")
 }
@@ -66,9 +71,14 @@ wait_ready() { # name
     bench_wait_ready "http://127.0.0.1:${PORT[$1]}/readyz" 60 || { echo "$1 did not start" >&2; cat "$LOGDIR/$1.log" >&2; exit 1; }
 }
 
-SERVERS=(pedcast pedcast-batched)
+SERVERS=(pedcast pedcast-off)
 start_pedcast pedcast target/release/pedcast models
-start_pedcast pedcast-batched target/release/pedcast models --batch-max-scenes "$BATCH"
+start_pedcast pedcast-off target/release/pedcast models --batch-max-scenes 1
+# the crowded scene only: the server's own default model (no --default-model) and the neighbourhood variant
+CROWD_SERVERS=(pedcast-default pedcast-crowd)
+start_pedcast pedcast-default target/release/pedcast models own
+start_pedcast pedcast-crowd target/release/pedcast models --default-model "$CROWD_MODEL"
+DEFAULT_MODEL="$(target/release/pedcast models --models-dir models | python3 -c 'import json,sys; print(json.load(sys.stdin)["default"])')"
 if [[ -n "$BASELINE_BIN" ]]; then
     start_pedcast baseline "$BASELINE_BIN" "$BASE_DIR/src/models"
     SERVERS+=(baseline)
@@ -77,13 +87,13 @@ PORT[python]="$(bench_free_port)"
 MODEL="models/$MODEL.onnx" "$(dirname "$REF_PY")/uvicorn" reference_server:app --app-dir "$SHARED" \
     --host 127.0.0.1 --port "${PORT[python]}" --workers 2 >"$LOGDIR/python.log" 2>&1 &
 PIDS+=($!)
-for s in "${SERVERS[@]}" python; do wait_ready "$s"; done
+for s in "${SERVERS[@]}" "${CROWD_SERVERS[@]}" python; do wait_ready "$s"; done
 
 TICK="$(getconf CLK_TCK)"
 
 # Both must answer the scene with 200 before they are timed.
 for scene in typical crowded; do
-    for s in "${SERVERS[@]}" python; do
+    for s in "${SERVERS[@]}" "${CROWD_SERVERS[@]}" python; do
         code="$(curl -s -o /dev/null -w '%{http_code}' -H 'content-type: application/json' --data-binary @"$SHARED/scenes/$scene.json" "http://127.0.0.1:${PORT[$s]}/v1/predict")"
         [[ "$code" == 200 ]] || { echo "$s answered $code for $scene" >&2; exit 1; }
     done
@@ -119,7 +129,9 @@ settle() {
 
 declare -A R
 for scene in typical crowded; do
-    for s in python "${SERVERS[@]}"; do
+    servers=(python "${SERVERS[@]}")
+    if [[ $scene == crowded ]]; then servers+=("${CROWD_SERVERS[@]}"); fi
+    for s in "${servers[@]}"; do
         settle
         R[$scene,$s]="$(run_wrk "$s" "$scene")"
     done
@@ -173,13 +185,13 @@ for scene in typical crowded; do
 done
 
 ratio() { python3 -c "print('%.2fx' % ($1 / $2) if '$1' != 'n/a' and $2 > 0 else 'n/a')"; }
-label() { case $1 in python) echo "python reference";; pedcast) echo "pedcast";; pedcast-batched) echo "pedcast, --batch-max-scenes $BATCH";; baseline) echo "pedcast at $BASELINE_REV";; esac; }
+label() { case $1 in python) echo "python reference";; pedcast) echo "pedcast, default flags";; pedcast-off) echo "pedcast, --batch-max-scenes 1 (batching off)";; pedcast-default) echo "pedcast, its default model \\`$DEFAULT_MODEL\\`";; pedcast-crowd) echo "pedcast, \\`$CROWD_MODEL\\`";; baseline) echo "pedcast at $BASELINE_REV";; esac; }
 
 mkdir -p "$(dirname "$OUT")"
 {
     echo "# Benchmark results"
     echo
-    echo "Written by \`scripts/bench.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS BATCH=$BATCH BASELINE_REV=$BASELINE_REV) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "Written by \`scripts/bench.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS CROWD_MODEL=$CROWD_MODEL BASELINE_REV=$BASELINE_REV) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
     echo "at commit $(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src models || echo ' with local changes'), on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), loadavg before the run: $(cut -d' ' -f1-3 /proc/loadavg)."
     echo "Servers and wrk share these cores (and whatever else runs on the machine): compare the ratios of one run,"
     echo "not absolute numbers across runs. CPU per answer (the server's utime + stime over the wrk run, divided by its"
@@ -189,19 +201,27 @@ mkdir -p "$(dirname "$OUT")"
     echo
     echo "\`wrk -t$THREADS -c$CONNS -d$DURATION -s ../shared/bench/post.lua --latency\` with \`BODY=../shared/bench/scenes/<scene>.json\`"
     echo "(typical: 12 pedestrians, 6 vehicles; crowded: 150, 40; 20 samples, seed 42). pedcast: \`target/release/pedcast serve"
-    echo "--default-model $MODEL\` (pool = cores; batching off unless named). Reference: \`uvicorn reference_server:app --workers 2\`"
+    echo "--default-model $MODEL\` (pool = cores; default flags: batching on, up to 8 scenes, for the models whose batched answers are exact). Reference: \`uvicorn reference_server:app --workers 2\`"
     echo "(one onnxruntime session per worker, intra-op threads 1). Raw ONNX Runtime: the criterion bench below, one thread."
     echo
-    echo "| scene | server | 200s per second | p50 ms | p99 ms | non-2xx | socket errors | CPU µs per answer | CPU per answer / raw run at B=1 | throughput vs reference |"
-    echo "|---|---|---|---|---|---|---|---|---|---|"
+    echo "| scene | server | 200s per second | p50 ms | p99 ms | non-2xx | socket errors | CPU µs per answer | CPU per answer / raw run at B=1 | throughput vs reference | throughput vs $BASELINE_REV |"
+    echo "|---|---|---|---|---|---|---|---|---|---|---|"
     for scene in typical crowded; do
         read -r prps _ <<<"${R[$scene,python]}"
-        for s in python "${SERVERS[@]}"; do
+        brps=""
+        if [[ -n "$BASELINE_BIN" ]]; then read -r brps _ <<<"${R[$scene,baseline]}"; fi
+        servers=(python "${SERVERS[@]}")
+        if [[ $scene == crowded ]]; then servers+=("${CROWD_SERVERS[@]}"); fi
+        for s in "${servers[@]}"; do
             read -r rps p50 p99 bad err cpu <<<"${R[$scene,$s]}"
-            echo "| $scene | $(label "$s") | $rps | $p50 | $p99 | $bad | $err | $cpu | $(ratio "$cpu" "${RAW[$scene]}") | $(ratio "$rps" "$prps") |"
+            raw="$(ratio "$cpu" "${RAW[$scene]}")"
+            if [[ $s == pedcast-default || $s == pedcast-crowd ]]; then raw="(another model)"; fi
+            vs_base=""
+            if [[ -n "$brps" && $s != python ]]; then vs_base="$(ratio "$rps" "$brps")"; fi
+            echo "| $scene | $(label "$s") | $rps | $p50 | $p99 | $bad | $err | $cpu | $raw | $(ratio "$rps" "$prps") | $vs_base |"
         done
         read -r best b <<<"${RAWBEST[$scene]}"
-        echo "| $scene | raw ONNX Runtime, one thread | | | | | | B=1: ${RAW[$scene]}; best B=$b: $best per scene | 1x | |"
+        echo "| $scene | raw ONNX Runtime, one thread | | | | | | B=1: ${RAW[$scene]}; best B=$b: $best per scene | 1x | | |"
     done
     echo
     echo "Latencies are of all answers, 503s included (pedcast answers 503 overloaded when a request would wait more than"

@@ -155,7 +155,7 @@ mod tests {
             f(&mut o);
             check(&o, &limits).err().map(|e| e.code())
         };
-        assert_eq!(code(|o| o.pedestrians = 513), Some("too_many_pedestrians"));
+        assert_eq!(code(|o| o.pedestrians = Limits::DEFAULT.max_pedestrians + 1), Some("too_many_pedestrians"));
         assert_eq!(code(|o| o.vehicles = 513), Some("too_many_vehicles"));
         let few_agents = Limits { max_agents_per_frame: 900, ..Limits::default() };
         let o = SynthOptions { pedestrians: 500, vehicles: 500, ..opts(2.5) };

@@ -63,7 +63,9 @@ fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
             }
         });
         let mut answers = Vec::new();
-        for (model, scene) in [("si-pvi-conv-vel", &wide), ("social-iwstcnn", &wide), ("social-lstm", &deep), ("si-pvi-conv", &deep), ("si-pvi-conv-vel-latent-k8", &crowd)] {
+        for (model, scene) in
+            [("si-pvi-conv-vel", &wide), ("social-iwstcnn", &wide), ("social-lstm", &deep), ("si-pvi-conv", &deep), ("si-pvi-conv-vel-latent-k8", &crowd)]
+        {
             let mut scene = scene.clone();
             scene["model"] = json!(model);
             let pair: Vec<(u16, Value)> = std::thread::scope(|t| {

@@ -316,7 +316,6 @@ pub(super) fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>, paral
 
 #[cfg(test)]
 mod tests {
-    use std::time::Duration;
 
     use super::*;
     use crate::engine::{EngineError, ModelInfo};
@@ -426,7 +425,7 @@ mod tests {
         w.list(key(&a, 20), 0, "nobody to predict");
         w.list(key(&a, 20), 30, "a20-30");
         w.list(key(&a, 20), 1, "a20-1 beyond max_scenes");
-        let config = BatchConfig { max_scenes: 4, max_pedestrians: 256, max_wait: Duration::ZERO };
+        let config = BatchConfig { max_scenes: 4, ..BatchConfig::OFF };
         let mut asked = Vec::new();
         let taken = w.take_batch(&key(&a, 20), 12, &config, |item, scenes, widest| {
             asked.push((item.to_string(), scenes, widest));

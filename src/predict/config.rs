@@ -92,3 +92,29 @@ impl BatchConfig {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::ModelInfo;
+
+    fn info(batch_exact: bool) -> ModelInfo {
+        let mut m: ModelInfo = serde_json::from_value(serde_json::json!({
+            "name": "m", "version": "v", "description": "", "uses_vehicles": true, "uses_social": true, "stochastic": true,
+            "obs_len": 8, "pred_len": 12, "dt": 0.4, "trained_on": "none", "noise_dim": 24, "mode_temperature": 1.0,
+            "mode_distance_weight": 0.0, "scene_noise_dim": 0, "joint": false, "neighbours": 0, "vehicle_neighbours": 0
+        }))
+        .unwrap();
+        m.batch_exact = batch_exact;
+        m
+    }
+
+    #[test]
+    fn by_default_only_exact_models_are_batched_and_an_explicit_size_is_for_every_model() {
+        assert_eq!(BatchConfig::DEFAULT.max_scenes_for(&info(true)), 8);
+        assert_eq!(BatchConfig::DEFAULT.max_scenes_for(&info(false)), 1);
+        let explicit = BatchConfig { max_scenes: 4, exact_only: false, ..BatchConfig::DEFAULT };
+        assert_eq!((explicit.max_scenes_for(&info(true)), explicit.max_scenes_for(&info(false))), (4, 4));
+        assert_eq!(BatchConfig::OFF.max_scenes_for(&info(true)), 1);
+    }
+}

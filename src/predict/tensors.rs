@@ -303,7 +303,7 @@ mod tests {
         let mut t = good(1, 1, 1, 1, 24);
         t[0].data = Data::Floats(vec![0.0; 15]);
         assert_eq!(reason(t), "ped_obs: has 15 values; its shape [1, 1, 8, 2] needs 16");
-        assert!(reason(good(1, 513, 1, 1, 24)).starts_with("ped_obs: N is 513; it must be 1 to 512"));
+        assert!(reason(good(1, 2049, 1, 1, 24)).starts_with("ped_obs: N is 2049; it must be 1 to 2048"));
         assert!(reason(good(1, 1, 1, 101, 24)).starts_with("noise: S is 101"));
         assert!(reason(good(0, 1, 1, 1, 24)).starts_with("ped_obs: B is 0"));
     }

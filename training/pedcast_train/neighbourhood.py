@@ -5,7 +5,8 @@
 
 Two tables, printed as markdown:
 1. How many agents a pedestrian has around it in DUT (at the last observed step, per DUT part): the count of other
-   pedestrians and of observed vehicles within 2, 5, 10 and 20 m, median / 99th percentile / maximum.
+   pedestrians and of observed vehicles within 2, 5, 10 and 20 m, and the vehicles observed in its window, median /
+   99th percentile / maximum.
 2. What limiting a trained full-pair model to its k nearest pedestrians and vehicles (or to those within a radius)
    does to its answers, with the model's own weights (no retraining): best-of-20 ADE on DUT fit (mean 48
    pedestrians a window, where a limit bites) and select, and the mean displacement between the limited and the
@@ -30,14 +31,16 @@ from .evaluate import EVAL_BATCH_PEDS, NUM_SAMPLES
 from .geometry import safe_norm
 from .models import conv
 
-KS = (1, 2, 4, 8, 16, 32)
-RADII_M = (2.0, 5.0, 10.0, 20.0)
+KS = (4, 8, 16)
+RADII_M = (5.0, 10.0)  # the radius limits compared
+COUNT_RADII_M = (2.0, 5.0, 10.0, 20.0)  # the radii agents are counted within
 PARTS = ("fit", "select")
 
 
 def crowding(windows: list[data.Window]) -> dict[str, list[float]]:
     """Per real pedestrian, other pedestrians and observed vehicles within each radius at the last observed step."""
-    out: dict[str, list[float]] = {f"{kind} {r:g} m": [] for kind in ("pedestrians", "vehicles") for r in RADII_M}
+    out: dict[str, list[float]] = {f"{kind} {r:g} m": [] for kind in ("pedestrians", "vehicles") for r in COUNT_RADII_M}
+    out["vehicles observed in the window"] = []
     for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
         b = data.collate(group)
         last = b.ped_obs[:, :, -1]
@@ -47,7 +50,8 @@ def crowding(windows: list[data.Window]) -> dict[str, list[float]]:
         d_veh = safe_norm(last[:, :, None] - b.veh_obs[:, None, :, -1], eps=0.0)  # [B,N,M]
         seen = b.veh_mask[:, None, :, -1]
         real = b.ped_mask > 0.5
-        for r in RADII_M:
+        out["vehicles observed in the window"] += b.veh_mask.amax(-1).sum(-1)[:, None].expand(real.shape)[real].tolist()
+        for r in COUNT_RADII_M:
             out[f"pedestrians {r:g} m"] += ((d_ped <= r) * others).sum(-1)[real].tolist()
             out[f"vehicles {r:g} m"] += ((d_veh <= r) * seen).sum(-1)[real].tolist()
     return out
