@@ -154,16 +154,19 @@ mod in_process {
         assert_error(status, &body, 422, "too_many_pairs");
         let message = body["error"]["message"].as_str().unwrap();
         assert!(message.contains("for model si-pvi-conv the scene has 524288 pairs (512 pedestrians × 1024 agents each looks at)"), "{message}");
-        // a model without interactions takes the same scene
-        let mut plain = synth(512, 512, 5, 2.5);
-        plain["model"] = json!("linear");
-        assert_eq!(post_json(&server.url("/v1/predict"), &plain).0, 200);
+        // the message names the neighbourhood models, which take the same scene, as a model without interactions does
+        assert!(message.ends_with("or use a neighbourhood model, which pairs each pedestrian with its nearest agents only (si-pvi-conv-vel-latent-k8, si-pvi-lstm-vel-k8)"), "{message}");
+        for model in ["linear", "si-pvi-conv-vel-latent-k8"] {
+            let mut plain = synth(512, 512, 5, 2.5);
+            plain["model"] = json!(model);
+            assert_eq!(post_json(&server.url("/v1/predict"), &plain).0, 200, "{model}");
+        }
         let mut scene = synth(200, 40, 5, 2.5);
         scene["num_samples"] = json!(100);
         let (status, body) = post_json(&server.url("/v1/predict"), &scene);
         assert_error(status, &body, 422, "scene_too_costly");
         let message = body["error"]["message"].as_str().unwrap();
-        assert!(message.contains("4800000 pair-samples (100 samples × 48000 pairs)"), "{message}");
+        assert!(message.contains("4800000 pair-samples (100 samples × 48000 pairs)") && message.contains("si-pvi-conv-vel-latent-k8"), "{message}");
     }
 
     #[test]
