@@ -83,7 +83,7 @@ lint: venv
 	$(CARGO) fmt --check
 	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py
+	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench_crowds.py
 
 # The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), each for FUZZ_SECONDS from the committed corpus
 # fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a failing input to

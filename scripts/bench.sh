@@ -185,7 +185,7 @@ for scene in typical crowded; do
 done
 
 ratio() { python3 -c "print('%.2fx' % ($1 / $2) if '$1' != 'n/a' and $2 > 0 else 'n/a')"; }
-label() { case $1 in python) echo "python reference";; pedcast) echo "pedcast, default flags";; pedcast-off) echo "pedcast, --batch-max-scenes 1 (batching off)";; pedcast-default) echo "pedcast, its default model \\`$DEFAULT_MODEL\\`";; pedcast-crowd) echo "pedcast, \\`$CROWD_MODEL\\`";; baseline) echo "pedcast at $BASELINE_REV";; esac; }
+label() { case $1 in python) echo "python reference";; pedcast) echo "pedcast, default flags";; pedcast-off) echo "pedcast, --batch-max-scenes 1 (batching off)";; pedcast-default) echo "pedcast, its default model \`$DEFAULT_MODEL\`";; pedcast-crowd) echo "pedcast, \`$CROWD_MODEL\`";; baseline) echo "pedcast at $BASELINE_REV";; esac; }
 
 mkdir -p "$(dirname "$OUT")"
 {

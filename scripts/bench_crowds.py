@@ -71,6 +71,18 @@ def post(url: str, body: bytes) -> tuple[int, bytes]:
         return e.code, e.read()
 
 
+def inference_totals(port: int) -> tuple[float, float]:
+    """(sum, count) of the server's `pedcast_inference_seconds` (the run and the forecast's assembly), all models."""
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=10).read().decode()
+    total = count = 0.0
+    for line in text.splitlines():
+        if line.startswith("pedcast_inference_seconds_sum"):
+            total += float(line.split()[-1])
+        elif line.startswith("pedcast_inference_seconds_count"):
+            count += float(line.split()[-1])
+    return total, count
+
+
 def scene(n: int) -> bytes:
     out = subprocess.run([str(BINARY), "synth", "--pedestrians", str(n), "--vehicles", str(n // 5), "--seed", "1"],
                          check=True, capture_output=True).stdout
@@ -102,6 +114,7 @@ def measure(model: str, n: int, body: bytes, work: Path) -> dict:
             return {"refused": json.loads(answer)["error"]["code"]}
         post(url, body)
         walls: list[float] = []
+        sum0, count0 = inference_totals(port)
         cpu0 = cpu_seconds(server.pid)
         started = time.perf_counter()
         while len(walls) < MIN_REQUESTS or time.perf_counter() - started < ROUND_S:
@@ -110,14 +123,16 @@ def measure(model: str, n: int, body: bytes, work: Path) -> dict:
             walls.append(time.perf_counter() - t)
             assert status == 200, status
         cpu = (cpu_seconds(server.pid) - cpu0) / len(walls)
+        sum1, count1 = inference_totals(port)
         return {"cpu_ms": cpu * 1000, "latency_ms": statistics.median(walls) * 1000, "peak_mb": peak_rss_mb(server.pid),
-                "requests": len(walls)}
+                "inference_ms": (sum1 - sum0) / max(1.0, count1 - count0) * 1000, "requests": len(walls)}
     finally:
         server.terminate()
         server.wait()
 
 
 def exponent(points: list[tuple[int, float]]) -> float | None:
+    """The least-squares slope of log cost against log N over the sizes from FIT_FROM on."""
     pts = [(math.log(n), math.log(c)) for n, c in points if n >= FIT_FROM]
     if len(pts) < 2:
         return None
@@ -131,11 +146,11 @@ def svg(results: dict[str, dict[int, dict]], fits: dict[str, float | None]) -> s
     xs = [math.log10(n) for n in SIZES]
     cpus = [r["cpu_ms"] for per in results.values() for r in per.values() if "cpu_ms" in r]
     lo, hi = math.floor(math.log10(min(cpus))), math.ceil(math.log10(max(cpus)))
-    px = lambda v: left + (v - xs[0]) / (xs[-1] - xs[0]) * (w - left - right)  # noqa: E731
-    py = lambda v: h - bottom - (v - lo) / (hi - lo) * (h - top - bottom)  # noqa: E731
+    px = lambda v: left + (v - xs[0]) / (xs[-1] - xs[0]) * (w - left - right)
+    py = lambda v: h - bottom - (v - lo) / (hi - lo) * (h - top - bottom)
     colours = ("#555555", "#d62728", "#1f77b4", "#ff7f0e", "#2ca02c")
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" '
-           f'font-size="12">', f'<rect width="{w}" height="{h}" fill="white"/>']
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
+           f'<rect width="{w}" height="{h}" fill="white"/>']
     for d in range(lo, hi + 1):
         y = py(d)
         out.append(f'<line x1="{left}" y1="{y:.1f}" x2="{w - right}" y2="{y:.1f}" stroke="#ddd"/>')
@@ -167,7 +182,8 @@ def main() -> int:
         print("build first: cargo build --release", file=sys.stderr)
         return 1
     load = Path("/proc/loadavg").read_text().split()[:3]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                            check=True).stdout
     bodies = {n: scene(n) for n in SIZES}
     results: dict[str, dict[int, dict]] = {}
     with tempfile.TemporaryDirectory() as work:
@@ -178,23 +194,28 @@ def main() -> int:
                 print(model, n, results[model][n], flush=True)
     fits = {model: exponent([(n, r["cpu_ms"]) for n, r in per.items() if "cpu_ms" in r])
             for model, per in results.items()}
-    lines = ["# How cost grows with the scene", "",
-             f"`python3 scripts/bench_crowds.py` at {commit.strip()} (this machine: {os.cpu_count()} cores; load "
+    run_fits = {model: exponent([(n, r["inference_ms"]) for n, r in per.items() if "cpu_ms" in r])
+                for model, per in results.items()}
+    about = (f"`python3 scripts/bench_crowds.py` at {commit.strip()} (this machine: {os.cpu_count()} cores; load "
              f"average before the run {' '.join(load)}). One server per model, default flags, one request at a "
              f"time; scenes of `pedcast synth --pedestrians N --vehicles N/5`, 20 samples. CPU: server CPU per "
-             f"answer (ms); latency: median per request as the client saw it (ms, JSON of every sample); peak: "
-             f"the server's peak RSS (MB). Exponent: slope of log CPU against log N from N = {FIT_FROM} on.", "",
-             "![cost against N](crowds.svg)", "",
-             "| model | interactions | " + " | ".join(f"N = {n}" for n in SIZES) + " | exponent |",
+             f"answer (ms); run: the server's own `pedcast_inference_seconds` per answer (ms: the ONNX Runtime run, on "
+             f"both cores for a large scene, and the forecast's assembly); latency: median per request as the client "
+             f"saw it (ms, JSON of every sample); peak: the server's peak RSS (MB). Exponents: slopes of log CPU and "
+             f"of log run against log N from N = {FIT_FROM} on.")
+    lines = ["# How cost grows with the scene", "", about, "", "![cost against N](crowds.svg)", "",
+             "| model | interactions | " + " | ".join(f"N = {n}" for n in SIZES) + " | exponent CPU / run |",
              "|---|---|" + "---|" * len(SIZES) + "---|"]
     for model, what in MODELS:
         cells = []
         for n in SIZES:
             r = results[model][n]
             cells.append(f"refused: `{r['refused']}`" if "refused" in r else
-                         f"{r['cpu_ms']:.1f} CPU, {r['latency_ms']:.1f} latency, {r['peak_mb']:.0f} MB")
-        fit = fits[model]
-        lines.append(f"| `{model}` | {what} | " + " | ".join(cells) + f" | {'—' if fit is None else f'{fit:.2f}'} |")
+                         f"{r['cpu_ms']:.1f} CPU, {r['inference_ms']:.1f} run, {r['latency_ms']:.1f} latency, "
+                         f"{r['peak_mb']:.0f} MB")
+        fit, run_fit = fits[model], run_fits[model]
+        slopes = "—" if fit is None or run_fit is None else f"{fit:.2f} / {run_fit:.2f}"
+        lines.append(f"| `{model}` | {what} | " + " | ".join(cells) + f" | {slopes} |")
     (ROOT / "bench/crowds.md").write_text("\n".join(lines) + "\n")
     (ROOT / "bench/crowds.svg").write_text(svg(results, fits))
     print("wrote bench/crowds.md and bench/crowds.svg")

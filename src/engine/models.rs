@@ -98,8 +98,9 @@ pub struct Reloaded {
 }
 
 /// The models folder again, next to the registry in service: files whose contents did not change keep their
-/// loaded model (and its sessions, and its `batch_exact`: the batching table is read for the others), new and changed ones are loaded and checked against the contract. Any file
-/// that fails fails the whole reload (unless `skip_invalid_models`), so that the caller keeps the old set.
+/// loaded model (its sessions, and its `batch_exact`: the batching table is read for the others), new and changed
+/// ones are loaded and checked against the contract. Any file that fails fails the whole reload (unless
+/// `skip_invalid_models`), so that the caller keeps the old set.
 pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloaded> {
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
     let table = BatchingTable::read(&opts.models_dir)?;

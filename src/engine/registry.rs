@@ -134,13 +134,13 @@ impl Registry {
         self.models.values()
     }
 
-    /// By name.
     /// The loaded models that pair each pedestrian with its nearest agents only (`ModelInfo::is_neighbourhood`),
     /// which the errors of a crowd too costly for a full-pair model name.
     pub fn neighbourhood_models(&self) -> Vec<String> {
         self.models().filter(|m| m.info().is_neighbourhood()).map(|m| m.info().name.clone()).collect()
     }
 
+    /// By name.
     pub fn names(&self) -> Vec<&str> {
         self.models.keys().map(String::as_str).collect()
     }

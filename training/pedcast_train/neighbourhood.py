@@ -12,19 +12,30 @@ Two tables, printed as markdown:
    pedestrians a window, where a limit bites) and select, and the mean displacement between the limited and the
    full model's samples for the same noise. A k at which the answers barely move needs no retraining to be
    faithful; training at that k (models/__init__.py NEIGHBOURHOOD_VARIANTS) then removes what is left.
+
+    python -m pedcast_train.neighbourhood --profile ../models/si-pvi-conv-vel-latent-k8.onnx
+
+prints instead what the selection costs a neighbourhood file in crowds: for scenes of 500, 1,000 and 2,000
+pedestrians (vehicles N/5, spread at a constant density), the median raw onnxruntime run on one thread as the
+service builds its sessions (rawcost.session), and the part of it spent in nodes whose output has N × N entries or
+more (the distances and the TopK that choose the neighbours), from onnxruntime's own profile.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 import torch
 
-from . import data, interactions
+from . import data, interactions, rawcost
 from .checkpoint import load_checkpoint
 from .contract import ContractModel, draw_noise
 from .evaluate import EVAL_BATCH_PEDS, NUM_SAMPLES
@@ -103,11 +114,55 @@ def compare(full: ContractModel, model: ContractModel, windows: list[data.Window
     return ade_sum / real, moved / real
 
 
+PROFILE_SIZES = (500, 1000, 2000)
+
+
+def crowd_feeds(n: int, k: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Contract feeds of a crowd of n pedestrians and n/5 vehicles at the density of 2,000 in a 120 m square."""
+    rng = np.random.default_rng(seed)
+    m, side = n // 5, 60 * (n / 2000) ** 0.5
+    steps = np.arange(8, dtype=np.float32)[:, None]
+    ped = rng.uniform(-side, side, (1, n, 1, 2)) + rng.normal(size=(1, n, 1, 2)) * 0.5 * steps
+    veh = rng.uniform(-side, side, (1, m, 1, 2)) + rng.normal(size=(1, m, 1, 2)) * 3 * steps
+    return {"ped_obs": ped.astype(np.float32), "ped_mask": np.ones((1, n), np.float32),
+            "veh_obs": veh.astype(np.float32), "veh_mask": np.ones((1, m, 8), np.float32),
+            "noise": rng.normal(size=(1, 20, n, k)).astype(np.float32)}
+
+
+def profile(path: Path, repeats: int = 5) -> None:
+    print(f"`{path.stem}`, onnxruntime {ort.__version__}, one thread, median of {repeats} runs after one:\n")
+    print("| pedestrians | vehicles | run ms | in N × N nodes ms | share |\n|---|---|---|---|---|")
+    for n in PROFILE_SIZES:
+        with tempfile.TemporaryDirectory() as tmp:
+            sess = rawcost.session(path, profile_prefix=str(Path(tmp) / "profile"))
+            feeds = crowd_feeds(n, rawcost.noise_dim(sess))
+            sess.run(None, feeds)
+            times = []
+            for _ in range(repeats):
+                started = time.perf_counter()
+                sess.run(None, feeds)
+                times.append(time.perf_counter() - started)
+            events = json.loads(Path(sess.end_profiling()).read_text())
+        square = 0.0
+        for e in events:
+            if e.get("cat") != "Node" or not e["name"].endswith("_kernel_time"):
+                continue
+            shapes = [next(iter(d.values())) for d in e["args"].get("output_type_shape", [])]
+            if any(n in shape and max(shape[shape.index(n) + 1:], default=0) >= n for shape in shapes):
+                square += e["dur"] / 1000 / (repeats + 1)
+        run = float(np.median(times)) * 1000
+        print(f"| {n} | {n // 5} | {run:.1f} | {square:.1f} | {square / run:.0%} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", type=Path, nargs="*")
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
+    p.add_argument("--profile", type=Path, help="a neighbourhood model file: what its selection costs in crowds")
     args = p.parse_args(argv)
+    if args.profile:
+        profile(args.profile)
+        return 0
     torch.set_num_threads(1)
     parts = {part: data.load("dut", part, args.root) for part in PARTS + ("val",)}
     print("| DUT part | around each pedestrian at t0 | median | p99 | max |\n|---|---|---|---|---|")
