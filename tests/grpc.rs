@@ -483,7 +483,12 @@ mod in_process {
                 assert_eq!(info.stochastic, rest["stochastic"].as_bool().unwrap());
                 assert_eq!(info.use_for, rest["use_for"].as_str().unwrap());
                 assert_eq!((info.obs_len, info.pred_len, info.dt), (8, 12, 0.4));
+                let neighbours = (rest["neighbours"].as_u64().unwrap() as u32, rest["vehicle_neighbours"].as_u64().unwrap() as u32);
+                assert_eq!((info.neighbours, info.vehicle_neighbours), neighbours);
+                assert_eq!(info.batch_exact, rest["batch_exact"].as_bool().unwrap());
             }
+            let k8 = list.models.iter().find(|m| m.name == "si-pvi-conv-vel-latent-k8").expect("the neighbourhood model");
+            assert_eq!((k8.neighbours, k8.vehicle_neighbours, k8.batch_exact), (8, 8, true));
             for info in &list.models {
                 let mut req = request(&scene, &format!("happy-{}", info.name));
                 req.model = info.name.clone();
