@@ -155,7 +155,12 @@ mod in_process {
         let message = body["error"]["message"].as_str().unwrap();
         assert!(message.contains("for model si-pvi-conv the scene has 524288 pairs (512 pedestrians × 1024 agents each looks at)"), "{message}");
         // the message names the neighbourhood models, which take the same scene, as a model without interactions does
-        assert!(message.ends_with("or use a neighbourhood model, which pairs each pedestrian with its nearest agents only (si-pvi-conv-vel-latent-k8, si-pvi-lstm-vel-k8)"), "{message}");
+        assert!(
+            message.ends_with(
+                "or use a neighbourhood model, which pairs each pedestrian with its nearest agents only (si-pvi-conv-vel-latent-k8, si-pvi-lstm-vel-k8)"
+            ),
+            "{message}"
+        );
         for model in ["linear", "si-pvi-conv-vel-latent-k8"] {
             let mut plain = synth(512, 512, 5, 2.5);
             plain["model"] = json!(model);

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use anyhow::{bail, Context};
 
 use super::batching::BatchingTable;
-use super::onnx::{version_of, Loader};
+use super::onnx::{version_of, Loader, OrtModel};
 use super::registry::Registry;
 use super::Engine;
 
@@ -55,6 +55,12 @@ pub fn load_one(opts: &RuntimeOptions, name: Option<&str>) -> anyhow::Result<Reg
     }
 }
 
+/// The model with `batch_exact` as the folder's batching table says (false without one).
+fn batching(model: OrtModel, table: Option<&BatchingTable>) -> OrtModel {
+    let exact = table.is_some_and(|t| t.exact(model.info()));
+    model.with_batch_exact(exact)
+}
+
 /// Every `*.onnx` directly in `dir`, by name.
 fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -71,7 +77,7 @@ fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Regi
     let table = BatchingTable::read(&opts.models_dir)?;
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
     for path in files {
-        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| m.with_batching(table.as_ref())) {
+        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| batching(m, table.as_ref())) {
             Ok(model) => {
                 tracing::info!(model = %model.info().name, version = %model.info().version, sessions = opts.pool_size, batch_exact = model.info().batch_exact, "loaded model");
                 models.push(Arc::new(model));
@@ -113,7 +119,7 @@ pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloa
             kept += 1;
             continue;
         }
-        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| m.with_batching(table.as_ref())) {
+        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| batching(m, table.as_ref())) {
             Ok(model) => {
                 loaded.push(format!("{}@{}", model.info().name, model.info().version));
                 models.push(Arc::new(model));

@@ -111,9 +111,9 @@ impl Engine for OrtModel {
 const PARALLEL_MUST_SAVE: f64 = 0.1;
 
 impl OrtModel {
-    /// The model with `batch_exact` as the models folder's batching table says (false without one).
-    pub fn with_batching(mut self, table: Option<&super::batching::BatchingTable>) -> OrtModel {
-        self.info.batch_exact = table.is_some_and(|t| t.exact(&self.info));
+    /// The model with `batch_exact` set, as the models folder's batching table says (`batching`).
+    pub fn with_batch_exact(mut self, exact: bool) -> OrtModel {
+        self.info.batch_exact = exact;
         self
     }
 
