@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 
 use crate::config::{BatchingArgs, Cli, Command, EvalArgs, LogFormat, PredictArgs, ProbeArgs, RuntimeArgs, ServeArgs, SynthArgs};
-use crate::engine::batching::{BatchingEntry, BatchingTable};
+use crate::engine::batching::{self, BatchingEntry, BatchingTable};
 use crate::engine::models;
 use crate::engine::onnx::ORT_VERSION;
 use crate::error::ErrorEnvelope;
@@ -40,7 +40,8 @@ fn batching_cmd(mut args: BatchingArgs) -> anyhow::Result<u8> {
     let registry = models::load(&args.runtime.runtime_options())?;
     let infos: Vec<_> = registry.models().map(|m| m.info().clone()).collect();
     let predictor = Predictor::new(registry, PredictorConfig::default());
-    let mut table = BatchingTable { onnxruntime: ORT_VERSION.to_string(), grid: exactness::GRID.to_string(), models: Default::default() };
+    let mut table =
+        BatchingTable { onnxruntime: ORT_VERSION.to_string(), cpu: batching::cpu_features(), grid: exactness::GRID.to_string(), models: Default::default() };
     for info in infos {
         let measured = predictor.batching_exactness(&info.name).map_err(|e| anyhow::anyhow!("{}: {e}", info.name))?;
         tracing::info!(model = %info.name, exact = measured.exact, largest_difference_m = measured.largest_difference_m, "measured");

@@ -9,7 +9,7 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use pedcast::engine::batching::BatchingTable;
+use pedcast::engine::batching::{cpu_features, BatchingTable};
 use pedcast::engine::onnx::ORT_VERSION;
 use pedcast::engine::ModelInput;
 use pedcast::predict::exactness;
@@ -67,8 +67,11 @@ fn every_model_answers_a_padded_batch_as_it_answers_each_scene_alone() {
 /// measures on it (`pedcast batching --write models/batching.json` rewrites it), and the registry reads it.
 #[test]
 fn the_batching_table_is_what_the_grid_measures_on_the_shipped_files() {
-    let table = BatchingTable::read(&root().join("models")).unwrap().expect("models/batching.json");
+    let table = BatchingTable::read(&root().join("models")).expect("models/batching.json");
     assert_eq!(table.onnxruntime, ORT_VERSION, "measured with another ONNX Runtime: rerun pedcast batching --write models/batching.json");
+    // On a CPU of other instruction sets the server batches nothing by default (the table is not for it): this
+    // test says so rather than measuring what the server does not use.
+    assert_eq!(table.cpu, cpu_features(), "measured on a CPU of other instruction sets: rerun pedcast batching --write models/batching.json");
     assert_eq!(table.grid, exactness::GRID);
     let registry = load_shipped(1);
     let infos: Vec<_> = registry.models().map(|m| m.info().clone()).collect();

@@ -74,7 +74,7 @@ fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 
 fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Registry> {
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
-    let table = BatchingTable::read(&opts.models_dir)?;
+    let table = BatchingTable::read(&opts.models_dir);
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
     for path in files {
         match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| batching(m, table.as_ref())) {
@@ -109,7 +109,7 @@ pub struct Reloaded {
 /// `skip_invalid_models`), so that the caller keeps the old set.
 pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloaded> {
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
-    let table = BatchingTable::read(&opts.models_dir)?;
+    let table = BatchingTable::read(&opts.models_dir);
     let (mut models, mut loaded, mut kept): (Vec<Arc<dyn Engine>>, Vec<String>, usize) = (Vec::new(), Vec::new(), 0);
     for path in model_files(&opts.models_dir)? {
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
