@@ -11,9 +11,12 @@ Per pedestrian i and observed step t the front end builds
   v_t^i  = sum_j a_t^ij m_t^j                         the PVI stream (when `pvi`):
              m_t^j  = phi(dV_t^j; W_m)                 vehicle movement state
              a_t^ij = sigmoid(MLP(phi(V^j - X^i; W_d); W_a)) * observed_t^j
-and [f, v] goes through the backbone, whose temporal block adds a residual from the pedestrian's own displacement
-(as Social-STGCNN's ST-GCN block does from its input). Every convolution spans time and features only (kernel 1 across
-pedestrians), so forecasts do not depend on the order in which pedestrians are listed.
+With `neighbours` = k and `vehicle_neighbours` = k_v (contract v1.2, issue 31) the learned weights run over the
+pedestrian itself and its k nearest pedestrians only, and the PVI sum over its k_v nearest vehicles
+(interactions.nearest): N·k pairs instead of N². [f, v] goes through the backbone, whose temporal block adds a
+residual from the pedestrian's own displacement (as Social-STGCNN's ST-GCN block does from its input). Every
+convolution spans time and features only (kernel 1 across pedestrians), so forecasts do not depend on the order in
+which pedestrians are listed.
 
 How the S samples are drawn from the backbone's output (`sampler`; K, the noise dimension, is per model):
   "step"   the published way: a bivariate Gaussian N(mu_t, Sigma_t) per future displacement, each step drawn from its
