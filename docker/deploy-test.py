@@ -44,7 +44,9 @@ import urllib.request
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IMAGE = os.environ.get("IMAGE", "pedcast:latest")
 PROJECT = "pedcast-deploytest"
-LOAD_S = float(os.environ.get("LOAD_S", "100"))
+# The load must outlast the SIGKILL's rejoin and the 5 rolls: with the 20 shipped models a replica is ready about
+# 12 s after its start (the CI run of 1ed68e1 spent 112 s from the load's start to the last roll's rejoin).
+LOAD_S = float(os.environ.get("LOAD_S", "140"))
 ROLLS = int(os.environ.get("ROLLS", "5"))
 MAX_IMAGE_MB = 200
 SEED = 7
