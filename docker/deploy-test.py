@@ -44,8 +44,8 @@ import urllib.request
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IMAGE = os.environ.get("IMAGE", "pedcast:latest")
 PROJECT = "pedcast-deploytest"
-# The load must outlast the SIGKILL's rejoin and the 5 rolls: with the 20 shipped models a replica is ready about
-# 12 s after its start (the CI run of 1ed68e1 spent 112 s from the load's start to the last roll's rejoin).
+# The load must outlast the SIGKILL's rejoin and the 5 rolls: with the 20 shipped models a replica was ready 11.68 s
+# after `podman run`, and the rolls outlasted a load of 100 s in the fresh-clone CI run of 1ed68e1.
 LOAD_S = float(os.environ.get("LOAD_S", "140"))
 ROLLS = int(os.environ.get("ROLLS", "5"))
 MAX_IMAGE_MB = 200
