@@ -33,8 +33,10 @@ def last_epochs(folder: Path, model: str, data_name: str) -> dict[int, dict]:
     return out
 
 
-def table(folder: Path, model: str, added: str = "dut+eth-ucy") -> tuple[list[str], bool | None]:
-    """The Markdown lines, and whether the rule adopts `added` (None until every fold has both runs)."""
+def table(folder: Path, model: str, added: str = "dut+eth-ucy", root: Path = data.DATA_ROOT
+          ) -> tuple[list[str], bool | None]:
+    """The Markdown lines, and whether the rule adopts `added` (None until every fold has both runs); the held
+    clips of each fold are listed from the DUT files under `root`."""
     alone, more = last_epochs(folder, model, "dut"), last_epochs(folder, model, added)
     rows = [f"`{model}`, seed 0, 20 epochs, the last epoch's best-of-20 on the held fold (m):", "",
             f"| fold | held clips | DUT alone ADE / FDE | with {added} ADE / FDE | ADE difference "
@@ -42,7 +44,7 @@ def table(folder: Path, model: str, added: str = "dut+eth-ucy") -> tuple[list[st
             "|---|---|---|---|---|---|"]
     diffs = []
     for k in range(data.DUT_FOLDS):
-        clips = ", ".join(f.stem for f in data.dut_clips(f"fold{k}"))
+        clips = ", ".join(f.stem for f in data.dut_clips(f"fold{k}", root))
         if k not in alone or k not in more:
             rows.append(f"| {k} | {clips} | {cell(alone.get(k))} | {cell(more.get(k))} | not run yet | |")
             continue

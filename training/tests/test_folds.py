@@ -4,12 +4,18 @@ import json
 from pedcast_train import data, folds
 
 
-def test_folds_split_the_training_clips_by_kind_and_never_touch_val(tmp_path):
+def dut_files(tmp_path):
+    """A data root with empty DUT clip files of the real names: the tests run without ../shared/data."""
     root = tmp_path / "data"
-    (root / "dut").mkdir(parents=True)
+    (root / "dut").mkdir(parents=True, exist_ok=True)
     names = [f"intersection_{i:02d}" for i in range(1, 12)] + [f"roundabout_{i:02d}" for i in range(1, 6)]
     for name in names:
         (root / "dut" / f"{name}.txt").write_text("")
+    return root
+
+
+def test_folds_split_the_training_clips_by_kind_and_never_touch_val(tmp_path):
+    root = dut_files(tmp_path)
     held = [set(f.stem for f in data.dut_clips(f"fold{k}", root)) for k in range(data.DUT_FOLDS)]
     train = {f.stem for f in data.dut_clips("train", root)}
     assert set().union(*held) == train and sum(map(len, held)) == len(train)  # a partition of the training clips
@@ -29,12 +35,13 @@ def test_the_rule_adopts_added_data_only_on_most_folds_and_the_mean(tmp_path):
         record("m", k, alone)
         if k < 3:
             record("m+dut+eth-ucy", k, more)
-    assert folds.table(tmp_path, "m")[1] is None  # fold 3 has no run with the added data yet: 3 may still win
+    # fold 3 has no run with the added data yet: 3 may still win
+    assert folds.table(tmp_path, "m", root=dut_files(tmp_path))[1] is None
     record("m+dut+eth-ucy", 3, 0.29)
-    lines, adopt = folds.table(tmp_path, "m")
+    lines, adopt = folds.table(tmp_path, "m", root=dut_files(tmp_path))
     assert adopt is True and "lower with it on 3 of 4 folds" in lines[-1]
     record("m+dut+eth-ucy", 0, 0.40)  # now lower on 2 folds only
-    assert folds.table(tmp_path, "m")[1] is False
+    assert folds.table(tmp_path, "m", root=dut_files(tmp_path))[1] is False
 
 
 def test_the_rule_keeps_dut_alone_once_the_added_data_cannot_win_enough_folds(tmp_path):
@@ -46,8 +53,9 @@ def test_the_rule_keeps_dut_alone_once_the_added_data_cannot_win_enough_folds(tm
     for k, (alone, more) in enumerate([(0.30, 0.31), (0.30, 0.29)]):
         record("m", k, alone)
         record("m+dut+eth-ucy", k, more)
-    assert folds.table(tmp_path, "m")[1] is None  # lost 1 of 2: folds 2 and 3 could still make 3 wins
+    # lost 1 of 2: folds 2 and 3 could still make 3 wins
+    assert folds.table(tmp_path, "m", root=dut_files(tmp_path))[1] is None
     record("m", 2, 0.30)
     record("m+dut+eth-ucy", 2, 0.30)  # level is not lower
-    lines, adopt = folds.table(tmp_path, "m")
+    lines, adopt = folds.table(tmp_path, "m", root=dut_files(tmp_path))
     assert adopt is False and "keep DUT alone" in lines[-1]
