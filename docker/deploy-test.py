@@ -44,10 +44,12 @@ import urllib.request
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IMAGE = os.environ.get("IMAGE", "pedcast:latest")
 PROJECT = "pedcast-deploytest"
-# The load must outlast the SIGKILL's rejoin and the 5 rolls: with the 20 shipped models a replica was ready 11.68 s
-# after `podman run`, and the rolls outlasted a load of 100 s in the fresh-clone CI run of 1ed68e1.
-LOAD_S = float(os.environ.get("LOAD_S", "140"))
 ROLLS = int(os.environ.get("ROLLS", "5"))
+# The load must outlast the SIGKILL's rejoin and the rolls, and how long those take follows the machine: a fixed
+# 140 s was outlasted by the rolls in the CI run of bcae864, on a machine slower than this one, where they took
+# about 95 s. So unless LOAD_S is given, it is set from how long the lone container took to be ready (load_seconds).
+LOAD_S = float(os.environ.get("LOAD_S", "140"))
+LOAD_S_GIVEN = "LOAD_S" in os.environ
 MAX_IMAGE_MB = 200
 SEED = 7
 with open(os.path.join(ROOT, "scripts/ort-version")) as _f:
@@ -169,6 +171,7 @@ def wrk(url, seconds, connections, body_file):
 
 
 def single_container(scene, body_file):
+    global LOAD_S
     pb, rpc = load_fleet_sim().load_stubs(os.path.join(ROOT, "proto"))
     size_mb = int(inspect(IMAGE, "{{.Size}}", "image")) / 1e6
     summary["image_mb"] = round(size_mb, 1)
@@ -198,6 +201,10 @@ def single_container(scene, body_file):
             return
         summary["container_ready_s"] = round(time.monotonic() - started, 2)
         log(f"container ready {summary['container_ready_s']} s after `{ENGINE} run`")
+        if not LOAD_S_GIVEN:
+            LOAD_S = load_seconds(summary["container_ready_s"])
+        summary["load_s"] = LOAD_S
+        log(f"the load through the load balancers will last {LOAD_S:.0f} s (LOAD_S{' as given' if LOAD_S_GIVEN else ', from the ready time'})")
         wait_until("the host binary ready", 90, lambda: ready(host_http))
 
         models = [m["name"] for m in json.loads(http("GET", f"http://127.0.0.1:{c_http}/v1/models")[1])["models"]]
@@ -230,6 +237,13 @@ def single_container(scene, body_file):
         run(ENGINE, "rm", "-f", name, check_rc=False)
         host.terminate()
         host.wait(30)
+
+
+def load_seconds(ready_s):
+    """The load's length for a replica that takes `ready_s` to be ready alone. Under the load a rejoin took 2.7 times
+    that here (14 s against 5.2 s, 20 models) and a drain 3 s; the 8 s of shares, the SIGKILL's rejoin and the rolls
+    get half as much again for a slower or busier machine, and never less than 140 s."""
+    return max(140.0, round(1.5 * (10 + (ROLLS + 1) * (3 + 2.7 * ready_s))))
 
 
 def healthy(name):
@@ -333,7 +347,7 @@ def compose_stack(body_file):
         nginx_until = time.monotonic() + nginx_s
         loads.update(start_nginx_clients(stack, nginx_s, body_file))
         roll(stack, ROLLS)
-        check(time.monotonic() < nginx_until, f"the {ROLLS} rolls ended within the load through nginx (raise LOAD_S={LOAD_S:.0f} if not)")
+        check(time.monotonic() < nginx_until, f"the {ROLLS} rolls ended within the load through nginx (raise LOAD_S above {LOAD_S:.0f} if not)")
 
         results = finish_loads(loads)
         final = stack.servers()
@@ -398,7 +412,7 @@ def start_loads(stack, body_file):
     fleet = subprocess.Popen(
         [sys.executable, os.path.join(ROOT, "examples/fleet_sim.py"), "--target", f"127.0.0.1:{stack.grpc}", "--scenes", "4", "--ticks", f"{LOAD_S / 0.4:.0f}", "--tick-every", "0.4", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    session = fleet_session(stack.grpc, SESSION_TICKS_LB, "session-lb")
+    session = fleet_session(stack.grpc, session_ticks_lb(), "session-lb")
     return {"thread": thread, "loads": loads, "grpc_load": unary, "fleet_sim": fleet, "fleet_session": session, "started_at": time.monotonic()}
 
 
@@ -430,7 +444,11 @@ def start_nginx_clients(stack, seconds, body_file):
 # examples/fleet_session: SESSION_SCENES scenes at 10 Hz in one Session, a forecast per scene every 0.4 s, resumed on
 # another replica whenever its stream breaks (a SIGKILL, a roll's drain).
 SESSION_SCENES = 8
-SESSION_TICKS_LB = int((LOAD_S - 3) * 10)
+
+
+def session_ticks_lb():
+    return int((LOAD_S - 3) * 10)
+
 
 
 def session_ticks_nginx(seconds):
@@ -446,7 +464,7 @@ def fleet_session(port, ticks, name, paced=True):
 
 def undisturbed_sessions(stack, results):
     """Each session load again, unpaced, through HAProxy with every replica up: the same forecasts, the same bytes."""
-    for key, name, ticks in (("fleet_session", "session-lb", SESSION_TICKS_LB), ("fleet_session_nginx", "session-nginx", results["fleet_session_nginx"].get("ticks"))):
+    for key, name, ticks in (("fleet_session", "session-lb", session_ticks_lb()), ("fleet_session_nginx", "session-nginx", results["fleet_session_nginx"].get("ticks"))):
         if not ticks:
             continue
         calm_run = fleet_session(stack.grpc, ticks, f"{name}-undisturbed", paced=False)

@@ -205,7 +205,7 @@ fn output(o: &Opts) -> Option<pb::OutputOptions> {
 type Outstanding = BTreeMap<(usize, usize), Instant>;
 
 async fn run_session(o: &Opts, sim: &Sim, report: &mut Report) -> Result<(), String> {
-    let open = pb::SessionOpen { model: o.model.clone(), num_samples: o.samples, seed: Some(o.seed), seed_policy: 0, output: output(o) };
+    let open = pb::SessionOpen { model: o.model.clone(), num_samples: o.samples, seed: Some(o.seed), seed_policy: 0, online_scoring: None, output: output(o) };
     let mut outstanding = Outstanding::new();
     let mut next = 0; // the next tick to send
     let mut broke_at: Option<Instant> = None;

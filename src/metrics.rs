@@ -28,6 +28,15 @@ pub const SESSION_SCENES: &str = "pedcast_session_scenes_held";
 pub const SESSION_BYTES: &str = "pedcast_session_bytes_held";
 pub const SESSION_BOUNDS: &str = "pedcast_session_bounds_total";
 pub const SESSION_FORECASTS: &str = "pedcast_session_forecasts_total";
+pub const ONLINE_SCORED: &str = "pedcast_online_scored_total";
+pub const ONLINE_MISSED: &str = "pedcast_online_missed_total";
+pub const ONLINE_UNSCORED: &str = "pedcast_online_unscored_total";
+pub const ONLINE_MIN_ADE: &str = "pedcast_online_min_ade_meters";
+pub const ONLINE_MIN_FDE: &str = "pedcast_online_min_fde_meters";
+pub const ONLINE_MEAN_ADE: &str = "pedcast_online_mean_ade_meters";
+pub const ONLINE_COVERAGE: &str = "pedcast_online_coverage_90_ratio";
+pub const ONLINE_MODES_MIN_FDE: &str = "pedcast_online_modes_min_fde_meters";
+pub const ONLINE_MODES_BRIER_MIN_FDE: &str = "pedcast_online_modes_brier_min_fde_meters";
 
 /// Installs the process-wide recorder once; later calls get the same handle (tests and benches build several
 /// servers in one process).
@@ -37,10 +46,14 @@ pub fn install() -> PrometheusHandle {
         .get_or_init(|| {
             let seconds = [0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0];
             let counts = [0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 512.0];
+            // Errors of pedestrian forecasts at 4.8 s: DUT's are tenths of a metre, a miss is above 2 m.
+            let meters = [0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0];
             let builder = PrometheusBuilder::new()
                 .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), &seconds)
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(SCENE_PEDESTRIANS.into()), &counts))
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_SCENES.into()), &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0]))
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Suffix("_meters".into()), &meters))
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(ONLINE_COVERAGE.into()), &[0.0, 0.25, 0.5, 0.75, 0.9, 1.0]))
                 .expect("static, non-empty buckets");
             let handle = match builder.install_recorder() {
                 Ok(h) => h,
@@ -109,4 +122,13 @@ fn describe() {
     describe_gauge!(SESSION_BYTES, Unit::Bytes, "history held by open sessions (per session at most --session-max-bytes)");
     describe_counter!(SESSION_BOUNDS, "session bounds reached, by bound (scenes, bytes, scene_idle, session_idle, lifetime)");
     describe_counter!(SESSION_FORECASTS, "forecasts asked of sessions, by outcome (forecast, warming_up, error)");
+    describe_counter!(ONLINE_SCORED, "session pedestrian forecasts scored against the frames that followed them, by model");
+    describe_counter!(ONLINE_MISSED, "scored session pedestrian forecasts whose best-of-S FDE is above 2 m, by model");
+    describe_counter!(ONLINE_UNSCORED, "session pedestrian forecasts not scored, by model and reason (vanished, scene_ended, session_bytes, session_ended)");
+    describe_histogram!(ONLINE_MIN_ADE, "best-of-S ADE of scored session forecasts (m), by model");
+    describe_histogram!(ONLINE_MIN_FDE, "best-of-S FDE of scored session forecasts (m), by model");
+    describe_histogram!(ONLINE_MEAN_ADE, "ADE of the mean trajectory of scored session forecasts (m), by model");
+    describe_histogram!(ONLINE_COVERAGE, "share of a scored forecast's 12 true positions inside the step's 90% ellipse, by model");
+    describe_histogram!(ONLINE_MODES_MIN_FDE, "minFDE of the modes of scored session forecasts that asked modes (m), by model");
+    describe_histogram!(ONLINE_MODES_BRIER_MIN_FDE, "AV2 brier-minFDE of the modes of scored session forecasts (m), by model");
 }

@@ -31,34 +31,37 @@ pub(super) async fn predict_one(predictor: &Predictor, route: &'static str, req:
 
 /// A scene in the core's terms through admission and the core.
 async fn predict_scene(predictor: &Predictor, route: &'static str, request_id: String, req: Scene) -> Result<pb::PredictResponse, (String, Status)> {
-    answered(route, request_id, async move { predictor.admit()?.predict(req).await }).await
+    answered(route, request_id, async move { predictor.admit()?.predict(req).await }, |_| ()).await.map(|(response, ())| response)
 }
 
 /// A session's forecast, validated on the frames it holds (`Predictor::prepare_scene`), through admission and the
-/// rest of the core.
-pub(super) async fn predict_prepared(
+/// rest of the core, with what `keep` takes of the forecast before it becomes the answer (online scoring).
+pub(super) async fn predict_prepared<K>(
     predictor: &Predictor,
     route: &'static str,
     prepared: Result<PreparedScene, PredictError>,
-) -> Result<pb::PredictResponse, Status> {
-    answered(route, String::new(), async move { predictor.admit()?.predict_prepared(prepared?).await }).await.map_err(|(_, status)| status)
+    keep: impl FnOnce(&mut Forecast) -> K,
+) -> Result<(pb::PredictResponse, K), Status> {
+    answered(route, String::new(), async move { predictor.admit()?.predict_prepared(prepared?).await }, keep).await.map_err(|(_, status)| status)
 }
 
 /// A forecast as its answer or its status, recorded in the request metrics and under a span of its own.
-async fn answered(
+async fn answered<K>(
     route: &'static str,
     request_id: String,
     forecast: impl Future<Output = Result<Forecast, PredictError>>,
-) -> Result<pb::PredictResponse, (String, Status)> {
+    keep: impl FnOnce(&mut Forecast) -> K,
+) -> Result<(pb::PredictResponse, K), (String, Status)> {
     let mut recorded = Recorded::start("grpc", route, CANCELLED);
     // One per message, under the call's span (`call_span`): a stream's messages are siblings.
     let span = tracing::debug_span!("predict", method = route, request_id = %request_id, model = tracing::field::Empty, code = tracing::field::Empty);
     match forecast.instrument(span.clone()).await {
-        Ok(forecast) => {
+        Ok(mut forecast) => {
             span.record("model", forecast.model.as_str()).record("code", "Ok");
             recorded.answer(forecast.model.as_str(), "Ok");
+            let kept = keep(&mut forecast);
             // The message the handler returns; tonic encodes it (protobuf, compression) as the answer is sent.
-            Ok(tracing::debug_span!(parent: &span, "serialize", format = "protobuf").in_scope(|| to_pb(request_id, forecast)))
+            Ok((tracing::debug_span!(parent: &span, "serialize", format = "protobuf").in_scope(|| to_pb(request_id, forecast)), kept))
         }
         Err(e) => {
             let status = status_of(&e);

@@ -20,6 +20,7 @@ use super::calls::{predict_prepared, AbortOnDrop};
 use super::convert::{pb, rpc_status, status_of, CANCELLED};
 use crate::error::PredictError;
 use crate::metrics as m;
+use crate::predict::online::{OnlineScores, Predicted};
 use crate::predict::session::{EndReason, SceneStep};
 use crate::predict::{Predictor, SeedPolicy, Session, SessionOptions};
 use crate::protobuf::{compact_to_core, frames_to_core, output_to_core, plans_to_core};
@@ -40,14 +41,29 @@ const UPKEEP: Duration = Duration::from_millis(500);
 
 type Pending = FuturesOrdered<Answering>;
 
-/// An answer in line: known at once (warming up, an error, an ended scene) or a forecast's task.
+/// An answer in line: known at once (warming up, an error, an ended scene, the stats) or a forecast's task.
 enum Answering {
-    Ready(Option<Box<pb::SessionResponse>>),
-    Running(AbortOnDrop<pb::SessionResponse>),
+    Ready(Option<Box<Answered>>),
+    Running(AbortOnDrop<Answered>),
+}
+
+/// An answer, and what the session learns from it as it leaves, in order.
+type Answered = (pb::SessionResponse, Learned);
+
+enum Learned {
+    Nothing,
+    /// A forecast of `scene_id` at `t0`: what scoring needs of it (None when it failed or nothing is scored).
+    Forecast {
+        scene_id: String,
+        t0: f64,
+        predicted: Option<Predicted>,
+    },
+    /// The stats asked: the answer is the scores as they are when its turn comes, after every answer before it.
+    Stats,
 }
 
 impl Future for Answering {
-    type Output = Result<pb::SessionResponse, Status>;
+    type Output = Result<Answered, Status>;
 
     fn poll(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Self::Output> {
         match &mut *self {
@@ -111,6 +127,7 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
             biased;
             () = tx.closed() => return,
             Some(answer) = pending.next(), if !pending.is_empty() => {
+                let answer = answer.map(|(response, learned)| learn(&mut session, response, learned));
                 match tx.send_timeout(answer, send_timeout).await {
                     Ok(()) => {}
                     Err(mpsc::error::SendTimeoutError::Closed(_)) => return,
@@ -158,6 +175,47 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
     }
 }
 
+/// What the session takes from an answer as it leaves: a forecast's samples for scoring, or the stats it asked.
+fn learn(session: &mut Session, response: pb::SessionResponse, learned: Learned) -> pb::SessionResponse {
+    match learned {
+        Learned::Nothing => response,
+        Learned::Forecast { scene_id, t0, predicted: Some(predicted) } => {
+            session.answered(&scene_id, t0, predicted);
+            response
+        }
+        Learned::Forecast { scene_id, t0, predicted: None } => {
+            session.forecast_failed(&scene_id, t0);
+            response
+        }
+        Learned::Stats => pb::SessionResponse { kind: Some(Reply::Stats(stats(session.scores()))) },
+    }
+}
+
+/// The session's scores as SessionStats; empty with online scoring off.
+fn stats(scores: Option<&OnlineScores>) -> pb::SessionStats {
+    let Some(scores) = scores else { return pb::SessionStats::default() };
+    let models = scores
+        .models()
+        .iter()
+        .map(|(model, s)| {
+            let (min_ade, min_fde, mean_ade, miss_rate, coverage_90) = s.means();
+            let modes = s.modes.as_ref().map(|t| {
+                let n = t.scored.max(1) as f64;
+                pb::OnlineModeScores {
+                    scored: t.scored,
+                    min_ade: t.sum_min_ade / n,
+                    min_fde: t.sum_min_fde / n,
+                    miss_rate: t.missed as f64 / n,
+                    brier_min_fde: t.sum_brier_min_fde / n,
+                }
+            });
+            let unscored = s.unscored.iter().map(|(reason, n)| (reason.to_string(), *n)).collect();
+            pb::OnlineScores { model: model.clone(), scored: s.scored, unscored, min_ade, min_fde, mean_ade, miss_rate, coverage_90, modes }
+        })
+        .collect();
+    pb::SessionStats { models, pending: scores.pending() as u64, pending_bytes: scores.bytes() as u64 }
+}
+
 /// The session the first message opens, or the status that refuses it.
 fn open(predictor: &Predictor, first: Option<Result<pb::SessionRequest, Status>>) -> Result<Session, Status> {
     let open = match first {
@@ -177,6 +235,7 @@ fn open(predictor: &Predictor, first: Option<Result<pb::SessionRequest, Status>>
         seed: open.seed,
         seed_policy,
         output: open.output.map(output_to_core),
+        online_scoring: open.online_scoring,
     };
     predictor.open_session(options).map_err(|e| status_of(&e))
 }
@@ -190,6 +249,10 @@ fn protocol(reason: impl Into<String>) -> PredictError {
 fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, pending: &mut Pending, running: &Arc<Semaphore>) -> Result<(), PredictError> {
     let tick = match req.kind {
         Some(Kind::Tick(tick)) => tick,
+        Some(Kind::Stats(pb::StatsRequest {})) => {
+            pending.push_back(Answering::Ready(Some(Box::new((pb::SessionResponse::default(), Learned::Stats)))));
+            return Ok(());
+        }
         Some(Kind::Open(_)) => return Err(protocol("a session is opened once; `open` came again")),
         None => return Err(protocol("a message without `open` or `tick`")),
     };
@@ -214,16 +277,19 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
                     }
                 });
                 let (predictor, running) = (predictor.clone(), running.clone());
+                let (scores, keep_samples) = (session.scores_online(), session.keeps_samples());
                 pending.push_back(Answering::Running(AbortOnDrop(tokio::spawn(
                     async move {
                         // At most the window's forecasts run at once, whatever a tick asks: the others wait here,
                         // not in the core's queue, which would refuse a large tick for being large.
                         let _running = running.acquire_owned().await.map_err(|_| Status::internal("the session's window closed"))?;
-                        let answer = match predict_prepared(&predictor, SESSION, prepared).await {
-                            Ok(forecast) => Answer::Forecast(forecast),
-                            Err(status) => Answer::Error(rpc_status(&status)),
+                        let keep = |f: &mut _| scores.then(|| Predicted::take(f, keep_samples));
+                        let (answer, predicted) = match predict_prepared(&predictor, SESSION, prepared, keep).await {
+                            Ok((forecast, predicted)) => (Answer::Forecast(forecast), predicted),
+                            Err(status) => (Answer::Error(rpc_status(&status)), None),
                         };
-                        Ok(response(scene_id, t, answer))
+                        let learned = Learned::Forecast { scene_id: scene_id.clone(), t0: t, predicted };
+                        Ok((response(scene_id, t, answer), learned))
                     }
                     .in_current_span(),
                 ))));
@@ -257,5 +323,5 @@ fn ended(scene_id: String, reason: EndReason) -> pb::SessionResponse {
 
 /// An answer known now, in line with the forecasts before it.
 fn ready(answer: pb::SessionResponse) -> Answering {
-    Answering::Ready(Some(Box::new(answer)))
+    Answering::Ready(Some(Box::new((answer, Learned::Nothing))))
 }

@@ -13,6 +13,7 @@ pub mod batch;
 mod config;
 pub mod exactness;
 mod infer;
+pub mod online;
 mod schedule;
 pub mod session;
 pub(crate) mod tensors;

@@ -13,85 +13,20 @@
 
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use metrics::{counter, gauge};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
+use super::online::{OnlineScores, Unscored};
 use crate::contract::{observation_times, HISTORY_S};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::scene::{Agent, AgentId, CompactFrame, Frame, OutputRequest, Plan, PredictRequest};
 use crate::validate::{self, Limits, TIME_EPS};
 
-/// The bounds of every session (`pedcast serve --session-*`, `--max-sessions`).
-#[derive(Debug, Clone)]
-pub struct SessionLimits {
-    /// Sessions open at once in the process; counted apart from `--max-in-flight`, which counts forecasts.
-    pub max_sessions: usize,
-    pub max_scenes: usize,
-    /// History held by one session, as `held_bytes` counts it.
-    pub max_bytes: usize,
-    /// A scene without a frame for this long is ended; a session that receives nothing for this long ends.
-    pub idle_timeout: Duration,
-    /// A session ends at this age, as a connection does at its maximum age, so that long runs rebalance.
-    pub max_lifetime: Duration,
-}
-
-impl SessionLimits {
-    pub const DEFAULT: SessionLimits = SessionLimits {
-        max_sessions: 64,
-        max_scenes: 256,
-        max_bytes: 64 << 20,
-        idle_timeout: Duration::from_secs(30),
-        max_lifetime: Duration::from_secs(3600),
-    };
-}
-
-impl Default for SessionLimits {
-    fn default() -> Self {
-        Self::DEFAULT
-    }
-}
-
-/// How a session seeds its forecasts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum SeedPolicy {
-    /// Each forecast its own seed, `seed_for(base, scene_id, t0)`.
-    #[default]
-    PerForecast,
-    /// Every forecast the base seed.
-    Fixed,
-}
-
-/// What a client opens a session with: the options of every forecast it will ask.
-#[derive(Debug, Clone, Default)]
-pub struct SessionOptions {
-    pub model: Option<String>,
-    pub num_samples: Option<i64>,
-    /// Drawn by the server when absent.
-    pub seed: Option<u64>,
-    pub seed_policy: SeedPolicy,
-    pub output: Option<OutputRequest>,
-}
-
-/// The seed of the forecast of scene `scene_id` at t0 (the time of its last frame) under base seed `base`:
-/// SplitMix64 of `base` XOR the FNV-1a 64 hash of the id's UTF-8 bytes XOR the bits of t0 as an IEEE 754 double.
-/// Clients can compute it; every answer also carries it.
-pub fn seed_for(base: u64, scene_id: &str, t0: f64) -> u64 {
-    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
-    for byte in scene_id.bytes() {
-        hash = (hash ^ u64::from(byte)).wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    splitmix64(base ^ hash ^ t0.to_bits())
-}
-
-fn splitmix64(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
+mod options;
+pub use options::{seed_for, SeedPolicy, SessionLimits, SessionOptions};
 
 /// What a scene's update comes to.
 #[derive(Debug)]
@@ -140,7 +75,12 @@ pub struct Session {
     limits: SessionLimits,
     frame_limits: Limits,
     scenes: HashMap<String, SceneHistory>,
+    /// Of the scenes' history; `scores` holds its own, and both count toward `limits.max_bytes`.
     bytes: usize,
+    /// None with online scoring off.
+    scores: Option<OnlineScores>,
+    /// `scores`' bytes as the bytes gauge last counted them.
+    scoring_bytes: usize,
     opened: Instant,
     last_message: Instant,
     _place: OwnedSemaphorePermit,
@@ -166,7 +106,20 @@ impl Session {
         OutputRequest::checked(options.output.as_ref(), num_samples)?;
         gauge!(m::SESSIONS_OPEN).increment(1.0);
         let base_seed = options.seed.unwrap_or_else(rand::random);
-        Ok(Session { options, base_seed, limits, frame_limits, scenes: HashMap::new(), bytes: 0, opened: now, last_message: now, _place: place })
+        let scores = options.online_scoring.unwrap_or(true).then(OnlineScores::default);
+        Ok(Session {
+            options,
+            base_seed,
+            limits,
+            frame_limits,
+            scenes: HashMap::new(),
+            bytes: 0,
+            scores,
+            scoring_bytes: 0,
+            opened: now,
+            last_message: now,
+            _place: place,
+        })
     }
 
     /// The seed forecasts derive theirs from: the client's, or the one drawn at `open`.
@@ -225,7 +178,7 @@ impl Session {
         let (old_bytes, old_roster) = known.map_or((0, 0), |s| (s.bytes, roster_bytes(&s.roster)));
         let new_roster = roster.as_deref().map_or(old_roster, roster_bytes);
         let added: usize = frames.iter().map(held_bytes).sum();
-        let would_hold = self.bytes - old_roster + new_roster + added;
+        let would_hold = self.bytes - old_roster + new_roster + added + self.scoring_bytes;
         if would_hold > self.limits.max_bytes {
             counter!(m::SESSION_BOUNDS, "bound" => "bytes").increment(1);
             return Err(PredictError::SessionMemoryExceeded { would_hold, limit: self.limits.max_bytes });
@@ -240,6 +193,11 @@ impl Session {
         if !frames.is_empty() {
             scene.last_frame = now;
         }
+        if let Some(scores) = self.scores.as_mut() {
+            for frame in &frames {
+                scores.observe(scene_id, frame, self.frame_limits.max_gap_s);
+            }
+        }
         scene.frames.extend(frames);
         if let Some(roster) = roster {
             scene.roster = roster;
@@ -248,6 +206,7 @@ impl Session {
         scene.bytes = old_bytes - old_roster + added - dropped + new_roster;
         self.bytes = self.bytes - old_bytes + scene.bytes;
         gauge!(m::SESSION_BYTES).increment(scene.bytes as f64 - old_bytes as f64);
+        self.count_scoring_bytes();
         Ok(())
     }
 
@@ -267,9 +226,18 @@ impl Session {
 
     /// `f` of the `Predict` request a forecast of `scene_id` is now: the held frames (lent, not copied), the
     /// session's options, the seed of the forecast (`seed_for`, or the base seed) and the forecast's own `plans`.
+    /// With online scoring, the forecast is expected (`answered` or `forecast_failed` with its t0), and asks for
+    /// samples whatever the client asked: scoring reads them, and `online::Predicted::take` removes them again
+    /// where the client did not ask for them (`keeps_samples`).
     pub fn with_request<T>(&mut self, scene_id: &str, plans: Vec<Plan>, f: impl FnOnce(&PredictRequest) -> T) -> T {
         let held = self.scenes.get_mut(scene_id).map(|s| std::mem::take(&mut s.frames)).unwrap_or_default();
         let t0 = held.back().map_or(0.0, |f| f.t);
+        let mut output = self.options.output;
+        if let (Some(scores), Some(last)) = (self.scores.as_mut(), held.back()) {
+            let room = self.limits.max_bytes.saturating_sub(self.bytes + self.scoring_bytes);
+            scores.asked(scene_id, last, room);
+            output.get_or_insert_with(OutputRequest::default).samples = Some(true);
+        }
         let seed = match self.options.seed_policy {
             SeedPolicy::PerForecast => seed_for(self.base_seed, scene_id, t0),
             SeedPolicy::Fixed => self.base_seed,
@@ -279,18 +247,62 @@ impl Session {
             num_samples: self.options.num_samples,
             seed: Some(seed),
             frames: Vec::from(held),
-            output: self.options.output,
+            output,
             plans,
         };
         let answer = f(&request);
         if let Some(scene) = self.scenes.get_mut(scene_id) {
             scene.frames = VecDeque::from(request.frames);
         }
+        self.count_scoring_bytes();
         answer
+    }
+
+    /// Whether an answer carries the samples (the client's `output.samples`, on by default).
+    pub fn keeps_samples(&self) -> bool {
+        self.options.output.and_then(|o| o.samples).unwrap_or(true)
+    }
+
+    /// Whether forecasts are scored online (`with_request`).
+    pub fn scores_online(&self) -> bool {
+        self.scores.is_some()
+    }
+
+    /// The forecast of `scene_id` at `t0` was answered: `predicted` waits for the frames of its horizon.
+    pub fn answered(&mut self, scene_id: &str, t0: f64, predicted: super::online::Predicted) {
+        let room = self.limits.max_bytes.saturating_sub(self.bytes + self.scoring_bytes);
+        if let Some(scores) = self.scores.as_mut() {
+            scores.answered(scene_id, t0, predicted, room);
+        }
+        self.count_scoring_bytes();
+    }
+
+    /// The forecast of `scene_id` at `t0` failed: there is nothing to score.
+    pub fn forecast_failed(&mut self, scene_id: &str, t0: f64) {
+        if let Some(scores) = self.scores.as_mut() {
+            scores.failed(scene_id, t0);
+        }
+        self.count_scoring_bytes();
+    }
+
+    /// The online scores so far; None with online scoring off.
+    pub fn scores(&self) -> Option<&OnlineScores> {
+        self.scores.as_ref()
+    }
+
+    /// Moves the bytes gauge by what scoring holds now, against what it last counted.
+    fn count_scoring_bytes(&mut self) {
+        let now = self.scores.as_ref().map_or(0, OnlineScores::bytes);
+        gauge!(m::SESSION_BYTES).increment(now as f64 - self.scoring_bytes as f64);
+        self.scoring_bytes = now;
     }
 
     /// Stops holding `scene_id`; false if it was not held.
     pub fn end(&mut self, scene_id: &str) -> bool {
+        if let Some(scores) = self.scores.as_mut() {
+            scores.end_scene(scene_id, Unscored::SceneEnded);
+        }
+        self.count_scoring_bytes();
         self.scenes.remove(scene_id).map(|scene| self.forget(&scene)).is_some()
     }
 
@@ -327,8 +339,9 @@ impl Session {
         self.scenes.len()
     }
 
+    /// History and scoring buffers.
     pub fn bytes_held(&self) -> usize {
-        self.bytes
+        self.bytes + self.scoring_bytes
     }
 
     fn forget(&mut self, scene: &SceneHistory) {
@@ -342,7 +355,7 @@ impl Drop for Session {
     fn drop(&mut self) {
         gauge!(m::SESSIONS_OPEN).decrement(1.0);
         gauge!(m::SESSION_SCENES).decrement(self.scenes.len() as f64);
-        gauge!(m::SESSION_BYTES).decrement(self.bytes as f64);
+        gauge!(m::SESSION_BYTES).decrement((self.bytes + self.scoring_bytes) as f64);
     }
 }
 
@@ -395,6 +408,9 @@ fn expand(roster: &[(AgentId, String)], c: CompactFrame, i: usize) -> Result<(Fr
 
 #[cfg(test)]
 mod tests {
+    use std::time::Duration;
+
+    use super::options::splitmix64;
     use super::*;
     use crate::scene::{Agent, AgentId};
 
@@ -426,7 +442,8 @@ mod tests {
         let request = s.with_request("a", Vec::new(), |r| r.clone());
         assert_eq!(request.frames.len(), 29);
         assert!((request.frames[0].t - 7.1).abs() < 1e-9, "{}", request.frames[0].t);
-        assert_eq!(s.bytes_held(), request.frames.iter().map(held_bytes).sum::<usize>());
+        let scoring = s.scores().map_or(0, |o| o.bytes());
+        assert_eq!(s.bytes_held(), request.frames.iter().map(held_bytes).sum::<usize>() + scoring);
     }
 
     #[test]

@@ -1,0 +1,479 @@
+//! Online scoring: in a session, a scene's later frames are the truth of its earlier forecasts, so the server
+//! scores itself as a simulation runs, and an operator sees accuracy drift without an offline evaluation.
+//!
+//! A forecast of a scene at t0 leaves an `Outstanding` entry as it is asked: the pedestrians of the frame at t0,
+//! each with its position there. Every frame that arrives after it fills in the pedestrians' true positions at
+//! the 12 steps t0 + 0.4 k, interpolated linearly between the frames that hold the pedestrian across gaps of at
+//! most `max_gap_s`, as `validate` interpolates observations. The answer's samples (and modes) join the entry when
+//! the forecast is answered; once every step of a pedestrian is known, its forecast is scored with `pedcast
+//! eval`'s definitions (best-of-S ADE and FDE, each minimised on its own; the mean's ADE; a miss above 2 m) plus
+//! coverage: the share of true positions inside the step's 90% ellipse of the samples' Gaussian.
+//!
+//! Nothing is dropped silently: a pedestrian missing from its horizon is "vanished", a scene that ends first is
+//! "scene_ended", a forecast whose buffers the session's bytes could not hold is "session_bytes", and one
+//! outstanding when the session ends is "session_ended" (counted in `/metrics` only, since no one can ask).
+
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+
+use metrics::{counter, histogram};
+
+use crate::contract::{Track, DT, PRED_LEN};
+use crate::metrics as m;
+use crate::modes::{self, MISS_M};
+use crate::scene::{AgentId, Forecast, Frame};
+use crate::validate::TIME_EPS;
+
+/// Why a pedestrian's forecast was not scored. The codes are stable: they label `/metrics` and SessionStats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Unscored {
+    Vanished,
+    SceneEnded,
+    SessionBytes,
+    SessionEnded,
+}
+
+impl Unscored {
+    pub fn code(self) -> &'static str {
+        match self {
+            Unscored::Vanished => "vanished",
+            Unscored::SceneEnded => "scene_ended",
+            Unscored::SessionBytes => "session_bytes",
+            Unscored::SessionEnded => "session_ended",
+        }
+    }
+}
+
+/// What an answered forecast leaves for scoring, taken from the forecast before it is sent.
+#[derive(Debug, Clone)]
+pub struct Predicted {
+    model: String,
+    pedestrians: Vec<PredictedPedestrian>,
+}
+
+#[derive(Debug, Clone)]
+struct PredictedPedestrian {
+    id: AgentId,
+    mean: Track,
+    /// f32: half the bytes held, and finer than the 0.1 mm the answer is rounded to.
+    samples: Vec<[[f32; 2]; PRED_LEN]>,
+    modes: Vec<(Track, f64)>,
+}
+
+impl Predicted {
+    /// What scoring needs of `forecast`; its samples are then removed where the client did not ask for them.
+    pub fn take(forecast: &mut Forecast, keep_samples: bool) -> Predicted {
+        let pedestrians = forecast
+            .pedestrians
+            .iter_mut()
+            .map(|p| {
+                let samples = p.samples.iter().map(|t| t.map(|[x, y]| [x as f32, y as f32])).collect();
+                if !keep_samples {
+                    p.samples = Vec::new();
+                }
+                PredictedPedestrian { id: p.id.clone(), mean: p.mean, samples, modes: p.modes.iter().map(|m| (m.trajectory, m.probability)).collect() }
+            })
+            .collect();
+        Predicted { model: forecast.model.clone(), pedestrians }
+    }
+
+    fn bytes(&self) -> usize {
+        self.pedestrians
+            .iter()
+            .map(|p| {
+                std::mem::size_of::<PredictedPedestrian>()
+                    + p.samples.len() * std::mem::size_of::<[[f32; 2]; PRED_LEN]>()
+                    + p.modes.len() * std::mem::size_of::<(Track, f64)>()
+            })
+            .sum::<usize>()
+            + self.model.len()
+    }
+}
+
+/// The scores of one model's forecasts in a session.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ModelScores {
+    pub scored: u64,
+    pub unscored: BTreeMap<&'static str, u64>,
+    pub sum_min_ade: f64,
+    pub sum_min_fde: f64,
+    pub sum_mean_ade: f64,
+    pub missed: u64,
+    pub steps_covered: u64,
+    pub modes: Option<ModeTotals>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ModeTotals {
+    pub scored: u64,
+    pub sum_min_ade: f64,
+    pub sum_min_fde: f64,
+    pub missed: u64,
+    pub sum_brier_min_fde: f64,
+}
+
+impl ModelScores {
+    /// Means over the scored forecasts: (min ADE, min FDE, mean ADE, miss rate, coverage); zeros before any.
+    pub fn means(&self) -> (f64, f64, f64, f64, f64) {
+        let n = self.scored.max(1) as f64;
+        (self.sum_min_ade / n, self.sum_min_fde / n, self.sum_mean_ade / n, self.missed as f64 / n, self.steps_covered as f64 / (n * PRED_LEN as f64))
+    }
+}
+
+/// A session's outstanding forecasts and its scores so far.
+#[derive(Debug, Default)]
+pub struct OnlineScores {
+    scenes: HashMap<String, VecDeque<Outstanding>>,
+    models: BTreeMap<String, ModelScores>,
+    bytes: usize,
+    pending: usize,
+}
+
+#[derive(Debug)]
+struct Outstanding {
+    t0: f64,
+    truths: Vec<Truth>,
+    predicted: Option<Predicted>,
+    /// Refused for the session's bytes: counted as such once the answer names its model.
+    refused: bool,
+    bytes: usize,
+}
+
+#[derive(Debug)]
+struct Truth {
+    id: AgentId,
+    /// The pedestrian's last position seen, and when.
+    last: (f64, [f64; 2]),
+    steps: [[f64; 2]; PRED_LEN],
+    known: usize,
+    vanished: bool,
+}
+
+impl Truth {
+    fn bytes(&self) -> usize {
+        std::mem::size_of::<Truth>() + if let AgentId::Str(s) = &self.id { s.len() } else { 0 }
+    }
+}
+
+impl OnlineScores {
+    /// Bytes held for scoring (counted in the session's bytes).
+    pub fn bytes(&self) -> usize {
+        self.bytes
+    }
+
+    /// Pedestrian forecasts waiting for their horizon or their answer.
+    pub fn pending(&self) -> usize {
+        self.pending
+    }
+
+    pub fn models(&self) -> &BTreeMap<String, ModelScores> {
+        &self.models
+    }
+
+    /// A forecast of `scene_id` at t0 is asked, on frames whose last is `at_t0`. `room` is what the session's bytes
+    /// still allow; an entry that needs more is refused (counted when the answer names its model). Returns the
+    /// bytes now held for it.
+    pub fn asked(&mut self, scene_id: &str, at_t0: &Frame, room: usize) -> usize {
+        let truths: Vec<Truth> = at_t0
+            .agents
+            .iter()
+            .filter(|a| a.kind == "pedestrian")
+            .map(|a| Truth { id: a.id.clone(), last: (at_t0.t, [a.x, a.y]), steps: [[0.0; 2]; PRED_LEN], known: 0, vanished: false })
+            .collect();
+        let bytes = std::mem::size_of::<Outstanding>() + truths.iter().map(Truth::bytes).sum::<usize>();
+        let entry = if bytes > room {
+            Outstanding { t0: at_t0.t, truths: Vec::new(), predicted: None, refused: true, bytes: 0 }
+        } else {
+            self.pending += truths.len();
+            Outstanding { t0: at_t0.t, truths, predicted: None, refused: false, bytes }
+        };
+        let held = entry.bytes;
+        self.bytes += held;
+        self.scenes.entry(scene_id.to_string()).or_default().push_back(entry);
+        held
+    }
+
+    /// The forecast of `scene_id` at `t0` was answered. Its pedestrians' truths are kept, the others' dropped; if
+    /// `room` cannot hold its samples it is refused for the session's bytes. Returns the change in bytes held.
+    pub fn answered(&mut self, scene_id: &str, t0: f64, predicted: Predicted, room: usize) -> isize {
+        let before = self.bytes as isize;
+        let Some(i) = self.waiting(scene_id, t0) else {
+            // The scene ended while its forecast ran.
+            self.count_unscored(&predicted.model, Unscored::SceneEnded, predicted.pedestrians.len() as u64);
+            return 0;
+        };
+        let queue = self.scenes.get_mut(scene_id).expect("found by waiting");
+        let extra = predicted.bytes();
+        if queue[i].refused || extra > room {
+            let entry = queue.remove(i).expect("found by waiting");
+            self.pending -= entry.truths.len();
+            self.bytes -= entry.bytes;
+            self.remove_if_empty(scene_id);
+            self.count_unscored(&predicted.model, Unscored::SessionBytes, predicted.pedestrians.len() as u64);
+            return self.bytes as isize - before;
+        }
+        let entry = &mut queue[i];
+        let forecast: HashSet<&AgentId> = predicted.pedestrians.iter().map(|p| &p.id).collect();
+        let all = std::mem::take(&mut entry.truths);
+        let asked = all.len();
+        entry.truths = all.into_iter().filter(|t| forecast.contains(&t.id)).collect();
+        let held = std::mem::size_of::<Outstanding>() + entry.truths.iter().map(Truth::bytes).sum::<usize>() + extra;
+        self.pending -= asked - entry.truths.len();
+        self.bytes = self.bytes - entry.bytes + held;
+        entry.bytes = held;
+        entry.predicted = Some(predicted);
+        self.settle(scene_id);
+        self.bytes as isize - before
+    }
+
+    /// The forecast of `scene_id` at `t0` failed: nothing to score. Returns the change in bytes held.
+    pub fn failed(&mut self, scene_id: &str, t0: f64) -> isize {
+        let Some(i) = self.waiting(scene_id, t0) else { return 0 };
+        let entry = self.scenes.get_mut(scene_id).and_then(|q| q.remove(i)).expect("found by waiting");
+        self.pending -= entry.truths.len();
+        self.bytes -= entry.bytes;
+        self.remove_if_empty(scene_id);
+        -(entry.bytes as isize)
+    }
+
+    /// The entry of the forecast of `scene_id` at `t0` that waits for its answer.
+    fn waiting(&self, scene_id: &str, t0: f64) -> Option<usize> {
+        self.scenes.get(scene_id)?.iter().position(|e| (e.t0 - t0).abs() <= TIME_EPS && e.predicted.is_none())
+    }
+
+    /// A frame of `scene_id` arrived: the truths it gives, and the forecasts it completes scored. Returns the
+    /// change in bytes held.
+    pub fn observe(&mut self, scene_id: &str, frame: &Frame, max_gap_s: f64) -> isize {
+        let Some(queue) = self.scenes.get_mut(scene_id) else { return 0 };
+        let before = self.bytes as isize;
+        let positions: HashMap<&AgentId, [f64; 2]> = frame.agents.iter().map(|a| (&a.id, [a.x, a.y])).collect();
+        for entry in queue.iter_mut() {
+            for truth in entry.truths.iter_mut().filter(|t| !t.vanished && t.known < PRED_LEN) {
+                match positions.get(&truth.id) {
+                    Some(&p) => truth.see(entry.t0, frame.t, p, max_gap_s),
+                    // Unseen for longer than a gap interpolation bridges: its next position could not fill the steps.
+                    None => truth.vanished = frame.t - truth.last.0 > max_gap_s + TIME_EPS,
+                }
+            }
+        }
+        self.settle(scene_id);
+        self.bytes as isize - before
+    }
+
+    /// `scene_id` is no longer held: its outstanding forecasts are counted, as `reason`. Returns the bytes freed.
+    pub fn end_scene(&mut self, scene_id: &str, reason: Unscored) -> usize {
+        let Some(queue) = self.scenes.remove(scene_id) else { return 0 };
+        let mut freed = 0;
+        for entry in queue {
+            self.pending -= entry.truths.len();
+            freed += entry.bytes;
+            if let Some(p) = &entry.predicted {
+                self.count_unscored(&p.model, reason, entry.truths.len() as u64);
+            }
+        }
+        self.bytes -= freed;
+        freed
+    }
+
+    /// The session ends: every scene's outstanding forecasts counted as `session_ended`.
+    pub fn end_all(&mut self) {
+        let scenes: Vec<String> = self.scenes.keys().cloned().collect();
+        for id in scenes {
+            self.end_scene(&id, Unscored::SessionEnded);
+        }
+    }
+
+    /// Scores the answered forecasts of `scene_id` whose pedestrians are all known or vanished, and drops them.
+    fn settle(&mut self, scene_id: &str) {
+        let Some(queue) = self.scenes.get_mut(scene_id) else { return };
+        let mut settled = Vec::new();
+        let mut i = 0;
+        while i < queue.len() {
+            let e = &queue[i];
+            if e.predicted.is_some() && e.truths.iter().all(|t| t.vanished || t.known == PRED_LEN) {
+                settled.extend(queue.remove(i));
+            } else {
+                i += 1;
+            }
+        }
+        for entry in settled {
+            self.pending -= entry.truths.len();
+            self.bytes -= entry.bytes;
+            let predicted = entry.predicted.expect("settled entries are answered");
+            for truth in &entry.truths {
+                let Some(p) = predicted.pedestrians.iter().find(|p| p.id == truth.id) else { continue };
+                if truth.vanished {
+                    self.count_unscored(&predicted.model, Unscored::Vanished, 1);
+                } else {
+                    score(&predicted.model, self.models.entry(predicted.model.clone()).or_default(), p, &truth.steps);
+                }
+            }
+        }
+        self.remove_if_empty(scene_id);
+    }
+
+    fn remove_if_empty(&mut self, scene_id: &str) {
+        if self.scenes.get(scene_id).is_some_and(VecDeque::is_empty) {
+            self.scenes.remove(scene_id);
+        }
+    }
+
+    fn count_unscored(&mut self, model: &str, reason: Unscored, n: u64) {
+        if n == 0 {
+            return;
+        }
+        *self.models.entry(model.to_string()).or_default().unscored.entry(reason.code()).or_default() += n;
+        counter!(m::ONLINE_UNSCORED, "model" => model.to_string(), "reason" => reason.code()).increment(n);
+    }
+}
+
+impl Drop for OnlineScores {
+    fn drop(&mut self) {
+        self.end_all();
+    }
+}
+
+impl Truth {
+    /// The pedestrian seen at `p` at time `t`: every step up to `t` it leaves unknown is interpolated from its last
+    /// position, or, across a longer gap than `max_gap_s`, the pedestrian has vanished.
+    fn see(&mut self, t0: f64, t: f64, p: [f64; 2], max_gap_s: f64) {
+        while self.known < PRED_LEN {
+            let tau = t0 + DT * (self.known + 1) as f64;
+            if tau > t + TIME_EPS {
+                break;
+            }
+            let (tl, pl) = self.last;
+            self.steps[self.known] = if (t - tau).abs() <= TIME_EPS {
+                p
+            } else if t - tl <= max_gap_s + TIME_EPS && t > tl {
+                let w = (tau - tl) / (t - tl);
+                [pl[0] + w * (p[0] - pl[0]), pl[1] + w * (p[1] - pl[1])]
+            } else {
+                self.vanished = true;
+                return;
+            };
+            self.known += 1;
+        }
+        self.last = (t, p);
+    }
+}
+
+/// One pedestrian's forecast against its true positions, into `scores` and the model's histograms.
+fn score(model: &str, scores: &mut ModelScores, p: &PredictedPedestrian, truth: &Track) {
+    let samples: Vec<Track> = p.samples.iter().map(|t| t.map(|[x, y]| [f64::from(x), f64::from(y)])).collect();
+    let dist = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    let ade = |t: &Track| t.iter().zip(truth).map(|(a, b)| dist(*a, *b)).sum::<f64>() / PRED_LEN as f64;
+    let fde = |t: &Track| dist(t[PRED_LEN - 1], truth[PRED_LEN - 1]);
+    let candidates: &[Track] = if samples.is_empty() { std::slice::from_ref(&p.mean) } else { &samples };
+    let min_ade = candidates.iter().map(ade).fold(f64::INFINITY, f64::min);
+    let min_fde = candidates.iter().map(fde).fold(f64::INFINITY, f64::min);
+    let mean_ade = ade(&p.mean);
+    let covered = modes::gaussians(candidates).iter().zip(truth).filter(|(g, t)| inside_90(g, **t)).count();
+    scores.scored += 1;
+    scores.sum_min_ade += min_ade;
+    scores.sum_min_fde += min_fde;
+    scores.sum_mean_ade += mean_ade;
+    scores.missed += u64::from(min_fde > MISS_M);
+    scores.steps_covered += covered as u64;
+    let model = model.to_string();
+    counter!(m::ONLINE_SCORED, "model" => model.clone()).increment(1);
+    counter!(m::ONLINE_MISSED, "model" => model.clone()).increment(u64::from(min_fde > MISS_M));
+    histogram!(m::ONLINE_MIN_ADE, "model" => model.clone()).record(min_ade);
+    histogram!(m::ONLINE_MIN_FDE, "model" => model.clone()).record(min_fde);
+    histogram!(m::ONLINE_MEAN_ADE, "model" => model.clone()).record(mean_ade);
+    histogram!(m::ONLINE_COVERAGE, "model" => model.clone()).record(covered as f64 / PRED_LEN as f64);
+    if !p.modes.is_empty() {
+        let (trajectories, probabilities): (Vec<Track>, Vec<f64>) = p.modes.iter().copied().unzip();
+        let s = modes::score(&trajectories, &probabilities, truth);
+        let t = scores.modes.get_or_insert_with(ModeTotals::default);
+        t.scored += 1;
+        t.sum_min_ade += s.min_ade;
+        t.sum_min_fde += s.min_fde;
+        t.missed += u64::from(s.missed);
+        t.sum_brier_min_fde += s.brier_min_fde;
+        histogram!(m::ONLINE_MODES_MIN_FDE, "model" => model.clone()).record(s.min_fde);
+        histogram!(m::ONLINE_MODES_BRIER_MIN_FDE, "model" => model).record(s.brier_min_fde);
+    }
+}
+
+/// Whether `t` lies inside the 90% ellipse of `g`: its Mahalanobis distance² at most χ²₂(0.9). A degenerate
+/// Gaussian (one sample, a deterministic model) holds only its mean, within the 0.1 mm answers are rounded to.
+fn inside_90(g: &modes::StepGaussian, t: [f64; 2]) -> bool {
+    let (dx, dy) = (t[0] - g.mean[0], t[1] - g.mean[1]);
+    let [[a, b], [_, d]] = g.cov;
+    let det = a * d - b * b;
+    if det <= 1e-18 {
+        return dx.hypot(dy) <= 1e-4;
+    }
+    (d * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det <= modes::chi2_2_90()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::Agent;
+
+    fn frame(t: f64, peds: &[(i64, f64)]) -> Frame {
+        Frame { t, agents: peds.iter().map(|&(id, x)| Agent { id: AgentId::Int(id), kind: "pedestrian".into(), x, y: 0.0 }).collect() }
+    }
+
+    /// One pedestrian predicted at x = 1.0 · (t − t0) with S identical samples.
+    fn predicted(ids: &[i64]) -> Predicted {
+        let track: Track = std::array::from_fn(|k| [DT * (k + 1) as f64, 0.0]);
+        let pedestrians = ids
+            .iter()
+            .map(|&id| PredictedPedestrian { id: AgentId::Int(id), mean: track, samples: vec![track.map(|[x, y]| [x as f32, y as f32]); 3], modes: vec![] })
+            .collect();
+        Predicted { model: "m".into(), pedestrians }
+    }
+
+    #[test]
+    fn truths_are_interpolated_between_jittered_frames_and_score_a_right_forecast_exact() {
+        let mut o = OnlineScores::default();
+        o.asked("a", &frame(0.0, &[(1, 0.0)]), usize::MAX);
+        o.answered("a", 0.0, predicted(&[1]), usize::MAX);
+        // Frames every 0.3 s, the pedestrian at 1 m/s: every 0.4 s step falls between two frames.
+        for k in 1..=16 {
+            let t = 0.3 * k as f64;
+            o.observe("a", &frame(t, &[(1, t)]), 2.0);
+        }
+        let s = &o.models()["m"];
+        assert_eq!((s.scored, s.missed, o.pending(), o.bytes()), (1, 0, 0, 0));
+        assert!(s.sum_min_ade < 1e-6 && s.sum_mean_ade < 1e-6, "{s:?}");
+        assert_eq!(s.steps_covered, 12, "identical samples hold the truth at their mean");
+    }
+
+    #[test]
+    fn a_pedestrian_unseen_for_longer_than_the_gap_vanishes_and_a_scene_ended_counts_the_rest() {
+        let mut o = OnlineScores::default();
+        o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
+        o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
+        o.answered("a", 0.0, predicted(&[1, 2]), usize::MAX);
+        assert_eq!(o.pending(), 4);
+        // 2 is seen until 1.0 s, then not again: vanished once 2 s have passed without it (at 3.1 s).
+        for k in 1..=50 {
+            let t = 0.1 * k as f64;
+            let peds: &[(i64, f64)] = if t <= 1.0 + 1e-9 { &[(1, t), (2, t)] } else { &[(1, t)] };
+            o.observe("a", &frame(t, peds), 2.0);
+        }
+        let s = &o.models()["m"];
+        assert_eq!((s.scored, s.unscored.get("vanished")), (1, Some(&1)), "{s:?}");
+        // The second forecast was never answered; its answer after the scene ended counts as scene_ended.
+        assert!(o.end_scene("a", Unscored::SceneEnded) > 0);
+        o.answered("a", 0.0, predicted(&[1, 2]), usize::MAX);
+        assert_eq!((o.models()["m"].unscored.get("scene_ended"), o.pending(), o.bytes()), (Some(&2), 0, 0));
+    }
+
+    #[test]
+    fn what_the_bytes_cannot_hold_is_refused_and_counted_and_a_failed_forecast_frees_its_entry() {
+        let mut o = OnlineScores::default();
+        assert_eq!(o.asked("a", &frame(0.0, &[(1, 0.0)]), 0), 0);
+        o.answered("a", 0.0, predicted(&[1]), usize::MAX);
+        let held = o.asked("a", &frame(0.4, &[(1, 0.4)]), usize::MAX);
+        assert!(held > 0 && o.bytes() == held);
+        o.answered("a", 0.4, predicted(&[1]), 10);
+        assert_eq!((o.models()["m"].unscored.get("session_bytes"), o.pending(), o.bytes()), (Some(&2), 0, 0));
+        o.asked("a", &frame(0.8, &[(1, 0.8)]), usize::MAX);
+        o.failed("a", 0.8);
+        assert_eq!((o.pending(), o.bytes(), o.models()["m"].scored), (0, 0, 0));
+    }
+}
