@@ -8,17 +8,23 @@
 #   scripts/system-packages.sh list test|ci       # the package names, one per line (the README's "Needs" line)
 set -euo pipefail
 
-# package: what says it is there. A command on PATH, a file (starting with /), or a Python import (py:module).
+# package: what says it is there. A command on PATH, a file (starting with /), a Python import (py:module), or an
+# import by Debian's /usr/bin/python3 (debian-py:module).
 TEST=(
     "make:make"
     "gcc:cc"
     "libc6-dev:/usr/include/stdio.h"
-    "python3-venv:py:ensurepip"
+    # Debian's own python3 must make environments: .venv-sumo is made by /usr/bin/python3 (it sees Debian's libsumo),
+    # and a python3 earlier on PATH (pyenv's, say) would answer for ensurepip without it.
+    "python3-venv:debian-py:ensurepip"
     "python3-pip:py-pip"
     "curl:curl"
     "jq:jq"
     "chromium:${PEDCAST_CHROMIUM:-/usr/bin/chromium}"
     "chromium-driver:${PEDCAST_CHROMEDRIVER:-/usr/bin/chromedriver}"
+    # tests/sumo.rs: SUMO (sumo, netconvert, and libsumo and traci for Debian's python3) drives a Session from
+    # clients/sumo/bridge.py.
+    "sumo:sumo"
 )
 CI=(
     "${TEST[@]}"
@@ -56,6 +62,7 @@ present() {
     case $probe in
         /*) [[ -e $probe ]] ;;
         py:*) python3 -c "import ${probe#py:}" 2>/dev/null ;;
+        debian-py:*) [[ -x /usr/bin/python3 ]] && /usr/bin/python3 -c "import ${probe#debian-py:}" 2>/dev/null ;;
         py-pip) python3 -m pip --version >/dev/null 2>&1 ;;
         *) command -v "$probe" >/dev/null 2>&1 ;;
     esac
