@@ -15,9 +15,10 @@ EXAMPLES_VENV_STAMP := .venv-examples/.installed
 CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 V2_VENV_STAMP := .venv-v2/.installed
 AV2_VENV_STAMP := .venv-av2/.installed
+CLIENT_VENV_STAMP := .venv-client/.installed
 CARGO ?= cargo
 
-.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
+.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-client bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -25,7 +26,7 @@ ARGS ?=
 run: build
 	./target/release/pedcast serve $(ARGS)
 
-test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2
+test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-client
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
 
@@ -83,7 +84,7 @@ lint: venv
 	$(CARGO) fmt --check
 	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench_crowds.py
+	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench_crowds.py clients/python
 
 # The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), each for FUZZ_SECONDS from the committed corpus
 # fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a failing input to
@@ -113,7 +114,7 @@ $(ORT_LIB):
 
 venv-examples: $(EXAMPLES_VENV_STAMP)
 
-$(EXAMPLES_VENV_STAMP): examples/requirements.txt
+$(EXAMPLES_VENV_STAMP): examples/requirements.txt clients/python/pyproject.toml $(wildcard clients/python/src/pedcast_client/*.py clients/python/src/pedcast_client/proto/*.py)
 	test -x .venv-examples/bin/python || $(PYTHON) -m venv .venv-examples
 	.venv-examples/bin/python -m pip install --quiet --upgrade pip
 	.venv-examples/bin/python -m pip install --quiet -r examples/requirements.txt
@@ -144,6 +145,18 @@ $(AV2_VENV_STAMP): tests/av2/requirements.txt
 	test -x .venv-av2/bin/python || $(PYTHON) -m venv .venv-av2
 	.venv-av2/bin/python -m pip install --quiet --upgrade pip
 	.venv-av2/bin/python -m pip install --quiet --no-deps -r tests/av2/requirements.txt
+	touch $@
+
+# tests/python_client.rs runs clients/python/tests (pytest) from this environment: the exact pins of
+# requirements-test.txt, then the package itself, not editable, so that the tests prove it installs (and test what
+# is installed). Made again when the package's files change.
+venv-client: $(CLIENT_VENV_STAMP)
+
+$(CLIENT_VENV_STAMP): clients/python/requirements-test.txt clients/python/pyproject.toml $(wildcard clients/python/src/pedcast_client/*.py clients/python/src/pedcast_client/proto/*.py)
+	test -x .venv-client/bin/python || $(PYTHON) -m venv .venv-client
+	.venv-client/bin/python -m pip install --quiet --upgrade pip
+	.venv-client/bin/python -m pip install --quiet -r clients/python/requirements-test.txt
+	.venv-client/bin/python -m pip install --quiet ./clients/python
 	touch $@
 
 venv: $(VENV_STAMP)
