@@ -7,35 +7,32 @@ Prints ticks/s and the p50/p99 latency of a scene (request first sent -> its for
 --target is host:port of pedcast's gRPC listener; when pedcast is deployed behind its load balancer, it is the load
 balancer's address.
 
-Surviving a replica loss: on UNAVAILABLE (a call's status, or a stream answer's error) or a broken stream (a
-transport error: connection reset, GOAWAY, RST_STREAM; or the stream ending with requests unanswered), it opens a
-fresh channel (after 50 ms, doubling to 1 s), a new PredictStream on it, and sends again every request of the tick
-that had no answer; ListModels and the warm-up Predict are retried the same way. Other codes are final. Every
-request carries its own request_id (t<tick>-s<scene>) and an explicit seed derived from --seed, the tick and the
-scene, so a resent request gets the same forecast; answers are matched by request_id, and an answer for a request
-already answered is counted (duplicates) and ignored. A request without an answer --retry-for seconds (default 30)
-after its first send is lost. The summary adds retries (resends), reconnects, lost and duplicates.
+Surviving a replica loss (done by the client library pedcast_client, clients/python): on UNAVAILABLE (a call's
+status, or a stream answer's error) or a broken stream (a transport error: connection reset, GOAWAY, RST_STREAM; or
+the stream ending with requests unanswered), it opens a fresh channel (after 50 ms, doubling to 1 s), a new
+PredictStream on it, and sends again every request of the tick that had no answer; ListModels and the warm-up
+Predict are retried the same way. Other codes are final. Every request carries its own request_id (t<tick>-s<scene>)
+and an explicit seed derived from --seed, the tick and the scene, so a resent request gets the same forecast;
+answers are matched by request_id, and an answer for a request already answered is counted (duplicates) and
+ignored. A request without an answer --retry-for seconds (default 30) after its first send is lost. The summary adds
+retries (resends), reconnects, lost and duplicates.
 
 Exit status: 0 after a run, errors or not, unless a request was lost (1); 1 also when the stream fails with a code
 that is not retried, or nothing answers at --target at the start (after 30 s); 2 for bad arguments.
 
-The Python stubs are generated at start, from proto/ alone, into a temporary folder (nothing generated is kept).
+The stubs are those of pedcast_client (committed, generated from proto/ by clients/python/generate_stubs.py), which
+examples/requirements.txt installs from ./clients/python.
 
-    python3 -m venv .venv-examples && .venv-examples/bin/pip install -r examples/requirements.txt
+    python3 -m venv .venv-examples && .venv-examples/bin/pip install -r examples/requirements.txt  # from the repo root
     .venv-examples/bin/python examples/fleet_sim.py --target 127.0.0.1:50051 --scenes 16 --ticks 50
 """
 
 import argparse
-import atexit
-import importlib
 import json
 import math
 import os
-import queue
 import random
-import shutil
 import sys
-import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -43,22 +40,13 @@ DT = 0.4
 OBS = 8
 
 
-def load_stubs(proto_dir):
-    """Compiles proto/pedcast/v1/predictor.proto (and google/rpc/status.proto) into a temp dir and imports it."""
-    from grpc_tools import protoc
-    import grpc_tools
+def load_stubs(proto_dir=None):
+    """The generated protobuf and gRPC modules (pb, rpc): pedcast_client's, committed and checked against proto/ by
+    clients/python/generate_stubs.py. `proto_dir` is not read any more (kept for callers such as
+    docker/deploy-test.py)."""
+    import pedcast_client
 
-    out = tempfile.mkdtemp(prefix="pedcast-stubs-")
-    atexit.register(shutil.rmtree, out, True)
-    wkt = os.path.join(os.path.dirname(grpc_tools.__file__), "_proto")
-    args = ["protoc", f"-I{proto_dir}", f"-I{wkt}", f"--python_out={out}", f"--grpc_python_out={out}",
-            "pedcast/v1/predictor.proto", "google/rpc/status.proto"]
-    if protoc.main(args) != 0:
-        sys.exit(f"fleet_sim: cannot compile the protos of {proto_dir}")
-    sys.path.insert(0, out)
-    pb = importlib.import_module("pedcast.v1.predictor_pb2")
-    rpc = importlib.import_module("pedcast.v1.predictor_pb2_grpc")
-    return pb, rpc
+    return pedcast_client.pb, pedcast_client.rpc
 
 
 class Scene:
@@ -99,168 +87,9 @@ class Scene:
         return pb.PredictRequest(request_id=request_id, model=model, num_samples=samples, seed=seed, frames=frames)
 
 
-BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.05, 1.0
-# What grpc-core says when the transport, not the server, ended a call with INTERNAL, UNKNOWN or CANCELLED (a load
-# balancer resets the client's stream with RST_STREAM CANCEL when the replica behind it dies).
-TRANSPORT_HINTS = ("rst_stream", "goaway", "socket closed", "connection reset", "stream removed", "broken pipe", "connection refused")
-
-
-def retryable(grpc, err):
-    """Whether a failed call may be sent again on a fresh channel: UNAVAILABLE (models loading, draining, no
-    replica, connection refused), or INTERNAL/UNKNOWN/CANCELLED from a broken transport (this client never cancels
-    its own calls). Other codes are the server's answer."""
-    code = err.code()
-    if code == grpc.StatusCode.UNAVAILABLE:
-        return True
-    details = (err.details() or "").lower()
-    broken = (grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN, grpc.StatusCode.CANCELLED)
-    return code in broken and any(h in details for h in TRANSPORT_HINTS)
-
-
 def seed_of(base, tick, scene):
     """The explicit seed of a request: a resent copy must be answered with the same forecast."""
     return ((base & 0xFFFF) << 48) | ((tick & 0xFFFFFFFF) << 16) | (scene & 0xFFFF)
-
-
-class Lost(Exception):
-    """A call retried until its deadline without an answer."""
-
-
-class Backoff:
-    """Doubling waits before reconnect tries: 50 ms, 100 ms, ... 1 s, 1 s, ..."""
-
-    def __init__(self):
-        self.next = BACKOFF_FIRST_S
-
-    def wait(self, give_up):
-        """Sleeps the next wait, cut short at give_up; False once give_up has passed."""
-        left = give_up - time.monotonic()
-        if left <= 0:
-            return False
-        time.sleep(min(self.next, left))
-        self.next = min(self.next * 2, BACKOFF_MAX_S)
-        return time.monotonic() < give_up
-
-
-class Conn:
-    """A channel to the target, replaced by a fresh one after a failure, and what the retries cost."""
-
-    def __init__(self, grpc, rpc, target, retry_for):
-        self.grpc, self.rpc, self.target, self.retry_for = grpc, rpc, target, retry_for
-        self.counts = {"retries": 0, "reconnects": 0, "lost": 0, "duplicates": 0}
-        self.channel = self.dial()
-        grpc.channel_ready_future(self.channel).result(timeout=30)
-        self.stub = rpc.PredictorStub(self.channel)
-
-    def dial(self):
-        # Keep-alive pings end a connection whose peer vanished without a reset, so a stream on it fails (and is
-        # retried) instead of waiting forever.
-        options = [("grpc.max_receive_message_length", 64 << 20), ("grpc.keepalive_time_ms", 10000), ("grpc.keepalive_timeout_ms", 5000)]
-        return self.grpc.insecure_channel(self.target, options=options)
-
-    def reconnect(self, backoff, give_up):
-        """A fresh channel, connected, after the backoff; tried until give_up (False: none came in time). A new
-        channel rather than the old one's own reconnection, whose backoff starts at 1 s."""
-        while backoff.wait(give_up):
-            channel = self.dial()
-            try:
-                self.grpc.channel_ready_future(channel).result(timeout=max(0.05, min(1.0, give_up - time.monotonic())))
-            except self.grpc.FutureTimeoutError:
-                channel.close()
-                continue
-            self.channel.close()
-            self.channel, self.stub = channel, self.rpc.PredictorStub(channel)
-            self.counts["reconnects"] += 1
-            return True
-        return False
-
-    def call(self, method, request):
-        """A unary call, sent again on a fresh channel after each retryable failure, until answered or
-        --retry-for has passed since the first try (then Lost)."""
-        give_up = time.monotonic() + self.retry_for
-        backoff = Backoff()
-        while True:
-            try:
-                return getattr(self.stub, method)(request)
-            except self.grpc.RpcError as e:
-                if not retryable(self.grpc, e):
-                    raise
-                if not self.reconnect(backoff, give_up):
-                    self.counts["lost"] += 1
-                    raise Lost(f"{method}: {e.code()}: {e.details()}") from e
-                self.counts["retries"] += 1
-
-
-class Stream:
-    """One PredictStream on the connection's current channel; grpc's sending thread reads the requests from a
-    queue, which None ends."""
-
-    def __init__(self, conn):
-        self.outbox = queue.Queue()
-        self.responses = conn.stub.PredictStream(self._requests())
-
-    def _requests(self):
-        while True:
-            req = self.outbox.get()
-            if req is None:
-                return
-            yield req
-
-    def send(self, req):
-        self.outbox.put(req)
-
-    def close(self):
-        self.outbox.put(None)
-
-
-class Tick:
-    """The requests of one tick not answered yet (request_id -> (request, first sent), in send order)."""
-
-    def __init__(self):
-        self.outstanding = {}
-
-    def send(self, stream, req):
-        self.outstanding[req.request_id] = (req, time.perf_counter())
-        stream.send(req)
-
-    def expire(self, retry_for, counts):
-        """Drops (as lost) the requests first sent more than retry_for ago; returns the last one's deadline."""
-        now = time.perf_counter()
-        for rid, (_, sent) in list(self.outstanding.items()):
-            if now - sent >= retry_for:
-                del self.outstanding[rid]
-                counts["lost"] += 1
-        return max((sent + retry_for for _, sent in self.outstanding.values()), default=now) - now
-
-
-def next_answer(grpc, stream):
-    """The stream's next answer; None when the stream is broken (ended with requests unanswered, or a retryable
-    failure); exits on a failure that is not retried."""
-    try:
-        return next(stream.responses)
-    except StopIteration:
-        return None
-    except grpc.RpcError as e:
-        if retryable(grpc, e):
-            return None
-        sys.exit(f"fleet_sim: the stream failed: {e.code()}: {e.details()}")
-
-
-def reopen(conn, stream, tick, backoff):
-    """After a broken stream: a fresh channel and stream with the tick's unanswered requests sent again, in order.
-    Requests whose deadline passes meanwhile are lost; returns None when none is left to send."""
-    stream.close()
-    while True:
-        left = tick.expire(conn.retry_for, conn.counts)
-        if not tick.outstanding:
-            return None
-        if not conn.reconnect(backoff, time.monotonic() + left):
-            continue  # the next pass counts them lost
-        stream = Stream(conn)
-        for req, _ in tick.outstanding.values():
-            stream.send(req)
-            conn.counts["retries"] += 1
-        return stream
 
 
 def percentile(values, p):
@@ -276,54 +105,28 @@ class Stats:
     def __init__(self):
         self.scene_ms, self.tick_ms = [], []
         self.errors = self.pedestrians = 0
-        # the request_ids answered so far: another answer for one of them is a duplicate
-        self.answered = set()
 
 
-def run_tick(grpc, conn, stream, tick, requests, stats):
-    """Sends one tick's requests and collects their answers, matched by request_id, across as many broken streams
-    as it takes; returns the stream to go on with (None: open a new one at the next tick)."""
+def run_tick(pc, stream, requests, stats):
+    """Sends one tick's requests on the stream and collects their answers (in request order, across as many broken
+    streams as it takes: the library resends what had no answer); a request lost is counted by the library."""
     t_tick = time.perf_counter()
-    pending = Tick()
-    if stream is None:
-        stream = Stream(conn)
+    sent = {}
     for req in requests:
-        pending.send(stream, req)
-    backoff = Backoff()
-    while pending.outstanding:
-        resp = next_answer(grpc, stream)
-        if resp is not None and resp.request_id in stats.answered:
-            conn.counts["duplicates"] += 1
-            continue
-        if resp is not None and resp.request_id not in pending.outstanding:
-            sys.exit(f"fleet_sim: an answer for {resp.request_id!r}, which tick {tick} did not send")
-        if resp is None or resp.error.code == grpc.StatusCode.UNAVAILABLE.value[0]:
-            stream = reopen(conn, stream, pending, backoff)
-            if stream is None:
-                break
-            continue
-        backoff = Backoff()  # an answer: the next failure starts the backoff over
-        _, sent = pending.outstanding.pop(resp.request_id)
-        stats.answered.add(resp.request_id)
-        stats.scene_ms.append((time.perf_counter() - sent) * 1e3)
-        if resp.HasField("error"):
+        sent[stream.send(req)] = time.perf_counter()
+    while stream.pending:
+        try:
+            rid, result = stream.receive()
+        except pc.LostError:
+            continue  # counted in the client's counts; the tick goes on with the others
+        except pc.PedcastError as e:
+            sys.exit(f"fleet_sim: the stream failed: {e.code}: {e.message}")
+        stats.scene_ms.append((time.perf_counter() - sent[rid]) * 1e3)
+        if isinstance(result, pc.PedcastError):
             stats.errors += 1
         else:
-            stats.pedestrians += len(resp.pedestrians)
+            stats.pedestrians += len(result.ids)
     stats.tick_ms.append((time.perf_counter() - t_tick) * 1e3)
-    return stream
-
-
-def finish(grpc, stream):
-    """Ends the last stream; returns the answers that came after the last tick's (none are due: the server
-    closes the stream once the requests end)."""
-    if stream is None:
-        return []
-    stream.close()
-    try:
-        return list(stream.responses)
-    except grpc.RpcError:
-        return []
 
 
 def main():
@@ -339,26 +142,28 @@ def main():
     ap.add_argument("--bad-every", type=int, default=0, help="make every K-th request invalid (0: none)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the scenes, and of the requests' seeds")
     ap.add_argument("--retry-for", type=float, default=30.0, help="seconds a request is retried from its first send before it is lost")
-    ap.add_argument("--proto-dir", default=os.path.join(HERE, "..", "proto"))
+    ap.add_argument("--proto-dir", default=os.path.join(HERE, "..", "proto"), help="not read: the stubs are pedcast_client's (kept for old command lines)")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     args = ap.parse_args()
 
-    import grpc
+    import pedcast_client as pc
 
-    pb, rpc = load_stubs(os.path.abspath(args.proto_dir))
+    pb, _ = load_stubs()
     rng = random.Random(args.seed)
     scenes = [Scene(rng, args.pedestrians, args.vehicles) for _ in range(args.scenes)]
-    conn = Conn(grpc, rpc, args.target, args.retry_for)
+    client = pc.Client(args.target, retry_for=args.retry_for, timeout=None)
     try:
-        models = conn.call("ListModels", pb.ListModelsRequest())
+        models = client.models()
         # one unary Predict before the stream: the same scene format, and a warm-up
-        first = conn.call("Predict", scenes[0].request(pb, "warm-up", seed_of(args.seed, 0xFFFFFFFF, 0), args.model, args.samples))
-    except Lost as e:
+        first = client.predict(scenes[0].request(pb, "warm-up", seed_of(args.seed, 0xFFFFFFFF, 0), args.model, args.samples))
+    except pc.LostError as e:
         sys.exit(f"fleet_sim: lost after retrying for {args.retry_for} s: {e}")
+    except pc.PedcastError as e:
+        sys.exit(f"fleet_sim: {e}")
 
     stats = Stats()
     n = 0
-    stream = None
+    stream = client.stream()
     started = time.perf_counter()
     for tick in range(args.ticks):
         if args.tick_every > 0:
@@ -369,21 +174,21 @@ def main():
             n += 1
             bad = args.bad_every > 0 and n % args.bad_every == 0
             requests.append(scene.request(pb, "t%d-s%d" % (tick, k), seed_of(args.seed, tick, k), args.model, args.samples, bad=bad))
-        stream = run_tick(grpc, conn, stream, tick, requests, stats)
+        run_tick(pc, stream, requests, stats)
     elapsed = time.perf_counter() - started
-    rest = finish(grpc, stream)
-    c = conn.counts
+    rest = stream.close()
+    c = client.counts
     summary = {
         "target": args.target,
-        "models": [m.name for m in models.models],
-        "default_model": models.default_model,
-        "warm_up": {"model": first.model, "pedestrians": len(first.pedestrians), "samples": len(first.pedestrians[0].samples) // 24 if first.pedestrians else 0},
+        "models": [m.name for m in models],
+        "default_model": client.default_model,
+        "warm_up": {"model": first.model, "pedestrians": len(first.ids), "samples": first.samples.shape[1]},
         "scenes_per_tick": args.scenes,
         "ticks": args.ticks,
         "responses": len(stats.scene_ms),
         "errors": stats.errors,
         "pedestrians_predicted": stats.pedestrians,
-        "extra_responses": len(rest),
+        "extra_responses": rest,
         "retries": c["retries"],
         "reconnects": c["reconnects"],
         "lost": c["lost"],
@@ -400,14 +205,14 @@ def main():
         print(json.dumps(summary))
     else:
         print("models: %s (default %s); warm-up Predict: %s, %d pedestrians"
-              % (", ".join(summary["models"]), models.default_model, first.model, len(first.pedestrians)))
+              % (", ".join(summary["models"]), client.default_model, first.model, len(first.ids)))
         print("fleet_sim: %d scenes x %d ticks (%d pedestrians, %d vehicles each) against %s in %.2f s"
               % (args.scenes, args.ticks, args.pedestrians, args.vehicles, args.target, elapsed))
         print("  %.2f ticks/s, %.1f scenes/s, %d errors" % (summary["ticks_per_s"], summary["scenes_per_s"], stats.errors))
         print("  scene latency p50 %.2f ms, p99 %.2f ms" % (summary["scene_ms_p50"], summary["scene_ms_p99"]))
         print("  tick latency  p50 %.2f ms, p99 %.2f ms" % (summary["tick_ms_p50"], summary["tick_ms_p99"]))
         print("  %d retries, %d reconnects, %d lost, %d duplicate answers" % (c["retries"], c["reconnects"], c["lost"], c["duplicates"]))
-    conn.channel.close()
+    client.close()
     sys.exit(1 if c["lost"] else 0)
 
 

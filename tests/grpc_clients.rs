@@ -1,6 +1,6 @@
 //! The gRPC client examples against a server started here: `examples/grpc_client.rs` and the load generator
 //! `examples/grpc_load.rs` (both built by `cargo test`), and `examples/fleet_sim.py` (Python with grpcio from `.venv-examples`, which `make test` creates from
-//! examples/requirements.txt; its stubs come from proto/ at run time). Each client also survives the loss of its
+//! examples/requirements.txt; its stubs are the client library's, clients/python). Each client also survives the loss of its
 //! server: SIGKILLed mid-run and replaced on the same port a second later, as a replica behind a load balancer.
 
 mod common;
@@ -55,7 +55,7 @@ fn fleet_sim_keeps_one_stream_and_reports_its_rate() {
     assert_eq!((s["ticks"].as_u64(), s["responses"].as_u64(), s["errors"].as_u64()), (Some(12), Some(72), Some(0)), "{s}");
     assert_eq!(s["pedestrians_predicted"].as_u64(), Some(72 * 8), "{s}");
     assert_eq!(s["extra_responses"].as_u64(), Some(0));
-    // ListModels and a unary Predict from the same stubs, generated from proto/ alone
+    // ListModels and a unary Predict through the same client library (pedcast_client)
     assert_eq!(s["models"], serde_json::json!(shipped_models()), "{s}");
     assert_eq!(s["warm_up"]["pedestrians"].as_u64(), Some(8), "{s}");
     assert_eq!(s["warm_up"]["samples"].as_u64(), Some(20), "{s}");
