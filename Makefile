@@ -16,9 +16,10 @@ CONFORMANCE_VENV_STAMP := .venv-conformance/.installed
 V2_VENV_STAMP := .venv-v2/.installed
 AV2_VENV_STAMP := .venv-av2/.installed
 CLIENT_VENV_STAMP := .venv-client/.installed
+SUMO_VENV_STAMP := .venv-sumo/.installed
 CARGO ?= cargo
 
-.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-client bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
+.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -26,7 +27,7 @@ ARGS ?=
 run: build
 	./target/release/pedcast serve $(ARGS)
 
-test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-client
+test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client
 	$(CARGO) test
 	.venv/bin/python -m pytest training/tests -q
 
@@ -78,13 +79,13 @@ k8s-check:
 	PYTHON=$(PYTHON) docker/k8s/check.sh
 
 # The habits CI keeps (.ci/run): imports in layers (scripts/layers.py), formatted (the fuzz crate too), no clippy
-# warnings, ruff-clean Python (training, the schemathesis hooks, the V2 check, docker/, the layer check).
+# warnings, ruff-clean Python (training, the schemathesis hooks, the V2 check, docker/, the layer check, the SUMO bridge).
 lint: venv
 	python3 scripts/layers.py
 	$(CARGO) fmt --check
 	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench_crowds.py clients/python
+	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench_crowds.py clients/sumo clients/python
 
 # The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), each for FUZZ_SECONDS from the committed corpus
 # fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a failing input to
@@ -157,6 +158,19 @@ $(CLIENT_VENV_STAMP): clients/python/requirements-test.txt clients/python/pyproj
 	.venv-client/bin/python -m pip install --quiet --upgrade pip
 	.venv-client/bin/python -m pip install --quiet -r clients/python/requirements-test.txt
 	.venv-client/bin/python -m pip install --quiet ./clients/python
+	touch $@
+
+# tests/sumo.rs runs clients/sumo/bridge.py (SUMO through libsumo as a Session client) from this environment. libsumo
+# and traci come with Debian's sumo package for Debian's own python3 (scripts/system-packages.sh installs both), so
+# the environment is made by /usr/bin/python3, not $(PYTHON), and sees its site-packages; then the pins and the
+# client library ./clients/python.
+venv-sumo: $(SUMO_VENV_STAMP)
+
+$(SUMO_VENV_STAMP): clients/sumo/requirements.txt $(wildcard clients/python/pyproject.toml clients/python/src/pedcast_client/*.py clients/python/src/pedcast_client/proto/*.py)
+	test -x .venv-sumo/bin/python || /usr/bin/python3 -m venv --system-site-packages .venv-sumo
+	.venv-sumo/bin/python -m pip install --quiet --upgrade pip
+	.venv-sumo/bin/python -m pip install --quiet -r clients/sumo/requirements.txt
+	.venv-sumo/bin/python -m pip install --quiet ./clients/python
 	touch $@
 
 venv: $(VENV_STAMP)
