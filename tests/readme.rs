@@ -1,7 +1,8 @@
 //! The shell commands of the README's "Try it" and "API in brief" sections, run as written against a real server
 //! on free ports: a newcomer copies them, so a command that stops working fails here rather than for them. Only
 //! the addresses are changed (`localhost:8080` and `:50051` to the test server's), and `target/release/pedcast`
-//! is the binary under test. Needs curl, jq and `.venv-examples` (grpcio, grpcurl; `make test` creates it).
+//! is the binary under test. Needs curl, jq, `.venv-examples` (grpcio, grpcurl) and `.venv-sumo` (the SUMO bridge;
+//! `make test` creates both).
 
 mod common;
 
