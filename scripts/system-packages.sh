@@ -25,6 +25,9 @@ TEST=(
     # tests/sumo.rs: SUMO (sumo, netconvert, and libsumo and traci for Debian's python3) drives a Session from
     # clients/sumo/bridge.py.
     "sumo:sumo"
+    # netconvert validates its inputs against the schemas in $SUMO_HOME/data/xsd, which sumo-tools ships: sumo only
+    # recommends it, and an install without recommends would leave netconvert failing ("invalid document structure").
+    "sumo-tools:/usr/share/sumo/data/xsd"
 )
 CI=(
     "${TEST[@]}"
