@@ -87,8 +87,8 @@ pub enum PredictError {
     /// A session (gRPC `Session`) holds as many scenes as it may; a scene it does not know yet is refused.
     #[error("the session holds {limit} scenes, its limit (--session-max-scenes); end scenes it no longer needs, or open another session")]
     TooManySessionScenes { limit: usize },
-    /// A session's frames would hold more bytes than it may.
-    #[error("the session would hold {would_hold} bytes of history, more than its limit of {limit} (--session-max-bytes); send fewer agents or scenes, or open another session")]
+    /// A session's frames (with its online-scoring buffers) would hold more bytes than it may.
+    #[error("the session would hold {would_hold} bytes of history and online-scoring buffers, more than its limit of {limit} (--session-max-bytes); send fewer agents or scenes, open the session with online_scoring off, or open another session")]
     SessionMemoryExceeded { would_hold: usize, limit: usize },
     #[error("{path} is not a finite number")]
     NonFiniteNumber { path: String },

@@ -13,8 +13,9 @@ pub struct SessionArgs {
     /// Scenes one session holds at once; a new scene beyond is refused `too_many_session_scenes`.
     #[arg(long, env = "PEDCAST_SESSION_MAX_SCENES", default_value_t = SessionLimits::DEFAULT.max_scenes)]
     pub session_max_scenes: usize,
-    /// History one session holds, in bytes (the agents' structures and the text of their ids and types); a frame
-    /// beyond is refused `session_memory_exceeded`.
+    /// History one session holds, in bytes (the agents' structures and the text of their ids and types), with its
+    /// online-scoring buffers (the samples of forecasts waiting for their horizon); a frame beyond is refused
+    /// `session_memory_exceeded`.
     #[arg(long, env = "PEDCAST_SESSION_MAX_BYTES", default_value_t = SessionLimits::DEFAULT.max_bytes)]
     pub session_max_bytes: usize,
     /// A scene without a frame for this long is ended, and a session that receives nothing for this long ends
