@@ -92,7 +92,8 @@ mod in_process {
     /// every true position is its deterministic "ellipse" (its mean, within 0.1 mm).
     #[test]
     fn a_straight_walk_scores_the_linear_model_exact_and_the_rest_waits() {
-        let server = Local::start(&[]);
+        let models = linear_only_models();
+        let server = Local::start_with_models(models.path(), &[]);
         rt().block_on(async {
             let mut s = Open::start(&server.grpc, pb::SessionOpen { model: "linear".into(), seed: Some(3), ..Default::default() }).await;
             let forecasts = s.run("a", (0..=120).map(|k| frame(k, None))).await;
@@ -147,7 +148,8 @@ mod in_process {
 
     #[test]
     fn with_scoring_off_nothing_is_held_or_scored() {
-        let server = Local::start(&[]);
+        let models = linear_only_models();
+        let server = Local::start_with_models(models.path(), &[]);
         rt().block_on(async {
             let open = pb::SessionOpen { model: "linear".into(), online_scoring: Some(false), ..Default::default() };
             let mut s = Open::start(&server.grpc, open).await;
