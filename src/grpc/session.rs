@@ -200,14 +200,8 @@ fn stats(scores: Option<&OnlineScores>) -> pb::SessionStats {
         .map(|(model, s)| {
             let (min_ade, min_fde, mean_ade, miss_rate, coverage_90) = s.means();
             let modes = s.modes.as_ref().map(|t| {
-                let n = t.scored.max(1) as f64;
-                pb::OnlineModeScores {
-                    scored: t.scored,
-                    min_ade: t.sum_min_ade / n,
-                    min_fde: t.sum_min_fde / n,
-                    miss_rate: t.missed as f64 / n,
-                    brier_min_fde: t.sum_brier_min_fde / n,
-                }
+                let (min_ade, min_fde, miss_rate, brier_min_fde) = t.means();
+                pb::OnlineModeScores { scored: t.scored, min_ade, min_fde, miss_rate, brier_min_fde }
             });
             let unscored = s.unscored.iter().map(|(reason, n)| (reason.to_string(), *n)).collect();
             pb::OnlineScores { model: model.clone(), scored: s.scored, unscored, min_ade, min_fde, mean_ade, miss_rate, coverage_90, modes }

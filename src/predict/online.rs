@@ -19,7 +19,7 @@ use metrics::{counter, histogram};
 
 use crate::contract::{Track, DT, PRED_LEN};
 use crate::metrics as m;
-use crate::modes::{self, MISS_M};
+use crate::modes;
 use crate::scene::{AgentId, Forecast, Frame};
 use crate::validate::TIME_EPS;
 
@@ -111,6 +111,14 @@ pub struct ModeTotals {
     pub sum_brier_min_fde: f64,
 }
 
+impl ModeTotals {
+    /// Means over the scored forecasts: (min ADE, min FDE, miss rate, brier-minFDE); zeros before any.
+    pub fn means(&self) -> (f64, f64, f64, f64) {
+        let n = self.scored.max(1) as f64;
+        (self.sum_min_ade / n, self.sum_min_fde / n, self.missed as f64 / n, self.sum_brier_min_fde / n)
+    }
+}
+
 impl ModelScores {
     /// Means over the scored forecasts: (min ADE, min FDE, mean ADE, miss rate, coverage); zeros before any.
     pub fn means(&self) -> (f64, f64, f64, f64, f64) {
@@ -146,12 +154,6 @@ struct Truth {
     steps: [[f64; 2]; PRED_LEN],
     known: usize,
     vanished: bool,
-}
-
-impl Truth {
-    fn bytes(&self) -> usize {
-        std::mem::size_of::<Truth>() + if let AgentId::Str(s) = &self.id { s.len() } else { 0 }
-    }
 }
 
 impl OnlineScores {
@@ -193,13 +195,12 @@ impl OnlineScores {
     }
 
     /// The forecast of `scene_id` at `t0` was answered. Its pedestrians' truths are kept, the others' dropped; if
-    /// `room` cannot hold its samples it is refused for the session's bytes. Returns the change in bytes held.
-    pub fn answered(&mut self, scene_id: &str, t0: f64, predicted: Predicted, room: usize) -> isize {
-        let before = self.bytes as isize;
+    /// `room` cannot hold its samples it is refused for the session's bytes.
+    pub fn answered(&mut self, scene_id: &str, t0: f64, predicted: Predicted, room: usize) {
         let Some(i) = self.waiting(scene_id, t0) else {
             // The scene ended while its forecast ran.
             self.count_unscored(&predicted.model, Unscored::SceneEnded, predicted.pedestrians.len() as u64);
-            return 0;
+            return;
         };
         let queue = self.scenes.get_mut(scene_id).expect("found by waiting");
         let extra = predicted.bytes();
@@ -209,7 +210,7 @@ impl OnlineScores {
             self.bytes -= entry.bytes;
             self.remove_if_empty(scene_id);
             self.count_unscored(&predicted.model, Unscored::SessionBytes, predicted.pedestrians.len() as u64);
-            return self.bytes as isize - before;
+            return;
         }
         let entry = &mut queue[i];
         let forecast: HashSet<&AgentId> = predicted.pedestrians.iter().map(|p| &p.id).collect();
@@ -222,17 +223,15 @@ impl OnlineScores {
         entry.bytes = held;
         entry.predicted = Some(predicted);
         self.settle(scene_id);
-        self.bytes as isize - before
     }
 
-    /// The forecast of `scene_id` at `t0` failed: nothing to score. Returns the change in bytes held.
-    pub fn failed(&mut self, scene_id: &str, t0: f64) -> isize {
-        let Some(i) = self.waiting(scene_id, t0) else { return 0 };
+    /// The forecast of `scene_id` at `t0` failed: nothing to score.
+    pub fn failed(&mut self, scene_id: &str, t0: f64) {
+        let Some(i) = self.waiting(scene_id, t0) else { return };
         let entry = self.scenes.get_mut(scene_id).and_then(|q| q.remove(i)).expect("found by waiting");
         self.pending -= entry.truths.len();
         self.bytes -= entry.bytes;
         self.remove_if_empty(scene_id);
-        -(entry.bytes as isize)
     }
 
     /// The entry of the forecast of `scene_id` at `t0` that waits for its answer.
@@ -240,11 +239,9 @@ impl OnlineScores {
         self.scenes.get(scene_id)?.iter().position(|e| (e.t0 - t0).abs() <= TIME_EPS && e.predicted.is_none())
     }
 
-    /// A frame of `scene_id` arrived: the truths it gives, and the forecasts it completes scored. Returns the
-    /// change in bytes held.
-    pub fn observe(&mut self, scene_id: &str, frame: &Frame, max_gap_s: f64) -> isize {
-        let Some(queue) = self.scenes.get_mut(scene_id) else { return 0 };
-        let before = self.bytes as isize;
+    /// A frame of `scene_id` arrived: the truths it gives, and the forecasts it completes scored.
+    pub fn observe(&mut self, scene_id: &str, frame: &Frame, max_gap_s: f64) {
+        let Some(queue) = self.scenes.get_mut(scene_id) else { return };
         let positions: HashMap<&AgentId, [f64; 2]> = frame.agents.iter().map(|a| (&a.id, [a.x, a.y])).collect();
         for entry in queue.iter_mut() {
             for truth in entry.truths.iter_mut().filter(|t| !t.vanished && t.known < PRED_LEN) {
@@ -256,7 +253,6 @@ impl OnlineScores {
             }
         }
         self.settle(scene_id);
-        self.bytes as isize - before
     }
 
     /// `scene_id` is no longer held: its outstanding forecasts are counted, as `reason`. Returns the bytes freed.
@@ -333,6 +329,10 @@ impl Drop for OnlineScores {
 }
 
 impl Truth {
+    fn bytes(&self) -> usize {
+        std::mem::size_of::<Truth>() + if let AgentId::Str(s) = &self.id { s.len() } else { 0 }
+    }
+
     /// The pedestrian seen at `p` at time `t`: every step up to `t` it leaves unknown is interpolated from its last
     /// position, or, across a longer gap than `max_gap_s`, the pedestrian has vanished.
     fn see(&mut self, t0: f64, t: f64, p: [f64; 2], max_gap_s: f64) {
@@ -360,23 +360,22 @@ impl Truth {
 /// One pedestrian's forecast against its true positions, into `scores` and the model's histograms.
 fn score(model: &str, scores: &mut ModelScores, p: &PredictedPedestrian, truth: &Track) {
     let samples: Vec<Track> = p.samples.iter().map(|t| t.map(|[x, y]| [f64::from(x), f64::from(y)])).collect();
-    let dist = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-    let ade = |t: &Track| t.iter().zip(truth).map(|(a, b)| dist(*a, *b)).sum::<f64>() / PRED_LEN as f64;
-    let fde = |t: &Track| dist(t[PRED_LEN - 1], truth[PRED_LEN - 1]);
     let candidates: &[Track] = if samples.is_empty() { std::slice::from_ref(&p.mean) } else { &samples };
-    let min_ade = candidates.iter().map(ade).fold(f64::INFINITY, f64::min);
-    let min_fde = candidates.iter().map(fde).fold(f64::INFINITY, f64::min);
-    let mean_ade = ade(&p.mean);
+    // modes::score minimises ADE and FDE each on its own, as `pedcast eval`'s best-of-S does; its probabilities
+    // only enter the brier term, unused here.
+    let best = modes::score(candidates, &vec![0.0; candidates.len()], truth);
+    let (min_ade, min_fde) = (best.min_ade, best.min_fde);
+    let mean_ade = modes::score(std::slice::from_ref(&p.mean), &[0.0], truth).min_ade;
     let covered = modes::gaussians(candidates).iter().zip(truth).filter(|(g, t)| inside_90(g, **t)).count();
     scores.scored += 1;
     scores.sum_min_ade += min_ade;
     scores.sum_min_fde += min_fde;
     scores.sum_mean_ade += mean_ade;
-    scores.missed += u64::from(min_fde > MISS_M);
+    scores.missed += u64::from(best.missed);
     scores.steps_covered += covered as u64;
     let model = model.to_string();
     counter!(m::ONLINE_SCORED, "model" => model.clone()).increment(1);
-    counter!(m::ONLINE_MISSED, "model" => model.clone()).increment(u64::from(min_fde > MISS_M));
+    counter!(m::ONLINE_MISSED, "model" => model.clone()).increment(u64::from(best.missed));
     histogram!(m::ONLINE_MIN_ADE, "model" => model.clone()).record(min_ade);
     histogram!(m::ONLINE_MIN_FDE, "model" => model.clone()).record(min_fde);
     histogram!(m::ONLINE_MEAN_ADE, "model" => model.clone()).record(mean_ade);
