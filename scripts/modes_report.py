@@ -5,7 +5,8 @@
 2. Every shipped model on DUT val with the served reduction: minADE_6, minFDE_6, miss rate and brier-minFDE_6,
    beside best-of-20 ADE and FDE (what the reduction to 6 modes costs); and the calibration of its probabilities
    (the expected calibration error over 10 bins of the event "this mode ends closest"), raw shares against the
-   model's calibration (its temperature T and distance weight w: src/modes.rs, `calibrated`).
+   model's calibration (its temperature T and distance weight w: src/modes.rs, `calibrated`), over several draws
+   of the samples (--draws, seeds 0 ..), whose reliability diagrams add up.
 
     python3 scripts/modes_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
     python3 scripts/modes_report.py --fit [--only MODEL ...]
@@ -34,8 +35,8 @@ WEIGHTS = [round(-1.0 + 0.05 * i, 2) for i in range(25)]  # w: -1.0 .. 0.2
 
 
 def evaluate(binary: str, data: str, files: str, model: str | None, reduction: str, temperatures: list[float] | None = None,
-             weights: list[float] | None = None) -> dict:
-    cmd = [binary, "eval", "--format", "dut", "--data", data, "--files", files, "--modes", "6", "--reduction", reduction]
+             weights: list[float] | None = None, seed: int = 0) -> dict:
+    cmd = [binary, "eval", "--format", "dut", "--data", data, "--files", files, "--modes", "6", "--reduction", reduction, "--seed", str(seed)]
     cmd += ["--models-dir", str(ROOT / "models")]
     if model:
         cmd += ["--model", model]
@@ -83,6 +84,26 @@ def fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def pooled_ece(rows: list[dict]) -> float:
+    """The ECE of several runs' reliability diagrams added up (`pedcast eval` reports each run's bins)."""
+    bins = [[sum(r["bins"][i][k] for r in rows) for k in ("modes", "probability_sum", "closest")] for i in range(10)]
+    total = sum(b[0] for b in bins)
+    return sum(n / total * abs(p / n - hits / n) for n, p, hits in bins if n)
+
+
+def calibration_over_draws(binary: str, data: str, model: str, reduction: str, draws: int) -> dict:
+    """ECE and log loss on DUT val at the raw shares and at the model's calibration, over `draws` draws of the
+    samples (seeds 0 .. draws − 1, the bins added up), and in how many single draws the calibrated ECE was the lower.
+    One draw's ECE moves by about as much from seed to seed as raw and calibrated differ (MODELS.md, "Modes")."""
+    runs = [evaluate(binary, data, VAL, model, reduction, [1.0], None, seed) for seed in range(draws)]
+    own, raw = [r["modes"]["calibration"][0] for r in runs], [r["modes"]["calibration"][1] for r in runs]
+    return {
+        "ece": (pooled_ece(raw), pooled_ece(own)),
+        "nll": (sum(c["nll"] for c in raw) / draws, sum(c["nll"] for c in own) / draws),
+        "lower_in": sum(o["ece"] < r["ece"] for o, r in zip(own, raw)),
+    }
+
+
 def report(args: argparse.Namespace) -> int:
     print("reductions on DUT select, default model:", file=sys.stderr)
     choice = [evaluate(args.bin, args.data, SELECT, None, r) for r in CANDIDATES]
@@ -102,22 +123,25 @@ def report(args: argparse.Namespace) -> int:
     lines += [
         "",
         "Every shipped model on DUT val with the served reduction, its probabilities by its calibration (T and w, fitted on"
-        + ' DUT select); ECE: the expected calibration error over 10 equal-width bins of the event "this mode ends closest";'
-        + " log loss: the mean negative log probability of that mode:",
+        + " DUT select). The scores are one draw of the samples (seed 0). ECE, the expected calibration error over 10"
+        + ' equal-width bins of the event "this mode ends closest", and log loss, the mean negative log probability of that'
+        + f" mode, are over {args.draws} draws (seeds 0 to {args.draws - 1}: the draws' reliability diagrams added up), with"
+        + " the number of single draws in which the calibrated ECE was the lower:",
         "",
-        "| model | best-of-20 ADE / FDE | minADE_6 | minFDE_6 | minFDE_6 / best-of-20 FDE | miss rate (> 2 m) | brier-minFDE_6 | modes per pedestrian | T | w | ECE, raw shares | ECE, calibrated | log loss, raw | log loss, calibrated |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| model | best-of-20 ADE / FDE | minADE_6 | minFDE_6 | minFDE_6 / best-of-20 FDE | miss rate (> 2 m) | brier-minFDE_6 | modes per pedestrian | T | w"
+        + f" | ECE, raw shares | ECE, calibrated | calibrated lower, of {args.draws} draws | log loss, raw | log loss, calibrated |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     served = CANDIDATES[choice.index(best)]
     print(f"every model on DUT val with {served}:", file=sys.stderr)
     for model in models(args.bin):
         r = evaluate(args.bin, args.data, VAL, model, served, [1.0])
         m = r["modes"]
-        at_t, raw = m["calibration"][0], m["calibration"][1]
+        c = calibration_over_draws(args.bin, args.data, model, served, args.draws)
         lines.append(
             f"| `{model}` | {r['ade']:.3f} / {r['fde']:.3f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['min_fde'] / r['fde']:.2f}× | {m['miss_rate']:.3f}"
-            + f" | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} | {m['temperature']:g} | {m['distance_weight']:g} | {raw['ece']:.4f} | {at_t['ece']:.4f}"
-            + f" | {raw['nll']:.4f} | {at_t['nll']:.4f} |"
+            + f" | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} | {m['temperature']:g} | {m['distance_weight']:g}"
+            + f" | {c['ece'][0]:.4f} | {c['ece'][1]:.4f} | {c['lower_in']} | {c['nll'][0]:.4f} | {c['nll'][1]:.4f} |"
         )
     table = "\n".join(lines)
     print(table)
@@ -140,6 +164,7 @@ def main() -> int:
     ap.add_argument("--bin", default=str(ROOT / "target/release/pedcast"))
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
     ap.add_argument("--write", type=Path)
+    ap.add_argument("--draws", type=int, default=8, help="draws of the samples (seeds) the val calibration figures add up")
     ap.add_argument("--fit", action="store_true", help="fit the temperatures on DUT select instead")
     ap.add_argument("--only", nargs="+", metavar="MODEL", help="with --fit: refit these models only, keeping the others'")
     args = ap.parse_args()

@@ -223,6 +223,18 @@ impl Calibration {
     pub fn nll(&self) -> f64 {
         self.nll / self.pedestrians.max(1) as f64
     }
+
+    pub fn bins(&self) -> Vec<CalibrationBin> {
+        self.bins.iter().map(|&(modes, probability_sum, closest)| CalibrationBin { modes, probability_sum, closest }).collect()
+    }
+}
+
+/// One bin of a reliability diagram: `closest` of its `modes` ended closest, against `probability_sum` expected.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CalibrationBin {
+    pub modes: usize,
+    pub probability_sum: f64,
+    pub closest: usize,
 }
 
 /// A Gaussian of one step: the samples' mean and covariance, and its 90% ellipse.
@@ -391,6 +403,10 @@ mod tests {
         c.add(&[0.7, 0.3], 1);
         assert!((c.ece() - 0.2).abs() < 1e-12, "{}", c.ece());
         assert!((c.nll() - (-(0.7f64.ln()) - 0.3f64.ln()) / 2.0).abs() < 1e-12);
+        let bins = c.bins();
+        assert_eq!((bins[3].modes, bins[3].closest, bins[7].modes, bins[7].closest), (2, 1, 2, 1));
+        assert!((bins[3].probability_sum - 0.6).abs() < 1e-12 && (bins[7].probability_sum - 1.4).abs() < 1e-12);
+        assert_eq!(bins.iter().map(|b| b.modes).sum::<usize>(), 4);
         let mut both = Calibration::default();
         both.merge(&c);
         both.merge(&c);

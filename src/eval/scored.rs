@@ -94,6 +94,10 @@ pub struct CalibrationReport {
     pub ece: f64,
     /// The mean negative log probability of the mode that ends closest.
     pub nll: f64,
+    /// The reliability diagram behind `ece`, per bin of probability [i/10, (i+1)/10): its modes, their summed
+    /// probability and how many ended closest: what the ECE of several runs adds up (`scripts/modes_report.py` adds
+    /// 8 draws of the samples, one seed each).
+    pub bins: Vec<modes::CalibrationBin>,
 }
 
 impl ModesReport {
@@ -114,7 +118,7 @@ impl ModesReport {
                 .calibrations
                 .iter()
                 .zip(&t.calibration)
-                .map(|(&m, c)| CalibrationReport { temperature: m.temperature, distance_weight: m.distance_weight, ece: c.ece(), nll: c.nll() })
+                .map(|(&m, c)| CalibrationReport { temperature: m.temperature, distance_weight: m.distance_weight, ece: c.ece(), nll: c.nll(), bins: c.bins() })
                 .collect(),
         })
     }
