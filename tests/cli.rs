@@ -194,6 +194,12 @@ fn eval_agrees_with_the_training_evaluator() {
         let (a, b) = (modes["miss_rate"].as_f64().unwrap(), py["modes_missed"].as_f64().unwrap());
         assert!((a - b).abs() * n <= 1.0, "{format} modes miss rate: rust {a} vs python {b}");
         assert_eq!(modes["modes_per_pedestrian"], json!(1.0), "{format}");
+        // Its reliability diagram: every mode in the top bin, each the closest, nothing elsewhere.
+        let bins = modes["calibration"][0]["bins"].as_array().unwrap();
+        assert_eq!(bins.len(), 10, "{modes}");
+        let count = rust["pedestrians"].as_u64().unwrap();
+        assert_eq!(bins[9], json!({"modes": count, "probability_sum": count as f64, "closest": count}), "{format}");
+        assert!(bins[..9].iter().all(|b| b["modes"] == json!(0)), "{format}: {bins:?}");
     }
 }
 
