@@ -91,11 +91,12 @@ def pooled_ece(rows: list[dict]) -> float:
     return sum(n / total * abs(p / n - hits / n) for n, p, hits in bins if n)
 
 
-def calibration_over_draws(binary: str, data: str, model: str, reduction: str, draws: int) -> dict:
+def calibration_over_draws(binary: str, data: str, first: dict, reduction: str, draws: int) -> dict:
     """ECE and log loss on DUT val at the raw shares and at the model's calibration, over `draws` draws of the
-    samples (seeds 0 .. draws − 1, the bins added up), and in how many single draws the calibrated ECE was the lower.
-    One draw's ECE moves by about as much from seed to seed as raw and calibrated differ (MODELS.md, "Modes")."""
-    runs = [evaluate(binary, data, VAL, model, reduction, [1.0], None, seed) for seed in range(draws)]
+    samples (seeds 0 .. draws − 1, the bins added up; `first` is seed 0's report), and in how many single draws the
+    calibrated ECE was the lower. One draw's ECE moves by about as much from seed to seed as raw and calibrated
+    differ (MODELS.md, "Modes")."""
+    runs = [first] + [evaluate(binary, data, VAL, first["model"], reduction, [1.0], None, seed) for seed in range(1, draws)]
     own, raw = [r["modes"]["calibration"][0] for r in runs], [r["modes"]["calibration"][1] for r in runs]
     return {
         "ece": (pooled_ece(raw), pooled_ece(own)),
@@ -137,7 +138,7 @@ def report(args: argparse.Namespace) -> int:
     for model in models(args.bin):
         r = evaluate(args.bin, args.data, VAL, model, served, [1.0])
         m = r["modes"]
-        c = calibration_over_draws(args.bin, args.data, model, served, args.draws)
+        c = calibration_over_draws(args.bin, args.data, r, served, args.draws)
         lines.append(
             f"| `{model}` | {r['ade']:.3f} / {r['fde']:.3f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['min_fde'] / r['fde']:.2f}× | {m['miss_rate']:.3f}"
             + f" | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} | {m['temperature']:g} | {m['distance_weight']:g}"
