@@ -69,12 +69,18 @@ fn every_model_answers_a_padded_batch_as_it_answers_each_scene_alone() {
 fn the_batching_table_is_what_the_grid_measures_on_the_shipped_files() {
     let table = BatchingTable::read(&root().join("models")).expect("models/batching.json");
     assert_eq!(table.onnxruntime, ORT_VERSION, "measured with another ONNX Runtime: rerun pedcast batching --write models/batching.json");
-    // On a CPU of other instruction sets the server batches nothing by default (the table is not for it): this
-    // test says so rather than measuring what the server does not use.
-    assert_eq!(table.cpu, cpu_features(), "measured on a CPU of other instruction sets: rerun pedcast batching --write models/batching.json");
     assert_eq!(table.grid, exactness::GRID);
     let registry = load_shipped(1);
     let infos: Vec<_> = registry.models().map(|m| m.info().clone()).collect();
+    if table.cpu != cpu_features() {
+        // Measured on a CPU of other instruction sets, the table is not for this one: the server batches nothing by
+        // default here, which is what this machine can check (the grid's bits are the measuring CPU's to vouch for).
+        println!("models/batching.json is for `{}`, this CPU is `{}`: no model batched by default", table.cpu, cpu_features());
+        for info in &infos {
+            assert!(!info.batch_exact, "{}: batched by default on a CPU the table was not measured on", info.name);
+        }
+        return;
+    }
     let predictor = Predictor::new(registry, PredictorConfig::default());
     assert_eq!(table.models.keys().collect::<Vec<_>>(), {
         let mut n: Vec<_> = infos.iter().map(|i| &i.name).collect();

@@ -488,7 +488,9 @@ mod in_process {
                 assert_eq!(info.batch_exact, rest["batch_exact"].as_bool().unwrap());
             }
             let k8 = list.models.iter().find(|m| m.name == "si-pvi-conv-vel-latent-k8").expect("the neighbourhood model");
-            assert_eq!((k8.neighbours, k8.vehicle_neighbours, k8.batch_exact), (8, 8, true));
+            // batched by default where models/batching.json was measured on this kind of CPU (tests/execution.rs)
+            let table = pedcast::engine::batching::BatchingTable::read(&root().join("models")).expect("models/batching.json");
+            assert_eq!((k8.neighbours, k8.vehicle_neighbours, k8.batch_exact), (8, 8, table.measured_here() && table.models[&k8.name].exact));
             for info in &list.models {
                 let mut req = request(&scene, &format!("happy-{}", info.name));
                 req.model = info.name.clone();
