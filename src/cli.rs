@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 
 use crate::config::{BatchingArgs, Cli, Command, EvalArgs, LogFormat, PredictArgs, ProbeArgs, RuntimeArgs, ServeArgs, SynthArgs};
-use crate::engine::batching::{self, BatchingEntry, BatchingTable};
+use crate::engine::batching::{self, BatchingEntry, BatchingFile, BatchingTable};
 use crate::engine::models;
 use crate::engine::onnx::ORT_VERSION;
 use crate::error::ErrorEnvelope;
@@ -48,10 +48,15 @@ fn batching_cmd(mut args: BatchingArgs) -> anyhow::Result<u8> {
         let entry = BatchingEntry { version: info.version, exact: measured.exact, largest_difference_m: measured.largest_difference_m };
         table.models.insert(info.name, entry);
     }
-    let json = serde_json::to_string_pretty(&table)? + "\n";
     match args.write {
-        Some(path) => std::fs::write(&path, json).with_context(|| format!("cannot write {}", path.display()))?,
-        None => print!("{json}"),
+        Some(path) => {
+            // the other kinds of CPU measured stay in the file
+            let file = BatchingFile::load(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            let file = file.unwrap_or(BatchingFile::Tables { tables: Vec::new() }).with(table);
+            let json = serde_json::to_string_pretty(&file)? + "\n";
+            std::fs::write(&path, json).with_context(|| format!("cannot write {}", path.display()))?
+        }
+        None => print!("{}", serde_json::to_string_pretty(&table)? + "\n"),
     }
     Ok(0)
 }

@@ -60,7 +60,8 @@ pub enum Command {
 pub struct BatchingArgs {
     #[command(flatten)]
     pub runtime: RuntimeArgs,
-    /// Write the table to this file (models/batching.json) instead of printing it.
+    /// Write the table into this file (models/batching.json) in place of the one for this kind of CPU and ONNX
+    /// Runtime, keeping the others, instead of printing it.
     #[arg(long)]
     pub write: Option<PathBuf>,
 }

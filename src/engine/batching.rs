@@ -4,7 +4,8 @@
 //! holds the table to it. An entry counts only for the file version it was measured on, the ONNX Runtime it was
 //! measured with and the instruction sets of the CPU it ran on (ONNX Runtime picks its kernels by them, and other
 //! kernels may round otherwise): a changed file, a file not in the table, another ONNX Runtime or another kind of
-//! CPU is not batched by default (README, "Batching").
+//! CPU is not batched by default (README, "Batching"). The file holds one table per kind of CPU measured (the
+//! first format, a single table, still reads); `pedcast batching --write` replaces this kind's and keeps the others.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -37,28 +38,63 @@ pub struct BatchingEntry {
     pub largest_difference_m: f64,
 }
 
+/// `models/batching.json`: a table per kind of CPU (and ONNX Runtime) measured.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum BatchingFile {
+    Tables {
+        tables: Vec<BatchingTable>,
+    },
+    /// The first format: one table.
+    One(BatchingTable),
+}
+
+impl BatchingFile {
+    /// What `path` holds; none when it does not exist.
+    pub fn load(path: &Path) -> Result<Option<BatchingFile>, String> {
+        match std::fs::read(path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(format!("cannot read it: {e}")),
+            Ok(bytes) => serde_json::from_slice(&bytes).map(Some).map_err(|e| format!("not a batching table: {e}")),
+        }
+    }
+
+    pub fn tables(self) -> Vec<BatchingTable> {
+        match self {
+            BatchingFile::Tables { tables } => tables,
+            BatchingFile::One(table) => vec![table],
+        }
+    }
+
+    /// The file with `table` in place of any measured with its ONNX Runtime on its kind of CPU, the others kept.
+    pub fn with(self, table: BatchingTable) -> BatchingFile {
+        let mut tables: Vec<BatchingTable> = self.tables().into_iter().filter(|t| (&t.onnxruntime, &t.cpu) != (&table.onnxruntime, &table.cpu)).collect();
+        tables.push(table);
+        tables.sort_by(|a, b| (&a.cpu, &a.onnxruntime).cmp(&(&b.cpu, &b.onnxruntime)));
+        BatchingFile::Tables { tables }
+    }
+}
+
 impl BatchingTable {
-    /// The table of the models folder `dir`; none (nothing is batched by default) when the file is absent or
-    /// unreadable, which is logged as an error: the server still serves, each scene alone, and `pedcast batching
-    /// --write` can write a new one.
+    /// The table of the models folder `dir` for this ONNX Runtime and kind of CPU; where the file has none for
+    /// them, its first (whose entries then count for nothing: nothing is batched by default), logged as a warning;
+    /// none when the file is absent or unreadable, which is logged as an error: the server still serves, each scene
+    /// alone, and `pedcast batching --write` can write a new one.
     pub fn read(dir: &Path) -> Option<BatchingTable> {
         let path = dir.join(FILE);
-        let table = match std::fs::read(&path) {
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
-            Err(e) => Err(format!("cannot read it: {e}")),
-            Ok(bytes) => serde_json::from_slice::<BatchingTable>(&bytes).map_err(|e| format!("not a batching table: {e}")),
-        };
-        match table {
-            Ok(t) if !t.measured_here() => {
-                tracing::warn!(table = %path.display(), onnxruntime = %t.onnxruntime, cpu = %t.cpu, "the batching table was measured with another ONNX Runtime or CPU: no model is batched by default");
-                Some(t)
-            }
-            Ok(t) => Some(t),
+        let tables = match BatchingFile::load(&path) {
+            Ok(file) => file?.tables(),
             Err(e) => {
                 tracing::error!(table = %path.display(), "{e}; no model is batched by default");
-                None
+                return None;
             }
+        };
+        if let Some(here) = tables.iter().find(|t| t.measured_here()) {
+            return Some(here.clone());
         }
+        let measured: Vec<String> = tables.iter().map(|t| format!("{} on {}", t.onnxruntime, t.cpu)).collect();
+        tracing::warn!(table = %path.display(), onnxruntime = ORT_VERSION, cpu = %cpu_features(), measured = ?measured, "the batching table was measured with other ONNX Runtimes or CPUs only: no model is batched by default");
+        tables.into_iter().next()
     }
 
     /// Whether the table says `info`'s file, as loaded here, is exact.
@@ -124,6 +160,25 @@ mod tests {
         assert!(!elsewhere.exact(&info("a", "v1")), "another CPU");
         let other_ort = BatchingTable { onnxruntime: "0.0.0".into(), ..here };
         assert!(!other_ort.exact(&info("a", "v1")), "another ONNX Runtime");
+    }
+
+    #[test]
+    fn the_table_for_this_cpu_is_read_among_others_and_the_first_format_still_reads() {
+        let entry = BatchingEntry { version: "v1".into(), exact: true, largest_difference_m: 0.0 };
+        let here = BatchingTable { onnxruntime: ORT_VERSION.into(), cpu: cpu_features(), grid: "g".into(), models: [("a".to_string(), entry)].into() };
+        let elsewhere = BatchingTable { cpu: "riscv64".into(), models: Default::default(), ..here.clone() };
+        let dir = tempfile::tempdir().unwrap();
+        let write = |file: &BatchingFile| std::fs::write(dir.path().join(FILE), serde_json::to_vec(file).unwrap()).unwrap();
+        write(&BatchingFile::One(elsewhere.clone()).with(here.clone()));
+        assert_eq!(BatchingTable::read(dir.path()), Some(here.clone()));
+        write(&BatchingFile::One(elsewhere.clone()));
+        let read = BatchingTable::read(dir.path()).unwrap();
+        assert!(!read.exact(&info("a", "v1")) && read == elsewhere, "another CPU's table batches nothing");
+        // Measuring again replaces this kind's table and keeps the others'.
+        let again = BatchingTable { grid: "g2".into(), ..here.clone() };
+        let tables = BatchingFile::One(elsewhere.clone()).with(here).with(again.clone()).tables();
+        assert_eq!(tables.len(), 2);
+        assert!(tables.contains(&again) && tables.contains(&elsewhere));
     }
 
     #[test]
