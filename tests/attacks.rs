@@ -8,6 +8,7 @@ mod common;
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -20,6 +21,19 @@ const SLOWDOWN: u32 = 5;
 /// The p99 alone is taken as at least this: a few milliseconds alone are mostly scheduling noise, and five times
 /// noise would fail a server that is not slowed at all.
 const P99_FLOOR: Duration = Duration::from_millis(20);
+
+/// The tests that compare a p99 beside an attack with one alone run by themselves: another test of this file
+/// starting or ending between the two measurements (they run in parallel, on a 2-core machine) moved the ratio
+/// past `SLOWDOWN` once in `make test` (123 ms against 22 ms alone) where the test alone passed three times.
+static EXCLUSIVE: RwLock<()> = RwLock::new(());
+
+fn alone_in_this_file() -> RwLockWriteGuard<'static, ()> {
+    EXCLUSIVE.write().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn beside_the_others() -> RwLockReadGuard<'static, ()> {
+    EXCLUSIVE.read().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 fn assert_not_slowed(attacked: Duration, alone: Duration) {
     let limit = alone.max(P99_FLOOR) * SLOWDOWN;
@@ -110,6 +124,7 @@ fn slow_uploads(addr: &str, n: usize, stop: &AtomicBool) -> usize {
 
 #[test]
 fn five_hundred_slow_uploads_neither_starve_nor_slow_complete_requests() {
+    let _turn = alone_in_this_file();
     raise_own_file_limit();
     let server = Server::start(&[]);
     let idle = rss_mb(server.pid());
@@ -139,6 +154,7 @@ fn five_hundred_slow_uploads_neither_starve_nor_slow_complete_requests() {
 
 #[test]
 fn a_thousand_idle_sockets_and_slow_headers_are_closed_without_blocking_anyone() {
+    let _turn = alone_in_this_file();
     raise_own_file_limit();
     let server = Server::start(&["--header-timeout-s", "3", "--idle-timeout-s", "4"]);
     let alone = p99(typical_latencies(&server.url("/v1/predict"), Duration::from_secs(2)));
@@ -201,6 +217,7 @@ fn grpc_request(scene: &Value, request_id: &str) -> pb::PredictRequest {
 
 #[test]
 fn three_hundred_concurrent_large_grpc_calls_share_the_places_and_the_receive_budget() {
+    let _turn = beside_the_others();
     let server = Server::start(&["--max-in-flight", "16", "--max-receiving-bytes", "64000000"]);
     // Twelve seconds of history at 30 Hz: about 2 MB on the wire.
     let mut scene = pedcast::synth::scene(&pedcast::synth::SynthOptions {
@@ -254,6 +271,7 @@ fn three_hundred_concurrent_large_grpc_calls_share_the_places_and_the_receive_bu
 
 #[test]
 fn a_stream_whose_client_stops_reading_stops_being_served_and_is_ended() {
+    let _turn = beside_the_others();
     let server = Server::start(&["--grpc-stream-window", "4", "--send-timeout-s", "3"]);
     let scene = synth(12, 6, 1, 2.5);
     let runtime = rt();
@@ -291,6 +309,7 @@ fn drain_run(server: &Server, threads: usize) -> Value {
 
 #[test]
 fn keep_alive_clients_lose_nothing_across_a_drain() {
+    let _turn = beside_the_others();
     for delay in ["1", "2"] {
         let mut server = Server::start(&["--drain-delay-s", delay]);
         let report = drain_run(&server, 8);
