@@ -98,7 +98,7 @@ mod in_process {
 
     #[test]
     fn every_shipped_model_forecasts_a_typical_scene() {
-        let server = Local::start(&[]);
+        let server = Local::start_shipped(&[]);
         let (status, list, _) = get(&server.url("/v1/models"));
         assert_eq!(status, 200);
         let list: Value = serde_json::from_str(&list).unwrap();

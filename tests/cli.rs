@@ -22,7 +22,7 @@ fn pedcast(args: &[&str]) -> (i32, String, String) {
 
 #[test]
 fn offline_predict_prints_what_the_api_answers() {
-    let server = Server::start(&[]);
+    let server = Server::start_shipped(&[]);
     for model in shipped_models() {
         let (code, out, err) = pedcast(&["predict", "examples/typical.json", "--seed", "9", "--model", &model]);
         assert_eq!(code, 0, "{err}");

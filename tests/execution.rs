@@ -119,8 +119,8 @@ fn concurrently(server: &Server, reqs: &[Value]) -> Vec<Value> {
 #[test]
 fn a_server_with_batching_on_batches_concurrent_requests_and_answers_as_without() {
     // One inference slot and the slowest model, so that requests wait while one runs and are batched.
-    let batched = Server::start(&["--pool-size", "1", "--batch-max-scenes", "8"]);
-    let alone = Server::start(&["--pool-size", "1"]);
+    let batched = Server::start_shipped(&["--pool-size", "1", "--batch-max-scenes", "8"]);
+    let alone = Server::start_shipped(&["--pool-size", "1"]);
     let reqs: Vec<Value> = (0..24)
         .map(|i| {
             let mut scene = synth(4 + i % 9, i % 4, 100 + i as u64, 2.5);
@@ -170,7 +170,7 @@ fn every_model_answers_the_same_bits_on_its_parallel_session_as_on_one_thread() 
 /// is logged), later ones run on the faster; every answer is the same bytes.
 #[test]
 fn a_server_times_its_first_large_scene_on_both_sessions_and_answers_the_same() {
-    let server = Server::start(&["--parallel-min-cost", "1000", "--default-model", "si-pvi-lstm-vel"]);
+    let server = Server::start_shipped(&["--parallel-min-cost", "1000", "--default-model", "si-pvi-lstm-vel"]);
     let mut scene = synth(40, 8, 5, 2.5);
     scene["seed"] = serde_json::json!(5);
     let answers: Vec<Value> = (0..3)

@@ -467,7 +467,7 @@ mod in_process {
 
     #[test]
     fn every_shipped_model_forecasts_over_grpc_and_list_models_agrees_with_rest() {
-        let server = Local::start(&[]);
+        let server = Local::start_shipped(&[]);
         let rt = rt();
         let scene = synth(12, 6, 11, 2.5);
         let (_, rest_list, _) = get(&server.url("/v1/models"));
@@ -529,7 +529,7 @@ mod in_process {
     /// REST number converted to the nearest f32, and every other field must be equal.
     #[test]
     fn rest_and_grpc_give_identical_forecasts_for_the_same_scene_model_and_seed() {
-        let server = Local::start(&[]);
+        let server = Local::start_shipped(&[]);
         let rt = rt();
         let mut scene = synth(12, 6, 21, 10.0);
         scene["seed"] = json!(987654321u64);

@@ -49,7 +49,7 @@ fn fleet_sim(target: &str, extra: &[&str]) -> Value {
 
 #[test]
 fn fleet_sim_keeps_one_stream_and_reports_its_rate() {
-    let server = Server::start(&[]);
+    let server = Server::start_shipped(&[]);
     let target = server.grpc.trim_start_matches("http://").to_string();
     let s = fleet_sim(&target, &["--scenes", "6", "--ticks", "12", "--pedestrians", "8", "--vehicles", "3"]);
     assert_eq!((s["ticks"].as_u64(), s["responses"].as_u64(), s["errors"].as_u64()), (Some(12), Some(72), Some(0)), "{s}");

@@ -36,7 +36,7 @@ fn crowded(model: &str, seed: u64) -> Value {
 
 #[test]
 fn the_costliest_legal_scenes_keep_memory_bounded_and_give_it_back() {
-    let server = Server::start(&[]);
+    let server = Server::start_shipped(&[]);
     let pid = server.pid();
     let url = server.url("/v1/predict");
     assert_eq!(post_json(&url, &synth(12, 6, 1, 2.5)).0, 200);
@@ -147,7 +147,8 @@ mod in_process {
 
     #[test]
     fn a_scene_over_the_cost_budget_is_refused_with_the_numbers() {
-        let server = Local::start(&[]);
+        // every shipped model: the message names all the neighbourhood models served, the recurrent one too
+        let server = Local::start_shipped(&[]);
         let mut scene = synth(512, 512, 5, 2.5);
         scene["model"] = json!("si-pvi-conv");
         let (status, body) = post_json(&server.url("/v1/predict"), &scene);
@@ -176,7 +177,7 @@ mod in_process {
 
     #[test]
     fn an_inference_past_its_deadline_is_stopped_and_answered() {
-        let server = Local::start(&["--inference-timeout-ms", "100"]);
+        let server = Local::start_shipped(&["--inference-timeout-ms", "100"]);
         let mut scene = synth(173, 0, 6, 2.5);
         scene["num_samples"] = json!(100);
         scene["model"] = json!("social-lstm");
@@ -191,7 +192,7 @@ mod in_process {
 
     #[test]
     fn answers_do_not_depend_on_the_order_agents_are_listed_in() {
-        let server = Local::start(&[]);
+        let server = Local::start_shipped(&[]);
         for model in ["si-pvi-conv", "social-lstm", "si-pvi-lstm-vel"] {
             let mut scene = synth(12, 6, 3, 10.0);
             scene["model"] = json!(model);

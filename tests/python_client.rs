@@ -15,7 +15,8 @@ use common::*;
 fn python_client_suite_passes_against_the_server() {
     let py = root().join(".venv-client/bin/python");
     assert!(py.is_file(), "{} is missing: run `make venv-client` (make test does)", py.display());
-    let server = Server::start(&[]);
+    // every shipped model: the suite checks that `Client.models` lists them all
+    let server = Server::start_shipped(&[]);
     let linear = linear_only_models();
     let out = Command::new(&py)
         .args(["-m", "pytest", "clients/python/tests", "-q", "-p", "no:cacheprovider"])

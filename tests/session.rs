@@ -104,7 +104,7 @@ mod in_process {
 
     #[test]
     fn session_forecasts_are_the_bytes_of_predict_on_the_held_frames_for_every_shipped_model() {
-        let server = Local::start(&[]);
+        let server = Local::start_shipped(&[]);
         rt().block_on(async {
             let mut client = connect(&server.grpc).await;
             let sent = frames(12, 6, 3, 10.0, 4.0);
@@ -284,7 +284,7 @@ mod in_process {
 
     #[test]
     fn a_forecast_refused_for_capacity_is_answered_with_the_refusal() {
-        let server = Local::start(&["--max-in-flight", "1"]);
+        let server = Local::start_shipped(&["--max-in-flight", "1"]);
         rt().block_on(async {
             let mut client = connect(&server.grpc).await;
             let mut s = open(&mut client, pb::SessionOpen { model: "social-lstm".into(), ..Default::default() }).await.unwrap();

@@ -117,7 +117,7 @@ mod in_process {
 
     #[test]
     fn tritonclient_lists_describes_and_runs_every_shipped_model_as_onnxruntime_does() {
-        let server = Local::start(&[]);
+        let server = Local::start_shipped(&[]);
         let started = Instant::now();
         let out = Command::new(python())
             .arg(root().join("tests/v2/check.py"))

@@ -76,8 +76,8 @@ fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Regi
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
     let table = BatchingTable::read(&opts.models_dir);
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
-    for path in files {
-        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| batching(m, table.as_ref())) {
+    for (path, loaded) in files.iter().zip(loader.load_all(&files, opts.pool_size, opts.parallel_threads)) {
+        match loaded.map(|m| batching(m, table.as_ref())) {
             Ok(model) => {
                 tracing::info!(model = %model.info().name, version = %model.info().version, sessions = opts.pool_size, batch_exact = model.info().batch_exact, "loaded model");
                 models.push(Arc::new(model));
@@ -111,15 +111,20 @@ pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloa
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
     let table = BatchingTable::read(&opts.models_dir);
     let (mut models, mut loaded, mut kept): (Vec<Arc<dyn Engine>>, Vec<String>, usize) = (Vec::new(), Vec::new(), 0);
+    let mut changed = Vec::new();
     for path in model_files(&opts.models_dir)? {
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
         let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        if let Some(same) = current.get(stem).filter(|m| m.info().version == version_of(&bytes)) {
-            models.push(same.clone());
-            kept += 1;
-            continue;
+        match current.get(stem).filter(|m| m.info().version == version_of(&bytes)) {
+            Some(same) => {
+                models.push(same.clone());
+                kept += 1;
+            }
+            None => changed.push(path),
         }
-        match loader.load(&path, opts.pool_size, opts.parallel_threads).map(|m| batching(m, table.as_ref())) {
+    }
+    for (path, model) in changed.iter().zip(loader.load_all(&changed, opts.pool_size, opts.parallel_threads)) {
+        match model.map(|m| batching(m, table.as_ref())) {
             Ok(model) => {
                 loaded.push(format!("{}@{}", model.info().name, model.info().version));
                 models.push(Arc::new(model));

@@ -262,22 +262,59 @@ impl Loader {
         environment(lib, parallel_threads).map(Loader)
     }
 
-    /// A model file with `pool_size` sessions, checked against the contract, and its file's bytes kept for a
-    /// parallel session of `parallel_threads` when that is more than 1.
-    pub fn load(&self, path: &Path, pool_size: usize, parallel_threads: usize) -> anyhow::Result<OrtModel> {
-        load_model(self.0, path, pool_size, parallel_threads)
+    /// Model files, each with `pool_size` sessions, checked against the contract, and its file's bytes kept for a
+    /// parallel session of `parallel_threads` when that is more than 1; one result per path, in order.
+    ///
+    /// A session takes ONNX Runtime a while to initialise (0.4 ms a node here, about 4 s for one session of each
+    /// shipped model, most of it in its allocation planner), and every session is built from the file alone, so
+    /// they are built side by side on every core: with a session per core and per model, built one after another,
+    /// start-up would grow with the cores.
+    pub fn load_all(&self, paths: &[PathBuf], pool_size: usize, parallel_threads: usize) -> Vec<anyhow::Result<OrtModel>> {
+        let files: Vec<anyhow::Result<Vec<u8>>> = paths.iter().map(|p| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))).collect();
+        let per_file = pool_size.max(1);
+        let jobs: Vec<(usize, &[u8])> = files
+            .iter()
+            .enumerate()
+            .filter_map(|(i, f)| f.as_ref().ok().map(|b| (i, b.as_slice())))
+            .flat_map(|(i, b)| std::iter::repeat_n((i, b), per_file))
+            .collect();
+        let mut built = side_by_side(&jobs, |&(_, bytes)| build_session(self.0, bytes, 1).map_err(|e| e.to_string())).into_iter();
+        files
+            .into_iter()
+            .zip(paths)
+            .map(|(bytes, path)| {
+                let bytes = bytes?;
+                let sessions: Result<Vec<Session>, String> = built.by_ref().take(per_file).collect();
+                let sessions = sessions.map_err(|e| anyhow::anyhow!("{}: ONNX Runtime cannot load it: {e}", path.display()))?;
+                model_of(self.0, path, bytes, sessions, parallel_threads)
+            })
+            .collect()
     }
 }
 
-fn load_model(env: &'static Runtime, path: &Path, pool_size: usize, parallel_threads: usize) -> anyhow::Result<OrtModel> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+/// `f` of every job, in order, run on as many threads as there are cores (at most one a job).
+fn side_by_side<J: Sync, R: Send>(jobs: &[J], f: impl Fn(&J) -> R + Sync) -> Vec<R> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len());
+    if threads <= 1 {
+        return jobs.iter().map(f).collect();
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<Mutex<Option<R>>> = jobs.iter().map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(job) = jobs.get(i) else { break };
+                *results[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(f(job));
+            });
+        }
+    });
+    results.into_iter().map(|r| r.into_inner().unwrap_or_else(|e| e.into_inner()).expect("every job ran")).collect()
+}
+
+fn model_of(env: &'static Runtime, path: &Path, bytes: Vec<u8>, sessions: Vec<Session>, parallel_threads: usize) -> anyhow::Result<OrtModel> {
     let version = version_of(&bytes);
     let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
-    let cannot_load = |e: ort::Error| anyhow::anyhow!("{}: ONNX Runtime cannot load it: {e}", path.display());
-    let mut sessions = Vec::with_capacity(pool_size.max(1));
-    for _ in 0..pool_size.max(1) {
-        sessions.push(build_session(env, &bytes, 1).map_err(cannot_load)?);
-    }
     let info = super::contract_check::check_contract(&sessions[0], &stem, version)
         .map_err(|e| anyhow::anyhow!("{}: breaks the pedcast contract (models/README.md): {e}", path.display()))?;
     let (parallel_threads, bytes) = match parallel_threads {
@@ -339,5 +376,20 @@ mod tests {
         let want = format!("onnxruntime=={ORT_VERSION}");
         assert!(pins.lines().any(|l| l.trim() == want), "training/requirements.txt does not pin {want}");
         assert!(DEFAULT_ORT_LIB.ends_with(ORT_VERSION));
+    }
+
+    #[test]
+    fn jobs_side_by_side_come_back_in_their_order() {
+        let jobs: Vec<u64> = (0..37).collect();
+        let threads = std::sync::Mutex::new(std::collections::HashSet::new());
+        let out = side_by_side(&jobs, |&j| {
+            threads.lock().unwrap().insert(std::thread::current().id());
+            std::thread::sleep(std::time::Duration::from_millis(37 - j));
+            j * j
+        });
+        assert_eq!(out, jobs.iter().map(|j| j * j).collect::<Vec<_>>());
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(threads.lock().unwrap().len(), cores.min(jobs.len()));
+        assert!(side_by_side(&[] as &[u64], |&j| j).is_empty());
     }
 }

@@ -52,6 +52,52 @@ pub fn shipped_models() -> Vec<String> {
     names
 }
 
+/// The shipped models most test servers serve (`Server::start`, `Local::start`): the default and the joint default,
+/// the baselines and the neighbourhood model the tests name, and none of the recurrent ones. ONNX Runtime takes
+/// about 0.4 ms a node to initialise a session, and the LSTMs' unrolled graphs (1,000 to 2,000 nodes) are four
+/// fifths of the time one session of every shipped model takes (3.9 s here; a server builds one a core); a suite
+/// that starts some 130 servers spent more than half of its CPU on that. Tests about every model, or about a
+/// recurrent one, serve all of models/ (`Server::start_shipped`, `Local::start_shipped`).
+pub const TEST_MODELS: &[&str] = &[
+    "conv",
+    "linear",
+    "si-pvi-conv",
+    "si-pvi-conv-vel",
+    "si-pvi-conv-vel-joint",
+    "si-pvi-conv-vel-latent",
+    "si-pvi-conv-vel-latent-k8",
+    "social-iwstcnn",
+    "social-stgcnn",
+];
+
+/// A folder of links to `TEST_MODELS` and models/batching.json, made once (target/tmp, under a name of its contents).
+pub fn test_models() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let models = root().join("models");
+        let files: Vec<String> = TEST_MODELS.iter().map(|m| format!("{m}.onnx")).chain(["batching.json".to_string()]).collect();
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("test-models-{:016x}", fnv(files.join(",").as_bytes())));
+        if files.iter().all(|f| dir.join(f).is_file()) {
+            return dir;
+        }
+        // Made aside and renamed into place, so that test processes side by side never see half a folder.
+        let aside = dir.with_extension(std::process::id().to_string());
+        std::fs::create_dir_all(&aside).expect("make the test models' folder");
+        for f in &files {
+            std::os::unix::fs::symlink(models.join(f), aside.join(f)).unwrap_or_else(|e| panic!("link models/{f}: {e}"));
+        }
+        if std::fs::rename(&aside, &dir).is_err() {
+            let _ = std::fs::remove_dir_all(&aside);
+        }
+        assert!(files.iter().all(|f| dir.join(f).is_file()), "{} lacks some of {files:?}", dir.display());
+        dir
+    })
+}
+
+fn fnv(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf29ce484222325, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3))
+}
+
 pub struct Server {
     child: Child,
     pub base: String,
@@ -61,8 +107,13 @@ pub struct Server {
 }
 
 impl Server {
-    /// `pedcast serve` on 127.0.0.1:0 with models/ and the given extra flags; returns once it listens.
+    /// `pedcast serve` on 127.0.0.1:0 with `TEST_MODELS` and the given extra flags; returns once it listens.
     pub fn start(extra: &[&str]) -> Server {
+        Self::start_with_models(test_models(), extra)
+    }
+
+    /// `start` with every shipped model (models/).
+    pub fn start_shipped(extra: &[&str]) -> Server {
         Self::start_with_models(&root().join("models"), extra)
     }
 
@@ -72,7 +123,7 @@ impl Server {
 
     /// `start` with these environment variables set for the server.
     pub fn start_with_env(extra: &[&str], envs: &[(&str, &str)]) -> Server {
-        Self::spawn("127.0.0.1:0", &root().join("models"), extra, envs)
+        Self::spawn("127.0.0.1:0", test_models(), extra, envs)
     }
 
     /// `pedcast serve` with its gRPC listener on `grpc_addr` (host:port, or 127.0.0.1:0), REST on 127.0.0.1:0;
@@ -340,7 +391,13 @@ pub struct Local {
 }
 
 impl Local {
+    /// In-process `pedcast serve` with `TEST_MODELS`.
     pub fn start(extra: &[&str]) -> Local {
+        Self::start_with_models(test_models(), extra)
+    }
+
+    /// `start` with every shipped model (models/).
+    pub fn start_shipped(extra: &[&str]) -> Local {
         Self::start_with_models(&root().join("models"), extra)
     }
 
