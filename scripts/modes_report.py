@@ -11,8 +11,9 @@
     python3 scripts/modes_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
     python3 scripts/modes_report.py --fit [--only MODEL ...]
 
---fit fits each model's T and w on DUT select instead (the grid point of lowest log loss of the mode that ends
-closest) into training/pedcast_train/mode_calibration.json; `python -m pedcast_train.temperatures --models
+--fit fits each model's T and w on DUT select instead into training/pedcast_train/mode_calibration.json: of the
+grid points that raise the log loss of the mode that ends closest on none of select's three clips (each clip's
+log loss the mean over --draws draws), the one of lowest log loss over select; `python -m pedcast_train.temperatures --models
 ../models` (from training/) then writes them into the files. With --write, the tables replace the block between
 `<!-- BEGIN GENERATED: modes -->` and `<!-- END GENERATED: modes -->`, under the exact command that made them.
 Progress goes to stderr.
@@ -68,17 +69,39 @@ def eval_val(binary: str, data: str, model: str, *extra: str) -> dict:
     return json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
 
 
+def select_log_losses(binary: str, data: str, model: str, draws: int) -> tuple[dict[str, int], dict[str, dict[tuple[float, float], float]]]:
+    """Per clip of DUT select: its pedestrian-windows, and the log loss at every grid point (T, w), the mean over
+    `draws` draws of the samples (seeds 0 .. draws − 1)."""
+    sizes, losses = {}, {}
+    for clip in SELECT.split(","):
+        runs = [evaluate(binary, data, clip, model, SERVED, GRID, WEIGHTS, seed) for seed in range(draws)]
+        sizes[clip] = runs[0]["pedestrians"]
+        rows = zip(*(r["modes"]["calibration"][1:] for r in runs))
+        losses[clip] = {(c[0]["temperature"], c[0]["distance_weight"]): sum(x["nll"] for x in c) / draws for c in rows}
+    return sizes, losses
+
+
+def robust_fit(sizes: dict[str, int], losses: dict[str, dict[tuple[float, float], float]]) -> tuple[float, float]:
+    """The grid point of lowest log loss over select among those that raise it on none of select's clips (the raw
+    shares, T 1 and w 0, always qualify); ties go to the one nearest the raw shares."""
+    raw = (1.0, 0.0)
+    grid = list(next(iter(losses.values())))
+    harmless = [g for g in grid if all(clip[g] <= clip[raw] for clip in losses.values())]
+    total = sum(sizes.values())
+    pooled = lambda g: sum(sizes[c] * losses[c][g] for c in losses) / total
+    return min(harmless, key=lambda g: (round(pooled(g), 6), abs(g[0] - 1.0) + abs(g[1])))
+
+
 def fit(args: argparse.Namespace) -> int:
     out = ROOT / "training/pedcast_train/mode_calibration.json"
     # --only refits the models named and keeps the others' fits (the same files fit the same way again)
     fitted = json.loads(out.read_text()) if args.only else {}
     for model in args.only or models(args.bin):
-        rows = evaluate(args.bin, args.data, SELECT, model, SERVED, GRID, WEIGHTS)["modes"]["calibration"][1:]
-        # Ties (a model with one mode per pedestrian scores alike everywhere) go to the raw shares.
-        best = min(rows, key=lambda c: (round(c["nll"], 6), abs(c["temperature"] - 1.0) + abs(c["distance_weight"])))
-        raw = next(c["nll"] for c in rows if c["temperature"] == 1.0 and c["distance_weight"] == 0.0)
-        fitted[model] = {"temperature": best["temperature"], "distance_weight": best["distance_weight"]}
-        print(f"{model}: T = {best['temperature']:g}, w = {best['distance_weight']:g} (log loss {best['nll']:.4f}; raw {raw:.4f})", file=sys.stderr)
+        sizes, losses = select_log_losses(args.bin, args.data, model, args.draws)
+        t, w = robust_fit(sizes, losses)
+        fitted[model] = {"temperature": t, "distance_weight": w}
+        per_clip = ", ".join(f"{c} {losses[c][(t, w)]:.4f} (raw {losses[c][(1.0, 0.0)]:.4f})" for c in losses)
+        print(f"{model}: T = {t:g}, w = {w:g}; log loss by select clip {per_clip}", file=sys.stderr)
     out.write_text(json.dumps(fitted, indent=2, sort_keys=True) + "\n")
     print(f"wrote {out.relative_to(ROOT)}", file=sys.stderr)
     return 0
@@ -142,7 +165,7 @@ def report(args: argparse.Namespace) -> int:
         lines.append(
             f"| `{model}` | {r['ade']:.3f} / {r['fde']:.3f} | {m['min_ade']:.3f} | {m['min_fde']:.3f} | {m['min_fde'] / r['fde']:.2f}× | {m['miss_rate']:.3f}"
             + f" | {m['brier_min_fde']:.3f} | {m['modes_per_pedestrian']:.2f} | {m['temperature']:g} | {m['distance_weight']:g}"
-            + f" | {c['ece'][0]:.4f} | {c['ece'][1]:.4f} | {c['lower_in']} | {c['nll'][0]:.4f} | {c['nll'][1]:.4f} |"
+            + f" | {c['ece'][0]:.6f} | {c['ece'][1]:.6f} | {c['lower_in']} | {c['nll'][0]:.4f} | {c['nll'][1]:.4f} |"
         )
     table = "\n".join(lines)
     print(table)
@@ -165,7 +188,7 @@ def main() -> int:
     ap.add_argument("--bin", default=str(ROOT / "target/release/pedcast"))
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
     ap.add_argument("--write", type=Path)
-    ap.add_argument("--draws", type=int, default=8, help="draws of the samples (seeds) the val calibration figures add up")
+    ap.add_argument("--draws", type=int, default=8, help="draws of the samples (seeds) the val calibration figures add up, and the fit averages")
     ap.add_argument("--fit", action="store_true", help="fit the temperatures on DUT select instead")
     ap.add_argument("--only", nargs="+", metavar="MODEL", help="with --fit: refit these models only, keeping the others'")
     args = ap.parse_args()

@@ -1,9 +1,10 @@
 """The modes' calibration (issue 26): the service answers a mode's probability as the softmax over a pedestrian's
 modes of ln(share) / T + w * ln(1 + d), share the samples' share of the mode and d the distance in metres from its
 endpoint to that of the mode of the largest share (src/modes.rs, `calibrated`). T (`pedcast.mode_temperature`) and
-w (`pedcast.mode_distance_weight`) are fitted per model on DUT select (`scripts/modes_report.py --fit`, the grid
-point of lowest log loss of the mode that ends closest), kept in mode_calibration.json beside this file, written
-into every export (export.py) and, for the shipped files, in place:
+w (`pedcast.mode_distance_weight`) are fitted per model on DUT select (`scripts/modes_report.py --fit`: of the grid
+points that raise the log loss of the mode that ends closest on none of select's clips, the one of lowest log loss
+over select), kept in mode_calibration.json beside this file, written into every export (export.py) and, for the
+shipped files, in place (carrying their entries of models/batching.json over to the new file versions):
 
     python -m pedcast_train.temperatures --models ../models
 """
@@ -11,6 +12,7 @@ into every export (export.py) and, for the shipped files, in place:
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 
@@ -45,6 +47,31 @@ def set_calibration(proto: onnx.ModelProto, calibration: dict[str, float]) -> No
     set_meta(proto, DISTANCE_KEY, calibration["distance_weight"])
 
 
+def version_of(data: bytes) -> str:
+    """A file's version as the service names it: the first 12 hex digits of its sha256 (src/engine/onnx.rs)."""
+    return hashlib.sha256(data).hexdigest()[:12]
+
+
+def carry_batching_entries(batching: Path, name: str, old: str, new: str) -> int:
+    """The batching table's entries for `name` at file version `old` (models/batching.json, one table per kind of
+    CPU), moved to `new`: a calibration changes the file's metadata only, not the graph that ONNX Runtime runs and
+    that the table's measurement is of, so an entry measured on the old file holds for the new one. Returns how many
+    entries moved."""
+    if not batching.exists() or old == new:
+        return 0
+    doc = json.loads(batching.read_text())
+    tables = doc["tables"] if "tables" in doc else [doc]
+    moved = 0
+    for table in tables:
+        entry = table.get("models", {}).get(name)
+        if entry and entry.get("version") == old:
+            entry["version"] = new
+            moved += 1
+    if moved:
+        batching.write_text(json.dumps(doc, indent=2) + "\n")
+    return moved
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--models", type=Path, required=True, help="the folder of contract files to update in place")
@@ -53,11 +80,16 @@ def main(argv: list[str] | None = None) -> int:
     for path in sorted(args.models.glob("*.onnx")):
         if path.stem not in fitted:
             continue
+        before = version_of(path.read_bytes())
         proto = onnx.load(str(path))
+        graph = proto.graph.SerializeToString(deterministic=True)
         set_calibration(proto, fitted[path.stem])
+        assert proto.graph.SerializeToString(deterministic=True) == graph, "a calibration changes the metadata only"
         onnx.save(proto, str(path))
+        moved = carry_batching_entries(args.models / "batching.json", path.stem, before, version_of(path.read_bytes()))
         c = fitted[path.stem]
-        print(f"{path.name}: {KEY} = {c['temperature']:g}, {DISTANCE_KEY} = {c['distance_weight']:g}")
+        said = f"{path.name}: {KEY} = {c['temperature']:g}, {DISTANCE_KEY} = {c['distance_weight']:g}"
+        print(f"{said} ({moved} batching entries carried over)")
     return 0
 
 

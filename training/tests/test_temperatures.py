@@ -35,3 +35,24 @@ def test_the_fitted_calibrations_are_in_range_and_name_shipped_models() -> None:
     assert fitted, "mode_calibration.json is missing"
     assert all(c["temperature"] > 0 and abs(c["distance_weight"]) <= 10 for c in fitted.values())
     assert "si-pvi-conv-vel-latent" in fitted
+
+
+def test_the_batching_entries_of_a_recalibrated_file_move_to_its_new_version(tmp_path) -> None:
+    import json
+
+    batching = tmp_path / "batching.json"
+    def table(v: str) -> dict:
+        return {"cpu": "c", "models": {"m": {"version": v, "exact": True}, "other": {"version": "aaa", "exact": True}}}
+
+    batching.write_text(json.dumps({"tables": [table("old"), table("older")]}))
+    assert temperatures.carry_batching_entries(batching, "m", "old", "new") == 1
+    tables = json.loads(batching.read_text())["tables"]
+    # only the entry measured on the old file moves; another table's, of yet another file, stays as it was
+    assert [t["models"]["m"]["version"] for t in tables] == ["new", "older"]
+    assert [t["models"]["other"]["version"] for t in tables] == ["aaa", "aaa"]
+    assert temperatures.carry_batching_entries(tmp_path / "none.json", "m", "old", "new") == 0
+
+
+def test_the_version_is_the_services() -> None:
+    # src/engine/onnx.rs version_of: the first 6 bytes of the sha256, in hex
+    assert temperatures.version_of(b"") == "e3b0c44298fc"
