@@ -272,13 +272,9 @@ impl Loader {
     pub fn load_all(&self, paths: &[PathBuf], pool_size: usize, parallel_threads: usize) -> Vec<anyhow::Result<OrtModel>> {
         let files: Vec<anyhow::Result<Vec<u8>>> = paths.iter().map(|p| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))).collect();
         let per_file = pool_size.max(1);
-        let jobs: Vec<(usize, &[u8])> = files
-            .iter()
-            .enumerate()
-            .filter_map(|(i, f)| f.as_ref().ok().map(|b| (i, b.as_slice())))
-            .flat_map(|(i, b)| std::iter::repeat_n((i, b), per_file))
-            .collect();
-        let mut built = side_by_side(&jobs, |&(_, bytes)| build_session(self.0, bytes, 1).map_err(|e| e.to_string())).into_iter();
+        // Every readable file's sessions, file after file: taken back `per_file` at a time in the same order below.
+        let jobs: Vec<&[u8]> = files.iter().flatten().flat_map(|bytes| std::iter::repeat_n(bytes.as_slice(), per_file)).collect();
+        let mut built = side_by_side(&jobs, |&bytes| build_session(self.0, bytes, 1).map_err(|e| e.to_string())).into_iter();
         files
             .into_iter()
             .zip(paths)
