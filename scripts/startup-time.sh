@@ -6,10 +6,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=target/release/pedcast
 if [[ "${1:-}" == "--bin" ]]; then bin=$2; shift 2; fi
-start=$(date +%s.%N)
+start=$(date +%s%N)
 "$bin" serve --http-addr 127.0.0.1:0 --grpc-addr 127.0.0.1:0 "$@" 2>&1 | while read -r line; do
     if [[ "$line" == *"listening on http"* ]]; then
-        echo "$(date +%s.%N) - $start" | bc
+        ms=$((($(date +%s%N) - start) / 1000000))
+        printf '%d.%03d\n' $((ms / 1000)) $((ms % 1000))
         pkill -TERM -f "^$bin serve --http-addr 127.0.0.1:0 --grpc-addr 127.0.0.1:0" || true
     fi
 done

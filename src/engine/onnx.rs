@@ -265,8 +265,9 @@ impl Loader {
     /// Model files, each with `pool_size` sessions, checked against the contract, and its file's bytes kept for a
     /// parallel session of `parallel_threads` when that is more than 1; one result per path, in order.
     ///
-    /// A session takes ONNX Runtime a while to initialise (0.4 ms a node here, about 4 s for one session of each
-    /// shipped model, most of it in its allocation planner), and every session is built from the file alone, so
+    /// A session takes ONNX Runtime a while to initialise (about 0.4 ms a node here, 3.9 s for one session of each
+    /// shipped model; for `social-lstm` 0.79 s of its 0.85 s in the allocation planner, by ONNX Runtime's verbose
+    /// log), and every session is built from the file alone, so
     /// they are built side by side on every core: with a session per core and per model, built one after another,
     /// start-up would grow with the cores.
     pub fn load_all(&self, paths: &[PathBuf], pool_size: usize, parallel_threads: usize) -> Vec<anyhow::Result<OrtModel>> {

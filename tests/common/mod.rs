@@ -8,6 +8,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+use sha2::Digest;
 
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -54,10 +55,10 @@ pub fn shipped_models() -> Vec<String> {
 
 /// The shipped models most test servers serve (`Server::start`, `Local::start`): the default and the joint default,
 /// the baselines and the neighbourhood model the tests name, and none of the recurrent ones. ONNX Runtime takes
-/// about 0.4 ms a node to initialise a session, and the LSTMs' unrolled graphs (1,000 to 2,000 nodes) are four
-/// fifths of the time one session of every shipped model takes (3.9 s here; a server builds one a core); a suite
-/// that starts some 130 servers spent more than half of its CPU on that. Tests about every model, or about a
-/// recurrent one, serve all of models/ (`Server::start_shipped`, `Local::start_shipped`).
+/// about 0.4 ms a node to initialise a session, and the models left out (the LSTMs' unrolled graphs have 1,000 to
+/// 2,000 nodes) take 3.1 s of the 3.9 s one session of every shipped model takes here; a server builds one a core,
+/// and the tests start servers in some 130 places (README, "Tests"). Tests about every model, or about a recurrent
+/// one, serve all of models/ (`Server::start_shipped`, `Local::start_shipped`).
 pub const TEST_MODELS: &[&str] = &[
     "conv",
     "linear",
@@ -76,7 +77,8 @@ pub fn test_models() -> &'static Path {
     DIR.get_or_init(|| {
         let models = root().join("models");
         let files: Vec<String> = TEST_MODELS.iter().map(|m| format!("{m}.onnx")).chain(["batching.json".to_string()]).collect();
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("test-models-{:016x}", fnv(files.join(",").as_bytes())));
+        let digest: String = sha2::Sha256::digest(files.join(",")).iter().take(8).map(|b| format!("{b:02x}")).collect();
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("test-models-{digest}"));
         if files.iter().all(|f| dir.join(f).is_file()) {
             return dir;
         }
@@ -92,10 +94,6 @@ pub fn test_models() -> &'static Path {
         assert!(files.iter().all(|f| dir.join(f).is_file()), "{} lacks some of {files:?}", dir.display());
         dir
     })
-}
-
-fn fnv(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf29ce484222325, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3))
 }
 
 pub struct Server {
