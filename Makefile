@@ -3,8 +3,8 @@
 # Both set up what they need first: ONNX Runtime from the PyPI wheel (scripts/fetch-ort.sh) and, for the tests,
 # the Python environment .venv from training/requirements.txt, .venv-examples (grpcio, for
 # examples/fleet_sim.py) from examples/requirements.txt, and .venv-conformance (schemathesis, for
-# tests/conformance.rs) from tests/conformance/requirements.txt, and .venv-v2 (tritonclient and onnxruntime, for
-# tests/v2.rs) from tests/v2/requirements.txt, and .venv-av2 (Argoverse 2's metrics, for tests/av2.rs) from
+# tests/it/conformance.rs) from tests/conformance/requirements.txt, and .venv-v2 (tritonclient and onnxruntime, for
+# tests/it/v2.rs) from tests/v2/requirements.txt, and .venv-av2 (Argoverse 2's metrics, for tests/it/av2.rs) from
 # tests/av2/requirements.txt.
 
 PYTHON ?= python3
@@ -27,8 +27,12 @@ ARGS ?=
 run: build
 	./target/release/pedcast serve $(ARGS)
 
+# A check that cannot run on this machine says why and adds a line to target/tmp/skipped.txt (tests/it/common:
+# `skip`); the lines and their count are printed after the run, whatever its outcome.
+SKIPPED := $(or $(CARGO_TARGET_DIR),target)/tmp/skipped.txt
 test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client
-	$(CARGO) test
+	rm -f $(SKIPPED)
+	$(CARGO) test; status=$$?; scripts/skipped.sh $(SKIPPED); exit $$status
 	.venv/bin/python -m pytest training/tests -q
 
 # The Debian packages the tests need (scripts/system-packages.sh): installed where this user can (root, or
@@ -36,13 +40,12 @@ test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2 v
 system-packages:
 	scripts/system-packages.sh install test
 
-# The fast loop (README, "Tests"): the layer check, lint, the unit tests and the tests that run the server
-# in-process (`in_process::` in tests/*.rs), without the tests that need the binary, the Python training tests or
-# the container. `make test` is the whole suite.
-IN_PROCESS_TESTS := api grpc hardening openapi reload security v2 viewer conformance answers session conflicts
+# The fast loop (README, "Tests"): the layer check, lint, the unit tests and the integration tests that run the
+# server in-process (every `in_process` module of tests/it, found by name: no list to keep), with the helpers'
+# own tests, the layer test and the fuzz corpus; without the tests that need the binary, the Python training tests
+# or the container. `make test` is the whole suite.
 check: system-packages ort venv venv-conformance venv-v2 lint
-	$(CARGO) test --lib --test layers --test fuzz_corpus
-	$(CARGO) test $(addprefix --test ,$(IN_PROCESS_TESTS)) in_process::
+	$(CARGO) test --lib --test it -- in_process:: helpers:: layers:: fuzz_corpus::
 
 # Memory under 2 x 10 minutes of mixed load, without and with scraping (bench/soak.md; needs wrk, jq, ../shared).
 soak: build
@@ -87,21 +90,17 @@ lint: venv
 	$(CARGO) clippy --all-targets -- -D warnings
 	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench_crowds.py clients/sumo clients/python
 
-# The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), each for FUZZ_SECONDS from the committed corpus
-# fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a failing input to
-# fuzz/artifacts/<target>/ and fails the run. --sanitizer none is what runs on stable Rust without RUSTC_BOOTSTRAP:
-# the sanitizers need nightly's -Zsanitizer, libFuzzer's coverage instrumentation does not. .ci/run runs this.
+# The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), side by side, each for FUZZ_SECONDS from the
+# committed corpus fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a
+# failing input to fuzz/artifacts/<target>/ and fails the run (scripts/fuzz.sh). --sanitizer none is what runs on
+# stable Rust without RUSTC_BOOTSTRAP: the sanitizers need nightly's -Zsanitizer, libFuzzer's coverage
+# instrumentation does not. .ci/run runs this.
 CARGO_FUZZ_VERSION := 0.13.2
 FUZZ_SECONDS ?= 45
 FUZZ_TARGETS := rest_json grpc_proto
 
 fuzz: fuzz-tool
-	$(CARGO) fuzz build --sanitizer none
-	for t in $(FUZZ_TARGETS); do \
-		mkdir -p fuzz/target/corpus/$$t && \
-		$(CARGO) fuzz run --sanitizer none $$t fuzz/target/corpus/$$t fuzz/corpus/$$t -- \
-			-max_total_time=$(FUZZ_SECONDS) -max_len=8192 -print_final_stats=1 || exit 1; \
-	done
+	FUZZ_SECONDS=$(FUZZ_SECONDS) CARGO=$(CARGO) scripts/fuzz.sh $(FUZZ_TARGETS)
 
 # libfuzzer-sys compiles libFuzzer's C++ sources: it needs a C++ compiler (.ci/run installs g++).
 fuzz-tool:
@@ -129,7 +128,7 @@ $(CONFORMANCE_VENV_STAMP): tests/conformance/requirements.txt
 	.venv-conformance/bin/python -m pip install --quiet -r tests/conformance/requirements.txt
 	touch $@
 
-# tests/v2.rs runs tests/v2/check.py (the Open Inference Protocol through the real tritonclient) from this environment.
+# tests/it/v2.rs runs tests/v2/check.py (the Open Inference Protocol through the real tritonclient) from this environment.
 venv-v2: $(V2_VENV_STAMP)
 
 $(V2_VENV_STAMP): tests/v2/requirements.txt
@@ -138,7 +137,7 @@ $(V2_VENV_STAMP): tests/v2/requirements.txt
 	.venv-v2/bin/python -m pip install --quiet -r tests/v2/requirements.txt
 	touch $@
 
-# tests/av2.rs runs tests/av2/check.py (Argoverse 2's metric functions) from this environment: av2 without its
+# tests/it/av2.rs runs tests/av2/check.py (Argoverse 2's metric functions) from this environment: av2 without its
 # dependencies (they would pull torch with CUDA), and exactly the packages its metrics import needs.
 venv-av2: $(AV2_VENV_STAMP)
 
@@ -148,7 +147,7 @@ $(AV2_VENV_STAMP): tests/av2/requirements.txt
 	.venv-av2/bin/python -m pip install --quiet --no-deps -r tests/av2/requirements.txt
 	touch $@
 
-# tests/python_client.rs runs clients/python/tests (pytest) from this environment: the exact pins of
+# tests/it/python_client.rs runs clients/python/tests (pytest) from this environment: the exact pins of
 # requirements-test.txt, then the package itself, not editable, so that the tests prove it installs (and test what
 # is installed). Made again when the package's files change.
 venv-client: $(CLIENT_VENV_STAMP)
@@ -160,7 +159,7 @@ $(CLIENT_VENV_STAMP): clients/python/requirements-test.txt clients/python/pyproj
 	.venv-client/bin/python -m pip install --quiet ./clients/python
 	touch $@
 
-# tests/sumo.rs runs clients/sumo/bridge.py (SUMO through libsumo as a Session client) from this environment. libsumo
+# tests/it/sumo.rs runs clients/sumo/bridge.py (SUMO through libsumo as a Session client) from this environment. libsumo
 # and traci come with Debian's sumo package for Debian's own python3 (scripts/system-packages.sh installs both), so
 # the environment is made by /usr/bin/python3, not $(PYTHON), and sees its site-packages; then the pins and the
 # client library ./clients/python.

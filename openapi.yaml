@@ -33,8 +33,8 @@ paths:
             schema: { type: string, format: binary, description: 'a pedcast.v1.PredictRequest (proto/pedcast/v1/predictor.proto), as gRPC takes it; bytes that are not one are 400 invalid_request' }
           application/json:
             schema: { $ref: '#/components/schemas/PredictRequest' }
-            # Tests hold these to the server: each is answered 200 with a Forecast (tests/openapi.rs), the synth ones
-            # are what their command writes, and schemathesis starts from them (tests/conformance.rs).
+            # Tests hold these to the server: each is answered 200 with a Forecast (tests/it/openapi.rs), the synth ones
+            # are what their command writes, and schemathesis starts from them (tests/it/conformance.rs).
             examples:
               minimal:
                 summary: 'One pedestrian and one vehicle, three frames 1.4 s apart (resampled onto the 0.4 s steps).'

@@ -25,29 +25,31 @@ x-pedcast: &pedcast
   restart: on-failure
 
 # Fixed replica addresses, for nginx (it resolves names once, at start; a restarted container would otherwise get
-# a new address). HAProxy finds the replicas by name.
+# a new address), on the subnet PEDCAST_SUBNET.0/24 (10.89.250 by default; docker/deploy-test.py picks a free one a
+# run, with a project name of its own, so that two stacks on one machine, or a stale network, never collide).
+# HAProxy finds the replicas by name.
 networks:
   default:
     ipam:
       config:
-        - subnet: 10.89.250.0/24
+        - subnet: ${PEDCAST_SUBNET:-10.89.250}.0/24
 
 services:
   pedcast-1:
     <<: *pedcast
     networks:
       default:
-        ipv4_address: 10.89.250.11
+        ipv4_address: ${PEDCAST_SUBNET:-10.89.250}.11
   pedcast-2:
     <<: *pedcast
     networks:
       default:
-        ipv4_address: 10.89.250.12
+        ipv4_address: ${PEDCAST_SUBNET:-10.89.250}.12
   pedcast-3:
     <<: *pedcast
     networks:
       default:
-        ipv4_address: 10.89.250.13
+        ipv4_address: ${PEDCAST_SUBNET:-10.89.250}.13
   lb:
     image: pedcast-lb:latest
     build:
@@ -71,6 +73,9 @@ services:
         BASE_IMAGE: ${BASE_IMAGE:-debian:bookworm-slim}
     read_only: true
     tmpfs: [/tmp]
+    # The replicas' fixed addresses, written into nginx's upstreams when it starts (docker/nginx/start.sh).
+    environment:
+      PEDCAST_REPLICAS: "${PEDCAST_SUBNET:-10.89.250}.11 ${PEDCAST_SUBNET:-10.89.250}.12 ${PEDCAST_SUBNET:-10.89.250}.13"
     depends_on: [pedcast-1, pedcast-2, pedcast-3]
     ports:
       - "127.0.0.1:${PEDCAST_NGINX_REST_PORT:-8081}:8080"

@@ -43,7 +43,9 @@ import urllib.request
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IMAGE = os.environ.get("IMAGE", "pedcast:latest")
-PROJECT = "pedcast-deploytest"
+# A project name of this run's own (containers, network, volumes): a second run beside this one, or what a run cut
+# off left behind, is another project.
+PROJECT = f"pedcast-deploytest-{os.getpid()}"
 ROLLS = int(os.environ.get("ROLLS", "5"))
 # The load must outlast the SIGKILL's rejoin and the rolls, and how long those take follows the machine: a fixed
 # 140 s was outlasted by the rolls in the CI run of bcae864, on a machine slower than this one, where they took
@@ -101,6 +103,28 @@ def free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_subnet():
+    """A 10.89.X /24 (as compose.yaml's PEDCAST_SUBNET, "10.89.X") that no network of the engine has and no route of
+    this machine covers: the stack's fixed replica addresses (for nginx) then clash with nothing, a stale network of
+    a run cut off included. Picked at random among the free ones, so that two runs starting at once rarely pick the
+    same one (and if they do, the second's `compose up` fails on the subnet, loudly)."""
+    import ipaddress
+    import random
+    taken = []
+    for name in run(ENGINE, "network", "ls", "--format", "{{.Name}}").stdout.split():
+        info = json.loads(run(ENGINE, "network", "inspect", name).stdout or "[]")
+        for net in info:
+            subnets = [s.get("subnet") or s.get("Subnet") for s in net.get("subnets") or []]
+            subnets += [c.get("Subnet") for c in (net.get("IPAM") or {}).get("Config") or []]
+            taken += [ipaddress.ip_network(s, strict=False) for s in subnets if s]
+    routes = run("ip", "-o", "route", check_rc=False).stdout.split("\n")
+    taken += [ipaddress.ip_network(r.split()[0], strict=False) for r in routes if r and r.split()[0][0].isdigit()]
+    free = [f"10.89.{x}" for x in range(1, 255) if not any(ipaddress.ip_network(f"10.89.{x}.0/24").overlaps(t) for t in taken)]
+    if not free:
+        sys.exit("no free 10.89.X.0/24 subnet for the compose stack: remove stale networks (podman network prune)")
+    return random.choice(free)
 
 
 def http(method, url, body=None, timeout=10):
@@ -268,7 +292,8 @@ class Stack:
     def __init__(self):
         self.rest, self.grpc, self.stats, self.grpc_unchecked = free_port(), free_port(), free_port(), free_port()
         self.nginx_rest, self.nginx_grpc = free_port(), free_port()
-        self.env = {**os.environ, "PEDCAST_LB_REST_PORT": str(self.rest), "PEDCAST_LB_GRPC_PORT": str(self.grpc), "PEDCAST_LB_STATS_PORT": str(self.stats),
+        self.subnet = free_subnet()
+        self.env = {**os.environ, "PEDCAST_SUBNET": self.subnet, "PEDCAST_LB_REST_PORT": str(self.rest), "PEDCAST_LB_GRPC_PORT": str(self.grpc), "PEDCAST_LB_STATS_PORT": str(self.stats),
                     "PEDCAST_LB_GRPC_UNCHECKED_PORT": str(self.grpc_unchecked), "PEDCAST_NGINX_REST_PORT": str(self.nginx_rest),
                     "PEDCAST_NGINX_GRPC_PORT": str(self.nginx_grpc), "PEDCAST_IMAGE": IMAGE}
 
@@ -307,7 +332,7 @@ def compose_stack(body_file):
     stack = Stack()
     stack.compose("down", "-t", "1", check_rc=False)
     try:
-        log(f"compose up ({' '.join(COMPOSE)}): REST :{stack.rest}, gRPC :{stack.grpc}, HAProxy stats :{stack.stats}; nginx REST :{stack.nginx_rest}, gRPC :{stack.nginx_grpc}")
+        log(f"compose up ({' '.join(COMPOSE)}), project {PROJECT}, subnet {stack.subnet}.0/24: REST :{stack.rest}, gRPC :{stack.grpc}, HAProxy stats :{stack.stats}; nginx REST :{stack.nginx_rest}, gRPC :{stack.nginx_grpc}")
         stack.compose("up", "-d", "--build")
         if not wait_until("all 3 replicas UP at the load balancer", 120, lambda: all(stack.up(r) for r in REPLICAS)):
             return

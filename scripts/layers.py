@@ -3,7 +3,7 @@
 
     python3 scripts/layers.py                # check src/ and training/ against the layers and the README's table
     python3 scripts/layers.py --readme       # print the README's Architecture table (what the check compares)
-    python3 scripts/layers.py --root DIR     # check another checkout (tests/layers.rs: a copy with a cycle)
+    python3 scripts/layers.py --root DIR     # check another checkout (tests/it/layers.rs: a copy with a cycle)
 
 Each tree's modules are nodes: a Rust file (`src/predict/schedule.rs` is `predict::schedule`, a `mod.rs` its
 folder), a Python module of `training/pedcast_train`. An edge is any path into another module of the same tree:

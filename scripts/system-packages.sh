@@ -22,7 +22,7 @@ TEST=(
     "jq:jq"
     "chromium:${PEDCAST_CHROMIUM:-/usr/bin/chromium}"
     "chromium-driver:${PEDCAST_CHROMEDRIVER:-/usr/bin/chromedriver}"
-    # tests/sumo.rs: SUMO (sumo, netconvert, and libsumo and traci for Debian's python3) drives a Session from
+    # tests/it/sumo.rs: SUMO (sumo, netconvert, and libsumo and traci for Debian's python3) drives a Session from
     # clients/sumo/bridge.py.
     "sumo:sumo"
     # netconvert validates its inputs against the schemas in $SUMO_HOME/data/xsd, which sumo-tools ships: sumo only

@@ -1,6 +1,6 @@
 //! Scores of a scene's forecast as joint worlds: sample s of every pedestrian together is one possible future of
 //! the scene (world s), as Argoverse 2's multi-agent metrics read a submission (`compute_world_ade`,
-//! `compute_world_fde`, `compute_world_brier_fde`, `compute_world_collisions`; `tests/av2.rs` holds these to them).
+//! `compute_world_fde`, `compute_world_brier_fde`, `compute_world_collisions`; `tests/it/av2.rs` holds these to them).
 
 use serde::{Deserialize, Serialize};
 

@@ -61,6 +61,7 @@ pub fn install() -> PrometheusHandle {
                 Err(_) => PrometheusBuilder::new().build_recorder().handle(),
             };
             describe();
+            register_gauges();
             handle
         })
         .clone()
@@ -91,6 +92,20 @@ impl Upkeep {
 impl Drop for Upkeep {
     fn drop(&mut self) {
         self.0.abort();
+    }
+}
+
+/// The gauges at 0 from the start, not absent until they first move: a query (or a test waiting for a gauge back to
+/// 0) cannot tell a series never emitted from one at 0, and a renamed gauge would read as an idle one.
+/// `increment(0.0)` registers without moving a value.
+fn register_gauges() {
+    use metrics::gauge;
+    for name in [QUEUE_DEPTH, INFERENCES_RUNNING, SESSIONS_OPEN, SESSION_SCENES, SESSION_BYTES, MODEL_RELOAD_FAILED] {
+        gauge!(name).increment(0.0);
+    }
+    for transport in ["http", "grpc"] {
+        gauge!(IN_FLIGHT, "transport" => transport).increment(0.0);
+        gauge!(CONNECTIONS, "transport" => transport).increment(0.0);
     }
 }
 

@@ -1,5 +1,5 @@
 //! What a planner reads in a forecast's samples: a few weighted modes, and a Gaussian per step; and how modes are
-//! scored (Argoverse 2's definitions, which `tests/av2.rs` holds to the `av2` package's own functions).
+//! scored (Argoverse 2's definitions, which `tests/it/av2.rs` holds to the `av2` package's own functions).
 
 use serde::{Deserialize, Serialize};
 

@@ -1,6 +1,6 @@
 //! Which models answer a scene batched with others with the bits they answer it alone: the table
 //! `models/batching.json`, read with the models folder. `pedcast batching --write` makes it, by running every
-//! model on the grid of `predict::exactness`; `tests/execution.rs` runs that grid again on the shipped files and
+//! model on the grid of `predict::exactness`; `tests/it/execution.rs` runs that grid again on the shipped files and
 //! holds the table to it. An entry counts only for the file version it was measured on, the ONNX Runtime it was
 //! measured with and the instruction sets of the CPU it ran on (ONNX Runtime picks its kernels by them, and other
 //! kernels may round otherwise): a changed file, a file not in the table, another ONNX Runtime or another kind of

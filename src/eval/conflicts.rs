@@ -2,7 +2,7 @@
 //! steps is sent as its own plan (its true future), and each pedestrian's predicted conflict probability with it
 //! (`output.conflicts` at the defaults) is set against what happened: whether the pedestrian's true future came
 //! inside the vehicle's true footprint, grown by the margin, at some step. The training evaluator's
-//! `metrics.Totals.add_conflicts` computes the same; `tests/cli.rs` holds the two together.
+//! `metrics.Totals.add_conflicts` computes the same; `tests/it/cli.rs` holds the two together.
 
 use serde::Serialize;
 

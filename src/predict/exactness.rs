@@ -1,6 +1,6 @@
 //! Does a model answer a scene batched with others with the bits it answers it alone? Measured on one fixed grid
 //! of batch compositions, which `pedcast batching --write` runs on every model to make models/batching.json (the
-//! table the server's default batching follows, `engine::batching`), and `tests/execution.rs` runs again on the
+//! table the server's default batching follows, `engine::batching`), and `tests/it/execution.rs` runs again on the
 //! shipped files to hold the table to it.
 
 use super::Predictor;

@@ -1,5 +1,5 @@
 """Holds pedcast's mode scores (`pedcast::modes::score`, what `pedcast eval --modes` sums) to Argoverse 2's own
-functions on the same arrays. Reads the cases tests/av2.rs wrote (trajectories, probabilities, truth, and pedcast's
+functions on the same arrays. Reads the cases tests/it/av2.rs wrote (trajectories, probabilities, truth, and pedcast's
 figures), computes av2's, prints the largest difference and exits 1 on any disagreement."""
 
 import json

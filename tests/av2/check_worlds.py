@@ -1,7 +1,7 @@
 """Holds pedcast's joint-world scores (`pedcast::joint`, what `pedcast eval` reports as per-scene minADE/minFDE and
 collision rates) to Argoverse 2's own multi-agent functions on the same arrays: compute_world_ade,
 compute_world_fde, compute_world_brier_fde and compute_world_collisions (its 1 m threshold). Reads the cases
-tests/av2.rs wrote, prints the largest difference and exits 1 on any disagreement."""
+tests/it/av2.rs wrote, prints the largest difference and exits 1 on any disagreement."""
 
 import json
 import sys

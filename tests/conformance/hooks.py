@@ -1,4 +1,4 @@
-"""Schemathesis checks of pedcast's own, loaded by tests/conformance.rs (SCHEMATHESIS_HOOKS)."""
+"""Schemathesis checks of pedcast's own, loaded by tests/it/conformance.rs (SCHEMATHESIS_HOOKS)."""
 
 import schemathesis
 

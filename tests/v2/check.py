@@ -5,7 +5,7 @@ inputs and `pred`, FP32, -1 for the dynamic axes, compared with the graph as onn
 numpy tensors (HTTP with JSON data, HTTP with binary tensors, gRPC with raw contents): each answer must equal, bit
 for bit, what onnxruntime computes from the same file on the same tensors (the server runs one intra-op thread;
 so does the reference). Then the refusals: wrong shapes, datatypes, non-finite values, unknown models, each with
-its status. Run by tests/v2.rs; prints one line per model and a last JSON line with the totals; exits 1 on the
+its status. Run by tests/it/v2.rs; prints one line per model and a last JSON line with the totals; exits 1 on the
 first failure (an AssertionError says what differs).
 """
 

@@ -1,5 +1,5 @@
 """A pedestrian's samples as at most k weighted modes, and their scores, as the service makes and `pedcast eval`
-scores them (src/modes.rs: endpoint non-maximum suppression, Argoverse 2's definitions); `tests/cli.rs` holds the
+scores them (src/modes.rs: endpoint non-maximum suppression, Argoverse 2's definitions); `tests/it/cli.rs` holds the
 two evaluators together."""
 
 from __future__ import annotations

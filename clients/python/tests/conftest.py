@@ -1,7 +1,7 @@
-"""Fixtures of the pedcast_client tests: the real server that tests/python_client.rs started, and a way to start
+"""Fixtures of the pedcast_client tests: the real server that tests/it/python_client.rs started, and a way to start
 more (the replica-loss tests SIGKILL one and start another on the same port).
 
-Run through `cargo test --test python_client` (it builds the server and sets the variables below); by hand, against
+Run through `cargo test --test it python_client::` (it builds the server and sets the variables below); by hand, against
 a server of your own:
 
     PEDCAST_GRPC_TARGET=127.0.0.1:50051 PEDCAST_HTTP_URL=http://127.0.0.1:8080 \
@@ -29,7 +29,7 @@ from typing import Any
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-RUN_IT = "run these tests through `cargo test --test python_client` (tests/python_client.rs), which starts the server and sets it"
+RUN_IT = "run these tests through `cargo test --test it python_client::` (tests/it/python_client.rs), which starts the server and sets it"
 
 
 def env(name: str) -> str:
@@ -41,7 +41,7 @@ def env(name: str) -> str:
 
 @pytest.fixture(scope="session")
 def target() -> str:
-    """host:port of the gRPC listener of the server tests/python_client.rs started."""
+    """host:port of the gRPC listener of the server tests/it/python_client.rs started."""
     return env("PEDCAST_GRPC_TARGET")
 
 
