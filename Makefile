@@ -19,7 +19,7 @@ CLIENT_VENV_STAMP := .venv-client/.installed
 SUMO_VENV_STAMP := .venv-sumo/.installed
 CARGO ?= cargo
 
-.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client bench-v2 rust-test py-test bench examples clean-ort image deploy-test venv-deploy k8s-check
+.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client bench-v2 test-build training-test bench examples clean-ort image deploy-test venv-deploy k8s-check
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -30,9 +30,17 @@ run: build
 # A check that cannot run on this machine says why and adds a line to target/tmp/skipped.txt (tests/it/common:
 # `skip`); the lines and their count are printed after the run, whatever its outcome.
 SKIPPED := $(or $(CARGO_TARGET_DIR),target)/tmp/skipped.txt
-test: system-packages ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client
+# What cargo test needs, made side by side with the training tests (one sub-make, a job each): the test build keeps
+# about one of the two cores busy (the crate and the test binary compile one after another), pip's installs and
+# pytest the other. Then cargo test, with the machine to itself.
+TEST_SETUP := ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client test-build training-test
+test: system-packages
+	$(MAKE) --no-print-directory -j$(words $(TEST_SETUP)) $(TEST_SETUP)
 	rm -f $(SKIPPED)
 	$(CARGO) test; status=$$?; scripts/skipped.sh $(SKIPPED); exit $$status
+
+# The training code's tests (pytest; make test runs them).
+training-test: venv
 	.venv/bin/python -m pytest training/tests -q
 
 # The Debian packages the tests need (scripts/system-packages.sh): installed where this user can (root, or
@@ -42,10 +50,15 @@ system-packages:
 
 # The fast loop (README, "Tests"): the layer check, lint, the unit tests and the integration tests that run the
 # server in-process (every `in_process` module of tests/it, found by name: no list to keep), with the helpers'
-# own tests, the layer test and the fuzz corpus; without the tests that need the binary, the Python training tests
-# or the container. `make test` is the whole suite.
-check: system-packages ort venv venv-conformance venv-v2 lint
-	$(CARGO) test --lib --test it -- in_process:: helpers:: layers:: fuzz_corpus::
+# own tests, the layer test and the fuzz corpus; without the tests that need the binary, schemathesis's runs
+# (tests/it/conformance.rs: 80 s alone), the Python training tests or the container. `make test` is the whole suite.
+check: system-packages ort venv venv-v2 lint
+	$(CARGO) test --lib
+	$(CARGO) test --test it -- in_process:: helpers:: layers:: fuzz_corpus::
+
+# Every test target built (the library's unit tests, tests/it, tests/alone, the examples), nothing run.
+test-build: ort
+	$(CARGO) test --no-run
 
 # Memory under 2 x 10 minutes of mixed load, without and with scraping (bench/soak.md; needs wrk, jq, ../shared).
 soak: build

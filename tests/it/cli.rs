@@ -22,7 +22,8 @@ fn pedcast(args: &[&str]) -> (i32, String, String) {
 
 #[test]
 fn offline_predict_prints_what_the_api_answers() {
-    let server = Server::start_shipped(&[]);
+    // The commands are what is under test; the server they are held to needs no process of its own.
+    let server = shared_shipped();
     for model in shipped_models() {
         let (code, out, err) = pedcast(&["predict", "examples/typical.json", "--seed", "9", "--model", &model]);
         assert_eq!(code, 0, "{err}");

@@ -98,57 +98,55 @@ fn altered_spec(dir: &Path, from: &str, to: &str) -> String {
     path.to_str().expect("utf-8 path").to_string()
 }
 
-/// The tests that need no process boundary: `make check` runs these (`cargo test ... in_process::`).
-mod in_process {
-    use super::*;
+// In-process, yet outside an `in_process` module: the first run takes about 80 s here beside the other tests (`cargo
+// test`'s --report-time), most of the 2 minutes `make check` has (README, "Tests"). `make test` runs both.
 
-    #[test]
-    fn the_server_conforms_to_the_spec_it_serves() {
-        let server = Local::start(&["--admin-routes"]);
-        let examples = env_or("PEDCAST_SCHEMATHESIS_EXAMPLES", MAX_EXAMPLES).to_string();
-        let seed = env_or("PEDCAST_SCHEMATHESIS_SEED", SEED).to_string();
-        let started = Instant::now();
-        let run = schemathesis(&server.url("/openapi.yaml"), &["--max-examples", &examples, "--seed", &seed]);
-        eprintln!("schemathesis: {} cases per operation, seed {seed}, {:.1} s", examples, started.elapsed().as_secs_f64());
-        assert!(run.success, "schemathesis found disagreements between the server and openapi.yaml:\n{}", run.output);
-        assert!(run.output.contains("No issues found"), "{}", run.output);
+#[test]
+fn the_server_conforms_to_the_spec_it_serves() {
+    let server = Local::start(&["--admin-routes"]);
+    let examples = env_or("PEDCAST_SCHEMATHESIS_EXAMPLES", MAX_EXAMPLES).to_string();
+    let seed = env_or("PEDCAST_SCHEMATHESIS_SEED", SEED).to_string();
+    let started = Instant::now();
+    let run = schemathesis(&server.url("/openapi.yaml"), &["--max-examples", &examples, "--seed", &seed]);
+    eprintln!("schemathesis: {} cases per operation, seed {seed}, {:.1} s", examples, started.elapsed().as_secs_f64());
+    assert!(run.success, "schemathesis found disagreements between the server and openapi.yaml:\n{}", run.output);
+    assert!(run.output.contains("No issues found"), "{}", run.output);
 
-        // The success path was explored, not only refusals: forecasts with pedestrians, alone and in batches.
-        let forecasts = ok_answers(&run.har, "/v1/predict").into_iter().filter(|f| f["pedestrians"].as_array().is_some_and(|p| !p.is_empty())).count();
-        let in_batches: usize = ok_answers(&run.har, "/v1/predict/batch")
-            .iter()
-            .flat_map(|b| b["results"].as_array().cloned().unwrap_or_default())
-            .filter(|r| r["pedestrians"].as_array().is_some_and(|p| !p.is_empty()))
-            .count();
-        eprintln!("schemathesis: {forecasts} single forecasts and {in_batches} forecasts in batches with pedestrians");
-        assert!(forecasts >= 10 && in_batches >= 5, "too few forecasts: {forecasts} single, {in_batches} in batches\n{}", run.output);
-    }
+    // The success path was explored, not only refusals: forecasts with pedestrians, alone and in batches.
+    let forecasts = ok_answers(&run.har, "/v1/predict").into_iter().filter(|f| f["pedestrians"].as_array().is_some_and(|p| !p.is_empty())).count();
+    let in_batches: usize = ok_answers(&run.har, "/v1/predict/batch")
+        .iter()
+        .flat_map(|b| b["results"].as_array().cloned().unwrap_or_default())
+        .filter(|r| r["pedestrians"].as_array().is_some_and(|p| !p.is_empty()))
+        .count();
+    eprintln!("schemathesis: {forecasts} single forecasts and {in_batches} forecasts in batches with pedestrians");
+    assert!(forecasts >= 10 && in_batches >= 5, "too few forecasts: {forecasts} single, {in_batches} in batches\n{}", run.output);
+}
 
-    /// The run above can fail: a spec that promises what the server does not do fails it, both through schemathesis's
-    /// own checks and through hooks.py's.
-    #[test]
-    fn a_spec_that_disagrees_with_the_server_fails_the_run() {
-        let server = shared();
-        let dir = tempfile::tempdir().expect("tempdir");
+/// The run above can fail: a spec that promises what the server does not do fails it, both through schemathesis's
+/// own checks and through hooks.py's.
+#[test]
+fn a_spec_that_disagrees_with_the_server_fails_the_run() {
+    let server = shared();
+    let dir = tempfile::tempdir().expect("tempdir");
 
-        // A response schema the forecasts break: at most 1 sample, while the examples ask for 2 and 4.
-        let lying = altered_spec(
-            dir.path(),
-            "        num_samples: { type: integer, minimum: 1, maximum: 100 }\n",
-            "        num_samples: { type: integer, minimum: 1, maximum: 1 }\n",
-        );
-        let run = schemathesis(&lying, &["--url", &server.base, "--phases", "examples", "--include-path", "/v1/predict"]);
-        assert!(!run.success, "a Forecast schema the answers break passed:\n{}", run.output);
-        assert!(run.output.contains("Response violates schema"), "{}", run.output);
+    // A response schema the forecasts break: at most 1 sample, while the examples ask for 2 and 4.
+    let lying = altered_spec(
+        dir.path(),
+        "        num_samples: { type: integer, minimum: 1, maximum: 100 }\n",
+        "        num_samples: { type: integer, minimum: 1, maximum: 1 }\n",
+    );
+    let run = schemathesis(&lying, &["--url", &server.base, "--phases", "examples", "--include-path", "/v1/predict"]);
+    assert!(!run.success, "a Forecast schema the answers break passed:\n{}", run.output);
+    assert!(run.output.contains("Response violates schema"), "{}", run.output);
 
-        // A request schema that no longer states the coordinate range: a valid request is then refused with a rule the
-        // schema should state, which only hooks.py tells from the scene rules it cannot state.
-        let unbounded = altered_spec(dir.path(), "x: { type: number, minimum: -100000, maximum: 100000,", "x: { type: number,");
-        let run = schemathesis(
-            &unbounded,
-            &["--url", &server.base, "--phases", "coverage,fuzzing", "--include-path", "/v1/predict", "--max-examples", "100", "--seed", "1"],
-        );
-        assert!(!run.success, "a request schema without the coordinate range passed:\n{}", run.output);
-        assert!(run.output.contains("coordinate_out_of_range, a rule the schema states"), "{}", run.output);
-    }
+    // A request schema that no longer states the coordinate range: a valid request is then refused with a rule the
+    // schema should state, which only hooks.py tells from the scene rules it cannot state.
+    let unbounded = altered_spec(dir.path(), "x: { type: number, minimum: -100000, maximum: 100000,", "x: { type: number,");
+    let run = schemathesis(
+        &unbounded,
+        &["--url", &server.base, "--phases", "coverage,fuzzing", "--include-path", "/v1/predict", "--max-examples", "100", "--seed", "1"],
+    );
+    assert!(!run.success, "a request schema without the coordinate range passed:\n{}", run.output);
+    assert!(run.output.contains("coordinate_out_of_range, a rule the schema states"), "{}", run.output);
 }

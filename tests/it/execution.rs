@@ -210,10 +210,11 @@ fn every_model_answers_the_same_bits_on_its_parallel_session_as_on_one_thread() 
 }
 
 /// A large scene on an idle real server: the first is timed on the parallel session and on one thread (the choice
-/// is logged), later ones run on the faster; every answer is the same bytes.
+/// is logged), later ones run on the faster; every answer is the same bytes. A pool of two: the parallel session has
+/// as many threads as the pool has sessions, and a pool of one has none.
 #[test]
 fn a_server_times_its_first_large_scene_on_both_sessions_and_answers_the_same() {
-    let server = Server::start_shipped(&["--parallel-min-cost", "1000", "--default-model", "si-pvi-lstm-vel"]);
+    let server = Server::start_shipped(&["--pool-size", "2", "--parallel-min-cost", "1000", "--default-model", "si-pvi-lstm-vel"]);
     let mut scene = synth(40, 8, 5, 2.5);
     scene["seed"] = serde_json::json!(5);
     let answers: Vec<Value> = (0..3)

@@ -142,7 +142,7 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
     std::fs::remove_file(dir.path().join("renamed.onnx")).unwrap();
     // contract v1.1's keys: required with 1.1, refused with 1, and D at most K
     let scene_noise = dir.path().join("linear.onnx");
-    for (meta, says) in [
+    let refused: &[(&[(&str, &str)], &str)] = &[
         (&[("pedcast.contract", "1.1")][..], "pedcast.scene_noise_dim is missing"),
         (&[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "99"), ("pedcast.joint", "true")][..], "not a whole number from 0 to K"),
         (&[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1")][..], "pedcast.joint is None"),
@@ -168,18 +168,8 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
             &[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.neighbours", "8")][..],
             "needs pedcast.contract \"1.2\"",
         ),
-    ] {
-        set_metadata(&linear, &scene_noise, meta);
-        let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
-        assert_eq!(code, 2, "{meta:?}");
-        assert!(err.contains("linear.onnx") && err.contains(says), "{meta:?}: {err}");
-    }
-    set_metadata(&linear, &scene_noise, &[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1"), ("pedcast.joint", "false")]);
-    let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
-    assert_eq!(code, 0, "{err}");
-    let listed: Value = serde_json::from_str(&out).unwrap();
-    assert_eq!((listed["models"][0]["scene_noise_dim"].clone(), listed["models"][0]["joint"].clone()), (json!(1), json!(false)));
-    assert_eq!((listed["models"][0]["neighbours"].clone(), listed["models"][0]["vehicle_neighbours"].clone()), (json!(0), json!(0)));
+    ];
+    let accepted_v11 = [("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1"), ("pedcast.joint", "false")];
     let v12 = [
         ("pedcast.contract", "1.2"),
         ("pedcast.scene_noise_dim", "0"),
@@ -187,7 +177,22 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
         ("pedcast.neighbours", "8"),
         ("pedcast.vehicle_neighbours", "4"),
     ];
-    set_metadata(&linear, &scene_noise, &v12);
+    let variants_dir = tempfile::tempdir().unwrap();
+    let metas: Vec<&[(&str, &str)]> = refused.iter().map(|(meta, _)| *meta).chain([&accepted_v11[..], &v12[..]]).collect();
+    let variants = with_metadata(&linear, variants_dir.path(), &metas);
+    for ((meta, says), variant) in refused.iter().zip(&variants) {
+        std::fs::copy(variant, &scene_noise).unwrap();
+        let (code, _, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+        assert_eq!(code, 2, "{meta:?}");
+        assert!(err.contains("linear.onnx") && err.contains(says), "{meta:?}: {err}");
+    }
+    std::fs::copy(&variants[refused.len()], &scene_noise).unwrap();
+    let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+    assert_eq!(code, 0, "{err}");
+    let listed: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!((listed["models"][0]["scene_noise_dim"].clone(), listed["models"][0]["joint"].clone()), (json!(1), json!(false)));
+    assert_eq!((listed["models"][0]["neighbours"].clone(), listed["models"][0]["vehicle_neighbours"].clone()), (json!(0), json!(0)));
+    std::fs::copy(&variants[refused.len() + 1], &scene_noise).unwrap();
     let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
     assert_eq!(code, 0, "{err}");
     let listed: Value = serde_json::from_str(&out).unwrap();
@@ -209,23 +214,26 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
     assert!(err.contains("nope"), "{err}");
 }
 
-/// `src` with the metadata keys set (added where absent), written to `dst`.
-fn set_metadata(src: &std::path::Path, dst: &std::path::Path, keys: &[(&str, &str)]) {
-    let script = "import onnx, sys\n\
-                  m = onnx.load(sys.argv[1])\n\
-                  props = {p.key: p for p in m.metadata_props}\n\
-                  for kv in sys.argv[3:]:\n    \
-                      k, v = kv.split('=', 1)\n    \
-                      (props[k] if k in props else m.metadata_props.add(key=k)).value = v\n\
-                  onnx.save(m, sys.argv[2])\n";
-    let out = Command::new(root().join(".venv/bin/python"))
-        .args(["-c", script])
-        .arg(src)
-        .arg(dst)
-        .args(keys.iter().map(|(k, v)| format!("{k}={v}")))
-        .output()
-        .expect("python runs");
+/// `src` with each set of metadata keys set (added where absent), one file a set in `dir`, in order. One Python
+/// process writes them all: its `import onnx` takes about a second.
+fn with_metadata(src: &std::path::Path, dir: &std::path::Path, variants: &[&[(&str, &str)]]) -> Vec<std::path::PathBuf> {
+    let script = "import copy, onnx, sys\n\
+                  source = onnx.load(sys.argv[1])\n\
+                  for spec in sys.argv[2:]:\n    \
+                      out, *pairs = spec.split('\\t')\n    \
+                      m = copy.deepcopy(source)\n    \
+                      props = {p.key: p for p in m.metadata_props}\n    \
+                      for kv in pairs:\n        \
+                          k, v = kv.split('=', 1)\n        \
+                          (props[k] if k in props else m.metadata_props.add(key=k)).value = v\n    \
+                      onnx.save(m, out)\n";
+    let paths: Vec<std::path::PathBuf> = (0..variants.len()).map(|i| dir.join(format!("variant-{i}.onnx"))).collect();
+    let specs = variants.iter().zip(&paths).map(|(keys, path)| {
+        std::iter::once(path.to_str().expect("utf-8 path").to_string()).chain(keys.iter().map(|(k, v)| format!("{k}={v}"))).collect::<Vec<_>>().join("\t")
+    });
+    let out = Command::new(root().join(".venv/bin/python")).args(["-c", script]).arg(src).args(specs).output().expect("python runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    paths
 }
 
 /// A rule of models/MODELS.md applied to its first table: among the models that `eligible` admits whose time per

@@ -103,6 +103,16 @@ pub fn test_models() -> &'static Path {
     })
 }
 
+/// The flags of a test server: `extra`, with `--pool-size 1` unless `extra` names a pool size. One ONNX Runtime
+/// session a model instead of one a core: the sessions are most of a start's CPU (0.8 s against 1.8 s for
+/// `TEST_MODELS`, 3.1 s against 6.2 s for every shipped model, on the 2-core machine), and the tests start servers in
+/// some 130 places. A test about inferences running side by side names its `--pool-size`.
+pub fn serve_flags<'a>(extra: &[&'a str]) -> Vec<&'a str> {
+    let named = extra.iter().any(|f| *f == "--pool-size" || f.starts_with("--pool-size="));
+    let pool: &[&str] = if named { &[] } else { &["--pool-size", "1"] };
+    pool.iter().copied().chain(extra.iter().copied()).collect()
+}
+
 pub struct Server {
     child: Child,
     pub base: String,
@@ -146,7 +156,7 @@ impl Server {
             .arg(models)
             .arg("--ort-lib")
             .arg(ort_lib())
-            .args(extra)
+            .args(serve_flags(extra))
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
@@ -474,7 +484,7 @@ impl Local {
         use clap::Parser;
         let (models, ort) = (models.to_string_lossy().into_owned(), ort_lib().to_string_lossy().into_owned());
         let argv = ["pedcast", "serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--models-dir", &models, "--ort-lib", &ort];
-        let cli = pedcast::config::Cli::try_parse_from(argv.iter().copied().chain(extra.iter().copied())).unwrap_or_else(|e| panic!("flags {extra:?}: {e}"));
+        let cli = pedcast::config::Cli::try_parse_from(argv.iter().copied().chain(serve_flags(extra))).unwrap_or_else(|e| panic!("flags {extra:?}: {e}"));
         let pedcast::config::Command::Serve(args) = cli.command else { unreachable!("serve") };
         let server = pedcast::app::InProcess::start(*args).expect("pedcast serve in-process");
         Local { base: server.base(), grpc: format!("http://{}", server.grpc), _server: server }
@@ -491,14 +501,17 @@ impl Local {
 /// belongs here.
 pub fn shared() -> &'static Local {
     static SERVER: std::sync::OnceLock<Local> = std::sync::OnceLock::new();
-    SERVER.get_or_init(|| Local::start(&[]))
+    SERVER.get_or_init(|| Local::start(&SHARED_POOL))
 }
 
 /// `shared` with every shipped model (models/), for the tests about every model or a recurrent one.
 pub fn shared_shipped() -> &'static Local {
     static SERVER: std::sync::OnceLock<Local> = std::sync::OnceLock::new();
-    SERVER.get_or_init(|| Local::start_shipped(&[]))
+    SERVER.get_or_init(|| Local::start_shipped(&SHARED_POOL))
 }
+
+/// The shared servers' pool: two sessions a model, for the tests that use them side by side (one start each).
+const SHARED_POOL: [&str; 2] = ["--pool-size", "2"];
 
 /// What the helpers need of a server, in a process of its own or in-process.
 pub trait Serves {
