@@ -19,7 +19,7 @@ CLIENT_VENV_STAMP := .venv-client/.installed
 SUMO_VENV_STAMP := .venv-sumo/.installed
 CARGO ?= cargo
 
-.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client bench-v2 test-build training-test bench examples clean-ort image deploy-test venv-deploy k8s-check
+.PHONY: run test check system-packages soak lint fuzz fuzz-tool build ort venv venv-examples venv-conformance venv-v2 venv-av2 venv-sumo venv-client bench-v2 test-build training-test bench examples clean-ort image deploy-test venv-deploy k8s-check base-image ci-build fuzz-build
 
 # ARGS: flags for `pedcast serve`, e.g. make run ARGS="--http-addr 127.0.0.1:8081 --grpc-addr 127.0.0.1:50052".
 ARGS ?=
@@ -69,8 +69,21 @@ build: ort
 
 # The container image pedcast:latest from docker/Dockerfile, with podman or docker, whichever works here
 # (docker/engine.sh); where no registry answers, docker/base-images.sh makes the Debian base with debootstrap.
-image: build
+image: build base-image
 	docker/build-image.sh
+
+base-image:
+	docker/base-images.sh
+
+# .ci/run's first step: what its later steps build and install, side by side (one sub-make, a job each), with the
+# checks that measure nothing (lint, k8s-check). A cargo build keeps about one of the two cores busy on its own (a
+# few large crates compile one after another), so the release build (for the image), the fuzzers' instrumented
+# build and the debug one (clippy's check first: cargo locks a profile's folder, and they share target/debug) fill
+# both cores together, while pip, debootstrap and apt wait on the disk and the network beside them. The steps after
+# it (fuzz, deploy-test, test) then only run, on a quiet machine.
+CI_BUILD := lint k8s-check image fuzz-build venv-examples venv-deploy $(filter-out training-test,$(TEST_SETUP))
+ci-build:
+	$(MAKE) --no-print-directory -j$(words $(CI_BUILD)) $(CI_BUILD)
 
 # The image and the compose stack (3 replicas behind HAProxy) under REST and gRPC load, with a replica killed and
 # another rolled: 0 failed requests, 0 lost predictions (docker/deploy-test.py; README, "Deploy"). Needs podman
@@ -114,6 +127,10 @@ FUZZ_TARGETS := rest_json grpc_proto
 
 fuzz: fuzz-tool
 	FUZZ_SECONDS=$(FUZZ_SECONDS) CARGO=$(CARGO) scripts/fuzz.sh $(FUZZ_TARGETS)
+
+# The targets' build alone (make fuzz does it first).
+fuzz-build: fuzz-tool
+	CARGO=$(CARGO) scripts/fuzz.sh --build-only
 
 # libfuzzer-sys compiles libFuzzer's C++ sources: it needs a C++ compiler (.ci/run installs g++).
 fuzz-tool:

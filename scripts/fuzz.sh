@@ -8,11 +8,13 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 seconds=${FUZZ_SECONDS:-45}
 cargo=${CARGO:-cargo}
-targets=("$@")
-[ ${#targets[@]} -gt 0 ] || { echo "usage: scripts/fuzz.sh TARGET..." >&2; exit 2; }
 
 # One build for every target first, so that the runs below start at once rather than queue on cargo's lock.
+# `scripts/fuzz.sh --build-only` stops there (make fuzz-build, which .ci/run runs beside its other builds).
 "$cargo" fuzz build --sanitizer none || exit 1
+[ "${1:-}" = --build-only ] && exit 0
+targets=("$@")
+[ ${#targets[@]} -gt 0 ] || { echo "usage: scripts/fuzz.sh TARGET... | --build-only" >&2; exit 2; }
 declare -A pid
 for t in "${targets[@]}"; do
     mkdir -p "fuzz/target/corpus/$t"
