@@ -51,7 +51,7 @@ system-packages:
 # The fast loop (README, "Tests"): the layer check, lint, the unit tests and the integration tests that run the
 # server in-process (every `in_process` module of tests/it, found by name: no list to keep), with the helpers'
 # own tests, the layer test and the fuzz corpus; without the tests that need the binary, schemathesis's runs
-# (tests/it/conformance.rs: 80 s alone), the Python training tests or the container. `make test` is the whole suite.
+# (tests/it/conformance.rs: about 80 s beside the other tests), the Python training tests or the container. `make test` is the whole suite.
 check: system-packages ort venv venv-v2 lint
 	$(CARGO) test --lib
 	$(CARGO) test --test it -- in_process:: helpers:: layers:: fuzz_corpus::
@@ -81,7 +81,7 @@ base-image:
 # build and the debug one (clippy's check first: cargo locks a profile's folder, and they share target/debug) fill
 # both cores together, while pip, debootstrap and apt wait on the disk and the network beside them. The steps after
 # it (fuzz, deploy-test, test) then only run, on a quiet machine.
-CI_BUILD := lint k8s-check image fuzz-build venv-examples venv-deploy $(filter-out training-test,$(TEST_SETUP))
+CI_BUILD := lint k8s-check image fuzz-build venv-deploy $(filter-out training-test,$(TEST_SETUP))
 ci-build:
 	$(MAKE) --no-print-directory -j$(words $(CI_BUILD)) $(CI_BUILD)
 
