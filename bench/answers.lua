@@ -1,5 +1,5 @@
 -- wrk -s bench/answers.lua URL, with BODY (a file), CONTENT_TYPE and ACCEPT in the environment: POSTs the file to
--- /v1/predict on every request (scripts/bench-answers.sh).
+-- /v1/predict on every request (scripts/bench/answers.sh).
 local f = assert(io.open(os.getenv("BODY"), "rb"))
 wrk.method = "POST"
 wrk.body = f:read("*a")

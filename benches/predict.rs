@@ -7,7 +7,7 @@
 //! - `in_process`: JSON body → parse → validate → noise → `Model::run` → forecast → JSON bytes, as a request
 //!   goes through the service minus the socket.
 //!
-//!     cargo bench --bench predict            (scripts/bench.sh runs it and tabulates the two)
+//!     cargo bench --bench predict            (scripts/bench/results.sh runs it and tabulates the two)
 
 use std::hint::black_box;
 use std::time::Duration;

@@ -1,6 +1,6 @@
 //! A fleet simulation driving pedcast one frame per tick: S synthetic scenes (P pedestrians, V vehicles each) at
 //! `--hz`, a forecast asked for every scene every `--every`th tick, for `--ticks` ticks. Used by the session tests,
-//! the deploy test and scripts/bench-sessions.sh.
+//! the deploy test and scripts/bench/sessions.sh.
 //!
 //! ```sh
 //! cargo run --release --example fleet_session -- --addr http://127.0.0.1:50051 --scenes 64 --ticks 400

@@ -1,6 +1,6 @@
 //! gRPC load generator (there is no ghz here): C concurrent clients, each on its own HTTP/2 connection, call
 //! `Predict` (unary) or keep one `PredictStream` open (stream) for D seconds with the same scene, and it prints
-//! the throughput and the latency percentiles of the answers. Used by scripts/bench-grpc.sh.
+//! the throughput and the latency percentiles of the answers. Used by scripts/bench/grpc.sh.
 //!
 //! ```sh
 //! cargo run --release --example grpc_load -- --addr http://127.0.0.1:50051 --scene examples/typical.json \

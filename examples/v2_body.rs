@@ -1,5 +1,5 @@
 //! A scene's contract tensors as an Open Inference Protocol (KServe V2) JSON infer body, for the V2 benchmark
-//! (scripts/bench-v2.sh): the tensors pedcast's own validation makes of the scene (resampled, centred; B = 1,
+//! (scripts/bench/v2.sh): the tensors pedcast's own validation makes of the scene (resampled, centred; B = 1,
 //! M ≥ 1) and the noise its seed gives, as `POST /v2/models/<model>/infer` takes them.
 //!
 //!     cargo run --example v2_body -- ../shared/bench/scenes/typical.json 24 > body.json

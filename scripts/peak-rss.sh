@@ -8,7 +8,7 @@
 # (peak RSS) and its RSS right after. Run it a few times, alternating what is compared: one run varies by ±20%.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+source scripts/bench/lib.sh
 dir=$1 model=${2:-si-pvi-conv}
 port="$(bench_free_port)"
 log="$(mktemp)"

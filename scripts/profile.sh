@@ -10,7 +10,7 @@
 # Needs perf (Debian package linux-perf) and wrk.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-si-pvi-conv}"

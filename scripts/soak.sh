@@ -12,7 +12,7 @@
 # Needs: target/release/pedcast (make build), wrk, jq, ../shared/bench/scenes (typical, crowded).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 SOAK_SECONDS="${SOAK_SECONDS:-600}"

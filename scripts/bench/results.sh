@@ -12,14 +12,14 @@
 #   - the latency of a lone crowded request with large scenes on all cores (the default) and on one thread.
 # Writes bench/results.md.
 #
-#   scripts/bench.sh                      # MODEL defaults to si-pvi-conv when shipped, else linear
-#   MODEL=linear DURATION=10s CONNS=32 BASELINE_REV=none scripts/bench.sh
+#   scripts/bench/results.sh                      # MODEL defaults to si-pvi-conv when shipped, else linear
+#   MODEL=linear DURATION=10s CONNS=32 BASELINE_REV=none scripts/bench/results.sh
 #
 # Needs: target/release/pedcast (make build), wrk (Debian package wrk), ../shared/bench, and a Python with the
 # reference server's requirements (REF_PY, default /tmp/refenv/bin/python; created when missing).
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo linear )}"
@@ -191,7 +191,7 @@ mkdir -p "$(dirname "$OUT")"
 {
     echo "# Benchmark results"
     echo
-    echo "Written by \`scripts/bench.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS CROWD_MODEL=$CROWD_MODEL BASELINE_REV=$BASELINE_REV) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "Written by \`scripts/bench/results.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS CROWD_MODEL=$CROWD_MODEL BASELINE_REV=$BASELINE_REV) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
     echo "at commit $(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src models || echo ' with local changes'), on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), loadavg before the run: $(cut -d' ' -f1-3 /proc/loadavg)."
     echo "Servers and wrk share these cores (and whatever else runs on the machine): compare the ratios of one run,"
     echo "not absolute numbers across runs. CPU per answer (the server's utime + stime over the wrk run, divided by its"
@@ -261,7 +261,7 @@ mkdir -p "$(dirname "$OUT")"
     # side by side in its own: its table, as it wrote it.
     if [[ -f bench/answers.md ]]; then
         echo
-        echo "## What an answer costs, by what it carries (\`scripts/bench-answers.sh\`, bench/answers.md)"
+        echo "## What an answer costs, by what it carries (\`scripts/bench/answers.sh\`, bench/answers.md)"
         echo
         sed -n '3,$p' bench/answers.md
     fi

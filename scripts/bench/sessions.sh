@@ -10,10 +10,10 @@
 # forecasts. Request bytes per tick: protobuf plus gRPC's 5-byte framing, over every tick of the run. Server CPU
 # per forecast: its utime + stime over a run (/proc/PID/stat) / the forecasts answered. Writes OUT.
 #
-#   scripts/bench-sessions.sh            # (SCENES=64 TICKS=400 ROUNDS=2 OUT=bench/sessions.md)
+#   scripts/bench/sessions.sh            # (SCENES=64 TICKS=400 ROUNDS=2 OUT=bench/sessions.md)
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 SCENES="${SCENES:-64}"
 TICKS="${TICKS:-400}"
@@ -54,7 +54,7 @@ best() { printf '%s\n' $1 | sort -g | head -n1; }
 {
     echo "# A fleet simulation's forecasts: a session against PredictStream"
     echo
-    echo "Written by \`scripts/bench-sessions.sh\` (SCENES=$SCENES TICKS=$TICKS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'), at commit"
+    echo "Written by \`scripts/bench/sessions.sh\` (SCENES=$SCENES TICKS=$TICKS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'), at commit"
     echo "$(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src examples || echo ' with local changes'), on $(nproc) cores; one server, the default model ($MODEL), batching"
     echo "off; $SCENES scenes of 12 pedestrians and 6 vehicles, frames at 10 Hz, a forecast per scene every 4th tick, $TICKS ticks, sent by"
     echo "\`examples/fleet_session\` as fast as the answers allow (at most 128 unanswered). Request bytes per tick: over every tick of a"

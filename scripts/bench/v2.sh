@@ -6,14 +6,14 @@
 # after the other, in one run; pedcast's native /v1/predict on the same scene is measured too, for context.
 # Writes bench/results-v2.md and the wrk outputs beside it.
 #
-#   scripts/bench-v2.sh                   # make bench-v2 builds first
-#   DURATION=10s CONNS=16 THREADS=1 scripts/bench-v2.sh
+#   scripts/bench/v2.sh                   # make bench-v2 builds first
+#   DURATION=10s CONNS=16 THREADS=1 scripts/bench/v2.sh
 #
 # Needs: target/release/pedcast (make build), wrk, ../shared/bench, and MLServer in .venv-mls (created when
 # missing, as ../shared/bench/mlserver/README.md says).
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL=si-pvi-conv
@@ -84,7 +84,7 @@ mkdir -p "$(dirname "$OUT")"
 {
     echo "# V2 benchmark: pedcast's Open Inference Protocol beside Seldon MLServer"
     echo
-    echo "Written by \`scripts/bench-v2.sh\` (DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "Written by \`scripts/bench/v2.sh\` (DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
     echo "on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), loadavg before the runs: $LOAD_BEFORE."
     echo "The machine is shared (other engineers' builds and tests run on the same cores), and both servers and wrk"
     echo "share them too: compare the figures of one run, not across runs."

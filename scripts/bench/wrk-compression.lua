@@ -1,4 +1,4 @@
--- wrk -s scripts/wrk-compression.lua URL: POSTs $BODY to /v1/predict on every request, with
+-- wrk -s scripts/bench/wrk-compression.lua URL: POSTs $BODY to /v1/predict on every request, with
 -- `Accept-Encoding: $ACCEPT` when ACCEPT is set and `Content-Encoding: $CONTENT_ENCODING` when that is set (BODY is
 -- then the compressed file); prints wrk's counts and the bytes read as one JSON line at the end.
 local f = assert(io.open(os.getenv("BODY") or "scene.json", "rb"))

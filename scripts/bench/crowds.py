@@ -1,6 +1,6 @@
 """How a scene's cost grows with its size, per model family (issue 31): server CPU per answer and peak RSS.
 
-    python3 scripts/bench_crowds.py            # writes bench/crowds.md and bench/crowds.svg
+    python3 scripts/bench/crowds.py            # writes bench/crowds.md and bench/crowds.svg
 
 For each model and each size N (pedestrians; vehicles 20% of N), a fresh `target/release/pedcast serve` with that
 model alone and the default flags answers `pedcast synth` scenes of that size (8 frames at 2.5 Hz, 20 samples),
@@ -27,7 +27,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BINARY = ROOT / "target/release/pedcast"
 ORT_VERSION = (ROOT / "scripts/ort-version").read_text().strip()
 SIZES = (12, 50, 150, 500, 1000, 2000)
@@ -196,7 +196,7 @@ def main() -> int:
             for model, per in results.items()}
     run_fits = {model: exponent([(n, r["inference_ms"]) for n, r in per.items() if "cpu_ms" in r])
                 for model, per in results.items()}
-    about = (f"`python3 scripts/bench_crowds.py` at {commit.strip()} (this machine: {os.cpu_count()} cores; load "
+    about = (f"`python3 scripts/bench/crowds.py` at {commit.strip()} (this machine: {os.cpu_count()} cores; load "
              f"average before the run {' '.join(load)}). One server per model, default flags, one request at a "
              f"time; scenes of `pedcast synth --pedestrians N --vehicles N/5`, 20 samples. CPU: server CPU per "
              f"answer (ms); run: the server's own `pedcast_inference_seconds` per answer (ms: the ONNX Runtime run, on "

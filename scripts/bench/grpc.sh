@@ -1,18 +1,18 @@
 #!/usr/bin/env bash
 # Load test of the gRPC API beside REST, on one pedcast process, same model, same scenes, in one run:
-#   REST  wrk -t$THREADS -c$CONNS on POST /v1/predict (the settings of scripts/bench.sh)
+#   REST  wrk -t$THREADS -c$CONNS on POST /v1/predict (the settings of scripts/bench/results.sh)
 #   gRPC  examples/grpc_load.rs with $CONNS clients, each on its own connection: unary Predict, and one
 #         PredictStream per client (depth 1: send, wait for the answer, send the next)
 # for ../shared/bench/scenes/{typical,crowded}.json. Writes bench/results-grpc.md (and the raw outputs beside it).
 #
-#   scripts/bench-grpc.sh                      # MODEL defaults to si-pvi-conv when shipped, else linear
-#   MODEL=linear DURATION=10 CONNS=32 scripts/bench-grpc.sh
+#   scripts/bench/grpc.sh                      # MODEL defaults to si-pvi-conv when shipped, else linear
+#   MODEL=linear DURATION=10 CONNS=32 scripts/bench/grpc.sh
 #
 # Needs: target/release/pedcast and target/release/examples/grpc_load
 # (cargo build --release --bin pedcast --example grpc_load), wrk (Debian package wrk), ../shared/bench.
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo linear )}"
@@ -67,7 +67,7 @@ mkdir -p "$(dirname "$OUT")"
 {
     echo "# gRPC beside REST: load test results"
     echo
-    echo "Written by \`scripts/bench-grpc.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "Written by \`scripts/bench/grpc.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
     echo "on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), loadavg before the run: $LOADAVG."
     echo "One \`target/release/pedcast serve --default-model $MODEL\` (pool = cores) serves both transports; the load"
     echo "generators share its cores (and whatever else runs on the machine): compare rows of one run, not runs."

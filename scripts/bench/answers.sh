@@ -8,10 +8,10 @@
 # the raw ONNX Runtime run of the same scene at B = 1 (criterion, `raw_ort`). Server CPU per answer: its utime +
 # stime over the run (/proc/PID/stat) / the answers. Writes OUT.
 #
-#   scripts/bench-answers.sh            # (MODEL=si-pvi-conv DURATION=10s CONNS=8 ROUNDS=2 OUT=bench/answers.md)
+#   scripts/bench/answers.sh            # (MODEL=si-pvi-conv DURATION=10s CONNS=8 ROUNDS=2 OUT=bench/answers.md)
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-si-pvi-conv}"
@@ -103,7 +103,7 @@ RAW="$(python3 -c "import json; print('%.1f' % (json.load(open('target/criterion
 {
     echo "# What an answer costs, by what it carries"
     echo
-    echo "Written by \`scripts/bench-answers.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'), at commit"
+    echo "Written by \`scripts/bench/answers.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'), at commit"
     echo "$(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src models || echo ' with local changes'), on $(nproc) cores (loadavg before the run: $LOADAVG); one server, batching off, the typical scene of"
     echo "../shared/bench (12 pedestrians, 6 vehicles, 20 samples). CPU per answer: the server's utime + stime over a run / its"
     echo "answers, one figure per round (the variants take turns). The raw ONNX Runtime run at B = 1 is criterion's \`typical/raw_ort\`"

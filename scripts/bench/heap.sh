@@ -5,12 +5,12 @@
 # run: answers per second, server CPU per answer (utime + stime from /proc/PID/stat over the run), peak RSS (VmHWM)
 # and RSS 3 s after the run.
 #
-#   scripts/bench-heap.sh                                          # huge pages (src/engine/heap.rs): bench/heap.md
-#   OTHER=PEDCAST_ARENA=1 OUT=bench/arena.md scripts/bench-heap.sh  # ONNX Runtime's arena (src/engine/onnx.rs)
+#   scripts/bench/heap.sh                                          # huge pages (src/engine/heap.rs): bench/heap.md
+#   OTHER=PEDCAST_ARENA=1 OUT=bench/arena.md scripts/bench/heap.sh  # ONNX Runtime's arena (src/engine/onnx.rs)
 #   (MODEL=si-pvi-conv DURATION=10s CONNS=16 ROUNDS=2)
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODEL="${MODEL:-si-pvi-conv}"
@@ -72,7 +72,7 @@ done
 {
     echo "# The default against $OTHER"
     echo
-    echo "Written by \`scripts/bench-heap.sh\` (OTHER=$OTHER MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+    echo "Written by \`scripts/bench/heap.sh\` (OTHER=$OTHER MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS ROUNDS=$ROUNDS) on $(date -u '+%Y-%m-%d %H:%M UTC'),"
     echo "at commit $(git rev-parse --short HEAD), on $(nproc) cores, loadavg before the run: $(cut -d' ' -f1-3 /proc/loadavg);"
     echo "transparent huge pages: \`$(cat /sys/kernel/mm/transparent_hugepage/enabled 2>/dev/null || echo unknown)\`."
     echo "The two servers alternate; \`wrk -t2 -c$CONNS -d$DURATION\` on \`$SHARED/scenes/<scene>.json\`, one server at a time."

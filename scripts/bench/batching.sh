@@ -4,11 +4,11 @@
 # loaded in turn by wrk with the same scene; for each, answers per second and the server's CPU time per answer
 # (utime + stime from /proc/PID/stat over the run, divided by its 200 answers). Writes bench/batching.md.
 #
-#   scripts/bench-batching.sh                                  # MODELS, SCENES, DURATION, CONNS, BATCH below
-#   MODELS="linear si-pvi-conv" SCENES=typical DURATION=5s scripts/bench-batching.sh
+#   scripts/bench/batching.sh                                  # MODELS, SCENES, DURATION, CONNS, BATCH below
+#   MODELS="linear si-pvi-conv" SCENES=typical DURATION=5s scripts/bench/batching.sh
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 SHARED="${SHARED:-../shared/bench}"
 MODELS="${MODELS:-linear social-stgcnn si-pvi-conv si-pvi-conv-vel-latent social-gan si-pvi-lstm-vel social-lstm}"
@@ -60,7 +60,7 @@ run() { # server body -> "ok_rps cpu_us_per_answer p99_ms scenes_per_run"
 {
     echo "# Batching on against off"
     echo
-    echo "Written by \`scripts/bench-batching.sh\` (DURATION=$DURATION CONNS=$CONNS BATCH=$BATCH) on $(date -u '+%Y-%m-%d %H:%M UTC'), at commit"
+    echo "Written by \`scripts/bench/batching.sh\` (DURATION=$DURATION CONNS=$CONNS BATCH=$BATCH) on $(date -u '+%Y-%m-%d %H:%M UTC'), at commit"
     echo "$(git rev-parse --short HEAD)$(git diff --quiet HEAD -- src models || echo ' with local changes'), on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'); loadavg before: $(cut -d' ' -f1-3 /proc/loadavg)."
     echo "Two \`target/release/pedcast serve\` (default flags; one with \`--batch-max-scenes $BATCH\`), loaded in turn by"
     echo "\`wrk -t2 -c$CONNS -d$DURATION -s ../shared/bench/post.lua\` with \`../shared/bench/scenes/<scene>.json\`, its \`model\` set to each"

@@ -4,7 +4,7 @@
 # shell.
 # Sourcing it sets ORT_VERSION (from scripts/ort-version) and exports ORT_DYLIB_PATH (the caller's, else .ort/'s).
 
-ORT_VERSION="$(cat "$(dirname "${BASH_SOURCE[0]}")/ort-version")"
+ORT_VERSION="$(cat "$(dirname "${BASH_SOURCE[0]}")/../ort-version")"
 export ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$PWD/.ort/libonnxruntime.so.$ORT_VERSION}"
 
 # A loopback port nothing listens on now.

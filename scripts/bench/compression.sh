@@ -4,13 +4,13 @@
 # times, interleaved, in one run; and the bytes of one answer and one body in each coding, as curl counts them.
 # Writes bench/compression.md.
 #
-#   scripts/bench-compression.sh          # MODEL=si-pvi-conv SCENE=../shared/bench/scenes/typical.json
-#   MODEL=linear DURATION=5s ROUNDS=1 scripts/bench-compression.sh
+#   scripts/bench/compression.sh          # MODEL=si-pvi-conv SCENE=../shared/bench/scenes/typical.json
+#   MODEL=linear DURATION=5s ROUNDS=1 scripts/bench/compression.sh
 #
 # Needs: target/release/pedcast (make build), wrk, curl, gzip, zstd (Debian packages).
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/lib-bench.sh
+cd "$(dirname "$0")/../.."
+source scripts/bench/lib.sh
 
 MODEL="${MODEL:-$( [[ -f models/si-pvi-conv.onnx ]] && echo si-pvi-conv || echo linear )}"
 SCENE="${SCENE:-../shared/bench/scenes/typical.json}"
@@ -51,7 +51,7 @@ LOAD="$(uptime | sed 's/.*load average: //')"
 STARTED="$(date -u '+%Y-%m-%d %H:%M UTC')"
 run() {  # name, ACCEPT, CONTENT_ENCODING, BODY
     local line
-    line=$(ACCEPT="$2" CONTENT_ENCODING="$3" BODY="$4" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" -s scripts/wrk-compression.lua "$URL" | tail -1)
+    line=$(ACCEPT="$2" CONTENT_ENCODING="$3" BODY="$4" wrk -t"$THREADS" -c"$CONNS" -d"$DURATION" -s scripts/bench/wrk-compression.lua "$URL" | tail -1)
     echo "$1 $line" | tee -a "$WORK/runs.txt"
 }
 for round in $(seq 1 "$ROUNDS"); do
@@ -79,13 +79,13 @@ for name, label in [("plain", "plain"), ("gzip-answer", "answer in gzip"), ("zst
 out = open(sys.argv[2], "w")
 out.write("""# Compression: REST throughput and bytes
 
-Written by \`scripts/bench-compression.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS ROUNDS=$ROUNDS) on $STARTED,
+Written by \`scripts/bench/compression.sh\` (MODEL=$MODEL DURATION=$DURATION CONNS=$CONNS THREADS=$THREADS ROUNDS=$ROUNDS) on $STARTED,
 on $(nproc) cores of $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), loadavg before the run: $LOAD.
 The machine is shared (server and wrk on the same cores, other work beside them): read the ratios of this run, not
 the absolute numbers.
 
 Scene \`$SCENE\`, model \`$MODEL\`, one \`target/release/pedcast serve --default-model $MODEL\` (pool = cores);
-every run \`wrk -t$THREADS -c$CONNS -d$DURATION -s scripts/wrk-compression.lua http://127.0.0.1:$PORT/v1/predict\` with
+every run \`wrk -t$THREADS -c$CONNS -d$DURATION -s scripts/bench/wrk-compression.lua http://127.0.0.1:$PORT/v1/predict\` with
 \`ACCEPT\` (the \`Accept-Encoding\` header) and \`CONTENT_ENCODING\` + \`BODY\` (a body compressed by \`gzip -6\`)
 as the row says; the four kinds run in turn, $ROUNDS rounds, each line of the script's output is one run.
 
