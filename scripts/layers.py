@@ -6,9 +6,12 @@
     python3 scripts/layers.py --root DIR     # check another checkout (tests/it/layers.rs: a copy with a cycle)
 
 Each tree's modules are nodes: a Rust file (`src/predict/schedule.rs` is `predict::schedule`, a `mod.rs` its
-folder), a Python module of `training/pedcast_train`. An edge is any path into another module of the same tree:
+folder), a Python module of `training/pedcast_train` or of the client `clients/python/src/pedcast_client` (checked
+for cycles only; its `__init__` is the node `pedcast_client`, and `pedcast_client.x` imports count as `.x`).
+An edge is any path into another module of the same tree:
 `crate::a::b` (in `use` trees too, braces and all), `super::x`, `pedcast::a` (the binary), `from .a import b`,
-`from . import a` (also inside functions). A module's top-level unit is its first segment (`predict`).
+`from . import a` (also inside functions and under `if TYPE_CHECKING:`: a type-only import back is a circle too).
+A module's top-level unit is its first segment (`predict`).
 
 It fails on:
 - a cycle among modules (files), within a unit too: `http/mod.rs` using `http/v2.rs` which uses `http/mod.rs`;
@@ -162,7 +165,9 @@ def rust_edges(mods: dict[str, Path], src: Path) -> dict[str, set[str]]:
     return edges
 
 
-def py_edges(pkg: Path) -> dict[str, set[str]]:
+def py_edges(pkg: Path, name: str | None = None) -> dict[str, set[str]]:
+    """With `name` (the package's import name), the package's own `__init__` is a module named `name` (a module
+    doing `from . import Client` imports it), and `from name.a import b` / `import name.a` are edges like `.a`."""
     mods: dict[str, Path] = {}
     for path in sorted(pkg.rglob("*.py")):
         rel = path.relative_to(pkg).with_suffix("")
@@ -171,24 +176,31 @@ def py_edges(pkg: Path) -> dict[str, set[str]]:
             parts = parts[:-1]
         if parts:
             mods[".".join(parts)] = path
+        elif name:
+            mods[name] = path
     edges: dict[str, set[str]] = {m: set() for m in mods}
     for mod, path in mods.items():
         is_pkg = path.name == "__init__.py"
-        here = mod.split(".") if is_pkg else mod.split(".")[:-1]
+        here = [] if mod == name else mod.split(".") if is_pkg else mod.split(".")[:-1]
         for node in ast.walk(ast.parse(path.read_text())):
-            if not isinstance(node, ast.ImportFrom) or node.level == 0:
-                continue
-            base = here[: len(here) - (node.level - 1)] if node.level > 1 else here
             targets = []
-            if node.module:
-                targets.append(base + node.module.split("."))
-            else:
-                targets.extend(base + [a.name] for a in node.names)
-            if node.module:
-                targets.extend(base + node.module.split(".") + [a.name] for a in node.names)
+            if name and isinstance(node, ast.Import):
+                targets.extend(a.name.split(".")[1:] for a in node.names if a.name.split(".")[0] == name)
+            elif name and isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").split(".")[0] == name:
+                inner = (node.module or "").split(".")[1:]
+                targets.extend([inner] if inner else [])
+                targets.extend(inner + [a.name] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level > 0:
+                base = here[: len(here) - (node.level - 1)] if node.level > 1 else here
+                if node.module:
+                    targets.append(base + node.module.split("."))
+                else:
+                    targets.extend(base + [a.name] for a in node.names)
+                if node.module:
+                    targets.extend(base + node.module.split(".") + [a.name] for a in node.names)
             for t in targets:
-                for n in range(len(t), 0, -1):
-                    cand = ".".join(t[:n])
+                for n in range(len(t), -1, -1):
+                    cand = ".".join(t[:n]) if n else name
                     if cand in mods:
                         if cand != mod:
                             edges[mod].add(cand)
@@ -272,6 +284,10 @@ def readme_table() -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
+# The Python client's package: no layers of its own, but no import circles (a module importing one that imports it
+# back, TYPE_CHECKING imports included).
+CLIENT_PKG = "clients/python/src/pedcast_client"
+
 BEGIN, END = "<!-- layers:begin (scripts/layers.py --readme) -->", "<!-- layers:end -->"
 
 
@@ -287,6 +303,10 @@ def main() -> int:
     src, pkg = root / "src", root / "training" / "pedcast_train"
     problems = check_layers("src", rust_edges(rust_modules(src), src), RUST_LAYERS, "::") + oversized(src, root)
     problems += check_layers("training", py_edges(pkg), PY_LAYERS, ".")
+    client = root / CLIENT_PKG
+    if not (client / "__init__.py").is_file():
+        problems.append(f"clients/python: no package at {CLIENT_PKG}")
+    problems += [f"clients/python: import cycle among {', '.join(comp)}" for comp in cycles(py_edges(client, "pedcast_client"))]
     readme = (root / "README.md").read_text()
     if BEGIN not in readme or END not in readme:
         problems.append(f"README.md: no layers table between {BEGIN} and {END}")
@@ -297,7 +317,7 @@ def main() -> int:
     if problems:
         print(f"layer check: {len(problems)} problem(s)")
         return 1
-    print("layer check: imports run one way in src/ and training/, no cycles")
+    print("layer check: imports run one way in src/ and training/, no cycles (nor in clients/python)")
     return 0
 
 

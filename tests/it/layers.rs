@@ -1,5 +1,6 @@
 //! The layer check (`scripts/layers.py`, README "Architecture") passes on this tree and fails on copies of it
-//! with an import that runs up a layer, a circle inside one unit, a circle in training/, and an oversized file.
+//! with an import that runs up a layer, a circle inside one unit, a circle in training/, a circle in the Python
+//! client, and an oversized file.
 
 use crate::common;
 
@@ -11,11 +12,11 @@ fn check(root: &Path) -> (bool, String) {
     (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
-/// src/, training/pedcast_train/ and README.md in a temporary folder.
+/// src/, training/pedcast_train/, the Python client's package and README.md in a temporary folder.
 fn copy_of_the_tree() -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("tempdir");
     let root = common::root();
-    for sub in ["src", "training/pedcast_train"] {
+    for sub in ["src", "training/pedcast_train", "clients/python/src/pedcast_client"] {
         copy_dir(&root.join(sub), &dir.path().join(sub));
     }
     std::fs::copy(root.join("README.md"), dir.path().join("README.md")).expect("copy README.md");
@@ -84,6 +85,17 @@ fn a_cycle_in_training_fails_the_check() {
     let (ok, out) = check(tree.path());
     assert!(!ok, "{out}");
     assert!(out.contains("training: contract imports train, a higher layer"), "{out}");
+}
+
+#[test]
+fn a_type_only_circle_in_the_python_client_fails_the_check() {
+    let tree = copy_of_the_tree();
+    // _client holds a Session; a Session naming the Client back, if only for its type, closes the circle.
+    let typed = "\nfrom typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n    from ._client import Client  # noqa: F401\n";
+    append(&tree.path().join("clients/python/src/pedcast_client/_session.py"), typed);
+    let (ok, out) = check(tree.path());
+    assert!(!ok, "{out}");
+    assert!(out.contains("clients/python: import cycle among _client, _session"), "{out}");
 }
 
 #[test]

@@ -10,11 +10,12 @@ the replica behind the address (README, "Clients that survive a replica loss"). 
 modules, for what this wrapper does not cover.
 """
 
-from ._client import Client, ForecastStream
+from ._client import Client
 from ._convert import Forecast, Gaussians, ModelInfo, Modes, Worlds
 from ._errors import LostError, PedcastError, Violation
 from ._seed import seed_for
 from ._session import ModelScores, ModeScores, SceneAnswer, Session, SessionStats, WarmingUp
+from ._stream import ForecastStream
 from .proto import predictor_pb2 as pb
 from .proto import predictor_pb2_grpc as rpc
 

@@ -16,17 +16,15 @@ import time
 from collections import OrderedDict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import grpc
 
 from . import _convert as cv
+from ._channel import Channel
 from ._errors import LostError, PedcastError
 from ._transport import Backoff, Call, retryable
 from .proto import predictor_pb2 as pb
-
-if TYPE_CHECKING:
-    from ._client import Client
 
 HISTORY_S = 2.8  # what a forecast reads: t0 − 2.8 s … t0 (and the frame at or before t0 − 2.8 s)
 _SEED_POLICIES = {"per_forecast": pb.SEED_POLICY_PER_FORECAST, "fixed": pb.SEED_POLICY_FIXED}
@@ -165,12 +163,16 @@ class Session:
     manager: leaving it half-closes the session (the server then ends it OK).
 
     `opened` is the server's SessionOpened (model, base seed, bounds); `seed` the base seed every resume reuses.
-    `resumes` counts the sessions opened after a break, `duplicates` the answers had twice (ignored)."""
+    `resumes` counts the sessions opened after a break, `duplicates` the answers had twice (ignored).
 
-    def __init__(self, client: Client, *, model: str | None, num_samples: int | None, seed: int | None, seed_policy: str,
-                 output: cv.OutputLike, online_scoring: bool | None) -> None:
+    It runs on the client's `channel`, which a resume reconnects and whose counts it keeps; `client` is the Client
+    that opened it, for the caller (nothing here uses it)."""
+
+    def __init__(self, channel: Channel, *, model: str | None, num_samples: int | None, seed: int | None, seed_policy: str,
+                 output: cv.OutputLike, online_scoring: bool | None, client: Any = None) -> None:
         if seed_policy not in _SEED_POLICIES:
             raise ValueError(f"seed_policy {seed_policy!r}: one of {sorted(_SEED_POLICIES)}")
+        self.channel = channel
         self.client = client
         self._open_msg = pb.SessionOpen(model=model or "", seed_policy=_SEED_POLICIES[seed_policy])
         if num_samples is not None:
@@ -219,11 +221,11 @@ class Session:
     def _connect(self, *, resume: bool) -> None:
         """Opens a session (after a break: with the base seed, and the retained frames resent), retried on a fresh
         channel until `retry_for` has passed (LostError); returns once the server answered `opened`."""
-        give_up = time.monotonic() + self.client.retry_for
+        give_up = time.monotonic() + self.channel.retry_for
         backoff = Backoff()
         while True:
             self._generation += 1
-            call = Call(self.client.stub.Session, self._generation, self._events, self.client.metadata)
+            call = self.channel.open_call("Session", self._generation, self._events)
             call.send(pb.SessionRequest(open=self._open_msg))
             if resume:
                 for msg in self._resume_messages():
@@ -240,11 +242,11 @@ class Session:
             if isinstance(err, grpc.RpcError) and not resumable(err):
                 self._closed = True
                 raise PedcastError.from_rpc_error(err) from None
-            if not self.client._reconnect(backoff, give_up):
+            if not self.channel.reconnect(backoff, give_up):
                 lost = [(sid, t) for sid, s in self._scenes.items() for t in s.asks]
-                self.client.counts["lost"] += len(lost)
+                self.channel.counts["lost"] += len(lost)
                 self._closed = True
-                raise LostError(f"the session could not be opened again within {self.client.retry_for} s "
+                raise LostError(f"the session could not be opened again within {self.channel.retry_for} s "
                                 f"({len(lost)} forecast(s) unanswered): {err}", lost)
 
     def _await_opened(self, call: Call, give_up: float) -> grpc.RpcError | str | None:
