@@ -401,6 +401,9 @@ def compose_stack(body_file):
                     lines = run(ENGINE, "logs", name, check_rc=False).stderr.splitlines()
                     # the access log of every request would bury what matters
                     lines = [ln for ln in lines if "finished processing request" not in ln]
+                    if service == "nginx":
+                        # a failed connect is retried on another replica: what nginx could not retry is the rest
+                        lines = [ln for ln in lines if "while connecting to upstream" not in ln]
                     log(f"--- logs of {name} ---\n" + "\n".join(lines[-30:]))
                 except (IndexError, RuntimeError):
                     pass
@@ -530,21 +533,32 @@ def finish_loads(started):
 GRPC_LOADS = ("grpc_load", "grpc_load_no_retry_unchecked_lb", "fleet_sim", "grpc_load_no_retry_nginx", "fleet_session", "fleet_session_nginx")
 
 
+def failed_rest(w):
+    """What a wrk run through a balancer got wrong, for its check's line (empty when nothing)."""
+    if w["non_2xx"] == 0 and sum(w["errors"].values()) == 0:
+        return ""
+    return f"; FAILED: {w['requests']} answers, non-2xx {w.get('non_2xx_by_status')} (the first: {w.get('first_non_2xx', '')[:200]!r}), socket errors {w['errors']}"
+
+
 def report_loads(results):
     summary["load"] = results
     rest = results.get("rest")
     if not check(rest is not None, f"wrk ran through the LB ({results.get('rest_error', '')})"):
         return
     log(f"REST through the LB (wrk -c8 {LOAD_S:.0f} s): {rest['requests']} answers, {rest['rps']:.0f}/s, p99 {rest['p99_ms']:.1f} ms, non-2xx {rest['non_2xx']}, socket errors {rest['errors']}")
-    check(rest["requests"] > 0 and rest["non_2xx"] == 0 and sum(rest["errors"].values()) == 0, "0 failed REST requests through the LB across the kill and the rolls")
+    check(rest["requests"] > 0 and rest["non_2xx"] == 0 and sum(rest["errors"].values()) == 0, f"0 failed REST requests through the LB across the kill and the rolls{failed_rest(rest)}")
     nginx = results.get("rest_nginx")
     if check(nginx is not None, f"wrk ran through nginx ({results.get('rest_nginx_error', '')})"):
         log(f"REST through nginx (wrk -c4, no retries): {nginx['requests']} answers, {nginx['rps']:.0f}/s, p99 {nginx['p99_ms']:.1f} ms, non-2xx {nginx['non_2xx']}, socket errors {nginx['errors']}")
-        check(nginx["requests"] > 0 and nginx["non_2xx"] == 0 and sum(nginx["errors"].values()) == 0, f"0 failed REST requests through nginx across {ROLLS} rolls")
+        check(nginx["requests"] > 0 and nginx["non_2xx"] == 0 and sum(nginx["errors"].values()) == 0,
+              f"0 failed REST requests through nginx across {ROLLS} rolls{failed_rest(nginx)}")
     for key in GRPC_LOADS:
         r = results[key]
         log(f"{key}: {json.dumps({k: r.get(k) for k in ('ok', 'answers', 'requests', 'forecasts', 'errors', 'lost', 'lost_because', 'retries', 'reconnects', 'resumes', 'p99_ms', 'exit_status', 'stderr') if r.get(k) not in (None, [])})}")
-        check(r.get("exit_status") == 0 and r.get("lost") == 0 and not r.get("errors"), f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')}, resumes {r.get('resumes')})")
+        ok = r.get("exit_status") == 0 and r.get("lost") == 0 and not r.get("errors")
+        # a failure says why in the check's own line: CI keeps the head and the tail of the output, not the middle
+        why = "" if ok else f"; FAILED: exit {r.get('exit_status')}, {r.get('lost')} lost, {r.get('errors')} errors, because {r.get('lost_because')} {r.get('stderr', '')[-300:]}"
+        check(ok, f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')}, resumes {r.get('resumes')}{why})")
 
 
 def main():
