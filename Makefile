@@ -48,13 +48,13 @@ training-test: venv ## the training code's tests (pytest)
 system-packages: ## install the Debian packages the tests need, or print the apt-get command
 	scripts/system-packages.sh install test
 
-# The fast loop (README, "Tests"): the layer check, lint, the unit tests and the integration tests that run the
+# The fast loop (docs/development.md, "Tests"): the layer check, lint, the unit tests and the integration tests that run the
 # server in-process (every `in_process` module of tests/it, found by name: no list to keep), with the helpers'
-# own tests, the layer test and the fuzz corpus; without the tests that need the binary, schemathesis's runs
+# own tests, the layer test, the fuzz corpus and the docs' checks (tests/it/docs.rs); without the tests that need the binary, schemathesis's runs
 # (tests/it/conformance.rs: about 80 s beside the other tests), the Python training tests or the container. `make test` is the whole suite.
 check: system-packages ort venv venv-v2 lint ## the fast loop: layers, lint, unit tests and the in-process integration tests
 	$(CARGO) test --lib
-	$(CARGO) test --test it -- in_process:: helpers:: layers:: fuzz_corpus::
+	$(CARGO) test --test it -- in_process:: helpers:: layers:: fuzz_corpus:: docs::
 
 # Every test target built (the library's unit tests, tests/it, tests/alone, the examples), nothing run.
 test-build: ort ## build every test target and the examples, run nothing
@@ -86,7 +86,7 @@ ci-build: ## everything .ci/run builds and installs, side by side, with lint and
 	$(MAKE) --no-print-directory -j$(words $(CI_BUILD)) $(CI_BUILD)
 
 # The image and the compose stack (3 replicas behind HAProxy) under REST and gRPC load, with a replica killed and
-# another rolled: 0 failed requests, 0 lost predictions (docker/deploy-test.py; README, "Deploy"). Needs podman
+# another rolled: 0 failed requests, 0 lost predictions (docker/deploy-test.py; docs/deploy.md). Needs podman
 # (or docker) with compose, wrk, and root or rootless podman set up.
 deploy-test: image venv-examples venv-deploy ## the image and 3 replicas behind HAProxy and nginx under load, killed and rolled
 	$(CARGO) build --example grpc_load --example fleet_session
@@ -116,7 +116,7 @@ lint: venv ## the layer check, rustfmt, clippy, ruff
 	$(CARGO) clippy --all-targets -- -D warnings
 	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench/crowds.py clients/sumo clients/python
 
-# The fuzz targets of fuzz/ (README, "Fuzzing and conformance"), side by side, each for FUZZ_SECONDS from the
+# The fuzz targets of fuzz/ (docs/development.md, "Fuzzing and conformance"), side by side, each for FUZZ_SECONDS from the
 # committed corpus fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a
 # failing input to fuzz/artifacts/<target>/ and fails the run (scripts/fuzz.sh). --sanitizer none is what runs on
 # stable Rust without RUSTC_BOOTSTRAP: the sanitizers need nightly's -Zsanitizer, libFuzzer's coverage

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The layer check: imports run one way, top to bottom, and nothing imports in a circle.
 
-    python3 scripts/layers.py                # check src/ and training/ against the layers and the README's table
-    python3 scripts/layers.py --readme       # print the README's Architecture table (what the check compares)
+    python3 scripts/layers.py                # check src/ and training/ against the layers and docs/architecture.md's table
+    python3 scripts/layers.py --readme       # print the layers table of docs/architecture.md (what the check compares)
     python3 scripts/layers.py --root DIR     # check another checkout (tests/it/layers.rs: a copy with a cycle)
 
 Each tree's modules are nodes: a Rust file (`src/predict/schedule.rs` is `predict::schedule`, a `mod.rs` its
@@ -17,7 +17,8 @@ It fails on:
 - a cycle among modules (files), within a unit too: `http/mod.rs` using `http/v2.rs` which uses `http/mod.rs`;
 - an edge from a unit to a unit in a higher layer, or to another unit of its own layer (units side by side do not
   know each other), unless the layer is a `shared` one (the vocabulary at the bottom);
-- a unit that no layer lists (a new module must be placed), or a README table that is not the one printed here.
+- a unit that no layer lists (a new module must be placed), or a layers table in docs/architecture.md that is not
+  the one printed here.
 
 Standard library only: it runs before anything is installed.
 """
@@ -257,7 +258,7 @@ def check_layers(tree: str, edges: dict[str, set[str]], layers, sep: str) -> lis
     unit = lambda m: m.split(sep)[0]
     for m in sorted(edges):
         if unit(m) not in rank:
-            problems.append(f"{tree}: module {m} is in no layer: add its unit {unit(m)!r} to scripts/layers.py and the README")
+            problems.append(f"{tree}: module {m} is in no layer: add its unit {unit(m)!r} to scripts/layers.py and docs/architecture.md")
     for m in sorted(edges):
         for t in sorted(edges[m]):
             a, b = unit(m), unit(t)
@@ -288,6 +289,8 @@ def readme_table() -> str:
 # back, TYPE_CHECKING imports included).
 CLIENT_PKG = "clients/python/src/pedcast_client"
 
+# The page that shows the layers table (the flag kept its name from when the README held it).
+ARCHITECTURE = "docs/architecture.md"
 BEGIN, END = "<!-- layers:begin (scripts/layers.py --readme) -->", "<!-- layers:end -->"
 
 
@@ -307,11 +310,11 @@ def main() -> int:
     if not (client / "__init__.py").is_file():
         problems.append(f"clients/python: no package at {CLIENT_PKG}")
     problems += [f"clients/python: import cycle among {', '.join(comp)}" for comp in cycles(py_edges(client, "pedcast_client"))]
-    readme = (root / "README.md").read_text()
-    if BEGIN not in readme or END not in readme:
-        problems.append(f"README.md: no layers table between {BEGIN} and {END}")
-    elif readme.split(BEGIN, 1)[1].split(END, 1)[0].strip() != readme_table().strip():
-        problems.append("README.md: the layers table differs from scripts/layers.py: paste `python3 scripts/layers.py --readme` in")
+    page = (root / ARCHITECTURE).read_text()
+    if BEGIN not in page or END not in page:
+        problems.append(f"{ARCHITECTURE}: no layers table between {BEGIN} and {END}")
+    elif page.split(BEGIN, 1)[1].split(END, 1)[0].strip() != readme_table().strip():
+        problems.append(f"{ARCHITECTURE}: the layers table differs from scripts/layers.py: paste `python3 scripts/layers.py --readme` in")
     for p in problems:
         print(p)
     if problems:

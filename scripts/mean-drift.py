@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Mean displacement of the forecast means at +4.8 s over a scene's pedestrians, per model: a quick sanity check
-that a model follows the pedestrians' headings (README, "Models and training").
+that a model follows the pedestrians' headings (docs/models.md, "Models and training").
 
     python3 scripts/mean-drift.py SCENE.json MODEL [MODEL ...] [--bin target/release/pedcast] [--seed 1]
 """

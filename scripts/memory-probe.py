@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""RSS of a pedcast server while one scene is sent to every loaded model in turn (README, "Memory").
+"""RSS of a pedcast server while one scene is sent to every loaded model in turn (docs/operations.md, "Memory").
 
     python3 scripts/memory-probe.py SCENE.json [--bin target/release/pedcast] [-- SERVE FLAGS...]
 

@@ -5,7 +5,7 @@
 #
 #   scripts/system-packages.sh install test|ci    # install what is missing, or stop with the command
 #   scripts/system-packages.sh check test|ci      # exit 1 and print the command if anything is missing
-#   scripts/system-packages.sh list test|ci       # the package names, one per line (the README's "Needs" line)
+#   scripts/system-packages.sh list test|ci       # the package names, one per line (the Needs line of the README, which tests/it/readme.rs holds to it)
 set -euo pipefail
 
 # package: what says it is there. A command on PATH, a file (starting with /), a Python import (py:module), or an

@@ -112,7 +112,7 @@ spec:
               containerPort: 50051
               protocol: TCP
           # Starting points: idle RSS is about 122 MB with every shipped model and the costliest legal scenes
-          # peaked at 655 MB (README.md, "Memory"); a container of the image was ready 8.7-9.3 s
+          # peaked at 655 MB (docs/operations.md, "Memory"); a container of the image was ready 8.7-9.3 s
           # after `podman run` on 2 cores (make deploy-test).
           resources:
             requests:

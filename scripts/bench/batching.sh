@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Batching on against off, per model, side by side in one run: the evidence for the default of
-# --batch-max-scenes (README, "Batching"). For each model, one server with batching off and one with it on are
+# --batch-max-scenes (docs/configuration.md, "Batching"). For each model, one server with batching off and one with it on are
 # loaded in turn by wrk with the same scene; for each, answers per second and the server's CPU time per answer
 # (utime + stime from /proc/PID/stat over the run, divided by its 200 answers). Writes bench/batching.md.
 #

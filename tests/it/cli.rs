@@ -220,15 +220,21 @@ fn a_port_in_use_stops_the_start_before_the_models_load() {
     }
 }
 
-/// The README's Configuration table gives each flag's default as the code has it: `pedcast serve`'s own
+/// The section of docs/configuration.md that holds the flags table (the README held it before issue 42).
+fn configuration_table() -> String {
+    let page = std::fs::read_to_string(root().join("docs/configuration.md")).expect("docs/configuration.md");
+    let section = page.split("\n## Flags and environment variables\n").nth(1).and_then(|s| s.split("\n## ").next());
+    section.expect("a section \"Flags and environment variables\" in docs/configuration.md").to_string()
+}
+
+/// The Configuration table (docs/configuration.md) gives each flag's default as the code has it: `pedcast serve`'s own
 /// arguments (clap's), against the table's default cell, read as a number where it is one ("4 MiB" is 4194304,
 /// "131,072" is 131072; a remark in parentheses is dropped) or as text. Rows naming several flags give one default
 /// for all, or one each, comma-separated, in the same order.
 #[test]
 fn the_readme_configuration_table_gives_the_codes_defaults() {
     use clap::CommandFactory;
-    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
-    let section = readme.split("\n## Configuration").nth(1).and_then(|s| s.split("\n## ").next()).expect("a Configuration section");
+    let section = configuration_table();
     let mut documented = std::collections::HashMap::new();
     for row in section.lines().filter(|l| l.starts_with("| `--")) {
         let cells: Vec<&str> = row.split(" | ").collect();
@@ -269,21 +275,20 @@ fn the_readme_configuration_table_gives_the_codes_defaults() {
         let flag = format!("--{long}");
         let code = canonical(&default.to_string_lossy());
         match documented.get(&flag) {
-            Some(readme) if canonical(readme) == code => compared += 1,
-            Some(readme) => wrong.push(format!("{flag}: the code says {code}, the README {readme:?}")),
+            Some(doc) if canonical(doc) == code => compared += 1,
+            Some(doc) => wrong.push(format!("{flag}: the code says {code}, docs/configuration.md {doc:?}")),
             None => wrong.push(format!("{flag}: not in the table")),
         }
     }
     assert!(compared > 30, "only {compared} defaults compared");
-    assert!(wrong.is_empty(), "the README's defaults disagree with the code:\n{}", wrong.join("\n"));
+    assert!(wrong.is_empty(), "the defaults of docs/configuration.md disagree with the code:\n{}", wrong.join("\n"));
 }
 
 #[test]
 fn every_serve_flag_is_in_the_readme_configuration_table() {
     let out = Command::new(bin()).args(["serve", "--help"]).output().expect("run pedcast");
     let help = String::from_utf8_lossy(&out.stdout);
-    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
-    let section = readme.split("\n## Configuration").nth(1).and_then(|s| s.split("\n## ").next()).expect("a Configuration section");
+    let section = configuration_table();
     let flags: Vec<&str> = help
         .split_whitespace()
         .filter(|w| w.starts_with("--") && w.len() > 2)
@@ -292,7 +297,7 @@ fn every_serve_flag_is_in_the_readme_configuration_table() {
         .collect();
     assert!(flags.len() > 30, "too few flags found in the help: {flags:?}");
     let missing: Vec<&&str> = flags.iter().filter(|f| !section.contains(&format!("`{f}`"))).collect();
-    assert!(missing.is_empty(), "flags of `pedcast serve --help` missing from the README's Configuration table: {missing:?}");
+    assert!(missing.is_empty(), "flags of `pedcast serve --help` missing from the table of docs/configuration.md: {missing:?}");
 }
 
 /// src/engine/heap.rs: where the kernel gives transparent huge pages to memory that asks (`[madvise]`), the server

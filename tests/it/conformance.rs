@@ -16,7 +16,7 @@ use serde_json::Value;
 use common::{root, shared, Local};
 
 /// Cases per operation and phase: the whole test binary stays within about a minute on the 2-core machine
-/// (README, "Fuzzing and conformance", has the measured time).
+/// (docs/development.md, "Fuzzing and conformance", has the measured time).
 const MAX_EXAMPLES: u32 = 150;
 /// Fixed, so that a failure in CI is the same failure on a laptop; PEDCAST_SCHEMATHESIS_SEED explores others.
 const SEED: u64 = 1;
@@ -99,7 +99,7 @@ fn altered_spec(dir: &Path, from: &str, to: &str) -> String {
 }
 
 // In-process, yet outside an `in_process` module: the first run takes about 80 s here beside the other tests (`cargo
-// test`'s --report-time), most of the 2 minutes `make check` has (README, "Tests"). `make test` runs both.
+// test`'s --report-time), most of the 2 minutes `make check` has (docs/development.md, "Tests"). `make test` runs both.
 
 #[test]
 fn the_server_conforms_to_the_spec_it_serves() {

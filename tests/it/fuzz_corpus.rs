@@ -1,4 +1,4 @@
-//! The fuzz targets' committed seed corpus (fuzz/corpus; README, "Fuzzing and conformance"), replayed by plain
+//! The fuzz targets' committed seed corpus (fuzz/corpus; docs/development.md, "Fuzzing and conformance"), replayed by plain
 //! `cargo test` with the targets' own checks (fuzz/src/lib.rs), so that every input a fuzz run once failed on,
 //! kept there, stays fixed without cargo fuzz. The gRPC seeds are the REST seeds that parse, as the messages
 //! `grpc::from_core` makes of them, so that both targets start from the same scenes;

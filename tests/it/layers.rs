@@ -1,4 +1,4 @@
-//! The layer check (`scripts/layers.py`, README "Architecture") passes on this tree and fails on copies of it
+//! The layer check (`scripts/layers.py`, docs/architecture.md) passes on this tree and fails on copies of it
 //! with an import that runs up a layer, a circle inside one unit, a circle in training/, a circle in the Python
 //! client, and an oversized file.
 
@@ -12,14 +12,15 @@ fn check(root: &Path) -> (bool, String) {
     (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
-/// src/, training/pedcast_train/, the Python client's package and README.md in a temporary folder.
+/// src/, training/pedcast_train/, the Python client's package and docs/architecture.md in a temporary folder.
 fn copy_of_the_tree() -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("tempdir");
     let root = common::root();
     for sub in ["src", "training/pedcast_train", "clients/python/src/pedcast_client"] {
         copy_dir(&root.join(sub), &dir.path().join(sub));
     }
-    std::fs::copy(root.join("README.md"), dir.path().join("README.md")).expect("copy README.md");
+    std::fs::create_dir_all(dir.path().join("docs")).expect("mkdir docs");
+    std::fs::copy(root.join("docs/architecture.md"), dir.path().join("docs/architecture.md")).expect("copy docs/architecture.md");
     dir
 }
 

@@ -1,5 +1,5 @@
 //! The integration tests, one binary: one link of the crate and its dependencies instead of one a file, and one
-//! pool of test threads kept busy by every file's tests instead of one file's at a time (README, "Tests"). Each
+//! pool of test threads kept busy by every file's tests instead of one file's at a time (docs/development.md, "Tests"). Each
 //! module is one subject; a module's tests that run the server in this process sit in its `in_process` module,
 //! which is what `make check` runs (`cargo test --test it in_process::`). The tests that must have the machine to
 //! themselves are in tests/alone.
@@ -16,6 +16,7 @@ mod cli;
 mod compression;
 mod conflicts;
 mod conformance;
+mod docs;
 mod execution;
 mod fuzz_corpus;
 mod grpc;

@@ -1,9 +1,10 @@
-//! The shell commands of the README's "Try it" and "API in brief" sections, run as written against a real server
-//! on free ports: a newcomer copies them, so a command that stops working fails here rather than for them. Only
-//! the addresses are changed (`localhost:8080` and `:50051` to the test server's), and `target/release/pedcast`
-//! is the binary under test, `cargo run --example grpc_client --` the example `cargo test` built. What runs elsewhere
-//! is checked to be that and not run twice: the SUMO bridge (tests/it/sumo.rs) and the environment `make test`
-//! makes. Needs curl, jq and `.venv-examples` (grpcio, grpcurl; `make test` creates it).
+//! The shell commands of the README's "Try it" and "API in brief" sections, and of the pages their text moved to
+//! (docs/api.md, clients/sumo/README.md), run as written against a real server on free ports: a newcomer copies
+//! them, so a command that stops working fails here rather than for them. Only the addresses are changed
+//! (`localhost:8080` and `:50051` to the test server's), and `target/release/pedcast` is the binary under test,
+//! `cargo run --example NAME --` the example `cargo test` built. What runs elsewhere is checked to be that and not
+//! run twice: the SUMO bridge (tests/it/sumo.rs) and the environment `make test` makes. Needs curl, jq and
+//! `.venv-examples` (grpcio, grpcurl; `make test` creates it).
 
 use crate::common;
 
@@ -16,8 +17,19 @@ fn shell_blocks(readme: &str, title: &str) -> Vec<String> {
     let start = readme.find(&format!("\n## {title}\n")).unwrap_or_else(|| panic!("README has no section {title:?}"));
     let section = &readme[start + 1..];
     let section = &section[..section[3..].find("\n## ").map_or(section.len(), |i| i + 3)];
-    section.split("```sh\n").skip(1).map(|b| b[..b.find("```").expect("closed block")].to_string()).collect()
+    blocks(section)
 }
+
+/// Every fenced `sh` block of a text.
+fn blocks(text: &str) -> Vec<String> {
+    text.split("```sh\n").skip(1).map(|b| b[..b.find("```").expect("closed block")].to_string()).collect()
+}
+
+/// The pages whose every `sh` block runs here beside the README's two sections: the text that moved out of them.
+const PAGES: &[&str] = &["docs/api.md", "clients/sumo/README.md"];
+
+/// The examples a command may run with `cargo run --example NAME --`: the binaries `cargo test` built.
+const EXAMPLES: &[&str] = &["grpc_client", "fleet_session"];
 
 /// One command per line, a line ending in `|` continued on the next.
 fn commands(block: &str) -> Vec<String> {
@@ -39,8 +51,14 @@ fn the_readme_commands_run() {
     let server = Server::start(&[]);
     let http = server.base.trim_start_matches("http://").to_string();
     let grpc = server.grpc.trim_start_matches("http://").to_string();
-    let all: Vec<String> = ["Try it", "API in brief"].iter().flat_map(|t| shell_blocks(&readme, t)).flat_map(|b| commands(&b)).collect();
-    assert!(all.len() >= 10, "found only {} commands: {all:?}", all.len());
+    let mut all: Vec<String> = ["Try it", "API in brief"].iter().flat_map(|t| shell_blocks(&readme, t)).flat_map(|b| commands(&b)).collect();
+    assert!(all.len() >= 10, "found only {} commands in the README: {all:?}", all.len());
+    for page in PAGES {
+        let text = std::fs::read_to_string(root().join(page)).unwrap_or_else(|e| panic!("{page}: {e}"));
+        let found: Vec<String> = blocks(&text).iter().flat_map(|b| commands(b)).collect();
+        assert!(!found.is_empty(), "{page} has no sh command");
+        all.extend(found);
+    }
     let mut ran = 0;
     for command in &all {
         // What another test runs already, or `make test` itself, is held to that and not run twice here.
@@ -63,13 +81,16 @@ fn the_readme_commands_run() {
             );
             continue;
         }
-        let line = command
+        let mut line = command
             .replace("localhost:8080", &http)
             .replace("localhost:50051", &grpc)
             .replace("127.0.0.1:50051", &grpc)
-            .replace("target/release/pedcast", bin())
-            // the example cargo test built beside this binary, not a build of its own
-            .replace("cargo run --example grpc_client --", &example("grpc_client").to_string_lossy());
+            .replace("target/release/pedcast", bin());
+        // the examples cargo test built beside this binary, not a build of their own
+        for name in EXAMPLES {
+            line = line.replace(&format!("cargo run --example {name} --"), &example(name).to_string_lossy());
+        }
+        assert!(!line.contains("cargo run"), "{command}: an example this test does not know (EXAMPLES)");
         ran += 1;
         let out = Command::new("bash").args(["-o", "pipefail", "-c", &line]).current_dir(root()).output().expect("run bash");
         let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -86,11 +107,11 @@ fn the_readme_commands_run() {
             assert!(!stdout.contains("null"), "{said}");
         }
     }
-    assert!(ran >= 10, "ran only {ran} commands");
+    assert!(ran >= 15, "ran only {ran} commands");
 }
 
-/// The README's "Needs" line names every Debian package `scripts/system-packages.sh` installs for the tests, and no
-/// package it does not.
+/// The Needs line of the README ("Two commands on a fresh machine") names every Debian package
+/// `scripts/system-packages.sh` installs for the tests, and no package it does not.
 #[test]
 fn the_needs_line_lists_the_system_packages_of_the_tests() {
     let out = Command::new("bash").arg(root().join("scripts/system-packages.sh")).args(["list", "test"]).output().expect("run the script");

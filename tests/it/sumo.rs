@@ -13,8 +13,8 @@ use std::time::Instant;
 use common::*;
 use serde_json::Value;
 
-/// The bridge's flags (TARGET: the server's gRPC address): the README's command, with a seed and JSON output to
-/// read (tests/it/readme.rs holds the README to them).
+/// The bridge's flags (TARGET: the server's gRPC address): the command of clients/sumo/README.md, with a seed and JSON
+/// output to read (tests/it/readme.rs holds that page to them).
 pub const BRIDGE_FLAGS: &[&str] = &["--target", "TARGET", "--seconds", "60", "--seed", "1", "--json"];
 
 fn python() -> PathBuf {
@@ -25,7 +25,7 @@ fn python() -> PathBuf {
 
 #[test]
 fn sumo_crossing_streams_60_simulated_seconds_and_gets_online_scores() {
-    // In this test's process: the bridge is a process of its own, the server needs none (README, "Tests").
+    // In this test's process: the bridge is a process of its own, the server needs none (docs/development.md, "Tests").
     let server = shared();
     let target = server.grpc.trim_start_matches("http://").to_string();
     let started = Instant::now();

@@ -1,5 +1,5 @@
-"""The README's "Python client" example, run as written (only the address changed) against the test server: its
-output must be the one the README shows."""
+"""The example of clients/python/README.md ("Example"), run as written (only the address changed) against the test
+server: its output must be the one the README shows."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ from conftest import ROOT
 
 
 def section(text: str, title: str) -> str:
-    start = text.index(f"\n### {title}\n")
-    end = text.find("\n### ", start + 1)
+    start = text.index(f"\n## {title}\n")
+    end = text.find("\n## ", start + 1)
     return text[start:end]
 
 
 def test_the_readme_example_prints_what_the_readme_says(target: str) -> None:
-    with open(os.path.join(ROOT, "README.md")) as f:
-        sec = section(f.read(), "Python client")
+    with open(os.path.join(ROOT, "clients/python/README.md")) as f:
+        sec = section(f.read(), "Example")
     code = sec.split("```python\n", 1)[1].split("```", 1)[0]
     shown = sec.split("```text\n", 1)[1].split("```", 1)[0]
     assert "localhost:50051" in code

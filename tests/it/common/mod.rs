@@ -64,7 +64,7 @@ pub fn shipped_models() -> Vec<String> {
 /// the baselines and the neighbourhood model the tests name, and none of the recurrent ones. ONNX Runtime takes
 /// about 0.4 ms a node to initialise a session, and the models left out (the LSTMs' unrolled graphs have 1,000 to
 /// 2,000 nodes) take 3.1 s of the 3.9 s one session of every shipped model takes here (a test server builds one a
-/// model, `serve_flags`), and the tests start servers in some 130 places (README, "Tests"). Tests about every model, or about a recurrent
+/// model, `serve_flags`), and the tests start servers in some 130 places (docs/development.md, "Tests"). Tests about every model, or about a recurrent
 /// one, serve all of models/ (`Server::start_shipped`, `Local::start_shipped`).
 pub const TEST_MODELS: &[&str] = &[
     "conv",
@@ -496,7 +496,7 @@ impl Local {
 }
 
 /// The in-process server with `TEST_MODELS` and default flags (but a pool of two) that every test without flags of its own shares (a
-/// start is seconds of ONNX Runtime's session set-up; README, "Tests"). Shared, so a test must not count on what
+/// start is seconds of ONNX Runtime's session set-up; docs/development.md, "Tests"). Shared, so a test must not count on what
 /// others do meanwhile: counts in `/metrics` only grow (`>=`), and nothing that holds places or changes the models
 /// belongs here.
 pub fn shared() -> &'static Local {

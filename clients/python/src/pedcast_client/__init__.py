@@ -6,7 +6,7 @@
         forecast.samples.shape                                     # (pedestrians, samples, 12, 2)
 
 Scenes go in as the REST API takes them and forecasts come back as numpy arrays; every call survives the loss of
-the replica behind the address (README, "Clients that survive a replica loss"). `pb` and `rpc` are the generated
+the replica behind the address (docs/deploy.md, "Clients that survive a replica loss"). `pb` and `rpc` are the generated
 modules, for what this wrapper does not cover.
 """
 

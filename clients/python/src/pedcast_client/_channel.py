@@ -3,7 +3,7 @@ retry loop, and the counts of what surviving failures cost.
 
 `Client`, its `ForecastStream`s and its `Session`s each hold the same `Channel` (and nothing of each other): a
 stream or a session that breaks reconnects it, and so moves every later call of the client to the new channel,
-as one connection would. The rules are those of `_transport` (README, "Clients that survive a replica loss").
+as one connection would. The rules are those of `_transport` (docs/deploy.md, "Clients that survive a replica loss").
 """
 
 from __future__ import annotations

@@ -109,7 +109,7 @@ class Client:
                 seed: int | None = None, output: cv.OutputLike = None, request_id: str = "") -> cv.Forecast:
         """One scene's forecast (Predict). `scene` is a REST body ({"frames": [...]}, optionally "model",
         "num_samples", "seed", "output", "plans"); the keyword arguments win over its keys. The same scene, model,
-        seed and num_samples get REST's numbers (README, "Same numbers as REST"). Without a seed the server
+        seed and num_samples get REST's numbers (docs/api.md, "gRPC"). Without a seed the server
         draws one, echoed in `Forecast.seed`."""
         req = cv.predict_request(scene, request_id=request_id, model=model, num_samples=num_samples, seed=seed, output=output)
         return cv.Forecast.from_pb(self.channel.unary("Predict", req))

@@ -1,7 +1,7 @@
 """What survives a replica loss: which failures are worth a retry, the backoff before a fresh channel (which
 _channel dials), and a reader thread per streaming call so that a caller can wait for an answer with a deadline.
 
-The rules are those of examples/fleet_sim.py and examples/support/retry.rs (README, "Clients that survive a replica
+The rules are those of examples/fleet_sim.py and examples/support/retry.rs (docs/deploy.md, "Clients that survive a replica
 loss"): UNAVAILABLE, or a broken transport, is retried on a fresh channel after 50 ms, doubling to 1 s; every other
 code is the server's answer and final.
 """
