@@ -15,11 +15,11 @@ use std::time::Duration;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use pedcast::engine::models::{self as model, RuntimeOptions};
 use pedcast::engine::ModelInput;
-use pedcast::json;
 use pedcast::predict::batch::{Packed, SceneInput};
 use pedcast::predict::{Predictor, PredictorConfig};
 use pedcast::scene::PredictRequest;
 use pedcast::validate::{validate, Limits};
+use pedcast::wire::json;
 
 fn bench(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));

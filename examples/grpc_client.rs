@@ -70,7 +70,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let scene = scene.unwrap_or_else(|| usage());
     let bytes = std::fs::read(&scene).map_err(|e| format!("cannot read {scene}: {e}"))?;
-    let mut req = pedcast::json::parse::<pedcast::scene::PredictRequest>(&bytes).map_err(|e| format!("{scene}: {e}"))?;
+    let mut req = pedcast::wire::json::parse::<pedcast::scene::PredictRequest>(&bytes).map_err(|e| format!("{scene}: {e}"))?;
     req.model = model.or(req.model);
     req.seed = Some(seed.or(req.seed).unwrap_or(DEFAULT_SEED));
     req.num_samples = samples.or(req.num_samples);

@@ -388,7 +388,7 @@ async fn connect_all(o: &Opts, scene: &PredictRequest) -> Result<Vec<Conn>, Stri
 async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let o = parse();
     let bytes = std::fs::read(&o.scene).map_err(|e| format!("cannot read {}: {e}", o.scene))?;
-    let mut scene = pedcast::json::parse::<pedcast::scene::PredictRequest>(&bytes).map_err(|e| format!("{}: {e}", o.scene))?;
+    let mut scene = pedcast::wire::json::parse::<pedcast::scene::PredictRequest>(&bytes).map_err(|e| format!("{}: {e}", o.scene))?;
     scene.model = o.model.clone().or(scene.model);
     scene.num_samples = o.samples.or(scene.num_samples);
     let req = pedcast::grpc::from_core(&scene, "load");

@@ -27,7 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = args.next().ok_or("usage: v2_body SCENE.json [K [SCENE_NOISE_DIM]]")?;
     let k: usize = args.next().map_or(Ok(24), |k| k.parse())?;
     let shared: usize = args.next().map_or(Ok(0), |k| k.parse())?;
-    let scene: pedcast::scene::PredictRequest = pedcast::json::parse(&std::fs::read(&path)?).map_err(|e| e.to_string())?;
+    let scene: pedcast::scene::PredictRequest = pedcast::wire::json::parse(&std::fs::read(&path)?).map_err(|e| e.to_string())?;
     let t = validate::validate(&scene, &Limits::DEFAULT).map_err(|e| e.to_string())?;
     let (n, m, s) = (t.n(), t.m(), t.num_samples as usize);
     let noise = pedcast::sampling::noise(scene.seed.unwrap_or(0), s, n, k, shared);

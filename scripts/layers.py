@@ -37,10 +37,19 @@ RUST_LAYERS: list[tuple[str, list[str], str, bool]] = [
     ("commands", ["main", "cli", "config", "app", "eval", "probe"], "the `pedcast` commands, their flags, and `app::serve`, which composes a server (the seam `main` and the tests use)", True),
     ("adapters", ["http", "grpc"], "REST (axum) and gRPC (tonic), each with its Open Inference Protocol routes: translation only", False),
     ("serving", ["serve"], "what both transports share: connections and their rules, TLS, API keys, bodies received under one budget, the drain, reload, telemetry, the request metrics", False),
+    ("wire", ["wire"], "the core's types as each transport spells them: JSON (the answer writer, the lenient scene readers, the error envelope, the batch body), protobuf both ways, the Open Inference Protocol's metadata; the only layer below the adapters that knows serde_json, tonic or prost", False),
     ("core", ["predict"], "the transport-independent core: the Predictor API, the admission of requests and every other gate (`schedule`), batching, inference and assembly, raw tensors", False),
     ("engine", ["engine"], "the Engine trait, the model registry and ONNX Runtime (sessions, loading, the contract check, deadlines, the heap)", False),
-    ("vocabulary", ["json", "protobuf", "synth", "validate", "sampling", "modes", "joint", "conflicts", "scene", "error", "contract", "metrics"], "the core's types and rules: scenes, validation, errors, the contract, modes and Gaussians of samples, conflicts with vehicles' futures, their JSON and protobuf spellings, metric names", True),
+    ("vocabulary", ["synth", "validate", "sampling", "modes", "joint", "conflicts", "scene", "error", "contract", "metrics"], "the core's types and rules: scenes, validation (every rule on a request), errors, the contract, modes and Gaussians of samples, conflicts with vehicles' futures, metric names", True),
 ]
+
+# The encodings' crates, which only the wire and the layers above it may name (serde's derives are not an
+# encoding: the core derives them freely).
+WIRE_CRATES = ("serde_json", "tonic", "prost")
+# Below the wire, the places that may still name one, and why: reading the project's own files is not a wire.
+WIRE_ALLOWED = {
+    ("engine::batching", "serde_json"): "reads models/batching.json, the project's own file",
+}
 
 PY_LAYERS: list[tuple[str, list[str], str, bool]] = [
     ("commands", ["seeds", "folds", "report", "threads", "fast_export", "neighbourhood"], "runs over seeds and folds, the report, measurements", True),
@@ -273,6 +282,21 @@ def check_layers(tree: str, edges: dict[str, set[str]], layers, sep: str) -> lis
     return problems
 
 
+def wire_crates_below(mods: dict[str, Path], layers) -> list[str]:
+    """A module below the wire that names serde_json, tonic or prost (outside its tests and WIRE_ALLOWED)."""
+    names = [n for n, *_ in layers]
+    below = {u for layer in layers[names.index("wire") + 1 :] for u in layer[1]}
+    out = []
+    for mod, path in mods.items():
+        if mod.split("::")[0] not in below:
+            continue
+        text = strip_rust(without_tests(path.read_text()))
+        for crate in WIRE_CRATES:
+            if re.search(rf"\b{crate}::", text) and (mod, crate) not in WIRE_ALLOWED:
+                out.append(f"src: {mod} names {crate}, an encoding: below the wire layer only the core's types and rules live (move it to src/wire/)")
+    return out
+
+
 def readme_table() -> str:
     lines = []
     for tree, layers, fmt in (("src/", RUST_LAYERS, "`{}`"), ("training/pedcast_train/", PY_LAYERS, "`{}`")):
@@ -305,6 +329,7 @@ def main() -> int:
         return 2
     src, pkg = root / "src", root / "training" / "pedcast_train"
     problems = check_layers("src", rust_edges(rust_modules(src), src), RUST_LAYERS, "::") + oversized(src, root)
+    problems += wire_crates_below(rust_modules(src), RUST_LAYERS)
     problems += check_layers("training", py_edges(pkg), PY_LAYERS, ".")
     client = root / CLIENT_PKG
     if not (client / "__init__.py").is_file():

@@ -9,14 +9,15 @@ use crate::config::{BatchingArgs, Cli, Command, EvalArgs, LogFormat, PredictArgs
 use crate::engine::batching::{self, BatchingEntry, BatchingFile, BatchingTable};
 use crate::engine::models;
 use crate::engine::onnx::ORT_VERSION;
-use crate::error::ErrorEnvelope;
 use crate::predict::exactness;
 use crate::predict::{Predictor, PredictorConfig};
 use crate::scene::PredictRequest;
 use crate::serve::reload::Reload;
 use crate::serve::shutdown::Shutdown;
 use crate::serve::telemetry;
-use crate::{app, eval, json, synth};
+use crate::wire::json;
+use crate::wire::json::ErrorEnvelope;
+use crate::{app, eval, synth};
 
 /// Executes a command; `Ok(code)` is the process exit status.
 pub fn execute(cli: Cli) -> anyhow::Result<u8> {

@@ -6,7 +6,7 @@
 //! (the direction of its path), grown by a margin on every side. A sample is in conflict at a step when the
 //! pedestrian's position is inside it.
 
-use serde::{Deserialize, Deserializer, Serialize};
+use serde::{Deserialize, Serialize};
 
 use crate::contract::{Track, PRED_LEN};
 
@@ -39,43 +39,13 @@ pub struct Footprint {
 /// Where a vehicle will be, as the caller plans it: 12 positions at the forecast's horizon times, in the caller's
 /// frame. An `id` that is an observed vehicle's is that vehicle's plan (instead of its constant-velocity
 /// extrapolation); any other id is a vehicle of its own (the planner's, not in the frames).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// Its JSON reader (objects only) is `wire::scene_json`'s.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Plan {
     pub id: String,
     pub path: Vec<[f64; 2]>,
-    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "optional_object")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub footprint: Option<Footprint>,
-}
-
-/// `T` from an object only: serde's derive would also take `[4.5, 1.8]` for a struct, which the schema does not
-/// allow (as `scene::OutputRequest`'s own deserializer refuses for `output`).
-struct Object<T>(T);
-
-impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct Fields<T>(std::marker::PhantomData<T>);
-        impl<'de, T: Deserialize<'de>> serde::de::Visitor<'de> for Fields<T> {
-            type Value = T;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("an object")
-            }
-            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
-                T::deserialize(serde::de::value::MapAccessDeserializer::new(map))
-            }
-        }
-        d.deserialize_map(Fields(std::marker::PhantomData)).map(Object)
-    }
-}
-
-/// An object, or null for none.
-pub fn optional_object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
-    Ok(Option::<Object<T>>::deserialize(d)?.map(|o| o.0))
-}
-
-/// `plans`: an array of objects.
-pub fn plans<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Plan>, D::Error> {
-    Ok(Vec::<Object<Plan>>::deserialize(d)?.into_iter().map(|o| o.0).collect())
 }
 
 /// `output.conflicts` as sent: absent fields take the defaults above.
@@ -93,21 +63,6 @@ pub struct ConflictRequest {
 pub struct ConflictSettings {
     pub margin: f64,
     pub threshold: f64,
-}
-
-impl ConflictRequest {
-    /// Within range, or the path and reason of what is not.
-    pub fn checked(&self) -> Result<ConflictSettings, (String, String)> {
-        let margin = self.margin.unwrap_or(DEFAULT_MARGIN_M);
-        if !(margin.is_finite() && (0.0..=MAX_MARGIN_M).contains(&margin)) {
-            return Err(("output.conflicts.margin".into(), format!("must be metres from 0 to {MAX_MARGIN_M}; got {margin}")));
-        }
-        let threshold = self.threshold.unwrap_or(DEFAULT_THRESHOLD);
-        if !(threshold.is_finite() && (0.0..1.0).contains(&threshold)) {
-            return Err(("output.conflicts.threshold".into(), format!("must be a probability from 0 to below 1; got {threshold}")));
-        }
-        Ok(ConflictSettings { margin, threshold })
-    }
 }
 
 /// Where a conflict's vehicle future comes from.
@@ -280,7 +235,7 @@ mod tests {
 
     #[test]
     fn plans_footprints_and_options_are_objects_only() {
-        let parse = |body: &str| crate::json::parse::<crate::scene::PredictRequest>(body.as_bytes());
+        let parse = |body: &str| crate::wire::json::parse::<crate::scene::PredictRequest>(body.as_bytes());
         let ok = parse(r#"{"frames": [], "plans": [{"id": "a", "path": [], "footprint": null}], "output": {"conflicts": null}}"#).unwrap();
         assert_eq!((ok.plans[0].footprint, ok.output.unwrap().conflicts), (None, None));
         let parsed = parse(r#"{"frames": [], "plans": [{"id": "a", "path": [], "footprint": {"length": 4, "width": 2}}]}"#).unwrap();
@@ -300,10 +255,10 @@ mod tests {
         assert_eq!(constant_velocity([Some([0.0, 0.0]), Some([1.0, 2.0])]).unwrap()[11], [13.0, 26.0]);
         assert_eq!(constant_velocity([None, Some([1.0, 2.0])]).unwrap()[11], [1.0, 2.0]);
         assert_eq!(constant_velocity([Some([0.0, 0.0]), None]), None);
-        assert_eq!(ConflictRequest::default().checked(), Ok(settings()));
-        let bad = ConflictRequest { margin: Some(-1.0), threshold: None }.checked().unwrap_err();
+        assert_eq!(crate::validate::conflict_settings(&ConflictRequest::default()), Ok(settings()));
+        let bad = crate::validate::conflict_settings(&ConflictRequest { margin: Some(-1.0), threshold: None }).unwrap_err();
         assert_eq!(bad.0, "output.conflicts.margin");
-        let bad = ConflictRequest { margin: None, threshold: Some(1.0) }.checked().unwrap_err();
+        let bad = crate::validate::conflict_settings(&ConflictRequest { margin: None, threshold: Some(1.0) }).unwrap_err();
         assert_eq!(bad.0, "output.conflicts.threshold");
     }
 }

@@ -37,6 +37,21 @@ pub fn horizon(t0: f64) -> Vec<f64> {
     (1..=PRED_LEN).map(|k| ((t0 + DT * k as f64) * 1e6).round() / 1e6).collect()
 }
 
+/// `v` in units of 0.1 mm (the precision of every coordinate pedcast answers with), rounded half away from zero,
+/// or None far beyond any scene. A truncating cast of v·1e4 ± 0.5 is one instruction; `f64::round` is a libm call
+/// on baseline x86-64, three per coordinate.
+#[inline]
+pub fn tenth_mm(v: f64) -> Option<i64> {
+    let scaled = v * 1e4;
+    (scaled.abs() < 1e15).then(|| (scaled + if scaled < 0.0 { -0.5 } else { 0.5 }) as i64)
+}
+
+/// `v` rounded to 0.1 mm.
+#[inline]
+pub fn round_tenth_mm(v: f64) -> f64 {
+    tenth_mm(v).map_or(v, |i| i as f64 / 1e4)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -48,5 +63,14 @@ mod tests {
         assert!((times[0] - (10.0 - HISTORY_S)).abs() < 1e-12);
         assert_eq!(horizon(10.0).first(), Some(&10.4));
         assert_eq!(horizon(10.0).last(), Some(&14.8));
+    }
+
+    #[test]
+    fn rounding_is_to_a_tenth_of_a_millimetre_half_away_from_zero() {
+        assert_eq!(round_tenth_mm(1.23456), 1.2346);
+        assert_eq!(round_tenth_mm(-1.23455), -1.2346);
+        assert_eq!(round_tenth_mm(0.00004), 0.0);
+        assert_eq!(tenth_mm(-0.00005), Some(-1));
+        assert_eq!(round_tenth_mm(3.1e20), 3.1e20);
     }
 }

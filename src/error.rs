@@ -250,18 +250,6 @@ impl PredictError {
     }
 }
 
-/// The JSON envelope every failure answers with: `{"error": {...}}`.
-#[derive(Debug, Serialize)]
-pub struct ErrorEnvelope {
-    pub error: ErrorBody,
-}
-
-impl From<&PredictError> for ErrorEnvelope {
-    fn from(e: &PredictError) -> Self {
-        ErrorEnvelope { error: e.body() }
-    }
-}
-
 /// `code()` and `CODES` from one table, so that the list the API documents cannot miss a case (the match is
 /// exhaustive) and a test can compare it with openapi.yaml.
 macro_rules! code_table {

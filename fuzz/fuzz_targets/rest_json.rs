@@ -3,22 +3,23 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use pedcast::scene::{BatchRequest, PredictRequest};
+use pedcast::scene::PredictRequest;
+use pedcast::wire::BatchRequest;
 use pedcast_fuzz::{check_error, check_request};
 
 fuzz_target!(|data: &[u8]| {
-    match pedcast::json::parse::<PredictRequest>(data) {
+    match pedcast::wire::json::parse::<PredictRequest>(data) {
         Ok(req) => {
             check_request(&req);
             // What the server parsed, written back, is a body it parses again.
             let again = serde_json::to_vec(&req).expect("a request serializes");
-            pedcast::json::parse::<PredictRequest>(&again).expect("a parsed request, serialized, parses again");
+            pedcast::wire::json::parse::<PredictRequest>(&again).expect("a parsed request, serialized, parses again");
         }
         Err(e) => check_error(&e),
     }
-    match pedcast::json::parse::<BatchRequest>(data) {
+    match pedcast::wire::json::parse::<BatchRequest>(data) {
         // Each scene on its own, as the batch route parses them.
-        Ok(batch) => batch.scenes.iter().for_each(|raw| match pedcast::json::parse::<PredictRequest>(raw.get().as_bytes()) {
+        Ok(batch) => batch.scenes.iter().for_each(|raw| match pedcast::wire::json::parse::<PredictRequest>(raw.get().as_bytes()) {
             Ok(req) => check_request(&req),
             Err(e) => check_error(&e),
         }),

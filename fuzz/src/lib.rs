@@ -4,9 +4,10 @@
 //! with a known code that serializes.
 
 use pedcast::contract::OBS_LEN;
-use pedcast::error::{ErrorEnvelope, PredictError};
+use pedcast::error::PredictError;
 use pedcast::scene::PredictRequest;
 use pedcast::validate::{self, Interactions, Limits, Partners, MAX_SAMPLES};
+use pedcast::wire::json::ErrorEnvelope;
 
 /// The kinds of model a scene is costed for (`uses_social`, `uses_vehicles`): the shipped models have all four.
 const MODEL_KINDS: [(&str, Interactions); 5] = [

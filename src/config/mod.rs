@@ -86,11 +86,11 @@ pub struct LimitArgs {
     #[arg(long, env = "PEDCAST_MAX_GAP_S", default_value_t = Limits::DEFAULT.max_gap_s)]
     pub max_gap_s: f64,
     /// Most pairs of agents the named model looks at in one scene (pedestrians × pedestrians if it is social, ×
-    /// vehicles if it uses vehicles); 422 `too_many_pairs` beyond. Bounds each inference's memory (README, "Memory").
+    /// vehicles if it uses vehicles); 422 `too_many_pairs` beyond. Bounds each inference's memory (docs/operations.md, "Memory").
     #[arg(long, env = "PEDCAST_MAX_SCENE_PAIRS", default_value_t = Limits::DEFAULT.max_scene_pairs)]
     pub max_scene_pairs: u64,
     /// Most work one scene may ask for: num_samples × those pairs (× pedestrians for a model without
-    /// interactions); 422 `scene_too_costly` beyond. Bounds each inference's time and memory (README, "Memory").
+    /// interactions); 422 `scene_too_costly` beyond. Bounds each inference's time and memory (docs/operations.md, "Memory").
     #[arg(long, env = "PEDCAST_MAX_SCENE_COST", default_value_t = Limits::DEFAULT.max_scene_cost)]
     pub max_scene_cost: u64,
 }
@@ -150,7 +150,7 @@ pub struct ServeArgs {
     #[arg(long, env = "PEDCAST_QUEUE_TIMEOUT_MS", default_value_t = PredictorConfig::DEFAULT_QUEUE_TIMEOUT.as_millis() as u64)]
     pub queue_timeout_ms: u64,
     /// Most pair-samples (as for --max-scene-cost) running at once, over all inferences; a scene waits in the
-    /// queue until its cost fits (README, "Memory").
+    /// queue until its cost fits (docs/operations.md, "Memory").
     #[arg(long, env = "PEDCAST_MAX_RUNNING_COST", default_value_t = PredictorConfig::DEFAULT_MAX_RUNNING_COST)]
     pub max_running_cost: u64,
     /// Longest inference, in milliseconds: a run still going is stopped (ONNX Runtime's terminate flag) and
@@ -164,7 +164,7 @@ pub struct ServeArgs {
     /// Most scenes of concurrent requests run as one batch (same model and num_samples, padded with masks), for
     /// every model; 1 turns batching off, so that every scene runs alone. Absent: batches of up to 8 for the
     /// models whose batched answers are the bits of their answers alone (`batch_exact` in GET /v1/models), none
-    /// for the others (README, "Batching").
+    /// for the others (docs/configuration.md, "Batching").
     #[arg(long, env = "PEDCAST_BATCH_MAX_SCENES", value_parser = clap::value_parser!(u16).range(1..=64))]
     pub batch_max_scenes: Option<u16>,
     /// Most padded pedestrian rows in a batch (scenes × the largest scene's pedestrians).

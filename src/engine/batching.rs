@@ -4,7 +4,7 @@
 //! holds the table to it. An entry counts only for the file version it was measured on, the ONNX Runtime it was
 //! measured with and the instruction sets of the CPU it ran on (ONNX Runtime picks its kernels by them, and other
 //! kernels may round otherwise): a changed file, a file not in the table, another ONNX Runtime or another kind of
-//! CPU is not batched by default (README, "Batching"). The file holds one table per kind of CPU measured (the
+//! CPU is not batched by default (docs/configuration.md, "Batching"). The file holds one table per kind of CPU measured (the
 //! first format, a single table, still reads); `pedcast batching --write` replaces this kind's and keeps the others.
 
 use std::collections::BTreeMap;

@@ -1,7 +1,7 @@
 //! How the process's heap serves ONNX Runtime's tensors (glibc only; elsewhere these do nothing). Sessions run
 //! without ONNX Runtime's arena, so every run's intermediates come from malloc: small ones are reused from the
 //! heap, large ones (a crowded scene's pairwise tensors, tens of MB) are mappings of their own, on huge pages, and
-//! go back to the system when freed, so that memory returns after a large scene (README, "Memory").
+//! go back to the system when freed, so that memory returns after a large scene (docs/operations.md, "Memory").
 
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
@@ -16,7 +16,7 @@ pub const NO_HUGE_PAGES_ENV: &str = "PEDCAST_NO_HUGE_PAGES";
 /// transparent huge pages only to memory that asks (`madvise`, the common default) and nobody chose otherwise.
 /// Why: a crowded scene's tensors are fresh mappings on every run, and faulting them in 4 KiB at a time cost a
 /// fifth of its CPU: with huge pages a crowded load took 0.80× the CPU per answer (31 instead of 23 answers a
-/// second), typical scenes and memory unchanged (`scripts/bench-heap.sh`, bench/heap.md). glibc reads tunables
+/// second), typical scenes and memory unchanged (`scripts/bench/heap.sh`, bench/heap.md). glibc reads tunables
 /// only at start, and `mallopt` has no such parameter, hence the exec; it keeps the PID, the arguments, the
 /// environment and the open files. Only for the commands that run models; must run before any thread starts.
 /// Returns if nothing is to be done or the exec fails.

@@ -1,10 +1,10 @@
-//! What only gRPC needs of `pedcast.v1` beside the protobuf spelling of the core's types (`crate::protobuf`, which
+//! What only gRPC needs of `pedcast.v1` beside the protobuf spelling of the core's types (`crate::wire::protobuf`, which
 //! REST's protobuf answers share): the service's names, and the registry's models and reloads as messages.
 
 use crate::engine::registry::ReloadStatus;
 use crate::engine::ModelInfo;
 use crate::error::PredictError;
-pub use crate::protobuf::{code_of, from_core, pb, rpc_status, to_core, to_pb, ERROR_DOMAIN};
+pub use crate::wire::protobuf::{code_of, from_core, pb, rpc_status, to_core, to_pb, ERROR_DOMAIN};
 
 /// `protobuf::status`, logged: at error level for a bug, else at debug (REST logs its own answers).
 pub fn status_of(e: &PredictError) -> tonic::Status {
@@ -13,7 +13,7 @@ pub fn status_of(e: &PredictError) -> tonic::Status {
     } else {
         tracing::debug!(code = e.code(), "{e}");
     }
-    crate::protobuf::status(e)
+    crate::wire::protobuf::status(e)
 }
 
 /// The health service name of the prediction service (besides "", the server as a whole).

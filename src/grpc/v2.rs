@@ -9,10 +9,11 @@ use tonic::{Request, Response, Status};
 
 use super::convert::{status_of, CANCELLED};
 use crate::error::PredictError;
-use crate::predict::tensors::{model_input, model_metadata, model_ready, model_ref, pred_shape, Data, InputTensor, EXTENSIONS, FP32, OUTPUT, SERVER_NAME};
+use crate::predict::tensors::{model_input, pred_shape, Data, InputTensor, FP32, OUTPUT};
 use crate::predict::{Admitted, Predictor};
 use crate::serve::request::{InFlight, Recorded};
 use crate::serve::Draining;
+use crate::wire::v2::{model_metadata, model_ready, model_ref, EXTENSIONS, SERVER_NAME};
 
 /// The generated messages and service of `inference` (from build.rs, into OUT_DIR).
 pub mod pb {
@@ -121,11 +122,8 @@ impl GrpcInferenceService for V2Service {
         let registry = self.predictor.registry();
         let model = registry.resolve(Some(&model_ref(&req.name, &req.version))).map_err(|e| status_of(&e))?;
         let meta = model_metadata(model.info());
-        let tensor = |t: crate::predict::tensors::TensorMeta| pb::model_metadata_response::TensorMetadata {
-            name: t.name.into(),
-            datatype: t.datatype.into(),
-            shape: t.shape,
-        };
+        let tensor =
+            |t: crate::wire::v2::TensorMeta| pb::model_metadata_response::TensorMetadata { name: t.name.into(), datatype: t.datatype.into(), shape: t.shape };
         Ok(Response::new(pb::ModelMetadataResponse {
             name: meta.name,
             versions: meta.versions,

@@ -9,13 +9,14 @@ use metrics_exporter_prometheus::PrometheusHandle;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
-use crate::error::{Detail, ErrorBody, ErrorEnvelope, ErrorKind, PredictError};
-use crate::json;
+use crate::error::{Detail, ErrorBody, ErrorKind, PredictError};
 use crate::predict::{Admitted, Predictor};
 use crate::serve::admission::{receive_error, ReceiveError};
 use crate::serve::auth::AuthError;
 use crate::serve::reload::Reload;
 use crate::serve::Shared;
+use crate::wire::json;
+use crate::wire::json::ErrorEnvelope;
 
 #[derive(Clone)]
 pub struct AppState {

@@ -11,9 +11,9 @@ use prost::Message;
 use super::api::{admitted_body, ApiError, AppState, JsonBody};
 use crate::error::PredictError;
 use crate::predict::Admitted;
-use crate::protobuf::{self, pb};
 use crate::scene::PredictRequest;
 use crate::validate;
+use crate::wire::protobuf::{self, pb};
 
 pub const PROTOBUF: &str = "application/x-protobuf";
 

@@ -10,11 +10,13 @@ use prost::Message;
 
 use super::api::{json_response, ApiError, AppState, JsonBody, ModelLabel};
 use super::formats::{Format, Negotiated, SceneBody, PROTOBUF};
-use crate::error::{ErrorEnvelope, PredictError};
-use crate::json;
+use crate::error::PredictError;
 use crate::metrics as m;
-use crate::protobuf;
-use crate::scene::{BatchRequest, PredictRequest};
+use crate::scene::PredictRequest;
+use crate::wire::json;
+use crate::wire::json::ErrorEnvelope;
+use crate::wire::protobuf;
+use crate::wire::BatchRequest;
 
 /// Every route of the native API, as openapi.yaml must list it (a test holds the two together); the Open Inference
 /// Protocol's routes (`v2.rs`) are specified by that protocol.

@@ -7,12 +7,13 @@ use std::time::Instant;
 use metrics::histogram;
 
 use super::schedule::Spans;
+use crate::contract::round_tenth_mm;
 use crate::contract::{self, DT, PRED_LEN};
 use crate::engine::{Engine, EngineError, ModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
-use crate::scene::{round_tenth_mm, Conflict, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track, World};
+use crate::scene::{Conflict, Ellipse, Forecast, Mode, Output, PedestrianForecast, StepGaussian, Track, World};
 use crate::validate::{SceneTensors, Work};
 use crate::{conflicts, joint, modes};
 

@@ -33,7 +33,7 @@ use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
 use crate::scene::{Forecast, PredictRequest};
-use crate::validate::{self, Checked, Limits, Work};
+use crate::validate::{self, Checked, Costing, Limits, Work};
 use batch::{Candidate, Waiting};
 use infer::{engine_failed, finite, infer, record, Prepared};
 use schedule::{Schedule, Spans};
@@ -166,10 +166,10 @@ impl Predictor {
     fn prepare_checked(&self, req: &PredictRequest, checked: Checked) -> Result<Prepared, PredictError> {
         let model = self.registry().resolve(req.model.as_deref())?.clone();
         let started = Instant::now();
-        let tensors = validate::validate_frames(req, self.limits(), checked)?;
         let info = model.info();
-        let work = tensors.work(info.interactions());
-        work.check(&info.name, self.limits(), || self.registry().neighbourhood_models())?;
+        let costing = Costing { model: &info.name, with: info.interactions(), neighbourhood_models: &|| self.registry().neighbourhood_models() };
+        let (tensors, work) = validate::validate_frames(req, self.limits(), checked, Some(&costing))?;
+        let work = work.expect("costed");
         histogram!(m::VALIDATION_SECONDS).record(started.elapsed().as_secs_f64());
         let seed = req.seed.unwrap_or_else(sampling::fresh_seed);
         Ok(Prepared { model, tensors, seed, work })
@@ -295,10 +295,11 @@ mod tests {
     use std::time::Duration;
 
     use super::*;
+    use crate::contract::round_tenth_mm;
     use crate::contract::{DT, OBS_LEN, PRED_LEN};
     use crate::engine::{Engine, EngineError, ModelInfo, ModelInput};
     use crate::predict::batch::BatchConfig;
-    use crate::scene::{round_tenth_mm, Agent, AgentId, Frame};
+    use crate::scene::{Agent, AgentId, Frame};
 
     #[derive(Default)]
     struct Gate {

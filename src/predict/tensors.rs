@@ -1,83 +1,23 @@
-//! The Open Inference Protocol (KServe V2) beside the native API: what both of its transports share. Model
-//! metadata from `ModelInfo` (the contract's five inputs and `pred`, FP32, -1 for dynamic axes), and raw input
+//! The Open Inference Protocol (KServe V2) beside the native API, as the core takes it: raw input
 //! tensors checked against the contract (names, datatype, shapes, sizes within the limits, byte lengths, values)
 //! into the core's `OwnedModelInput`; every refusal is a `PredictError` (`invalid_tensor` for the tensors), mapped
 //! by each transport's one mapping. `http` and `grpc` are thin adapters; inference goes through
 //! `Predictor::infer_tensors`, so raw tensors share admission, limits and metrics with scenes.
 
 use bytes::Bytes;
-use serde::Serialize;
 
 use crate::contract::{OBS_LEN, PRED_LEN};
-use crate::engine::registry::Registry;
-use crate::engine::{ModelInfo, OwnedModelInput};
+use crate::engine::OwnedModelInput;
 use crate::error::PredictError;
 use crate::validate::{Limits, COORD_LIMIT_M, MAX_SAMPLES};
 
-/// The server's name in the server metadata.
-pub const SERVER_NAME: &str = "pedcast";
-/// The V2 platform name of ONNX models (Triton's).
-pub const PLATFORM: &str = "onnxruntime_onnx";
 /// The only datatype the contract has.
 pub const FP32: &str = "FP32";
-/// The protocol extensions served: binary tensors in REST bodies.
-pub const EXTENSIONS: &[&str] = &["binary_tensor_data"];
 /// The contract's inputs, in its order.
 pub const INPUTS: [&str; 5] = ["ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise"];
 pub const OUTPUT: &str = "pred";
 /// Largest |value| of a noise draw: standard normal draws are within ±10 in practice; far larger ones are not noise.
 pub const NOISE_LIMIT: f32 = 100.0;
-
-/// A tensor's name, datatype and shape (-1 for a dynamic axis).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct TensorMeta {
-    pub name: &'static str,
-    pub datatype: &'static str,
-    pub shape: Vec<i64>,
-}
-
-/// The model metadata of the protocol.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ModelMeta {
-    pub name: String,
-    pub versions: Vec<String>,
-    pub platform: &'static str,
-    pub inputs: Vec<TensorMeta>,
-    pub outputs: Vec<TensorMeta>,
-}
-
-pub fn model_metadata(info: &ModelInfo) -> ModelMeta {
-    let t = |name, shape: &[i64]| TensorMeta { name, datatype: FP32, shape: shape.to_vec() };
-    let (obs, pred) = (OBS_LEN as i64, PRED_LEN as i64);
-    ModelMeta {
-        name: info.name.clone(),
-        versions: vec![info.version.clone()],
-        platform: PLATFORM,
-        inputs: vec![
-            t("ped_obs", &[-1, -1, obs, 2]),
-            t("ped_mask", &[-1, -1]),
-            t("veh_obs", &[-1, -1, obs, 2]),
-            t("veh_mask", &[-1, -1, obs]),
-            t("noise", &[-1, -1, -1, info.noise_dim as i64]),
-        ],
-        outputs: vec![t(OUTPUT, &[-1, -1, -1, pred, 2])],
-    }
-}
-
-/// The name the core resolves for a V2 model name and version (`name@version`, the native API's pin; an empty
-/// version is whatever is loaded).
-pub fn model_ref(name: &str, version: &str) -> String {
-    if version.is_empty() {
-        name.to_string()
-    } else {
-        format!("{name}@{version}")
-    }
-}
-
-/// Whether a model of that name (and version, if given) is in service.
-pub fn model_ready(registry: &Registry, name: &str, version: &str) -> bool {
-    !name.is_empty() && registry.resolve(Some(&model_ref(name, version))).is_ok()
-}
 
 /// A tensor's data as it arrived: numbers (JSON `data`, gRPC `fp32_contents`) or raw little-endian bytes (the
 /// binary extension, gRPC `raw_input_contents`).
@@ -306,37 +246,5 @@ mod tests {
         assert!(reason(good(1, 2049, 1, 1, 24)).starts_with("ped_obs: N is 2049; it must be 1 to 2048"));
         assert!(reason(good(1, 1, 1, 101, 24)).starts_with("noise: S is 101"));
         assert!(reason(good(0, 1, 1, 1, 24)).starts_with("ped_obs: B is 0"));
-    }
-
-    #[test]
-    fn metadata_lists_the_contract_with_dynamic_axes() {
-        let info = ModelInfo {
-            name: "m".into(),
-            version: "0123456789ab".into(),
-            description: String::new(),
-            uses_vehicles: true,
-            uses_social: true,
-            stochastic: true,
-            obs_len: 8,
-            pred_len: 12,
-            dt: 0.4,
-            trained_on: String::new(),
-            noise_dim: 16,
-            use_for: None,
-            mode_temperature: 1.0,
-            mode_distance_weight: 0.0,
-            scene_noise_dim: 0,
-            neighbours: 0,
-            vehicle_neighbours: 0,
-            batch_exact: false,
-            joint: false,
-        };
-        let meta = model_metadata(&info);
-        assert_eq!(meta.inputs.iter().map(|t| t.name).collect::<Vec<_>>(), INPUTS);
-        assert_eq!(meta.inputs[4].shape, [-1, -1, -1, 16]);
-        assert_eq!(meta.outputs[0].shape, [-1, -1, -1, 12, 2]);
-        assert_eq!(meta.versions, ["0123456789ab"]);
-        assert_eq!(model_ref("m", ""), "m");
-        assert_eq!(model_ref("m", "0123"), "m@0123");
     }
 }

@@ -2,6 +2,14 @@
 
 use crate::error::PredictError;
 
+/// What the model a scene goes to makes of it, for the scene's cost: the model's name, whom it pairs each
+/// pedestrian with, and (called only when the scene costs too much) the loaded models that would cost less.
+pub struct Costing<'a> {
+    pub model: &'a str,
+    pub with: Interactions,
+    pub neighbourhood_models: &'a dyn Fn() -> Vec<String>,
+}
+
 /// Coordinates beyond ±this many metres are not a street scene (and f64 keeps 0.1 mm far beyond it).
 pub const COORD_LIMIT_M: f64 = 1e5;
 
@@ -16,7 +24,7 @@ pub struct Limits {
     /// the track breaks (a pedestrian's earlier observations are not used, a vehicle is masked in the gap).
     pub max_gap_s: f64,
     /// Most pairs of agents a model may look at in one scene (`Work::pairs`): what the pairwise models' memory
-    /// grows with (README, "Memory").
+    /// grows with (docs/operations.md, "Memory").
     pub max_scene_pairs: u64,
     /// Most pair-samples one scene may ask for (`Work::pair_samples`): what the per-sample social models' time and
     /// memory grow with (social-lstm).
@@ -24,6 +32,21 @@ pub struct Limits {
 }
 
 impl Limits {
+    /// A scene of `pedestrians` predicted and `vehicles` seen within the limits, and with `costing` its `work`
+    /// for that model too (`Work::check`).
+    pub(super) fn check_scene(&self, pedestrians: usize, vehicles: usize, work: Option<Work>, costing: Option<&Costing>) -> Result<(), PredictError> {
+        if pedestrians > self.max_pedestrians {
+            return Err(PredictError::TooManyPedestrians { count: pedestrians, limit: self.max_pedestrians });
+        }
+        if vehicles > self.max_vehicles {
+            return Err(PredictError::TooManyVehicles { count: vehicles, limit: self.max_vehicles });
+        }
+        match (work, costing) {
+            (Some(work), Some(costing)) => work.check(costing.model, self, costing.neighbourhood_models),
+            _ => Ok(()),
+        }
+    }
+
     /// The server's defaults (`pedcast serve --help` shows the same numbers, taken from here).
     pub const DEFAULT: Limits = Limits {
         max_frames: 600,

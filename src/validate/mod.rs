@@ -1,396 +1,55 @@
-//! Scene → tensors of the ONNX contract: checks every rule, resamples whatever frame rate the caller has onto
-//! the model's 8 observation steps (t0 − 0.4·k, k = 7…0), decides which pedestrians can be predicted, and centres
-//! everything on a scene origin (models see only relative quantities; f32 keeps millimetres only near zero).
+//! Scene → tensors of the ONNX contract, in four rooms visited in order: `rules` (every rule on the request, the
+//! answer options included), `tracks` (the frames resampled onto the model's 8 observation steps, t0 − 0.4·k,
+//! k = 7…0, whatever the caller's frame rate, and who can be predicted), `plans` (the plans' rules and the vehicle
+//! futures conflicts read) and `tensors` (everything centred on a scene origin: models see only relative
+//! quantities; f32 keeps millimetres only near zero). `limits` holds the server's limits and what a scene costs.
 
-use std::collections::{HashMap, HashSet};
-
-use crate::contract::{observation_times, DT, HISTORY_S, OBS_LEN};
 use crate::error::PredictError;
+use crate::scene::PredictRequest;
+
 mod limits;
 mod plans;
-pub use limits::{Interactions, Limits, Partners, Work};
+mod rules;
+mod tensors;
+mod tracks;
 
-use crate::conflicts::VehicleFuture;
+pub use limits::{Costing, Interactions, Limits, Partners, Work, COORD_LIMIT_M};
+pub use rules::{
+    agent_kind, check_frame, conflict_settings, num_samples, output, request_id, Checked, DEFAULT_SAMPLES, FRAME_INTERVAL_S, MAX_REQUEST_ID_LEN, MAX_SAMPLES,
+    TIME_EPS, TIME_LIMIT_S,
+};
+pub use tensors::SceneTensors;
+pub use tracks::{MIN_OBSERVED_STEPS, OBSERVED_WITHIN_S};
 
-use crate::scene::{AgentId, AgentKind, Frame, Output, OutputRequest, PredictRequest, SkipReason, Skipped};
-
-pub use limits::COORD_LIMIT_M;
-/// |t| beyond this is not seconds: Unix time in seconds is 1.8e9 now, in milliseconds 1.8e12.
-pub const TIME_LIMIT_S: f64 = 1e10;
-/// Frame intervals a tracker can plausibly have; a scene whose median interval is outside is in another unit.
-pub const FRAME_INTERVAL_S: (f64, f64) = (1e-3, 10.0);
-/// Steps within this of one of an agent's own observations count as observed (`observed_steps`).
-pub const OBSERVED_WITHIN_S: f64 = DT / 2.0;
-pub const DEFAULT_SAMPLES: u32 = 20;
-pub const MAX_SAMPLES: u32 = 100;
-/// Longest request id a client may send (REST's `x-request-id`, gRPC's `request_id`): an id pairs answers with
-/// requests and names them in logs, and every answer and log line copies it.
-pub const MAX_REQUEST_ID_LEN: usize = 128;
-
-/// A request id sent in a message (gRPC's `request_id`; empty is none): at most `MAX_REQUEST_ID_LEN` bytes.
-pub fn request_id(id: &str) -> Result<(), PredictError> {
-    if id.len() <= MAX_REQUEST_ID_LEN {
-        return Ok(());
-    }
-    Err(PredictError::InvalidRequest {
-        path: "request_id".into(),
-        reason: format!("it is {} bytes, more than the limit of {MAX_REQUEST_ID_LEN}; send a shorter id", id.len()),
-    })
-}
-/// A pedestrian needs this many real (observed or interpolated) steps; the rest are extrapolated.
-pub const MIN_OBSERVED_STEPS: usize = 2;
-/// Two times closer than this are the same instant: callers' clocks are rounded, 0.4·k is not exact in binary,
-/// and 0.1 ms still resolves f64 unix-epoch seconds (ulp ≈ 2.4e-7 s).
-pub const TIME_EPS: f64 = 1e-4;
-
-/// One scene ready for the model (B = 1). Positions are relative to `origin`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SceneTensors {
-    pub t0: f64,
-    pub origin: [f64; 2],
-    pub num_samples: u32,
-    pub ped_ids: Vec<AgentId>,
-    pub observed_steps: Vec<u8>,
-    /// For each pedestrian in the order the client listed them (first appearance), its row in the tensors, which
-    /// are in canonical order.
-    pub listed: Vec<usize>,
-    /// [N, 8, 2]
-    pub ped_obs: Vec<f32>,
-    /// [M, 8, 2], M ≥ 1: a scene without vehicles carries one masked dummy, as the contract asks.
-    pub veh_obs: Vec<f32>,
-    /// [M, 8]
-    pub veh_mask: Vec<f32>,
-    /// Real vehicles (M minus the dummy, if any).
-    pub num_vehicles: usize,
-    pub skipped: Vec<Skipped>,
-    /// What the answer carries besides the means.
-    pub output: Output,
-    /// With `output.conflicts`: the vehicle futures each pedestrian's samples are scored against, in the caller's
-    /// frame (`plans::futures`).
-    pub futures: Vec<VehicleFuture>,
-}
-
-impl SceneTensors {
-    /// What the scene costs a model that pairs each pedestrian `with` those agents (`Work`).
-    pub fn work(&self, with: Interactions) -> Work {
-        Work::of_scene(self.n(), self.num_vehicles, self.num_samples, with).with_conflicts(self.futures.len(), self.num_samples)
-    }
-
-    pub fn n(&self) -> usize {
-        self.ped_ids.len()
-    }
-    pub fn m(&self) -> usize {
-        self.veh_mask.len() / OBS_LEN
-    }
-}
-
-pub fn num_samples(req: &PredictRequest) -> Result<u32, PredictError> {
-    match req.num_samples {
-        None => Ok(DEFAULT_SAMPLES),
-        Some(v) if (1..=MAX_SAMPLES as i64).contains(&v) => Ok(v as u32),
-        Some(v) => Err(PredictError::NumSamplesOutOfRange { value: v, max: MAX_SAMPLES }),
-    }
-}
-
-/// An agent's observations from the frames that can shape the 8 steps.
-struct Track<'a> {
-    kind: AgentKind,
-    id: &'a AgentId,
-    /// (t, x, y) in frame order, hence in time order.
-    obs: Vec<(f64, f64, f64)>,
-}
-
-/// An agent's position at each step, and which steps are real (observed or interpolated).
-type Steps = ([[f64; 2]; OBS_LEN], [bool; OBS_LEN]);
-
-/// Who gets a forecast and what the model sees of everyone, in the caller's frame.
-struct Selection<'a> {
-    /// id, position at each step (the missing early steps extrapolated), steps backed by the caller's frames
-    pedestrians: Vec<(&'a AgentId, [[f64; 2]; OBS_LEN], u8)>,
-    /// id, position and mask at each step
-    vehicles: Vec<(&'a AgentId, Steps)>,
-    skipped: Vec<Skipped>,
-}
-
-/// A scene as the model's tensors: rules → tracks → who is predicted → tensors.
+/// A scene as the model's tensors: rules → tracks → who is predicted → tensors, within the limits.
 pub fn validate(req: &PredictRequest, limits: &Limits) -> Result<SceneTensors, PredictError> {
-    validate_frames(req, limits, Checked::No)
+    validate_frames(req, limits, Checked::No, None).map(|(t, _)| t)
 }
 
-/// Whether each frame has passed `check_frame` in order already (a session's): then only the rules on the frames
-/// as a whole are checked again. The tensors are the same either way.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Checked {
-    No,
-    EachFrame,
-}
-
-pub fn validate_frames(req: &PredictRequest, limits: &Limits, checked: Checked) -> Result<SceneTensors, PredictError> {
-    let num_samples = check_rules(req, limits, checked)?;
-    let output = OutputRequest::checked(req.output.as_ref(), num_samples)?;
+/// `validate`, for frames that may each have passed `check_frame` already (`checked`), and with `costing` what the
+/// scene costs its model, checked against the limits too. Each room once, in order.
+pub fn validate_frames(
+    req: &PredictRequest,
+    limits: &Limits,
+    checked: Checked,
+    costing: Option<&Costing>,
+) -> Result<(SceneTensors, Option<Work>), PredictError> {
+    let (num_samples, output) = rules::check(req, limits, checked)?;
     let t0 = req.frames[req.frames.len() - 1].t;
-    let times = observation_times(t0);
-    let tracks = tracks(&req.frames, &times);
-    let selection = select(&tracks, &times, limits.max_gap_s);
-    if selection.pedestrians.len() > limits.max_pedestrians {
-        return Err(PredictError::TooManyPedestrians { count: selection.pedestrians.len(), limit: limits.max_pedestrians });
-    }
-    if selection.vehicles.len() > limits.max_vehicles {
-        return Err(PredictError::TooManyVehicles { count: selection.vehicles.len(), limit: limits.max_vehicles });
-    }
-    let text = |id: &AgentId| canonical(id).0.into_owned();
-    if !req.plans.is_empty() {
-        plans::check(&req.plans, &tracks.iter().filter(|t| t.kind != AgentKind::Vehicle).map(|t| text(t.id)).collect())?;
-    }
-    let futures = if output.conflicts.is_some() {
-        let mut vehicles: Vec<_> = selection.vehicles.iter().collect();
-        vehicles.sort_by(|a, b| canonical(a.0).cmp(&canonical(b.0)));
-        let observed: Vec<plans::Observed> = vehicles.into_iter().map(|(id, (pos, mask))| (text(id), *pos, *mask)).collect();
-        plans::futures(&req.plans, &observed)
-    } else {
-        Vec::new()
-    };
-    Ok(SceneTensors { output, futures, ..tensors(selection, t0, num_samples) })
-}
-
-/// Every rule on every frame, before any work: a client learns about the first broken rule, wherever it is.
-/// Returns the number of samples asked for.
-fn check_rules(req: &PredictRequest, limits: &Limits, checked: Checked) -> Result<u32, PredictError> {
-    let num_samples = num_samples(req)?;
-    let frames = &req.frames;
-    if frames.is_empty() {
-        return Err(PredictError::NoFrames);
-    }
-    if frames.len() > limits.max_frames {
-        return Err(PredictError::TooManyFrames { count: frames.len(), limit: limits.max_frames });
-    }
-    let mut seen: HashSet<&AgentId> = HashSet::new();
-    for (i, frame) in frames.iter().enumerate().filter(|_| checked == Checked::No) {
-        check_frame(i, frame, i.checked_sub(1).map(|p| frames[p].t), limits, &mut seen)?;
-    }
-    if let Some(median) = median_interval(frames) {
-        if !(FRAME_INTERVAL_S.0..=FRAME_INTERVAL_S.1).contains(&median) {
-            return Err(PredictError::TimeUnitSuspect { median_interval: median, range: FRAME_INTERVAL_S });
-        }
-    }
-    let given = frames[frames.len() - 1].t - frames[0].t;
-    if given < HISTORY_S - TIME_EPS {
-        return Err(PredictError::InsufficientHistory { given, needed: HISTORY_S });
-    }
-    Ok(num_samples)
-}
-
-/// The rules on one frame, `frames[i]` of its request, after a frame at `prev_t`: what a session checks of each
-/// frame as it arrives (`predict::session`), so that a frame it keeps can never fail the scene later.
-pub fn check_frame<'a>(i: usize, frame: &'a Frame, prev_t: Option<f64>, limits: &Limits, seen: &mut HashSet<&'a AgentId>) -> Result<(), PredictError> {
-    if !frame.t.is_finite() {
-        return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].t") });
-    }
-    if frame.t.abs() > TIME_LIMIT_S {
-        return Err(PredictError::TimestampOutOfRange { path: format!("frames[{i}].t"), value: frame.t, limit: TIME_LIMIT_S });
-    }
-    if let Some(prev) = prev_t.filter(|&prev| frame.t <= prev) {
-        return Err(PredictError::TimestampsNotIncreasing { path: format!("frames[{i}].t"), t: frame.t, prev });
-    }
-    if frame.agents.len() > limits.max_agents_per_frame {
-        return Err(PredictError::TooManyAgents { frame: i, count: frame.agents.len(), limit: limits.max_agents_per_frame });
-    }
-    seen.clear();
-    for (j, a) in frame.agents.iter().enumerate() {
-        for (axis, v) in [("x", a.x), ("y", a.y)] {
-            if !v.is_finite() {
-                return Err(PredictError::NonFiniteNumber { path: format!("frames[{i}].agents[{j}].{axis}") });
-            }
-            if v.abs() > COORD_LIMIT_M {
-                return Err(PredictError::CoordinateOutOfRange { path: format!("frames[{i}].agents[{j}].{axis}"), value: v, limit: COORD_LIMIT_M });
-            }
-        }
-        if AgentKind::parse(&a.kind).is_none() {
-            return Err(PredictError::UnknownAgentType { path: format!("frames[{i}].agents[{j}].type"), value: a.kind.clone() });
-        }
-        if !seen.insert(&a.id) {
-            return Err(PredictError::DuplicateAgentId { path: format!("frames[{i}].agents[{j}].id"), id: a.id.to_string(), frame: i });
-        }
-    }
-    Ok(())
-}
-
-/// Each agent's observations, in order of first appearance. Only the frames from the last one at or before the
-/// first step can shape the 8 steps; agents seen only earlier have left the scene and are neither predicted nor
-/// reported.
-fn tracks<'a>(frames: &'a [Frame], times: &[f64; OBS_LEN]) -> Vec<Track<'a>> {
-    let first = frames.iter().rposition(|f| f.t <= times[0] + TIME_EPS).unwrap_or(0);
-    let mut tracks: Vec<Track> = Vec::new();
-    let mut index: HashMap<(AgentKind, &AgentId), usize> = HashMap::new();
-    for frame in &frames[first..] {
-        for a in &frame.agents {
-            let kind = AgentKind::parse(&a.kind).expect("checked by check_rules");
-            let k = *index.entry((kind, &a.id)).or_insert_with(|| {
-                tracks.push(Track { kind, id: &a.id, obs: Vec::new() });
-                tracks.len() - 1
-            });
-            tracks[k].obs.push((frame.t, a.x, a.y));
-        }
-    }
-    tracks
-}
-
-/// Pedestrians observed at t0 whose track, unbroken by a gap longer than `max_gap_s`, covers ≥
-/// `MIN_OBSERVED_STEPS` steps are predicted (their earlier steps extrapolated at constant velocity); vehicles enter
-/// at the steps their observations bracket; everyone else is skipped with a reason.
-fn select<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN], max_gap_s: f64) -> Selection<'a> {
-    let mut sel = Selection { pedestrians: Vec::new(), vehicles: Vec::new(), skipped: Vec::new() };
-    let skip = |t: &Track, reason: SkipReason| Skipped { id: t.id.clone(), kind: t.kind.as_str().to_string(), reason };
-    for track in tracks {
-        match track.kind {
-            AgentKind::Pedestrian => {
-                let Resampled { mut pos, mask, observed } = resample(&track.obs, times, max_gap_s);
-                if !mask[OBS_LEN - 1] {
-                    sel.skipped.push(skip(track, SkipReason::NotObservedAtT0));
-                    continue;
-                }
-                // The unbroken part of the track that reaches t0: steps f..8.
-                let f = mask.iter().rposition(|&m| !m).map_or(0, |k| k + 1);
-                if OBS_LEN - f < MIN_OBSERVED_STEPS {
-                    sel.skipped.push(skip(track, SkipReason::TooFewObservedSteps));
-                    continue;
-                }
-                let v = [pos[f + 1][0] - pos[f][0], pos[f + 1][1] - pos[f][1]];
-                for k in 0..f {
-                    let back = (f - k) as f64;
-                    pos[k] = [pos[f][0] - back * v[0], pos[f][1] - back * v[1]];
-                }
-                let observed_steps = observed[f..].iter().filter(|&&o| o).count() as u8;
-                sel.pedestrians.push((track.id, pos, observed_steps));
-            }
-            AgentKind::Vehicle => {
-                let Resampled { pos, mask, .. } = resample(&track.obs, times, max_gap_s);
-                if mask.iter().any(|&m| m) {
-                    sel.vehicles.push((track.id, (pos, mask)));
-                }
-            }
-            AgentKind::Cyclist | AgentKind::Other => sel.skipped.push(skip(track, SkipReason::UnsupportedType)),
-        }
-    }
-    sel
-}
-
-/// The order in which agents enter the model: by the text of their id (a REST `7` and a gRPC `"7"` sort alike),
-/// so that the answer does not depend on the order in which a client lists them, whose models are
-/// permutation-equivariant only up to rounding and whose noise rows follow this order.
-fn canonical(id: &AgentId) -> (std::borrow::Cow<'_, str>, bool) {
-    match id {
-        AgentId::Int(i) => (i.to_string().into(), false),
-        AgentId::Str(s) => (s.as_str().into(), true),
-    }
-}
-
-/// The contract's tensors, centred on the mean pedestrian position at t0, agents in canonical order.
-fn tensors(mut sel: Selection, t0: f64, num_samples: u32) -> SceneTensors {
-    let peds = &sel.pedestrians;
-    let mut rows: Vec<usize> = (0..peds.len()).collect();
-    rows.sort_by(|&a, &b| canonical(peds[a].0).cmp(&canonical(peds[b].0)));
-    // Answers list pedestrians as the client did: response position r is model row `listed[r]`.
-    let mut listed = vec![0; rows.len()];
-    for (row, &p) in rows.iter().enumerate() {
-        listed[p] = row;
-    }
-    sel.vehicles.sort_by(|a, b| canonical(a.0).cmp(&canonical(b.0)));
-    let origin = if peds.is_empty() {
-        [0.0, 0.0]
-    } else {
-        let n = peds.len() as f64;
-        let sx: f64 = rows.iter().map(|&p| peds[p].1[OBS_LEN - 1][0]).sum();
-        let sy: f64 = rows.iter().map(|&p| peds[p].1[OBS_LEN - 1][1]).sum();
-        [sx / n, sy / n]
-    };
-    let mut ped_obs = Vec::with_capacity(peds.len() * OBS_LEN * 2);
-    for &p in &rows {
-        for q in &peds[p].1 {
-            ped_obs.push((q[0] - origin[0]) as f32);
-            ped_obs.push((q[1] - origin[1]) as f32);
-        }
-    }
-    let m = sel.vehicles.len().max(1);
-    let mut veh_obs = vec![0f32; m * OBS_LEN * 2];
-    let mut veh_mask = vec![0f32; m * OBS_LEN];
-    for (j, (_, (pos, mask))) in sel.vehicles.iter().enumerate() {
-        for k in 0..OBS_LEN {
-            if mask[k] {
-                veh_obs[(j * OBS_LEN + k) * 2] = (pos[k][0] - origin[0]) as f32;
-                veh_obs[(j * OBS_LEN + k) * 2 + 1] = (pos[k][1] - origin[1]) as f32;
-                veh_mask[j * OBS_LEN + k] = 1.0;
-            }
-        }
-    }
-    SceneTensors {
-        t0,
-        origin,
-        num_samples,
-        ped_ids: rows.iter().map(|&p| peds[p].0.clone()).collect(),
-        observed_steps: rows.iter().map(|&p| peds[p].2).collect(),
-        listed,
-        ped_obs,
-        veh_obs,
-        veh_mask,
-        num_vehicles: sel.vehicles.len(),
-        skipped: sel.skipped,
-        output: Output::default(),
-        futures: Vec::new(),
-    }
-}
-
-/// The median interval between consecutive frames, where there are two or more.
-fn median_interval(frames: &[Frame]) -> Option<f64> {
-    let mut gaps: Vec<f64> = frames.windows(2).map(|w| w[1].t - w[0].t).collect();
-    if gaps.is_empty() {
-        return None;
-    }
-    let mid = gaps.len() / 2;
-    Some(*gaps.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1)
-}
-
-/// One agent at the observation times.
-struct Resampled {
-    pos: [[f64; 2]; OBS_LEN],
-    /// The agent's observations bracket the step, across no gap longer than the limit.
-    mask: [bool; OBS_LEN],
-    /// The step is within `OBSERVED_WITHIN_S` of one of the agent's own observations.
-    observed: [bool; OBS_LEN],
-}
-
-/// Positions of one agent at the observation times by linear interpolation between its own observations, where
-/// they are at most `max_gap_s` apart (a time within TIME_EPS of an observation counts as that observation).
-fn resample(obs: &[(f64, f64, f64)], times: &[f64; OBS_LEN], max_gap_s: f64) -> Resampled {
-    let mut r = Resampled { pos: [[0.0; 2]; OBS_LEN], mask: [false; OBS_LEN], observed: [false; OBS_LEN] };
-    let mut i = 0; // first observation not before the current time
-    for (k, &tau) in times.iter().enumerate() {
-        while i < obs.len() && obs[i].0 < tau - TIME_EPS {
-            i += 1;
-        }
-        if i == obs.len() {
-            break;
-        }
-        let (tb, xb, yb) = obs[i];
-        if (tb - tau).abs() <= TIME_EPS {
-            r.pos[k] = [xb, yb];
-            r.mask[k] = true;
-            r.observed[k] = true;
-        } else if i > 0 && tb - obs[i - 1].0 <= max_gap_s + TIME_EPS {
-            let (ta, xa, ya) = obs[i - 1];
-            let w = (tau - ta) / (tb - ta);
-            r.pos[k] = [xa + w * (xb - xa), ya + w * (yb - ya)];
-            r.mask[k] = true;
-            r.observed[k] = (tau - ta).min(tb - tau) <= OBSERVED_WITHIN_S + TIME_EPS;
-        }
-    }
-    r
+    let conflicts = output.conflicts.is_some();
+    let selection = tracks::select(&req.frames, t0, limits.max_gap_s, conflicts || !req.plans.is_empty());
+    let futures = plans::checked_futures(&req.plans, &selection, conflicts)?;
+    let tensors = tensors::tensors(selection, t0, num_samples, output, futures);
+    let work = costing.map(|c| tensors.work(c.with));
+    limits.check_scene(tensors.n(), tensors.num_vehicles, work, costing)?;
+    Ok((tensors, work))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{Agent, Frame};
+    use crate::contract::observation_times;
+    use crate::scene::{Agent, AgentId, Frame};
 
     fn agent(id: i64, kind: &str, x: f64, y: f64) -> Agent {
         Agent { id: AgentId::Int(id), kind: kind.into(), x, y }
@@ -603,12 +262,12 @@ mod tests {
     fn frames_checked_one_by_one_give_the_same_tensors_and_the_same_scene_rules() {
         let scene =
             crate::synth::scene(&crate::synth::SynthOptions { pedestrians: 5, vehicles: 2, seed: 3, hz: 10.0, history_s: 3.0, t0: 50.0, num_samples: 20 });
-        assert_eq!(validate(&scene, &Limits::DEFAULT).unwrap(), validate_frames(&scene, &Limits::DEFAULT, Checked::EachFrame).unwrap());
+        assert_eq!(validate(&scene, &Limits::DEFAULT).unwrap(), validate_frames(&scene, &Limits::DEFAULT, Checked::EachFrame, None).unwrap().0);
         // The rules on the frames as a whole still hold.
         let short = PredictRequest { frames: scene.frames[20..].to_vec(), ..scene.clone() };
-        assert_eq!(validate_frames(&short, &Limits::DEFAULT, Checked::EachFrame).unwrap_err().code(), "insufficient_history");
+        assert_eq!(validate_frames(&short, &Limits::DEFAULT, Checked::EachFrame, None).unwrap_err().code(), "insufficient_history");
         let many = Limits { max_frames: 10, ..Limits::DEFAULT };
-        assert_eq!(validate_frames(&scene, &many, Checked::EachFrame).unwrap_err().code(), "too_many_frames");
+        assert_eq!(validate_frames(&scene, &many, Checked::EachFrame, None).unwrap_err().code(), "too_many_frames");
     }
 
     #[test]

@@ -5,21 +5,35 @@
 use std::collections::HashSet;
 
 use super::limits::COORD_LIMIT_M;
+use super::tracks::Selection;
 use crate::conflicts::{constant_velocity, FutureSource, Plan, VehicleFuture, DEFAULT_FOOTPRINT, MAX_FOOTPRINT_M, MAX_PLANS};
 use crate::contract::{OBS_LEN, PRED_LEN};
 use crate::error::PredictError;
 
 /// A vehicle as conflicts read it: its id's text, its position and mask at each observation step.
-pub(super) type Observed = (String, [[f64; 2]; OBS_LEN], [bool; OBS_LEN]);
+type Observed = (String, [[f64; 2]; OBS_LEN], [bool; OBS_LEN]);
 
 fn invalid(path: String, reason: String) -> PredictError {
     PredictError::InvalidPlan { path, reason }
 }
 
+/// The plans' rules against the selection's agents (`check`), then, when the answer asks for conflicts, the
+/// vehicle futures they are scored against (`futures`).
+pub(super) fn checked_futures(plans: &[Plan], sel: &Selection, conflicts: bool) -> Result<Vec<VehicleFuture>, PredictError> {
+    if !plans.is_empty() {
+        check(plans, &sel.others)?;
+    }
+    if !conflicts {
+        return Ok(Vec::new());
+    }
+    let observed: Vec<Observed> = sel.vehicles.iter().zip(&sel.vehicle_texts).map(|((_, (pos, mask)), text)| (text.clone(), *pos, *mask)).collect();
+    Ok(futures(plans, &observed))
+}
+
 /// Every rule on the plans: at most `MAX_PLANS`, ids unique and none of an agent that is not a vehicle (a plan is a
 /// vehicle's; `others` are the ids of the frames' pedestrians, cyclists and others), 12 finite positions within
 /// the coordinate range, a footprint of positive size up to `MAX_FOOTPRINT_M`.
-pub(super) fn check(plans: &[Plan], others: &HashSet<String>) -> Result<(), PredictError> {
+fn check(plans: &[Plan], others: &HashSet<String>) -> Result<(), PredictError> {
     if plans.len() > MAX_PLANS {
         return Err(invalid("plans".into(), format!("at most {MAX_PLANS} plans; got {}", plans.len())));
     }
@@ -60,7 +74,7 @@ pub(super) fn check(plans: &[Plan], others: &HashSet<String>) -> Result<(), Pred
 
 /// The vehicle futures conflicts are scored against (the plans already checked): the `vehicles` (in id order)
 /// observed at t0, each by its plan or at constant velocity; then the plans of unobserved ids, in request order.
-pub(super) fn futures(plans: &[Plan], vehicles: &[Observed]) -> Vec<VehicleFuture> {
+fn futures(plans: &[Plan], vehicles: &[Observed]) -> Vec<VehicleFuture> {
     let observed: Vec<&Observed> = vehicles.iter().filter(|(_, _, mask)| mask[OBS_LEN - 1]).collect();
     let plan_of = |id: &str| plans.iter().find(|p| p.id == id);
     let mut out = Vec::new();

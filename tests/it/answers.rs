@@ -167,7 +167,7 @@ mod in_process {
         }
         // without the samples, over gRPC: the same worlds, each pedestrian's trajectories flattened
         let lean = with_output(synth(8, 3, 11, 2.5), model, json!({"worlds": 6, "samples": false}));
-        let req: pedcast::scene::PredictRequest = pedcast::json::parse(lean.to_string().as_bytes()).unwrap();
+        let req: pedcast::scene::PredictRequest = pedcast::wire::json::parse(lean.to_string().as_bytes()).unwrap();
         let answer = rt().block_on(async {
             let mut client = PredictorClient::connect(server.grpc.clone()).await.unwrap();
             client.predict(pedcast::grpc::from_core(&req, "w")).await.expect("answered").into_inner()
@@ -219,7 +219,7 @@ mod in_process {
         let scene = with_output(synth(6, 3, 5, 2.5), "si-pvi-conv", json!({"samples": false, "modes": 3, "gaussian": true}));
         let (status, rest) = post_json(&server.url("/v1/predict"), &scene);
         assert_eq!(status, 200, "{rest}");
-        let req: pedcast::scene::PredictRequest = pedcast::json::parse(scene.to_string().as_bytes()).unwrap();
+        let req: pedcast::scene::PredictRequest = pedcast::wire::json::parse(scene.to_string().as_bytes()).unwrap();
         let answer = rt().block_on(async {
             let mut client = PredictorClient::connect(server.grpc.clone()).await.unwrap();
             client.predict(pedcast::grpc::from_core(&req, "g")).await.expect("answered").into_inner()
@@ -267,7 +267,7 @@ mod in_process {
         let server = shared();
         let url = server.url("/v1/predict");
         let scene = with_output(synth(12, 6, 8, 2.5), "si-pvi-conv-vel-latent", json!({"modes": 3}));
-        let req: pedcast::scene::PredictRequest = pedcast::json::parse(scene.to_string().as_bytes()).unwrap();
+        let req: pedcast::scene::PredictRequest = pedcast::wire::json::parse(scene.to_string().as_bytes()).unwrap();
         let message = pedcast::grpc::from_core(&req, "pb-1");
         let grpc = rt().block_on(async { PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(message.clone()).await.unwrap().into_inner() });
         // protobuf in, protobuf out: gRPC's bytes exactly

@@ -18,7 +18,7 @@ fn rt() -> tokio::runtime::Runtime {
 }
 
 fn grpc_request(scene: &Value, request_id: &str) -> pb::PredictRequest {
-    let req: pedcast::scene::PredictRequest = pedcast::json::parse(scene.to_string().as_bytes()).expect("scene parses");
+    let req: pedcast::scene::PredictRequest = pedcast::wire::json::parse(scene.to_string().as_bytes()).expect("scene parses");
     pedcast::grpc::from_core(&req, request_id)
 }
 

@@ -198,7 +198,7 @@ fn rt() -> tokio::runtime::Runtime {
 }
 
 fn grpc_request(request_id: &str) -> pb::PredictRequest {
-    let mut req: pedcast::scene::PredictRequest = pedcast::json::parse(&scene()).expect("scene parses");
+    let mut req: pedcast::scene::PredictRequest = pedcast::wire::json::parse(&scene()).expect("scene parses");
     req.seed = Some(7);
     pedcast::grpc::from_core(&req, request_id)
 }

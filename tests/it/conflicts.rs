@@ -85,7 +85,7 @@ mod in_process {
                 assert!(overall == 0.0 || c["min_distance"].as_f64().unwrap() <= 2f64.sqrt() + 1e-9, "{c}");
             }
         }
-        let core: pedcast::scene::PredictRequest = pedcast::json::parse(req.to_string().as_bytes()).unwrap();
+        let core: pedcast::scene::PredictRequest = pedcast::wire::json::parse(req.to_string().as_bytes()).unwrap();
         let answer = rt().block_on(async {
             let mut client = PredictorClient::connect(server.grpc.clone()).await.unwrap();
             client.predict(pedcast::grpc::from_core(&core, "c")).await.expect("answered").into_inner()
@@ -132,7 +132,7 @@ mod in_process {
             assert_eq!(body["error"]["details"][0]["path"], path, "{plans}: {body}");
             // the same over gRPC, where the request decodes as a message
             if code == "invalid_plan" {
-                let core: pedcast::scene::PredictRequest = pedcast::json::parse(req.to_string().as_bytes()).unwrap();
+                let core: pedcast::scene::PredictRequest = pedcast::wire::json::parse(req.to_string().as_bytes()).unwrap();
                 let status = rt().block_on(async {
                     PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(pedcast::grpc::from_core(&core, "x")).await.expect_err("a bad plan")
                 });

@@ -9,21 +9,6 @@ use crate::common;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-/// Stale paths in comments of src/, left for the restructuring of src/ (issue 42) to fix as its files move: it
-/// empties this list (the test fails on an entry that is fixed, so the list cannot outlive its entries). Nothing
-/// outside src/ may be listed here.
-const SRC_STALE: &[(&str, &str)] = &[("src/engine/heap.rs", "scripts/bench-heap.sh")];
-
-/// Comments of src/ naming a README section that moved to docs/ (issue 42), left and emptied the same way.
-const SRC_STALE_SECTIONS: &[(&str, &str)] = &[
-    ("src/config/mod.rs", "README.md, \"Memory\""),
-    ("src/config/mod.rs", "README.md, \"Batching\""),
-    ("src/engine/batching.rs", "README.md, \"Batching\""),
-    ("src/engine/heap.rs", "README.md, \"Memory\""),
-    ("src/lib.rs", "README.md, \"Architecture\""),
-    ("src/validate/limits.rs", "README.md, \"Memory\""),
-];
-
 fn root() -> PathBuf {
     common::root()
 }
@@ -40,7 +25,8 @@ fn files(dir: &str, exts: &[&str]) -> Vec<String> {
             let path = entry.expect("entry").path();
             let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
             if path.is_dir() {
-                if !name.starts_with('.') && name != "target" && name != "__pycache__" && !name.ends_with(".egg-info") {
+                // what builds and installs leave (git ignores them; a fresh clone has none)
+                if !name.starts_with('.') && !["target", "__pycache__", "build", "dist"].contains(&name) && !name.ends_with(".egg-info") {
                     walk(base, &path, exts, out);
                 }
             } else if exts.iter().any(|e| name.ends_with(e)) {
@@ -308,13 +294,9 @@ fn every_path_the_docs_and_comments_name_exists() {
             }
         }
     }
-    let allowed = |file: &str, path: &str| SRC_STALE.iter().any(|&(f, p)| f == file && p == path);
-    let stale: Vec<String> = missing.iter().filter(|(f, p)| !allowed(f, p)).map(|(f, p)| format!("{f}: {p}")).collect();
-    let fixed: Vec<String> = SRC_STALE.iter().filter(|&&(f, p)| !missing.iter().any(|(mf, mp)| mf == f && mp == p)).map(|(f, p)| format!("{f}: {p}")).collect();
+    let stale: Vec<String> = missing.iter().map(|(f, p)| format!("{f}: {p}")).collect();
     assert!(checked > 300, "only {checked} paths checked");
-    assert!(SRC_STALE.iter().all(|(f, _)| f.starts_with("src/")), "SRC_STALE lists only src/ files");
     assert!(stale.is_empty(), "paths named that do not exist (CHANGELOG.md excepted):\n{}", stale.join("\n"));
-    assert!(fixed.is_empty(), "fixed since, take them out of SRC_STALE:\n{}", fixed.join("\n"));
 }
 
 /// The files whose comments may name a README's section: the code and the configuration.
@@ -392,14 +374,9 @@ fn every_readme_section_a_comment_names_is_a_heading_there() {
             }
         }
     }
-    let allowed = |file: &str, r: &str| SRC_STALE_SECTIONS.iter().any(|&(f, s)| f == file && s == r);
-    let stale: Vec<String> = wrong.iter().filter(|(f, r)| !allowed(f, r)).map(|(f, r)| format!("{f}: {r}")).collect();
-    let fixed: Vec<String> =
-        SRC_STALE_SECTIONS.iter().filter(|&&(f, s)| !wrong.iter().any(|(wf, ws)| wf == f && ws == s)).map(|(f, s)| format!("{f}: {s}")).collect();
+    let stale: Vec<String> = wrong.iter().map(|(f, r)| format!("{f}: {r}")).collect();
     assert!(checked > 20, "only {checked} section references found");
-    assert!(SRC_STALE_SECTIONS.iter().all(|(f, _)| f.starts_with("src/")), "SRC_STALE_SECTIONS lists only src/ files");
     assert!(stale.is_empty(), "sections named in comments that are no heading of that document:\n{}", stale.join("\n"));
-    assert!(fixed.is_empty(), "fixed since, take them out of SRC_STALE_SECTIONS:\n{}", fixed.join("\n"));
 }
 
 /// The Makefile's targets: the names before `:` at a line's start (not `:=` assignments, not file targets).

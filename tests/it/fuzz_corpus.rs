@@ -13,7 +13,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use pedcast::grpc::{self, pb};
-use pedcast::scene::{BatchRequest, PredictRequest};
+use pedcast::scene::PredictRequest;
+use pedcast::wire::BatchRequest;
 use prost::Message;
 
 fn corpus(target: &str) -> PathBuf {
@@ -37,13 +38,13 @@ fn files_in(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 
 /// What the rest_json target does with one input, without libFuzzer.
 fn rest_json(data: &[u8]) {
-    match pedcast::json::parse::<PredictRequest>(data) {
+    match pedcast::wire::json::parse::<PredictRequest>(data) {
         Ok(req) => fuzz_checks::check_request(&req),
         Err(e) => fuzz_checks::check_error(&e),
     }
-    if let Ok(batch) = pedcast::json::parse::<BatchRequest>(data) {
+    if let Ok(batch) = pedcast::wire::json::parse::<BatchRequest>(data) {
         for raw in &batch.scenes {
-            match pedcast::json::parse::<PredictRequest>(raw.get().as_bytes()) {
+            match pedcast::wire::json::parse::<PredictRequest>(raw.get().as_bytes()) {
                 Ok(req) => fuzz_checks::check_request(&req),
                 Err(e) => fuzz_checks::check_error(&e),
             }
@@ -57,7 +58,7 @@ fn every_rest_seed_passes_the_fuzz_checks_and_most_are_scenes_that_predict() {
     let mut valid = 0;
     for (name, data) in &files {
         rest_json(data);
-        if let Ok(req) = pedcast::json::parse::<PredictRequest>(data) {
+        if let Ok(req) = pedcast::wire::json::parse::<PredictRequest>(data) {
             valid += usize::from(pedcast::validate::validate(&req, &Default::default()).is_ok_and(|t| t.n() > 0));
         } else {
             assert!(name.starts_with("batch-") || name.starts_with("malformed") || name.starts_with("crash-"), "{name} does not parse");
@@ -72,7 +73,7 @@ fn the_grpc_seeds_are_the_rest_seeds_as_messages_and_pass_the_fuzz_checks() {
     let want: BTreeMap<String, Vec<u8>> = files("rest_json")
         .iter()
         .filter_map(|(name, data)| {
-            let req = pedcast::json::parse::<PredictRequest>(data).ok()?;
+            let req = pedcast::wire::json::parse::<PredictRequest>(data).ok()?;
             Some((name.replace(".json", ".pb"), grpc::from_core(&req, format!("seed-{name}")).encode_to_vec()))
         })
         .collect();

@@ -26,7 +26,7 @@ async fn connect(addr: &str) -> PredictorClient<Channel> {
 
 /// A JSON scene (REST body) as a gRPC request, through the library's own client-side conversion.
 fn request(scene: &Value, request_id: &str) -> pb::PredictRequest {
-    let req: pedcast::scene::PredictRequest = pedcast::json::parse(scene.to_string().as_bytes()).expect("scene parses");
+    let req: pedcast::scene::PredictRequest = pedcast::wire::json::parse(scene.to_string().as_bytes()).expect("scene parses");
     pedcast::grpc::from_core(&req, request_id)
 }
 

@@ -66,7 +66,7 @@ fn api_keys_guard_the_grpc_predictor_but_not_health() {
     let keys = dir.path().join("keys");
     write_keys(&keys, &["grpc-key"]);
     let server = Server::start(&["--api-keys-file", keys.to_str().unwrap()]);
-    let scene: pedcast::scene::PredictRequest = pedcast::json::parse(synth(3, 1, 1, 2.5).to_string().as_bytes()).unwrap();
+    let scene: pedcast::scene::PredictRequest = pedcast::wire::json::parse(synth(3, 1, 1, 2.5).to_string().as_bytes()).unwrap();
     let req = pedcast::grpc::from_core(&scene, "k");
     rt().block_on(async {
         let mut client = PredictorClient::connect(server.grpc.clone()).await.expect("connect");

@@ -172,7 +172,7 @@ fn spans_reach_a_real_otlp_receiver_as_children_of_the_callers_traceparent() {
     }
     let grpc_answer = rt.block_on(async {
         let mut client = PredictorClient::connect(server.grpc.clone()).await.expect("connect");
-        let req: pedcast::scene::PredictRequest = pedcast::json::parse(&scene).unwrap();
+        let req: pedcast::scene::PredictRequest = pedcast::wire::json::parse(&scene).unwrap();
         let mut request = tonic::Request::new(pedcast::grpc::from_core(&req, "traced-grpc"));
         request.metadata_mut().insert("traceparent", format!("00-{GRPC_TRACE}-{GRPC_CALLER}-01").parse().unwrap());
         let answer = client.predict(request).await.expect("gRPC predict").into_inner();

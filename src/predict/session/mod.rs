@@ -103,7 +103,7 @@ impl Session {
             PredictError::Overloaded { reason: "as many sessions open as --max-sessions allows", retry_after_s: 1 }
         })?;
         let num_samples = validate::num_samples(&PredictRequest { num_samples: options.num_samples, ..Default::default() })?;
-        OutputRequest::checked(options.output.as_ref(), num_samples)?;
+        validate::output(options.output.as_ref(), num_samples)?;
         gauge!(m::SESSIONS_OPEN).increment(1.0);
         let base_seed = options.seed.unwrap_or_else(rand::random);
         let scores = options.online_scoring.unwrap_or(true).then(OnlineScores::default);

@@ -1,10 +1,11 @@
 //! The REST API's JSON: parsing request bodies with the path of whatever is wrong, and writing forecasts fast.
 //! The types are the core's (`scene`); this is only their spelling on the wire. gRPC has its own (`grpc`).
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-use crate::error::PredictError;
-use crate::scene::{tenth_mm, AgentId, Forecast, FutureSource};
+use crate::contract::tenth_mm;
+use crate::error::{ErrorBody, PredictError};
+use crate::scene::{AgentId, Forecast, FutureSource};
 
 /// A forecast as the JSON the REST API answers.
 pub fn forecast(f: &Forecast) -> Vec<u8> {
@@ -275,6 +276,18 @@ fn plain_types(msg: &str) -> String {
     format!("{head}{plain}")
 }
 
+/// The JSON envelope every failure answers with: `{"error": {...}}`.
+#[derive(Debug, Serialize)]
+pub struct ErrorEnvelope {
+    pub error: ErrorBody,
+}
+
+impl From<&PredictError> for ErrorEnvelope {
+    fn from(e: &PredictError) -> Self {
+        ErrorEnvelope { error: e.body() }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -319,7 +332,7 @@ mod tests {
             rng ^= rng << 17;
             let v = (rng as i64 as f64) / 9.2e13;
             let text = spelled(v);
-            assert_eq!(text.parse::<f64>().unwrap(), crate::scene::round_tenth_mm(v), "{v} → {text}");
+            assert_eq!(text.parse::<f64>().unwrap(), crate::contract::round_tenth_mm(v), "{v} → {text}");
             let decimals = text.split('.').nth(1).unwrap();
             assert!(decimals.len() <= 4 && (decimals == "0" || !decimals.ends_with('0')), "{v} → {text}");
         }

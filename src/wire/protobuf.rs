@@ -81,7 +81,7 @@ fn agent_kind(t: i32) -> String {
 }
 
 fn agent_type(kind: &str) -> AgentType {
-    match AgentKind::parse(kind) {
+    match crate::validate::agent_kind(kind) {
         Some(AgentKind::Pedestrian) => AgentType::Pedestrian,
         Some(AgentKind::Vehicle) => AgentType::Vehicle,
         Some(AgentKind::Cyclist) => AgentType::Cyclist,
@@ -298,7 +298,7 @@ mod tests {
         let kind = |t: i32| to_core(pb::PredictRequest { frames: vec![frame(t)], ..Default::default() }).frames[0].agents[0].kind.clone();
         assert_eq!(kind(AgentType::Unspecified as i32), "AGENT_TYPE_UNSPECIFIED");
         assert_eq!(kind(99), "99");
-        assert!(AgentKind::parse(&kind(0)).is_none() && AgentKind::parse(&kind(99)).is_none());
+        assert!(crate::validate::agent_kind(&kind(0)).is_none() && crate::validate::agent_kind(&kind(99)).is_none());
     }
 
     #[test]
