@@ -51,6 +51,9 @@ pub enum PredictError {
     /// A session's messages out of order: a tick before `open`, a second `open`, a scene without an id.
     #[error("{reason}")]
     SessionProtocol { reason: String },
+    /// A session update's `scene_id`: empty, or longer than an id may be. That scene's answer; the session goes on.
+    #[error("scene_id {reason}")]
+    InvalidSceneId { reason: String },
     #[error("the request body is not valid JSON ({reason}); send one JSON object")]
     MalformedJson { reason: String },
     #[error("the request does not match the API schema at {path}: {reason}")]
@@ -168,7 +171,7 @@ impl PredictError {
     pub fn kind(&self) -> ErrorKind {
         use PredictError::*;
         match self {
-            MalformedJson { .. } | InvalidRequest { .. } | InvalidTensor { .. } | SessionProtocol { .. } => ErrorKind::Malformed,
+            MalformedJson { .. } | InvalidRequest { .. } | InvalidTensor { .. } | SessionProtocol { .. } | InvalidSceneId { .. } => ErrorKind::Malformed,
             UnknownModel { .. } | ModelVersionNotLoaded { .. } => ErrorKind::UnknownModel,
             NumSamplesOutOfRange { .. }
             | NoFrames
@@ -219,6 +222,7 @@ impl PredictError {
             TooManySessionScenes { limit } => one("scene_id", format!("at most {limit} scenes held at once")),
             SessionMemoryExceeded { limit, .. } => one("frames", format!("the session's history must be at most {limit} bytes")),
             SessionProtocol { reason } => one("session", reason.clone()),
+            InvalidSceneId { reason } => one("scene_id", reason.clone()),
             TooManyPairs { limit, .. } => one("frames", format!("the pairs of agents the model looks at must be at most {limit}")),
             SceneTooCostly { limit, .. } => one("num_samples", format!("num_samples × the pairs the model looks at must be at most {limit}")),
             NonFiniteNumber { path } => one(path, "must be finite".into()),
@@ -276,6 +280,7 @@ macro_rules! code_table {
 code_table! {
     MalformedJson => "malformed_json",
     SessionProtocol => "session_protocol",
+    InvalidSceneId => "invalid_scene_id",
     InvalidRequest => "invalid_request",
     UnknownModel => "unknown_model",
     ModelVersionNotLoaded => "model_version_not_loaded",

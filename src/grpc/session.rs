@@ -160,8 +160,8 @@ async fn drive(predictor: Predictor, mut inbound: Streaming<pb::SessionRequest>,
             },
             _ = upkeep.tick() => {
                 let now = Instant::now();
-                for id in session.end_idle_scenes(now) {
-                    pending.push_back(ready(ended(id, EndReason::Idle)));
+                for (id, t) in session.end_idle_scenes(now) {
+                    pending.push_back(ready(ended(id, t, EndReason::Idle)));
                 }
                 if let Some(e) = session.over(now).filter(|_| reading) {
                     reading = false;
@@ -301,8 +301,10 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
         }
     }
     for scene_id in tick.end_scenes {
+        // The scene's last frame time (0 for a scene not held), as every answer of the scene carries its time.
+        let t = session.last_t(&scene_id).unwrap_or(0.0);
         session.end(&scene_id);
-        pending.push_back(ready(ended(scene_id, EndReason::Asked)));
+        pending.push_back(ready(ended(scene_id, t, EndReason::Asked)));
     }
     Ok(())
 }
@@ -311,8 +313,8 @@ fn response(scene_id: String, t: f64, answer: Answer) -> pb::SessionResponse {
     pb::SessionResponse { kind: Some(Reply::Answer(pb::SceneAnswer { scene_id, t, answer: Some(answer) })) }
 }
 
-fn ended(scene_id: String, reason: EndReason) -> pb::SessionResponse {
-    response(scene_id, 0.0, Answer::Ended(reason.as_str().to_string()))
+fn ended(scene_id: String, t: f64, reason: EndReason) -> pb::SessionResponse {
+    response(scene_id, t, Answer::Ended(reason.as_str().to_string()))
 }
 
 /// An answer known now, in line with the forecasts before it.

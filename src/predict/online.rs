@@ -128,12 +128,16 @@ impl ModelScores {
 }
 
 /// A session's outstanding forecasts and its scores so far.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct OnlineScores {
     scenes: HashMap<String, VecDeque<Outstanding>>,
+    /// The time of each scene's latest frame, for the scenes with forecasts outstanding.
+    latest: HashMap<String, f64>,
     models: BTreeMap<String, ModelScores>,
     bytes: usize,
     pending: usize,
+    /// A pedestrian unseen for longer than this (`--max-gap-s`) has vanished: no later frame can fill its steps.
+    max_gap_s: f64,
 }
 
 #[derive(Debug)]
@@ -157,6 +161,11 @@ struct Truth {
 }
 
 impl OnlineScores {
+    /// Scores for a session whose frames may leave a pedestrian unseen for up to `max_gap_s` (`--max-gap-s`).
+    pub fn new(max_gap_s: f64) -> OnlineScores {
+        OnlineScores { scenes: HashMap::new(), latest: HashMap::new(), models: BTreeMap::new(), bytes: 0, pending: 0, max_gap_s }
+    }
+
     /// Bytes held for scoring (counted in the session's bytes).
     pub fn bytes(&self) -> usize {
         self.bytes
@@ -191,6 +200,7 @@ impl OnlineScores {
         let held = entry.bytes;
         self.bytes += held;
         self.scenes.entry(scene_id.to_string()).or_default().push_back(entry);
+        self.latest.insert(scene_id.to_string(), at_t0.t);
         held
     }
 
@@ -239,9 +249,11 @@ impl OnlineScores {
         self.scenes.get(scene_id)?.iter().position(|e| (e.t0 - t0).abs() <= TIME_EPS && e.predicted.is_none())
     }
 
-    /// A frame of `scene_id` arrived: the truths it gives, and the forecasts it completes scored.
-    pub fn observe(&mut self, scene_id: &str, frame: &Frame, max_gap_s: f64) {
+    /// A frame of `scene_id` arrived: the truths it gives, and the pedestrians whose horizon it completes scored.
+    pub fn observe(&mut self, scene_id: &str, frame: &Frame) {
+        let max_gap_s = self.max_gap_s;
         let Some(queue) = self.scenes.get_mut(scene_id) else { return };
+        self.latest.insert(scene_id.to_string(), frame.t);
         let positions: HashMap<&AgentId, [f64; 2]> = frame.agents.iter().map(|a| (&a.id, [a.x, a.y])).collect();
         for entry in queue.iter_mut() {
             for truth in entry.truths.iter_mut().filter(|t| !t.vanished && t.known < PRED_LEN) {
@@ -255,15 +267,19 @@ impl OnlineScores {
         self.settle(scene_id);
     }
 
-    /// `scene_id` is no longer held: its outstanding forecasts are counted, as `reason`. Returns the bytes freed.
+    /// `scene_id` is no longer held: each pedestrian still outstanding is counted, as `vanished` when the scene's
+    /// last frame came more than `max_gap_s` after it was last seen, else as `reason`. Returns the bytes freed.
     pub fn end_scene(&mut self, scene_id: &str, reason: Unscored) -> usize {
         let Some(queue) = self.scenes.remove(scene_id) else { return 0 };
+        let latest = self.latest.remove(scene_id).unwrap_or(f64::NEG_INFINITY);
         let mut freed = 0;
         for entry in queue {
             self.pending -= entry.truths.len();
             freed += entry.bytes;
             if let Some(p) = &entry.predicted {
-                self.count_unscored(&p.model, reason, entry.truths.len() as u64);
+                let vanished = entry.truths.iter().filter(|t| t.vanished || latest - t.last.0 > self.max_gap_s + TIME_EPS).count() as u64;
+                self.count_unscored(&p.model, Unscored::Vanished, vanished);
+                self.count_unscored(&p.model, reason, entry.truths.len() as u64 - vanished);
             }
         }
         self.bytes -= freed;
@@ -278,48 +294,60 @@ impl OnlineScores {
         }
     }
 
-    /// Scores the answered forecasts of `scene_id` whose pedestrians are all known or vanished, and drops them.
+    /// Each pedestrian of an answered forecast of `scene_id` whose horizon is known is scored, and one that has
+    /// vanished is counted, on its own: the others of its forecast do not hold it back. A forecast with no
+    /// pedestrian left is dropped.
     fn settle(&mut self, scene_id: &str) {
-        let Some(queue) = self.scenes.get_mut(scene_id) else { return };
-        let mut settled = Vec::new();
-        let mut i = 0;
-        while i < queue.len() {
-            let e = &queue[i];
-            if e.predicted.is_some() && e.truths.iter().all(|t| t.vanished || t.known == PRED_LEN) {
-                settled.extend(queue.remove(i));
-            } else {
-                i += 1;
-            }
-        }
-        for entry in settled {
-            self.pending -= entry.truths.len();
-            self.bytes -= entry.bytes;
-            let predicted = entry.predicted.expect("settled entries are answered");
-            for truth in &entry.truths {
-                let Some(p) = predicted.pedestrians.iter().find(|p| p.id == truth.id) else { continue };
-                if truth.vanished {
-                    self.count_unscored(&predicted.model, Unscored::Vanished, 1);
-                } else {
-                    score(&predicted.model, self.models.entry(predicted.model.clone()).or_default(), p, &truth.steps);
+        let OnlineScores { scenes, models, bytes, pending, .. } = self;
+        let Some(queue) = scenes.get_mut(scene_id) else { return };
+        queue.retain_mut(|entry| {
+            let Some(predicted) = &entry.predicted else { return true };
+            let mut gone = 0;
+            entry.truths.retain(|truth| {
+                if !truth.vanished && truth.known < PRED_LEN {
+                    return true;
                 }
+                gone += truth.bytes();
+                *pending -= 1;
+                if let Some(p) = predicted.pedestrians.iter().find(|p| p.id == truth.id) {
+                    if truth.vanished {
+                        count_unscored(models, &predicted.model, Unscored::Vanished, 1);
+                    } else {
+                        score(&predicted.model, models.entry(predicted.model.clone()).or_default(), p, &truth.steps);
+                    }
+                }
+                false
+            });
+            entry.bytes -= gone;
+            *bytes -= gone;
+            if entry.truths.is_empty() {
+                *bytes -= entry.bytes;
+                return false;
             }
-        }
+            true
+        });
         self.remove_if_empty(scene_id);
     }
 
     fn remove_if_empty(&mut self, scene_id: &str) {
         if self.scenes.get(scene_id).is_some_and(VecDeque::is_empty) {
             self.scenes.remove(scene_id);
+            self.latest.remove(scene_id);
         }
     }
 
     fn count_unscored(&mut self, model: &str, reason: Unscored, n: u64) {
-        if n == 0 {
-            return;
-        }
-        *self.models.entry(model.to_string()).or_default().unscored.entry(reason.code()).or_default() += n;
-        counter!(m::ONLINE_UNSCORED, "model" => model.to_string(), "reason" => reason.code()).increment(n);
+        count_unscored(&mut self.models, model, reason, n);
     }
+}
+
+/// `n` pedestrian forecasts of `model` not scored, for `reason`: in the session's scores and in /metrics.
+fn count_unscored(models: &mut BTreeMap<String, ModelScores>, model: &str, reason: Unscored, n: u64) {
+    if n == 0 {
+        return;
+    }
+    *models.entry(model.to_string()).or_default().unscored.entry(reason.code()).or_default() += n;
+    counter!(m::ONLINE_UNSCORED, "model" => model.to_string(), "reason" => reason.code()).increment(n);
 }
 
 impl Drop for OnlineScores {
@@ -427,13 +455,13 @@ mod tests {
 
     #[test]
     fn truths_are_interpolated_between_jittered_frames_and_score_a_right_forecast_exact() {
-        let mut o = OnlineScores::default();
+        let mut o = OnlineScores::new(2.0);
         o.asked("a", &frame(0.0, &[(1, 0.0)]), usize::MAX);
         o.answered("a", 0.0, predicted(&[1]), usize::MAX);
         // Frames every 0.3 s, the pedestrian at 1 m/s: every 0.4 s step falls between two frames.
         for k in 1..=16 {
             let t = 0.3 * k as f64;
-            o.observe("a", &frame(t, &[(1, t)]), 2.0);
+            o.observe("a", &frame(t, &[(1, t)]));
         }
         let s = &o.models()["m"];
         assert_eq!((s.scored, s.missed, o.pending(), o.bytes()), (1, 0, 0, 0));
@@ -443,7 +471,7 @@ mod tests {
 
     #[test]
     fn a_pedestrian_unseen_for_longer_than_the_gap_vanishes_and_a_scene_ended_counts_the_rest() {
-        let mut o = OnlineScores::default();
+        let mut o = OnlineScores::new(2.0);
         o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
         o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
         o.answered("a", 0.0, predicted(&[1, 2]), usize::MAX);
@@ -452,7 +480,7 @@ mod tests {
         for k in 1..=50 {
             let t = 0.1 * k as f64;
             let peds: &[(i64, f64)] = if t <= 1.0 + 1e-9 { &[(1, t), (2, t)] } else { &[(1, t)] };
-            o.observe("a", &frame(t, peds), 2.0);
+            o.observe("a", &frame(t, peds));
         }
         let s = &o.models()["m"];
         assert_eq!((s.scored, s.unscored.get("vanished")), (1, Some(&1)), "{s:?}");
@@ -464,7 +492,7 @@ mod tests {
 
     #[test]
     fn what_the_bytes_cannot_hold_is_refused_and_counted_and_a_failed_forecast_frees_its_entry() {
-        let mut o = OnlineScores::default();
+        let mut o = OnlineScores::new(2.0);
         assert_eq!(o.asked("a", &frame(0.0, &[(1, 0.0)]), 0), 0);
         o.answered("a", 0.0, predicted(&[1]), usize::MAX);
         let held = o.asked("a", &frame(0.4, &[(1, 0.4)]), usize::MAX);
@@ -474,5 +502,58 @@ mod tests {
         o.asked("a", &frame(0.8, &[(1, 0.8)]), usize::MAX);
         o.failed("a", 0.8);
         assert_eq!((o.pending(), o.bytes(), o.models()["m"].scored), (0, 0, 0));
+    }
+
+    /// The documented rule, tick by tick: a pedestrian's forecast at t0 is scored once the frames cover t0 + 4.8 s,
+    /// whatever the other pedestrians of that forecast do; one unseen for longer than the gap is vanished when a
+    /// frame shows that, and at the scene's end only what is still uncovered is `scene_ended`.
+    #[test]
+    fn each_pedestrian_is_scored_by_its_own_horizon_when_another_leaves_early() {
+        let mut o = OnlineScores::new(2.0);
+        let (horizon, eps) = (DT * PRED_LEN as f64, 1e-6);
+        // 10 Hz for 12 s; pedestrian 1 walks the whole time, pedestrian 2 leaves after t = 3.0; a forecast every 0.4 s.
+        let mut asked: Vec<f64> = Vec::new();
+        for k in 0..=120 {
+            let t = 0.1 * k as f64;
+            let peds: Vec<(i64, f64)> = if t <= 3.0 + eps { vec![(1, t), (2, t)] } else { vec![(1, t)] };
+            let frame = frame(t, &peds);
+            o.observe("a", &frame);
+            if k % 4 == 0 {
+                o.asked("a", &frame, usize::MAX);
+                o.answered("a", t, predicted(&peds.iter().map(|p| p.0).collect::<Vec<_>>()), usize::MAX);
+                asked.push(t);
+            }
+            // The rule: pedestrian 1's forecasts whose horizon the frames cover are scored; pedestrian 2's (t0 ≤ 3.0,
+            // none of whose horizons end by 3.0) vanish at the first frame more than 2 s after its last, 5.1 s.
+            let scored = asked.iter().filter(|&&t0| t0 + horizon <= t + eps).count() as u64;
+            let vanished = if t >= 5.1 - eps { asked.iter().filter(|&&t0| t0 <= 3.0 + eps).count() as u64 } else { 0 };
+            let m = o.models().get("m").cloned().unwrap_or_default();
+            assert_eq!((m.scored, m.unscored.get("vanished").copied().unwrap_or(0)), (scored, vanished), "at t = {t:.1}");
+        }
+        // The scene ends at 12.0: pedestrian 1's forecasts whose horizon is not covered (t0 > 7.2) are scene_ended.
+        o.end_scene("a", Unscored::SceneEnded);
+        let m = &o.models()["m"];
+        let uncovered = asked.iter().filter(|&&t0| t0 + horizon > 12.0 + eps).count() as u64;
+        assert_eq!((m.unscored.get("scene_ended").copied(), o.pending(), o.bytes()), (Some(uncovered), 0, 0), "{m:?}");
+        assert_eq!(m.scored + uncovered + m.unscored["vanished"], asked.len() as u64 + 8, "every pedestrian forecast counted once");
+    }
+
+    #[test]
+    fn at_the_scene_end_a_pedestrian_unseen_for_longer_than_the_gap_is_vanished_and_only_the_rest_scene_ended() {
+        // Scene a ends 1.9 s after pedestrian 2 was last seen, scene b 2.1 s after: 2 is scene_ended in a, vanished
+        // in b; pedestrian 1, seen to the end in both, is scene_ended in both (its 4.8 s were not covered).
+        let mut o = OnlineScores::new(2.0);
+        for (scene, end) in [("a", 2.4), ("b", 2.6)] {
+            o.asked(scene, &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
+            o.answered(scene, 0.0, predicted(&[1, 2]), usize::MAX);
+            for k in 1..=(end * 10.0_f64).round() as usize {
+                let t = 0.1 * k as f64;
+                let peds: &[(i64, f64)] = if t <= 0.5 + 1e-9 { &[(1, t), (2, t)] } else { &[(1, t)] };
+                o.observe(scene, &frame(t, peds));
+            }
+            o.end_scene(scene, Unscored::SceneEnded);
+        }
+        let m = &o.models()["m"];
+        assert_eq!((m.unscored.get("vanished"), m.unscored.get("scene_ended"), o.pending()), (Some(&1), Some(&3), 0), "{m:?}");
     }
 }

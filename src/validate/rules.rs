@@ -33,6 +33,17 @@ pub fn request_id(id: &str) -> Result<(), PredictError> {
     })
 }
 
+/// A session scene's id: not empty, and at most `MAX_REQUEST_ID_LEN` bytes (it names the scene in every answer).
+pub fn scene_id(id: &str) -> Result<(), PredictError> {
+    if id.is_empty() {
+        return Err(PredictError::InvalidSceneId { reason: "must not be empty; name each scene of a session".into() });
+    }
+    if id.len() > MAX_REQUEST_ID_LEN {
+        return Err(PredictError::InvalidSceneId { reason: format!("is {} bytes, more than the limit of {MAX_REQUEST_ID_LEN}; send a shorter id", id.len()) });
+    }
+    Ok(())
+}
+
 /// Two times closer than this are the same instant: callers' clocks are rounded, 0.4·k is not exact in binary,
 /// and 0.1 ms still resolves f64 unix-epoch seconds (ulp ≈ 2.4e-7 s).
 pub const TIME_EPS: f64 = 1e-4;

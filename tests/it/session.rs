@@ -93,6 +93,13 @@ fn reason(status: &tonic::Status) -> String {
     status.get_error_details().error_info().map(|i| i.reason.clone()).unwrap_or_default()
 }
 
+/// The field the BadRequest of a status a session answer carries names (its first violation).
+fn rpc_field(status: &tonic_types::pb::Status) -> String {
+    let info = status.details.iter().find(|any| any.type_url.ends_with("google.rpc.BadRequest"));
+    info.and_then(|any| tonic_types::pb::BadRequest::decode(&any.value[..]).expect("BadRequest").field_violations.first().map(|v| v.field.clone()))
+        .unwrap_or_default()
+}
+
 /// The ErrorInfo reason of a status a session answer carries.
 fn rpc_reason(status: &tonic_types::pb::Status) -> String {
     let info = status.details.iter().find(|any| any.type_url.ends_with("google.rpc.ErrorInfo"));
@@ -234,9 +241,19 @@ mod in_process {
             s.send(vec![update("a", vec![], true)]).await;
             assert!(matches!(s.answer().await.answer, Some(Answer::Forecast(_))));
             s.tx.send(pb::SessionRequest { kind: Some(Kind::Tick(pb::SessionTick { scenes: vec![], end_scenes: vec!["a".into()] })) }).await.unwrap();
-            assert_eq!(s.answer().await.answer, Some(Answer::Ended("ended".into())));
+            let ended = s.answer().await;
+            assert_eq!((ended.answer, ended.t), (Some(Answer::Ended("ended".into())), sent.last().unwrap().t), "ended carries the last frame's time");
             s.send(vec![update("a", vec![], true)]).await;
             assert!(matches!(s.answer().await.answer, Some(Answer::WarmingUp(_))), "an ended scene holds nothing");
+            // A scene id that is empty or too long: that scene's answer names the field; the session goes on.
+            for id in [String::new(), "x".repeat(129)] {
+                s.send(vec![update(&id, sent[..1].to_vec(), true)]).await;
+                let a = s.answer().await;
+                let Some(Answer::Error(e)) = &a.answer else { panic!("{a:?}") };
+                assert_eq!((Code::from(e.code), rpc_reason(e).as_str(), rpc_field(e).as_str()), (Code::InvalidArgument, "invalid_scene_id", "scene_id"));
+            }
+            s.send(vec![update("a", vec![], true)]).await;
+            assert!(matches!(s.answer().await.answer, Some(Answer::WarmingUp(_))), "the session went on");
             // A second open ends the session.
             s.tx.send(pb::SessionRequest { kind: Some(Kind::Open(Default::default())) }).await.unwrap();
             let end = s.end().await;

@@ -106,7 +106,7 @@ impl Session {
         validate::output(options.output.as_ref(), num_samples)?;
         gauge!(m::SESSIONS_OPEN).increment(1.0);
         let base_seed = options.seed.unwrap_or_else(rand::random);
-        let scores = options.online_scoring.unwrap_or(true).then(OnlineScores::default);
+        let scores = options.online_scoring.unwrap_or(true).then(|| OnlineScores::new(frame_limits.max_gap_s));
         Ok(Session {
             options,
             base_seed,
@@ -151,11 +151,7 @@ impl Session {
     }
 
     fn take_frames(&mut self, scene_id: &str, mut frames: Vec<Frame>, compact: Option<CompactFrame>, now: Instant) -> Result<(), PredictError> {
-        if scene_id.is_empty() {
-            return Err(PredictError::SessionProtocol { reason: "scene_id must not be empty".into() });
-        }
-        validate::request_id(scene_id)
-            .map_err(|_| PredictError::SessionProtocol { reason: format!("scene_id is longer than {} bytes", validate::MAX_REQUEST_ID_LEN) })?;
+        validate::scene_id(scene_id)?;
         let known = self.scenes.get(scene_id);
         if known.is_none() && self.scenes.len() >= self.limits.max_scenes {
             counter!(m::SESSION_BOUNDS, "bound" => "scenes").increment(1);
@@ -195,7 +191,7 @@ impl Session {
         }
         if let Some(scores) = self.scores.as_mut() {
             for frame in &frames {
-                scores.observe(scene_id, frame, self.frame_limits.max_gap_s);
+                scores.observe(scene_id, frame);
             }
         }
         scene.frames.extend(frames);
@@ -306,11 +302,16 @@ impl Session {
         self.scenes.remove(scene_id).map(|scene| self.forget(&scene)).is_some()
     }
 
-    /// The scenes that have had no frame for the idle timeout, ended.
-    pub fn end_idle_scenes(&mut self, now: Instant) -> Vec<String> {
+    /// The scenes that have had no frame for the idle timeout, ended, with the time of their last frame.
+    pub fn end_idle_scenes(&mut self, now: Instant) -> Vec<(String, f64)> {
         let idle = self.limits.idle_timeout;
-        let ended: Vec<String> = self.scenes.iter().filter(|(_, s)| now.duration_since(s.last_frame) >= idle).map(|(id, _)| id.clone()).collect();
-        for id in &ended {
+        let ended: Vec<(String, f64)> = self
+            .scenes
+            .iter()
+            .filter(|(_, s)| now.duration_since(s.last_frame) >= idle)
+            .map(|(id, s)| (id.clone(), s.frames.back().map_or(0.0, |f| f.t)))
+            .collect();
+        for (id, _) in &ended {
             self.end(id);
             counter!(m::SESSION_BOUNDS, "bound" => "scene_idle").increment(1);
         }
@@ -498,7 +499,7 @@ mod tests {
         assert!(s.end("b") && !s.end("b"));
         assert_eq!(s.scenes_held(), 1);
         let later = now + Duration::from_secs(31);
-        assert_eq!(s.end_idle_scenes(later), vec!["a".to_string()]);
+        assert_eq!(s.end_idle_scenes(later).into_iter().map(|(id, _)| id).collect::<Vec<_>>(), vec!["a".to_string()]);
         assert_eq!((s.scenes_held(), s.bytes_held()), (0, 0));
         assert_eq!(s.over(later).map(|e| e.code()), Some("session_idle"));
     }
