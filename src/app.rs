@@ -141,6 +141,7 @@ pub async fn serve(
         }
     };
     let predictor = Predictor::new(registry, args.predictor_config());
+    crate::metrics::register_models(predictor.registry().names());
     tracing::info!(models = %predictor.registry().names().join(", "), default = %predictor.registry().default_name(), "models ready");
 
     let grpc_config = grpc::GrpcConfig { debug_panic: args.debug_routes, stream_send_timeout: grpc_conns.send_timeout, ..args.grpc.config() };

@@ -61,7 +61,7 @@ pub fn install() -> PrometheusHandle {
                 Err(_) => PrometheusBuilder::new().build_recorder().handle(),
             };
             describe();
-            register_gauges();
+            register_families();
             handle
         })
         .clone()
@@ -95,17 +95,62 @@ impl Drop for Upkeep {
     }
 }
 
-/// The gauges at 0 from the start, not absent until they first move: a query (or a test waiting for a gauge back to
-/// 0) cannot tell a series never emitted from one at 0, and a renamed gauge would read as an idle one.
-/// `increment(0.0)` registers without moving a value.
-fn register_gauges() {
-    use metrics::gauge;
+/// Every family at 0 from the start, not absent until it first moves: a query, an alert on `rate(...)` or a test
+/// waiting for a gauge back to 0 cannot tell a series never emitted from one at 0, and a renamed metric would read
+/// as an idle one. Each label set registered is one the server emits (`increment(0)` registers without moving a
+/// value; a histogram handle, without a sample). The per-model families follow the models (`register_models`).
+fn register_families() {
+    use metrics::{counter, gauge, histogram};
     for name in [QUEUE_DEPTH, INFERENCES_RUNNING, SESSIONS_OPEN, SESSION_SCENES, SESSION_BYTES, MODEL_RELOAD_FAILED] {
         gauge!(name).increment(0.0);
+    }
+    for name in [VALIDATION_SECONDS, QUEUE_WAIT_SECONDS, SERIALIZATION_SECONDS, SCENE_PEDESTRIANS, BATCH_SCENES] {
+        let _ = histogram!(name);
     }
     for transport in ["http", "grpc"] {
         gauge!(IN_FLIGHT, "transport" => transport).increment(0.0);
         gauge!(CONNECTIONS, "transport" => transport).increment(0.0);
+        counter!(ACCEPT_ERRORS, "transport" => transport).increment(0);
+        counter!(AUTH_FAILURES, "transport" => transport).increment(0);
+        for reason in ["idle_timeout", "header_timeout", "send_timeout", "tls_handshake", "drain"] {
+            counter!(CONNECTIONS_CLOSED, "transport" => transport, "reason" => reason).increment(0);
+        }
+    }
+    for reason in ["in_flight_limit", "queue_full", "queue_timeout", "sessions", "receive_budget", "slow_body", "stream_not_read"] {
+        counter!(REJECTED, "reason" => reason).increment(0);
+    }
+    for result in ["ok", "failed"] {
+        counter!(MODEL_RELOADS, "result" => result).increment(0);
+    }
+    for bound in ["scenes", "bytes", "scene_idle", "session_idle", "lifetime"] {
+        counter!(SESSION_BOUNDS, "bound" => bound).increment(0);
+    }
+    for outcome in ["forecast", "warming_up", "error"] {
+        counter!(SESSION_FORECASTS, "outcome" => outcome).increment(0);
+    }
+    let _ = histogram!(REQUEST_SECONDS, "route" => "/v1/predict", "transport" => "http");
+    let _ = histogram!(REQUEST_SECONDS, "route" => "/pedcast.v1.Predictor/Predict", "transport" => "grpc");
+}
+
+/// The reasons a session pedestrian forecast goes unscored (`predict::online::Unscored`'s codes).
+pub const UNSCORED_REASONS: [&str; 4] = ["vanished", "scene_ended", "session_bytes", "session_ended"];
+
+/// The per-model families at 0 for each of `models` (at start-up, and for the models a reload adds): a dashboard
+/// or an alert on a model's rate sees a series from a replica's start, not from its first forecast.
+pub fn register_models<'a>(models: impl IntoIterator<Item = &'a str>) {
+    use metrics::{counter, histogram};
+    for model in models {
+        let model = model.to_string();
+        counter!(REQUESTS, "route" => "/v1/predict", "model" => model.clone(), "status" => "200", "transport" => "http").increment(0);
+        counter!(REQUESTS, "route" => "/pedcast.v1.Predictor/Predict", "model" => model.clone(), "status" => "Ok", "transport" => "grpc").increment(0);
+        counter!(ONLINE_SCORED, "model" => model.clone()).increment(0);
+        counter!(ONLINE_MISSED, "model" => model.clone()).increment(0);
+        for reason in UNSCORED_REASONS {
+            counter!(ONLINE_UNSCORED, "model" => model.clone(), "reason" => reason).increment(0);
+        }
+        for name in [INFERENCE_SECONDS, ONLINE_MIN_ADE, ONLINE_MIN_FDE, ONLINE_MEAN_ADE, ONLINE_COVERAGE, ONLINE_MODES_MIN_FDE, ONLINE_MODES_BRIER_MIN_FDE] {
+            let _ = histogram!(name, "model" => model.clone());
+        }
     }
 }
 

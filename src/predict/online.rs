@@ -556,4 +556,10 @@ mod tests {
         let m = &o.models()["m"];
         assert_eq!((m.unscored.get("vanished"), m.unscored.get("scene_ended"), o.pending()), (Some(&1), Some(&3), 0), "{m:?}");
     }
+
+    #[test]
+    fn the_reasons_registered_at_start_are_the_codes() {
+        let codes = [Unscored::Vanished, Unscored::SceneEnded, Unscored::SessionBytes, Unscored::SessionEnded].map(Unscored::code);
+        assert_eq!(codes, m::UNSCORED_REASONS);
+    }
 }

@@ -122,6 +122,8 @@ async fn reload_models(predictor: &Predictor, options: models::RuntimeOptions) -
     let status = match outcome {
         Ok(r) => {
             tracing::info!(loaded = %r.loaded.join(", "), kept = r.kept, removed = %r.removed.join(", "), "models reloaded");
+            // `loaded` names the models new to the service (added or changed), `name@version`: their series at 0.
+            crate::metrics::register_models(r.loaded.iter().map(|m| m.split('@').next().unwrap_or(m)));
             predictor.replace_registry(r.registry);
             ReloadStatus { ok: true, at, loaded: r.loaded, kept: r.kept, removed: r.removed, error: None }
         }

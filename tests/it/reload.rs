@@ -126,6 +126,43 @@ fn reload_under_load(flags: &[&str], trigger: impl Fn(&Server)) {
     assert_schema(&after, "ModelList");
 }
 
+/// The metric families `src/metrics.rs` names (its `pub const … = "pedcast_…"`).
+fn metric_families() -> Vec<String> {
+    let source = std::fs::read_to_string(root().join("src/metrics.rs")).unwrap();
+    let families: Vec<String> = source
+        .lines()
+        .filter(|l| l.starts_with("pub const ") && l.contains(": &str = \"pedcast_"))
+        .map(|l| l.split('"').nth(1).expect("a quoted name").to_string())
+        .collect();
+    assert!(families.len() > 30, "the families of src/metrics.rs: {families:?}");
+    families
+}
+
+/// A fresh replica's /metrics has a series of every family, and one per loaded model of every per-model family
+/// (a dashboard or an alert on a rate sees them from the start, at 0); a model a reload adds gets its own at once.
+#[test]
+fn every_metric_family_has_a_series_from_the_start_and_a_model_a_reload_adds_has_its_own() {
+    let dir = models_dir();
+    let server = Server::start_with_models(dir.path(), &[]);
+    let (_, text, _) = get(&server.url("/metrics"));
+    let samples: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    let per_model = ["pedcast_requests_total", "pedcast_inference_seconds", "pedcast_online_"];
+    for family in metric_families() {
+        assert!(samples.iter().any(|l| l.starts_with(family.as_str())), "no series of {family} on a fresh server:\n{text}");
+        if per_model.iter().any(|p| family.starts_with(p)) {
+            for model in ["linear", "conv"] {
+                let label = format!("model=\"{model}\"");
+                assert!(samples.iter().any(|l| l.starts_with(family.as_str()) && l.contains(&label)), "no series of {family} for {model}:\n{text}");
+            }
+        }
+    }
+    std::fs::copy(root().join("models/lstm.onnx"), dir.path().join("lstm.onnx")).unwrap();
+    sighup(&server);
+    wait_for("the reload", Duration::from_secs(30), || catalog(&server)["last_reload"]["ok"] == json!(true));
+    assert_eq!(metric(&server, "pedcast_online_scored_total{model=\"lstm\"}"), 0.0);
+    assert_eq!(metric(&server, "pedcast_online_unscored_total{model=\"lstm\",reason=\"vanished\"}"), 0.0);
+}
+
 #[test]
 fn a_broken_file_leaves_the_models_in_service_and_says_why() {
     let dir = models_dir();
