@@ -42,6 +42,7 @@ impl V2Service {
     }
 
     async fn infer(&self, admitted: &Admitted, req: pb::ModelInferRequest) -> Result<pb::ModelInferResponse, PredictError> {
+        crate::validate::message_id("id", &req.id)?;
         let model = model_ref(&req.model_name, &req.model_version);
         let noise_dim = self.predictor.registry().resolve(Some(&model))?.info().noise_dim;
         if let Some(o) = req.outputs.iter().find(|o| o.name != OUTPUT) {

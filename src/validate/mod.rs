@@ -15,8 +15,8 @@ mod tracks;
 
 pub use limits::{Costing, Interactions, Limits, Partners, Work, COORD_LIMIT_M};
 pub use rules::{
-    agent_kind, check_frame, conflict_settings, num_samples, output, request_id, scene_id, Checked, DEFAULT_SAMPLES, FRAME_INTERVAL_S, MAX_REQUEST_ID_LEN,
-    MAX_SAMPLES, TIME_EPS, TIME_LIMIT_S,
+    agent_kind, check_frame, conflict_settings, message_id, num_samples, output, request_id, scene_id, Checked, DEFAULT_SAMPLES, FRAME_INTERVAL_S,
+    MAX_REQUEST_ID_LEN, MAX_SAMPLES, TIME_EPS, TIME_LIMIT_S,
 };
 pub use tensors::SceneTensors;
 pub use tracks::{MIN_OBSERVED_STEPS, OBSERVED_WITHIN_S};

@@ -24,11 +24,17 @@ pub const MAX_REQUEST_ID_LEN: usize = 128;
 
 /// A request id sent in a message (gRPC's `request_id`; empty is none): at most `MAX_REQUEST_ID_LEN` bytes.
 pub fn request_id(id: &str) -> Result<(), PredictError> {
+    message_id("request_id", id)
+}
+
+/// An id a message carries at `field` to pair its answer with it (the Open Inference Protocol's `id`, which every
+/// answer copies): at most `MAX_REQUEST_ID_LEN` bytes, as a request id.
+pub fn message_id(field: &str, id: &str) -> Result<(), PredictError> {
     if id.len() <= MAX_REQUEST_ID_LEN {
         return Ok(());
     }
     Err(PredictError::InvalidRequest {
-        path: "request_id".into(),
+        path: field.into(),
         reason: format!("it is {} bytes, more than the limit of {MAX_REQUEST_ID_LEN}; send a shorter id", id.len()),
     })
 }

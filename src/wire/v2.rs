@@ -185,6 +185,9 @@ pub fn parse_infer(body: Bytes, json_length: Option<usize>) -> Result<Parsed, Pr
             binary_output = outputs.iter().any(|o| flag(&o.parameters, "binary_data"));
         }
     }
+    if let Some(id) = &req.id {
+        crate::validate::message_id("id", id)?;
+    }
     Ok(Parsed { tensors, id: req.id, binary_output })
 }
 

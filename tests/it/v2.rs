@@ -89,6 +89,10 @@ fn raw_tensors_take_the_prediction_places_of_scenes() {
     let mut grpc = rt.block_on(GrpcInferenceServiceClient::connect(server.grpc.clone())).expect("connect");
     let ok = rt.block_on(grpc.model_infer(grpc_request(3))).expect("ModelInfer").into_inner();
     assert_eq!((ok.outputs[0].shape.clone(), ok.raw_output_contents[0].len()), (vec![1, 2, 3, 12, 2], 2 * 3 * 24 * 4));
+    // an id longer than a request id may be is refused, naming the field
+    let long = rt.block_on(grpc.model_infer(pb::ModelInferRequest { id: "x".repeat(129), ..grpc_request(3) })).expect_err("a 129-byte id");
+    assert_eq!(long.code(), Code::InvalidArgument, "{long:?}");
+    assert!(long.message().contains("id") && long.message().contains("128"), "{long:?}");
     let body = json!({"inputs": inputs(2, 2)}).to_string().into_bytes();
     let url = server.url("/v2/models/linear/infer");
     let busy = hold_a_place(&server);
@@ -185,6 +189,12 @@ mod in_process {
         let (s, _, answer) = post_raw(&url, body, None);
         assert_eq!(s, 400, "binary bytes without the header are not JSON");
         assert!(error_of(&answer).contains("not valid JSON"), "{}", error_of(&answer));
+
+        // an id longer than a request id may be (every answer copies it)
+        let long = json!({"id": "x".repeat(129), "inputs": inputs(1, 1)});
+        let (s, _, answer) = post_raw(&url, long.to_string().into_bytes(), None);
+        assert_eq!(s, 400);
+        assert!(error_of(&answer).contains("id") && error_of(&answer).contains("more than the limit of 128"), "{}", error_of(&answer));
 
         // the request counts in the metrics like any other, under its route and model
         let ok = metric(&server, "pedcast_requests_total{route=\"/v2/models/{name}/infer\",model=\"linear\",status=\"200\",transport=\"http\"}");
