@@ -559,6 +559,13 @@ def report_loads(results):
         # a failure says why in the check's own line: CI keeps the head and the tail of the output, not the middle
         why = "" if ok else f"; FAILED: exit {r.get('exit_status')}, {r.get('lost')} lost, {r.get('errors')} errors, because {r.get('lost_because')} {r.get('stderr', '')[-300:]}"
         check(ok, f"{key}: 0 lost predictions, 0 errors (retries {r.get('retries')}, resumes {r.get('resumes')}{why})")
+    # nginx ends a client connection after keepalive_requests calls with a GOAWAY (1000 by default; nginx.conf
+    # raises it): a client that never retries must see one connection carry more than that, and lose nothing.
+    r = results["grpc_load_no_retry_nginx"]
+    most = r.get("most_calls_on_one_connection") or 0
+    summary["nginx_most_calls_on_one_connection"] = most
+    check(most > 1000 and r.get("retries") == 0 and r.get("lost") == 0,
+          f"grpc_load_no_retry_nginx: one client connection through nginx carried {most} unary calls (> 1000, past nginx's default keep-alive limit), with 0 retries and 0 lost")
 
 
 def main():

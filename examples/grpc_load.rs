@@ -438,6 +438,7 @@ fn report(o: &Opts, req: &PredictRequest, all: &mut Tally) {
             "sent": all.sent, "requests": n, "errors": all.errors, "requests_per_s": (rps * 10.0).round() / 10.0,
             "p50_ms": ms(50.0), "p90_ms": ms(90.0), "p99_ms": ms(99.0), "max_ms": ms(100.0),
             "retries": c.retries, "reconnects": c.reconnects, "lost": c.lost, "duplicates": c.duplicates,
+            "most_calls_on_one_connection": c.most_calls_on_one_connection,
         });
         println!("{v}");
     } else {

@@ -29,6 +29,8 @@ pub struct Counts {
     pub lost: u64,
     /// Answers for a request that had already been answered (ignored; streams only).
     pub duplicates: u64,
+    /// The most unary calls one connection carried (a balancer's keep-alive limit shows as a GOAWAY near one).
+    pub most_calls_on_one_connection: u64,
 }
 
 impl Counts {
@@ -37,6 +39,7 @@ impl Counts {
         self.reconnects += other.reconnects;
         self.lost += other.lost;
         self.duplicates += other.duplicates;
+        self.most_calls_on_one_connection = self.most_calls_on_one_connection.max(other.most_calls_on_one_connection);
     }
 }
 
@@ -102,13 +105,15 @@ pub struct Conn {
     /// How long a request is retried, from its first send, before it is lost.
     pub retry_for: Duration,
     pub counts: Counts,
+    /// Unary calls sent on the current connection.
+    calls_on_connection: u64,
 }
 
 impl Conn {
     /// The first connection: not retried, so that a wrong address fails at once.
     pub async fn open(addr: &str, retry_for: Duration) -> Result<Conn, String> {
         let client = connect(addr).await.map_err(|e| format!("cannot connect to {addr}: {e}"))?;
-        Ok(Conn { addr: addr.to_string(), client, retry_for, counts: Counts::default() })
+        Ok(Conn { addr: addr.to_string(), client, retry_for, counts: Counts::default(), calls_on_connection: 0 })
     }
 
     /// Replaces the connection after a failure: waits the backoff, then tries a new connection, until one opens
@@ -118,6 +123,7 @@ impl Conn {
             if let Ok(client) = connect(&self.addr).await {
                 self.client = client;
                 self.counts.reconnects += 1;
+                self.calls_on_connection = 0;
                 return true;
             }
         }
@@ -134,6 +140,8 @@ impl Conn {
         let give_up = Instant::now() + self.retry_for;
         let mut backoff = Backoff::default();
         loop {
+            self.calls_on_connection += 1;
+            self.counts.most_calls_on_one_connection = self.counts.most_calls_on_one_connection.max(self.calls_on_connection);
             let status = match call(self.client.clone()).await {
                 Ok(answer) => return Ok(answer.into_inner()),
                 Err(status) if !retryable(&status) => return Err(Failure::Refused(status)),
