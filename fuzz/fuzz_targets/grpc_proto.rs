@@ -8,6 +8,10 @@ use prost::Message;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(msg) = pb::PredictRequest::decode(data) {
-        pedcast_fuzz::check_request(&pedcast::grpc::to_core(msg));
+        match pedcast::grpc::to_core(msg) {
+            Ok(req) => pedcast_fuzz::check_request(&req),
+            // what the wire refuses (a plan path of an odd count of numbers) is an error like the core's
+            Err(e) => pedcast_fuzz::check_error(&e),
+        }
     }
 });

@@ -19,8 +19,8 @@ use crate::validate;
 pub(super) async fn predict_one(predictor: &Predictor, route: &'static str, req: pb::PredictRequest) -> Result<pb::PredictResponse, (String, Status)> {
     let request_id = req.request_id.clone();
     // An over-long id is refused, not replaced: in a stream it is what pairs the answer with its request.
-    match validate::request_id(&request_id) {
-        Ok(()) => predict_scene(predictor, route, request_id, to_core(req)).await,
+    match validate::request_id(&request_id).and_then(|()| to_core(req)) {
+        Ok(scene) => predict_scene(predictor, route, request_id, scene).await,
         Err(e) => {
             let status = status_of(&e);
             Recorded::start("grpc", route, CANCELLED).answer("none", format!("{:?}", status.code()));

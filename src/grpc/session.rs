@@ -253,14 +253,20 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
     let now = Instant::now();
     for update in tick.scenes {
         let t = update.compact.as_ref().map(|c| c.t).or(update.frames.last().map(|f| f.t)).or_else(|| session.last_t(&update.scene_id)).unwrap_or(0.0);
-        let step = session.update(&update.scene_id, frames_to_core(update.frames), update.compact.map(compact_to_core), update.forecast, now);
+        // The plans' own rules first: an update they refuse is not kept, so that the client can send it again with
+        // the plans fixed (the rules that need the frames, a plan id that is a pedestrian's, come with the forecast).
+        let plans = plans_to_core(update.plans).and_then(|plans| crate::validate::plans_alone(&plans).map(|()| plans));
+        let (step, plans) = match plans {
+            Ok(plans) => (session.update(&update.scene_id, frames_to_core(update.frames), update.compact.map(compact_to_core), update.forecast, now), plans),
+            Err(e) => (SceneStep::Failed(e), Vec::new()),
+        };
         let scene_id = update.scene_id;
         match step {
             SceneStep::Held => {}
             SceneStep::Forecast { .. } => {
                 counter!(m::SESSION_FORECASTS, "outcome" => "forecast").increment(1);
                 // Validated here, on the frames the session lends: only the tensors go to the forecast's task.
-                let prepared = session.with_request(&scene_id, plans_to_core(update.plans), |req| {
+                let prepared = session.with_request(&scene_id, plans, |req| {
                     // A large history (thousands of agents) is validated off the runtime's turn, as Predict does.
                     let agents: usize = req.frames.iter().map(|f| f.agents.len()).sum();
                     let multi_thread = tokio::runtime::Handle::current().runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread;

@@ -117,7 +117,8 @@ impl FromRequest<AppState> for SceneBody {
         })?;
         validate::request_id(&message.request_id).map_err(|e| fail(e.into()))?;
         let request_id = message.request_id.clone();
-        Ok(SceneBody { request: protobuf::to_core(message), admitted, answer, request_id })
+        let request = protobuf::to_core(message).map_err(|e| fail(e.into()))?;
+        Ok(SceneBody { request, admitted, answer, request_id })
     }
 }
 

@@ -14,6 +14,7 @@ mod tensors;
 mod tracks;
 
 pub use limits::{Costing, Interactions, Limits, Partners, Work, COORD_LIMIT_M};
+pub use plans::plans_alone;
 pub use rules::{
     agent_kind, check_frame, conflict_settings, message_id, num_samples, output, request_id, scene_id, Checked, DEFAULT_SAMPLES, FRAME_INTERVAL_S,
     MAX_REQUEST_ID_LEN, MAX_SAMPLES, TIME_EPS, TIME_LIMIT_S,

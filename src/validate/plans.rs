@@ -30,6 +30,12 @@ pub(super) fn checked_futures(plans: &[Plan], sel: &Selection, conflicts: bool) 
     Ok(futures(plans, &observed))
 }
 
+/// The rules on the plans alone, before any frame is read: all of `check` but the ids of the frames' other agents
+/// (a session checks them as an update arrives, so that an update they refuse is not kept).
+pub fn plans_alone(plans: &[Plan]) -> Result<(), PredictError> {
+    check(plans, &HashSet::new())
+}
+
 /// Every rule on the plans: at most `MAX_PLANS`, ids unique and none of an agent that is not a vehicle (a plan is a
 /// vehicle's; `others` are the ids of the frames' pedestrians, cyclists and others), 12 finite positions within
 /// the coordinate range, a footprint of positive size up to `MAX_FOOTPRINT_M`.

@@ -97,26 +97,34 @@ fn id_text(id: &AgentId) -> String {
     }
 }
 
-/// A request as the core's scene request; every rule is checked by the core, as for REST.
-pub fn to_core(req: pb::PredictRequest) -> scene::PredictRequest {
-    scene::PredictRequest {
+/// A request as the core's scene request; every rule is checked by the core, as for REST, but for what only the
+/// wire can see: a plan's path of an odd count of numbers (`plans_to_core`).
+pub fn to_core(req: pb::PredictRequest) -> Result<scene::PredictRequest, PredictError> {
+    Ok(scene::PredictRequest {
         model: (!req.model.is_empty()).then_some(req.model),
         num_samples: req.num_samples.map(i64::from),
         seed: req.seed,
         frames: frames_to_core(req.frames),
         output: req.output.map(output_to_core),
-        plans: plans_to_core(req.plans),
-    }
+        plans: plans_to_core(req.plans)?,
+    })
 }
 
-pub fn plans_to_core(plans: Vec<pb::Plan>) -> Vec<scene::Plan> {
-    plans.into_iter().map(plan_to_core).collect()
-}
-
-/// A plan as the core's; an odd count of numbers leaves its last position half NaN, for validation to name.
-fn plan_to_core(p: pb::Plan) -> scene::Plan {
-    let path = p.path.chunks(2).map(|c| [c[0], c.get(1).copied().unwrap_or(f64::NAN)]).collect();
-    scene::Plan { id: p.id, path, footprint: p.footprint.map(|f| scene::Footprint { length: f.length, width: f.width }) }
+/// Plans as the core's: a path is x and y of each position, so an odd count of numbers is no path of positions
+/// (the request's schema error, as a REST point of 3 numbers is), named at `plans[i].path`.
+pub fn plans_to_core(plans: Vec<pb::Plan>) -> Result<Vec<scene::Plan>, PredictError> {
+    plans
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            if p.path.len() % 2 == 1 {
+                let reason = format!("must be x, y of each position, 24 numbers for the 12 positions; got {}, an odd count", p.path.len());
+                return Err(PredictError::InvalidRequest { path: format!("plans[{i}].path"), reason });
+            }
+            let path = p.path.chunks(2).map(|c| [c[0], c[1]]).collect();
+            Ok(scene::Plan { id: p.id, path, footprint: p.footprint.map(|f| scene::Footprint { length: f.length, width: f.width }) })
+        })
+        .collect()
 }
 
 /// Frames as the core's; ids are text.
@@ -276,26 +284,30 @@ mod tests {
                 ],
             }],
         };
-        let core = to_core(req.clone());
+        // 23 numbers are no path of positions: refused at the plan's path, saying so
+        let e = to_core(req.clone()).unwrap_err();
+        assert_eq!((e.code(), e.details()[0].path.as_str()), ("invalid_request", "plans[0].path"));
+        assert!(e.to_string().contains("got 23, an odd count"), "{e}");
+        let mut req = req;
+        req.plans[0].path.push(23.0);
+        let core = to_core(req.clone()).unwrap();
         assert_eq!((core.model.clone(), core.num_samples, core.seed), (None, Some(7), Some(42)));
         assert_eq!(core.output, Some(scene::OutputRequest { samples: Some(false), modes: Some(3), gaussian: None, worlds: None, conflicts: None }));
-        // 23 numbers: 12 positions, the last half NaN, for validation to name
         let path = &core.plans[0].path;
-        assert_eq!((path.len(), path[0], path[11][0]), (12, [0.0, 1.0], 22.0));
-        assert!(path[11][1].is_nan());
+        assert_eq!((path.len(), path[0], path[11]), (12, [0.0, 1.0], [22.0, 23.0]));
         let agents = &core.frames[0].agents;
         assert_eq!(core.frames[0].t, 1.5);
         assert_eq!(agents.iter().map(|a| a.kind.as_str()).collect::<Vec<_>>(), ["pedestrian", "vehicle", "cyclist", "other"]);
         // gRPC ids are text: "7" stays the string "7"
         assert_eq!(agents[1].id, AgentId::Str("7".into()));
         assert_eq!((agents[2].x, agents[2].y), (3.0, -3.0));
-        assert_eq!(to_core(pb::PredictRequest { model: "linear".into(), ..req }).model.as_deref(), Some("linear"));
+        assert_eq!(to_core(pb::PredictRequest { model: "linear".into(), ..req }).unwrap().model.as_deref(), Some("linear"));
     }
 
     #[test]
     fn unknown_agent_types_reach_validation_as_text_it_rejects() {
         let frame = |t: i32| pb::Frame { t: 0.0, agents: vec![pb::Agent { id: "a".into(), r#type: t, x: 0.0, y: 0.0 }] };
-        let kind = |t: i32| to_core(pb::PredictRequest { frames: vec![frame(t)], ..Default::default() }).frames[0].agents[0].kind.clone();
+        let kind = |t: i32| to_core(pb::PredictRequest { frames: vec![frame(t)], ..Default::default() }).unwrap().frames[0].agents[0].kind.clone();
         assert_eq!(kind(AgentType::Unspecified as i32), "AGENT_TYPE_UNSPECIFIED");
         assert_eq!(kind(99), "99");
         assert!(crate::validate::agent_kind(&kind(0)).is_none() && crate::validate::agent_kind(&kind(99)).is_none());
@@ -323,7 +335,7 @@ mod tests {
             }),
             plans: vec![scene::Plan { id: "ego".into(), path: vec![[1.0, 2.0]; 12], footprint: Some(scene::Footprint { length: 5.0, width: 2.0 }) }],
         };
-        let back = to_core(from_core(&scene, "id"));
+        let back = to_core(from_core(&scene, "id")).unwrap();
         assert_eq!((back.model, back.num_samples, back.seed, back.output), (scene.model.clone(), scene.num_samples, scene.seed, scene.output));
         assert_eq!(back.plans, scene.plans);
         let ids: Vec<AgentId> = back.frames[0].agents.iter().map(|a| a.id.clone()).collect();

@@ -66,7 +66,7 @@ mod as_sent {
 
     use crate::conflicts::Footprint;
     use crate::scene::{Frame, OutputRequest};
-    use crate::wire::scene_json::{optional_object, plans, whole};
+    use crate::wire::scene_json::{optional_object, plans, points, whole};
 
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
@@ -89,6 +89,7 @@ mod as_sent {
     #[serde(deny_unknown_fields)]
     pub struct Plan {
         pub id: String,
+        #[serde(deserialize_with = "points")]
         pub path: Vec<[f64; 2]>,
         #[serde(default, deserialize_with = "optional_object")]
         pub footprint: Option<Footprint>,
@@ -189,6 +190,42 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
 /// An object, or null for none.
 pub fn optional_object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
     Ok(Option::<Object<T>>::deserialize(d)?.map(|o| o.0))
+}
+
+/// A position `[x, y]`: exactly two numbers. serde's `[f64; 2]` takes the first two of a longer array and then fails
+/// on the rest as a syntax error, with no path; this names the point and says what it holds.
+struct Point([f64; 2]);
+
+impl<'de> Deserialize<'de> for Point {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Numbers;
+        impl<'de> serde::de::Visitor<'de> for Numbers {
+            type Value = Point;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a position [x, y]: two numbers")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Point, A::Error> {
+                let mut xy = [0.0; 2];
+                for (i, v) in xy.iter_mut().enumerate() {
+                    *v = seq.next_element()?.ok_or_else(|| serde::de::Error::invalid_length(i, &self))?;
+                }
+                let mut count = 2;
+                while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                    count += 1;
+                }
+                if count > 2 {
+                    return Err(serde::de::Error::invalid_length(count, &self));
+                }
+                Ok(Point(xy))
+            }
+        }
+        d.deserialize_seq(Numbers)
+    }
+}
+
+/// A plan's `path`: an array of positions, each exactly `[x, y]`.
+pub fn points<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 2]>, D::Error> {
+    Ok(Vec::<Point>::deserialize(d)?.into_iter().map(|p| p.0).collect())
 }
 
 /// `plans`: an array of objects.

@@ -142,4 +142,35 @@ mod in_process {
             }
         }
     }
+
+    /// A plan that is not of the schema's shape (wrong types, a point that is not two numbers) is the request's schema
+    /// error, 400 `invalid_request` at its path, on REST; gRPC names an odd count of numbers at the plan's path.
+    #[test]
+    fn a_plan_of_the_wrong_shape_is_400_naming_the_point_and_an_odd_grpc_path_is_named_too() {
+        let server = shared();
+        let url = server.url("/v1/predict");
+        let line: Vec<Value> = (1..=12).map(|k| json!([k as f64, 0.0])).collect();
+        let mut three = line.clone();
+        three[3] = json!([1.0, 2.0, 3.0]);
+        let mut one = line.clone();
+        one[0] = json!([1.0]);
+        for (path, at, says) in [
+            (json!(three), "plans[0].path[3]", "invalid length 3"),
+            (json!(one), "plans[0].path[0]", "invalid length 1"),
+            (json!("x"), "plans[0].path", "expected a sequence"),
+        ] {
+            let req = asking(synth(3, 1, 2, 2.5), "linear", json!([{"id": "a", "path": path}]), json!({}));
+            let (status, body) = post_json(&url, &req);
+            assert_error(status, &body, 400, "invalid_request");
+            assert_eq!(body["error"]["details"][0]["path"], at, "{body}");
+            assert!(body["error"]["message"].as_str().unwrap().contains(says), "{body}");
+        }
+        let core: pedcast::scene::PredictRequest =
+            pedcast::wire::json::parse(asking(synth(3, 1, 2, 2.5), "linear", json!([{"id": "a", "path": line}]), json!({})).to_string().as_bytes()).unwrap();
+        let mut message = pedcast::grpc::from_core(&core, "x");
+        message.plans[0].path.pop();
+        let status = rt().block_on(async { PredictorClient::connect(server.grpc.clone()).await.unwrap().predict(message).await.expect_err("23 numbers") });
+        assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
+        assert!(status.message().contains("plans[0].path") && status.message().contains("got 23, an odd count"), "{status:?}");
+    }
 }

@@ -80,7 +80,11 @@ fn the_grpc_seeds_are_the_rest_seeds_as_messages_and_pass_the_fuzz_checks() {
     let have = write_or_check(&want, &corpus("grpc_proto"), std::env::var_os("PEDCAST_WRITE_FUZZ_CORPUS").is_some());
     for (name, data) in &have {
         match pb::PredictRequest::decode(data.as_slice()) {
-            Ok(msg) => fuzz_checks::check_request(&grpc::to_core(msg)),
+            // A message the wire refuses (a plan path of an odd count of numbers) is answered with that error.
+            Ok(msg) => match grpc::to_core(msg) {
+                Ok(req) => fuzz_checks::check_request(&req),
+                Err(e) => fuzz_checks::check_error(&e),
+            },
             Err(e) => assert!(name.starts_with("crash-"), "{name} does not decode: {e}"),
         }
     }

@@ -177,7 +177,7 @@ mod in_process {
                 seed: Some(f.seed),
                 frames: held(&sent),
                 output: Some(output),
-                plans: vec![plan],
+                plans: vec![plan.clone()],
                 ..Default::default()
             };
             let want = client.predict(req).await.unwrap().into_inner();
@@ -186,6 +186,24 @@ mod in_process {
             s.send(vec![update("a", vec![], true)]).await;
             let Some(Answer::Forecast(g)) = s.answer().await.answer else { panic!() };
             assert!(g.pedestrians.iter().all(|p| p.conflicts.len() == 2));
+            // An update refused for its plan is not kept: sent again with the plan fixed, its frame is taken.
+            let next = pb::Frame { t: sent.last().unwrap().t + 0.1, ..sent.last().unwrap().clone() };
+            let mut bad = update("a", vec![next.clone()], true);
+            bad.plans = vec![pb::Plan { path: vec![0.0; 22], ..plan.clone() }];
+            s.send(vec![bad]).await;
+            let Some(Answer::Error(e)) = s.answer().await.answer else { panic!() };
+            assert_eq!((rpc_reason(&e).as_str(), rpc_field(&e).as_str()), ("invalid_plan", "plans[0].path"));
+            let mut fixed = update("a", vec![next], true);
+            fixed.plans = vec![plan.clone()];
+            s.send(vec![fixed]).await;
+            let a = s.answer().await;
+            assert!(matches!(a.answer, Some(Answer::Forecast(_))), "the fixed update is taken: {a:?}");
+            // A bad plan on an update that asks no forecast is refused too, not ignored.
+            let mut idle = update("a", vec![], false);
+            idle.plans = vec![pb::Plan { path: vec![f64::NAN; 24], ..plan.clone() }];
+            s.send(vec![idle]).await;
+            let Some(Answer::Error(e)) = s.answer().await.answer else { panic!() };
+            assert_eq!(rpc_reason(&e), "invalid_plan");
         });
     }
 

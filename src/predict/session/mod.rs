@@ -174,7 +174,10 @@ impl Session {
         let (old_bytes, old_roster) = known.map_or((0, 0), |s| (s.bytes, roster_bytes(&s.roster)));
         let new_roster = roster.as_deref().map_or(old_roster, roster_bytes);
         let added: usize = frames.iter().map(held_bytes).sum();
-        let would_hold = self.bytes - old_roster + new_roster + added + self.scoring_bytes;
+        // The window as it will be: the frames the new ones push out of it leave as they come in, so that a steady
+        // scene whose window fits is never refused for the frame that replaces its oldest.
+        let leaving = known.map_or(0, |s| s.leaving(&frames));
+        let would_hold = self.bytes - old_roster + new_roster + added - leaving + self.scoring_bytes;
         if would_hold > self.limits.max_bytes {
             counter!(m::SESSION_BOUNDS, "bound" => "bytes").increment(1);
             return Err(PredictError::SessionMemoryExceeded { would_hold, limit: self.limits.max_bytes });
@@ -361,6 +364,15 @@ impl Drop for Session {
 }
 
 impl SceneHistory {
+    /// The bytes of the held frames that `drop_unused` drops once `new` frames are added after them.
+    fn leaving(&self, new: &[Frame]) -> usize {
+        let Some(last) = new.last() else { return 0 };
+        let first_step = observation_times(last.t)[0];
+        let next_t = |i: usize| self.frames.get(i + 1).map_or_else(|| new[i + 1 - self.frames.len()].t, |f| f.t);
+        // A held frame leaves when the frame after it (held or new) is at or before the first observation step.
+        (0..self.frames.len()).take_while(|&i| next_t(i) <= first_step + TIME_EPS).map(|i| held_bytes(&self.frames[i])).sum()
+    }
+
     /// Drops the frames no forecast can read any more: those before the last one at or before t0 − 2.8 s, as
     /// `validate` reads a scene. Returns their bytes.
     fn drop_unused(&mut self) -> usize {
@@ -522,5 +534,31 @@ mod tests {
         assert_ne!(seed_for(1, "a", 2.8), seed_for(2, "a", 2.8));
         // The documented derivation, spelled out for one case (FNV-1a of "a" is 0xaf63dc4c8601ec8c).
         assert_eq!(seed_for(0, "a", 0.0), splitmix64(0xaf63_dc4c_8601_ec8c));
+    }
+
+    /// A steady scene whose window fits the byte bound exactly is never refused: the frame that replaces the oldest
+    /// is counted with the oldest gone (it was counted before it left, and a full window was refused for ever).
+    #[test]
+    fn a_steady_window_that_fits_the_bytes_is_never_refused_for_its_next_frame() {
+        let crowd = |t: f64| Frame { t, agents: (0..564).map(|j| Agent { id: AgentId::Int(j), kind: "pedestrian".into(), x: t, y: j as f64 }).collect() };
+        let hz = 8.0;
+        // The steady window at 8 Hz: the frame at or before t0 − 2.8 s and every frame after it, 24 frames.
+        let window: usize = (0..24).map(|k| held_bytes(&crowd(k as f64 / hz))).sum();
+        let limits = SessionLimits { max_bytes: window, ..SessionLimits::DEFAULT };
+        let cap = SessionCap::new(1);
+        let options = SessionOptions { seed: Some(7), online_scoring: Some(false), ..Default::default() };
+        let mut s = Session::open(&cap, options, limits, Limits::DEFAULT, Instant::now()).unwrap();
+        let now = Instant::now();
+        for k in 0..80 {
+            let step = s.update("a", vec![crowd(k as f64 / hz)], None, false, now);
+            assert!(matches!(step, SceneStep::Held), "frame {k}: {step:?}");
+        }
+        assert_eq!(s.bytes_held(), window);
+        // One frame more than the window holds is still refused, and the scene goes on with a smaller frame.
+        let mut bigger = crowd(80.0 / hz);
+        bigger.agents.push(Agent { id: AgentId::Int(9999), kind: "pedestrian".into(), x: 0.0, y: 0.0 });
+        let SceneStep::Failed(e) = s.update("a", vec![bigger], None, false, now) else { panic!() };
+        assert_eq!(e.code(), "session_memory_exceeded");
+        assert!(matches!(s.update("a", vec![crowd(81.0 / hz)], None, false, now), SceneStep::Held));
     }
 }
