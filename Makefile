@@ -177,16 +177,33 @@ $(AV2_VENV_STAMP): tests/av2/requirements.txt
 	.venv-av2/bin/python -m pip install --quiet --no-deps -r tests/av2/requirements.txt
 	touch $@
 
-# tests/it/python_client.rs runs clients/python/tests (pytest) from this environment: the exact pins of
-# requirements-test.txt, then the package itself, not editable, so that the tests prove it installs (and test what
-# is installed). Made again when the package's files change.
-venv-client: $(CLIENT_VENV_STAMP) ## .venv-client: the Python client's test pins and the client itself
+# tests/it/python_client.rs runs clients/python/tests (pytest) from this environment, made from the package as users
+# get it: `python -m build` (pypa/build and setuptools pinned in clients/python/requirements-build.txt, in a venv of
+# their own under target/, --no-isolation so that those pins are the backend) writes the sdist, then the wheel from
+# that sdist, into $(CLIENT_DIST)/dist, from a copy of the package's files in $(CLIENT_DIST)/tree (so that nothing is
+# written into the source tree, where venv-examples and venv-sumo's `pip install ./clients/python` build beside it);
+# then a new, empty .venv-client gets the wheel alone with its declared dependencies (versions from
+# the test pins), which must import without matplotlib (plot is an extra) and pass `pip check`; then the exact test
+# pins of requirements-test.txt (pytest, grpcio-tools for the stub check, matplotlib for the plot test).
+# clients/python/tests/test_package.py checks that what is installed is that wheel, with the stubs and py.typed, and
+# that the sdist holds the same sources. Made again when the package's files change.
+CLIENT_DIST := $(or $(CARGO_TARGET_DIR),target)/python-client
+venv-client: $(CLIENT_VENV_STAMP) ## .venv-client: the Python client's wheel (python -m build), then its test pins
 
-$(CLIENT_VENV_STAMP): clients/python/requirements-test.txt clients/python/pyproject.toml $(wildcard clients/python/src/pedcast_client/*.py clients/python/src/pedcast_client/proto/*.py)
-	test -x .venv-client/bin/python || $(PYTHON) -m venv .venv-client
+$(CLIENT_VENV_STAMP): clients/python/requirements-test.txt clients/python/requirements-build.txt clients/python/pyproject.toml clients/python/README.md $(wildcard clients/python/src/pedcast_client/*.py clients/python/src/pedcast_client/proto/*.py*)
+	test -x $(CLIENT_DIST)/build-venv/bin/python || $(PYTHON) -m venv $(CLIENT_DIST)/build-venv
+	$(CLIENT_DIST)/build-venv/bin/python -m pip install --quiet -r clients/python/requirements-build.txt
+	rm -rf $(CLIENT_DIST)/dist $(CLIENT_DIST)/tree
+	mkdir -p $(CLIENT_DIST)/tree
+	tar -C clients/python --exclude=__pycache__ --exclude='*.egg-info' --exclude=build -cf - pyproject.toml README.md src tests | tar -C $(CLIENT_DIST)/tree -xf -
+	$(CLIENT_DIST)/build-venv/bin/python -m build --no-isolation --outdir $(CLIENT_DIST)/dist $(CLIENT_DIST)/tree >$(CLIENT_DIST)/build.log || { cat $(CLIENT_DIST)/build.log; exit 1; }
+	rm -rf .venv-client
+	$(PYTHON) -m venv .venv-client
 	.venv-client/bin/python -m pip install --quiet --upgrade pip
+	.venv-client/bin/python -m pip install --quiet -c clients/python/requirements-test.txt $(CLIENT_DIST)/dist/pedcast_client-*.whl
+	.venv-client/bin/python -m pip check
+	cd / && $(CURDIR)/.venv-client/bin/python -c "import sys, pedcast_client; assert 'matplotlib' not in sys.modules; print('venv-client: wheel', pedcast_client.__file__)"
 	.venv-client/bin/python -m pip install --quiet -r clients/python/requirements-test.txt
-	.venv-client/bin/python -m pip install --quiet ./clients/python
 	touch $@
 
 # tests/it/sumo.rs runs clients/sumo/bridge.py (SUMO through libsumo as a Session client) from this environment. libsumo

@@ -9,7 +9,10 @@ SUMO steps at 0.1 s. After `--warmup-s` simulated seconds (not streamed: the cro
 pedestrians and vehicles go to pedcast as one frame of one scene in one Session tick, and every 4th step (0.4 s)
 asks a forecast. At the end the session's online scores (SessionStats: each pedestrian's forecast scored against
 where SUMO then walked it) are asked and printed with ticks/s (wall), the latency from a forecast's tick being
-sent to its answer (p50, p99), and the pedestrians and vehicles present.
+sent to its answer (p50, p99), the pedestrians and vehicles present, and the request bytes sent per tick (every
+SessionRequest's encoded size, the open and the stats request included, over the ticks). Frames go as the client
+sends them by default, each a CompactFrame against the scene's roster where that is smaller; `--full-frames` sends
+them in full, for a comparison (the forecasts' bytes are the same: `forecasts_sha256` in the JSON line).
 
     make venv-sumo     # .venv-sumo: Debian's python3 (it sees libsumo), pedcast_client, grpcio
     .venv-sumo/bin/python clients/sumo/bridge.py --target 127.0.0.1:50051 --seconds 60
@@ -21,6 +24,7 @@ session broke, 2 for bad arguments.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -173,12 +177,14 @@ def stream(args, sim: Crossing, steps: int) -> dict:
     n_vehs: list[int] = []
     sim_s0 = sim.time()
     outstanding: deque[tuple[int, float]] = deque()  # (ticket, sent at)
+    digest = hashlib.sha256()  # of the forecasts' bytes, in tick order: the same with --full-frames
 
     def take(answers: dict, sent: float) -> None:
         for a in answers.values():
             counts[a.kind] += 1
             if a.kind == "forecast":
                 latencies_ms.append((time.perf_counter() - sent) * 1000.0)
+                digest.update(a.forecast.raw.SerializeToString())
             elif a.kind == "error":
                 errors.append(f"{a.scene_id} t={a.t}: {a.error}")
 
@@ -194,7 +200,7 @@ def stream(args, sim: Crossing, steps: int) -> dict:
             block = block and len(outstanding) >= args.max_outstanding
 
     with (Client(args.target, retry_for=args.retry_for) as client,
-          client.session(model=args.model, num_samples=args.num_samples, seed=args.seed) as session):
+          client.session(model=args.model, num_samples=args.num_samples, seed=args.seed, compact=not args.full_frames) as session):
         started = time.perf_counter()
         for k in range(steps):
             sim.step()
@@ -214,6 +220,7 @@ def stream(args, sim: Crossing, steps: int) -> dict:
         stats = session.stats()
         model = session.model
         resumes = session.resumes
+        sent = (session.bytes_sent, session.compact_frames, session.full_frames, session.roster_resets)
     scores = scores_of(stats)
     return {
         "model": model,
@@ -229,6 +236,13 @@ def stream(args, sim: Crossing, steps: int) -> dict:
         "errors": counts["error"],
         "error_messages": errors[:5],
         "resumes": resumes,
+        "frames": "full" if args.full_frames else "compact",
+        "bytes_sent": sent[0],
+        "bytes_per_tick": round(sent[0] / steps, 1) if steps else None,
+        "compact_frames": sent[1],
+        "full_frames": sent[2],
+        "roster_resets": sent[3],
+        "forecasts_sha256": digest.hexdigest(),
         "latency_ms_p50": round(percentile(latencies_ms, 50), 2) if latencies_ms else None,
         "latency_ms_p99": round(percentile(latencies_ms, 99), 2) if latencies_ms else None,
         "pedestrians_mean": round(mean(n_peds), 1) if n_peds else 0.0,
@@ -248,6 +262,8 @@ def print_human(s: dict) -> None:
           f"vehicles mean {s['vehicles_mean']:g}, max {s['vehicles_max']}")
     print(f"forecasts: {s['forecasts']} answered of {s['forecasts_asked']} asked, {s['warming_up']} warming up, "
           f"{s['errors']} errors; latency p50 {s['latency_ms_p50']} ms, p99 {s['latency_ms_p99']} ms")
+    print(f"sent: {s['bytes_sent']} request bytes, {s['bytes_per_tick']:g} a tick ({s['frames']} frames: "
+          f"{s['compact_frames']} compact, {s['full_frames']} full, {s['roster_resets']} roster resets)")
     for e in s["error_messages"]:
         print(f"  error: {e}")
     for m in s["scores"]:
@@ -269,6 +285,8 @@ def parse_args(argv=None):
     p.add_argument("--max-outstanding", type=int, default=2,
                    help="forecasts unanswered before the simulation waits (default 2; 1: one forecast at a time)")
     p.add_argument("--retry-for", type=float, default=30.0, help="seconds to wait for the server to answer")
+    p.add_argument("--full-frames", action="store_true",
+                   help="send every frame in full (default: a CompactFrame against the scene's roster where smaller)")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     args = p.parse_args(argv)
     if args.seconds <= 0 or args.warmup_s < 0 or args.max_outstanding < 1:

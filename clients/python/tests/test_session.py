@@ -135,6 +135,7 @@ def test_a_session_resumes_after_a_replica_loss(replicas: Any) -> None:
                 answers += s.collect(t).values()
             assert s.resumes >= 1
             assert s.seed == base
+            assert s.compact_frames > 0, "compact frames before and after the resume (whose resent frames are full)"
         forecasts = [a for a in answers if a.kind == "forecast"]
         assert all(a.kind in ("forecast", "warming_up") for a in answers), [a for a in answers if a.error]
         assert len(forecasts) == 3 * sum(1 for k in range(ticks) if k % 4 == 3 and scenes["s0"][k]["t"] >= 2.8 - 1e-9)

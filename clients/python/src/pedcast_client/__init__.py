@@ -13,6 +13,7 @@ modules, for what this wrapper does not cover.
 from ._client import Client
 from ._convert import Forecast, Gaussians, ModelInfo, Modes, Worlds
 from ._errors import LostError, PedcastError, Violation
+from ._plot import plot as plot
 from ._seed import seed_for
 from ._session import ModelScores, ModeScores, SceneAnswer, Session, SessionStats, WarmingUp
 from ._stream import ForecastStream

@@ -151,8 +151,10 @@ class Client:
             stream.close()
 
     def session(self, *, model: str | None = None, num_samples: int | None = None, seed: int | None = None,
-                seed_policy: str = "per_forecast", output: cv.OutputLike = None, online_scoring: bool | None = None) -> Session:
+                seed_policy: str = "per_forecast", output: cv.OutputLike = None, online_scoring: bool | None = None,
+                compact: bool = True) -> Session:
         """A Session (the `Session` RPC): the server keeps each scene's history and the client sends one frame per
-        scene per tick. See pedcast_client.Session."""
+        scene per tick, as a CompactFrame where that is smaller (`compact=False`: full frames). See
+        pedcast_client.Session."""
         return Session(self.channel, client=self, model=model, num_samples=num_samples, seed=seed, seed_policy=seed_policy,
-                       output=output, online_scoring=online_scoring)
+                       output=output, online_scoring=online_scoring, compact=compact)

@@ -7,6 +7,12 @@ and sends each scene's retained frames, from the last one at or before (its olde
 on, split so that each unanswered forecast is asked again at its own t0. Seeds derive from the scene and t0
 (`seed_for`), so the answers are those the first session would have given. It retains exactly those frames. A
 forecast without an answer `retry_for` seconds after the break is lost (LostError).
+
+Compact frames (`compact=True`, the default): a scene's frame goes as a CompactFrame, its agents named by their
+index in the scene's roster on the server, when that spelling is smaller than the full frame once its agents are in
+the roster (a new agent's id and type go once, in `roster_add`); `_roster.py` says when the roster is reset. The
+retained frames are full frames, and a resume resends them as such: the new session's rosters start empty, and so
+do this client's copies of them.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import grpc
 from . import _convert as cv
 from ._channel import Channel
 from ._errors import LostError, PedcastError
+from ._roster import Roster, sendable
 from ._transport import Backoff, Call, retryable
 from .proto import predictor_pb2 as pb
 
@@ -164,12 +171,15 @@ class Session:
 
     `opened` is the server's SessionOpened (model, base seed, bounds); `seed` the base seed every resume reuses.
     `resumes` counts the sessions opened after a break, `duplicates` the answers had twice (ignored).
+    `bytes_sent` counts the request bytes sent (every SessionRequest's encoded size, resumes included), and
+    `compact_frames` / `full_frames` the frames sent each way (`compact=False`: full frames only), `roster_resets`
+    the compact frames that reset their scene's roster.
 
     It runs on the client's `channel`, which a resume reconnects and whose counts it keeps; `client` is the Client
     that opened it, for the caller (nothing here uses it)."""
 
     def __init__(self, channel: Channel, *, model: str | None, num_samples: int | None, seed: int | None, seed_policy: str,
-                 output: cv.OutputLike, online_scoring: bool | None, client: Any = None) -> None:
+                 output: cv.OutputLike, online_scoring: bool | None, client: Any = None, compact: bool = True) -> None:
         if seed_policy not in _SEED_POLICIES:
             raise ValueError(f"seed_policy {seed_policy!r}: one of {sorted(_SEED_POLICIES)}")
         self.channel = channel
@@ -186,6 +196,12 @@ class Session:
             self._open_msg.online_scoring = online_scoring
         self.resumes = 0
         self.duplicates = 0
+        self.compact = compact
+        self.bytes_sent = 0
+        self.compact_frames = 0
+        self.full_frames = 0
+        self.roster_resets = 0
+        self._rosters: dict[str, Roster] = {}  # per scene, the server's roster as this client made it
         self.opened: pb.SessionOpened | None = None
         self._events: queue.Queue[tuple[int, str, Any]] = queue.Queue()
         self._generation = 0
@@ -226,12 +242,13 @@ class Session:
         while True:
             self._generation += 1
             call = self.channel.open_call("Session", self._generation, self._events)
-            call.send(pb.SessionRequest(open=self._open_msg))
+            self._send(call, pb.SessionRequest(open=self._open_msg))
             if resume:
+                self._rosters.clear()  # a new session holds no roster; the retained frames go as full frames
                 for msg in self._resume_messages():
-                    call.send(msg)
+                    self._send(call, msg)
                 for _ in range(self._stats_due):
-                    call.send(pb.SessionRequest(stats=pb.StatsRequest()))
+                    self._send(call, pb.SessionRequest(stats=pb.StatsRequest()))
             err = self._await_opened(call, give_up)
             if err is None:
                 self._call = call
@@ -296,6 +313,33 @@ class Session:
 
     # ------------------------------------------------------------------------------------------- ticks
 
+    def _send(self, call: Call, msg: pb.SessionRequest) -> None:
+        self.bytes_sent += msg.ByteSize()
+        call.send(msg)
+
+    def _update(self, sid: str, fs: list[pb.Frame], prev_t: float | None, forecast: bool) -> pb.SceneUpdate:
+        """The scene's update of `fs`: its last frame compact when that is smaller (see the module's text)."""
+        upd = pb.SceneUpdate(scene_id=sid, frames=fs, forecast=forecast)
+        if self._call is None:  # not sent now: resumed, in full, with the retained frames
+            return upd
+        ts = [prev_t] + [f.t for f in fs]
+        if not (self.compact and fs and all(sendable(f, t) for f, t in zip(fs, ts, strict=False))):
+            self.full_frames += len(fs)
+            return upd
+        last = fs[-1]
+        roster = self._rosters.setdefault(sid, Roster())
+        c, steady, added = roster.spell(last)
+        if steady >= last.ByteSize():
+            self.full_frames += len(fs)
+            return upd
+        roster.take(c, added)
+        self.roster_resets += c.roster_reset
+        del upd.frames[-1]
+        upd.compact.CopyFrom(c)
+        self.full_frames += len(fs) - 1
+        self.compact_frames += 1
+        return upd
+
     def send_tick(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str] = False,
                   plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = ()) -> int:
         """Sends one SessionTick without waiting; returns its ticket for `collect`.
@@ -316,8 +360,9 @@ class Session:
             value = frames_by_scene.get(sid, ())
             fs = cv.frames(value if isinstance(value, (list, tuple)) else [value])
             scene = self._scenes.setdefault(sid, _Scene())
+            prev_t = scene.last_t()
             scene.frames.extend((f, ticket) for f in fs)
-            upd = pb.SceneUpdate(scene_id=sid, frames=fs, forecast=sid in asked)
+            upd = self._update(sid, fs, prev_t, sid in asked)
             if sid in asked:
                 t0 = fs[-1].t if fs else (scene.last_t() or 0.0)
                 if t0 in scene.asks:
@@ -332,11 +377,12 @@ class Session:
         ends = list(end_scenes)
         for sid in ends:
             self._scenes.setdefault(sid, _Scene()).ending = ticket
+            self._rosters.pop(sid, None)  # ended after this tick's updates: a later frame starts a new scene
             expect += 1
         self._expect[ticket] = expect
         self._results[ticket] = {}
         if self._call is not None:
-            self._call.send(pb.SessionRequest(tick=pb.SessionTick(scenes=updates, end_scenes=ends)))
+            self._send(self._call, pb.SessionRequest(tick=pb.SessionTick(scenes=updates, end_scenes=ends)))
         # (no call: the last one broke and is resumed at the next collect, these frames with it)
         return ticket
 
@@ -368,7 +414,7 @@ class Session:
             raise RuntimeError("the session is closed")
         self._stats_due += 1
         if self._call is not None:
-            self._call.send(pb.SessionRequest(stats=pb.StatsRequest()))
+            self._send(self._call, pb.SessionRequest(stats=pb.StatsRequest()))
         give_up = None if timeout is None else time.monotonic() + timeout
         self._pump(lambda: bool(self._stats), give_up)
         return self._stats.pop(0)
@@ -416,6 +462,7 @@ class Session:
                 self._deliver(scene.ending, answer)
                 del self._scenes[sid]
             else:  # gone idle on the server: nothing of it is held there any more
+                self._rosters.pop(sid, None)
                 if scene is not None:
                     scene.frames.clear()
                 self._deliver_unasked(answer)
@@ -423,6 +470,9 @@ class Session:
         if kind == "error":
             err = PedcastError.from_status(a.error, scene_id=sid)
             answer = SceneAnswer(sid, a.t, error=err)
+            roster = self._rosters.get(sid)
+            if roster is not None and err.code == grpc.StatusCode.INVALID_ARGUMENT:
+                roster.lost = True  # the update may have been refused (the frame rules, the bounds), its roster change with it
             if scene is not None and err.code == grpc.StatusCode.INVALID_ARGUMENT and any(
                     v.field.startswith(("frames", "compact")) for v in err.violations):
                 # the update broke a rule and the server kept none of its frames: neither does this client
