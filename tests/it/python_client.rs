@@ -1,5 +1,6 @@
-//! The Python client library `clients/python` (`pedcast_client`), installed into `.venv-client` by `make
-//! venv-client` (`pip install ./clients/python`, not editable), tested by its own pytest suite
+//! The Python client library `clients/python` (`pedcast_client`), installed into an empty `.venv-client` by `make
+//! venv-client` from the wheel `python -m build` makes of its sdist (target/python-client/dist), tested by its own
+//! pytest suite
 //! (`clients/python/tests`) against the real server started here: models, predict against REST, PredictStream,
 //! sessions and their online scores, and, on servers pytest starts itself from this binary, a stream and a session
 //! across a SIGKILL and a restart on the same port. The suite also checks that the committed stubs are what
