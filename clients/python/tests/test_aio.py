@@ -1,5 +1,6 @@
 """pedcast_client.aio against the real server: the coroutines answer what the synchronous client answers, the event
-loop goes on while a call waits, a stream keeps its order, and a pipelined session gets its forecasts and scores."""
+loop goes on while a call waits, two calls on one client are in flight at once and overlap, a stream keeps its
+order, native calls and streams survive a replica loss, and a pipelined session gets its forecasts and scores."""
 
 from __future__ import annotations
 
@@ -7,10 +8,16 @@ import asyncio
 import json
 import math
 import os
+import re
+import subprocess
+import threading
+import time
+import urllib.request
 from typing import Any
 
+import grpc
 import pytest
-from conftest import ROOT, typical, walkers
+from conftest import ROOT, env, free_port, typical, walkers
 
 import pedcast_client as pc
 from pedcast_client.aio import AsyncClient
@@ -28,7 +35,7 @@ def test_predict_and_models_are_the_sync_clients(target: str, client: pc.Client)
     assert names == [m.name for m in client.models()] and default == client.default_model
 
 
-def test_the_loop_runs_while_a_call_waits_and_calls_take_turns(target: str) -> None:
+def test_the_loop_runs_while_the_calls_wait(target: str) -> None:
     """Two predicts of the crowded scene (150 pedestrians) gathered on one client, and a ticker beside them that
     sleeps 1 ms a tick: it ticks while they wait (a call that blocked the loop would leave it a tick or two)."""
 
@@ -103,3 +110,281 @@ def test_a_closed_session_refuses_ticks(target: str) -> None:
                 await s.send_tick({"a": walkers(1, 0.0, 0.0)[0]})
 
     asyncio.run(main())
+
+
+class _Served:
+    """`pedcast serve` started here with one model (linked into `tmp`) and `flags`. By default `--pool-size 2` (two
+    ONNX Runtime sessions: two inferences of the model run at once, one a core), `--parallel-min-cost 0` (a scene
+    alone never takes both cores, which would make one call alone as fast as two side by side), `--batch-max-scenes
+    1` (two scenes never run as one batch) and a running-cost budget that never holds the second scene back."""
+
+    FLAGS = ("--pool-size", "2", "--parallel-min-cost", "0", "--batch-max-scenes", "1", "--max-running-cost", "100000000")
+
+    def __init__(self, tmp: str, model: str, flags: tuple[str, ...] = FLAGS) -> None:
+        os.symlink(os.path.join(ROOT, "models", f"{model}.onnx"), os.path.join(tmp, f"{model}.onnx"))
+        self.grpc, http = f"127.0.0.1:{free_port()}", f"127.0.0.1:{free_port()}"
+        self.http = f"http://{http}"
+        cmd = [env("PEDCAST_BIN"), "serve", "--http-addr", http, "--grpc-addr", self.grpc, "--models-dir", tmp,
+               "--ort-lib", env("PEDCAST_ORT_LIB"), *flags]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        ready = threading.Event()
+
+        def read() -> None:
+            assert self.proc.stderr is not None
+            for line in self.proc.stderr:
+                self.lines.append(line)
+                if "listening on http" in line:
+                    ready.set()
+
+        threading.Thread(target=read, daemon=True).start()
+        if not ready.wait(60):
+            self.stop()
+            raise AssertionError("pedcast did not start listening:\n" + "".join(self.lines))
+
+    def grpc_in_flight(self) -> int:
+        with urllib.request.urlopen(self.http + "/metrics", timeout=10) as r:
+            text = r.read().decode()
+        m = re.search(r'^pedcast_requests_in_flight\{transport="grpc"\} (\d+)', text, re.M)
+        assert m, "no gRPC in-flight gauge in /metrics"
+        return int(m.group(1))
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+class _Peak:
+    """The highest value `read()` gives, polled every 10 ms in a thread of its own until `stop()` or until it
+    reaches `enough` (each /metrics scrape costs the server CPU that the calls being timed need)."""
+
+    def __init__(self, read: Any, enough: int) -> None:
+        self.peak = 0
+        self.enough = enough
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, args=(read,), daemon=True)
+        self._thread.start()
+
+    def _poll(self, read: Any) -> None:
+        while not self._stop.is_set() and self.peak < self.enough:
+            self.peak = max(self.peak, read())
+            self._stop.wait(0.01)
+
+    def stop(self) -> int:
+        self._stop.set()
+        self._thread.join()
+        return self.peak
+
+
+class _Latency:
+    """A TCP proxy to `upstream` (host:port) that delivers every byte `delay` s after it came, both ways: a network
+    with that one-way latency, on a thread and event loop of its own. `addr` is where to dial."""
+
+    def __init__(self, upstream: str, delay: float) -> None:
+        self._upstream = upstream.rsplit(":", 1)
+        self._delay = delay
+        self._loop = asyncio.new_event_loop()
+        self._tasks: set[asyncio.Task[None]] = set()
+        listening = threading.Event()
+        self.addr = ""
+
+        async def serve() -> None:
+            self._server = await asyncio.start_server(self._connection, "127.0.0.1", 0)
+            self.addr = f"127.0.0.1:{self._server.sockets[0].getsockname()[1]}"
+            listening.set()
+
+        self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
+        self._thread.start()
+        asyncio.run_coroutine_threadsafe(serve(), self._loop)
+        assert listening.wait(10), "the proxy did not listen"
+
+    async def _connection(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        host, port = self._upstream
+        up_reader, up_writer = await asyncio.open_connection(host, int(port))
+        task = asyncio.current_task()
+        assert task is not None
+        self._tasks.add(task)
+        try:
+            await asyncio.gather(self._pipe(reader, up_writer), self._pipe(up_reader, writer), return_exceptions=True)
+        finally:
+            self._tasks.discard(task)
+
+    async def _pipe(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        loop = asyncio.get_running_loop()
+        chunks: asyncio.Queue[tuple[float, bytes]] = asyncio.Queue()
+
+        async def deliver() -> None:
+            while True:
+                due, data = await chunks.get()
+                await asyncio.sleep(max(0.0, due - loop.time()))
+                if not data:
+                    writer.close()
+                    return
+                writer.write(data)
+                await writer.drain()
+
+        delivering = loop.create_task(deliver())
+        try:
+            while data := await reader.read(1 << 16):
+                chunks.put_nowait((loop.time() + self._delay, data))
+        finally:
+            chunks.put_nowait((loop.time() + self._delay, b""))
+            await delivering
+
+    def stop(self) -> None:
+        async def shut() -> None:
+            self._server.close()
+            for task in list(self._tasks):
+                task.cancel()
+
+        asyncio.run_coroutine_threadsafe(shut(), self._loop).result(10)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(10)
+
+
+def test_two_calls_on_one_client_are_in_flight_at_once(tmp_path: Any) -> None:
+    """Two predicts of the crowded scene (150 pedestrians, 40 vehicles) with si-pvi-conv, gathered on ONE
+    AsyncClient, over a network of 0.25 s one-way latency (_Latency, a proxy: a client across a WAN), against a
+    server that runs two inferences of the model at once (_Served's flags). One call alone takes about 0.6 s, most
+    of it on the wire, so what is timed is the client's overlap, not how much CPU the busy 2-core machine has left
+    (inference alone is CPU-bound there: the pair's time would be the other tests'). While the pair runs, a thread
+    polls the server's `pedcast_requests_in_flight{transport="grpc"}`: it reaches 2, so both requests were in the
+    server at once (a client whose calls took turns never gets past 1); and the pair takes under 1.5x the time of
+    one call alone (same scene and model on the same client: the quicker of one call just before and one just
+    after the pair, so that a slow baseline cannot pass a pair that took turns, which takes 2x). A burst of load
+    can still spoil a round: up to eight rounds, within 60 s, one must show both.
+    """
+    with open(os.path.join(ROOT, "examples/crowded.json")) as f:
+        crowded = json.load(f)
+    model = "si-pvi-conv"
+    server = _Served(str(tmp_path), model)
+    network = _Latency(server.grpc, 0.25)
+    try:
+        async def main() -> list[tuple[float, float, int]]:
+            rounds: list[tuple[float, float, int]] = []
+            async with AsyncClient(network.addr) as c:
+                await c.predict(crowded, model=model, seed=1)  # the connection, and each session's first run
+                await asyncio.gather(c.predict(crowded, model=model, seed=1), c.predict(crowded, model=model, seed=1))
+
+                async def alone() -> float:
+                    started = time.monotonic()
+                    await c.predict(crowded, model=model, seed=1)
+                    return time.monotonic() - started
+
+                give_up = time.monotonic() + 60.0
+                while len(rounds) < 8 and time.monotonic() < give_up:
+                    before = await alone()
+                    poller = _Peak(server.grpc_in_flight, enough=2)
+                    started = time.monotonic()
+                    pair = await asyncio.gather(c.predict(crowded, model=model, seed=2), c.predict(crowded, model=model, seed=3))
+                    both = time.monotonic() - started
+                    peak = await asyncio.to_thread(poller.stop)
+                    assert [p.seed for p in pair] == [2, 3] and pair[0].samples.shape[0] > 100
+                    one = min(before, await alone())
+                    rounds.append((one, both, peak))
+                    if peak >= 2 and both < 1.5 * one:
+                        break
+            return rounds
+
+        rounds = asyncio.run(main())
+    finally:
+        network.stop()
+        server.stop()
+    report = ", ".join(f"one {one:.3f} s, pair {both:.3f} s ({both / one:.2f}x), in flight {peak}" for one, both, peak in rounds)
+    print("overlap:", report)
+    assert all(one >= 0.5 for one, _, _ in rounds), f"a call quicker than the network's round trip: {report}"
+    assert any(peak >= 2 for _, _, peak in rounds), f"the two calls were never in the server at once: {report}"
+    assert any(peak >= 2 and both < 1.5 * one for one, both, peak in rounds), f"the pair did not overlap: {report}"
+
+
+def _shifted(k: int) -> dict[str, Any]:
+    """typical.json moved by k metres: each scene its own answer."""
+    s = typical()
+    for f in s["frames"]:
+        for a in f["agents"]:
+            a["x"] += k
+    return s
+
+
+def test_native_calls_survive_a_replica_loss(replicas: Any) -> None:
+    """SIGKILL the server while an AsyncClient has unary calls and a stream going, and start another on the same
+    port 1 s later: the calls gathered across the loss are answered (sent again on a fresh channel, one reconnect
+    shared), the stream's scenes all come back in order with the forecast an undisturbed call gives (explicit
+    seeds), and the counts say what it cost."""
+    addr = f"127.0.0.1:{free_port()}"
+    first = replicas(addr)
+    n = 60
+
+    async def paced() -> Any:
+        for k in range(n):
+            await asyncio.sleep(0.03)
+            yield dict(_shifted(k % 10), seed=1000 + k)
+
+    async def main() -> tuple[list[pc.Forecast], list[pc.Forecast], list[pc.Forecast], dict[str, int]]:
+        async with AsyncClient(addr, retry_for=30.0) as c:
+            streamed: list[pc.Forecast] = []
+
+            async def stream() -> None:
+                async for f in c.predict_stream(paced(), model="linear", num_samples=5, window=8):
+                    streamed.append(f)
+
+            streaming = asyncio.create_task(stream())
+            while len(streamed) < 10:
+                await asyncio.sleep(0.01)
+            await asyncio.to_thread(first.kill)
+            unary = asyncio.gather(*(c.predict(_shifted(k), model="linear", num_samples=5, seed=k) for k in range(4)))
+            await asyncio.sleep(1.0)
+            await asyncio.to_thread(replicas, addr)
+            gathered = await asyncio.wait_for(unary, 60)
+            await asyncio.wait_for(streaming, 60)
+            again = [await c.predict(dict(_shifted(k % 10), seed=1000 + k), model="linear", num_samples=5) for k in range(n)]
+            return streamed, gathered, again, c.counts
+
+    streamed, gathered, again, counts = asyncio.run(main())
+    assert [f.seed for f in gathered] == [0, 1, 2, 3]
+    assert len(streamed) == n and [f.seed for f in streamed] == [1000 + k for k in range(n)]
+    for k, (f, alone) in enumerate(zip(streamed, again, strict=True)):
+        raw = pc.pb.PredictResponse()
+        raw.CopyFrom(f.raw)
+        assert raw.request_id
+        raw.request_id = ""  # the stream's own tag; the rest is the same bytes
+        assert raw.SerializeToString() == alone.raw.SerializeToString(), k
+    assert counts["reconnects"] >= 1 and counts["retries"] >= 5 and counts["lost"] == 0, counts
+
+
+def test_a_native_call_retries_until_retry_for_then_raises_lost() -> None:
+    async def main() -> tuple[float, dict[str, int]]:
+        async with AsyncClient(f"127.0.0.1:{free_port()}", retry_for=0.5) as c:  # nothing listens
+            started = time.monotonic()
+            with pytest.raises(pc.LostError):
+                await c.predict({"frames": walkers(1, 0.0, 2.8)})
+            return time.monotonic() - started, c.counts
+
+    took, counts = asyncio.run(main())
+    assert 0.4 < took < 5.0 and counts["lost"] == 1, (took, counts)
+
+
+def test_native_calls_send_the_api_key(tmp_path: Any) -> None:
+    """A server with `--api-keys-file`: the AsyncClient's unary calls and stream carry `authorization: Bearer <key>`;
+    without the key the server's UNAUTHENTICATED is raised at once (not retried)."""
+    keys = tmp_path / "keys"
+    keys.write_text("# test\nsecret-key-1\n")
+    models = tmp_path / "models"
+    models.mkdir()
+    server = _Served(str(models), "linear", ("--pool-size", "1", "--api-keys-file", str(keys)))
+    try:
+        async def main() -> tuple[list[str], list[int], Any, dict[str, int]]:
+            async with AsyncClient(server.grpc, api_key="secret-key-1") as c, AsyncClient(server.grpc, retry_for=5.0) as anon:
+                names = [m.name for m in await c.models()]
+                seeds = [f.seed async for f in c.predict_stream([{**typical(), "seed": s} for s in range(3)], model="linear")]
+                seeds.append((await c.predict(typical(), model="linear", seed=9)).seed)
+                with pytest.raises(pc.PedcastError) as refused:
+                    await anon.predict(typical(), model="linear")
+                return names, seeds, refused.value, anon.counts
+
+        names, seeds, refused, counts = asyncio.run(main())
+    finally:
+        server.stop()
+    assert names == ["linear"] and seeds == [0, 1, 2, 9]
+    assert refused.code == grpc.StatusCode.UNAUTHENTICATED and counts["retries"] == 0, (refused, counts)

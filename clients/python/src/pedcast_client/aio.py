@@ -1,34 +1,45 @@
-"""asyncio front of the same client: `AsyncClient` and `AsyncSession` await what `Client` and `Session` do.
+"""asyncio client on `grpc.aio`: `AsyncClient` and `AsyncSession` await what `Client` and `Session` do.
 
     from pedcast_client.aio import AsyncClient
     async with AsyncClient("127.0.0.1:50051") as client:
-        forecast = await client.predict(scene, model="linear", seed=7)
+        forecasts = await asyncio.gather(*(client.predict(s, model="linear", seed=7) for s in scenes))
         async with client.session(model="linear") as session:
             ticket = await session.send_tick({"a": frame}, forecast=True)
             ...  # step the simulation while the server forecasts
             answers = await session.collect(ticket)
 
-Each call runs the synchronous client in a worker thread (`asyncio.to_thread`), so the event loop never waits on
-the network, and the retries, resends, session resumes and seeds are exactly the synchronous client's: it is the
-one that runs them. A `Client` and a `Session` are meant for one thread at a time, so the calls on one AsyncClient
-(and on one AsyncSession) take turns under a lock, and a `predict_stream` holds its client's turn until it ends.
-Concurrency comes from pipelining, as with the synchronous client (`send_tick` now, `collect` later; a stream's
-window), or from one AsyncClient per concurrent task.
+`predict`, `models`, `default_model`, `default_joint_model` and `predict_stream` are native: they run on the
+event loop over one `grpc.aio` connection (pedcast_client._aio_channel, `AsyncChannel`: the dial options, TLS,
+api key and counts of the synchronous `Channel`, and its retry policy, with asyncio sleeps), with no thread and no
+lock, so the calls of one AsyncClient overlap: tasks that `gather` N predicts have N requests in flight at once,
+as N clients would. A unary call is sent again on a fresh channel after UNAVAILABLE or a broken transport until
+`retry_for` s from its first send (LostError); a `predict_stream` is the synchronous one's logical stream
+(replaced after a break, the unanswered requests sent again, duplicates ignored), reading `scenes`, an iterable or
+an async iterable, on the loop.
+
+`AsyncSession` is still the synchronous `Session` (its compact frames, resumes and seeds) run in a worker thread
+(`asyncio.to_thread`) on a synchronous `Client` of the same target and options (`AsyncClient.sync`, dialed when
+first used): a Session is meant for one thread at a time, so the calls on one AsyncSession take turns under its
+lock, and sessions open one at a time; the sessions of one client, and its native calls, run side by side.
+Concurrency within a session comes from pipelining (`send_tick` now, `collect` later).
 """
 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator, Callable, Iterable, Mapping
+from collections.abc import AsyncIterable, AsyncIterator, Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
+from . import _convert as cv
+from ._aio_channel import AsyncChannel
+from ._aio_stream import predict_stream
 from ._client import Client
 from ._convert import Forecast, ModelInfo, OutputLike
 from ._errors import PedcastError
 from ._session import SceneAnswer, Session, SessionStats
+from .proto import predictor_pb2 as pb
 
 T = TypeVar("T")
-_DONE = object()
 
 
 class _Turns:
@@ -43,35 +54,73 @@ class _Turns:
 
 
 class AsyncClient:
-    """`Client`'s calls as coroutines; the same arguments (target, retry_for, timeout, api_key, ...)."""
+    """`Client`'s calls as coroutines; the same arguments (target, retry_for, timeout, api_key, root_certificates,
+    options). `channel` is its AsyncChannel (made in the running loop when first used), `counts` what surviving
+    failures cost, its native calls' and its sessions' together."""
 
     def __init__(self, target: str, **options: Any) -> None:
-        self.sync = Client(target, **options)
-        self._turns = _Turns()
+        self.target = target
+        self._options = options
+        self._channel: AsyncChannel | None = None
+        self._sync: Client | None = None
+        self._sync_turns = _Turns()
+        self._default_model: str | None = None
+        self._default_joint_model: str | None = None
+        try:
+            asyncio.get_running_loop()
+        except RuntimeError:
+            return  # made outside a loop: dialed in the loop of the first call
+        self._channel = AsyncChannel(target, **options)
+
+    @property
+    def channel(self) -> AsyncChannel:
+        if self._channel is None:
+            self._channel = AsyncChannel(self.target, **self._options)
+        return self._channel
+
+    @property
+    def sync(self) -> Client:
+        """The synchronous Client the sessions run on (dialed when first used; its own connection)."""
+        if self._sync is None:
+            self._sync = Client(self.target, **self._options)
+        return self._sync
+
+    @property
+    def counts(self) -> dict[str, int]:
+        mine = self.channel.counts
+        theirs = self._sync.counts if self._sync is not None else {}
+        return {k: v + theirs.get(k, 0) for k, v in mine.items()}
 
     async def models(self) -> list[ModelInfo]:
-        return await self._turns.run(self.sync.models)
+        """`Client.models`: the loaded models, sorted by name; refreshes the default models."""
+        resp = await self.channel.unary("ListModels", pb.ListModelsRequest())
+        self._default_model, self._default_joint_model = resp.default_model, resp.default_joint_model
+        return [cv.ModelInfo.from_pb(m) for m in resp.models]
 
     async def default_model(self) -> str:
-        return await self._turns.run(lambda: self.sync.default_model)
+        if self._default_model is None:
+            await self.models()
+        return self._default_model or ""
 
     async def default_joint_model(self) -> str:
-        return await self._turns.run(lambda: self.sync.default_joint_model)
+        if self._default_joint_model is None:
+            await self.models()
+        return self._default_joint_model or ""
 
-    async def predict(self, scene: Any, **options: Any) -> Forecast:
-        """`Client.predict`: one scene's forecast (the same keyword arguments)."""
-        return await self._turns.run(self.sync.predict, scene, **options)
+    async def predict(self, scene: Any, *, model: str | None = None, num_samples: int | None = None, seed: int | None = None,
+                      output: OutputLike = None, request_id: str = "") -> Forecast:
+        """`Client.predict`: one scene's forecast (the same arguments); calls in flight at once overlap."""
+        req = cv.predict_request(scene, request_id=request_id, model=model, num_samples=num_samples, seed=seed, output=output)
+        return cv.Forecast.from_pb(await self.channel.unary("Predict", req))
 
-    async def predict_stream(self, scenes: Iterable[Any], **options: Any) -> AsyncIterator[Forecast | PedcastError]:
-        """`Client.predict_stream`: the forecasts of `scenes` (an iterable, read in the worker thread), in their
-        order, over one PredictStream; the client's turn is held until the stream ends."""
-        async with self._turns._lock:
-            forecasts = self.sync.predict_stream(scenes, **options)
-            try:
-                while (item := await asyncio.to_thread(next, forecasts, _DONE)) is not _DONE:
-                    yield item  # type: ignore[misc]
-            finally:
-                await asyncio.to_thread(forecasts.close)
+    async def predict_stream(self, scenes: Iterable[Any] | AsyncIterable[Any], *, model: str | None = None,
+                             num_samples: int | None = None, seed: int | None = None, output: OutputLike = None,
+                             window: int = 64, raise_errors: bool = True) -> AsyncIterator[Forecast | PedcastError]:
+        """`Client.predict_stream`: the forecasts of `scenes` (an iterable or an async iterable, read on the loop),
+        in their order, over one PredictStream on the client's connection, beside its other calls."""
+        async for item in predict_stream(self.channel, scenes, model=model, num_samples=num_samples, seed=seed,
+                                         output=output, window=window, raise_errors=raise_errors):
+            yield item
 
     def session(self, *, model: str | None = None, num_samples: int | None = None, seed: int | None = None,
                 seed_policy: str = "per_forecast", output: OutputLike = None, online_scoring: bool | None = None) -> AsyncSession:
@@ -80,7 +129,10 @@ class AsyncClient:
         return AsyncSession(self, options)
 
     async def close(self) -> None:
-        await self._turns.run(self.sync.close)
+        if self._channel is not None:
+            await self._channel.close()
+        if self._sync is not None:
+            await self._sync_turns.run(self._sync.close)
 
     async def __aenter__(self) -> AsyncClient:
         return self
@@ -100,8 +152,9 @@ class AsyncSession:
         self.sync: Session | None = None
 
     async def open(self) -> AsyncSession:
-        # Opening uses the client's channel: it takes the client's turn.
-        self.sync = await self._client._turns.run(self._client.sync.session, **self._options)
+        # Opening uses the synchronous client's channel: sessions open one at a time.
+        client = self._client
+        self.sync = await client._sync_turns.run(lambda: client.sync.session(**self._options))
         return self
 
     def _open(self) -> Session:
