@@ -388,3 +388,25 @@ def test_native_calls_send_the_api_key(tmp_path: Any) -> None:
         server.stop()
     assert names == ["linear"] and seeds == [0, 1, 2, 9]
     assert refused.code == grpc.StatusCode.UNAUTHENTICATED and counts["retries"] == 0, (refused, counts)
+
+
+def test_native_calls_over_tls(tmp_path: Any) -> None:
+    """A server with `--tls-cert` (a self-signed certificate for 127.0.0.1, made with the openssl command): an
+    AsyncClient given it as `root_certificates` gets answers over TLS, unary and streamed."""
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+                    "-keyout", str(key), "-out", str(cert), "-days", "2", "-subj", "/CN=127.0.0.1",
+                    "-addext", "subjectAltName=IP:127.0.0.1,DNS:localhost"], check=True, capture_output=True, timeout=60)
+    models = tmp_path / "models"
+    models.mkdir()
+    server = _Served(str(models), "linear", ("--pool-size", "1", "--tls-cert", str(cert), "--tls-key", str(key)))
+    try:
+        async def main() -> tuple[int, list[int]]:
+            async with AsyncClient(server.grpc, root_certificates=cert.read_bytes()) as c:
+                one = (await c.predict(typical(), model="linear", seed=4)).seed
+                return one, [f.seed async for f in c.predict_stream([{**typical(), "seed": s} for s in range(2)], model="linear")]
+
+        one, streamed = asyncio.run(main())
+    finally:
+        server.stop()
+    assert one == 4 and streamed == [0, 1]
