@@ -20,6 +20,8 @@ TEST=(
     "python3-pip:py-pip"
     "curl:curl"
     "jq:jq"
+    # clients/python/tests/test_aio.py makes a self-signed certificate for its TLS server with the openssl command.
+    "openssl:openssl"
     "chromium:${PEDCAST_CHROMIUM:-/usr/bin/chromium}"
     "chromium-driver:${PEDCAST_CHROMEDRIVER:-/usr/bin/chromedriver}"
     # tests/it/sumo.rs: SUMO (sumo, netconvert, and libsumo and traci for Debian's python3) drives a Session from
