@@ -672,6 +672,7 @@ components:
           items: { $ref: '#/components/schemas/World' }
           maxItems: 6
         stochastic: { type: boolean, description: 'with output.gaussian: whether the model draws different samples at all (false: every covariance is zero)' }
+        worlds_joint: { type: boolean, description: 'with output.worlds: whether the model is joint (its sample s of every pedestrian is one future of the scene). False: the pedestrians'' samples were drawn each on its own, so a world is no coherent scene; ask the joint default (GET /v1/models default_joint) for one' }
     BatchResponse:
       type: object
       additionalProperties: false

@@ -207,4 +207,9 @@ pub struct Forecast {
     /// With Gaussians: whether the model draws different samples at all (false: every covariance is zero).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stochastic: Option<bool>,
+    /// With `output.worlds`: whether the model is joint (its sample s of every pedestrian is one future of the
+    /// scene). False: its pedestrians' samples are drawn each on its own, so a world pairs futures that were never
+    /// drawn together; each pedestrian's trajectory in it is one of its samples, the world is no coherent scene.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worlds_joint: Option<bool>,
 }

@@ -149,6 +149,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         skipped: t.skipped.clone(),
         worlds,
         stochastic: t.output.gaussian.then_some(info.stochastic),
+        worlds_joint: t.output.worlds.map(|_| info.joint),
     }
 }
 

@@ -129,6 +129,9 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
     if let Some(stochastic) = f.stochastic {
         out.extend_from_slice(if stochastic { b",\"stochastic\":true" } else { b",\"stochastic\":false" });
     }
+    if let Some(joint) = f.worlds_joint {
+        out.extend_from_slice(if joint { b",\"worlds_joint\":true" } else { b",\"worlds_joint\":false" });
+    }
     out.push(b'}');
 }
 
@@ -397,6 +400,7 @@ mod tests {
             skipped: vec![Skipped { id: id(5), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
             worlds: vec![World { probability: 0.5, sample: 1, samples: vec![1] }, World { probability: 0.5, sample: 0, samples: vec![0] }],
             stochastic: Some(true),
+            worlds_joint: Some(false),
         };
         let ours: serde_json::Value = serde_json::from_slice(&forecast(&f)).unwrap();
         let theirs = serde_json::to_value(&f).unwrap();

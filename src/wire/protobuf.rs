@@ -254,6 +254,7 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
             .collect(),
         error: None,
         stochastic: f.stochastic,
+        worlds_joint: f.worlds_joint,
     }
 }
 #[cfg(test)]
@@ -374,6 +375,7 @@ mod tests {
             skipped: vec![Skipped { id: AgentId::Str("c".into()), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],
             worlds: vec![scene::World { probability: 1.0, sample: 1, samples: vec![0, 1] }],
             stochastic: None,
+            worlds_joint: Some(true),
         };
         let pb = to_pb("r".into(), f.clone());
         assert_eq!((pb.request_id.as_str(), pb.model.as_str(), pb.num_samples, pb.seed, pb.t0), ("r", "m", 2, 3, 10.0));

@@ -165,11 +165,13 @@ class Gaussians:
 
 @dataclass(frozen=True)
 class Worlds:
-    """`output.worlds`: scene-level modes, sample `sample[w]` of every pedestrian, most probable first."""
+    """`output.worlds`: scene-level modes, sample `sample[w]` of every pedestrian, most probable first. `joint` is
+    whether the model is joint: false, the worlds pair samples drawn each on its own and are no coherent scene."""
 
     probabilities: np.ndarray  # [W]
     sample: np.ndarray  # [W] int
     trajectories: np.ndarray  # [P, W, 12, 2]
+    joint: bool = True
 
 
 @dataclass(frozen=True)
@@ -242,4 +244,5 @@ def _worlds(r: pb.PredictResponse, peds: list[pb.PedestrianForecast]) -> Worlds 
         return None
     w = len(r.worlds)
     traj = np.array([p.worlds for p in peds], dtype=np.float32).astype(np.float64).reshape(len(peds), w, HORIZON, 2)
-    return Worlds(np.array([x.probability for x in r.worlds]), np.array([x.sample for x in r.worlds]), traj)
+    joint = r.worlds_joint if r.HasField("worlds_joint") else True
+    return Worlds(np.array([x.probability for x in r.worlds]), np.array([x.sample for x in r.worlds]), traj, joint)

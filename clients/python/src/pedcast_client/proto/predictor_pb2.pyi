@@ -199,7 +199,7 @@ class Skipped(_message.Message):
     def __init__(self, id: _Optional[str] = ..., type: _Optional[_Union[AgentType, str]] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class PredictResponse(_message.Message):
-    __slots__ = ("request_id", "model", "model_version", "dt", "t0", "horizon", "num_samples", "seed", "pedestrians", "skipped", "error", "stochastic", "worlds")
+    __slots__ = ("request_id", "model", "model_version", "dt", "t0", "horizon", "num_samples", "seed", "pedestrians", "skipped", "error", "stochastic", "worlds", "worlds_joint")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -213,6 +213,7 @@ class PredictResponse(_message.Message):
     ERROR_FIELD_NUMBER: _ClassVar[int]
     STOCHASTIC_FIELD_NUMBER: _ClassVar[int]
     WORLDS_FIELD_NUMBER: _ClassVar[int]
+    WORLDS_JOINT_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     model: str
     model_version: str
@@ -226,7 +227,8 @@ class PredictResponse(_message.Message):
     error: _status_pb2.Status
     stochastic: bool
     worlds: _containers.RepeatedCompositeFieldContainer[World]
-    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., dt: _Optional[float] = ..., t0: _Optional[float] = ..., horizon: _Optional[_Iterable[float]] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., pedestrians: _Optional[_Iterable[_Union[PedestrianForecast, _Mapping]]] = ..., skipped: _Optional[_Iterable[_Union[Skipped, _Mapping]]] = ..., error: _Optional[_Union[_status_pb2.Status, _Mapping]] = ..., stochastic: _Optional[bool] = ..., worlds: _Optional[_Iterable[_Union[World, _Mapping]]] = ...) -> None: ...
+    worlds_joint: bool
+    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., dt: _Optional[float] = ..., t0: _Optional[float] = ..., horizon: _Optional[_Iterable[float]] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., pedestrians: _Optional[_Iterable[_Union[PedestrianForecast, _Mapping]]] = ..., skipped: _Optional[_Iterable[_Union[Skipped, _Mapping]]] = ..., error: _Optional[_Union[_status_pb2.Status, _Mapping]] = ..., stochastic: _Optional[bool] = ..., worlds: _Optional[_Iterable[_Union[World, _Mapping]]] = ..., worlds_joint: _Optional[bool] = ...) -> None: ...
 
 class ListModelsRequest(_message.Message):
     __slots__ = ()
