@@ -181,6 +181,15 @@ mod in_process {
             assert!(p.samples.is_empty());
             assert_eq!(p.worlds, flat);
         }
+        // The joint model's worlds say they are joint; a model whose samples are drawn per pedestrian says they
+        // are not (the answer is the same shape: only the flag tells a planner it is no coherent scene).
+        assert_eq!((full["worlds_joint"].clone(), answer.worlds_joint), (json!(true), Some(true)));
+        let (status, other) = post_json(&server.url("/v1/predict"), &with_output(synth(8, 3, 11, 2.5), "si-pvi-conv", json!({"worlds": 6})));
+        assert_eq!(status, 200, "{other}");
+        assert_schema(&other, "Forecast");
+        assert_eq!(other["worlds_joint"], json!(false), "{other}");
+        let (_, plain) = post_json(&server.url("/v1/predict"), &with_output(synth(8, 3, 11, 2.5), model, json!({"samples": true})));
+        assert!(plain.get("worlds_joint").is_none(), "only with output.worlds: {plain}");
     }
 
     #[test]
