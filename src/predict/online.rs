@@ -131,8 +131,6 @@ impl ModelScores {
 #[derive(Debug)]
 pub struct OnlineScores {
     scenes: HashMap<String, VecDeque<Outstanding>>,
-    /// The time of each scene's latest frame, for the scenes with forecasts outstanding.
-    latest: HashMap<String, f64>,
     models: BTreeMap<String, ModelScores>,
     bytes: usize,
     pending: usize,
@@ -163,7 +161,7 @@ struct Truth {
 impl OnlineScores {
     /// Scores for a session whose frames may leave a pedestrian unseen for up to `max_gap_s` (`--max-gap-s`).
     pub fn new(max_gap_s: f64) -> OnlineScores {
-        OnlineScores { scenes: HashMap::new(), latest: HashMap::new(), models: BTreeMap::new(), bytes: 0, pending: 0, max_gap_s }
+        OnlineScores { scenes: HashMap::new(), models: BTreeMap::new(), bytes: 0, pending: 0, max_gap_s }
     }
 
     /// Bytes held for scoring (counted in the session's bytes).
@@ -200,7 +198,6 @@ impl OnlineScores {
         let held = entry.bytes;
         self.bytes += held;
         self.scenes.entry(scene_id.to_string()).or_default().push_back(entry);
-        self.latest.insert(scene_id.to_string(), at_t0.t);
         held
     }
 
@@ -253,7 +250,6 @@ impl OnlineScores {
     pub fn observe(&mut self, scene_id: &str, frame: &Frame) {
         let max_gap_s = self.max_gap_s;
         let Some(queue) = self.scenes.get_mut(scene_id) else { return };
-        self.latest.insert(scene_id.to_string(), frame.t);
         let positions: HashMap<&AgentId, [f64; 2]> = frame.agents.iter().map(|a| (&a.id, [a.x, a.y])).collect();
         for entry in queue.iter_mut() {
             for truth in entry.truths.iter_mut().filter(|t| !t.vanished && t.known < PRED_LEN) {
@@ -267,19 +263,17 @@ impl OnlineScores {
         self.settle(scene_id);
     }
 
-    /// `scene_id` is no longer held: each pedestrian still outstanding is counted, as `vanished` when the scene's
-    /// last frame came more than `max_gap_s` after it was last seen, else as `reason`. Returns the bytes freed.
+    /// `scene_id` is no longer held: each pedestrian still outstanding is counted as `reason`. None of them has
+    /// vanished: a pedestrian unseen for longer than `max_gap_s` was counted so by the frame that showed it
+    /// (`observe`), the scene's last frame included. Returns the bytes freed.
     pub fn end_scene(&mut self, scene_id: &str, reason: Unscored) -> usize {
         let Some(queue) = self.scenes.remove(scene_id) else { return 0 };
-        let latest = self.latest.remove(scene_id).unwrap_or(f64::NEG_INFINITY);
         let mut freed = 0;
         for entry in queue {
             self.pending -= entry.truths.len();
             freed += entry.bytes;
             if let Some(p) = &entry.predicted {
-                let vanished = entry.truths.iter().filter(|t| t.vanished || latest - t.last.0 > self.max_gap_s + TIME_EPS).count() as u64;
-                self.count_unscored(&p.model, Unscored::Vanished, vanished);
-                self.count_unscored(&p.model, reason, entry.truths.len() as u64 - vanished);
+                self.count_unscored(&p.model, reason, entry.truths.len() as u64);
             }
         }
         self.bytes -= freed;
@@ -332,7 +326,6 @@ impl OnlineScores {
     fn remove_if_empty(&mut self, scene_id: &str) {
         if self.scenes.get(scene_id).is_some_and(VecDeque::is_empty) {
             self.scenes.remove(scene_id);
-            self.latest.remove(scene_id);
         }
     }
 

@@ -113,29 +113,36 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def serve(args: list[str]) -> tuple[subprocess.Popen[str], list[str]]:
+    """`pedcast serve ARGS` (the binary and ONNX Runtime of the test run), once it listens: the process and the log
+    lines it writes, kept by a thread of their own as they come."""
+    cmd = [env("PEDCAST_BIN"), "serve", *args, "--ort-lib", env("PEDCAST_ORT_LIB")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def read() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.append(line)
+            if "listening on http" in line:
+                ready.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    if not ready.wait(60):
+        proc.kill()
+        proc.wait(10)
+        raise AssertionError("pedcast did not start listening:\n" + "".join(lines))
+    return proc, lines
+
+
 class Replica:
     """`pedcast serve` started here with its gRPC listener on a fixed address, with the linear model only (ready in
     well under a second), so that one SIGKILLed can be replaced on the same port, as a replica behind a balancer."""
 
     def __init__(self, grpc_addr: str) -> None:
         self.grpc_addr = grpc_addr
-        self.lines: list[str] = []
-        cmd = [env("PEDCAST_BIN"), "serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", grpc_addr, "--models-dir",
-               env("PEDCAST_LINEAR_MODELS"), "--ort-lib", env("PEDCAST_ORT_LIB")]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        ready = threading.Event()
-
-        def read() -> None:
-            assert self.proc.stderr is not None
-            for line in self.proc.stderr:
-                self.lines.append(line)
-                if "listening on http" in line:
-                    ready.set()
-
-        threading.Thread(target=read, daemon=True).start()
-        if not ready.wait(60):
-            self.proc.kill()
-            raise AssertionError("pedcast did not start listening:\n" + "".join(self.lines))
+        self.proc, self.lines = serve(["--http-addr", "127.0.0.1:0", "--grpc-addr", grpc_addr, "--models-dir", env("PEDCAST_LINEAR_MODELS")])
 
     def kill(self) -> None:
         """SIGKILL: no drain, its connections reset."""

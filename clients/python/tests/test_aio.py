@@ -17,7 +17,7 @@ from typing import Any
 
 import grpc
 import pytest
-from conftest import ROOT, env, free_port, typical, walkers
+from conftest import ROOT, free_port, serve, typical, walkers
 
 import pedcast_client as pc
 from pedcast_client.aio import AsyncClient
@@ -124,23 +124,7 @@ class _Served:
         os.symlink(os.path.join(ROOT, "models", f"{model}.onnx"), os.path.join(tmp, f"{model}.onnx"))
         self.grpc, http = f"127.0.0.1:{free_port()}", f"127.0.0.1:{free_port()}"
         self.http = f"http://{http}"
-        cmd = [env("PEDCAST_BIN"), "serve", "--http-addr", http, "--grpc-addr", self.grpc, "--models-dir", tmp,
-               "--ort-lib", env("PEDCAST_ORT_LIB"), *flags]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        ready = threading.Event()
-
-        def read() -> None:
-            assert self.proc.stderr is not None
-            for line in self.proc.stderr:
-                self.lines.append(line)
-                if "listening on http" in line:
-                    ready.set()
-
-        threading.Thread(target=read, daemon=True).start()
-        if not ready.wait(60):
-            self.stop()
-            raise AssertionError("pedcast did not start listening:\n" + "".join(self.lines))
+        self.proc, self.lines = serve(["--http-addr", http, "--grpc-addr", self.grpc, "--models-dir", tmp, *flags])
 
     def grpc_in_flight(self) -> int:
         with urllib.request.urlopen(self.http + "/metrics", timeout=10) as r:
