@@ -19,14 +19,18 @@ OTHERS=(conv pvi-conv pvi-conv-vel social-iwstcnn lstm social-gan social-lstm)
 JOINT=(si-pvi-conv-vel-joint)
 # The neighbourhood variants of issue 31 (three seeds each): each pedestrian's 8 nearest pedestrians and vehicles.
 NEIGHBOURHOOD=(si-pvi-conv-vel-latent-k8 si-pvi-lstm-vel-k8)
+# The plan-aware model of issue 43 (contract v1.3, three seeds; the default's schedule). Its file goes to
+# runs/plan/ until the service's registry reads v1.3's plan inputs (the server refuses a file in ../models it cannot
+# feed); then it joins the ship loop below.
+PLANS=(si-pvi-conv-vel-latent-plan)
 
-ship() {  # model: export the recorded seed that is best on DUT select (pedcast_train.seeds --best)
-  local m=$1 records seed
+ship() {  # model [dir]: export the recorded seed that is best on DUT select (pedcast_train.seeds --best) to dir
+  local m=$1 dir=${2:-../models} records seed
   records=(seed-records/"$m"-seed[0-9].json)
   [ -f "${records[0]}" ] || { echo "no seed records of $m: ./train_all.sh dut trains them" >&2; exit 1; }
   seed=$($PY -m pedcast_train.seeds --best "${records[@]}")
   echo "$m: seed $seed of ${#records[@]}"
-  $PY -m pedcast_train.export --checkpoint "seed-records/$m-seed$seed.pt" --out "../models/$m.onnx"
+  $PY -m pedcast_train.export --checkpoint "seed-records/$m-seed$seed.pt" --out "$dir/$m.onnx"
 }
 
 if [ "$what" = dut ] || [ "$what" = all ]; then
@@ -34,6 +38,7 @@ if [ "$what" = dut ] || [ "$what" = all ]; then
   SEEDS=0 ./seed_runs.sh "${OTHERS[@]}"
   ./seed_runs.sh "${JOINT[@]}"
   ./seed_runs.sh "${NEIGHBOURHOOD[@]}"
+  ./seed_runs.sh "${PLANS[@]}"
   SEEDS=0 ./seed_runs.sh si-pvi-conv-vel-world
   # The experiments of models/MODELS.md that ship no file: PVI under the latent sampler, ETH/UCY added to DUT fit.
   ./seed_runs.sh si-conv-vel-latent
@@ -42,6 +47,7 @@ fi
 if [ "$what" = dut ] || [ "$what" = ship ] || [ "$what" = all ]; then
   $PY -m pedcast_train.export --model linear --out ../models/linear.onnx --trained-on none
   for m in "${CLAIMS[@]}" "${OTHERS[@]}" "${JOINT[@]}" "${NEIGHBOURHOOD[@]}"; do ship "$m"; done
+  for m in "${PLANS[@]}"; do ship "$m" runs/plan; done
 fi
 train_export() {  # data name out-onnx epochs
   local data=$1 name=$2 out=$3 epochs=$4 run="runs/${1}/${2}"

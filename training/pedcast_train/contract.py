@@ -14,7 +14,13 @@ DT = 0.4  # seconds between steps
 CONTRACT_VERSION = "1"
 CONTRACT_VERSION_SCENE_NOISE = "1.1"  # v1 plus `pedcast.scene_noise_dim` and `pedcast.joint` (models/README.md)
 CONTRACT_VERSION_NEIGHBOURS = "1.2"  # v1.1 plus `pedcast.neighbours` and `pedcast.vehicle_neighbours`
+# v1.2 plus optional inputs and outputs, each declared by its own metadata key (issue 43). The first of them: the
+# vehicles' planned futures, `veh_future` [B,M,12,2] and `veh_future_mask` [B,M,12], declared by
+# `pedcast.uses_plans` = "true" (models/README.md, "v1.3").
+CONTRACT_VERSION_OPTIONAL = "1.3"
 INPUTS = ("ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise")
+PLAN_INPUTS = ("veh_future", "veh_future_mask")  # v1.3, with `pedcast.uses_plans` = "true": after the five
+USES_PLANS_KEY = "pedcast.uses_plans"
 OUTPUT = "pred"
 DYNAMIC_AXES = {
     "ped_obs": {0: "B", 1: "N"},
@@ -24,6 +30,15 @@ DYNAMIC_AXES = {
     "noise": {0: "B", 1: "S", 2: "N"},
     "pred": {0: "B", 1: "S", 2: "N"},
 }
+PLAN_DYNAMIC_AXES = {
+    "veh_future": {0: "B", 1: "M"},
+    "veh_future_mask": {0: "B", 1: "M"},
+}
+
+
+def inputs_of(model: ContractModel) -> tuple[str, ...]:
+    """The graph inputs of a model's file, in order: the five of v1, then the plans where it reads them."""
+    return INPUTS + PLAN_INPUTS if model.uses_plans else INPUTS
 
 
 class ContractModel(nn.Module):
@@ -47,6 +62,9 @@ class ContractModel(nn.Module):
     # contract v1.2: how many nearest pedestrians / vehicles each pedestrian's interactions see (0: all of them)
     neighbours: int = 0
     vehicle_neighbours: int = 0
+    # contract v1.3: forward also takes veh_future [B,M,12,2] and veh_future_mask [B,M,12] (optional in PyTorch:
+    # None is no plan at all, mask 0)
+    uses_plans: bool = False
 
     def loss(self, ped_obs: torch.Tensor, ped_mask: torch.Tensor, veh_obs: torch.Tensor, veh_mask: torch.Tensor,
              ped_fut: torch.Tensor) -> torch.Tensor:
@@ -59,13 +77,17 @@ class ContractModel(nn.Module):
 
 def metadata(model: ContractModel, trained_on: str) -> dict[str, str]:
     flag = lambda b: "true" if b else "false"  # noqa: E731
+    v13 = model.uses_plans
     v12 = model.neighbours > 0 or model.vehicle_neighbours > 0
-    v11 = model.scene_noise_dim > 0 or model.joint or v12
+    v11 = model.scene_noise_dim > 0 or model.joint or v12 or v13
     extra = {"pedcast.scene_noise_dim": str(model.scene_noise_dim), "pedcast.joint": flag(model.joint)} if v11 else {}
     if v12:
         extra |= {"pedcast.neighbours": str(model.neighbours),
                   "pedcast.vehicle_neighbours": str(model.vehicle_neighbours)}
-    version = CONTRACT_VERSION_NEIGHBOURS if v12 else CONTRACT_VERSION_SCENE_NOISE if v11 else CONTRACT_VERSION
+    if v13:
+        extra[USES_PLANS_KEY] = "true"
+    version = (CONTRACT_VERSION_OPTIONAL if v13 else CONTRACT_VERSION_NEIGHBOURS if v12
+               else CONTRACT_VERSION_SCENE_NOISE if v11 else CONTRACT_VERSION)
     return {
         "pedcast.contract": version,
         "pedcast.model": model.name,
@@ -111,3 +133,24 @@ def example_inputs(b: int = 2, n: int = 3, m: int = 2, s: int = 4, k: int = 2 * 
     vvel = torch.randn(b, m, 1, 2, generator=g) * 3
     veh = vstart + vvel * steps
     return (ped, torch.ones(b, n), veh, torch.ones(b, m, OBS_LEN), torch.randn(b, s, n, k, generator=g))
+
+
+def no_plans(veh_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """v1.3 plan inputs that say nothing: veh_future [B,M,12,2] zeros and veh_future_mask [B,M,12] all 0."""
+    b, m = veh_obs.shape[0], veh_obs.shape[1]
+    return (torch.zeros(b, m, PRED_LEN, 2, dtype=veh_obs.dtype, device=veh_obs.device),
+            torch.zeros(b, m, PRED_LEN, dtype=veh_obs.dtype, device=veh_obs.device))
+
+
+def example_plans(veh_obs: torch.Tensor, veh_mask: torch.Tensor, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Plan inputs for export tracing and tests: each vehicle's constant-velocity future from its last two observed
+    steps, given (mask 1) at random steps of about half the vehicles, garbage where the mask is 0."""
+    g = torch.Generator().manual_seed(seed + 1)
+    b, m = veh_obs.shape[0], veh_obs.shape[1]
+    vel = (veh_obs[:, :, -1] - veh_obs[:, :, -2]) * (veh_mask[:, :, -1] * veh_mask[:, :, -2])[..., None]
+    steps = torch.arange(1, PRED_LEN + 1, dtype=veh_obs.dtype)[:, None]
+    future = veh_obs[:, :, -1:] + vel[:, :, None] * steps
+    planned = (torch.rand(b, m, 1, generator=g) < 0.5).to(veh_obs.dtype)
+    mask = planned * (torch.rand(b, m, PRED_LEN, generator=g) < 0.9).to(veh_obs.dtype)
+    future = torch.where(mask[..., None] > 0.5, future, torch.randn(b, m, PRED_LEN, 2, generator=g) * 50)
+    return future, mask

@@ -20,7 +20,17 @@ import torch
 from . import models, temperatures
 from .checkpoint import load_checkpoint
 from .chunking import chunk_pair_mlps
-from .contract import DYNAMIC_AXES, INPUTS, OUTPUT, PRED_LEN, ContractModel, example_inputs, metadata
+from .contract import (
+    DYNAMIC_AXES,
+    OUTPUT,
+    PLAN_DYNAMIC_AXES,
+    PRED_LEN,
+    ContractModel,
+    example_inputs,
+    example_plans,
+    inputs_of,
+    metadata,
+)
 from .models.fast import fast_form
 from .parity import check_parity
 
@@ -35,12 +45,15 @@ def export(model: ContractModel, out: Path, trained_on: str, blocks: bool = True
     model.eval()
     out.parent.mkdir(parents=True, exist_ok=True)
     args = example_inputs(k=model.noise_dim)
-    torch.onnx.export(model, args, str(out), input_names=list(INPUTS), output_names=[OUTPUT],
-                      dynamic_axes=DYNAMIC_AXES, opset_version=OPSET, dynamo=False)
+    names, axes = list(inputs_of(model)), DYNAMIC_AXES
+    if model.uses_plans:  # contract v1.3: the plans after the five
+        args, axes = args + example_plans(args[2], args[3]), DYNAMIC_AXES | PLAN_DYNAMIC_AXES
+    torch.onnx.export(model, args, str(out), input_names=names, output_names=[OUTPUT],
+                      dynamic_axes=axes, opset_version=OPSET, dynamo=False)
     proto = onnx.load(str(out))
     present = [i.name for i in proto.graph.input]
-    if present != list(INPUTS):
-        raise RuntimeError(f"{out}: graph inputs are {present}, the contract needs {list(INPUTS)}: tie every "
+    if present != names:
+        raise RuntimeError(f"{out}: graph inputs are {present}, the contract needs {names}: tie every "
                            f"input into the graph (contract.tie)")
     pin_output_shape(proto)
     if blocks:

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from .checkpoint import load_checkpoint
-from .contract import INPUTS, ContractModel, example_inputs
+from .contract import ContractModel, example_inputs, example_plans, inputs_of
 
 TOLERANCE_M = 1e-4
 
@@ -26,9 +26,11 @@ def check_parity(model: ContractModel, path: Path, tolerance: float = TOLERANCE_
     worst = 0.0
     for b, n, m, s, seed in [(1, 1, 1, 20, 1), (3, 7, 4, 5, 2), (2, 30, 9, 3, 3)]:
         inputs = example_inputs(b, n, m, s, k=model.noise_dim, seed=seed)
+        if model.uses_plans:  # contract v1.3: some vehicles planned, some not
+            inputs = inputs + example_plans(inputs[2], inputs[3], seed=seed)
         with torch.no_grad():
             ref = model(*inputs).numpy()
-        got = sess.run(["pred"], {k: v.numpy() for k, v in zip(INPUTS, inputs, strict=True)})[0]
+        got = sess.run(["pred"], {k: v.numpy() for k, v in zip(inputs_of(model), inputs, strict=True)})[0]
         if got.shape != ref.shape:
             raise AssertionError(f"{path}: ONNX pred shape {got.shape} != PyTorch {ref.shape}")
         worst = max(worst, float(np.abs(got - ref).max()))

@@ -24,6 +24,18 @@ from . import data, models
 from .checkpoint import load_checkpoint, save_checkpoint
 from .contract import ContractModel
 from .evaluate import run_protocol, torch_predictor
+from .models.plan import drop_plans
+
+# Plan-aware models (issue 43): each vehicle's true future is its plan, dropped with PLAN_DROP per vehicle and for
+# every vehicle of a scene with PLAN_DROP_SCENE (so that the model forecasts without plans as well as a plan-blind
+# one), and a planned vehicle's past is dropped with PAST_DROP (the planner's own vehicle, unseen in the frames).
+PLAN_DROP, PLAN_DROP_SCENE, PAST_DROP = 0.5, 0.25, 0.15
+
+
+def selection_score(ade: float, ade_plans: float) -> float:
+    """What chooses a plan-aware model's epoch (and seed: seeds.best): the mean of its best-of-20 ADE without plans
+    and with the true futures as plans, so that neither use is given up for the other."""
+    return 0.5 * (ade + ade_plans)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -134,6 +146,7 @@ def train_epoch(run: Run, windows: list[data.Window], args: argparse.Namespace, 
     torch.manual_seed(args.seed * 100_003 + epoch)
     rng = np.random.default_rng([args.seed, epoch])
     aug = torch.Generator().manual_seed(args.seed * 100_003 + epoch)
+    plans = torch.Generator().manual_seed((args.seed * 100_003 + epoch) * 7 + 43)  # plan dropping, its own stream
     model = run.model
     model.train()
     losses = []
@@ -143,7 +156,14 @@ def train_epoch(run: Run, windows: list[data.Window], args: argparse.Namespace, 
         if not args.no_augment:
             batch = data.augment(batch, aug)
         batch = batch.to(run.device)
-        loss = model.loss(batch.ped_obs, batch.ped_mask, batch.veh_obs, batch.veh_mask, batch.ped_fut)
+        if model.uses_plans:  # the true futures as plans, dropped at random (models/plan.py, drop_plans)
+            veh_obs, veh_mask, plan, plan_mask = drop_plans(batch.veh_obs.cpu(), batch.veh_mask.cpu(),
+                                                            batch.veh_fut.cpu(), batch.veh_fut_mask.cpu(), plans,
+                                                            PLAN_DROP, PLAN_DROP_SCENE, PAST_DROP)
+            loss = model.loss(batch.ped_obs, batch.ped_mask, veh_obs.to(run.device), veh_mask.to(run.device),
+                              batch.ped_fut, plan.to(run.device), plan_mask.to(run.device))
+        else:
+            loss = model.loss(batch.ped_obs, batch.ped_mask, batch.veh_obs, batch.veh_mask, batch.ped_fut)
         run.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(run.gen_params, 1.0)
@@ -166,16 +186,24 @@ def end_epoch(run: Run, val_w: list[data.Window], out: Path, epoch: int, losses:
     model.cpu()
     val = run_protocol(torch_predictor(model), val_w, model.noise_dim, seed=0,
                        scene_noise_dim=model.scene_noise_dim)
+    entry = {"epoch": epoch, "loss": float(np.mean(losses)), "val_ade": val["ade"], "val_fde": val["fde"]}
+    score, shown = val["ade"], ""
+    if model.uses_plans:  # chosen on the mean ADE without plans and with the true ones (selection_score)
+        with_plans = run_protocol(torch_predictor(model), val_w, model.noise_dim, seed=0,
+                                  scene_noise_dim=model.scene_noise_dim, plans="true")
+        entry |= {"val_ade_plans": with_plans["ade"], "val_fde_plans": with_plans["fde"]}
+        score = selection_score(val["ade"], with_plans["ade"])
+        entry["val_score"] = score
+        shown = f"  with plans ADE {with_plans['ade']:.4f} FDE {with_plans['fde']:.4f}"
     model.to(run.device)
     run.elapsed += time.perf_counter() - t0
-    run.history.append({"epoch": epoch, "loss": float(np.mean(losses)), "val_ade": val["ade"],
-                        "val_fde": val["fde"], "seconds": round(time.perf_counter() - t0, 2)})
-    improved = val["ade"] < run.best
+    run.history.append(entry | {"seconds": round(time.perf_counter() - t0, 2)})
+    improved = score < run.best
     if improved:
-        run.best = val["ade"]
+        run.best = score
         save_checkpoint(out / "best.pt", model.cpu(), epoch=epoch, val=val)
         model.to(run.device)
-    print(f"epoch {epoch:3d}  loss {np.mean(losses):8.4f}  val ADE {val['ade']:.4f} FDE {val['fde']:.4f}"
+    print(f"epoch {epoch:3d}  loss {np.mean(losses):8.4f}  val ADE {val['ade']:.4f} FDE {val['fde']:.4f}{shown}"
           f"{'  *' if improved else ''}  ({time.perf_counter() - t0:.1f}s, {run.elapsed / 60:.1f} min total)",
           flush=True)
     save_checkpoint(out / "last.pt", model.cpu(), optimizer=run.opt.state_dict(), scheduler=run.sched.state_dict(),
@@ -189,7 +217,8 @@ def write_record(run: Run, args: argparse.Namespace, argv: list[str] | None) -> 
     train_part, val_part = parts(args)
     record = {"model": args.model, "data": args.data, "train_part": train_part, "select_part": val_part,
               "parameters": run.parameters, "epochs": args.epochs,
-              "best_epoch": min(run.history, key=lambda h: h["val_ade"])["epoch"], "best_val_ade": run.best,
+              "best_epoch": min(run.history, key=lambda h: h.get("val_score", h["val_ade"]))["epoch"],
+              "best_val_ade": run.best,
               "wall_minutes": round(run.elapsed / 60, 2), "seed": args.seed,
               "command": "python -m pedcast_train.train " + shlex.join(argv if argv is not None else sys.argv[1:]),
               "history": run.history}

@@ -143,3 +143,32 @@ def test_seeds_table_gives_mean_and_spread(tmp_path):
     meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
     assert meta["pedcast.trained_on"] == "dut-fit"
     assert json.loads(onnx_path.with_suffix(".run.json").read_text())["seed"] == 1
+
+
+def test_plan_aware_model_trains_resumes_and_exports(tmp_path):
+    """Issue 43: the plan-aware model trains on the true futures as plans (dropped at random, deterministically),
+    chooses its epoch on the mean ADE without and with plans, resumes to the same weights, and exports v1.3."""
+    import onnx
+
+    from pedcast_train.export import main as export_main
+
+    root = make_root(tmp_path)
+    name = "si-pvi-conv-vel-latent-plan"
+    common = ["--model", name, "--data", "dut", "--root", str(root), "--batch-peds", "64", "--epochs", "2",
+              "--max-windows", "40"]
+    assert train.main(common + ["--out", str(tmp_path / "a")]) == 0
+    one = tmp_path / "e"
+    assert train.main(common + ["--out", str(one), "--stop-after", "1"]) == 0
+    assert train.main(common + ["--out", str(one), "--resume"]) == 0
+    straight = torch.load(tmp_path / "a" / "last.pt", weights_only=False)["model"]
+    resumed = torch.load(one / "last.pt", weights_only=False)["model"]
+    assert all(torch.equal(value, resumed[key]) for key, value in straight.items())
+    assert straight["plan_out.2.weight"].abs().sum() > 0  # the plan stream learnt something
+    rec = json.loads((one / "run.json").read_text())
+    assert all({"val_ade_plans", "val_score"} <= set(h) for h in rec["history"])
+    onnx_path = tmp_path / f"{name}.onnx"
+    assert export_main(["--checkpoint", str(one / "best.pt"), "--out", str(onnx_path)]) == 0
+    proto = onnx.load(str(onnx_path))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert (meta["pedcast.contract"], meta["pedcast.uses_plans"]) == ("1.3", "true")
+    assert [i.name for i in proto.graph.input][5:] == ["veh_future", "veh_future_mask"]

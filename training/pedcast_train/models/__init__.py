@@ -9,11 +9,13 @@ from ..contract import ContractModel
 from .conv import CONV_MODELS, ConvPredictor
 from .linear import LinearExtrapolation
 from .lstm import LSTM_MODELS, LSTMPredictor
+from .plan import PlanConvPredictor
 from .social_gan import SocialGAN
 from .social_lstm import SocialLSTM
 
 FAMILIES: dict[str, type[ContractModel]] = {
-    cls.__name__: cls for cls in (LinearExtrapolation, ConvPredictor, LSTMPredictor, SocialLSTM, SocialGAN)
+    cls.__name__: cls for cls in (LinearExtrapolation, ConvPredictor, LSTMPredictor, SocialLSTM, SocialGAN,
+                                  PlanConvPredictor)
 }
 VELOCITY_VARIANTS = {
     "pvi-conv-vel": dict(CONV_MODELS["pvi-conv"], rel_vel=True,
@@ -63,6 +65,15 @@ NEIGHBOURHOOD_VARIANTS = {
         description="si-pvi-lstm-vel whose interactions see each pedestrian's 8 nearest pedestrians and 8 nearest "
                     "vehicles (N·k pairs, not N²).")),
 }
+# Plan-aware forecasts (contract v1.3, issue 43; models/plan.py): the default's backbone with a PVI-style extractor
+# over the vehicles' planned futures (`veh_future`, `veh_future_mask`), trained with the true futures as plans.
+PLAN_VARIANTS = {
+    "si-pvi-conv-vel-latent-plan": (PlanConvPredictor, dict(
+        SAMPLER_VARIANTS["si-pvi-conv-vel-latent"],
+        description="si-pvi-conv-vel-latent plus a PVI extractor over the vehicles' planned futures (contract v1.3 "
+                    "veh_future), trained on DUT fit with the true futures as plans, each dropped at random "
+                    "(K = 16).")),
+}
 
 REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
     "linear": (LinearExtrapolation, {}),
@@ -74,6 +85,7 @@ REGISTRY: dict[str, tuple[type[ContractModel], dict]] = {
     "social-lstm": (SocialLSTM, {}),
     "social-gan": (SocialGAN, {}),
     **NEIGHBOURHOOD_VARIANTS,
+    **PLAN_VARIANTS,
 }
 
 # What each shipped model is for, written into its file (`pedcast.use_for`) and served by `GET /v1/models`; the
@@ -85,6 +97,8 @@ USE_FOR = {
                               "(the rule in models/MODELS.md); its 20 samples are 20 coherent paths",
     "si-pvi-conv-vel-joint": "the default for joint use (sessions, simulations, output.worlds): its sample s of every "
                              "pedestrian is one world of the scene (the rule in models/MODELS.md)",
+    "si-pvi-conv-vel-latent-plan": "plans: the default's design that also reads where the vehicles will go "
+                                   "(veh_future, contract v1.3); without plans it forecasts as the default",
     "linear": "a deterministic reference: closed form, the same numbers for any seed",
     "si-pvi-conv-vel-latent-k8": "crowds: the default's design on each pedestrian's 8 nearest pedestrians and "
                                  "vehicles, so cost grows with N, not N² (admits thousands of pedestrians)",

@@ -249,7 +249,10 @@ class ConvPredictor(ContractModel):
         return pred
 
     def loss(self, ped_obs, ped_mask, veh_obs, veh_mask, ped_fut):
-        raw = self.backbone(ped_obs, ped_mask, veh_obs, veh_mask)
+        return self.loss_from_raw(self.backbone(ped_obs, ped_mask, veh_obs, veh_mask), ped_obs, ped_mask, ped_fut)
+
+    def loss_from_raw(self, raw, ped_obs, ped_mask, ped_fut):
+        """The training loss of the sampler, given the backbone's raw [B,N,12,5]."""
         target = future_displacements(ped_obs, ped_fut)
         if self.sampler == "step":
             return masked_nll(Gaussian2d(raw), target, ped_mask)
