@@ -25,6 +25,7 @@ import numpy as np
 from . import data
 from .checkpoint import load_checkpoint
 from .evaluate import run_protocol, torch_predictor
+from .models.plan import selection_score
 
 METRICS = ("ade", "fde", "miss_rate", "kde_nll")
 # recorded beside METRICS since issue 30 (older records lack them): the samples read as joint worlds
@@ -49,6 +50,11 @@ def measure(run_dir: Path, parts: list[str], dataset: str, cache: dict, root: Pa
         metrics = run_protocol(torch_predictor(model), cache[part], model.noise_dim, seed=0,
                                scene_noise_dim=model.scene_noise_dim)
         results[part] = {k: float(metrics[k]) for k in METRICS + JOINT_METRICS}
+        if model.uses_plans:  # contract v1.3: also with plans (evaluate.plan_inputs), as `PART/plans-MODE`
+            for mode in ("true", "one"):
+                metrics = run_protocol(torch_predictor(model), cache[part], model.noise_dim, seed=0,
+                                       scene_noise_dim=model.scene_noise_dim, plans=mode)
+                results[f"{part}/plans-{mode}"] = {k: float(metrics[k]) for k in METRICS + JOINT_METRICS}
     return {"model": run["model"], "seed": run["seed"], "dataset": dataset, "trained_on": run.get("data", "dut"),
             "best_epoch": run["best_epoch"],
             "wall_minutes": run["wall_minutes"], "command": run["command"], "results": results}
@@ -61,8 +67,13 @@ def label(record: dict) -> str:
 
 
 def best(records: list[dict], part: str = "select") -> dict:
-    """The record of the seed to ship: lowest best-of-20 ADE on `part`, then lowest FDE."""
-    return min(records, key=lambda r: (r["results"][part]["ade"], r["results"][part]["fde"]))
+    """The record of the seed to ship: lowest best-of-20 ADE on `part`, then lowest FDE; for a plan-aware model
+    (records with `PART/plans-true`) lowest selection_score (the mean ADE without and with the true plans), as its
+    epoch was chosen."""
+    def key(r: dict) -> tuple[float, float]:
+        res, planned = r["results"][part], r["results"].get(f"{part}/plans-true")
+        return (res["ade"] if planned is None else selection_score(res["ade"], planned["ade"]), res["fde"])
+    return min(records, key=key)
 
 
 HEADS = {"ade": "ADE", "fde": "FDE", "miss_rate": "miss rate", "kde_nll": "KDE NLL",

@@ -24,18 +24,7 @@ from . import data, models
 from .checkpoint import load_checkpoint, save_checkpoint
 from .contract import ContractModel
 from .evaluate import run_protocol, torch_predictor
-from .models.plan import drop_plans
-
-# Plan-aware models (issue 43): each vehicle's true future is its plan, dropped with PLAN_DROP per vehicle and for
-# every vehicle of a scene with PLAN_DROP_SCENE (so that the model forecasts without plans as well as a plan-blind
-# one), and a planned vehicle's past is dropped with PAST_DROP (the planner's own vehicle, unseen in the frames).
-PLAN_DROP, PLAN_DROP_SCENE, PAST_DROP = 0.5, 0.25, 0.15
-
-
-def selection_score(ade: float, ade_plans: float) -> float:
-    """What chooses a plan-aware model's epoch (and seed: seeds.best): the mean of its best-of-20 ADE without plans
-    and with the true futures as plans, so that neither use is given up for the other."""
-    return 0.5 * (ade + ade_plans)
+from .models.plan import PAST_DROP, PLAN_DROP, PLAN_DROP_SCENE, drop_plans, selection_score
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

@@ -31,6 +31,11 @@ from ..geometry import accumulate, displacements
 from ..interactions import mlp, pair_inputs, pair_mlp, pairs
 from .conv import GAUSSIAN_PARAMS, ConvPredictor
 
+# Training (train.py, `drop_plans`): each vehicle's true future is its plan, dropped with PLAN_DROP per vehicle and
+# for every vehicle of a scene with PLAN_DROP_SCENE (so that the model forecasts without plans as well as a
+# plan-blind one), and a planned vehicle's past is dropped with PAST_DROP (the planner's own vehicle, unseen in the
+# frames).
+PLAN_DROP, PLAN_DROP_SCENE, PAST_DROP = 0.5, 0.25, 0.15
 PLAN_STATE = 8  # W_p: the pair state's width
 PLAN_HIDDEN = 64  # the hidden width of the MLP from the 12 pooled steps to the residual
 
@@ -102,3 +107,9 @@ def drop_plans(veh_obs: torch.Tensor, veh_mask: torch.Tensor, veh_fut: torch.Ten
     blind = (torch.rand(b, m, 1, generator=g) < past_p) & planned
     vmask = veh_mask * (~blind).to(veh_mask.dtype)
     return veh_obs * vmask[..., None], vmask, veh_fut * fmask[..., None], fmask
+
+
+def selection_score(ade: float, ade_plans: float) -> float:
+    """What chooses a plan-aware model's epoch (train.py) and seed (seeds.best): the mean of its best-of-20 ADE
+    without plans and with the true futures as plans, so that neither use is given up for the other."""
+    return 0.5 * (ade + ade_plans)
