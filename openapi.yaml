@@ -744,12 +744,13 @@ components:
           properties:
             code:
               type: string
-              description: 'Stable; clients branch on it. session_protocol, invalid_scene_id, too_many_session_scenes, session_memory_exceeded, session_expired and session_idle come only from the gRPC Session RPC (its ErrorInfo reasons); they are listed so that the codes have one list.'
+              description: 'Stable; clients branch on it. session_protocol, invalid_scene_id, roster_mismatch, too_many_session_scenes, session_memory_exceeded, session_expired and session_idle come only from the gRPC Session RPC (its ErrorInfo reasons); they are listed so that the codes have one list.'
               enum:
                 - malformed_json
                 - invalid_request
                 - session_protocol
                 - invalid_scene_id
+                - roster_mismatch
                 - body_too_large
                 - body_timeout
                 - route_not_found

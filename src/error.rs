@@ -54,6 +54,10 @@ pub enum PredictError {
     /// A session update's `scene_id`: empty, or longer than an id may be. That scene's answer; the session goes on.
     #[error("scene_id {reason}")]
     InvalidSceneId { reason: String },
+    /// A session's compact frame names a roster version the scene's roster is not at: an update before it that
+    /// changed the roster was refused. That scene's answer; the session goes on.
+    #[error("compact.roster_version {sent} does not follow the scene's roster, at version {held}: an update that changed it was refused; reset the roster (roster_reset)")]
+    RosterMismatch { held: u64, sent: u64 },
     #[error("the request body is not valid JSON ({reason}); send one JSON object")]
     MalformedJson { reason: String },
     #[error("the request does not match the API schema at {path}: {reason}")]
@@ -171,7 +175,9 @@ impl PredictError {
     pub fn kind(&self) -> ErrorKind {
         use PredictError::*;
         match self {
-            MalformedJson { .. } | InvalidRequest { .. } | InvalidTensor { .. } | SessionProtocol { .. } | InvalidSceneId { .. } => ErrorKind::Malformed,
+            MalformedJson { .. } | InvalidRequest { .. } | InvalidTensor { .. } | SessionProtocol { .. } | InvalidSceneId { .. } | RosterMismatch { .. } => {
+                ErrorKind::Malformed
+            }
             UnknownModel { .. } | ModelVersionNotLoaded { .. } => ErrorKind::UnknownModel,
             NumSamplesOutOfRange { .. }
             | NoFrames
@@ -223,6 +229,9 @@ impl PredictError {
             SessionMemoryExceeded { limit, .. } => one("frames", format!("the session's history must be at most {limit} bytes")),
             SessionProtocol { reason } => one("session", reason.clone()),
             InvalidSceneId { reason } => one("scene_id", reason.clone()),
+            RosterMismatch { held, .. } => {
+                one("compact.roster_version", format!("must be {held}, or {} with roster_add, or any with roster_reset", held.saturating_add(1)))
+            }
             TooManyPairs { limit, .. } => one("frames", format!("the pairs of agents the model looks at must be at most {limit}")),
             SceneTooCostly { limit, .. } => one("num_samples", format!("num_samples × the pairs the model looks at must be at most {limit}")),
             NonFiniteNumber { path } => one(path, "must be finite".into()),
@@ -281,6 +290,7 @@ code_table! {
     MalformedJson => "malformed_json",
     SessionProtocol => "session_protocol",
     InvalidSceneId => "invalid_scene_id",
+    RosterMismatch => "roster_mismatch",
     InvalidRequest => "invalid_request",
     UnknownModel => "unknown_model",
     ModelVersionNotLoaded => "model_version_not_loaded",

@@ -50,6 +50,8 @@ pub struct CompactFrame {
     pub agents: Vec<u32>,
     /// x, y per agent.
     pub xy: Vec<f64>,
+    /// The roster version the indices name after this frame's changes; 0: not checked (proto, `CompactFrame`).
+    pub roster_version: u64,
 }
 
 /// A scene as a client sends it (its JSON reader, lenient as openapi.yaml allows, is `wire::scene_json`).

@@ -22,7 +22,7 @@ use crate::error::PredictError;
 use crate::metrics as m;
 use crate::predict::online::{OnlineScores, Predicted};
 use crate::predict::session::{EndReason, SceneStep};
-use crate::predict::{Predictor, SeedPolicy, Session, SessionOptions};
+use crate::predict::{Predictor, PreparedScene, SeedPolicy, Session, SessionOptions};
 use crate::serve::request::InFlight;
 use crate::wire::protobuf::{compact_to_core, frames_to_core, output_to_core, plans_to_core};
 use pb::scene_answer::Answer;
@@ -263,47 +263,26 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
         let scene_id = update.scene_id;
         match step {
             SceneStep::Held => {}
-            SceneStep::Forecast { .. } => {
-                counter!(m::SESSION_FORECASTS, "outcome" => "forecast").increment(1);
-                // Validated here, on the frames the session lends: only the tensors go to the forecast's task.
-                let prepared = session.with_request(&scene_id, plans, |req| {
-                    // A large history (thousands of agents) is validated off the runtime's turn, as Predict does.
-                    let agents: usize = req.frames.iter().map(|f| f.agents.len()).sum();
-                    let multi_thread = tokio::runtime::Handle::current().runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread;
-                    if agents > LARGE_HISTORY_AGENTS && multi_thread {
-                        tokio::task::block_in_place(|| predictor.prepare_scene(req))
-                    } else {
-                        predictor.prepare_scene(req)
-                    }
-                });
-                let (predictor, running) = (predictor.clone(), running.clone());
-                let (scores, keep_samples) = (session.scores_online(), session.keeps_samples());
-                pending.push_back(Answering::Running(AbortOnDrop(tokio::spawn(
-                    async move {
-                        // At most the window's forecasts run at once, whatever a tick asks: the others wait here,
-                        // not in the core's queue, which would refuse a large tick for being large.
-                        let _running = running.acquire_owned().await.map_err(|_| Status::internal("the session's window closed"))?;
-                        let keep = |f: &mut _| scores.then(|| Predicted::take(f, keep_samples));
-                        let (answer, predicted) = match predict_prepared(&predictor, SESSION, prepared, keep).await {
-                            Ok((forecast, predicted)) => (Answer::Forecast(forecast), predicted),
-                            Err(status) => (Answer::Error(rpc_status(&status)), None),
-                        };
-                        let learned = Learned::Forecast { scene_id: scene_id.clone(), t0: t, predicted };
-                        Ok((response(scene_id, t, answer), learned))
-                    }
-                    .in_current_span(),
-                ))));
-            }
+            // Validated here, on the frames the session lends: only the tensors go to the forecast's task. Where
+            // the held frames as a whole break a rule, the update is not kept (`with_request`).
+            SceneStep::Forecast { .. } => match session.with_request(&scene_id, plans, |req| {
+                // A large history (thousands of agents) is validated off the runtime's turn, as Predict does.
+                let agents: usize = req.frames.iter().map(|f| f.agents.len()).sum();
+                let multi_thread = tokio::runtime::Handle::current().runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread;
+                if agents > LARGE_HISTORY_AGENTS && multi_thread {
+                    tokio::task::block_in_place(|| predictor.prepare_scene(req))
+                } else {
+                    predictor.prepare_scene(req)
+                }
+            }) {
+                Ok(prepared) => pending.push_back(forecast(predictor, session, running, scene_id, t, prepared)),
+                Err(e) => pending.push_back(refused(scene_id, t, &e)),
+            },
             SceneStep::WarmingUp { history_s, needed_s } => {
                 counter!(m::SESSION_FORECASTS, "outcome" => "warming_up").increment(1);
                 pending.push_back(ready(response(scene_id, t, Answer::WarmingUp(pb::WarmingUp { history_s, needed_s }))));
             }
-            SceneStep::Failed(e) => {
-                counter!(m::SESSION_FORECASTS, "outcome" => "error").increment(1);
-                let status = status_of(&e);
-                crate::serve::request::Recorded::start("grpc", SESSION, CANCELLED).answer("none", format!("{:?}", status.code()));
-                pending.push_back(ready(response(scene_id, t, Answer::Error(rpc_status(&status)))));
-            }
+            SceneStep::Failed(e) => pending.push_back(refused(scene_id, t, &e)),
         }
     }
     for scene_id in tick.end_scenes {
@@ -313,6 +292,36 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
         pending.push_back(ready(ended(scene_id, t, EndReason::Asked)));
     }
     Ok(())
+}
+
+/// The task of a prepared forecast of `scene_id` at `t`.
+fn forecast(predictor: &Predictor, session: &Session, running: &Arc<Semaphore>, scene_id: String, t: f64, prepared: PreparedScene) -> Answering {
+    counter!(m::SESSION_FORECASTS, "outcome" => "forecast").increment(1);
+    let (predictor, running) = (predictor.clone(), running.clone());
+    let (scores, keep_samples) = (session.scores_online(), session.keeps_samples());
+    Answering::Running(AbortOnDrop(tokio::spawn(
+        async move {
+            // At most the window's forecasts run at once, whatever a tick asks: the others wait here, not in the
+            // core's queue, which would refuse a large tick for being large.
+            let _running = running.acquire_owned().await.map_err(|_| Status::internal("the session's window closed"))?;
+            let keep = |f: &mut _| scores.then(|| Predicted::take(f, keep_samples));
+            let (answer, predicted) = match predict_prepared(&predictor, SESSION, Ok(prepared), keep).await {
+                Ok((forecast, predicted)) => (Answer::Forecast(forecast), predicted),
+                Err(status) => (Answer::Error(rpc_status(&status)), None),
+            };
+            let learned = Learned::Forecast { scene_id: scene_id.clone(), t0: t, predicted };
+            Ok((response(scene_id, t, answer), learned))
+        }
+        .in_current_span(),
+    )))
+}
+
+/// The answer to an update that broke a rule (it was not kept).
+fn refused(scene_id: String, t: f64, e: &PredictError) -> Answering {
+    counter!(m::SESSION_FORECASTS, "outcome" => "error").increment(1);
+    let status = status_of(e);
+    crate::serve::request::Recorded::start("grpc", SESSION, CANCELLED).answer("none", format!("{:?}", status.code()));
+    ready(response(scene_id, t, Answer::Error(rpc_status(&status))))
 }
 
 fn response(scene_id: String, t: f64, answer: Answer) -> pb::SessionResponse {

@@ -145,6 +145,7 @@ pub fn compact_to_core(c: pb::CompactFrame) -> scene::CompactFrame {
         roster_add: c.roster_add.into_iter().map(|a| (AgentId::Str(a.id), agent_kind(a.r#type))).collect(),
         agents: c.agents,
         xy: c.xy,
+        roster_version: c.roster_version,
     }
 }
 

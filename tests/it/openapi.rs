@@ -63,7 +63,8 @@ fn every_error_code_is_documented_under_one_status() {
     listed.push("method_not_allowed".to_string());
     // The gRPC Session's own codes (the schema's description says so): no REST route answers them.
     listed.extend(
-        ["session_protocol", "invalid_scene_id", "too_many_session_scenes", "session_memory_exceeded", "session_expired", "session_idle"].map(String::from),
+        ["session_protocol", "invalid_scene_id", "roster_mismatch", "too_many_session_scenes", "session_memory_exceeded", "session_expired", "session_idle"]
+            .map(String::from),
     );
     let mut sorted = listed.clone();
     sorted.sort();

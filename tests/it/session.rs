@@ -198,6 +198,19 @@ mod in_process {
             s.send(vec![fixed]).await;
             let a = s.answer().await;
             assert!(matches!(a.answer, Some(Answer::Forecast(_))), "the fixed update is taken: {a:?}");
+            // So is one refused by a rule on the held frames as a whole: here a plan whose id is a pedestrian's.
+            let last = pb::Frame { t: a.t + 0.1, ..sent.last().unwrap().clone() };
+            let pedestrian = last.agents.iter().find(|a| a.r#type == pb::AgentType::Pedestrian as i32).unwrap().id.clone();
+            let mut bad = update("a", vec![last.clone()], true);
+            bad.plans = vec![pb::Plan { id: pedestrian, ..plan.clone() }];
+            s.send(vec![bad]).await;
+            let Some(Answer::Error(e)) = s.answer().await.answer else { panic!() };
+            assert_eq!(rpc_reason(&e), "invalid_plan", "{e:?}");
+            let mut fixed = update("a", vec![last], true);
+            fixed.plans = vec![plan.clone()];
+            s.send(vec![fixed]).await;
+            let a = s.answer().await;
+            assert!(matches!(a.answer, Some(Answer::Forecast(_))), "the fixed update is taken: {a:?}");
             // A bad plan on an update that asks no forecast is refused too, not ignored.
             let mut idle = update("a", vec![], false);
             idle.plans = vec![pb::Plan { path: vec![f64::NAN; 24], ..plan.clone() }];

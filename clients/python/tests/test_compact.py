@@ -91,3 +91,45 @@ def test_a_frame_the_server_refuses_for_certain_goes_full(bad: dict[str, Any]) -
     assert not _roster.sendable(pc._convert.frame({"t": 1.0, "agents": agents}), 1.0)
     agents[0] = dict(agents[0], **bad)
     assert not _roster.sendable(pc._convert.frame({"t": 1.0, "agents": agents}), None)
+
+
+def pipelined(client: pc.Client, compact: bool, bad: int) -> list[tuple[int, str, bytes]]:
+    """Every tick asks a forecast and goes out before the answers of the one before are read; tick `bad`, at which
+    a walker joins the roster, carries a plan under a pedestrian's id, which only the server can refuse."""
+    frames = churn()
+    joining = {a["id"] for a in frames[bad]["agents"]} - {a["id"] for a in frames[bad - 1]["agents"]}
+    answers = []
+    with client.session(model="linear", num_samples=4, seed=7, compact=compact) as s:
+        before = None
+        for k, f in enumerate(frames):
+            plan = {"id": joining.pop(), "path": [[0.0, 0.0]] * 12} if k == bad else None
+            ticket = s.send_tick({"x": f}, forecast=True, plans={"x": [plan]} if plan else None)
+            if before is not None:
+                answers.append((before[0], *said(s.collect(before[1])["x"])))
+            before = (k, ticket)
+        answers.append((before[0], *said(s.collect(before[1])["x"])))
+    return answers
+
+
+def said(a: pc.SceneAnswer) -> tuple[str, bytes]:
+    """An answer's kind and what it says: a forecast's bytes, an error's reason."""
+    if a.forecast is not None:
+        return a.kind, a.forecast.raw.SerializeToString()
+    return a.kind, a.error.reason.encode() if a.error is not None else b""
+
+
+def test_a_pipelined_frame_after_a_refused_roster_change_is_refused_not_misread(client: pc.Client) -> None:
+    """The update at `bad` adds a walker to the roster and is refused; the next tick, already sent, names the walker
+    by an index the server's roster never took. Its roster_version tells: it is refused (roster_mismatch), the
+    client resets its roster, and once the two missing frames are out of the window the forecasts are those of full
+    frames again, byte for byte."""
+    bad = 51
+    full = pipelined(client, compact=False, bad=bad)
+    compact = pipelined(client, compact=True, bad=bad)
+    assert full[bad][1:] == ("error", b"invalid_plan") == compact[bad][1:]
+    assert full[bad + 1][1] == "forecast"
+    assert compact[bad + 1][1:] == ("error", b"roster_mismatch"), compact[bad + 1]
+    assert compact[:bad] == full[:bad]
+    # t = 0.1 (k + 1): the frames of ticks bad and bad + 1 leave the 2.8 s window from tick bad + 30 on
+    assert compact[bad + 30:] == full[bad + 30:]
+    assert all(kind == "forecast" for _, kind, _ in compact[bad + 2:])

@@ -79,6 +79,8 @@ pub struct Session {
     bytes: usize,
     /// None with online scoring off.
     scores: Option<OnlineScores>,
+    /// The update whose forecast `with_request` is yet to prepare: kept only if the forecast's rules pass.
+    unsettled: Option<Unsettled>,
     /// `scores`' bytes as the bytes gauge last counted them.
     scoring_bytes: usize,
     opened: Instant,
@@ -88,9 +90,32 @@ pub struct Session {
 
 struct SceneHistory {
     frames: VecDeque<Frame>,
-    /// The agents `CompactFrame`s name by index: id and type.
-    roster: Vec<(AgentId, String)>,
+    roster: Roster,
     /// Of the frames and the roster.
+    bytes: usize,
+    last_frame: Instant,
+}
+
+/// The agents `CompactFrame`s name by index (id and type), and the version the client gave it last.
+#[derive(Clone, Default)]
+struct Roster {
+    agents: Vec<(AgentId, String)>,
+    version: u64,
+}
+
+/// An update taken into its scene whose forecast's rules on the held frames as a whole are still to pass: what
+/// puts the scene back as it was if they do not (`undo`), and what online scoring is still to see if they do
+/// (`settle`).
+struct Unsettled {
+    scene_id: String,
+    new_scene: bool,
+    /// Frames held before the update, and the update's frames after them.
+    held_before: usize,
+    added: usize,
+    /// The frames the update pushed out of the window, oldest first (some of its own, if it sent many).
+    dropped: Vec<Frame>,
+    /// The roster before, where the update changed it.
+    roster: Option<Roster>,
     bytes: usize,
     last_frame: Instant,
 }
@@ -115,6 +140,7 @@ impl Session {
             scenes: HashMap::new(),
             bytes: 0,
             scores,
+            unsettled: None,
             scoring_bytes: 0,
             opened: now,
             last_message: now,
@@ -141,27 +167,37 @@ impl Session {
     }
 
     /// `frames`, then `compact`, for scene `scene_id` (a new scene if it is not held), then, if `forecast`, what
-    /// the forecast is.
+    /// the forecast is. A `Forecast` keeps the update only once `with_request` has found that the forecast's rules
+    /// pass: it is to be called next.
     pub fn update(&mut self, scene_id: &str, frames: Vec<Frame>, compact: Option<CompactFrame>, forecast: bool, now: Instant) -> SceneStep {
-        match self.take_frames(scene_id, frames, compact, now) {
-            Err(e) => SceneStep::Failed(e),
-            Ok(()) if !forecast => SceneStep::Held,
-            Ok(()) => self.forecast(scene_id),
+        if let Some(unsettled) = self.unsettled.take() {
+            self.settle(unsettled);
         }
+        let unsettled = match self.take_frames(scene_id, frames, compact, now) {
+            Err(e) => return SceneStep::Failed(e),
+            Ok(unsettled) => unsettled,
+        };
+        let step = if forecast { self.forecast(scene_id) } else { SceneStep::Held };
+        match step {
+            SceneStep::Forecast { .. } => self.unsettled = Some(unsettled),
+            _ => self.settle(unsettled),
+        }
+        step
     }
 
-    fn take_frames(&mut self, scene_id: &str, mut frames: Vec<Frame>, compact: Option<CompactFrame>, now: Instant) -> Result<(), PredictError> {
+    fn take_frames(&mut self, scene_id: &str, mut frames: Vec<Frame>, compact: Option<CompactFrame>, now: Instant) -> Result<Unsettled, PredictError> {
         validate::scene_id(scene_id)?;
         let known = self.scenes.get(scene_id);
         if known.is_none() && self.scenes.len() >= self.limits.max_scenes {
             counter!(m::SESSION_BOUNDS, "bound" => "scenes").increment(1);
             return Err(PredictError::TooManySessionScenes { limit: self.limits.max_scenes });
         }
+        let empty = Roster::default();
         let roster = match compact {
             Some(c) => {
-                let (frame, roster) = expand(known.map_or(&[][..], |s| &s.roster[..]), c, frames.len())?;
+                let (frame, roster) = expand(known.map_or(&empty, |s| &s.roster), c, frames.len())?;
                 frames.push(frame);
-                Some(roster)
+                roster
             }
             None => None,
         };
@@ -171,8 +207,8 @@ impl Session {
             validate::check_frame(i, frame, prev_t, &self.frame_limits, &mut seen)?;
             prev_t = Some(frame.t);
         }
-        let (old_bytes, old_roster) = known.map_or((0, 0), |s| (s.bytes, roster_bytes(&s.roster)));
-        let new_roster = roster.as_deref().map_or(old_roster, roster_bytes);
+        let (old_bytes, old_roster) = known.map_or((0, 0), |s| (s.bytes, roster_bytes(&s.roster.agents)));
+        let new_roster = roster.as_ref().map_or(old_roster, |r| roster_bytes(&r.agents));
         let added: usize = frames.iter().map(held_bytes).sum();
         // The window as it will be: the frames the new ones push out of it leave as they come in, so that a steady
         // scene whose window fits is never refused for the frame that replaces its oldest.
@@ -182,31 +218,66 @@ impl Session {
             counter!(m::SESSION_BOUNDS, "bound" => "bytes").increment(1);
             return Err(PredictError::SessionMemoryExceeded { would_hold, limit: self.limits.max_bytes });
         }
+        let new_scene = known.is_none();
         let scene = match self.scenes.get_mut(scene_id) {
             Some(scene) => scene,
             None => {
                 gauge!(m::SESSION_SCENES).increment(1.0);
-                self.scenes.entry(scene_id.to_string()).or_insert(SceneHistory { frames: VecDeque::new(), roster: Vec::new(), bytes: 0, last_frame: now })
+                self.scenes.entry(scene_id.to_string()).or_insert(SceneHistory {
+                    frames: VecDeque::new(),
+                    roster: Roster::default(),
+                    bytes: 0,
+                    last_frame: now,
+                })
             }
         };
+        let last_frame = scene.last_frame;
         if !frames.is_empty() {
             scene.last_frame = now;
         }
-        if let Some(scores) = self.scores.as_mut() {
-            for frame in &frames {
-                scores.observe(scene_id, frame);
-            }
-        }
+        let (held_before, count) = (scene.frames.len(), frames.len());
         scene.frames.extend(frames);
-        if let Some(roster) = roster {
-            scene.roster = roster;
-        }
+        let roster = roster.map(|roster| std::mem::replace(&mut scene.roster, roster));
         let dropped = scene.drop_unused();
-        scene.bytes = old_bytes - old_roster + added - dropped + new_roster;
+        scene.bytes = old_bytes - old_roster + added - dropped.iter().map(held_bytes).sum::<usize>() + new_roster;
         self.bytes = self.bytes - old_bytes + scene.bytes;
         gauge!(m::SESSION_BYTES).increment(scene.bytes as f64 - old_bytes as f64);
+        Ok(Unsettled { scene_id: scene_id.to_string(), new_scene, held_before, added: count, dropped, roster, bytes: old_bytes, last_frame })
+    }
+
+    /// Keeps an update for good: online scoring sees its frames.
+    fn settle(&mut self, u: Unsettled) {
+        let (Some(scores), Some(scene)) = (self.scores.as_mut(), self.scenes.get(&u.scene_id)) else { return };
+        // The update's frames in order: those pushed out already, then those still held, at the end.
+        let dropped_own = u.dropped.len().saturating_sub(u.held_before);
+        let own_dropped = &u.dropped[u.dropped.len() - dropped_own..];
+        let own_held = scene.frames.range(scene.frames.len() - (u.added - dropped_own)..);
+        for frame in own_dropped.iter().chain(own_held) {
+            scores.observe(&u.scene_id, frame);
+        }
         self.count_scoring_bytes();
-        Ok(())
+    }
+
+    /// Puts the scene back as it was before the update `u`.
+    fn undo(&mut self, u: Unsettled) {
+        if u.new_scene {
+            if let Some(scene) = self.scenes.remove(&u.scene_id) {
+                self.forget(&scene);
+            }
+            return;
+        }
+        let Some(scene) = self.scenes.get_mut(&u.scene_id) else { return };
+        let mut frames = VecDeque::from(u.dropped);
+        frames.append(&mut scene.frames);
+        frames.truncate(u.held_before);
+        scene.frames = frames;
+        if let Some(roster) = u.roster {
+            scene.roster = roster;
+        }
+        scene.last_frame = u.last_frame;
+        gauge!(m::SESSION_BYTES).increment(u.bytes as f64 - scene.bytes as f64);
+        self.bytes = self.bytes - scene.bytes + u.bytes;
+        scene.bytes = u.bytes;
     }
 
     fn forecast(&self, scene_id: &str) -> SceneStep {
@@ -225,16 +296,19 @@ impl Session {
 
     /// `f` of the `Predict` request a forecast of `scene_id` is now: the held frames (lent, not copied), the
     /// session's options, the seed of the forecast (`seed_for`, or the base seed) and the forecast's own `plans`.
-    /// With online scoring, the forecast is expected (`answered` or `forecast_failed` with its t0), and asks for
-    /// samples whatever the client asked: scoring reads them, and `online::Predicted::take` removes them again
-    /// where the client did not ask for them (`keeps_samples`).
-    pub fn with_request<T>(&mut self, scene_id: &str, plans: Vec<Plan>, f: impl FnOnce(&PredictRequest) -> T) -> T {
+    /// `f` checks the rules on the frames as a whole: where it refuses, the update that asked the forecast is not
+    /// kept. With online scoring, a forecast `f` takes is expected (`answered` or `forecast_failed` with its t0),
+    /// and asks for samples whatever the client asked: scoring reads them, and `online::Predicted::take` removes
+    /// them again where the client did not ask for them (`keeps_samples`).
+    pub fn with_request<T>(&mut self, scene_id: &str, plans: Vec<Plan>, f: impl FnOnce(&PredictRequest) -> Result<T, PredictError>) -> Result<T, PredictError> {
+        let unsettled = self.unsettled.take();
+        if let Some(other) = unsettled.as_ref().filter(|u| u.scene_id != scene_id) {
+            debug_assert!(false, "with_request for {scene_id} after an update of {}", other.scene_id);
+        }
         let held = self.scenes.get_mut(scene_id).map(|s| std::mem::take(&mut s.frames)).unwrap_or_default();
         let t0 = held.back().map_or(0.0, |f| f.t);
         let mut output = self.options.output;
-        if let (Some(scores), Some(last)) = (self.scores.as_mut(), held.back()) {
-            let room = self.limits.max_bytes.saturating_sub(self.bytes + self.scoring_bytes);
-            scores.asked(scene_id, last, room);
+        if self.scores.is_some() && !held.is_empty() {
             output.get_or_insert_with(OutputRequest::default).samples = Some(true);
         }
         let seed = match self.options.seed_policy {
@@ -253,7 +327,18 @@ impl Session {
         if let Some(scene) = self.scenes.get_mut(scene_id) {
             scene.frames = VecDeque::from(request.frames);
         }
-        self.count_scoring_bytes();
+        match (answer.is_ok(), unsettled) {
+            (true, Some(u)) => self.settle(u),
+            (false, Some(u)) => self.undo(u),
+            (_, None) => {}
+        }
+        if answer.is_ok() {
+            let room = self.limits.max_bytes.saturating_sub(self.bytes + self.scoring_bytes);
+            if let (Some(scores), Some(last)) = (self.scores.as_mut(), self.scenes.get(scene_id).and_then(|s| s.frames.back())) {
+                scores.asked(scene_id, last, room);
+            }
+            self.count_scoring_bytes();
+        }
         answer
     }
 
@@ -374,13 +459,13 @@ impl SceneHistory {
     }
 
     /// Drops the frames no forecast can read any more: those before the last one at or before t0 − 2.8 s, as
-    /// `validate` reads a scene. Returns their bytes.
-    fn drop_unused(&mut self) -> usize {
-        let Some(last) = self.frames.back() else { return 0 };
+    /// `validate` reads a scene. Returns them, oldest first.
+    fn drop_unused(&mut self) -> Vec<Frame> {
+        let Some(last) = self.frames.back() else { return Vec::new() };
         let first_step = observation_times(last.t)[0];
-        let mut dropped = 0;
+        let mut dropped = Vec::new();
         while self.frames.len() > 1 && self.frames[1].t <= first_step + TIME_EPS {
-            dropped += self.frames.pop_front().as_ref().map_or(0, held_bytes);
+            dropped.extend(self.frames.pop_front());
         }
         dropped
     }
@@ -399,19 +484,29 @@ fn text_bytes(id: &AgentId, kind: &str) -> usize {
     kind.len() + if let AgentId::Str(s) = id { s.len() } else { 0 }
 }
 
-/// A compact frame, `frames[i]` of its update, as a frame, with the roster it leaves (`roster` is the scene's
-/// now): the caller keeps both only if the whole update passes.
-fn expand(roster: &[(AgentId, String)], c: CompactFrame, i: usize) -> Result<(Frame, Vec<(AgentId, String)>), PredictError> {
-    let mut roster = if c.roster_reset { Vec::new() } else { roster.to_vec() };
-    roster.extend(c.roster_add);
+/// A compact frame, `frames[i]` of its update, as a frame, with the roster it leaves where it changes it (`held`
+/// is the scene's now): the caller keeps both only if the whole update passes.
+fn expand(held: &Roster, c: CompactFrame, i: usize) -> Result<(Frame, Option<Roster>), PredictError> {
+    let changes = c.roster_reset || !c.roster_add.is_empty();
+    let follows = c.roster_reset || held.version.checked_add(u64::from(changes)) == Some(c.roster_version);
+    if c.roster_version != 0 && !follows {
+        return Err(PredictError::RosterMismatch { held: held.version, sent: c.roster_version });
+    }
+    let version = if c.roster_version == 0 { held.version } else { c.roster_version };
+    let roster = changes.then(|| {
+        let mut agents = if c.roster_reset { Vec::new() } else { held.agents.clone() };
+        agents.extend(c.roster_add);
+        Roster { agents, version }
+    });
+    let names = roster.as_ref().unwrap_or(held);
     if c.xy.len() != 2 * c.agents.len() {
         let reason = format!("must hold x and y of each of the {} agents: {} numbers, not {}", c.agents.len(), 2 * c.agents.len(), c.xy.len());
         return Err(PredictError::InvalidRequest { path: "compact.xy".into(), reason });
     }
     let mut agents = Vec::with_capacity(c.agents.len());
     for (j, (&index, xy)) in c.agents.iter().zip(c.xy.chunks_exact(2)).enumerate() {
-        let Some((id, kind)) = roster.get(index as usize) else {
-            let reason = format!("{index} is not an index of the scene's roster of {} agents (frames[{i}])", roster.len());
+        let Some((id, kind)) = names.agents.get(index as usize) else {
+            let reason = format!("{index} is not an index of the scene's roster of {} agents (frames[{i}])", names.agents.len());
             return Err(PredictError::InvalidRequest { path: format!("compact.agents[{j}]"), reason });
         };
         agents.push(Agent { id: id.clone(), kind: kind.clone(), x: xy[0], y: xy[1] });
@@ -445,14 +540,14 @@ mod tests {
             assert!(matches!(step, SceneStep::WarmingUp { needed_s, .. } if needed_s == 2.8), "{i}: {step:?}");
         }
         let SceneStep::Forecast { t0 } = s.update("a", vec![frame(2.8, 2.8)], None, true, now) else { panic!() };
-        let (frames, seed) = s.with_request("a", Vec::new(), |r| (r.frames.len(), r.seed));
+        let (frames, seed) = s.with_request("a", Vec::new(), |r| Ok((r.frames.len(), r.seed))).unwrap();
         assert_eq!((t0, frames, seed), (2.8, 29, Some(seed_for(7, "a", 2.8))));
         // At 10 Hz a scene holds 29 frames: t0 − 2.8 s … t0.
         for i in 29..100 {
             s.update("a", vec![frame(i as f64 * 0.1, 0.0)], None, false, now);
         }
         assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
-        let request = s.with_request("a", Vec::new(), |r| r.clone());
+        let request = s.with_request("a", Vec::new(), |r| Ok(r.clone())).unwrap();
         assert_eq!(request.frames.len(), 29);
         assert!((request.frames[0].t - 7.1).abs() < 1e-9, "{}", request.frames[0].t);
         let scoring = s.scores().map_or(0, |o| o.bytes());
@@ -477,7 +572,7 @@ mod tests {
         let mut s = session(SessionLimits::DEFAULT);
         let now = Instant::now();
         let add = vec![(AgentId::Str("v".into()), "vehicle".into()), (AgentId::Int(1), "pedestrian".into())];
-        let compact = CompactFrame { t: 0.0, roster_reset: false, roster_add: add, agents: vec![1], xy: vec![0.5, 0.0] };
+        let compact = CompactFrame { t: 0.0, roster_reset: false, roster_add: add, agents: vec![1], xy: vec![0.5, 0.0], roster_version: 0 };
         assert!(matches!(s.update("a", vec![], Some(compact), false, now), SceneStep::Held));
         let bad = CompactFrame { t: 0.1, agents: vec![2], xy: vec![0.0, 0.0], ..Default::default() };
         let SceneStep::Failed(e) = s.update("a", vec![], Some(bad), false, now) else { panic!() };
@@ -487,7 +582,7 @@ mod tests {
             s.update("a", vec![], Some(c), false, now);
         }
         assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
-        let request = s.with_request("a", Vec::new(), |r| r.clone());
+        let request = s.with_request("a", Vec::new(), |r| Ok(r.clone())).unwrap();
         let last = request.frames.last().unwrap();
         assert_eq!((last.agents[0].id.clone(), last.agents[1].kind.as_str(), last.agents[1].x), (AgentId::Int(1), "vehicle", 9.0));
         let SceneStep::Failed(e) = s.update("a", vec![], Some(CompactFrame { t: 3.0, agents: vec![0], xy: vec![1.0], ..Default::default() }), false, now)
@@ -495,6 +590,68 @@ mod tests {
             panic!()
         };
         assert_eq!(e.details()[0].path, "compact.xy");
+    }
+
+    /// A forecast whose rules on the held frames refuse it (`with_request`'s Err) leaves the scene as it was
+    /// before its update: the same update, fixed, can be sent again, and online scoring never saw it.
+    #[test]
+    fn an_update_whose_forecast_is_refused_is_not_kept() {
+        let mut s = session(SessionLimits::DEFAULT);
+        let now = Instant::now();
+        for i in 0..29 {
+            s.update("a", vec![frame(i as f64 * 0.1, i as f64 * 0.1)], None, false, now);
+        }
+        let before = (s.bytes_held(), s.last_t("a"));
+        let add = vec![(AgentId::Int(2), "pedestrian".into())];
+        let compact = |t: f64| CompactFrame { t, roster_reset: true, roster_add: add.clone(), agents: vec![0], xy: vec![1.0, 1.0], roster_version: 1 };
+        // Enough frames in one update that some of its own leave the window at once.
+        let many: Vec<Frame> = (0..40).map(|k| frame(3.0 + k as f64 * 0.1, 0.0)).collect();
+        assert!(matches!(s.update("a", many.clone(), Some(compact(7.0)), true, now), SceneStep::Forecast { t0 } if t0 == 7.0));
+        let refused: Result<(), _> = s.with_request("a", Vec::new(), |_| Err(PredictError::TooManyPedestrians { limit: 1, count: 2 }));
+        assert_eq!(refused.unwrap_err().code(), "too_many_pedestrians");
+        assert_eq!((s.bytes_held(), s.last_t("a")), before);
+        assert_eq!(s.scenes["a"].roster.version, 0);
+        assert_eq!(s.scores().unwrap().pending(), 0);
+        // Sent again: taken, with its roster, and its forecast expected by online scoring.
+        assert!(matches!(s.update("a", many, Some(compact(7.0)), true, now), SceneStep::Forecast { .. }));
+        let frames = s.with_request("a", Vec::new(), |r| Ok(r.frames.len())).unwrap();
+        assert_eq!((frames, s.last_t("a"), s.scenes["a"].roster.version), (29, Some(7.0), 1));
+        assert_eq!(s.scores().unwrap().pending(), 1);
+        // A new scene whose first forecast is refused is not held at all.
+        s.update("b", vec![frame(0.0, 0.0)], None, false, now);
+        s.end("b");
+        let old: Vec<Frame> = (0..29).map(|k| frame(k as f64 * 0.1, 0.0)).collect();
+        assert!(matches!(s.update("b", old, None, true, now), SceneStep::Forecast { .. }));
+        assert!(s.with_request("b", Vec::new(), |_| Err::<(), _>(PredictError::NoFrames)).is_err());
+        assert_eq!((s.scenes_held(), s.last_t("b")), (1, None));
+    }
+
+    /// A compact frame that names a roster version the scene's roster is not at is refused: a client that
+    /// pipelines finds out that an update which changed the roster was refused, instead of being read against it.
+    #[test]
+    fn a_compact_frame_must_follow_the_roster_version_held() {
+        let mut s = session(SessionLimits::DEFAULT);
+        let now = Instant::now();
+        let agent = |id: i64| (AgentId::Int(id), "pedestrian".to_string());
+        let c = |t: f64, reset: bool, add: Vec<(AgentId, String)>, agents: Vec<u32>, version: u64| {
+            let xy = agents.iter().flat_map(|_| [0.0, 0.0]).collect();
+            CompactFrame { t, roster_reset: reset, roster_add: add, agents, xy, roster_version: version }
+        };
+        assert!(matches!(s.update("a", vec![], Some(c(0.0, false, vec![agent(1)], vec![0], 1)), false, now), SceneStep::Held));
+        assert!(matches!(s.update("a", vec![], Some(c(0.1, false, vec![], vec![0], 1)), false, now), SceneStep::Held));
+        // Version 2 was refused (here: its frame goes back in time), so version 3 does not follow the roster held.
+        let SceneStep::Failed(e) = s.update("a", vec![], Some(c(0.0, true, vec![agent(5), agent(6)], vec![0, 1], 2)), false, now) else { panic!() };
+        assert_eq!(e.code(), "timestamps_not_increasing");
+        for next in [c(0.2, false, vec![], vec![1], 2), c(0.2, false, vec![agent(7)], vec![0], 3)] {
+            let SceneStep::Failed(e) = s.update("a", vec![], Some(next), false, now) else { panic!() };
+            assert_eq!((e.code(), e.details()[0].path.as_str()), ("roster_mismatch", "compact.roster_version"));
+        }
+        // A reset may carry any version; unversioned frames are not checked.
+        assert!(matches!(s.update("a", vec![], Some(c(0.2, true, vec![agent(5)], vec![0], 9)), false, now), SceneStep::Held));
+        assert!(matches!(s.update("a", vec![], Some(c(0.3, false, vec![], vec![0], 0)), false, now), SceneStep::Held));
+        assert!(matches!(s.update("a", vec![], Some(c(0.4, false, vec![agent(6)], vec![0, 1], 10)), false, now), SceneStep::Held));
+        let SceneStep::Failed(e) = s.update("a", vec![], Some(c(0.5, false, vec![], vec![0], u64::MAX)), false, now) else { panic!() };
+        assert_eq!(e.code(), "roster_mismatch");
     }
 
     #[test]

@@ -10,7 +10,10 @@ A CompactFrame names each agent by its index in the scene's roster, which the se
   (`--session-max-bytes`, per entry about what an agent of a held frame costs), so it never holds more than about
   two frames' agents plus 16, against the 2.8 s of frames (8 at 2.5 Hz, 29 at 10 Hz) the scene holds anyway;
 - an update the server refused leaves its roster as it was, so after an error for the scene the client no longer
-  knows it (`lost`): its next compact frame resets it.
+  knows it (`lost`): its next compact frame resets it;
+- every compact frame carries the roster's version (`roster_version`, one more for each frame that changes it), so
+  that a frame sent before the client learnt of a refused update is refused too (`roster_mismatch`), rather than
+  read against a roster the server never took.
 
 `sendable` is the part of the server's frame rules a client can check for certain: a frame that breaks one goes as
 a full frame (the server refuses it with its paths, and no roster change rides on a refused update).
@@ -57,6 +60,7 @@ class Roster:
 
     def __init__(self) -> None:
         self.index: dict[tuple[str, int], int] = {}
+        self.version = 0  # of the roster as this client made it: CompactFrame.roster_version
         self.lost = False  # an update may have been refused: the next compact frame resets the roster
 
     def __len__(self) -> int:
@@ -83,6 +87,8 @@ class Roster:
                 once += 1 + _varint_len(entry.ByteSize()) + entry.ByteSize()
             c.agents.append(i)
             c.xy.extend((a.x, a.y))
+        changes = reset or bool(added)
+        c.roster_version = self.version + changes
         return c, c.ByteSize() - once, added
 
     def take(self, compact: pb.CompactFrame, added: dict[tuple[str, int], int]) -> None:
@@ -91,4 +97,5 @@ class Roster:
             self.index = dict(added)
         else:
             self.index.update(added)
+        self.version = compact.roster_version
         self.lost = False

@@ -357,18 +357,20 @@ class SceneUpdate(_message.Message):
     def __init__(self, scene_id: _Optional[str] = ..., frames: _Optional[_Iterable[_Union[Frame, _Mapping]]] = ..., forecast: _Optional[bool] = ..., compact: _Optional[_Union[CompactFrame, _Mapping]] = ..., plans: _Optional[_Iterable[_Union[Plan, _Mapping]]] = ...) -> None: ...
 
 class CompactFrame(_message.Message):
-    __slots__ = ("t", "roster_reset", "roster_add", "agents", "xy")
+    __slots__ = ("t", "roster_reset", "roster_add", "agents", "xy", "roster_version")
     T_FIELD_NUMBER: _ClassVar[int]
     ROSTER_RESET_FIELD_NUMBER: _ClassVar[int]
     ROSTER_ADD_FIELD_NUMBER: _ClassVar[int]
     AGENTS_FIELD_NUMBER: _ClassVar[int]
     XY_FIELD_NUMBER: _ClassVar[int]
+    ROSTER_VERSION_FIELD_NUMBER: _ClassVar[int]
     t: float
     roster_reset: bool
     roster_add: _containers.RepeatedCompositeFieldContainer[Agent]
     agents: _containers.RepeatedScalarFieldContainer[int]
     xy: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, t: _Optional[float] = ..., roster_reset: _Optional[bool] = ..., roster_add: _Optional[_Iterable[_Union[Agent, _Mapping]]] = ..., agents: _Optional[_Iterable[int]] = ..., xy: _Optional[_Iterable[float]] = ...) -> None: ...
+    roster_version: int
+    def __init__(self, t: _Optional[float] = ..., roster_reset: _Optional[bool] = ..., roster_add: _Optional[_Iterable[_Union[Agent, _Mapping]]] = ..., agents: _Optional[_Iterable[int]] = ..., xy: _Optional[_Iterable[float]] = ..., roster_version: _Optional[int] = ...) -> None: ...
 
 class SessionResponse(_message.Message):
     __slots__ = ("opened", "answer", "stats")
