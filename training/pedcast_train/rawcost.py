@@ -4,7 +4,8 @@
     python -m pedcast_train.rawcost --compare old.onnx=new.onnx --options   # side by side, per session option
 
 The scenes are `examples/typical.json` (12 pedestrians, 6 vehicles, 20 samples) and `examples/crowded.json` (150,
-40, 20), turned into contract tensors as the service does (src/validate.rs: agents in id order, centred on the mean
+40, 20), turned into contract tensors as the service does (a file that reads plans, contract v1.3, gets every
+vehicle planned at constant velocity: `plan_feeds`) (src/validate.rs: agents in id order, centred on the mean
 pedestrian position at t0). Sessions are built as the service builds them (src/model.rs): one thread, sequential,
 ORT_ENABLE_ALL, no CPU arena, no memory pattern. Times are the median of `--repeats` runs of one scene (B = 1),
 after warm-up, in µs per scene. Each model (or OLD=NEW pair) is timed in its own process, so that one model's
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from .contract import INPUTS, OBS_LEN
+from .contract import INPUTS, OBS_LEN, PLAN_INPUTS, PRED_LEN
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = {"typical": ROOT / "examples" / "typical.json", "crowded": ROOT / "examples" / "crowded.json"}
@@ -66,6 +67,24 @@ def scene_feeds(name_or_path: str | Path, k: int, batch: int = 1, noise_seed: in
     rep = lambda x: np.repeat(x, batch, 0)  # noqa: E731
     noise = np.random.default_rng(noise_seed).standard_normal((batch, s, ped.shape[1], k)).astype(np.float32)
     return {"ped_obs": rep(ped), "ped_mask": rep(mask), "veh_obs": rep(veh), "veh_mask": rep(vmask), "noise": noise}
+
+
+def plan_feeds(feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Contract v1.3's plan inputs for a scene's feeds: every vehicle seen at the last two steps planned at constant
+    velocity over the 12 steps (the cost does not depend on the values: every pair is computed)."""
+    veh, vmask = feeds["veh_obs"], feeds["veh_mask"]
+    seen = vmask[:, :, -1] * vmask[:, :, -2]  # [B,M]
+    vel = (veh[:, :, -1] - veh[:, :, -2]) * seen[..., None]
+    steps = np.arange(1, PRED_LEN + 1, dtype=np.float32)[:, None]
+    future = (veh[:, :, -1:] + vel[:, :, None] * steps).astype(np.float32)
+    mask = np.repeat(seen[:, :, None], PRED_LEN, 2).astype(np.float32)
+    return {"veh_future": future * mask[..., None], "veh_future_mask": mask}
+
+
+def feeds_for(sess: ort.InferenceSession, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """`feeds` plus the plans of `plan_feeds` where the session reads them (contract v1.3)."""
+    names = {i.name for i in sess.get_inputs()}
+    return feeds | plan_feeds(feeds) if set(PLAN_INPUTS) <= names else feeds
 
 
 def contract_scenes(k: int) -> list[dict[str, np.ndarray]]:
@@ -164,7 +183,7 @@ def print_rows(pairs: list[tuple[str, Path]], args: argparse.Namespace) -> None:
                     sessions[(label, vname)] = session(path, **kw)
         cells: dict[tuple[str, str], list[float]] = {key: [] for key in sessions}
         for scene in ("typical", "crowded"):
-            runs = {key: (sess, scene_feeds(scene, noise_dim(sess))) for key, sess in sessions.items()}
+            runs = {key: (sess, feeds_for(sess, scene_feeds(scene, noise_dim(sess)))) for key, sess in sessions.items()}
             for key, us in median_us(runs, args.repeats, args.budget).items():
                 cells[key].append(us)
     for (label, vname), (typical, crowded) in cells.items():

@@ -1,4 +1,5 @@
-"""Contract v1 and v1.1 guarantees (models/README.md), checked on every shipped ONNX file."""
+"""Contract v1 to v1.3 guarantees (models/README.md), checked on every shipped ONNX file (a v1.3 file that reads
+plans is fed none here, mask all 0; tests/test_plans.py holds it to the plans' own guarantees)."""
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +8,7 @@ import onnxruntime as ort
 import pytest
 
 from pedcast_train import models
-from pedcast_train.contract import INPUTS, OUTPUT
+from pedcast_train.contract import INPUTS, OUTPUT, PLAN_INPUTS, PRED_LEN
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 SHIPPED = sorted(MODELS_DIR.rglob("*.onnx"))
@@ -39,6 +40,11 @@ def scene(rng, n, m, k, s=6):
 
 
 def run(sess, feeds):
+    names = [i.name for i in sess.get_inputs()]
+    if "veh_future" in names and "veh_future" not in feeds:  # v1.3: no plans
+        b, m = feeds["veh_obs"].shape[:2]
+        feeds = dict(feeds, veh_future=np.zeros((b, m, PRED_LEN, 2), np.float32),
+                     veh_future_mask=np.zeros((b, m, PRED_LEN), np.float32))
     return sess.run([OUTPUT], feeds)[0]
 
 
@@ -47,15 +53,20 @@ def test_metadata_and_signature(model):
     proto = onnx.load(str(path), load_external_data=False)
     meta = {p.key: p.value for p in proto.metadata_props}
     assert [key for key in KEYS if key not in meta] == []
-    assert meta["pedcast.contract"] in ("1", "1.1", "1.2")
-    if meta["pedcast.contract"] != "1":  # scene-level noise: the last scene_noise_dim of K, and joint worlds
+    version = meta["pedcast.contract"]
+    assert version in ("1", "1.1", "1.2", "1.3")
+    if version != "1":  # scene-level noise: the last scene_noise_dim of K, and joint worlds
         assert 0 <= int(meta["pedcast.scene_noise_dim"]) <= k and meta["pedcast.joint"] in ("true", "false")
     else:
         assert "pedcast.scene_noise_dim" not in meta and "pedcast.joint" not in meta
-    if meta["pedcast.contract"] == "1.2":  # how many nearest pedestrians and vehicles the interactions see
+    if version == "1.2" or (version == "1.3" and "pedcast.neighbours" in meta):  # the nearest agents seen
         assert int(meta["pedcast.neighbours"]) >= 0 and int(meta["pedcast.vehicle_neighbours"]) >= 0
     else:
         assert "pedcast.neighbours" not in meta and "pedcast.vehicle_neighbours" not in meta
+    # v1.3: optional inputs, each declared by its own key; the plans come after the five
+    plans = meta.get("pedcast.uses_plans")
+    assert plans in ((None, "true", "false") if version == "1.3" else (None,))
+    expected = list(INPUTS) + (list(PLAN_INPUTS) if plans == "true" else [])
     assert meta["pedcast.model"] == path.stem
     assert (meta["pedcast.obs_len"], meta["pedcast.pred_len"], float(meta["pedcast.dt"])) == ("8", "12", 0.4)
     for flag in ("pedcast.uses_vehicles", "pedcast.uses_social", "pedcast.stochastic"):
@@ -63,7 +74,7 @@ def test_metadata_and_signature(model):
     assert meta["pedcast.description"] and "\n" not in meta["pedcast.description"]
     if "benchmarks" not in path.parts:  # a served file says what it is for (GET /v1/models: use_for)
         assert meta.get("pedcast.use_for") == models.USE_FOR[path.stem]
-    assert [i.name for i in sess.get_inputs()] == list(INPUTS)
+    assert [i.name for i in sess.get_inputs()] == expected
     assert [o.name for o in sess.get_outputs()] == [OUTPUT]
     assert isinstance(k, int) and k > 0
     shapes = {i.name: i.shape for i in sess.get_inputs()}

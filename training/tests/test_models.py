@@ -12,7 +12,7 @@ def test_registry_lists_every_shipped_name_once_in_order():
                               "si-pvi-conv-vel-latent", "si-conv-vel-latent", "si-pvi-conv-vel-world",
                               "si-pvi-conv-vel-joint", "lstm", "si-lstm", "si-pvi-lstm",
                               "si-lstm-vel", "si-pvi-lstm-vel", "social-lstm", "social-gan",
-                              "si-pvi-conv-vel-latent-k8", "si-pvi-lstm-vel-k8"]
+                              "si-pvi-conv-vel-latent-k8", "si-pvi-lstm-vel-k8", "si-pvi-conv-vel-latent-plan"]
     for name in models.names():
         model = models.build(name)
         assert model.name == name

@@ -1,0 +1,147 @@
+"""Contract v1.3 plans (issue 43, models/README.md "v1.3"): every file that declares `pedcast.uses_plans` = "true"
+(the shipped ones under models/, and a small one exported here, so that the guarantees are tested before any is
+shipped) against the plans' guarantees: no plan = no information, padding with plan rows, permutations with plans,
+and a planned vehicle that the frames do not show (veh_mask all 0) counts through its plan."""
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from pedcast_train import models
+from pedcast_train.contract import INPUTS, OUTPUT, PLAN_INPUTS, PRED_LEN, USES_PLANS_KEY
+from pedcast_train.export import export
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+TOL = 1e-4
+PLAN_MODEL = "si-pvi-conv-vel-latent-plan"
+
+
+def _meta(path: Path) -> dict[str, str]:
+    return {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+
+
+SHIPPED = [p for p in sorted(MODELS_DIR.rglob("*.onnx")) if _meta(p).get(USES_PLANS_KEY) == "true"]
+
+
+@pytest.fixture(scope="module", params=["exported here"] + SHIPPED,
+                ids=lambda p: p if isinstance(p, str) else str(p.relative_to(MODELS_DIR)))
+def plan_file(request, tmp_path_factory):
+    if isinstance(request.param, Path):
+        path = request.param
+    else:  # untrained, with the plan stream's last layer drawn (zero at init) so that plans matter
+        torch.manual_seed(0)
+        model = models.build(PLAN_MODEL)
+        with torch.no_grad():
+            w = model.plan_out[-1].weight
+            w.copy_(torch.randn(w.shape, generator=torch.Generator().manual_seed(1)) * 0.3)
+        path = tmp_path_factory.mktemp("plans") / f"{PLAN_MODEL}.onnx"
+        export(model, path, "none")
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return path, sess, sess.get_inputs()[INPUTS.index("noise")].shape[-1]
+
+
+def scene(rng, n, m, k, s=6, planned=None):
+    """Walking pedestrians and driving vehicles, each vehicle planned at constant velocity (`planned`: which)."""
+    steps = np.arange(8, dtype=np.float32)[:, None]
+    ped = (rng.normal(size=(1, n, 1, 2)) * 4 + rng.normal(size=(1, n, 1, 2)) * 0.5 * steps).astype(np.float32)
+    vstart, vvel = rng.normal(size=(1, m, 1, 2)) * 8, rng.normal(size=(1, m, 1, 2)) * 2.5
+    veh = (vstart + vvel * steps).astype(np.float32)
+    fut = (vstart + vvel * np.arange(8, 8 + PRED_LEN)[:, None]).astype(np.float32)
+    vmask = np.ones((1, m, 8), np.float32)
+    vmask[0, 0, :3] = 0  # one vehicle enters late
+    fmask = np.zeros((1, m, PRED_LEN), np.float32)
+    fmask[0, list(range(m)) if planned is None else planned] = 1
+    fmask[0, 0, -4:] = 0  # and its plan ends early
+    return {"ped_obs": ped, "ped_mask": np.ones((1, n), np.float32), "veh_obs": veh * vmask[..., None],
+            "veh_mask": vmask, "noise": rng.normal(size=(1, s, n, k)).astype(np.float32),
+            "veh_future": fut * fmask[..., None], "veh_future_mask": fmask}
+
+
+def run(sess, feeds):
+    return sess.run([OUTPUT], feeds)[0]
+
+
+def test_signature_and_metadata(plan_file):
+    path, sess, k = plan_file
+    meta = _meta(path)
+    assert (meta["pedcast.contract"], meta[USES_PLANS_KEY]) == ("1.3", "true")
+    assert {"pedcast.scene_noise_dim", "pedcast.joint"} <= set(meta)  # v1.1's keys kept
+    inputs = {i.name: i for i in sess.get_inputs()}
+    assert [i.name for i in sess.get_inputs()] == list(INPUTS) + list(PLAN_INPUTS)
+    b, m = inputs["veh_obs"].shape[:2]
+    assert inputs["veh_future"].shape == [b, m, PRED_LEN, 2] and inputs["veh_future_mask"].shape == [b, m, PRED_LEN]
+    assert isinstance(b, str) and isinstance(m, str)
+    assert all(inputs[name].type == "tensor(float)" for name in PLAN_INPUTS)
+
+
+def test_no_plan_is_no_information(plan_file):
+    _, sess, k = plan_file
+    rng = np.random.default_rng(0)
+    base = scene(rng, 5, 3, k)
+    base["veh_future_mask"][:] = 0
+    ref = run(sess, dict(base, veh_future=np.zeros_like(base["veh_future"])))
+    for junk in (rng.normal(size=base["veh_future"].shape) * 100, np.full(base["veh_future"].shape, 1e6),
+                 np.full(base["veh_future"].shape, np.nan), np.full(base["veh_future"].shape, np.inf)):
+        np.testing.assert_allclose(run(sess, dict(base, veh_future=junk.astype(np.float32))), ref, atol=TOL)
+    # and a planned vehicle's steps without a position given are ignored
+    planned = scene(np.random.default_rng(1), 4, 3, k)
+    moved = dict(planned, veh_future=planned["veh_future"].copy())
+    moved["veh_future"][0, 0, -4:] = 1234.0  # vehicle 0's plan ends 4 steps early
+    np.testing.assert_allclose(run(sess, moved), run(sess, planned), atol=TOL)
+
+
+def test_padding_with_plan_rows_changes_nothing(plan_file):
+    _, sess, k = plan_file
+    rng = np.random.default_rng(2)
+    base = scene(rng, 4, 3, k)
+    ref = run(sess, base)
+    pn, pm = 2, 3
+    junk = lambda *shape: rng.normal(size=(1, *shape)).astype(np.float32) * 3  # noqa: E731
+    padded = {
+        "ped_obs": np.concatenate([base["ped_obs"], junk(pn, 8, 2)], 1),
+        "ped_mask": np.concatenate([base["ped_mask"], np.zeros((1, pn), np.float32)], 1),
+        "veh_obs": np.concatenate([base["veh_obs"], junk(pm, 8, 2)], 1),
+        "veh_mask": np.concatenate([base["veh_mask"], np.zeros((1, pm, 8), np.float32)], 1),
+        "noise": np.concatenate([base["noise"], junk(6, pn, k).reshape(1, 6, pn, k)], 2),
+        "veh_future": np.concatenate([base["veh_future"], junk(pm, PRED_LEN, 2)], 1),
+        "veh_future_mask": np.concatenate([base["veh_future_mask"], np.zeros((1, pm, PRED_LEN), np.float32)], 1),
+    }
+    np.testing.assert_allclose(run(sess, padded)[:, :, :4], ref, atol=TOL)
+    other = scene(rng, 4 + pn, 3 + pm, k)
+    batch = {key: np.concatenate([other[key], padded[key]], 0) for key in padded}
+    np.testing.assert_allclose(run(sess, batch)[1:, :, :4], ref, atol=TOL)
+
+
+def test_permutations_with_plans(plan_file):
+    _, sess, k = plan_file
+    rng = np.random.default_rng(3)
+    base = scene(rng, 6, 4, k, planned=[0, 2, 3])
+    ref = run(sess, base)
+    perm = rng.permutation(4)
+    vehicles = {key: base[key][:, perm] for key in ("veh_obs", "veh_mask", "veh_future", "veh_future_mask")}
+    np.testing.assert_allclose(run(sess, dict(base, **vehicles)), ref, atol=TOL)
+    perm = rng.permutation(6)
+    peds = dict(base, ped_obs=base["ped_obs"][:, perm], noise=base["noise"][:, :, perm])
+    np.testing.assert_allclose(run(sess, peds), ref[:, :, perm], atol=TOL)
+
+
+def test_a_planned_vehicle_without_a_past_changes_the_forecast(plan_file):
+    """The planner's own vehicle, not in the frames: veh_mask all 0, its plan driving through the pedestrians'
+    path. With the plan it changes the forecast; with its plan mask 0 too it is padding."""
+    _, sess, k = plan_file
+    base = scene(np.random.default_rng(4), 3, 2, k, planned=[])
+    ref = run(sess, base)
+    ped = base["ped_obs"][0]
+    cv = ped[:, -1] + (ped[:, -1] - ped[:, -2]) * np.arange(1, PRED_LEN + 1)[:, None, None]  # [12,N,2]
+    own = cv[:, 0][None, None].astype(np.float32)  # on pedestrian 0's constant-velocity path, step by step
+    with_own = dict(base, veh_obs=np.concatenate([base["veh_obs"], np.full((1, 1, 8, 2), 77.0, np.float32)], 1),
+                    veh_mask=np.concatenate([base["veh_mask"], np.zeros((1, 1, 8), np.float32)], 1),
+                    veh_future=np.concatenate([base["veh_future"], own], 1),
+                    veh_future_mask=np.concatenate([base["veh_future_mask"], np.ones((1, 1, PRED_LEN),
+                                                                                     np.float32)], 1))
+    assert np.abs(run(sess, with_own) - ref).max() > 1e-3
+    unplanned = dict(with_own, veh_future_mask=np.zeros_like(with_own["veh_future_mask"]))
+    np.testing.assert_allclose(run(sess, unplanned), ref, atol=TOL)
