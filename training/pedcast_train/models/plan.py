@@ -10,7 +10,7 @@ given (a plan). Per pedestrian i, vehicle j and future step k:
             neighbour of the pair of steps is not given)
   [l, s]  = MLP(phi(d_k^ij, dv_k^ij))                   one pairwise MLP (interactions.pair_mlp): a weight logit and
                                                         a W_p-d pair state
-  u_k^i   = sum_j sigmoid(l) relu(s) given_k^j           pooled over vehicles, per step
+  u_k^i   = sum_j sigmoid(l) s given_k^j                 pooled over vehicles, per step
   raw    += MLP(u_1..12^i)                               a residual on the backbone's 12 x 5 output (zero at init),
                                                         which the latent decoder reads as it reads the backbone's
 "No plan = no information": veh_future is read only through Where(given, veh_future, 0), and every pair term is
@@ -25,6 +25,7 @@ backbone weights; the plan modules come after.
 from __future__ import annotations
 
 import torch
+from torch import nn
 
 from ..contract import PRED_LEN, no_plans
 from ..geometry import accumulate, displacements
@@ -49,7 +50,10 @@ class PlanConvPredictor(ConvPredictor):
             raise ValueError("the plan stream sits on a PVI backbone with the latent or world sampler")
         self.plan_state, self.plan_hidden = plan_state, plan_hidden
         self.plan_pairs = mlp([pair_inputs(True), self.hidden, self.hidden, 1 + plan_state])
-        self.plan_out = mlp([PRED_LEN * plan_state, plan_hidden, PRED_LEN * GAUSSIAN_PARAMS])
+        # Tanh, not ReLU: behind a last layer that starts at zero, Adam's first steps on tiny gradients killed
+        # every ReLU unit of this MLP (a pilot run whose plans changed nothing)
+        self.plan_out = nn.Sequential(nn.Linear(PRED_LEN * plan_state, plan_hidden), nn.Tanh(),
+                                      nn.Linear(plan_hidden, PRED_LEN * GAUSSIAN_PARAMS))
         with torch.no_grad():  # starts as the plan-blind backbone
             self.plan_out[-1].weight.zero_()
             self.plan_out[-1].bias.zero_()
@@ -73,8 +77,7 @@ class PlanConvPredictor(ConvPredictor):
         rel_v = vdisp.permute(3, 0, 2, 1)[:, :, :, None, :] - disp.permute(2, 0, 1)[:, :, None, :, None]
         h = pair_mlp(self.plan_pairs, rel, rel_v)  # [1+W_p,B,12,N,M]
         weight = torch.sigmoid(h[0]) * given.transpose(1, 2)[:, :, None]  # [B,12,N,M]
-        state = torch.relu(h[1:])  # [W_p,B,12,N,M]
-        return (state * weight).sum(-1).permute(1, 3, 2, 0)  # [B,N,12,W_p]
+        return (h[1:] * weight).sum(-1).permute(1, 3, 2, 0)  # [B,N,12,W_p]
 
     def plan_backbone(self, ped_obs, ped_mask, veh_obs, veh_mask, veh_future=None, veh_future_mask=None):
         raw = self.backbone(ped_obs, ped_mask, veh_obs, veh_mask)  # [B,N,12,5]
