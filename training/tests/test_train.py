@@ -163,7 +163,14 @@ def test_plan_aware_model_trains_resumes_and_exports(tmp_path):
     straight = torch.load(tmp_path / "a" / "last.pt", weights_only=False)["model"]
     resumed = torch.load(one / "last.pt", weights_only=False)["model"]
     assert all(torch.equal(value, resumed[key]) for key, value in straight.items())
-    assert straight["plan_out.2.weight"].abs().sum() > 0  # the plan stream learnt something
+    from pedcast_train.checkpoint import load_checkpoint
+    from pedcast_train.contract import example_inputs, example_plans
+
+    model = load_checkpoint(one / "last.pt")[0]
+    inputs = example_inputs(2, 3, 2, 4, k=model.noise_dim, seed=1)
+    with torch.no_grad():  # the plan stream is alive: plans move the forecast
+        moved = (model(*inputs, *example_plans(inputs[2], inputs[3], seed=1)) - model(*inputs)).abs().max()
+    assert moved > 1e-6
     rec = json.loads((one / "run.json").read_text())
     assert all({"val_ade_plans", "val_score"} <= set(h) for h in rec["history"])
     onnx_path = tmp_path / f"{name}.onnx"
