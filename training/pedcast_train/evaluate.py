@@ -9,7 +9,9 @@ the miss rate (best-of-20 FDE > 2 m), the Trajectron++ KDE NLL of the true futur
 vehicle proximity rates (samples within 1 m and 0.5 m of a vehicle's true position). metrics.py defines each one
 exactly (the Rust `pedcast eval` is to agree with those definitions). The noise comes from a fixed seed, so a
 number can be reproduced exactly. `--part` is train, val or test, and for DUT also fit or select (the selection
-split, data.DUT_SELECT_CLIPS).
+split, data.DUT_SELECT_CLIPS). `--plans none|true|one` (contract v1.3, issue 43) feeds a file that reads the
+vehicles' plans no plan, every vehicle's true future, or only the nearest vehicle's (`plan_inputs`); a plan-blind
+file is fed as without it. Without the option the output is what it always was.
 """
 from __future__ import annotations
 
