@@ -142,6 +142,8 @@ def fast_export(old: Path, out: Path) -> tuple[float, float, float]:
     """Re-export `old` as `out` (may be the same path); returns max |Δpred| on the contract and typical scenes
     and on the crowded scene; raises (writing nothing) above the bounds."""
     model, meta = load_shipped(old)
+    if model.uses_plans:  # contract v1.3 files are exported from their checkpoints, in the fast form already
+        raise ValueError(f"{old} reads plans (contract v1.3): export it from its checkpoint with export.py")
     old_proto = onnx.load(str(old))
     with tempfile.TemporaryDirectory() as tmp:
         new = Path(tmp) / old.name
