@@ -17,7 +17,8 @@ from typing import Any
 
 import grpc
 import pytest
-from conftest import ROOT, free_port, serve, typical, walkers
+from conftest import ROOT, free_port, serve, typical, walkers, window
+from test_compact import BAD_TICK, churn
 
 import pedcast_client as pc
 from pedcast_client.aio import AsyncClient
@@ -92,14 +93,90 @@ def test_a_pipelined_session_gets_its_forecasts_and_scores(target: str) -> None:
                     answers += list((await s.collect(waiting)).values())
                 waiting = ticket
             answers += list((await s.collect(waiting)).values())
-            assert s.sync is not None
-            return answers, await s.stats(), s.sync.seed
+            return answers, await s.stats(), s.seed
 
     answers, stats, seed = asyncio.run(main())
     forecasts = [a for a in answers if a.forecast is not None]
     assert len(forecasts) >= 15 and all(a.forecast.seed == pc.seed_for(seed, "w", a.t) for a in forecasts)
     scores = stats.models["linear"]
     assert scores.scored >= 1 and math.isfinite(scores.min_ade) and scores.min_ade < 0.5, stats
+
+
+def test_an_async_session_answers_what_the_sync_one_answers_with_no_thread(target: str, client: pc.Client) -> None:
+    """test_compact's churning scene (walkers come and go, one plan refused), pipelined one tick deep, on an
+    AsyncClient and on a Client with the same seed: the same answers byte for byte, the same request bytes and
+    roster resets, and no reader thread of the client's meanwhile (the synchronous Session reads on one per call)."""
+    frames = churn()
+    bad_plan = {"id": "car", "path": [[math.nan, 0.0]] * 12}
+    plans = lambda k: {"x": [bad_plan]} if k == BAD_TICK else None  # noqa: E731
+
+    def said(a: pc.SceneAnswer) -> tuple[str, float, bytes]:
+        return a.kind, a.t, a.forecast.raw.SerializeToString() if a.forecast is not None else (a.error.reason.encode() if a.error else b"")
+
+    async def main() -> tuple[list[Any], tuple[int, int, int], set[str]]:
+        threads: set[str] = set()
+        async with AsyncClient(target) as c, c.session(model="linear", num_samples=4, seed=7) as s:
+            answers, waiting = [], None
+            for k, f in enumerate(frames):
+                ticket = await s.send_tick({"x": f}, forecast=(k % 4 == 3), plans=plans(k))
+                if waiting is not None:
+                    answers += [said(a) for a in (await s.collect(waiting)).values()]
+                waiting = ticket
+                threads |= {t.name for t in threading.enumerate()}
+            answers += [said(a) for a in (await s.collect(waiting)).values()]
+            return answers, (s.bytes_sent, s.compact_frames, s.roster_resets), threads
+
+    answers, counts, threads = asyncio.run(main())
+    with client.session(model="linear", num_samples=4, seed=7) as s:
+        want, waiting = [], None
+        for k, f in enumerate(frames):
+            ticket = s.send_tick({"x": f}, forecast=(k % 4 == 3), plans=plans(k))
+            if waiting is not None:
+                want += [said(a) for a in s.collect(waiting).values()]
+            waiting = ticket
+        want += [said(a) for a in s.collect(waiting).values()]
+        want_counts = (s.bytes_sent, s.compact_frames, s.roster_resets)
+    assert sum(k == "forecast" for k, _, _ in answers) > 20 and answers == want
+    assert counts == want_counts and counts[2] >= 2, (counts, want_counts)
+    assert not [t for t in threads if t.startswith("pedcast-call")], threads
+
+
+def test_an_async_session_resumes_after_a_replica_loss(replicas: Any) -> None:
+    """test_session's replica loss, on the event loop: SIGKILL the server under a pipelined AsyncSession and start
+    another on the same port; the session opens again with its base seed and resends the retained frames, and every
+    forecast is answered as Predict answers it."""
+    addr = f"127.0.0.1:{free_port()}"
+    first = replicas(addr)
+    scenes = {f"s{i}": walkers(2, 0.0, 8.0, seed=i) for i in range(3)}
+    ticks = len(scenes["s0"])
+
+    async def main() -> tuple[list[pc.SceneAnswer], int, int]:
+        answers: list[pc.SceneAnswer] = []
+        async with AsyncClient(addr, retry_for=30.0) as c, c.session(model="linear", num_samples=4) as s:
+            pending = []
+            for k in range(ticks):
+                pending.append(await s.send_tick({sid: fs[k] for sid, fs in scenes.items()}, forecast=(k % 4 == 3)))
+                if k == 45:
+                    await asyncio.to_thread(first.kill)
+                    await asyncio.sleep(1.0)
+                    await asyncio.to_thread(replicas, addr)
+                if len(pending) > 3:
+                    answers += (await s.collect(pending.pop(0))).values()
+                await asyncio.sleep(0.01)
+            for t in pending:
+                answers += (await s.collect(t)).values()
+            return answers, s.seed, s.resumes
+
+    answers, base, resumes = asyncio.run(main())
+    assert resumes >= 1
+    assert all(a.kind in ("forecast", "warming_up") for a in answers), [a for a in answers if a.error]
+    forecasts = [a for a in answers if a.kind == "forecast"]
+    assert len(forecasts) == 3 * sum(1 for k in range(ticks) if k % 4 == 3 and scenes["s0"][k]["t"] >= 2.8 - 1e-9)
+    with pc.Client(addr) as client:
+        for a in forecasts:
+            assert a.forecast is not None and a.forecast.seed == pc.seed_for(base, a.scene_id, a.t)
+            alone = client.predict({"frames": window(scenes[a.scene_id], a.t)}, model="linear", num_samples=4, seed=a.forecast.seed)
+            assert a.forecast.raw.SerializeToString() == alone.raw.SerializeToString(), (a.scene_id, a.t)
 
 
 def test_a_closed_session_refuses_ticks(target: str) -> None:

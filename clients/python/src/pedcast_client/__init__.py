@@ -15,7 +15,8 @@ from ._convert import Forecast, Gaussians, ModelInfo, Modes, Worlds
 from ._errors import LostError, PedcastError, Violation
 from ._plot import plot as plot
 from ._seed import seed_for
-from ._session import ModelScores, ModeScores, SceneAnswer, Session, SessionStats, WarmingUp
+from ._session import Session
+from ._session_core import ModelScores, ModeScores, SceneAnswer, SessionStats, WarmingUp
 from ._stream import ForecastStream
 from .proto import predictor_pb2 as pb
 from .proto import predictor_pb2_grpc as rpc

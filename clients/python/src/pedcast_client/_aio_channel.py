@@ -139,3 +139,41 @@ class AsyncChannel:
         for closing, old in list(self._closing.items()):
             closing.cancel()
             await old.close()
+
+
+class AsyncCall:
+    """One streaming call (`PredictStream`, `Session`) on the channel's current stub, `_transport.Call` on the event
+    loop: its reader task puts (generation, kind, payload) on `events`, kind "answer", "end" (the server closed the
+    stream OK) or "error" (an RpcError). `channel_generation` is the channel it runs on (AsyncChannel.generation)."""
+
+    def __init__(self, channel: AsyncChannel, method: str, generation: int, events: asyncio.Queue[tuple[int, str, Any]]) -> None:
+        self.generation = generation
+        self.channel_generation = channel.generation
+        self._call = getattr(channel.stub, method)(metadata=channel.metadata or None)
+        self._events = events
+        self._reader = asyncio.get_running_loop().create_task(self._read())
+
+    async def _read(self) -> None:
+        try:
+            while (resp := await self._call.read()) is not grpc.aio.EOF:
+                self._events.put_nowait((self.generation, "answer", resp))
+            self._events.put_nowait((self.generation, "end", None))
+        except grpc.RpcError as e:
+            self._events.put_nowait((self.generation, "error", e))
+
+    async def send(self, msg: Any) -> None:
+        try:
+            await self._call.write(msg)
+        except (grpc.RpcError, asyncio.InvalidStateError):
+            pass  # the call has ended: its reader reports how
+
+    async def end(self) -> None:
+        """Half-close: the server answers what it has and ends the call."""
+        try:
+            await self._call.done_writing()
+        except (grpc.RpcError, asyncio.InvalidStateError):
+            pass
+
+    def cancel(self) -> None:
+        self._call.cancel()
+        self._reader.cancel()

@@ -3,9 +3,8 @@
 One logical stream that survives the loss of the server behind the address: when the stream breaks (UNAVAILABLE, a
 transport failure, the stream ending with requests unanswered) a new one is opened on a fresh channel (the client's
 `AsyncChannel`) and every unanswered request is sent again with its own request_id and explicit seed, so that its
-answer is the same; an answer already had is counted as a duplicate and ignored. A task per call reads its answers
-into a queue, tagged with the call's generation, so that a caller waits for an answer with a deadline and the last
-answers of a call given up on are told apart.
+answer is the same; an answer already had is counted as a duplicate and ignored. Each call is an `AsyncCall`,
+whose reader task tags its answers with the call's generation.
 """
 
 from __future__ import annotations
@@ -22,48 +21,11 @@ import grpc
 import grpc.aio
 
 from . import _convert as cv
-from ._aio_channel import AsyncBackoff, AsyncChannel, retryable_aio
+from ._aio_channel import AsyncBackoff, AsyncCall, AsyncChannel, retryable_aio
 from ._errors import LostError, PedcastError
 from .proto import predictor_pb2 as pb
 
 Scenes = Iterable[Any] | AsyncIterable[Any]
-
-
-class _Call:
-    """One PredictStream call on the channel's current stub; its reader task puts (generation, kind, payload) on
-    `events`: kind "answer", "end" (the server closed the stream OK) or "error" (an RpcError)."""
-
-    def __init__(self, channel: AsyncChannel, generation: int, events: asyncio.Queue[tuple[int, str, Any]]) -> None:
-        self.generation = generation
-        self.channel_generation = channel.generation
-        self._call = channel.stub.PredictStream(metadata=channel.metadata or None)
-        self._events = events
-        self._reader = asyncio.get_running_loop().create_task(self._read())
-
-    async def _read(self) -> None:
-        try:
-            while (resp := await self._call.read()) is not grpc.aio.EOF:
-                self._events.put_nowait((self.generation, "answer", resp))
-            self._events.put_nowait((self.generation, "end", None))
-        except grpc.RpcError as e:
-            self._events.put_nowait((self.generation, "error", e))
-
-    async def send(self, msg: pb.PredictRequest) -> None:
-        try:
-            await self._call.write(msg)
-        except (grpc.RpcError, asyncio.InvalidStateError):
-            pass  # the call has ended: its reader reports how
-
-    async def end(self) -> None:
-        """Half-close: the server answers what it has and ends the call."""
-        try:
-            await self._call.done_writing()
-        except (grpc.RpcError, asyncio.InvalidStateError):
-            pass
-
-    def cancel(self) -> None:
-        self._call.cancel()
-        self._reader.cancel()
 
 
 class AsyncForecastStream:
@@ -79,7 +41,7 @@ class AsyncForecastStream:
         self._n = 0
         self._events: asyncio.Queue[tuple[int, str, Any]] = asyncio.Queue()
         self._generation = 0
-        self._call: _Call | None = None
+        self._call: AsyncCall | None = None
         self._outstanding: OrderedDict[str, tuple[pb.PredictRequest, float]] = OrderedDict()
         self._order: deque[str] = deque()
         self._ready: dict[str, cv.Forecast | PedcastError] = {}
@@ -89,9 +51,9 @@ class AsyncForecastStream:
     def pending(self) -> int:
         return len(self._order)
 
-    def _open(self) -> _Call:
+    def _open(self) -> AsyncCall:
         self._generation += 1
-        self._call = _Call(self.channel, self._generation, self._events)
+        self._call = AsyncCall(self.channel, "PredictStream", self._generation, self._events)
         return self._call
 
     async def send(self, scene: Any) -> str:

@@ -1,238 +1,40 @@
-"""The `Session` RPC: a simulation's scenes, one frame per scene per tick, the history held by the server.
-
-A session lives on one replica. When its stream breaks (a transport failure, UNAVAILABLE from a draining server,
-DEADLINE_EXCEEDED at the session's lifetime), this client does what examples/fleet_session.rs documents: it opens a
-new session through the same address with the same options and the same base seed (the one SessionOpened echoed),
-and sends each scene's retained frames, from the last one at or before (its oldest unanswered forecast's t0 − 2.8 s)
-on, split so that each unanswered forecast is asked again at its own t0. Seeds derive from the scene and t0
-(`seed_for`), so the answers are those the first session would have given. It retains exactly those frames. A
-forecast without an answer `retry_for` seconds after the break is lost (LostError).
-
-Compact frames (`compact=True`, the default): a scene's frame goes as a CompactFrame, its agents named by their
-index in the scene's roster on the server, when that spelling is smaller than the full frame once its agents are in
-the roster (a new agent's id and type go once, in `roster_add`); `_roster.py` says when the roster is reset. The
-retained frames are full frames, and a resume resends them as such: the new session's rosters start empty, and so
-do this client's copies of them.
-"""
+"""The `Session` RPC on the synchronous client: `SessionCore`'s messages (_session_core, which says what a session
+retains and how it resumes) over a thread-backed `Channel` call (_transport.Call), whose answers a caller waits for
+with a deadline."""
 
 from __future__ import annotations
 
 import queue
 import time
-from collections import OrderedDict
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, replace
 from typing import Any
-
-import grpc
 
 from . import _convert as cv
 from ._channel import Channel
-from ._errors import LostError, PedcastError
-from ._roster import Roster, sendable
-from ._transport import Backoff, Call, retryable
-from .proto import predictor_pb2 as pb
-
-HISTORY_S = 2.8  # what a forecast reads: t0 − 2.8 s … t0 (and the frame at or before t0 − 2.8 s)
-_SEED_POLICIES = {"per_forecast": pb.SEED_POLICY_PER_FORECAST, "fixed": pb.SEED_POLICY_FIXED}
-# Codes with which the server refuses the session itself (bad options, no such model, no key): a new session would
-# be refused the same. Every other end is resumed (a balancer whose upstream vanished may even end the stream
-# UNKNOWN, "missing grpc-status trailer"); resuming does no harm, the answers are the same.
-_FINAL = {grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.NOT_FOUND, grpc.StatusCode.UNAUTHENTICATED,
-          grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.UNIMPLEMENTED, grpc.StatusCode.OUT_OF_RANGE,
-          grpc.StatusCode.FAILED_PRECONDITION}
+from ._session_core import SceneAnswer, SessionCore, SessionStats
+from ._transport import Backoff, Call
 
 
-def resumable(err: grpc.RpcError) -> bool:
-    """Whether a session that ended with `err` is resumed on a new one (see _FINAL)."""
-    return retryable(err) or err.code() not in _FINAL
-
-
-@dataclass(frozen=True)
-class WarmingUp:
-    """A forecast asked before the scene held enough history: what it holds and what it needs (2.8 s)."""
-
-    history_s: float
-    needed_s: float
-
-
-@dataclass(frozen=True)
-class SceneAnswer:
-    """What the server answered for one scene in one tick: a forecast (at t0 = `t`), warming_up, an error (the
-    scene's own: the session goes on), and/or `ended` ("ended" when asked, "idle" when the server let it go)."""
-
-    scene_id: str
-    t: float
-    forecast: cv.Forecast | None = None
-    warming_up: WarmingUp | None = None
-    error: PedcastError | None = None
-    ended: str | None = None
-
-    @property
-    def kind(self) -> str:
-        """"forecast", "warming_up", "error" or "ended" (a forecast answered and the scene ended in one tick:
-        "forecast")."""
-        for k in ("forecast", "warming_up", "error", "ended"):
-            if getattr(self, k) is not None:
-                return k
-        return "none"
-
-
-@dataclass(frozen=True)
-class ModeScores:
-    """Online scores of the modes (with output modes): best-of-k ADE/FDE, miss rate and AV2's brier-minFDE."""
-
-    scored: int
-    min_ade: float
-    min_fde: float
-    miss_rate: float
-    brier_min_fde: float
-
-
-@dataclass(frozen=True)
-class ModelScores:
-    """One model's forecasts of this session scored against the frames that followed them (`pedcast eval`'s
-    definitions): `scored` pedestrian forecasts, `unscored` by reason, the means over the scored ones."""
-
-    model: str
-    scored: int
-    unscored: dict[str, int]
-    min_ade: float
-    min_fde: float
-    mean_ade: float
-    miss_rate: float
-    coverage_90: float
-    modes: ModeScores | None
-
-
-@dataclass(frozen=True)
-class SessionStats:
-    """The session's online scores (StatsRequest): per model by name, and the forecasts still waiting for the frames
-    of their horizon (`pending`, holding `pending_bytes` of the session's bytes). After a resume they are the new
-    session's: scores are kept per session, on its replica."""
-
-    models: dict[str, ModelScores]
-    pending: int
-    pending_bytes: int
-    raw: pb.SessionStats = field(repr=False, compare=False)
-
-    @classmethod
-    def from_pb(cls, s: pb.SessionStats) -> SessionStats:
-        models = {}
-        for m in s.models:
-            modes = None
-            if m.HasField("modes"):
-                modes = ModeScores(m.modes.scored, m.modes.min_ade, m.modes.min_fde, m.modes.miss_rate, m.modes.brier_min_fde)
-            models[m.model] = ModelScores(m.model, m.scored, dict(m.unscored), m.min_ade, m.min_fde, m.mean_ade,
-                                          m.miss_rate, m.coverage_90, modes)
-        return cls(models, s.pending, s.pending_bytes, s)
-
-
-@dataclass
-class _Ask:
-    ticket: int
-    plans: list[pb.Plan]
-
-
-@dataclass
-class _Scene:
-    """What this client retains of a scene to resume it elsewhere: the frames a forecast still unanswered (or the
-    next one) reads, each with the tick that sent it, and the forecasts asked and not answered, by t0."""
-
-    frames: list[tuple[pb.Frame, int]] = field(default_factory=list)
-    asks: OrderedDict[float, _Ask] = field(default_factory=OrderedDict)
-    ending: int | None = None  # the tick whose end_scenes named it, until `ended` is answered
-
-    def last_t(self) -> float | None:
-        return self.frames[-1][0].t if self.frames else None
-
-    def prune(self) -> None:
-        """Drops the frames no forecast can read any more: before the last one at or before (the oldest
-        unanswered forecast's t0, else the last frame's t) − 2.8 s."""
-        if not self.frames:
-            return
-        ref = min(self.asks) if self.asks else self.frames[-1][0].t
-        first = ref - HISTORY_S + 1e-4
-        start = 0
-        for i, (f, _) in enumerate(self.frames):
-            if f.t <= first:
-                start = i
-            else:
-                break
-        if start:
-            del self.frames[:start]
-
-
-class Session:
+class Session(SessionCore):
     """One simulation's session (Client.session). `tick` sends one SessionTick and returns the answers of the
     scenes that asked a forecast or ended; `send_tick` + `collect` are the same in two halves, so that a simulation
     can step its world while the server forecasts (pipelined ticks). `stats` asks the online scores. A context
-    manager: leaving it half-closes the session (the server then ends it OK).
-
-    `opened` is the server's SessionOpened (model, base seed, bounds); `seed` the base seed every resume reuses.
-    `resumes` counts the sessions opened after a break, `duplicates` the answers had twice (ignored).
-    `bytes_sent` counts the request bytes sent (every SessionRequest's encoded size, resumes included), and
-    `compact_frames` / `full_frames` the frames sent each way (`compact=False`: full frames only), `roster_resets`
-    the compact frames that reset their scene's roster.
+    manager: leaving it half-closes the session (the server then ends it OK). The counts and `opened`, `seed`,
+    `late` are SessionCore's.
 
     It runs on the client's `channel`, which a resume reconnects and whose counts it keeps; `client` is the Client
     that opened it, for the caller (nothing here uses it)."""
 
     def __init__(self, channel: Channel, *, model: str | None, num_samples: int | None, seed: int | None, seed_policy: str,
                  output: cv.OutputLike, online_scoring: bool | None, client: Any = None, compact: bool = True) -> None:
-        if seed_policy not in _SEED_POLICIES:
-            raise ValueError(f"seed_policy {seed_policy!r}: one of {sorted(_SEED_POLICIES)}")
+        super().__init__(model=model, num_samples=num_samples, seed=seed, seed_policy=seed_policy, output=output,
+                         online_scoring=online_scoring, compact=compact)
         self.channel = channel
         self.client = client
-        self._open_msg = pb.SessionOpen(model=model or "", seed_policy=_SEED_POLICIES[seed_policy])
-        if num_samples is not None:
-            self._open_msg.num_samples = int(num_samples)
-        if seed is not None:
-            self._open_msg.seed = int(seed)
-        out = cv.output_options(output)
-        if out is not None:
-            self._open_msg.output.CopyFrom(out)
-        if online_scoring is not None:
-            self._open_msg.online_scoring = online_scoring
-        self.resumes = 0
-        self.duplicates = 0
-        self.compact = compact
-        self.bytes_sent = 0
-        self.compact_frames = 0
-        self.full_frames = 0
-        self.roster_resets = 0
-        self._rosters: dict[str, Roster] = {}  # per scene, the server's roster as this client made it
-        self.opened: pb.SessionOpened | None = None
         self._events: queue.Queue[tuple[int, str, Any]] = queue.Queue()
         self._generation = 0
         self._call: Call | None = None
-        self._closed = False
-        self._scenes: dict[str, _Scene] = {}
-        self._tickets = 0
-        self._expect: dict[int, int] = {}  # tick -> answers still due
-        self._results: dict[int, dict[str, SceneAnswer]] = {}
-        self._collecting: int | None = None
-        # answers not tied to a forecast asked (an update without forecast that broke a rule, a scene gone idle)
-        # that came while the tick they would join had already its answer for that scene
-        self.late: list[SceneAnswer] = []
-        self._stats_due = 0
-        self._stats: list[SessionStats] = []
         self._connect(resume=False)
-
-    # ------------------------------------------------------------------------------------------- properties
-
-    @property
-    def seed(self) -> int:
-        """The base seed: the client's, or the one the server drew (SessionOpened.seed)."""
-        assert self.opened is not None
-        return self.opened.seed
-
-    @property
-    def model(self) -> str:
-        assert self.opened is not None
-        return self.opened.model
-
-    # ------------------------------------------------------------------------------------------- connecting
 
     def _connect(self, *, resume: bool) -> None:
         """Opens a session (after a break: with the base seed, and the retained frames resent), retried on a fresh
@@ -242,13 +44,8 @@ class Session:
         while True:
             self._generation += 1
             call = self.channel.open_call("Session", self._generation, self._events)
-            self._send(call, pb.SessionRequest(open=self._open_msg))
-            if resume:
-                self._rosters.clear()  # a new session holds no roster; the retained frames go as full frames
-                for msg in self._resume_messages():
-                    self._send(call, msg)
-                for _ in range(self._stats_due):
-                    self._send(call, pb.SessionRequest(stats=pb.StatsRequest()))
+            for msg in self.open_messages(resume=resume):
+                call.send(msg)
             err = self._await_opened(call, give_up)
             if err is None:
                 self._call = call
@@ -256,17 +53,15 @@ class Session:
                     self.resumes += 1
                 return
             call.cancel()
-            if isinstance(err, grpc.RpcError) and not resumable(err):
-                self._closed = True
-                raise PedcastError.from_rpc_error(err) from None
+            refused = self.refused(err)
+            if refused is not None:
+                raise refused from None
             if not self.channel.reconnect(backoff, give_up):
-                lost = [(sid, t) for sid, s in self._scenes.items() for t in s.asks]
-                self.channel.counts["lost"] += len(lost)
-                self._closed = True
-                raise LostError(f"the session could not be opened again within {self.channel.retry_for} s "
-                                f"({len(lost)} forecast(s) unanswered): {err}", lost)
+                lost = self.lost(self.channel.retry_for, err)
+                self.channel.counts["lost"] += len(lost.lost)
+                raise lost
 
-    def _await_opened(self, call: Call, give_up: float) -> grpc.RpcError | str | None:
+    def _await_opened(self, call: Call, give_up: float) -> Any:
         """Waits for this call's `opened`; the failure otherwise (an RpcError, or a text)."""
         while True:
             try:
@@ -276,69 +71,10 @@ class Session:
             if gen != call.generation:
                 continue
             if kind == "answer" and payload.WhichOneof("kind") == "opened":
-                if self.opened is not None and payload.opened.seed != self.opened.seed:
-                    return f"a resumed session opened with seed {payload.opened.seed}, not {self.opened.seed}"
-                self.opened = payload.opened
-                if not self._open_msg.HasField("seed"):
-                    self._open_msg.seed = payload.opened.seed  # every resume reuses the base seed
-                return None
+                return self.on_opened(payload.opened)
             if kind == "error":
                 return payload
             return f"the session answered {kind} before opened"
-
-    def _resume_messages(self) -> list[pb.SessionRequest]:
-        """Per scene one tick: its retained frames, in updates that end at each unanswered forecast's t0 (asking it
-        again there), then the rest; and the scenes whose end is unanswered."""
-        msgs = []
-        ending = []
-        for sid, scene in self._scenes.items():
-            if scene.ending is not None:
-                ending.append(sid)
-            frames = [f for f, _ in scene.frames]
-            updates, start = [], 0
-            for t0, ask in scene.asks.items():
-                end = next((i for i in range(start, len(frames)) if frames[i].t == t0), None)
-                if end is None:  # asked on the frames already held: no frame to send with it
-                    updates.append(pb.SceneUpdate(scene_id=sid, forecast=True, plans=ask.plans))
-                    continue
-                updates.append(pb.SceneUpdate(scene_id=sid, frames=frames[start:end + 1], forecast=True, plans=ask.plans))
-                start = end + 1
-            if start < len(frames):
-                updates.append(pb.SceneUpdate(scene_id=sid, frames=frames[start:]))
-            if updates:
-                msgs.append(pb.SessionRequest(tick=pb.SessionTick(scenes=updates)))
-        if ending:
-            msgs.append(pb.SessionRequest(tick=pb.SessionTick(end_scenes=ending)))
-        return msgs
-
-    # ------------------------------------------------------------------------------------------- ticks
-
-    def _send(self, call: Call, msg: pb.SessionRequest) -> None:
-        self.bytes_sent += msg.ByteSize()
-        call.send(msg)
-
-    def _update(self, sid: str, fs: list[pb.Frame], prev_t: float | None, forecast: bool) -> pb.SceneUpdate:
-        """The scene's update of `fs`: its last frame compact when that is smaller (see the module's text)."""
-        upd = pb.SceneUpdate(scene_id=sid, frames=fs, forecast=forecast)
-        if self._call is None:  # not sent now: resumed, in full, with the retained frames
-            return upd
-        ts = [prev_t] + [f.t for f in fs]
-        if not (self.compact and fs and all(sendable(f, t) for f, t in zip(fs, ts, strict=False))):
-            self.full_frames += len(fs)
-            return upd
-        last = fs[-1]
-        roster = self._rosters.setdefault(sid, Roster())
-        c, steady, added = roster.spell(last)
-        if steady >= last.ByteSize():
-            self.full_frames += len(fs)
-            return upd
-        roster.take(c, added)
-        self.roster_resets += c.roster_reset
-        del upd.frames[-1]
-        upd.compact.CopyFrom(c)
-        self.full_frames += len(fs) - 1
-        self.compact_frames += 1
-        return upd
 
     def send_tick(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str] = False,
                   plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = ()) -> int:
@@ -348,41 +84,9 @@ class Session:
         `forecast` True asks a forecast of every scene of the tick, a set of ids of those scenes (an id without
         frames in this tick asks on the frames already held). `plans` are vehicles' plans per scene for its
         forecast (REST shape). `end_scenes` stops holding those scenes (each is answered `ended`)."""
-        if self._closed:
-            raise RuntimeError("the session is closed")
-        self._tickets += 1
-        ticket = self._tickets
-        asked = set(frames_by_scene) if forecast is True else set(forecast or ())
-        plans = plans or {}
-        updates = []
-        expect = 0
-        for sid in list(frames_by_scene) + sorted(asked - set(frames_by_scene)):
-            value = frames_by_scene.get(sid, ())
-            fs = cv.frames(value if isinstance(value, (list, tuple)) else [value])
-            scene = self._scenes.setdefault(sid, _Scene())
-            prev_t = scene.last_t()
-            scene.frames.extend((f, ticket) for f in fs)
-            upd = self._update(sid, fs, prev_t, sid in asked)
-            if sid in asked:
-                t0 = fs[-1].t if fs else (scene.last_t() or 0.0)
-                if t0 in scene.asks:
-                    raise ValueError(f"scene {sid!r}: a forecast at t0 = {t0} is already waiting for its answer")
-                ask_plans = [cv.plan(p) for p in plans.get(sid, ())]
-                upd.plans.extend(ask_plans)
-                scene.asks[t0] = _Ask(ticket, ask_plans)
-                expect += 1
-            else:
-                scene.prune()
-            updates.append(upd)
-        ends = list(end_scenes)
-        for sid in ends:
-            self._scenes.setdefault(sid, _Scene()).ending = ticket
-            self._rosters.pop(sid, None)  # ended after this tick's updates: a later frame starts a new scene
-            expect += 1
-        self._expect[ticket] = expect
-        self._results[ticket] = {}
+        ticket, msg = self.tick_message(frames_by_scene, forecast, plans, end_scenes, live=self._call is not None)
         if self._call is not None:
-            self._send(self._call, pb.SessionRequest(tick=pb.SessionTick(scenes=updates, end_scenes=ends)))
+            self._call.send(msg)
         # (no call: the last one broke and is resumed at the next collect, these frames with it)
         return ticket
 
@@ -391,16 +95,13 @@ class Session:
         (forecast, warming_up or error) and its ended scenes, plus errors of earlier updates that asked no forecast,
         which arrive in their order. Resumes the session after a break; raises LostError when it cannot within
         `retry_for`, PedcastError when the session ends with a code that is final, TimeoutError after `timeout`."""
-        if ticket not in self._expect:
-            raise KeyError(f"tick {ticket} was never sent or is already collected")
+        self.collecting(ticket)
         give_up = None if timeout is None else time.monotonic() + timeout
-        self._collecting = ticket
         try:
-            self._pump(lambda: self._expect[ticket] == 0, give_up)
+            self._pump(lambda: self.collected(ticket), give_up)
         finally:
             self._collecting = None
-        del self._expect[ticket]
-        return self._results.pop(ticket)
+        return self.take_results(ticket)
 
     def tick(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str] = False,
              plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = ()) -> dict[str, SceneAnswer]:
@@ -410,16 +111,12 @@ class Session:
     def stats(self, timeout: float | None = None) -> SessionStats:
         """The session's online scores (a StatsRequest, answered in line with the answers before it: those are
         read and kept for their ticks' collect)."""
-        if self._closed:
-            raise RuntimeError("the session is closed")
-        self._stats_due += 1
+        msg = self.stats_message()
         if self._call is not None:
-            self._send(self._call, pb.SessionRequest(stats=pb.StatsRequest()))
+            self._call.send(msg)
         give_up = None if timeout is None else time.monotonic() + timeout
-        self._pump(lambda: bool(self._stats), give_up)
-        return self._stats.pop(0)
-
-    # ------------------------------------------------------------------------------------------- answers
+        self._pump(self.has_stats, give_up)
+        return self.take_stats()
 
     def _pump(self, done: Any, give_up: float | None) -> None:
         """Reads answers (resuming after a break) until done()."""
@@ -435,84 +132,14 @@ class Session:
             if gen != self._call.generation:
                 continue
             if kind == "answer":
-                self._on_response(payload)
+                self.on_response(payload)
                 continue
             # the call ended: OK without our half-close, or failed
             self._call.cancel()
             self._call = None
-            if kind == "error" and not resumable(payload):
-                self._closed = True
-                raise PedcastError.from_rpc_error(payload) from None
-
-    def _on_response(self, resp: pb.SessionResponse) -> None:
-        which = resp.WhichOneof("kind")
-        if which == "stats":
-            if self._stats_due:
-                self._stats_due -= 1
-                self._stats.append(SessionStats.from_pb(resp.stats))
-            return
-        if which != "answer":
-            return
-        a = resp.answer
-        sid, kind = a.scene_id, a.WhichOneof("answer")
-        scene = self._scenes.get(sid)
-        if kind == "ended":
-            answer = SceneAnswer(sid, a.t, ended=a.ended)
-            if scene is not None and scene.ending is not None:
-                self._deliver(scene.ending, answer)
-                del self._scenes[sid]
-            else:  # gone idle on the server: nothing of it is held there any more
-                self._rosters.pop(sid, None)
-                if scene is not None:
-                    scene.frames.clear()
-                self._deliver_unasked(answer)
-            return
-        if kind == "error":
-            err = PedcastError.from_status(a.error, scene_id=sid)
-            answer = SceneAnswer(sid, a.t, error=err)
-            roster = self._rosters.get(sid)
-            if roster is not None and err.code == grpc.StatusCode.INVALID_ARGUMENT:
-                roster.lost = True  # the update may have been refused (the frame rules, the bounds), its roster change with it
-            if scene is not None and err.code == grpc.StatusCode.INVALID_ARGUMENT and any(
-                    v.field.startswith(("frames", "compact")) for v in err.violations):
-                # the update broke a rule and the server kept none of its frames: neither does this client
-                sent = next((tk for f, tk in scene.frames if f.t == a.t), None)
-                scene.frames = [(f, tk) for f, tk in scene.frames if tk != sent]
-        elif kind == "warming_up":
-            answer = SceneAnswer(sid, a.t, warming_up=WarmingUp(a.warming_up.history_s, a.warming_up.needed_s))
-        else:
-            answer = SceneAnswer(sid, a.t, forecast=cv.Forecast.from_pb(a.forecast))
-        ask = scene.asks.pop(a.t, None) if scene is not None else None
-        if ask is None:
-            if kind == "error":
-                self._deliver_unasked(answer)
-            else:
-                self.duplicates += 1
-            return
-        scene.prune()
-        self._deliver(ask.ticket, answer)
-
-    def _deliver(self, ticket: int, answer: SceneAnswer) -> None:
-        results = self._results.get(ticket)
-        if results is None:
-            self.late.append(answer)
-            return
-        have = results.get(answer.scene_id)
-        if have is None:
-            results[answer.scene_id] = answer
-        else:  # a forecast and the scene's end in one tick
-            results[answer.scene_id] = replace(have, ended=have.ended or answer.ended, error=have.error or answer.error)
-        self._expect[ticket] -= 1
-
-    def _deliver_unasked(self, answer: SceneAnswer) -> None:
-        """An answer no forecast asked: into the tick being collected, unless that tick has one for the scene."""
-        results = self._results.get(self._collecting) if self._collecting is not None else None
-        if results is not None and answer.scene_id not in results:
-            results[answer.scene_id] = answer
-        else:
-            self.late.append(answer)
-
-    # ------------------------------------------------------------------------------------------- closing
+            refused = self.refused(payload) if kind == "error" else None
+            if refused is not None:
+                raise refused from None
 
     def close(self) -> None:
         """Half-closes the session: the server answers what it was sent, then ends it OK; the answers not
