@@ -2,6 +2,7 @@
 (the shipped ones under models/, and a small one exported here, so that the guarantees are tested before any is
 shipped) against the plans' guarantees: no plan = no information, padding with plan rows, permutations with plans,
 and a planned vehicle that the frames do not show (veh_mask all 0) counts through its plan."""
+import os
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +25,12 @@ def _meta(path: Path) -> dict[str, str]:
 
 
 SHIPPED = [p for p in sorted(MODELS_DIR.rglob("*.onnx")) if _meta(p).get(USES_PLANS_KEY) == "true"]
+# files not (yet) shipped, e.g. PEDCAST_PLAN_FILES=runs/plan/si-pvi-conv-vel-latent-plan.onnx
+SHIPPED += [Path(p).resolve() for p in os.environ.get("PEDCAST_PLAN_FILES", "").split(os.pathsep) if p]
 
 
 @pytest.fixture(scope="module", params=["exported here"] + SHIPPED,
-                ids=lambda p: p if isinstance(p, str) else str(p.relative_to(MODELS_DIR)))
+                ids=lambda p: p if isinstance(p, str) else p.name)
 def plan_file(request, tmp_path_factory):
     if isinstance(request.param, Path):
         path = request.param
