@@ -148,3 +148,18 @@ def test_a_planned_vehicle_without_a_past_changes_the_forecast(plan_file):
     assert np.abs(run(sess, with_own) - ref).max() > 1e-3
     unplanned = dict(with_own, veh_future_mask=np.zeros_like(with_own["veh_future_mask"]))
     np.testing.assert_allclose(run(sess, unplanned), ref, atol=TOL)
+
+
+@pytest.mark.parametrize("case", ["far", "plan_on_pedestrian", "lone_planned_only"])
+def test_finite_with_plans(plan_file, case):
+    _, sess, k = plan_file
+    feeds = scene(np.random.default_rng(5), 1 if case == "lone_planned_only" else 4, 2, k)
+    if case == "far":
+        for key in ("ped_obs", "veh_obs", "veh_future"):
+            feeds[key] = (feeds[key] * 1e4).clip(-1e5, 1e5)
+    if case == "plan_on_pedestrian":
+        feeds["veh_future"][:] = feeds["ped_obs"][:, :1, -1:]
+    if case == "lone_planned_only":  # every vehicle known by its plan alone
+        feeds["veh_mask"][:] = 0
+    out = run(sess, feeds)
+    assert np.isfinite(out).all() and out.shape[2] == feeds["ped_obs"].shape[1]
