@@ -19,13 +19,15 @@ use metrics::{counter, gauge};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::online::{OnlineScores, Unscored};
-use crate::contract::{observation_times, HISTORY_S};
+use crate::contract::HISTORY_S;
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::scene::{Agent, AgentId, CompactFrame, Frame, OutputRequest, Plan, PredictRequest};
+use crate::scene::{CompactFrame, Frame, OutputRequest, Plan, PredictRequest};
 use crate::validate::{self, Limits, TIME_EPS};
 
+mod history;
 mod options;
+use history::{expand, held_bytes, roster_bytes, Roster, SceneHistory};
 pub use options::{seed_for, SeedPolicy, SessionLimits, SessionOptions};
 
 /// What a scene's update comes to.
@@ -86,21 +88,6 @@ pub struct Session {
     opened: Instant,
     last_message: Instant,
     _place: OwnedSemaphorePermit,
-}
-
-struct SceneHistory {
-    frames: VecDeque<Frame>,
-    roster: Roster,
-    /// Of the frames and the roster.
-    bytes: usize,
-    last_frame: Instant,
-}
-
-/// The agents `CompactFrame`s name by index (id and type), and the version the client gave it last.
-#[derive(Clone, Default)]
-struct Roster {
-    agents: Vec<(AgentId, String)>,
-    version: u64,
 }
 
 /// An update taken into its scene whose forecast's rules on the held frames as a whole are still to pass: what
@@ -446,72 +433,6 @@ impl Drop for Session {
         gauge!(m::SESSION_SCENES).decrement(self.scenes.len() as f64);
         gauge!(m::SESSION_BYTES).decrement((self.bytes + self.scoring_bytes) as f64);
     }
-}
-
-impl SceneHistory {
-    /// The bytes of the held frames that `drop_unused` drops once `new` frames are added after them.
-    fn leaving(&self, new: &[Frame]) -> usize {
-        let Some(last) = new.last() else { return 0 };
-        let first_step = observation_times(last.t)[0];
-        let next_t = |i: usize| self.frames.get(i + 1).map_or_else(|| new[i + 1 - self.frames.len()].t, |f| f.t);
-        // A held frame leaves when the frame after it (held or new) is at or before the first observation step.
-        (0..self.frames.len()).take_while(|&i| next_t(i) <= first_step + TIME_EPS).map(|i| held_bytes(&self.frames[i])).sum()
-    }
-
-    /// Drops the frames no forecast can read any more: those before the last one at or before t0 − 2.8 s, as
-    /// `validate` reads a scene. Returns them, oldest first.
-    fn drop_unused(&mut self) -> Vec<Frame> {
-        let Some(last) = self.frames.back() else { return Vec::new() };
-        let first_step = observation_times(last.t)[0];
-        let mut dropped = Vec::new();
-        while self.frames.len() > 1 && self.frames[1].t <= first_step + TIME_EPS {
-            dropped.extend(self.frames.pop_front());
-        }
-        dropped
-    }
-}
-
-/// What a frame costs to hold: the structures and the text of its ids and types.
-fn held_bytes(frame: &Frame) -> usize {
-    std::mem::size_of::<Frame>() + frame.agents.iter().map(|a| std::mem::size_of::<Agent>() + text_bytes(&a.id, &a.kind)).sum::<usize>()
-}
-
-fn roster_bytes(roster: &[(AgentId, String)]) -> usize {
-    roster.iter().map(|(id, kind)| std::mem::size_of::<(AgentId, String)>() + text_bytes(id, kind)).sum()
-}
-
-fn text_bytes(id: &AgentId, kind: &str) -> usize {
-    kind.len() + if let AgentId::Str(s) = id { s.len() } else { 0 }
-}
-
-/// A compact frame, `frames[i]` of its update, as a frame, with the roster it leaves where it changes it (`held`
-/// is the scene's now): the caller keeps both only if the whole update passes.
-fn expand(held: &Roster, c: CompactFrame, i: usize) -> Result<(Frame, Option<Roster>), PredictError> {
-    let changes = c.roster_reset || !c.roster_add.is_empty();
-    let follows = c.roster_reset || held.version.checked_add(u64::from(changes)) == Some(c.roster_version);
-    if c.roster_version != 0 && !follows {
-        return Err(PredictError::RosterMismatch { held: held.version, sent: c.roster_version });
-    }
-    let version = if c.roster_version == 0 { held.version } else { c.roster_version };
-    let roster = changes.then(|| {
-        let mut agents = if c.roster_reset { Vec::new() } else { held.agents.clone() };
-        agents.extend(c.roster_add);
-        Roster { agents, version }
-    });
-    let names = roster.as_ref().unwrap_or(held);
-    if c.xy.len() != 2 * c.agents.len() {
-        let reason = format!("must hold x and y of each of the {} agents: {} numbers, not {}", c.agents.len(), 2 * c.agents.len(), c.xy.len());
-        return Err(PredictError::InvalidRequest { path: "compact.xy".into(), reason });
-    }
-    let mut agents = Vec::with_capacity(c.agents.len());
-    for (j, (&index, xy)) in c.agents.iter().zip(c.xy.chunks_exact(2)).enumerate() {
-        let Some((id, kind)) = names.agents.get(index as usize) else {
-            let reason = format!("{index} is not an index of the scene's roster of {} agents (frames[{i}])", names.agents.len());
-            return Err(PredictError::InvalidRequest { path: format!("compact.agents[{j}]"), reason });
-        };
-        agents.push(Agent { id: id.clone(), kind: kind.clone(), x: xy[0], y: xy[1] });
-    }
-    Ok((Frame { t: c.t, agents }, roster))
 }
 
 #[cfg(test)]
