@@ -82,7 +82,12 @@ def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: 
         totals.add(pred, b.ped_fut, b.ped_mask, b.veh_fut, b.veh_fut_mask)
         if conflicts:
             totals.add_conflicts(pred, b)
-    return totals.summary()
+    out = totals.summary()
+    if plans is not None and "conflicts" in out:  # issue 43's tables: the ranking of the conflict probabilities too
+        rate = out["conflicts"]["brier_of_the_rate"]
+        out["conflicts"] |= {"auc": totals.conflict_auc(),
+                             "brier_skill": 1 - out["conflicts"]["brier"] / rate if rate > 0 else None}
+    return out
 
 
 def torch_predictor(model: torch.nn.Module) -> Predictor:

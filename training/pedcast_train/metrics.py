@@ -105,6 +105,7 @@ class Totals:
     # conflicts: per reliability bin [cases, summed prediction, positives]
     conflict_bins: list = field(default_factory=lambda: [[0, 0.0, 0] for _ in range(CONFLICT_BINS)])
     conflict_squared_error: float = 0.0
+    conflict_cases: list = field(default_factory=list)  # (prediction, outcome) of every case, for `conflict_auc`
 
     def add(self, pred: torch.Tensor, fut: torch.Tensor, ped_mask: torch.Tensor, veh_fut: torch.Tensor,
             veh_fut_mask: torch.Tensor) -> None:
@@ -176,6 +177,22 @@ class Totals:
                     cell = self.conflict_bins[0 if p <= 0 else min(max(math.ceil(p * 10), 1), 10)]
                     cell[0], cell[1], cell[2] = cell[0] + 1, cell[1] + p, cell[2] + happened
                     self.conflict_squared_error += (p - happened) ** 2
+                    self.conflict_cases.append((p, happened))
+
+    def conflict_auc(self) -> float | None:
+        """The area under the ROC curve of the conflict probabilities (ties count half: the Mann-Whitney U over the
+        cases), None without both outcomes."""
+        if not self.conflict_cases:
+            return None
+        p = np.array([c[0] for c in self.conflict_cases])
+        y = np.array([c[1] for c in self.conflict_cases], bool)
+        pos, neg = p[y], p[~y]
+        if len(pos) == 0 or len(neg) == 0:
+            return None
+        neg = np.sort(neg)
+        below = np.searchsorted(neg, pos, "left")
+        ties = np.searchsorted(neg, pos, "right") - below
+        return float((below + 0.5 * ties).sum() / (len(pos) * len(neg)))
 
     def conflict_summary(self) -> dict:
         cases = sum(c[0] for c in self.conflict_bins)
