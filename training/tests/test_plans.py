@@ -163,3 +163,26 @@ def test_finite_with_plans(plan_file, case):
         feeds["veh_mask"][:] = 0
     out = run(sess, feeds)
     assert np.isfinite(out).all() and out.shape[2] == feeds["ped_obs"].shape[1]
+
+
+def test_go_and_stop(plan_file):
+    """Issue 43's sanity check of a trained file: a pedestrian walking towards the lane of a car that reaches its
+    crossing point at +2.8 s; the car's plan drives through, or brakes to a stop 4 m short of it. The forecasts
+    differ, and under the plan that drives through the samples keep further from that car."""
+    path, sess, k = plan_file
+    if not isinstance(path, Path) or not path.exists() or _meta(path)["pedcast.trained_on"] == "none":
+        pytest.skip("an untrained file has no reaction to check")
+    obs, fut = np.arange(-7, 1, dtype=np.float32), np.arange(1, PRED_LEN + 1, dtype=np.float32)
+    ped = np.stack([np.zeros(8), -3.6 + 0.52 * obs], -1)[None, None]  # walking +y, 1.3 m/s, towards y = 0
+    veh = np.stack([-14 + 2.0 * obs, np.zeros(8)], -1)[None, None]  # driving +x along y = 0 at 5 m/s
+    go = np.stack([-14 + 2.0 * fut, np.zeros(PRED_LEN)], -1)
+    stop = np.stack([-14 + np.cumsum(2.0 * np.maximum(0, 1 - fut / 5)), np.zeros(PRED_LEN)], -1)
+    base = {"ped_obs": ped.astype(np.float32), "ped_mask": np.ones((1, 1), np.float32),
+            "veh_obs": veh.astype(np.float32), "veh_mask": np.ones((1, 1, 8), np.float32),
+            "noise": np.random.default_rng(0).standard_normal((1, 20, 1, k)).astype(np.float32),
+            "veh_future_mask": np.ones((1, 1, PRED_LEN), np.float32)}
+    out = {name: run(sess, dict(base, veh_future=plan[None, None].astype(np.float32)))[0, :, 0]
+           for name, plan in (("go", go), ("stop", stop))}
+    assert np.abs(out["go"] - out["stop"]).max() > 0.05
+    closest = {name: np.linalg.norm(p - go[None], axis=-1).min(1).mean() for name, p in out.items()}
+    assert closest["go"] > closest["stop"], closest
