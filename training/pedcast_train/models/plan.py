@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from ..contract import PRED_LEN, no_plans
-from ..geometry import accumulate, displacements
+from ..geometry import accumulate
 from ..interactions import mlp, pair_inputs, pair_mlp, pairs
 from .conv import GAUSSIAN_PARAMS, ConvPredictor
 
@@ -65,10 +65,11 @@ class PlanConvPredictor(ConvPredictor):
         """u [B,N,12,W_p]: the plans pooled over vehicles, per future step (module docstring)."""
         given = veh_future_mask  # [B,M,12]
         # no plan = no information: nothing of veh_future is read where its mask is 0 (not even an inf)
-        fut = torch.where(given[..., None] > 0.5, veh_future, torch.zeros_like(veh_future))
+        fut = torch.where(given[..., None] > 0.5, veh_future, 0.0)
         seen = veh_mask[:, :, -1:]
-        at_t0 = torch.where(seen[..., None] > 0.5, veh_obs[:, :, -1:], torch.zeros_like(veh_obs[:, :, -1:]))
-        vdisp = displacements(torch.cat([at_t0, fut], 2), torch.cat([seen, given], 2))[0][:, :, 1:]  # [B,M,12,2]
+        at_t0 = torch.where(seen[..., None] > 0.5, veh_obs[:, :, -1:], 0.0)
+        pos, known = torch.cat([at_t0, fut], 2), torch.cat([seen, given], 2)  # [B,M,13,...], step 0 = t0
+        vdisp = (pos[:, :, 1:] - pos[:, :, :-1]) * (known[:, :, 1:] * known[:, :, :-1])[..., None]  # [B,M,12,2]
         disp = ped_obs[:, :, -1] - ped_obs[:, :, -2]  # [B,N,2]
         steps = torch.arange(1, PRED_LEN + 1, dtype=ped_obs.dtype, device=ped_obs.device)[:, None]
         cv = ped_obs[:, :, -1:] + disp[:, :, None] * steps  # [B,N,12,2]
@@ -83,9 +84,8 @@ class PlanConvPredictor(ConvPredictor):
         raw = self.backbone(ped_obs, ped_mask, veh_obs, veh_mask)  # [B,N,12,5]
         if veh_future is None or veh_future_mask is None:  # PyTorch callers without plans: mask all 0
             veh_future, veh_future_mask = no_plans(veh_obs)
-        u = self.plan_features(ped_obs, veh_obs, veh_mask, veh_future, veh_future_mask)
-        b, n = u.shape[0], u.shape[1]
-        return raw + self.plan_out(u.reshape(b, n, PRED_LEN * self.plan_state)).reshape(raw.shape)
+        u = self.plan_features(ped_obs, veh_obs, veh_mask, veh_future, veh_future_mask)  # [B,N,12,W_p]
+        return raw + self.plan_out(u.flatten(2)).unflatten(-1, (PRED_LEN, GAUSSIAN_PARAMS))
 
     def forward(self, ped_obs, ped_mask, veh_obs, veh_mask, noise, veh_future=None, veh_future_mask=None):
         raw = self.plan_backbone(ped_obs, ped_mask, veh_obs, veh_mask, veh_future, veh_future_mask)
