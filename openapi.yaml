@@ -687,7 +687,7 @@ components:
     ModelInfo:
       type: object
       additionalProperties: false
-      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight, scene_noise_dim, joint, neighbours, vehicle_neighbours, batch_exact]
+      required: [name, version, description, uses_vehicles, uses_social, stochastic, obs_len, pred_len, dt, trained_on, noise_dim, mode_temperature, mode_distance_weight, scene_noise_dim, joint, neighbours, vehicle_neighbours, uses_plans, batch_exact]
       properties:
         name: { type: string }
         version: { type: string, pattern: '^[0-9a-f]{12}$', description: 'first 12 hex digits of the file sha256' }
@@ -708,6 +708,7 @@ components:
         neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest pedestrians each pedestrian''s interactions see; 0: all of them (a full-pair model). A scene costs a neighbourhood model N·k pairs, not N² (README, "Crowds")' }
         vehicle_neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest vehicles each pedestrian''s interactions see; 0: all of them' }
         batch_exact: { type: boolean, description: 'a scene batched with others gets the bits it gets alone, on the grid of models/batching.json measured on this file and this ONNX Runtime; the server batches such models by default (README, "Batching")' }
+        uses_plans: { type: boolean, description: 'contract v1.3: the model reads the vehicles'' plans (the request''s plans), so its forecast reacts to where a planned vehicle will go; false: the forecast is the same whatever the plans, which only the conflicts read' }
     ModelList:
       type: object
       additionalProperties: false

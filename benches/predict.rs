@@ -64,13 +64,14 @@ fn bench(c: &mut Criterion) {
                         veh_obs: &t.veh_obs,
                         veh_mask: &t.veh_mask,
                         noise: &noise,
+                        plans: None,
                     };
                     black_box(m.run(&x).unwrap())
                 })
             });
             let batch_sizes: &[usize] = if name == "typical" { &[4, 16] } else { &[2, 4] };
             for &b in batch_sizes {
-                let scene = SceneInput { n: t.n(), m: t.m(), ped_obs: &t.ped_obs, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
+                let scene = SceneInput { n: t.n(), m: t.m(), ped_obs: &t.ped_obs, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise, plans: None };
                 let packed = Packed::new(&vec![scene; b], 20, m.info().noise_dim);
                 group.bench_function(BenchmarkId::new(format!("raw_ort_b{b}"), model), |bench| bench.iter(|| black_box(m.run(&packed.input()).unwrap())));
             }

@@ -5,10 +5,12 @@
 /// The contract versions a model file may declare in its `pedcast.contract` metadata: v1, and v1.1, which adds
 /// `pedcast.scene_noise_dim` (the last components of each noise row drawn once per sample of the scene) and
 /// `pedcast.joint` (sample s of every pedestrian is one world), and v1.2, which adds `pedcast.neighbours` and
-/// `pedcast.vehicle_neighbours` (how many nearest agents each pedestrian's interactions see).
-pub const VERSIONS: [&str; 3] = ["1", VERSION_SCENE_NOISE, VERSION_NEIGHBOURS];
+/// `pedcast.vehicle_neighbours` (how many nearest agents each pedestrian's interactions see), and v1.3: v1.2 (its
+/// neighbour keys optional) plus optional parts, each declared by its own key, the first the vehicles' plans.
+pub const VERSIONS: [&str; 4] = ["1", VERSION_SCENE_NOISE, VERSION_NEIGHBOURS, VERSION_OPTIONAL];
 pub const VERSION_SCENE_NOISE: &str = "1.1";
 pub const VERSION_NEIGHBOURS: &str = "1.2";
+pub const VERSION_OPTIONAL: &str = "1.3";
 /// Observed steps a model sees: t0 − 0.4·k s, k = 7…0.
 pub const OBS_LEN: usize = 8;
 /// Predicted steps: t0 + 0.4·k s, k = 1…12.
@@ -24,6 +26,9 @@ pub const HISTORY_S: f64 = DT * (OBS_LEN - 1) as f64;
 /// The graph's inputs, by name, with their rank: `ped_obs [B, N, 8, 2]`, `ped_mask [B, N]`,
 /// `veh_obs [B, M, 8, 2]`, `veh_mask [B, M, 8]`, `noise [B, S, N, K]`.
 pub const INPUTS: [(&str, usize); 5] = [("ped_obs", 4), ("ped_mask", 2), ("veh_obs", 4), ("veh_mask", 3), ("noise", 4)];
+/// v1.3's plan inputs, declared by `pedcast.uses_plans`: `veh_future [B, M, 12, 2]`, each vehicle's planned
+/// positions at the steps of `pred`, and `veh_future_mask [B, M, 12]`, 1 where a plan gives that step.
+pub const PLAN_INPUTS: [(&str, usize); 2] = [("veh_future", 4), ("veh_future_mask", 3)];
 /// The graph's one output, `pred [B, S, N, 12, 2]`.
 pub const OUTPUT: &str = "pred";
 

@@ -9,7 +9,11 @@ use crate::engine::ModelInfo;
 
 pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> Result<ModelInfo, String> {
     let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
-    for (name, rank) in contract::INPUTS {
+    let meta = session.metadata().map_err(|e| format!("cannot read metadata: {e}"))?;
+    let declared = meta.custom("pedcast.contract").unwrap_or_default();
+    let uses_plans = optional_flag(&meta, "pedcast.uses_plans", declared == contract::VERSION_OPTIONAL)?;
+    let plan_inputs: &[(&str, usize)] = if uses_plans { &contract::PLAN_INPUTS } else { &[] };
+    for &(name, rank) in contract::INPUTS.iter().chain(plan_inputs) {
         let input = session.inputs().iter().find(|i| i.name() == name).ok_or_else(|| format!("input {name} is missing (inputs: {names:?})"))?;
         if input.dtype().tensor_type() != Some(TensorElementType::Float32) {
             return Err(format!("input {name} is {:?}, not float32", input.dtype()));
@@ -21,6 +25,8 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         let fixed: &[(usize, i64)] = match name {
             "ped_obs" | "veh_obs" => &[(2, OBS_LEN as i64), (3, 2)],
             "veh_mask" => &[(2, OBS_LEN as i64)],
+            "veh_future" => &[(2, PRED_LEN as i64), (3, 2)],
+            "veh_future_mask" => &[(2, PRED_LEN as i64)],
             _ => &[],
         };
         for &(axis, size) in fixed {
@@ -29,8 +35,10 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
             }
         }
     }
-    if let Some(extra) = names.iter().find(|n| !contract::INPUTS.iter().any(|(i, _)| i == *n)) {
-        return Err(format!("input {extra} is not in the contract"));
+    if let Some(extra) = names.iter().find(|n| !contract::INPUTS.iter().chain(plan_inputs).any(|(i, _)| i == *n)) {
+        let declare =
+            if contract::PLAN_INPUTS.iter().any(|(i, _)| i == extra) { " (a plan input needs pedcast.uses_plans \"true\", contract 1.3)" } else { "" };
+        return Err(format!("input {extra} is not in the contract{declare}"));
     }
     let noise = session.inputs().iter().find(|i| i.name() == "noise").expect("checked");
     let k = noise.dtype().tensor_shape().map(|s| s[3]).unwrap_or(-1);
@@ -43,7 +51,6 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         return Err(format!("output pred has shape {shape:?}, the contract says [B, S, N, {PRED_LEN}, 2]"));
     }
 
-    let meta = session.metadata().map_err(|e| format!("cannot read metadata: {e}"))?;
     let get = |key: &str| meta.custom(key).ok_or_else(|| format!("metadata {key} is missing"));
     let flag = |key: &str| match get(key)?.as_str() {
         "true" => Ok(true),
@@ -58,9 +65,11 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
     if !contract::VERSIONS.contains(&version_declared.as_str()) {
         return Err(format!("metadata pedcast.contract is {version_declared:?}, the contract says one of {:?}", contract::VERSIONS));
     }
+    let v13 = version_declared == contract::VERSION_OPTIONAL;
     let v12 = version_declared == contract::VERSION_NEIGHBOURS;
-    let (scene_noise_dim, joint) = scene_noise(&meta, v12 || version_declared == contract::VERSION_SCENE_NOISE, k as usize)?;
-    let (neighbours, vehicle_neighbours) = (neighbour_count(&meta, "pedcast.neighbours", v12)?, neighbour_count(&meta, "pedcast.vehicle_neighbours", v12)?);
+    let (scene_noise_dim, joint) = scene_noise(&meta, v13 || v12 || version_declared == contract::VERSION_SCENE_NOISE, k as usize)?;
+    let neighbours = neighbour_count(&meta, "pedcast.neighbours", v12, v13)?;
+    let vehicle_neighbours = neighbour_count(&meta, "pedcast.vehicle_neighbours", v12, v13)?;
     expect("pedcast.model", stem)?;
     expect("pedcast.obs_len", &OBS_LEN.to_string())?;
     expect("pedcast.pred_len", &PRED_LEN.to_string())?;
@@ -99,20 +108,35 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         joint,
         neighbours,
         vehicle_neighbours,
+        uses_plans,
         batch_exact: false, // the models folder's batching table says (engine::batching)
     })
 }
 
 /// Contract v1.2's `pedcast.neighbours` or `pedcast.vehicle_neighbours`: a whole number, 0 meaning every agent,
-/// required there; an earlier file has neither, and one that declares it is told to say 1.2.
-fn neighbour_count(meta: &ort::session::ModelMetadata<'_>, key: &str, v12: bool) -> Result<usize, String> {
-    match (meta.custom(key), v12) {
+/// required there and optional in v1.3 (absent: 0); an earlier file has neither, and one that declares it is told
+/// to say 1.2.
+fn neighbour_count(meta: &ort::session::ModelMetadata<'_>, key: &str, v12: bool, v13: bool) -> Result<usize, String> {
+    match (meta.custom(key), v12 || v13) {
         (None, false) => Ok(0),
         (Some(_), false) => Err(format!("metadata {key} needs pedcast.contract \"{}\"", contract::VERSION_NEIGHBOURS)),
+        (None, true) if v13 => Ok(0),
         (None, true) => Err(format!("metadata {key} is missing (contract 1.2)")),
         (Some(v), true) => {
             v.parse::<usize>().ok().filter(|&k| k <= 1 << 20).ok_or_else(|| format!("metadata {key} is {v:?}, not a whole number (0: all agents)"))
         }
+    }
+}
+
+/// A v1.3 optional part's key, "true" or "false" (absent: false); an earlier file that declares it is told to say
+/// 1.3.
+fn optional_flag(meta: &ort::session::ModelMetadata<'_>, key: &str, v13: bool) -> Result<bool, String> {
+    match (meta.custom(key).as_deref(), v13) {
+        (None, _) => Ok(false),
+        (Some(_), false) => Err(format!("metadata {key} needs pedcast.contract \"{}\"", contract::VERSION_OPTIONAL)),
+        (Some("true"), true) => Ok(true),
+        (Some("false"), true) => Ok(false),
+        (Some(other), true) => Err(format!("metadata {key} is {other:?}, not true or false")),
     }
 }
 

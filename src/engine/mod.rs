@@ -49,6 +49,10 @@ pub struct ModelInfo {
     /// `pedcast.neighbours` and `pedcast.vehicle_neighbours`); 0: all of them, as before v1.2.
     pub neighbours: usize,
     pub vehicle_neighbours: usize,
+    /// Whether it reads the vehicles' plans (contract v1.3, `pedcast.uses_plans`: inputs `veh_future` and
+    /// `veh_future_mask`); a plan-blind model's forecast is the same whatever the plans.
+    #[serde(default)]
+    pub uses_plans: bool,
     /// Whether a scene batched with others gets the bits it gets alone, on every composition of the grid that
     /// models/batching.json records for this file's version and this ONNX Runtime (`batching`): the server
     /// batches only such models by default.
@@ -87,6 +91,34 @@ pub struct ModelInput<'a> {
     pub veh_obs: &'a [f32],
     pub veh_mask: &'a [f32],
     pub noise: &'a [f32],
+    /// v1.3's plan inputs, for a model that reads plans (`ModelInfo::uses_plans`); None: no vehicle has a plan
+    /// (the engine feeds masks of 0).
+    pub plans: Option<PlanInput<'a>>,
+}
+
+/// The vehicles' plans for the same B and M: `veh_future` [B, M, 12, 2], `veh_future_mask` [B, M, 12].
+#[derive(Clone, Copy)]
+pub struct PlanInput<'a> {
+    pub veh_future: &'a [f32],
+    pub veh_future_mask: &'a [f32],
+}
+
+/// `PlanInput` with its own buffers.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct OwnedPlans {
+    pub veh_future: Vec<f32>,
+    pub veh_future_mask: Vec<f32>,
+}
+
+impl OwnedPlans {
+    /// Plans of `rows` vehicle rows, none given yet.
+    pub fn none(rows: usize) -> OwnedPlans {
+        OwnedPlans { veh_future: vec![0.0; rows * PRED_LEN * 2], veh_future_mask: vec![0.0; rows * PRED_LEN] }
+    }
+
+    pub fn as_input(&self) -> PlanInput<'_> {
+        PlanInput { veh_future: &self.veh_future, veh_future_mask: &self.veh_future_mask }
+    }
 }
 
 impl ModelInput<'_> {
@@ -99,7 +131,10 @@ impl ModelInput<'_> {
             ("veh_mask", self.veh_mask.len(), self.b * self.m * OBS_LEN),
             ("noise", self.noise.len(), self.b * self.s * self.n * noise_dim),
         ];
-        match want.into_iter().find(|(_, got, expected)| got != expected) {
+        let plans = self.plans.map(|p| {
+            [("veh_future", p.veh_future.len(), self.b * self.m * PRED_LEN * 2), ("veh_future_mask", p.veh_future_mask.len(), self.b * self.m * PRED_LEN)]
+        });
+        match want.into_iter().chain(plans.into_iter().flatten()).find(|(_, got, expected)| got != expected) {
             Some((input, got, expected)) => Err(EngineError::InputSize { input, got, expected }),
             None => Ok(()),
         }
@@ -124,6 +159,7 @@ pub struct OwnedModelInput {
     pub veh_obs: Vec<f32>,
     pub veh_mask: Vec<f32>,
     pub noise: Vec<f32>,
+    pub plans: Option<OwnedPlans>,
 }
 
 impl OwnedModelInput {
@@ -138,6 +174,7 @@ impl OwnedModelInput {
             veh_obs: &self.veh_obs,
             veh_mask: &self.veh_mask,
             noise: &self.noise,
+            plans: self.plans.as_ref().map(OwnedPlans::as_input),
         }
     }
 }
@@ -177,7 +214,7 @@ mod tests {
     #[test]
     fn inputs_are_checked_against_their_shapes() {
         let (ped, mask, veh, vmask, noise) = (vec![0.0; 2 * 16], vec![1.0; 2], vec![0.0; 16], vec![0.0; 8], vec![0.0; 3 * 2 * 5]);
-        let x = ModelInput { b: 1, n: 2, m: 1, s: 3, ped_obs: &ped, ped_mask: &mask, veh_obs: &veh, veh_mask: &vmask, noise: &noise };
+        let x = ModelInput { b: 1, n: 2, m: 1, s: 3, ped_obs: &ped, ped_mask: &mask, veh_obs: &veh, veh_mask: &vmask, noise: &noise, plans: None };
         assert!(x.check(5).is_ok());
         assert_eq!(x.pred_shape(), [1, 3, 2, PRED_LEN, 2]);
         let e = x.check(4).unwrap_err();

@@ -20,8 +20,8 @@ use ort::value::TensorRef;
 use sha2::{Digest, Sha256};
 
 use super::deadline;
-use crate::contract::{self, OBS_LEN};
-use crate::engine::{Engine, EngineError, ModelInfo, ModelInput};
+use crate::contract::{self, OBS_LEN, PRED_LEN};
+use crate::engine::{Engine, EngineError, ModelInfo, ModelInput, OwnedPlans};
 
 pub const ORT_VERSION: &str = env!("PEDCAST_ORT_VERSION");
 pub const DEFAULT_ORT_LIB: &str = concat!(".ort/libonnxruntime.so.", env!("PEDCAST_ORT_VERSION"));
@@ -59,7 +59,7 @@ impl Engine for OrtModel {
                 pool = self.returned.wait(pool).unwrap_or_else(|p| p.into_inner());
             }
         };
-        let result = run_session(&mut session, x, self.info.noise_dim, deadline);
+        let result = run_session(&mut session, x, &self.info, deadline);
         self.sessions.lock().unwrap_or_else(|p| p.into_inner()).push(session);
         self.returned.notify_one();
         result
@@ -86,10 +86,9 @@ impl Engine for OrtModel {
             return self.run_until(x, deadline);
         };
         x.check(self.info.noise_dim)?;
-        let k = self.info.noise_dim;
         let mut parallel = session.lock().unwrap_or_else(|p| p.into_inner());
         match self.use_parallel.get() {
-            Some(true) => run_session(&mut parallel, x, k, deadline),
+            Some(true) => run_session(&mut parallel, x, &self.info, deadline),
             Some(false) => {
                 drop(parallel);
                 self.run_until(x, deadline)
@@ -123,9 +122,8 @@ impl OrtModel {
     /// model's answers never depend on which session ran them). Only the answer's run can fail the request: if a
     /// timing run does (its deadline), the answer goes back undecided, and the next large scene times again.
     fn time_both(&self, parallel: &mut Session, x: &ModelInput, deadline: Option<Instant>) -> Result<(Vec<f32>, Option<bool>), EngineError> {
-        let k = self.info.noise_dim;
         let started = Instant::now();
-        let out = run_session(parallel, x, k, deadline)?;
+        let out = run_session(parallel, x, &self.info, deadline)?;
         let mut best_parallel = started.elapsed().as_secs_f64();
         let mut best_one = f64::INFINITY;
         let mut same = true;
@@ -136,7 +134,7 @@ impl OrtModel {
             same &= out.iter().zip(&one).all(|(a, b)| a.to_bits() == b.to_bits());
             if round == 0 {
                 let started = Instant::now();
-                let Ok(again) = run_session(parallel, x, k, deadline) else { return Ok((out, None)) };
+                let Ok(again) = run_session(parallel, x, &self.info, deadline) else { return Ok((out, None)) };
                 best_parallel = best_parallel.min(started.elapsed().as_secs_f64());
                 same &= again.iter().zip(&out).all(|(a, b)| a.to_bits() == b.to_bits());
             }
@@ -147,20 +145,35 @@ impl OrtModel {
     }
 }
 
-fn run_session(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
+fn run_session(session: &mut Session, x: &ModelInput, info: &ModelInfo, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
     let _running = crate::engine::heap::Running::start();
-    run_session_counted(session, x, k, deadline)
+    run_session_counted(session, x, info, deadline)
 }
 
-fn run_session_counted(session: &mut Session, x: &ModelInput, k: usize, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
+fn run_session_counted(session: &mut Session, x: &ModelInput, info: &ModelInfo, deadline: Option<Instant>) -> Result<Vec<f32>, EngineError> {
     let runtime = |e: ort::Error| EngineError::Runtime(e.to_string());
-    let inputs = ort::inputs![
+    let k = info.noise_dim;
+    let mut inputs = ort::inputs![
         "ped_obs" => TensorRef::from_array_view(([x.b, x.n, OBS_LEN, 2], x.ped_obs)).map_err(runtime)?,
         "ped_mask" => TensorRef::from_array_view(([x.b, x.n], x.ped_mask)).map_err(runtime)?,
         "veh_obs" => TensorRef::from_array_view(([x.b, x.m, OBS_LEN, 2], x.veh_obs)).map_err(runtime)?,
         "veh_mask" => TensorRef::from_array_view(([x.b, x.m, OBS_LEN], x.veh_mask)).map_err(runtime)?,
         "noise" => TensorRef::from_array_view(([x.b, x.s, x.n, k], x.noise)).map_err(runtime)?,
     ];
+    // A model that reads plans gets them, or masks of 0 where no vehicle has one (no plan = no information); a
+    // plan-blind one never sees them.
+    let no_plans;
+    if info.uses_plans {
+        let plans = match x.plans {
+            Some(plans) => plans,
+            None => {
+                no_plans = OwnedPlans::none(x.b * x.m);
+                no_plans.as_input()
+            }
+        };
+        inputs.push(("veh_future".into(), TensorRef::from_array_view(([x.b, x.m, PRED_LEN, 2], plans.veh_future)).map_err(runtime)?.into()));
+        inputs.push(("veh_future_mask".into(), TensorRef::from_array_view(([x.b, x.m, PRED_LEN], plans.veh_future_mask)).map_err(runtime)?.into()));
+    }
     let started = Instant::now();
     // Run options only where a run needs them: a deadline to stop at, or the arena to shrink.
     let options = match (deadline, use_arena()) {

@@ -44,6 +44,7 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         neighbours: m.neighbours as u32,
         vehicle_neighbours: m.vehicle_neighbours as u32,
         batch_exact: m.batch_exact,
+        uses_plans: m.uses_plans,
     }
 }
 

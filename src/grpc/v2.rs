@@ -44,7 +44,7 @@ impl V2Service {
     async fn infer(&self, admitted: &Admitted, req: pb::ModelInferRequest) -> Result<pb::ModelInferResponse, PredictError> {
         crate::validate::message_id("id", &req.id)?;
         let model = model_ref(&req.model_name, &req.model_version);
-        let noise_dim = self.predictor.registry().resolve(Some(&model))?.info().noise_dim;
+        let (noise_dim, reads_plans) = self.predictor.registry().resolve(Some(&model)).map(|m| (m.info().noise_dim, m.info().uses_plans))?;
         if let Some(o) = req.outputs.iter().find(|o| o.name != OUTPUT) {
             return Err(PredictError::InvalidRequest {
                 path: "outputs".into(),
@@ -69,7 +69,7 @@ impl V2Service {
             };
             tensors.push(InputTensor { name: input.name, datatype: input.datatype, shape: input.shape, data });
         }
-        let input = model_input(tensors, noise_dim, self.predictor.limits())?;
+        let input = model_input(tensors, noise_dim, reads_plans, self.predictor.limits())?;
         let shape = pred_shape(input.b, input.s, input.n);
         let (info, pred) = admitted.infer_tensors(Some(&model), input).await?;
         let mut bytes = Vec::with_capacity(pred.len() * 4);

@@ -146,8 +146,8 @@ async fn infer_model(st: AppState, name: String, version: String, req: Request) 
             .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("parse task failed: {e}") }))
     }?;
     let model = model_ref(&name, &version);
-    let noise_dim = st.predictor.registry().resolve(Some(&model))?.info().noise_dim;
-    let input = model_input(parsed.tensors, noise_dim, st.predictor.limits())?;
+    let (noise_dim, reads_plans) = st.predictor.registry().resolve(Some(&model)).map(|m| (m.info().noise_dim, m.info().uses_plans))?;
+    let input = model_input(parsed.tensors, noise_dim, reads_plans, st.predictor.limits())?;
     let shape = pred_shape(input.b, input.s, input.n);
     let (info, pred) = admitted.infer_tensors(Some(&model), input).await?;
     let answer = infer_response(&info.name, &info.version, parsed.id.as_deref(), shape, &pred, parsed.binary_output);

@@ -19,8 +19,9 @@ use tracing::Instrument;
 pub use super::config::BatchConfig;
 use super::infer::{assemble, engine_failed, finite, infer, record, Prepared};
 use super::schedule::{queue_timed_out, Queued, Schedule};
+use super::vehicles::{vehicles, Vehicles};
 use crate::contract::{OBS_LEN, PRED_LEN};
-use crate::engine::{Engine, ModelInput, OwnedModelInput};
+use crate::engine::{Engine, ModelInput, OwnedModelInput, OwnedPlans, PlanInput};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
@@ -111,7 +112,7 @@ impl<T> Waiting<T> {
 }
 
 /// One scene's share of a batch: its tensors (`ped_obs` [N, 8, 2], `veh_obs` [M, 8, 2], `veh_mask` [M, 8],
-/// `noise` [S, N, K]) as it would run alone.
+/// `noise` [S, N, K], and for a model that reads plans any plans [M, 12, 2] and [M, 12]) as it would run alone.
 #[derive(Clone, Copy)]
 pub struct SceneInput<'a> {
     pub n: usize,
@@ -120,6 +121,7 @@ pub struct SceneInput<'a> {
     pub veh_obs: &'a [f32],
     pub veh_mask: &'a [f32],
     pub noise: &'a [f32],
+    pub plans: Option<PlanInput<'a>>,
 }
 
 /// B scenes as one set of contract inputs, each padded to the largest N and M with masked rows.
@@ -141,8 +143,13 @@ impl Packed {
             veh_obs: vec![0.0; b * m * veh_row],
             veh_mask: vec![0.0; b * m * OBS_LEN],
             noise: vec![0.0; b * s * n * k],
+            plans: scenes.iter().any(|x| x.plans.is_some()).then(|| OwnedPlans::none(b * m)),
         };
         for (bi, x) in scenes.iter().enumerate() {
+            if let (Some(to), Some(from)) = (p.plans.as_mut(), x.plans) {
+                to.veh_future[bi * m * PRED_LEN * 2..][..x.m * PRED_LEN * 2].copy_from_slice(&from.veh_future[..x.m * PRED_LEN * 2]);
+                to.veh_future_mask[bi * m * PRED_LEN..][..x.m * PRED_LEN].copy_from_slice(&from.veh_future_mask[..x.m * PRED_LEN]);
+            }
             p.ped_obs[bi * n * ped_row..][..x.n * ped_row].copy_from_slice(&x.ped_obs[..x.n * ped_row]);
             p.ped_mask[bi * n..][..x.n].fill(1.0);
             p.veh_obs[bi * m * veh_row..][..x.m * veh_row].copy_from_slice(&x.veh_obs[..x.m * veh_row]);
@@ -287,12 +294,15 @@ pub(super) fn infer_batch(scenes: &[&Prepared], deadline: Option<Instant>, paral
     let info = first.model.info();
     let (s, k) = (first.tensors.num_samples as usize, info.noise_dim);
     let noises: Vec<Vec<f32>> = scenes.iter().map(|p| sampling::noise(p.seed, s, p.tensors.n(), k, info.scene_noise_dim)).collect();
+    let rows: Vec<Vehicles> = scenes.iter().map(|p| vehicles(&p.tensors, info.uses_plans)).collect();
     let inputs: Vec<SceneInput> = scenes
         .iter()
         .zip(&noises)
-        .map(|(p, noise)| {
+        .zip(&rows)
+        .map(|((p, noise), v)| {
             let t = &p.tensors;
-            SceneInput { n: t.n(), m: t.m(), ped_obs: &t.ped_obs, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise }
+            let plans = v.plans.as_ref().map(OwnedPlans::as_input);
+            SceneInput { n: t.n(), m: v.m, ped_obs: &t.ped_obs, veh_obs: &v.veh_obs, veh_mask: &v.veh_mask, noise, plans }
         })
         .collect();
     let packed = Packed::new(&inputs, s, k);
@@ -366,6 +376,7 @@ mod tests {
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,
+            uses_plans: false,
             batch_exact: false,
             joint: false,
         }))
@@ -392,7 +403,7 @@ mod tests {
     }
 
     fn input(x: &Scene) -> SceneInput<'_> {
-        SceneInput { n: x.n, m: x.m, ped_obs: &x.ped_obs, veh_obs: &x.veh_obs, veh_mask: &x.veh_mask, noise: &x.noise }
+        SceneInput { n: x.n, m: x.m, ped_obs: &x.ped_obs, veh_obs: &x.veh_obs, veh_mask: &x.veh_mask, noise: &x.noise, plans: None }
     }
 
     #[test]

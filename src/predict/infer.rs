@@ -7,9 +7,10 @@ use std::time::Instant;
 use metrics::histogram;
 
 use super::schedule::Spans;
+use super::vehicles::vehicles;
 use crate::contract::round_tenth_mm;
 use crate::contract::{self, DT, PRED_LEN};
-use crate::engine::{Engine, EngineError, ModelInput};
+use crate::engine::{Engine, EngineError, ModelInput, OwnedPlans};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
@@ -43,14 +44,16 @@ pub(super) fn infer(p: &Prepared, deadline: Option<Instant>, parallel: bool) -> 
     let started = Instant::now();
     let t = &p.tensors;
     let info = p.model.info();
-    let (n, m, s) = (t.n(), t.m(), t.num_samples as usize);
+    let (n, s) = (t.n(), t.num_samples as usize);
     // A scene with nobody to predict is an answer (all skipped), not an error, and needs no model.
     let pred = if n == 0 {
         Vec::new()
     } else {
         let noise = sampling::noise(p.seed, s, n, info.noise_dim, info.scene_noise_dim);
         let mask = vec![1.0f32; n];
-        let input = ModelInput { b: 1, n, m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
+        let v = vehicles(t, info.uses_plans);
+        let plans = v.plans.as_ref().map(OwnedPlans::as_input);
+        let input = ModelInput { b: 1, n, m: v.m, s, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &v.veh_obs, veh_mask: &v.veh_mask, noise: &noise, plans };
         let run = if parallel { p.model.run_parallel_until(&input, deadline) } else { p.model.run_until(&input, deadline) };
         run.map_err(|source| engine_failed(&info.name, source))?
     };

@@ -17,6 +17,7 @@ pub mod online;
 mod schedule;
 pub mod session;
 pub(crate) mod tensors;
+mod vehicles;
 
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::Instant;
@@ -353,6 +354,7 @@ mod tests {
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,
+            uses_plans: false,
             batch_exact: false,
             joint: false,
         };

@@ -7,7 +7,7 @@
 use bytes::Bytes;
 
 use crate::contract::{OBS_LEN, PRED_LEN};
-use crate::engine::OwnedModelInput;
+use crate::engine::{OwnedModelInput, OwnedPlans};
 use crate::error::PredictError;
 use crate::validate::{Limits, COORD_LIMIT_M, MAX_SAMPLES};
 
@@ -15,6 +15,8 @@ use crate::validate::{Limits, COORD_LIMIT_M, MAX_SAMPLES};
 pub const FP32: &str = "FP32";
 /// The contract's inputs, in its order.
 pub const INPUTS: [&str; 5] = ["ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise"];
+/// Contract v1.3's optional plan inputs, of a model that reads plans.
+pub const PLAN_INPUTS: [&str; 2] = ["veh_future", "veh_future_mask"];
 pub const OUTPUT: &str = "pred";
 /// Largest |value| of a noise draw: standard normal draws are within ±10 in practice; far larger ones are not noise.
 pub const NOISE_LIMIT: f32 = 100.0;
@@ -54,29 +56,41 @@ fn index_text(mut flat: usize, shape: &[usize]) -> String {
     format!("[{}]", idx.iter().map(usize::to_string).collect::<Vec<_>>().join(", "))
 }
 
-/// The five tensors as the core's input for a model whose noise has `noise_dim` (K) values per sample, or the
+/// The five tensors (and, for a model that reads plans, `reads_plans`, the two optional plan inputs of contract
+/// v1.3, both or neither) as the core's input for a model whose noise has `noise_dim` (K) values per sample, or the
 /// first thing that is wrong with them, in words that say what to send instead.
-pub fn model_input(tensors: Vec<InputTensor>, noise_dim: usize, limits: &Limits) -> Result<OwnedModelInput, PredictError> {
-    let mut by_name: [Option<InputTensor>; 5] = Default::default();
+pub fn model_input(tensors: Vec<InputTensor>, noise_dim: usize, reads_plans: bool, limits: &Limits) -> Result<OwnedModelInput, PredictError> {
+    let all: Vec<&str> = INPUTS.iter().chain(&PLAN_INPUTS).copied().collect();
+    let names: &[&str] = if reads_plans { &all } else { &INPUTS };
+    let listed = names.join(", ");
+    let mut by_name: [Option<InputTensor>; 7] = Default::default();
     for t in tensors {
-        let Some(i) = INPUTS.iter().position(|n| *n == t.name) else {
-            return Err(bad(&t.name, format!("not an input of the model; its inputs are {}", INPUTS.join(", "))));
+        let Some(i) = names.iter().position(|n| *n == t.name) else {
+            return Err(bad(&t.name, format!("not an input of the model; its inputs are {listed}")));
         };
         if by_name[i].is_some() {
             return Err(bad(&t.name, "sent twice; send each input once"));
         }
         by_name[i] = Some(t);
     }
+    let [ped_obs, ped_mask, veh_obs, veh_mask, noise, veh_future, veh_future_mask] = by_name;
+    let plans = match (veh_future, veh_future_mask) {
+        (Some(future), Some(mask)) => Some((future, mask)),
+        (None, None) => None,
+        (Some(_), None) => return Err(bad("veh_future_mask", "missing; veh_future needs it (send both plan inputs, or neither)")),
+        (None, Some(_)) => return Err(bad("veh_future", "missing; veh_future_mask needs it (send both plan inputs, or neither)")),
+    };
     let mut tensors = Vec::with_capacity(5);
-    for (i, t) in by_name.into_iter().enumerate() {
-        let t = t.ok_or_else(|| bad(INPUTS[i], format!("missing; the model needs all of {}", INPUTS.join(", "))))?;
+    for (i, t) in [ped_obs, ped_mask, veh_obs, veh_mask, noise].into_iter().enumerate() {
+        tensors.push(t.ok_or_else(|| bad(INPUTS[i], format!("missing; the model needs all of {}", INPUTS.join(", "))))?);
+    }
+    for t in tensors.iter().chain(plans.iter().flat_map(|(f, m)| [f, m])) {
         if t.datatype != FP32 {
             return Err(bad(&t.name, format!("datatype is {:?}; the model takes FP32", t.datatype)));
         }
         if let Some(d) = t.shape.iter().find(|d| **d < 0) {
             return Err(bad(&t.name, format!("shape {} has the negative dimension {d}", shape_text(&t.shape))));
         }
-        tensors.push(t);
     }
     let [ped_obs, ped_mask, veh_obs, veh_mask, noise]: [InputTensor; 5] = tensors.try_into().expect("five inputs");
     let obs = OBS_LEN as i64;
@@ -108,6 +122,10 @@ pub fn model_input(tensors: Vec<InputTensor>, noise_dim: usize, limits: &Limits)
     expect(&veh_obs, vec![b, m, obs, 2], "[B, M, 8, 2]")?;
     expect(&veh_mask, vec![b, m, obs], "[B, M, 8]")?;
     expect(&noise, vec![b, s, n, noise_dim as i64], "[B, S, N, K]")?;
+    if let Some((future, mask)) = &plans {
+        expect(future, vec![b, m, PRED_LEN as i64, 2], "[B, M, 12, 2]")?;
+        expect(mask, vec![b, m, PRED_LEN as i64], "[B, M, 12]")?;
+    }
     let within = |input: &str, axis: &str, value: i64, max: usize, what: &str| {
         if (1..=max as i64).contains(&value) {
             Ok(())
@@ -149,6 +167,10 @@ pub fn model_input(tensors: Vec<InputTensor>, noise_dim: usize, limits: &Limits)
     };
     let position_rule = format!("positions must be within ±{COORD_LIMIT_M} m");
     let noise_rule = format!("noise must be standard normal draws, within ±{NOISE_LIMIT}");
+    let plans = match plans {
+        Some((future, mask)) => Some(OwnedPlans { veh_future: values(future, COORD_LIMIT_M as f32, &position_rule)?, veh_future_mask: masks(mask)? }),
+        None => None,
+    };
     Ok(OwnedModelInput {
         b: b as usize,
         n: n as usize,
@@ -159,6 +181,7 @@ pub fn model_input(tensors: Vec<InputTensor>, noise_dim: usize, limits: &Limits)
         veh_obs: values(veh_obs, COORD_LIMIT_M as f32, &position_rule)?,
         veh_mask: masks(veh_mask)?,
         noise: values(noise, NOISE_LIMIT, &noise_rule)?,
+        plans,
     })
 }
 
@@ -188,7 +211,7 @@ mod tests {
     }
 
     fn reason(tensors: Vec<InputTensor>) -> String {
-        match model_input(tensors, 24, &Limits::DEFAULT).unwrap_err() {
+        match model_input(tensors, 24, false, &Limits::DEFAULT).unwrap_err() {
             PredictError::InvalidTensor { input, reason } => format!("{input}: {reason}"),
             other => panic!("{other}"),
         }
@@ -198,14 +221,14 @@ mod tests {
     fn contract_tensors_become_the_core_input() {
         let mut t = good(2, 3, 1, 4, 24);
         t.reverse();
-        let x = model_input(t, 24, &Limits::DEFAULT).unwrap();
+        let x = model_input(t, 24, false, &Limits::DEFAULT).unwrap();
         assert_eq!((x.b, x.n, x.m, x.s), (2, 3, 1, 4));
         assert_eq!(x.noise.len(), 2 * 4 * 3 * 24);
         assert!(x.as_input().check(24).is_ok());
         // raw little-endian bytes are the same numbers
         let mut t = good(1, 1, 1, 1, 24);
         t[0].data = Data::Raw(Bytes::from((0..16).flat_map(|i| (i as f32).to_le_bytes()).collect::<Vec<u8>>()));
-        assert_eq!(model_input(t, 24, &Limits::DEFAULT).unwrap().ped_obs, (0..16).map(|i| i as f32).collect::<Vec<_>>());
+        assert_eq!(model_input(t, 24, false, &Limits::DEFAULT).unwrap().ped_obs, (0..16).map(|i| i as f32).collect::<Vec<_>>());
     }
 
     #[test]

@@ -19,7 +19,7 @@ pub use rules::{
     agent_kind, check_frame, conflict_settings, message_id, num_samples, output, request_id, scene_id, Checked, DEFAULT_SAMPLES, FRAME_INTERVAL_S,
     MAX_REQUEST_ID_LEN, MAX_SAMPLES, TIME_EPS, TIME_LIMIT_S,
 };
-pub use tensors::SceneTensors;
+pub use tensors::{PlannedRow, SceneTensors};
 pub use tracks::{MIN_OBSERVED_STEPS, OBSERVED_WITHIN_S};
 
 /// A scene as the model's tensors: rules → tracks → who is predicted → tensors, within the limits.
@@ -40,7 +40,7 @@ pub fn validate_frames(
     let conflicts = output.conflicts.is_some();
     let selection = tracks::select(&req.frames, t0, limits.max_gap_s, conflicts || !req.plans.is_empty());
     let futures = plans::checked_futures(&req.plans, &selection, conflicts)?;
-    let tensors = tensors::tensors(selection, t0, num_samples, output, futures);
+    let tensors = tensors::tensors(selection, t0, num_samples, output, futures, &req.plans);
     let work = costing.map(|c| tensors.work(c.with));
     limits.check_scene(tensors.n(), tensors.num_vehicles, work, costing)?;
     Ok((tensors, work))

@@ -3,9 +3,19 @@
 
 use super::limits::{Interactions, Work};
 use super::tracks::Selection;
-use crate::conflicts::VehicleFuture;
-use crate::contract::OBS_LEN;
+use crate::conflicts::{Plan, VehicleFuture};
+use crate::contract::{OBS_LEN, PRED_LEN};
 use crate::scene::{AgentId, Output, Skipped};
+
+/// A plan as a model that reads plans takes it (contract v1.3): on the row of the vehicle whose id it names, or
+/// on a row of its own after the observed vehicles (a vehicle the frames do not show: the planner's own).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedRow {
+    /// The vehicle's row in `veh_obs`; None for a vehicle the frames do not show.
+    pub row: Option<usize>,
+    /// Its 12 positions, relative to the scene's origin.
+    pub path: [[f32; 2]; PRED_LEN],
+}
 
 /// One scene ready for the model (B = 1). Positions are relative to `origin`.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,6 +42,9 @@ pub struct SceneTensors {
     /// With `output.conflicts`: the vehicle futures each pedestrian's samples are scored against, in the caller's
     /// frame (`plans::futures`).
     pub futures: Vec<VehicleFuture>,
+    /// The request's plans on the vehicle rows, for a model that reads them: those of observed vehicles in row
+    /// order, then the others by id (so that the order of the plans in the request does not matter).
+    pub planned: Vec<PlannedRow>,
 }
 
 impl SceneTensors {
@@ -50,8 +63,8 @@ impl SceneTensors {
 
 /// The contract's tensors, centred on the mean pedestrian position at t0, agents in canonical order, with what
 /// the answer carries and the futures its conflicts are scored against.
-pub(super) fn tensors(sel: Selection, t0: f64, num_samples: u32, output: Output, futures: Vec<VehicleFuture>) -> SceneTensors {
-    let Selection { pedestrians: peds, rows, vehicles, skipped, .. } = sel;
+pub(super) fn tensors(sel: Selection, t0: f64, num_samples: u32, output: Output, futures: Vec<VehicleFuture>, plans: &[Plan]) -> SceneTensors {
+    let Selection { pedestrians: peds, rows, vehicles, skipped, vehicle_texts, .. } = sel;
     // Answers list pedestrians as the client did: response position r is model row `listed[r]`.
     let mut listed = vec![0; rows.len()];
     for (row, &p) in rows.iter().enumerate() {
@@ -84,6 +97,7 @@ pub(super) fn tensors(sel: Selection, t0: f64, num_samples: u32, output: Output,
             }
         }
     }
+    let planned = planned_rows(plans, &vehicle_texts, origin);
     SceneTensors {
         t0,
         origin,
@@ -98,5 +112,22 @@ pub(super) fn tensors(sel: Selection, t0: f64, num_samples: u32, output: Output,
         skipped,
         output,
         futures,
+        planned,
     }
+}
+
+/// `plans` (checked) on the rows of the vehicles of `texts` (their ids, in row order; the selection has them
+/// whenever there are plans), the others after them by id.
+fn planned_rows(plans: &[Plan], texts: &[String], origin: [f64; 2]) -> Vec<PlannedRow> {
+    let path = |plan: &Plan| std::array::from_fn(|k| [(plan.path[k][0] - origin[0]) as f32, (plan.path[k][1] - origin[1]) as f32]);
+    let mut rows: Vec<PlannedRow> = Vec::with_capacity(plans.len());
+    for (row, text) in texts.iter().enumerate() {
+        if let Some(plan) = plans.iter().find(|p| &p.id == text) {
+            rows.push(PlannedRow { row: Some(row), path: path(plan) });
+        }
+    }
+    let mut unseen: Vec<&Plan> = plans.iter().filter(|p| !texts.contains(&p.id)).collect();
+    unseen.sort_by(|a, b| a.id.cmp(&b.id));
+    rows.extend(unseen.into_iter().map(|plan| PlannedRow { row: None, path: path(plan) }));
+    rows
 }

@@ -43,19 +43,18 @@ pub struct ModelMeta {
 pub fn model_metadata(info: &ModelInfo) -> ModelMeta {
     let t = |name, shape: &[i64]| TensorMeta { name, datatype: FP32, shape: shape.to_vec() };
     let (obs, pred) = (OBS_LEN as i64, PRED_LEN as i64);
-    ModelMeta {
-        name: info.name.clone(),
-        versions: vec![info.version.clone()],
-        platform: PLATFORM,
-        inputs: vec![
-            t("ped_obs", &[-1, -1, obs, 2]),
-            t("ped_mask", &[-1, -1]),
-            t("veh_obs", &[-1, -1, obs, 2]),
-            t("veh_mask", &[-1, -1, obs]),
-            t("noise", &[-1, -1, -1, info.noise_dim as i64]),
-        ],
-        outputs: vec![t(OUTPUT, &[-1, -1, -1, pred, 2])],
+    let mut inputs = vec![
+        t("ped_obs", &[-1, -1, obs, 2]),
+        t("ped_mask", &[-1, -1]),
+        t("veh_obs", &[-1, -1, obs, 2]),
+        t("veh_mask", &[-1, -1, obs]),
+        t("noise", &[-1, -1, -1, info.noise_dim as i64]),
+    ];
+    if info.uses_plans {
+        // Optional (contract v1.3): a request without them has no plan.
+        inputs.extend([t("veh_future", &[-1, -1, pred, 2]), t("veh_future_mask", &[-1, -1, pred])]);
     }
+    ModelMeta { name: info.name.clone(), versions: vec![info.version.clone()], platform: PLATFORM, inputs, outputs: vec![t(OUTPUT, &[-1, -1, -1, pred, 2])] }
 }
 
 /// The name the core resolves for a V2 model name and version (`name@version`, the native API's pin; an empty
@@ -291,6 +290,7 @@ mod tests {
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,
+            uses_plans: false,
             batch_exact: false,
             joint: false,
         };

@@ -198,7 +198,18 @@ fn every_model_answers_the_same_bits_on_its_parallel_session_as_on_one_thread() 
         assert_eq!(m.parallelism(), 2);
         let noise = pedcast::sampling::noise(9, 20, t.n(), m.info().noise_dim, m.info().scene_noise_dim);
         let mask = vec![1.0f32; t.n()];
-        let x = ModelInput { b: 1, n: t.n(), m: t.m(), s: 20, ped_obs: &t.ped_obs, ped_mask: &mask, veh_obs: &t.veh_obs, veh_mask: &t.veh_mask, noise: &noise };
+        let x = ModelInput {
+            b: 1,
+            n: t.n(),
+            m: t.m(),
+            s: 20,
+            ped_obs: &t.ped_obs,
+            ped_mask: &mask,
+            veh_obs: &t.veh_obs,
+            veh_mask: &t.veh_mask,
+            noise: &noise,
+            plans: None,
+        };
         // The first large scene is timed on both sessions (and answered by the parallel one); the next runs on the
         // faster: the same bits either way.
         let one = m.run(&x).unwrap();

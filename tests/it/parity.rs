@@ -59,7 +59,7 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
         let b2 = (b, n2, m2, s2, ped_obs, ped_mask, veh_obs, veh_mask, pedcast::sampling::noise(8, b * s2, n2, k, 0));
         for (b, n, m, s, ped_obs, ped_mask, veh_obs, veh_mask, noise) in [b1, b2] {
             let rust = model
-                .run(&ModelInput { b, n, m, s, ped_obs: &ped_obs, ped_mask: &ped_mask, veh_obs: &veh_obs, veh_mask: &veh_mask, noise: &noise })
+                .run(&ModelInput { b, n, m, s, ped_obs: &ped_obs, ped_mask: &ped_mask, veh_obs: &veh_obs, veh_mask: &veh_mask, noise: &noise, plans: None })
                 .expect("rust inference");
             let dir = cases.path().join(format!("{}-b{b}", model.info().name));
             std::fs::create_dir(&dir).unwrap();

@@ -134,11 +134,13 @@ class ModelInfo:
     uses_vehicles: bool
     trained_on: str
     use_for: str
+    uses_plans: bool  # its forecast reacts to the vehicles' plans (contract v1.3)
     raw: pb.ModelInfo = field(repr=False, compare=False)
 
     @classmethod
     def from_pb(cls, m: pb.ModelInfo) -> ModelInfo:
-        return cls(m.name, m.version, m.description, m.stochastic, m.joint, m.uses_social, m.uses_vehicles, m.trained_on, m.use_for, m)
+        return cls(m.name, m.version, m.description, m.stochastic, m.joint, m.uses_social, m.uses_vehicles, m.trained_on, m.use_for,
+                   m.uses_plans, m)
 
 
 @dataclass(frozen=True)

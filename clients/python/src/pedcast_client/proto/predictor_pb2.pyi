@@ -235,7 +235,7 @@ class ListModelsRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact")
+    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact", "uses_plans")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
@@ -255,6 +255,7 @@ class ModelInfo(_message.Message):
     NEIGHBOURS_FIELD_NUMBER: _ClassVar[int]
     VEHICLE_NEIGHBOURS_FIELD_NUMBER: _ClassVar[int]
     BATCH_EXACT_FIELD_NUMBER: _ClassVar[int]
+    USES_PLANS_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     description: str
@@ -274,7 +275,8 @@ class ModelInfo(_message.Message):
     neighbours: int
     vehicle_neighbours: int
     batch_exact: bool
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ...) -> None: ...
+    uses_plans: bool
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ..., uses_plans: _Optional[bool] = ...) -> None: ...
 
 class ListModelsResponse(_message.Message):
     __slots__ = ("default_model", "models", "last_reload", "default_joint_model")
