@@ -1,12 +1,13 @@
-//! For fixed tensors and noise, `ort` in Rust and onnxruntime in Python give the same `pred` (≤ 1e-5 m), for
-//! every shipped model. Python runs from `.venv` (make test creates it from training/requirements.txt).
+//! For fixed tensors and noise (and plans, for a model that reads them), `ort` in Rust and onnxruntime in Python
+//! give the same `pred` (≤ 1e-5 m), for every shipped model. Python runs from `.venv` (make test creates it from
+//! training/requirements.txt).
 
 use crate::common;
 
 use std::process::Command;
 
 use common::*;
-use pedcast::engine::ModelInput;
+use pedcast::engine::{ModelInput, OwnedPlans};
 use pedcast::validate::{validate, Limits};
 
 /// One Python process for every case (a process is half a second of numpy's and onnxruntime's imports): each
@@ -58,18 +59,41 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
         veh_mask[..3].fill(0.0);
         let b2 = (b, n2, m2, s2, ped_obs, ped_mask, veh_obs, veh_mask, pedcast::sampling::noise(8, b * s2, n2, k, 0));
         for (b, n, m, s, ped_obs, ped_mask, veh_obs, veh_mask, noise) in [b1, b2] {
-            let rust = model
-                .run(&ModelInput { b, n, m, s, ped_obs: &ped_obs, ped_mask: &ped_mask, veh_obs: &veh_obs, veh_mask: &veh_mask, noise: &noise, plans: None })
-                .expect("rust inference");
+            // A model that reads plans gets every vehicle's plan but the last one's, the first with a gap.
+            let plans = model.info().uses_plans.then(|| {
+                let veh_future: Vec<f32> = pedcast::sampling::noise(9, b, m, 24, 0).iter().map(|v| v * 5.0).collect();
+                let mut veh_future_mask = vec![1.0; b * m * 12];
+                veh_future_mask[5..8].fill(0.0);
+                veh_future_mask[(b * m - 1) * 12..].fill(0.0);
+                OwnedPlans { veh_future, veh_future_mask }
+            });
+            let input = ModelInput {
+                b,
+                n,
+                m,
+                s,
+                ped_obs: &ped_obs,
+                ped_mask: &ped_mask,
+                veh_obs: &veh_obs,
+                veh_mask: &veh_mask,
+                noise: &noise,
+                plans: plans.as_ref().map(OwnedPlans::as_input),
+            };
+            let rust = model.run(&input).expect("rust inference");
             let dir = cases.path().join(format!("{}-b{b}", model.info().name));
             std::fs::create_dir(&dir).unwrap();
             for (name, v) in [("ped_obs", &ped_obs), ("ped_mask", &ped_mask), ("veh_obs", &veh_obs), ("veh_mask", &veh_mask), ("noise", &noise)] {
                 write_f32(&dir.join(format!("{name}.f32")), v);
             }
-            let meta = serde_json::json!({
-                "model": root().join("models").join(format!("{}.onnx", model.info().name)),
-                "shapes": {"ped_obs": [b, n, 8, 2], "ped_mask": [b, n], "veh_obs": [b, m, 8, 2], "veh_mask": [b, m, 8], "noise": [b, s, n, k]},
-            });
+            let mut shapes =
+                serde_json::json!({"ped_obs": [b, n, 8, 2], "ped_mask": [b, n], "veh_obs": [b, m, 8, 2], "veh_mask": [b, m, 8], "noise": [b, s, n, k]});
+            if let Some(plans) = &plans {
+                write_f32(&dir.join("veh_future.f32"), &plans.veh_future);
+                write_f32(&dir.join("veh_future_mask.f32"), &plans.veh_future_mask);
+                shapes["veh_future"] = serde_json::json!([b, m, 12, 2]);
+                shapes["veh_future_mask"] = serde_json::json!([b, m, 12]);
+            }
+            let meta = serde_json::json!({"model": root().join("models").join(format!("{}.onnx", model.info().name)), "shapes": shapes});
             std::fs::write(dir.join("meta.json"), meta.to_string()).unwrap();
             want.push((model.info().name.clone(), dir, rust));
         }

@@ -21,11 +21,13 @@ import tritonclient.http as httpclient
 from tritonclient.utils import InferenceServerException, np_to_triton_dtype
 
 INPUTS = ["ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise"]
+PLAN_INPUTS = ["veh_future", "veh_future_mask"]  # contract v1.3, of a model that reads plans
 
 
-def tensors(rng, b, n, m, s, k):
+def tensors(rng, b, n, m, s, k, plans=False):
     """Contract inputs of B plausible scenes: walkers and vehicles near the origin, one padded pedestrian, one
-    vehicle step unobserved, standard normal noise."""
+    vehicle step unobserved, standard normal noise; with `plans`, every vehicle's plan but the last one's, which
+    has none, and the first plan with a gap."""
     start = rng.uniform(-10, 10, size=(b, n, 1, 2))
     vel = rng.uniform(-1.5, 1.5, size=(b, n, 1, 2))
     steps = np.arange(-7, 1).reshape(1, 1, 8, 1) * 0.4
@@ -38,7 +40,15 @@ def tensors(rng, b, n, m, s, k):
     veh_mask = np.ones((b, m, 8), np.float32)
     veh_mask[0, 0, 0] = 0.0
     noise = rng.standard_normal((b, s, n, k)).astype(np.float32)
-    return {"ped_obs": ped_obs, "ped_mask": ped_mask, "veh_obs": veh_obs, "veh_mask": veh_mask, "noise": noise}
+    x = {"ped_obs": ped_obs, "ped_mask": ped_mask, "veh_obs": veh_obs, "veh_mask": veh_mask, "noise": noise}
+    if plans:
+        ahead = np.arange(1, 13).reshape(1, 1, 12, 1) * 0.4
+        x["veh_future"] = (vstart + vvel * ahead + rng.normal(0, 0.5, size=(b, m, 12, 2))).astype(np.float32)
+        mask = np.ones((b, m, 12), np.float32)
+        mask[:, -1] = 0.0
+        mask[0, 0, 5:8] = 0.0
+        x["veh_future_mask"] = mask
+    return x
 
 
 def reference(path):
@@ -50,7 +60,7 @@ def reference(path):
 
 def http_inputs(x, binary):
     out = []
-    for name in INPUTS:
+    for name in x:
         t = httpclient.InferInput(name, list(x[name].shape), np_to_triton_dtype(x[name].dtype))
         t.set_data_from_numpy(x[name], binary_data=binary)
         out.append(t)
@@ -59,7 +69,7 @@ def http_inputs(x, binary):
 
 def grpc_inputs(x):
     out = []
-    for name in INPUTS:
+    for name in x:
         t = grpcclient.InferInput(name, list(x[name].shape), np_to_triton_dtype(x[name].dtype))
         t.set_data_from_numpy(x[name])
         out.append(t)
@@ -116,8 +126,11 @@ def check_model(h, g, path, rng):
     assert meta == gmeta, (meta, gmeta)
     version = meta["versions"][0]
     diffs = []
+    graph_inputs = [i.name for i in session.get_inputs()]
+    assert graph_inputs[:5] == INPUTS, graph_inputs
+    reads_plans = graph_inputs[5:] == PLAN_INPUTS
     for b, n, m, s in ((1, 4, 2, 5), (2, 3, 1, 3)):
-        x = tensors(rng, b, n, m, s, k)
+        x = tensors(rng, b, n, m, s, k, plans=reads_plans)
         want = session.run(["pred"], x)[0]
         assert want.shape == (b, s, n, 12, 2)
         # HTTP, JSON data in and out
