@@ -67,6 +67,7 @@ impl ModelInfo {
         crate::validate::Interactions {
             pedestrians: Partners::of(self.uses_social, self.neighbours),
             vehicles: Partners::of(self.uses_vehicles, self.vehicle_neighbours),
+            plans: self.uses_plans,
         }
     }
 

@@ -47,7 +47,7 @@ mod tests {
     use super::*;
     use crate::conflicts::Plan;
     use crate::scene::{Agent, AgentId, Frame, PredictRequest};
-    use crate::validate::{validate, Limits};
+    use crate::validate::{validate, Interactions, Limits};
 
     /// Pedestrian 1 at rest at (1, 1) (the origin); vehicle 9 driving +x at y = 3.
     fn scene(plans: Vec<Plan>, vehicle: bool) -> PredictRequest {
@@ -88,6 +88,9 @@ mod tests {
         // rows: vehicle 9, then "ego" and "zeta" by id; positions relative to the origin (1, 1)
         let at = |row: usize, k: usize| [plans.veh_future[(row * PRED_LEN + k) * 2], plans.veh_future[(row * PRED_LEN + k) * 2 + 1]];
         assert_eq!((at(0, 0), at(1, 0), at(2, 11)), ([0.0, 2.0], [0.0, -1.0], [11.0, -6.0]));
+        // the two unseen vehicles cost a model that reads plans what two observed ones do, and nothing else
+        let with = |plans| Interactions { plans, ..Interactions::all(true, true) };
+        assert_eq!((t.work(with(true)).pairs, t.work(with(false)).pairs), (4, 2));
     }
 
     #[test]

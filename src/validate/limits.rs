@@ -99,12 +99,14 @@ impl Partners {
 pub struct Interactions {
     pub pedestrians: Partners,
     pub vehicles: Partners,
+    /// Whether the model reads plans: a planned vehicle the frames do not show is then one more vehicle.
+    pub plans: bool,
 }
 
 impl Interactions {
     /// A full-pair model's: every pedestrian (if social) and every vehicle (if it uses them).
     pub const fn all(social: bool, vehicles: bool) -> Interactions {
-        Interactions { pedestrians: Partners::of(social, 0), vehicles: Partners::of(vehicles, 0) }
+        Interactions { pedestrians: Partners::of(social, 0), vehicles: Partners::of(vehicles, 0), plans: false }
     }
 }
 

@@ -355,7 +355,7 @@ mod tests {
         let e = w.check("m", &l(5, 120), || vec!["m".into(), "m-k8".into()]).unwrap_err();
         assert!(e.to_string().ends_with("or use a neighbourhood model, which pairs each pedestrian with its nearest agents only (m-k8)"), "{e}");
         // a neighbourhood model pairs each pedestrian with at most k of each kind
-        let nearest = |k| Interactions { pedestrians: Partners::Nearest(k), vehicles: Partners::Nearest(k) };
+        let nearest = |k| Interactions { pedestrians: Partners::Nearest(k), vehicles: Partners::Nearest(k), plans: false };
         assert_eq!(t.work(nearest(1)), Work { pedestrians: 2, partners: 2, pairs: 4, pair_samples: 80 });
         assert_eq!(t.work(nearest(8)), t.work(Interactions::all(true, true)));
         assert_eq!(Work::of_sizes(1, 2000, 400, 20, nearest(8)).pairs, 2000 * 16);

@@ -50,7 +50,8 @@ pub struct SceneTensors {
 impl SceneTensors {
     /// What the scene costs a model that pairs each pedestrian `with` those agents (`Work`).
     pub fn work(&self, with: Interactions) -> Work {
-        Work::of_scene(self.n(), self.num_vehicles, self.num_samples, with).with_conflicts(self.futures.len(), self.num_samples)
+        let unseen = if with.plans { self.planned.iter().filter(|p| p.row.is_none()).count() } else { 0 };
+        Work::of_scene(self.n(), self.num_vehicles + unseen, self.num_samples, with).with_conflicts(self.futures.len(), self.num_samples)
     }
 
     pub fn n(&self) -> usize {
