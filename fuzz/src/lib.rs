@@ -15,7 +15,7 @@ const MODEL_KINDS: [(&str, Interactions); 5] = [
     ("social", Interactions::all(true, false)),
     ("vehicles", Interactions::all(false, true)),
     ("social-vehicles", Interactions::all(true, true)),
-    ("neighbourhood", Interactions { pedestrians: Partners::Nearest(2), vehicles: Partners::Nearest(2) }),
+    ("neighbourhood", Interactions { pedestrians: Partners::Nearest(2), vehicles: Partners::Nearest(2), plans: false }),
 ];
 
 pub fn check_request(req: &PredictRequest) {
