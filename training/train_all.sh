@@ -19,9 +19,7 @@ OTHERS=(conv pvi-conv pvi-conv-vel social-iwstcnn lstm social-gan social-lstm)
 JOINT=(si-pvi-conv-vel-joint)
 # The neighbourhood variants of issue 31 (three seeds each): each pedestrian's 8 nearest pedestrians and vehicles.
 NEIGHBOURHOOD=(si-pvi-conv-vel-latent-k8 si-pvi-lstm-vel-k8)
-# The plan-aware model of issue 43 (contract v1.3, three seeds; the default's schedule). Its file goes to
-# runs/plan/ until the service's registry reads v1.3's plan inputs (the server refuses a file in ../models it cannot
-# feed); then it joins the ship loop below.
+# The plan-aware model of issue 43 (contract v1.3, three seeds; the default's schedule), shipped like the others.
 PLANS=(si-pvi-conv-vel-latent-plan)
 
 ship() {  # model [dir]: export the recorded seed that is best on DUT select (pedcast_train.seeds --best) to dir
@@ -46,8 +44,7 @@ if [ "$what" = dut ] || [ "$what" = all ]; then
 fi
 if [ "$what" = dut ] || [ "$what" = ship ] || [ "$what" = all ]; then
   $PY -m pedcast_train.export --model linear --out ../models/linear.onnx --trained-on none
-  for m in "${CLAIMS[@]}" "${OTHERS[@]}" "${JOINT[@]}" "${NEIGHBOURHOOD[@]}"; do ship "$m"; done
-  for m in "${PLANS[@]}"; do ship "$m" runs/plan; done
+  for m in "${CLAIMS[@]}" "${OTHERS[@]}" "${JOINT[@]}" "${NEIGHBOURHOOD[@]}" "${PLANS[@]}"; do ship "$m"; done
 fi
 train_export() {  # data name out-onnx epochs
   local data=$1 name=$2 out=$3 epochs=$4 run="runs/${1}/${2}"

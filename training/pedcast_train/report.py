@@ -19,6 +19,7 @@ import onnx
 import onnxruntime as ort
 
 from . import data
+from .contract import PLAN_INPUTS, PRED_LEN
 from .evaluate import onnx_predictor, run_protocol
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
@@ -43,12 +44,15 @@ def parameters(path: Path) -> int:
 
 def microseconds_per_scene(path: Path, pedestrians: int = 12, vehicles: int = 6, samples: int = 20,
                            repeats: int = 200) -> float:
-    """Median onnxruntime time of one scene on one thread (the typical benchmark scene's sizes)."""
+    """Median onnxruntime time of one scene on one thread (the typical benchmark scene's sizes). A file that reads
+    plans (contract v1.3) is fed the typical service request's: none (`veh_future_mask` all 0; the plans are
+    optional and most requests carry none). Its graph computes every vehicle's plan pair whatever the mask says, so
+    a scene with every vehicle planned costs the same (rawcost.py times that case: `plan_feeds`)."""
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     opts.inter_op_num_threads = 1
     sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-    k = sess.get_inputs()[4].shape[-1]
+    k = next(i for i in sess.get_inputs() if i.name == "noise").shape[-1]
     rng = np.random.default_rng(0)
     steps = np.arange(8, dtype=np.float32)[:, None]
     feeds = {
@@ -58,6 +62,9 @@ def microseconds_per_scene(path: Path, pedestrians: int = 12, vehicles: int = 6,
         "veh_mask": np.ones((1, vehicles, 8), np.float32),
         "noise": rng.standard_normal((1, samples, pedestrians, k)).astype(np.float32),
     }
+    if {i.name for i in sess.get_inputs()} >= set(PLAN_INPUTS):  # v1.3: no plans, as a typical request
+        feeds |= {"veh_future": np.zeros((1, vehicles, PRED_LEN, 2), np.float32),
+                  "veh_future_mask": np.zeros((1, vehicles, PRED_LEN), np.float32)}
     for _ in range(20):
         sess.run(["pred"], feeds)
     times = []
@@ -129,7 +136,9 @@ def dut_section(cache: dict, results: dict) -> list[str]:
             "(Trajectron++'s, in nats, averaged over the 12 steps; lower is better; see \"Evaluation protocol\" "
             "for the exact definition), and the vehicle proximity rates (share of predicted points within 1 m / "
             "0.5 m of a vehicle's true position at the same step, over steps where a vehicle is observed). Time: "
-            "onnxruntime, one thread, one scene of 12 pedestrians, 6 vehicles, 20 samples (median of 200 runs).", "",
+            "onnxruntime, one thread, one scene of 12 pedestrians, 6 vehicles, 20 samples (median of 200 runs). A file "
+            "that reads the vehicles' plans (contract v1.3) is measured here without plans (`veh_future_mask` all 0), "
+            "the typical request's: its figures with plans are in \"Plans (issue 43)\".", "",
             "| model | params | file | trained on | best epoch | wall time | ADE / FDE | per-scene min ADE / FDE "
             "| mean ADE / FDE | miss rate | KDE NLL | vehicle proximity 1 m / 0.5 m | µs / scene |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
