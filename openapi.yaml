@@ -466,7 +466,35 @@ components:
           type: array
           maxItems: 16
           items: { $ref: '#/components/schemas/Plan' }
-          description: 'vehicles'' planned futures, which output.conflicts scores each pedestrian against; each error is 422 invalid_plan at its path (plans[i].path[k][0], …)'
+          description: 'vehicles'' planned futures, which output.conflicts scores each pedestrian against (and a model whose uses_plans is true reads); each error is 422 invalid_plan at its path (plans[i].path[k][0], …)'
+        alternatives: { $ref: '#/components/schemas/Alternatives' }
+    Alternatives:
+      type: [object, 'null']
+      additionalProperties: false
+      required: [vehicle, paths]
+      description: 'other paths of one vehicle, each answered with a forecast of its own (Forecast.alternatives): alternative k is the request with paths[k] as that vehicle''s plan (in place of its plan, whose footprint it keeps, or as one more plan) and the same seed, byte for byte; each counts as one more scene in the limits and the running budget. Errors are 422 invalid_plan at alternatives.vehicle, alternatives.paths, alternatives.paths[k][j][axis]'
+      properties:
+        vehicle: { type: string, minLength: 1, description: 'an observed vehicle''s id, or another (the planner''s own vehicle); not that of a pedestrian, cyclist or other agent in the frames' }
+        paths:
+          type: array
+          minItems: 1
+          maxItems: 8
+          items:
+            type: array
+            items: { $ref: '#/components/schemas/Point' }
+            minItems: 12
+            maxItems: 12
+          description: 'each a plan''s path: the vehicle''s positions at the 12 horizon times'
+    AlternativeForecast:
+      type: object
+      additionalProperties: false
+      required: [index, pedestrians]
+      properties:
+        index: { type: integer, minimum: 0, maximum: 7, description: 'the path''s index in the request''s alternatives.paths' }
+        pedestrians:
+          type: array
+          items: { $ref: '#/components/schemas/PedestrianForecast' }
+          description: 'each pedestrian''s forecast (with its conflicts) as conditioned on that path'
     Plan:
       type: object
       additionalProperties: false
@@ -673,6 +701,12 @@ components:
           maxItems: 6
         stochastic: { type: boolean, description: 'with output.gaussian: whether the model draws different samples at all (false: every covariance is zero)' }
         worlds_joint: { type: boolean, description: 'with output.worlds: whether the model is joint (its sample s of every pedestrian is one future of the scene). False: the pedestrians'' samples were drawn each on its own, so a world is no coherent scene; ask the joint default (GET /v1/models default_joint) for one' }
+        alternatives:
+          type: array
+          description: 'with alternatives in the request: one forecast per path, in their order'
+          items: { $ref: '#/components/schemas/AlternativeForecast' }
+          maxItems: 8
+        uses_plans: { type: boolean, description: 'with alternatives: whether the model reads plans. False: the alternatives'' forecasts are the same and only their conflicts differ; no reaction to a path is to be read into them' }
     BatchResponse:
       type: object
       additionalProperties: false

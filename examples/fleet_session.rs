@@ -437,6 +437,7 @@ async fn run_stream(o: &Opts, sim: &Sim, report: &mut Report) -> Result<(), Stri
                     frames,
                     output: output(o),
                     plans: Vec::new(),
+                    alternatives: None,
                 };
                 report.asked += 1;
                 report.request_bytes += req.encoded_len() as u64 + 5;

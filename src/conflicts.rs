@@ -22,6 +22,8 @@ pub const DEFAULT_THRESHOLD: f64 = 0.05;
 /// Most plans one request may carry: a planner's own vehicle and the few it negotiates with, not the scene's
 /// traffic (observed vehicles are extrapolated without plans).
 pub const MAX_PLANS: usize = 16;
+/// Most alternative paths of one vehicle a request may ask forecasts for (`scene::Alternatives`).
+pub const MAX_ALTERNATIVES: usize = 8;
 /// Footprints and margins beyond these are not vehicles: a bus is about 18 m long and 2.6 m wide.
 pub const MAX_FOOTPRINT_M: f64 = 30.0;
 pub const MAX_MARGIN_M: f64 = 10.0;

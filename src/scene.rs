@@ -70,6 +70,25 @@ pub struct PredictRequest {
     /// Vehicles' planned futures, for `output.conflicts` (`conflicts::Plan`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub plans: Vec<Plan>,
+    /// Other paths of one vehicle, each answered with a forecast of its own ("what if I go, what if I yield").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alternatives: Option<Alternatives>,
+}
+
+/// Up to `conflicts::MAX_ALTERNATIVES` paths of the vehicle `vehicle` (an observed vehicle's id, or the planner's
+/// own): the answer has one forecast per path, as if the request's plans gave that vehicle that path.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Alternatives {
+    pub vehicle: String,
+    pub paths: Vec<Vec<[f64; 2]>>,
+}
+
+/// The forecast of one alternative: its index in `alternatives.paths`, and the pedestrians' forecasts (with their
+/// conflicts) as conditioned on it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlternativeForecast {
+    pub index: usize,
+    pub pedestrians: Vec<PedestrianForecast>,
 }
 
 /// What a client asks an answer to carry besides each pedestrian's `mean` (REST and gRPC `output`), as sent;
@@ -214,4 +233,11 @@ pub struct Forecast {
     /// drawn together; each pedestrian's trajectory in it is one of its samples, the world is no coherent scene.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub worlds_joint: Option<bool>,
+    /// With `alternatives`: one forecast per path, in their order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub alternatives: Vec<AlternativeForecast>,
+    /// With `alternatives`: whether the model reads plans. False: the alternatives' forecasts are the same, and
+    /// only their conflicts differ; no reaction to a path is to be read into them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uses_plans: Option<bool>,
 }

@@ -123,7 +123,7 @@ pub fn scene(o: &SynthOptions) -> PredictRequest {
             Frame { t, agents }
         })
         .collect();
-    PredictRequest { model: None, num_samples: Some(o.num_samples), seed: Some(o.seed), frames, output: None, plans: Vec::new() }
+    PredictRequest { model: None, num_samples: Some(o.num_samples), seed: Some(o.seed), frames, output: None, plans: Vec::new(), alternatives: None }
 }
 
 #[cfg(test)]

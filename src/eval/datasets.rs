@@ -143,7 +143,15 @@ pub fn window_request(w: &Window, model: Option<&str>, samples: i64, seed: u64) 
             Frame { t: DT * k as f64, agents }
         })
         .collect();
-    PredictRequest { model: model.map(str::to_string), num_samples: Some(samples), seed: Some(seed), frames, output: None, plans: Vec::new() }
+    PredictRequest {
+        model: model.map(str::to_string),
+        num_samples: Some(samples),
+        seed: Some(seed),
+        frames,
+        output: None,
+        plans: Vec::new(),
+        alternatives: None,
+    }
 }
 
 pub fn load(format: DataFormat, files: &[PathBuf]) -> anyhow::Result<Vec<Window>> {

@@ -153,6 +153,8 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         worlds,
         stochastic: t.output.gaussian.then_some(info.stochastic),
         worlds_joint: t.output.worlds.map(|_| info.joint),
+        alternatives: Vec::new(),
+        uses_plans: None,
     }
 }
 

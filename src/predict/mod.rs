@@ -9,6 +9,7 @@
 //! the waiting scenes of the same model and S into its run. `infer` runs a scene and assembles its forecast;
 //! `tensors` checks the raw tensors of the Open Inference Protocol, which share every gate with scenes.
 
+mod alternatives;
 pub mod batch;
 mod config;
 pub mod exactness;
@@ -204,6 +205,9 @@ impl Predictor {
 
 impl Admitted {
     pub async fn predict(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
+        if req.alternatives.is_some() {
+            return self.predict_alternatives(req).await;
+        }
         let prepared = self.predictor.prepare_async(req).await?;
         self.predict_prepared(PreparedScene(prepared)).await
     }
@@ -443,7 +447,7 @@ mod tests {
                 Frame { t, agents }
             })
             .collect();
-        PredictRequest { model: None, num_samples: Some(samples), seed: Some(seed), frames, output: None, plans: Vec::new() }
+        PredictRequest { model: None, num_samples: Some(samples), seed: Some(seed), frames, output: None, plans: Vec::new(), alternatives: None }
     }
 
     #[test]

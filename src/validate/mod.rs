@@ -38,8 +38,11 @@ pub fn validate_frames(
     let (num_samples, output) = rules::check(req, limits, checked)?;
     let t0 = req.frames[req.frames.len() - 1].t;
     let conflicts = output.conflicts.is_some();
-    let selection = tracks::select(&req.frames, t0, limits.max_gap_s, conflicts || !req.plans.is_empty());
+    let selection = tracks::select(&req.frames, t0, limits.max_gap_s, conflicts || !req.plans.is_empty() || req.alternatives.is_some());
     let futures = plans::checked_futures(&req.plans, &selection, conflicts)?;
+    if let Some(alternatives) = &req.alternatives {
+        plans::check_alternatives(alternatives, &req.plans, &selection.others)?;
+    }
     let tensors = tensors::tensors(selection, t0, num_samples, output, futures, &req.plans);
     let work = costing.map(|c| tensors.work(c.with));
     limits.check_scene(tensors.n(), tensors.num_vehicles, work, costing)?;

@@ -6,9 +6,10 @@ use std::collections::HashSet;
 
 use super::limits::COORD_LIMIT_M;
 use super::tracks::Selection;
-use crate::conflicts::{constant_velocity, FutureSource, Plan, VehicleFuture, DEFAULT_FOOTPRINT, MAX_FOOTPRINT_M, MAX_PLANS};
+use crate::conflicts::{constant_velocity, FutureSource, Plan, VehicleFuture, DEFAULT_FOOTPRINT, MAX_ALTERNATIVES, MAX_FOOTPRINT_M, MAX_PLANS};
 use crate::contract::{OBS_LEN, PRED_LEN};
 use crate::error::PredictError;
+use crate::scene::Alternatives;
 
 /// A vehicle as conflicts read it: its id's text, its position and mask at each observation step.
 type Observed = (String, [[f64; 2]; OBS_LEN], [bool; OBS_LEN]);
@@ -28,6 +29,29 @@ pub(super) fn checked_futures(plans: &[Plan], sel: &Selection, conflicts: bool) 
     }
     let observed: Vec<Observed> = sel.vehicles.iter().zip(&sel.vehicle_texts).map(|((_, (pos, mask)), text)| (text.clone(), *pos, *mask)).collect();
     Ok(futures(plans, &observed))
+}
+
+/// The rules on `alternatives` (the plans already checked): a vehicle's id, not that of an agent of the frames that
+/// is not a vehicle (`others`), with room for one more plan when it has none; 1 to `MAX_ALTERNATIVES` paths, each
+/// a plan's path.
+pub(super) fn check_alternatives(a: &Alternatives, plans: &[Plan], others: &HashSet<String>) -> Result<(), PredictError> {
+    if a.vehicle.is_empty() {
+        return Err(invalid("alternatives.vehicle".into(), "must name the vehicle whose paths these are".into()));
+    }
+    if others.contains(&a.vehicle) {
+        let reason = format!("{:?} is the id of an agent in the frames that is not a vehicle; alternatives are a vehicle's paths", a.vehicle);
+        return Err(invalid("alternatives.vehicle".into(), reason));
+    }
+    if plans.len() >= MAX_PLANS && !plans.iter().any(|p| p.id == a.vehicle) {
+        return Err(invalid("alternatives.vehicle".into(), format!("a vehicle without a plan among {MAX_PLANS} plans: at most {MAX_PLANS} plans with it")));
+    }
+    if a.paths.is_empty() || a.paths.len() > MAX_ALTERNATIVES {
+        return Err(invalid("alternatives.paths".into(), format!("1 to {MAX_ALTERNATIVES} paths; got {}", a.paths.len())));
+    }
+    for (k, path) in a.paths.iter().enumerate() {
+        check_path(&format!("alternatives.paths[{k}]"), path)?;
+    }
+    Ok(())
 }
 
 /// The rules on the plans alone, before any frame is read: all of `check` but the ids of the frames' other agents
@@ -57,21 +81,27 @@ fn check(plans: &[Plan], others: &HashSet<String>) -> Result<(), PredictError> {
                 format!("{:?} is the id of an agent in the frames that is not a vehicle; a plan is a vehicle's (an observed vehicle's id makes it that vehicle's plan)", plan.id),
             ));
         }
-        if plan.path.len() != PRED_LEN {
-            return Err(invalid(format!("plans[{i}].path"), format!("must be {PRED_LEN} positions, at the forecast's horizon times; got {}", plan.path.len())));
-        }
-        for (k, p) in plan.path.iter().enumerate() {
-            for (axis, v) in [(0, p[0]), (1, p[1])] {
-                if !v.is_finite() || v.abs() > COORD_LIMIT_M {
-                    return Err(invalid(format!("plans[{i}].path[{k}][{axis}]"), format!("must be finite metres within ±{COORD_LIMIT_M}; got {v}")));
-                }
-            }
-        }
+        check_path(&format!("plans[{i}].path"), &plan.path)?;
         if let Some(f) = plan.footprint {
             for (name, v) in [("length", f.length), ("width", f.width)] {
                 if !(v.is_finite() && v > 0.0 && v <= MAX_FOOTPRINT_M) {
                     return Err(invalid(format!("plans[{i}].footprint.{name}"), format!("must be metres above 0 and at most {MAX_FOOTPRINT_M}; got {v}")));
                 }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A vehicle's path at `at`: 12 finite positions within the coordinate range.
+fn check_path(at: &str, path: &[[f64; 2]]) -> Result<(), PredictError> {
+    if path.len() != PRED_LEN {
+        return Err(invalid(at.to_string(), format!("must be {PRED_LEN} positions, at the forecast's horizon times; got {}", path.len())));
+    }
+    for (k, p) in path.iter().enumerate() {
+        for (axis, v) in [(0, p[0]), (1, p[1])] {
+            if !v.is_finite() || v.abs() > COORD_LIMIT_M {
+                return Err(invalid(format!("{at}[{k}][{axis}]"), format!("must be finite metres within ±{COORD_LIMIT_M}; got {v}")));
             }
         }
     }

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::contract::tenth_mm;
 use crate::error::{ErrorBody, PredictError};
-use crate::scene::{AgentId, Forecast, FutureSource};
+use crate::scene::{AgentId, Forecast, FutureSource, PedestrianForecast};
 
 /// A forecast as the JSON the REST API answers.
 pub fn forecast(f: &Forecast) -> Vec<u8> {
@@ -35,75 +35,7 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
     out.extend_from_slice(b",\"seed\":");
     out.extend_from_slice(itoa::Buffer::new().format(f.seed).as_bytes());
     out.extend_from_slice(b",\"pedestrians\":");
-    write_array(out, &f.pedestrians, |out, p| {
-        out.extend_from_slice(b"{\"id\":");
-        write_id(out, &p.id);
-        out.extend_from_slice(b",\"observed_steps\":");
-        out.extend_from_slice(itoa::Buffer::new().format(p.observed_steps).as_bytes());
-        out.extend_from_slice(b",\"mean\":");
-        write_track(out, &p.mean);
-        if !p.samples.is_empty() {
-            out.extend_from_slice(b",\"samples\":");
-            write_array(out, &p.samples, |out, s| write_track(out, s));
-        }
-        if !p.modes.is_empty() {
-            out.extend_from_slice(b",\"modes\":");
-            write_array(out, &p.modes, |out, m| {
-                out.extend_from_slice(b"{\"probability\":");
-                write_f64(out, m.probability);
-                out.extend_from_slice(b",\"trajectory\":");
-                write_track(out, &m.trajectory);
-                out.extend_from_slice(b",\"samples\":");
-                write_array(out, &m.samples, |out, i| out.extend_from_slice(itoa::Buffer::new().format(*i).as_bytes()));
-                out.push(b'}');
-            });
-        }
-        if !p.gaussian.is_empty() {
-            out.extend_from_slice(b",\"gaussian\":");
-            write_array(out, &p.gaussian, |out, g| {
-                out.extend_from_slice(b"{\"mean\":");
-                write_array(out, &g.mean, |out, v| write_coord(out, *v));
-                out.extend_from_slice(b",\"cov\":[");
-                write_array(out, &g.cov[0], |out, v| write_f64(out, *v));
-                out.push(b',');
-                write_array(out, &g.cov[1], |out, v| write_f64(out, *v));
-                out.extend_from_slice(b"],\"ellipse_90\":{\"semi_major\":");
-                write_f64(out, g.ellipse.semi_major);
-                out.extend_from_slice(b",\"semi_minor\":");
-                write_f64(out, g.ellipse.semi_minor);
-                out.extend_from_slice(b",\"angle\":");
-                write_f64(out, g.ellipse.angle);
-                out.extend_from_slice(b"}}");
-            });
-        }
-        if !p.worlds.is_empty() {
-            out.extend_from_slice(b",\"worlds\":");
-            write_array(out, &p.worlds, |out, t| write_track(out, t));
-        }
-        if !p.conflicts.is_empty() {
-            out.extend_from_slice(b",\"conflicts\":");
-            write_array(out, &p.conflicts, |out, c| {
-                out.extend_from_slice(b"{\"vehicle\":");
-                write_str(out, &c.vehicle);
-                out.extend_from_slice(match c.source {
-                    FutureSource::Plan => b",\"source\":\"plan\"",
-                    FutureSource::ConstantVelocity => b",\"source\":\"constant_velocity\"",
-                });
-                out.extend_from_slice(b",\"probability\":");
-                write_f64(out, c.probability);
-                out.extend_from_slice(b",\"per_step\":");
-                write_array(out, &c.per_step, |out, p| write_f64(out, *p));
-                if let Some(k) = c.first_step {
-                    out.extend_from_slice(b",\"first_step\":");
-                    out.extend_from_slice(itoa::Buffer::new().format(k).as_bytes());
-                }
-                out.extend_from_slice(b",\"min_distance\":");
-                write_f64(out, c.min_distance);
-                out.push(b'}');
-            });
-        }
-        out.push(b'}');
-    });
+    write_array(out, &f.pedestrians, write_pedestrian);
     out.extend_from_slice(b",\"skipped\":");
     write_array(out, &f.skipped, |out, k| {
         out.extend_from_slice(b"{\"id\":");
@@ -131,6 +63,90 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
     }
     if let Some(joint) = f.worlds_joint {
         out.extend_from_slice(if joint { b",\"worlds_joint\":true" } else { b",\"worlds_joint\":false" });
+    }
+    if !f.alternatives.is_empty() {
+        out.extend_from_slice(b",\"alternatives\":");
+        write_array(out, &f.alternatives, |out, a| {
+            out.extend_from_slice(b"{\"index\":");
+            out.extend_from_slice(itoa::Buffer::new().format(a.index).as_bytes());
+            out.extend_from_slice(b",\"pedestrians\":");
+            write_array(out, &a.pedestrians, write_pedestrian);
+            out.push(b'}');
+        });
+    }
+    if let Some(uses) = f.uses_plans {
+        out.extend_from_slice(if uses { b",\"uses_plans\":true" } else { b",\"uses_plans\":false" });
+    }
+    out.push(b'}');
+}
+
+/// One pedestrian's forecast (`pedestrians[i]`, and each alternative's).
+fn write_pedestrian(out: &mut Vec<u8>, p: &PedestrianForecast) {
+    out.extend_from_slice(b"{\"id\":");
+    write_id(out, &p.id);
+    out.extend_from_slice(b",\"observed_steps\":");
+    out.extend_from_slice(itoa::Buffer::new().format(p.observed_steps).as_bytes());
+    out.extend_from_slice(b",\"mean\":");
+    write_track(out, &p.mean);
+    if !p.samples.is_empty() {
+        out.extend_from_slice(b",\"samples\":");
+        write_array(out, &p.samples, |out, s| write_track(out, s));
+    }
+    if !p.modes.is_empty() {
+        out.extend_from_slice(b",\"modes\":");
+        write_array(out, &p.modes, |out, m| {
+            out.extend_from_slice(b"{\"probability\":");
+            write_f64(out, m.probability);
+            out.extend_from_slice(b",\"trajectory\":");
+            write_track(out, &m.trajectory);
+            out.extend_from_slice(b",\"samples\":");
+            write_array(out, &m.samples, |out, i| out.extend_from_slice(itoa::Buffer::new().format(*i).as_bytes()));
+            out.push(b'}');
+        });
+    }
+    if !p.gaussian.is_empty() {
+        out.extend_from_slice(b",\"gaussian\":");
+        write_array(out, &p.gaussian, |out, g| {
+            out.extend_from_slice(b"{\"mean\":");
+            write_array(out, &g.mean, |out, v| write_coord(out, *v));
+            out.extend_from_slice(b",\"cov\":[");
+            write_array(out, &g.cov[0], |out, v| write_f64(out, *v));
+            out.push(b',');
+            write_array(out, &g.cov[1], |out, v| write_f64(out, *v));
+            out.extend_from_slice(b"],\"ellipse_90\":{\"semi_major\":");
+            write_f64(out, g.ellipse.semi_major);
+            out.extend_from_slice(b",\"semi_minor\":");
+            write_f64(out, g.ellipse.semi_minor);
+            out.extend_from_slice(b",\"angle\":");
+            write_f64(out, g.ellipse.angle);
+            out.extend_from_slice(b"}}");
+        });
+    }
+    if !p.worlds.is_empty() {
+        out.extend_from_slice(b",\"worlds\":");
+        write_array(out, &p.worlds, |out, t| write_track(out, t));
+    }
+    if !p.conflicts.is_empty() {
+        out.extend_from_slice(b",\"conflicts\":");
+        write_array(out, &p.conflicts, |out, c| {
+            out.extend_from_slice(b"{\"vehicle\":");
+            write_str(out, &c.vehicle);
+            out.extend_from_slice(match c.source {
+                FutureSource::Plan => b",\"source\":\"plan\"",
+                FutureSource::ConstantVelocity => b",\"source\":\"constant_velocity\"",
+            });
+            out.extend_from_slice(b",\"probability\":");
+            write_f64(out, c.probability);
+            out.extend_from_slice(b",\"per_step\":");
+            write_array(out, &c.per_step, |out, p| write_f64(out, *p));
+            if let Some(k) = c.first_step {
+                out.extend_from_slice(b",\"first_step\":");
+                out.extend_from_slice(itoa::Buffer::new().format(k).as_bytes());
+            }
+            out.extend_from_slice(b",\"min_distance\":");
+            write_f64(out, c.min_distance);
+            out.push(b'}');
+        });
     }
     out.push(b'}');
 }
@@ -294,7 +310,7 @@ impl From<&PredictError> for ErrorEnvelope {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{Conflict, Ellipse, Mode, PedestrianForecast, PredictRequest, SkipReason, Skipped, StepGaussian, World};
+    use crate::scene::{AlternativeForecast, Conflict, Ellipse, Mode, PedestrianForecast, PredictRequest, SkipReason, Skipped, StepGaussian, World};
 
     #[test]
     fn wrong_type_names_the_path() {
@@ -401,7 +417,10 @@ mod tests {
             worlds: vec![World { probability: 0.5, sample: 1, samples: vec![1] }, World { probability: 0.5, sample: 0, samples: vec![0] }],
             stochastic: Some(true),
             worlds_joint: Some(false),
+            alternatives: Vec::new(),
+            uses_plans: Some(false),
         };
+        let f = Forecast { alternatives: vec![AlternativeForecast { index: 0, pedestrians: f.pedestrians[1..].to_vec() }], ..f };
         let ours: serde_json::Value = serde_json::from_slice(&forecast(&f)).unwrap();
         let theirs = serde_json::to_value(&f).unwrap();
         assert_eq!(ours, theirs);

@@ -107,7 +107,25 @@ pub fn to_core(req: pb::PredictRequest) -> Result<scene::PredictRequest, Predict
         frames: frames_to_core(req.frames),
         output: req.output.map(output_to_core),
         plans: plans_to_core(req.plans)?,
+        alternatives: req.alternatives.map(alternatives_to_core).transpose()?,
     })
+}
+
+/// Alternatives as the core's; an odd count of numbers in a path is named at `alternatives.paths[k]`.
+fn alternatives_to_core(a: pb::Alternatives) -> Result<scene::Alternatives, PredictError> {
+    let paths = a
+        .paths
+        .into_iter()
+        .enumerate()
+        .map(|(k, p)| {
+            if p.xy.len() % 2 == 1 {
+                let reason = format!("must be x, y of each position, 24 numbers for the 12 positions; got {}, an odd count", p.xy.len());
+                return Err(PredictError::InvalidRequest { path: format!("alternatives.paths[{k}]"), reason });
+            }
+            Ok(p.xy.chunks(2).map(|c| [c[0], c[1]]).collect())
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(scene::Alternatives { vehicle: a.vehicle, paths })
 }
 
 /// Plans as the core's: a path is x and y of each position, so an odd count of numbers is no path of positions
@@ -189,12 +207,15 @@ pub fn from_core(req: &scene::PredictRequest, request_id: impl Into<String>) -> 
                 footprint: p.footprint.map(|f| pb::Footprint { length: f.length, width: f.width }),
             })
             .collect(),
+        alternatives: req.alternatives.as_ref().map(|a| pb::Alternatives {
+            vehicle: a.vehicle.clone(),
+            paths: a.paths.iter().map(|p| pb::Path { xy: p.iter().flatten().copied().collect() }).collect(),
+        }),
     }
 }
 
 /// A forecast as a response; positions are the REST response's numbers, each as the nearest f32.
 pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
-    let flat = |pts: &mut dyn Iterator<Item = &[f64; 2]>| pts.flat_map(|p| [p[0] as f32, p[1] as f32]).collect::<Vec<f32>>();
     pb::PredictResponse {
         request_id,
         model: f.model,
@@ -204,49 +225,7 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
         horizon: f.horizon,
         num_samples: f.num_samples,
         seed: f.seed,
-        pedestrians: f
-            .pedestrians
-            .iter()
-            .map(|p| pb::PedestrianForecast {
-                id: id_text(&p.id),
-                observed_steps: p.observed_steps.into(),
-                mean: flat(&mut p.mean.iter()),
-                samples: flat(&mut p.samples.iter().flatten()),
-                modes: p
-                    .modes
-                    .iter()
-                    .map(|m| pb::Mode { probability: m.probability, trajectory: flat(&mut m.trajectory.iter()), samples: m.samples.clone() })
-                    .collect(),
-                gaussian: p
-                    .gaussian
-                    .iter()
-                    .map(|g| pb::StepGaussian {
-                        mean: g.mean.to_vec(),
-                        cov: vec![g.cov[0][0], g.cov[0][1], g.cov[1][1]],
-                        semi_major: g.ellipse.semi_major,
-                        semi_minor: g.ellipse.semi_minor,
-                        angle: g.ellipse.angle,
-                    })
-                    .collect(),
-                worlds: flat(&mut p.worlds.iter().flatten()),
-                conflicts: p
-                    .conflicts
-                    .iter()
-                    .map(|c| pb::Conflict {
-                        vehicle: c.vehicle.clone(),
-                        source: match c.source {
-                            scene::FutureSource::Plan => pb::FutureSource::Plan,
-                            scene::FutureSource::ConstantVelocity => pb::FutureSource::ConstantVelocity,
-                        }
-                        .into(),
-                        probability: c.probability,
-                        per_step: c.per_step.to_vec(),
-                        first_step: c.first_step.map(u32::from),
-                        min_distance: c.min_distance,
-                    })
-                    .collect(),
-            })
-            .collect(),
+        pedestrians: f.pedestrians.iter().map(pedestrian_to_pb).collect(),
         worlds: f.worlds.iter().map(|w| pb::World { probability: w.probability, sample: w.sample, samples: w.samples.clone() }).collect(),
         skipped: f
             .skipped
@@ -256,6 +235,55 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
         error: None,
         stochastic: f.stochastic,
         worlds_joint: f.worlds_joint,
+        alternatives: f
+            .alternatives
+            .iter()
+            .map(|a| pb::AlternativeForecast { index: a.index as u32, pedestrians: a.pedestrians.iter().map(pedestrian_to_pb).collect() })
+            .collect(),
+        uses_plans: f.uses_plans,
+    }
+}
+
+fn pedestrian_to_pb(p: &scene::PedestrianForecast) -> pb::PedestrianForecast {
+    let flat = |pts: &mut dyn Iterator<Item = &[f64; 2]>| pts.flat_map(|p| [p[0] as f32, p[1] as f32]).collect::<Vec<f32>>();
+    pb::PedestrianForecast {
+        id: id_text(&p.id),
+        observed_steps: p.observed_steps.into(),
+        mean: flat(&mut p.mean.iter()),
+        samples: flat(&mut p.samples.iter().flatten()),
+        modes: p
+            .modes
+            .iter()
+            .map(|m| pb::Mode { probability: m.probability, trajectory: flat(&mut m.trajectory.iter()), samples: m.samples.clone() })
+            .collect(),
+        gaussian: p
+            .gaussian
+            .iter()
+            .map(|g| pb::StepGaussian {
+                mean: g.mean.to_vec(),
+                cov: vec![g.cov[0][0], g.cov[0][1], g.cov[1][1]],
+                semi_major: g.ellipse.semi_major,
+                semi_minor: g.ellipse.semi_minor,
+                angle: g.ellipse.angle,
+            })
+            .collect(),
+        worlds: flat(&mut p.worlds.iter().flatten()),
+        conflicts: p
+            .conflicts
+            .iter()
+            .map(|c| pb::Conflict {
+                vehicle: c.vehicle.clone(),
+                source: match c.source {
+                    scene::FutureSource::Plan => pb::FutureSource::Plan,
+                    scene::FutureSource::ConstantVelocity => pb::FutureSource::ConstantVelocity,
+                }
+                .into(),
+                probability: c.probability,
+                per_step: c.per_step.to_vec(),
+                first_step: c.first_step.map(u32::from),
+                min_distance: c.min_distance,
+            })
+            .collect(),
     }
 }
 #[cfg(test)]
@@ -276,6 +304,7 @@ mod tests {
             seed: Some(42),
             output: Some(pb::OutputOptions { samples: Some(false), modes: Some(3), gaussian: None, worlds: None, conflicts: None }),
             plans: vec![pb::Plan { id: "ego".into(), path: (0..23).map(f64::from).collect(), footprint: None }],
+            alternatives: None,
             frames: vec![pb::Frame {
                 t: 1.5,
                 agents: vec![
@@ -336,10 +365,11 @@ mod tests {
                 conflicts: Some(scene::ConflictRequest { margin: Some(0.25), threshold: None }),
             }),
             plans: vec![scene::Plan { id: "ego".into(), path: vec![[1.0, 2.0]; 12], footprint: Some(scene::Footprint { length: 5.0, width: 2.0 }) }],
+            alternatives: Some(scene::Alternatives { vehicle: "ego".into(), paths: vec![vec![[3.0, 4.0]; 12], vec![[5.0, 6.0]; 12]] }),
         };
         let back = to_core(from_core(&scene, "id")).unwrap();
         assert_eq!((back.model, back.num_samples, back.seed, back.output), (scene.model.clone(), scene.num_samples, scene.seed, scene.output));
-        assert_eq!(back.plans, scene.plans);
+        assert_eq!((back.plans, back.alternatives), (scene.plans, scene.alternatives));
         let ids: Vec<AgentId> = back.frames[0].agents.iter().map(|a| a.id.clone()).collect();
         assert_eq!(ids, [AgentId::Str("5".into()), AgentId::Str("v".into())]);
         assert_eq!(back.frames[0].agents[0].x, 1.25);
@@ -377,6 +407,8 @@ mod tests {
             worlds: vec![scene::World { probability: 1.0, sample: 1, samples: vec![0, 1] }],
             stochastic: None,
             worlds_joint: Some(true),
+            alternatives: Vec::new(),
+            uses_plans: None,
         };
         let pb = to_pb("r".into(), f.clone());
         assert_eq!((pb.request_id.as_str(), pb.model.as_str(), pb.num_samples, pb.seed, pb.t0), ("r", "m", 2, 3, 10.0));

@@ -7,7 +7,7 @@ use std::fmt;
 use serde::{Deserialize, Deserializer};
 
 use crate::conflicts::{ConflictRequest, Plan};
-use crate::scene::{AgentId, OutputRequest, PredictRequest};
+use crate::scene::{AgentId, Alternatives, OutputRequest, PredictRequest};
 
 // By hand rather than `#[serde(untagged)]`: untagged buffers every id before trying each variant, which made
 // parsing a scene several times slower.
@@ -49,6 +49,7 @@ impl<'de> Deserialize<'de> for PredictRequest {
             frames: r.frames,
             output: r.output,
             plans: r.plans,
+            alternatives: r.alternatives.map(|a| Alternatives { vehicle: a.vehicle, paths: a.paths.into_iter().map(|p| p.0).collect() }),
         })
     }
 }
@@ -83,6 +84,24 @@ mod as_sent {
         pub output: Option<OutputRequest>,
         #[serde(default, deserialize_with = "plans")]
         pub plans: Vec<crate::conflicts::Plan>,
+        #[serde(default, deserialize_with = "optional_object")]
+        pub alternatives: Option<Alternatives>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Alternatives {
+        pub vehicle: String,
+        pub paths: Vec<Path>,
+    }
+
+    /// One alternative's path: positions, each exactly `[x, y]`, as a plan's.
+    pub struct Path(pub Vec<[f64; 2]>);
+
+    impl<'de> Deserialize<'de> for Path {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            points(d).map(Path)
+        }
     }
 
     #[derive(Deserialize)]

@@ -309,6 +309,7 @@ impl Session {
             frames: Vec::from(held),
             output,
             plans,
+            alternatives: None,
         };
         let answer = f(&request);
         if let Some(scene) = self.scenes.get_mut(scene_id) {

@@ -61,7 +61,7 @@ class Frame(_message.Message):
     def __init__(self, t: _Optional[float] = ..., agents: _Optional[_Iterable[_Union[Agent, _Mapping]]] = ...) -> None: ...
 
 class PredictRequest(_message.Message):
-    __slots__ = ("request_id", "model", "num_samples", "seed", "frames", "output", "plans")
+    __slots__ = ("request_id", "model", "num_samples", "seed", "frames", "output", "plans", "alternatives")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     NUM_SAMPLES_FIELD_NUMBER: _ClassVar[int]
@@ -69,6 +69,7 @@ class PredictRequest(_message.Message):
     FRAMES_FIELD_NUMBER: _ClassVar[int]
     OUTPUT_FIELD_NUMBER: _ClassVar[int]
     PLANS_FIELD_NUMBER: _ClassVar[int]
+    ALTERNATIVES_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     model: str
     num_samples: int
@@ -76,7 +77,22 @@ class PredictRequest(_message.Message):
     frames: _containers.RepeatedCompositeFieldContainer[Frame]
     output: OutputOptions
     plans: _containers.RepeatedCompositeFieldContainer[Plan]
-    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., frames: _Optional[_Iterable[_Union[Frame, _Mapping]]] = ..., output: _Optional[_Union[OutputOptions, _Mapping]] = ..., plans: _Optional[_Iterable[_Union[Plan, _Mapping]]] = ...) -> None: ...
+    alternatives: Alternatives
+    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., frames: _Optional[_Iterable[_Union[Frame, _Mapping]]] = ..., output: _Optional[_Union[OutputOptions, _Mapping]] = ..., plans: _Optional[_Iterable[_Union[Plan, _Mapping]]] = ..., alternatives: _Optional[_Union[Alternatives, _Mapping]] = ...) -> None: ...
+
+class Alternatives(_message.Message):
+    __slots__ = ("vehicle", "paths")
+    VEHICLE_FIELD_NUMBER: _ClassVar[int]
+    PATHS_FIELD_NUMBER: _ClassVar[int]
+    vehicle: str
+    paths: _containers.RepeatedCompositeFieldContainer[Path]
+    def __init__(self, vehicle: _Optional[str] = ..., paths: _Optional[_Iterable[_Union[Path, _Mapping]]] = ...) -> None: ...
+
+class Path(_message.Message):
+    __slots__ = ("xy",)
+    XY_FIELD_NUMBER: _ClassVar[int]
+    xy: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, xy: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Plan(_message.Message):
     __slots__ = ("id", "path", "footprint")
@@ -199,7 +215,7 @@ class Skipped(_message.Message):
     def __init__(self, id: _Optional[str] = ..., type: _Optional[_Union[AgentType, str]] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class PredictResponse(_message.Message):
-    __slots__ = ("request_id", "model", "model_version", "dt", "t0", "horizon", "num_samples", "seed", "pedestrians", "skipped", "error", "stochastic", "worlds", "worlds_joint")
+    __slots__ = ("request_id", "model", "model_version", "dt", "t0", "horizon", "num_samples", "seed", "pedestrians", "skipped", "error", "stochastic", "worlds", "worlds_joint", "alternatives", "uses_plans")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -214,6 +230,8 @@ class PredictResponse(_message.Message):
     STOCHASTIC_FIELD_NUMBER: _ClassVar[int]
     WORLDS_FIELD_NUMBER: _ClassVar[int]
     WORLDS_JOINT_FIELD_NUMBER: _ClassVar[int]
+    ALTERNATIVES_FIELD_NUMBER: _ClassVar[int]
+    USES_PLANS_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     model: str
     model_version: str
@@ -228,7 +246,17 @@ class PredictResponse(_message.Message):
     stochastic: bool
     worlds: _containers.RepeatedCompositeFieldContainer[World]
     worlds_joint: bool
-    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., dt: _Optional[float] = ..., t0: _Optional[float] = ..., horizon: _Optional[_Iterable[float]] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., pedestrians: _Optional[_Iterable[_Union[PedestrianForecast, _Mapping]]] = ..., skipped: _Optional[_Iterable[_Union[Skipped, _Mapping]]] = ..., error: _Optional[_Union[_status_pb2.Status, _Mapping]] = ..., stochastic: _Optional[bool] = ..., worlds: _Optional[_Iterable[_Union[World, _Mapping]]] = ..., worlds_joint: _Optional[bool] = ...) -> None: ...
+    alternatives: _containers.RepeatedCompositeFieldContainer[AlternativeForecast]
+    uses_plans: bool
+    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., dt: _Optional[float] = ..., t0: _Optional[float] = ..., horizon: _Optional[_Iterable[float]] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., pedestrians: _Optional[_Iterable[_Union[PedestrianForecast, _Mapping]]] = ..., skipped: _Optional[_Iterable[_Union[Skipped, _Mapping]]] = ..., error: _Optional[_Union[_status_pb2.Status, _Mapping]] = ..., stochastic: _Optional[bool] = ..., worlds: _Optional[_Iterable[_Union[World, _Mapping]]] = ..., worlds_joint: _Optional[bool] = ..., alternatives: _Optional[_Iterable[_Union[AlternativeForecast, _Mapping]]] = ..., uses_plans: _Optional[bool] = ...) -> None: ...
+
+class AlternativeForecast(_message.Message):
+    __slots__ = ("index", "pedestrians")
+    INDEX_FIELD_NUMBER: _ClassVar[int]
+    PEDESTRIANS_FIELD_NUMBER: _ClassVar[int]
+    index: int
+    pedestrians: _containers.RepeatedCompositeFieldContainer[PedestrianForecast]
+    def __init__(self, index: _Optional[int] = ..., pedestrians: _Optional[_Iterable[_Union[PedestrianForecast, _Mapping]]] = ...) -> None: ...
 
 class ListModelsRequest(_message.Message):
     __slots__ = ()
