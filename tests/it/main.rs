@@ -28,6 +28,7 @@ mod online;
 mod openapi;
 mod operations;
 mod parity;
+mod plans;
 mod python_client;
 mod readme;
 mod reload;
