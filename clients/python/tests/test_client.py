@@ -91,6 +91,23 @@ def test_the_scene_keys_are_rest_s_and_keywords_win(client: pc.Client, http: str
     assert without.samples.shape == (12, 0, 12, 2)
 
 
+def test_alternatives_are_the_forecasts_of_their_plans(client: pc.Client) -> None:
+    """`alternatives` in the scene: alternative k is the forecast with path k as the vehicle's plan and the same
+    seed; the model that reads plans says so, and its forecasts differ from path to path."""
+    scene = typical()
+    vehicle = next(a for a in scene["frames"][-1]["agents"] if a["type"] == "vehicle")
+    paths = [[[vehicle["x"] + dx * k, vehicle["y"]] for k in range(1, 13)] for dx in (2.0, 0.0)]
+    scene = dict(scene, alternatives={"vehicle": str(vehicle["id"]), "paths": paths})
+    f = client.predict(scene, model="si-pvi-conv-vel-latent-plan", seed=5)
+    assert f.uses_plans is True and len(f.alternatives) == 2
+    for k, path in enumerate(paths):
+        alone = client.predict(dict(scene, alternatives=None, plans=[{"id": str(vehicle["id"]), "path": path}]),
+                               model="si-pvi-conv-vel-latent-plan", seed=5)
+        assert np.array_equal(f.alternatives[k].samples, alone.samples) and f.alternatives[k].ids == alone.ids
+    assert not np.array_equal(f.alternatives[0].samples, f.alternatives[1].samples)
+    assert client.predict(scene, model="linear", seed=5).uses_plans is False
+
+
 def test_bad_input_raises_the_server_s_code(client: pc.Client) -> None:
     scene = typical()
     scene["frames"][3]["agents"][2]["x"] = 1e6

@@ -66,6 +66,13 @@ def plan(p: Mapping[str, Any] | pb.Plan) -> pb.Plan:
     return msg
 
 
+def alternatives(a: Mapping[str, Any] | pb.Alternatives) -> pb.Alternatives:
+    """REST `alternatives` {"vehicle", "paths": [12 [x, y], ...]} as pb.Alternatives (paths flattened)."""
+    if isinstance(a, pb.Alternatives):
+        return a
+    return pb.Alternatives(vehicle=str(a["vehicle"]), paths=[pb.Path(xy=[float(v) for xy in p for v in xy]) for p in a["paths"]])
+
+
 def output_options(o: OutputLike) -> pb.OutputOptions | None:
     """REST `output` {"samples", "modes", "gaussian", "worlds", "conflicts": {"margin", "threshold"}} as
     pb.OutputOptions; None (or {}) is none, the server's default (the samples only). Unknown keys raise here, as
@@ -105,6 +112,8 @@ def predict_request(scene: Mapping[str, Any] | pb.PredictRequest, *, request_id:
             req.request_id = request_id
     else:
         req = pb.PredictRequest(request_id=request_id, frames=frames(scene["frames"]), plans=[plan(p) for p in scene.get("plans") or ()])
+        if scene.get("alternatives") is not None:
+            req.alternatives.CopyFrom(alternatives(scene["alternatives"]))
         model = model if model is not None else scene.get("model")
         num_samples = num_samples if num_samples is not None else scene.get("num_samples")
         seed = seed if seed is not None else scene.get("seed")
@@ -183,7 +192,10 @@ class Forecast:
 
     `ids` lists the predicted pedestrians in the order the request first listed them; `samples` is [P, S, 12, 2]
     (S = 0 with output samples=false), `mean` [P, 12, 2], `horizon` the 12 future times. `skipped` is
-    [(id, type word, reason)]. `modes`, `gaussians` and `worlds` are set when `output` asked for them."""
+    [(id, type word, reason)]. `modes`, `gaussians` and `worlds` are set when `output` asked for them. With
+    `alternatives` in the request, `alternatives[k]` is the forecast for path k (its pedestrians; the rest is this
+    one's), and `uses_plans` says whether the model reads plans (False: every alternative is the same forecast, with
+    its own conflicts in `raw`)."""
 
     ids: list[str]
     samples: np.ndarray
@@ -199,6 +211,8 @@ class Forecast:
     modes: Modes | None
     gaussians: Gaussians | None
     worlds: Worlds | None
+    alternatives: list[Forecast]
+    uses_plans: bool | None
     raw: pb.PredictResponse = field(repr=False, compare=False)
 
     @classmethod
@@ -214,8 +228,17 @@ class Forecast:
             seed=r.seed, model=r.model, model_version=r.model_version, num_samples=r.num_samples,
             observed_steps=np.array([p.observed_steps for p in peds], dtype=np.int64),
             skipped=[(sk.id, type_name(sk.type), sk.reason) for sk in r.skipped],
-            modes=_modes(peds), gaussians=_gaussians(peds), worlds=_worlds(r, peds), raw=r,
+            modes=_modes(peds), gaussians=_gaussians(peds), worlds=_worlds(r, peds),
+            alternatives=[cls.from_pb(_alternative(r, a)) for a in r.alternatives],
+            uses_plans=r.uses_plans if r.HasField("uses_plans") else None, raw=r,
         )
+
+
+def _alternative(r: pb.PredictResponse, a: pb.AlternativeForecast) -> pb.PredictResponse:
+    """An alternative's forecast as a response of its own: its pedestrians, and the rest of `r`."""
+    return pb.PredictResponse(request_id=r.request_id, model=r.model, model_version=r.model_version, dt=r.dt, t0=r.t0,
+                              horizon=r.horizon, num_samples=r.num_samples, seed=r.seed, pedestrians=a.pedestrians,
+                              skipped=r.skipped)
 
 
 def _modes(peds: list[pb.PedestrianForecast]) -> Modes | None:
