@@ -56,3 +56,19 @@ def test_the_batching_entries_of_a_recalibrated_file_move_to_its_new_version(tmp
 def test_the_version_is_the_services() -> None:
     # src/engine/onnx.rs version_of: the first 6 bytes of the sha256, in hex
     assert temperatures.version_of(b"") == "e3b0c44298fc"
+
+
+def test_plan_modes_log_loss_is_the_closest_modes_and_the_fit_harms_no_clip() -> None:
+    import numpy as np
+
+    from pedcast_train import plan_modes
+
+    # two pedestrians: modes of shares 0.75 / 0.25 (the second 3 m off), the closest the first, then the second
+    logs = np.log(np.array([[0.75, 0.25, 0, 0, 0, 0], [0.75, 0.25, 0, 0, 0, 0]]) + 1e-300)
+    logs[:, 2:] = -np.inf
+    dists = np.array([[0.0, np.log1p(3.0), 0, 0, 0, 0]] * 2)
+    losses = plan_modes.log_losses(logs, dists, np.array([0, 1]))
+    assert abs(losses[(1.0, 0.0)] - -(np.log(0.75) + np.log(0.25)) / 2) < 1e-9
+    # a clip that any calibration makes worse keeps the raw shares
+    worse = {g: v + (0.0 if g == (1.0, 0.0) else 1.0) for g, v in losses.items()}
+    assert plan_modes.robust_fit({"a": 2, "b": 2}, {"a": losses, "b": worse}) == (1.0, 0.0)
