@@ -345,7 +345,7 @@ fn tick(sim: &Sim, o: &Opts, k: usize, outstanding: &mut Outstanding, rosters: &
                 compact.agents.push(index);
                 compact.xy.extend([a.x, a.y]);
             }
-            pb::SceneUpdate { scene_id: sim.ids[i].clone(), frames: vec![], forecast, compact: Some(compact), plans: Vec::new() }
+            pb::SceneUpdate { scene_id: sim.ids[i].clone(), frames: vec![], forecast, compact: Some(compact), plans: Vec::new(), alternatives: None }
         })
         .collect();
     pb::SessionRequest { kind: Some(pb::session_request::Kind::Tick(pb::SessionTick { scenes, end_scenes: vec![] })) }
@@ -365,6 +365,7 @@ fn resume(sim: &Sim, next: usize, outstanding: &Outstanding) -> Vec<pb::SessionR
                 forecast,
                 compact: None,
                 plans: Vec::new(),
+                alternatives: None,
             };
             let mut updates = Vec::new();
             for &k in &asks {

@@ -9,7 +9,7 @@ use tracing::Instrument;
 
 use super::convert::{pb, status_of, to_core, to_pb, CANCELLED};
 use crate::error::PredictError;
-use crate::predict::{Predictor, PreparedScene};
+use crate::predict::{Predictor, PreparedAlternatives, PreparedScene};
 use crate::scene::{Forecast, PredictRequest as Scene};
 use crate::serve::request::Recorded;
 use crate::validate;
@@ -34,15 +34,29 @@ async fn predict_scene(predictor: &Predictor, route: &'static str, request_id: S
     answered(route, request_id, async move { predictor.admit()?.predict(req).await }, |_| ()).await.map(|(response, ())| response)
 }
 
-/// A session's forecast, validated on the frames it holds (`Predictor::prepare_scene`), through admission and the
-/// rest of the core, with what `keep` takes of the forecast before it becomes the answer (online scoring).
+/// A session's forecast, validated on the frames it holds (`Predictor::prepare_scene`, or with alternatives
+/// `prepare_scene_alternatives`), through admission and the rest of the core, with what `keep` takes of the
+/// forecast before it becomes the answer (online scoring).
 pub(super) async fn predict_prepared<K>(
     predictor: &Predictor,
     route: &'static str,
-    prepared: Result<PreparedScene, PredictError>,
+    prepared: Prepared,
     keep: impl FnOnce(&mut Forecast) -> K,
 ) -> Result<(pb::PredictResponse, K), Status> {
-    answered(route, String::new(), async move { predictor.admit()?.predict_prepared(prepared?).await }, keep).await.map_err(|(_, status)| status)
+    let forecast = async move {
+        let admitted = predictor.admit()?;
+        match prepared {
+            Prepared::Scene(scene) => admitted.predict_prepared(*scene).await,
+            Prepared::Alternatives(scenes) => admitted.predict_prepared_alternatives(scenes).await,
+        }
+    };
+    answered(route, String::new(), forecast, keep).await.map_err(|(_, status)| status)
+}
+
+/// A session forecast, validated: one scene, or a scene with its alternatives.
+pub(super) enum Prepared {
+    Scene(Box<PreparedScene>),
+    Alternatives(PreparedAlternatives),
 }
 
 /// A forecast as its answer or its status, recorded in the request metrics and under a span of its own.

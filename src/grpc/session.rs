@@ -16,15 +16,15 @@ use tokio::sync::{mpsc, Semaphore};
 use tonic::{Status, Streaming};
 use tracing::Instrument;
 
-use super::calls::{predict_prepared, AbortOnDrop};
+use super::calls::{predict_prepared, AbortOnDrop, Prepared};
 use super::convert::{pb, rpc_status, status_of, CANCELLED};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::predict::online::{OnlineScores, Predicted};
 use crate::predict::session::{EndReason, SceneStep};
-use crate::predict::{Predictor, PreparedScene, SeedPolicy, Session, SessionOptions};
+use crate::predict::{Predictor, SeedPolicy, Session, SessionOptions};
 use crate::serve::request::InFlight;
-use crate::wire::protobuf::{compact_to_core, frames_to_core, output_to_core, plans_to_core};
+use crate::wire::protobuf::{alternatives_to_core, compact_to_core, frames_to_core, output_to_core, plans_to_core};
 use pb::scene_answer::Answer;
 use pb::session_request::Kind;
 use pb::session_response::Kind as Reply;
@@ -256,23 +256,31 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
         // The plans' own rules first: an update they refuse is not kept, so that the client can send it again with
         // the plans fixed (the rules that need the frames, a plan id that is a pedestrian's, come with the forecast).
         let plans = plans_to_core(update.plans).and_then(|plans| crate::validate::plans_alone(&plans).map(|()| plans));
-        let (step, plans) = match plans {
-            Ok(plans) => (session.update(&update.scene_id, frames_to_core(update.frames), update.compact.map(compact_to_core), update.forecast, now), plans),
-            Err(e) => (SceneStep::Failed(e), Vec::new()),
+        let alternatives = update.alternatives.map(alternatives_to_core).transpose();
+        let (step, plans, alternatives) = match (plans, alternatives) {
+            (Ok(plans), Ok(alternatives)) => {
+                let step = session.update(&update.scene_id, frames_to_core(update.frames), update.compact.map(compact_to_core), update.forecast, now);
+                (step, plans, alternatives)
+            }
+            (Err(e), _) | (_, Err(e)) => (SceneStep::Failed(e), Vec::new(), None),
         };
         let scene_id = update.scene_id;
         match step {
             SceneStep::Held => {}
             // Validated here, on the frames the session lends: only the tensors go to the forecast's task. Where
             // the held frames as a whole break a rule, the update is not kept (`with_request`).
-            SceneStep::Forecast { .. } => match session.with_request(&scene_id, plans, |req| {
+            SceneStep::Forecast { .. } => match session.with_request(&scene_id, plans, alternatives, |req| {
+                let prepare = || match req.alternatives {
+                    None => predictor.prepare_scene(req).map(|scene| Prepared::Scene(Box::new(scene))),
+                    Some(_) => predictor.prepare_scene_alternatives(req).map(Prepared::Alternatives),
+                };
                 // A large history (thousands of agents) is validated off the runtime's turn, as Predict does.
                 let agents: usize = req.frames.iter().map(|f| f.agents.len()).sum();
                 let multi_thread = tokio::runtime::Handle::current().runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread;
                 if agents > LARGE_HISTORY_AGENTS && multi_thread {
-                    tokio::task::block_in_place(|| predictor.prepare_scene(req))
+                    tokio::task::block_in_place(prepare)
                 } else {
-                    predictor.prepare_scene(req)
+                    prepare()
                 }
             }) {
                 Ok(prepared) => pending.push_back(forecast(predictor, session, running, scene_id, t, prepared)),
@@ -295,7 +303,7 @@ fn take(predictor: &Predictor, session: &mut Session, req: pb::SessionRequest, p
 }
 
 /// The task of a prepared forecast of `scene_id` at `t`.
-fn forecast(predictor: &Predictor, session: &Session, running: &Arc<Semaphore>, scene_id: String, t: f64, prepared: PreparedScene) -> Answering {
+fn forecast(predictor: &Predictor, session: &Session, running: &Arc<Semaphore>, scene_id: String, t: f64, prepared: Prepared) -> Answering {
     counter!(m::SESSION_FORECASTS, "outcome" => "forecast").increment(1);
     let (predictor, running) = (predictor.clone(), running.clone());
     let (scores, keep_samples) = (session.scores_online(), session.keeps_samples());
@@ -305,7 +313,7 @@ fn forecast(predictor: &Predictor, session: &Session, running: &Arc<Semaphore>, 
             // core's queue, which would refuse a large tick for being large.
             let _running = running.acquire_owned().await.map_err(|_| Status::internal("the session's window closed"))?;
             let keep = |f: &mut _| scores.then(|| Predicted::take(f, keep_samples));
-            let (answer, predicted) = match predict_prepared(&predictor, SESSION, Ok(prepared), keep).await {
+            let (answer, predicted) = match predict_prepared(&predictor, SESSION, prepared, keep).await {
                 Ok((forecast, predicted)) => (Answer::Forecast(forecast), predicted),
                 Err(status) => (Answer::Error(rpc_status(&status)), None),
             };

@@ -25,6 +25,7 @@ use std::time::Instant;
 
 use metrics::histogram;
 
+pub use alternatives::PreparedAlternatives;
 pub use config::PredictorConfig;
 pub use schedule::RequestPlace;
 pub use session::{SeedPolicy, Session, SessionLimits, SessionOptions};
@@ -285,6 +286,49 @@ impl Admitted {
             })
             .await?;
         Ok((info, pred))
+    }
+}
+
+// Alternatives in one call (`alternatives`): a request's own scene and one per path, with one seed, as one batch.
+impl Predictor {
+    /// Every scene of a request with alternatives, validated (`checked` as `prepare_checked` takes it), with one
+    /// seed: the request's, else one drawn for all.
+    fn prepare_alternatives(&self, req: &PredictRequest, checked: Checked) -> Result<PreparedAlternatives, PredictError> {
+        let seeded = PredictRequest { seed: Some(req.seed.unwrap_or_else(sampling::fresh_seed)), ..req.clone() };
+        let own = self.prepare_checked(&seeded, checked)?;
+        let uses_plans = own.model.info().uses_plans;
+        let mut scenes = vec![own];
+        for variant in alternatives::variants(&seeded) {
+            scenes.push(self.prepare_checked(&variant, checked)?);
+        }
+        Ok(PreparedAlternatives { scenes, uses_plans })
+    }
+
+    /// `prepare_alternatives` for a session's held frames, each checked as it arrived.
+    pub fn prepare_scene_alternatives(&self, req: &PredictRequest) -> Result<PreparedAlternatives, PredictError> {
+        self.prepare_alternatives(req, Checked::EachFrame)
+    }
+}
+
+impl Admitted {
+    async fn predict_alternatives(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
+        let this = self.predictor.clone();
+        let prepared = tokio::task::spawn_blocking(move || this.prepare_alternatives(&req, Checked::No))
+            .await
+            .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("validation task failed: {e}") }))?;
+        self.predict_prepared_alternatives(prepared).await
+    }
+
+    /// The scenes of a request with alternatives through the queue (all or none, as a batch's), then the answer.
+    pub async fn predict_prepared_alternatives(&self, prepared: PreparedAlternatives) -> Result<Forecast, PredictError> {
+        let p = &self.predictor;
+        let limit = p.limits().max_batch_scenes;
+        if prepared.scenes.len() > limit {
+            return Err(PredictError::TooManyScenes { count: prepared.scenes.len(), limit });
+        }
+        let _queued = p.inner.schedule.queue(prepared.scenes.len())?;
+        let answers = futures_util::future::join_all(prepared.scenes.into_iter().map(|scene| p.queue_and_infer(scene))).await;
+        alternatives::answer(answers, prepared.uses_plans)
     }
 }
 

@@ -112,7 +112,7 @@ pub fn to_core(req: pb::PredictRequest) -> Result<scene::PredictRequest, Predict
 }
 
 /// Alternatives as the core's; an odd count of numbers in a path is named at `alternatives.paths[k]`.
-fn alternatives_to_core(a: pb::Alternatives) -> Result<scene::Alternatives, PredictError> {
+pub fn alternatives_to_core(a: pb::Alternatives) -> Result<scene::Alternatives, PredictError> {
     let paths = a
         .paths
         .into_iter()

@@ -132,19 +132,46 @@ mod in_process {
             let (tx, rx) = tokio::sync::mpsc::channel(4);
             let open = pb::SessionOpen { model: PLANNED.into(), seed: Some(9), num_samples: Some(20), ..Default::default() };
             tx.send(pb::SessionRequest { kind: Some(pb::session_request::Kind::Open(open)) }).await.unwrap();
-            let update = pb::SceneUpdate { scene_id: "x".into(), frames: frames.clone(), forecast: true, compact: None, plans: vec![plan.clone()] };
+            let update =
+                pb::SceneUpdate { scene_id: "x".into(), frames: frames.clone(), forecast: true, compact: None, plans: vec![plan.clone()], alternatives: None };
             let tick = pb::SessionTick { scenes: vec![update], end_scenes: vec![] };
             tx.send(pb::SessionRequest { kind: Some(pb::session_request::Kind::Tick(tick)) }).await.unwrap();
             let mut answers = client.session(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
             answers.message().await.unwrap().expect("opened");
             let Some(pb::SessionResponse { kind: Some(pb::session_response::Kind::Answer(a)) }) = answers.message().await.unwrap() else { panic!() };
             let Some(pb::scene_answer::Answer::Forecast(f)) = a.answer else { panic!("{a:?}") };
-            let req = pb::PredictRequest { model: PLANNED.into(), seed: Some(f.seed), num_samples: Some(20), frames, plans: vec![plan], ..Default::default() };
+            let req = pb::PredictRequest {
+                model: PLANNED.into(),
+                seed: Some(f.seed),
+                num_samples: Some(20),
+                frames,
+                plans: vec![plan.clone()],
+                ..Default::default()
+            };
             let want = client.predict(req.clone()).await.unwrap().into_inner();
             use prost::Message;
             assert_eq!(f.encode_to_vec(), want.encode_to_vec());
-            let blind = client.predict(pb::PredictRequest { plans: vec![], ..req }).await.unwrap().into_inner();
+            let blind = client.predict(pb::PredictRequest { plans: vec![], ..req.clone() }).await.unwrap().into_inner();
             assert_ne!(blind.encode_to_vec(), want.encode_to_vec(), "the plan moved the forecast");
+            // A forecast's alternatives, as Predict's
+            let (_, stop) = go_and_stop();
+            let alternatives = pb::Alternatives {
+                vehicle: "ego".into(),
+                paths: vec![pb::Path { xy: plan.path.clone() }, pb::Path { xy: stop.iter().flatten().copied().collect() }],
+            };
+            let update = pb::SceneUpdate {
+                scene_id: "x".into(),
+                forecast: true,
+                plans: vec![plan.clone()],
+                alternatives: Some(alternatives.clone()),
+                ..Default::default()
+            };
+            let tick = pb::SessionTick { scenes: vec![update], end_scenes: vec![] };
+            tx.send(pb::SessionRequest { kind: Some(pb::session_request::Kind::Tick(tick)) }).await.unwrap();
+            let Some(pb::SessionResponse { kind: Some(pb::session_response::Kind::Answer(a)) }) = answers.message().await.unwrap() else { panic!() };
+            let Some(pb::scene_answer::Answer::Forecast(f)) = a.answer else { panic!("{a:?}") };
+            let want = client.predict(pb::PredictRequest { alternatives: Some(alternatives), seed: Some(f.seed), ..req }).await.unwrap().into_inner();
+            assert_eq!((f.alternatives.len(), f.encode_to_vec()), (2, want.encode_to_vec()));
         });
     }
 

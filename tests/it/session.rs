@@ -51,7 +51,7 @@ async fn open(client: &mut PredictorClient<Channel>, open: pb::SessionOpen) -> R
 }
 
 fn update(scene_id: &str, frames: Vec<pb::Frame>, forecast: bool) -> pb::SceneUpdate {
-    pb::SceneUpdate { scene_id: scene_id.into(), frames, forecast, compact: None, plans: Vec::new() }
+    pb::SceneUpdate { scene_id: scene_id.into(), frames, forecast, compact: None, plans: Vec::new(), alternatives: None }
 }
 
 fn tick(scenes: Vec<pb::SceneUpdate>) -> pb::SessionRequest {

@@ -51,6 +51,22 @@ def test_session_warms_up_then_answers_what_predict_answers(client: pc.Client) -
         assert f.raw.SerializeToString() == alone.raw.SerializeToString(), (a.scene_id, a.t)
 
 
+def test_a_forecasts_alternatives_are_predict_s(client: pc.Client) -> None:
+    """A tick's forecast with `alternatives` for the planner's own vehicle answers what Predict answers on the held
+    frames with them, one forecast per path, from the model that reads plans."""
+    frames = walkers(2, 0.0, 3.0)
+    paths = [[[-10.0 + 1.5 * k, y] for k in range(1, 13)] for y in (0.5, 4.0)]
+    model = "si-pvi-conv-vel-latent-plan"
+    with client.session(model=model, num_samples=5, seed=2) as s:
+        for f in frames[:-1]:
+            s.tick({"w": f})
+        got = s.tick({"w": frames[-1]}, forecast=True, alternatives={"w": {"vehicle": "ego", "paths": paths}})["w"]
+    assert got.forecast is not None and len(got.forecast.alternatives) == 2 and got.forecast.uses_plans is True
+    scene = {"frames": window(frames, got.t), "alternatives": {"vehicle": "ego", "paths": paths}}
+    alone = client.predict(scene, model=model, num_samples=5, seed=got.forecast.seed)
+    assert got.forecast.raw.SerializeToString() == alone.raw.SerializeToString()
+
+
 def test_a_drawn_base_seed_is_echoed_and_fixed_policy_uses_it(client: pc.Client) -> None:
     frames = walkers(1, 0.0, 3.2)
     with client.session(model="linear", seed_policy="fixed") as s:

@@ -22,7 +22,7 @@ use super::online::{OnlineScores, Unscored};
 use crate::contract::HISTORY_S;
 use crate::error::PredictError;
 use crate::metrics as m;
-use crate::scene::{CompactFrame, Frame, OutputRequest, Plan, PredictRequest};
+use crate::scene::{Alternatives, CompactFrame, Frame, OutputRequest, Plan, PredictRequest};
 use crate::validate::{self, Limits, TIME_EPS};
 
 mod history;
@@ -287,7 +287,13 @@ impl Session {
     /// kept. With online scoring, a forecast `f` takes is expected (`answered` or `forecast_failed` with its t0),
     /// and asks for samples whatever the client asked: scoring reads them, and `online::Predicted::take` removes
     /// them again where the client did not ask for them (`keeps_samples`).
-    pub fn with_request<T>(&mut self, scene_id: &str, plans: Vec<Plan>, f: impl FnOnce(&PredictRequest) -> Result<T, PredictError>) -> Result<T, PredictError> {
+    pub fn with_request<T>(
+        &mut self,
+        scene_id: &str,
+        plans: Vec<Plan>,
+        alternatives: Option<Alternatives>,
+        f: impl FnOnce(&PredictRequest) -> Result<T, PredictError>,
+    ) -> Result<T, PredictError> {
         let unsettled = self.unsettled.take();
         if let Some(other) = unsettled.as_ref().filter(|u| u.scene_id != scene_id) {
             debug_assert!(false, "with_request for {scene_id} after an update of {}", other.scene_id);
@@ -309,7 +315,7 @@ impl Session {
             frames: Vec::from(held),
             output,
             plans,
-            alternatives: None,
+            alternatives,
         };
         let answer = f(&request);
         if let Some(scene) = self.scenes.get_mut(scene_id) {
@@ -462,14 +468,14 @@ mod tests {
             assert!(matches!(step, SceneStep::WarmingUp { needed_s, .. } if needed_s == 2.8), "{i}: {step:?}");
         }
         let SceneStep::Forecast { t0 } = s.update("a", vec![frame(2.8, 2.8)], None, true, now) else { panic!() };
-        let (frames, seed) = s.with_request("a", Vec::new(), |r| Ok((r.frames.len(), r.seed))).unwrap();
+        let (frames, seed) = s.with_request("a", Vec::new(), None, |r| Ok((r.frames.len(), r.seed))).unwrap();
         assert_eq!((t0, frames, seed), (2.8, 29, Some(seed_for(7, "a", 2.8))));
         // At 10 Hz a scene holds 29 frames: t0 − 2.8 s … t0.
         for i in 29..100 {
             s.update("a", vec![frame(i as f64 * 0.1, 0.0)], None, false, now);
         }
         assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
-        let request = s.with_request("a", Vec::new(), |r| Ok(r.clone())).unwrap();
+        let request = s.with_request("a", Vec::new(), None, |r| Ok(r.clone())).unwrap();
         assert_eq!(request.frames.len(), 29);
         assert!((request.frames[0].t - 7.1).abs() < 1e-9, "{}", request.frames[0].t);
         let scoring = s.scores().map_or(0, |o| o.bytes());
@@ -504,7 +510,7 @@ mod tests {
             s.update("a", vec![], Some(c), false, now);
         }
         assert!(matches!(s.update("a", vec![], None, true, now), SceneStep::Forecast { .. }));
-        let request = s.with_request("a", Vec::new(), |r| Ok(r.clone())).unwrap();
+        let request = s.with_request("a", Vec::new(), None, |r| Ok(r.clone())).unwrap();
         let last = request.frames.last().unwrap();
         assert_eq!((last.agents[0].id.clone(), last.agents[1].kind.as_str(), last.agents[1].x), (AgentId::Int(1), "vehicle", 9.0));
         let SceneStep::Failed(e) = s.update("a", vec![], Some(CompactFrame { t: 3.0, agents: vec![0], xy: vec![1.0], ..Default::default() }), false, now)
@@ -529,14 +535,14 @@ mod tests {
         // Enough frames in one update that some of its own leave the window at once.
         let many: Vec<Frame> = (0..40).map(|k| frame(3.0 + k as f64 * 0.1, 0.0)).collect();
         assert!(matches!(s.update("a", many.clone(), Some(compact(7.0)), true, now), SceneStep::Forecast { t0 } if t0 == 7.0));
-        let refused: Result<(), _> = s.with_request("a", Vec::new(), |_| Err(PredictError::TooManyPedestrians { limit: 1, count: 2 }));
+        let refused: Result<(), _> = s.with_request("a", Vec::new(), None, |_| Err(PredictError::TooManyPedestrians { limit: 1, count: 2 }));
         assert_eq!(refused.unwrap_err().code(), "too_many_pedestrians");
         assert_eq!((s.bytes_held(), s.last_t("a")), before);
         assert_eq!(s.scenes["a"].roster.version, 0);
         assert_eq!(s.scores().unwrap().pending(), 0);
         // Sent again: taken, with its roster, and its forecast expected by online scoring.
         assert!(matches!(s.update("a", many, Some(compact(7.0)), true, now), SceneStep::Forecast { .. }));
-        let frames = s.with_request("a", Vec::new(), |r| Ok(r.frames.len())).unwrap();
+        let frames = s.with_request("a", Vec::new(), None, |r| Ok(r.frames.len())).unwrap();
         assert_eq!((frames, s.last_t("a"), s.scenes["a"].roster.version), (29, Some(7.0), 1));
         assert_eq!(s.scores().unwrap().pending(), 1);
         // A new scene whose first forecast is refused is not held at all.
@@ -544,7 +550,7 @@ mod tests {
         s.end("b");
         let old: Vec<Frame> = (0..29).map(|k| frame(k as f64 * 0.1, 0.0)).collect();
         assert!(matches!(s.update("b", old, None, true, now), SceneStep::Forecast { .. }));
-        assert!(s.with_request("b", Vec::new(), |_| Err::<(), _>(PredictError::NoFrames)).is_err());
+        assert!(s.with_request("b", Vec::new(), None, |_| Err::<(), _>(PredictError::NoFrames)).is_err());
         assert_eq!((s.scenes_held(), s.last_t("b")), (1, None));
     }
 

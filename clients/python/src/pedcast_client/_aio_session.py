@@ -79,10 +79,11 @@ class AsyncSession(SessionCore):
             return f"the session answered {kind} before opened"
 
     async def send_tick(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str] = False,
-                        plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = ()) -> int:
+                        plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = (), *,
+                        alternatives: Mapping[str, Any] | None = None) -> int:
         """`Session.send_tick`: sends one tick without waiting for its answers; its ticket for `collect`."""
         call = self._live()
-        ticket, msg = self.tick_message(frames_by_scene, forecast, plans, end_scenes, live=call is not None)
+        ticket, msg = self.tick_message(frames_by_scene, forecast, plans, end_scenes, live=call is not None, alternatives=alternatives)
         if call is not None:
             await call.send(msg)
         return ticket
@@ -99,8 +100,9 @@ class AsyncSession(SessionCore):
         return self.take_results(ticket)
 
     async def tick(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str] = False,
-                   plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = ()) -> dict[str, SceneAnswer]:
-        return await self.collect(await self.send_tick(frames_by_scene, forecast, plans, end_scenes))
+                   plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = (), *,
+                   alternatives: Mapping[str, Any] | None = None) -> dict[str, SceneAnswer]:
+        return await self.collect(await self.send_tick(frames_by_scene, forecast, plans, end_scenes, alternatives=alternatives))
 
     async def stats(self, timeout: float | None = None) -> SessionStats:
         """`Session.stats`: the session's online scores."""

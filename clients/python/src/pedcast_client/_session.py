@@ -77,14 +77,16 @@ class Session(SessionCore):
             return f"the session answered {kind} before opened"
 
     def send_tick(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str] = False,
-                  plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = ()) -> int:
+                  plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = (), *,
+                  alternatives: Mapping[str, Any] | None = None) -> int:
         """Sends one SessionTick without waiting; returns its ticket for `collect`.
 
         `frames_by_scene` maps a scene id to a REST frame {"t", "agents": [...]} (or a list of them, or pb.Frame).
         `forecast` True asks a forecast of every scene of the tick, a set of ids of those scenes (an id without
         frames in this tick asks on the frames already held). `plans` are vehicles' plans per scene for its
         forecast (REST shape). `end_scenes` stops holding those scenes (each is answered `ended`)."""
-        ticket, msg = self.tick_message(frames_by_scene, forecast, plans, end_scenes, live=self._call is not None)
+        ticket, msg = self.tick_message(frames_by_scene, forecast, plans, end_scenes, live=self._call is not None,
+                                       alternatives=alternatives)
         if self._call is not None:
             self._call.send(msg)
         # (no call: the last one broke and is resumed at the next collect, these frames with it)
@@ -104,9 +106,10 @@ class Session(SessionCore):
         return self.take_results(ticket)
 
     def tick(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str] = False,
-             plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = ()) -> dict[str, SceneAnswer]:
+             plans: Mapping[str, Iterable[Any]] | None = None, end_scenes: Iterable[str] = (), *,
+             alternatives: Mapping[str, Any] | None = None) -> dict[str, SceneAnswer]:
         """send_tick then collect: one tick, its answers."""
-        return self.collect(self.send_tick(frames_by_scene, forecast, plans, end_scenes))
+        return self.collect(self.send_tick(frames_by_scene, forecast, plans, end_scenes, alternatives=alternatives))
 
     def stats(self, timeout: float | None = None) -> SessionStats:
         """The session's online scores (a StatsRequest, answered in line with the answers before it: those are

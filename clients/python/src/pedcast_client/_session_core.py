@@ -132,6 +132,7 @@ class SessionStats:
 class _Ask:
     ticket: int
     plans: list[pb.Plan]
+    alternatives: pb.Alternatives | None = None
 
 
 @dataclass
@@ -269,9 +270,10 @@ class SessionCore:
             for t0, ask in scene.asks.items():
                 end = next((i for i in range(start, len(frames)) if frames[i].t == t0), None)
                 if end is None:  # asked on the frames already held: no frame to send with it
-                    updates.append(pb.SceneUpdate(scene_id=sid, forecast=True, plans=ask.plans))
+                    updates.append(pb.SceneUpdate(scene_id=sid, forecast=True, plans=ask.plans, alternatives=ask.alternatives))
                     continue
-                updates.append(pb.SceneUpdate(scene_id=sid, frames=frames[start:end + 1], forecast=True, plans=ask.plans))
+                updates.append(pb.SceneUpdate(scene_id=sid, frames=frames[start:end + 1], forecast=True, plans=ask.plans,
+                                              alternatives=ask.alternatives))
                 start = end + 1
             if start < len(frames):
                 updates.append(pb.SceneUpdate(scene_id=sid, frames=frames[start:]))
@@ -307,14 +309,15 @@ class SessionCore:
         return upd
 
     def tick_message(self, frames_by_scene: Mapping[str, Any], forecast: bool | Iterable[str], plans: Mapping[str, Iterable[Any]] | None,
-                     end_scenes: Iterable[str], *, live: bool) -> tuple[int, pb.SessionRequest]:
+                     end_scenes: Iterable[str], *, live: bool, alternatives: Mapping[str, Any] | None = None) -> tuple[int, pb.SessionRequest]:
         """One SessionTick (see `Session.send_tick`) and its ticket; `live`: it is sent now, on an open call (else
         it goes with the retained frames at the next resume, in full).
 
         `frames_by_scene` maps a scene id to a REST frame {"t", "agents": [...]} (or a list of them, or pb.Frame).
         `forecast` True asks a forecast of every scene of the tick, a set of ids of those scenes (an id without
         frames in this tick asks on the frames already held). `plans` are vehicles' plans per scene for its
-        forecast (REST shape). `end_scenes` stops holding those scenes (each is answered `ended`)."""
+        forecast (REST shape), `alternatives` other paths of one vehicle per scene for its forecast (REST shape, answered
+        in the forecast's `alternatives`). `end_scenes` stops holding those scenes (each is answered `ended`)."""
         if self._closed:
             raise RuntimeError("the session is closed")
         self._tickets += 1
@@ -336,7 +339,10 @@ class SessionCore:
                     raise ValueError(f"scene {sid!r}: a forecast at t0 = {t0} is already waiting for its answer")
                 ask_plans = [cv.plan(p) for p in plans.get(sid, ())]
                 upd.plans.extend(ask_plans)
-                scene.asks[t0] = _Ask(ticket, ask_plans)
+                ask_alternatives = cv.alternatives(alternatives[sid]) if alternatives and sid in alternatives else None
+                if ask_alternatives is not None:
+                    upd.alternatives.CopyFrom(ask_alternatives)
+                scene.asks[t0] = _Ask(ticket, ask_plans, ask_alternatives)
                 expect += 1
             else:
                 scene.prune()

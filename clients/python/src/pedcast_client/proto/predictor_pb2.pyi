@@ -373,18 +373,20 @@ class SessionTick(_message.Message):
     def __init__(self, scenes: _Optional[_Iterable[_Union[SceneUpdate, _Mapping]]] = ..., end_scenes: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class SceneUpdate(_message.Message):
-    __slots__ = ("scene_id", "frames", "forecast", "compact", "plans")
+    __slots__ = ("scene_id", "frames", "forecast", "compact", "plans", "alternatives")
     SCENE_ID_FIELD_NUMBER: _ClassVar[int]
     FRAMES_FIELD_NUMBER: _ClassVar[int]
     FORECAST_FIELD_NUMBER: _ClassVar[int]
     COMPACT_FIELD_NUMBER: _ClassVar[int]
     PLANS_FIELD_NUMBER: _ClassVar[int]
+    ALTERNATIVES_FIELD_NUMBER: _ClassVar[int]
     scene_id: str
     frames: _containers.RepeatedCompositeFieldContainer[Frame]
     forecast: bool
     compact: CompactFrame
     plans: _containers.RepeatedCompositeFieldContainer[Plan]
-    def __init__(self, scene_id: _Optional[str] = ..., frames: _Optional[_Iterable[_Union[Frame, _Mapping]]] = ..., forecast: _Optional[bool] = ..., compact: _Optional[_Union[CompactFrame, _Mapping]] = ..., plans: _Optional[_Iterable[_Union[Plan, _Mapping]]] = ...) -> None: ...
+    alternatives: Alternatives
+    def __init__(self, scene_id: _Optional[str] = ..., frames: _Optional[_Iterable[_Union[Frame, _Mapping]]] = ..., forecast: _Optional[bool] = ..., compact: _Optional[_Union[CompactFrame, _Mapping]] = ..., plans: _Optional[_Iterable[_Union[Plan, _Mapping]]] = ..., alternatives: _Optional[_Union[Alternatives, _Mapping]] = ...) -> None: ...
 
 class CompactFrame(_message.Message):
     __slots__ = ("t", "roster_reset", "roster_add", "agents", "xy", "roster_version")
