@@ -42,6 +42,8 @@ const state = {
   userMoved: false,
   plans: [], // the vehicles' plans sent with every prediction (#plans-text)
   drawing: null, // {points: [[x, y], …]} while a plan is being drawn
+  alternatives: null, // {vehicle, paths} sent with every prediction (#alternatives-text)
+  shown: -1, // the alternative whose forecast is drawn (-1: the request's own plans)
 };
 
 // ---------------------------------------------------------------------------------------------- helpers
@@ -356,6 +358,7 @@ function requestBody(model, seed) {
   // The plans drawn or pasted, beside the scene's own, and the conflicts to list.
   if (state.plans.length) body.plans = (Array.isArray(body.plans) ? body.plans : []).concat(state.plans);
   if ($('show-conflicts').checked) body.output = Object.assign({ conflicts: {} }, body.output || {});
+  if (state.alternatives) body.alternatives = state.alternatives;
   delete body.seed;
   if (seed === '') return JSON.stringify(body);
   // Seeds are u64 and JavaScript numbers stop being exact at 2^53: digits go into the JSON as they were typed.
@@ -409,7 +412,7 @@ async function predict() {
       const forecast = JSON.parse(text);
       // A seed the server drew is reused for the comparison, so that both models see the same noise.
       if (seed === '') seed = String(forecast.seed);
-      results.push({ slot, forecast, ms: performance.now() - started });
+      results.push({ slot, forecast, full: forecast, ms: performance.now() - started });
     }
     if (gen !== state.generation) return; // a newer prediction is under way
     state.predictions++;
@@ -418,6 +421,7 @@ async function predict() {
     state.failed = !!failure;
     clearError();
     if (failure) failure();
+    listAlternatives();
     const drawing = performance.now();
     draw();
     if (!state.userMoved) fit();
@@ -631,6 +635,49 @@ function readPlans() {
   }
 }
 
+/** #alternatives-text as the alternatives to send: {vehicle, paths}, or a note of what is wrong. */
+function readAlternatives() {
+  const text = $('alternatives-text').value.trim();
+  const info = $('alternatives-info');
+  info.classList.remove('bad');
+  state.alternatives = null;
+  info.textContent = '';
+  if (!text) return;
+  try {
+    const a = JSON.parse(text);
+    if (!a || typeof a !== 'object' || Array.isArray(a) || !Array.isArray(a.paths)) throw new Error('alternatives are {"vehicle": id, "paths": [path, …]}');
+    state.alternatives = a;
+  } catch (e) {
+    info.textContent = `not sent: ${e.message}`;
+    info.classList.add('bad');
+  }
+}
+
+/** The selector's options from the first model's answer (the request's own plans, then one per path), and each
+ *  result's forecast as the alternative shown. A plan-blind model answers the same forecast for every path. */
+function listAlternatives() {
+  const select = $('alternative');
+  const first = state.results[0] && state.results[0].full;
+  const count = first && first.alternatives ? first.alternatives.length : 0;
+  if (state.shown >= count) state.shown = -1;
+  select.innerHTML = '<option value="-1">as planned</option>';
+  for (let k = 0; k < count; k++) {
+    const option = document.createElement('option');
+    option.value = String(k);
+    option.textContent = `path ${k + 1} of ${state.alternatives ? state.alternatives.vehicle : ''}`;
+    select.appendChild(option);
+  }
+  select.value = String(state.shown);
+  const info = $('alternatives-info');
+  if (count && !info.classList.contains('bad')) {
+    info.textContent = first.uses_plans ? `${count} alternatives` : `${count} alternatives; ${first.model} reads no plans: the same forecast, other conflicts`;
+  }
+  for (const r of state.results) {
+    const alt = state.shown >= 0 && r.full.alternatives && r.full.alternatives[state.shown];
+    r.forecast = alt ? Object.assign({}, r.full, { pedestrians: alt.pedestrians }) : r.full;
+  }
+}
+
 function setPlans(plans) {
   $('plans-text').value = plans.length ? '[\n' + plans.map((p) => '  ' + JSON.stringify(p)).join(',\n') + '\n]' : '';
   readPlans();
@@ -662,6 +709,11 @@ function drawPlans() {
     if (!plan || !Array.isArray(plan.path) || plan.path.length < 2) continue;
     el('path', { class: 'plan', 'data-plan': plan.id, d: pathD(plan.path) }, $('layer-plans'));
   }
+  const paths = state.alternatives && Array.isArray(state.alternatives.paths) ? state.alternatives.paths : [];
+  paths.forEach((path, k) => {
+    if (!Array.isArray(path) || path.length < 2) return;
+    el('path', { class: 'alternative' + (k === state.shown ? ' chosen' : ''), 'data-alternative': k, d: pathD(path) }, $('layer-plans'));
+  });
   if (state.drawing && state.drawing.points.length) {
     const pts = state.drawing.points;
     if (pts.length > 1) el('path', { class: 'plan-draft', d: pathD(pts) }, $('layer-plans'));
@@ -1116,6 +1168,16 @@ function setup() {
     schedule();
   });
   $('show-conflicts').addEventListener('change', schedule);
+  $('alternatives-text').addEventListener('input', () => {
+    readAlternatives();
+    draw();
+    schedule();
+  });
+  $('alternative').addEventListener('change', (e) => {
+    state.shown = Number(e.target.value);
+    listAlternatives();
+    draw();
+  });
   $('conflicts').addEventListener('mouseover', (e) => {
     const row = e.target.closest('tr[data-ped]');
     if (row && row.dataset.ped !== '-1') highlight(row.dataset.ped, e);

@@ -684,6 +684,78 @@ mod in_process {
         assert_eq!(browser.js("return Number(document.body.dataset.bugs || 0)", json!([])), json!(0));
     }
 
+    /// Alternatives (issue 43): pasted, the page sends them, draws each path, and its selector shows each path's
+    /// forecast and conflicts as the API answers them, from the model that reads plans.
+    #[test]
+    fn the_viewer_asks_alternatives_and_shows_each_paths_forecast_and_conflicts() {
+        let server = common::shared_shipped();
+        let browser = Browser::start();
+        browser.goto(&server.url("/"));
+        let mut n = browser.wait_predicted(0);
+        browser.js("const s = document.getElementById('model-a'); s.value = 'si-pvi-conv-vel-latent-plan'; s.dispatchEvent(new Event('change'))", json!([]));
+        n = browser.wait_predicted(n);
+        // Two paths of the planner's car: along the first pedestrian's mean, and 30 m aside.
+        browser.js(
+            "const mean = state.results[0].forecast.pedestrians[0].mean; \
+             const t = document.getElementById('alternatives-text'); \
+             t.value = JSON.stringify({vehicle: 'ego', paths: [mean, mean.map(([x, y]) => [x, y + 30])]}); t.dispatchEvent(new Event('input'))",
+            json!([]),
+        );
+        n = browser.wait_predicted(n);
+        assert_eq!(browser.count("#alternative option"), 3);
+        assert_eq!(browser.count("#layer-plans path.alternative"), 2);
+        assert_eq!(browser.text("#alternatives-info"), "2 alternatives");
+        let body = browser.js("return requestBody(document.getElementById('model-a').value, document.getElementById('seed').value.trim())", json!([]));
+        let (status, want, _) = post(&server.url("/v1/predict"), body.as_str().unwrap().to_string());
+        assert_eq!(status, 200, "{want}");
+        let listed = |browser: &Browser| {
+            let rows = browser.js(
+                "return [...document.querySelectorAll('#conflicts tr[data-ped]')].filter(r => r.dataset.vehicle === 'ego').map(r => Number(r.dataset.probability)).sort((a, b) => a - b)",
+                json!([]),
+            );
+            rows.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<f64>>()
+        };
+        let ego = |pedestrians: &Value| {
+            let mut p: Vec<f64> = pedestrians
+                .as_array()
+                .unwrap()
+                .iter()
+                .flat_map(|p| {
+                    p["conflicts"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .filter(|c| c["vehicle"] == "ego" && c["probability"].as_f64() > Some(0.0))
+                        .map(|c| c["probability"].as_f64().unwrap())
+                })
+                .collect();
+            p.sort_by(f64::total_cmp);
+            p
+        };
+        for k in [0usize, 1] {
+            browser.js(&format!("const s = document.getElementById('alternative'); s.value = '{k}'; s.dispatchEvent(new Event('change'))"), json!([]));
+            assert_eq!(listed(&browser), ego(&want["alternatives"][k]["pedestrians"]), "path {k}");
+            let drawn = browser.js("return state.results[0].forecast.pedestrians[0].samples", json!([]));
+            assert_eq!(drawn, want["alternatives"][k]["pedestrians"][0]["samples"], "path {k}'s samples are drawn");
+            assert_eq!(
+                browser.js("return document.querySelector('#layer-plans path.alternative.chosen').dataset.alternative", json!([])),
+                json!(k.to_string())
+            );
+        }
+        assert!(
+            ego(&want["alternatives"][0]["pedestrians"]).len() > ego(&want["alternatives"][1]["pedestrians"]).len(),
+            "the path along a pedestrian meets it"
+        );
+        browser.js("const s = document.getElementById('alternative'); s.value = '0'; s.dispatchEvent(new Event('change'))", json!([]));
+        std::fs::write(artifacts().join("viewer-alternatives.png"), browser.screenshot()).unwrap();
+        // Cleared: none asked, the selector back to the plans as given.
+        browser.js("const t = document.getElementById('alternatives-text'); t.value = ''; t.dispatchEvent(new Event('input'))", json!([]));
+        browser.wait_predicted(n);
+        assert_eq!((browser.count("#alternative option"), browser.count("#layer-plans path.alternative")), (1, 0));
+        assert!(browser.js("return JSON.parse(requestBody('linear', '1'))", json!([])).get("alternatives").is_none());
+        assert_eq!(browser.js("return Number(document.body.dataset.bugs || 0)", json!([])), json!(0));
+    }
+
     #[test]
     fn behind_api_keys_the_page_takes_a_key_for_its_calls_and_keeps_it_for_the_tab() {
         let dir = tempfile::tempdir().unwrap();
