@@ -3,7 +3,8 @@
 # `pedcast serve` (release build, MODEL, batching off) answering the typical scene of ../shared/bench as
 #   samples as JSON; samples as protobuf over REST; `output: {modes: 6, samples: false}` as JSON; gRPC (samples);
 #   samples with `output: {conflicts: {}}` against 1 and against 6 plans as JSON (issue 27; the scene's 6 observed
-#   vehicles at constant velocity besides);
+#   vehicles at constant velocity besides); and the 1-plan request with 3 `alternatives` of that vehicle (issue 43:
+#   4 scenes a request, the request's and one per path);
 # each under wrk (gRPC: examples/grpc_load, unary) with CONNS connections for DURATION, ROUNDS times in turn; and
 # the raw ONNX Runtime run of the same scene at B = 1 (criterion, `raw_ort`). Server CPU per answer: its utime +
 # stime over the run (/proc/PID/stat) / the answers. Writes OUT.
@@ -39,6 +40,10 @@ def plan(i):
     return {"id": f"plan-{i}", "path": [[-15.0 + 2.5 * k, -6.0 + 2.5 * i] for k in range(1, 13)]}
 for n in (1, 6):
     json.dump({**scene, "plans": [plan(i) for i in range(n)], "output": {"conflicts": {}}}, open(f"{work}/conflicts{n}.json", "w"))
+# go, slow, stop: the planned vehicle's three paths
+paths = [[[-15.0 + v * k, -6.0] for k in range(1, 13)] for v in (2.5, 1.25, 0.0)]
+alternatives = {"vehicle": "plan-0", "paths": paths}
+json.dump({**scene, "plans": [plan(0)], "alternatives": alternatives, "output": {"conflicts": {}}}, open(f"{work}/alternatives3.json", "w"))
 PY
 .venv-examples/bin/python - "$WORK" <<'PY'
 import importlib.util, json, sys
@@ -70,7 +75,8 @@ BODY[json]="$WORK/samples.json"; CT[json]=application/json; ACC[json]=""
 BODY[protobuf]="$WORK/samples.pb"; CT[protobuf]=application/x-protobuf; ACC[protobuf]=application/x-protobuf
 BODY[modes]="$WORK/modes.json"; CT[modes]=application/json; ACC[modes]=""
 for n in 1 6; do BODY[conflicts$n]="$WORK/conflicts$n.json"; CT[conflicts$n]=application/json; ACC[conflicts$n]=""; done
-for v in json protobuf modes conflicts1 conflicts6; do SIZE[$v]="$(bytes "${BODY[$v]}" "${CT[$v]}" "${ACC[$v]}")"; done
+BODY[alternatives3]="$WORK/alternatives3.json"; CT[alternatives3]=application/json; ACC[alternatives3]=""
+for v in json protobuf modes conflicts1 conflicts6 alternatives3; do SIZE[$v]="$(bytes "${BODY[$v]}" "${CT[$v]}" "${ACC[$v]}")"; done
 # gRPC's message is the protobuf answer's bytes (plus 5 bytes of gRPC framing and the HTTP/2 frames).
 SIZE[grpc]="${SIZE[protobuf]}"
 
@@ -89,7 +95,7 @@ run() { # variant -> "answers cpu_us_per_answer"
     python3 -c "print($total, round(($after - $before) * 1e6 / $TICK / max($total, 1), 1))"
 }
 for r in $(seq 1 "$ROUNDS"); do
-    for v in json protobuf modes grpc conflicts1 conflicts6; do
+    for v in json protobuf modes grpc conflicts1 conflicts6 alternatives3; do
         CPU[$v]="${CPU[$v]:-} $(run "$v" | cut -d' ' -f2)"
         echo "round $r $v: CPU µs per answer ${CPU[$v]}" >&2
     done
@@ -111,9 +117,10 @@ RAW="$(python3 -c "import json; print('%.1f' % (json.load(open('target/criterion
     echo
     echo "| answer | bytes | server CPU µs per answer, by round | best / raw run at B = 1 |"
     echo "|---|---|---|---|"
-    for v in json protobuf modes grpc conflicts1 conflicts6; do
+    for v in json protobuf modes grpc conflicts1 conflicts6 alternatives3; do
         case $v in json) name="samples, JSON";; protobuf) name="samples, protobuf over REST";; modes) name="\`modes: 6\`, samples off, JSON";; grpc) name="samples, gRPC (unary)";;
-            conflicts1) name="samples + \`conflicts\`, 1 plan and the 6 vehicles, JSON";; conflicts6) name="samples + \`conflicts\`, 6 plans and the 6 vehicles, JSON";; esac
+            conflicts1) name="samples + \`conflicts\`, 1 plan and the 6 vehicles, JSON";; conflicts6) name="samples + \`conflicts\`, 6 plans and the 6 vehicles, JSON";;
+            alternatives3) name="samples + \`conflicts\`, 1 plan and 3 \`alternatives\` of it (4 scenes), JSON";; esac
         best="$(printf '%s\n' ${CPU[$v]} | sort -g | head -n1)"
         echo "| $name | ${SIZE[$v]} | $(echo ${CPU[$v]} | sed 's/ /, /g') | $(python3 -c "print('%.2fx' % ($best / $RAW))") |"
     done
