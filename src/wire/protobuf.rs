@@ -113,18 +113,7 @@ pub fn to_core(req: pb::PredictRequest) -> Result<scene::PredictRequest, Predict
 
 /// Alternatives as the core's; an odd count of numbers in a path is named at `alternatives.paths[k]`.
 pub fn alternatives_to_core(a: pb::Alternatives) -> Result<scene::Alternatives, PredictError> {
-    let paths = a
-        .paths
-        .into_iter()
-        .enumerate()
-        .map(|(k, p)| {
-            if p.xy.len() % 2 == 1 {
-                let reason = format!("must be x, y of each position, 24 numbers for the 12 positions; got {}, an odd count", p.xy.len());
-                return Err(PredictError::InvalidRequest { path: format!("alternatives.paths[{k}]"), reason });
-            }
-            Ok(p.xy.chunks(2).map(|c| [c[0], c[1]]).collect())
-        })
-        .collect::<Result<_, _>>()?;
+    let paths = a.paths.into_iter().enumerate().map(|(k, p)| positions(&p.xy, || format!("alternatives.paths[{k}]"))).collect::<Result<_, _>>()?;
     Ok(scene::Alternatives { vehicle: a.vehicle, paths })
 }
 
@@ -135,14 +124,19 @@ pub fn plans_to_core(plans: Vec<pb::Plan>) -> Result<Vec<scene::Plan>, PredictEr
         .into_iter()
         .enumerate()
         .map(|(i, p)| {
-            if p.path.len() % 2 == 1 {
-                let reason = format!("must be x, y of each position, 24 numbers for the 12 positions; got {}, an odd count", p.path.len());
-                return Err(PredictError::InvalidRequest { path: format!("plans[{i}].path"), reason });
-            }
-            let path = p.path.chunks(2).map(|c| [c[0], c[1]]).collect();
+            let path = positions(&p.path, || format!("plans[{i}].path"))?;
             Ok(scene::Plan { id: p.id, path, footprint: p.footprint.map(|f| scene::Footprint { length: f.length, width: f.width }) })
         })
         .collect()
+}
+
+/// x0, y0, x1, y1, … as positions; an odd count is no path of positions, refused at `at`.
+fn positions(xy: &[f64], at: impl FnOnce() -> String) -> Result<Vec<[f64; 2]>, PredictError> {
+    if xy.len() % 2 == 1 {
+        let reason = format!("must be x, y of each position, 24 numbers for the 12 positions; got {}, an odd count", xy.len());
+        return Err(PredictError::InvalidRequest { path: at(), reason });
+    }
+    Ok(xy.chunks(2).map(|c| [c[0], c[1]]).collect())
 }
 
 /// Frames as the core's; ids are text.

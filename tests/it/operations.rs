@@ -168,6 +168,13 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
             &[("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.neighbours", "8")][..],
             "needs pedcast.contract \"1.2\"",
         ),
+        // v1.3's plans: the key refused before 1.3, its inputs required with it
+        (&[("pedcast.uses_plans", "true")][..], "needs pedcast.contract \"1.3\""),
+        (
+            &[("pedcast.contract", "1.3"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.uses_plans", "true")][..],
+            "input veh_future is missing",
+        ),
+        (&[("pedcast.contract", "1.3"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.uses_plans", "yes")][..], "not true or false"),
     ];
     let accepted_v11 = [("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1"), ("pedcast.joint", "false")];
     let v12 = [
@@ -178,7 +185,9 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
         ("pedcast.vehicle_neighbours", "4"),
     ];
     let variants_dir = tempfile::tempdir().unwrap();
-    let metas: Vec<&[(&str, &str)]> = refused.iter().map(|(meta, _)| *meta).chain([&accepted_v11[..], &v12[..]]).collect();
+    // v1.3 without an optional part: v1.2's neighbour keys optional
+    let v13 = [("pedcast.contract", "1.3"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false")];
+    let metas: Vec<&[(&str, &str)]> = refused.iter().map(|(meta, _)| *meta).chain([&accepted_v11[..], &v12[..], &v13[..]]).collect();
     let variants = with_metadata(&linear, variants_dir.path(), &metas);
     for ((meta, says), variant) in refused.iter().zip(&variants) {
         std::fs::copy(variant, &scene_noise).unwrap();
@@ -197,6 +206,11 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
     assert_eq!(code, 0, "{err}");
     let listed: Value = serde_json::from_str(&out).unwrap();
     assert_eq!((listed["models"][0]["neighbours"].clone(), listed["models"][0]["vehicle_neighbours"].clone()), (json!(8), json!(4)));
+    std::fs::copy(&variants[refused.len() + 2], &scene_noise).unwrap();
+    let (code, out, err) = run_bin(&["models", "--models-dir", models, "--ort-lib", ort]);
+    assert_eq!(code, 0, "{err}");
+    let listed: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!((listed["models"][0]["neighbours"].clone(), listed["models"][0]["uses_plans"].clone()), (json!(0), json!(false)));
     std::fs::copy(&linear, &scene_noise).unwrap();
     // and a file that is not ONNX at all
     std::fs::write(dir.path().join("broken.onnx"), b"not a model").unwrap();

@@ -294,10 +294,14 @@ impl Session {
         alternatives: Option<Alternatives>,
         f: impl FnOnce(&PredictRequest) -> Result<T, PredictError>,
     ) -> Result<T, PredictError> {
-        let unsettled = self.unsettled.take();
-        if let Some(other) = unsettled.as_ref().filter(|u| u.scene_id != scene_id) {
-            debug_assert!(false, "with_request for {scene_id} after an update of {}", other.scene_id);
-        }
+        // The update of this forecast (`update` just answered `Forecast` for it); another scene's is kept as is.
+        let unsettled = match self.unsettled.take() {
+            Some(u) if u.scene_id != scene_id => {
+                self.settle(u);
+                None
+            }
+            u => u,
+        };
         let held = self.scenes.get_mut(scene_id).map(|s| std::mem::take(&mut s.frames)).unwrap_or_default();
         let t0 = held.back().map_or(0.0, |f| f.t);
         let mut output = self.options.output;

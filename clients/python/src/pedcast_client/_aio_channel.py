@@ -177,3 +177,18 @@ class AsyncCall:
     def cancel(self) -> None:
         self._call.cancel()
         self._reader.cancel()
+
+    async def finish(self, events: asyncio.Queue[tuple[int, str, Any]], grace_s: float = 5.0) -> None:
+        """Half-closes the call, waits (up to `grace_s`) for the server to end it, its answers read from `events`
+        and dropped, and cancels it."""
+        await self.end()
+        give_up = time.monotonic() + grace_s
+        try:
+            while (left := give_up - time.monotonic()) > 0:
+                gen, kind, _ = await asyncio.wait_for(events.get(), timeout=left)
+                if gen == self.generation and kind != "answer":
+                    break
+        except asyncio.TimeoutError:
+            pass
+        finally:
+            self.cancel()

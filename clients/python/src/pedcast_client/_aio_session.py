@@ -143,17 +143,7 @@ class AsyncSession(SessionCore):
         call, self._call = self._call, None
         if call is None:
             return
-        await call.end()
-        give_up = time.monotonic() + 5.0
-        try:
-            while (left := give_up - time.monotonic()) > 0:
-                gen, kind, _ = await asyncio.wait_for(self._events.get(), timeout=left)
-                if gen == call.generation and kind != "answer":
-                    break
-        except asyncio.TimeoutError:
-            pass
-        finally:
-            call.cancel()
+        await call.finish(self._events)
 
     async def __aenter__(self) -> AsyncSession:
         return await self.open()
