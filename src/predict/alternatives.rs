@@ -24,9 +24,9 @@ pub(super) fn answer(answers: Vec<Result<Forecast, PredictError>>, uses_plans: b
     Ok(forecast)
 }
 
-/// The request once per path of its alternatives (checked with it), that path as the vehicle's plan: in place of
-/// the vehicle's plan, whose footprint it keeps, or after the other plans.
-pub(super) fn variants(req: &PredictRequest) -> Vec<PredictRequest> {
+/// For each path of the request's alternatives (checked with it), the request's plans with that path as the
+/// vehicle's plan: in place of the vehicle's plan, whose footprint it keeps, or after the other plans.
+pub(super) fn plans_per_path(req: &PredictRequest) -> Vec<Vec<Plan>> {
     let Some(alternatives) = &req.alternatives else { return Vec::new() };
     let vehicle = &alternatives.vehicle;
     alternatives
@@ -38,7 +38,7 @@ pub(super) fn variants(req: &PredictRequest) -> Vec<PredictRequest> {
                 Some(plan) => plan.path = path.clone(),
                 None => plans.push(Plan { id: vehicle.clone(), path: path.clone(), footprint: None }),
             }
-            PredictRequest { plans, alternatives: None, ..req.clone() }
+            plans
         })
         .collect()
 }
@@ -56,12 +56,11 @@ mod tests {
         let other = Plan { id: "bus".into(), path: path(9.0), footprint: None };
         let ego = Plan { id: "ego".into(), path: path(0.0), footprint };
         let alternatives = Some(Alternatives { vehicle: "ego".into(), paths: vec![path(1.0), path(2.0)] });
-        let req = PredictRequest { plans: vec![other.clone(), ego], alternatives: alternatives.clone(), seed: Some(3), ..Default::default() };
-        let v = variants(&req);
+        let req = PredictRequest { plans: vec![other.clone(), ego], alternatives: alternatives.clone(), ..Default::default() };
+        let v = plans_per_path(&req);
         assert_eq!(v.len(), 2);
-        assert_eq!(v[1].plans, vec![other.clone(), Plan { id: "ego".into(), path: path(2.0), footprint }]);
-        assert!(v.iter().all(|r| r.alternatives.is_none() && r.seed == Some(3)));
+        assert_eq!(v[1], vec![other.clone(), Plan { id: "ego".into(), path: path(2.0), footprint }]);
         let req = PredictRequest { plans: vec![other.clone()], alternatives, ..Default::default() };
-        assert_eq!(variants(&req)[0].plans, vec![other, Plan { id: "ego".into(), path: path(1.0), footprint: None }]);
+        assert_eq!(plans_per_path(&req)[0], vec![other, Plan { id: "ego".into(), path: path(1.0), footprint: None }]);
     }
 }

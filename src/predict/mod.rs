@@ -152,12 +152,21 @@ impl Predictor {
     /// Validation of a large scene (up to 600 frames of 2,000 agents) takes milliseconds: those run on the
     /// blocking pool so that they do not stall the other requests of an async worker.
     async fn prepare_async(&self, req: PredictRequest) -> Result<Prepared, PredictError> {
+        self.validated(req, |p, req| p.prepare(req)).await
+    }
+
+    /// `validate` of `req`, inline for a small scene and on the blocking pool for a large one.
+    async fn validated<T: Send + 'static>(
+        &self,
+        req: PredictRequest,
+        validate: fn(&Predictor, &PredictRequest) -> Result<T, PredictError>,
+    ) -> Result<T, PredictError> {
         const INLINE_MAX_AGENTS: usize = 4096;
         if req.frames.iter().map(|f| f.agents.len()).sum::<usize>() <= INLINE_MAX_AGENTS {
-            return self.prepare(&req);
+            return validate(self, &req);
         }
         let this = self.clone();
-        tokio::task::spawn_blocking(move || this.prepare(&req))
+        tokio::task::spawn_blocking(move || validate(&this, &req))
             .await
             .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("validation task failed: {e}") }))
     }
@@ -294,12 +303,16 @@ impl Predictor {
     /// Every scene of a request with alternatives, validated (`checked` as `prepare_checked` takes it), with one
     /// seed: the request's, else one drawn for all.
     fn prepare_alternatives(&self, req: &PredictRequest, checked: Checked) -> Result<PreparedAlternatives, PredictError> {
-        let seeded = PredictRequest { seed: Some(req.seed.unwrap_or_else(sampling::fresh_seed)), ..req.clone() };
-        let own = self.prepare_checked(&seeded, checked)?;
+        // One copy of the request (a session lends its held frames): the paths' scenes take turns in it.
+        let seed = req.seed.unwrap_or_else(sampling::fresh_seed);
+        let mut scene = PredictRequest { seed: Some(seed), ..req.clone() };
+        let own = self.prepare_checked(&scene, checked)?;
         let uses_plans = own.model.info().uses_plans;
         let mut scenes = vec![own];
-        for variant in alternatives::variants(&seeded) {
-            scenes.push(self.prepare_checked(&variant, checked)?);
+        scene.alternatives = None;
+        for plans in alternatives::plans_per_path(req) {
+            scene.plans = plans;
+            scenes.push(self.prepare_checked(&scene, checked)?);
         }
         Ok(PreparedAlternatives { scenes, uses_plans })
     }
@@ -312,10 +325,7 @@ impl Predictor {
 
 impl Admitted {
     async fn predict_alternatives(&self, req: PredictRequest) -> Result<Forecast, PredictError> {
-        let this = self.predictor.clone();
-        let prepared = tokio::task::spawn_blocking(move || this.prepare_alternatives(&req, Checked::No))
-            .await
-            .unwrap_or_else(|e| Err(PredictError::Internal { message: format!("validation task failed: {e}") }))?;
+        let prepared = self.predictor.validated(req, |p, req| p.prepare_alternatives(req, Checked::No)).await?;
         self.predict_prepared_alternatives(prepared).await
     }
 
