@@ -40,6 +40,34 @@ fn chromedriver() -> PathBuf {
     p
 }
 
+/// chromedriver on an ephemeral port, and that port. With `--port=0` it binds IPv4 first and then IPv6 on the same
+/// port, and exits when the IPv6 one is taken (by another test's socket), so a start that fails is tried again, and
+/// the last failure says what chromedriver wrote.
+fn spawn_driver() -> (Child, String) {
+    let mut said = Vec::new();
+    for _ in 0..3 {
+        let mut driver = Command::new(chromedriver()).arg("--port=0").stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn chromedriver");
+        let (tx, rx) = std::sync::mpsc::channel::<String>();
+        let stdout = driver.stdout.take().unwrap();
+        let stderr = driver.stderr.take().unwrap();
+        let err_tx = tx.clone();
+        std::thread::spawn(move || BufReader::new(stderr).lines().map_while(Result::ok).for_each(|l| drop(err_tx.send(l))));
+        std::thread::spawn(move || BufReader::new(stdout).lines().map_while(Result::ok).for_each(|l| drop(tx.send(l))));
+        said.clear();
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        // Both readers end when chromedriver exits, which closes the channel: a failed start is known at once.
+        while let Ok(line) = rx.recv_timeout(deadline.saturating_duration_since(std::time::Instant::now())) {
+            if let Some(port) = line.split("started successfully on port ").nth(1) {
+                return (driver, port.trim_end_matches('.').trim().to_string());
+            }
+            said.push(line);
+        }
+        let _ = driver.kill();
+        let _ = driver.wait();
+    }
+    panic!("chromedriver did not start in 3 tries; the last said:\n{}", said.join("\n"));
+}
+
 /// One Chromium session over chromedriver on an ephemeral port; both go away on drop, a failing test included.
 struct Browser {
     driver: Child,
@@ -51,23 +79,7 @@ struct Browser {
 
 impl Browser {
     fn start() -> Browser {
-        let mut driver = Command::new(chromedriver()).arg("--port=0").stdout(Stdio::piped()).stderr(Stdio::null()).spawn().expect("spawn chromedriver");
-        let stdout = driver.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if let Some(port) = line.split("started successfully on port ").nth(1) {
-                    let _ = tx.send(port.trim_end_matches('.').trim().to_string());
-                }
-            }
-        });
-        let port = match rx.recv_timeout(Duration::from_secs(20)) {
-            Ok(p) => p,
-            Err(_) => {
-                let _ = driver.kill();
-                panic!("chromedriver did not start");
-            }
-        };
+        let (mut driver, port) = spawn_driver();
         let url = format!("http://127.0.0.1:{port}");
         let http = reqwest::blocking::Client::builder().timeout(Duration::from_secs(30)).build().unwrap();
         let profile = tempfile::tempdir().unwrap();

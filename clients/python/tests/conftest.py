@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -134,6 +135,15 @@ def serve(args: list[str]) -> tuple[subprocess.Popen[str], list[str]]:
         proc.wait(10)
         raise AssertionError("pedcast did not start listening:\n" + "".join(lines))
     return proc, lines
+
+
+def reserved_addrs(lines: list[str]) -> tuple[str, str]:
+    """The (http, grpc) host:port a server started by `serve` logged as reserved: the ports it chose for `:0`."""
+    for line in lines:
+        m = re.search(r"ports reserved.* http=(\S+) grpc=(\S+)", line)
+        if m:
+            return m.group(1), m.group(2)
+    raise AssertionError("no 'ports reserved' line:\n" + "".join(lines))
 
 
 class Replica:

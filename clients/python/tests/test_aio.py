@@ -17,7 +17,7 @@ from typing import Any
 
 import grpc
 import pytest
-from conftest import ROOT, free_port, serve, typical, walkers, window
+from conftest import ROOT, free_port, reserved_addrs, serve, typical, walkers, window
 from test_compact import BAD_TICK, churn
 
 import pedcast_client as pc
@@ -199,9 +199,10 @@ class _Served:
 
     def __init__(self, tmp: str, model: str, flags: tuple[str, ...] = FLAGS) -> None:
         os.symlink(os.path.join(ROOT, "models", f"{model}.onnx"), os.path.join(tmp, f"{model}.onnx"))
-        self.grpc, http = f"127.0.0.1:{free_port()}", f"127.0.0.1:{free_port()}"
+        # Port 0 for both, the ports the server chose read from its log: two free_port() calls may name one port.
+        self.proc, self.lines = serve(["--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--models-dir", tmp, *flags])
+        http, self.grpc = reserved_addrs(self.lines)
         self.http = f"http://{http}"
-        self.proc, self.lines = serve(["--http-addr", http, "--grpc-addr", self.grpc, "--models-dir", tmp, *flags])
 
     def grpc_in_flight(self) -> int:
         with urllib.request.urlopen(self.http + "/metrics", timeout=10) as r:
