@@ -526,19 +526,27 @@ components:
     Conflict:
       type: object
       additionalProperties: false
-      required: [vehicle, source, probability, per_step, min_distance]
+      required: [vehicle, source, probability, per_step, min_distance, sample_share, sample_share_per_step, calibrated]
       properties:
         vehicle: { type: string }
         source: { type: string, enum: [plan, constant_velocity], description: 'the request''s plan of that id, or an observed vehicle''s last velocity held for 4.8 s' }
-        probability: { type: number, minimum: 0, maximum: 1, description: 'the share of the samples in which the pedestrian is inside the vehicle''s footprint (centred on its position, along its heading), grown by the margin, at some step' }
+        probability: { type: number, minimum: 0, maximum: 1, description: 'the probability that the pedestrian is inside the vehicle''s footprint (centred on its position, along its heading), grown by the margin, at some step: sample_share through the model''s conflict_calibration where calibrated, else sample_share itself. Never below a per_step value. How far it holds on held-back data: models/MODELS.md, "Conflicts"' }
         per_step:
           type: array
           items: { type: number, minimum: 0, maximum: 1 }
           minItems: 12
           maxItems: 12
-          description: 'the same share at each of the 12 steps'
-        first_step: { type: integer, minimum: 1, maximum: 12, description: 'the first step (1 = t0 + 0.4 s) whose probability exceeds the threshold; absent when none does' }
+          description: 'the same probability at each of the 12 steps, of sample_share_per_step'
+        first_step: { type: integer, minimum: 1, maximum: 12, description: 'the first step (1 = t0 + 0.4 s) whose per_step probability exceeds the threshold; absent when none does' }
         min_distance: { type: number, minimum: 0, description: 'the smallest distance over samples and steps from the pedestrian to the footprint (not grown), metres; 0 where a sample is inside it' }
+        sample_share: { type: number, minimum: 0, maximum: 1, description: 'the share of the samples in which the pedestrian is inside the grown footprint at some step, as measured' }
+        sample_share_per_step:
+          type: array
+          items: { type: number, minimum: 0, maximum: 1 }
+          minItems: 12
+          maxItems: 12
+          description: 'the share at each of the 12 steps'
+        calibrated: { type: boolean, description: 'whether probability and per_step are calibrated: the model has a conflict_calibration and the conflict is at the footprint (4.5 m x 1.8 m) and margin (0.5 m) it was fitted at; false: they equal the shares' }
     OutputOptions:
       type: [object, 'null']
       additionalProperties: false
@@ -743,6 +751,18 @@ components:
         vehicle_neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest vehicles each pedestrian''s interactions see; 0: all of them' }
         batch_exact: { type: boolean, description: 'a scene batched with others gets the bits it gets alone, on the grid of models/batching.json measured on this file and this ONNX Runtime; the server batches such models by default (README, "Batching")' }
         uses_plans: { type: boolean, description: 'contract v1.3: the model reads the vehicles'' plans (the request''s plans), so its forecast reacts to where a planned vehicle will go; false: the forecast is the same whatever the plans, which only the conflicts read' }
+        conflict_calibration:
+          type: object
+          additionalProperties: false
+          required: [method, fitted_on, cases, share, at_some_step, per_step]
+          description: 'how its conflicts'' sample shares become probabilities (metadata pedcast.conflict_calibration): two maps, each a probability at each of the rising shares `share` (0 to 1), read on the straight lines between them; absent: the shares are the probabilities'
+          properties:
+            method: { type: string, enum: [isotonic, logistic] }
+            fitted_on: { type: string, description: 'the data it was fitted on: dut select' }
+            cases: { type: integer, minimum: 0, description: '(pedestrian, vehicle) cases it was fitted on' }
+            share: { type: array, items: { type: number, minimum: 0, maximum: 1 }, minItems: 2 }
+            at_some_step: { type: array, items: { type: number, minimum: 0, maximum: 1 }, minItems: 2, description: 'the map for probability' }
+            per_step: { type: array, items: { type: number, minimum: 0, maximum: 1 }, minItems: 2, description: 'the map for per_step' }
     ModelList:
       type: object
       additionalProperties: false

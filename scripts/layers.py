@@ -49,10 +49,11 @@ WIRE_CRATES = ("serde_json", "tonic", "prost")
 # Below the wire, the places that may still name one, and why: reading the project's own files is not a wire.
 WIRE_ALLOWED = {
     ("engine::batching", "serde_json"): "reads models/batching.json, the project's own file",
+    ("engine::contract_check", "serde_json"): "reads the metadata pedcast.conflict_calibration, the project's own JSON",
 }
 
 PY_LAYERS: list[tuple[str, list[str], str, bool]] = [
-    ("commands", ["seeds", "folds", "report", "threads", "fast_export", "neighbourhood", "plan_modes"], "runs over seeds and folds, the report, measurements", True),
+    ("commands", ["seeds", "folds", "report", "threads", "fast_export", "neighbourhood", "plan_modes", "conflict_calibration"], "runs over seeds and folds, the report, measurements, the conflicts' calibration", True),
     ("pipeline", ["train", "export", "temperatures", "evaluate", "parity", "chunking", "rawcost", "checkpoint"], "training, export to ONNX, evaluation, parity", True),
     ("models", ["models"], "one module per model family, and their inference forms", True),
     ("foundations", ["data", "contract", "metrics", "modes", "geometry", "interactions"], "the data and its windows, the contract, metrics, geometry", True),

@@ -4,6 +4,7 @@
 use ort::session::Session;
 use ort::value::TensorElementType;
 
+use crate::conflicts::{ConflictCalibration, CALIBRATION_KEY};
 use crate::contract::{self, DT, OBS_LEN, PRED_LEN};
 use crate::engine::ModelInfo;
 
@@ -104,6 +105,7 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
                 _ => return Err(format!("metadata pedcast.mode_distance_weight is {w:?}, not a number within ±10")),
             },
         },
+        conflict_calibration: meta.custom(CALIBRATION_KEY).map(|v| conflict_calibration(&v)).transpose()?,
         scene_noise_dim,
         joint,
         neighbours,
@@ -111,6 +113,11 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         uses_plans,
         batch_exact: false, // the models folder's batching table says (engine::batching)
     })
+}
+
+/// `pedcast.conflict_calibration`: its JSON object, checked.
+fn conflict_calibration(value: &str) -> Result<ConflictCalibration, String> {
+    serde_json::from_str::<ConflictCalibration>(value).map_err(|e| format!("metadata {CALIBRATION_KEY} is not its JSON object: {e}"))?.checked()
 }
 
 /// Contract v1.2's `pedcast.neighbours` or `pedcast.vehicle_neighbours`: a whole number, 0 meaning every agent,

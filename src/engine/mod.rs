@@ -40,6 +40,10 @@ pub struct ModelInfo {
     /// each mode's distance from the likeliest (`pedcast.mode_distance_weight`, 0 when absent).
     pub mode_temperature: f64,
     pub mode_distance_weight: f64,
+    /// How its conflicts' sample shares become probabilities (`pedcast.conflict_calibration`, fitted on DUT select:
+    /// models/MODELS.md, "Conflicts"); none: the raw shares are answered as the probabilities.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub conflict_calibration: Option<crate::conflicts::ConflictCalibration>,
     /// How many of the last components of each noise row are one draw per sample of the scene, the same for
     /// every pedestrian (contract v1.1, `pedcast.scene_noise_dim`; 0 for v1 files).
     pub scene_noise_dim: usize,

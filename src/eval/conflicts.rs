@@ -40,21 +40,19 @@ fn true_future(plan: &Plan, seen: &[Option<[f64; 2]>]) -> VehicleFuture {
     VehicleFuture::observed(plan.id.clone(), path, last, seen[OBS_LEN - 2], DEFAULT_FOOTPRINT, FutureSource::Plan)
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct BinSums {
-    pub cases: usize,
-    pub predicted: f64,
-    pub positives: usize,
+/// One (pedestrian, vehicle) case: what was answered, the raw share it came from, and what happened.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Case {
+    pub probability: f64,
+    pub sample_share: f64,
+    pub calibrated: bool,
+    pub happened: bool,
 }
 
-/// Sums over (pedestrian, vehicle) cases.
+/// Every case of the run (a few thousand on DUT val): the ranking (AUC) needs them all.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ConflictTotals {
-    pub cases: usize,
-    pub positives: usize,
-    pub predicted: f64,
-    pub squared_error: f64,
-    pub bins: [BinSums; BINS],
+    pub cases: Vec<Case>,
 }
 
 impl ConflictTotals {
@@ -65,29 +63,14 @@ impl ConflictTotals {
             let own = truth(&ped.id.to_string());
             for c in ped.conflicts.iter().filter(|c| c.source == FutureSource::Plan) {
                 let Some((plan, seen)) = plans.iter().find(|(p, _)| p.id == c.vehicle) else { continue };
-                let happened = conflict(&[own], &true_future(plan, seen), &settings()).probability > 0.5;
-                self.cases += 1;
-                self.positives += happened as usize;
-                self.predicted += c.probability;
-                self.squared_error += (c.probability - happened as u8 as f64).powi(2);
-                let b = &mut self.bins[bin(c.probability)];
-                b.cases += 1;
-                b.predicted += c.probability;
-                b.positives += happened as usize;
+                let happened = conflict(&[own], &true_future(plan, seen), &settings(), None).sample_share > 0.5;
+                self.cases.push(Case { probability: c.probability, sample_share: c.sample_share, calibrated: c.calibrated, happened });
             }
         }
     }
 
     pub fn add(&mut self, o: &ConflictTotals) {
-        self.cases += o.cases;
-        self.positives += o.positives;
-        self.predicted += o.predicted;
-        self.squared_error += o.squared_error;
-        for (a, b) in self.bins.iter_mut().zip(&o.bins) {
-            a.cases += b.cases;
-            a.predicted += b.predicted;
-            a.positives += b.positives;
-        }
+        self.cases.extend_from_slice(&o.cases);
     }
 }
 
@@ -101,6 +84,67 @@ pub struct ConflictBin {
     pub observed_rate: Option<f64>,
 }
 
+/// How one set of predictions (the answered probabilities, or the raw shares) fares against what happened.
+#[derive(Debug, Serialize)]
+pub struct ConflictScores {
+    pub mean_predicted: f64,
+    /// Mean of (predicted − happened)².
+    pub brier: f64,
+    /// 1 − brier / brier_of_the_rate: above 0, better than always predicting the observed rate.
+    pub brier_skill: Option<f64>,
+    /// The area under the ROC curve (ties count half); none without both outcomes.
+    pub auc: Option<f64>,
+    pub bins: Vec<ConflictBin>,
+}
+
+impl ConflictScores {
+    fn of(predicted: &[f64], happened: &[bool], brier_of_the_rate: f64) -> ConflictScores {
+        let n = predicted.len().max(1) as f64;
+        let mut sums = [(0usize, 0.0f64, 0usize); BINS];
+        for (&p, &h) in predicted.iter().zip(happened) {
+            let b = &mut sums[bin(p)];
+            (b.0, b.1, b.2) = (b.0 + 1, b.1 + p, b.2 + h as usize);
+        }
+        let bins = sums
+            .iter()
+            .enumerate()
+            .map(|(i, &(cases, total, positives))| {
+                let (lo, hi) = if i == 0 { (0.0, 0.0) } else { ((i - 1) as f64 / 10.0, i as f64 / 10.0) };
+                let of = |v: f64| (cases > 0).then(|| v / cases as f64);
+                ConflictBin { lo, hi, cases, mean_predicted: of(total), observed_rate: of(positives as f64) }
+            })
+            .collect();
+        let brier = predicted.iter().zip(happened).map(|(&p, &h)| (p - h as u8 as f64).powi(2)).sum::<f64>() / n;
+        ConflictScores {
+            mean_predicted: predicted.iter().sum::<f64>() / n,
+            brier,
+            brier_skill: (brier_of_the_rate > 0.0).then(|| 1.0 - brier / brier_of_the_rate),
+            auc: auc(predicted, happened),
+            bins,
+        }
+    }
+}
+
+/// The Mann-Whitney U over the cases, ties counting half: the chance that a case that conflicted was given more
+/// than one that did not.
+fn auc(predicted: &[f64], happened: &[bool]) -> Option<f64> {
+    let mut negatives: Vec<f64> = predicted.iter().zip(happened).filter(|(_, &h)| !h).map(|(&p, _)| p).collect();
+    let positives: Vec<f64> = predicted.iter().zip(happened).filter(|(_, &h)| h).map(|(&p, _)| p).collect();
+    if positives.is_empty() || negatives.is_empty() {
+        return None;
+    }
+    negatives.sort_by(f64::total_cmp);
+    let wins: f64 = positives
+        .iter()
+        .map(|&p| {
+            let below = negatives.partition_point(|&q| q < p);
+            let ties = negatives.partition_point(|&q| q <= p) - below;
+            below as f64 + 0.5 * ties as f64
+        })
+        .sum();
+    Some(wins / (positives.len() * negatives.len()) as f64)
+}
+
 #[derive(Debug, Serialize)]
 pub struct ConflictReport {
     /// (pedestrian, vehicle) pairs: every pedestrian with every vehicle observed at t0 whose true future covers
@@ -108,37 +152,40 @@ pub struct ConflictReport {
     pub cases: usize,
     /// The share whose true futures conflicted.
     pub observed_rate: f64,
-    pub mean_predicted: f64,
-    /// Mean of (predicted − happened)²; and the same for always predicting the observed rate (a forecast without
-    /// skill), to compare.
-    pub brier: f64,
+    /// The Brier of always predicting the observed rate (a forecast without skill), to compare.
     pub brier_of_the_rate: f64,
+    /// How many cases were answered calibrated (all, for a model with a calibration; none without).
+    pub calibrated_cases: usize,
+    /// The answered probabilities (`probability`: calibrated where the model has a calibration).
+    pub mean_predicted: f64,
+    pub brier: f64,
+    pub brier_skill: Option<f64>,
+    pub auc: Option<f64>,
     pub bins: Vec<ConflictBin>,
+    /// The raw sample shares (`sample_share`), scored the same way.
+    pub raw: ConflictScores,
     pub margin_m: f64,
     pub footprint_m: [f64; 2],
 }
 
 impl ConflictReport {
     pub fn of(t: &ConflictTotals) -> ConflictReport {
-        let n = t.cases.max(1) as f64;
-        let rate = t.positives as f64 / n;
-        let bins = t
-            .bins
-            .iter()
-            .enumerate()
-            .map(|(i, b)| {
-                let (lo, hi) = if i == 0 { (0.0, 0.0) } else { ((i - 1) as f64 / 10.0, i as f64 / 10.0) };
-                let of = |v: f64| (b.cases > 0).then(|| v / b.cases as f64);
-                ConflictBin { lo, hi, cases: b.cases, mean_predicted: of(b.predicted), observed_rate: of(b.positives as f64) }
-            })
-            .collect();
+        let happened: Vec<bool> = t.cases.iter().map(|c| c.happened).collect();
+        let rate = happened.iter().filter(|&&h| h).count() as f64 / t.cases.len().max(1) as f64;
+        let brier_of_the_rate = rate * (1.0 - rate);
+        let answered = ConflictScores::of(&t.cases.iter().map(|c| c.probability).collect::<Vec<_>>(), &happened, brier_of_the_rate);
+        let raw = ConflictScores::of(&t.cases.iter().map(|c| c.sample_share).collect::<Vec<_>>(), &happened, brier_of_the_rate);
         ConflictReport {
-            cases: t.cases,
+            cases: t.cases.len(),
             observed_rate: rate,
-            mean_predicted: t.predicted / n,
-            brier: t.squared_error / n,
-            brier_of_the_rate: rate * (1.0 - rate),
-            bins,
+            brier_of_the_rate,
+            calibrated_cases: t.cases.iter().filter(|c| c.calibrated).count(),
+            mean_predicted: answered.mean_predicted,
+            brier: answered.brier,
+            brier_skill: answered.brier_skill,
+            auc: answered.auc,
+            bins: answered.bins,
+            raw,
             margin_m: DEFAULT_MARGIN_M,
             footprint_m: [DEFAULT_FOOTPRINT.length, DEFAULT_FOOTPRINT.width],
         }
@@ -150,15 +197,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn probabilities_fall_in_the_zero_bin_or_their_tenth() {
+    fn probabilities_fall_in_the_zero_bin_or_their_tenth_and_are_scored_raw_and_answered() {
         assert_eq!([0.0, 0.05, 0.1, 0.15, 0.95, 1.0].map(bin), [0, 1, 1, 2, 10, 10]);
-        let mut t = ConflictTotals::default();
-        t.bins[0] = BinSums { cases: 3, predicted: 0.0, positives: 0 };
-        t.bins[10] = BinSums { cases: 1, predicted: 1.0, positives: 1 };
-        (t.cases, t.positives, t.squared_error) = (4, 1, 0.0);
+        let case = |probability, sample_share, happened| Case { probability, sample_share, calibrated: true, happened };
+        // three misses the shares put at 0, 0 and 0.5, one conflict at 1; calibrated, 0.01, 0.01, 0.2 and 0.8
+        let t = ConflictTotals { cases: vec![case(0.01, 0.0, false), case(0.01, 0.0, false), case(0.2, 0.5, false), case(0.8, 1.0, true)] };
         let r = ConflictReport::of(&t);
-        assert_eq!((r.observed_rate, r.brier, r.brier_of_the_rate), (0.25, 0.0, 0.1875));
-        assert_eq!((r.bins[0].cases, r.bins[1].mean_predicted, r.bins[10].observed_rate), (3, None, Some(1.0)));
+        assert_eq!((r.cases, r.calibrated_cases, r.observed_rate, r.brier_of_the_rate), (4, 4, 0.25, 0.1875));
+        assert!((r.raw.brier - 0.0625).abs() < 1e-12 && (r.brier - (0.0001 * 2.0 + 0.04 + 0.04) / 4.0).abs() < 1e-12);
+        assert!((r.raw.brier_skill.unwrap() - (1.0 - 0.0625 / 0.1875)).abs() < 1e-12);
+        assert_eq!((r.auc, r.raw.auc), (Some(1.0), Some(1.0)));
+        assert_eq!((r.raw.bins[0].cases, r.raw.bins[5].cases, r.raw.bins[10].observed_rate), (2, 1, Some(1.0)));
+        assert_eq!((r.bins[0].cases, r.bins[1].cases, r.bins[1].mean_predicted), (0, 2, Some(0.01)));
+        // ties count half: a conflict given 0 beside two misses given 0
+        let tied = ConflictTotals { cases: vec![case(0.0, 0.0, false), case(0.0, 0.0, false), case(0.0, 0.0, true), case(0.5, 0.5, false)] };
+        assert_eq!(ConflictReport::of(&tied).auc, Some(1.0 / 3.0));
+        assert_eq!(ConflictReport::of(&ConflictTotals { cases: vec![case(0.3, 0.3, false)] }).auc, None);
     }
 
     #[test]

@@ -45,6 +45,14 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
         vehicle_neighbours: m.vehicle_neighbours as u32,
         batch_exact: m.batch_exact,
         uses_plans: m.uses_plans,
+        conflict_calibration: m.conflict_calibration.as_ref().map(|c| pb::ConflictCalibration {
+            method: c.method.clone(),
+            fitted_on: c.fitted_on.clone(),
+            cases: c.cases,
+            share: c.share.clone(),
+            at_some_step: c.at_some_step.clone(),
+            per_step: c.per_step.clone(),
+        }),
     }
 }
 

@@ -130,10 +130,11 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         .zip(means.into_iter().zip(tracks))
         .map(|(&i, (mean, samples))| {
             let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_calibration());
+            let calibration = p.model.info().conflict_calibration.as_ref();
             let in_worlds = worlds.iter().map(|w| samples[w.sample as usize]).collect();
             let conflicts = t.output.conflicts.map_or_else(Vec::new, |settings| {
                 let rounded = |c: Conflict| Conflict { min_distance: round_tenth_mm(c.min_distance), ..c };
-                t.futures.iter().map(|v| rounded(conflicts::conflict(&samples, v, &settings))).collect()
+                t.futures.iter().map(|v| rounded(conflicts::conflict(&samples, v, &settings, calibration))).collect()
             });
             let samples = if t.output.samples { samples } else { Vec::new() };
             PedestrianForecast { id: t.ped_ids[i].clone(), observed_steps: t.observed_steps[i], mean, samples, modes, gaussian, worlds: in_worlds, conflicts }

@@ -145,6 +145,11 @@ fn write_pedestrian(out: &mut Vec<u8>, p: &PedestrianForecast) {
             }
             out.extend_from_slice(b",\"min_distance\":");
             write_f64(out, c.min_distance);
+            out.extend_from_slice(b",\"sample_share\":");
+            write_f64(out, c.sample_share);
+            out.extend_from_slice(b",\"sample_share_per_step\":");
+            write_array(out, &c.sample_share_per_step, |out, p| write_f64(out, *p));
+            out.extend_from_slice(if c.calibrated { b",\"calibrated\":true" } else { b",\"calibrated\":false" });
             out.push(b'}');
         });
     }
@@ -409,6 +414,9 @@ mod tests {
                             per_step: std::array::from_fn(|s| s as f64 * 0.05),
                             first_step: (k == 1).then_some(3),
                             min_distance: 0.1234,
+                            sample_share: 0.3,
+                            sample_share_per_step: std::array::from_fn(|s| s as f64 * 0.04),
+                            calibrated: k == 0,
                         })
                         .collect(),
                 })

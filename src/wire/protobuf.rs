@@ -276,6 +276,9 @@ fn pedestrian_to_pb(p: &scene::PedestrianForecast) -> pb::PedestrianForecast {
                 per_step: c.per_step.to_vec(),
                 first_step: c.first_step.map(u32::from),
                 min_distance: c.min_distance,
+                sample_share: c.sample_share,
+                sample_share_per_step: c.sample_share_per_step.to_vec(),
+                calibrated: c.calibrated,
             })
             .collect(),
     }
@@ -395,6 +398,9 @@ mod tests {
                     per_step: [0.5; 12],
                     first_step: Some(1),
                     min_distance: 0.0,
+                    sample_share: 0.5,
+                    sample_share_per_step: [0.5; 12],
+                    calibrated: false,
                 }],
             }],
             skipped: vec![Skipped { id: AgentId::Str("c".into()), kind: "cyclist".into(), reason: SkipReason::UnsupportedType }],

@@ -181,8 +181,10 @@ fn eval_agrees_with_the_training_evaluator() {
             let (ours, theirs) = (&rust["conflicts"], &py["conflicts"]);
             assert_eq!(ours["cases"], theirs["cases"], "rust {ours} python {theirs}");
             assert!(ours["cases"].as_u64().unwrap() > 50 && theirs["observed_rate"].as_f64().unwrap() > 0.0, "{theirs}");
-            for key in ["observed_rate", "mean_predicted", "brier"] {
-                let (a, b) = (ours[key].as_f64().unwrap(), theirs[key].as_f64().unwrap());
+            // the training evaluator scores the raw shares; the service's report, its answers and those shares
+            let raw = &ours["raw"];
+            for (a, key) in [(&ours["observed_rate"], "observed_rate"), (&raw["mean_predicted"], "mean_predicted"), (&raw["brier"], "brier")] {
+                let (a, b) = (a.as_f64().unwrap(), theirs[key].as_f64().unwrap());
                 assert!((a - b).abs() <= 0.05, "conflicts {key}: rust {a} vs python {b}");
             }
         }

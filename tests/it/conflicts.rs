@@ -50,18 +50,29 @@ mod in_process {
         assert_eq!(conflicts.iter().map(|c| c["vehicle"].as_str().unwrap()).collect::<Vec<_>>()[2..], ["ego", "far"]);
         let (ego, far) = (&conflicts[2], &conflicts[3]);
         assert_eq!(
-            (ego["source"].as_str(), ego["probability"].as_f64(), ego["first_step"].as_u64(), ego["min_distance"].as_f64()),
+            (ego["source"].as_str(), ego["sample_share"].as_f64(), ego["first_step"].as_u64(), ego["min_distance"].as_f64()),
             (Some("plan"), Some(1.0), Some(1), Some(0.0))
         );
-        assert!(ego["per_step"].as_array().unwrap().iter().all(|p| p == 1.0));
-        // 50 m beside the path: less the outline's reach towards the pedestrian, at most its half-diagonal
-        assert_eq!((far["probability"].as_f64(), far.get("first_step")), (Some(0.0), None));
+        assert!(ego["sample_share_per_step"].as_array().unwrap().iter().all(|p| p == 1.0));
+        // every share is 1, so every probability is the calibration's at share 1, as /v1/models lists it
+        let models: Value = serde_json::from_str(&get(&server.url("/v1/models")).1).unwrap();
+        let linear = models["models"].as_array().unwrap().iter().find(|m| m["name"] == "linear").unwrap();
+        let calibration = &linear["conflict_calibration"];
+        let at_one = |map: &str| calibration[map].as_array().unwrap().last().unwrap().clone();
+        let (any, step) = (at_one("at_some_step").as_f64().unwrap(), at_one("per_step").as_f64().unwrap());
+        assert_eq!((ego["calibrated"].as_bool(), ego["probability"].as_f64()), (Some(true), Some(any.max(step))), "{calibration}");
+        assert!(ego["per_step"].as_array().unwrap().iter().all(|p| *p == at_one("per_step")), "{ego}");
+        // 50 m beside the path: less the outline's reach towards the pedestrian, at most its half-diagonal (its
+        // own footprint is not the one the calibration was fitted at: the raw shares)
+        assert_eq!((far["probability"].as_f64(), far["sample_share"].as_f64(), far.get("first_step")), (Some(0.0), Some(0.0), None));
+        assert_eq!(far["calibrated"], false);
         let d = far["min_distance"].as_f64().unwrap();
         assert!((50.0 - 5f64.sqrt() - 2e-4..=50.0 - 1.0).contains(&d), "{d}");
     }
 
     /// A stochastic model: the per-step shares are multiples of 1/S, the overall one at least the largest of
-    /// them, the same for a seed, and gRPC answers the same numbers.
+    /// them, the same for a seed, and gRPC answers the same numbers. At a margin other than the one the model's
+    /// calibration was fitted at, the probabilities are the shares.
     #[test]
     fn conflicts_are_shares_of_the_samples_the_same_for_a_seed_and_over_grpc() {
         let server = shared();
@@ -75,6 +86,7 @@ mod in_process {
         assert_eq!(post_json(&url, &req).1, body, "the same seed, the same conflicts");
         for p in body["pedestrians"].as_array().unwrap() {
             for c in p["conflicts"].as_array().unwrap() {
+                assert_eq!((&c["calibrated"], &c["per_step"], &c["probability"]), (&json!(false), &c["sample_share_per_step"], &c["sample_share"]));
                 let steps: Vec<f64> = c["per_step"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
                 let overall = c["probability"].as_f64().unwrap();
                 assert!(steps.iter().all(|s| (s * 20.0 - (s * 20.0).round()).abs() < 1e-9), "{c}");
@@ -100,6 +112,8 @@ mod in_process {
                 );
                 assert_eq!(c.per_step, rc["per_step"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<_>>());
                 assert_eq!(c.first_step.map(u64::from), rc["first_step"].as_u64());
+                assert_eq!((c.sample_share, c.calibrated), (rc["sample_share"].as_f64().unwrap(), rc["calibrated"].as_bool().unwrap()));
+                assert_eq!(c.sample_share_per_step, rc["sample_share_per_step"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<_>>());
                 let source = if rc["source"] == "plan" { pb::FutureSource::Plan } else { pb::FutureSource::ConstantVelocity };
                 assert_eq!(c.source(), source);
             }

@@ -175,6 +175,12 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
             "input veh_future is missing",
         ),
         (&[("pedcast.contract", "1.3"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.uses_plans", "yes")][..], "not true or false"),
+        // a conflict calibration that is not its object, or not monotone probabilities, would serve what it does not mean
+        (&[("pedcast.conflict_calibration", r#"{"method":"isotonic"}"#)][..], "pedcast.conflict_calibration is not its JSON object"),
+        (
+            &[("pedcast.conflict_calibration", r#"{"method":"isotonic","fitted_on":"x","cases":1,"share":[0,1],"at_some_step":[0.5,0.1],"per_step":[0,1]}"#)][..],
+            "at_some_step must be probabilities that never fall",
+        ),
     ];
     let accepted_v11 = [("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1"), ("pedcast.joint", "false")];
     let v12 = [

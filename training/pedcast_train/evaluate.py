@@ -72,6 +72,19 @@ def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: 
     the conflict calibration (`conflicts`, metrics.Totals.add_conflicts; the command line always adds it); with
     `plans` (none, true, one: `plan_inputs`), `predict(batch, noise, (veh_future, veh_future_mask))` (contract v1.3:
     a predictor of a plan-blind model ignores them)."""
+    totals = protocol_totals(predict, windows, noise_dim, samples, seed, modes, scene_noise_dim, conflicts, plans)
+    out = totals.summary()
+    if plans is not None and "conflicts" in out:  # issue 43's tables: the ranking of the conflict probabilities too
+        rate = out["conflicts"]["brier_of_the_rate"]
+        out["conflicts"] |= {"auc": totals.conflict_auc(),
+                             "brier_skill": 1 - out["conflicts"]["brier"] / rate if rate > 0 else None}
+    return out
+
+
+def protocol_totals(predict: Predictor, windows: Sequence[data.Window], noise_dim: int, samples: int = NUM_SAMPLES,
+                    seed: int = 0, modes: int = 0, scene_noise_dim: int = 0, conflicts: bool = False,
+                    plans: str | None = None) -> Totals:
+    """`run_protocol`'s running totals, before the summary: every conflict case is in them."""
     g = torch.Generator().manual_seed(seed)
     totals = Totals(modes=modes)
     for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
@@ -82,12 +95,7 @@ def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: 
         totals.add(pred, b.ped_fut, b.ped_mask, b.veh_fut, b.veh_fut_mask)
         if conflicts:
             totals.add_conflicts(pred, b)
-    out = totals.summary()
-    if plans is not None and "conflicts" in out:  # issue 43's tables: the ranking of the conflict probabilities too
-        rate = out["conflicts"]["brier_of_the_rate"]
-        out["conflicts"] |= {"auc": totals.conflict_auc(),
-                             "brier_skill": 1 - out["conflicts"]["brier"] / rate if rate > 0 else None}
-    return out
+    return totals
 
 
 def torch_predictor(model: torch.nn.Module) -> Predictor:

@@ -106,6 +106,8 @@ class Totals:
     conflict_bins: list = field(default_factory=lambda: [[0, 0.0, 0] for _ in range(CONFLICT_BINS)])
     conflict_squared_error: float = 0.0
     conflict_cases: list = field(default_factory=list)  # (prediction, outcome) of every case, for `conflict_auc`
+    # (per-step shares [12], per-step outcomes [12]) of every case, for the per-step calibration
+    conflict_steps: list = field(default_factory=list)
 
     def add(self, pred: torch.Tensor, fut: torch.Tensor, ped_mask: torch.Tensor, veh_fut: torch.Tensor,
             veh_fut_mask: torch.Tensor) -> None:
@@ -172,8 +174,11 @@ class Totals:
                 before = veh_obs[w, j, -2] if veh_mask[w, j, -2] else None
                 centre, heading = veh_fut[w, j], headings(veh_obs[w, j, -1], veh_fut[w, j], before)
                 for n in np.nonzero(b.ped_mask[w].numpy() > 0.5)[0]:
-                    p = float(inside(samples[w, :, n], centre, heading).any(-1).mean())
-                    happened = bool(inside(truth[w, n][None], centre, heading).any())
+                    hits = inside(samples[w, :, n], centre, heading)  # [S,12]
+                    p = float(hits.any(-1).mean())
+                    truth_hits = inside(truth[w, n][None], centre, heading)[0]
+                    happened = bool(truth_hits.any())
+                    self.conflict_steps.append((hits.mean(0), truth_hits))
                     cell = self.conflict_bins[0 if p <= 0 else min(max(math.ceil(p * 10), 1), 10)]
                     cell[0], cell[1], cell[2] = cell[0] + 1, cell[1] + p, cell[2] + happened
                     self.conflict_squared_error += (p - happened) ** 2

@@ -28,13 +28,13 @@ def load() -> dict[str, dict[str, float]]:
     return json.loads(FILE.read_text()) if FILE.exists() else {}
 
 
-def set_meta(proto: onnx.ModelProto, key: str, value: float) -> None:
-    """`value` as the file's `key`, replacing any it had."""
+def set_meta(proto: onnx.ModelProto, key: str, value: float | str) -> None:
+    """`value` as the file's `key` (a number as its shortest text), replacing any it had."""
     kept = [(p.key, p.value) for p in proto.metadata_props if p.key != key]
     del proto.metadata_props[:]
     for k, v in kept:
         proto.metadata_props.add(key=k, value=v)
-    proto.metadata_props.add(key=key, value=f"{value:g}")
+    proto.metadata_props.add(key=key, value=value if isinstance(value, str) else f"{value:g}")
 
 
 def set_temperature(proto: onnx.ModelProto, temperature: float) -> None:

@@ -121,20 +121,26 @@ class ConflictOptions(_message.Message):
     def __init__(self, margin: _Optional[float] = ..., threshold: _Optional[float] = ...) -> None: ...
 
 class Conflict(_message.Message):
-    __slots__ = ("vehicle", "source", "probability", "per_step", "first_step", "min_distance")
+    __slots__ = ("vehicle", "source", "probability", "per_step", "first_step", "min_distance", "sample_share", "sample_share_per_step", "calibrated")
     VEHICLE_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
     PROBABILITY_FIELD_NUMBER: _ClassVar[int]
     PER_STEP_FIELD_NUMBER: _ClassVar[int]
     FIRST_STEP_FIELD_NUMBER: _ClassVar[int]
     MIN_DISTANCE_FIELD_NUMBER: _ClassVar[int]
+    SAMPLE_SHARE_FIELD_NUMBER: _ClassVar[int]
+    SAMPLE_SHARE_PER_STEP_FIELD_NUMBER: _ClassVar[int]
+    CALIBRATED_FIELD_NUMBER: _ClassVar[int]
     vehicle: str
     source: FutureSource
     probability: float
     per_step: _containers.RepeatedScalarFieldContainer[float]
     first_step: int
     min_distance: float
-    def __init__(self, vehicle: _Optional[str] = ..., source: _Optional[_Union[FutureSource, str]] = ..., probability: _Optional[float] = ..., per_step: _Optional[_Iterable[float]] = ..., first_step: _Optional[int] = ..., min_distance: _Optional[float] = ...) -> None: ...
+    sample_share: float
+    sample_share_per_step: _containers.RepeatedScalarFieldContainer[float]
+    calibrated: bool
+    def __init__(self, vehicle: _Optional[str] = ..., source: _Optional[_Union[FutureSource, str]] = ..., probability: _Optional[float] = ..., per_step: _Optional[_Iterable[float]] = ..., first_step: _Optional[int] = ..., min_distance: _Optional[float] = ..., sample_share: _Optional[float] = ..., sample_share_per_step: _Optional[_Iterable[float]] = ..., calibrated: _Optional[bool] = ...) -> None: ...
 
 class OutputOptions(_message.Message):
     __slots__ = ("samples", "modes", "gaussian", "worlds", "conflicts")
@@ -263,7 +269,7 @@ class ListModelsRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact", "uses_plans")
+    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact", "uses_plans", "conflict_calibration")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
@@ -284,6 +290,7 @@ class ModelInfo(_message.Message):
     VEHICLE_NEIGHBOURS_FIELD_NUMBER: _ClassVar[int]
     BATCH_EXACT_FIELD_NUMBER: _ClassVar[int]
     USES_PLANS_FIELD_NUMBER: _ClassVar[int]
+    CONFLICT_CALIBRATION_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     description: str
@@ -304,7 +311,24 @@ class ModelInfo(_message.Message):
     vehicle_neighbours: int
     batch_exact: bool
     uses_plans: bool
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ..., uses_plans: _Optional[bool] = ...) -> None: ...
+    conflict_calibration: ConflictCalibration
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ..., uses_plans: _Optional[bool] = ..., conflict_calibration: _Optional[_Union[ConflictCalibration, _Mapping]] = ...) -> None: ...
+
+class ConflictCalibration(_message.Message):
+    __slots__ = ("method", "fitted_on", "cases", "share", "at_some_step", "per_step")
+    METHOD_FIELD_NUMBER: _ClassVar[int]
+    FITTED_ON_FIELD_NUMBER: _ClassVar[int]
+    CASES_FIELD_NUMBER: _ClassVar[int]
+    SHARE_FIELD_NUMBER: _ClassVar[int]
+    AT_SOME_STEP_FIELD_NUMBER: _ClassVar[int]
+    PER_STEP_FIELD_NUMBER: _ClassVar[int]
+    method: str
+    fitted_on: str
+    cases: int
+    share: _containers.RepeatedScalarFieldContainer[float]
+    at_some_step: _containers.RepeatedScalarFieldContainer[float]
+    per_step: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, method: _Optional[str] = ..., fitted_on: _Optional[str] = ..., cases: _Optional[int] = ..., share: _Optional[_Iterable[float]] = ..., at_some_step: _Optional[_Iterable[float]] = ..., per_step: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class ListModelsResponse(_message.Message):
     __slots__ = ("default_model", "models", "last_reload", "default_joint_model")

@@ -10,14 +10,17 @@ use serde::{Deserialize, Serialize};
 
 use crate::contract::{Track, PRED_LEN};
 
+mod calibration;
+pub use calibration::{ConflictCalibration, KEY as CALIBRATION_KEY};
+
 /// A passenger car (EU segment C, about 4.4 m × 1.8 m): DUT's vehicles are campus cars, and the data gives their
 /// centres only.
 pub const DEFAULT_FOOTPRINT: Footprint = Footprint { length: 4.5, width: 1.8 };
 /// Half a shoulder width (a pedestrian's position is the centre of a body about 0.45 m wide) plus 0.25 m for the
 /// error of a tracked centre: a pedestrian this close to the car's outline touches it.
 pub const DEFAULT_MARGIN_M: f64 = 0.5;
-/// With the default 20 samples one sample is a probability of 0.05: a first step "over the threshold" needs at
-/// least two samples there, so that one stray sample does not raise it.
+/// A first step "over the threshold" is one whose probability is over 5%. Uncalibrated, with the default 20
+/// samples, that is at least two samples there, so that one stray sample does not raise it.
 pub const DEFAULT_THRESHOLD: f64 = 0.05;
 /// Most plans one request may carry: a planner's own vehicle and the few it negotiates with, not the scene's
 /// traffic (observed vehicles are extrapolated without plans).
@@ -132,16 +135,25 @@ fn unit(v: [f64; 2]) -> Option<[f64; 2]> {
 pub struct Conflict {
     pub vehicle: String,
     pub source: FutureSource,
-    /// The share of the samples in which the pedestrian is inside the grown footprint at some step.
+    /// The probability that the pedestrian is inside the grown footprint at some step: the model's calibration
+    /// of `sample_share` where it has one that holds (`calibrated`), else `sample_share` itself.
     pub probability: f64,
-    /// The share of the samples in which it is inside at each of the 12 steps.
+    /// The same at each of the 12 steps, of `sample_share_per_step`.
     pub per_step: [f64; PRED_LEN],
-    /// The first step (1 = t0 + 0.4 s … 12) whose probability exceeds the threshold; none when no step does.
+    /// The first step (1 = t0 + 0.4 s … 12) whose probability (`per_step`) exceeds the threshold; none when no
+    /// step does.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub first_step: Option<u8>,
     /// The smallest distance over samples and steps from the pedestrian to the footprint (not grown), metres; 0
     /// where a sample is inside it.
     pub min_distance: f64,
+    /// The share of the samples in which the pedestrian is inside the grown footprint at some step.
+    pub sample_share: f64,
+    /// The share of the samples in which it is inside at each of the 12 steps.
+    pub sample_share_per_step: [f64; PRED_LEN],
+    /// Whether `probability` and `per_step` are calibrated: the model has a calibration, and the conflict is at
+    /// the footprint and margin it was fitted at.
+    pub calibrated: bool,
 }
 
 /// The position `p` in the frame of a footprint centred at `c` pointing along `h`: (along, across).
@@ -150,8 +162,9 @@ fn local(p: [f64; 2], c: [f64; 2], h: [f64; 2]) -> [f64; 2] {
     [d[0] * h[0] + d[1] * h[1], -d[0] * h[1] + d[1] * h[0]]
 }
 
-/// The conflicts of a pedestrian's `samples` with `vehicle`, as `settings` say.
-pub fn conflict(samples: &[Track], vehicle: &VehicleFuture, settings: &ConflictSettings) -> Conflict {
+/// The conflicts of a pedestrian's `samples` with `vehicle`, as `settings` say, the shares calibrated by
+/// `calibration` where it holds.
+pub fn conflict(samples: &[Track], vehicle: &VehicleFuture, settings: &ConflictSettings, calibration: Option<&ConflictCalibration>) -> Conflict {
     let (half_l, half_w) = (vehicle.footprint.length / 2.0, vehicle.footprint.width / 2.0);
     // The squared distance is compared, and its root taken once: a root (or libm's hypot) per point would cost
     // more than the rest of the test.
@@ -170,9 +183,22 @@ pub fn conflict(samples: &[Track], vehicle: &VehicleFuture, settings: &ConflictS
         inside_any += any as usize;
     }
     let s = samples.len().max(1) as f64;
-    let per_step = inside_at.map(|c| c as f64 / s);
+    let (sample_share, sample_share_per_step) = (inside_any as f64 / s, inside_at.map(|c| c as f64 / s));
+    // The maps were fitted at the default footprint and margin: elsewhere the shares are answered as they are.
+    let calibration = calibration.filter(|_| vehicle.footprint == DEFAULT_FOOTPRINT && settings.margin == DEFAULT_MARGIN_M);
+    let (probability, per_step) = calibration.map_or((sample_share, sample_share_per_step), |c| c.apply(sample_share, &sample_share_per_step));
     let first_step = per_step.iter().position(|&p| p > settings.threshold).map(|k| k as u8 + 1);
-    Conflict { vehicle: vehicle.id.clone(), source: vehicle.source, probability: inside_any as f64 / s, per_step, first_step, min_distance: min_sq.sqrt() }
+    Conflict {
+        vehicle: vehicle.id.clone(),
+        source: vehicle.source,
+        probability,
+        per_step,
+        first_step,
+        min_distance: min_sq.sqrt(),
+        sample_share,
+        sample_share_per_step,
+        calibrated: calibration.is_some(),
+    }
 }
 
 /// A vehicle observed at its last two steps (`positions` at steps 7 and 8 of the observation, `None` where
@@ -203,20 +229,43 @@ mod tests {
         assert!(car.heading.iter().all(|h| *h == [1.0, 0.0]));
         // on the car's line (y = 0), 1.2 m beside it (inside the 0.9 + 0.5 m grown half-width), 2 m beside it
         let (on, beside, clear) = ([[10.0, 0.0]; PRED_LEN], [[10.0, 1.2]; PRED_LEN], [[10.0, 2.0]; PRED_LEN]);
-        let c = conflict(&[on, beside, clear, clear], &car, &settings());
+        let c = conflict(&[on, beside, clear, clear], &car, &settings(), None);
         // at step 5 the car's centre is at x = 10; steps 4..6 put x = 10 within 2.25 + 0.5 m of it
         assert_eq!(c.per_step.map(|p| (p * 4.0) as u8), [0, 0, 0, 2, 2, 2, 0, 0, 0, 0, 0, 0]);
         assert_eq!((c.probability, c.first_step, c.min_distance), (0.5, Some(4), 0.0));
         // one sample in twenty stays under the default threshold; two exceed it
         let mut twenty = vec![clear; 20];
         twenty[0] = on;
-        assert_eq!(conflict(&twenty, &car, &settings()).first_step, None);
+        assert_eq!(conflict(&twenty, &car, &settings(), None).first_step, None);
         twenty[1] = on;
-        assert_eq!(conflict(&twenty, &car, &settings()).first_step, Some(4));
+        assert_eq!(conflict(&twenty, &car, &settings(), None).first_step, Some(4));
         // nobody near: the distance is to the outline, 2.0 - 0.9 m at best
-        let far = conflict(&[clear], &car, &settings());
+        let far = conflict(&[clear], &car, &settings(), None);
         assert_eq!((far.probability, far.first_step), (0.0, None));
         assert!((far.min_distance - 1.1).abs() < 1e-12, "{}", far.min_distance);
+    }
+
+    #[test]
+    fn a_calibration_maps_the_shares_at_its_own_geometry_only_and_the_first_step_reads_the_calibrated_value() {
+        let car = VehicleFuture::new("car".into(), line(0.0, 2.0, 0.0), Some([0.0, 0.0]), None, DEFAULT_FOOTPRINT, FutureSource::Plan);
+        let (on, clear) = ([[10.0, 0.0]; PRED_LEN], [[10.0, 2.0]; PRED_LEN]);
+        let mut twenty = vec![clear; 20];
+        twenty[0] = on; // one sample in twenty: a raw share of 0.05, under the threshold
+                        // a model that is right one time in five when one sample in twenty is in the footprint
+        let (share, at_some_step, per_step) = (vec![0.0, 0.05, 1.0], vec![0.0, 0.2, 0.9], vec![0.0, 0.1, 0.8]);
+        let calibration =
+            ConflictCalibration { method: "isotonic".into(), fitted_on: "dut select".into(), cases: 1, share, at_some_step, per_step }.checked().unwrap();
+        let c = conflict(&twenty, &car, &settings(), Some(&calibration));
+        assert!(c.calibrated);
+        assert_eq!((c.sample_share, c.sample_share_per_step[3], c.sample_share_per_step[0]), (0.05, 0.05, 0.0));
+        assert!((c.probability - 0.2).abs() < 1e-12 && (c.per_step[3] - 0.1).abs() < 1e-12 && c.per_step[0] == 0.0, "{c:?}");
+        assert_eq!(c.first_step, Some(4), "0.1 at step 4 is over the 0.05 threshold");
+        // another margin, or another footprint, is not what the map was fitted at: the raw shares
+        let wide = conflict(&twenty, &car, &ConflictSettings { margin: 1.0, ..settings() }, Some(&calibration));
+        assert!(!wide.calibrated && wide.probability == wide.sample_share && wide.per_step == wide.sample_share_per_step);
+        let bus = VehicleFuture { footprint: Footprint { length: 12.0, width: 2.5 }, ..car.clone() };
+        assert!(!conflict(&twenty, &bus, &settings(), Some(&calibration)).calibrated);
+        assert_eq!(conflict(&twenty, &car, &settings(), None).first_step, None);
     }
 
     #[test]
@@ -227,10 +276,10 @@ mod tests {
         assert!(car.heading.iter().all(|h| (h[0].abs() < 1e-12) && (h[1] - 1.0).abs() < 1e-12), "{:?}", car.heading);
         // 2 m east of the stopped car: outside a north-pointing car (half-width 0.9 + 0.5), inside an east one
         let east = [[2.0, 6.0]; PRED_LEN];
-        assert_eq!(conflict(&[east], &car, &settings()).probability, 0.0);
+        assert_eq!(conflict(&[east], &car, &settings(), None).probability, 0.0);
         // a plan that never moves points the way the vehicle was seen pointing, else +x
         let parked = VehicleFuture::new("p".into(), [[0.0, 6.0]; PRED_LEN], None, Some([1.0, 0.0]), DEFAULT_FOOTPRINT, FutureSource::Plan);
-        assert_eq!(conflict(&[east], &parked, &settings()).probability, 1.0);
+        assert_eq!(conflict(&[east], &parked, &settings(), None).probability, 1.0);
         let unknown = VehicleFuture::new("u".into(), [[0.0, 6.0]; PRED_LEN], None, None, DEFAULT_FOOTPRINT, FutureSource::Plan);
         assert_eq!(unknown.heading[0], [1.0, 0.0]);
     }
