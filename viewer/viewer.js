@@ -734,7 +734,8 @@ function drawConflicts() {
   if (!r || !$('show-conflicts').checked) return;
   const sh = state.shape;
   const rows = [];
-  for (const p of r.forecast.pedestrians) for (const c of p.conflicts || []) if (c.probability > 0) rows.push({ p, c });
+  // Listed where a sample comes into the footprint: a calibrated probability is above 0 even where none does.
+  for (const p of r.forecast.pedestrians) for (const c of p.conflicts || []) if ((c.sample_share ?? c.probability) > 0) rows.push({ p, c });
   rows.sort((x, y) => y.c.probability - x.c.probability || (x.c.first_step || 13) - (y.c.first_step || 13));
   let html = '<tr><th>pedestrian</th><th>vehicle</th><th>probability</th><th>from</th><th>closest</th></tr>';
   const worst = new Map();

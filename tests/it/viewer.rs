@@ -641,7 +641,7 @@ mod in_process {
             let mut expected: Vec<(String, f64)> = Vec::new();
             let mut at_risk = 0;
             for p in want["pedestrians"].as_array().unwrap() {
-                let hits: Vec<&Value> = p["conflicts"].as_array().unwrap().iter().filter(|c| c["probability"].as_f64().unwrap() > 0.0).collect();
+                let hits: Vec<&Value> = p["conflicts"].as_array().unwrap().iter().filter(|c| c["sample_share"].as_f64().unwrap() > 0.0).collect();
                 at_risk += !hits.is_empty() as usize;
                 expected.extend(hits.iter().map(|c| (c["vehicle"].as_str().unwrap().to_string(), c["probability"].as_f64().unwrap())));
             }
@@ -737,7 +737,7 @@ mod in_process {
                         .as_array()
                         .unwrap()
                         .iter()
-                        .filter(|c| c["vehicle"] == "ego" && c["probability"].as_f64() > Some(0.0))
+                        .filter(|c| c["vehicle"] == "ego" && c["sample_share"].as_f64() > Some(0.0))
                         .map(|c| c["probability"].as_f64().unwrap())
                 })
                 .collect();
