@@ -16,6 +16,7 @@ Nothing here reads DUT val: the val figures are `scripts/conflicts_report.py`'s.
 
     python -m pedcast_train.conflict_calibration --fit --models ../models    # fit on select: conflict_calibration.json
     python -m pedcast_train.conflict_calibration --write --models ../models  # into the shipped files, in place
+    python -m pedcast_train.conflict_calibration --clips --models ../models --only MODEL  # select's clips, case counts
 
 A fit is of one file's weights: export.py writes none into a new export, which answers raw shares until fitted.
 """
@@ -180,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fit", action="store_true", help="fit every file on DUT select into conflict_calibration.json")
     p.add_argument("--write", action="store_true", help="write the fitted calibrations into the files in place")
     p.add_argument("--only", nargs="*", help="fit only these models")
+    p.add_argument("--clips", action="store_true", help="print each select clip's cases and conflicts per model")
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
     args = p.parse_args(argv)
     fitted = load()
@@ -195,6 +197,14 @@ def main(argv: list[str] | None = None) -> int:
             c = fitted[path.stem]
             print(f"{path.stem}: {c['method']} (held-out Brier {c['held_out_brier']}, raw {c['raw_brier']}; "
                   f"{c['cases']} cases, {time.perf_counter() - started:.0f} s)", file=sys.stderr, flush=True)
+    if args.clips:
+        windows = data.load("dut", "select", args.root)
+        for path in sorted(args.models.glob("*.onnx")):
+            if not args.only or path.stem in args.only:
+                for clip, v in cases(path, windows).items():
+                    n, pos = levels(*v["any"])
+                    top = f"{pos[-1] / n[-1]:.2f} of {int(n[-1])}" if n[-1] else "none"
+                    print(f"{path.stem} {clip}: {int(n.sum())} cases, {int(pos.sum())} conflicted; at share 1: {top}")
     if args.write:
         write(args.models, fitted)
     return 0
