@@ -37,6 +37,9 @@ pub const ONLINE_MEAN_ADE: &str = "pedcast_online_mean_ade_meters";
 pub const ONLINE_COVERAGE: &str = "pedcast_online_coverage_90_ratio";
 pub const ONLINE_MODES_MIN_FDE: &str = "pedcast_online_modes_min_fde_meters";
 pub const ONLINE_MODES_BRIER_MIN_FDE: &str = "pedcast_online_modes_brier_min_fde_meters";
+pub const ONLINE_CONFLICTS_SCORED: &str = "pedcast_online_conflicts_scored_total";
+pub const ONLINE_CONFLICTS_HAPPENED: &str = "pedcast_online_conflicts_happened_total";
+pub const ONLINE_CONFLICT_SQUARED_ERROR: &str = "pedcast_online_conflict_squared_error";
 
 /// Installs the process-wide recorder once; later calls get the same handle (tests and benches build several
 /// servers in one process).
@@ -54,6 +57,7 @@ pub fn install() -> PrometheusHandle {
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_SCENES.into()), &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0]))
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Suffix("_meters".into()), &meters))
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(ONLINE_COVERAGE.into()), &[0.0, 0.25, 0.5, 0.75, 0.9, 1.0]))
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(ONLINE_CONFLICT_SQUARED_ERROR.into()), &[0.001, 0.01, 0.05, 0.1, 0.25, 0.5, 1.0]))
                 .expect("static, non-empty buckets");
             let handle = match builder.install_recorder() {
                 Ok(h) => h,
@@ -145,10 +149,21 @@ pub fn register_models<'a>(models: impl IntoIterator<Item = &'a str>) {
         counter!(REQUESTS, "route" => "/pedcast.v1.Predictor/Predict", "model" => model.clone(), "status" => "Ok", "transport" => "grpc").increment(0);
         counter!(ONLINE_SCORED, "model" => model.clone()).increment(0);
         counter!(ONLINE_MISSED, "model" => model.clone()).increment(0);
+        counter!(ONLINE_CONFLICTS_SCORED, "model" => model.clone()).increment(0);
+        counter!(ONLINE_CONFLICTS_HAPPENED, "model" => model.clone()).increment(0);
         for reason in UNSCORED_REASONS {
             counter!(ONLINE_UNSCORED, "model" => model.clone(), "reason" => reason).increment(0);
         }
-        for name in [INFERENCE_SECONDS, ONLINE_MIN_ADE, ONLINE_MIN_FDE, ONLINE_MEAN_ADE, ONLINE_COVERAGE, ONLINE_MODES_MIN_FDE, ONLINE_MODES_BRIER_MIN_FDE] {
+        for name in [
+            INFERENCE_SECONDS,
+            ONLINE_MIN_ADE,
+            ONLINE_MIN_FDE,
+            ONLINE_MEAN_ADE,
+            ONLINE_COVERAGE,
+            ONLINE_MODES_MIN_FDE,
+            ONLINE_MODES_BRIER_MIN_FDE,
+            ONLINE_CONFLICT_SQUARED_ERROR,
+        ] {
             let _ = histogram!(name, "model" => model.clone());
         }
     }
@@ -191,4 +206,13 @@ fn describe() {
     describe_histogram!(ONLINE_COVERAGE, "share of a scored forecast's 12 true positions inside the step's 90% ellipse, by model");
     describe_histogram!(ONLINE_MODES_MIN_FDE, "minFDE of the modes of scored session forecasts that asked modes (m), by model");
     describe_histogram!(ONLINE_MODES_BRIER_MIN_FDE, "AV2 brier-minFDE of the modes of scored session forecasts (m), by model");
+    describe_counter!(
+        ONLINE_CONFLICTS_SCORED,
+        "session conflicts (pedestrian, vehicle seen at t0) scored against the vehicle's and the pedestrian's true paths, by model"
+    );
+    describe_counter!(ONLINE_CONFLICTS_HAPPENED, "scored session conflicts whose true paths did conflict, by model: over the scored ones, the observed rate");
+    describe_histogram!(
+        ONLINE_CONFLICT_SQUARED_ERROR,
+        "(answered probability - what happened)^2 of scored session conflicts, by model: its mean is the Brier score"
+    );
 }

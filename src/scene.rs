@@ -13,6 +13,16 @@ pub enum AgentId {
     Str(String),
 }
 
+impl AgentId {
+    /// The id as text, unquoted: what plans and conflicts name a vehicle by (a REST `7` and a gRPC `"7"` alike).
+    pub fn text(&self) -> std::borrow::Cow<'_, str> {
+        match self {
+            AgentId::Int(i) => i.to_string().into(),
+            AgentId::Str(s) => s.as_str().into(),
+        }
+    }
+}
+
 impl fmt::Display for AgentId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {

@@ -6,7 +6,9 @@
 # seed-records/RUN.{pt,run.json} (RUN = MODEL-seedS, or MODEL+DATA-seedS for other training data), all committed
 # (export.py reads the run.json beside a checkpoint): `runs/` is not kept between sessions, and a recorded run is
 # skipped. Resumable (--resume) and deterministic for a seed (same seed = same weights).
-# Usage: [SEEDS="1 2"] [DATA=dut+eth-ucy] ./seed_runs.sh [MODEL ...]   (default: the claim pairs below; two
+# TWIN=MODEL (a plan-aware model's plan-blind twin, issue 43): each seed starts from the twin's recorded checkpoint
+# of that seed (train.py --init-twin) and is fine-tuned 10 epochs at 1e-3, recorded as MODEL-twin-seedS.
+# Usage: [SEEDS="1 2"] [DATA=dut+eth-ucy] [TWIN=MODEL] ./seed_runs.sh [MODEL ...]   (default: the claim pairs below; two
 # invocations with different models or seeds use both cores). Then `./train_all.sh ship` exports the seed best on
 # DUT select per model, and `python -m pedcast_train.seeds seed-records/A-seed{0,1,2}.json --runs … --pairs` prints
 # the tables of models/MODELS.md.
@@ -27,14 +29,17 @@ for m in "${models[@]}"; do
   esac
   name=$m
   [ "$DATA" = dut ] || name="$m+$DATA"
+  [ -z "${TWIN:-}" ] || { name="$name-twin"; hyper=(--epochs 10 --lr 1e-3); }
   for seed in ${SEEDS:-0 1 2}; do
+    init=()
+    [ -z "${TWIN:-}" ] || init=(--init-twin "seed-records/$TWIN-seed$seed.pt")
     record="seed-records/$name-seed$seed.json"
     if [ -f "$record" ]; then echo "recorded: $record"; continue; fi
     out="runs/dut-select/$name-seed$seed"
     last=$(( ${hyper[1]} - 1 ))
     if ! { [ -f "$out/run.json" ] && grep -q "\"epoch\": $last," "$out/run.json"; }; then
       nice -n 19 $PY -m pedcast_train.train --model "$m" --data "$DATA" --select-on select "${hyper[@]}" \
-          --batch-peds 256 --seed "$seed" --out "$out" --resume > "$out.log" 2>&1 \
+          --batch-peds 256 --seed "$seed" "${init[@]}" --out "$out" --resume > "$out.log" 2>&1 \
           || { echo "failed: $out (see $out.log)"; exit 1; }
     fi
     nice -n 19 $PY -m pedcast_train.seeds "$out" --record seed-records > /dev/null

@@ -203,8 +203,12 @@ fn stats(scores: Option<&OnlineScores>) -> pb::SessionStats {
                 let (min_ade, min_fde, miss_rate, brier_min_fde) = t.means();
                 pb::OnlineModeScores { scored: t.scored, min_ade, min_fde, miss_rate, brier_min_fde }
             });
+            let conflicts = s.conflicts.as_ref().map(|t| {
+                let (brier, observed_rate, mean_predicted) = t.means();
+                pb::OnlineConflictScores { scored: t.scored, brier, observed_rate, mean_predicted }
+            });
             let unscored = s.unscored.iter().map(|(reason, n)| (reason.to_string(), *n)).collect();
-            pb::OnlineScores { model: model.clone(), scored: s.scored, unscored, min_ade, min_fde, mean_ade, miss_rate, coverage_90, modes }
+            pb::OnlineScores { model: model.clone(), scored: s.scored, unscored, min_ade, min_fde, mean_ade, miss_rate, coverage_90, modes, conflicts }
         })
         .collect();
     pb::SessionStats { models, pending: scores.pending() as u64, pending_bytes: scores.bytes() as u64 }

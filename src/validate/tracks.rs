@@ -125,10 +125,7 @@ fn choose<'a>(tracks: &[Track<'a>], times: &[f64; OBS_LEN], max_gap_s: f64) -> S
 /// so that the answer does not depend on the order in which a client lists them, whose models are
 /// permutation-equivariant only up to rounding and whose noise rows follow this order.
 fn canonical(id: &AgentId) -> (std::borrow::Cow<'_, str>, bool) {
-    match id {
-        AgentId::Int(i) => (i.to_string().into(), false),
-        AgentId::Str(s) => (s.as_str().into(), true),
-    }
+    (id.text(), matches!(id, AgentId::Str(_)))
 }
 
 /// One agent at the observation times.

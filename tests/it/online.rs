@@ -1,7 +1,7 @@
 //! Online scoring in sessions against the real server: forecasts scored against the frames that follow them,
 //! with `pedcast eval`'s definitions, asked as SessionStats and read in `/metrics`; a pedestrian that leaves and a
-//! scene that ends counted as unscored; modes scored where asked, with the answer still Predict's bytes; nothing
-//! held with scoring off.
+//! scene that ends counted as unscored; modes scored where asked, with the answer still Predict's bytes; conflicts
+//! scored against the vehicles' true paths where asked; nothing held with scoring off.
 
 use crate::common;
 
@@ -144,6 +144,46 @@ mod in_process {
             assert_eq!(modes.scored, 7);
             assert!(modes.min_fde >= conv.min_fde - 1e-9 && modes.brier_min_fde >= modes.min_fde, "{modes:?}");
         });
+    }
+
+    /// Conflicts asked (issue 43): the walker with a car 1.5 m behind it at its speed (inside its footprint at
+    /// every step) and the parked car 10 m aside (never near). Each scored forecast scores both of the walker's
+    /// conflicts against what happened, the answered (calibrated) probabilities as the Brier score says.
+    #[test]
+    fn conflicts_are_scored_against_the_vehicles_true_paths_with_the_answered_probabilities() {
+        let server = shared();
+        let model = "si-pvi-conv-vel-latent";
+        let followed = |k: usize| {
+            let mut f = frame(k, None);
+            let t = f.t;
+            f.agents.push(pb::Agent { id: "follower".into(), r#type: pb::AgentType::Vehicle as i32, x: 1.25 * t - 1.5, y: 0.0 });
+            f
+        };
+        rt().block_on(async {
+            let output = pb::OutputOptions { samples: Some(false), conflicts: Some(pb::ConflictOptions::default()), ..Default::default() };
+            let open = pb::SessionOpen { model: model.into(), seed: Some(9), output: Some(output), ..Default::default() };
+            let mut s = Open::start(&server.grpc, open).await;
+            let forecasts = s.run("d", (0..=120).map(followed)).await;
+            let stats = s.stats().await;
+            let scored = scores(&stats, model);
+            assert_eq!(scored.scored, 12, "{stats:?}");
+            let conflicts = scored.conflicts.as_ref().expect("conflicts were asked");
+            // the 12 forecasts whose horizon the frames cover, in order: the follower happened, the parked car not
+            let (mut squared, mut predicted) = (0.0, 0.0);
+            for f in &forecasts[..12] {
+                for c in &f.pedestrians[0].conflicts {
+                    assert!(c.calibrated, "{c:?}");
+                    let happened = if c.vehicle == "follower" { 1.0 } else { 0.0 };
+                    squared += (c.probability - happened).powi(2);
+                    predicted += c.probability;
+                }
+            }
+            assert_eq!((conflicts.scored, conflicts.observed_rate), (24, 0.5), "{conflicts:?}");
+            assert!((conflicts.brier - squared / 24.0).abs() < 1e-9 && (conflicts.mean_predicted - predicted / 24.0).abs() < 1e-9, "{conflicts:?}");
+        });
+        let m = |name: &str| metric(&server, &format!("{name}{{model=\"{model}\""));
+        assert!(m("pedcast_online_conflicts_scored_total") >= 24.0 && m("pedcast_online_conflicts_happened_total") >= 12.0);
+        assert!(m("pedcast_online_conflict_squared_error_count") >= 24.0);
     }
 
     #[test]

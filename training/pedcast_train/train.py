@@ -46,6 +46,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--batch-peds", type=int, default=1024, help="about this many real pedestrians per batch")
     p.add_argument("--no-augment", action="store_true", help="no random rotations and reflections")
     p.add_argument("--init", type=Path, help="start from this checkpoint's weights (e.g. ETH/UCY pre-training)")
+    p.add_argument("--init-twin", type=Path,
+                   help="a plan-aware model: start its backbone from this plan-blind twin's checkpoint (its plan "
+                        "stream starts at zero, so the model starts as the twin)")
     p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
@@ -107,6 +110,15 @@ def new_run(args: argparse.Namespace, device: torch.device) -> Run:
     model = models.build(args.model)
     if args.init:
         model.load_state_dict(load_checkpoint(args.init)[0].state_dict())
+    if getattr(args, "init_twin", None):
+        stranger = f"--init-twin {args.init_twin} is not {args.model}'s plan-blind twin"
+        try:
+            missing, unexpected = model.load_state_dict(load_checkpoint(args.init_twin)[0].state_dict(), strict=False)
+        except RuntimeError as e:  # a parameter of another shape
+            raise ValueError(f"{stranger}: {e}") from e
+        if unexpected or not getattr(model, "uses_plans", False) or any(not k.startswith("plan_") for k in missing):
+            raise ValueError(f"{stranger}: it lacks {[k for k in missing if not k.startswith('plan_')]}, and has "
+                             f"{unexpected} besides")
     model.to(device)
     discriminator = getattr(model, "discriminator", None)
     gen_params = model.generator_parameters() if discriminator is not None else list(model.parameters())

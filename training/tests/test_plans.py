@@ -186,3 +186,31 @@ def test_go_and_stop(plan_file):
     assert np.abs(out["go"] - out["stop"]).max() > 0.05
     closest = {name: np.linalg.norm(p - go[None], axis=-1).min(1).mean() for name, p in out.items()}
     assert closest["go"] > closest["stop"], closest
+
+
+def test_a_plan_model_started_from_its_twin_forecasts_as_the_twin_and_a_stranger_is_refused(tmp_path) -> None:
+    """train.py --init-twin: the backbone from the plan-blind twin's checkpoint, the plan stream at zero: the same
+    forecasts as the twin, with plans or without."""
+    import argparse
+
+    from pedcast_train import train
+    from pedcast_train.checkpoint import save_checkpoint
+
+    torch.manual_seed(3)
+    twin = models.build("si-pvi-conv-vel-latent")
+    save_checkpoint(tmp_path / "twin.pt", twin)
+    args = argparse.Namespace(model=PLAN_MODEL, seed=0, init=None, init_twin=tmp_path / "twin.pt", lr=1e-3,
+                              weight_decay=0.0, epochs=2)
+    model = train.new_run(args, torch.device("cpu")).model.eval()
+    b, n, m = 1, 3, 2
+    ped_obs, veh_obs = torch.randn(b, n, 8, 2), torch.randn(b, m, 8, 2)
+    ped_mask, veh_mask = torch.ones(b, n), torch.ones(b, m, 8)
+    noise = torch.randn(b, 20, n, twin.noise_dim)
+    future, future_mask = torch.randn(b, m, PRED_LEN, 2), torch.ones(b, m, PRED_LEN)
+    with torch.no_grad():
+        want = twin.eval()(ped_obs, ped_mask, veh_obs, veh_mask, noise)
+        assert torch.allclose(model(ped_obs, ped_mask, veh_obs, veh_mask, noise), want)
+        assert torch.allclose(model(ped_obs, ped_mask, veh_obs, veh_mask, noise, future, future_mask), want)
+    save_checkpoint(tmp_path / "stranger.pt", models.build("si-pvi-lstm"))
+    with pytest.raises(ValueError, match="is not si-pvi-conv-vel-latent-plan's plan-blind twin"):
+        train.new_run(argparse.Namespace(**{**vars(args), "init_twin": tmp_path / "stranger.pt"}), torch.device("cpu"))

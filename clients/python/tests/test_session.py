@@ -123,6 +123,13 @@ def test_stats_scores_the_forecasts_against_the_frames_that_followed(client: pc.
     assert math.isfinite(scores.min_ade) and scores.min_ade < 0.5, stats  # linear on straight lines: nearly exact
     assert math.isfinite(scores.min_fde) and 0 <= scores.miss_rate <= 1 and 0 <= scores.coverage_90 <= 1
     assert stats.pending >= 1 and stats.pending_bytes > 0, stats
+    assert scores.conflicts is None, "no conflicts asked"
+    # with conflicts asked, each against the vehicle driving by, as its later frames show it
+    with client.session(model="linear", num_samples=5, seed=3, output={"conflicts": {}}) as s:
+        run_ticks(s, scenes, every=4)
+        conflicts = s.stats().models["linear"].conflicts
+    assert conflicts is not None and conflicts.scored >= 1, conflicts
+    assert 0 <= conflicts.brier <= 1 and 0 <= conflicts.observed_rate <= 1 and 0 <= conflicts.mean_predicted <= 1
 
 
 def test_a_session_resumes_after_a_replica_loss(replicas: Any) -> None:

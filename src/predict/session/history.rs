@@ -89,3 +89,8 @@ pub(super) fn expand(held: &Roster, c: CompactFrame, i: usize) -> Result<(Frame,
     }
     Ok((Frame { t: c.t, agents }, roster))
 }
+/// The last frame held and the one before it, if any.
+pub(super) fn last_two(frames: &VecDeque<Frame>) -> Option<(&Frame, Option<&Frame>)> {
+    let mut back = frames.iter().rev();
+    back.next().map(|last| (last, back.next()))
+}

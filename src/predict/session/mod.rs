@@ -18,7 +18,7 @@ use std::time::Instant;
 use metrics::{counter, gauge};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
-use super::online::{OnlineScores, Unscored};
+use super::online::{Asked, OnlineScores, Unscored};
 use crate::contract::HISTORY_S;
 use crate::error::PredictError;
 use crate::metrics as m;
@@ -27,7 +27,7 @@ use crate::validate::{self, Limits, TIME_EPS};
 
 mod history;
 mod options;
-use history::{expand, held_bytes, roster_bytes, Roster, SceneHistory};
+use history::{expand, held_bytes, last_two, roster_bytes, Roster, SceneHistory};
 pub use options::{seed_for, SeedPolicy, SessionLimits, SessionOptions};
 
 /// What a scene's update comes to.
@@ -332,8 +332,9 @@ impl Session {
         }
         if answer.is_ok() {
             let room = self.limits.max_bytes.saturating_sub(self.bytes + self.scoring_bytes);
-            if let (Some(scores), Some(last)) = (self.scores.as_mut(), self.scenes.get(scene_id).and_then(|s| s.frames.back())) {
-                scores.asked(scene_id, last, room);
+            let asked = output.and_then(|o| o.conflicts).map(|c| Asked::new(c.margin, &request.plans));
+            if let (Some(scores), Some((last, before))) = (self.scores.as_mut(), self.scenes.get(scene_id).and_then(|s| last_two(&s.frames))) {
+                scores.asked(scene_id, last, before, asked.as_ref(), room);
             }
             self.count_scoring_bytes();
         }

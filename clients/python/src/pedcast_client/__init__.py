@@ -16,7 +16,7 @@ from ._errors import LostError, PedcastError, Violation
 from ._plot import plot as plot
 from ._seed import seed_for
 from ._session import Session
-from ._session_core import ModelScores, ModeScores, SceneAnswer, SessionStats, WarmingUp
+from ._session_core import ConflictScores, ModelScores, ModeScores, SceneAnswer, SessionStats, WarmingUp
 from ._stream import ForecastStream
 from .proto import predictor_pb2 as pb
 from .proto import predictor_pb2_grpc as rpc
@@ -25,6 +25,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Client", "ForecastStream", "Forecast", "Gaussians", "ModelInfo", "Modes", "Worlds", "LostError", "PedcastError",
-    "Violation", "seed_for", "ModelScores", "ModeScores", "SceneAnswer", "Session", "SessionStats", "WarmingUp", "pb",
+    "Violation", "seed_for", "ConflictScores", "ModelScores", "ModeScores", "SceneAnswer", "Session", "SessionStats", "WarmingUp", "pb",
     "rpc", "__version__",
 ]

@@ -90,6 +90,18 @@ class ModeScores:
 
 
 @dataclass(frozen=True)
+class ConflictScores:
+    """Online scores of the conflicts (with output conflicts): each answered probability against whether the
+    pedestrian's true path came inside the vehicle's footprint around its true path; the Brier of always predicting
+    `observed_rate` is observed_rate * (1 - observed_rate)."""
+
+    scored: int
+    brier: float
+    observed_rate: float
+    mean_predicted: float
+
+
+@dataclass(frozen=True)
 class ModelScores:
     """One model's forecasts of this session scored against the frames that followed them (`pedcast eval`'s
     definitions): `scored` pedestrian forecasts, `unscored` by reason, the means over the scored ones."""
@@ -103,6 +115,7 @@ class ModelScores:
     miss_rate: float
     coverage_90: float
     modes: ModeScores | None
+    conflicts: ConflictScores | None = None
 
 
 @dataclass(frozen=True)
@@ -123,8 +136,12 @@ class SessionStats:
             modes = None
             if m.HasField("modes"):
                 modes = ModeScores(m.modes.scored, m.modes.min_ade, m.modes.min_fde, m.modes.miss_rate, m.modes.brier_min_fde)
+            conflicts = None
+            if m.HasField("conflicts"):
+                c = m.conflicts
+                conflicts = ConflictScores(c.scored, c.brier, c.observed_rate, c.mean_predicted)
             models[m.model] = ModelScores(m.model, m.scored, dict(m.unscored), m.min_ade, m.min_fde, m.mean_ade,
-                                          m.miss_rate, m.coverage_90, modes)
+                                          m.miss_rate, m.coverage_90, modes, conflicts)
         return cls(models, s.pending, s.pending_bytes, s)
 
 

@@ -449,7 +449,7 @@ class SessionStats(_message.Message):
     def __init__(self, models: _Optional[_Iterable[_Union[OnlineScores, _Mapping]]] = ..., pending: _Optional[int] = ..., pending_bytes: _Optional[int] = ...) -> None: ...
 
 class OnlineScores(_message.Message):
-    __slots__ = ("model", "scored", "unscored", "min_ade", "min_fde", "mean_ade", "miss_rate", "coverage_90", "modes")
+    __slots__ = ("model", "scored", "unscored", "min_ade", "min_fde", "mean_ade", "miss_rate", "coverage_90", "modes", "conflicts")
     class UnscoredEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -466,6 +466,7 @@ class OnlineScores(_message.Message):
     MISS_RATE_FIELD_NUMBER: _ClassVar[int]
     COVERAGE_90_FIELD_NUMBER: _ClassVar[int]
     MODES_FIELD_NUMBER: _ClassVar[int]
+    CONFLICTS_FIELD_NUMBER: _ClassVar[int]
     model: str
     scored: int
     unscored: _containers.ScalarMap[str, int]
@@ -475,7 +476,20 @@ class OnlineScores(_message.Message):
     miss_rate: float
     coverage_90: float
     modes: OnlineModeScores
-    def __init__(self, model: _Optional[str] = ..., scored: _Optional[int] = ..., unscored: _Optional[_Mapping[str, int]] = ..., min_ade: _Optional[float] = ..., min_fde: _Optional[float] = ..., mean_ade: _Optional[float] = ..., miss_rate: _Optional[float] = ..., coverage_90: _Optional[float] = ..., modes: _Optional[_Union[OnlineModeScores, _Mapping]] = ...) -> None: ...
+    conflicts: OnlineConflictScores
+    def __init__(self, model: _Optional[str] = ..., scored: _Optional[int] = ..., unscored: _Optional[_Mapping[str, int]] = ..., min_ade: _Optional[float] = ..., min_fde: _Optional[float] = ..., mean_ade: _Optional[float] = ..., miss_rate: _Optional[float] = ..., coverage_90: _Optional[float] = ..., modes: _Optional[_Union[OnlineModeScores, _Mapping]] = ..., conflicts: _Optional[_Union[OnlineConflictScores, _Mapping]] = ...) -> None: ...
+
+class OnlineConflictScores(_message.Message):
+    __slots__ = ("scored", "brier", "observed_rate", "mean_predicted")
+    SCORED_FIELD_NUMBER: _ClassVar[int]
+    BRIER_FIELD_NUMBER: _ClassVar[int]
+    OBSERVED_RATE_FIELD_NUMBER: _ClassVar[int]
+    MEAN_PREDICTED_FIELD_NUMBER: _ClassVar[int]
+    scored: int
+    brier: float
+    observed_rate: float
+    mean_predicted: float
+    def __init__(self, scored: _Optional[int] = ..., brier: _Optional[float] = ..., observed_rate: _Optional[float] = ..., mean_predicted: _Optional[float] = ...) -> None: ...
 
 class OnlineModeScores(_message.Message):
     __slots__ = ("scored", "min_ade", "min_fde", "miss_rate", "brier_min_fde")

@@ -9,6 +9,9 @@
 //! eval`'s definitions (best-of-S ADE and FDE, each minimised on its own; the mean's ADE; a miss above 2 m) plus
 //! coverage: the share of true positions inside the step's 90% ellipse of the samples' Gaussian.
 //!
+//! Where the forecast asked `output.conflicts`, its conflicts are scored too, against the vehicles' true paths
+//! (`conflicts`).
+//!
 //! Nothing is dropped silently: a pedestrian missing from its horizon is "vanished", a scene that ends first is
 //! "scene_ended", a forecast whose buffers the session's bytes could not hold is "session_bytes", and one
 //! outstanding when the session ends is "session_ended" (counted in `/metrics` only, since no one can ask).
@@ -17,11 +20,17 @@ use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 
 use metrics::{counter, histogram};
 
-use crate::contract::{Track, DT, PRED_LEN};
+use crate::contract::{Track, PRED_LEN};
 use crate::metrics as m;
 use crate::modes;
 use crate::scene::{AgentId, Forecast, Frame};
 use crate::validate::TIME_EPS;
+
+mod conflicts;
+mod truth;
+use conflicts::VehicleTruth;
+pub use conflicts::{Asked, ConflictTotals};
+use truth::Truth;
 
 /// Why a pedestrian's forecast was not scored. The codes are stable: they label `/metrics` and SessionStats.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -57,6 +66,8 @@ struct PredictedPedestrian {
     /// f32: half the bytes held, and finer than the 0.1 mm the answer is rounded to.
     samples: Vec<[[f32; 2]; PRED_LEN]>,
     modes: Vec<(Track, f64)>,
+    /// Its conflicts: (vehicle id as text, the answered probability).
+    conflicts: Vec<(String, f64)>,
 }
 
 impl Predicted {
@@ -70,7 +81,9 @@ impl Predicted {
                 if !keep_samples {
                     p.samples = Vec::new();
                 }
-                PredictedPedestrian { id: p.id.clone(), mean: p.mean, samples, modes: p.modes.iter().map(|m| (m.trajectory, m.probability)).collect() }
+                let modes = p.modes.iter().map(|m| (m.trajectory, m.probability)).collect();
+                let conflicts = p.conflicts.iter().map(|c| (c.vehicle.clone(), c.probability)).collect();
+                PredictedPedestrian { id: p.id.clone(), mean: p.mean, samples, modes, conflicts }
             })
             .collect();
         Predicted { model: forecast.model.clone(), pedestrians }
@@ -83,6 +96,7 @@ impl Predicted {
                 std::mem::size_of::<PredictedPedestrian>()
                     + p.samples.len() * std::mem::size_of::<[[f32; 2]; PRED_LEN]>()
                     + p.modes.len() * std::mem::size_of::<(Track, f64)>()
+                    + p.conflicts.iter().map(|(v, _)| std::mem::size_of::<(String, f64)>() + v.len()).sum::<usize>()
             })
             .sum::<usize>()
             + self.model.len()
@@ -100,6 +114,8 @@ pub struct ModelScores {
     pub missed: u64,
     pub steps_covered: u64,
     pub modes: Option<ModeTotals>,
+    /// Where conflicts were asked and their vehicles' paths were seen.
+    pub conflicts: Option<ConflictTotals>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -142,20 +158,13 @@ pub struct OnlineScores {
 struct Outstanding {
     t0: f64,
     truths: Vec<Truth>,
+    /// With conflicts asked: the vehicles of the frame at t0, and the margin the conflicts were asked at.
+    vehicles: Vec<VehicleTruth>,
+    margin: f64,
     predicted: Option<Predicted>,
     /// Refused for the session's bytes: counted as such once the answer names its model.
     refused: bool,
     bytes: usize,
-}
-
-#[derive(Debug)]
-struct Truth {
-    id: AgentId,
-    /// The pedestrian's last position seen, and when.
-    last: (f64, [f64; 2]),
-    steps: [[f64; 2]; PRED_LEN],
-    known: usize,
-    vanished: bool,
 }
 
 impl OnlineScores {
@@ -178,22 +187,20 @@ impl OnlineScores {
         &self.models
     }
 
-    /// A forecast of `scene_id` at t0 is asked, on frames whose last is `at_t0`. `room` is what the session's bytes
-    /// still allow; an entry that needs more is refused (counted when the answer names its model). Returns the
-    /// bytes now held for it.
-    pub fn asked(&mut self, scene_id: &str, at_t0: &Frame, room: usize) -> usize {
-        let truths: Vec<Truth> = at_t0
-            .agents
-            .iter()
-            .filter(|a| a.kind == "pedestrian")
-            .map(|a| Truth { id: a.id.clone(), last: (at_t0.t, [a.x, a.y]), steps: [[0.0; 2]; PRED_LEN], known: 0, vanished: false })
-            .collect();
-        let bytes = std::mem::size_of::<Outstanding>() + truths.iter().map(Truth::bytes).sum::<usize>();
+    /// A forecast of `scene_id` at t0 is asked, on frames whose last is `at_t0` (and `before` it, when held), with
+    /// the conflicts `conflicts` says, if any. `room` is what the session's bytes still allow; an entry that needs
+    /// more is refused (counted when the answer names its model). Returns the bytes now held for it.
+    pub fn asked(&mut self, scene_id: &str, at_t0: &Frame, before: Option<&Frame>, conflicts: Option<&Asked>, room: usize) -> usize {
+        let truths: Vec<Truth> = at_t0.agents.iter().filter(|a| a.kind == "pedestrian").map(|a| Truth::at(a.id.clone(), at_t0.t, [a.x, a.y])).collect();
+        let vehicles = conflicts.map_or_else(Vec::new, |asked| VehicleTruth::of(at_t0, before, asked));
+        let margin = conflicts.map_or(0.0, |asked| asked.margin);
+        let bytes =
+            std::mem::size_of::<Outstanding>() + truths.iter().map(Truth::bytes).sum::<usize>() + vehicles.iter().map(VehicleTruth::bytes).sum::<usize>();
         let entry = if bytes > room {
-            Outstanding { t0: at_t0.t, truths: Vec::new(), predicted: None, refused: true, bytes: 0 }
+            Outstanding { t0: at_t0.t, truths: Vec::new(), vehicles: Vec::new(), margin, predicted: None, refused: true, bytes: 0 }
         } else {
             self.pending += truths.len();
-            Outstanding { t0: at_t0.t, truths, predicted: None, refused: false, bytes }
+            Outstanding { t0: at_t0.t, truths, vehicles, margin, predicted: None, refused: false, bytes }
         };
         let held = entry.bytes;
         self.bytes += held;
@@ -224,7 +231,10 @@ impl OnlineScores {
         let all = std::mem::take(&mut entry.truths);
         let asked = all.len();
         entry.truths = all.into_iter().filter(|t| forecast.contains(&t.id)).collect();
-        let held = std::mem::size_of::<Outstanding>() + entry.truths.iter().map(Truth::bytes).sum::<usize>() + extra;
+        let held = std::mem::size_of::<Outstanding>()
+            + entry.truths.iter().map(Truth::bytes).sum::<usize>()
+            + entry.vehicles.iter().map(VehicleTruth::bytes).sum::<usize>()
+            + extra;
         self.pending -= asked - entry.truths.len();
         self.bytes = self.bytes - entry.bytes + held;
         entry.bytes = held;
@@ -252,7 +262,8 @@ impl OnlineScores {
         let Some(queue) = self.scenes.get_mut(scene_id) else { return };
         let positions: HashMap<&AgentId, [f64; 2]> = frame.agents.iter().map(|a| (&a.id, [a.x, a.y])).collect();
         for entry in queue.iter_mut() {
-            for truth in entry.truths.iter_mut().filter(|t| !t.vanished && t.known < PRED_LEN) {
+            let paths = entry.truths.iter_mut().chain(entry.vehicles.iter_mut().map(|v| &mut v.path));
+            for truth in paths.filter(|t| !t.vanished && t.known < PRED_LEN) {
                 match positions.get(&truth.id) {
                     Some(&p) => truth.see(entry.t0, frame.t, p, max_gap_s),
                     // Unseen for longer than a gap interpolation bridges: its next position could not fill the steps.
@@ -295,9 +306,10 @@ impl OnlineScores {
         let OnlineScores { scenes, models, bytes, pending, .. } = self;
         let Some(queue) = scenes.get_mut(scene_id) else { return };
         queue.retain_mut(|entry| {
-            let Some(predicted) = &entry.predicted else { return true };
+            let Outstanding { truths, vehicles, margin, predicted, .. } = entry;
+            let Some(predicted) = predicted.as_ref() else { return true };
             let mut gone = 0;
-            entry.truths.retain(|truth| {
+            truths.retain(|truth| {
                 if !truth.vanished && truth.known < PRED_LEN {
                     return true;
                 }
@@ -307,14 +319,19 @@ impl OnlineScores {
                     if truth.vanished {
                         count_unscored(models, &predicted.model, Unscored::Vanished, 1);
                     } else {
-                        score(&predicted.model, models.entry(predicted.model.clone()).or_default(), p, &truth.steps);
+                        let scores = models.entry(predicted.model.clone()).or_default();
+                        score(&predicted.model, scores, p, &truth.steps);
+                        if !p.conflicts.is_empty() && !vehicles.is_empty() {
+                            let totals = scores.conflicts.get_or_insert_with(ConflictTotals::default);
+                            conflicts::score(&predicted.model, totals, &p.conflicts, &truth.steps, vehicles, *margin);
+                        }
                     }
                 }
                 false
             });
             entry.bytes -= gone;
             *bytes -= gone;
-            if entry.truths.is_empty() {
+            if truths.is_empty() {
                 *bytes -= entry.bytes;
                 return false;
             }
@@ -346,35 +363,6 @@ fn count_unscored(models: &mut BTreeMap<String, ModelScores>, model: &str, reaso
 impl Drop for OnlineScores {
     fn drop(&mut self) {
         self.end_all();
-    }
-}
-
-impl Truth {
-    fn bytes(&self) -> usize {
-        std::mem::size_of::<Truth>() + if let AgentId::Str(s) = &self.id { s.len() } else { 0 }
-    }
-
-    /// The pedestrian seen at `p` at time `t`: every step up to `t` it leaves unknown is interpolated from its last
-    /// position, or, across a longer gap than `max_gap_s`, the pedestrian has vanished.
-    fn see(&mut self, t0: f64, t: f64, p: [f64; 2], max_gap_s: f64) {
-        while self.known < PRED_LEN {
-            let tau = t0 + DT * (self.known + 1) as f64;
-            if tau > t + TIME_EPS {
-                break;
-            }
-            let (tl, pl) = self.last;
-            self.steps[self.known] = if (t - tau).abs() <= TIME_EPS {
-                p
-            } else if t - tl <= max_gap_s + TIME_EPS && t > tl {
-                let w = (tau - tl) / (t - tl);
-                [pl[0] + w * (p[0] - pl[0]), pl[1] + w * (p[1] - pl[1])]
-            } else {
-                self.vanished = true;
-                return;
-            };
-            self.known += 1;
-        }
-        self.last = (t, p);
     }
 }
 
@@ -430,6 +418,7 @@ fn inside_90(g: &modes::StepGaussian, t: [f64; 2]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::contract::DT;
     use crate::scene::Agent;
 
     fn frame(t: f64, peds: &[(i64, f64)]) -> Frame {
@@ -441,7 +430,13 @@ mod tests {
         let track: Track = std::array::from_fn(|k| [DT * (k + 1) as f64, 0.0]);
         let pedestrians = ids
             .iter()
-            .map(|&id| PredictedPedestrian { id: AgentId::Int(id), mean: track, samples: vec![track.map(|[x, y]| [x as f32, y as f32]); 3], modes: vec![] })
+            .map(|&id| PredictedPedestrian {
+                id: AgentId::Int(id),
+                mean: track,
+                samples: vec![track.map(|[x, y]| [x as f32, y as f32]); 3],
+                modes: vec![],
+                conflicts: vec![],
+            })
             .collect();
         Predicted { model: "m".into(), pedestrians }
     }
@@ -449,7 +444,7 @@ mod tests {
     #[test]
     fn truths_are_interpolated_between_jittered_frames_and_score_a_right_forecast_exact() {
         let mut o = OnlineScores::new(2.0);
-        o.asked("a", &frame(0.0, &[(1, 0.0)]), usize::MAX);
+        o.asked("a", &frame(0.0, &[(1, 0.0)]), None, None, usize::MAX);
         o.answered("a", 0.0, predicted(&[1]), usize::MAX);
         // Frames every 0.3 s, the pedestrian at 1 m/s: every 0.4 s step falls between two frames.
         for k in 1..=16 {
@@ -465,8 +460,8 @@ mod tests {
     #[test]
     fn a_pedestrian_unseen_for_longer_than_the_gap_vanishes_and_a_scene_ended_counts_the_rest() {
         let mut o = OnlineScores::new(2.0);
-        o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
-        o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
+        o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), None, None, usize::MAX);
+        o.asked("a", &frame(0.0, &[(1, 0.0), (2, 0.0)]), None, None, usize::MAX);
         o.answered("a", 0.0, predicted(&[1, 2]), usize::MAX);
         assert_eq!(o.pending(), 4);
         // 2 is seen until 1.0 s, then not again: vanished once 2 s have passed without it (at 3.1 s).
@@ -486,13 +481,13 @@ mod tests {
     #[test]
     fn what_the_bytes_cannot_hold_is_refused_and_counted_and_a_failed_forecast_frees_its_entry() {
         let mut o = OnlineScores::new(2.0);
-        assert_eq!(o.asked("a", &frame(0.0, &[(1, 0.0)]), 0), 0);
+        assert_eq!(o.asked("a", &frame(0.0, &[(1, 0.0)]), None, None, 0), 0);
         o.answered("a", 0.0, predicted(&[1]), usize::MAX);
-        let held = o.asked("a", &frame(0.4, &[(1, 0.4)]), usize::MAX);
+        let held = o.asked("a", &frame(0.4, &[(1, 0.4)]), None, None, usize::MAX);
         assert!(held > 0 && o.bytes() == held);
         o.answered("a", 0.4, predicted(&[1]), 10);
         assert_eq!((o.models()["m"].unscored.get("session_bytes"), o.pending(), o.bytes()), (Some(&2), 0, 0));
-        o.asked("a", &frame(0.8, &[(1, 0.8)]), usize::MAX);
+        o.asked("a", &frame(0.8, &[(1, 0.8)]), None, None, usize::MAX);
         o.failed("a", 0.8);
         assert_eq!((o.pending(), o.bytes(), o.models()["m"].scored), (0, 0, 0));
     }
@@ -512,7 +507,7 @@ mod tests {
             let frame = frame(t, &peds);
             o.observe("a", &frame);
             if k % 4 == 0 {
-                o.asked("a", &frame, usize::MAX);
+                o.asked("a", &frame, None, None, usize::MAX);
                 o.answered("a", t, predicted(&peds.iter().map(|p| p.0).collect::<Vec<_>>()), usize::MAX);
                 asked.push(t);
             }
@@ -537,7 +532,7 @@ mod tests {
         // in b; pedestrian 1, seen to the end in both, is scene_ended in both (its 4.8 s were not covered).
         let mut o = OnlineScores::new(2.0);
         for (scene, end) in [("a", 2.4), ("b", 2.6)] {
-            o.asked(scene, &frame(0.0, &[(1, 0.0), (2, 0.0)]), usize::MAX);
+            o.asked(scene, &frame(0.0, &[(1, 0.0), (2, 0.0)]), None, None, usize::MAX);
             o.answered(scene, 0.0, predicted(&[1, 2]), usize::MAX);
             for k in 1..=(end * 10.0_f64).round() as usize {
                 let t = 0.1 * k as f64;
