@@ -114,7 +114,7 @@ lint: venv ## the layer check, rustfmt, clippy, ruff
 	$(CARGO) fmt --check
 	$(CARGO) fmt --check --manifest-path fuzz/Cargo.toml
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/bench/crowds.py clients/sumo clients/python
+	.venv/bin/ruff check training tests/conformance tests/v2 tests/av2 docker scripts/layers.py scripts/modes_report.py scripts/joint_report.py scripts/conflicts_report.py scripts/ellipses_report.py scripts/bench/crowds.py clients/sumo clients/python
 
 # The fuzz targets of fuzz/ (docs/development.md, "Fuzzing and conformance"), side by side, each for FUZZ_SECONDS from the
 # committed corpus fuzz/corpus/<target>, which is only read: new inputs go to fuzz/target/corpus/<target>, a

@@ -590,12 +590,13 @@ components:
     StepGaussian:
       type: object
       additionalProperties: false
-      required: [mean, cov, ellipse_90]
+      required: [mean, cov, ellipse_90, scale]
       properties:
         mean: { $ref: '#/components/schemas/Point' }
+        scale: { type: number, exclusiveMinimum: 0, description: 'the variance scale cov carries: the model''s gaussian_scale at this step (GET /v1/models), fitted on DUT select so that the 90% ellipse holds 90% of true positions there; 1 without one. The samples'' own covariance is cov / scale' }
         cov:
           type: array
-          description: '[[xx, xy], [xy, yy]] in m², the samples'' unbiased covariance; zero for one sample or a deterministic model'
+          description: '[[xx, xy], [xy, yy]] in m², the samples'' unbiased covariance times scale; zero for one sample or a deterministic model'
           items: { $ref: '#/components/schemas/Point' }
           minItems: 2
           maxItems: 2
@@ -751,6 +752,12 @@ components:
         vehicle_neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest vehicles each pedestrian''s interactions see; 0: all of them' }
         batch_exact: { type: boolean, description: 'a scene batched with others gets the bits it gets alone, on the grid of models/batching.json measured on this file and this ONNX Runtime; the server batches such models by default (README, "Batching")' }
         uses_plans: { type: boolean, description: 'contract v1.3: the model reads the vehicles'' plans (the request''s plans), so its forecast reacts to where a planned vehicle will go; false: the forecast is the same whatever the plans, which only the conflicts read' }
+        gaussian_scale:
+          type: array
+          items: { type: number, exclusiveMinimum: 0 }
+          minItems: 12
+          maxItems: 12
+          description: 'each step''s variance scale of the gaussian answer (metadata pedcast.gaussian_scale, fitted on DUT select so that the 90% ellipses hold 90% there: models/MODELS.md, "Ellipses"); absent: the samples'' own covariance'
         conflict_calibration:
           type: object
           additionalProperties: false

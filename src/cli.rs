@@ -220,6 +220,7 @@ fn eval_cmd(args: EvalArgs) -> anyhow::Result<u8> {
         worlds: eval::WorldReport::of(&totals.worlds, modes.as_ref().map(|m| m.k)),
         modes: eval::ModesReport::of(&totals.modes, &modes),
         conflicts: eval::ConflictReport::of(&totals.conflicts),
+        ellipses: eval::EllipseReport::of(&totals.ellipses),
         samples: args.samples,
         seed: args.seed,
         seconds: (started.elapsed().as_secs_f64() * 100.0).round() / 100.0,

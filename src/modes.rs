@@ -241,10 +241,39 @@ pub struct CalibrationBin {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StepGaussian {
     pub mean: [f64; 2],
-    /// [[xx, xy], [xy, yy]], the unbiased sample covariance (÷ (S − 1)); zero for one sample.
+    /// [[xx, xy], [xy, yy]], the unbiased sample covariance (÷ (S − 1)) times `scale`; zero for one sample.
     pub cov: [[f64; 2]; 2],
     #[serde(rename = "ellipse_90")]
     pub ellipse: Ellipse,
+    /// The variance scale the covariance carries (the model's `pedcast.gaussian_scale` at this step; 1 without
+    /// one): the sample covariance is `cov / scale`.
+    pub scale: f64,
+}
+
+impl StepGaussian {
+    /// Whether `t` lies inside its 90% ellipse: the Mahalanobis distance² at most χ²₂(0.9). A degenerate
+    /// Gaussian (one sample, a deterministic model) holds only its mean, within the 0.1 mm answers are rounded to.
+    pub fn holds_90(&self, t: [f64; 2]) -> bool {
+        let (dx, dy) = (t[0] - self.mean[0], t[1] - self.mean[1]);
+        let [[a, b], [_, d]] = self.cov;
+        let det = a * d - b * b;
+        if det <= 1e-18 {
+            return dx.hypot(dy) <= 1e-4;
+        }
+        (d * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det <= chi2_2_90()
+    }
+
+    /// The samples' own Gaussian, without the scale it carries.
+    pub fn unscaled(self) -> StepGaussian {
+        self.scaled(1.0 / self.scale)
+    }
+
+    /// The same Gaussian with its covariance times `scale`, its ellipse grown to match (issue 44: a model's
+    /// samples are too sure, and 20 of them are too few, for their own covariance's 90% ellipse to hold 90%).
+    pub fn scaled(self, scale: f64) -> StepGaussian {
+        let cov = self.cov.map(|row| row.map(|v| v * scale));
+        StepGaussian { cov, ellipse: ellipse(cov[0][0], cov[0][1], cov[1][1]), scale: self.scale * scale, ..self }
+    }
 }
 
 /// The ellipse holding 90% of a 2-d Gaussian's mass: semi-axes √(χ²₂(0.9)·λ) along its covariance's
@@ -284,7 +313,7 @@ pub fn gaussians(samples: &[Track]) -> Vec<StepGaussian> {
             let mean = [origin[0] + sx / s, origin[1] + sy / s];
             let n = (s - 1.0).max(1.0);
             let (xx, xy, yy) = ((xx - sx * sx / s) / n, (xy - sx * sy / s) / n, (yy - sy * sy / s) / n);
-            StepGaussian { mean, cov: [[xx, xy], [xy, yy]], ellipse: ellipse(xx, xy, yy) }
+            StepGaussian { mean, cov: [[xx, xy], [xy, yy]], ellipse: ellipse(xx, xy, yy), scale: 1.0 }
         })
         .collect()
 }

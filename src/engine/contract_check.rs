@@ -106,6 +106,7 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
             },
         },
         conflict_calibration: meta.custom(CALIBRATION_KEY).map(|v| conflict_calibration(&v)).transpose()?,
+        gaussian_scale: meta.custom(GAUSSIAN_SCALE_KEY).map(|v| gaussian_scale(&v)).transpose()?,
         scene_noise_dim,
         joint,
         neighbours,
@@ -113,6 +114,16 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         uses_plans,
         batch_exact: false, // the models folder's batching table says (engine::batching)
     })
+}
+
+const GAUSSIAN_SCALE_KEY: &str = "pedcast.gaussian_scale";
+
+/// `pedcast.gaussian_scale`: a JSON array of 12 positive variance scales, one a step.
+fn gaussian_scale(value: &str) -> Result<[f64; PRED_LEN], String> {
+    let bad = || format!("metadata {GAUSSIAN_SCALE_KEY} is {value:?}, not a JSON array of {PRED_LEN} positive numbers");
+    let scales: Vec<f64> = serde_json::from_str(value).map_err(|_| bad())?;
+    let scales: [f64; PRED_LEN] = scales.try_into().map_err(|_| bad())?;
+    scales.iter().all(|c| c.is_finite() && (1e-3..=1e3).contains(c)).then_some(scales).ok_or_else(bad)
 }
 
 /// `pedcast.conflict_calibration`: its JSON object, checked.

@@ -44,6 +44,10 @@ pub struct ModelInfo {
     /// models/MODELS.md, "Conflicts"); none: the raw shares are answered as the probabilities.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub conflict_calibration: Option<crate::conflicts::ConflictCalibration>,
+    /// Each step's variance scale of the `gaussian` answer (`pedcast.gaussian_scale`, fitted on DUT select so that
+    /// its 90% ellipses hold 90% there: models/MODELS.md, "Ellipses"); none: the samples' own covariance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gaussian_scale: Option<[f64; crate::contract::PRED_LEN]>,
     /// How many of the last components of each noise row are one draw per sample of the scene, the same for
     /// every pedestrian (contract v1.1, `pedcast.scene_noise_dim`; 0 for v1 files).
     pub scene_noise_dim: usize,

@@ -7,6 +7,7 @@ use anyhow::bail;
 
 use super::conflicts::{self, ConflictTotals};
 use super::datasets::{window_request, Window, SEQ_LEN};
+use super::ellipses::EllipseTotals;
 use super::scored::{ModesToScore, ModesTotals};
 use super::worlds::WorldTotals;
 use crate::contract::{Track, OBS_LEN, PRED_LEN};
@@ -45,6 +46,7 @@ pub struct Totals {
     pub modes: ModesTotals,
     pub worlds: WorldTotals,
     pub conflicts: ConflictTotals,
+    pub ellipses: EllipseTotals,
 }
 
 impl Totals {
@@ -62,6 +64,7 @@ impl Totals {
         self.modes.add(&o.modes);
         self.worlds.add(&o.worlds);
         self.conflicts.add(&o.conflicts);
+        self.ellipses.add(&o.ellipses);
     }
 
     pub fn vehicle_proximity_rates(&self) -> (f64, f64) {
@@ -125,7 +128,7 @@ pub(super) fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samp
         w.vehs.iter().filter_map(|(id, seen)| conflicts::true_plan(&format!("v{id}"), seen).map(|p| (p, seen.as_slice()))).collect();
     let mut request = window_request(w, model, samples, seed);
     request.plans = plans.iter().map(|(p, _)| p.clone()).collect();
-    request.output = Some(OutputRequest { conflicts: Some(Default::default()), ..Default::default() });
+    request.output = Some(OutputRequest { conflicts: Some(Default::default()), gaussian: Some(true), ..Default::default() });
     let forecast = predictor.predict_blocking(&request).map_err(|e| anyhow::anyhow!("window of {}: {e}", w.source))?;
     let truth: BTreeMap<String, &Vec<[f64; 2]>> = w.peds.iter().map(|(id, p)| (AgentId::Str(format!("p{id}")).to_string(), p)).collect();
     let mut t = Totals { pedestrians: forecast.pedestrians.len(), ..Totals::default() };
@@ -146,6 +149,7 @@ pub(super) fn score(predictor: &Predictor, w: &Window, model: Option<&str>, samp
         if let Some(scored) = modes {
             t.modes.score(&ped.samples, gt, scored);
         }
+        t.ellipses.score(&ped.gaussian, &std::array::from_fn(|k| gt[k]));
         for s in &ped.samples {
             for (p, vehicles) in s.iter().zip(&vehicles_at).filter(|(_, v)| !v.is_empty()) {
                 let nearest = vehicles.iter().map(|v| dist(p, v)).fold(f64::INFINITY, f64::min);

@@ -17,12 +17,14 @@ use crate::predict::Predictor;
 
 mod conflicts;
 mod datasets;
+mod ellipses;
 mod metrics;
 mod report;
 mod scored;
 mod worlds;
 pub use conflicts::ConflictReport;
 pub use datasets::{data_files, load, DataFormat, Window};
+pub use ellipses::EllipseReport;
 pub use metrics::Totals;
 pub use report::EvalReport;
 pub use scored::{ModesReport, ModesScored, ModesToScore};

@@ -3,6 +3,7 @@
 use serde::Serialize;
 
 use super::conflicts::ConflictReport;
+use super::ellipses::EllipseReport;
 use super::scored::ModesReport;
 use super::worlds::WorldReport;
 
@@ -36,6 +37,8 @@ pub struct EvalReport {
     pub modes: Option<ModesReport>,
     /// The conflict probabilities against the vehicles' true futures as plans, and what happened (`conflicts`).
     pub conflicts: ConflictReport,
+    /// The share of true positions inside the `gaussian` answer's 90% ellipses, served and unscaled (`ellipses`).
+    pub ellipses: EllipseReport,
     pub samples: i64,
     pub seed: u64,
     pub seconds: f64,

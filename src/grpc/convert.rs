@@ -53,6 +53,7 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
             at_some_step: c.at_some_step.clone(),
             per_step: c.per_step.clone(),
         }),
+        gaussian_scale: m.gaussian_scale.map_or_else(Vec::new, |c| c.to_vec()),
     }
 }
 

@@ -316,7 +316,10 @@ fn forecast(predictor: &Predictor, session: &Session, running: &Arc<Semaphore>, 
             // At most the window's forecasts run at once, whatever a tick asks: the others wait here, not in the
             // core's queue, which would refuse a large tick for being large.
             let _running = running.acquire_owned().await.map_err(|_| Status::internal("the session's window closed"))?;
-            let keep = |f: &mut _| scores.then(|| Predicted::take(f, keep_samples));
+            let keep = |f: &mut crate::scene::Forecast| {
+                let scale = scores.then(|| predictor.registry().get(&f.model).and_then(|m| m.info().gaussian_scale)).flatten();
+                scores.then(|| Predicted::take(f, keep_samples, scale))
+            };
             let (answer, predicted) = match predict_prepared(&predictor, SESSION, prepared, keep).await {
                 Ok((forecast, predicted)) => (Answer::Forecast(forecast), predicted),
                 Err(status) => (Answer::Error(rpc_status(&status)), None),

@@ -129,7 +129,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         .iter()
         .zip(means.into_iter().zip(tracks))
         .map(|(&i, (mean, samples))| {
-            let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_calibration());
+            let (modes, gaussian) = summaries(&samples, &t.output, p.model.info().mode_calibration(), p.model.info().gaussian_scale.as_ref());
             let calibration = p.model.info().conflict_calibration.as_ref();
             let in_worlds = worlds.iter().map(|w| samples[w.sample as usize]).collect();
             let conflicts = t.output.conflicts.map_or_else(Vec::new, |settings| {
@@ -162,7 +162,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
 /// The modes and Gaussians the request asked for, of one pedestrian's (rounded) samples, the modes' probabilities
 /// as the model's calibration makes them, most probable first; all rounded as every number of an answer is: positions to 0.1 mm, covariances to
 /// 0.01 mm², probabilities and angles to 1e-9.
-fn summaries(samples: &[Track], output: &Output, calibration: modes::ModeCalibration) -> (Vec<Mode>, Vec<StepGaussian>) {
+fn summaries(samples: &[Track], output: &Output, calibration: modes::ModeCalibration, scale: Option<&[f64; PRED_LEN]>) -> (Vec<Mode>, Vec<StepGaussian>) {
     let round_track = |t: Track| t.map(|[x, y]| [round_tenth_mm(x), round_tenth_mm(y)]);
     let fine = |v: f64, unit: f64| (v / unit).round() * unit;
     let modes = output.modes.map_or_else(Vec::new, |k| {
@@ -180,6 +180,8 @@ fn summaries(samples: &[Track], output: &Output, calibration: modes::ModeCalibra
     let gaussian = if output.gaussian {
         modes::gaussians(samples)
             .into_iter()
+            .enumerate()
+            .map(|(k, g)| scale.map_or(g, |c| g.scaled(c[k])))
             .map(|g| StepGaussian {
                 mean: g.mean.map(round_tenth_mm),
                 cov: g.cov.map(|row| row.map(|v| fine(v, 1e-8))),
@@ -188,6 +190,7 @@ fn summaries(samples: &[Track], output: &Output, calibration: modes::ModeCalibra
                     semi_minor: round_tenth_mm(g.ellipse.semi_minor),
                     angle: fine(g.ellipse.angle, 1e-9),
                 },
+                scale: g.scale,
             })
             .collect()
     } else {

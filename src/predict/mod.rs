@@ -410,6 +410,7 @@ mod tests {
             mode_temperature: 1.0,
             mode_distance_weight: 0.0,
             conflict_calibration: None,
+            gaussian_scale: None,
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,

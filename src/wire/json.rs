@@ -119,7 +119,9 @@ fn write_pedestrian(out: &mut Vec<u8>, p: &PedestrianForecast) {
             write_f64(out, g.ellipse.semi_minor);
             out.extend_from_slice(b",\"angle\":");
             write_f64(out, g.ellipse.angle);
-            out.extend_from_slice(b"}}");
+            out.extend_from_slice(b"},\"scale\":");
+            write_f64(out, g.scale);
+            out.push(b'}');
         });
     }
     if !p.worlds.is_empty() {
@@ -401,7 +403,7 @@ mod tests {
                     modes: if i == 2 { Vec::new() } else { vec![Mode { probability: 0.55, trajectory: track, samples: vec![0, 1] }] },
                     gaussian: if i == 0 {
                         let ellipse = Ellipse { semi_major: 1.25, semi_minor: 0.0, angle: -0.25 };
-                        vec![StepGaussian { mean: [12.3456, -0.0001], cov: [[0.5, -1.0e-8], [-1.0e-8, 2.0]], ellipse }; 12]
+                        vec![StepGaussian { mean: [12.3456, -0.0001], cov: [[0.5, -1.0e-8], [-1.0e-8, 2.0]], ellipse, scale: 1.5 }; 12]
                     } else {
                         Vec::new()
                     },

@@ -259,6 +259,7 @@ fn pedestrian_to_pb(p: &scene::PedestrianForecast) -> pb::PedestrianForecast {
                 semi_major: g.ellipse.semi_major,
                 semi_minor: g.ellipse.semi_minor,
                 angle: g.ellipse.angle,
+                scale: g.scale,
             })
             .collect(),
         worlds: flat(&mut p.worlds.iter().flatten()),

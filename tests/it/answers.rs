@@ -84,9 +84,16 @@ mod in_process {
                 let at_k: Vec<[f64; 2]> = samples.iter().map(|s| s[k]).collect();
                 let want = [at_k.iter().map(|p| p[0]).sum::<f64>() / 20.0, at_k.iter().map(|p| p[1]).sum::<f64>() / 20.0];
                 assert!((mean[0] - want[0]).abs() < 2e-4 && (mean[1] - want[1]).abs() < 2e-4, "step {k}: {mean:?} vs {want:?}");
+                // The samples' covariance times the model's variance scale at the step (fitted so that the 90%
+                // ellipse holds 90%: issue 44), which the answer says it carries.
+                let scale = info["gaussian_scale"][k].as_f64().expect("the default model's ellipses are scaled");
+                assert_eq!(g["scale"].as_f64(), Some(scale), "step {k}");
                 let cov = points(&g["cov"]);
-                let var_x = at_k.iter().map(|p| (p[0] - want[0]).powi(2)).sum::<f64>() / 19.0;
+                let var_x = scale * at_k.iter().map(|p| (p[0] - want[0]).powi(2)).sum::<f64>() / 19.0;
                 assert!((cov[0][0] - var_x).abs() < 1e-6 + 1e-3 * var_x, "step {k}: var x {} vs {var_x}", cov[0][0]);
+                let (half_trace, root) = ((cov[0][0] + cov[1][1]) / 2.0, (((cov[0][0] - cov[1][1]) / 2.0).powi(2) + cov[0][1].powi(2)).sqrt());
+                let semi_major = (-2.0 * 0.1f64.ln() * (half_trace + root)).sqrt();
+                assert!((g["ellipse_90"]["semi_major"].as_f64().unwrap() - semi_major).abs() < 2e-4, "step {k}: the ellipse of the scaled covariance");
                 assert_eq!(cov[0][1], cov[1][0], "symmetric");
                 assert!(cov[0][0] >= 0.0 && cov[1][1] >= 0.0 && cov[0][0] * cov[1][1] - cov[0][1] * cov[1][0] >= -1e-12, "positive semi-definite");
                 let e = &g["ellipse_90"];
@@ -248,6 +255,7 @@ mod in_process {
                 let cov = points(&rg["cov"]);
                 assert_eq!(g.cov, vec![cov[0][0], cov[0][1], cov[1][1]]);
                 assert_eq!((g.semi_major, g.angle), (rg["ellipse_90"]["semi_major"].as_f64().unwrap(), rg["ellipse_90"]["angle"].as_f64().unwrap()));
+                assert_eq!(g.scale, rg["scale"].as_f64().unwrap());
             }
         }
         // Out of range over gRPC: INVALID_ARGUMENT with the REST code and field.

@@ -181,6 +181,9 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
             &[("pedcast.conflict_calibration", r#"{"method":"isotonic","fitted_on":"x","cases":1,"share":[0,1],"at_some_step":[0.5,0.1],"per_step":[0,1]}"#)][..],
             "at_some_step must be probabilities that never fall",
         ),
+        // the ellipses' scales: 12 positive numbers
+        (&[("pedcast.gaussian_scale", "[1, 2]")][..], "pedcast.gaussian_scale is \"[1, 2]\", not a JSON array of 12 positive numbers"),
+        (&[("pedcast.gaussian_scale", "[1,1,1,1,1,1,1,1,1,1,1,-1]")][..], "not a JSON array of 12 positive numbers"),
     ];
     let accepted_v11 = [("pedcast.contract", "1.1"), ("pedcast.scene_noise_dim", "1"), ("pedcast.joint", "false")];
     let v12 = [

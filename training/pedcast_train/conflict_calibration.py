@@ -30,7 +30,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import onnx
 
 from . import data, temperatures
 from .evaluate import NUM_SAMPLES, onnx_predictor, protocol_totals
@@ -159,20 +158,10 @@ def metadata_value(calibration: dict) -> str:
 
 
 def write(models: Path, fitted: dict[str, dict]) -> None:
-    """Each fitted calibration into its shipped file in place, the batching table's entries carried over (the graph
-    is untouched: temperatures.carry_batching_entries)."""
-    for path in sorted(models.glob("*.onnx")):
-        if path.stem not in fitted:
-            continue
-        before = temperatures.version_of(path.read_bytes())
-        proto = onnx.load(str(path))
-        graph = proto.graph.SerializeToString(deterministic=True)
-        temperatures.set_meta(proto, KEY, metadata_value(fitted[path.stem]))
-        assert proto.graph.SerializeToString(deterministic=True) == graph, "a calibration changes the metadata only"
-        onnx.save(proto, str(path))
-        moved = temperatures.carry_batching_entries(models / "batching.json", path.stem, before,
-                                                    temperatures.version_of(path.read_bytes()))
-        print(f"{path.name}: {KEY} ({fitted[path.stem]['method']}; {moved} batching entries carried over)")
+    """Each fitted calibration into its shipped file in place (temperatures.write_metadata)."""
+    values = {name: metadata_value(c) for name, c in fitted.items()}
+    for name, moved in temperatures.write_metadata(models, KEY, values).items():
+        print(f"{name}.onnx: {KEY} ({fitted[name]['method']}; {moved} batching entries carried over)")
 
 
 def main(argv: list[str] | None = None) -> int:

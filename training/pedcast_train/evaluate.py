@@ -83,10 +83,11 @@ def run_protocol(predict: Predictor, windows: Sequence[data.Window], noise_dim: 
 
 def protocol_totals(predict: Predictor, windows: Sequence[data.Window], noise_dim: int, samples: int = NUM_SAMPLES,
                     seed: int = 0, modes: int = 0, scene_noise_dim: int = 0, conflicts: bool = False,
-                    plans: str | None = None) -> Totals:
-    """`run_protocol`'s running totals, before the summary: every conflict case is in them."""
+                    plans: str | None = None, ellipses: bool = False) -> Totals:
+    """`run_protocol`'s running totals, before the summary: every conflict case is in them (and, with `ellipses`,
+    every pedestrian's `gaussian_d2`)."""
     g = torch.Generator().manual_seed(seed)
-    totals = Totals(modes=modes)
+    totals = Totals(modes=modes, ellipses=ellipses)
     for group in data.batches(windows, EVAL_BATCH_PEDS, shuffle=False):
         b = data.collate(group)
         noise = draw_noise(b.ped_obs.shape[0], samples, b.ped_obs.shape[1], noise_dim, scene_noise_dim, g)

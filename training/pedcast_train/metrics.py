@@ -108,6 +108,10 @@ class Totals:
     conflict_cases: list = field(default_factory=list)  # (prediction, outcome) of every case, for `conflict_auc`
     # (per-step shares [12], per-step outcomes [12]) of every case, for the per-step calibration
     conflict_steps: list = field(default_factory=list)
+    # with `ellipses`: each real pedestrian's squared Mahalanobis distances [12] of the truth under its samples'
+    # Gaussian per step (`gaussian_d2`), for the ellipses' scale (ellipse_scales.py)
+    ellipses: bool = False
+    gaussian_d2: list = field(default_factory=list)
 
     def add(self, pred: torch.Tensor, fut: torch.Tensor, ped_mask: torch.Tensor, veh_fut: torch.Tensor,
             veh_fut_mask: torch.Tensor) -> None:
@@ -122,6 +126,8 @@ class Totals:
         self.fde_ped += float((fde.min(1).values * ped_mask).sum())
         real = ped_mask > 0.5  # [B,N]
         self.misses += int(((fde.min(1).values > MISS_M) & real).sum())
+        if self.ellipses:
+            self.gaussian_d2.extend(gaussian_d2(pred.detach().double().numpy(), fut.double().numpy())[real.numpy()])
         if pred.shape[1] > 1:  # a density needs samples
             log_pdf, degenerate = kde_log_pdf(pred.permute(0, 2, 3, 1, 4), fut)  # [B,N,12]
             self.kde_log_pdf += float(log_pdf[real].sum())
@@ -233,6 +239,22 @@ class Totals:
             **({f"modes_{key}": value / p for key, value in self.modes_sums.items()} if self.modes else {}),
             **({"conflicts": self.conflict_summary()} if any(c[0] for c in self.conflict_bins) else {}),
         }
+
+
+def gaussian_d2(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """[B,N,12]: the squared Mahalanobis distance of `truth` [B,N,12,2] under the Gaussian of `samples`
+    [B,S,N,12,2] at each step, their mean and covariance (over S − 1) as the service makes them
+    (src/modes.rs, `gaussians`); a degenerate covariance holds its mean only (0 there within 0.1 mm, else inf)."""
+    mean = samples.mean(1)
+    d = samples - mean[:, None]
+    n = max(samples.shape[1] - 1, 1)
+    xx, xy, yy = (d[..., 0] ** 2).sum(1) / n, (d[..., 0] * d[..., 1]).sum(1) / n, (d[..., 1] ** 2).sum(1) / n
+    det = xx * yy - xy * xy
+    t = truth - mean
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d2 = (yy * t[..., 0] ** 2 - 2 * xy * t[..., 0] * t[..., 1] + xx * t[..., 1] ** 2) / det
+    at_mean = np.hypot(t[..., 0], t[..., 1]) <= 1e-4
+    return np.where(det > 1e-18, d2, np.where(at_mean, 0.0, np.inf))
 
 
 def unit(v: np.ndarray) -> np.ndarray | None:

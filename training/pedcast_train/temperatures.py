@@ -72,6 +72,24 @@ def carry_batching_entries(batching: Path, name: str, old: str, new: str) -> int
     return moved
 
 
+def write_metadata(models: Path, key: str, values: dict[str, str]) -> dict[str, int]:
+    """`values[name]` as `key` of each file `models/name.onnx` there is, in place, the batching table's entries
+    carried over (the graph is untouched); returns, per file written, how many entries moved."""
+    moved = {}
+    for path in sorted(models.glob("*.onnx")):
+        if path.stem not in values:
+            continue
+        before = version_of(path.read_bytes())
+        proto = onnx.load(str(path))
+        graph = proto.graph.SerializeToString(deterministic=True)
+        set_meta(proto, key, values[path.stem])
+        assert proto.graph.SerializeToString(deterministic=True) == graph, "a calibration changes the metadata only"
+        onnx.save(proto, str(path))
+        moved[path.stem] = carry_batching_entries(models / "batching.json", path.stem, before,
+                                                  version_of(path.read_bytes()))
+    return moved
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--models", type=Path, required=True, help="the folder of contract files to update in place")

@@ -117,7 +117,7 @@ mod tests {
     fn predicted(conflicts: Vec<(String, f64)>) -> Predicted {
         let still: Track = [[0.0; 2]; PRED_LEN];
         let pedestrian = PredictedPedestrian { id: AgentId::Int(1), mean: still, samples: vec![[[0.0f32; 2]; PRED_LEN]; 2], modes: vec![], conflicts };
-        Predicted { model: "m".into(), pedestrians: vec![pedestrian] }
+        Predicted { model: "m".into(), pedestrians: vec![pedestrian], gaussian_scale: None }
     }
 
     fn run(lane: f64, probability: f64, asked: Option<&Asked>) -> Option<ConflictTotals> {

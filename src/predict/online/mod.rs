@@ -57,6 +57,9 @@ impl Unscored {
 pub struct Predicted {
     model: String,
     pedestrians: Vec<PredictedPedestrian>,
+    /// The model's variance scale of its Gaussians (`ModelInfo::gaussian_scale`): coverage is of the ellipses it
+    /// answers.
+    gaussian_scale: Option<[f64; PRED_LEN]>,
 }
 
 #[derive(Debug, Clone)]
@@ -71,8 +74,9 @@ struct PredictedPedestrian {
 }
 
 impl Predicted {
-    /// What scoring needs of `forecast`; its samples are then removed where the client did not ask for them.
-    pub fn take(forecast: &mut Forecast, keep_samples: bool) -> Predicted {
+    /// What scoring needs of `forecast` (by a model whose Gaussians carry `gaussian_scale`); its samples are then
+    /// removed where the client did not ask for them.
+    pub fn take(forecast: &mut Forecast, keep_samples: bool, gaussian_scale: Option<[f64; PRED_LEN]>) -> Predicted {
         let pedestrians = forecast
             .pedestrians
             .iter_mut()
@@ -86,7 +90,7 @@ impl Predicted {
                 PredictedPedestrian { id: p.id.clone(), mean: p.mean, samples, modes, conflicts }
             })
             .collect();
-        Predicted { model: forecast.model.clone(), pedestrians }
+        Predicted { model: forecast.model.clone(), pedestrians, gaussian_scale }
     }
 
     fn bytes(&self) -> usize {
@@ -320,7 +324,7 @@ impl OnlineScores {
                         count_unscored(models, &predicted.model, Unscored::Vanished, 1);
                     } else {
                         let scores = models.entry(predicted.model.clone()).or_default();
-                        score(&predicted.model, scores, p, &truth.steps);
+                        score(&predicted.model, scores, p, &truth.steps, predicted.gaussian_scale.as_ref());
                         if !p.conflicts.is_empty() && !vehicles.is_empty() {
                             let totals = scores.conflicts.get_or_insert_with(ConflictTotals::default);
                             conflicts::score(&predicted.model, totals, &p.conflicts, &truth.steps, vehicles, *margin);
@@ -367,7 +371,7 @@ impl Drop for OnlineScores {
 }
 
 /// One pedestrian's forecast against its true positions, into `scores` and the model's histograms.
-fn score(model: &str, scores: &mut ModelScores, p: &PredictedPedestrian, truth: &Track) {
+fn score(model: &str, scores: &mut ModelScores, p: &PredictedPedestrian, truth: &Track, gaussian_scale: Option<&[f64; PRED_LEN]>) {
     let samples: Vec<Track> = p.samples.iter().map(|t| t.map(|[x, y]| [f64::from(x), f64::from(y)])).collect();
     let candidates: &[Track] = if samples.is_empty() { std::slice::from_ref(&p.mean) } else { &samples };
     // modes::score minimises ADE and FDE each on its own, as `pedcast eval`'s best-of-S does; its probabilities
@@ -375,7 +379,8 @@ fn score(model: &str, scores: &mut ModelScores, p: &PredictedPedestrian, truth: 
     let best = modes::score(candidates, &vec![0.0; candidates.len()], truth);
     let (min_ade, min_fde) = (best.min_ade, best.min_fde);
     let mean_ade = modes::score(std::slice::from_ref(&p.mean), &[0.0], truth).min_ade;
-    let covered = modes::gaussians(candidates).iter().zip(truth).filter(|(g, t)| inside_90(g, **t)).count();
+    let gaussians = modes::gaussians(candidates).into_iter().enumerate().map(|(k, g)| gaussian_scale.map_or(g, |c| g.scaled(c[k])));
+    let covered = gaussians.zip(truth).filter(|(g, t)| g.holds_90(**t)).count();
     scores.scored += 1;
     scores.sum_min_ade += min_ade;
     scores.sum_min_fde += min_fde;
@@ -403,18 +408,6 @@ fn score(model: &str, scores: &mut ModelScores, p: &PredictedPedestrian, truth: 
     }
 }
 
-/// Whether `t` lies inside the 90% ellipse of `g`: its Mahalanobis distance² at most χ²₂(0.9). A degenerate
-/// Gaussian (one sample, a deterministic model) holds only its mean, within the 0.1 mm answers are rounded to.
-fn inside_90(g: &modes::StepGaussian, t: [f64; 2]) -> bool {
-    let (dx, dy) = (t[0] - g.mean[0], t[1] - g.mean[1]);
-    let [[a, b], [_, d]] = g.cov;
-    let det = a * d - b * b;
-    if det <= 1e-18 {
-        return dx.hypot(dy) <= 1e-4;
-    }
-    (d * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det <= modes::chi2_2_90()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -438,7 +431,7 @@ mod tests {
                 conflicts: vec![],
             })
             .collect();
-        Predicted { model: "m".into(), pedestrians }
+        Predicted { model: "m".into(), pedestrians, gaussian_scale: None }
     }
 
     #[test]

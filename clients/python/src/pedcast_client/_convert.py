@@ -165,13 +165,16 @@ class Modes:
 
 @dataclass(frozen=True)
 class Gaussians:
-    """`output.gaussian`: each future step's mean and (unbiased) covariance of the samples, and its 90% ellipse."""
+    """`output.gaussian`: each future step's mean and (unbiased) covariance of the samples times the model's variance
+    scale at that step (`scale`: fitted so that the 90% ellipse holds 90%; 1 without one, and `cov / scale` is the
+    samples' own covariance), and its 90% ellipse."""
 
     mean: np.ndarray  # [P, 12, 2]
     cov: np.ndarray  # [P, 12, 2, 2]
     semi_major: np.ndarray  # [P, 12]
     semi_minor: np.ndarray  # [P, 12]
     angle: np.ndarray  # [P, 12] radians from +x
+    scale: np.ndarray | None = None  # [P, 12]
 
 
 @dataclass(frozen=True)
@@ -261,7 +264,7 @@ def _gaussians(peds: list[pb.PedestrianForecast]) -> Gaussians | None:
     c = np.array([[g.cov for g in p.gaussian] for p in peds], dtype=np.float64).reshape(len(peds), HORIZON, 3)
     cov = np.stack([np.stack([c[..., 0], c[..., 1]], -1), np.stack([c[..., 1], c[..., 2]], -1)], -2)
     get = lambda name: np.array([[getattr(g, name) for g in p.gaussian] for p in peds], dtype=np.float64)  # noqa: E731
-    return Gaussians(mean, cov, get("semi_major"), get("semi_minor"), get("angle"))
+    return Gaussians(mean, cov, get("semi_major"), get("semi_minor"), get("angle"), get("scale"))
 
 
 def _worlds(r: pb.PredictResponse, peds: list[pb.PedestrianForecast]) -> Worlds | None:

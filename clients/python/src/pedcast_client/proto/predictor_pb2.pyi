@@ -177,18 +177,20 @@ class Mode(_message.Message):
     def __init__(self, probability: _Optional[float] = ..., trajectory: _Optional[_Iterable[float]] = ..., samples: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class StepGaussian(_message.Message):
-    __slots__ = ("mean", "cov", "semi_major", "semi_minor", "angle")
+    __slots__ = ("mean", "cov", "semi_major", "semi_minor", "angle", "scale")
     MEAN_FIELD_NUMBER: _ClassVar[int]
     COV_FIELD_NUMBER: _ClassVar[int]
     SEMI_MAJOR_FIELD_NUMBER: _ClassVar[int]
     SEMI_MINOR_FIELD_NUMBER: _ClassVar[int]
     ANGLE_FIELD_NUMBER: _ClassVar[int]
+    SCALE_FIELD_NUMBER: _ClassVar[int]
     mean: _containers.RepeatedScalarFieldContainer[float]
     cov: _containers.RepeatedScalarFieldContainer[float]
     semi_major: float
     semi_minor: float
     angle: float
-    def __init__(self, mean: _Optional[_Iterable[float]] = ..., cov: _Optional[_Iterable[float]] = ..., semi_major: _Optional[float] = ..., semi_minor: _Optional[float] = ..., angle: _Optional[float] = ...) -> None: ...
+    scale: float
+    def __init__(self, mean: _Optional[_Iterable[float]] = ..., cov: _Optional[_Iterable[float]] = ..., semi_major: _Optional[float] = ..., semi_minor: _Optional[float] = ..., angle: _Optional[float] = ..., scale: _Optional[float] = ...) -> None: ...
 
 class PedestrianForecast(_message.Message):
     __slots__ = ("id", "observed_steps", "mean", "samples", "modes", "gaussian", "worlds", "conflicts")
@@ -269,7 +271,7 @@ class ListModelsRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact", "uses_plans", "conflict_calibration")
+    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact", "uses_plans", "conflict_calibration", "gaussian_scale")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
@@ -291,6 +293,7 @@ class ModelInfo(_message.Message):
     BATCH_EXACT_FIELD_NUMBER: _ClassVar[int]
     USES_PLANS_FIELD_NUMBER: _ClassVar[int]
     CONFLICT_CALIBRATION_FIELD_NUMBER: _ClassVar[int]
+    GAUSSIAN_SCALE_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     description: str
@@ -312,7 +315,8 @@ class ModelInfo(_message.Message):
     batch_exact: bool
     uses_plans: bool
     conflict_calibration: ConflictCalibration
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ..., uses_plans: _Optional[bool] = ..., conflict_calibration: _Optional[_Union[ConflictCalibration, _Mapping]] = ...) -> None: ...
+    gaussian_scale: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ..., uses_plans: _Optional[bool] = ..., conflict_calibration: _Optional[_Union[ConflictCalibration, _Mapping]] = ..., gaussian_scale: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class ConflictCalibration(_message.Message):
     __slots__ = ("method", "fitted_on", "cases", "share", "at_some_step", "per_step")
