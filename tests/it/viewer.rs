@@ -155,6 +155,19 @@ impl Browser {
         self.post(&format!("/element/{e}/click"), json!({}));
     }
 
+    /// Clicks the checkbox `css` until it is `checked`: a click that lands while the page lays itself out again
+    /// (a forecast just drawn) can miss the box, and a test would then read the old state.
+    fn set_checkbox(&self, css: &str, checked: bool) {
+        let state = || self.js(&format!("return document.querySelector('{css}').checked"), json!([])) == json!(checked);
+        for _ in 0..3 {
+            if state() {
+                return;
+            }
+            self.click(css);
+        }
+        assert!(state(), "{css} is not {checked} after 3 clicks");
+    }
+
     fn text(&self, css: &str) -> String {
         let e = self.find(css);
         self.cmd(reqwest::Method::GET, &format!("/element/{e}/text"), None).as_str().unwrap_or_default().to_string()
@@ -610,7 +623,7 @@ mod in_process {
         ellipse(3);
         std::fs::write(artifacts().join("viewer-modes.png"), browser.screenshot()).unwrap();
         // Unticked: the page asks for no modes and draws none.
-        browser.click("#show-modes");
+        browser.set_checkbox("#show-modes", false);
         browser.wait_predicted(n);
         assert_eq!((browser.count("#layer-modes path.mode"), browser.count("#layer-ellipses ellipse")), (0, 0));
         // (the conflicts the page lists by default are asked for beside)
@@ -688,7 +701,7 @@ mod in_process {
         std::fs::write(artifacts().join("viewer-conflicts.png"), browser.screenshot()).unwrap();
         // Cleared and unticked: no plans, no conflicts asked.
         browser.click("#clear-plans");
-        browser.click("#show-conflicts");
+        browser.set_checkbox("#show-conflicts", false);
         browser.wait_predicted(n);
         assert_eq!((browser.count("#layer-plans path.plan"), browser.count("#conflicts tr[data-ped]")), (0, 0));
         let body = browser.js("return JSON.parse(requestBody('linear', '1'))", json!([]));
