@@ -752,6 +752,32 @@ components:
         vehicle_neighbours: { type: integer, minimum: 0, description: 'contract v1.2: how many nearest vehicles each pedestrian''s interactions see; 0: all of them' }
         batch_exact: { type: boolean, description: 'a scene batched with others gets the bits it gets alone, on the grid of models/batching.json measured on this file and this ONNX Runtime; the server batches such models by default (README, "Batching")' }
         uses_plans: { type: boolean, description: 'contract v1.3: the model reads the vehicles'' plans (the request''s plans), so its forecast reacts to where a planned vehicle will go; false: the forecast is the same whatever the plans, which only the conflicts read' }
+        checked_on_val:
+          type: object
+          additionalProperties: false
+          required: [checked_on]
+          description: 'what its calibrations were checked against on DUT val, for this file version (models/checks.json, written by the reports of models/MODELS.md "Conflicts" and "Ellipses"); absent: not checked'
+          properties:
+            checked_on: { type: string, description: 'dut val' }
+            conflicts:
+              type: object
+              additionalProperties: false
+              required: [cases, brier_skill, brier_skill_raw, auc]
+              description: 'the conflict probabilities against what happened: Brier skill against always predicting the observed rate (above 0: better than it), calibrated and raw, and the AUC'
+              properties:
+                cases: { type: integer, minimum: 0 }
+                brier_skill: { type: number }
+                brier_skill_raw: { type: number }
+                auc: { type: [number, 'null'] }
+            ellipses:
+              type: object
+              additionalProperties: false
+              required: [coverage_90, coverage_90_unscaled, worst_step]
+              description: 'the share of true positions inside the 90% ellipses over the 12 steps, served and unscaled, and the served step furthest from 0.9'
+              properties:
+                coverage_90: { type: number }
+                coverage_90_unscaled: { type: number }
+                worst_step: { type: number }
         gaussian_scale:
           type: array
           items: { type: number, exclusiveMinimum: 0 }

@@ -10,14 +10,15 @@ fitted on DUT select by `python -m pedcast_train.conflict_calibration`).
     python3 scripts/conflicts_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
 
 With --write, the tables replace the block between `<!-- BEGIN GENERATED: conflicts -->` and
-`<!-- END GENERATED: conflicts -->`, under the exact command that made them. Progress goes to stderr.
+`<!-- END GENERATED: conflicts -->`, under the exact command that made them, and each model's figures go to
+models/checks.json (its `checked_on_val` in GET /v1/models). Progress goes to stderr.
 """
 
 import argparse
 import sys
 from pathlib import Path
 
-from modes_report import eval_val, shipped, write_generated
+from modes_report import eval_val, record_checks, shipped, write_generated
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,7 +42,7 @@ def main() -> int:
     listed = shipped(args.bin)
     for m in listed:
         r = eval_val(args.bin, args.data, m["name"])
-        r["calibration"] = m.get("conflict_calibration")
+        r["calibration"], r["version"] = m.get("conflict_calibration"), m["version"]
         c = r["conflicts"]
         print(f"  {m['name']}: Brier {c['raw']['brier']:.4f} -> {c['brier']:.4f}", file=sys.stderr, flush=True)
         rows.append(r)
@@ -81,6 +82,10 @@ def main() -> int:
     print(table)
     if args.write:
         write_generated(args.write, "conflicts", "python3 scripts/conflicts_report.py --write models/MODELS.md", table)
+        record_checks("conflicts", {r["model"]: (r["version"], {
+            "cases": r["conflicts"]["cases"], "brier_skill": round(r["conflicts"]["brier_skill"], 4),
+            "brier_skill_raw": round(r["conflicts"]["raw"]["brier_skill"], 4),
+            "auc": None if r["conflicts"]["auc"] is None else round(r["conflicts"]["auc"], 4)}) for r in rows})
     return 0
 
 

@@ -8,7 +8,8 @@ the worst step; issue 44's target on val is 90% ± 3% over the steps, and each s
     python3 scripts/ellipses_report.py [--bin target/release/pedcast] [--data ../shared/data/dut] [--write models/MODELS.md]
 
 With --write, the table replaces the block between `<!-- BEGIN GENERATED: ellipses -->` and
-`<!-- END GENERATED: ellipses -->`, under the exact command that made it. Progress goes to stderr.
+`<!-- END GENERATED: ellipses -->`, under the exact command that made it, and each model's val figures go to
+models/checks.json (its `checked_on_val` in GET /v1/models). Progress goes to stderr.
 """
 
 import argparse
@@ -17,7 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from modes_report import SELECT, VAL, shipped, write_generated
+from modes_report import SELECT, VAL, record_checks, shipped, write_generated
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -39,11 +40,14 @@ def main() -> int:
     ap.add_argument("--data", default=str(ROOT.parent / "shared/data/dut"))
     ap.add_argument("--write", type=Path)
     args = ap.parse_args()
-    rows, held = [], 0
+    rows, held, checks = [], 0, {}
     for m in [m for m in shipped(args.bin) if m["stochastic"]]:
         sel, val = (ellipses(args.bin, args.data, files, m["name"]) for files in (SELECT, VAL))
         ok = abs(val["coverage_90"] - 0.9) <= 0.03 and all(abs(c - 0.9) <= 0.06 for c in val["per_step"])
         held += ok
+        worst = max(val["per_step"], key=lambda c: abs(c - 0.9))
+        checks[m["name"]] = (m["version"], {"coverage_90": round(val["coverage_90"], 4), "worst_step": round(worst, 4),
+                                            "coverage_90_unscaled": round(val["unscaled"]["coverage_90"], 4)})
         rows.append(f"| `{m['name']}` | {'yes' if m.get('gaussian_scale') else 'no'} | {cells(sel)} | {cells(val)} | {'yes' if ok else 'no'} |")
         print(f"  {m['name']}: val {val['unscaled']['coverage_90']:.3f} -> {val['coverage_90']:.3f}", file=sys.stderr, flush=True)
     lines = [
@@ -60,6 +64,7 @@ def main() -> int:
     print(table)
     if args.write:
         write_generated(args.write, "ellipses", "python3 scripts/ellipses_report.py --write models/MODELS.md", table)
+        record_checks("ellipses", checks)
     return 0
 
 

@@ -49,6 +49,7 @@ WIRE_CRATES = ("serde_json", "tonic", "prost")
 # Below the wire, the places that may still name one, and why: reading the project's own files is not a wire.
 WIRE_ALLOWED = {
     ("engine::batching", "serde_json"): "reads models/batching.json, the project's own file",
+    ("engine::checks", "serde_json"): "reads models/checks.json, the project's own file",
     ("engine::contract_check", "serde_json"): "reads the metadata pedcast.conflict_calibration, the project's own JSON",
 }
 

@@ -174,6 +174,20 @@ def report(args: argparse.Namespace) -> int:
     return 0
 
 
+def record_checks(kind: str, figures: dict[str, tuple[str, dict]]) -> None:
+    """`figures[model] = (file version, {...})` as `kind` of each model's entry in models/checks.json, which the
+    service shows as `checked_on_val` in GET /v1/models for that version only (src/engine/checks.rs): an entry of
+    another version is replaced, with whatever else it held."""
+    path = ROOT / "models" / "checks.json"
+    doc = json.loads(path.read_text()) if path.exists() else {"models": {}}
+    for model, (version, values) in sorted(figures.items()):
+        entry = doc["models"].get(model, {})
+        if entry.get("version") != version:
+            entry = {"version": version, "checked_on": "dut val"}
+        doc["models"][model] = entry | {kind: values}
+    path.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+
+
 def write_generated(path: Path, block: str, command: str, table: str) -> None:
     """`table` in place of the block between `<!-- BEGIN GENERATED: block -->` and `<!-- END GENERATED: block -->`
     of `path`, under the exact command that made it (scripts/joint_report.py writes its block with this too)."""

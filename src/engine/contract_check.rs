@@ -107,6 +107,7 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         },
         conflict_calibration: meta.custom(CALIBRATION_KEY).map(|v| conflict_calibration(&v)).transpose()?,
         gaussian_scale: meta.custom(GAUSSIAN_SCALE_KEY).map(|v| gaussian_scale(&v)).transpose()?,
+        checked_on_val: None, // the models folder's checks say (engine::checks)
         scene_noise_dim,
         joint,
         neighbours,

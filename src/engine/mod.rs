@@ -3,6 +3,7 @@
 //! small engine of their own, so that admission, queueing and assembly are tested without model files.
 
 pub mod batching;
+pub mod checks;
 mod contract_check;
 mod deadline;
 pub mod heap;
@@ -48,6 +49,10 @@ pub struct ModelInfo {
     /// its 90% ellipses hold 90% there: models/MODELS.md, "Ellipses"); none: the samples' own covariance.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gaussian_scale: Option<[f64; crate::contract::PRED_LEN]>,
+    /// What those calibrations were checked against on DUT val, for this file version (`models/checks.json`);
+    /// none: not checked.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checked_on_val: Option<checks::ValChecks>,
     /// How many of the last components of each noise row are one draw per sample of the scene, the same for
     /// every pedestrian (contract v1.1, `pedcast.scene_noise_dim`; 0 for v1 files).
     pub scene_noise_dim: usize,

@@ -7,6 +7,7 @@ use std::sync::Arc;
 use anyhow::{bail, Context};
 
 use super::batching::BatchingTable;
+use super::checks::Checks;
 use super::onnx::{version_of, Loader, OrtModel};
 use super::registry::Registry;
 use super::Engine;
@@ -74,10 +75,10 @@ fn model_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 
 fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Registry> {
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
-    let table = BatchingTable::read(&opts.models_dir);
+    let (table, checks) = (BatchingTable::read(&opts.models_dir), Checks::read(&opts.models_dir));
     let mut models: Vec<Arc<dyn Engine>> = Vec::new();
     for (path, loaded) in files.iter().zip(loader.load_all(&files, opts.pool_size, opts.parallel_threads)) {
-        match loaded.map(|m| batching(m, table.as_ref())) {
+        match loaded.map(|m| batching(m, table.as_ref()).with_checks(&checks)) {
             Ok(model) => {
                 tracing::info!(model = %model.info().name, version = %model.info().version, sessions = opts.pool_size, batch_exact = model.info().batch_exact, "loaded model");
                 models.push(Arc::new(model));
@@ -109,7 +110,7 @@ pub struct Reloaded {
 /// `skip_invalid_models`), so that the caller keeps the old set.
 pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloaded> {
     let loader = Loader::new(opts.ort_lib.as_deref(), opts.parallel_threads)?;
-    let table = BatchingTable::read(&opts.models_dir);
+    let (table, checks) = (BatchingTable::read(&opts.models_dir), Checks::read(&opts.models_dir));
     let (mut models, mut loaded, mut kept): (Vec<Arc<dyn Engine>>, Vec<String>, usize) = (Vec::new(), Vec::new(), 0);
     let mut changed = Vec::new();
     for path in model_files(&opts.models_dir)? {
@@ -124,7 +125,7 @@ pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloa
         }
     }
     for (path, model) in changed.iter().zip(loader.load_all(&changed, opts.pool_size, opts.parallel_threads)) {
-        match model.map(|m| batching(m, table.as_ref())) {
+        match model.map(|m| batching(m, table.as_ref()).with_checks(&checks)) {
             Ok(model) => {
                 loaded.push(format!("{}@{}", model.info().name, model.info().version));
                 models.push(Arc::new(model));

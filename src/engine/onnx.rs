@@ -116,6 +116,12 @@ impl OrtModel {
         self
     }
 
+    /// The model with the checks of its calibrations, as the models folder's checks say (`checks`).
+    pub fn with_checks(mut self, checks: &super::checks::Checks) -> OrtModel {
+        self.info.checked_on_val = checks.of(&self.info.name, &self.info.version);
+        self
+    }
+
     /// Answers `x` on the parallel session, then times it once more there and twice on one thread, alternating
     /// (the first run of a fresh session is its slowest), and says whether the parallel session is the faster (by
     /// the faster run of each), and the two answers must be the same bits (else one thread is chosen, so that a

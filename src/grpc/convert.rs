@@ -54,6 +54,20 @@ pub(super) fn model_info(m: &ModelInfo) -> pb::ModelInfo {
             per_step: c.per_step.clone(),
         }),
         gaussian_scale: m.gaussian_scale.map_or_else(Vec::new, |c| c.to_vec()),
+        checked_on_val: m.checked_on_val.as_ref().map(|c| pb::ValChecks {
+            checked_on: c.checked_on.clone(),
+            conflicts: c.conflicts.as_ref().map(|k| pb::ConflictCheck {
+                cases: k.cases,
+                brier_skill: k.brier_skill,
+                brier_skill_raw: k.brier_skill_raw,
+                auc: k.auc,
+            }),
+            ellipses: c.ellipses.as_ref().map(|e| pb::EllipseCheck {
+                coverage_90: e.coverage_90,
+                coverage_90_unscaled: e.coverage_90_unscaled,
+                worst_step: e.worst_step,
+            }),
+        }),
     }
 }
 

@@ -375,6 +375,7 @@ mod tests {
             mode_distance_weight: 0.0,
             conflict_calibration: None,
             gaussian_scale: None,
+            checked_on_val: None,
             scene_noise_dim: 0,
             neighbours: 0,
             vehicle_neighbours: 0,

@@ -58,6 +58,11 @@ mod in_process {
         let models: Value = serde_json::from_str(&get(&server.url("/v1/models")).1).unwrap();
         let linear = models["models"].as_array().unwrap().iter().find(|m| m["name"] == "linear").unwrap();
         let calibration = &linear["conflict_calibration"];
+        // and how well it held on DUT val, for this very file (models/checks.json, the report's figures)
+        let checks: Value = serde_json::from_str(&std::fs::read_to_string(root().join("models/checks.json")).unwrap()).unwrap();
+        let checked = &checks["models"]["linear"];
+        assert_eq!((&checked["version"], &linear["checked_on_val"]["conflicts"]), (&linear["version"], &checked["conflicts"]), "{linear}");
+        assert!(linear["checked_on_val"]["conflicts"]["brier_skill"].is_f64());
         let at_one = |map: &str| calibration[map].as_array().unwrap().last().unwrap().clone();
         let (any, step) = (at_one("at_some_step").as_f64().unwrap(), at_one("per_step").as_f64().unwrap());
         assert_eq!((ego["calibrated"].as_bool(), ego["probability"].as_f64()), (Some(true), Some(any.max(step))), "{calibration}");

@@ -78,12 +78,12 @@ pub const TEST_MODELS: &[&str] = &[
     "social-stgcnn",
 ];
 
-/// A folder of links to `TEST_MODELS` and models/batching.json, made once (target/tmp, under a name of its contents).
+/// A folder of links to `TEST_MODELS`, models/batching.json and models/checks.json, made once (target/tmp, under a name of its contents).
 pub fn test_models() -> &'static Path {
     static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     DIR.get_or_init(|| {
         let models = root().join("models");
-        let files: Vec<String> = TEST_MODELS.iter().map(|m| format!("{m}.onnx")).chain(["batching.json".to_string()]).collect();
+        let files: Vec<String> = TEST_MODELS.iter().map(|m| format!("{m}.onnx")).chain(["batching.json".to_string(), "checks.json".to_string()]).collect();
         let digest: String = sha2::Sha256::digest(files.join(",")).iter().take(8).map(|b| format!("{b:02x}")).collect();
         let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("test-models-{digest}"));
         if files.iter().all(|f| dir.join(f).is_file()) {

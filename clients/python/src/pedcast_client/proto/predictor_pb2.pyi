@@ -271,7 +271,7 @@ class ListModelsRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact", "uses_plans", "conflict_calibration", "gaussian_scale")
+    __slots__ = ("name", "version", "description", "uses_vehicles", "uses_social", "stochastic", "obs_len", "pred_len", "dt", "trained_on", "noise_dim", "use_for", "mode_temperature", "mode_distance_weight", "scene_noise_dim", "joint", "neighbours", "vehicle_neighbours", "batch_exact", "uses_plans", "conflict_calibration", "gaussian_scale", "checked_on_val")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
@@ -294,6 +294,7 @@ class ModelInfo(_message.Message):
     USES_PLANS_FIELD_NUMBER: _ClassVar[int]
     CONFLICT_CALIBRATION_FIELD_NUMBER: _ClassVar[int]
     GAUSSIAN_SCALE_FIELD_NUMBER: _ClassVar[int]
+    CHECKED_ON_VAL_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     description: str
@@ -316,7 +317,40 @@ class ModelInfo(_message.Message):
     uses_plans: bool
     conflict_calibration: ConflictCalibration
     gaussian_scale: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ..., uses_plans: _Optional[bool] = ..., conflict_calibration: _Optional[_Union[ConflictCalibration, _Mapping]] = ..., gaussian_scale: _Optional[_Iterable[float]] = ...) -> None: ...
+    checked_on_val: ValChecks
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., description: _Optional[str] = ..., uses_vehicles: _Optional[bool] = ..., uses_social: _Optional[bool] = ..., stochastic: _Optional[bool] = ..., obs_len: _Optional[int] = ..., pred_len: _Optional[int] = ..., dt: _Optional[float] = ..., trained_on: _Optional[str] = ..., noise_dim: _Optional[int] = ..., use_for: _Optional[str] = ..., mode_temperature: _Optional[float] = ..., mode_distance_weight: _Optional[float] = ..., scene_noise_dim: _Optional[int] = ..., joint: _Optional[bool] = ..., neighbours: _Optional[int] = ..., vehicle_neighbours: _Optional[int] = ..., batch_exact: _Optional[bool] = ..., uses_plans: _Optional[bool] = ..., conflict_calibration: _Optional[_Union[ConflictCalibration, _Mapping]] = ..., gaussian_scale: _Optional[_Iterable[float]] = ..., checked_on_val: _Optional[_Union[ValChecks, _Mapping]] = ...) -> None: ...
+
+class ValChecks(_message.Message):
+    __slots__ = ("checked_on", "conflicts", "ellipses")
+    CHECKED_ON_FIELD_NUMBER: _ClassVar[int]
+    CONFLICTS_FIELD_NUMBER: _ClassVar[int]
+    ELLIPSES_FIELD_NUMBER: _ClassVar[int]
+    checked_on: str
+    conflicts: ConflictCheck
+    ellipses: EllipseCheck
+    def __init__(self, checked_on: _Optional[str] = ..., conflicts: _Optional[_Union[ConflictCheck, _Mapping]] = ..., ellipses: _Optional[_Union[EllipseCheck, _Mapping]] = ...) -> None: ...
+
+class ConflictCheck(_message.Message):
+    __slots__ = ("cases", "brier_skill", "brier_skill_raw", "auc")
+    CASES_FIELD_NUMBER: _ClassVar[int]
+    BRIER_SKILL_FIELD_NUMBER: _ClassVar[int]
+    BRIER_SKILL_RAW_FIELD_NUMBER: _ClassVar[int]
+    AUC_FIELD_NUMBER: _ClassVar[int]
+    cases: int
+    brier_skill: float
+    brier_skill_raw: float
+    auc: float
+    def __init__(self, cases: _Optional[int] = ..., brier_skill: _Optional[float] = ..., brier_skill_raw: _Optional[float] = ..., auc: _Optional[float] = ...) -> None: ...
+
+class EllipseCheck(_message.Message):
+    __slots__ = ("coverage_90", "coverage_90_unscaled", "worst_step")
+    COVERAGE_90_FIELD_NUMBER: _ClassVar[int]
+    COVERAGE_90_UNSCALED_FIELD_NUMBER: _ClassVar[int]
+    WORST_STEP_FIELD_NUMBER: _ClassVar[int]
+    coverage_90: float
+    coverage_90_unscaled: float
+    worst_step: float
+    def __init__(self, coverage_90: _Optional[float] = ..., coverage_90_unscaled: _Optional[float] = ..., worst_step: _Optional[float] = ...) -> None: ...
 
 class ConflictCalibration(_message.Message):
     __slots__ = ("method", "fitted_on", "cases", "share", "at_some_step", "per_step")
