@@ -7,7 +7,8 @@
 //! most `max_gap_s`, as `validate` interpolates observations. The answer's samples (and modes) join the entry when
 //! the forecast is answered; once every step of a pedestrian is known, its forecast is scored with `pedcast
 //! eval`'s definitions (best-of-S ADE and FDE, each minimised on its own; the mean's ADE; a miss above 2 m) plus
-//! coverage: the share of true positions inside the step's 90% ellipse of the samples' Gaussian.
+//! coverage: the share of true positions inside the step's 90% ellipse of the samples' Gaussian, scaled as the
+//! `gaussian` answer scales it (the model's `gaussian_scale`).
 //!
 //! Where the forecast asked `output.conflicts`, its conflicts are scored too, against the vehicles' true paths
 //! (`conflicts`).
