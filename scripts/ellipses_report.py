@@ -28,10 +28,14 @@ def ellipses(binary: str, data: str, files: str, model: str) -> dict:
     return json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])["ellipses"]
 
 
+def worst_step(e: dict) -> float:
+    """The served step coverage furthest from 0.9."""
+    return max(e["per_step"], key=lambda c: abs(c - 0.9))
+
+
 def cells(e: dict) -> str:
-    """Unscaled → served over the steps, and the served worst step (its distance from 0.9)."""
-    worst = max(e["per_step"], key=lambda c: abs(c - 0.9))
-    return f"{e['unscaled']['coverage_90']:.3f} → {e['coverage_90']:.3f} | {worst:.3f}"
+    """Unscaled → served over the steps, and the served worst step."""
+    return f"{e['unscaled']['coverage_90']:.3f} → {e['coverage_90']:.3f} | {worst_step(e):.3f}"
 
 
 def main() -> int:
@@ -45,8 +49,7 @@ def main() -> int:
         sel, val = (ellipses(args.bin, args.data, files, m["name"]) for files in (SELECT, VAL))
         ok = abs(val["coverage_90"] - 0.9) <= 0.03 and all(abs(c - 0.9) <= 0.06 for c in val["per_step"])
         held += ok
-        worst = max(val["per_step"], key=lambda c: abs(c - 0.9))
-        checks[m["name"]] = (m["version"], {"coverage_90": round(val["coverage_90"], 4), "worst_step": round(worst, 4),
+        checks[m["name"]] = (m["version"], {"coverage_90": round(val["coverage_90"], 4), "worst_step": round(worst_step(val), 4),
                                             "coverage_90_unscaled": round(val["unscaled"]["coverage_90"], 4)})
         rows.append(f"| `{m['name']}` | {'yes' if m.get('gaussian_scale') else 'no'} | {cells(sel)} | {cells(val)} | {'yes' if ok else 'no'} |")
         print(f"  {m['name']}: val {val['unscaled']['coverage_90']:.3f} -> {val['coverage_90']:.3f}", file=sys.stderr, flush=True)

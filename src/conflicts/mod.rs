@@ -250,8 +250,9 @@ mod tests {
         let car = VehicleFuture::new("car".into(), line(0.0, 2.0, 0.0), Some([0.0, 0.0]), None, DEFAULT_FOOTPRINT, FutureSource::Plan);
         let (on, clear) = ([[10.0, 0.0]; PRED_LEN], [[10.0, 2.0]; PRED_LEN]);
         let mut twenty = vec![clear; 20];
-        twenty[0] = on; // one sample in twenty: a raw share of 0.05, under the threshold
-                        // a model that is right one time in five when one sample in twenty is in the footprint
+        // one sample in twenty: a raw share of 0.05, under the threshold; a model that is right one time in five
+        // when one sample in twenty is in the footprint
+        twenty[0] = on;
         let (share, at_some_step, per_step) = (vec![0.0, 0.05, 1.0], vec![0.0, 0.2, 0.9], vec![0.0, 0.1, 0.8]);
         let calibration =
             ConflictCalibration { method: "isotonic".into(), fitted_on: "dut select".into(), cases: 1, share, at_some_step, per_step }.checked().unwrap();

@@ -157,11 +157,8 @@ pub struct ConflictReport {
     /// How many cases were answered calibrated (all, for a model with a calibration; none without).
     pub calibrated_cases: usize,
     /// The answered probabilities (`probability`: calibrated where the model has a calibration).
-    pub mean_predicted: f64,
-    pub brier: f64,
-    pub brier_skill: Option<f64>,
-    pub auc: Option<f64>,
-    pub bins: Vec<ConflictBin>,
+    #[serde(flatten)]
+    pub answered: ConflictScores,
     /// The raw sample shares (`sample_share`), scored the same way.
     pub raw: ConflictScores,
     pub margin_m: f64,
@@ -180,11 +177,7 @@ impl ConflictReport {
             observed_rate: rate,
             brier_of_the_rate,
             calibrated_cases: t.cases.iter().filter(|c| c.calibrated).count(),
-            mean_predicted: answered.mean_predicted,
-            brier: answered.brier,
-            brier_skill: answered.brier_skill,
-            auc: answered.auc,
-            bins: answered.bins,
+            answered,
             raw,
             margin_m: DEFAULT_MARGIN_M,
             footprint_m: [DEFAULT_FOOTPRINT.length, DEFAULT_FOOTPRINT.width],
@@ -204,15 +197,15 @@ mod tests {
         let t = ConflictTotals { cases: vec![case(0.01, 0.0, false), case(0.01, 0.0, false), case(0.2, 0.5, false), case(0.8, 1.0, true)] };
         let r = ConflictReport::of(&t);
         assert_eq!((r.cases, r.calibrated_cases, r.observed_rate, r.brier_of_the_rate), (4, 4, 0.25, 0.1875));
-        assert!((r.raw.brier - 0.0625).abs() < 1e-12 && (r.brier - (0.0001 * 2.0 + 0.04 + 0.04) / 4.0).abs() < 1e-12);
+        assert!((r.raw.brier - 0.0625).abs() < 1e-12 && (r.answered.brier - (0.0001 * 2.0 + 0.04 + 0.04) / 4.0).abs() < 1e-12);
         assert!((r.raw.brier_skill.unwrap() - (1.0 - 0.0625 / 0.1875)).abs() < 1e-12);
-        assert_eq!((r.auc, r.raw.auc), (Some(1.0), Some(1.0)));
+        assert_eq!((r.answered.auc, r.raw.auc), (Some(1.0), Some(1.0)));
         assert_eq!((r.raw.bins[0].cases, r.raw.bins[5].cases, r.raw.bins[10].observed_rate), (2, 1, Some(1.0)));
-        assert_eq!((r.bins[0].cases, r.bins[1].cases, r.bins[1].mean_predicted), (0, 2, Some(0.01)));
+        assert_eq!((r.answered.bins[0].cases, r.answered.bins[1].cases, r.answered.bins[1].mean_predicted), (0, 2, Some(0.01)));
         // ties count half: a conflict given 0 beside two misses given 0
         let tied = ConflictTotals { cases: vec![case(0.0, 0.0, false), case(0.0, 0.0, false), case(0.0, 0.0, true), case(0.5, 0.5, false)] };
-        assert_eq!(ConflictReport::of(&tied).auc, Some(1.0 / 3.0));
-        assert_eq!(ConflictReport::of(&ConflictTotals { cases: vec![case(0.3, 0.3, false)] }).auc, None);
+        assert_eq!(ConflictReport::of(&tied).answered.auc, Some(1.0 / 3.0));
+        assert_eq!(ConflictReport::of(&ConflictTotals { cases: vec![case(0.3, 0.3, false)] }).answered.auc, None);
     }
 
     #[test]

@@ -317,8 +317,7 @@ fn forecast(predictor: &Predictor, session: &Session, running: &Arc<Semaphore>, 
             // core's queue, which would refuse a large tick for being large.
             let _running = running.acquire_owned().await.map_err(|_| Status::internal("the session's window closed"))?;
             let keep = |f: &mut crate::scene::Forecast| {
-                let scale = scores.then(|| predictor.registry().get(&f.model).and_then(|m| m.info().gaussian_scale)).flatten();
-                scores.then(|| Predicted::take(f, keep_samples, scale))
+                scores.then(|| Predicted::take(f, keep_samples, predictor.registry().get(&f.model).and_then(|m| m.info().gaussian_scale)))
             };
             let (answer, predicted) = match predict_prepared(&predictor, SESSION, prepared, keep).await {
                 Ok((forecast, predicted)) => (Answer::Forecast(forecast), predicted),

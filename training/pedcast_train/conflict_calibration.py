@@ -159,8 +159,8 @@ def metadata_value(calibration: dict) -> str:
 
 def write(models: Path, fitted: dict[str, dict]) -> None:
     """Each fitted calibration into its shipped file in place (temperatures.write_metadata)."""
-    values = {name: metadata_value(c) for name, c in fitted.items()}
-    for name, moved in temperatures.write_metadata(models, KEY, values).items():
+    values = {name: {KEY: metadata_value(c)} for name, c in fitted.items()}
+    for name, moved in temperatures.write_metadata(models, values).items():
         print(f"{name}.onnx: {KEY} ({fitted[name]['method']}; {moved} batching entries carried over)")
 
 

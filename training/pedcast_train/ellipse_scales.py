@@ -76,8 +76,8 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
             FILE.write_text(json.dumps(fitted, indent=1, sort_keys=True) + "\n")
     if args.write:
-        values = {name: json.dumps(c) for name, c in fitted.items()}
-        for name, moved in temperatures.write_metadata(args.models, KEY, values).items():
+        values = {name: {KEY: json.dumps(c)} for name, c in fitted.items()}
+        for name, moved in temperatures.write_metadata(args.models, values).items():
             print(f"{name}.onnx: {KEY} ({moved} batching entries carried over)")
     return 0
 

@@ -29,12 +29,16 @@ def load() -> dict[str, dict[str, float]]:
 
 
 def set_meta(proto: onnx.ModelProto, key: str, value: float | str) -> None:
-    """`value` as the file's `key` (a number as its shortest text), replacing any it had."""
-    kept = [(p.key, p.value) for p in proto.metadata_props if p.key != key]
-    del proto.metadata_props[:]
-    for k, v in kept:
-        proto.metadata_props.add(key=k, value=v)
-    proto.metadata_props.add(key=key, value=value if isinstance(value, str) else f"{value:g}")
+    """`value` as the file's `key` (a number as its shortest text), in place of any it had, so that writing the
+    value a file has leaves its bytes, and so its version, as they were."""
+    text = value if isinstance(value, str) else f"{value:g}"
+    kept = [p for p in proto.metadata_props if p.key == key]
+    for extra in kept[1:]:
+        proto.metadata_props.remove(extra)
+    if kept:
+        kept[0].value = text
+    else:
+        proto.metadata_props.add(key=key, value=text)
 
 
 def set_temperature(proto: onnx.ModelProto, temperature: float) -> None:
@@ -72,9 +76,10 @@ def carry_batching_entries(batching: Path, name: str, old: str, new: str) -> int
     return moved
 
 
-def write_metadata(models: Path, key: str, values: dict[str, str]) -> dict[str, int]:
-    """`values[name]` as `key` of each file `models/name.onnx` there is, in place, the batching table's entries
-    carried over (the graph is untouched); returns, per file written, how many entries moved."""
+def write_metadata(models: Path, values: dict[str, dict[str, float | str]]) -> dict[str, int]:
+    """Each `values[name]` (metadata key -> value) into the file `models/name.onnx`, where there is one, in place,
+    the batching table's entries carried over (the graph is untouched); returns, per file written, how many entries
+    moved."""
     moved = {}
     for path in sorted(models.glob("*.onnx")):
         if path.stem not in values:
@@ -82,7 +87,8 @@ def write_metadata(models: Path, key: str, values: dict[str, str]) -> dict[str, 
         before = version_of(path.read_bytes())
         proto = onnx.load(str(path))
         graph = proto.graph.SerializeToString(deterministic=True)
-        set_meta(proto, key, values[path.stem])
+        for key, value in values[path.stem].items():
+            set_meta(proto, key, value)
         assert proto.graph.SerializeToString(deterministic=True) == graph, "a calibration changes the metadata only"
         onnx.save(proto, str(path))
         moved[path.stem] = carry_batching_entries(models / "batching.json", path.stem, before,
@@ -95,18 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--models", type=Path, required=True, help="the folder of contract files to update in place")
     args = p.parse_args(argv)
     fitted = load()
-    for path in sorted(args.models.glob("*.onnx")):
-        if path.stem not in fitted:
-            continue
-        before = version_of(path.read_bytes())
-        proto = onnx.load(str(path))
-        graph = proto.graph.SerializeToString(deterministic=True)
-        set_calibration(proto, fitted[path.stem])
-        assert proto.graph.SerializeToString(deterministic=True) == graph, "a calibration changes the metadata only"
-        onnx.save(proto, str(path))
-        moved = carry_batching_entries(args.models / "batching.json", path.stem, before, version_of(path.read_bytes()))
-        c = fitted[path.stem]
-        said = f"{path.name}: {KEY} = {c['temperature']:g}, {DISTANCE_KEY} = {c['distance_weight']:g}"
+    values = {name: {KEY: c["temperature"], DISTANCE_KEY: c["distance_weight"]} for name, c in fitted.items()}
+    for name, moved in write_metadata(args.models, values).items():
+        c = fitted[name]
+        said = f"{name}.onnx: {KEY} = {c['temperature']:g}, {DISTANCE_KEY} = {c['distance_weight']:g}"
         print(f"{said} ({moved} batching entries carried over)")
     return 0
 

@@ -37,6 +37,8 @@ impl Asked {
 /// A vehicle of the frame at t0, its path after t0 filled in as the frames come.
 #[derive(Debug)]
 pub(super) struct VehicleTruth {
+    /// Its id as text, as conflicts name it.
+    id: String,
     pub path: Truth,
     /// Where it was a step before t0, when held: its heading where it stands still (`VehicleFuture::observed`).
     before: Option<[f64; 2]>,
@@ -52,16 +54,16 @@ impl VehicleTruth {
             .iter()
             .filter(|a| a.kind == "vehicle")
             .map(|a| {
-                let id = a.id.text();
+                let id = a.id.text().into_owned();
                 let before = before.and_then(|f| f.agents.iter().find(|b| b.id == a.id)).map(|b| [b.x, b.y]);
-                let footprint = asked.footprints.get(id.as_ref()).copied().unwrap_or(DEFAULT_FOOTPRINT);
-                VehicleTruth { path: Truth::at(a.id.clone(), at_t0.t, [a.x, a.y]), before, at_t0: [a.x, a.y], footprint }
+                let footprint = asked.footprints.get(&id).copied().unwrap_or(DEFAULT_FOOTPRINT);
+                VehicleTruth { id, path: Truth::at(a.id.clone(), at_t0.t, [a.x, a.y]), before, at_t0: [a.x, a.y], footprint }
             })
             .collect()
     }
 
     pub fn bytes(&self) -> usize {
-        std::mem::size_of::<VehicleTruth>() - std::mem::size_of::<Truth>() + self.path.bytes()
+        std::mem::size_of::<VehicleTruth>() - std::mem::size_of::<Truth>() + self.path.bytes() + self.id.len()
     }
 }
 
@@ -87,7 +89,7 @@ impl ConflictTotals {
 pub(super) fn score(model: &str, totals: &mut ConflictTotals, answered: &[(String, f64)], pedestrian: &Track, vehicles: &[VehicleTruth], margin: f64) {
     let settings = ConflictSettings { margin, threshold: DEFAULT_THRESHOLD };
     for (vehicle, probability) in answered {
-        let Some(v) = vehicles.iter().find(|v| v.path.known == PRED_LEN && !v.path.vanished && v.path.id.text() == vehicle.as_str()) else { continue };
+        let Some(v) = vehicles.iter().find(|v| v.path.known == PRED_LEN && !v.path.vanished && v.id == *vehicle) else { continue };
         let future = VehicleFuture::observed(vehicle.clone(), v.path.steps, v.at_t0, v.before, v.footprint, FutureSource::Plan);
         let happened = conflict(std::slice::from_ref(pedestrian), &future, &settings, None).sample_share > 0.5;
         let squared_error = (probability - f64::from(u8::from(happened))).powi(2);

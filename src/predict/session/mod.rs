@@ -332,8 +332,8 @@ impl Session {
         }
         if answer.is_ok() {
             let room = self.limits.max_bytes.saturating_sub(self.bytes + self.scoring_bytes);
-            let asked = output.and_then(|o| o.conflicts).map(|c| Asked::new(c.margin, &request.plans));
             if let (Some(scores), Some((last, before))) = (self.scores.as_mut(), self.scenes.get(scene_id).and_then(|s| last_two(&s.frames))) {
+                let asked = output.and_then(|o| o.conflicts).map(|c| Asked::new(c.margin, &request.plans));
                 scores.asked(scene_id, last, before, asked.as_ref(), room);
             }
             self.count_scoring_bytes();
