@@ -716,6 +716,7 @@ components:
           items: { $ref: '#/components/schemas/AlternativeForecast' }
           maxItems: 8
         uses_plans: { type: boolean, description: 'with alternatives: whether the model reads plans. False: the alternatives'' forecasts are the same and only their conflicts differ; no reaction to a path is to be read into them' }
+        routed_from: { type: string, description: 'where the request named no model and its scene was a crowd (more pedestrians than GET /v1/models `crowd.above_pedestrians`, or more than the default may take): the default it would have gone to; `model` is the crowd model that answered instead (docs/configuration.md, "Crowds"). Absent otherwise.' }
     BatchResponse:
       type: object
       additionalProperties: false
@@ -803,6 +804,14 @@ components:
       properties:
         default: { type: string }
         default_joint: { type: string, description: 'the model a gRPC Session that names none is opened with: a joint one (joint: true), the one the rule of models/MODELS.md ("The default for joint use") picks where loaded, or --default-joint-model; absent when no joint model is loaded (such a session gets default)' }
+        crowd:
+          type: object
+          additionalProperties: false
+          required: [model, above_pedestrians]
+          description: 'where scenes that name no model go when they have more than above_pedestrians pedestrians, or more than the default may take: a neighbourhood model (--crowd-model, by default the default''s neighbourhood variant) that answers with routed_from set; absent when nowhere (--crowd-above 0, or no such model loaded)'
+          properties:
+            model: { type: string }
+            above_pedestrians: { type: integer, minimum: 1 }
         models:
           type: array
           items: { $ref: '#/components/schemas/ModelInfo' }

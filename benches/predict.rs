@@ -30,6 +30,8 @@ fn bench(c: &mut Criterion) {
         parallel_threads: 1,
         default_model: None,
         default_joint_model: None,
+        crowd_model: None,
+        crowd_above: pedcast::engine::registry::CROWD_ABOVE_PEDESTRIANS,
         skip_invalid_models: false,
     })
     .expect("models load (run scripts/fetch-ort.sh first)");

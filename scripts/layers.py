@@ -57,7 +57,7 @@ PY_LAYERS: list[tuple[str, list[str], str, bool]] = [
     ("commands", ["seeds", "folds", "report", "threads", "fast_export", "neighbourhood", "plan_modes", "conflict_calibration", "ellipse_scales"], "runs over seeds and folds, the report, measurements, the conflicts' calibration and the ellipses' scales", True),
     ("pipeline", ["train", "export", "temperatures", "evaluate", "parity", "chunking", "rawcost", "checkpoint"], "training, export to ONNX, evaluation, parity", True),
     ("models", ["models"], "one module per model family, and their inference forms", True),
-    ("foundations", ["data", "contract", "metrics", "modes", "geometry", "interactions"], "the data and its windows, the contract, metrics, geometry", True),
+    ("foundations", ["data", "contract", "metrics", "modes", "geometry", "interactions", "neighbour_input"], "the data and its windows, the contract, metrics, geometry, the neighbours a file is given", True),
 ]
 
 

@@ -29,6 +29,10 @@ pub const INPUTS: [(&str, usize); 5] = [("ped_obs", 4), ("ped_mask", 2), ("veh_o
 /// v1.3's plan inputs, declared by `pedcast.uses_plans`: `veh_future [B, M, 12, 2]`, each vehicle's planned
 /// positions at the steps of `pred`, and `veh_future_mask [B, M, 12]`, 1 where a plan gives that step.
 pub const PLAN_INPUTS: [(&str, usize); 2] = [("veh_future", 4), ("veh_future_mask", 3)];
+/// v1.3's neighbour inputs, declared by `pedcast.neighbour_input`: `ped_neighbours [B, N, W]` and
+/// `veh_neighbours [B, N, W_v]`, int64, the agents each pedestrian's interactions see, which the engine fills
+/// (`engine::neighbours`), -1 where a row has fewer.
+pub const NEIGHBOUR_INPUTS: [(&str, usize); 2] = [("ped_neighbours", 3), ("veh_neighbours", 3)];
 /// The graph's one output, `pred [B, S, N, 12, 2]`.
 pub const OUTPUT: &str = "pred";
 

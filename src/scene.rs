@@ -250,4 +250,8 @@ pub struct Forecast {
     /// only their conflicts differ; no reaction to a path is to be read into them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub uses_plans: Option<bool>,
+    /// Where a scene that named no model was a crowd: the default, which it would have gone to; `model` is the
+    /// crowd model that answered instead (docs/configuration.md, "Crowds").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub routed_from: Option<String>,
 }

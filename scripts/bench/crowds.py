@@ -31,7 +31,10 @@ ROOT = Path(__file__).resolve().parents[2]
 BINARY = ROOT / "target/release/pedcast"
 ORT_VERSION = (ROOT / "scripts/ort-version").read_text().strip()
 SIZES = (12, 50, 150, 500, 1000, 2000)
+DEFAULT, SIBLING = "si-pvi-conv-vel-latent", "si-pvi-conv-vel-latent-k8"
+SERVED = "default"  # a request that names no model, to a server of the default and its neighbourhood variant
 MODELS = (
+    (SERVED, "as served: the default, and its neighbourhood variant above 64 pedestrians (`routed_from`)"),
     ("linear", "no interactions"),
     ("si-pvi-conv-vel-latent", "full pairs (the default)"),
     ("si-pvi-conv-vel-latent-k8", "8 nearest (the default's neighbourhood variant)"),
@@ -92,9 +95,10 @@ def scene(n: int) -> bytes:
 def measure(model: str, n: int, body: bytes, work: Path) -> dict:
     models = work / model
     models.mkdir(exist_ok=True)
-    link = models / f"{model}.onnx"
-    if not link.exists():
-        link.symlink_to(ROOT / "models" / f"{model}.onnx")
+    for name in (DEFAULT, SIBLING) if model == SERVED else (model,):
+        link = models / f"{name}.onnx"
+        if not link.exists():
+            link.symlink_to(ROOT / "models" / f"{name}.onnx")
     port = free_port()
     env = dict(os.environ, ORT_DYLIB_PATH=os.environ.get("ORT_DYLIB_PATH",
                                                          str(ROOT / f".ort/libonnxruntime.so.{ORT_VERSION}")))
@@ -112,6 +116,7 @@ def measure(model: str, n: int, body: bytes, work: Path) -> dict:
         status, answer = post(url, body)
         if status != 200:
             return {"refused": json.loads(answer)["error"]["code"]}
+        answered_by = json.loads(answer)["model"]
         post(url, body)
         walls: list[float] = []
         sum0, count0 = inference_totals(port)
@@ -125,7 +130,8 @@ def measure(model: str, n: int, body: bytes, work: Path) -> dict:
         cpu = (cpu_seconds(server.pid) - cpu0) / len(walls)
         sum1, count1 = inference_totals(port)
         return {"cpu_ms": cpu * 1000, "latency_ms": statistics.median(walls) * 1000, "peak_mb": peak_rss_mb(server.pid),
-                "inference_ms": (sum1 - sum0) / max(1.0, count1 - count0) * 1000, "requests": len(walls)}
+                "inference_ms": (sum1 - sum0) / max(1.0, count1 - count0) * 1000, "requests": len(walls),
+                "model": answered_by}
     finally:
         server.terminate()
         server.wait()
@@ -148,7 +154,7 @@ def svg(results: dict[str, dict[int, dict]], fits: dict[str, float | None]) -> s
     lo, hi = math.floor(math.log10(min(cpus))), math.ceil(math.log10(max(cpus)))
     px = lambda v: left + (v - xs[0]) / (xs[-1] - xs[0]) * (w - left - right)
     py = lambda v: h - bottom - (v - lo) / (hi - lo) * (h - top - bottom)
-    colours = ("#555555", "#d62728", "#1f77b4", "#ff7f0e", "#2ca02c")
+    colours = ("#000000", "#555555", "#d62728", "#1f77b4", "#ff7f0e", "#2ca02c")
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
            f'<rect width="{w}" height="{h}" fill="white"/>']
     for d in range(lo, hi + 1):
@@ -185,6 +191,8 @@ def main() -> int:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                             check=True).stdout
     bodies = {n: scene(n) for n in SIZES}
+    largest = json.loads(bodies[SIZES[-1]])
+    modes_only = json.dumps(largest | {"output": {"samples": False, "modes": 6}}).encode()
     results: dict[str, dict[int, dict]] = {}
     with tempfile.TemporaryDirectory() as work:
         for model, _ in MODELS:
@@ -192,6 +200,8 @@ def main() -> int:
             for n in SIZES:
                 results[model][n] = measure(model, n, bodies[n], Path(work))
                 print(model, n, results[model][n], flush=True)
+        modes = measure(SERVED, SIZES[-1], modes_only, Path(work))
+        print(SERVED, SIZES[-1], "modes only", modes, flush=True)
     fits = {model: exponent([(n, r["cpu_ms"]) for n, r in per.items() if "cpu_ms" in r])
             for model, per in results.items()}
     run_fits = {model: exponent([(n, r["inference_ms"]) for n, r in per.items() if "cpu_ms" in r])
@@ -210,12 +220,17 @@ def main() -> int:
         cells = []
         for n in SIZES:
             r = results[model][n]
+            by = f" (by `{r['model']}`)" if model == SERVED and "model" in r else ""
             cells.append(f"refused: `{r['refused']}`" if "refused" in r else
                          f"{r['cpu_ms']:.1f} CPU, {r['inference_ms']:.1f} run, {r['latency_ms']:.1f} latency, "
-                         f"{r['peak_mb']:.0f} MB")
+                         f"{r['peak_mb']:.0f} MB{by}")
         fit, run_fit = fits[model], run_fits[model]
         slopes = "—" if fit is None or run_fit is None else f"{fit:.2f} / {run_fit:.2f}"
         lines.append(f"| `{model}` | {what} | " + " | ".join(cells) + f" | {slopes} |")
+    lines += ["", (f"The same largest scene ({SIZES[-1]} pedestrians, {SIZES[-1] // 5} vehicles) naming no model, "
+                   f"with `output: {{samples: false, modes: 6}}`: {modes['cpu_ms']:.1f} ms CPU, "
+                   f"{modes['inference_ms']:.1f} ms run, {modes['latency_ms']:.1f} ms latency, "
+                   f"{modes['peak_mb']:.0f} MB peak (by `{modes.get('model')}`).")]
     (ROOT / "bench/crowds.md").write_text("\n".join(lines) + "\n")
     (ROOT / "bench/crowds.svg").write_text(svg(results, fits))
     print("wrote bench/crowds.md and bench/crowds.svg")

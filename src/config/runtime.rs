@@ -25,6 +25,15 @@ pub struct RuntimeArgs {
     /// models/MODELS.md), else the first joint model by name, else the default model].
     #[arg(long, env = "PEDCAST_DEFAULT_JOINT_MODEL")]
     pub default_joint_model: Option<String>,
+    /// Model that answers, in the default's place, scenes that name no model and have more than --crowd-above
+    /// pedestrians, or more than the default may take (it must be a neighbourhood model) [default: the default's
+    /// neighbourhood variant, si-pvi-conv-vel-latent-k8 for the default of models/MODELS.md, where loaded].
+    #[arg(long, env = "PEDCAST_CROWD_MODEL")]
+    pub crowd_model: Option<String>,
+    /// Scenes that name no model go to the crowd model above this many pedestrians; 0: never (a crowd too large
+    /// for the default is then refused, naming the neighbourhood models).
+    #[arg(long, env = "PEDCAST_CROWD_ABOVE", default_value_t = crate::engine::registry::CROWD_ABOVE_PEDESTRIANS)]
+    pub crowd_above: usize,
     /// ONNX Runtime sessions per model, which is also how many inferences run at once [default: cores].
     #[arg(long, env = "PEDCAST_POOL_SIZE")]
     pub pool_size: Option<usize>,
@@ -46,6 +55,8 @@ impl RuntimeArgs {
             parallel_threads: 1,
             default_model: self.default_model.clone(),
             default_joint_model: self.default_joint_model.clone(),
+            crowd_model: self.crowd_model.clone(),
+            crowd_above: self.crowd_above,
             skip_invalid_models: self.skip_invalid_models,
         }
     }

@@ -13,11 +13,18 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
     let meta = session.metadata().map_err(|e| format!("cannot read metadata: {e}"))?;
     let declared = meta.custom("pedcast.contract").unwrap_or_default();
     let uses_plans = optional_flag(&meta, "pedcast.uses_plans", declared == contract::VERSION_OPTIONAL)?;
+    let neighbour_input = optional_flag(&meta, "pedcast.neighbour_input", declared == contract::VERSION_OPTIONAL)?;
     let plan_inputs: &[(&str, usize)] = if uses_plans { &contract::PLAN_INPUTS } else { &[] };
-    for &(name, rank) in contract::INPUTS.iter().chain(plan_inputs) {
+    let neighbour_inputs: &[(&str, usize)] = if neighbour_input { &contract::NEIGHBOUR_INPUTS } else { &[] };
+    let expected = || contract::INPUTS.iter().chain(plan_inputs).chain(neighbour_inputs);
+    for &(name, rank) in expected() {
         let input = session.inputs().iter().find(|i| i.name() == name).ok_or_else(|| format!("input {name} is missing (inputs: {names:?})"))?;
-        if input.dtype().tensor_type() != Some(TensorElementType::Float32) {
-            return Err(format!("input {name} is {:?}, not float32", input.dtype()));
+        let (dtype, dtype_name) = match neighbour_inputs.iter().any(|(n, _)| *n == name) {
+            true => (TensorElementType::Int64, "int64"),
+            false => (TensorElementType::Float32, "float32"),
+        };
+        if input.dtype().tensor_type() != Some(dtype) {
+            return Err(format!("input {name} is {:?}, not {dtype_name}", input.dtype()));
         }
         let shape = input.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
         if shape.len() != rank {
@@ -36,9 +43,12 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
             }
         }
     }
-    if let Some(extra) = names.iter().find(|n| !contract::INPUTS.iter().chain(plan_inputs).any(|(i, _)| i == *n)) {
-        let declare =
-            if contract::PLAN_INPUTS.iter().any(|(i, _)| i == extra) { " (a plan input needs pedcast.uses_plans \"true\", contract 1.3)" } else { "" };
+    if let Some(extra) = names.iter().find(|n| !expected().any(|(i, _)| i == *n)) {
+        let declare = match () {
+            _ if contract::PLAN_INPUTS.iter().any(|(i, _)| i == extra) => " (a plan input needs pedcast.uses_plans \"true\", contract 1.3)",
+            _ if contract::NEIGHBOUR_INPUTS.iter().any(|(i, _)| i == extra) => " (a neighbour input needs pedcast.neighbour_input \"true\", contract 1.3)",
+            _ => "",
+        };
         return Err(format!("input {extra} is not in the contract{declare}"));
     }
     let noise = session.inputs().iter().find(|i| i.name() == "noise").expect("checked");
@@ -71,6 +81,9 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
     let (scene_noise_dim, joint) = scene_noise(&meta, v13 || v12 || version_declared == contract::VERSION_SCENE_NOISE, k as usize)?;
     let neighbours = neighbour_count(&meta, "pedcast.neighbours", v12, v13)?;
     let vehicle_neighbours = neighbour_count(&meta, "pedcast.vehicle_neighbours", v12, v13)?;
+    if neighbour_input && neighbours == 0 && vehicle_neighbours == 0 {
+        return Err("metadata pedcast.neighbour_input needs pedcast.neighbours or pedcast.vehicle_neighbours above 0 (the neighbours it is given)".into());
+    }
     expect("pedcast.model", stem)?;
     expect("pedcast.obs_len", &OBS_LEN.to_string())?;
     expect("pedcast.pred_len", &PRED_LEN.to_string())?;
@@ -113,6 +126,7 @@ pub(super) fn check_contract(session: &Session, stem: &str, version: String) -> 
         neighbours,
         vehicle_neighbours,
         uses_plans,
+        neighbour_input,
         batch_exact: false, // the models folder's batching table says (engine::batching)
     })
 }

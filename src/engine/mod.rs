@@ -8,6 +8,7 @@ mod contract_check;
 mod deadline;
 pub mod heap;
 pub mod models;
+pub mod neighbours;
 pub mod onnx;
 pub mod registry;
 
@@ -66,6 +67,11 @@ pub struct ModelInfo {
     /// `veh_future_mask`); a plan-blind model's forecast is the same whatever the plans.
     #[serde(default)]
     pub uses_plans: bool,
+    /// Whether its file is given each pedestrian's neighbours as inputs (contract v1.3, `pedcast.neighbour_input`:
+    /// `ped_neighbours` and `veh_neighbours`), which the engine fills from the scene (`neighbours`); not served, as
+    /// no client sends them.
+    #[serde(skip)]
+    pub neighbour_input: bool,
     /// Whether a scene batched with others gets the bits it gets alone, on every composition of the grid that
     /// models/batching.json records for this file's version and this ONNX Runtime (`batching`): the server
     /// batches only such models by default.

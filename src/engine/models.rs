@@ -22,8 +22,21 @@ pub struct RuntimeOptions {
     pub default_model: Option<String>,
     /// For sessions that name no model: a joint one (`Registry::with_joint_default`).
     pub default_joint_model: Option<String>,
+    /// Where crowds that name no model go (`Registry::with_crowd`): that model, or the default's neighbourhood
+    /// variant; and the pedestrians a scene must have more than (0: nowhere).
+    pub crowd_model: Option<String>,
+    pub crowd_above: usize,
     /// Log and leave out a file that breaks the contract instead of refusing to start.
     pub skip_invalid_models: bool,
+}
+
+impl RuntimeOptions {
+    /// The registry of `models`, with its defaults and crowd route as these options say.
+    fn registry(&self, models: Vec<Arc<dyn Engine>>) -> anyhow::Result<Registry> {
+        Registry::new(models, self.default_model.as_deref())?
+            .with_joint_default(self.default_joint_model.as_deref())?
+            .with_crowd(self.crowd_model.as_deref(), self.crowd_above)
+    }
 }
 
 /// Loads every `*.onnx` directly in `models_dir` (not its subfolders: benchmarks/ holds per-split models that are
@@ -48,9 +61,14 @@ pub fn load_one(opts: &RuntimeOptions, name: Option<&str>) -> anyhow::Result<Reg
         .or_else(|| stems.iter().find(|s| *s == crate::engine::registry::PREFERRED_DEFAULT).or(stems.first()).cloned());
     match wanted {
         Some(wanted) if stems.contains(&wanted) => {
-            // One model: a session default of another (a joint model) is not loaded, and an offline command opens none.
+            // One model: a session default of another (a joint model) is not loaded, and an offline command opens
+            // none; but a scene that names no model may be a crowd, which the server answers with the crowd model.
+            let crowd = match name {
+                None => opts.crowd_model.clone().unwrap_or_else(|| format!("{wanted}{}", crate::engine::registry::CROWD_SIBLING_SUFFIX)),
+                Some(_) => String::new(),
+            };
             let opts = RuntimeOptions { default_model: Some(wanted.clone()), default_joint_model: None, ..opts.clone() };
-            load_files(&opts, files.into_iter().filter(|p| stem(p).as_deref() == Some(wanted.as_str())).collect())
+            load_files(&opts, files.into_iter().filter(|p| stem(p).is_some_and(|s| s == wanted || s == crowd)).collect())
         }
         _ => load_files(opts, files),
     }
@@ -90,7 +108,7 @@ fn load_files(opts: &RuntimeOptions, files: Vec<PathBuf>) -> anyhow::Result<Regi
     if models.is_empty() {
         bail!("no usable *.onnx model in {}", opts.models_dir.display());
     }
-    Registry::new(models, opts.default_model.as_deref())?.with_joint_default(opts.default_joint_model.as_deref())
+    opts.registry(models)
 }
 
 /// What a reload changed.
@@ -138,6 +156,6 @@ pub fn reload(opts: &RuntimeOptions, current: &Registry) -> anyhow::Result<Reloa
         bail!("no usable *.onnx model in {}", opts.models_dir.display());
     }
     let removed = current.names().into_iter().filter(|n| !models.iter().any(|m| m.info().name == *n)).map(str::to_string).collect();
-    let registry = Registry::new(models, opts.default_model.as_deref())?.with_joint_default(opts.default_joint_model.as_deref())?;
+    let registry = opts.registry(models)?;
     Ok(Reloaded { registry, loaded, kept, removed })
 }

@@ -180,6 +180,14 @@ fn run_session_counted(session: &mut Session, x: &ModelInput, info: &ModelInfo, 
         inputs.push(("veh_future".into(), TensorRef::from_array_view(([x.b, x.m, PRED_LEN, 2], plans.veh_future)).map_err(runtime)?.into()));
         inputs.push(("veh_future_mask".into(), TensorRef::from_array_view(([x.b, x.m, PRED_LEN], plans.veh_future_mask)).map_err(runtime)?.into()));
     }
+    // A file given its neighbours gets them from the scene, chosen by the rule its in-graph selection had.
+    if info.neighbour_input {
+        let given = super::neighbours::given(x, info.neighbours, info.vehicle_neighbours);
+        let ped = ort::value::Tensor::from_array(([x.b, x.n, given.pedestrian_width], given.pedestrians)).map_err(runtime)?;
+        let veh = ort::value::Tensor::from_array(([x.b, x.n, given.vehicle_width], given.vehicles)).map_err(runtime)?;
+        inputs.push(("ped_neighbours".into(), ped.into()));
+        inputs.push(("veh_neighbours".into(), veh.into()));
+    }
     let started = Instant::now();
     // Run options only where a run needs them: a deadline to stop at, or the arena to shrink.
     let options = match (deadline, use_arena()) {

@@ -17,12 +17,28 @@ pub const PREFERRED_DEFAULT: &str = "si-pvi-conv-vel-latent";
 /// The model a session that names none is opened with, when it is there: the joint model (its samples are
 /// worlds, `ModelInfo::joint`) that the rule in models/MODELS.md ("The default for joint use") picks.
 pub const PREFERRED_JOINT_DEFAULT: &str = "si-pvi-conv-vel-joint";
+/// The suffix of the default's neighbourhood variant (models/MODELS.md), which crowds go to unless told otherwise.
+pub const CROWD_SIBLING_SUFFIX: &str = "-k8";
+/// Scenes with more pedestrians than this that name no model go to the crowd model (`Registry::with_crowd`): more
+/// than any DUT window holds (select's largest 28, val's 35), so no figure measured there changes, and where the
+/// full-pair default costs several times its sibling (bench/crowds.md).
+pub const CROWD_ABOVE_PEDESTRIANS: usize = 64;
 
 pub struct Registry {
     models: BTreeMap<String, Arc<dyn Engine>>,
     default: String,
     /// For uses that read sample s of every pedestrian together (sessions): a joint model, if one is loaded.
     joint_default: Option<String>,
+    /// Where crowds that name no model go, if anywhere.
+    crowd: Option<CrowdRoute>,
+}
+
+/// The model that answers, in the default's place, a scene that names no model and is a crowd: more pedestrians
+/// than `above`, or more than the default may take at all (`too_many_pairs`, `scene_too_expensive`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CrowdRoute {
+    pub model: String,
+    pub above_pedestrians: usize,
 }
 
 /// The model list as clients see it (`GET /v1/models`, `pedcast models`).
@@ -32,6 +48,9 @@ pub struct Catalog<'a> {
     /// The model a session that names none gets (a joint one); absent when no joint model is loaded.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub default_joint: Option<&'a str>,
+    /// Where crowds that name no model go instead of the default; absent when nowhere.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub crowd: Option<&'a CrowdRoute>,
     pub models: Vec<&'a ModelInfo>,
     /// The outcome of the last reload (SIGHUP), if there was one.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -73,7 +92,38 @@ impl Registry {
         };
         let joint = |name: &str| models.get(name).is_some_and(|m| m.info().joint);
         let joint_default = if joint(PREFERRED_JOINT_DEFAULT) { Some(PREFERRED_JOINT_DEFAULT.to_string()) } else { models.keys().find(|n| joint(n)).cloned() };
-        Ok(Registry { models, default, joint_default })
+        Ok(Registry { models, default, joint_default, crowd: None })
+    }
+
+    /// Where crowds that name no model go: `name`, a neighbourhood model (`ModelInfo::is_neighbourhood`), else the
+    /// default's neighbourhood variant (its name and `CROWD_SIBLING_SUFFIX`) where loaded; nowhere when `above` is
+    /// 0 or, without a name, no such variant is loaded.
+    pub fn with_crowd(mut self, name: Option<&str>, above: usize) -> anyhow::Result<Registry> {
+        let sibling = format!("{}{CROWD_SIBLING_SUFFIX}", self.default);
+        let neighbourhood = |name: &str| self.models.get(name).is_some_and(|m| m.info().is_neighbourhood());
+        self.crowd = match (name, above) {
+            (_, 0) => None,
+            (Some(name), _) if neighbourhood(name) => Some(CrowdRoute { model: name.to_string(), above_pedestrians: above }),
+            (Some(name), _) if self.models.contains_key(name) => {
+                bail!(
+                    "the crowd model {name:?} pairs each pedestrian with every agent (neighbours 0); name a neighbourhood model ({})",
+                    self.neighbourhood_models().join(", ")
+                )
+            }
+            (Some(name), _) => bail!("the crowd model {name:?} is not among the loaded models ({})", self.names().join(", ")),
+            (None, _) if neighbourhood(&sibling) => Some(CrowdRoute { model: sibling, above_pedestrians: above }),
+            (None, _) => None,
+        };
+        Ok(self)
+    }
+
+    pub fn crowd_route(&self) -> Option<&CrowdRoute> {
+        self.crowd.as_ref()
+    }
+
+    /// The crowd model and the pedestrians a scene needs more than to go to it (`with_crowd`).
+    pub fn crowd(&self) -> Option<(&Arc<dyn Engine>, usize)> {
+        self.crowd.as_ref().map(|c| (&self.models[&c.model], c.above_pedestrians))
     }
 
     /// `name` as the model that sessions naming none get; it must be loaded and joint.
@@ -146,6 +196,12 @@ impl Registry {
     }
 
     pub fn catalog(&self) -> Catalog<'_> {
-        Catalog { default: &self.default, default_joint: self.joint_default.as_deref(), models: self.models().map(|m| m.info()).collect(), last_reload: None }
+        Catalog {
+            default: &self.default,
+            default_joint: self.joint_default.as_deref(),
+            crowd: self.crowd.as_ref(),
+            models: self.models().map(|m| m.info()).collect(),
+            last_reload: None,
+        }
     }
 }

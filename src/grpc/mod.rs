@@ -191,6 +191,8 @@ impl PredictorRpc for GrpcState {
         Ok(Response::new(pb::ListModelsResponse {
             default_model: reg.default_name().to_string(),
             default_joint_model: reg.joint_default_name().unwrap_or_default().to_string(),
+            crowd_model: reg.crowd_route().map(|c| c.model.clone()).unwrap_or_default(),
+            crowd_above_pedestrians: reg.crowd_route().map_or(0, |c| c.above_pedestrians.min(u32::MAX as usize) as u32),
             models: reg.models().map(|m| model_info(m.info())).collect(),
             last_reload,
         }))

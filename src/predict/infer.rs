@@ -24,6 +24,8 @@ pub(super) struct Prepared {
     pub tensors: SceneTensors,
     pub seed: u64,
     pub work: Work,
+    /// The model the request would have gone to, where a crowd went to the crowd model instead.
+    pub routed_from: Option<String>,
 }
 
 impl Prepared {
@@ -156,6 +158,7 @@ pub(super) fn assemble(p: &Prepared, pred: &[f32]) -> Forecast {
         worlds_joint: t.output.worlds.map(|_| info.joint),
         alternatives: Vec::new(),
         uses_plans: None,
+        routed_from: p.routed_from.clone(),
     }
 }
 

@@ -31,7 +31,7 @@ pub use schedule::RequestPlace;
 pub use session::{SeedPolicy, Session, SessionLimits, SessionOptions};
 
 use crate::engine::registry::{Registry, ReloadStatus};
-use crate::engine::{EngineError, ModelInfo, OwnedModelInput};
+use crate::engine::{Engine, EngineError, ModelInfo, OwnedModelInput};
 use crate::error::PredictError;
 use crate::metrics as m;
 use crate::sampling;
@@ -176,15 +176,32 @@ impl Predictor {
     }
 
     fn prepare_checked(&self, req: &PredictRequest, checked: Checked) -> Result<Prepared, PredictError> {
-        let model = self.registry().resolve(req.model.as_deref())?.clone();
+        let registry = self.registry();
+        let model = registry.resolve(req.model.as_deref())?.clone();
         let started = Instant::now();
-        let info = model.info();
-        let costing = Costing { model: &info.name, with: info.interactions(), neighbourhood_models: &|| self.registry().neighbourhood_models() };
-        let (tensors, work) = validate::validate_frames(req, self.limits(), checked, Some(&costing))?;
-        let work = work.expect("costed");
+        let tensors = validate::scene_tensors(req, self.limits(), checked)?;
+        let cost = |model: &Arc<dyn Engine>| {
+            let info = model.info();
+            let costing = Costing { model: &info.name, with: info.interactions(), neighbourhood_models: &|| registry.neighbourhood_models() };
+            validate::cost(&tensors, self.limits(), Some(&costing)).map(|work| work.expect("costed"))
+        };
+        // A crowd that names no model goes to the crowd model (`Registry::with_crowd`): above its pedestrian count,
+        // or where the default may not take it at all.
+        let crowd = registry.crowd().filter(|_| req.model.is_none());
+        let (model, work, routed_from) = match (cost(&model), crowd) {
+            (Ok(_), Some((crowd, above))) if tensors.n() > above => (crowd.clone(), cost(crowd)?, Some(model.info().name.clone())),
+            (Ok(work), _) => (model, work, None),
+            (Err(PredictError::TooManyPairs { .. } | PredictError::SceneTooCostly { .. }), Some((crowd, _))) => {
+                (crowd.clone(), cost(crowd)?, Some(model.info().name.clone()))
+            }
+            (Err(e), _) => return Err(e),
+        };
+        if let Some(from) = &routed_from {
+            tracing::info!(from = %from, to = %model.info().name, pedestrians = tensors.n(), "a crowd that names no model goes to the crowd model");
+        }
         histogram!(m::VALIDATION_SECONDS).record(started.elapsed().as_secs_f64());
         let seed = req.seed.unwrap_or_else(sampling::fresh_seed);
-        Ok(Prepared { model, tensors, seed, work })
+        Ok(Prepared { model, tensors, seed, work, routed_from })
     }
 
     /// Waits for the scene's share of the running budget and an inference slot, then infers on the blocking pool
@@ -416,6 +433,7 @@ mod tests {
             neighbours: 0,
             vehicle_neighbours: 0,
             uses_plans: false,
+            neighbour_input: false,
             batch_exact: false,
             joint: false,
         };

@@ -35,6 +35,14 @@ pub fn validate_frames(
     checked: Checked,
     costing: Option<&Costing>,
 ) -> Result<(SceneTensors, Option<Work>), PredictError> {
+    let tensors = scene_tensors(req, limits, checked)?;
+    let work = cost(&tensors, limits, costing)?;
+    Ok((tensors, work))
+}
+
+/// `validate_frames` before the scene is costed: the tensors of any model (the core chooses between models by
+/// them, `Predictor::prepare_checked`).
+pub fn scene_tensors(req: &PredictRequest, limits: &Limits, checked: Checked) -> Result<SceneTensors, PredictError> {
     let (num_samples, output) = rules::check(req, limits, checked)?;
     let t0 = req.frames[req.frames.len() - 1].t;
     let conflicts = output.conflicts.is_some();
@@ -43,10 +51,14 @@ pub fn validate_frames(
     if let Some(alternatives) = &req.alternatives {
         plans::check_alternatives(alternatives, &req.plans, &selection.others)?;
     }
-    let tensors = tensors::tensors(selection, t0, num_samples, output, futures, &req.plans);
+    Ok(tensors::tensors(selection, t0, num_samples, output, futures, &req.plans))
+}
+
+/// The scene's size within `limits`, and with `costing` its work for that model, within them too.
+pub fn cost(tensors: &SceneTensors, limits: &Limits, costing: Option<&Costing>) -> Result<Option<Work>, PredictError> {
     let work = costing.map(|c| tensors.work(c.with));
     limits.check_scene(tensors.n(), tensors.num_vehicles, work, costing)?;
-    Ok((tensors, work))
+    Ok(work)
 }
 
 #[cfg(test)]

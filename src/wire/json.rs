@@ -77,6 +77,10 @@ pub fn write_forecast(out: &mut Vec<u8>, f: &Forecast) {
     if let Some(uses) = f.uses_plans {
         out.extend_from_slice(if uses { b",\"uses_plans\":true" } else { b",\"uses_plans\":false" });
     }
+    if let Some(from) = &f.routed_from {
+        out.extend_from_slice(b",\"routed_from\":");
+        write_str(out, from);
+    }
     out.push(b'}');
 }
 
@@ -429,6 +433,7 @@ mod tests {
             worlds_joint: Some(false),
             alternatives: Vec::new(),
             uses_plans: Some(false),
+            routed_from: Some("full".into()),
         };
         let f = Forecast { alternatives: vec![AlternativeForecast { index: 0, pedestrians: f.pedestrians[1..].to_vec() }], ..f };
         let ours: serde_json::Value = serde_json::from_slice(&forecast(&f)).unwrap();

@@ -235,6 +235,7 @@ pub fn to_pb(request_id: String, f: Forecast) -> pb::PredictResponse {
             .map(|a| pb::AlternativeForecast { index: a.index as u32, pedestrians: a.pedestrians.iter().map(pedestrian_to_pb).collect() })
             .collect(),
         uses_plans: f.uses_plans,
+        routed_from: f.routed_from.clone().unwrap_or_default(),
     }
 }
 
@@ -410,6 +411,7 @@ mod tests {
             worlds_joint: Some(true),
             alternatives: Vec::new(),
             uses_plans: None,
+            routed_from: None,
         };
         let pb = to_pb("r".into(), f.clone());
         assert_eq!((pb.request_id.as_str(), pb.model.as_str(), pb.num_samples, pb.seed, pb.t0), ("r", "m", 2, 3, 10.0));

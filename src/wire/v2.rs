@@ -294,6 +294,7 @@ mod tests {
             neighbours: 0,
             vehicle_neighbours: 0,
             uses_plans: false,
+            neighbour_input: false,
             batch_exact: false,
             joint: false,
         };

@@ -37,13 +37,20 @@ fn offline_predict_prints_what_the_api_answers() {
         // only the model asked for is loaded
         assert_eq!(err.matches("loaded model").count(), 1, "{model}: {err}");
     }
-    // without --model, the one the server makes the default, alone
+    // without --model, the one the server makes the default, and the crowd model crowds go to (and nothing else)
     let (code, out, err) = pedcast(&["predict", "examples/typical.json", "--seed", "9"]);
     assert_eq!(code, 0, "{err}");
     let (_, models, _) = get(&server.url("/v1/models"));
-    let default = serde_json::from_str::<Value>(&models).unwrap()["default"].clone();
-    assert_eq!(serde_json::from_str::<Value>(&out).unwrap()["model"], default);
-    assert_eq!(err.matches("loaded model").count(), 1, "{err}");
+    let models = serde_json::from_str::<Value>(&models).unwrap();
+    assert_eq!(serde_json::from_str::<Value>(&out).unwrap()["model"], models["default"]);
+    assert_eq!(err.matches("loaded model").count(), 2, "{err}");
+    let (code, crowd, err) = pedcast(&["predict", "examples/crowded.json", "--seed", "9"]);
+    assert_eq!(code, 0, "{err}");
+    let mut crowded: Value = serde_json::from_str(&std::fs::read_to_string(root().join("examples/crowded.json")).unwrap()).unwrap();
+    crowded["seed"] = json!(9);
+    let api = client().post(server.url("/v1/predict")).body(crowded.to_string()).send().unwrap();
+    assert!(crowd == api.text().unwrap() + "\n", "the crowded example: offline and the API differ");
+    assert_eq!(serde_json::from_str::<Value>(&crowd).unwrap()["model"], models["crowd"]["model"]);
     // --pretty: the same value, indented
     let (code, pretty, _) = pedcast(&["predict", "examples/typical.json", "--seed", "9", "--pretty"]);
     assert_eq!(code, 0);

@@ -477,6 +477,9 @@ mod in_process {
             let mut client = connect(&server.grpc).await;
             let list = client.list_models(pb::ListModelsRequest {}).await.expect("ListModels").into_inner();
             assert_eq!(list.default_model, rest_list["default"].as_str().unwrap());
+            // where crowds that name no model go, as GET /v1/models says
+            assert_eq!((list.crowd_model.as_str(), list.crowd_above_pedestrians as u64), ("si-pvi-conv-vel-latent-k8", 64));
+            assert_eq!(rest_list["crowd"], serde_json::json!({"model": "si-pvi-conv-vel-latent-k8", "above_pedestrians": 64}));
             let names: Vec<String> = list.models.iter().map(|m| m.name.clone()).collect();
             assert_eq!(names, shipped_models());
             for (info, rest) in list.models.iter().zip(rest_list["models"].as_array().unwrap()) {

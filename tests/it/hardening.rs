@@ -174,10 +174,49 @@ mod in_process {
         }
         let mut scene = synth(200, 40, 5, 2.5);
         scene["num_samples"] = json!(100);
+        scene["model"] = json!("si-pvi-conv-vel-latent"); // named: a crowd that names no model goes to the crowd model
         let (status, body) = post_json(&server.url("/v1/predict"), &scene);
         assert_error(status, &body, 422, "scene_too_costly");
         let message = body["error"]["message"].as_str().unwrap();
         assert!(message.contains("4800000 pair-samples (100 samples × 48000 pairs)") && message.contains("si-pvi-conv-vel-latent-k8"), "{message}");
+    }
+
+    #[test]
+    fn a_crowd_that_names_no_model_goes_to_the_crowd_model_and_the_answer_says_so() {
+        let server = shared_shipped();
+        let (default, crowd) = ("si-pvi-conv-vel-latent", "si-pvi-conv-vel-latent-k8");
+        let ask = |n: usize, model: Option<&str>| {
+            let mut scene = synth(n, n / 5, 3, 2.5);
+            scene["seed"] = json!(11);
+            if let Some(model) = model {
+                scene["model"] = json!(model);
+            }
+            post_json(&server.url("/v1/predict"), &scene)
+        };
+        // more pedestrians than the default may take: answered by the crowd model, as if it had been named
+        let (status, routed) = ask(500, None);
+        assert_eq!(status, 200, "{routed}");
+        assert_eq!((routed["model"].as_str(), routed["routed_from"].as_str()), (Some(crowd), Some(default)));
+        let (status, named) = ask(500, Some(crowd));
+        assert_eq!(status, 200);
+        assert_eq!(named["pedestrians"], routed["pedestrians"]);
+        assert!(named.get("routed_from").is_none(), "{}", named["routed_from"]);
+        // the default named is the default: the crowd is refused, naming the crowd model
+        let (status, body) = ask(500, Some(default));
+        assert_error(status, &body, 422, "too_many_pairs");
+        // from 65 pedestrians on (more than any DUT window), whatever the default could take
+        for (n, answered_by) in [(64, default), (65, crowd)] {
+            let (status, body) = ask(n, None);
+            assert_eq!((status, body["model"].as_str()), (200, Some(answered_by)), "{n} pedestrians");
+            assert_eq!(body.get("routed_from").is_some(), answered_by == crowd, "{n} pedestrians");
+        }
+        // and over gRPC
+        let scene: pedcast::scene::PredictRequest = pedcast::wire::json::parse(synth(100, 20, 3, 2.5).to_string().as_bytes()).unwrap();
+        let forecast = tokio::runtime::Runtime::new().unwrap().block_on(async {
+            let client = pedcast::grpc::pb::predictor_client::PredictorClient::connect(server.grpc.clone()).await.expect("connect");
+            client.max_decoding_message_size(64 << 20).predict(pedcast::grpc::from_core(&scene, "crowd")).await.expect("Predict").into_inner()
+        });
+        assert_eq!((forecast.model.as_str(), forecast.routed_from.as_str()), (crowd, default));
     }
 
     #[test]

@@ -175,6 +175,12 @@ fn the_registry_loads_only_the_folders_own_onnx_files_and_names_bad_ones() {
             "input veh_future is missing",
         ),
         (&[("pedcast.contract", "1.3"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.uses_plans", "yes")][..], "not true or false"),
+        // v1.3's given neighbours: the key refused before 1.3, and it needs neighbour counts and its inputs
+        (&[("pedcast.neighbour_input", "true")][..], "needs pedcast.contract \"1.3\""),
+        (
+            &[("pedcast.contract", "1.3"), ("pedcast.scene_noise_dim", "0"), ("pedcast.joint", "false"), ("pedcast.neighbour_input", "true")][..],
+            "input ped_neighbours is missing",
+        ),
         // a conflict calibration that is not its object, or not monotone probabilities, would serve what it does not mean
         (&[("pedcast.conflict_calibration", r#"{"method":"isotonic"}"#)][..], "pedcast.conflict_calibration is not its JSON object"),
         (

@@ -1,6 +1,8 @@
 //! For fixed tensors and noise (and plans, for a model that reads them), `ort` in Rust and onnxruntime in Python
 //! give the same `pred` (≤ 1e-5 m), for every shipped model. Python runs from `.venv` (make test creates it from
-//! training/requirements.txt).
+//! training/requirements.txt). A file given its neighbours (contract v1.3) gets them from the engine's grid search
+//! in Rust and from the reference rule in Python (`pedcast_train.neighbour_input`), so the two are held to each
+//! other too.
 
 use crate::common;
 
@@ -15,15 +17,18 @@ use pedcast::validate::{validate, Limits};
 const PY: &str = r#"
 import json, sys
 import numpy as np, onnxruntime as ort
+sys.path.insert(0, sys.argv[1])
+from pedcast_train.neighbour_input import feeds_with_neighbours
 opts = ort.SessionOptions()
 opts.intra_op_num_threads = 1
 sessions = {}
-for d in sys.argv[1:]:
+for d in sys.argv[2:]:
     meta = json.load(open(f"{d}/meta.json"))
     feeds = {k: np.fromfile(f"{d}/{k}.f32", dtype="<f4").reshape(v) for k, v in meta["shapes"].items()}
     if meta["model"] not in sessions:
         sessions[meta["model"]] = ort.InferenceSession(meta["model"], opts, providers=["CPUExecutionProvider"])
-    sessions[meta["model"]].run(["pred"], feeds)[0].astype("<f4").tofile(f"{d}/pred.f32")
+    sess = sessions[meta["model"]]
+    sess.run(["pred"], feeds_with_neighbours(sess, feeds))[0].astype("<f4").tofile(f"{d}/pred.f32")
 "#;
 
 fn python() -> std::path::PathBuf {
@@ -98,7 +103,7 @@ fn rust_ort_and_python_onnxruntime_agree_on_every_model() {
             want.push((model.info().name.clone(), dir, rust));
         }
     }
-    let out = Command::new(python()).args(["-c", PY]).args(want.iter().map(|(_, dir, _)| dir)).output().expect("python runs");
+    let out = Command::new(python()).args(["-c", PY]).arg(root().join("training")).args(want.iter().map(|(_, dir, _)| dir)).output().expect("python runs");
     assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
     let mut checked = 0;
     for (name, dir, rust) in &want {

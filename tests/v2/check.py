@@ -10,6 +10,7 @@ first failure (an AssertionError says what differs).
 """
 
 import argparse
+import importlib
 import json
 import pathlib
 import sys
@@ -19,6 +20,11 @@ import onnxruntime as ort
 import tritonclient.grpc as grpcclient
 import tritonclient.http as httpclient
 from tritonclient.utils import InferenceServerException, np_to_triton_dtype
+
+# the reference of the neighbours a file with pedcast.neighbour_input is given (numpy only)
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "training"))
+_neighbours = importlib.import_module("pedcast_train.neighbour_input")
+NEIGHBOUR_INPUTS, feeds_with_neighbours = _neighbours.NEIGHBOUR_INPUTS, _neighbours.feeds_with_neighbours
 
 INPUTS = ["ped_obs", "ped_mask", "veh_obs", "veh_mask", "noise"]
 PLAN_INPUTS = ["veh_future", "veh_future_mask"]  # contract v1.3, of a model that reads plans
@@ -106,7 +112,9 @@ def check_metadata(meta, session, name, grpc):
     assert meta["name"] == name, meta
     assert meta["platform"] == "onnxruntime_onnx", meta
     assert len(meta["versions"]) == 1 and len(meta["versions"][0]) == 12, meta
-    for served, graph in ((meta["inputs"], session.get_inputs()), (meta["outputs"], session.get_outputs())):
+    # a file given its neighbours (contract v1.3): the server fills them, so a client sends (and sees) the others
+    sent = [g for g in session.get_inputs() if g.name not in NEIGHBOUR_INPUTS]
+    for served, graph in ((meta["inputs"], sent), (meta["outputs"], session.get_outputs())):
         assert [t["name"] for t in served] == [g.name for g in graph], (served, [g.name for g in graph])
         for t, g in zip(served, graph):
             assert t["datatype"] == "FP32" and g.type == "tensor(float)", (t, g.type)
@@ -131,7 +139,7 @@ def check_model(h, g, path, rng):
     reads_plans = graph_inputs[5:] == PLAN_INPUTS
     for b, n, m, s in ((1, 4, 2, 5), (2, 3, 1, 3)):
         x = tensors(rng, b, n, m, s, k, plans=reads_plans)
-        want = session.run(["pred"], x)[0]
+        want = session.run(["pred"], feeds_with_neighbours(session, x))[0]
         assert want.shape == (b, s, n, 12, 2)
         # HTTP, JSON data in and out
         r = h.infer(name, http_inputs(x, binary=False), outputs=[httpclient.InferRequestedOutput("pred", binary_data=False)], request_id="json-1")

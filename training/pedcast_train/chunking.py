@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # here, not at the top (rawcost imports onnxruntime too): export.py imports this module, and exporting needs
     # neither
-    from .rawcost import contract_scenes, noise_dim, scene_feeds
+    from .rawcost import contract_scenes, feeds_for, noise_dim, scene_feeds
 
     p = argparse.ArgumentParser(description=main.__doc__)
     p.add_argument("pairs", nargs="+", metavar="OLD=NEW")
@@ -174,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         diffs = {}
         for label, feeds in ([("contract", f) for f in contract_scenes(k)]
                              + [(s, scene_feeds(s, k)) for s in ("typical", "crowded")]):
-            d = float(np.abs(old.run(["pred"], feeds)[0] - new.run(["pred"], feeds)[0]).max())
+            a, b = (s.run(["pred"], feeds_for(s, feeds))[0] for s in (old, new))
+            d = float(np.abs(a - b).max())
             diffs[label] = max(diffs.get(label, 0.0), d)
         worst = max(worst, *diffs.values())
         print(f"{pair}: max |Δpred| " + ", ".join(f"{k} {v:.2e} m" for k, v in diffs.items()), flush=True)

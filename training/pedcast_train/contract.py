@@ -6,6 +6,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .neighbour_input import NEIGHBOUR_INPUT_KEY, NEIGHBOUR_INPUTS
+
 OBS_LEN = 8  # observed steps
 PRED_LEN = 12  # predicted steps
 SEQ_LEN = OBS_LEN + PRED_LEN
@@ -34,11 +36,18 @@ PLAN_DYNAMIC_AXES = {
     "veh_future": {0: "B", 1: "M"},
     "veh_future_mask": {0: "B", 1: "M"},
 }
+# v1.3, with `pedcast.neighbour_input` = "true": the agents each pedestrian's interactions see, chosen outside the
+# graph (interactions.neighbour_indices), after the five and any plans
+NEIGHBOUR_DYNAMIC_AXES = {
+    "ped_neighbours": {0: "B", 1: "N", 2: "W"},
+    "veh_neighbours": {0: "B", 1: "N", 2: "W_v"},
+}
 
 
 def inputs_of(model: ContractModel) -> tuple[str, ...]:
-    """The graph inputs of a model's file, in order: the five of v1, then the plans where it reads them."""
-    return INPUTS + PLAN_INPUTS if model.uses_plans else INPUTS
+    """The graph inputs of a model's file, in order: the five of v1, then the plans where it reads them, then the
+    neighbours where it is given them."""
+    return INPUTS + (PLAN_INPUTS if model.uses_plans else ()) + (NEIGHBOUR_INPUTS if model.neighbour_input else ())
 
 
 class ContractModel(nn.Module):
@@ -65,6 +74,9 @@ class ContractModel(nn.Module):
     # contract v1.3: forward also takes veh_future [B,M,12,2] and veh_future_mask [B,M,12] (optional in PyTorch:
     # None is no plan at all, mask 0)
     uses_plans: bool = False
+    # contract v1.3: its file takes the neighbours of `neighbours` and `vehicle_neighbours` as inputs
+    # (NEIGHBOUR_INPUTS) instead of choosing them in the graph; the PyTorch forward still chooses them itself
+    neighbour_input: bool = False
 
     def loss(self, ped_obs: torch.Tensor, ped_mask: torch.Tensor, veh_obs: torch.Tensor, veh_mask: torch.Tensor,
              ped_fut: torch.Tensor) -> torch.Tensor:
@@ -77,15 +89,17 @@ class ContractModel(nn.Module):
 
 def metadata(model: ContractModel, trained_on: str) -> dict[str, str]:
     flag = lambda b: "true" if b else "false"  # noqa: E731
-    v13 = model.uses_plans
+    v13 = model.uses_plans or model.neighbour_input
     v12 = model.neighbours > 0 or model.vehicle_neighbours > 0
     v11 = model.scene_noise_dim > 0 or model.joint or v12 or v13
     extra = {"pedcast.scene_noise_dim": str(model.scene_noise_dim), "pedcast.joint": flag(model.joint)} if v11 else {}
     if v12:
         extra |= {"pedcast.neighbours": str(model.neighbours),
                   "pedcast.vehicle_neighbours": str(model.vehicle_neighbours)}
-    if v13:
+    if model.uses_plans:
         extra[USES_PLANS_KEY] = "true"
+    if model.neighbour_input:
+        extra[NEIGHBOUR_INPUT_KEY] = "true"
     version = (CONTRACT_VERSION_OPTIONAL if v13 else CONTRACT_VERSION_NEIGHBOURS if v12
                else CONTRACT_VERSION_SCENE_NOISE if v11 else CONTRACT_VERSION)
     return {

@@ -29,6 +29,7 @@ from . import data
 from .checkpoint import load_checkpoint
 from .contract import PLAN_INPUTS, PRED_LEN, USES_PLANS_KEY, draw_noise, no_plans
 from .metrics import Totals
+from .neighbour_input import feeds_with_neighbours
 
 NUM_SAMPLES = 20
 PLANS = ("none", "true", "one")  # --plans (plan_inputs)
@@ -129,7 +130,7 @@ def onnx_predictor(path: Path) -> tuple[Predictor, int, int]:
         if reads_plans:
             future, mask = plans if plans is not None else no_plans(b.veh_obs)
             feeds |= {"veh_future": future.numpy(), "veh_future_mask": mask.numpy()}
-        return torch.from_numpy(sess.run(["pred"], feeds)[0])
+        return torch.from_numpy(sess.run(["pred"], feeds_with_neighbours(sess, feeds))[0])
     return predict, int(k), scene_k
 
 

@@ -22,6 +22,7 @@ from .checkpoint import load_checkpoint
 from .chunking import chunk_pair_mlps
 from .contract import (
     DYNAMIC_AXES,
+    NEIGHBOUR_DYNAMIC_AXES,
     OUTPUT,
     PLAN_DYNAMIC_AXES,
     PRED_LEN,
@@ -30,7 +31,9 @@ from .contract import (
     example_plans,
     inputs_of,
     metadata,
+    tie,
 )
+from .interactions import example_neighbours, given_neighbours
 from .models.fast import fast_form
 from .parity import check_parity
 
@@ -47,8 +50,12 @@ def export(model: ContractModel, out: Path, trained_on: str, blocks: bool = True
     args = example_inputs(k=model.noise_dim)
     names, axes = list(inputs_of(model)), DYNAMIC_AXES
     if model.uses_plans:  # contract v1.3: the plans after the five
-        args, axes = args + example_plans(args[2], args[3]), DYNAMIC_AXES | PLAN_DYNAMIC_AXES
-    torch.onnx.export(model, args, str(out), input_names=names, output_names=[OUTPUT],
+        args, axes = args + example_plans(args[2], args[3]), axes | PLAN_DYNAMIC_AXES
+    graph: torch.nn.Module = model
+    if model.neighbour_input:  # contract v1.3: the neighbours last
+        args, axes = args + example_neighbours(model, args), axes | NEIGHBOUR_DYNAMIC_AXES
+        graph = GivenNeighbours(model)
+    torch.onnx.export(graph, args, str(out), input_names=names, output_names=[OUTPUT],
                       dynamic_axes=axes, opset_version=OPSET, dynamo=False)
     proto = onnx.load(str(out))
     present = [i.name for i in proto.graph.input]
@@ -68,6 +75,21 @@ def export(model: ContractModel, out: Path, trained_on: str, blocks: bool = True
     proto.producer_name = "pedcast-training"
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))
+
+
+class GivenNeighbours(torch.nn.Module):
+    """A model whose selections read the last two inputs (interactions.given_neighbours): the graph of a file with
+    `pedcast.neighbour_input`."""
+
+    def __init__(self, model: ContractModel):
+        super().__init__()
+        self.model = model
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        *rest, ped_neighbours, veh_neighbours = inputs
+        with given_neighbours(ped_neighbours, veh_neighbours):
+            pred = self.model(*rest)
+        return pred + tie(ped_neighbours.to(pred.dtype)) + tie(veh_neighbours.to(pred.dtype))
 
 
 def pin_output_shape(proto: onnx.ModelProto) -> None:

@@ -38,7 +38,7 @@ from . import models
 from .contract import INPUTS, OUTPUT, ContractModel
 from .export import export
 from .models.fast import fast_form
-from .rawcost import contract_scenes, scene_feeds
+from .rawcost import contract_scenes, feeds_for, scene_feeds
 
 TOLERANCE_M = 1e-5
 # Far from the origin float32 itself is coarser than that: forecasts reach ~30 m on the contract scenes, where
@@ -123,14 +123,14 @@ def differences(old: Path, new: Path, model: ContractModel) -> tuple[float, floa
     k = int(sessions[0].get_inputs()[INPUTS.index("noise")].shape[-1])
     worst, ok = 0.0, True
     for f in contract_scenes(k) + [scene_feeds("typical", k)]:
-        a, b = (s.run([OUTPUT], f)[0] for s in sessions)
+        a, b = (s.run([OUTPUT], feeds_for(s, f))[0] for s in sessions)
         if a.shape != b.shape:
             raise AssertionError(f"{new}: pred shape {b.shape} != {a.shape}")
         diff = np.abs(a - b)
         ok = ok and bool((diff <= np.maximum(TOLERANCE_M, ULPS * np.spacing(np.abs(a)))).all())
         worst = max(worst, float(diff.max()))
     f = scene_feeds("crowded", k)
-    a, b = (s.run([OUTPUT], f)[0] for s in sessions)
+    a, b = (s.run([OUTPUT], feeds_for(s, f))[0] for s in sessions)
     with torch.no_grad():
         ref = model(*(torch.from_numpy(f[name]) for name in INPUTS)).numpy()
     crowded, yardstick = float(np.abs(a - b).max()), float(np.abs(a - ref).max())

@@ -17,18 +17,69 @@ Ties: TopK orders equal keys by index, so which of two agents tied at the k-th p
 order of the input; every agent tied with the k-th nearest is kept instead, up to TIE_MARGIN of them beyond k
 (`nearest`), so the answer does not depend on the order while fewer than TIE_MARGIN + 1 agents are at exactly the
 k-th distance.
+
+Given neighbours (contract v1.3 `pedcast.neighbour_input`, issue 45): that TopK still builds every pair's distance,
+N² of them, which is what a crowd of 2,000 costs. A file with the key takes the kept agents as inputs instead,
+`ped_neighbours` [B,N,W] and `veh_neighbours` [B,N,W_v] (int64, -1 where none), chosen outside the graph by the same
+rule (`neighbour_input.neighbour_indices`, a grid search in the service): `given_neighbours` makes
+`nearest_pedestrians` and `nearest_vehicles` read them while the graph is traced, so that every model family is
+exported the same way.
 """
 from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
 
 import torch
 from torch import nn
 
 from .geometry import safe_norm
+from .neighbour_input import NEIGHBOUR_INPUTS, TIE_MARGIN, neighbour_indices
 
 POSITION_SCALE = 5.0  # metres
 VELOCITY_SCALE = 1.0  # metres per 0.4 s step
-TIE_MARGIN = 4  # agents tied with the k-th nearest kept beyond k (the permutation guarantee under ties)
 FAR = 1e30  # the key of a candidate that is not one (padded, absent, or the pedestrian itself)
+_GIVEN: list[tuple[torch.Tensor, torch.Tensor]] = []  # the inputs `given_neighbours` stands for, innermost last
+
+
+@contextlib.contextmanager
+def given_neighbours(ped_neighbours: torch.Tensor, veh_neighbours: torch.Tensor) -> Iterator[None]:
+    """Within it, the selections read these indices (see the module docstring) instead of computing them."""
+    _GIVEN.append((ped_neighbours, veh_neighbours))
+    try:
+        yield
+    finally:
+        _GIVEN.pop()
+
+
+def nearest_pedestrians(pos: torch.Tensor, mask: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """`nearest` over `pedestrian_key`: each pedestrian's k nearest real pedestrians at pos [B,N,2], itself among
+    them, or those given (`given_neighbours`)."""
+    if _GIVEN:
+        return _from_given(_GIVEN[-1][0], mask)
+    return nearest(pedestrian_key(pos, mask), k)
+
+
+def nearest_vehicles(ped_last: torch.Tensor, veh_pos: torch.Tensor, veh_mask: torch.Tensor,
+                     k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """`nearest` over `vehicle_key`, or the vehicles given (`given_neighbours`)."""
+    if _GIVEN:
+        return _from_given(_GIVEN[-1][1], veh_mask[..., 0])
+    return nearest(vehicle_key(ped_last, veh_pos, veh_mask), k)
+
+
+def _from_given(given: torch.Tensor, agents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """`nearest`'s (idx, keep) from given indices [B,N,W] into the A agents of agents [B,A]: an index outside
+    [0, A) is no agent (a pad, so whatever a client sends indexes nothing outside the scene)."""
+    count = torch.ones_like(agents[:1]).sum().to(given.dtype)  # A, a value of the graph (A is a dynamic axis)
+    valid = (given >= 0) & (given < count)
+    return torch.where(valid, given, count), valid.to(agents.dtype)
+
+
+def example_neighbours(model, args: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The neighbour inputs of a contract model's inputs `args` (the five first), by `neighbour_indices`."""
+    given = neighbour_indices(*(a.numpy() for a in args[:4]), model.neighbours, model.vehicle_neighbours)
+    return torch.from_numpy(given[NEIGHBOUR_INPUTS[0]]), torch.from_numpy(given[NEIGHBOUR_INPUTS[1]])
 
 
 def nearest(key: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -128,7 +179,7 @@ class SocialMaxPool(nn.Module):
         return (h * others).amax(3).permute(1, 2, 0)  # masked entries are 0, the floor of a ReLU output
 
     def _nearest(self, pos, vel, mask) -> torch.Tensor:
-        idx, keep = nearest(pedestrian_key(pos, mask), self.neighbours + 1)  # [B,N,W], itself among them
+        idx, keep = nearest_pedestrians(pos, mask, self.neighbours + 1)  # [B,N,W], itself among them
         itself = idx == torch.arange(idx.shape[1], device=idx.device)[None, :, None]
         keep = keep * (~itself).to(keep.dtype)
         own = torch.cat([pos, vel], -1)  # one Gather for both
@@ -173,7 +224,7 @@ def pvi(vehicle_state: nn.Module, vehicle_weights: nn.Module, rel_vel: bool, ped
     pedestrian's nearest vehicles only (`vehicle_key`)."""
     if neighbours:
         return pvi_nearest(vehicle_state, vehicle_weights, rel_vel, ped_pos, ped_vel, veh_pos, veh_vel, veh_mask,
-                           nearest(vehicle_key(ped_pos[:, :, -1], veh_pos, veh_mask), neighbours))
+                           nearest_vehicles(ped_pos[:, :, -1], veh_pos, veh_mask, neighbours))
     mask_t = veh_mask.transpose(1, 2)  # [B,T,M]
     cf = lambda x: x.permute(3, 0, 2, 1)  # noqa: E731  [B,A,T,2] -> [2,B,T,A]
     rel = pairs(cf(ped_pos), cf(veh_pos))  # d^ij [2,B,T,N,M]

@@ -40,7 +40,6 @@ from .checkpoint import load_checkpoint
 from .contract import ContractModel, draw_noise
 from .evaluate import EVAL_BATCH_PEDS, NUM_SAMPLES
 from .geometry import safe_norm
-from .models import conv
 
 KS = (4, 8, 16)
 RADII_M = (5.0, 10.0)  # the radius limits compared
@@ -79,11 +78,11 @@ def within_radius(radius_m: float | None) -> Iterator[None]:
     def limited(key: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         return original(torch.where(key > radius_m ** 2, torch.full_like(key, interactions.FAR), key), k)
 
-    interactions.nearest = conv.nearest = limited
+    interactions.nearest = limited
     try:
         yield
     finally:
-        interactions.nearest = conv.nearest = original
+        interactions.nearest = original
 
 
 def limited(model: ContractModel, k: int) -> ContractModel:
@@ -135,7 +134,7 @@ def profile(path: Path, repeats: int = 5) -> None:
     for n in PROFILE_SIZES:
         with tempfile.TemporaryDirectory() as tmp:
             sess = rawcost.session(path, profile_prefix=str(Path(tmp) / "profile"))
-            feeds = crowd_feeds(n, rawcost.noise_dim(sess))
+            feeds = rawcost.feeds_for(sess, crowd_feeds(n, rawcost.noise_dim(sess)))
             sess.run(None, feeds)
             times = []
             for _ in range(repeats):

@@ -12,6 +12,7 @@ import torch
 
 from .checkpoint import load_checkpoint
 from .contract import ContractModel, example_inputs, example_plans, inputs_of
+from .interactions import example_neighbours
 
 TOLERANCE_M = 1e-4
 
@@ -29,7 +30,9 @@ def check_parity(model: ContractModel, path: Path, tolerance: float = TOLERANCE_
         if model.uses_plans:  # contract v1.3: some vehicles planned, some not
             inputs = inputs + example_plans(inputs[2], inputs[3], seed=seed)
         with torch.no_grad():
-            ref = model(*inputs).numpy()
+            ref = model(*inputs).numpy()  # choosing its own neighbours, where the file is given them
+        if model.neighbour_input:
+            inputs = inputs + example_neighbours(model, inputs)
         got = sess.run(["pred"], {k: v.numpy() for k, v in zip(inputs_of(model), inputs, strict=True)})[0]
         if got.shape != ref.shape:
             raise AssertionError(f"{path}: ONNX pred shape {got.shape} != PyTorch {ref.shape}")

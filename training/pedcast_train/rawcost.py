@@ -30,6 +30,7 @@ import numpy as np
 import onnxruntime as ort
 
 from .contract import INPUTS, OBS_LEN, PLAN_INPUTS, PRED_LEN
+from .neighbour_input import feeds_with_neighbours
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = {"typical": ROOT / "examples" / "typical.json", "crowded": ROOT / "examples" / "crowded.json"}
@@ -82,9 +83,11 @@ def plan_feeds(feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def feeds_for(sess: ort.InferenceSession, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """`feeds` plus the plans of `plan_feeds` where the session reads them (contract v1.3)."""
+    """`feeds` plus the plans of `plan_feeds` where the session reads them, and the neighbours where it is given
+    them (contract v1.3)."""
     names = {i.name for i in sess.get_inputs()}
-    return feeds | plan_feeds(feeds) if set(PLAN_INPUTS) <= names else feeds
+    plans = set(PLAN_INPUTS) <= names and PLAN_INPUTS[0] not in feeds
+    return feeds_with_neighbours(sess, feeds | plan_feeds(feeds) if plans else feeds)
 
 
 def contract_scenes(k: int) -> list[dict[str, np.ndarray]]:
@@ -145,6 +148,7 @@ def noise_dim(sess: ort.InferenceSession) -> int:
 def median_us(runs: dict[str, tuple[ort.InferenceSession, dict]], repeats: int, budget_s: float = 20.0,
               batch: int = 1) -> dict[str, float]:
     """Median µs per scene of each (session, feeds), timed round-robin; at most about `budget_s` seconds each."""
+    runs = {key: (sess, feeds_for(sess, feeds)) for key, (sess, feeds) in runs.items()}
     for sess, feeds in runs.values():  # warm-up, and a first estimate that bounds the repeats
         for _ in range(3):
             sess.run(["pred"], feeds)

@@ -21,6 +21,7 @@ import onnxruntime as ort
 from . import data
 from .contract import PLAN_INPUTS, PRED_LEN
 from .evaluate import onnx_predictor, run_protocol
+from .neighbour_input import feeds_with_neighbours
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 SEED_RECORDS = Path(__file__).resolve().parents[1] / "seed-records"
@@ -65,6 +66,7 @@ def microseconds_per_scene(path: Path, pedestrians: int = 12, vehicles: int = 6,
     if {i.name for i in sess.get_inputs()} >= set(PLAN_INPUTS):  # v1.3: no plans, as a typical request
         feeds |= {"veh_future": np.zeros((1, vehicles, PRED_LEN, 2), np.float32),
                   "veh_future_mask": np.zeros((1, vehicles, PRED_LEN), np.float32)}
+    feeds = feeds_with_neighbours(sess, feeds)  # contract v1.3: as the service chooses them, outside the run
     for _ in range(20):
         sess.run(["pred"], feeds)
     times = []

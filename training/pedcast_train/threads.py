@@ -21,11 +21,12 @@ from pathlib import Path
 
 import onnxruntime as ort
 
-from .rawcost import median_us, noise_dim, scene_feeds, session
+from .rawcost import feeds_for, median_us, noise_dim, scene_feeds, session
 
 
 def op_times(sess: ort.InferenceSession, feeds: dict, runs: int) -> dict[str, float]:
     """µs per run by operator type, from ONNX Runtime's profile of `runs` runs (after one warm-up run)."""
+    feeds = feeds_for(sess, feeds)
     sess.run(["pred"], feeds)
     for _ in range(runs):
         sess.run(["pred"], feeds)

@@ -8,7 +8,8 @@ import onnxruntime as ort
 import pytest
 
 from pedcast_train import models
-from pedcast_train.contract import INPUTS, OUTPUT, PLAN_INPUTS, PRED_LEN
+from pedcast_train.contract import INPUTS, NEIGHBOUR_INPUTS, OUTPUT, PLAN_INPUTS, PRED_LEN
+from pedcast_train.neighbour_input import feeds_with_neighbours
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 SHIPPED = sorted(MODELS_DIR.rglob("*.onnx"))
@@ -45,7 +46,7 @@ def run(sess, feeds):
         b, m = feeds["veh_obs"].shape[:2]
         feeds = dict(feeds, veh_future=np.zeros((b, m, PRED_LEN, 2), np.float32),
                      veh_future_mask=np.zeros((b, m, PRED_LEN), np.float32))
-    return sess.run([OUTPUT], feeds)[0]
+    return sess.run([OUTPUT], feeds_with_neighbours(sess, feeds))[0]
 
 
 def test_metadata_and_signature(model):
@@ -66,7 +67,13 @@ def test_metadata_and_signature(model):
     # v1.3: optional inputs, each declared by its own key; the plans come after the five
     plans = meta.get("pedcast.uses_plans")
     assert plans in ((None, "true", "false") if version == "1.3" else (None,))
-    expected = list(INPUTS) + (list(PLAN_INPUTS) if plans == "true" else [])
+    given = meta.get("pedcast.neighbour_input")  # and the neighbours last, int64, for a neighbourhood file
+    assert given in ((None, "true", "false") if version == "1.3" else (None,))
+    expected = (list(INPUTS) + (list(PLAN_INPUTS) if plans == "true" else [])
+                + (list(NEIGHBOUR_INPUTS) if given == "true" else []))
+    if given == "true":
+        assert int(meta["pedcast.neighbours"]) > 0 or int(meta["pedcast.vehicle_neighbours"]) > 0
+        assert [i.type for i in sess.get_inputs()][-2:] == ["tensor(int64)"] * 2
     assert meta["pedcast.model"] == path.stem
     assert (meta["pedcast.obs_len"], meta["pedcast.pred_len"], float(meta["pedcast.dt"])) == ("8", "12", 0.4)
     for flag in ("pedcast.uses_vehicles", "pedcast.uses_social", "pedcast.stochastic"):

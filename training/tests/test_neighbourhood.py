@@ -4,7 +4,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from pedcast_train import interactions, models
+from pedcast_train import interactions, models, neighbour_input
 from pedcast_train.contract import INPUTS, example_inputs, metadata
 from pedcast_train.export import export
 
@@ -63,11 +63,48 @@ def test_nearest_keeps_every_agent_tied_with_the_kth():
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_metadata_is_contract_v1_2(name):
-    meta = metadata(models.build(name), "none")
-    assert meta["pedcast.contract"] == "1.2"
+def test_metadata_is_contract_v1_2_or_v1_3_given_its_neighbours(name):
+    model = models.build(name)
+    meta = metadata(model, "none")
+    given = name == "si-pvi-conv-vel-latent-k8"  # the conv family's files are given their neighbours (issue 45)
+    assert model.neighbour_input == given
+    assert meta["pedcast.contract"] == ("1.3" if given else "1.2")
+    assert meta.get("pedcast.neighbour_input") == ("true" if given else None)
     assert meta["pedcast.neighbours"] == "8" and meta["pedcast.vehicle_neighbours"] == "8"
     assert meta["pedcast.scene_noise_dim"] == "0" and meta["pedcast.joint"] == "false"
+
+
+def test_the_reference_neighbours_are_what_the_graph_chose():
+    """neighbour_indices (the rule the service's grid search follows) against the in-graph `nearest` of v1.2, on
+    crowds with ties at the k-th distance, a padded pedestrian and vehicles unseen at the last steps."""
+    for n, m, k in ((30, 14, 8), (12, 5, 8), (40, 20, 2)):
+        ped, ped_mask, veh, veh_mask, _ = crowd(n, m, 24, seed=n)
+        veh_mask[0, 2, 5:] = 0  # last seen at step 4
+        veh_mask[0, 3] = 0  # never seen
+        given = neighbour_input.neighbour_indices(ped.numpy(), ped_mask.numpy(), veh.numpy(), veh_mask.numpy(), k, k)
+        for key, (idx, keep) in (
+                ("ped_neighbours", interactions.nearest(interactions.pedestrian_key(ped[:, :, -1], ped_mask), k + 1)),
+                ("veh_neighbours", interactions.nearest(interactions.vehicle_key(ped[:, :, -1], veh, veh_mask), k))):
+            for i in range(n):
+                if ped_mask[0, i] == 0:
+                    assert (given[key][0, i] == -1).all()
+                    continue
+                want = sorted(idx[0, i][keep[0, i] > 0].tolist())
+                assert sorted(j for j in given[key][0, i].tolist() if j >= 0) == want, (key, i)
+
+
+def test_indices_outside_the_scene_index_nothing(tmp_path):
+    """A V2 client's stray index is no agent: -1, N and beyond give what no neighbour gives."""
+    near, _ = twins("si-pvi-conv-vel-latent-k8")
+    path = tmp_path / "k8.onnx"
+    export(near, path, "none")
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    args = example_inputs(b=1, n=4, m=2, s=2, k=near.noise_dim)
+    feeds = dict(zip(INPUTS, (a.numpy() for a in args), strict=True))
+    lone = feeds | {"ped_neighbours": np.array([[[0], [1], [2], [3]]]), "veh_neighbours": np.full((1, 4, 1), -1)}
+    stray = feeds | {"ped_neighbours": np.array([[[0, 4], [1, -3], [2, 99], [3, -1]]]),
+                     "veh_neighbours": np.array([[[2], [-1], [7], [2]]])}
+    np.testing.assert_allclose(sess.run(["pred"], stray)[0], sess.run(["pred"], lone)[0], atol=1e-6)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -79,9 +116,11 @@ def test_the_exported_graph_answers_as_pytorch_on_a_crowd(name, tmp_path):
     for n, m in ((1, 1), (30, 14), (60, 3)):
         args = crowd(n, m, near.noise_dim, seed=n) if n > 5 else list(example_inputs(b=1, n=n, m=m, s=3,
                                                                                    k=near.noise_dim))
-        feeds = dict(zip(INPUTS, (a.numpy() for a in args), strict=True))
+        feeds = neighbour_input.feeds_with_neighbours(sess, dict(zip(INPUTS, (a.numpy() for a in args), strict=True)))
         with torch.no_grad():
-            np.testing.assert_allclose(sess.run(["pred"], feeds)[0], near(*args).numpy(), atol=1e-4)
+            real = args[1][0].numpy() > 0  # a padded pedestrian's row is meaningless (and now chooses no neighbours)
+            np.testing.assert_allclose(sess.run(["pred"], feeds)[0][:, :, real], near(*args).numpy()[:, :, real],
+                                       atol=1e-4)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -14,6 +14,7 @@ import torch
 from pedcast_train import models
 from pedcast_train.contract import INPUTS, OUTPUT, PLAN_INPUTS, PRED_LEN, USES_PLANS_KEY
 from pedcast_train.export import export
+from pedcast_train.neighbour_input import feeds_with_neighbours
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 TOL = 1e-4
@@ -64,7 +65,7 @@ def scene(rng, n, m, k, s=6, planned=None):
 
 
 def run(sess, feeds):
-    return sess.run([OUTPUT], feeds)[0]
+    return sess.run([OUTPUT], feeds_with_neighbours(sess, feeds))[0]
 
 
 def test_signature_and_metadata(plan_file):

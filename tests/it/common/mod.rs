@@ -42,6 +42,8 @@ pub fn load_models(dir: &Path, parallel_threads: usize) -> pedcast::engine::regi
         parallel_threads,
         default_model: None,
         default_joint_model: None,
+        crowd_model: None,
+        crowd_above: pedcast::engine::registry::CROWD_ABOVE_PEDESTRIANS,
         skip_invalid_models: false,
     };
     pedcast::engine::models::load(&opts).unwrap_or_else(|e| panic!("the models of {} load: {e}", dir.display()))

@@ -51,7 +51,7 @@ from ..geometry import (
     masked_nll,
     safe_norm,
 )
-from ..interactions import gather_agents, mlp, nearest, pair_inputs, pair_mlp, pairs, pedestrian_key
+from ..interactions import gather_agents, mlp, nearest_pedestrians, pair_inputs, pair_mlp, pairs
 from ..interactions import pvi as pvi_features
 
 GAUSSIAN_PARAMS = 5
@@ -97,6 +97,8 @@ class ConvPredictor(ContractModel):
         if vehicle_neighbours and not pvi:
             raise ValueError("vehicle_neighbours needs the PVI stream")
         self.neighbours, self.vehicle_neighbours = neighbours, vehicle_neighbours  # 0: all (interactions.nearest)
+        # its file is given them (contract v1.3): in a crowd the in-graph choice was N² distances and a TopK each
+        self.neighbour_input = bool(neighbours or vehicle_neighbours)
         rel_in = pair_inputs(rel_vel)
         # Social-STGCNN's graph convolution embeds linearly; the paper's phi is a ReLU embedding
         self.embed = nn.Linear(2, width) if social == "graph" else mlp([2, width], final_activation=True)
@@ -164,7 +166,7 @@ class ConvPredictor(ContractModel):
     def _nearest_social(self, ped_obs, ped_mask, disp, e) -> torch.Tensor:
         """sum_k A_t^ik e_t^k [B,N,T,W] over the pedestrian itself and its `neighbours` nearest real pedestrians at
         the last observed step (the softmax over them alone), at every step given (interactions.nearest)."""
-        idx, keep = nearest(pedestrian_key(ped_obs[:, :, -1], ped_mask), self.neighbours + 1)  # [B,N,W], itself 1st
+        idx, keep = nearest_pedestrians(ped_obs[:, :, -1], ped_mask, self.neighbours + 1)  # [B,N,W], itself 1st
         own = torch.cat([ped_obs, disp], -1)  # [B,N,T,4]
         near = gather_agents(torch.cat([own, e], -1), idx)  # one Gather: [B,N,W,T,4+W_e]
         rel = (near[..., :4] - own[:, :, None]).permute(4, 0, 1, 2, 3)  # [4,B,N,W,T]: position, displacement

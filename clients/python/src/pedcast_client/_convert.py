@@ -198,7 +198,8 @@ class Forecast:
     [(id, type word, reason)]. `modes`, `gaussians` and `worlds` are set when `output` asked for them. With
     `alternatives` in the request, `alternatives[k]` is the forecast for path k (its pedestrians; the rest is this
     one's), and `uses_plans` says whether the model reads plans (False: every alternative is the same forecast, with
-    its own conflicts in `raw`)."""
+    its own conflicts in `raw`). `routed_from` is set where the request named no model and its scene was a crowd: the
+    default it would have gone to (`model` is the crowd model that answered instead)."""
 
     ids: list[str]
     samples: np.ndarray
@@ -216,6 +217,7 @@ class Forecast:
     worlds: Worlds | None
     alternatives: list[Forecast]
     uses_plans: bool | None
+    routed_from: str | None
     raw: pb.PredictResponse = field(repr=False, compare=False)
 
     @classmethod
@@ -233,7 +235,7 @@ class Forecast:
             skipped=[(sk.id, type_name(sk.type), sk.reason) for sk in r.skipped],
             modes=_modes(peds), gaussians=_gaussians(peds), worlds=_worlds(r, peds),
             alternatives=[cls.from_pb(_alternative(r, a)) for a in r.alternatives],
-            uses_plans=r.uses_plans if r.HasField("uses_plans") else None, raw=r,
+            uses_plans=r.uses_plans if r.HasField("uses_plans") else None, routed_from=r.routed_from or None, raw=r,
         )
 
 

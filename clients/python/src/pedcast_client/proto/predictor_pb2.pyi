@@ -223,7 +223,7 @@ class Skipped(_message.Message):
     def __init__(self, id: _Optional[str] = ..., type: _Optional[_Union[AgentType, str]] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class PredictResponse(_message.Message):
-    __slots__ = ("request_id", "model", "model_version", "dt", "t0", "horizon", "num_samples", "seed", "pedestrians", "skipped", "error", "stochastic", "worlds", "worlds_joint", "alternatives", "uses_plans")
+    __slots__ = ("request_id", "model", "model_version", "dt", "t0", "horizon", "num_samples", "seed", "pedestrians", "skipped", "error", "stochastic", "worlds", "worlds_joint", "alternatives", "uses_plans", "routed_from")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -240,6 +240,7 @@ class PredictResponse(_message.Message):
     WORLDS_JOINT_FIELD_NUMBER: _ClassVar[int]
     ALTERNATIVES_FIELD_NUMBER: _ClassVar[int]
     USES_PLANS_FIELD_NUMBER: _ClassVar[int]
+    ROUTED_FROM_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     model: str
     model_version: str
@@ -256,7 +257,8 @@ class PredictResponse(_message.Message):
     worlds_joint: bool
     alternatives: _containers.RepeatedCompositeFieldContainer[AlternativeForecast]
     uses_plans: bool
-    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., dt: _Optional[float] = ..., t0: _Optional[float] = ..., horizon: _Optional[_Iterable[float]] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., pedestrians: _Optional[_Iterable[_Union[PedestrianForecast, _Mapping]]] = ..., skipped: _Optional[_Iterable[_Union[Skipped, _Mapping]]] = ..., error: _Optional[_Union[_status_pb2.Status, _Mapping]] = ..., stochastic: _Optional[bool] = ..., worlds: _Optional[_Iterable[_Union[World, _Mapping]]] = ..., worlds_joint: _Optional[bool] = ..., alternatives: _Optional[_Iterable[_Union[AlternativeForecast, _Mapping]]] = ..., uses_plans: _Optional[bool] = ...) -> None: ...
+    routed_from: str
+    def __init__(self, request_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., dt: _Optional[float] = ..., t0: _Optional[float] = ..., horizon: _Optional[_Iterable[float]] = ..., num_samples: _Optional[int] = ..., seed: _Optional[int] = ..., pedestrians: _Optional[_Iterable[_Union[PedestrianForecast, _Mapping]]] = ..., skipped: _Optional[_Iterable[_Union[Skipped, _Mapping]]] = ..., error: _Optional[_Union[_status_pb2.Status, _Mapping]] = ..., stochastic: _Optional[bool] = ..., worlds: _Optional[_Iterable[_Union[World, _Mapping]]] = ..., worlds_joint: _Optional[bool] = ..., alternatives: _Optional[_Iterable[_Union[AlternativeForecast, _Mapping]]] = ..., uses_plans: _Optional[bool] = ..., routed_from: _Optional[str] = ...) -> None: ...
 
 class AlternativeForecast(_message.Message):
     __slots__ = ("index", "pedestrians")
@@ -369,16 +371,20 @@ class ConflictCalibration(_message.Message):
     def __init__(self, method: _Optional[str] = ..., fitted_on: _Optional[str] = ..., cases: _Optional[int] = ..., share: _Optional[_Iterable[float]] = ..., at_some_step: _Optional[_Iterable[float]] = ..., per_step: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class ListModelsResponse(_message.Message):
-    __slots__ = ("default_model", "models", "last_reload", "default_joint_model")
+    __slots__ = ("default_model", "models", "last_reload", "default_joint_model", "crowd_model", "crowd_above_pedestrians")
     DEFAULT_MODEL_FIELD_NUMBER: _ClassVar[int]
     MODELS_FIELD_NUMBER: _ClassVar[int]
     LAST_RELOAD_FIELD_NUMBER: _ClassVar[int]
     DEFAULT_JOINT_MODEL_FIELD_NUMBER: _ClassVar[int]
+    CROWD_MODEL_FIELD_NUMBER: _ClassVar[int]
+    CROWD_ABOVE_PEDESTRIANS_FIELD_NUMBER: _ClassVar[int]
     default_model: str
     models: _containers.RepeatedCompositeFieldContainer[ModelInfo]
     last_reload: ReloadStatus
     default_joint_model: str
-    def __init__(self, default_model: _Optional[str] = ..., models: _Optional[_Iterable[_Union[ModelInfo, _Mapping]]] = ..., last_reload: _Optional[_Union[ReloadStatus, _Mapping]] = ..., default_joint_model: _Optional[str] = ...) -> None: ...
+    crowd_model: str
+    crowd_above_pedestrians: int
+    def __init__(self, default_model: _Optional[str] = ..., models: _Optional[_Iterable[_Union[ModelInfo, _Mapping]]] = ..., last_reload: _Optional[_Union[ReloadStatus, _Mapping]] = ..., default_joint_model: _Optional[str] = ..., crowd_model: _Optional[str] = ..., crowd_above_pedestrians: _Optional[int] = ...) -> None: ...
 
 class ReloadStatus(_message.Message):
     __slots__ = ("ok", "at", "loaded", "kept", "removed", "error")
