@@ -99,6 +99,8 @@ for scene in typical crowded; do
     done
 done
 RSS_IDLE="$(bench_mem_mb "${PID[pedcast]}" VmRSS)"
+# which model answers the crowded scene for a request that names none (a crowd goes to the crowd model)
+ROUTED_MODEL="$(curl -s -H 'content-type: application/json' --data-binary @"$SHARED/scenes/crowded.json" "http://127.0.0.1:${PORT[pedcast-default]}/v1/predict" | python3 -c 'import json,sys; print(json.load(sys.stdin)["model"])')"
 
 run_wrk() { # server scene -> "ok_rps p50 p99 non2xx socket_errors cpu_us_per_answer"
     local s=$1 scene=$2 out before after
@@ -185,7 +187,7 @@ for scene in typical crowded; do
 done
 
 ratio() { python3 -c "print('%.2fx' % ($1 / $2) if '$1' != 'n/a' and $2 > 0 else 'n/a')"; }
-label() { case $1 in python) echo "python reference";; pedcast) echo "pedcast, default flags";; pedcast-off) echo "pedcast, --batch-max-scenes 1 (batching off)";; pedcast-default) echo "pedcast, its default model \`$DEFAULT_MODEL\`";; pedcast-crowd) echo "pedcast, \`$CROWD_MODEL\`";; baseline) echo "pedcast at $BASELINE_REV";; esac; }
+label() { case $1 in python) echo "python reference";; pedcast) echo "pedcast, default flags";; pedcast-off) echo "pedcast, --batch-max-scenes 1 (batching off)";; pedcast-default) echo "pedcast, naming no model: its default \`$DEFAULT_MODEL\`, whose crowd model \`$ROUTED_MODEL\` answers this scene (\`routed_from\`)";; pedcast-crowd) echo "pedcast, \`$CROWD_MODEL\`";; baseline) echo "pedcast at $BASELINE_REV";; esac; }
 
 mkdir -p "$(dirname "$OUT")"
 {

@@ -92,18 +92,20 @@ fn key(q: [f32; 2], p: [f32; 2]) -> f32 {
     dx * dx + dy * dy
 }
 
-/// From (key, index) of every candidate that may be kept: those the rule keeps, in its order.
-fn kept(found: &mut [(f32, u32)], want: usize) -> Vec<u32> {
-    found.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    let cut = match found.len() > want {
-        true => found[want - 1].0,
-        false => f32::INFINITY,
-    };
-    found.iter().take_while(|(key, _)| *key <= cut).take(want + TIE_MARGIN).map(|&(_, i)| i).collect()
+/// From (key, index) of every candidate that may be kept: those the rule keeps, in its order. The `want`-th key
+/// is selected first, so that only the few at most that far are sorted (a crowd's query reads ~80 candidates).
+fn kept(found: &mut Vec<(f32, u32)>, want: usize) -> Vec<u32> {
+    let order = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    if found.len() > want {
+        let cut = found.select_nth_unstable_by(want - 1, order).1 .0;
+        found.retain(|(key, _)| *key <= cut);
+    }
+    found.sort_unstable_by(order);
+    found.iter().take(want + TIE_MARGIN).map(|&(_, i)| i).collect()
 }
 
-/// Candidates bucketed by square cells over a box that holds every candidate and query, about `want` of them a
-/// cell, for ring-by-ring search around a query.
+/// Candidates bucketed by square cells over a box that holds every candidate and query, for ring-by-ring search
+/// around a query.
 struct Grid {
     origin: [f64; 2],
     cell: f64,
@@ -127,7 +129,8 @@ impl Grid {
             }
         }
         let (w, h) = (hi[0] - lo[0], hi[1] - lo[1]);
-        let cells = (candidates.len() / want).max(1) as f64;
+        // about want / 2 a cell: the ring around a query's cell then holds the `want` nearest more often than not
+        let cells = (2 * candidates.len() / want).max(1) as f64;
         let cell = match w * h > 0.0 {
             true => (w * h / cells).sqrt(),
             false => w.max(h) / cells,
@@ -166,7 +169,6 @@ impl Grid {
         let cy = ((q[1] as f64 - self.origin[1]) / self.cell) as i64;
         let (cx, cy) = (cx.clamp(0, self.cols - 1), cy.clamp(0, self.rows - 1));
         let last_ring = cx.max(self.cols - 1 - cx).max(cy).max(self.rows - 1 - cy);
-        let mut keys: Vec<f32> = Vec::new();
         for r in 0..=last_ring {
             for y in (cy - r).max(0)..=(cy + r).min(self.rows - 1) {
                 let edge = y == cy - r || y == cy + r;
@@ -179,14 +181,12 @@ impl Grid {
                     }
                 }
             }
-            if found.len() >= want {
-                keys.clear();
-                keys.extend(found.iter().map(|f| f.0));
-                let (_, kth, _) = keys.select_nth_unstable_by(want - 1, f32::total_cmp);
-                // Every candidate outside the rings read is at least r cells from q's cell, so at least this far;
-                // float32 keys are within a few parts in 10^7 of the true squared distances.
-                let beyond = (r as f64 * self.cell - self.slack).max(0.0);
-                if (*kth as f64) < beyond * beyond * (1.0 - 1e-6) {
+            // Every candidate outside the rings read is at least r cells from q's cell, so at least this far;
+            // float32 keys are within a few parts in 10^7 of the true squared distances.
+            let beyond = (r as f64 * self.cell - self.slack).max(0.0);
+            if found.len() >= want && beyond > 0.0 {
+                let kth = found.select_nth_unstable_by(want - 1, |a, b| a.0.total_cmp(&b.0)).1 .0;
+                if (kth as f64) < beyond * beyond * (1.0 - 1e-6) {
                     return;
                 }
             }

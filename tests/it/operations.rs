@@ -289,9 +289,32 @@ fn picked_by_rule(eligible: impl Fn(&str) -> bool, ranked_by: &str) -> Option<St
 }
 
 /// The rule of models/MODELS.md ("The default model"): among the PVI models within the budget, the lowest
-/// best-of-20 ADE on DUT val (then FDE).
+/// best-of-20 ADE on DUT val (then FDE); a neighbourhood variant (`-k8`) only where its brier-minFDE_6 on DUT val
+/// (the "Modes" table) is no worse than its full-pair twin's, else it is its twin's crowd model (issue 45).
 fn default_by_the_rule() -> String {
-    picked_by_rule(|name| name.contains("pvi"), "ADE / FDE").expect("a PVI model within the budget")
+    let brier = brier_min_fde6();
+    let eligible = |name: &str| match name.strip_suffix(pedcast::engine::registry::CROWD_SIBLING_SUFFIX) {
+        Some(twin) => brier.get(name).zip(brier.get(twin)).is_some_and(|(variant, twin)| variant <= twin),
+        None => name.contains("pvi"),
+    };
+    picked_by_rule(eligible, "ADE / FDE").expect("a PVI model within the budget")
+}
+
+/// brier-minFDE_6 on DUT val by model, from models/MODELS.md's "Modes" table.
+fn brier_min_fde6() -> std::collections::BTreeMap<String, f64> {
+    let text = std::fs::read_to_string(root().join("models/MODELS.md")).expect("models/MODELS.md");
+    let mut lines = text.lines().skip_while(|l| !(l.starts_with("| model | best-of-20 ADE / FDE |") && l.contains("| brier-minFDE_6 |")));
+    let header: Vec<&str> = lines.next().expect("the Modes table").split('|').map(str::trim).collect();
+    let col = header.iter().position(|c| *c == "brier-minFDE_6").expect("its brier-minFDE_6 column");
+    lines
+        .skip(1)
+        .take_while(|l| l.starts_with('|'))
+        .filter_map(|row| {
+            let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+            let name = cells[1].strip_prefix('`')?.strip_suffix('`')?;
+            Some((name.to_string(), cells[col].parse().ok()?))
+        })
+        .collect()
 }
 
 /// The shipped models as `pedcast models` lists them (the loaded files' metadata).

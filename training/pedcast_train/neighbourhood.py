@@ -19,6 +19,13 @@ prints instead what the selection costs a neighbourhood file in crowds: for scen
 pedestrians (vehicles N/5, spread at a constant density), the median raw onnxruntime run on one thread as the
 service builds its sessions (rawcost.session), and the part of it spent in nodes whose output has N × N entries or
 more (the distances and the TopK that choose the neighbours), from onnxruntime's own profile.
+
+    python -m pedcast_train.neighbourhood --crowds ../models/si-pvi-conv-vel-latent.onnx \
+        ../models/si-pvi-conv-vel-latent-k8.onnx
+
+prints what routing crowds from the one file to the other gives up (issue 45: the service's `--crowd-above`): per
+DUT part, how many pedestrians its windows hold, and for the windows of more than 16, 32 and 64 pedestrians the
+best-of-20 ADE and FDE of each file (onnxruntime, evaluate.onnx_predictor, noise seed 0).
 """
 from __future__ import annotations
 
@@ -38,7 +45,7 @@ import torch
 from . import data, interactions, rawcost
 from .checkpoint import load_checkpoint
 from .contract import ContractModel, draw_noise
-from .evaluate import EVAL_BATCH_PEDS, NUM_SAMPLES
+from .evaluate import EVAL_BATCH_PEDS, NUM_SAMPLES, onnx_predictor, run_protocol
 from .geometry import safe_norm
 
 KS = (4, 8, 16)
@@ -153,14 +160,41 @@ def profile(path: Path, repeats: int = 5) -> None:
         print(f"| {n} | {n // 5} | {run:.1f} | {square:.1f} | {square / run:.0%} |")
 
 
+CROWD_THRESHOLDS = (16, 32, 64)
+
+
+def crowds(files: list[Path], root: Path) -> None:
+    print("| DUT part | windows | pedestrians a window: median / p90 / max | windows of more than | file | ADE | FDE |")
+    print("|---|---|---|---|---|---|---|")
+    predictors = [(path.stem, *onnx_predictor(path)) for path in files]
+    for part in PARTS + ("val",):
+        windows = data.load("dut", part, root)
+        counts = np.array([w.ped.shape[0] for w in windows])
+        sizes = f"{np.median(counts):g} / {np.percentile(counts, 90):g} / {counts.max()}"
+        for t in CROWD_THRESHOLDS:
+            crowd = [w for w in windows if w.ped.shape[0] > t]
+            for name, predict, k, scene_k in predictors:
+                if not crowd:
+                    print(f"| {part} | {len(windows)} | {sizes} | {t}: none | `{name}` | – | – |")
+                    continue
+                r = run_protocol(predict, crowd, k, scene_noise_dim=scene_k)
+                print(f"| {part} | {len(windows)} | {sizes} | {t}: {len(crowd)} | `{name}` | {r['ade']:.4f} | "
+                      f"{r['fde']:.4f} |", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", type=Path, nargs="*")
     p.add_argument("--root", type=Path, default=data.DATA_ROOT)
     p.add_argument("--profile", type=Path, help="a neighbourhood model file: what its selection costs in crowds")
+    p.add_argument("--crowds", type=Path, nargs=2, metavar="FILE",
+                   help="two model files: their ADE on DUT's crowded windows")
     args = p.parse_args(argv)
     if args.profile:
         profile(args.profile)
+        return 0
+    if args.crowds:
+        crowds(args.crowds, args.root)
         return 0
     torch.set_num_threads(1)
     parts = {part: data.load("dut", part, args.root) for part in PARTS + ("val",)}
