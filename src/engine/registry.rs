@@ -20,8 +20,9 @@ pub const PREFERRED_JOINT_DEFAULT: &str = "si-pvi-conv-vel-joint";
 /// The suffix of the default's neighbourhood variant (models/MODELS.md), which crowds go to unless told otherwise.
 pub const CROWD_SIBLING_SUFFIX: &str = "-k8";
 /// Scenes with more pedestrians than this that name no model go to the crowd model (`Registry::with_crowd`): more
-/// than any DUT window holds (select's largest 28, val's 35), so no figure measured there changes, and where the
-/// full-pair default costs several times its sibling (bench/crowds.md).
+/// than any DUT select or val window holds (their largest 28 and 35), so no figure measured there changes, and
+/// where the full-pair default costs two to three times its sibling (bench/crowds.md; docs/configuration.md,
+/// "Crowds", has what the route gives up on DUT's crowded windows).
 pub const CROWD_ABOVE_PEDESTRIANS: usize = 64;
 
 pub struct Registry {
@@ -34,7 +35,7 @@ pub struct Registry {
 }
 
 /// The model that answers, in the default's place, a scene that names no model and is a crowd: more pedestrians
-/// than `above`, or more than the default may take at all (`too_many_pairs`, `scene_too_expensive`).
+/// than `above`, or more than the default may take at all (`too_many_pairs`, `scene_too_costly`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CrowdRoute {
     pub model: String,
@@ -97,12 +98,13 @@ impl Registry {
 
     /// Where crowds that name no model go: `name`, a neighbourhood model (`ModelInfo::is_neighbourhood`), else the
     /// default's neighbourhood variant (its name and `CROWD_SIBLING_SUFFIX`) where loaded; nowhere when `above` is
-    /// 0 or, without a name, no such variant is loaded.
+    /// 0, when it is the default itself, or, without a name, no such variant is loaded.
     pub fn with_crowd(mut self, name: Option<&str>, above: usize) -> anyhow::Result<Registry> {
         let sibling = format!("{}{CROWD_SIBLING_SUFFIX}", self.default);
         let neighbourhood = |name: &str| self.models.get(name).is_some_and(|m| m.info().is_neighbourhood());
         self.crowd = match (name, above) {
             (_, 0) => None,
+            (Some(name), _) if name == self.default => None,
             (Some(name), _) if neighbourhood(name) => Some(CrowdRoute { model: name.to_string(), above_pedestrians: above }),
             (Some(name), _) if self.models.contains_key(name) => {
                 bail!(

@@ -434,3 +434,37 @@ fn wait_until_not_ready(server: &Server) {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// `--crowd-model` must be a loaded neighbourhood model; the route it makes is listed, and `--crowd-above 0` makes
+/// none (the route itself: tests/it/hardening.rs).
+#[test]
+fn the_crowd_model_is_checked_at_start_and_listed() {
+    let dir = tempfile::tempdir().unwrap();
+    for model in ["linear", "si-pvi-conv", "si-pvi-conv-vel-latent-k8"] {
+        std::os::unix::fs::symlink(root().join(format!("models/{model}.onnx")), dir.path().join(format!("{model}.onnx"))).unwrap();
+    }
+    let ort = ort_lib();
+    let models = |flags: &[&str]| {
+        let mut args = vec!["models", "--models-dir", dir.path().to_str().unwrap(), "--ort-lib", ort.to_str().unwrap()];
+        args.extend_from_slice(flags);
+        run_bin(&args)
+    };
+    for (flags, says) in [
+        (&["--crowd-model", "si-pvi-conv"][..], "the crowd model \"si-pvi-conv\" pairs each pedestrian with every agent"),
+        (&["--crowd-model", "nope"][..], "the crowd model \"nope\" is not among the loaded models"),
+    ] {
+        let (code, _, err) = models(flags);
+        assert_eq!(code, 2, "{flags:?}");
+        assert!(err.contains(says), "{flags:?}: {err}");
+    }
+    let (code, out, err) = models(&["--crowd-model", "si-pvi-conv-vel-latent-k8", "--crowd-above", "100"]);
+    assert_eq!(code, 0, "{err}");
+    let listed: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(listed["crowd"], json!({"model": "si-pvi-conv-vel-latent-k8", "above_pedestrians": 100}));
+    assert_schema(&listed, "ModelList");
+    // the default here is linear, which has no neighbourhood variant: no route unless named
+    let (_, out, _) = models(&[]);
+    assert!(serde_json::from_str::<Value>(&out).unwrap().get("crowd").is_none(), "{out}");
+    let (_, out, _) = models(&["--crowd-model", "si-pvi-conv-vel-latent-k8", "--crowd-above", "0"]);
+    assert!(serde_json::from_str::<Value>(&out).unwrap().get("crowd").is_none(), "{out}");
+}
