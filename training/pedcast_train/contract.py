@@ -37,7 +37,7 @@ PLAN_DYNAMIC_AXES = {
     "veh_future_mask": {0: "B", 1: "M"},
 }
 # v1.3, with `pedcast.neighbour_input` = "true": the agents each pedestrian's interactions see, chosen outside the
-# graph (interactions.neighbour_indices), after the five and any plans
+# graph (neighbour_input.neighbour_indices), after the five and any plans
 NEIGHBOUR_DYNAMIC_AXES = {
     "ped_neighbours": {0: "B", 1: "N", 2: "W"},
     "veh_neighbours": {0: "B", 1: "N", 2: "W_v"},

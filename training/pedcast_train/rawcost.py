@@ -187,7 +187,7 @@ def print_rows(pairs: list[tuple[str, Path]], args: argparse.Namespace) -> None:
                     sessions[(label, vname)] = session(path, **kw)
         cells: dict[tuple[str, str], list[float]] = {key: [] for key in sessions}
         for scene in ("typical", "crowded"):
-            runs = {key: (sess, feeds_for(sess, scene_feeds(scene, noise_dim(sess)))) for key, sess in sessions.items()}
+            runs = {key: (sess, scene_feeds(scene, noise_dim(sess))) for key, sess in sessions.items()}
             for key, us in median_us(runs, args.repeats, args.budget).items():
                 cells[key].append(us)
     for (label, vname), (typical, crowded) in cells.items():
